@@ -1,0 +1,1 @@
+//! holorig-k4a-calibration

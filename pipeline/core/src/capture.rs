@@ -1,0 +1,79 @@
+//! Capture buffers: what an RGB-D source delivers for one frame.
+
+/// A depth image in the Azure Kinect's native unit: `u16` millimetres, 0 = invalid.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct DepthImage {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Row-major millimetres, `width * height` entries.
+    pub data_mm: Vec<u16>,
+}
+
+impl DepthImage {
+    /// A zeroed image.
+    pub fn new(width: u32, height: u32) -> Self {
+        Self {
+            width,
+            height,
+            data_mm: vec![0; (width * height) as usize],
+        }
+    }
+
+    /// Resize in place (allocates only when growing beyond the current capacity).
+    pub fn resize(&mut self, width: u32, height: u32) {
+        self.width = width;
+        self.height = height;
+        self.data_mm.resize((width * height) as usize, 0);
+    }
+}
+
+/// A colour image, 8-bit BGRA (the Azure Kinect's BGRA32 layout).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct ColorImage {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Row-major BGRA bytes, `4 * width * height` entries.
+    pub bgra: Vec<u8>,
+}
+
+impl ColorImage {
+    /// A black, opaque image.
+    pub fn new(width: u32, height: u32) -> Self {
+        let mut img = Self::default();
+        img.resize(width, height);
+        img
+    }
+
+    /// Resize in place (allocates only when growing beyond the current capacity).
+    pub fn resize(&mut self, width: u32, height: u32) {
+        self.width = width;
+        self.height = height;
+        self.bgra.resize((4 * width * height) as usize, 0);
+    }
+
+    /// The (r, g, b) of pixel (u, v).
+    #[inline]
+    pub fn rgb(&self, u: u32, v: u32) -> [u8; 3] {
+        let i = 4 * (v * self.width + u) as usize;
+        [self.bgra[i + 2], self.bgra[i + 1], self.bgra[i]]
+    }
+}
+
+/// One frame from one RGB-D camera.
+#[derive(Clone, Debug, Default)]
+pub struct Capture {
+    /// Index of the camera in the rig (0-based).
+    pub camera_index: usize,
+    /// Frame number from this camera, counting from 0 at start.
+    pub sequence: u64,
+    /// Device timestamp of the depth frame's centre of exposure, microseconds of the device clock.
+    pub device_timestamp_us: u64,
+    /// Depth in millimetres (NFOV unbinned 640x576 by default).
+    pub depth: DepthImage,
+    /// Colour, when the camera delivered one with this frame.
+    pub color: Option<ColorImage>,
+}

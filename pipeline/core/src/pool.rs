@@ -1,0 +1,143 @@
+//! Buffer pools: frame buffers are taken from a pool and go back to it when dropped, so the
+//! steady state of the pipeline allocates nothing.
+//!
+//! The free list is a lock-free bounded queue. A pool never blocks: when it is empty it makes a
+//! new buffer (counted as a miss) and when its free list is full a returned buffer is freed, so
+//! the memory a pool holds is bounded by its capacity plus what is in flight.
+
+use crossbeam_queue::ArrayQueue;
+use std::ops::{Deref, DerefMut};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+type Factory<T> = Box<dyn Fn() -> T + Send + Sync>;
+
+struct Inner<T> {
+    free: ArrayQueue<Box<T>>,
+    make: Factory<T>,
+    created: AtomicUsize,
+    misses: AtomicUsize,
+}
+
+/// A pool of reusable `T` buffers. Cheap to clone (shared).
+pub struct Pool<T> {
+    inner: Arc<Inner<T>>,
+}
+
+impl<T> Clone for Pool<T> {
+    fn clone(&self) -> Self {
+        Self {
+            inner: Arc::clone(&self.inner),
+        }
+    }
+}
+
+impl<T: Send + 'static> Pool<T> {
+    /// A pool holding up to `capacity` idle buffers, pre-filled with `prefill` of them, each
+    /// made by `make`.
+    pub fn new(capacity: usize, prefill: usize, make: impl Fn() -> T + Send + Sync + 'static) -> Self {
+        let inner = Arc::new(Inner {
+            free: ArrayQueue::new(capacity.max(1)),
+            make: Box::new(make),
+            created: AtomicUsize::new(0),
+            misses: AtomicUsize::new(0),
+        });
+        for _ in 0..prefill.min(capacity.max(1)) {
+            inner.created.fetch_add(1, Ordering::Relaxed);
+            // Cannot fail: prefill <= capacity.
+            let _ = inner.free.push(Box::new((inner.make)()));
+        }
+        Self { inner }
+    }
+
+    /// A buffer from the free list, or a new one when the list is empty. Its contents are
+    /// whatever the previous user left: callers overwrite or clear it.
+    pub fn get(&self) -> Pooled<T> {
+        let value = match self.inner.free.pop() {
+            Some(b) => b,
+            None => {
+                self.inner.misses.fetch_add(1, Ordering::Relaxed);
+                self.inner.created.fetch_add(1, Ordering::Relaxed);
+                Box::new((self.inner.make)())
+            }
+        };
+        Pooled {
+            value: Some(value),
+            pool: Arc::clone(&self.inner),
+        }
+    }
+
+    /// Buffers made so far (prefill plus misses).
+    pub fn created(&self) -> usize {
+        self.inner.created.load(Ordering::Relaxed)
+    }
+
+    /// Times `get` found the free list empty.
+    pub fn misses(&self) -> usize {
+        self.inner.misses.load(Ordering::Relaxed)
+    }
+
+    /// Idle buffers now on the free list.
+    pub fn idle(&self) -> usize {
+        self.inner.free.len()
+    }
+}
+
+/// A buffer on loan from a [`Pool`]; returns itself to the pool when dropped.
+pub struct Pooled<T> {
+    value: Option<Box<T>>,
+    pool: Arc<Inner<T>>,
+}
+
+impl<T> Deref for Pooled<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        // Invariant: `value` is only taken in `drop`.
+        self.value.as_deref().expect("pooled value present until drop")
+    }
+}
+
+impl<T> DerefMut for Pooled<T> {
+    fn deref_mut(&mut self) -> &mut T {
+        self.value
+            .as_deref_mut()
+            .expect("pooled value present until drop")
+    }
+}
+
+impl<T> Drop for Pooled<T> {
+    fn drop(&mut self) {
+        if let Some(v) = self.value.take() {
+            // A full free list means more buffers are out than the pool keeps: free this one.
+            let _ = self.pool.free.push(v);
+        }
+    }
+}
+
+impl<T: std::fmt::Debug> std::fmt::Debug for Pooled<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        (**self).fmt(f)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn buffers_are_reused_and_bounded() {
+        let pool = Pool::new(2, 1, || Vec::<u8>::with_capacity(16));
+        let mut a = pool.get();
+        a.push(1);
+        drop(a);
+        let b = pool.get();
+        assert_eq!(&*b, &[1], "same buffer came back");
+        assert_eq!(pool.created(), 1);
+        let c = pool.get();
+        assert_eq!(pool.misses(), 1);
+        let d = pool.get();
+        drop((b, c, d));
+        assert_eq!(pool.idle(), 2, "free list holds at most its capacity");
+        assert_eq!(pool.created(), 3);
+    }
+}

@@ -1,0 +1,94 @@
+//! The SLM output trait: what a window on the SLM's monitor, a file sink and a null output share.
+
+/// What an SLM can show.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SlmGeometry {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Pixel pitch, metres.
+    pub pixel_pitch_m: f64,
+    /// Wavelengths the SLM is driven at, metres (one pattern plane each).
+    pub wavelengths_m: Vec<f64>,
+    /// Grey levels are `0..2^bit_depth`.
+    pub bit_depth: u8,
+}
+
+/// One displayable frame: one 8-bit plane per wavelength of the geometry, row-major.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SlmFrame {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Index of the viewer this frame is for.
+    pub viewer: usize,
+    /// Capture-set sequence number it was computed from.
+    pub sequence: u64,
+    /// One plane per wavelength, each `width * height` grey levels.
+    pub planes: Vec<Vec<u8>>,
+}
+
+/// Why an SLM output failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SlmError {
+    /// The frame does not match the output's geometry.
+    #[error("SLM {output}: frame is {got}, output expects {expected}")]
+    Geometry {
+        /// Name of the output.
+        output: String,
+        /// What the frame carried.
+        got: String,
+        /// What the output expects.
+        expected: String,
+    },
+    /// Writing or showing failed.
+    #[error("SLM {output}: {message}")]
+    Io {
+        /// Name of the output.
+        output: String,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+/// A spatial light modulator (or anything standing in for one).
+pub trait SlmOutput: Send {
+    /// What this output shows.
+    fn geometry(&self) -> &SlmGeometry;
+
+    /// Show one frame. May block until the display takes it.
+    fn present(&mut self, frame: &SlmFrame) -> Result<(), SlmError>;
+
+    /// Check a frame against the geometry (for implementations to call first).
+    fn check_frame(&self, name: &str, frame: &SlmFrame) -> Result<(), SlmError> {
+        let g = self.geometry();
+        let plane_ok = frame
+            .planes
+            .iter()
+            .all(|p| p.len() == (g.width * g.height) as usize);
+        if frame.width != g.width
+            || frame.height != g.height
+            || frame.planes.len() != g.wavelengths_m.len()
+            || !plane_ok
+        {
+            return Err(SlmError::Geometry {
+                output: name.to_string(),
+                got: format!(
+                    "{}x{} with {} planes",
+                    frame.width,
+                    frame.height,
+                    frame.planes.len()
+                ),
+                expected: format!(
+                    "{}x{} with {} planes",
+                    g.width,
+                    g.height,
+                    g.wavelengths_m.len()
+                ),
+            });
+        }
+        Ok(())
+    }
+}

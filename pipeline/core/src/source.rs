@@ -1,0 +1,60 @@
+//! The RGB-D source trait: what a real Azure Kinect, a recording and a synthetic camera share.
+
+use crate::camera::DeviceCalibration;
+use crate::capture::Capture;
+use std::time::Duration;
+
+/// Why a source could not deliver.
+#[derive(Debug, thiserror::Error)]
+pub enum SourceError {
+    /// No frame arrived within the timeout; the source is still usable.
+    #[error("camera {serial}: no capture within {timeout:?}")]
+    Timeout {
+        /// Serial number of the camera.
+        serial: String,
+        /// The timeout that elapsed.
+        timeout: Duration,
+    },
+    /// The source has no more frames (end of a recording, a finite synthetic run).
+    #[error("camera {serial}: end of stream")]
+    EndOfStream {
+        /// Serial number of the camera.
+        serial: String,
+    },
+    /// `next_capture` was called before `start` or after `stop`.
+    #[error("camera {serial}: not started")]
+    NotStarted {
+        /// Serial number of the camera.
+        serial: String,
+    },
+    /// The device or file failed; the message says how.
+    #[error("camera {serial}: {message}")]
+    Device {
+        /// Serial number of the camera.
+        serial: String,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+/// An RGB-D camera. Implementations: the Azure Kinect driver, recorded devices, synthetic devices.
+pub trait RgbdSource: Send {
+    /// The device's serial number (its identity in a rig file).
+    fn serial(&self) -> &str;
+
+    /// The calibration in the current depth mode and colour resolution.
+    fn calibration(&self) -> &DeviceCalibration;
+
+    /// Start streaming. Default: nothing to do.
+    fn start(&mut self) -> Result<(), SourceError> {
+        Ok(())
+    }
+
+    /// Stop streaming. Default: nothing to do.
+    fn stop(&mut self) -> Result<(), SourceError> {
+        Ok(())
+    }
+
+    /// Wait up to `timeout` for the next capture and write it into `out`, reusing its buffers.
+    fn next_capture(&mut self, timeout: Duration, out: &mut Capture) -> Result<(), SourceError>;
+}
