@@ -1,1 +1,21 @@
-//! holorig-sim
+//! Synthetic scene and rig with ground truth.
+//!
+//! - [`scene`]: a textured person (or a PLY mesh) on a floor in a walled room, moving over time.
+//! - [`rig`]: eight virtual Azure Kinects on two rings (0.7 m and 1.7 m), wired-sync timing with
+//!   160 us subordinate delays, per-device clocks with offset, drift and jitter.
+//! - [`device`]: the virtual camera, an [`holorig_core::RgbdSource`], rendering depth through the
+//!   real distortion model and colour at 720p.
+//! - [`noise`]: the Azure Kinect-like depth noise model and its sources.
+//!
+//! Seeded and deterministic: the same seed gives the same bytes, whatever the thread timing.
+
+pub mod device;
+pub mod geometry;
+pub mod noise;
+pub mod rig;
+pub mod scene;
+
+pub use device::{GroundTruthFrame, Pacing, SimCamera};
+pub use noise::DepthNoise;
+pub use rig::{RigConfig, SimRig};
+pub use scene::Scene;

@@ -1,1 +1,409 @@
-//! holorig-k4a-calibration
+//! The Azure Kinect's raw calibration, as the device stores it (the JSON blob found in
+//! recordings as `calibration.json` and returned by `k4a_device_get_raw_calibration`), read into
+//! holorig's camera model for a given depth mode and colour resolution.
+//!
+//! Model parameters are stored normalised to the raw sensor (depth 1024x1024, colour 4096x3072)
+//! in the order cx, cy, fx, fy, k1..k6, codx, cody, p2, p1. A mode's pixel intrinsics are
+//! `param * binned_size`, minus the crop and half a pixel for the principal point.
+
+use holorig_core::camera::{CameraCalibration, DeviceCalibration, DistortionModel, Intrinsics};
+use holorig_core::transform::RigidTransform;
+use serde_json::Value;
+use std::path::Path;
+
+/// Depth camera modes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum DepthMode {
+    /// Narrow field of view, 2x2 binned: 320x288.
+    NfovBinned,
+    /// Narrow field of view, unbinned: 640x576 (holorig's default).
+    #[default]
+    NfovUnbinned,
+    /// Wide field of view, 2x2 binned: 512x512.
+    WfovBinned,
+    /// Wide field of view, unbinned: 1024x1024.
+    WfovUnbinned,
+}
+
+impl DepthMode {
+    /// (binned width, binned height, crop x, crop y, output width, output height).
+    fn geometry(self) -> (u32, u32, u32, u32, u32, u32) {
+        match self {
+            Self::NfovBinned => (512, 512, 96, 90, 320, 288),
+            Self::NfovUnbinned => (1024, 1024, 192, 180, 640, 576),
+            Self::WfovBinned => (512, 512, 0, 0, 512, 512),
+            Self::WfovUnbinned => (1024, 1024, 0, 0, 1024, 1024),
+        }
+    }
+
+    /// Valid operating range of the depth camera in metres (the SDK's documentation).
+    pub fn range_m(self) -> (f64, f64) {
+        match self {
+            Self::NfovUnbinned => (0.5, 3.86),
+            Self::NfovBinned => (0.5, 5.46),
+            Self::WfovBinned => (0.25, 2.88),
+            Self::WfovUnbinned => (0.25, 2.21),
+        }
+    }
+
+    /// Parse the names used on the command line and in rig files (e.g. `nfov-unbinned`,
+    /// `NFOV_UNBINNED`).
+    pub fn parse(s: &str) -> Option<Self> {
+        match s.to_ascii_lowercase().replace('_', "-").as_str() {
+            "nfov-binned" | "nfov-2x2binned" => Some(Self::NfovBinned),
+            "nfov-unbinned" => Some(Self::NfovUnbinned),
+            "wfov-binned" | "wfov-2x2binned" => Some(Self::WfovBinned),
+            "wfov-unbinned" => Some(Self::WfovUnbinned),
+            _ => None,
+        }
+    }
+}
+
+/// Colour camera resolutions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum ColorResolution {
+    /// 1280x720 (holorig's default).
+    #[default]
+    R720p,
+    /// 1920x1080.
+    R1080p,
+    /// 2560x1440.
+    R1440p,
+    /// 2048x1536 (4:3).
+    R1536p,
+    /// 3840x2160.
+    R2160p,
+    /// 4096x3072 (4:3).
+    R3072p,
+}
+
+impl ColorResolution {
+    fn geometry(self) -> (u32, u32, u32, u32, u32, u32) {
+        match self {
+            Self::R720p => (1280, 960, 0, 120, 1280, 720),
+            Self::R1080p => (1920, 1440, 0, 180, 1920, 1080),
+            Self::R1440p => (2560, 1920, 0, 240, 2560, 1440),
+            Self::R1536p => (2048, 1536, 0, 0, 2048, 1536),
+            Self::R2160p => (3840, 2880, 0, 360, 3840, 2160),
+            Self::R3072p => (4096, 3072, 0, 0, 4096, 3072),
+        }
+    }
+
+    /// Parse `720p`, `1080p`, ... (also `RES_720P`).
+    pub fn parse(s: &str) -> Option<Self> {
+        match s.to_ascii_lowercase().trim_start_matches("res_") {
+            "720p" => Some(Self::R720p),
+            "1080p" => Some(Self::R1080p),
+            "1440p" => Some(Self::R1440p),
+            "1536p" => Some(Self::R1536p),
+            "2160p" => Some(Self::R2160p),
+            "3072p" => Some(Self::R3072p),
+            _ => None,
+        }
+    }
+}
+
+/// Why a calibration blob could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrationError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The text is not JSON.
+    #[error("{source_name}: not valid JSON: {message}")]
+    Json {
+        /// File or stream name.
+        source_name: String,
+        /// The parser's message, with line and column.
+        message: String,
+    },
+    /// A field is missing or has the wrong type or value.
+    #[error("{source_name}: field {field}: {message}")]
+    Field {
+        /// File or stream name.
+        source_name: String,
+        /// JSON path of the field, e.g. `CalibrationInformation.Cameras[1].Rt.Translation`.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// One camera's entry of the blob, before a mode is applied.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RawCamera {
+    /// Normalised parameters cx, cy, fx, fy, k1..k6, codx, cody, p2, p1.
+    pub params: [f64; 14],
+    /// Distortion model.
+    pub model: DistortionModel,
+    /// Metric radius (0 = the SDK's default 1.7).
+    pub metric_radius: f64,
+    /// Transform from the depth camera's frame into this camera's frame.
+    pub rt: RigidTransform,
+    /// Sensor size in pixels.
+    pub sensor: (u32, u32),
+}
+
+impl RawCamera {
+    fn intrinsics(&self, geom: (u32, u32, u32, u32, u32, u32)) -> Intrinsics {
+        let (bw, bh, crop_x, crop_y, w, h) = geom;
+        let p = &self.params;
+        Intrinsics {
+            width: w,
+            height: h,
+            cx: p[0] * bw as f64 - crop_x as f64 - 0.5,
+            cy: p[1] * bh as f64 - crop_y as f64 - 0.5,
+            fx: p[2] * bw as f64,
+            fy: p[3] * bh as f64,
+            k: [p[4], p[5], p[6], p[7], p[8], p[9]],
+            codx: p[10],
+            cody: p[11],
+            p2: p[12],
+            p1: p[13],
+            metric_radius: self.metric_radius,
+            model: self.model,
+        }
+    }
+}
+
+/// The depth and colour cameras of one device's blob.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RawCalibration {
+    /// The depth camera.
+    pub depth: RawCamera,
+    /// The colour (PhotoVideo) camera.
+    pub color: RawCamera,
+}
+
+impl RawCalibration {
+    /// Parse the JSON text; `source_name` names it in errors.
+    pub fn parse(text: &str, source_name: &str) -> Result<Self, CalibrationError> {
+        // Blobs may start with a UTF-8 BOM and, straight from a device, end in NUL padding.
+        let text = text.trim_start_matches('\u{feff}').trim_end_matches('\0');
+        let root: Value = serde_json::from_str(text).map_err(|e| CalibrationError::Json {
+            source_name: source_name.to_string(),
+            message: e.to_string(),
+        })?;
+        let ctx = Ctx { source_name };
+        let info = ctx.get(&root, "CalibrationInformation", "CalibrationInformation")?;
+        let cams = ctx.get(info, "Cameras", "CalibrationInformation.Cameras")?;
+        let cams = cams.as_array().ok_or_else(|| {
+            ctx.err("CalibrationInformation.Cameras", "expected an array of cameras")
+        })?;
+        let mut depth = None;
+        let mut color = None;
+        for (i, cam) in cams.iter().enumerate() {
+            let path = format!("CalibrationInformation.Cameras[{i}]");
+            let purpose = ctx.string(cam, "Purpose", &path)?;
+            let slot = match purpose {
+                "CALIBRATION_CameraPurposeDepth" => &mut depth,
+                "CALIBRATION_CameraPurposePhotoVideo" => &mut color,
+                _ => continue,
+            };
+            if slot.is_none() {
+                *slot = Some(ctx.camera(cam, &path)?);
+            }
+        }
+        let missing = |what: &str| {
+            ctx.err(
+                "CalibrationInformation.Cameras",
+                &format!("no camera with Purpose {what}"),
+            )
+        };
+        Ok(Self {
+            depth: depth.ok_or_else(|| missing("CALIBRATION_CameraPurposeDepth"))?,
+            color: color.ok_or_else(|| missing("CALIBRATION_CameraPurposePhotoVideo"))?,
+        })
+    }
+
+    /// Read and parse a calibration file.
+    pub fn from_file(path: &Path) -> Result<Self, CalibrationError> {
+        let text = std::fs::read_to_string(path).map_err(|source| CalibrationError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// The calibration in one depth mode and colour resolution.
+    pub fn device_calibration(&self, depth: DepthMode, color: ColorResolution) -> DeviceCalibration {
+        DeviceCalibration {
+            depth: CameraCalibration {
+                intrinsics: self.depth.intrinsics(depth.geometry()),
+            },
+            color: CameraCalibration {
+                intrinsics: self.color.intrinsics(color.geometry()),
+            },
+            // Each camera's Rt maps from the depth camera's frame; compose for depth -> colour.
+            depth_to_color: self.color.rt.compose(&self.depth.rt.inverse()),
+        }
+    }
+}
+
+struct Ctx<'a> {
+    source_name: &'a str,
+}
+
+impl Ctx<'_> {
+    fn err(&self, field: &str, message: &str) -> CalibrationError {
+        CalibrationError::Field {
+            source_name: self.source_name.to_string(),
+            field: field.to_string(),
+            message: message.to_string(),
+        }
+    }
+
+    fn get<'v>(&self, v: &'v Value, key: &str, path: &str) -> Result<&'v Value, CalibrationError> {
+        v.get(key).ok_or_else(|| self.err(path, "missing"))
+    }
+
+    fn string<'v>(&self, v: &'v Value, key: &str, parent: &str) -> Result<&'v str, CalibrationError> {
+        let path = format!("{parent}.{key}");
+        self.get(v, key, &path)?
+            .as_str()
+            .ok_or_else(|| self.err(&path, "expected a string"))
+    }
+
+    fn number(&self, v: &Value, path: &str) -> Result<f64, CalibrationError> {
+        let x = v
+            .as_f64()
+            .ok_or_else(|| self.err(path, &format!("expected a number, found {v}")))?;
+        if !x.is_finite() {
+            return Err(self.err(path, "not finite"));
+        }
+        Ok(x)
+    }
+
+    fn numbers<const N: usize>(&self, v: &Value, key: &str, parent: &str) -> Result<[f64; N], CalibrationError> {
+        let path = format!("{parent}.{key}");
+        let arr = self
+            .get(v, key, &path)?
+            .as_array()
+            .ok_or_else(|| self.err(&path, "expected an array of numbers"))?;
+        if arr.len() < N {
+            return Err(self.err(
+                &path,
+                &format!("expected {N} numbers, found {}", arr.len()),
+            ));
+        }
+        let mut out = [0.0; N];
+        for (i, x) in arr.iter().take(N).enumerate() {
+            out[i] = self.number(x, &format!("{path}[{i}]"))?;
+        }
+        Ok(out)
+    }
+
+    fn camera(&self, cam: &Value, path: &str) -> Result<RawCamera, CalibrationError> {
+        let ipath = format!("{path}.Intrinsics");
+        let intr = self.get(cam, "Intrinsics", &ipath)?;
+        let model = match self.string(intr, "ModelType", &ipath)? {
+            "CALIBRATION_LensDistortionModelBrownConrady" => DistortionModel::BrownConrady,
+            "CALIBRATION_LensDistortionModelRational6KT" => DistortionModel::Rational6Kt,
+            other => {
+                return Err(self.err(
+                    &format!("{ipath}.ModelType"),
+                    &format!(
+                        "unsupported model {other:?} (expected CALIBRATION_LensDistortionModelBrownConrady or CALIBRATION_LensDistortionModelRational6KT)"
+                    ),
+                ));
+            }
+        };
+        let params: [f64; 14] = self.numbers(intr, "ModelParameters", &ipath)?;
+        for (i, name) in ["fx", "fy"].iter().enumerate() {
+            if params[2 + i] <= 0.0 {
+                return Err(self.err(
+                    &format!("{ipath}.ModelParameters[{}]", 2 + i),
+                    &format!("focal length {name} must be positive, found {}", params[2 + i]),
+                ));
+            }
+        }
+        let metric_radius = self.number(
+            self.get(cam, "MetricRadius", &format!("{path}.MetricRadius"))?,
+            &format!("{path}.MetricRadius"),
+        )?;
+        let rtpath = format!("{path}.Rt");
+        let rt = self.get(cam, "Rt", &rtpath)?;
+        let rotation: [f64; 9] = self.numbers(rt, "Rotation", &rtpath)?;
+        let translation: [f64; 3] = self.numbers(rt, "Translation", &rtpath)?;
+        let rt = RigidTransform::from_row_major(rotation, translation);
+        let det = rt.rotation.determinant();
+        if (det - 1.0).abs() > 1e-3 {
+            return Err(self.err(
+                &format!("{rtpath}.Rotation"),
+                &format!("not a rotation (determinant {det})"),
+            ));
+        }
+        let dim = |key: &str| -> Result<u32, CalibrationError> {
+            let p = format!("{path}.{key}");
+            let x = self.number(self.get(cam, key, &p)?, &p)?;
+            if x < 1.0 || x.fract() != 0.0 {
+                return Err(self.err(&p, "expected a positive whole number of pixels"));
+            }
+            Ok(x as u32)
+        };
+        Ok(RawCamera {
+            params,
+            model,
+            metric_radius,
+            rt,
+            sensor: (dim("SensorWidth")?, dim("SensorHeight")?),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shared(name: &str) -> std::path::PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../../shared/data/k4a")
+            .join(name)
+    }
+
+    #[test]
+    fn reads_the_retail_device_blob() {
+        let raw = RawCalibration::from_file(&shared("pyk4a-calibration.json")).expect("parses");
+        assert_eq!(raw.depth.model, DistortionModel::BrownConrady);
+        assert_eq!(raw.depth.sensor, (1024, 1024));
+        assert_eq!(raw.color.sensor, (4096, 3072));
+        let cal = raw.device_calibration(DepthMode::NfovUnbinned, ColorResolution::R720p);
+        let d = cal.depth.intrinsics;
+        assert_eq!((d.width, d.height), (640, 576));
+        assert!((d.cx - (0.5129697918891907 * 1024.0 - 192.5)).abs() < 1e-9);
+        assert!((d.fx - 0.4927808940410614 * 1024.0).abs() < 1e-9);
+        // p1/p2 come from the last two parameters, in the order p2, p1.
+        assert_eq!(d.p2, -7.210415787994862e-05);
+        assert_eq!(d.p1, 2.0557534298859537e-05);
+        let c = cal.color.intrinsics;
+        assert_eq!((c.width, c.height), (1280, 720));
+        assert!((c.cy - (0.5066176056861877 * 960.0 - 120.5)).abs() < 1e-9);
+        assert!((cal.depth_to_color.translation_m.x - -0.032083429396152496).abs() < 1e-12);
+    }
+
+    #[test]
+    fn reads_the_rational6kt_blob() {
+        let raw = RawCalibration::from_file(&shared("sdk-test-calibration-rational6kt.json"))
+            .expect("parses");
+        assert_eq!(raw.depth.model, DistortionModel::Rational6Kt);
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let text = std::fs::read_to_string(shared("pyk4a-calibration.json")).expect("read");
+        let broken = text.replacen("\"ModelParameters\"", "\"ModelParameterz\"", 1);
+        let e = RawCalibration::parse(&broken, "x.json").expect_err("must fail");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("CalibrationInformation.Cameras[0].Intrinsics.ModelParameters"),
+            "{msg}"
+        );
+        let e = RawCalibration::parse("{", "y.json").expect_err("must fail");
+        assert!(e.to_string().starts_with("y.json: not valid JSON"), "{e}");
+    }
+}

@@ -1,1 +1,223 @@
-//! holorig-cgh
+//! holorig-cgh: computer-generated holograms of point clouds.
+//!
+//! * [`FresnelCgh`]: the live pipeline's fast Fresnel point-source hologram (paper eq. 8), f32,
+//!   separable, multithreaded, allocation-free after warm-up.
+//! * [`reference_field`]: an f64 direct sum of the Fresnel or exact spherical model, the yardstick
+//!   for the fast path and for the Fresnel approximation itself.
+//! * [`encode_phase_only`] / [`PhaseLut`]: 8-bit phase-only encoding for an SLM.
+//! * [`Reconstructor`]: band-limited angular-spectrum propagation, to look at a hologram.
+//!
+//! Conventions (see DESIGN.md, "The hologram"): the hologram plane is z = 0; pixel (u, v), u the
+//! column in `0..width`, v the row in `0..height`, sits at x = (u - width/2) p, y = (v - height/2) p
+//! metres (real division, so an odd size has its centre between pixels). Fields are row-major,
+//! index `v * width + u`. Points lie at z > 0. Phases are reduced modulo one cycle in f64 before any
+//! f32 arithmetic.
+
+mod encode;
+mod fresnel;
+mod recon;
+mod reference;
+mod trig;
+mod zone;
+
+pub use encode::{PhaseLut, encode_phase_only, field_from_phase_levels};
+pub use fresnel::FresnelCgh;
+pub use recon::Reconstructor;
+pub use reference::reference_field;
+pub use rustfft::num_complex::{Complex32, Complex64};
+
+/// The hologram's pixel grid.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HologramGeometry {
+    /// Columns (u), pixels.
+    pub width: u32,
+    /// Rows (v), pixels.
+    pub height: u32,
+    /// Pixel pitch, metres (the same along x and y).
+    pub pitch_m: f64,
+}
+
+impl HologramGeometry {
+    /// Number of pixels, `width * height`.
+    pub fn pixels(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    /// x of column `u`, metres.
+    pub fn x_of(&self, u: usize) -> f64 {
+        (u as f64 - f64::from(self.width) / 2.0) * self.pitch_m
+    }
+
+    /// y of row `v`, metres.
+    pub fn y_of(&self, v: usize) -> f64 {
+        (v as f64 - f64::from(self.height) / 2.0) * self.pitch_m
+    }
+
+    pub(crate) fn validate(&self) -> Result<(), CghError> {
+        let ok = self.width > 0
+            && self.height > 0
+            && self.pitch_m.is_finite()
+            && self.pitch_m > 0.0
+            && (self.width as usize).checked_mul(self.height as usize).is_some();
+        if ok {
+            Ok(())
+        } else {
+            Err(CghError::BadGeometry {
+                width: self.width,
+                height: self.height,
+                pitch_m: self.pitch_m,
+            })
+        }
+    }
+}
+
+/// Which part of the hologram plane a point writes to.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Zone {
+    /// Only where its chirp is representable on the grid: |dx|, |dy| <= lambda z / (2 p) for the
+    /// Fresnel model, |dx| / r, |dy| / r <= lambda / (2 p) for the spherical one. Beyond that the
+    /// wave aliases, so it would be wrong rather than merely faint.
+    #[default]
+    Nyquist,
+    /// Every pixel: the paper's literal sum.
+    Full,
+}
+
+/// Which wave a point emits.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Model {
+    /// Paraxial (Fresnel) chirp of paper eq. 8.
+    #[default]
+    Fresnel,
+    /// Exact spherical wave `a exp(j k r) z / r` (the `z` factor gives it the Fresnel model's
+    /// on-axis magnitude).
+    Spherical,
+}
+
+/// One object point in the hologram frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CghPoint {
+    /// x, metres.
+    pub x_m: f64,
+    /// y, metres.
+    pub y_m: f64,
+    /// Distance from the hologram plane, metres, > 0.
+    pub z_m: f64,
+    /// Real amplitude, >= 0 (already weighted by the obliquity of paper eq. 7).
+    pub amplitude: f32,
+}
+
+/// What one [`FresnelCgh::compute`] did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct CghStats {
+    /// Points given.
+    pub points: usize,
+    /// Points whose zone misses the hologram entirely (they contribute nothing).
+    pub skipped_outside: usize,
+    /// Point-pixel pairs evaluated.
+    pub point_pixels: u64,
+}
+
+/// Why a CGH call was refused. Nothing is written to the output when an error is returned.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum CghError {
+    /// A coordinate or the amplitude is NaN or infinite.
+    #[error("point {index}: non-finite coordinate or amplitude ({x_m}, {y_m}, {z_m}) m, a = {amplitude}")]
+    NonFinitePoint {
+        /// Index of the point in the input slice.
+        index: usize,
+        /// x, metres.
+        x_m: f64,
+        /// y, metres.
+        y_m: f64,
+        /// z, metres.
+        z_m: f64,
+        /// Amplitude.
+        amplitude: f32,
+    },
+    /// The point is on or behind the hologram plane.
+    #[error("point {index}: depth {z_m} m is not > 0")]
+    NonPositiveDepth {
+        /// Index of the point in the input slice.
+        index: usize,
+        /// z, metres.
+        z_m: f64,
+    },
+    /// The amplitude is negative.
+    #[error("point {index}: amplitude {amplitude} is negative")]
+    NegativeAmplitude {
+        /// Index of the point in the input slice.
+        index: usize,
+        /// Amplitude.
+        amplitude: f32,
+    },
+    /// Zero size, a size whose pixel count overflows, or a pitch that is not a positive number.
+    #[error("bad hologram geometry {width}x{height} at pitch {pitch_m} m")]
+    BadGeometry {
+        /// Width, pixels.
+        width: u32,
+        /// Height, pixels.
+        height: u32,
+        /// Pitch, metres.
+        pitch_m: f64,
+    },
+    /// The wavelength is not a positive finite number.
+    #[error("bad wavelength {wavelength_m} m")]
+    BadWavelength {
+        /// Wavelength, metres.
+        wavelength_m: f64,
+    },
+    /// A propagation distance is not finite.
+    #[error("bad propagation distance {distance_m} m")]
+    BadDistance {
+        /// Distance, metres.
+        distance_m: f64,
+    },
+    /// A buffer's length does not match the geometry (or its companion buffer).
+    #[error("buffer holds {actual} elements, expected {expected}")]
+    BufferSize {
+        /// Required length.
+        expected: usize,
+        /// Given length.
+        actual: usize,
+    },
+}
+
+pub(crate) fn check_wavelength(wavelength_m: f64) -> Result<(), CghError> {
+    if wavelength_m.is_finite() && wavelength_m > 0.0 {
+        Ok(())
+    } else {
+        Err(CghError::BadWavelength { wavelength_m })
+    }
+}
+
+/// Checks every point (finite, z > 0, amplitude >= 0), reporting the first bad index.
+pub(crate) fn check_points(points: &[CghPoint]) -> Result<(), CghError> {
+    for (index, p) in points.iter().enumerate() {
+        if !(p.x_m.is_finite() && p.y_m.is_finite() && p.z_m.is_finite() && p.amplitude.is_finite()) {
+            return Err(CghError::NonFinitePoint {
+                index,
+                x_m: p.x_m,
+                y_m: p.y_m,
+                z_m: p.z_m,
+                amplitude: p.amplitude,
+            });
+        }
+        if p.z_m <= 0.0 {
+            return Err(CghError::NonPositiveDepth { index, z_m: p.z_m });
+        }
+        if p.amplitude < 0.0 {
+            return Err(CghError::NegativeAmplitude {
+                index,
+                amplitude: p.amplitude,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Subtracts the nearest integer: a phase in cycles reduced to [-0.5, 0.5].
+#[inline]
+pub(crate) fn reduce_cycles(t: f64) -> f64 {
+    t - t.round()
+}

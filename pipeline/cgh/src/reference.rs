@@ -1,0 +1,96 @@
+//! The f64 direct sum: the yardstick, never the live pipeline.
+
+use rayon::prelude::*;
+
+use crate::zone::{axis_range, coord};
+use crate::{
+    CghError, CghPoint, Complex64, HologramGeometry, Model, Zone, check_points, check_wavelength,
+    reduce_cycles,
+};
+
+/// Direct f64 sum of `points` over the whole hologram, in the given model and zone.
+///
+/// Fresnel (paper eq. 8): `a exp(j 2 pi [z/lambda + (dx^2 + dy^2) / (2 lambda z)])`.
+/// Spherical: `a (z / r) exp(j 2 pi r / lambda)`, r the true distance. Phases are reduced modulo one
+/// cycle in f64 and evaluated with `f64::sin_cos`. Returns `width * height` values, row-major.
+/// Cost is points x zone pixels sin_cos calls; use it on small problems. `wavelength_m` in metres.
+pub fn reference_field(
+    points: &[CghPoint],
+    geom: &HologramGeometry,
+    wavelength_m: f64,
+    model: Model,
+    zone: Zone,
+) -> Result<Vec<Complex64>, CghError> {
+    geom.validate()?;
+    check_wavelength(wavelength_m)?;
+    check_points(points)?;
+    let (w, h, p) = (geom.width, geom.height, geom.pitch_m);
+    let lambda = wavelength_m;
+    // Sine of the largest representable ray angle, lambda / (2 p).
+    let s = lambda / (2.0 * p);
+
+    // Per point, the rectangle of pixels that can possibly receive it.
+    let boxes: Vec<Option<((usize, usize), (usize, usize))>> = points
+        .iter()
+        .map(|pt| {
+            let half = match (zone, model) {
+                (Zone::Full, _) => f64::INFINITY,
+                (Zone::Nyquist, Model::Fresnel) => lambda * pt.z_m / (2.0 * p),
+                // |dx| <= s r and |dy| <= s r together bound |dx| by z s / sqrt(1 - 2 s^2);
+                // pad it so the per-pixel predicate, not the box, decides the edge.
+                (Zone::Nyquist, Model::Spherical) if 2.0 * s * s < 1.0 => {
+                    pt.z_m * s / (1.0 - 2.0 * s * s).sqrt() * (1.0 + 1e-9) + p
+                }
+                (Zone::Nyquist, Model::Spherical) => f64::INFINITY,
+            };
+            Some((
+                axis_range(pt.x_m, half, w, p)?,
+                axis_range(pt.y_m, half, h, p)?,
+            ))
+        })
+        .collect();
+
+    let mut out = vec![Complex64::new(0.0, 0.0); geom.pixels()];
+    out.par_chunks_mut(w as usize)
+        .enumerate()
+        .for_each(|(v, row)| {
+            let y = coord(v, h, p);
+            for (pt, bx) in points.iter().zip(&boxes) {
+                let Some(((u0, u1), (v0, v1))) = *bx else {
+                    continue;
+                };
+                if v < v0 || v >= v1 {
+                    continue;
+                }
+                let a = f64::from(pt.amplitude);
+                let z = pt.z_m;
+                let dy = y - pt.y_m;
+                match model {
+                    Model::Fresnel => {
+                        let base = reduce_cycles(z / lambda);
+                        let inv = 1.0 / (2.0 * lambda * z);
+                        for (u, o) in row.iter_mut().enumerate().take(u1).skip(u0) {
+                            let dx = coord(u, w, p) - pt.x_m;
+                            let t = reduce_cycles(base + reduce_cycles((dx * dx + dy * dy) * inv));
+                            let (si, co) = (std::f64::consts::TAU * t).sin_cos();
+                            *o += Complex64::new(a * co, a * si);
+                        }
+                    }
+                    Model::Spherical => {
+                        for (u, o) in row.iter_mut().enumerate().take(u1).skip(u0) {
+                            let dx = coord(u, w, p) - pt.x_m;
+                            let r = (dx * dx + dy * dy + z * z).sqrt();
+                            if zone == Zone::Nyquist && (dx.abs() > s * r || dy.abs() > s * r) {
+                                continue;
+                            }
+                            let t = reduce_cycles(r / lambda);
+                            let (si, co) = (std::f64::consts::TAU * t).sin_cos();
+                            let m = a * z / r;
+                            *o += Complex64::new(m * co, m * si);
+                        }
+                    }
+                }
+            }
+        });
+    Ok(out)
+}

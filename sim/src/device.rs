@@ -1,0 +1,262 @@
+//! A virtual Azure Kinect: renders depth by ray casting through the real distortion model,
+//! applies the noise model, renders 720p colour, and stamps frames with its own device clock.
+
+use crate::geometry::Ray;
+use crate::noise::{self, TruePixel};
+use crate::rig::{CameraTruth, RigConfig};
+use crate::scene::{ID_NONE, Scene};
+use glam::DVec3;
+use holorig_core::camera::{DeviceCalibration, Intrinsics};
+use holorig_core::capture::{Capture, ColorImage};
+use holorig_core::rng::Rng;
+use holorig_core::source::{RgbdSource, SourceError};
+use holorig_core::transform::RigidTransform;
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
+
+/// How a virtual device paces its frames.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pacing {
+    /// Deliver frame n no earlier than n / fps after the rig started, like a real camera.
+    RealTime,
+    /// Deliver as fast as the consumer asks (for tests and benchmarks).
+    AsFastAsPossible,
+}
+
+/// Normalised rays (x/z, y/z) of every pixel, `None` outside the model's validity.
+pub struct RayTables {
+    depth: Vec<Option<[f64; 2]>>,
+    color: Vec<Option<[f64; 2]>>,
+}
+
+fn table(k: &Intrinsics) -> Vec<Option<[f64; 2]>> {
+    let mut t = Vec::with_capacity((k.width * k.height) as usize);
+    for v in 0..k.height {
+        for u in 0..k.width {
+            t.push(k.unproject([u as f64, v as f64]));
+        }
+    }
+    t
+}
+
+impl RayTables {
+    /// Tables for the depth camera and, when `color`, the colour camera.
+    pub fn new(cal: &DeviceCalibration, color: bool) -> Self {
+        Self {
+            depth: table(&cal.depth.intrinsics),
+            color: if color { table(&cal.color.intrinsics) } else { Vec::new() },
+        }
+    }
+}
+
+/// Ground truth of one rendered depth frame, per pixel (row-major).
+#[derive(Clone, Debug, Default)]
+pub struct GroundTruthFrame {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// World point seen by each pixel (metres); meaningful where `ids[i] != ID_NONE`.
+    pub points_world: Vec<DVec3>,
+    /// Unit world normal at that point, facing the camera.
+    pub normals_world: Vec<DVec3>,
+    /// What each pixel sees (`scene::ID_*`).
+    pub ids: Vec<u16>,
+    /// True depth along the optical axis, metres (0 where nothing).
+    pub depth_m: Vec<f64>,
+}
+
+/// One virtual Azure Kinect. Implements [`RgbdSource`].
+pub struct SimCamera {
+    index: usize,
+    truth: CameraTruth,
+    calibration: DeviceCalibration,
+    scene: Arc<Scene>,
+    tables: Arc<RayTables>,
+    config: RigConfig,
+    epoch: Arc<OnceLock<Instant>>,
+    started: bool,
+    next_frame: u64,
+    scratch: Vec<TruePixel>,
+}
+
+const LIGHT: DVec3 = DVec3::new(0.3, 0.2, 1.0);
+
+fn linear_to_srgb(x: f64) -> f64 {
+    let x = x.clamp(0.0, 1.0);
+    if x <= 0.0031308 { 12.92 * x } else { 1.055 * x.powf(1.0 / 2.4) - 0.055 }
+}
+
+impl SimCamera {
+    pub(crate) fn new(
+        index: usize,
+        truth: CameraTruth,
+        calibration: DeviceCalibration,
+        scene: Arc<Scene>,
+        tables: Arc<RayTables>,
+        config: RigConfig,
+        epoch: Arc<OnceLock<Instant>>,
+    ) -> Self {
+        Self { index, truth, calibration, scene, tables, config, epoch, started: false, next_frame: 0, scratch: Vec::new() }
+    }
+
+    /// This camera's ground truth (pose, clock, bias).
+    pub fn truth(&self) -> &CameraTruth {
+        &self.truth
+    }
+
+    /// Scene time of frame `n`, seconds since rig start (the sync delay included).
+    pub fn frame_time_s(&self, n: u64) -> f64 {
+        n as f64 / self.config.fps + self.truth.sync_delay_us as f64 * 1e-6
+    }
+
+    /// Device timestamp of frame `n`, microseconds of this device's clock.
+    pub fn device_timestamp_us(&self, n: u64) -> u64 {
+        let t_us = self.frame_time_s(n) * 1e6;
+        let mut rng = Rng::for_stream(self.config.seed, &[self.index as u64, n, 0x7157]);
+        let jitter = rng.gaussian() * self.config.timestamp_jitter_us;
+        let ts = self.truth.clock_offset_us as f64 + t_us * (1.0 + self.truth.clock_drift_ppm * 1e-6) + jitter;
+        ts.max(0.0).round() as u64
+    }
+
+    /// Render frame `n` into `out` (depth, colour, timestamps) without pacing.
+    pub fn render(&mut self, n: u64, out: &mut Capture) {
+        let t = self.frame_time_s(n);
+        let pose = self.scene.object_pose(t);
+        let inv = pose.inverse();
+        let k = self.calibration.depth.intrinsics;
+        out.camera_index = self.index;
+        out.sequence = n;
+        out.device_timestamp_us = self.device_timestamp_us(n);
+        out.depth.resize(k.width, k.height);
+        self.scratch.resize((k.width * k.height) as usize, TruePixel::default());
+        let cam = self.truth.depth_to_world;
+        for (i, ray) in self.tables.depth.iter().enumerate() {
+            self.scratch[i] = match ray.and_then(|xy| cast(&self.scene, &cam, xy, &pose, &inv)) {
+                Some((hit, dir_unit)) => TruePixel {
+                    z_m: hit.t,
+                    cos_incidence: hit.normal.dot(dir_unit).abs(),
+                    concave_m: self.scene.concave_distance(hit.point, hit.id, &inv),
+                },
+                None => TruePixel::default(),
+            };
+        }
+        let mut rng = Rng::for_stream(self.config.seed, &[self.index as u64, n, 0xDE97]);
+        noise::apply(&self.config.noise, self.truth.bias, &self.scratch, k.width as usize, &mut rng, &mut out.depth.data_mm);
+
+        match self.config.color_resolution {
+            Some(_) => {
+                let ck = self.calibration.color.intrinsics;
+                let img = out.color.get_or_insert_with(ColorImage::default);
+                img.resize(ck.width, ck.height);
+                let mut rng = Rng::for_stream(self.config.seed, &[self.index as u64, n, 0xC0102]);
+                let sigma = self.config.noise.color_sigma_levels;
+                let light = LIGHT.normalize();
+                let ccam = self.truth.color_to_world;
+                for (i, ray) in self.tables.color.iter().enumerate() {
+                    let rgb = match ray.and_then(|xy| cast(&self.scene, &ccam, xy, &pose, &inv)) {
+                        Some((hit, _)) => {
+                            let shade = 0.35 + 0.65 * hit.normal.dot(light).max(0.0);
+                            hit.albedo.map(|a| linear_to_srgb(a as f64 * shade) * 255.0)
+                        }
+                        None => [0.0; 3],
+                    };
+                    let px = &mut img.bgra[4 * i..4 * i + 4];
+                    for (c, value) in [rgb[2], rgb[1], rgb[0]].into_iter().enumerate() {
+                        let g = if sigma > 0.0 { rng.gaussian() * sigma } else { 0.0 };
+                        px[c] = (value + g).round().clamp(0.0, 255.0) as u8;
+                    }
+                    px[3] = 255;
+                }
+            }
+            None => out.color = None,
+        }
+    }
+
+    /// Ground truth of frame `n`'s depth image (allocates: for tests and benchmarks).
+    pub fn ground_truth(&self, n: u64) -> GroundTruthFrame {
+        let t = self.frame_time_s(n);
+        let pose = self.scene.object_pose(t);
+        let inv = pose.inverse();
+        let k = self.calibration.depth.intrinsics;
+        let mut gt = GroundTruthFrame { width: k.width, height: k.height, ..Default::default() };
+        for ray in self.tables.depth.iter() {
+            match ray.and_then(|xy| cast(&self.scene, &self.truth.depth_to_world, xy, &pose, &inv)) {
+                Some((hit, _)) => {
+                    gt.points_world.push(hit.point);
+                    gt.normals_world.push(hit.normal);
+                    gt.ids.push(hit.id);
+                    gt.depth_m.push(hit.t);
+                }
+                None => {
+                    gt.points_world.push(DVec3::ZERO);
+                    gt.normals_world.push(DVec3::ZERO);
+                    gt.ids.push(ID_NONE);
+                    gt.depth_m.push(0.0);
+                }
+            }
+        }
+        gt
+    }
+}
+
+fn cast(
+    scene: &Scene,
+    cam: &RigidTransform,
+    xy: [f64; 2],
+    pose: &RigidTransform,
+    inv: &RigidTransform,
+) -> Option<(crate::scene::SceneHit, DVec3)> {
+    // Direction (x, y, 1) in the camera frame, so t is the depth along the optical axis.
+    let dir_cam = DVec3::new(xy[0], xy[1], 1.0);
+    let ray = Ray { origin: cam.translation_m, dir: cam.apply_vector(dir_cam) };
+    let hit = scene.cast(&ray, pose, inv)?;
+    Some((hit, ray.dir.normalize()))
+}
+
+impl RgbdSource for SimCamera {
+    fn serial(&self) -> &str {
+        &self.truth.serial
+    }
+
+    fn calibration(&self) -> &DeviceCalibration {
+        &self.calibration
+    }
+
+    fn start(&mut self) -> Result<(), SourceError> {
+        self.epoch.get_or_init(Instant::now);
+        self.started = true;
+        Ok(())
+    }
+
+    fn stop(&mut self) -> Result<(), SourceError> {
+        self.started = false;
+        Ok(())
+    }
+
+    fn next_capture(&mut self, timeout: Duration, out: &mut Capture) -> Result<(), SourceError> {
+        if !self.started {
+            return Err(SourceError::NotStarted { serial: self.truth.serial.clone() });
+        }
+        let n = self.next_frame;
+        if self.config.frame_limit.is_some_and(|limit| n >= limit) {
+            return Err(SourceError::EndOfStream { serial: self.truth.serial.clone() });
+        }
+        if self.config.pacing == Pacing::RealTime {
+            let epoch = *self.epoch.get_or_init(Instant::now);
+            let due = epoch + Duration::from_secs_f64(self.frame_time_s(n));
+            let now = Instant::now();
+            if due > now {
+                let wait = due - now;
+                if wait > timeout {
+                    std::thread::sleep(timeout);
+                    return Err(SourceError::Timeout { serial: self.truth.serial.clone(), timeout });
+                }
+                std::thread::sleep(wait);
+            }
+        }
+        self.render(n, out);
+        self.next_frame += 1;
+        Ok(())
+    }
+}
