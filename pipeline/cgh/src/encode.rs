@@ -66,7 +66,11 @@ impl PhaseLut {
 /// Encodes `field` as phase-only grey levels: `out[k] = lut.levels[floor(256 frac(arg / 2 pi))]`,
 /// arg taken in [0, 2 pi). A zero (or non-finite) value encodes as phase 0, i.e. `lut.levels[0]`.
 /// `out` must have `field`'s length.
-pub fn encode_phase_only(field: &[Complex32], lut: &PhaseLut, out: &mut [u8]) -> Result<(), CghError> {
+pub fn encode_phase_only(
+    field: &[Complex32],
+    lut: &PhaseLut,
+    out: &mut [u8],
+) -> Result<(), CghError> {
     if out.len() != field.len() {
         return Err(CghError::BufferSize {
             expected: field.len(),

@@ -18,7 +18,7 @@ use crate::{
 
 /// Rows per parallel task. The block's accumulators (2 x 4 bytes x width x rows) stay in L2 and each
 /// X segment is reused this many times from L1.
-const BLOCK_ROWS: usize = 16;
+const BLOCK_ROWS: usize = 32;
 
 /// Points per leaf of the parallel table fill.
 const FILL_LEAF: usize = 64;

@@ -13,6 +13,8 @@
 //! index `v * width + u`. Points lie at z > 0. Phases are reduced modulo one cycle in f64 before any
 //! f32 arithmetic.
 
+#![warn(missing_docs)]
+
 mod encode;
 mod fresnel;
 mod recon;
@@ -45,12 +47,12 @@ impl HologramGeometry {
 
     /// x of column `u`, metres.
     pub fn x_of(&self, u: usize) -> f64 {
-        (u as f64 - f64::from(self.width) / 2.0) * self.pitch_m
+        zone::coord(u, self.width, self.pitch_m)
     }
 
     /// y of row `v`, metres.
     pub fn y_of(&self, v: usize) -> f64 {
-        (v as f64 - f64::from(self.height) / 2.0) * self.pitch_m
+        zone::coord(v, self.height, self.pitch_m)
     }
 
     pub(crate) fn validate(&self) -> Result<(), CghError> {
@@ -58,7 +60,9 @@ impl HologramGeometry {
             && self.height > 0
             && self.pitch_m.is_finite()
             && self.pitch_m > 0.0
-            && (self.width as usize).checked_mul(self.height as usize).is_some();
+            && (self.width as usize)
+                .checked_mul(self.height as usize)
+                .is_some();
         if ok {
             Ok(())
         } else {
@@ -122,7 +126,9 @@ pub struct CghStats {
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
 pub enum CghError {
     /// A coordinate or the amplitude is NaN or infinite.
-    #[error("point {index}: non-finite coordinate or amplitude ({x_m}, {y_m}, {z_m}) m, a = {amplitude}")]
+    #[error(
+        "point {index}: non-finite coordinate or amplitude ({x_m}, {y_m}, {z_m}) m, a = {amplitude}"
+    )]
     NonFinitePoint {
         /// Index of the point in the input slice.
         index: usize,
@@ -194,7 +200,8 @@ pub(crate) fn check_wavelength(wavelength_m: f64) -> Result<(), CghError> {
 /// Checks every point (finite, z > 0, amplitude >= 0), reporting the first bad index.
 pub(crate) fn check_points(points: &[CghPoint]) -> Result<(), CghError> {
     for (index, p) in points.iter().enumerate() {
-        if !(p.x_m.is_finite() && p.y_m.is_finite() && p.z_m.is_finite() && p.amplitude.is_finite()) {
+        if !(p.x_m.is_finite() && p.y_m.is_finite() && p.z_m.is_finite() && p.amplitude.is_finite())
+        {
             return Err(CghError::NonFinitePoint {
                 index,
                 x_m: p.x_m,
@@ -216,8 +223,9 @@ pub(crate) fn check_points(points: &[CghPoint]) -> Result<(), CghError> {
     Ok(())
 }
 
-/// Subtracts the nearest integer: a phase in cycles reduced to [-0.5, 0.5].
+/// Subtracts the nearest integer: a phase in cycles reduced to [-0.5, 0.5]. A non-finite phase
+/// (only reachable through overflow at absurd depths) becomes 0 rather than a NaN.
 #[inline]
 pub(crate) fn reduce_cycles(t: f64) -> f64 {
-    t - t.round()
+    if t.is_finite() { t - t.round() } else { 0.0 }
 }

@@ -193,7 +193,11 @@ impl Reconstructor {
         };
         let (lim_x, lim_y) = (limit(nx), limit(ny));
         let freq = |k: usize, n: usize| {
-            let s = if k < n.div_ceil(2) { k as f64 } else { k as f64 - n as f64 };
+            let s = if k < n.div_ceil(2) {
+                k as f64
+            } else {
+                k as f64 - n as f64
+            };
             s / (n as f64 * p)
         };
         let d_cycles = d / lambda;
@@ -246,7 +250,13 @@ fn fft_rows(fft: &Arc<dyn Fft<f32>>, buf: &mut [Complex32], len: usize) {
 
 /// `dst` row r (of `dst_cols`) becomes column r of `src` (rows of `src_cols`): element c is
 /// `src[c * src_cols + r]` for `c < src_rows`, zero beyond.
-fn transpose(src: &[Complex32], src_cols: usize, src_rows: usize, dst: &mut [Complex32], dst_cols: usize) {
+fn transpose(
+    src: &[Complex32],
+    src_cols: usize,
+    src_rows: usize,
+    dst: &mut [Complex32],
+    dst_cols: usize,
+) {
     if dst_cols == 0 {
         return;
     }

@@ -8,6 +8,9 @@ use crate::{
     reduce_cycles,
 };
 
+/// Half-open column range and row range a point may reach.
+type PixelBox = ((usize, usize), (usize, usize));
+
 /// Direct f64 sum of `points` over the whole hologram, in the given model and zone.
 ///
 /// Fresnel (paper eq. 8): `a exp(j 2 pi [z/lambda + (dx^2 + dy^2) / (2 lambda z)])`.
@@ -30,7 +33,7 @@ pub fn reference_field(
     let s = lambda / (2.0 * p);
 
     // Per point, the rectangle of pixels that can possibly receive it.
-    let boxes: Vec<Option<((usize, usize), (usize, usize))>> = points
+    let boxes: Vec<Option<PixelBox>> = points
         .iter()
         .map(|pt| {
             let half = match (zone, model) {
@@ -79,7 +82,8 @@ pub fn reference_field(
                     Model::Spherical => {
                         for (u, o) in row.iter_mut().enumerate().take(u1).skip(u0) {
                             let dx = coord(u, w, p) - pt.x_m;
-                            let r = (dx * dx + dy * dy + z * z).sqrt();
+                            // hypot: no underflow to r = 0 (z / r = inf) nor overflow at extreme depths.
+                            let r = dx.hypot(dy).hypot(z);
                             if zone == Zone::Nyquist && (dx.abs() > s * r || dy.abs() > s * r) {
                                 continue;
                             }

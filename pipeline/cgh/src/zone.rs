@@ -10,7 +10,12 @@ pub(crate) fn coord(i: usize, n: u32, pitch_m: f64) -> f64 {
 
 /// The half-open pixel range `[lo, hi)` of pixels `i` in `0..n` with
 /// `|coord(i) - centre_m| <= half_m`, or `None` when it is empty.
-pub(crate) fn axis_range(centre_m: f64, half_m: f64, n: u32, pitch_m: f64) -> Option<(usize, usize)> {
+pub(crate) fn axis_range(
+    centre_m: f64,
+    half_m: f64,
+    n: u32,
+    pitch_m: f64,
+) -> Option<(usize, usize)> {
     let inside = |i: usize| (coord(i, n, pitch_m) - centre_m).abs() <= half_m;
     let half_n = f64::from(n) / 2.0;
     // Candidate bounds from the inverse map, clamped before the integer cast so that far-away

@@ -11,10 +11,12 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 type Factory<T> = Box<dyn Fn() -> T + Send + Sync>;
+type Reset<T> = Box<dyn Fn(&mut T) + Send + Sync>;
 
 struct Inner<T> {
     free: ArrayQueue<Box<T>>,
     make: Factory<T>,
+    reset: Option<Reset<T>>,
     created: AtomicUsize,
     misses: AtomicUsize,
 }
@@ -36,9 +38,25 @@ impl<T: Send + 'static> Pool<T> {
     /// A pool holding up to `capacity` idle buffers, pre-filled with `prefill` of them, each
     /// made by `make`.
     pub fn new(capacity: usize, prefill: usize, make: impl Fn() -> T + Send + Sync + 'static) -> Self {
+        Self::build(capacity, prefill, Box::new(make), None)
+    }
+
+    /// Like [`Pool::new`], with `reset` run on every buffer as it comes back (e.g. to release
+    /// buffers it holds from other pools).
+    pub fn with_reset(
+        capacity: usize,
+        prefill: usize,
+        make: impl Fn() -> T + Send + Sync + 'static,
+        reset: impl Fn(&mut T) + Send + Sync + 'static,
+    ) -> Self {
+        Self::build(capacity, prefill, Box::new(make), Some(Box::new(reset)))
+    }
+
+    fn build(capacity: usize, prefill: usize, make: Factory<T>, reset: Option<Reset<T>>) -> Self {
         let inner = Arc::new(Inner {
             free: ArrayQueue::new(capacity.max(1)),
-            make: Box::new(make),
+            make,
+            reset,
             created: AtomicUsize::new(0),
             misses: AtomicUsize::new(0),
         });
@@ -107,7 +125,10 @@ impl<T> DerefMut for Pooled<T> {
 
 impl<T> Drop for Pooled<T> {
     fn drop(&mut self) {
-        if let Some(v) = self.value.take() {
+        if let Some(mut v) = self.value.take() {
+            if let Some(reset) = &self.pool.reset {
+                reset(&mut v);
+            }
             // A full free list means more buffers are out than the pool keeps: free this one.
             let _ = self.pool.free.push(v);
         }

@@ -1,0 +1,83 @@
+//! A warm `FresnelCgh::compute` allocates nothing, on any thread.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use holorig_cgh::{CghPoint, Complex32, FresnelCgh, HologramGeometry, Zone};
+use holorig_core::Rng;
+
+/// Counts allocations (on every thread) while `COUNTING` is set.
+struct Counting;
+
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: forwards to the system allocator unchanged; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::SeqCst) {
+            ALLOCS.fetch_add(1, Ordering::SeqCst);
+        }
+        // SAFETY: same contract as ours.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::SeqCst) {
+            ALLOCS.fetch_add(1, Ordering::SeqCst);
+        }
+        // SAFETY: same contract as ours.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::SeqCst) {
+            ALLOCS.fetch_add(1, Ordering::SeqCst);
+        }
+        // SAFETY: same contract as ours.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as ours.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn second_compute_allocates_nothing() {
+    let g = HologramGeometry {
+        width: 256,
+        height: 192,
+        pitch_m: 8e-6,
+    };
+    let mut rng = Rng::new(11);
+    let points: Vec<CghPoint> = (0..2000)
+        .map(|_| CghPoint {
+            x_m: rng.range(-1.2e-3, 1.2e-3),
+            y_m: rng.range(-1.0e-3, 1.0e-3),
+            z_m: rng.range(0.01, 0.05),
+            amplitude: rng.range(0.1, 1.0) as f32,
+        })
+        .collect();
+    let mut out = vec![Complex32::new(0.0, 0.0); g.pixels()];
+    let mut cgh = FresnelCgh::new();
+    cgh.compute(&points, &g, 520e-9, Zone::Nyquist, &mut out)
+        .unwrap();
+
+    COUNTING.store(true, Ordering::SeqCst);
+    let same = cgh.compute(&points, &g, 520e-9, Zone::Nyquist, &mut out);
+    let fewer = cgh.compute(&points[..700], &g, 520e-9, Zone::Nyquist, &mut out);
+    COUNTING.store(false, Ordering::SeqCst);
+
+    let n = ALLOCS.load(Ordering::SeqCst);
+    assert!(same.is_ok() && fewer.is_ok());
+    assert_eq!(n, 0, "{n} allocations in warm compute calls");
+
+    // The counter itself works.
+    COUNTING.store(true, Ordering::SeqCst);
+    let probe = std::hint::black_box(vec![1u8; 64]);
+    COUNTING.store(false, Ordering::SeqCst);
+    drop(probe);
+    assert_eq!(ALLOCS.load(Ordering::SeqCst), 1);
+}

@@ -1,0 +1,380 @@
+//! Capture sets: one frame from each camera, grouped by device timestamp.
+//!
+//! Each device's timestamps run on its own clock; subtracting the configured per-device offset
+//! (clock offset plus sync delay) puts them on one time base, where the frames of one trigger
+//! agree within a tolerance. A set is emitted as soon as it is complete; an incomplete one is
+//! emitted or dropped (by policy) when it has waited too long or a newer set completed. Sets
+//! leave in time order, so a frame that arrives for a set already gone is late and is dropped.
+
+use holorig_core::capture::Capture;
+use holorig_core::pool::{Pool, Pooled};
+use std::time::{Duration, Instant};
+
+/// A capture on its way to the grouper.
+pub struct CaptureMsg {
+    /// The frame.
+    pub capture: Pooled<Capture>,
+    /// When the source handed it over.
+    pub arrived: Instant,
+}
+
+/// One frame per camera of the rig, taken at one trigger.
+#[derive(Default)]
+pub struct CaptureSet {
+    /// Count of sets emitted before this one.
+    pub sequence: u64,
+    /// Common time of the set on the rig's time base, microseconds.
+    pub time_us: i64,
+    /// One slot per camera, `None` where that camera's frame is missing.
+    pub captures: Vec<Option<Pooled<Capture>>>,
+    /// When the set's first frame arrived (latency is measured from here).
+    pub origin: Option<Instant>,
+}
+
+impl CaptureSet {
+    /// Number of cameras present.
+    pub fn present(&self) -> usize {
+        self.captures.iter().filter(|c| c.is_some()).count()
+    }
+
+    /// True when every camera is present.
+    pub fn is_complete(&self) -> bool {
+        self.captures.iter().all(|c| c.is_some())
+    }
+}
+
+/// What to do with a set that is still missing cameras when it must leave.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum IncompletePolicy {
+    /// Emit it when at least `min_cameras` are present, else drop it.
+    Emit {
+        /// Fewest cameras worth emitting.
+        min_cameras: usize,
+    },
+    /// Drop every incomplete set.
+    Drop,
+}
+
+/// Grouping parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GroupingConfig {
+    /// Per-device offset subtracted from its timestamps, microseconds (index = camera).
+    pub offsets_us: Vec<i64>,
+    /// Frames within this of a set's time belong to it, microseconds.
+    pub tolerance_us: i64,
+    /// An incomplete set leaves after waiting this long for its missing cameras.
+    pub max_wait: Duration,
+    /// Incomplete sets.
+    pub incomplete: IncompletePolicy,
+}
+
+impl GroupingConfig {
+    /// Defaults for a rig at `fps` with the given offsets: a quarter period of tolerance, two
+    /// periods of waiting, incomplete sets emitted when at least half the cameras are present.
+    pub fn for_rig(offsets_us: Vec<i64>, fps: f64) -> Self {
+        let period_us = 1e6 / fps;
+        let n = offsets_us.len();
+        Self {
+            offsets_us,
+            tolerance_us: (period_us / 4.0) as i64,
+            max_wait: Duration::from_secs_f64(2.0 * period_us * 1e-6),
+            incomplete: IncompletePolicy::Emit { min_cameras: n.div_ceil(2).max(1) },
+        }
+    }
+}
+
+/// Counters of the grouper.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GroupStats {
+    /// Complete sets emitted.
+    pub complete: u64,
+    /// Incomplete sets emitted.
+    pub incomplete_emitted: u64,
+    /// Incomplete sets dropped.
+    pub incomplete_dropped: u64,
+    /// Frames that arrived after their set had left.
+    pub late: u64,
+    /// Frames from a camera already present in their set.
+    pub duplicate: u64,
+    /// Frames whose camera index is not in the rig.
+    pub unknown_camera: u64,
+}
+
+const MAX_PENDING: usize = 4;
+
+struct Pending {
+    set: Pooled<CaptureSet>,
+    created: Instant,
+}
+
+/// Groups captures into sets. Allocation-free after the set pool has warmed up.
+pub struct Grouper {
+    config: GroupingConfig,
+    pool: Pool<CaptureSet>,
+    pending: [Option<Pending>; MAX_PENDING],
+    next_sequence: u64,
+    last_time_us: Option<i64>,
+    stats: GroupStats,
+}
+
+impl Grouper {
+    /// A grouper for `config.offsets_us.len()` cameras.
+    pub fn new(config: GroupingConfig) -> Self {
+        let n = config.offsets_us.len();
+        let pool = Pool::with_reset(
+            2 * MAX_PENDING + 8,
+            MAX_PENDING + 2,
+            move || CaptureSet { captures: (0..n).map(|_| None).collect(), ..Default::default() },
+            // Give the frames back to their own pool as the set returns to this one.
+            |set: &mut CaptureSet| set.captures.iter_mut().for_each(|c| *c = None),
+        );
+        Self { config, pool, pending: Default::default(), next_sequence: 0, last_time_us: None, stats: GroupStats::default() }
+    }
+
+    /// The counters.
+    pub fn stats(&self) -> GroupStats {
+        self.stats
+    }
+
+    /// Sets made by the grouper's pool so far (bounded in steady state).
+    pub fn sets_created(&self) -> usize {
+        self.pool.created()
+    }
+
+    /// Add one capture; sets that become ready are passed to `emit`, oldest first.
+    pub fn push(&mut self, msg: CaptureMsg, emit: &mut impl FnMut(Pooled<CaptureSet>)) {
+        let k = msg.capture.camera_index;
+        let Some(&offset) = self.config.offsets_us.get(k) else {
+            self.stats.unknown_camera += 1;
+            return;
+        };
+        let t = msg.capture.device_timestamp_us as i64 - offset;
+        if self.last_time_us.is_some_and(|last| t <= last + self.config.tolerance_us) {
+            self.stats.late += 1;
+            return;
+        }
+        let tol = self.config.tolerance_us;
+        let slot = match self.pending.iter().position(|p| p.as_ref().is_some_and(|p| (p.set.time_us - t).abs() <= tol)) {
+            Some(i) => i,
+            None => {
+                let free = match self.pending.iter().position(|p| p.is_none()) {
+                    Some(i) => i,
+                    None => {
+                        let oldest = self.oldest().unwrap_or(0);
+                        self.flush(oldest, emit);
+                        oldest
+                    }
+                };
+                let mut set = self.pool.get();
+                set.time_us = t;
+                set.origin = Some(msg.arrived);
+                self.pending[free] = Some(Pending { set, created: msg.arrived });
+                free
+            }
+        };
+        let Some(p) = self.pending[slot].as_mut() else { return };
+        if p.set.captures[k].is_some() {
+            self.stats.duplicate += 1;
+            return;
+        }
+        p.set.captures[k] = Some(msg.capture);
+        if p.set.is_complete() {
+            let time = p.set.time_us;
+            // Older sets can no longer complete in order: let them go first.
+            while let Some(i) = self.oldest_before(time) {
+                self.flush(i, emit);
+            }
+            self.flush(slot, emit);
+        }
+    }
+
+    /// Let incomplete sets that have waited longer than `max_wait` go.
+    pub fn poll(&mut self, now: Instant, emit: &mut impl FnMut(Pooled<CaptureSet>)) {
+        while let Some(i) = self.oldest() {
+            let waited = self.pending[i].as_ref().map(|p| now.saturating_duration_since(p.created));
+            if waited.is_some_and(|w| w >= self.config.max_wait) {
+                self.flush(i, emit);
+            } else {
+                break;
+            }
+        }
+    }
+
+    /// Let every pending set go (end of stream).
+    pub fn flush_all(&mut self, emit: &mut impl FnMut(Pooled<CaptureSet>)) {
+        while let Some(i) = self.oldest() {
+            self.flush(i, emit);
+        }
+    }
+
+    fn oldest(&self) -> Option<usize> {
+        self.oldest_before(i64::MAX)
+    }
+
+    fn oldest_before(&self, time: i64) -> Option<usize> {
+        self.pending
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| p.as_ref().map(|p| (i, p.set.time_us)))
+            .filter(|&(_, t)| t < time)
+            .min_by_key(|&(_, t)| t)
+            .map(|(i, _)| i)
+    }
+
+    fn flush(&mut self, slot: usize, emit: &mut impl FnMut(Pooled<CaptureSet>)) {
+        let Some(Pending { mut set, .. }) = self.pending[slot].take() else { return };
+        self.last_time_us = Some(self.last_time_us.map_or(set.time_us, |l| l.max(set.time_us)));
+        let keep = if set.is_complete() {
+            self.stats.complete += 1;
+            true
+        } else {
+            match self.config.incomplete {
+                IncompletePolicy::Emit { min_cameras } if set.present() >= min_cameras => {
+                    self.stats.incomplete_emitted += 1;
+                    true
+                }
+                _ => {
+                    self.stats.incomplete_dropped += 1;
+                    false
+                }
+            }
+        };
+        if keep {
+            set.sequence = self.next_sequence;
+            self.next_sequence += 1;
+            emit(set);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Rig {
+        pool: Pool<Capture>,
+        offsets: Vec<i64>,
+        t0: Instant,
+    }
+
+    impl Rig {
+        fn new(n: usize) -> Self {
+            Self {
+                pool: Pool::new(64, 0, Capture::default),
+                offsets: (0..n as i64).map(|k| 1_000_000 * (k + 1) + 160 * k).collect(),
+                t0: Instant::now(),
+            }
+        }
+
+        /// Camera k's frame n, with a jitter in microseconds, arriving at `arrive_ms`.
+        fn frame(&self, k: usize, n: u64, jitter_us: i64, arrive_ms: u64) -> CaptureMsg {
+            let mut c = self.pool.get();
+            c.camera_index = k;
+            c.sequence = n;
+            c.device_timestamp_us = (self.offsets[k] + n as i64 * 33_333 + jitter_us) as u64;
+            CaptureMsg { capture: c, arrived: self.t0 + Duration::from_millis(arrive_ms) }
+        }
+
+        fn grouper(&self, policy: IncompletePolicy) -> Grouper {
+            let mut cfg = GroupingConfig::for_rig(self.offsets.clone(), 30.0);
+            cfg.incomplete = policy;
+            Grouper::new(cfg)
+        }
+    }
+
+    fn collect(out: &mut Vec<(u64, i64, Vec<Option<u64>>)>) -> impl FnMut(Pooled<CaptureSet>) + '_ {
+        |s| out.push((s.sequence, s.time_us, s.captures.iter().map(|c| c.as_ref().map(|c| c.sequence)).collect()))
+    }
+
+    #[test]
+    fn jittered_frames_group_by_trigger_in_any_arrival_order() {
+        let rig = Rig::new(8);
+        let mut g = rig.grouper(IncompletePolicy::Drop);
+        let mut out = Vec::new();
+        let jit = [37, -250, 120, -3, 400, -410, 90, 0];
+        for n in 0..5u64 {
+            // Cameras deliver in a scrambled order.
+            for &k in &[3usize, 0, 7, 1, 6, 2, 5, 4] {
+                g.push(rig.frame(k, n, jit[(k + n as usize) % 8], n * 33), &mut collect(&mut out));
+            }
+        }
+        assert_eq!(out.len(), 5);
+        for (i, (seq, _, frames)) in out.iter().enumerate() {
+            assert_eq!(*seq, i as u64);
+            assert!(frames.iter().all(|f| *f == Some(i as u64)), "set {i}: {frames:?}");
+        }
+        assert_eq!(g.stats().complete, 5);
+    }
+
+    #[test]
+    fn a_missing_camera_yields_an_incomplete_set_after_the_wait() {
+        let rig = Rig::new(8);
+        let mut g = rig.grouper(IncompletePolicy::Emit { min_cameras: 4 });
+        let mut out = Vec::new();
+        for k in (0..8).filter(|&k| k != 5) {
+            g.push(rig.frame(k, 0, 0, 0), &mut collect(&mut out));
+        }
+        assert!(out.is_empty(), "still waiting for camera 5");
+        g.poll(rig.t0 + Duration::from_millis(10), &mut collect(&mut out));
+        assert!(out.is_empty(), "not waited long enough");
+        g.poll(rig.t0 + Duration::from_millis(80), &mut collect(&mut out));
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].2[5], None);
+        assert_eq!(out[0].2.iter().filter(|f| f.is_some()).count(), 7);
+        assert_eq!(g.stats().incomplete_emitted, 1);
+
+        // With the Drop policy the same set goes nowhere.
+        let mut g = rig.grouper(IncompletePolicy::Drop);
+        let mut out = Vec::new();
+        for k in (0..8).filter(|&k| k != 5) {
+            g.push(rig.frame(k, 0, 0, 0), &mut collect(&mut out));
+        }
+        g.poll(rig.t0 + Duration::from_millis(80), &mut collect(&mut out));
+        assert!(out.is_empty());
+        assert_eq!(g.stats().incomplete_dropped, 1);
+    }
+
+    #[test]
+    fn a_newer_complete_set_pushes_out_an_older_incomplete_one_and_its_straggler_is_late() {
+        let rig = Rig::new(8);
+        let mut g = rig.grouper(IncompletePolicy::Emit { min_cameras: 4 });
+        let mut out = Vec::new();
+        // Frame 0 from all but camera 2; then all of frame 1.
+        for k in (0..8).filter(|&k| k != 2) {
+            g.push(rig.frame(k, 0, 0, 0), &mut collect(&mut out));
+        }
+        for k in 0..8 {
+            g.push(rig.frame(k, 1, 0, 33), &mut collect(&mut out));
+        }
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[0].2[2], None, "set 0 left without camera 2");
+        assert!(out[1].2.iter().all(|f| *f == Some(1)));
+        // Camera 2's frame 0 finally arrives: late, dropped, counted.
+        g.push(rig.frame(2, 0, 0, 40), &mut collect(&mut out));
+        assert_eq!(out.len(), 2);
+        assert_eq!(g.stats().late, 1);
+        // An unknown camera and a duplicate are counted too.
+        g.push(rig.frame(0, 2, 0, 66), &mut collect(&mut out));
+        g.push(rig.frame(0, 2, 10, 66), &mut collect(&mut out));
+        assert_eq!(g.stats().duplicate, 1);
+        let mut stray = rig.frame(0, 3, 0, 70);
+        stray.capture.camera_index = 9;
+        g.push(stray, &mut collect(&mut out));
+        assert_eq!(g.stats().unknown_camera, 1);
+    }
+
+    #[test]
+    fn frames_returned_with_their_set_go_back_to_their_pool() {
+        let rig = Rig::new(2);
+        let mut g = rig.grouper(IncompletePolicy::Drop);
+        for n in 0..50u64 {
+            let mut sets = Vec::new();
+            for k in 0..2 {
+                g.push(rig.frame(k, n, 0, n * 33), &mut |s| sets.push(s));
+            }
+            assert_eq!(sets.len(), 1);
+        }
+        assert!(rig.pool.created() <= 4, "captures recycled: {}", rig.pool.created());
+        assert!(g.sets_created() <= MAX_PENDING + 2, "sets recycled: {}", g.sets_created());
+    }
+}

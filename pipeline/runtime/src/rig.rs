@@ -1,0 +1,566 @@
+//! The whole chain wired up: sources -> capture sets -> fusion -> per viewer (map, cull,
+//! weight, CGH, encode) -> SLM outputs, each stage on its own thread.
+
+use crate::fuse::{CameraModel, FusedCloud, FusionConfig, Fuser};
+use crate::group::{CaptureMsg, CaptureSet, GroupStats, Grouper, GroupingConfig};
+use crate::link::Link;
+use crate::metrics::StageMetrics;
+use crate::runtime::{Runtime, Stage, StageError, StageReport, Timed};
+use crate::viewer::{HologramConfig, HologramWorker, ViewerConfig};
+use holorig_core::capture::{Capture, ColorImage, DepthImage};
+use holorig_core::cloud::PointCloud;
+use holorig_core::pool::{Pool, Pooled};
+use holorig_core::slm::{SlmFrame, SlmOutput};
+use holorig_core::source::{RgbdSource, SourceError};
+use holorig_core::transform::RigidTransform;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Everything the chain needs besides its devices.
+#[derive(Clone, Debug)]
+pub struct PipelineConfig {
+    /// Capture-set grouping.
+    pub grouping: GroupingConfig,
+    /// Fusion.
+    pub fusion: FusionConfig,
+    /// Hologram computation and encoding (all viewers).
+    pub hologram: HologramConfig,
+    /// The viewers, one SLM output each.
+    pub viewers: Vec<ViewerConfig>,
+    /// Capacity of every link between stages.
+    pub queue_depth: usize,
+    /// How long a source thread waits for one capture before checking for a stop request.
+    pub capture_timeout: Duration,
+    /// Threads of the CGH pool beside the per-viewer stage threads (0 = cores - 1).
+    pub cgh_helper_threads: usize,
+}
+
+/// Why the pipeline could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// The configuration does not fit the devices.
+    #[error("pipeline configuration: {0}")]
+    Config(String),
+    /// A source failed to start.
+    #[error(transparent)]
+    Source(#[from] SourceError),
+    /// A thread could not be spawned.
+    #[error("could not start a thread: {0}")]
+    Thread(#[from] std::io::Error),
+}
+
+impl Timed for CaptureMsg {
+    fn origin(&self) -> Option<Instant> {
+        Some(self.arrived)
+    }
+}
+
+impl Timed for Pooled<CaptureSet> {
+    fn origin(&self) -> Option<Instant> {
+        self.origin
+    }
+}
+
+impl Timed for Pooled<FusedCloud> {
+    fn origin(&self) -> Option<Instant> {
+        self.origin
+    }
+}
+
+/// An SLM frame on its way to the output.
+#[derive(Default)]
+pub struct FrameMsg {
+    /// The frame.
+    pub frame: SlmFrame,
+    /// When its capture set's first frame arrived.
+    pub origin: Option<Instant>,
+}
+
+impl Timed for Pooled<FrameMsg> {
+    fn origin(&self) -> Option<Instant> {
+        self.origin
+    }
+}
+
+/// Totals of what the CGH stages computed and skipped.
+#[derive(Default)]
+pub struct CghCounters {
+    /// Holograms computed (all viewers).
+    pub holograms: AtomicU64,
+    /// Point-pixel pairs evaluated.
+    pub point_pixels: AtomicU64,
+    /// Points given to the viewer stages.
+    pub points_in: AtomicU64,
+    /// Points dropped by back-face selection.
+    pub culled_backface: AtomicU64,
+    /// Points with zero amplitude in a channel.
+    pub skipped_dark: AtomicU64,
+    /// Points whose zone misses the hologram.
+    pub skipped_outside: AtomicU64,
+    /// Nanoseconds spent inside the CGH stages.
+    pub busy_ns: AtomicU64,
+}
+
+#[derive(Default)]
+struct GroupCounters {
+    complete: AtomicU64,
+    incomplete_emitted: AtomicU64,
+    incomplete_dropped: AtomicU64,
+    late: AtomicU64,
+    duplicate: AtomicU64,
+    unknown_camera: AtomicU64,
+}
+
+impl GroupCounters {
+    fn store(&self, s: GroupStats) {
+        self.complete.store(s.complete, Ordering::Relaxed);
+        self.incomplete_emitted.store(s.incomplete_emitted, Ordering::Relaxed);
+        self.incomplete_dropped.store(s.incomplete_dropped, Ordering::Relaxed);
+        self.late.store(s.late, Ordering::Relaxed);
+        self.duplicate.store(s.duplicate, Ordering::Relaxed);
+        self.unknown_camera.store(s.unknown_camera, Ordering::Relaxed);
+    }
+
+    fn load(&self) -> GroupStats {
+        GroupStats {
+            complete: self.complete.load(Ordering::Relaxed),
+            incomplete_emitted: self.incomplete_emitted.load(Ordering::Relaxed),
+            incomplete_dropped: self.incomplete_dropped.load(Ordering::Relaxed),
+            late: self.late.load(Ordering::Relaxed),
+            duplicate: self.duplicate.load(Ordering::Relaxed),
+            unknown_camera: self.unknown_camera.load(Ordering::Relaxed),
+        }
+    }
+}
+
+struct GroupStage {
+    grouper: Grouper,
+    out: Arc<Link<Pooled<CaptureSet>>>,
+    counters: Arc<GroupCounters>,
+}
+
+impl Stage for GroupStage {
+    type Input = CaptureMsg;
+
+    fn process(&mut self, input: CaptureMsg) -> Result<(), StageError> {
+        let out = &self.out;
+        let mut emit = |s: Pooled<CaptureSet>| out.push(s);
+        self.grouper.push(input, &mut emit);
+        self.grouper.poll(Instant::now(), &mut emit);
+        self.counters.store(self.grouper.stats());
+        Ok(())
+    }
+
+    fn idle(&mut self) {
+        let out = &self.out;
+        self.grouper.poll(Instant::now(), &mut |s| out.push(s));
+        self.counters.store(self.grouper.stats());
+    }
+
+    fn stop(&mut self) {
+        let out = &self.out;
+        self.grouper.flush_all(&mut |s| out.push(s));
+        self.counters.store(self.grouper.stats());
+        self.out.close();
+    }
+}
+
+/// The latest fused cloud, copied out without ever blocking the pipeline.
+#[derive(Default)]
+pub struct CloudTap {
+    cloud: Mutex<(u64, PointCloud)>,
+}
+
+impl CloudTap {
+    fn offer(&self, sequence: u64, cloud: &PointCloud) {
+        // try_lock: a reader holding the lock costs one copy, never a stall.
+        if let Ok(mut slot) = self.cloud.try_lock() {
+            slot.0 = sequence;
+            slot.1.clone_from(cloud);
+        }
+    }
+
+    /// The last cloud offered (its capture-set sequence and a copy), if any.
+    pub fn latest(&self) -> Option<(u64, PointCloud)> {
+        let slot = self.cloud.lock().ok()?;
+        (!slot.1.is_empty()).then(|| (slot.0, slot.1.clone()))
+    }
+}
+
+struct FuseStage {
+    fuser: Fuser,
+    own: Pool<FusedCloud>,
+    out: Vec<(Pool<FusedCloud>, Arc<Link<Pooled<FusedCloud>>>)>,
+    tap: Arc<CloudTap>,
+}
+
+fn copy_fused(src: &FusedCloud, dst: &mut FusedCloud) {
+    dst.sequence = src.sequence;
+    dst.time_us = src.time_us;
+    dst.origin = src.origin;
+    dst.points_in = src.points_in;
+    dst.cameras = src.cameras;
+    dst.voxel_m = src.voxel_m;
+    dst.cloud.clone_from(&src.cloud);
+}
+
+impl Stage for FuseStage {
+    type Input = Pooled<CaptureSet>;
+
+    fn process(&mut self, set: Pooled<CaptureSet>) -> Result<(), StageError> {
+        let mut fused = self.own.get();
+        self.fuser.fuse(&set, &mut fused);
+        drop(set);
+        self.tap.offer(fused.sequence, &fused.cloud);
+        for (pool, link) in &self.out {
+            let mut copy = pool.get();
+            copy_fused(&fused, &mut copy);
+            link.push(copy);
+        }
+        Ok(())
+    }
+
+    fn stop(&mut self) {
+        self.out.iter().for_each(|(_, l)| l.close());
+    }
+}
+
+struct CghStage {
+    worker: HologramWorker,
+    index: usize,
+    frames: Pool<FrameMsg>,
+    out: Arc<Link<Pooled<FrameMsg>>>,
+    counters: Arc<CghCounters>,
+}
+
+impl Stage for CghStage {
+    type Input = Pooled<FusedCloud>;
+
+    fn process(&mut self, fused: Pooled<FusedCloud>) -> Result<(), StageError> {
+        let t0 = Instant::now();
+        let mut msg = self.frames.get();
+        msg.origin = fused.origin;
+        let stats = self
+            .worker
+            .render(&fused, self.index, &mut msg.frame)
+            .map_err(|e| StageError(format!("viewer {}: capture set {}: {e}", self.index, fused.sequence)))?;
+        let c = &self.counters;
+        c.holograms.fetch_add(1, Ordering::Relaxed);
+        c.point_pixels.fetch_add(stats.point_pixels, Ordering::Relaxed);
+        c.points_in.fetch_add(stats.points_in as u64, Ordering::Relaxed);
+        c.culled_backface.fetch_add(stats.culled_backface as u64, Ordering::Relaxed);
+        c.skipped_dark.fetch_add(stats.skipped_dark as u64, Ordering::Relaxed);
+        c.skipped_outside.fetch_add(stats.skipped_outside as u64, Ordering::Relaxed);
+        c.busy_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        self.out.push(msg);
+        Ok(())
+    }
+
+    fn stop(&mut self) {
+        self.out.close();
+    }
+}
+
+struct DisplayStage {
+    output: Box<dyn SlmOutput>,
+}
+
+impl Stage for DisplayStage {
+    type Input = Pooled<FrameMsg>;
+
+    fn process(&mut self, msg: Pooled<FrameMsg>) -> Result<(), StageError> {
+        self.output.present(&msg.frame).map_err(|e| StageError(e.to_string()))
+    }
+}
+
+/// Buffer pools of the chain (for reports and the bounded-memory checks).
+pub struct PoolStats {
+    /// Capture buffers made.
+    pub captures_created: usize,
+    /// Fused clouds made (the fusion stage's own plus the per-viewer copies).
+    pub clouds_created: usize,
+    /// SLM frames made.
+    pub frames_created: usize,
+}
+
+/// Everything a run reports.
+#[derive(Clone, Debug)]
+pub struct PipelineReport {
+    /// Per stage, in pipeline order.
+    pub stages: Vec<StageReport>,
+    /// Capture-set grouping.
+    pub grouping: GroupStats,
+    /// Holograms computed, all viewers.
+    pub holograms: u64,
+    /// Point-pixel pairs evaluated by the CGH.
+    pub point_pixels: u64,
+    /// Seconds spent in CGH stages.
+    pub cgh_busy_s: f64,
+    /// Points dropped by back-face selection, all holograms.
+    pub culled_backface: u64,
+    /// Points given to the viewer stages, all holograms.
+    pub viewer_points_in: u64,
+    /// Wall time since start, seconds.
+    pub elapsed_s: f64,
+}
+
+/// A started pipeline.
+pub struct RunningPipeline {
+    runtime: Runtime,
+    group: Arc<GroupCounters>,
+    cgh: Arc<CghCounters>,
+    tap: Arc<CloudTap>,
+    captures: Pool<Capture>,
+    clouds: Vec<Pool<FusedCloud>>,
+    frames: Vec<Pool<FrameMsg>>,
+    live_sources: Arc<AtomicUsize>,
+    started: Instant,
+}
+
+impl RunningPipeline {
+    /// Start the chain: one source thread per device, then group, fuse, and per viewer a CGH
+    /// and a display stage. `extrinsics[k]` maps camera k's depth frame to the world.
+    pub fn start(
+        sources: Vec<Box<dyn RgbdSource>>,
+        extrinsics: &[RigidTransform],
+        outputs: Vec<Box<dyn SlmOutput>>,
+        config: &PipelineConfig,
+    ) -> Result<Self, PipelineError> {
+        let n = sources.len();
+        if n == 0 {
+            return Err(PipelineError::Config("no camera".into()));
+        }
+        if extrinsics.len() != n || config.grouping.offsets_us.len() != n {
+            return Err(PipelineError::Config(format!(
+                "{n} cameras but {} extrinsics and {} grouping offsets",
+                extrinsics.len(),
+                config.grouping.offsets_us.len()
+            )));
+        }
+        if outputs.len() != config.viewers.len() {
+            return Err(PipelineError::Config(format!("{} viewers but {} SLM outputs", config.viewers.len(), outputs.len())));
+        }
+        let h = &config.hologram;
+        if h.luts.len() != h.wavelengths_m.len() {
+            return Err(PipelineError::Config(format!("{} wavelengths but {} LUTs", h.wavelengths_m.len(), h.luts.len())));
+        }
+        for (i, out) in outputs.iter().enumerate() {
+            let g = out.geometry();
+            if g.width != h.geometry.width || g.height != h.geometry.height || g.wavelengths_m.len() != h.wavelengths_m.len() {
+                return Err(PipelineError::Config(format!(
+                    "SLM output {i} is {}x{} with {} wavelengths, the hologram {}x{} with {}",
+                    g.width,
+                    g.height,
+                    g.wavelengths_m.len(),
+                    h.geometry.width,
+                    h.geometry.height,
+                    h.wavelengths_m.len()
+                )));
+            }
+        }
+        let depth_q = config.queue_depth.max(1);
+        let mut runtime = Runtime::new();
+
+        // Capture buffers are made at full size, so first use allocates nothing either.
+        let cal0 = sources[0].calibration().clone();
+        let (dk, ck) = (cal0.depth.intrinsics, cal0.color.intrinsics);
+        let captures = Pool::new(8 * n + 16, 2 * n, move || Capture {
+            depth: DepthImage::new(dk.width, dk.height),
+            color: Some(ColorImage::new(ck.width, ck.height)),
+            ..Default::default()
+        });
+        let cameras: Vec<CameraModel> =
+            sources.iter().zip(extrinsics).map(|(s, e)| CameraModel::new(s.calibration(), e)).collect();
+
+        let capture_link = Link::<CaptureMsg>::new("group", 2 * n * depth_q);
+        let set_link = Link::<Pooled<CaptureSet>>::new("fuse", depth_q);
+        let group = Arc::new(GroupCounters::default());
+        let cgh = Arc::new(CghCounters::default());
+        let tap = Arc::new(CloudTap::default());
+        let live_sources = Arc::new(AtomicUsize::new(n));
+
+        let mut clouds = vec![Pool::new(depth_q + 4, 2, FusedCloud::default)];
+        let mut frames = Vec::new();
+        let mut fuse_out = Vec::new();
+        let mut viewer_links = Vec::new();
+        for k in 0..config.viewers.len() {
+            let pool = Pool::new(depth_q + 4, 2, FusedCloud::default);
+            let link = Link::<Pooled<FusedCloud>>::new(format!("cgh-{k}"), depth_q);
+            clouds.push(pool.clone());
+            fuse_out.push((pool, Arc::clone(&link)));
+            viewer_links.push(link);
+        }
+
+        let mut sources = sources;
+        for s in sources.iter_mut() {
+            s.start()?;
+        }
+        for (k, mut source) in sources.into_iter().enumerate() {
+            let pool = captures.clone();
+            let link = Arc::clone(&capture_link);
+            let live = Arc::clone(&live_sources);
+            let timeout = config.capture_timeout;
+            runtime.spawn_thread(&format!("camera-{k}"), move |stop, m| {
+                while !stop.load(Ordering::Acquire) {
+                    let mut buf = pool.get();
+                    let t0 = Instant::now();
+                    match source.next_capture(timeout, &mut buf) {
+                        Ok(()) => {
+                            buf.camera_index = k;
+                            let arrived = Instant::now();
+                            m.process_time.record(arrived - t0);
+                            StageMetrics::add(&m.processed, 1);
+                            link.push(CaptureMsg { capture: buf, arrived });
+                        }
+                        Err(SourceError::Timeout { .. }) => {}
+                        Err(SourceError::EndOfStream { .. }) => break,
+                        Err(e) => {
+                            StageMetrics::add(&m.errors, 1);
+                            if StageMetrics::get(&m.errors) <= 3 {
+                                eprintln!("holorig: camera {k}: {e}");
+                            }
+                            std::thread::sleep(Duration::from_millis(10));
+                        }
+                    }
+                }
+                let _ = source.stop();
+                // The last source to end closes the grouper's input.
+                if live.fetch_sub(1, Ordering::AcqRel) == 1 {
+                    link.close();
+                }
+            })?;
+        }
+
+        runtime.spawn_stage(
+            "group",
+            Arc::clone(&capture_link),
+            GroupStage { grouper: Grouper::new(config.grouping.clone()), out: Arc::clone(&set_link), counters: Arc::clone(&group) },
+        )?;
+        runtime.spawn_stage(
+            "fuse",
+            Arc::clone(&set_link),
+            FuseStage { fuser: Fuser::new(cameras, config.fusion.clone()), own: clouds[0].clone(), out: fuse_out, tap: Arc::clone(&tap) },
+        )?;
+
+        // The CGH stages run as workers of their own rayon pool so that their parallel loops
+        // use the workers' local queues (the global injector would allocate as it grows).
+        let helpers = if config.cgh_helper_threads == 0 {
+            std::thread::available_parallelism().map_or(1, |p| p.get()).saturating_sub(1).max(1)
+        } else {
+            config.cgh_helper_threads
+        };
+        let cgh_pool = Arc::new(
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(config.viewers.len() + helpers)
+                .thread_name(|i| format!("cgh-worker-{i}"))
+                .build()
+                .map_err(|e| PipelineError::Config(format!("CGH thread pool: {e}")))?,
+        );
+        let mut display_links = Vec::new();
+        for (k, (viewer, link)) in config.viewers.iter().zip(viewer_links).enumerate() {
+            let frame_pool = Pool::new(depth_q + 4, 2, FrameMsg::default);
+            frames.push(frame_pool.clone());
+            let out = Link::<Pooled<FrameMsg>>::new(format!("display-{k}"), depth_q);
+            display_links.push(Arc::clone(&out));
+            let stage = CghStage {
+                worker: HologramWorker::new(viewer.clone(), config.hologram.clone()),
+                index: k,
+                frames: frame_pool,
+                out,
+                counters: Arc::clone(&cgh),
+            };
+            runtime.spawn_stage(&format!("cgh-{k}"), link, InPool { pool: Arc::clone(&cgh_pool), stage: Some(stage) })?;
+        }
+        for (k, (output, link)) in outputs.into_iter().zip(display_links).enumerate() {
+            runtime.spawn_stage(&format!("display-{k}"), link, DisplayStage { output })?;
+        }
+
+        Ok(Self { runtime, group, cgh, tap, captures, clouds, frames, live_sources, started: Instant::now() })
+    }
+
+    /// The latest fused cloud (world frame).
+    pub fn latest_cloud(&self) -> Option<(u64, PointCloud)> {
+        self.tap.latest()
+    }
+
+    /// Figures so far.
+    pub fn report(&self) -> PipelineReport {
+        let c = &self.cgh;
+        PipelineReport {
+            stages: self.runtime.reports(),
+            grouping: self.group.load(),
+            holograms: c.holograms.load(Ordering::Relaxed),
+            point_pixels: c.point_pixels.load(Ordering::Relaxed),
+            cgh_busy_s: c.busy_ns.load(Ordering::Relaxed) as f64 * 1e-9,
+            culled_backface: c.culled_backface.load(Ordering::Relaxed),
+            viewer_points_in: c.points_in.load(Ordering::Relaxed),
+            elapsed_s: self.started.elapsed().as_secs_f64(),
+        }
+    }
+
+    /// Buffers made by the pools so far.
+    pub fn pool_stats(&self) -> PoolStats {
+        PoolStats {
+            captures_created: self.captures.created(),
+            clouds_created: self.clouds.iter().map(|p| p.created()).sum(),
+            frames_created: self.frames.iter().map(|p| p.created()).sum(),
+        }
+    }
+
+    /// True once every source has ended and every stage has drained.
+    pub fn is_finished(&self) -> bool {
+        self.live_sources.load(Ordering::Acquire) == 0 && self.runtime.is_finished()
+    }
+
+    /// Stop now: every thread is asked to stop and joined; frames in flight are dropped.
+    pub fn stop(mut self) -> Result<PipelineReport, PipelineError> {
+        self.runtime.request_stop();
+        self.finish()
+    }
+
+    /// Wait until the sources end and the stages drain (or `timeout` passes, then stop).
+    pub fn wait(mut self, timeout: Duration) -> Result<PipelineReport, PipelineError> {
+        let t0 = Instant::now();
+        while !self.is_finished() && t0.elapsed() < timeout {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        if !self.is_finished() {
+            self.runtime.request_stop();
+        }
+        self.finish()
+    }
+
+    fn finish(&mut self) -> Result<PipelineReport, PipelineError> {
+        let panicked = self.runtime.join();
+        if !panicked.is_empty() {
+            return Err(PipelineError::Config(format!("stage threads panicked: {}", panicked.join(", "))));
+        }
+        Ok(self.report())
+    }
+}
+
+/// Runs a stage's body on a worker of `pool`.
+struct InPool<S> {
+    pool: Arc<rayon::ThreadPool>,
+    stage: Option<S>,
+}
+
+impl<S: Stage> Stage for InPool<S> {
+    type Input = S::Input;
+
+    fn start(&mut self) -> Result<(), StageError> {
+        self.stage.as_mut().map_or(Ok(()), |s| s.start())
+    }
+
+    fn process(&mut self, input: S::Input) -> Result<(), StageError> {
+        let Some(stage) = self.stage.as_mut() else { return Ok(()) };
+        self.pool.install(|| stage.process(input))
+    }
+
+    fn stop(&mut self) {
+        if let Some(s) = self.stage.as_mut() {
+            s.stop();
+        }
+    }
+}
