@@ -163,7 +163,7 @@ impl SimCamera {
                     };
                     let px = &mut img.bgra[4 * i..4 * i + 4];
                     for (c, value) in [rgb[2], rgb[1], rgb[0]].into_iter().enumerate() {
-                        let g = if sigma > 0.0 { rng.gaussian() * sigma } else { 0.0 };
+                        let g = if sigma > 0.0 { rng.approx_gaussian() * sigma } else { 0.0 };
                         px[c] = (value + g).round().clamp(0.0, 255.0) as u8;
                     }
                     px[3] = 255;

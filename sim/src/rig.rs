@@ -218,6 +218,13 @@ impl SimRig {
         self.cameras.iter().map(|c| c.grouping_offset_us()).collect()
     }
 
+    /// How long a capture-set grouper should wait for this rig's missing frames: the virtual
+    /// cameras render slower than real time on a small machine, so the frames of one trigger
+    /// can arrive up to seconds apart (a real rig's arrive within milliseconds).
+    pub fn suggested_max_wait(&self) -> std::time::Duration {
+        std::time::Duration::from_secs(3)
+    }
+
     /// Frame period, microseconds.
     pub fn frame_period_us(&self) -> f64 {
         1e6 / self.config.fps

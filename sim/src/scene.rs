@@ -131,7 +131,27 @@ pub struct Scene {
     pub motion: Motion,
     bound_centre: DVec3,
     bound_radius: f64,
+    // Object-frame box around all parts, and each part's bounding sphere: cheap rejections
+    // before the exact tests (most rays miss most parts).
+    bound_box: (DVec3, DVec3),
+    part_spheres: Vec<(DVec3, f64)>,
     low_parts: Vec<Shape>,
+}
+
+fn ray_hits_sphere(ray: &Ray, centre: DVec3, radius: f64) -> bool {
+    let oc = ray.origin - centre;
+    let b = oc.dot(ray.dir);
+    let c = oc.length_squared() - radius * radius;
+    c <= 0.0 || (b < 0.0 && b * b >= ray.dir.length_squared() * c)
+}
+
+fn ray_hits_box(ray: &Ray, lo: DVec3, hi: DVec3) -> bool {
+    let inv = ray.dir.recip();
+    let t0 = (lo - ray.origin) * inv;
+    let t1 = (hi - ray.origin) * inv;
+    let tn = t0.min(t1).max_element();
+    let tf = t0.max(t1).min_element();
+    tn <= tf && tf > 0.0
 }
 
 fn srgb_to_linear(c: u8) -> f32 {
@@ -178,6 +198,17 @@ pub fn person() -> Vec<(Shape, Material)> {
 impl Scene {
     /// A room of the given half width and height around the object.
     pub fn new(object: ObjectGeometry, motion: Motion, room_half_width_m: f64, room_height_m: f64) -> Self {
+        let part_spheres: Vec<(DVec3, f64)> = match &object {
+            ObjectGeometry::Primitives(parts) => parts.iter().map(|(s, _)| s.bounding_sphere()).collect(),
+            ObjectGeometry::Mesh { .. } => Vec::new(),
+        };
+        let bound_box = match &object {
+            ObjectGeometry::Primitives(_) => part_spheres.iter().fold(
+                (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+                |(a, b), (c, r)| (a.min(*c - *r), b.max(*c + *r)),
+            ),
+            ObjectGeometry::Mesh { mesh, .. } => mesh.bounds().unwrap_or((DVec3::ZERO, DVec3::ZERO)),
+        };
         let (bound_centre, bound_radius, low_parts) = match &object {
             ObjectGeometry::Primitives(parts) => {
                 let lo = parts
@@ -213,6 +244,8 @@ impl Scene {
             motion,
             bound_centre,
             bound_radius,
+            bound_box,
+            part_spheres,
             low_parts,
         }
     }
@@ -270,11 +303,7 @@ impl Scene {
     pub fn cast(&self, ray: &Ray, pose: &RigidTransform, pose_inv: &RigidTransform) -> Option<SceneHit> {
         let mut best = self.cast_room(ray);
         let local = Ray { origin: pose_inv.apply(ray.origin), dir: pose_inv.apply_vector(ray.dir) };
-        let oc = local.origin - self.bound_centre;
-        let b = oc.dot(local.dir);
-        let c = oc.length_squared() - self.bound_radius * self.bound_radius;
-        let a = local.dir.length_squared();
-        let may_hit = c <= 0.0 || (b < 0.0 && b * b - a * c >= 0.0);
+        let may_hit = ray_hits_box(&local, self.bound_box.0, self.bound_box.1);
         if may_hit && let Some((hit, albedo)) = self.cast_object(&local) {
             if best.as_ref().is_none_or(|h| hit.t < h.t) {
                 best = Some(SceneHit {
@@ -294,6 +323,10 @@ impl Scene {
             ObjectGeometry::Primitives(parts) => {
                 let mut best: Option<(f64, DVec3, usize)> = None;
                 for (i, (shape, _)) in parts.iter().enumerate() {
+                    let (c, r) = self.part_spheres[i];
+                    if !ray_hits_sphere(local, c, r) {
+                        continue;
+                    }
                     if let Some((t, n)) = shape.intersect(local, 1e-9)
                         && best.is_none_or(|(bt, _, _)| t < bt)
                     {

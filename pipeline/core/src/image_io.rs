@@ -66,6 +66,8 @@ fn write(path: &Path, width: u32, height: u32, color: png::ColorType, data: &[u8
     let mut enc = png::Encoder::new(BufWriter::new(file), width, height);
     enc.set_color(color);
     enc.set_depth(png::BitDepth::Eight);
+    // Holograms are noise-like: strong compression costs seconds and saves little.
+    enc.set_compression(png::Compression::Fast);
     let enc_err = |e: png::EncodingError| ImageError::Encode {
         path: name.clone(),
         message: e.to_string(),

@@ -67,6 +67,15 @@ impl Rng {
         lo + (hi - lo) * self.uniform()
     }
 
+    /// Cheap approximately normal deviate (mean 0, variance 1): the scaled sum of four 16-bit
+    /// uniforms (Irwin-Hall), bounded to +-3.46. For sensor noise where millions are needed.
+    pub fn approx_gaussian(&mut self) -> f64 {
+        let x = self.next_u64();
+        let s = (x & 0xFFFF) + ((x >> 16) & 0xFFFF) + ((x >> 32) & 0xFFFF) + (x >> 48);
+        // Sum of four U(0,1): mean 2, variance 1/3.
+        (s as f64 / 65536.0 - 2.0) * 3f64.sqrt()
+    }
+
     /// Standard normal deviate (Box-Muller; one of the pair is discarded to keep the state simple).
     pub fn gaussian(&mut self) -> f64 {
         let u1 = 1.0 - self.uniform(); // (0, 1]

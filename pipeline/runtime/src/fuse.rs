@@ -36,7 +36,7 @@ impl Default for FusionConfig {
     fn default() -> Self {
         Self {
             range_m: (0.1, 2.0),
-            roi_min_m: Vec3::new(-0.7, -0.7, 0.015),
+            roi_min_m: Vec3::new(-0.7, -0.7, 0.03),
             roi_max_m: Vec3::new(0.7, 0.7, 2.1),
             voxel_m: 0.005,
             point_budget: 200_000,

@@ -443,20 +443,14 @@ impl RunningPipeline {
             FuseStage { fuser: Fuser::new(cameras, config.fusion.clone()), own: clouds[0].clone(), out: fuse_out, tap: Arc::clone(&tap) },
         )?;
 
-        // The CGH stages run as workers of their own rayon pool so that their parallel loops
-        // use the workers' local queues (the global injector would allocate as it grows).
+        // Each CGH stage runs as a worker of its own rayon pool: its parallel loops then use the
+        // workers' local queues (the global injector allocates as it grows), and one viewer's
+        // work never waits behind another's in a shared pool.
         let helpers = if config.cgh_helper_threads == 0 {
             std::thread::available_parallelism().map_or(1, |p| p.get()).saturating_sub(1).max(1)
         } else {
             config.cgh_helper_threads
         };
-        let cgh_pool = Arc::new(
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(config.viewers.len() + helpers)
-                .thread_name(|i| format!("cgh-worker-{i}"))
-                .build()
-                .map_err(|e| PipelineError::Config(format!("CGH thread pool: {e}")))?,
-        );
         let mut display_links = Vec::new();
         for (k, (viewer, link)) in config.viewers.iter().zip(viewer_links).enumerate() {
             let frame_pool = Pool::new(depth_q + 4, 2, FrameMsg::default);
@@ -470,7 +464,12 @@ impl RunningPipeline {
                 out,
                 counters: Arc::clone(&cgh),
             };
-            runtime.spawn_stage(&format!("cgh-{k}"), link, InPool { pool: Arc::clone(&cgh_pool), stage: Some(stage) })?;
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(1 + helpers)
+                .thread_name(move |i| format!("cgh-{k}-worker-{i}"))
+                .build()
+                .map_err(|e| PipelineError::Config(format!("CGH thread pool: {e}")))?;
+            runtime.spawn_stage(&format!("cgh-{k}"), link, InPool { pool, stage: Some(stage) })?;
         }
         for (k, (output, link)) in outputs.into_iter().zip(display_links).enumerate() {
             runtime.spawn_stage(&format!("display-{k}"), link, DisplayStage { output })?;
@@ -542,7 +541,7 @@ impl RunningPipeline {
 
 /// Runs a stage's body on a worker of `pool`.
 struct InPool<S> {
-    pool: Arc<rayon::ThreadPool>,
+    pool: rayon::ThreadPool,
     stage: Option<S>,
 }
 

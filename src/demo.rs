@@ -1,0 +1,277 @@
+//! `holorig demo`: the synthetic rig through the whole chain.
+
+use anyhow::{Context, Result, bail};
+use glam::{DVec3, Vec3};
+use holorig_cgh::{HologramGeometry, PhaseLut, Reconstructor, Zone, field_from_phase_levels};
+use holorig_config::RigFile;
+use holorig_core::capture::Capture;
+use holorig_core::image_io::{tone_map, write_gray8, write_rgb8};
+use holorig_core::ply::{PlyFormat, write_ply_file};
+use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
+use holorig_core::source::RgbdSource;
+use holorig_pipeline::fuse::FusionConfig;
+use holorig_pipeline::group::GroupingConfig;
+use holorig_pipeline::viewer::{HologramConfig, ViewerConfig, channel_of};
+use holorig_pipeline::{PipelineConfig, PipelineReport, RunningPipeline};
+use holorig_sim::{DepthNoise, Pacing, RigConfig, SimRig};
+use holorig_slm::{FileMode, FileSink};
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+pub struct DemoArgs {
+    pub out: PathBuf,
+    pub config: Option<PathBuf>,
+    pub frames: Option<u64>,
+    pub seed: Option<u64>,
+    pub points: Option<usize>,
+}
+
+/// A file sink that also keeps the latest frame for the reconstruction.
+struct Keep {
+    sink: FileSink,
+    latest: Arc<Mutex<Option<SlmFrame>>>,
+}
+
+impl SlmOutput for Keep {
+    fn geometry(&self) -> &SlmGeometry {
+        self.sink.geometry()
+    }
+
+    fn present(&mut self, frame: &SlmFrame) -> Result<(), SlmError> {
+        self.sink.present(frame)?;
+        if let Ok(mut slot) = self.latest.lock() {
+            match slot.as_mut() {
+                Some(f) => f.clone_from(frame),
+                None => *slot = Some(frame.clone()),
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The pipeline configuration a rig file describes, for the given synthetic rig.
+pub fn pipeline_config(file: &RigFile, rig: &SimRig) -> PipelineConfig {
+    let f = &file.fusion;
+    let h = &file.hologram;
+    let v3 = |a: [f64; 3]| Vec3::new(a[0] as f32, a[1] as f32, a[2] as f32);
+    let geometry = HologramGeometry { width: h.width, height: h.height, pitch_m: h.pitch_m };
+    let mut hologram = HologramConfig::new(geometry, h.wavelengths_m.clone(), h.distance_m);
+    hologram.fill = h.fill;
+    hologram.backface_cull = h.backface_cull;
+    hologram.angle_weight = h.angle_weight;
+    hologram.zone = if h.zone == "full" { Zone::Full } else { Zone::Nyquist };
+    let mut grouping = GroupingConfig::for_rig(rig.grouping_offsets_us(), rig.config.fps);
+    grouping.max_wait = rig.suggested_max_wait();
+    PipelineConfig {
+        grouping,
+        fusion: FusionConfig {
+            range_m: (f.range_m[0] as f32, f.range_m[1] as f32),
+            roi_min_m: v3(f.roi_min_m),
+            roi_max_m: v3(f.roi_max_m),
+            voxel_m: f.voxel_m as f32,
+            point_budget: f.point_budget,
+            ..FusionConfig::default()
+        },
+        hologram,
+        viewers: file
+            .viewers
+            .iter()
+            .map(|v| ViewerConfig { position_m: DVec3::from_array(v.position_m), up: DVec3::Z })
+            .collect(),
+        queue_depth: file.pipeline.queue_depth,
+        capture_timeout: Duration::from_millis(100),
+        cgh_helper_threads: 0,
+    }
+}
+
+/// The synthetic rig a rig file describes.
+pub fn sim_rig(file: &RigFile) -> Result<SimRig> {
+    let s = &file.sim;
+    let config = RigConfig {
+        seed: s.seed,
+        ring_radius_m: s.ring_radius_m,
+        noise: if s.noise == "none" { DepthNoise::none() } else { DepthNoise::kinect() },
+        pacing: if s.real_time { Pacing::RealTime } else { Pacing::AsFastAsPossible },
+        frame_limit: Some(s.frames),
+        ..RigConfig::default()
+    };
+    SimRig::standard(config).context("building the synthetic rig")
+}
+
+fn write_previews(rig: &SimRig, out: &Path) -> Result<()> {
+    for k in 0..rig.cameras.len() {
+        let mut dev = rig.device(k);
+        let mut cap = Capture::default();
+        dev.render(0, &mut cap);
+        // Depth: near is bright, invalid is black, over the NFOV operating range.
+        let (lo, hi) = (500.0, 3860.0);
+        let grey: Vec<u8> = cap
+            .depth
+            .data_mm
+            .iter()
+            .map(|&d| if d == 0 { 0 } else { (255.0 - 215.0 * ((d as f32 - lo) / (hi - lo)).clamp(0.0, 1.0)) as u8 })
+            .collect();
+        write_gray8(&out.join(format!("camera{k}_depth.png")), cap.depth.width, cap.depth.height, &grey)?;
+        if let Some(c) = &cap.color {
+            let rgb: Vec<u8> = c.bgra.chunks_exact(4).flat_map(|p| [p[2], p[1], p[0]]).collect();
+            write_rgb8(&out.join(format!("camera{k}_color.png")), c.width, c.height, &rgb)?;
+        }
+    }
+    Ok(())
+}
+
+fn status_line(r: &PipelineReport) -> String {
+    let get = |name: &str| r.stages.iter().find(|s| s.name == name);
+    let sets = get("fuse").map_or(0, |s| s.processed);
+    let captured: u64 = r.stages.iter().filter(|s| s.name.starts_with("camera-")).map(|s| s.processed).sum();
+    let dropped: u64 = r.stages.iter().map(|s| s.dropped).sum();
+    format!(
+        "{:5.1} s  captures {captured:4}  capture sets fused {sets:3}  holograms {:3}  dropped {dropped:4}",
+        r.elapsed_s, r.holograms
+    )
+}
+
+fn print_table(r: &PipelineReport) {
+    println!();
+    println!("{:<12} {:>9} {:>8} {:>9} {:>7} {:>10} {:>10} {:>11} {:>11} {:>7}", "stage", "processed", "dropped", "discarded", "errors", "p50 ms", "p99 ms", "lat p50 ms", "lat p99 ms", "queue");
+    for s in &r.stages {
+        println!(
+            "{:<12} {:>9} {:>8} {:>9} {:>7} {:>10.2} {:>10.2} {:>11.1} {:>11.1} {:>4}/{}",
+            s.name, s.processed, s.dropped, s.discarded, s.errors, s.process_ms.0, s.process_ms.1, s.latency_ms.0, s.latency_ms.1, s.queue_max.0, s.queue_max.1
+        );
+        if let Some(e) = &s.last_error {
+            println!("             last error: {e}");
+        }
+    }
+    let g = &r.grouping;
+    println!(
+        "capture sets: {} complete, {} incomplete emitted, {} incomplete dropped, {} late frames",
+        g.complete, g.incomplete_emitted, g.incomplete_dropped, g.late
+    );
+    let rate = if r.cgh_busy_s > 0.0 { r.point_pixels as f64 / r.cgh_busy_s } else { 0.0 };
+    println!(
+        "CGH: {} holograms, {:.3e} point-pixels, {:.2e} point-pixels/s per busy stage, back-face culled {:.1}% of points",
+        r.holograms,
+        r.point_pixels as f64,
+        rate,
+        100.0 * r.culled_backface as f64 / (r.viewer_points_in.max(1)) as f64
+    );
+}
+
+pub fn run(args: &DemoArgs) -> Result<()> {
+    let t0 = Instant::now();
+    let mut file = match &args.config {
+        Some(p) => RigFile::load(p)?,
+        None => RigFile::default(),
+    };
+    if let Some(n) = args.frames {
+        file.sim.frames = n;
+    }
+    if let Some(s) = args.seed {
+        file.sim.seed = s;
+    }
+    if let Some(p) = args.points {
+        file.fusion.point_budget = p;
+    }
+    file.validate("command line")?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let out = &args.out;
+    let rig = sim_rig(&file)?;
+    println!(
+        "holorig demo: {} synthetic Azure Kinects ({}x{} depth, {}x{} colour), {} frames each; {} viewers, {}x{} holograms at {} um, {} wavelengths",
+        rig.cameras.len(),
+        rig.calibration.depth.intrinsics.width,
+        rig.calibration.depth.intrinsics.height,
+        rig.calibration.color.intrinsics.width,
+        rig.calibration.color.intrinsics.height,
+        file.sim.frames,
+        file.viewers.len(),
+        file.hologram.width,
+        file.hologram.height,
+        file.hologram.pitch_m * 1e6,
+        file.hologram.wavelengths_m.len()
+    );
+    write_previews(&rig, out)?;
+    println!("wrote per-camera depth and colour previews of frame 0");
+
+    let config = pipeline_config(&file, &rig);
+    let geometry = SlmGeometry {
+        width: file.hologram.width,
+        height: file.hologram.height,
+        pixel_pitch_m: file.hologram.pitch_m,
+        wavelengths_m: file.hologram.wavelengths_m.clone(),
+        bit_depth: 8,
+    };
+    let mut latest = Vec::new();
+    let mut outputs: Vec<Box<dyn SlmOutput>> = Vec::new();
+    for k in 0..file.viewers.len() {
+        let slot = Arc::new(Mutex::new(None));
+        latest.push(Arc::clone(&slot));
+        let sink = FileSink::new(&format!("viewer{k}_hologram"), out, geometry.clone(), FileMode::Latest)?;
+        outputs.push(Box::new(Keep { sink, latest: slot }));
+    }
+    let sources: Vec<Box<dyn RgbdSource>> = rig.devices().into_iter().map(|d| Box::new(d) as Box<dyn RgbdSource>).collect();
+    let pipeline = RunningPipeline::start(sources, &rig.extrinsics(), outputs, &config)?;
+    let tty = std::io::stdout().is_terminal();
+    let budget = Duration::from_secs(600);
+    let started = Instant::now();
+    let mut last_print = Instant::now() - Duration::from_secs(1);
+    while !pipeline.is_finished() && started.elapsed() < budget {
+        if last_print.elapsed() >= Duration::from_millis(if tty { 250 } else { 2000 }) {
+            let line = status_line(&pipeline.report());
+            if tty {
+                print!("\r{line}");
+                let _ = std::io::stdout().flush();
+            } else {
+                println!("{line}");
+            }
+            last_print = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let cloud = pipeline.latest_cloud();
+    let report = pipeline.wait(Duration::from_secs(30))?;
+    println!("\r{}", status_line(&report));
+    print_table(&report);
+
+    let Some((sequence, cloud)) = cloud else { bail!("the pipeline fused no capture set") };
+    write_ply_file(&out.join("fused.ply"), &cloud, PlyFormat::BinaryLittleEndian)?;
+    println!("wrote fused.ply: {} points from capture set {sequence}", cloud.len());
+
+    let g = HologramGeometry { width: file.hologram.width, height: file.hologram.height, pitch_m: file.hologram.pitch_m };
+    let mut recon = Reconstructor::new(&g, 1);
+    let lut = PhaseLut::linear();
+    let (mut field, mut intensity, mut grey) = (Vec::new(), Vec::new(), Vec::new());
+    for (k, slot) in latest.iter().enumerate() {
+        let Some(frame) = slot.lock().ok().and_then(|s| s.clone()) else {
+            bail!("viewer {k} received no hologram")
+        };
+        let mut rgb = vec![0u8; 3 * g.pixels()];
+        for (plane, &lambda) in frame.planes.iter().zip(&file.hologram.wavelengths_m) {
+            field_from_phase_levels(plane, &lut, &mut field);
+            recon.intensity(&field, lambda, file.hologram.distance_m, &mut intensity)?;
+            tone_map(&intensity, 0.999, &mut grey);
+            let ch = channel_of(lambda);
+            for (i, v) in grey.iter().enumerate() {
+                rgb[3 * i + ch] = rgb[3 * i + ch].max(*v);
+            }
+        }
+        if file.hologram.wavelengths_m.len() == 1 {
+            let ch = channel_of(file.hologram.wavelengths_m[0]);
+            for px in rgb.chunks_exact_mut(3) {
+                let v = px[ch];
+                px.fill(v);
+            }
+        }
+        write_rgb8(&out.join(format!("viewer{k}_reconstruction.png")), g.width, g.height, &rgb)?;
+        println!(
+            "viewer {k}: hologram of capture set {} -> viewer{k}_hologram_<nm>nm.png, reconstruction at {:.1} mm -> viewer{k}_reconstruction.png",
+            frame.sequence,
+            file.hologram.distance_m * 1e3
+        );
+    }
+    println!("done in {:.1} s; output in {}", t0.elapsed().as_secs_f64(), out.display());
+    Ok(())
+}
