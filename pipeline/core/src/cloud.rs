@@ -4,7 +4,7 @@ use glam::Vec3;
 
 /// A coloured point cloud with optional normals. Positions in metres in the frame its owner
 /// names; normals unit length, or zero where unknown.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Debug, Default, PartialEq)]
 pub struct PointCloud {
     /// Positions, metres.
     pub positions: Vec<Vec3>,
@@ -12,6 +12,19 @@ pub struct PointCloud {
     pub colors: Vec<[u8; 3]>,
     /// Unit normals, or `Vec3::ZERO` where unknown; same length as `positions`.
     pub normals: Vec<Vec3>,
+}
+
+// By hand: the derived `clone_from` would allocate anew instead of reusing the buffers.
+impl Clone for PointCloud {
+    fn clone(&self) -> Self {
+        Self { positions: self.positions.clone(), colors: self.colors.clone(), normals: self.normals.clone() }
+    }
+
+    fn clone_from(&mut self, source: &Self) {
+        self.positions.clone_from(&source.positions);
+        self.colors.clone_from(&source.colors);
+        self.normals.clone_from(&source.normals);
+    }
 }
 
 impl PointCloud {

@@ -16,7 +16,7 @@ pub struct SlmGeometry {
 }
 
 /// One displayable frame: one 8-bit plane per wavelength of the geometry, row-major.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Debug, Default, PartialEq)]
 pub struct SlmFrame {
     /// Width in pixels.
     pub width: u32,
@@ -28,6 +28,21 @@ pub struct SlmFrame {
     pub sequence: u64,
     /// One plane per wavelength, each `width * height` grey levels.
     pub planes: Vec<Vec<u8>>,
+}
+
+// By hand: the derived `clone_from` would allocate anew instead of reusing the planes.
+impl Clone for SlmFrame {
+    fn clone(&self) -> Self {
+        Self { width: self.width, height: self.height, viewer: self.viewer, sequence: self.sequence, planes: self.planes.clone() }
+    }
+
+    fn clone_from(&mut self, source: &Self) {
+        self.width = source.width;
+        self.height = source.height;
+        self.viewer = source.viewer;
+        self.sequence = source.sequence;
+        self.planes.clone_from(&source.planes);
+    }
 }
 
 /// Why an SLM output failed.

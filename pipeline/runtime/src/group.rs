@@ -100,7 +100,8 @@ pub struct GroupStats {
     pub unknown_camera: u64,
 }
 
-const MAX_PENDING: usize = 4;
+/// Most capture sets the grouper keeps open at once.
+pub const MAX_PENDING: usize = 3;
 
 struct Pending {
     set: Pooled<CaptureSet>,

@@ -362,10 +362,14 @@ impl RunningPipeline {
         let depth_q = config.queue_depth.max(1);
         let mut runtime = Runtime::new();
 
-        // Capture buffers are made at full size, so first use allocates nothing either.
+        // Capture buffers are made at full size, as many as can ever be in flight, so that the
+        // steady state never makes one: per camera, one in its source's hands, one queued for
+        // the grouper, one in each open set, one in each set queued for fusion and one being
+        // fused, and one more in transit while a full link evicts.
         let cal0 = sources[0].calibration().clone();
         let (dk, ck) = (cal0.depth.intrinsics, cal0.color.intrinsics);
-        let captures = Pool::new(8 * n + 16, 2 * n, move || Capture {
+        let in_flight = n * (1 + 1 + crate::group::MAX_PENDING + depth_q + 1 + 1);
+        let captures = Pool::new(in_flight, in_flight, move || Capture {
             depth: DepthImage::new(dk.width, dk.height),
             color: Some(ColorImage::new(ck.width, ck.height)),
             ..Default::default()
@@ -373,19 +377,23 @@ impl RunningPipeline {
         let cameras: Vec<CameraModel> =
             sources.iter().zip(extrinsics).map(|(s, e)| CameraModel::new(s.calibration(), e)).collect();
 
-        let capture_link = Link::<CaptureMsg>::new("group", 2 * n * depth_q);
+        let capture_link = Link::<CaptureMsg>::new("group", n);
         let set_link = Link::<Pooled<CaptureSet>>::new("fuse", depth_q);
         let group = Arc::new(GroupCounters::default());
         let cgh = Arc::new(CghCounters::default());
-        let tap = Arc::new(CloudTap::default());
+        let tap = Arc::new(CloudTap { cloud: Mutex::new((0, PointCloud::with_capacity(config.fusion.point_budget))) });
         let live_sources = Arc::new(AtomicUsize::new(n));
 
-        let mut clouds = vec![Pool::new(depth_q + 4, 2, FusedCloud::default)];
+        // Clouds and frames are made at their working size too (the fused cloud never exceeds
+        // the point budget).
+        let budget = config.fusion.point_budget;
+        let make_cloud = move || FusedCloud { cloud: PointCloud::with_capacity(budget), ..Default::default() };
+        let mut clouds = vec![Pool::new(depth_q + 4, depth_q + 4, make_cloud)];
         let mut frames = Vec::new();
         let mut fuse_out = Vec::new();
         let mut viewer_links = Vec::new();
         for k in 0..config.viewers.len() {
-            let pool = Pool::new(depth_q + 4, 2, FusedCloud::default);
+            let pool = Pool::new(depth_q + 4, depth_q + 4, make_cloud);
             let link = Link::<Pooled<FusedCloud>>::new(format!("cgh-{k}"), depth_q);
             clouds.push(pool.clone());
             fuse_out.push((pool, Arc::clone(&link)));
@@ -453,12 +461,16 @@ impl RunningPipeline {
         };
         let mut display_links = Vec::new();
         for (k, (viewer, link)) in config.viewers.iter().zip(viewer_links).enumerate() {
-            let frame_pool = Pool::new(depth_q + 4, 2, FrameMsg::default);
+            let (g, planes) = (config.hologram.geometry, config.hologram.wavelengths_m.len());
+            let frame_pool = Pool::new(depth_q + 4, depth_q + 4, move || FrameMsg {
+                frame: SlmFrame { width: g.width, height: g.height, planes: vec![vec![0; g.pixels()]; planes], ..Default::default() },
+                origin: None,
+            });
             frames.push(frame_pool.clone());
             let out = Link::<Pooled<FrameMsg>>::new(format!("display-{k}"), depth_q);
             display_links.push(Arc::clone(&out));
             let stage = CghStage {
-                worker: HologramWorker::new(viewer.clone(), config.hologram.clone()),
+                worker: HologramWorker::new(viewer.clone(), config.hologram.clone(), budget),
                 index: k,
                 frames: frame_pool,
                 out,
@@ -469,7 +481,7 @@ impl RunningPipeline {
                 .thread_name(move |i| format!("cgh-{k}-worker-{i}"))
                 .build()
                 .map_err(|e| PipelineError::Config(format!("CGH thread pool: {e}")))?;
-            runtime.spawn_stage(&format!("cgh-{k}"), link, InPool { pool, stage: Some(stage) })?;
+            runtime.spawn_stage_with(&format!("cgh-{k}"), link, stage, move |body| pool.install(body))?;
         }
         for (k, (output, link)) in outputs.into_iter().zip(display_links).enumerate() {
             runtime.spawn_stage(&format!("display-{k}"), link, DisplayStage { output })?;
@@ -496,6 +508,11 @@ impl RunningPipeline {
             viewer_points_in: c.points_in.load(Ordering::Relaxed),
             elapsed_s: self.started.elapsed().as_secs_f64(),
         }
+    }
+
+    /// Holograms computed so far, all viewers (cheap: one atomic load, no allocation).
+    pub fn holograms(&self) -> u64 {
+        self.cgh.holograms.load(Ordering::Relaxed)
     }
 
     /// Buffers made by the pools so far.
@@ -536,30 +553,5 @@ impl RunningPipeline {
             return Err(PipelineError::Config(format!("stage threads panicked: {}", panicked.join(", "))));
         }
         Ok(self.report())
-    }
-}
-
-/// Runs a stage's body on a worker of `pool`.
-struct InPool<S> {
-    pool: rayon::ThreadPool,
-    stage: Option<S>,
-}
-
-impl<S: Stage> Stage for InPool<S> {
-    type Input = S::Input;
-
-    fn start(&mut self) -> Result<(), StageError> {
-        self.stage.as_mut().map_or(Ok(()), |s| s.start())
-    }
-
-    fn process(&mut self, input: S::Input) -> Result<(), StageError> {
-        let Some(stage) = self.stage.as_mut() else { return Ok(()) };
-        self.pool.install(|| stage.process(input))
-    }
-
-    fn stop(&mut self) {
-        if let Some(s) = self.stage.as_mut() {
-            s.stop();
-        }
     }
 }

@@ -56,8 +56,12 @@ pub struct StageReport {
     pub name: String,
     /// Items processed.
     pub processed: u64,
+    /// Items pushed into the stage's input.
+    pub received: u64,
     /// Items dropped at the stage's input (newest wins).
     pub dropped: u64,
+    /// Items waiting in the stage's input now.
+    pub queued: usize,
     /// Items the stage discarded on purpose.
     pub discarded: u64,
     /// Items that failed.
@@ -99,7 +103,19 @@ impl Runtime {
     }
 
     /// Spawn `stage` on its own thread, fed from `input`.
-    pub fn spawn_stage<S: Stage>(&mut self, name: &str, input: Arc<Link<S::Input>>, mut stage: S) -> Result<Arc<StageMetrics>, std::io::Error> {
+    pub fn spawn_stage<S: Stage>(&mut self, name: &str, input: Arc<Link<S::Input>>, stage: S) -> Result<Arc<StageMetrics>, std::io::Error> {
+        self.spawn_stage_with(name, input, stage, |body| body())
+    }
+
+    /// Like [`Runtime::spawn_stage`], with the stage's whole loop run through `runner` (e.g.
+    /// inside a thread pool, so that the stage's parallel work uses that pool's workers).
+    pub fn spawn_stage_with<S: Stage>(
+        &mut self,
+        name: &str,
+        input: Arc<Link<S::Input>>,
+        mut stage: S,
+        runner: impl FnOnce(Box<dyn FnOnce() + Send>) + Send + 'static,
+    ) -> Result<Arc<StageMetrics>, std::io::Error> {
         let metrics = Arc::new(StageMetrics::default());
         let m = Arc::clone(&metrics);
         let stop = Arc::clone(&self.stop);
@@ -108,7 +124,7 @@ impl Runtime {
         let last_error = Arc::new(std::sync::Mutex::new(None));
         let err_slot = Arc::clone(&last_error);
         let stage_name = name.to_string();
-        let handle = std::thread::Builder::new().name(name.to_string()).spawn(move || {
+        let body = move || {
             let record_error = |e: StageError| {
                 StageMetrics::add(&m.errors, 1);
                 if StageMetrics::get(&m.errors) <= 3 {
@@ -145,7 +161,8 @@ impl Runtime {
                 }
             }
             stage.stop();
-        })?;
+        };
+        let handle = std::thread::Builder::new().name(name.to_string()).spawn(move || runner(Box::new(body)))?;
         let stats_link = Arc::clone(&input);
         let wake_link = input;
         self.entries.push(Entry {
@@ -190,7 +207,9 @@ impl Runtime {
                 StageReport {
                     name: e.name.clone(),
                     processed: StageMetrics::get(&m.processed),
+                    received: link.pushed,
                     dropped: link.dropped,
+                    queued: link.depth,
                     discarded: StageMetrics::get(&m.discarded),
                     errors: StageMetrics::get(&m.errors),
                     process_ms: (m.process_time.quantile_ms(0.5), m.process_time.quantile_ms(0.99)),

@@ -156,10 +156,22 @@ pub struct HologramStats {
 }
 
 impl HologramWorker {
-    /// A worker for one viewer.
-    pub fn new(viewer: ViewerConfig, config: HologramConfig) -> Self {
+    /// A worker for one viewer, its buffers sized for clouds of up to `max_points`.
+    pub fn new(viewer: ViewerConfig, config: HologramConfig, max_points: usize) -> Self {
         let n = config.geometry.pixels();
-        Self { viewer, config, cgh: FresnelCgh::new(), points: Vec::new(), field: vec![Complex32::new(0.0, 0.0); n], mapped: ViewerPoints::default() }
+        let mapped = ViewerPoints {
+            positions: Vec::with_capacity(max_points),
+            amplitudes: Vec::with_capacity(max_points),
+            ..Default::default()
+        };
+        Self {
+            viewer,
+            config,
+            cgh: FresnelCgh::new(),
+            points: Vec::with_capacity(max_points),
+            field: vec![Complex32::new(0.0, 0.0); n],
+            mapped,
+        }
     }
 
     /// The hologram configuration.
