@@ -56,12 +56,20 @@ pub fn pipeline_config(file: &RigFile, rig: &SimRig) -> PipelineConfig {
     let f = &file.fusion;
     let h = &file.hologram;
     let v3 = |a: [f64; 3]| Vec3::new(a[0] as f32, a[1] as f32, a[2] as f32);
-    let geometry = HologramGeometry { width: h.width, height: h.height, pitch_m: h.pitch_m };
+    let geometry = HologramGeometry {
+        width: h.width,
+        height: h.height,
+        pitch_m: h.pitch_m,
+    };
     let mut hologram = HologramConfig::new(geometry, h.wavelengths_m.clone(), h.distance_m);
     hologram.fill = h.fill;
     hologram.backface_cull = h.backface_cull;
     hologram.angle_weight = h.angle_weight;
-    hologram.zone = if h.zone == "full" { Zone::Full } else { Zone::Nyquist };
+    hologram.zone = if h.zone == "full" {
+        Zone::Full
+    } else {
+        Zone::Nyquist
+    };
     let mut grouping = GroupingConfig::for_rig(rig.grouping_offsets_us(), rig.config.fps);
     grouping.max_wait = rig.suggested_max_wait();
     PipelineConfig {
@@ -78,7 +86,10 @@ pub fn pipeline_config(file: &RigFile, rig: &SimRig) -> PipelineConfig {
         viewers: file
             .viewers
             .iter()
-            .map(|v| ViewerConfig { position_m: DVec3::from_array(v.position_m), up: DVec3::Z })
+            .map(|v| ViewerConfig {
+                position_m: DVec3::from_array(v.position_m),
+                up: DVec3::Z,
+            })
             .collect(),
         queue_depth: file.pipeline.queue_depth,
         capture_timeout: Duration::from_millis(100),
@@ -92,8 +103,16 @@ pub fn sim_rig(file: &RigFile) -> Result<SimRig> {
     let config = RigConfig {
         seed: s.seed,
         ring_radius_m: s.ring_radius_m,
-        noise: if s.noise == "none" { DepthNoise::none() } else { DepthNoise::kinect() },
-        pacing: if s.real_time { Pacing::RealTime } else { Pacing::AsFastAsPossible },
+        noise: if s.noise == "none" {
+            DepthNoise::none()
+        } else {
+            DepthNoise::kinect()
+        },
+        pacing: if s.real_time {
+            Pacing::RealTime
+        } else {
+            Pacing::AsFastAsPossible
+        },
         frame_limit: Some(s.frames),
         ..RigConfig::default()
     };
@@ -111,12 +130,32 @@ fn write_previews(rig: &SimRig, out: &Path) -> Result<()> {
             .depth
             .data_mm
             .iter()
-            .map(|&d| if d == 0 { 0 } else { (255.0 - 215.0 * ((d as f32 - lo) / (hi - lo)).clamp(0.0, 1.0)) as u8 })
+            .map(|&d| {
+                if d == 0 {
+                    0
+                } else {
+                    (255.0 - 215.0 * ((d as f32 - lo) / (hi - lo)).clamp(0.0, 1.0)) as u8
+                }
+            })
             .collect();
-        write_gray8(&out.join(format!("camera{k}_depth.png")), cap.depth.width, cap.depth.height, &grey)?;
+        write_gray8(
+            &out.join(format!("camera{k}_depth.png")),
+            cap.depth.width,
+            cap.depth.height,
+            &grey,
+        )?;
         if let Some(c) = &cap.color {
-            let rgb: Vec<u8> = c.bgra.chunks_exact(4).flat_map(|p| [p[2], p[1], p[0]]).collect();
-            write_rgb8(&out.join(format!("camera{k}_color.png")), c.width, c.height, &rgb)?;
+            let rgb: Vec<u8> = c
+                .bgra
+                .chunks_exact(4)
+                .flat_map(|p| [p[2], p[1], p[0]])
+                .collect();
+            write_rgb8(
+                &out.join(format!("camera{k}_color.png")),
+                c.width,
+                c.height,
+                &rgb,
+            )?;
         }
     }
     Ok(())
@@ -125,7 +164,12 @@ fn write_previews(rig: &SimRig, out: &Path) -> Result<()> {
 fn status_line(r: &PipelineReport) -> String {
     let get = |name: &str| r.stages.iter().find(|s| s.name == name);
     let sets = get("fuse").map_or(0, |s| s.processed);
-    let captured: u64 = r.stages.iter().filter(|s| s.name.starts_with("camera-")).map(|s| s.processed).sum();
+    let captured: u64 = r
+        .stages
+        .iter()
+        .filter(|s| s.name.starts_with("camera-"))
+        .map(|s| s.processed)
+        .sum();
     let dropped: u64 = r.stages.iter().map(|s| s.dropped).sum();
     format!(
         "{:5.1} s  captures {captured:4}  capture sets fused {sets:3}  holograms {:3}  dropped {dropped:4}",
@@ -135,11 +179,33 @@ fn status_line(r: &PipelineReport) -> String {
 
 fn print_table(r: &PipelineReport) {
     println!();
-    println!("{:<12} {:>9} {:>8} {:>9} {:>7} {:>10} {:>10} {:>11} {:>11} {:>7}", "stage", "processed", "dropped", "discarded", "errors", "p50 ms", "p99 ms", "lat p50 ms", "lat p99 ms", "queue");
+    println!(
+        "{:<12} {:>9} {:>8} {:>9} {:>7} {:>10} {:>10} {:>11} {:>11} {:>7}",
+        "stage",
+        "processed",
+        "dropped",
+        "discarded",
+        "errors",
+        "p50 ms",
+        "p99 ms",
+        "lat p50 ms",
+        "lat p99 ms",
+        "queue"
+    );
     for s in &r.stages {
         println!(
             "{:<12} {:>9} {:>8} {:>9} {:>7} {:>10.2} {:>10.2} {:>11.1} {:>11.1} {:>4}/{}",
-            s.name, s.processed, s.dropped, s.discarded, s.errors, s.process_ms.0, s.process_ms.1, s.latency_ms.0, s.latency_ms.1, s.queue_max.0, s.queue_max.1
+            s.name,
+            s.processed,
+            s.dropped,
+            s.discarded,
+            s.errors,
+            s.process_ms.0,
+            s.process_ms.1,
+            s.latency_ms.0,
+            s.latency_ms.1,
+            s.queue_max.0,
+            s.queue_max.1
         );
         if let Some(e) = &s.last_error {
             println!("             last error: {e}");
@@ -150,7 +216,11 @@ fn print_table(r: &PipelineReport) {
         "capture sets: {} complete, {} incomplete emitted, {} incomplete dropped, {} late frames",
         g.complete, g.incomplete_emitted, g.incomplete_dropped, g.late
     );
-    let rate = if r.cgh_busy_s > 0.0 { r.point_pixels as f64 / r.cgh_busy_s } else { 0.0 };
+    let rate = if r.cgh_busy_s > 0.0 {
+        r.point_pixels as f64 / r.cgh_busy_s
+    } else {
+        0.0
+    };
     println!(
         "CGH: {} holograms, {:.3e} point-pixels, {:.2e} point-pixels/s per busy stage, back-face culled {:.1}% of points",
         r.holograms,
@@ -176,7 +246,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         file.fusion.point_budget = p;
     }
     file.validate("command line")?;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
     let out = &args.out;
     let rig = sim_rig(&file)?;
     println!(
@@ -209,10 +280,19 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     for k in 0..file.viewers.len() {
         let slot = Arc::new(Mutex::new(None));
         latest.push(Arc::clone(&slot));
-        let sink = FileSink::new(&format!("viewer{k}_hologram"), out, geometry.clone(), FileMode::Latest)?;
+        let sink = FileSink::new(
+            &format!("viewer{k}_hologram"),
+            out,
+            geometry.clone(),
+            FileMode::Latest,
+        )?;
         outputs.push(Box::new(Keep { sink, latest: slot }));
     }
-    let sources: Vec<Box<dyn RgbdSource>> = rig.devices().into_iter().map(|d| Box::new(d) as Box<dyn RgbdSource>).collect();
+    let sources: Vec<Box<dyn RgbdSource>> = rig
+        .devices()
+        .into_iter()
+        .map(|d| Box::new(d) as Box<dyn RgbdSource>)
+        .collect();
     let pipeline = RunningPipeline::start(sources, &rig.extrinsics(), outputs, &config)?;
     let tty = std::io::stdout().is_terminal();
     let budget = Duration::from_secs(600);
@@ -236,11 +316,24 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     println!("\r{}", status_line(&report));
     print_table(&report);
 
-    let Some((sequence, cloud)) = cloud else { bail!("the pipeline fused no capture set") };
-    write_ply_file(&out.join("fused.ply"), &cloud, PlyFormat::BinaryLittleEndian)?;
-    println!("wrote fused.ply: {} points from capture set {sequence}", cloud.len());
+    let Some((sequence, cloud)) = cloud else {
+        bail!("the pipeline fused no capture set")
+    };
+    write_ply_file(
+        &out.join("fused.ply"),
+        &cloud,
+        PlyFormat::BinaryLittleEndian,
+    )?;
+    println!(
+        "wrote fused.ply: {} points from capture set {sequence}",
+        cloud.len()
+    );
 
-    let g = HologramGeometry { width: file.hologram.width, height: file.hologram.height, pitch_m: file.hologram.pitch_m };
+    let g = HologramGeometry {
+        width: file.hologram.width,
+        height: file.hologram.height,
+        pitch_m: file.hologram.pitch_m,
+    };
     let mut recon = Reconstructor::new(&g, 1);
     let lut = PhaseLut::linear();
     let (mut field, mut intensity, mut grey) = (Vec::new(), Vec::new(), Vec::new());
@@ -265,13 +358,22 @@ pub fn run(args: &DemoArgs) -> Result<()> {
                 px.fill(v);
             }
         }
-        write_rgb8(&out.join(format!("viewer{k}_reconstruction.png")), g.width, g.height, &rgb)?;
+        write_rgb8(
+            &out.join(format!("viewer{k}_reconstruction.png")),
+            g.width,
+            g.height,
+            &rgb,
+        )?;
         println!(
             "viewer {k}: hologram of capture set {} -> viewer{k}_hologram_<nm>nm.png, reconstruction at {:.1} mm -> viewer{k}_reconstruction.png",
             frame.sequence,
             file.hologram.distance_m * 1e3
         );
     }
-    println!("done in {:.1} s; output in {}", t0.elapsed().as_secs_f64(), out.display());
+    println!(
+        "done in {:.1} s; output in {}",
+        t0.elapsed().as_secs_f64(),
+        out.display()
+    );
     Ok(())
 }

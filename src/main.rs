@@ -6,7 +6,11 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(name = "holorig", version, about = "Holographic AR from eight RGB-D cameras: fusion, per-viewer CGH, SLM output")]
+#[command(
+    name = "holorig",
+    version,
+    about = "Holographic AR from eight RGB-D cameras: fusion, per-viewer CGH, SLM output"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -38,9 +42,19 @@ enum Command {
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Demo { out, config, frames, seed, points } => {
-            demo::run(&demo::DemoArgs { out, config, frames, seed, points })
-        }
+        Command::Demo {
+            out,
+            config,
+            frames,
+            seed,
+            points,
+        } => demo::run(&demo::DemoArgs {
+            out,
+            config,
+            frames,
+            seed,
+            points,
+        }),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

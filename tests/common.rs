@@ -15,22 +15,54 @@ use std::time::Duration;
 /// The standard rig with a still person, delivering as fast as it can render.
 pub fn still_rig(config: RigConfig) -> SimRig {
     let raw = holorig_sim::rig::load_default_calibration().expect("calibration");
-    let scene = Scene::new(ObjectGeometry::Primitives(person()), Motion::still(0.4), 2.2, 2.8);
-    SimRig::new(RigConfig { pacing: Pacing::AsFastAsPossible, ..config }, scene, &raw).expect("rig")
+    let scene = Scene::new(
+        ObjectGeometry::Primitives(person()),
+        Motion::still(0.4),
+        2.2,
+        2.8,
+    );
+    SimRig::new(
+        RigConfig {
+            pacing: Pacing::AsFastAsPossible,
+            ..config
+        },
+        scene,
+        &raw,
+    )
+    .expect("rig")
 }
 
 /// A small hologram for `viewers` viewers.
-pub fn pipeline_config(rig: &SimRig, viewers: usize, side: u32, wavelengths: Vec<f64>) -> PipelineConfig {
+pub fn pipeline_config(
+    rig: &SimRig,
+    viewers: usize,
+    side: u32,
+    wavelengths: Vec<f64>,
+) -> PipelineConfig {
     let mut grouping = GroupingConfig::for_rig(rig.grouping_offsets_us(), rig.config.fps);
     grouping.max_wait = rig.suggested_max_wait();
     PipelineConfig {
         grouping,
-        fusion: FusionConfig { point_budget: 3000, ..FusionConfig::default() },
-        hologram: HologramConfig::new(HologramGeometry { width: side, height: side, pitch_m: 8e-6 }, wavelengths, 0.02),
+        fusion: FusionConfig {
+            point_budget: 3000,
+            ..FusionConfig::default()
+        },
+        hologram: HologramConfig::new(
+            HologramGeometry {
+                width: side,
+                height: side,
+                pitch_m: 8e-6,
+            },
+            wavelengths,
+            0.02,
+        ),
         viewers: (0..viewers)
             .map(|k| {
                 let a = (k as f64 * 40.0 - 20.0).to_radians();
-                ViewerConfig { position_m: DVec3::new(a.cos(), a.sin(), 1.0), up: DVec3::Z }
+                ViewerConfig {
+                    position_m: DVec3::new(a.cos(), a.sin(), 1.0),
+                    up: DVec3::Z,
+                }
             })
             .collect(),
         queue_depth: 2,

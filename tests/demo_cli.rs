@@ -30,26 +30,49 @@ fn the_demo_writes_previews_cloud_holograms_and_reconstructions() {
         .output()
         .expect("run holorig");
     let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(run.status.success(), "demo failed:\n{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "demo failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     for k in 0..8 {
         for kind in ["depth", "color"] {
-            assert!(out.join(format!("camera{k}_{kind}.png")).is_file(), "camera{k}_{kind}.png");
+            assert!(
+                out.join(format!("camera{k}_{kind}.png")).is_file(),
+                "camera{k}_{kind}.png"
+            );
         }
     }
     for k in 0..3 {
         for nm in [520, 638] {
-            assert!(out.join(format!("viewer{k}_hologram_{nm}nm.png")).is_file(), "viewer {k} {nm} nm");
+            assert!(
+                out.join(format!("viewer{k}_hologram_{nm}nm.png")).is_file(),
+                "viewer {k} {nm} nm"
+            );
         }
-        assert!(out.join(format!("viewer{k}_reconstruction.png")).is_file(), "viewer {k} reconstruction");
+        assert!(
+            out.join(format!("viewer{k}_reconstruction.png")).is_file(),
+            "viewer {k} reconstruction"
+        );
     }
     let cloud = read_ply_file(&out.join("fused.ply")).expect("fused.ply reads back");
-    assert!(cloud.cloud.len() > 1000 && cloud.cloud.len() <= 4000, "{} points", cloud.cloud.len());
+    assert!(
+        cloud.cloud.len() > 1000 && cloud.cloud.len() <= 4000,
+        "{} points",
+        cloud.cloud.len()
+    );
     assert!(cloud.has_colors && cloud.has_normals);
     let (lo, hi) = cloud.cloud.aabb().expect("points");
-    assert!(lo.z >= 0.03 && hi.z < 1.9 && hi.z > 1.5, "a person-sized object above the floor: {lo} .. {hi}");
+    assert!(
+        lo.z >= 0.03 && hi.z < 1.9 && hi.z > 1.5,
+        "a person-sized object above the floor: {lo} .. {hi}"
+    );
     // The closing table names every stage with its drops.
     for name in ["group", "fuse", "cgh-0", "display-2"] {
-        assert!(stdout.lines().any(|l| l.starts_with(name)), "table row {name}:\n{stdout}");
+        assert!(
+            stdout.lines().any(|l| l.starts_with(name)),
+            "table row {name}:\n{stdout}"
+        );
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -68,6 +91,9 @@ fn a_bad_rig_file_is_refused_naming_the_key() {
         .expect("run holorig");
     assert!(!run.status.success());
     let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(stderr.contains("hologram.zone") && stderr.contains("\"nyquist\""), "{stderr}");
+    assert!(
+        stderr.contains("hologram.zone") && stderr.contains("\"nyquist\""),
+        "{stderr}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

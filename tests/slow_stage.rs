@@ -42,10 +42,20 @@ fn a_slow_output_drops_frames_and_memory_stays_bounded() {
     let config = common::pipeline_config(&rig, 2, 128, vec![520e-9]);
     let shown = Arc::new(AtomicU64::new(0));
     let outputs: Vec<Box<dyn SlmOutput>> = (0..2)
-        .map(|_| Box::new(SlowSlm { geometry: common::slm_geometry(&config), shown: Arc::clone(&shown) }) as Box<dyn SlmOutput>)
+        .map(|_| {
+            Box::new(SlowSlm {
+                geometry: common::slm_geometry(&config),
+                shown: Arc::clone(&shown),
+            }) as Box<dyn SlmOutput>
+        })
         .collect();
-    let sources: Vec<Box<dyn RgbdSource>> = rig.devices().into_iter().map(|d| Box::new(d) as Box<dyn RgbdSource>).collect();
-    let pipeline = RunningPipeline::start(sources, &rig.extrinsics(), outputs, &config).expect("start");
+    let sources: Vec<Box<dyn RgbdSource>> = rig
+        .devices()
+        .into_iter()
+        .map(|d| Box::new(d) as Box<dyn RgbdSource>)
+        .collect();
+    let pipeline =
+        RunningPipeline::start(sources, &rig.extrinsics(), outputs, &config).expect("start");
     let pools_early = {
         std::thread::sleep(Duration::from_secs(2));
         pipeline.pool_stats()
@@ -54,26 +64,70 @@ fn a_slow_output_drops_frames_and_memory_stays_bounded() {
     let pools = pipeline.pool_stats();
     let report = pipeline.stop().expect("clean stop: every thread joined");
 
-    let stage = |name: &str| report.stages.iter().find(|s| s.name == name).expect("stage present").clone();
+    let stage = |name: &str| {
+        report
+            .stages
+            .iter()
+            .find(|s| s.name == name)
+            .expect("stage present")
+            .clone()
+    };
     let fuse = stage("fuse");
     for k in 0..2 {
         let display = stage(&format!("display-{k}"));
         let cgh = stage(&format!("cgh-{k}"));
-        assert!(display.dropped > 0, "display-{k} dropped nothing: {display:?}");
-        assert!(display.processed <= 22, "display-{k} cannot show more than 4 frames a second: {display:?}");
-        assert!(cgh.processed > 2 * display.processed, "upstream keeps its pace: cgh {cgh:?}, display {display:?}");
-        assert!(display.queue_max.0 <= display.queue_max.1, "the queue never exceeds its capacity");
+        assert!(
+            display.dropped > 0,
+            "display-{k} dropped nothing: {display:?}"
+        );
+        assert!(
+            display.processed <= 22,
+            "display-{k} cannot show more than 4 frames a second: {display:?}"
+        );
+        assert!(
+            cgh.processed > 2 * display.processed,
+            "upstream keeps its pace: cgh {cgh:?}, display {display:?}"
+        );
+        assert!(
+            display.queue_max.0 <= display.queue_max.1,
+            "the queue never exceeds its capacity"
+        );
     }
     assert!(fuse.processed >= 10, "fusion kept going: {fuse:?}");
     // Every frame pushed into a stage was processed, failed, dropped or is still queued.
-    for s in report.stages.iter().filter(|s| !s.name.starts_with("camera-")) {
-        assert_eq!(s.received, s.processed + s.errors + s.dropped + s.queued as u64, "stage {}: {s:?}", s.name);
+    for s in report
+        .stages
+        .iter()
+        .filter(|s| !s.name.starts_with("camera-"))
+    {
+        assert_eq!(
+            s.received,
+            s.processed + s.errors + s.dropped + s.queued as u64,
+            "stage {}: {s:?}",
+            s.name
+        );
         assert_eq!(s.errors, 0, "stage {}: {:?}", s.name, s.last_error);
     }
     // Newest wins: what the SLM showed last is recent, not the oldest frames.
-    assert!(shown.load(Ordering::Relaxed) + 12 >= fuse.processed, "shown {} of {}", shown.load(Ordering::Relaxed), fuse.processed);
+    assert!(
+        shown.load(Ordering::Relaxed) + 12 >= fuse.processed,
+        "shown {} of {}",
+        shown.load(Ordering::Relaxed),
+        fuse.processed
+    );
     // Memory is bounded: the pools made no new buffers once running.
-    assert_eq!(pools.captures_created, pools_early.captures_created, "capture buffers grew");
-    assert!(pools.frames_created <= 2 * (config.queue_depth + 4), "{} frames", pools.frames_created);
-    assert!(pools.clouds_created <= 3 * (config.queue_depth + 4), "{} clouds", pools.clouds_created);
+    assert_eq!(
+        pools.captures_created, pools_early.captures_created,
+        "capture buffers grew"
+    );
+    assert!(
+        pools.frames_created <= 2 * (config.queue_depth + 4),
+        "{} frames",
+        pools.frames_created
+    );
+    assert!(
+        pools.clouds_created <= 3 * (config.queue_depth + 4),
+        "{} clouds",
+        pools.clouds_created
+    );
 }

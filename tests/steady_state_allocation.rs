@@ -26,7 +26,10 @@ fn trace() {
     }
     IN_TRACE.with(|t| {
         if !t.replace(true) {
-            eprintln!("allocation:\n{}", std::backtrace::Backtrace::force_capture());
+            eprintln!(
+                "allocation:\n{}",
+                std::backtrace::Backtrace::force_capture()
+            );
             t.set(false);
         }
     });
@@ -86,24 +89,42 @@ fn wait_for(pipeline: &RunningPipeline, holograms: u64, limit: Duration) -> bool
 
 #[test]
 fn the_steady_state_allocates_nothing() {
-    TRACE.store(std::env::var_os("HOLORIG_ALLOC_TRACE").is_some(), Ordering::SeqCst);
+    TRACE.store(
+        std::env::var_os("HOLORIG_ALLOC_TRACE").is_some(),
+        Ordering::SeqCst,
+    );
     // The counter must see an allocation when there is one (guards the test itself). One test
     // per binary, so nothing else runs while it counts.
     COUNTING.store(true, Ordering::SeqCst);
     let v: Vec<u64> = std::hint::black_box(vec![1, 2, 3]);
     COUNTING.store(false, Ordering::SeqCst);
     assert_eq!(v.len(), 3);
-    assert!(ALLOCATIONS.swap(0, Ordering::SeqCst) > 0, "the counting allocator counts");
+    assert!(
+        ALLOCATIONS.swap(0, Ordering::SeqCst) > 0,
+        "the counting allocator counts"
+    );
 
-    let rig = common::still_rig(RigConfig { seed: 3, ..RigConfig::default() });
+    let rig = common::still_rig(RigConfig {
+        seed: 3,
+        ..RigConfig::default()
+    });
     let config = common::pipeline_config(&rig, 2, 256, vec![520e-9, 638e-9]);
-    let outputs: Vec<Box<dyn SlmOutput>> =
-        (0..2).map(|_| Box::new(NullOutput::new(common::slm_geometry(&config))) as Box<dyn SlmOutput>).collect();
-    let sources: Vec<Box<dyn RgbdSource>> = rig.devices().into_iter().map(|d| Box::new(d) as Box<dyn RgbdSource>).collect();
-    let pipeline = RunningPipeline::start(sources, &rig.extrinsics(), outputs, &config).expect("start");
+    let outputs: Vec<Box<dyn SlmOutput>> = (0..2)
+        .map(|_| Box::new(NullOutput::new(common::slm_geometry(&config))) as Box<dyn SlmOutput>)
+        .collect();
+    let sources: Vec<Box<dyn RgbdSource>> = rig
+        .devices()
+        .into_iter()
+        .map(|d| Box::new(d) as Box<dyn RgbdSource>)
+        .collect();
+    let pipeline =
+        RunningPipeline::start(sources, &rig.extrinsics(), outputs, &config).expect("start");
 
     // Warm up: every pool and buffer reaches its working size.
-    assert!(wait_for(&pipeline, 16, Duration::from_secs(120)), "warm-up produced too few holograms");
+    assert!(
+        wait_for(&pipeline, 16, Duration::from_secs(120)),
+        "warm-up produced too few holograms"
+    );
     let before = pipeline.holograms();
     COUNTING.store(true, Ordering::SeqCst);
     let steady = wait_for(&pipeline, before + 12, Duration::from_secs(120));
@@ -113,6 +134,13 @@ fn the_steady_state_allocates_nothing() {
 
     let report = pipeline.stop().expect("clean stop");
     assert!(steady, "the pipeline stalled: {during} holograms");
-    assert_eq!(allocations, 0, "{allocations} allocations while {during} holograms were made");
-    assert!(report.stages.iter().all(|s| s.errors == 0), "{:?}", report.stages);
+    assert_eq!(
+        allocations, 0,
+        "{allocations} allocations while {during} holograms were made"
+    );
+    assert!(
+        report.stages.iter().all(|s| s.errors == 0),
+        "{:?}",
+        report.stages
+    );
 }

@@ -57,7 +57,13 @@ pub struct SimSection {
 
 impl Default for SimSection {
     fn default() -> Self {
-        Self { seed: 1, frames: 30, noise: "kinect".into(), ring_radius_m: 1.7, real_time: true }
+        Self {
+            seed: 1,
+            frames: 30,
+            noise: "kinect".into(),
+            ring_radius_m: 1.7,
+            real_time: true,
+        }
     }
 }
 
@@ -174,7 +180,9 @@ impl Default for RigFile {
             .iter()
             .map(|deg| {
                 let a = deg.to_radians();
-                ViewerSection { position_m: [a.cos(), a.sin(), 1.0] }
+                ViewerSection {
+                    position_m: [a.cos(), a.sin(), 1.0],
+                }
             })
             .collect();
         Self {
@@ -190,7 +198,10 @@ impl Default for RigFile {
 impl RigFile {
     /// Parse and validate TOML text; `path` names it in errors.
     pub fn parse(text: &str, path: &str) -> Result<Self, ConfigError> {
-        let file: Self = toml::from_str(text).map_err(|e| ConfigError::Parse { path: path.to_string(), message: e.to_string() })?;
+        let file: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_string(),
+            message: e.to_string(),
+        })?;
         file.validate(path)?;
         Ok(file)
     }
@@ -198,44 +209,96 @@ impl RigFile {
     /// Read, parse and validate a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: name.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: name.clone(),
+            source,
+        })?;
         Self::parse(&text, &name)
     }
 
     /// Check every value's range.
     pub fn validate(&self, path: &str) -> Result<(), ConfigError> {
-        let bad = |key: &str, message: String| Err(ConfigError::Value { path: path.into(), key: key.into(), message });
+        let bad = |key: &str, message: String| {
+            Err(ConfigError::Value {
+                path: path.into(),
+                key: key.into(),
+                message,
+            })
+        };
         if !matches!(self.sim.noise.as_str(), "kinect" | "none") {
-            return bad("sim.noise", format!("{:?}: allowed values are \"kinect\", \"none\"", self.sim.noise));
+            return bad(
+                "sim.noise",
+                format!(
+                    "{:?}: allowed values are \"kinect\", \"none\"",
+                    self.sim.noise
+                ),
+            );
         }
         if !matches!(self.hologram.zone.as_str(), "nyquist" | "full") {
-            return bad("hologram.zone", format!("{:?}: allowed values are \"nyquist\", \"full\"", self.hologram.zone));
+            return bad(
+                "hologram.zone",
+                format!(
+                    "{:?}: allowed values are \"nyquist\", \"full\"",
+                    self.hologram.zone
+                ),
+            );
         }
         let h = &self.hologram;
         if h.width == 0 || h.height == 0 || h.width > 16384 || h.height > 16384 {
-            return bad("hologram.width", format!("{}x{}: each side must be 1..=16384 pixels", h.width, h.height));
+            return bad(
+                "hologram.width",
+                format!(
+                    "{}x{}: each side must be 1..=16384 pixels",
+                    h.width, h.height
+                ),
+            );
         }
         if !(h.pitch_m > 0.0 && h.pitch_m < 1e-3) {
-            return bad("hologram.pitch_m", format!("{}: must be in (0, 1e-3) m", h.pitch_m));
+            return bad(
+                "hologram.pitch_m",
+                format!("{}: must be in (0, 1e-3) m", h.pitch_m),
+            );
         }
-        if h.wavelengths_m.is_empty() || h.wavelengths_m.iter().any(|l| !(*l > 100e-9 && *l < 2e-6)) {
-            return bad("hologram.wavelengths_m", format!("{:?}: one or more wavelengths in (100e-9, 2e-6) m", h.wavelengths_m));
+        if h.wavelengths_m.is_empty() || h.wavelengths_m.iter().any(|l| !(*l > 100e-9 && *l < 2e-6))
+        {
+            return bad(
+                "hologram.wavelengths_m",
+                format!(
+                    "{:?}: one or more wavelengths in (100e-9, 2e-6) m",
+                    h.wavelengths_m
+                ),
+            );
         }
         if !(h.distance_m > 0.0 && h.distance_m.is_finite()) {
-            return bad("hologram.distance_m", format!("{}: must be positive", h.distance_m));
+            return bad(
+                "hologram.distance_m",
+                format!("{}: must be positive", h.distance_m),
+            );
         }
         if !(h.fill > 0.0 && h.fill <= 1.0) {
             return bad("hologram.fill", format!("{}: must be in (0, 1]", h.fill));
         }
         let f = &self.fusion;
         if !(f.range_m[0] >= 0.0 && f.range_m[0] < f.range_m[1]) {
-            return bad("fusion.range_m", format!("{:?}: need 0 <= min < max", f.range_m));
+            return bad(
+                "fusion.range_m",
+                format!("{:?}: need 0 <= min < max", f.range_m),
+            );
         }
         if (0..3).any(|i| f.roi_min_m[i] >= f.roi_max_m[i]) {
-            return bad("fusion.roi_min_m", format!("{:?} is not below roi_max_m {:?}", f.roi_min_m, f.roi_max_m));
+            return bad(
+                "fusion.roi_min_m",
+                format!("{:?} is not below roi_max_m {:?}", f.roi_min_m, f.roi_max_m),
+            );
         }
-        if !(f.voxel_m > 0.0) || f.point_budget == 0 {
-            return bad("fusion.voxel_m", format!("voxel {} m and budget {}: both must be positive", f.voxel_m, f.point_budget));
+        if f.voxel_m.is_nan() || f.voxel_m <= 0.0 || f.point_budget == 0 {
+            return bad(
+                "fusion.voxel_m",
+                format!(
+                    "voxel {} m and budget {}: both must be positive",
+                    f.voxel_m, f.point_budget
+                ),
+            );
         }
         if self.viewers.is_empty() {
             return bad("viewers", "at least one [[viewers]] entry is needed".into());
@@ -263,13 +326,19 @@ mod tests {
 
     #[test]
     fn an_empty_file_is_the_default() {
-        assert_eq!(RigFile::parse("", "e.toml").expect("parses"), RigFile::default());
+        assert_eq!(
+            RigFile::parse("", "e.toml").expect("parses"),
+            RigFile::default()
+        );
     }
 
     #[test]
     fn errors_name_the_key_line_and_allowed_values() {
         let e = RigFile::parse("[hologram]\nzone = \"wide\"\n", "a.toml").expect_err("bad zone");
-        assert_eq!(e.to_string(), "a.toml: hologram.zone: \"wide\": allowed values are \"nyquist\", \"full\"");
+        assert_eq!(
+            e.to_string(),
+            "a.toml: hologram.zone: \"wide\": allowed values are \"nyquist\", \"full\""
+        );
         let e = RigFile::parse("[hologram]\npitch = 8e-6\n", "b.toml").expect_err("unknown key");
         let msg = e.to_string();
         assert!(msg.contains("line 2") && msg.contains("pitch"), "{msg}");

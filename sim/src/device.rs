@@ -44,7 +44,11 @@ impl RayTables {
     pub fn new(cal: &DeviceCalibration, color: bool) -> Self {
         Self {
             depth: table(&cal.depth.intrinsics),
-            color: if color { table(&cal.color.intrinsics) } else { Vec::new() },
+            color: if color {
+                table(&cal.color.intrinsics)
+            } else {
+                Vec::new()
+            },
         }
     }
 }
@@ -84,7 +88,11 @@ const LIGHT: DVec3 = DVec3::new(0.3, 0.2, 1.0);
 
 fn linear_to_srgb(x: f64) -> f64 {
     let x = x.clamp(0.0, 1.0);
-    if x <= 0.0031308 { 12.92 * x } else { 1.055 * x.powf(1.0 / 2.4) - 0.055 }
+    if x <= 0.0031308 {
+        12.92 * x
+    } else {
+        1.055 * x.powf(1.0 / 2.4) - 0.055
+    }
 }
 
 impl SimCamera {
@@ -97,7 +105,18 @@ impl SimCamera {
         config: RigConfig,
         epoch: Arc<OnceLock<Instant>>,
     ) -> Self {
-        Self { index, truth, calibration, scene, tables, config, epoch, started: false, next_frame: 0, scratch: Vec::new() }
+        Self {
+            index,
+            truth,
+            calibration,
+            scene,
+            tables,
+            config,
+            epoch,
+            started: false,
+            next_frame: 0,
+            scratch: Vec::new(),
+        }
     }
 
     /// This camera's ground truth (pose, clock, bias).
@@ -115,7 +134,9 @@ impl SimCamera {
         let t_us = self.frame_time_s(n) * 1e6;
         let mut rng = Rng::for_stream(self.config.seed, &[self.index as u64, n, 0x7157]);
         let jitter = rng.gaussian() * self.config.timestamp_jitter_us;
-        let ts = self.truth.clock_offset_us as f64 + t_us * (1.0 + self.truth.clock_drift_ppm * 1e-6) + jitter;
+        let ts = self.truth.clock_offset_us as f64
+            + t_us * (1.0 + self.truth.clock_drift_ppm * 1e-6)
+            + jitter;
         ts.max(0.0).round() as u64
     }
 
@@ -129,7 +150,8 @@ impl SimCamera {
         out.sequence = n;
         out.device_timestamp_us = self.device_timestamp_us(n);
         out.depth.resize(k.width, k.height);
-        self.scratch.resize((k.width * k.height) as usize, TruePixel::default());
+        self.scratch
+            .resize((k.width * k.height) as usize, TruePixel::default());
         let cam = self.truth.depth_to_world;
         for (i, ray) in self.tables.depth.iter().enumerate() {
             self.scratch[i] = match ray.and_then(|xy| cast(&self.scene, &cam, xy, &pose, &inv)) {
@@ -142,7 +164,14 @@ impl SimCamera {
             };
         }
         let mut rng = Rng::for_stream(self.config.seed, &[self.index as u64, n, 0xDE97]);
-        noise::apply(&self.config.noise, self.truth.bias, &self.scratch, k.width as usize, &mut rng, &mut out.depth.data_mm);
+        noise::apply(
+            &self.config.noise,
+            self.truth.bias,
+            &self.scratch,
+            k.width as usize,
+            &mut rng,
+            &mut out.depth.data_mm,
+        );
 
         match self.config.color_resolution {
             Some(_) => {
@@ -163,7 +192,11 @@ impl SimCamera {
                     };
                     let px = &mut img.bgra[4 * i..4 * i + 4];
                     for (c, value) in [rgb[2], rgb[1], rgb[0]].into_iter().enumerate() {
-                        let g = if sigma > 0.0 { rng.approx_gaussian() * sigma } else { 0.0 };
+                        let g = if sigma > 0.0 {
+                            rng.approx_gaussian() * sigma
+                        } else {
+                            0.0
+                        };
                         px[c] = (value + g).round().clamp(0.0, 255.0) as u8;
                     }
                     px[3] = 255;
@@ -179,9 +212,14 @@ impl SimCamera {
         let pose = self.scene.object_pose(t);
         let inv = pose.inverse();
         let k = self.calibration.depth.intrinsics;
-        let mut gt = GroundTruthFrame { width: k.width, height: k.height, ..Default::default() };
+        let mut gt = GroundTruthFrame {
+            width: k.width,
+            height: k.height,
+            ..Default::default()
+        };
         for ray in self.tables.depth.iter() {
-            match ray.and_then(|xy| cast(&self.scene, &self.truth.depth_to_world, xy, &pose, &inv)) {
+            match ray.and_then(|xy| cast(&self.scene, &self.truth.depth_to_world, xy, &pose, &inv))
+            {
                 Some((hit, _)) => {
                     gt.points_world.push(hit.point);
                     gt.normals_world.push(hit.normal);
@@ -209,7 +247,10 @@ fn cast(
 ) -> Option<(crate::scene::SceneHit, DVec3)> {
     // Direction (x, y, 1) in the camera frame, so t is the depth along the optical axis.
     let dir_cam = DVec3::new(xy[0], xy[1], 1.0);
-    let ray = Ray { origin: cam.translation_m, dir: cam.apply_vector(dir_cam) };
+    let ray = Ray {
+        origin: cam.translation_m,
+        dir: cam.apply_vector(dir_cam),
+    };
     let hit = scene.cast(&ray, pose, inv)?;
     Some((hit, ray.dir.normalize()))
 }
@@ -236,11 +277,15 @@ impl RgbdSource for SimCamera {
 
     fn next_capture(&mut self, timeout: Duration, out: &mut Capture) -> Result<(), SourceError> {
         if !self.started {
-            return Err(SourceError::NotStarted { serial: self.truth.serial.clone() });
+            return Err(SourceError::NotStarted {
+                serial: self.truth.serial.clone(),
+            });
         }
         let n = self.next_frame;
         if self.config.frame_limit.is_some_and(|limit| n >= limit) {
-            return Err(SourceError::EndOfStream { serial: self.truth.serial.clone() });
+            return Err(SourceError::EndOfStream {
+                serial: self.truth.serial.clone(),
+            });
         }
         if self.config.pacing == Pacing::RealTime {
             let epoch = *self.epoch.get_or_init(Instant::now);
@@ -250,7 +295,10 @@ impl RgbdSource for SimCamera {
                 let wait = due - now;
                 if wait > timeout {
                     std::thread::sleep(timeout);
-                    return Err(SourceError::Timeout { serial: self.truth.serial.clone(), timeout });
+                    return Err(SourceError::Timeout {
+                        serial: self.truth.serial.clone(),
+                        timeout,
+                    });
                 }
                 std::thread::sleep(wait);
             }

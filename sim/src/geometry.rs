@@ -55,7 +55,11 @@ pub enum Shape {
 }
 
 fn orient(normal: DVec3, dir: DVec3) -> DVec3 {
-    if normal.dot(dir) > 0.0 { -normal } else { normal }
+    if normal.dot(dir) > 0.0 {
+        -normal
+    } else {
+        normal
+    }
 }
 
 fn sphere_t(ray: &Ray, centre: DVec3, radius: f64, t_min: f64) -> Option<f64> {
@@ -97,7 +101,11 @@ impl Shape {
                 if t_near > t_far || t_far <= t_min {
                     return None;
                 }
-                let (t, axis_t) = if t_near > t_min { (t_near, tn) } else { (t_far, tf) };
+                let (t, axis_t) = if t_near > t_min {
+                    (t_near, tn)
+                } else {
+                    (t_far, tf)
+                };
                 let n = if t == axis_t.x {
                     DVec3::X
                 } else if t == axis_t.y {
@@ -211,7 +219,10 @@ impl Mesh {
     }
 
     fn build(&mut self, node: usize) {
-        let (first, count) = (self.nodes[node].first as usize, self.nodes[node].count as usize);
+        let (first, count) = (
+            self.nodes[node].first as usize,
+            self.nodes[node].count as usize,
+        );
         let mut lo = DVec3::splat(f64::INFINITY);
         let mut hi = DVec3::splat(f64::NEG_INFINITY);
         for &t in &self.order[first..first + count] {
@@ -240,7 +251,12 @@ impl Mesh {
         });
         self.order[first..first + count].copy_from_slice(&slice);
         let left = self.nodes.len();
-        self.nodes.push(BvhNode { min: lo, max: hi, first: first as u32, count: mid as u32 });
+        self.nodes.push(BvhNode {
+            min: lo,
+            max: hi,
+            first: first as u32,
+            count: mid as u32,
+        });
         self.nodes.push(BvhNode {
             min: lo,
             max: hi,
@@ -343,20 +359,39 @@ mod tests {
 
     #[test]
     fn primitives_hit_where_expected() {
-        let ray = Ray { origin: DVec3::new(0.0, 0.0, -5.0), dir: DVec3::Z };
-        let s = Shape::Sphere { centre: DVec3::ZERO, radius: 1.0 };
+        let ray = Ray {
+            origin: DVec3::new(0.0, 0.0, -5.0),
+            dir: DVec3::Z,
+        };
+        let s = Shape::Sphere {
+            centre: DVec3::ZERO,
+            radius: 1.0,
+        };
         let (t, n) = s.intersect(&ray, 0.0).expect("hit");
         assert!((t - 4.0).abs() < 1e-12 && (n - -DVec3::Z).length() < 1e-12);
-        let c = Shape::Capsule { a: DVec3::new(-1.0, 0.0, 0.0), b: DVec3::new(1.0, 0.0, 0.0), radius: 0.5 };
+        let c = Shape::Capsule {
+            a: DVec3::new(-1.0, 0.0, 0.0),
+            b: DVec3::new(1.0, 0.0, 0.0),
+            radius: 0.5,
+        };
         let (t, n) = c.intersect(&ray, 0.0).expect("hit");
         assert!((t - 4.5).abs() < 1e-12 && (n - -DVec3::Z).length() < 1e-12);
-        let end = Ray { origin: DVec3::new(-5.0, 0.0, 0.0), dir: DVec3::X };
+        let end = Ray {
+            origin: DVec3::new(-5.0, 0.0, 0.0),
+            dir: DVec3::X,
+        };
         let (t, _) = c.intersect(&end, 0.0).expect("hits the end cap");
         assert!((t - 3.5).abs() < 1e-12);
-        let b = Shape::Cuboid { min: DVec3::splat(-1.0), max: DVec3::splat(1.0) };
+        let b = Shape::Cuboid {
+            min: DVec3::splat(-1.0),
+            max: DVec3::splat(1.0),
+        };
         let (t, n) = b.intersect(&ray, 0.0).expect("hit");
         assert!((t - 4.0).abs() < 1e-12 && (n - -DVec3::Z).length() < 1e-12);
-        let miss = Ray { origin: DVec3::new(3.0, 0.0, -5.0), dir: DVec3::Z };
+        let miss = Ray {
+            origin: DVec3::new(3.0, 0.0, -5.0),
+            dir: DVec3::Z,
+        };
         assert!(s.intersect(&miss, 0.0).is_none() && c.intersect(&miss, 0.0).is_none());
     }
 
@@ -383,7 +418,10 @@ mod tests {
         for k in 0..200 {
             let x = (k as f64 * 0.618).fract();
             let y = (k as f64 * 0.377).fract();
-            let ray = Ray { origin: DVec3::new(x, y, 1.0), dir: DVec3::new(0.01, -0.02, -1.0) };
+            let ray = Ray {
+                origin: DVec3::new(x, y, 1.0),
+                dir: DVec3::new(0.01, -0.02, -1.0),
+            };
             let fast = mesh.intersect(&ray, 0.0).map(|h| h.t);
             let brute = (0..mesh.triangles.len())
                 .filter_map(|t| mesh.triangle(&ray, t, 0.0).map(|h| h.0))

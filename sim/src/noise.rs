@@ -163,7 +163,8 @@ pub fn apply(
             let px = truth[i];
             // Draw the same number of variates for every pixel, so a change in one pixel's
             // outcome never shifts the random stream of the others.
-            let (g, r_drop, r_edge, r_mix) = (rng.gaussian(), rng.uniform(), rng.uniform(), rng.uniform());
+            let (g, r_drop, r_edge, r_mix) =
+                (rng.gaussian(), rng.uniform(), rng.uniform(), rng.uniform());
             if px.z_m <= 0.0 {
                 out_mm[i] = 0;
                 continue;
@@ -180,9 +181,17 @@ pub fn apply(
                 ];
                 for j in nbrs.into_iter().flatten() {
                     let zn = truth[j].z_m;
-                    let jump = if zn > 0.0 { (zn - z).abs() } else { f64::INFINITY };
+                    let jump = if zn > 0.0 {
+                        (zn - z).abs()
+                    } else {
+                        f64::INFINITY
+                    };
                     if jump > noise.edge_jump_m && far.is_none_or(|f| jump > (f - z).abs()) {
-                        far = Some(if zn > 0.0 { zn } else { z + 4.0 * noise.edge_jump_m });
+                        far = Some(if zn > 0.0 {
+                            zn
+                        } else {
+                            z + 4.0 * noise.edge_jump_m
+                        });
                     }
                 }
                 if let Some(zf) = far {
@@ -222,7 +231,14 @@ mod tests {
     use super::*;
 
     fn flat(z: f64, n: usize) -> Vec<TruePixel> {
-        vec![TruePixel { z_m: z, cos_incidence: 1.0, concave_m: 10.0 }; n]
+        vec![
+            TruePixel {
+                z_m: z,
+                cos_incidence: 1.0,
+                concave_m: 10.0
+            };
+            n
+        ]
     }
 
     #[test]
@@ -241,13 +257,31 @@ mod tests {
 
     #[test]
     fn kinect_sigma_grows_with_distance_and_obliquity() {
-        let noise = DepthNoise { dropout_probability: 0.0, multipath_bias_m: 0.0, ..DepthNoise::kinect() };
-        let bias = DeviceBias { offset_m: 0.0, scale: 0.0 };
+        let noise = DepthNoise {
+            dropout_probability: 0.0,
+            multipath_bias_m: 0.0,
+            ..DepthNoise::kinect()
+        };
+        let bias = DeviceBias {
+            offset_m: 0.0,
+            scale: 0.0,
+        };
         let measure = |z: f64, cos: f64| {
-            let truth = vec![TruePixel { z_m: z, cos_incidence: cos, concave_m: 10.0 }; 40_000];
+            let truth = vec![
+                TruePixel {
+                    z_m: z,
+                    cos_incidence: cos,
+                    concave_m: 10.0
+                };
+                40_000
+            ];
             let mut out = vec![0u16; truth.len()];
             apply(&noise, bias, &truth, 200, &mut Rng::new(5), &mut out);
-            let vals: Vec<f64> = out.iter().filter(|&&d| d > 0).map(|&d| d as f64 / 1000.0).collect();
+            let vals: Vec<f64> = out
+                .iter()
+                .filter(|&&d| d > 0)
+                .map(|&d| d as f64 / 1000.0)
+                .collect();
             let mean = vals.iter().sum::<f64>() / vals.len() as f64;
             let var = vals.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / vals.len() as f64;
             (mean, var.sqrt())
@@ -256,7 +290,10 @@ mod tests {
         let (_, s3) = measure(3.0, 1.0);
         let (_, s1o) = measure(1.0, 0.4);
         assert!((m1 - 1.0).abs() < 1e-4, "unbiased mean {m1}");
-        assert!((s1 - noise.sigma_m(1.0, 1.0)).abs() < 2e-4, "sigma at 1 m {s1}");
+        assert!(
+            (s1 - noise.sigma_m(1.0, 1.0)).abs() < 2e-4,
+            "sigma at 1 m {s1}"
+        );
         assert!(s3 > 3.0 * s1, "sigma grows with distance: {s1} -> {s3}");
         assert!(s1o > 1.3 * s1, "oblique is noisier: {s1} -> {s1o}");
         assert!(s3 < 0.017, "within the published worst case");
@@ -265,7 +302,10 @@ mod tests {
     #[test]
     fn edges_get_invalid_and_flying_pixels() {
         let noise = DepthNoise::kinect();
-        let bias = DeviceBias { offset_m: 0.0, scale: 0.0 };
+        let bias = DeviceBias {
+            offset_m: 0.0,
+            scale: 0.0,
+        };
         // Left half at 1 m, right half at 2 m: the two middle columns are edge pixels.
         let (w, h) = (20, 500);
         let mut truth = flat(1.0, w * h);

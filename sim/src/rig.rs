@@ -22,7 +22,11 @@ pub fn default_calibration_paths() -> Vec<PathBuf> {
         v.push(PathBuf::from(p));
     }
     let rel = "data/k4a/pyk4a-calibration.json";
-    v.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared").join(rel));
+    v.push(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../shared")
+            .join(rel),
+    );
     v.push(PathBuf::from("../shared").join(rel));
     v.push(PathBuf::from("shared").join(rel));
     v
@@ -35,7 +39,9 @@ pub enum RigError {
     #[error(transparent)]
     Calibration(#[from] CalibrationError),
     /// No calibration file was found.
-    #[error("no Azure Kinect calibration found; looked in: {looked}. Set HOLORIG_K4A_CALIBRATION to a calibration.json")]
+    #[error(
+        "no Azure Kinect calibration found; looked in: {looked}. Set HOLORIG_K4A_CALIBRATION to a calibration.json"
+    )]
     NoCalibration {
         /// The paths tried.
         looked: String,
@@ -59,7 +65,11 @@ pub fn load_default_calibration() -> Result<RawCalibration, RigError> {
         }
     }
     Err(RigError::NoCalibration {
-        looked: paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "),
+        looked: paths
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
     })
 }
 
@@ -166,10 +176,16 @@ impl SimRig {
     /// Build the rig around `scene` with the device calibration `raw`.
     pub fn new(config: RigConfig, scene: Scene, raw: &RawCalibration) -> Result<Self, RigError> {
         if !(config.fps > 0.0 && config.fps <= 120.0) {
-            return Err(RigError::Parameter { field: "fps", message: format!("{} is not in (0, 120]", config.fps) });
+            return Err(RigError::Parameter {
+                field: "fps",
+                message: format!("{} is not in (0, 120]", config.fps),
+            });
         }
         if config.azimuths_deg.is_empty() {
-            return Err(RigError::Parameter { field: "azimuths_deg", message: "no camera position".into() });
+            return Err(RigError::Parameter {
+                field: "azimuths_deg",
+                message: "no camera position".into(),
+            });
         }
         let color = config.color_resolution.unwrap_or_default();
         let calibration = raw.device_calibration(config.depth_mode, color);
@@ -179,12 +195,17 @@ impl SimRig {
         for &h in &config.ring_heights_m {
             for &az in &config.azimuths_deg {
                 let a = az.to_radians();
-                let eye = DVec3::new(config.ring_radius_m * a.cos(), config.ring_radius_m * a.sin(), h);
+                let eye = DVec3::new(
+                    config.ring_radius_m * a.cos(),
+                    config.ring_radius_m * a.sin(),
+                    h,
+                );
                 let target = DVec3::new(0.0, 0.0, config.target_height_m);
-                let depth_to_world = RigidTransform::look_at(eye, target, DVec3::Z).ok_or(RigError::Parameter {
-                    field: "target_height_m",
-                    message: "a camera looks straight up or down".into(),
-                })?;
+                let depth_to_world =
+                    RigidTransform::look_at(eye, target, DVec3::Z).ok_or(RigError::Parameter {
+                        field: "target_height_m",
+                        message: "a camera looks straight up or down".into(),
+                    })?;
                 let mut rng = Rng::for_stream(config.seed, &[index, 0xC10C]);
                 cameras.push(CameraTruth {
                     serial: format!("SIM{:09}", index + 1),
@@ -198,8 +219,18 @@ impl SimRig {
                 index += 1;
             }
         }
-        let tables = Arc::new(crate::device::RayTables::new(&calibration, config.color_resolution.is_some()));
-        Ok(Self { config, scene: Arc::new(scene), calibration, cameras, epoch: Arc::new(OnceLock::new()), tables })
+        let tables = Arc::new(crate::device::RayTables::new(
+            &calibration,
+            config.color_resolution.is_some(),
+        ));
+        Ok(Self {
+            config,
+            scene: Arc::new(scene),
+            calibration,
+            cameras,
+            epoch: Arc::new(OnceLock::new()),
+            tables,
+        })
     }
 
     /// The default rig: the person scene, the default calibration, the given config.
@@ -215,7 +246,10 @@ impl SimRig {
 
     /// Per-device grouping offsets, microseconds (see [`CameraTruth::grouping_offset_us`]).
     pub fn grouping_offsets_us(&self) -> Vec<i64> {
-        self.cameras.iter().map(|c| c.grouping_offset_us()).collect()
+        self.cameras
+            .iter()
+            .map(|c| c.grouping_offset_us())
+            .collect()
     }
 
     /// How long a capture-set grouper should wait for this rig's missing frames: the virtual

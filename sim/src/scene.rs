@@ -42,12 +42,20 @@ impl Material {
         match *self {
             Material::Solid(c) => c,
             Material::Stripes(a, b, period) => {
-                if (p_obj.z / period).floor() as i64 % 2 == 0 { a } else { b }
+                if (p_obj.z / period).floor() as i64 % 2 == 0 {
+                    a
+                } else {
+                    b
+                }
             }
             Material::Head { skin, hair, centre } => {
                 let d = p_obj - centre;
                 // Hair on top and at the back; the face looks along +x.
-                if d.z > 0.03 || d.x < -0.02 { hair } else { skin }
+                if d.z > 0.03 || d.x < -0.02 {
+                    hair
+                } else {
+                    skin
+                }
             }
         }
     }
@@ -156,7 +164,11 @@ fn ray_hits_box(ray: &Ray, lo: DVec3, hi: DVec3) -> bool {
 
 fn srgb_to_linear(c: u8) -> f32 {
     let x = c as f32 / 255.0;
-    if x <= 0.04045 { x / 12.92 } else { ((x + 0.055) / 1.055).powf(2.4) }
+    if x <= 0.04045 {
+        x / 12.92
+    } else {
+        ((x + 0.055) / 1.055).powf(2.4)
+    }
 }
 
 /// The default person, 1.73 m tall, built from spheres, capsules and boxes.
@@ -167,28 +179,78 @@ pub fn person() -> Vec<(Shape, Material)> {
     let shoes = Material::Solid([0.03, 0.03, 0.03]);
     let v = DVec3::new;
     let mut parts = vec![
-        (Shape::Sphere { centre: v(0.0, 0.0, 1.62), radius: 0.105 }, Material::Head {
-            skin,
-            hair: [0.08, 0.05, 0.03],
-            centre: v(0.0, 0.0, 1.62),
-        }),
-        (Shape::Sphere { centre: v(0.1, 0.0, 1.6), radius: 0.022 }, Material::Solid(skin)),
-        (Shape::Capsule { a: v(0.0, 0.0, 1.45), b: v(0.0, 0.0, 1.53), radius: 0.05 }, Material::Solid(skin)),
-        (Shape::Capsule { a: v(0.0, 0.0, 1.0), b: v(0.0, 0.0, 1.3), radius: 0.16 }, shirt),
-        (Shape::Capsule { a: v(0.0, -0.17, 1.38), b: v(0.0, 0.17, 1.38), radius: 0.075 }, shirt),
+        (
+            Shape::Sphere {
+                centre: v(0.0, 0.0, 1.62),
+                radius: 0.105,
+            },
+            Material::Head {
+                skin,
+                hair: [0.08, 0.05, 0.03],
+                centre: v(0.0, 0.0, 1.62),
+            },
+        ),
+        (
+            Shape::Sphere {
+                centre: v(0.1, 0.0, 1.6),
+                radius: 0.022,
+            },
+            Material::Solid(skin),
+        ),
+        (
+            Shape::Capsule {
+                a: v(0.0, 0.0, 1.45),
+                b: v(0.0, 0.0, 1.53),
+                radius: 0.05,
+            },
+            Material::Solid(skin),
+        ),
+        (
+            Shape::Capsule {
+                a: v(0.0, 0.0, 1.0),
+                b: v(0.0, 0.0, 1.3),
+                radius: 0.16,
+            },
+            shirt,
+        ),
+        (
+            Shape::Capsule {
+                a: v(0.0, -0.17, 1.38),
+                b: v(0.0, 0.17, 1.38),
+                radius: 0.075,
+            },
+            shirt,
+        ),
     ];
     for side in [-1.0, 1.0] {
         parts.push((
-            Shape::Capsule { a: v(0.0, side * 0.24, 1.38), b: v(0.06, side * 0.31, 0.9), radius: 0.05 },
+            Shape::Capsule {
+                a: v(0.0, side * 0.24, 1.38),
+                b: v(0.06, side * 0.31, 0.9),
+                radius: 0.05,
+            },
             shirt,
         ));
-        parts.push((Shape::Sphere { centre: v(0.07, side * 0.315, 0.86), radius: 0.045 }, Material::Solid(skin)));
         parts.push((
-            Shape::Capsule { a: v(0.0, side * 0.1, 0.14), b: v(0.0, side * 0.1, 0.92), radius: 0.075 },
+            Shape::Sphere {
+                centre: v(0.07, side * 0.315, 0.86),
+                radius: 0.045,
+            },
+            Material::Solid(skin),
+        ));
+        parts.push((
+            Shape::Capsule {
+                a: v(0.0, side * 0.1, 0.14),
+                b: v(0.0, side * 0.1, 0.92),
+                radius: 0.075,
+            },
             trousers,
         ));
         parts.push((
-            Shape::Cuboid { min: v(-0.07, side * 0.1 - 0.055, 0.0), max: v(0.17, side * 0.1 + 0.055, 0.09) },
+            Shape::Cuboid {
+                min: v(-0.07, side * 0.1 - 0.055, 0.0),
+                max: v(0.17, side * 0.1 + 0.055, 0.09),
+            },
             shoes,
         ));
     }
@@ -197,9 +259,16 @@ pub fn person() -> Vec<(Shape, Material)> {
 
 impl Scene {
     /// A room of the given half width and height around the object.
-    pub fn new(object: ObjectGeometry, motion: Motion, room_half_width_m: f64, room_height_m: f64) -> Self {
+    pub fn new(
+        object: ObjectGeometry,
+        motion: Motion,
+        room_half_width_m: f64,
+        room_height_m: f64,
+    ) -> Self {
         let part_spheres: Vec<(DVec3, f64)> = match &object {
-            ObjectGeometry::Primitives(parts) => parts.iter().map(|(s, _)| s.bounding_sphere()).collect(),
+            ObjectGeometry::Primitives(parts) => {
+                parts.iter().map(|(s, _)| s.bounding_sphere()).collect()
+            }
             ObjectGeometry::Mesh { .. } => Vec::new(),
         };
         let bound_box = match &object {
@@ -207,16 +276,16 @@ impl Scene {
                 (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
                 |(a, b), (c, r)| (a.min(*c - *r), b.max(*c + *r)),
             ),
-            ObjectGeometry::Mesh { mesh, .. } => mesh.bounds().unwrap_or((DVec3::ZERO, DVec3::ZERO)),
+            ObjectGeometry::Mesh { mesh, .. } => {
+                mesh.bounds().unwrap_or((DVec3::ZERO, DVec3::ZERO))
+            }
         };
         let (bound_centre, bound_radius, low_parts) = match &object {
             ObjectGeometry::Primitives(parts) => {
-                let lo = parts
-                    .iter()
-                    .map(|(s, _)| s.bounding_sphere())
-                    .fold((DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)), |(a, b), (c, r)| {
-                        (a.min(c - r), b.max(c + r))
-                    });
+                let lo = parts.iter().map(|(s, _)| s.bounding_sphere()).fold(
+                    (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+                    |(a, b), (c, r)| (a.min(c - r), b.max(c + r)),
+                );
                 let centre = (lo.0 + lo.1) * 0.5;
                 let radius = parts
                     .iter()
@@ -252,7 +321,12 @@ impl Scene {
 
     /// The default scene: the person in a 4.4 m square room, turning and swaying.
     pub fn default_person() -> Self {
-        Self::new(ObjectGeometry::Primitives(person()), Motion::default(), 2.2, 2.8)
+        Self::new(
+            ObjectGeometry::Primitives(person()),
+            Motion::default(),
+            2.2,
+            2.8,
+        )
     }
 
     /// A scene around a mesh read from PLY, scaled by `scale` and stood on the floor, centred.
@@ -263,10 +337,9 @@ impl Scene {
             .iter()
             .map(|p| p.as_dvec3() * scale)
             .collect();
-        if let Some((lo, hi)) = verts
-            .iter()
-            .fold(None, |acc: Option<(DVec3, DVec3)>, p| Some(acc.map_or((*p, *p), |(a, b)| (a.min(*p), b.max(*p)))))
-        {
+        if let Some((lo, hi)) = verts.iter().fold(None, |acc: Option<(DVec3, DVec3)>, p| {
+            Some(acc.map_or((*p, *p), |(a, b)| (a.min(*p), b.max(*p))))
+        }) {
             let shift = DVec3::new(-(lo.x + hi.x) * 0.5, -(lo.y + hi.y) * 0.5, -lo.z);
             verts.iter_mut().for_each(|p| *p += shift);
         }
@@ -274,11 +347,20 @@ impl Scene {
             data.cloud
                 .colors
                 .iter()
-                .map(|c| [srgb_to_linear(c[0]), srgb_to_linear(c[1]), srgb_to_linear(c[2])])
+                .map(|c| {
+                    [
+                        srgb_to_linear(c[0]),
+                        srgb_to_linear(c[1]),
+                        srgb_to_linear(c[2]),
+                    ]
+                })
                 .collect()
         });
         Self::new(
-            ObjectGeometry::Mesh { mesh: Mesh::new(verts, data.faces.clone()), albedo },
+            ObjectGeometry::Mesh {
+                mesh: Mesh::new(verts, data.faces.clone()),
+                albedo,
+            },
             motion,
             2.2,
             2.8,
@@ -290,30 +372,45 @@ impl Scene {
         let m = &self.motion;
         let heading = m.heading_rad + m.turn_rate_rad_s * t_s;
         let sway = m.sway_amplitude_m * (std::f64::consts::TAU * t_s / m.sway_period_s).sin();
-        RigidTransform { rotation: DMat3::from_rotation_z(heading), translation_m: DVec3::new(sway, 0.0, 0.0) }
+        RigidTransform {
+            rotation: DMat3::from_rotation_z(heading),
+            translation_m: DVec3::new(sway, 0.0, 0.0),
+        }
     }
 
     /// The object's bounding sphere in world coordinates at time `t_s` (centre, radius).
     pub fn object_bounds(&self, t_s: f64) -> (DVec3, f64) {
-        (self.object_pose(t_s).apply(self.bound_centre), self.bound_radius)
+        (
+            self.object_pose(t_s).apply(self.bound_centre),
+            self.bound_radius,
+        )
     }
 
     /// Cast a world ray at time `t_s`; `pose` must be `object_pose(t_s)` (passed in so a frame
     /// computes it once).
-    pub fn cast(&self, ray: &Ray, pose: &RigidTransform, pose_inv: &RigidTransform) -> Option<SceneHit> {
+    pub fn cast(
+        &self,
+        ray: &Ray,
+        pose: &RigidTransform,
+        pose_inv: &RigidTransform,
+    ) -> Option<SceneHit> {
         let mut best = self.cast_room(ray);
-        let local = Ray { origin: pose_inv.apply(ray.origin), dir: pose_inv.apply_vector(ray.dir) };
+        let local = Ray {
+            origin: pose_inv.apply(ray.origin),
+            dir: pose_inv.apply_vector(ray.dir),
+        };
         let may_hit = ray_hits_box(&local, self.bound_box.0, self.bound_box.1);
-        if may_hit && let Some((hit, albedo)) = self.cast_object(&local) {
-            if best.as_ref().is_none_or(|h| hit.t < h.t) {
-                best = Some(SceneHit {
-                    t: hit.t,
-                    point: ray.origin + ray.dir * hit.t,
-                    normal: pose.apply_vector(hit.normal),
-                    id: ID_OBJECT,
-                    albedo,
-                });
-            }
+        if may_hit
+            && let Some((hit, albedo)) = self.cast_object(&local)
+            && best.as_ref().is_none_or(|h| hit.t < h.t)
+        {
+            best = Some(SceneHit {
+                t: hit.t,
+                point: ray.origin + ray.dir * hit.t,
+                normal: pose.apply_vector(hit.normal),
+                id: ID_OBJECT,
+                albedo,
+            });
         }
         best
     }
@@ -336,7 +433,15 @@ impl Scene {
                 let (t, n, i) = best?;
                 let p = local.origin + local.dir * t;
                 let n = if n.dot(local.dir) > 0.0 { -n } else { n };
-                Some((Hit { t, normal: n, shape: i, triangle: None }, parts[i].1.albedo(p)))
+                Some((
+                    Hit {
+                        t,
+                        normal: n,
+                        shape: i,
+                        triangle: None,
+                    },
+                    parts[i].1.albedo(p),
+                ))
             }
             ObjectGeometry::Mesh { mesh, albedo } => {
                 let hit = mesh.intersect(local, 1e-9)?;
@@ -382,7 +487,13 @@ impl Scene {
                 continue;
             }
             let p = ray.origin + ray.dir * t;
-            best = Some(SceneHit { t, point: p, normal: n, id, albedo: self.room_albedo(id, p, n) });
+            best = Some(SceneHit {
+                t,
+                point: p,
+                normal: n,
+                id,
+                albedo: self.room_albedo(id, p, n),
+            });
         }
         best
     }
@@ -390,11 +501,19 @@ impl Scene {
     fn room_albedo(&self, id: u16, p: DVec3, n: DVec3) -> [f32; 3] {
         if id == ID_FLOOR {
             let tile = ((p.x / 0.5).floor() as i64 + (p.y / 0.5).floor() as i64).rem_euclid(2);
-            if tile == 0 { [0.22, 0.22, 0.24] } else { [0.4, 0.38, 0.36] }
+            if tile == 0 {
+                [0.22, 0.22, 0.24]
+            } else {
+                [0.4, 0.38, 0.36]
+            }
         } else {
             // Vertical stripes along the wall's own horizontal axis.
             let along = if n.x.abs() > 0.5 { p.y } else { p.x };
-            if (along / 0.3).floor() as i64 % 2 == 0 { [0.7, 0.64, 0.52] } else { [0.6, 0.56, 0.47] }
+            if (along / 0.3).floor() as i64 % 2 == 0 {
+                [0.7, 0.64, 0.52]
+            } else {
+                [0.6, 0.56, 0.47]
+            }
         }
     }
 
@@ -406,10 +525,16 @@ impl Scene {
         match id {
             ID_FLOOR => {
                 let local = pose_inv.apply(p);
-                let to_object = self.low_parts.iter().map(|s| sdf(s, local)).fold(f64::INFINITY, f64::min);
+                let to_object = self
+                    .low_parts
+                    .iter()
+                    .map(|s| sdf(s, local))
+                    .fold(f64::INFINITY, f64::min);
                 to_walls.min(to_object.max(0.0))
             }
-            ID_WALL => to_walls.min(p.z.max(0.0)).min((self.room_height_m - p.z).max(0.0)),
+            ID_WALL => to_walls
+                .min(p.z.max(0.0))
+                .min((self.room_height_m - p.z).max(0.0)),
             ID_OBJECT => p.z.max(0.0),
             _ => f64::INFINITY,
         }
@@ -438,14 +563,25 @@ mod tests {
 
     #[test]
     fn a_ray_down_the_middle_hits_the_head_then_floor_without_object() {
-        let scene = Scene::new(ObjectGeometry::Primitives(person()), Motion::still(0.0), 2.2, 2.8);
+        let scene = Scene::new(
+            ObjectGeometry::Primitives(person()),
+            Motion::still(0.0),
+            2.2,
+            2.8,
+        );
         let pose = scene.object_pose(0.0);
         let inv = pose.inverse();
-        let ray = Ray { origin: DVec3::new(0.0, 0.0, 2.5), dir: -DVec3::Z };
+        let ray = Ray {
+            origin: DVec3::new(0.0, 0.0, 2.5),
+            dir: -DVec3::Z,
+        };
         let hit = scene.cast(&ray, &pose, &inv).expect("hit");
         assert_eq!(hit.id, ID_OBJECT);
         assert!((hit.point.z - (1.62 + 0.105)).abs() < 1e-9);
-        let side = Ray { origin: DVec3::new(1.5, 1.5, 2.5), dir: -DVec3::Z };
+        let side = Ray {
+            origin: DVec3::new(1.5, 1.5, 2.5),
+            dir: -DVec3::Z,
+        };
         let hit = scene.cast(&side, &pose, &inv).expect("hit");
         assert_eq!(hit.id, ID_FLOOR);
         assert!((hit.normal - DVec3::Z).length() < 1e-12);

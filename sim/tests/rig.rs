@@ -9,7 +9,12 @@ use holorig_sim::{Pacing, RigConfig, SimRig};
 use std::time::Duration;
 
 fn config(noise: DepthNoise) -> RigConfig {
-    RigConfig { noise, pacing: Pacing::AsFastAsPossible, seed: 42, ..RigConfig::default() }
+    RigConfig {
+        noise,
+        pacing: Pacing::AsFastAsPossible,
+        seed: 42,
+        ..RigConfig::default()
+    }
 }
 
 fn capture(rig: &SimRig, cam: usize, frames: u64) -> Vec<Capture> {
@@ -18,7 +23,8 @@ fn capture(rig: &SimRig, cam: usize, frames: u64) -> Vec<Capture> {
     (0..frames)
         .map(|_| {
             let mut c = Capture::default();
-            dev.next_capture(Duration::from_secs(1), &mut c).expect("capture");
+            dev.next_capture(Duration::from_secs(1), &mut c)
+                .expect("capture");
             c
         })
         .collect()
@@ -36,24 +42,48 @@ fn same_seed_gives_the_same_bytes() {
             assert_eq!(x.color, y.color);
             assert_eq!(x.device_timestamp_us, y.device_timestamp_us);
         }
-        assert_ne!(fa[0].depth, fa[1].depth, "the scene moves and the noise is fresh");
+        assert_ne!(
+            fa[0].depth, fa[1].depth,
+            "the scene moves and the noise is fresh"
+        );
     }
-    let c = SimRig::standard(RigConfig { seed: 43, ..config(DepthNoise::kinect()) }).expect("rig");
-    assert_ne!(capture(&c, 0, 1)[0].depth, capture(&a, 0, 1)[0].depth, "another seed, other noise");
+    let c = SimRig::standard(RigConfig {
+        seed: 43,
+        ..config(DepthNoise::kinect())
+    })
+    .expect("rig");
+    assert_ne!(
+        capture(&c, 0, 1)[0].depth,
+        capture(&a, 0, 1)[0].depth,
+        "another seed, other noise"
+    );
 }
 
 #[test]
 fn the_rig_matches_the_paper_layout_and_sees_the_object() {
     let rig = SimRig::standard(config(DepthNoise::none())).expect("rig");
     assert_eq!(rig.cameras.len(), 8);
-    let heights: Vec<f64> = rig.cameras.iter().map(|c| c.depth_to_world.translation_m.z).collect();
-    assert_eq!(heights.iter().filter(|h| (**h - 0.7).abs() < 1e-12).count(), 4);
-    assert_eq!(heights.iter().filter(|h| (**h - 1.7).abs() < 1e-12).count(), 4);
+    let heights: Vec<f64> = rig
+        .cameras
+        .iter()
+        .map(|c| c.depth_to_world.translation_m.z)
+        .collect();
+    assert_eq!(
+        heights.iter().filter(|h| (**h - 0.7).abs() < 1e-12).count(),
+        4
+    );
+    assert_eq!(
+        heights.iter().filter(|h| (**h - 1.7).abs() < 1e-12).count(),
+        4
+    );
     for (i, cam) in rig.cameras.iter().enumerate() {
         // Each camera's optical axis passes through the aim point.
         let axis = cam.depth_to_world.apply_vector(DVec3::Z);
         let to_target = (DVec3::new(0.0, 0.0, 0.9) - cam.depth_to_world.translation_m).normalize();
-        assert!(axis.dot(to_target) > 1.0 - 1e-12, "camera {i} aims at the object");
+        assert!(
+            axis.dot(to_target) > 1.0 - 1e-12,
+            "camera {i} aims at the object"
+        );
         assert_eq!(cam.sync_delay_us, 160 * i as u64);
         let gt = rig.device(i).ground_truth(0);
         let object = gt.ids.iter().filter(|&&id| id == ID_OBJECT).count();
@@ -72,8 +102,12 @@ fn timestamps_are_30_fps_with_jitter_and_staggered_delays() {
         for n in 0..50u64 {
             let ts = d.device_timestamp_us(n) as f64;
             let ideal = truth.clock_offset_us as f64
-                + (n as f64 * 1e6 / 30.0 + truth.sync_delay_us as f64) * (1.0 + truth.clock_drift_ppm * 1e-6);
-            assert!((ts - ideal).abs() < 200.0, "camera {i} frame {n}: {ts} vs {ideal}");
+                + (n as f64 * 1e6 / 30.0 + truth.sync_delay_us as f64)
+                    * (1.0 + truth.clock_drift_ppm * 1e-6);
+            assert!(
+                (ts - ideal).abs() < 200.0,
+                "camera {i} frame {n}: {ts} vs {ideal}"
+            );
         }
         // Subtracting the grouping offset lines all devices up within drift and jitter.
         let t = d.device_timestamp_us(30) as i64 - truth.grouping_offset_us();
@@ -101,7 +135,10 @@ fn unprojecting_noise_free_depth_recovers_ground_truth_points() {
                 }
                 assert_ne!(gt.ids[i], ID_NONE, "a valid depth pixel saw something");
                 let z = d as f64 / 1000.0;
-                let p = to_world.apply(k.unproject_depth([u as f64, v as f64], z).expect("valid pixel"));
+                let p = to_world.apply(
+                    k.unproject_depth([u as f64, v as f64], z)
+                        .expect("valid pixel"),
+                );
                 let truth = gt.points_world[i];
                 // The u16 mm quantisation moves the point along its ray: take that out, and
                 // what is left is the camera model and ray casting alone.
@@ -114,7 +151,15 @@ fn unprojecting_noise_free_depth_recovers_ground_truth_points() {
             }
         }
         assert!(n > 100_000, "camera {cam}: {n} valid pixels");
-        assert!(worst_along < 2e-6, "camera {cam}: {:.3} um off the ray", worst_along * 1e6);
-        assert!(worst_raw < 2e-6, "camera {cam}: beyond quantisation by {:.3} um", worst_raw * 1e6);
+        assert!(
+            worst_along < 2e-6,
+            "camera {cam}: {:.3} um off the ray",
+            worst_along * 1e6
+        );
+        assert!(
+            worst_raw < 2e-6,
+            "camera {cam}: beyond quantisation by {:.3} um",
+            worst_raw * 1e6
+        );
     }
 }

@@ -27,11 +27,24 @@ pub struct FileSink {
 
 impl FileSink {
     /// A sink writing into `dir` (created if missing), files named after `name`.
-    pub fn new(name: &str, dir: impl Into<PathBuf>, geometry: SlmGeometry, mode: FileMode) -> Result<Self, SlmError> {
+    pub fn new(
+        name: &str,
+        dir: impl Into<PathBuf>,
+        geometry: SlmGeometry,
+        mode: FileMode,
+    ) -> Result<Self, SlmError> {
         let dir = dir.into();
-        std::fs::create_dir_all(&dir)
-            .map_err(|e| SlmError::Io { output: name.to_string(), message: format!("{}: {e}", dir.display()) })?;
-        Ok(Self { name: name.to_string(), dir, geometry, mode, written: 0 })
+        std::fs::create_dir_all(&dir).map_err(|e| SlmError::Io {
+            output: name.to_string(),
+            message: format!("{}: {e}", dir.display()),
+        })?;
+        Ok(Self {
+            name: name.to_string(),
+            dir,
+            geometry,
+            mode,
+            written: 0,
+        })
     }
 
     /// Frames written so far.
@@ -44,7 +57,9 @@ impl FileSink {
         let nm = (wavelength_m * 1e9).round() as u64;
         match self.mode {
             FileMode::Latest => self.dir.join(format!("{}_{nm}nm.png", self.name)),
-            FileMode::Sequence => self.dir.join(format!("{}_{sequence:06}_{nm}nm.png", self.name)),
+            FileMode::Sequence => self
+                .dir
+                .join(format!("{}_{sequence:06}_{nm}nm.png", self.name)),
         }
     }
 }
@@ -62,12 +77,17 @@ impl SlmOutput for FileSink {
             let tmp = path.with_extension("png.part");
             write_gray8(&tmp, frame.width, frame.height, plane)
                 .and_then(|()| {
-                    std::fs::rename(&tmp, &path).map_err(|source| holorig_core::image_io::ImageError::Io {
-                        path: path.display().to_string(),
-                        source,
+                    std::fs::rename(&tmp, &path).map_err(|source| {
+                        holorig_core::image_io::ImageError::Io {
+                            path: path.display().to_string(),
+                            source,
+                        }
                     })
                 })
-                .map_err(|e| SlmError::Io { output: self.name.clone(), message: e.to_string() })?;
+                .map_err(|e| SlmError::Io {
+                    output: self.name.clone(),
+                    message: e.to_string(),
+                })?;
         }
         self.written += 1;
         Ok(())
@@ -83,7 +103,10 @@ pub struct NullOutput {
 impl NullOutput {
     /// A null output of the given geometry.
     pub fn new(geometry: SlmGeometry) -> Self {
-        Self { geometry, presented: Default::default() }
+        Self {
+            geometry,
+            presented: Default::default(),
+        }
     }
 
     /// A counter of presented frames that stays readable after the output is handed away.
@@ -99,7 +122,8 @@ impl SlmOutput for NullOutput {
 
     fn present(&mut self, frame: &SlmFrame) -> Result<(), SlmError> {
         self.check_frame("null", frame)?;
-        self.presented.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        self.presented
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         Ok(())
     }
 }
@@ -109,24 +133,44 @@ mod tests {
     use super::*;
 
     fn geometry() -> SlmGeometry {
-        SlmGeometry { width: 4, height: 3, pixel_pitch_m: 8e-6, wavelengths_m: vec![638e-9, 520e-9], bit_depth: 8 }
+        SlmGeometry {
+            width: 4,
+            height: 3,
+            pixel_pitch_m: 8e-6,
+            wavelengths_m: vec![638e-9, 520e-9],
+            bit_depth: 8,
+        }
     }
 
     #[test]
     fn file_sink_writes_one_png_per_plane_and_rejects_wrong_frames() {
         let dir = std::env::temp_dir().join(format!("holorig-slm-test-{}", std::process::id()));
-        let mut sink = FileSink::new("viewer0", &dir, geometry(), FileMode::Sequence).expect("sink");
-        let frame = SlmFrame { width: 4, height: 3, viewer: 0, sequence: 7, planes: vec![(0..12).collect(), vec![200; 12]] };
+        let mut sink =
+            FileSink::new("viewer0", &dir, geometry(), FileMode::Sequence).expect("sink");
+        let frame = SlmFrame {
+            width: 4,
+            height: 3,
+            viewer: 0,
+            sequence: 7,
+            planes: vec![(0..12).collect(), vec![200; 12]],
+        };
         sink.present(&frame).expect("present");
         let path = sink.path_for(7, 638e-9);
         assert!(path.ends_with("viewer0_000007_638nm.png"));
-        let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&path).expect("file")));
+        let decoder = png::Decoder::new(std::io::BufReader::new(
+            std::fs::File::open(&path).expect("file"),
+        ));
         let mut reader = decoder.read_info().expect("png");
         let mut buf = vec![0; reader.output_buffer_size().expect("size")];
         let info = reader.next_frame(&mut buf).expect("frame");
         assert_eq!((info.width, info.height), (4, 3));
         assert_eq!(&buf[..12], &(0..12).collect::<Vec<u8>>()[..]);
-        let bad = SlmFrame { width: 4, height: 3, planes: vec![vec![0; 12]], ..Default::default() };
+        let bad = SlmFrame {
+            width: 4,
+            height: 3,
+            planes: vec![vec![0; 12]],
+            ..Default::default()
+        };
         let e = sink.present(&bad).expect_err("one plane missing");
         assert!(e.to_string().contains("2 planes"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
@@ -136,7 +180,12 @@ mod tests {
     fn null_output_counts() {
         let mut out = NullOutput::new(geometry());
         let n = out.counter();
-        let frame = SlmFrame { width: 4, height: 3, planes: vec![vec![0; 12], vec![0; 12]], ..Default::default() };
+        let frame = SlmFrame {
+            width: 4,
+            height: 3,
+            planes: vec![vec![0; 12], vec![0; 12]],
+            ..Default::default()
+        };
         out.present(&frame).expect("present");
         assert_eq!(n.load(std::sync::atomic::Ordering::Relaxed), 1);
     }

@@ -193,7 +193,10 @@ impl RawCalibration {
         let info = ctx.get(&root, "CalibrationInformation", "CalibrationInformation")?;
         let cams = ctx.get(info, "Cameras", "CalibrationInformation.Cameras")?;
         let cams = cams.as_array().ok_or_else(|| {
-            ctx.err("CalibrationInformation.Cameras", "expected an array of cameras")
+            ctx.err(
+                "CalibrationInformation.Cameras",
+                "expected an array of cameras",
+            )
         })?;
         let mut depth = None;
         let mut color = None;
@@ -231,7 +234,11 @@ impl RawCalibration {
     }
 
     /// The calibration in one depth mode and colour resolution.
-    pub fn device_calibration(&self, depth: DepthMode, color: ColorResolution) -> DeviceCalibration {
+    pub fn device_calibration(
+        &self,
+        depth: DepthMode,
+        color: ColorResolution,
+    ) -> DeviceCalibration {
         DeviceCalibration {
             depth: CameraCalibration {
                 intrinsics: self.depth.intrinsics(depth.geometry()),
@@ -262,7 +269,12 @@ impl Ctx<'_> {
         v.get(key).ok_or_else(|| self.err(path, "missing"))
     }
 
-    fn string<'v>(&self, v: &'v Value, key: &str, parent: &str) -> Result<&'v str, CalibrationError> {
+    fn string<'v>(
+        &self,
+        v: &'v Value,
+        key: &str,
+        parent: &str,
+    ) -> Result<&'v str, CalibrationError> {
         let path = format!("{parent}.{key}");
         self.get(v, key, &path)?
             .as_str()
@@ -279,17 +291,19 @@ impl Ctx<'_> {
         Ok(x)
     }
 
-    fn numbers<const N: usize>(&self, v: &Value, key: &str, parent: &str) -> Result<[f64; N], CalibrationError> {
+    fn numbers<const N: usize>(
+        &self,
+        v: &Value,
+        key: &str,
+        parent: &str,
+    ) -> Result<[f64; N], CalibrationError> {
         let path = format!("{parent}.{key}");
         let arr = self
             .get(v, key, &path)?
             .as_array()
             .ok_or_else(|| self.err(&path, "expected an array of numbers"))?;
         if arr.len() < N {
-            return Err(self.err(
-                &path,
-                &format!("expected {N} numbers, found {}", arr.len()),
-            ));
+            return Err(self.err(&path, &format!("expected {N} numbers, found {}", arr.len())));
         }
         let mut out = [0.0; N];
         for (i, x) in arr.iter().take(N).enumerate() {
@@ -318,7 +332,10 @@ impl Ctx<'_> {
             if params[2 + i] <= 0.0 {
                 return Err(self.err(
                     &format!("{ipath}.ModelParameters[{}]", 2 + i),
-                    &format!("focal length {name} must be positive, found {}", params[2 + i]),
+                    &format!(
+                        "focal length {name} must be positive, found {}",
+                        params[2 + i]
+                    ),
                 ));
             }
         }

@@ -296,7 +296,12 @@ mod tests {
                 (py[1] - my[1]) / (2.0 * h),
             ];
             for i in 0..4 {
-                assert!((fd[i] - j[i]).abs() < 1e-6, "{model:?} J[{i}] {} vs {}", j[i], fd[i]);
+                assert!(
+                    (fd[i] - j[i]).abs() < 1e-6,
+                    "{model:?} J[{i}] {} vs {}",
+                    j[i],
+                    fd[i]
+                );
             }
         }
     }

@@ -17,7 +17,11 @@ pub struct PointCloud {
 // By hand: the derived `clone_from` would allocate anew instead of reusing the buffers.
 impl Clone for PointCloud {
     fn clone(&self) -> Self {
-        Self { positions: self.positions.clone(), colors: self.colors.clone(), normals: self.normals.clone() }
+        Self {
+            positions: self.positions.clone(),
+            colors: self.colors.clone(),
+            normals: self.normals.clone(),
+        }
     }
 
     fn clone_from(&mut self, source: &Self) {

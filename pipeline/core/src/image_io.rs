@@ -41,7 +41,13 @@ pub enum ImageError {
     },
 }
 
-fn write(path: &Path, width: u32, height: u32, color: png::ColorType, data: &[u8]) -> Result<(), ImageError> {
+fn write(
+    path: &Path,
+    width: u32,
+    height: u32,
+    color: png::ColorType,
+    data: &[u8],
+) -> Result<(), ImageError> {
     let name = path.display().to_string();
     let channels = match color {
         png::ColorType::Grayscale => 1,
@@ -92,7 +98,11 @@ pub fn write_rgb8(path: &Path, width: u32, height: u32, data: &[u8]) -> Result<(
 /// 0.999) maps to 255, then apply a display gamma of 1/2.2. Non-finite values become 0.
 pub fn tone_map(intensity: &[f32], quantile: f64, out: &mut Vec<u8>) {
     out.clear();
-    let mut finite: Vec<f32> = intensity.iter().copied().filter(|x| x.is_finite()).collect();
+    let mut finite: Vec<f32> = intensity
+        .iter()
+        .copied()
+        .filter(|x| x.is_finite())
+        .collect();
     let top = if finite.is_empty() {
         1.0
     } else {

@@ -37,7 +37,11 @@ impl<T> Clone for Pool<T> {
 impl<T: Send + 'static> Pool<T> {
     /// A pool holding up to `capacity` idle buffers, pre-filled with `prefill` of them, each
     /// made by `make`.
-    pub fn new(capacity: usize, prefill: usize, make: impl Fn() -> T + Send + Sync + 'static) -> Self {
+    pub fn new(
+        capacity: usize,
+        prefill: usize,
+        make: impl Fn() -> T + Send + Sync + 'static,
+    ) -> Self {
         Self::build(capacity, prefill, Box::new(make), None)
     }
 
@@ -111,7 +115,9 @@ impl<T> Deref for Pooled<T> {
     type Target = T;
     fn deref(&self) -> &T {
         // Invariant: `value` is only taken in `drop`.
-        self.value.as_deref().expect("pooled value present until drop")
+        self.value
+            .as_deref()
+            .expect("pooled value present until drop")
     }
 }
 

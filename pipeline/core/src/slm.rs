@@ -33,7 +33,13 @@ pub struct SlmFrame {
 // By hand: the derived `clone_from` would allocate anew instead of reusing the planes.
 impl Clone for SlmFrame {
     fn clone(&self) -> Self {
-        Self { width: self.width, height: self.height, viewer: self.viewer, sequence: self.sequence, planes: self.planes.clone() }
+        Self {
+            width: self.width,
+            height: self.height,
+            viewer: self.viewer,
+            sequence: self.sequence,
+            planes: self.planes.clone(),
+        }
     }
 
     fn clone_from(&mut self, source: &Self) {

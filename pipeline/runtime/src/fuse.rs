@@ -112,7 +112,12 @@ fn rot(m: &([Vec3; 3], Vec3), p: Vec3) -> Vec3 {
 impl Fuser {
     /// A fuser for the given cameras (index = camera index of the captures).
     pub fn new(cameras: Vec<CameraModel>, config: FusionConfig) -> Self {
-        Self { cameras, config, raw: PointCloud::default(), keys: Vec::new() }
+        Self {
+            cameras,
+            config,
+            raw: PointCloud::default(),
+            keys: Vec::new(),
+        }
     }
 
     /// Fuse one capture set into `out`.
@@ -132,12 +137,19 @@ impl Fuser {
         out.points_in = self.raw.len();
         let mut voxel = self.config.voxel_m;
         for _ in 0..4 {
-            merge(&self.raw, voxel, self.config.roi_min_m, &mut self.keys, &mut out.cloud);
+            merge(
+                &self.raw,
+                voxel,
+                self.config.roi_min_m,
+                &mut self.keys,
+                &mut out.cloud,
+            );
             if out.cloud.len() <= self.config.point_budget {
                 break;
             }
             // Surface points per voxel scale with the voxel's area.
-            voxel *= ((out.cloud.len() as f32 / self.config.point_budget as f32).sqrt() * 1.05).max(1.05);
+            voxel *= ((out.cloud.len() as f32 / self.config.point_budget as f32).sqrt() * 1.05)
+                .max(1.05);
         }
         out.voxel_m = voxel;
         decimate(&mut out.cloud, self.config.point_budget);
@@ -176,7 +188,8 @@ pub fn unproject(model: &CameraModel, cfg: &FusionConfig, cap: &Capture, out: &m
             if pw.cmplt(cfg.roi_min_m).any() || pw.cmpgt(cfg.roi_max_m).any() {
                 continue;
             }
-            let near = |q: Option<Vec3>| q.filter(|q| (q.z - p.z).abs() <= cfg.normal_max_jump * p.z);
+            let near =
+                |q: Option<Vec3>| q.filter(|q| (q.z - p.z).abs() <= cfg.normal_max_jump * p.z);
             let normal = match (
                 near((u >= step).then(|| point(u - step, v)).flatten()),
                 near((u + step < w).then(|| point(u + step, v)).flatten()),
@@ -202,14 +215,22 @@ fn sample_color(model: &CameraModel, cap: &Capture, p: Vec3) -> Option<[u8; 3]> 
     if img.width != model.color.width || img.height != model.color.height {
         return None;
     }
-    let pc = model.depth_to_color.apply(DVec3::new(p.x as f64, p.y as f64, p.z as f64));
+    let pc = model
+        .depth_to_color
+        .apply(DVec3::new(p.x as f64, p.y as f64, p.z as f64));
     let [u, v] = model.color.project_to_image(pc)?;
     let (u, v) = (u.round() as u32, v.round() as u32);
     (u < img.width && v < img.height).then(|| img.rgb(u, v))
 }
 
 /// Merge points that share a voxel (mean position and colour, summed normal), writing `out`.
-pub fn merge(input: &PointCloud, voxel_m: f32, origin: Vec3, keys: &mut Vec<(u64, u32)>, out: &mut PointCloud) {
+pub fn merge(
+    input: &PointCloud,
+    voxel_m: f32,
+    origin: Vec3,
+    keys: &mut Vec<(u64, u32)>,
+    out: &mut PointCloud,
+) {
     out.clear();
     keys.clear();
     let inv = 1.0 / voxel_m.max(1e-6);

@@ -78,7 +78,9 @@ impl GroupingConfig {
             offsets_us,
             tolerance_us: (period_us / 4.0) as i64,
             max_wait: Duration::from_secs_f64(2.0 * period_us * 1e-6),
-            incomplete: IncompletePolicy::Emit { min_cameras: n.div_ceil(2).max(1) },
+            incomplete: IncompletePolicy::Emit {
+                min_cameras: n.div_ceil(2).max(1),
+            },
         }
     }
 }
@@ -125,11 +127,21 @@ impl Grouper {
         let pool = Pool::with_reset(
             2 * MAX_PENDING + 8,
             MAX_PENDING + 2,
-            move || CaptureSet { captures: (0..n).map(|_| None).collect(), ..Default::default() },
+            move || CaptureSet {
+                captures: (0..n).map(|_| None).collect(),
+                ..Default::default()
+            },
             // Give the frames back to their own pool as the set returns to this one.
             |set: &mut CaptureSet| set.captures.iter_mut().for_each(|c| *c = None),
         );
-        Self { config, pool, pending: Default::default(), next_sequence: 0, last_time_us: None, stats: GroupStats::default() }
+        Self {
+            config,
+            pool,
+            pending: Default::default(),
+            next_sequence: 0,
+            last_time_us: None,
+            stats: GroupStats::default(),
+        }
     }
 
     /// The counters.
@@ -150,12 +162,19 @@ impl Grouper {
             return;
         };
         let t = msg.capture.device_timestamp_us as i64 - offset;
-        if self.last_time_us.is_some_and(|last| t <= last + self.config.tolerance_us) {
+        if self
+            .last_time_us
+            .is_some_and(|last| t <= last + self.config.tolerance_us)
+        {
             self.stats.late += 1;
             return;
         }
         let tol = self.config.tolerance_us;
-        let slot = match self.pending.iter().position(|p| p.as_ref().is_some_and(|p| (p.set.time_us - t).abs() <= tol)) {
+        let slot = match self
+            .pending
+            .iter()
+            .position(|p| p.as_ref().is_some_and(|p| (p.set.time_us - t).abs() <= tol))
+        {
             Some(i) => i,
             None => {
                 let free = match self.pending.iter().position(|p| p.is_none()) {
@@ -169,11 +188,16 @@ impl Grouper {
                 let mut set = self.pool.get();
                 set.time_us = t;
                 set.origin = Some(msg.arrived);
-                self.pending[free] = Some(Pending { set, created: msg.arrived });
+                self.pending[free] = Some(Pending {
+                    set,
+                    created: msg.arrived,
+                });
                 free
             }
         };
-        let Some(p) = self.pending[slot].as_mut() else { return };
+        let Some(p) = self.pending[slot].as_mut() else {
+            return;
+        };
         if p.set.captures[k].is_some() {
             self.stats.duplicate += 1;
             return;
@@ -192,7 +216,9 @@ impl Grouper {
     /// Let incomplete sets that have waited longer than `max_wait` go.
     pub fn poll(&mut self, now: Instant, emit: &mut impl FnMut(Pooled<CaptureSet>)) {
         while let Some(i) = self.oldest() {
-            let waited = self.pending[i].as_ref().map(|p| now.saturating_duration_since(p.created));
+            let waited = self.pending[i]
+                .as_ref()
+                .map(|p| now.saturating_duration_since(p.created));
             if waited.is_some_and(|w| w >= self.config.max_wait) {
                 self.flush(i, emit);
             } else {
@@ -223,8 +249,13 @@ impl Grouper {
     }
 
     fn flush(&mut self, slot: usize, emit: &mut impl FnMut(Pooled<CaptureSet>)) {
-        let Some(Pending { mut set, .. }) = self.pending[slot].take() else { return };
-        self.last_time_us = Some(self.last_time_us.map_or(set.time_us, |l| l.max(set.time_us)));
+        let Some(Pending { mut set, .. }) = self.pending[slot].take() else {
+            return;
+        };
+        self.last_time_us = Some(
+            self.last_time_us
+                .map_or(set.time_us, |l| l.max(set.time_us)),
+        );
         let keep = if set.is_complete() {
             self.stats.complete += 1;
             true
@@ -262,7 +293,9 @@ mod tests {
         fn new(n: usize) -> Self {
             Self {
                 pool: Pool::new(64, 0, Capture::default),
-                offsets: (0..n as i64).map(|k| 1_000_000 * (k + 1) + 160 * k).collect(),
+                offsets: (0..n as i64)
+                    .map(|k| 1_000_000 * (k + 1) + 160 * k)
+                    .collect(),
                 t0: Instant::now(),
             }
         }
@@ -273,7 +306,10 @@ mod tests {
             c.camera_index = k;
             c.sequence = n;
             c.device_timestamp_us = (self.offsets[k] + n as i64 * 33_333 + jitter_us) as u64;
-            CaptureMsg { capture: c, arrived: self.t0 + Duration::from_millis(arrive_ms) }
+            CaptureMsg {
+                capture: c,
+                arrived: self.t0 + Duration::from_millis(arrive_ms),
+            }
         }
 
         fn grouper(&self, policy: IncompletePolicy) -> Grouper {
@@ -284,7 +320,16 @@ mod tests {
     }
 
     fn collect(out: &mut Vec<(u64, i64, Vec<Option<u64>>)>) -> impl FnMut(Pooled<CaptureSet>) + '_ {
-        |s| out.push((s.sequence, s.time_us, s.captures.iter().map(|c| c.as_ref().map(|c| c.sequence)).collect()))
+        |s| {
+            out.push((
+                s.sequence,
+                s.time_us,
+                s.captures
+                    .iter()
+                    .map(|c| c.as_ref().map(|c| c.sequence))
+                    .collect(),
+            ))
+        }
     }
 
     #[test]
@@ -296,13 +341,19 @@ mod tests {
         for n in 0..5u64 {
             // Cameras deliver in a scrambled order.
             for &k in &[3usize, 0, 7, 1, 6, 2, 5, 4] {
-                g.push(rig.frame(k, n, jit[(k + n as usize) % 8], n * 33), &mut collect(&mut out));
+                g.push(
+                    rig.frame(k, n, jit[(k + n as usize) % 8], n * 33),
+                    &mut collect(&mut out),
+                );
             }
         }
         assert_eq!(out.len(), 5);
         for (i, (seq, _, frames)) in out.iter().enumerate() {
             assert_eq!(*seq, i as u64);
-            assert!(frames.iter().all(|f| *f == Some(i as u64)), "set {i}: {frames:?}");
+            assert!(
+                frames.iter().all(|f| *f == Some(i as u64)),
+                "set {i}: {frames:?}"
+            );
         }
         assert_eq!(g.stats().complete, 5);
     }
@@ -375,7 +426,15 @@ mod tests {
             }
             assert_eq!(sets.len(), 1);
         }
-        assert!(rig.pool.created() <= 4, "captures recycled: {}", rig.pool.created());
-        assert!(g.sets_created() <= MAX_PENDING + 2, "sets recycled: {}", g.sets_created());
+        assert!(
+            rig.pool.created() <= 4,
+            "captures recycled: {}",
+            rig.pool.created()
+        );
+        assert!(
+            g.sets_created() <= MAX_PENDING + 2,
+            "sets recycled: {}",
+            g.sets_created()
+        );
     }
 }

@@ -47,7 +47,8 @@ impl<T: Send> Link<T> {
             self.dropped.fetch_add(1, Ordering::Relaxed);
             drop(evicted);
         }
-        self.max_depth.fetch_max(self.queue.len(), Ordering::Relaxed);
+        self.max_depth
+            .fetch_max(self.queue.len(), Ordering::Relaxed);
         if let Some(t) = self.consumer.get() {
             t.unpark();
         }

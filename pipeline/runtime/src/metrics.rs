@@ -81,7 +81,11 @@ impl Histogram {
     /// Mean in milliseconds.
     pub fn mean_ms(&self) -> f64 {
         let n = self.count();
-        if n == 0 { 0.0 } else { self.sum_us.load(Ordering::Relaxed) as f64 / n as f64 / 1000.0 }
+        if n == 0 {
+            0.0
+        } else {
+            self.sum_us.load(Ordering::Relaxed) as f64 / n as f64 / 1000.0
+        }
     }
 
     /// Maximum in milliseconds.

@@ -1,7 +1,7 @@
 //! The whole chain wired up: sources -> capture sets -> fusion -> per viewer (map, cull,
 //! weight, CGH, encode) -> SLM outputs, each stage on its own thread.
 
-use crate::fuse::{CameraModel, FusedCloud, FusionConfig, Fuser};
+use crate::fuse::{CameraModel, FusedCloud, Fuser, FusionConfig};
 use crate::group::{CaptureMsg, CaptureSet, GroupStats, Grouper, GroupingConfig};
 use crate::link::Link;
 use crate::metrics::StageMetrics;
@@ -115,11 +115,14 @@ struct GroupCounters {
 impl GroupCounters {
     fn store(&self, s: GroupStats) {
         self.complete.store(s.complete, Ordering::Relaxed);
-        self.incomplete_emitted.store(s.incomplete_emitted, Ordering::Relaxed);
-        self.incomplete_dropped.store(s.incomplete_dropped, Ordering::Relaxed);
+        self.incomplete_emitted
+            .store(s.incomplete_emitted, Ordering::Relaxed);
+        self.incomplete_dropped
+            .store(s.incomplete_dropped, Ordering::Relaxed);
         self.late.store(s.late, Ordering::Relaxed);
         self.duplicate.store(s.duplicate, Ordering::Relaxed);
-        self.unknown_camera.store(s.unknown_camera, Ordering::Relaxed);
+        self.unknown_camera
+            .store(s.unknown_camera, Ordering::Relaxed);
     }
 
     fn load(&self) -> GroupStats {
@@ -188,10 +191,13 @@ impl CloudTap {
     }
 }
 
+/// Where the fusion stage sends one viewer's copy: the copy's pool and the viewer's link.
+type ViewerFeed = (Pool<FusedCloud>, Arc<Link<Pooled<FusedCloud>>>);
+
 struct FuseStage {
     fuser: Fuser,
     own: Pool<FusedCloud>,
-    out: Vec<(Pool<FusedCloud>, Arc<Link<Pooled<FusedCloud>>>)>,
+    out: Vec<ViewerFeed>,
     tap: Arc<CloudTap>,
 }
 
@@ -244,15 +250,26 @@ impl Stage for CghStage {
         let stats = self
             .worker
             .render(&fused, self.index, &mut msg.frame)
-            .map_err(|e| StageError(format!("viewer {}: capture set {}: {e}", self.index, fused.sequence)))?;
+            .map_err(|e| {
+                StageError(format!(
+                    "viewer {}: capture set {}: {e}",
+                    self.index, fused.sequence
+                ))
+            })?;
         let c = &self.counters;
         c.holograms.fetch_add(1, Ordering::Relaxed);
-        c.point_pixels.fetch_add(stats.point_pixels, Ordering::Relaxed);
-        c.points_in.fetch_add(stats.points_in as u64, Ordering::Relaxed);
-        c.culled_backface.fetch_add(stats.culled_backface as u64, Ordering::Relaxed);
-        c.skipped_dark.fetch_add(stats.skipped_dark as u64, Ordering::Relaxed);
-        c.skipped_outside.fetch_add(stats.skipped_outside as u64, Ordering::Relaxed);
-        c.busy_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        c.point_pixels
+            .fetch_add(stats.point_pixels, Ordering::Relaxed);
+        c.points_in
+            .fetch_add(stats.points_in as u64, Ordering::Relaxed);
+        c.culled_backface
+            .fetch_add(stats.culled_backface as u64, Ordering::Relaxed);
+        c.skipped_dark
+            .fetch_add(stats.skipped_dark as u64, Ordering::Relaxed);
+        c.skipped_outside
+            .fetch_add(stats.skipped_outside as u64, Ordering::Relaxed);
+        c.busy_ns
+            .fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
         self.out.push(msg);
         Ok(())
     }
@@ -270,7 +287,9 @@ impl Stage for DisplayStage {
     type Input = Pooled<FrameMsg>;
 
     fn process(&mut self, msg: Pooled<FrameMsg>) -> Result<(), StageError> {
-        self.output.present(&msg.frame).map_err(|e| StageError(e.to_string()))
+        self.output
+            .present(&msg.frame)
+            .map_err(|e| StageError(e.to_string()))
     }
 }
 
@@ -339,15 +358,26 @@ impl RunningPipeline {
             )));
         }
         if outputs.len() != config.viewers.len() {
-            return Err(PipelineError::Config(format!("{} viewers but {} SLM outputs", config.viewers.len(), outputs.len())));
+            return Err(PipelineError::Config(format!(
+                "{} viewers but {} SLM outputs",
+                config.viewers.len(),
+                outputs.len()
+            )));
         }
         let h = &config.hologram;
         if h.luts.len() != h.wavelengths_m.len() {
-            return Err(PipelineError::Config(format!("{} wavelengths but {} LUTs", h.wavelengths_m.len(), h.luts.len())));
+            return Err(PipelineError::Config(format!(
+                "{} wavelengths but {} LUTs",
+                h.wavelengths_m.len(),
+                h.luts.len()
+            )));
         }
         for (i, out) in outputs.iter().enumerate() {
             let g = out.geometry();
-            if g.width != h.geometry.width || g.height != h.geometry.height || g.wavelengths_m.len() != h.wavelengths_m.len() {
+            if g.width != h.geometry.width
+                || g.height != h.geometry.height
+                || g.wavelengths_m.len() != h.wavelengths_m.len()
+            {
                 return Err(PipelineError::Config(format!(
                     "SLM output {i} is {}x{} with {} wavelengths, the hologram {}x{} with {}",
                     g.width,
@@ -374,20 +404,28 @@ impl RunningPipeline {
             color: Some(ColorImage::new(ck.width, ck.height)),
             ..Default::default()
         });
-        let cameras: Vec<CameraModel> =
-            sources.iter().zip(extrinsics).map(|(s, e)| CameraModel::new(s.calibration(), e)).collect();
+        let cameras: Vec<CameraModel> = sources
+            .iter()
+            .zip(extrinsics)
+            .map(|(s, e)| CameraModel::new(s.calibration(), e))
+            .collect();
 
         let capture_link = Link::<CaptureMsg>::new("group", n);
         let set_link = Link::<Pooled<CaptureSet>>::new("fuse", depth_q);
         let group = Arc::new(GroupCounters::default());
         let cgh = Arc::new(CghCounters::default());
-        let tap = Arc::new(CloudTap { cloud: Mutex::new((0, PointCloud::with_capacity(config.fusion.point_budget))) });
+        let tap = Arc::new(CloudTap {
+            cloud: Mutex::new((0, PointCloud::with_capacity(config.fusion.point_budget))),
+        });
         let live_sources = Arc::new(AtomicUsize::new(n));
 
         // Clouds and frames are made at their working size too (the fused cloud never exceeds
         // the point budget).
         let budget = config.fusion.point_budget;
-        let make_cloud = move || FusedCloud { cloud: PointCloud::with_capacity(budget), ..Default::default() };
+        let make_cloud = move || FusedCloud {
+            cloud: PointCloud::with_capacity(budget),
+            ..Default::default()
+        };
         let mut clouds = vec![Pool::new(depth_q + 4, depth_q + 4, make_cloud)];
         let mut frames = Vec::new();
         let mut fuse_out = Vec::new();
@@ -419,7 +457,10 @@ impl RunningPipeline {
                             let arrived = Instant::now();
                             m.process_time.record(arrived - t0);
                             StageMetrics::add(&m.processed, 1);
-                            link.push(CaptureMsg { capture: buf, arrived });
+                            link.push(CaptureMsg {
+                                capture: buf,
+                                arrived,
+                            });
                         }
                         Err(SourceError::Timeout { .. }) => {}
                         Err(SourceError::EndOfStream { .. }) => break,
@@ -443,27 +484,47 @@ impl RunningPipeline {
         runtime.spawn_stage(
             "group",
             Arc::clone(&capture_link),
-            GroupStage { grouper: Grouper::new(config.grouping.clone()), out: Arc::clone(&set_link), counters: Arc::clone(&group) },
+            GroupStage {
+                grouper: Grouper::new(config.grouping.clone()),
+                out: Arc::clone(&set_link),
+                counters: Arc::clone(&group),
+            },
         )?;
         runtime.spawn_stage(
             "fuse",
             Arc::clone(&set_link),
-            FuseStage { fuser: Fuser::new(cameras, config.fusion.clone()), own: clouds[0].clone(), out: fuse_out, tap: Arc::clone(&tap) },
+            FuseStage {
+                fuser: Fuser::new(cameras, config.fusion.clone()),
+                own: clouds[0].clone(),
+                out: fuse_out,
+                tap: Arc::clone(&tap),
+            },
         )?;
 
         // Each CGH stage runs as a worker of its own rayon pool: its parallel loops then use the
         // workers' local queues (the global injector allocates as it grows), and one viewer's
         // work never waits behind another's in a shared pool.
         let helpers = if config.cgh_helper_threads == 0 {
-            std::thread::available_parallelism().map_or(1, |p| p.get()).saturating_sub(1).max(1)
+            std::thread::available_parallelism()
+                .map_or(1, |p| p.get())
+                .saturating_sub(1)
+                .max(1)
         } else {
             config.cgh_helper_threads
         };
         let mut display_links = Vec::new();
         for (k, (viewer, link)) in config.viewers.iter().zip(viewer_links).enumerate() {
-            let (g, planes) = (config.hologram.geometry, config.hologram.wavelengths_m.len());
+            let (g, planes) = (
+                config.hologram.geometry,
+                config.hologram.wavelengths_m.len(),
+            );
             let frame_pool = Pool::new(depth_q + 4, depth_q + 4, move || FrameMsg {
-                frame: SlmFrame { width: g.width, height: g.height, planes: vec![vec![0; g.pixels()]; planes], ..Default::default() },
+                frame: SlmFrame {
+                    width: g.width,
+                    height: g.height,
+                    planes: vec![vec![0; g.pixels()]; planes],
+                    ..Default::default()
+                },
                 origin: None,
             });
             frames.push(frame_pool.clone());
@@ -481,13 +542,25 @@ impl RunningPipeline {
                 .thread_name(move |i| format!("cgh-{k}-worker-{i}"))
                 .build()
                 .map_err(|e| PipelineError::Config(format!("CGH thread pool: {e}")))?;
-            runtime.spawn_stage_with(&format!("cgh-{k}"), link, stage, move |body| pool.install(body))?;
+            runtime.spawn_stage_with(&format!("cgh-{k}"), link, stage, move |body| {
+                pool.install(body)
+            })?;
         }
         for (k, (output, link)) in outputs.into_iter().zip(display_links).enumerate() {
             runtime.spawn_stage(&format!("display-{k}"), link, DisplayStage { output })?;
         }
 
-        Ok(Self { runtime, group, cgh, tap, captures, clouds, frames, live_sources, started: Instant::now() })
+        Ok(Self {
+            runtime,
+            group,
+            cgh,
+            tap,
+            captures,
+            clouds,
+            frames,
+            live_sources,
+            started: Instant::now(),
+        })
     }
 
     /// The latest fused cloud (world frame).
@@ -550,7 +623,10 @@ impl RunningPipeline {
     fn finish(&mut self) -> Result<PipelineReport, PipelineError> {
         let panicked = self.runtime.join();
         if !panicked.is_empty() {
-            return Err(PipelineError::Config(format!("stage threads panicked: {}", panicked.join(", "))));
+            return Err(PipelineError::Config(format!(
+                "stage threads panicked: {}",
+                panicked.join(", ")
+            )));
         }
         Ok(self.report())
     }

@@ -94,7 +94,11 @@ impl Default for Runtime {
 impl Runtime {
     /// An empty runtime.
     pub fn new() -> Self {
-        Self { stop: Arc::new(AtomicBool::new(false)), entries: Vec::new(), idle_period: Duration::from_millis(5) }
+        Self {
+            stop: Arc::new(AtomicBool::new(false)),
+            entries: Vec::new(),
+            idle_period: Duration::from_millis(5),
+        }
     }
 
     /// The flag that asks every thread to stop.
@@ -103,7 +107,12 @@ impl Runtime {
     }
 
     /// Spawn `stage` on its own thread, fed from `input`.
-    pub fn spawn_stage<S: Stage>(&mut self, name: &str, input: Arc<Link<S::Input>>, stage: S) -> Result<Arc<StageMetrics>, std::io::Error> {
+    pub fn spawn_stage<S: Stage>(
+        &mut self,
+        name: &str,
+        input: Arc<Link<S::Input>>,
+        stage: S,
+    ) -> Result<Arc<StageMetrics>, std::io::Error> {
         self.spawn_stage_with(name, input, stage, |body| body())
     }
 
@@ -162,7 +171,9 @@ impl Runtime {
             }
             stage.stop();
         };
-        let handle = std::thread::Builder::new().name(name.to_string()).spawn(move || runner(Box::new(body)))?;
+        let handle = std::thread::Builder::new()
+            .name(name.to_string())
+            .spawn(move || runner(Box::new(body)))?;
         let stats_link = Arc::clone(&input);
         let wake_link = input;
         self.entries.push(Entry {
@@ -185,7 +196,9 @@ impl Runtime {
         let metrics = Arc::new(StageMetrics::default());
         let m = Arc::clone(&metrics);
         let stop = Arc::clone(&self.stop);
-        let handle = std::thread::Builder::new().name(name.to_string()).spawn(move || body(stop, m))?;
+        let handle = std::thread::Builder::new()
+            .name(name.to_string())
+            .spawn(move || body(stop, m))?;
         self.entries.push(Entry {
             name: name.to_string(),
             metrics: Arc::clone(&metrics),
@@ -212,7 +225,10 @@ impl Runtime {
                     queued: link.depth,
                     discarded: StageMetrics::get(&m.discarded),
                     errors: StageMetrics::get(&m.errors),
-                    process_ms: (m.process_time.quantile_ms(0.5), m.process_time.quantile_ms(0.99)),
+                    process_ms: (
+                        m.process_time.quantile_ms(0.5),
+                        m.process_time.quantile_ms(0.99),
+                    ),
                     process_mean_ms: m.process_time.mean_ms(),
                     latency_ms: (m.latency.quantile_ms(0.5), m.latency.quantile_ms(0.99)),
                     queue_max: (link.max_depth, link.capacity),
@@ -224,7 +240,9 @@ impl Runtime {
 
     /// True when every thread has finished.
     pub fn is_finished(&self) -> bool {
-        self.entries.iter().all(|e| e.handle.as_ref().is_none_or(|h| h.is_finished()))
+        self.entries
+            .iter()
+            .all(|e| e.handle.as_ref().is_none_or(|h| h.is_finished()))
     }
 
     /// Ask every thread to stop and wake the parked ones.

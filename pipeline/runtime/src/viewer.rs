@@ -4,7 +4,9 @@
 
 use crate::fuse::FusedCloud;
 use glam::DVec3;
-use holorig_cgh::{CghError, CghPoint, Complex32, FresnelCgh, HologramGeometry, PhaseLut, Zone, encode_phase_only};
+use holorig_cgh::{
+    CghError, CghPoint, Complex32, FresnelCgh, HologramGeometry, PhaseLut, Zone, encode_phase_only,
+};
 use holorig_core::cloud::PointCloud;
 use holorig_core::slm::SlmFrame;
 use holorig_core::transform::RigidTransform;
@@ -44,7 +46,16 @@ impl HologramConfig {
     /// A configuration with linear LUTs.
     pub fn new(geometry: HologramGeometry, wavelengths_m: Vec<f64>, distance_m: f64) -> Self {
         let luts = wavelengths_m.iter().map(|_| PhaseLut::linear()).collect();
-        Self { geometry, wavelengths_m, distance_m, fill: 0.8, backface_cull: true, angle_weight: true, zone: Zone::Nyquist, luts }
+        Self {
+            geometry,
+            wavelengths_m,
+            distance_m,
+            fill: 0.8,
+            backface_cull: true,
+            angle_weight: true,
+            zone: Zone::Nyquist,
+            luts,
+        }
     }
 }
 
@@ -61,7 +72,11 @@ pub fn channel_of(wavelength_m: f64) -> usize {
 
 fn srgb_to_linear(c: u8) -> f32 {
     let x = c as f32 / 255.0;
-    if x <= 0.04045 { x / 12.92 } else { ((x + 0.055) / 1.055).powf(2.4) }
+    if x <= 0.04045 {
+        x / 12.92
+    } else {
+        ((x + 0.055) / 1.055).powf(2.4)
+    }
 }
 
 /// A viewer's points in its hologram frame.
@@ -86,7 +101,12 @@ pub struct ViewerPoints {
 /// Map `cloud` into `viewer`'s hologram frame: the viewer looks at the centre of the cloud's
 /// bounding box; the object is scaled uniformly so its lateral extent fills `fill` of the
 /// aperture, and its centre is put at `distance_m` on the axis.
-pub fn map_to_viewer(cloud: &PointCloud, viewer: &ViewerConfig, cfg: &HologramConfig, out: &mut ViewerPoints) {
+pub fn map_to_viewer(
+    cloud: &PointCloud,
+    viewer: &ViewerConfig,
+    cfg: &HologramConfig,
+    out: &mut ViewerPoints,
+) {
     out.positions.clear();
     out.amplitudes.clear();
     out.points_in = cloud.len();
@@ -95,7 +115,9 @@ pub fn map_to_viewer(cloud: &PointCloud, viewer: &ViewerConfig, cfg: &HologramCo
     let Some((lo, hi)) = cloud.aabb() else { return };
     let centre = ((lo + hi) * 0.5).as_dvec3();
     // The viewer frame is the look-at camera frame: x right, y down, z toward the object.
-    let Some(view_to_world) = RigidTransform::look_at(viewer.position_m, centre, viewer.up) else { return };
+    let Some(view_to_world) = RigidTransform::look_at(viewer.position_m, centre, viewer.up) else {
+        return;
+    };
     let world_to_view = view_to_world.inverse();
     let (r, t) = world_to_view.to_f32();
     let c_view = world_to_view.apply(centre);
@@ -114,17 +136,30 @@ pub fn map_to_viewer(cloud: &PointCloud, viewer: &ViewerConfig, cfg: &HologramCo
     for i in 0..cloud.len() {
         let p = cloud.positions[i];
         let n = cloud.normals[i];
-        let nz = if n == glam::Vec3::ZERO { None } else { Some((r[0] * n.x + r[1] * n.y + r[2] * n.z).z) };
+        let nz = if n == glam::Vec3::ZERO {
+            None
+        } else {
+            Some((r[0] * n.x + r[1] * n.y + r[2] * n.z).z)
+        };
         // Eq. 6: record the point only if its normal faces the hologram plane (z . N < 0).
         if cfg.backface_cull && nz.is_some_and(|nz| nz >= 0.0) {
             out.culled_backface += 1;
             continue;
         }
-        let weight = if cfg.angle_weight { nz.map_or(1.0, f32::abs) } else { 1.0 };
+        let weight = if cfg.angle_weight {
+            nz.map_or(1.0, f32::abs)
+        } else {
+            1.0
+        };
         let q = (r[0] * p.x + r[1] * p.y + r[2] * p.z + t).as_dvec3() - c_view;
-        out.positions.push(DVec3::new(q.x * scale, q.y * scale, q.z * scale + cfg.distance_m));
+        out.positions.push(DVec3::new(
+            q.x * scale,
+            q.y * scale,
+            q.z * scale + cfg.distance_m,
+        ));
         let c = cloud.colors[i];
-        out.amplitudes.push([0, 1, 2].map(|ch| srgb_to_linear(c[ch]).sqrt() * weight));
+        out.amplitudes
+            .push([0, 1, 2].map(|ch| srgb_to_linear(c[ch]).sqrt() * weight));
     }
 }
 
@@ -185,14 +220,21 @@ impl HologramWorker {
     }
 
     /// Compute the hologram of `fused` for this viewer into `frame` (one plane per wavelength).
-    pub fn render(&mut self, fused: &FusedCloud, viewer_index: usize, frame: &mut SlmFrame) -> Result<HologramStats, CghError> {
+    pub fn render(
+        &mut self,
+        fused: &FusedCloud,
+        viewer_index: usize,
+        frame: &mut SlmFrame,
+    ) -> Result<HologramStats, CghError> {
         map_to_viewer(&fused.cloud, &self.viewer, &self.config, &mut self.mapped);
         let g = self.config.geometry;
         frame.width = g.width;
         frame.height = g.height;
         frame.viewer = viewer_index;
         frame.sequence = fused.sequence;
-        frame.planes.resize_with(self.config.wavelengths_m.len(), Vec::new);
+        frame
+            .planes
+            .resize_with(self.config.wavelengths_m.len(), Vec::new);
         let mut stats = HologramStats {
             points_in: self.mapped.points_in,
             culled_backface: self.mapped.culled_backface,
@@ -204,12 +246,19 @@ impl HologramWorker {
             self.points.clear();
             for (p, a) in self.mapped.positions.iter().zip(&self.mapped.amplitudes) {
                 if a[ch] > 0.0 {
-                    self.points.push(CghPoint { x_m: p.x, y_m: p.y, z_m: p.z, amplitude: a[ch] });
+                    self.points.push(CghPoint {
+                        x_m: p.x,
+                        y_m: p.y,
+                        z_m: p.z,
+                        amplitude: a[ch],
+                    });
                 } else {
                     stats.skipped_dark += 1;
                 }
             }
-            let s = self.cgh.compute(&self.points, &g, lambda, self.config.zone, &mut self.field)?;
+            let s =
+                self.cgh
+                    .compute(&self.points, &g, lambda, self.config.zone, &mut self.field)?;
             stats.skipped_outside += s.skipped_outside;
             stats.point_pixels += s.point_pixels;
             let plane = &mut frame.planes[w];
@@ -226,7 +275,15 @@ mod tests {
     use glam::Vec3;
 
     fn cfg() -> HologramConfig {
-        HologramConfig::new(HologramGeometry { width: 200, height: 100, pitch_m: 8e-6 }, vec![638e-9, 520e-9, 450e-9], 0.05)
+        HologramConfig::new(
+            HologramGeometry {
+                width: 200,
+                height: 100,
+                pitch_m: 8e-6,
+            },
+            vec![638e-9, 520e-9, 450e-9],
+            0.05,
+        )
     }
 
     #[test]
@@ -234,28 +291,48 @@ mod tests {
         let mut cloud = PointCloud::default();
         // Two points facing a viewer on the -x side, one facing away, and one without normal.
         cloud.push(Vec3::new(0.0, -0.5, 1.0), [255, 255, 255], -Vec3::X);
-        cloud.push(Vec3::new(0.0, 0.5, 2.0), [255, 0, 0], (-Vec3::X + Vec3::Y).normalize());
+        cloud.push(
+            Vec3::new(0.0, 0.5, 2.0),
+            [255, 0, 0],
+            (-Vec3::X + Vec3::Y).normalize(),
+        );
         cloud.push(Vec3::new(0.0, 0.0, 1.5), [255, 255, 255], Vec3::X);
         cloud.push(Vec3::new(0.0, 0.0, 1.5), [0, 0, 255], Vec3::ZERO);
-        let viewer = ViewerConfig { position_m: DVec3::new(-2.0, 0.0, 1.5), up: DVec3::Z };
+        let viewer = ViewerConfig {
+            position_m: DVec3::new(-2.0, 0.0, 1.5),
+            up: DVec3::Z,
+        };
         let c = cfg();
         let mut out = ViewerPoints::default();
         map_to_viewer(&cloud, &viewer, &c, &mut out);
         assert_eq!(out.culled_backface, 1);
         assert_eq!(out.positions.len(), 3);
         // Lateral half extents are 0.5 (x) and 0.5 (y); the aperture's half height 0.4 mm binds.
-        assert!((out.scale - 0.8 * 0.4e-3 / 0.5).abs() < 1e-9, "scale {}", out.scale);
+        assert!(
+            (out.scale - 0.8 * 0.4e-3 / 0.5).abs() < 1e-9,
+            "scale {}",
+            out.scale
+        );
         // World y = -0.5 is on the viewer's right (+x); world z up is the viewer's -y.
         assert!(out.positions[0].x > 0.0 && out.positions[0].y > 0.0);
-        assert!((out.positions[2].z - 0.05).abs() < 1e-9, "centre at the distance");
+        assert!(
+            (out.positions[2].z - 0.05).abs() < 1e-9,
+            "centre at the distance"
+        );
         // Eq. 7: the oblique normal has |N.z| = cos 45 deg.
         assert!((out.amplitudes[1][0] - std::f32::consts::FRAC_1_SQRT_2).abs() < 1e-5);
         assert_eq!(out.amplitudes[1][1], 0.0);
-        assert!((out.amplitudes[2][2] - 1.0).abs() < 1e-6, "no normal: weight 1");
+        assert!(
+            (out.amplitudes[2][2] - 1.0).abs() < 1e-6,
+            "no normal: weight 1"
+        );
     }
 
     #[test]
     fn channels_follow_wavelength() {
-        assert_eq!([638e-9, 520e-9, 450e-9, 532e-9].map(channel_of), [0, 1, 2, 1]);
+        assert_eq!(
+            [638e-9, 520e-9, 450e-9, 532e-9].map(channel_of),
+            [0, 1, 2, 1]
+        );
     }
 }

@@ -1,5 +1,6 @@
-//! Throughput of the live-pipeline workload; run with
-//! `cargo test -p holorig-cgh --release --test throughput -- --ignored --nocapture`.
+//! Throughput of the live-pipeline workload (a quick look; the benchmark proper is
+//! `holorig bench cgh`). Run with `cargo run -p holorig-cgh --release --example throughput`;
+//! `CGH_N` (hologram side, pixels) and `CGH_POINTS` change the size.
 
 use std::time::Instant;
 
@@ -8,9 +9,7 @@ use holorig_cgh::{
 };
 use holorig_core::Rng;
 
-#[test]
-#[ignore = "benchmark; prints point-pixels per second"]
-fn live_workload_throughput() {
+fn main() {
     let n: u32 = std::env::var("CGH_N")
         .ok()
         .and_then(|s| s.parse().ok())
