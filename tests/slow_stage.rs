@@ -12,7 +12,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
-/// An SLM that takes 250 ms to show a frame, and remembers the newest sequence it showed.
+/// An SLM that takes a second to show a frame, and remembers the newest sequence it showed.
 struct SlowSlm {
     geometry: SlmGeometry,
     shown: Arc<AtomicU64>,
@@ -25,7 +25,7 @@ impl SlmOutput for SlowSlm {
 
     fn present(&mut self, frame: &SlmFrame) -> Result<(), SlmError> {
         self.check_frame("slow", frame)?;
-        std::thread::sleep(Duration::from_millis(250));
+        std::thread::sleep(Duration::from_millis(1000));
         self.shown.fetch_max(frame.sequence, Ordering::Relaxed);
         Ok(())
     }
