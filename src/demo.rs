@@ -8,7 +8,6 @@ use holorig_core::capture::Capture;
 use holorig_core::image_io::{tone_map, write_gray8, write_rgb8};
 use holorig_core::ply::{PlyFormat, write_ply_file};
 use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
-use holorig_core::source::RgbdSource;
 use holorig_pipeline::fuse::FusionConfig;
 use holorig_pipeline::group::GroupingConfig;
 use holorig_pipeline::viewer::{HologramConfig, ViewerConfig, channel_of};
@@ -288,12 +287,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         )?;
         outputs.push(Box::new(Keep { sink, latest: slot }));
     }
-    let sources: Vec<Box<dyn RgbdSource>> = rig
-        .devices()
-        .into_iter()
-        .map(|d| Box::new(d) as Box<dyn RgbdSource>)
-        .collect();
-    let pipeline = RunningPipeline::start(sources, &rig.extrinsics(), outputs, &config)?;
+    let pipeline = RunningPipeline::start(rig.sources(), &rig.extrinsics(), outputs, &config)?;
     let tty = std::io::stdout().is_terminal();
     let budget = Duration::from_secs(600);
     let started = Instant::now();

@@ -4,7 +4,6 @@
 mod common;
 
 use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
-use holorig_core::source::RgbdSource;
 use holorig_k4a_calibration::DepthMode;
 use holorig_pipeline::RunningPipeline;
 use holorig_sim::RigConfig;
@@ -49,13 +48,8 @@ fn a_slow_output_drops_frames_and_memory_stays_bounded() {
             }) as Box<dyn SlmOutput>
         })
         .collect();
-    let sources: Vec<Box<dyn RgbdSource>> = rig
-        .devices()
-        .into_iter()
-        .map(|d| Box::new(d) as Box<dyn RgbdSource>)
-        .collect();
     let pipeline =
-        RunningPipeline::start(sources, &rig.extrinsics(), outputs, &config).expect("start");
+        RunningPipeline::start(rig.sources(), &rig.extrinsics(), outputs, &config).expect("start");
     let pools_early = {
         std::thread::sleep(Duration::from_secs(2));
         pipeline.pool_stats()

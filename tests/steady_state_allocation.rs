@@ -4,7 +4,6 @@
 mod common;
 
 use holorig_core::slm::SlmOutput;
-use holorig_core::source::RgbdSource;
 use holorig_pipeline::RunningPipeline;
 use holorig_sim::RigConfig;
 use holorig_slm::NullOutput;
@@ -112,13 +111,8 @@ fn the_steady_state_allocates_nothing() {
     let outputs: Vec<Box<dyn SlmOutput>> = (0..2)
         .map(|_| Box::new(NullOutput::new(common::slm_geometry(&config))) as Box<dyn SlmOutput>)
         .collect();
-    let sources: Vec<Box<dyn RgbdSource>> = rig
-        .devices()
-        .into_iter()
-        .map(|d| Box::new(d) as Box<dyn RgbdSource>)
-        .collect();
     let pipeline =
-        RunningPipeline::start(sources, &rig.extrinsics(), outputs, &config).expect("start");
+        RunningPipeline::start(rig.sources(), &rig.extrinsics(), outputs, &config).expect("start");
 
     // Warm up: every pool and buffer reaches its working size.
     assert!(

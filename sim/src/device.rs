@@ -8,6 +8,7 @@ use crate::scene::{ID_NONE, Scene};
 use glam::DVec3;
 use holorig_core::camera::{DeviceCalibration, Intrinsics};
 use holorig_core::capture::{Capture, ColorImage};
+use holorig_core::color::linear_to_srgb;
 use holorig_core::rng::Rng;
 use holorig_core::source::{RgbdSource, SourceError};
 use holorig_core::transform::RigidTransform;
@@ -85,15 +86,6 @@ pub struct SimCamera {
 }
 
 const LIGHT: DVec3 = DVec3::new(0.3, 0.2, 1.0);
-
-fn linear_to_srgb(x: f64) -> f64 {
-    let x = x.clamp(0.0, 1.0);
-    if x <= 0.0031308 {
-        12.92 * x
-    } else {
-        1.055 * x.powf(1.0 / 2.4) - 0.055
-    }
-}
 
 impl SimCamera {
     pub(crate) fn new(

@@ -269,6 +269,14 @@ impl SimRig {
         (0..self.cameras.len()).map(|i| self.device(i)).collect()
     }
 
+    /// The devices as boxed sources, ready for a pipeline.
+    pub fn sources(&self) -> Vec<Box<dyn holorig_core::source::RgbdSource>> {
+        self.devices()
+            .into_iter()
+            .map(|d| Box::new(d) as Box<dyn holorig_core::source::RgbdSource>)
+            .collect()
+    }
+
     /// The virtual device of camera `index`.
     pub fn device(&self, index: usize) -> SimCamera {
         SimCamera::new(

@@ -7,6 +7,7 @@
 
 use crate::geometry::{Hit, Mesh, Ray, Shape};
 use glam::{DMat3, DVec3};
+use holorig_core::color::srgb_to_linear;
 use holorig_core::ply::PlyData;
 use holorig_core::transform::RigidTransform;
 
@@ -160,15 +161,6 @@ fn ray_hits_box(ray: &Ray, lo: DVec3, hi: DVec3) -> bool {
     let tn = t0.min(t1).max_element();
     let tf = t0.max(t1).min_element();
     tn <= tf && tf > 0.0
-}
-
-fn srgb_to_linear(c: u8) -> f32 {
-    let x = c as f32 / 255.0;
-    if x <= 0.04045 {
-        x / 12.92
-    } else {
-        ((x + 0.055) / 1.055).powf(2.4)
-    }
 }
 
 /// The default person, 1.73 m tall, built from spheres, capsules and boxes.

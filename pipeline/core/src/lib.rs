@@ -10,6 +10,7 @@
 pub mod camera;
 pub mod capture;
 pub mod cloud;
+pub mod color;
 pub mod image_io;
 pub mod ply;
 pub mod pool;

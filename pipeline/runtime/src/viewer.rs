@@ -8,6 +8,7 @@ use holorig_cgh::{
     CghError, CghPoint, Complex32, FresnelCgh, HologramGeometry, PhaseLut, Zone, encode_phase_only,
 };
 use holorig_core::cloud::PointCloud;
+use holorig_core::color::srgb_to_linear;
 use holorig_core::slm::SlmFrame;
 use holorig_core::transform::RigidTransform;
 use std::time::Instant;
@@ -67,15 +68,6 @@ pub fn channel_of(wavelength_m: f64) -> usize {
         1
     } else {
         2
-    }
-}
-
-fn srgb_to_linear(c: u8) -> f32 {
-    let x = c as f32 / 255.0;
-    if x <= 0.04045 {
-        x / 12.92
-    } else {
-        ((x + 0.055) / 1.055).powf(2.4)
     }
 }
 
