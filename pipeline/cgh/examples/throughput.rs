@@ -49,6 +49,20 @@ fn main() {
         best = best.min(t.elapsed().as_secs_f64());
         pairs = s.point_pixels;
     }
+    let tile: usize = std::env::var("CGH_TILE").ok().and_then(|s| s.parse().ok()).unwrap_or(128);
+    let mut gemm = holorig_cgh::GemmCgh::new(tile);
+    let mut gbest = f64::INFINITY;
+    for _ in 0..3 {
+        let t = Instant::now();
+        gemm.compute(&points, &g, lambda, Zone::Nyquist, &mut out).unwrap();
+        gbest = gbest.min(t.elapsed().as_secs_f64());
+    }
+    println!(
+        "tiled GEMM (tile {tile}): {:.1} ms = {:.3e} useful pairs/s, {:.3e} MAC/s with padding",
+        gbest * 1e3,
+        pairs as f64 / gbest,
+        gemm.last_macs() as f64 / gbest
+    );
     // Error on the same work, against the f64 reference on a subset of points (the full
     // reference would take minutes).
     let sub = &points[..points.len().min(200)];

@@ -17,6 +17,7 @@
 
 mod encode;
 mod fresnel;
+mod gemm_cgh;
 mod recon;
 mod reference;
 mod trig;
@@ -24,8 +25,9 @@ mod zone;
 
 pub use encode::{PhaseLut, encode_phase_only, field_from_phase_levels};
 pub use fresnel::FresnelCgh;
+pub use gemm_cgh::GemmCgh;
 pub use recon::Reconstructor;
-pub use reference::reference_field;
+pub use reference::{reference_at, reference_field};
 pub use rustfft::num_complex::{Complex32, Complex64};
 
 /// The hologram's pixel grid.

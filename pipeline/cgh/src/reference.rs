@@ -73,28 +73,89 @@ pub fn reference_field(
                         let base = reduce_cycles(z / lambda);
                         let inv = 1.0 / (2.0 * lambda * z);
                         for (u, o) in row.iter_mut().enumerate().take(u1).skip(u0) {
-                            let dx = coord(u, w, p) - pt.x_m;
-                            let t = reduce_cycles(base + reduce_cycles((dx * dx + dy * dy) * inv));
-                            let (si, co) = (std::f64::consts::TAU * t).sin_cos();
-                            *o += Complex64::new(a * co, a * si);
+                            *o += fresnel_term(a, base, inv, coord(u, w, p) - pt.x_m, dy);
                         }
                     }
                     Model::Spherical => {
                         for (u, o) in row.iter_mut().enumerate().take(u1).skip(u0) {
                             let dx = coord(u, w, p) - pt.x_m;
-                            // hypot: no underflow to r = 0 (z / r = inf) nor overflow at extreme depths.
-                            let r = dx.hypot(dy).hypot(z);
-                            if zone == Zone::Nyquist && (dx.abs() > s * r || dy.abs() > s * r) {
-                                continue;
+                            if let Some(t) = spherical_term(a, z, lambda, s, zone, dx, dy) {
+                                *o += t;
                             }
-                            let t = reduce_cycles(r / lambda);
-                            let (si, co) = (std::f64::consts::TAU * t).sin_cos();
-                            let m = a * z / r;
-                            *o += Complex64::new(m * co, m * si);
                         }
                     }
                 }
             }
         });
     Ok(out)
+}
+
+/// Fresnel term of one point at one pixel; `base` = frac(z / lambda), `inv` = 1 / (2 lambda z).
+#[inline]
+fn fresnel_term(a: f64, base: f64, inv: f64, dx: f64, dy: f64) -> Complex64 {
+    let t = reduce_cycles(base + reduce_cycles((dx * dx + dy * dy) * inv));
+    let (si, co) = (std::f64::consts::TAU * t).sin_cos();
+    Complex64::new(a * co, a * si)
+}
+
+/// Spherical term of one point at one pixel, `None` outside its Nyquist zone; `s` is the sine
+/// of the largest representable ray angle, lambda / (2 p).
+#[inline]
+fn spherical_term(a: f64, z: f64, lambda: f64, s: f64, zone: Zone, dx: f64, dy: f64) -> Option<Complex64> {
+    // hypot: no underflow to r = 0 (z / r = inf) nor overflow at extreme depths.
+    let r = dx.hypot(dy).hypot(z);
+    if zone == Zone::Nyquist && (dx.abs() > s * r || dy.abs() > s * r) {
+        return None;
+    }
+    let t = reduce_cycles(r / lambda);
+    let (si, co) = (std::f64::consts::TAU * t).sin_cos();
+    let m = a * z / r;
+    Some(Complex64::new(m * co, m * si))
+}
+
+/// The f64 reference at chosen pixels only (`(u, v)` each), for judging large holograms on a
+/// sample: the same sum as [`reference_field`], point by point.
+pub fn reference_at(
+    points: &[CghPoint],
+    geom: &HologramGeometry,
+    wavelength_m: f64,
+    model: Model,
+    zone: Zone,
+    pixels: &[(u32, u32)],
+) -> Result<Vec<Complex64>, CghError> {
+    geom.validate()?;
+    check_wavelength(wavelength_m)?;
+    check_points(points)?;
+    let (w, h, p) = (geom.width, geom.height, geom.pitch_m);
+    let lambda = wavelength_m;
+    let s = lambda / (2.0 * p);
+    let (uw, vh) = (w as usize, h as usize);
+    Ok(pixels
+        .par_iter()
+        .map(|&(u, v)| {
+            let (u, v) = ((u as usize).min(uw - 1), (v as usize).min(vh - 1));
+            let (x, y) = (coord(u, w, p), coord(v, h, p));
+            let mut acc = Complex64::new(0.0, 0.0);
+            for pt in points {
+                let (a, z) = (f64::from(pt.amplitude), pt.z_m);
+                let (dx, dy) = (x - pt.x_m, y - pt.y_m);
+                match model {
+                    Model::Fresnel => {
+                        let half = lambda * z / (2.0 * p);
+                        // The same edge predicate as axis_range, so edge pixels agree.
+                        if zone == Zone::Nyquist && (dx.abs() > half || dy.abs() > half) {
+                            continue;
+                        }
+                        acc += fresnel_term(a, reduce_cycles(z / lambda), 1.0 / (2.0 * lambda * z), dx, dy);
+                    }
+                    Model::Spherical => {
+                        if let Some(t) = spherical_term(a, z, lambda, s, zone, dx, dy) {
+                            acc += t;
+                        }
+                    }
+                }
+            }
+            acc
+        })
+        .collect())
 }
