@@ -1,5 +1,6 @@
 //! `holorig`: the command line of the holographic AR rig.
 
+mod bench;
 mod demo;
 
 use clap::{Parser, Subcommand};
@@ -37,6 +38,55 @@ enum Command {
         #[arg(long)]
         points: Option<usize>,
     },
+    /// Benchmarks: run time against error, compared in the same run; tables printed and saved.
+    Bench {
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchWhat {
+    /// Every CGH method and skip on the standard workloads (DESIGN.md), against the f64 reference.
+    Cgh {
+        /// Output directory for cgh.csv, cgh.md, summary.json and the plot.
+        #[arg(long, default_value = "bench-out/cgh")]
+        out: PathBuf,
+        /// Point counts, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "10000,100000,1000000")]
+        points: Vec<usize>,
+        /// Holograms as WIDTHxHEIGHT@PITCH_M, comma separated (default: 1920x1080@8e-6 and
+        /// 3840x2160@3.74e-6).
+        #[arg(long, value_delimiter = ',')]
+        geometry: Vec<String>,
+        /// Seconds a case may take before it is timed on a subset and extrapolated.
+        #[arg(long, default_value_t = 60.0)]
+        budget_s: f64,
+        /// Timed runs per case (the median is reported).
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Wavelength, metres.
+        #[arg(long, default_value_t = 520e-9)]
+        wavelength: f64,
+        /// Distance of the object's centre from the hologram, metres.
+        #[arg(long, default_value_t = 0.05)]
+        distance: f64,
+    },
+}
+
+fn parse_geometry(s: &str) -> anyhow::Result<holorig_cgh::HologramGeometry> {
+    let bad = || anyhow::anyhow!("geometry {s:?}: expected WIDTHxHEIGHT@PITCH_M, e.g. 1920x1080@8e-6");
+    let (size, pitch) = s.split_once('@').ok_or_else(bad)?;
+    let (w, h) = size.split_once('x').ok_or_else(bad)?;
+    let g = holorig_cgh::HologramGeometry {
+        width: w.trim().parse().map_err(|_| bad())?,
+        height: h.trim().parse().map_err(|_| bad())?,
+        pitch_m: pitch.trim().parse().map_err(|_| bad())?,
+    };
+    if g.width == 0 || g.height == 0 || !(g.pitch_m > 0.0 && g.pitch_m < 1e-3) {
+        return Err(bad());
+    }
+    Ok(g)
 }
 
 fn main() -> std::process::ExitCode {
@@ -55,6 +105,33 @@ fn main() -> std::process::ExitCode {
             seed,
             points,
         }),
+        Command::Bench {
+            what:
+                BenchWhat::Cgh {
+                    out,
+                    points,
+                    geometry,
+                    budget_s,
+                    runs,
+                    wavelength,
+                    distance,
+                },
+        } => geometry
+            .iter()
+            .map(|g| parse_geometry(g))
+            .collect::<anyhow::Result<Vec<_>>>()
+            .and_then(|parsed| {
+                let geometries = if parsed.is_empty() { bench::cgh::standard_geometries() } else { parsed };
+                bench::cgh::run(&bench::cgh::Args {
+                    out,
+                    points,
+                    geometries,
+                    budget_s,
+                    runs,
+                    wavelength_m: wavelength,
+                    distance_m: distance,
+                })
+            }),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
