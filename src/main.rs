@@ -75,7 +75,8 @@ enum BenchWhat {
 }
 
 fn parse_geometry(s: &str) -> anyhow::Result<holorig_cgh::HologramGeometry> {
-    let bad = || anyhow::anyhow!("geometry {s:?}: expected WIDTHxHEIGHT@PITCH_M, e.g. 1920x1080@8e-6");
+    let bad =
+        || anyhow::anyhow!("geometry {s:?}: expected WIDTHxHEIGHT@PITCH_M, e.g. 1920x1080@8e-6");
     let (size, pitch) = s.split_once('@').ok_or_else(bad)?;
     let (w, h) = size.split_once('x').ok_or_else(bad)?;
     let g = holorig_cgh::HologramGeometry {
@@ -121,7 +122,11 @@ fn main() -> std::process::ExitCode {
             .map(|g| parse_geometry(g))
             .collect::<anyhow::Result<Vec<_>>>()
             .and_then(|parsed| {
-                let geometries = if parsed.is_empty() { bench::cgh::standard_geometries() } else { parsed };
+                let geometries = if parsed.is_empty() {
+                    bench::cgh::standard_geometries()
+                } else {
+                    parsed
+                };
                 bench::cgh::run(&bench::cgh::Args {
                     out,
                     points,

@@ -27,8 +27,16 @@ pub struct Args {
 /// The standard geometries: a PLUTO-class and a GAEA-class SLM.
 pub fn standard_geometries() -> Vec<HologramGeometry> {
     vec![
-        HologramGeometry { width: 1920, height: 1080, pitch_m: 8e-6 },
-        HologramGeometry { width: 3840, height: 2160, pitch_m: 3.74e-6 },
+        HologramGeometry {
+            width: 1920,
+            height: 1080,
+            pitch_m: 8e-6,
+        },
+        HologramGeometry {
+            width: 3840,
+            height: 2160,
+            pitch_m: 3.74e-6,
+        },
     ]
 }
 
@@ -96,11 +104,25 @@ fn median(mut v: Vec<f64>) -> f64 {
     if v.is_empty() { 0.0 } else { v[v.len() / 2] }
 }
 
-fn run_method(method: Method, pts: &[CghPoint], g: &HologramGeometry, lambda: f64, out: &mut Vec<Complex32>) -> Result<u64> {
+fn run_method(
+    method: Method,
+    pts: &[CghPoint],
+    g: &HologramGeometry,
+    lambda: f64,
+    out: &mut Vec<Complex32>,
+) -> Result<u64> {
     out.resize(g.pixels(), Complex32::new(0.0, 0.0));
     Ok(match method {
-        Method::Fast => FresnelCgh::new().compute(pts, g, lambda, Zone::Nyquist, out)?.point_pixels,
-        Method::Gemm => GemmCgh::new(128).compute(pts, g, lambda, Zone::Nyquist, out)?.point_pixels,
+        Method::Fast => {
+            FresnelCgh::new()
+                .compute(pts, g, lambda, Zone::Nyquist, out)?
+                .point_pixels
+        }
+        Method::Gemm => {
+            GemmCgh::new(128)
+                .compute(pts, g, lambda, Zone::Nyquist, out)?
+                .point_pixels
+        }
         Method::Reference => {
             let f = reference_field(pts, g, lambda, Model::Fresnel, Zone::Nyquist)?;
             for (o, v) in out.iter_mut().zip(&f) {
@@ -122,7 +144,11 @@ fn time_method(
     budget_s: f64,
     out: &mut Vec<Complex32>,
 ) -> Result<(f64, usize, bool, u64, usize)> {
-    let probe_n = pts.len().min(if method == Method::Reference { 200 } else { 2000 });
+    let probe_n = pts.len().min(if method == Method::Reference {
+        200
+    } else {
+        2000
+    });
     let t = Instant::now();
     run_method(method, &pts[..probe_n], g, lambda, out)?;
     let per_point = t.elapsed().as_secs_f64() / probe_n.max(1) as f64;
@@ -145,7 +171,13 @@ fn time_method(
         let t = Instant::now();
         let evaluated = run_method(method, &pts[..n], g, lambda, out)?;
         let scale = pts.len() as f64 / n as f64;
-        Ok((t.elapsed().as_secs_f64() * scale, 1, n < pts.len(), (evaluated as f64 * scale) as u64, n))
+        Ok((
+            t.elapsed().as_secs_f64() * scale,
+            1,
+            n < pts.len(),
+            (evaluated as f64 * scale) as u64,
+            n,
+        ))
     }
 }
 
@@ -161,8 +193,17 @@ fn rel_l2(a: &[Complex32], pixels: &[(u32, u32)], width: u32, reference: &[Compl
 
 fn psnr(reference: &[f32], test: &[f32]) -> f64 {
     let peak = reference.iter().copied().fold(0.0f32, f32::max) as f64;
-    let mse = reference.iter().zip(test).map(|(a, b)| (*a as f64 - *b as f64).powi(2)).sum::<f64>() / reference.len().max(1) as f64;
-    if mse == 0.0 { f64::INFINITY } else { 10.0 * (peak * peak / mse).log10() }
+    let mse = reference
+        .iter()
+        .zip(test)
+        .map(|(a, b)| (*a as f64 - *b as f64).powi(2))
+        .sum::<f64>()
+        / reference.len().max(1) as f64;
+    if mse == 0.0 {
+        f64::INFINITY
+    } else {
+        10.0 * (peak * peak / mse).log10()
+    }
 }
 
 /// This machine's complex f32 GEMM rate through the same crate, in complex multiply-adds per
@@ -179,8 +220,27 @@ pub fn gemm_rate() -> f64 {
             let mut c = vec![Complex32::new(0.0, 0.0); m * n];
             // SAFETY: c is m x n, a m x k, b k x n, all row-major and alive for the call.
             unsafe {
-                gemm::gemm(m, n, k, c.as_mut_ptr(), 1, n as isize, false, a.as_ptr(), 1, k as isize, b.as_ptr(), 1, n as isize,
-                    Complex32::new(1.0, 0.0), Complex32::new(1.0, 0.0), false, false, false, gemm::Parallelism::None);
+                gemm::gemm(
+                    m,
+                    n,
+                    k,
+                    c.as_mut_ptr(),
+                    1,
+                    n as isize,
+                    false,
+                    a.as_ptr(),
+                    1,
+                    k as isize,
+                    b.as_ptr(),
+                    1,
+                    n as isize,
+                    Complex32::new(1.0, 0.0),
+                    Complex32::new(1.0, 0.0),
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                );
             }
             std::hint::black_box(&c);
         });
@@ -194,8 +254,27 @@ pub fn gemm_rate() -> f64 {
         let t = Instant::now();
         // SAFETY: all three are n x n row-major and alive for the call.
         unsafe {
-            gemm::gemm(n, n, n, c.as_mut_ptr(), 1, n as isize, false, a.as_ptr(), 1, n as isize, b.as_ptr(), 1, n as isize,
-                Complex32::new(1.0, 0.0), Complex32::new(1.0, 0.0), false, false, false, gemm::Parallelism::Rayon(0));
+            gemm::gemm(
+                n,
+                n,
+                n,
+                c.as_mut_ptr(),
+                1,
+                n as isize,
+                false,
+                a.as_ptr(),
+                1,
+                n as isize,
+                b.as_ptr(),
+                1,
+                n as isize,
+                Complex32::new(1.0, 0.0),
+                Complex32::new(1.0, 0.0),
+                false,
+                false,
+                false,
+                gemm::Parallelism::Rayon(0),
+            );
         }
         std::hint::black_box(&c);
         (n * n * n) as f64 / t.elapsed().as_secs_f64()
@@ -208,13 +287,22 @@ pub fn gemm_rate() -> f64 {
 }
 
 pub fn run(args: &Args) -> Result<()> {
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
     let lambda = args.wavelength_m;
-    println!("holorig bench cgh: {} threads, budget {:.0} s per case, {} runs", rayon::current_num_threads(), args.budget_s, args.runs);
+    println!(
+        "holorig bench cgh: {} threads, budget {:.0} s per case, {} runs",
+        rayon::current_num_threads(),
+        args.budget_s,
+        args.runs
+    );
     let gemm_macs = gemm_rate();
     println!("complex f32 GEMM (gemm crate) on this machine: {gemm_macs:.3e} complex MAC/s");
     let person = workload::person_cloud(1)?;
-    println!("workload: synthetic person, {} fused points, resampled per case", person.len());
+    println!(
+        "workload: synthetic person, {} fused points, resampled per case",
+        person.len()
+    );
 
     let mut rows: Vec<Row> = Vec::new();
     let mut field = Vec::new();
@@ -227,19 +315,30 @@ pub fn run(args: &Args) -> Result<()> {
             let samples = (4e9 / n as f64).clamp(256.0, 4096.0) as usize;
             let mut rng = Rng::new(7);
             let pixels: Vec<(u32, u32)> = (0..samples)
-                .map(|_| ((rng.next_u64() % g.width as u64) as u32, (rng.next_u64() % g.height as u64) as u32))
+                .map(|_| {
+                    (
+                        (rng.next_u64() % g.width as u64) as u32,
+                        (rng.next_u64() % g.height as u64) as u32,
+                    )
+                })
                 .collect();
             let t = Instant::now();
             let reference = reference_at(&all, g, lambda, Model::Fresnel, Zone::Nyquist, &pixels)?;
             println!(
                 "case {}x{} p={:.2} um, {n} points: f64 reference at {samples} pixels in {:.1} s",
-                g.width, g.height, g.pitch_m * 1e6, t.elapsed().as_secs_f64()
+                g.width,
+                g.height,
+                g.pitch_m * 1e6,
+                t.elapsed().as_secs_f64()
             );
             // A full reference (for the reconstruction PSNR) only where it is affordable.
             let zone_px = (lambda * args.distance_m / (g.pitch_m * g.pitch_m)).powi(2);
             let full_ref = if n as f64 * zone_px <= 2e9 {
                 let f = reference_field(&all, g, lambda, Model::Fresnel, Zone::Nyquist)?;
-                let f32s: Vec<Complex32> = f.iter().map(|c| Complex32::new(c.re as f32, c.im as f32)).collect();
+                let f32s: Vec<Complex32> = f
+                    .iter()
+                    .map(|c| Complex32::new(c.re as f32, c.im as f32))
+                    .collect();
                 let mut recon = Reconstructor::new(g, 1);
                 let mut img = Vec::new();
                 recon.intensity(&f32s, lambda, args.distance_m, &mut img)?;
@@ -259,19 +358,38 @@ pub fn run(args: &Args) -> Result<()> {
                     })
                     .map(|(p, _)| *p)
                     .collect();
-                let methods: &[Method] = if skip == Skip::None { &[Method::Fast, Method::Gemm, Method::Reference] } else { &[Method::Fast] };
+                let methods: &[Method] = if skip == Skip::None {
+                    &[Method::Fast, Method::Gemm, Method::Reference]
+                } else {
+                    &[Method::Fast]
+                };
                 for &method in methods {
                     if method == Method::Reference && n > 20_000 {
                         continue;
                     }
-                    let (time_s, runs, extrapolated, evaluated, used) = time_method(method, &pts, g, lambda, args.runs, args.budget_s, &mut field)?;
+                    let (time_s, runs, extrapolated, evaluated, used) = time_method(
+                        method,
+                        &pts,
+                        g,
+                        lambda,
+                        args.runs,
+                        args.budget_s,
+                        &mut field,
+                    )?;
                     // Error against the reference of every point (so a skip's error shows);
                     // for an extrapolated case the field is that of the subset timed.
                     let subset_ref;
                     let err_ref = if used == pts.len() {
                         &reference
                     } else {
-                        subset_ref = reference_at(&pts[..used], g, lambda, Model::Fresnel, Zone::Nyquist, &pixels)?;
+                        subset_ref = reference_at(
+                            &pts[..used],
+                            g,
+                            lambda,
+                            Model::Fresnel,
+                            Zone::Nyquist,
+                            &pixels,
+                        )?;
                         &subset_ref
                     };
                     let rel = rel_l2(&field, &pixels, g.width, err_ref);
@@ -283,11 +401,29 @@ pub fn run(args: &Args) -> Result<()> {
                         }
                         _ => None,
                     };
-                    let row = Row { method, skip, points: n, kept: pts.len(), geom: *g, time_s, runs, extrapolated, evaluated, rel_l2: rel, psnr_db };
+                    let row = Row {
+                        method,
+                        skip,
+                        points: n,
+                        kept: pts.len(),
+                        geom: *g,
+                        time_s,
+                        runs,
+                        extrapolated,
+                        evaluated,
+                        rel_l2: rel,
+                        psnr_db,
+                    };
                     println!(
                         "  {:<9} skip {:<9} kept {:>8}: {:>10.1} ms{} {:.3e} nominal pp/s, {:.3e} evaluated pp/s, rel L2 {:.2e}{}",
-                        method.name(), skip.name(), row.kept, time_s * 1e3, if extrapolated { " (extrapolated)" } else { "" },
-                        row.nominal(), row.evaluated_rate(), rel,
+                        method.name(),
+                        skip.name(),
+                        row.kept,
+                        time_s * 1e3,
+                        if extrapolated { " (extrapolated)" } else { "" },
+                        row.nominal(),
+                        row.evaluated_rate(),
+                        rel,
                         psnr_db.map_or(String::new(), |p| format!(", PSNR {p:.1} dB"))
                     );
                     rows.push(row);
@@ -299,34 +435,83 @@ pub fn run(args: &Args) -> Result<()> {
 }
 
 fn write_outputs(args: &Args, rows: &[Row], gemm_macs: f64) -> Result<()> {
-    let mut csv = String::from("method,skip,points,kept,width,height,pitch_um,time_ms,runs,extrapolated,nominal_point_pixels_per_s,evaluated_point_pixels_per_s,rel_l2,psnr_db\n");
-    let mut md = String::from("| method | skip | points | kept | hologram | time ms | runs | nominal pp/s | evaluated pp/s | rel L2 | PSNR dB |\n|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|\n");
+    let mut csv = String::from(
+        "method,skip,points,kept,width,height,pitch_um,time_ms,runs,extrapolated,nominal_point_pixels_per_s,evaluated_point_pixels_per_s,rel_l2,psnr_db\n",
+    );
+    let mut md = String::from(
+        "| method | skip | points | kept | hologram | time ms | runs | nominal pp/s | evaluated pp/s | rel L2 | PSNR dB |\n|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|\n",
+    );
     for r in rows {
         let _ = writeln!(
             csv,
             "{},{},{},{},{},{},{:.2},{:.3},{},{},{:.4e},{:.4e},{:.4e},{}",
-            r.method.name(), r.skip.name(), r.points, r.kept, r.geom.width, r.geom.height, r.geom.pitch_m * 1e6,
-            r.time_s * 1e3, r.runs, r.extrapolated, r.nominal(), r.evaluated_rate(), r.rel_l2,
+            r.method.name(),
+            r.skip.name(),
+            r.points,
+            r.kept,
+            r.geom.width,
+            r.geom.height,
+            r.geom.pitch_m * 1e6,
+            r.time_s * 1e3,
+            r.runs,
+            r.extrapolated,
+            r.nominal(),
+            r.evaluated_rate(),
+            r.rel_l2,
             r.psnr_db.map_or(String::new(), |p| format!("{p:.2}"))
         );
         let _ = writeln!(
             md,
             "| {} | {} | {} | {} | {}x{} @ {:.2} um | {:.1}{} | {} | {:.2e} | {:.2e} | {:.2e} | {} |",
-            r.method.name(), r.skip.name(), r.points, r.kept, r.geom.width, r.geom.height, r.geom.pitch_m * 1e6,
-            r.time_s * 1e3, if r.extrapolated { " (extrapolated)" } else { "" }, r.runs, r.nominal(), r.evaluated_rate(), r.rel_l2,
+            r.method.name(),
+            r.skip.name(),
+            r.points,
+            r.kept,
+            r.geom.width,
+            r.geom.height,
+            r.geom.pitch_m * 1e6,
+            r.time_s * 1e3,
+            if r.extrapolated {
+                " (extrapolated)"
+            } else {
+                ""
+            },
+            r.runs,
+            r.nominal(),
+            r.evaluated_rate(),
+            r.rel_l2,
             r.psnr_db.map_or("-".to_string(), |p| format!("{p:.1}"))
         );
     }
-    let _ = writeln!(md, "\ncomplex f32 GEMM on this machine: {gemm_macs:.3e} complex MAC/s (point-pixel equivalents per second)");
+    let _ = writeln!(
+        md,
+        "\ncomplex f32 GEMM on this machine: {gemm_macs:.3e} complex MAC/s (point-pixel equivalents per second)"
+    );
     std::fs::write(args.out.join("cgh.csv"), &csv)?;
     std::fs::write(args.out.join("cgh.md"), &md)?;
 
     // Headline figures: the fast method on its largest case that was timed in full.
-    let fast: Vec<&Row> = rows.iter().filter(|r| r.method == Method::Fast && r.skip == Skip::None).collect();
-    let head = fast.iter().filter(|r| !r.extrapolated).max_by_key(|r| r.points * r.geom.pixels()).or(fast.first());
+    let fast: Vec<&Row> = rows
+        .iter()
+        .filter(|r| r.method == Method::Fast && r.skip == Skip::None)
+        .collect();
+    let head = fast
+        .iter()
+        .filter(|r| !r.extrapolated)
+        .max_by_key(|r| r.points * r.geom.pixels())
+        .or(fast.first());
     let gemm_rows: Vec<&Row> = rows.iter().filter(|r| r.method == Method::Gemm).collect();
-    let gemm_head = gemm_rows.iter().filter(|r| !r.extrapolated).max_by_key(|r| r.points * r.geom.pixels()).or(gemm_rows.first());
-    let max_err = |m: Method| rows.iter().filter(|r| r.method == m && r.skip == Skip::None).map(|r| r.rel_l2).fold(0.0, f64::max);
+    let gemm_head = gemm_rows
+        .iter()
+        .filter(|r| !r.extrapolated)
+        .max_by_key(|r| r.points * r.geom.pixels())
+        .or(gemm_rows.first());
+    let max_err = |m: Method| {
+        rows.iter()
+            .filter(|r| r.method == m && r.skip == Skip::None)
+            .map(|r| r.rel_l2)
+            .fold(0.0, f64::max)
+    };
     let summary = serde_json::json!({
         "threads": rayon::current_num_threads(),
         "gemm_point_pixels_per_s": gemm_macs,
@@ -339,19 +524,39 @@ fn write_outputs(args: &Args, rows: &[Row], gemm_macs: f64) -> Result<()> {
         "tiled_gemm_fraction_of_gemm": gemm_head.map(|r| r.evaluated_rate() / gemm_macs),
         "tiled_gemm_rel_l2_error": max_err(Method::Gemm),
     });
-    std::fs::write(args.out.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+    std::fs::write(
+        args.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )?;
 
     let mut curves: Vec<Curve> = Vec::new();
-    for (method, skip) in [(Method::Fast, Skip::None), (Method::Gemm, Skip::None), (Method::Reference, Skip::None), (Method::Fast, Skip::Backface), (Method::Fast, Skip::Amplitude)] {
-        let pts: Vec<(f64, f64)> = rows.iter().filter(|r| r.method == method && r.skip == skip).map(|r| (r.time_s, r.rel_l2.max(1e-12))).collect();
+    for (method, skip) in [
+        (Method::Fast, Skip::None),
+        (Method::Gemm, Skip::None),
+        (Method::Reference, Skip::None),
+        (Method::Fast, Skip::Backface),
+        (Method::Fast, Skip::Amplitude),
+    ] {
+        let pts: Vec<(f64, f64)> = rows
+            .iter()
+            .filter(|r| r.method == method && r.skip == skip)
+            .map(|r| (r.time_s, r.rel_l2.max(1e-12)))
+            .collect();
         if !pts.is_empty() {
-            let label = if skip == Skip::None { method.name().to_string() } else { format!("{}+{}", method.name(), skip.name()) };
+            let label = if skip == Skip::None {
+                method.name().to_string()
+            } else {
+                format!("{}+{}", method.name(), skip.name())
+            };
             curves.push(Curve { label, points: pts });
         }
     }
     plot_time_vs_error(&args.out.join("cgh_time_vs_error.png"), &curves)?;
     print!("\n{md}");
-    println!("\nwrote cgh.csv, cgh.md, summary.json and cgh_time_vs_error.png to {}", args.out.display());
+    println!(
+        "\nwrote cgh.csv, cgh.md, summary.json and cgh_time_vs_error.png to {}",
+        args.out.display()
+    );
     println!("{}", serde_json::to_string_pretty(&summary)?);
     Ok(())
 }

@@ -93,7 +93,10 @@ impl Canvas {
         let n = ((x1 - x0).abs().max((y1 - y0).abs()) as usize).max(1);
         for k in 0..=n {
             let t = k as f64 / n as f64;
-            let (x, y) = ((x0 + t * (x1 - x0)).round() as i64, (y0 + t * (y1 - y0)).round() as i64);
+            let (x, y) = (
+                (x0 + t * (x1 - x0)).round() as i64,
+                (y0 + t * (y1 - y0)).round() as i64,
+            );
             for dx in -thick / 2..=thick / 2 {
                 for dy in -thick / 2..=thick / 2 {
                     self.set(x + dx, y + dy, c);
@@ -110,7 +113,11 @@ impl Canvas {
                     if bits & (16 >> col) != 0 {
                         for sx in 0..scale {
                             for sy in 0..scale {
-                                self.set(x + (k as i64 * 6 + col) * scale + sx, y + row as i64 * scale + sy, c);
+                                self.set(
+                                    x + (k as i64 * 6 + col) * scale + sx,
+                                    y + row as i64 * scale + sy,
+                                    c,
+                                );
                             }
                         }
                     }
@@ -128,12 +135,30 @@ fn decades(lo: f64, hi: f64) -> (i32, i32) {
 
 /// Plot every curve (log time on x, log error on y) into a PNG at `path`.
 pub fn plot_time_vs_error(path: &Path, curves: &[Curve]) -> Result<()> {
-    let mut cv = Canvas { px: vec![255; 3 * W * H] };
-    let all: Vec<(f64, f64)> = curves.iter().flat_map(|c| c.points.iter().copied()).filter(|(t, e)| *t > 0.0 && *e > 0.0).collect();
-    let (tmin, tmax) = all.iter().fold((f64::INFINITY, 0.0f64), |(a, b), (t, _)| (a.min(*t), b.max(*t)));
-    let (emin, emax) = all.iter().fold((f64::INFINITY, 0.0f64), |(a, b), (_, e)| (a.min(*e), b.max(*e)));
-    let (tx0, tx1) = if all.is_empty() { (-3, 0) } else { decades(tmin, tmax) };
-    let (ey0, ey1) = if all.is_empty() { (-8, 0) } else { decades(emin, emax) };
+    let mut cv = Canvas {
+        px: vec![255; 3 * W * H],
+    };
+    let all: Vec<(f64, f64)> = curves
+        .iter()
+        .flat_map(|c| c.points.iter().copied())
+        .filter(|(t, e)| *t > 0.0 && *e > 0.0)
+        .collect();
+    let (tmin, tmax) = all.iter().fold((f64::INFINITY, 0.0f64), |(a, b), (t, _)| {
+        (a.min(*t), b.max(*t))
+    });
+    let (emin, emax) = all.iter().fold((f64::INFINITY, 0.0f64), |(a, b), (_, e)| {
+        (a.min(*e), b.max(*e))
+    });
+    let (tx0, tx1) = if all.is_empty() {
+        (-3, 0)
+    } else {
+        decades(tmin, tmax)
+    };
+    let (ey0, ey1) = if all.is_empty() {
+        (-8, 0)
+    } else {
+        decades(emin, emax)
+    };
     let (pw, ph) = ((W - LEFT - RIGHT) as f64, (H - TOP - BOTTOM) as f64);
     let map = |t: f64, e: f64| {
         let x = LEFT as f64 + (t.log10() - tx0 as f64) / (tx1 - tx0) as f64 * pw;
@@ -145,22 +170,49 @@ pub fn plot_time_vs_error(path: &Path, curves: &[Curve]) -> Result<()> {
     for d in tx0..=tx1 {
         let (x, _) = map(10f64.powi(d), 1.0);
         cv.line((x, TOP as f64), (x, (H - BOTTOM) as f64), grey, 1);
-        cv.text(x as i64 - 12, (H - BOTTOM + 8) as i64, &format!("1E{d}"), black, 2);
+        cv.text(
+            x as i64 - 12,
+            (H - BOTTOM + 8) as i64,
+            &format!("1E{d}"),
+            black,
+            2,
+        );
     }
     for d in ey0..=ey1 {
         let (_, y) = map(1.0, 10f64.powi(d));
         cv.line((LEFT as f64, y), ((W - RIGHT) as f64, y), grey, 1);
         cv.text(8, y as i64 - 7, &format!("1E{d}"), black, 2);
     }
-    let (l, r, t, b) = (LEFT as f64, (W - RIGHT) as f64, TOP as f64, (H - BOTTOM) as f64);
-    for (p, q) in [((l, t), (r, t)), ((r, t), (r, b)), ((r, b), (l, b)), ((l, b), (l, t))] {
+    let (l, r, t, b) = (
+        LEFT as f64,
+        (W - RIGHT) as f64,
+        TOP as f64,
+        (H - BOTTOM) as f64,
+    );
+    for (p, q) in [
+        ((l, t), (r, t)),
+        ((r, t), (r, b)),
+        ((r, b), (l, b)),
+        ((l, b), (l, t)),
+    ] {
         cv.line(p, q, black, 1);
     }
-    cv.text(LEFT as i64 + 140, (H - 28) as i64, "TIME PER HOLOGRAM (S)", black, 2);
+    cv.text(
+        LEFT as i64 + 140,
+        (H - 28) as i64,
+        "TIME PER HOLOGRAM (S)",
+        black,
+        2,
+    );
     cv.text(8, 6, "RELATIVE L2 ERROR", black, 2);
     for (k, c) in curves.iter().enumerate() {
         let col = COLOURS[k % COLOURS.len()];
-        let mut pts: Vec<(f64, f64)> = c.points.iter().copied().filter(|(t, e)| *t > 0.0 && *e > 0.0).collect();
+        let mut pts: Vec<(f64, f64)> = c
+            .points
+            .iter()
+            .copied()
+            .filter(|(t, e)| *t > 0.0 && *e > 0.0)
+            .collect();
         pts.sort_by(|a, b| a.0.total_cmp(&b.0));
         for w in pts.windows(2) {
             cv.line(map(w[0].0, w[0].1), map(w[1].0, w[1].1), col, 2);

@@ -8,7 +8,7 @@ use holorig_core::capture::Capture;
 use holorig_core::cloud::PointCloud;
 use holorig_core::pool::Pool;
 use holorig_core::rng::Rng;
-use holorig_pipeline::fuse::{CameraModel, FusedCloud, FusionConfig, Fuser};
+use holorig_pipeline::fuse::{CameraModel, FusedCloud, Fuser, FusionConfig};
 use holorig_pipeline::group::CaptureSet;
 use holorig_pipeline::viewer::{HologramConfig, ViewerConfig, ViewerPoints, map_to_viewer};
 use holorig_sim::{DepthNoise, Pacing, RigConfig, SimRig};
@@ -34,7 +34,11 @@ pub fn person_cloud(seed: u64) -> Result<PointCloud> {
         .iter()
         .map(|c| CameraModel::new(&rig.calibration, &c.depth_to_world))
         .collect();
-    let config = FusionConfig { voxel_m: 0.002, point_budget: 4_000_000, ..FusionConfig::default() };
+    let config = FusionConfig {
+        voxel_m: 0.002,
+        point_budget: 4_000_000,
+        ..FusionConfig::default()
+    };
     let mut fused = FusedCloud::default();
     Fuser::new(cameras, config).fuse(&set, &mut fused);
     Ok(fused.cloud)
@@ -47,7 +51,11 @@ pub fn resample(cloud: &PointCloud, n: usize, jitter_m: f32, seed: u64) -> Point
     let mut out = PointCloud::with_capacity(n);
     let m = cloud.len().max(1);
     for k in 0..n {
-        let i = if n <= m { (k * m) / n } else { (rng.next_u64() % m as u64) as usize };
+        let i = if n <= m {
+            (k * m) / n
+        } else {
+            (rng.next_u64() % m as u64) as usize
+        };
         let j = if n <= m || k < m {
             Vec3::ZERO
         } else {
@@ -65,7 +73,10 @@ pub fn resample(cloud: &PointCloud, n: usize, jitter_m: f32, seed: u64) -> Point
 
 /// The viewer of the standard workload: 1 m in front of the person at chest height.
 pub fn standard_viewer() -> ViewerConfig {
-    ViewerConfig { position_m: DVec3::new(1.0, 0.0, 1.1), up: DVec3::Z }
+    ViewerConfig {
+        position_m: DVec3::new(1.0, 0.0, 1.1),
+        up: DVec3::Z,
+    }
 }
 
 /// Map `cloud` into the hologram frame of `geometry` at `distance_m` for `wavelength_m`:
@@ -99,7 +110,12 @@ pub fn to_hologram(
         .positions
         .iter()
         .zip(&mapped.amplitudes)
-        .map(|(p, a)| CghPoint { x_m: p.x, y_m: p.y, z_m: p.z, amplitude: a[ch] })
+        .map(|(p, a)| CghPoint {
+            x_m: p.x,
+            y_m: p.y,
+            z_m: p.z,
+            amplitude: a[ch],
+        })
         .collect();
     (points, faces)
 }

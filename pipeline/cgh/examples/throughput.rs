@@ -49,12 +49,16 @@ fn main() {
         best = best.min(t.elapsed().as_secs_f64());
         pairs = s.point_pixels;
     }
-    let tile: usize = std::env::var("CGH_TILE").ok().and_then(|s| s.parse().ok()).unwrap_or(128);
+    let tile: usize = std::env::var("CGH_TILE")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(128);
     let mut gemm = holorig_cgh::GemmCgh::new(tile);
     let mut gbest = f64::INFINITY;
     for _ in 0..3 {
         let t = Instant::now();
-        gemm.compute(&points, &g, lambda, Zone::Nyquist, &mut out).unwrap();
+        gemm.compute(&points, &g, lambda, Zone::Nyquist, &mut out)
+            .unwrap();
         gbest = gbest.min(t.elapsed().as_secs_f64());
     }
     println!(

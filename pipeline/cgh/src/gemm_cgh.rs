@@ -47,7 +47,13 @@ impl Default for GemmCgh {
 impl GemmCgh {
     /// A CGH working on `tile` x `tile` pixel tiles (at least 16).
     pub fn new(tile: usize) -> Self {
-        Self { tile: tile.max(16), spans: Vec::new(), xs: Vec::new(), ys: Vec::new(), macs: 0 }
+        Self {
+            tile: tile.max(16),
+            spans: Vec::new(),
+            xs: Vec::new(),
+            ys: Vec::new(),
+            macs: 0,
+        }
     }
 
     /// Complex multiply-adds the last call performed, padding included.
@@ -68,11 +74,17 @@ impl GemmCgh {
         geom.validate()?;
         check_wavelength(wavelength_m)?;
         if out.len() != geom.pixels() {
-            return Err(CghError::BufferSize { expected: geom.pixels(), actual: out.len() });
+            return Err(CghError::BufferSize {
+                expected: geom.pixels(),
+                actual: out.len(),
+            });
         }
         check_points(points)?;
         let (w, h, p) = (geom.width as usize, geom.height as usize, geom.pitch_m);
-        let mut stats = CghStats { points: points.len(), ..Default::default() };
+        let mut stats = CghStats {
+            points: points.len(),
+            ..Default::default()
+        };
 
         // Zones and table offsets.
         self.spans.clear();
@@ -81,8 +93,12 @@ impl GemmCgh {
         for pt in points {
             let half = wavelength_m * pt.z_m / (2.0 * p);
             let ranges = match zone {
-                Zone::Nyquist => axis_range(pt.x_m, half, geom.width, p)
-                    .zip(axis_range(pt.y_m, half, geom.height, p)),
+                Zone::Nyquist => axis_range(pt.x_m, half, geom.width, p).zip(axis_range(
+                    pt.y_m,
+                    half,
+                    geom.height,
+                    p,
+                )),
                 Zone::Full => Some(((0, w), (0, h))),
             };
             let Some(((u0, u1), (v0, v1))) = ranges else {
@@ -92,7 +108,14 @@ impl GemmCgh {
             if pt.amplitude == 0.0 {
                 continue;
             }
-            self.spans.push(Span { u0, u1, v0, v1, xoff: xlen, yoff: ylen });
+            self.spans.push(Span {
+                u0,
+                u1,
+                v0,
+                v1,
+                xoff: xlen,
+                yoff: ylen,
+            });
             stats.point_pixels += ((u1 - u0) * (v1 - v0)) as u64;
             xlen += u1 - u0;
             ylen += v1 - v0;
@@ -100,7 +123,14 @@ impl GemmCgh {
         }
         self.xs.resize(xlen, Complex32::new(0.0, 0.0));
         self.ys.resize(ylen, Complex32::new(0.0, 0.0));
-        fill_tables(&self.spans, &kept, geom, wavelength_m, &mut self.xs, &mut self.ys);
+        fill_tables(
+            &self.spans,
+            &kept,
+            geom,
+            wavelength_m,
+            &mut self.xs,
+            &mut self.ys,
+        );
 
         // Which points touch which tile.
         let t = self.tile;
@@ -125,64 +155,67 @@ impl GemmCgh {
             .sum();
 
         let (spans, xs, ys) = (&self.spans, &self.xs, &self.ys);
-        out.par_chunks_mut(t * w).enumerate().for_each(|(tv, band)| {
-            let rows = band.len() / w;
-            let mut a = vec![Complex32::new(0.0, 0.0); rows * K_BLOCK];
-            let mut b = vec![Complex32::new(0.0, 0.0); K_BLOCK * t];
-            let mut c = vec![Complex32::new(0.0, 0.0); rows * t];
-            for tu in 0..tw {
-                let (u_lo, cols) = (tu * t, w.min((tu + 1) * t) - tu * t);
-                let list = &lists[tv * tw + tu];
-                c[..rows * cols].fill(Complex32::new(0.0, 0.0));
-                for (blk, chunk) in list.chunks(K_BLOCK).enumerate() {
-                    let k = chunk.len();
-                    // Gather: A is rows x k (c_i Y_i over this band), B is k x cols (X_i).
-                    a[..rows * k].fill(Complex32::new(0.0, 0.0));
-                    b[..k * cols].fill(Complex32::new(0.0, 0.0));
-                    for (j, &i) in chunk.iter().enumerate() {
-                        let s = spans[i as usize];
-                        let (r0, r1) = (s.v0.max(tv * t), s.v1.min(tv * t + rows));
-                        for r in r0..r1 {
-                            a[(r - tv * t) * k + j] = ys[s.yoff + r - s.v0];
+        out.par_chunks_mut(t * w)
+            .enumerate()
+            .for_each(|(tv, band)| {
+                let rows = band.len() / w;
+                let mut a = vec![Complex32::new(0.0, 0.0); rows * K_BLOCK];
+                let mut b = vec![Complex32::new(0.0, 0.0); K_BLOCK * t];
+                let mut c = vec![Complex32::new(0.0, 0.0); rows * t];
+                for tu in 0..tw {
+                    let (u_lo, cols) = (tu * t, w.min((tu + 1) * t) - tu * t);
+                    let list = &lists[tv * tw + tu];
+                    c[..rows * cols].fill(Complex32::new(0.0, 0.0));
+                    for (blk, chunk) in list.chunks(K_BLOCK).enumerate() {
+                        let k = chunk.len();
+                        // Gather: A is rows x k (c_i Y_i over this band), B is k x cols (X_i).
+                        a[..rows * k].fill(Complex32::new(0.0, 0.0));
+                        b[..k * cols].fill(Complex32::new(0.0, 0.0));
+                        for (j, &i) in chunk.iter().enumerate() {
+                            let s = spans[i as usize];
+                            let (r0, r1) = (s.v0.max(tv * t), s.v1.min(tv * t + rows));
+                            for r in r0..r1 {
+                                a[(r - tv * t) * k + j] = ys[s.yoff + r - s.v0];
+                            }
+                            let (c0, c1) = (s.u0.max(u_lo), s.u1.min(u_lo + cols));
+                            if c1 > c0 {
+                                b[j * cols + (c0 - u_lo)..j * cols + (c1 - u_lo)]
+                                    .copy_from_slice(&xs[s.xoff + c0 - s.u0..s.xoff + c1 - s.u0]);
+                            }
                         }
-                        let (c0, c1) = (s.u0.max(u_lo), s.u1.min(u_lo + cols));
-                        if c1 > c0 {
-                            b[j * cols + (c0 - u_lo)..j * cols + (c1 - u_lo)]
-                                .copy_from_slice(&xs[s.xoff + c0 - s.u0..s.xoff + c1 - s.u0]);
+                        // SAFETY: c is rows x cols (row stride cols), a is rows x k (row stride k),
+                        // b is k x cols (row stride cols); every index the product touches lies in
+                        // the slices, which are distinct and outlive the call.
+                        unsafe {
+                            gemm::gemm(
+                                rows,
+                                cols,
+                                k,
+                                c.as_mut_ptr(),
+                                1,
+                                cols as isize,
+                                blk > 0,
+                                a.as_ptr(),
+                                1,
+                                k as isize,
+                                b.as_ptr(),
+                                1,
+                                cols as isize,
+                                Complex32::new(1.0, 0.0),
+                                Complex32::new(1.0, 0.0),
+                                false,
+                                false,
+                                false,
+                                gemm::Parallelism::None,
+                            );
                         }
                     }
-                    // SAFETY: c is rows x cols (row stride cols), a is rows x k (row stride k),
-                    // b is k x cols (row stride cols); every index the product touches lies in
-                    // the slices, which are distinct and outlive the call.
-                    unsafe {
-                        gemm::gemm(
-                            rows,
-                            cols,
-                            k,
-                            c.as_mut_ptr(),
-                            1,
-                            cols as isize,
-                            blk > 0,
-                            a.as_ptr(),
-                            1,
-                            k as isize,
-                            b.as_ptr(),
-                            1,
-                            cols as isize,
-                            Complex32::new(1.0, 0.0),
-                            Complex32::new(1.0, 0.0),
-                            false,
-                            false,
-                            false,
-                            gemm::Parallelism::None,
-                        );
+                    for r in 0..rows {
+                        band[r * w + u_lo..r * w + u_lo + cols]
+                            .copy_from_slice(&c[r * cols..r * cols + cols]);
                     }
                 }
-                for r in 0..rows {
-                    band[r * w + u_lo..r * w + u_lo + cols].copy_from_slice(&c[r * cols..r * cols + cols]);
-                }
-            }
-        });
+            });
         Ok(stats)
     }
 }
@@ -208,22 +241,26 @@ fn fill_tables(
         yrest = b;
     }
     let p = geom.pitch_m;
-    xr.into_par_iter().zip(yr).zip(spans).zip(points).for_each(|(((xrow, ycol), s), pt)| {
-        let inv = 1.0 / (2.0 * lambda * pt.z_m);
-        for (k, x) in xrow.iter_mut().enumerate() {
-            let d = coord(s.u0 + k, geom.width, p) - pt.x_m;
-            let (c, sn) = cis_cycles(reduce_cycles(d * d * inv));
-            *x = Complex32::new(c as f32, sn as f32);
-        }
-        // c_i = a_i exp(j 2 pi frac(z / lambda)) folded into the Y column, phases summed in f64.
-        let base = reduce_cycles(pt.z_m / lambda);
-        for (k, y) in ycol.iter_mut().enumerate() {
-            let d = coord(s.v0 + k, geom.height, p) - pt.y_m;
-            let (c, sn) = cis_cycles(reduce_cycles(base + d * d * inv));
-            let a = pt.amplitude as f64;
-            *y = Complex32::new((a * c) as f32, (a * sn) as f32);
-        }
-    });
+    xr.into_par_iter()
+        .zip(yr)
+        .zip(spans)
+        .zip(points)
+        .for_each(|(((xrow, ycol), s), pt)| {
+            let inv = 1.0 / (2.0 * lambda * pt.z_m);
+            for (k, x) in xrow.iter_mut().enumerate() {
+                let d = coord(s.u0 + k, geom.width, p) - pt.x_m;
+                let (c, sn) = cis_cycles(reduce_cycles(d * d * inv));
+                *x = Complex32::new(c as f32, sn as f32);
+            }
+            // c_i = a_i exp(j 2 pi frac(z / lambda)) folded into the Y column, phases summed in f64.
+            let base = reduce_cycles(pt.z_m / lambda);
+            for (k, y) in ycol.iter_mut().enumerate() {
+                let d = coord(s.v0 + k, geom.height, p) - pt.y_m;
+                let (c, sn) = cis_cycles(reduce_cycles(base + d * d * inv));
+                let a = pt.amplitude as f64;
+                *y = Complex32::new((a * c) as f32, (a * sn) as f32);
+            }
+        });
 }
 
 #[cfg(test)]
@@ -233,7 +270,11 @@ mod tests {
 
     #[test]
     fn matches_the_reference_and_the_row_kernel() {
-        let g = HologramGeometry { width: 300, height: 200, pitch_m: 8e-6 };
+        let g = HologramGeometry {
+            width: 300,
+            height: 200,
+            pitch_m: 8e-6,
+        };
         let mut rng = holorig_core::Rng::new(11);
         let pts: Vec<CghPoint> = (0..150)
             .map(|_| CghPoint {
@@ -257,7 +298,9 @@ mod tests {
             assert!(rel < 1e-5, "{zone:?}: rel L2 {rel}");
             assert!(cgh.last_macs() >= stats.point_pixels);
             let mut row = vec![Complex32::new(0.0, 0.0); g.pixels()];
-            let s2 = FresnelCgh::new().compute(&pts, &g, 520e-9, zone, &mut row).expect("row");
+            let s2 = FresnelCgh::new()
+                .compute(&pts, &g, 520e-9, zone, &mut row)
+                .expect("row");
             assert_eq!(s2.point_pixels, stats.point_pixels);
         }
     }

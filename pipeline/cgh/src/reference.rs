@@ -101,7 +101,15 @@ fn fresnel_term(a: f64, base: f64, inv: f64, dx: f64, dy: f64) -> Complex64 {
 /// Spherical term of one point at one pixel, `None` outside its Nyquist zone; `s` is the sine
 /// of the largest representable ray angle, lambda / (2 p).
 #[inline]
-fn spherical_term(a: f64, z: f64, lambda: f64, s: f64, zone: Zone, dx: f64, dy: f64) -> Option<Complex64> {
+fn spherical_term(
+    a: f64,
+    z: f64,
+    lambda: f64,
+    s: f64,
+    zone: Zone,
+    dx: f64,
+    dy: f64,
+) -> Option<Complex64> {
     // hypot: no underflow to r = 0 (z / r = inf) nor overflow at extreme depths.
     let r = dx.hypot(dy).hypot(z);
     if zone == Zone::Nyquist && (dx.abs() > s * r || dy.abs() > s * r) {
@@ -146,7 +154,13 @@ pub fn reference_at(
                         if zone == Zone::Nyquist && (dx.abs() > half || dy.abs() > half) {
                             continue;
                         }
-                        acc += fresnel_term(a, reduce_cycles(z / lambda), 1.0 / (2.0 * lambda * z), dx, dy);
+                        acc += fresnel_term(
+                            a,
+                            reduce_cycles(z / lambda),
+                            1.0 / (2.0 * lambda * z),
+                            dx,
+                            dy,
+                        );
                     }
                     Model::Spherical => {
                         if let Some(t) = spherical_term(a, z, lambda, s, zone, dx, dy) {

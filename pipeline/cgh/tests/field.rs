@@ -516,7 +516,11 @@ fn extreme_depths_stay_finite() {
 
 #[test]
 fn reference_at_sampled_pixels_equals_the_full_reference() {
-    let g = HologramGeometry { width: 120, height: 90, pitch_m: 8e-6 };
+    let g = HologramGeometry {
+        width: 120,
+        height: 90,
+        pitch_m: 8e-6,
+    };
     let mut rng = holorig_core::Rng::new(21);
     let pts: Vec<CghPoint> = (0..40)
         .map(|_| CghPoint {
@@ -526,14 +530,20 @@ fn reference_at_sampled_pixels_equals_the_full_reference() {
             amplitude: rng.range(0.1, 1.0) as f32,
         })
         .collect();
-    let pixels: Vec<(u32, u32)> = (0..300).map(|k| ((k * 37 % 120) as u32, (k * 53 % 90) as u32)).collect();
+    let pixels: Vec<(u32, u32)> = (0..300)
+        .map(|k| ((k * 37 % 120) as u32, (k * 53 % 90) as u32))
+        .collect();
     for model in [Model::Fresnel, Model::Spherical] {
         for zone in [Zone::Nyquist, Zone::Full] {
             let full = reference_field(&pts, &g, 520e-9, model, zone).expect("full");
-            let some = holorig_cgh::reference_at(&pts, &g, 520e-9, model, zone, &pixels).expect("sampled");
+            let some =
+                holorig_cgh::reference_at(&pts, &g, 520e-9, model, zone, &pixels).expect("sampled");
             for (&(u, v), s) in pixels.iter().zip(&some) {
                 let f = full[v as usize * 120 + u as usize];
-                assert!((f - s).norm() < 1e-9, "{model:?} {zone:?} ({u}, {v}): {f} vs {s}");
+                assert!(
+                    (f - s).norm() < 1e-9,
+                    "{model:?} {zone:?} ({u}, {v}): {f} vs {s}"
+                );
             }
         }
     }
