@@ -1,10 +1,11 @@
-//! Phase-only 8-bit encoding for an SLM, and its inverse for reconstruction.
+//! 8-bit encodings of a complex field for an SLM (phase-only, amplitude, double-phase) and the
+//! fields an SLM showing them reflects, for reconstruction.
 
 use std::f64::consts::TAU;
 
 use rayon::prelude::*;
 
-use crate::{CghError, Complex32};
+use crate::{CghError, Complex32, HologramGeometry, check_wavelength, reduce_cycles};
 
 /// Per-wavelength lookup table from phase bin to SLM grey level.
 ///
@@ -61,6 +62,377 @@ impl PhaseLut {
         // Opposite bins cancel to (0, 0); atan2 then gives 0, a finite answer.
         if phi < 0.0 { phi + TAU } else { phi }
     }
+}
+
+impl PhaseLut {
+    /// The table for an SLM whose measured phase at grey level `g` is `response_rad[g]` radians
+    /// (any offset or number of turns; taken modulo 2 pi). Each phase bin gets the grey level whose
+    /// measured phase is circularly nearest the bin's centre `2 pi (b + 0.5) / 256`; ties go to the
+    /// lower level. A response that spans less than 2 pi leaves the bins beyond it on the nearest
+    /// end of the response; one that spans more picks, per bin, the nearest of its levels.
+    ///
+    /// [`PhaseLut::phase_of_level`] of the result is the centre of the bins that map to a level,
+    /// which is within half the response's largest step of the measured phase.
+    ///
+    /// Errors: a non-finite entry ([`CghError::BadPhaseResponse`], its level).
+    pub fn from_phase_response(response_rad: &[f64; 256]) -> Result<Self, CghError> {
+        if let Some((level, &phase_rad)) = response_rad
+            .iter()
+            .enumerate()
+            .find(|(_, p)| !p.is_finite())
+        {
+            return Err(CghError::BadPhaseResponse { level, phase_rad });
+        }
+        let wrapped = response_rad.map(|p| p.rem_euclid(TAU));
+        let mut levels = [0u8; 256];
+        for (b, l) in levels.iter_mut().enumerate() {
+            let target = TAU * (b as f64 + 0.5) / 256.0;
+            let mut best = (f64::INFINITY, 0usize);
+            for (g, &p) in wrapped.iter().enumerate() {
+                let d = (p - target).abs();
+                // Phase is circular: 0.01 rad and 2 pi - 0.01 rad are 0.02 rad apart.
+                let d = d.min(TAU - d);
+                if d < best.0 {
+                    best = (d, g);
+                }
+            }
+            *l = best.1 as u8;
+        }
+        Ok(Self { levels })
+    }
+}
+
+/// Phase bin (0..256) of `theta_rad`, any real angle: `floor(256 frac(theta / 2 pi))`.
+#[inline]
+fn phase_bin(theta_rad: f64) -> usize {
+    let t = theta_rad / TAU;
+    let t = t - t.floor();
+    // NaN casts to 0; t just under 1 can round up to 256.0, hence the min.
+    ((t * 256.0) as usize).min(255)
+}
+
+/// Lookup table from normalised amplitude bin to SLM grey level, for amplitude holograms.
+///
+/// Bin `b` covers normalised amplitudes `[b / 256, (b + 1) / 256)` (1.0 falls in bin 255);
+/// `levels[b]` is the grey level that makes the SLM transmit (about) that bin's amplitude.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AmplitudeLut {
+    /// Grey level for each of the 256 amplitude bins.
+    pub levels: [u8; 256],
+}
+
+impl Default for AmplitudeLut {
+    fn default() -> Self {
+        Self::linear()
+    }
+}
+
+impl AmplitudeLut {
+    /// The identity table: bin b shows grey level b (an SLM whose amplitude is linear in grey;
+    /// the same table as `from_gamma(1.0)`).
+    pub fn linear() -> Self {
+        let mut levels = [0u8; 256];
+        for (b, l) in levels.iter_mut().enumerate() {
+            *l = b as u8;
+        }
+        Self { levels }
+    }
+
+    /// The table for an SLM whose amplitude transmittance at grey `g` is `(g / 255)^gamma`:
+    /// `levels[b] = round(255 ((b + 0.5) / 256)^(1 / gamma))`.
+    ///
+    /// Errors: `gamma` not a positive finite number ([`CghError::BadGamma`]).
+    pub fn from_gamma(gamma: f64) -> Result<Self, CghError> {
+        if !(gamma.is_finite() && gamma > 0.0) {
+            return Err(CghError::BadGamma { gamma });
+        }
+        let mut levels = [0u8; 256];
+        for (b, l) in levels.iter_mut().enumerate() {
+            let a = (b as f64 + 0.5) / 256.0;
+            // a in (0, 1) keeps the power in (0, 1) for any positive gamma: no overflow, no NaN.
+            *l = (255.0 * a.powf(1.0 / gamma)).round().clamp(0.0, 255.0) as u8;
+        }
+        Ok(Self { levels })
+    }
+
+    /// Normalised amplitude shown for grey `level`, in [0, 1]: the mean centre of the bins that
+    /// map to it (for the linear table `(level + 0.5) / 256`). A level no bin maps to takes the
+    /// bins of the nearest level that is used.
+    pub fn amplitude_of_level(&self, level: u8) -> f64 {
+        let nearest = self
+            .levels
+            .iter()
+            .map(|&l| l.abs_diff(level))
+            .min()
+            .unwrap_or(0);
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for (b, &l) in self.levels.iter().enumerate() {
+            if l.abs_diff(level) == nearest {
+                sum += (b as f64 + 0.5) / 256.0;
+                n += 1;
+            }
+        }
+        // n >= 1: some level is nearest.
+        sum / n.max(1) as f64
+    }
+}
+
+/// The plane wave that an amplitude hologram interferes the object wave with (unit amplitude).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum ReferenceWave {
+    /// A plane wave travelling along +z: R = 1 on the hologram plane.
+    #[default]
+    OnAxis,
+    /// A plane wave tilted by `angle_x_rad` in the x-z plane and `angle_y_rad` in the y-z plane:
+    /// `R(x, y) = exp(j k (x sin angle_x + y sin angle_y))`, k = 2 pi / lambda. Its carrier,
+    /// `sin(angle) / lambda` cycles per metre, must stay below the grid's `1 / (2 p)` to be
+    /// represented (not checked: an aliased carrier is still a finite, if useless, hologram).
+    OffAxis {
+        /// Tilt toward +x, radians.
+        angle_x_rad: f64,
+        /// Tilt toward +y, radians.
+        angle_y_rad: f64,
+    },
+}
+
+impl ReferenceWave {
+    /// Carrier frequencies (cycles per metre along x and y) at `wavelength_m` metres.
+    fn carrier(&self, wavelength_m: f64) -> Result<(f64, f64), CghError> {
+        match *self {
+            Self::OnAxis => Ok((0.0, 0.0)),
+            Self::OffAxis {
+                angle_x_rad,
+                angle_y_rad,
+            } => {
+                if !(angle_x_rad.is_finite() && angle_y_rad.is_finite()) {
+                    return Err(CghError::BadReferenceAngle {
+                        angle_x_rad,
+                        angle_y_rad,
+                    });
+                }
+                Ok((
+                    angle_x_rad.sin() / wavelength_m,
+                    angle_y_rad.sin() / wavelength_m,
+                ))
+            }
+        }
+    }
+
+    /// `R` at every column (its x factor) and the y factor's carrier, phases reduced in f64.
+    fn column_table(
+        &self,
+        geom: &HologramGeometry,
+        wavelength_m: f64,
+    ) -> Result<(Vec<(f64, f64)>, f64), CghError> {
+        let (fx, fy) = self.carrier(wavelength_m)?;
+        let table = (0..geom.width as usize)
+            .map(|u| {
+                let (s, c) = (TAU * reduce_cycles(geom.x_of(u) * fx)).sin_cos();
+                (c, s)
+            })
+            .collect();
+        Ok((table, fy))
+    }
+}
+
+/// Calls `f(u, R(u, v))` for each column `u` of row `v`, R the reference as (re, im).
+#[inline]
+fn for_reference_row(
+    columns: &[(f64, f64)],
+    fy: f64,
+    geom: &HologramGeometry,
+    v: usize,
+    mut f: impl FnMut(usize, f64, f64),
+) {
+    let (sy, cy) = (TAU * reduce_cycles(geom.y_of(v) * fy)).sin_cos();
+    for (u, &(cx, sx)) in columns.iter().enumerate() {
+        f(u, cx * cy - sx * sy, cx * sy + sx * cy);
+    }
+}
+
+/// Calls `f(u, Re{O R*})` for each column `u` of row `v` of the object wave `row`.
+#[inline]
+fn interference_row(
+    columns: &[(f64, f64)],
+    fy: f64,
+    geom: &HologramGeometry,
+    v: usize,
+    row: &[Complex32],
+    mut f: impl FnMut(usize, f64),
+) {
+    for_reference_row(columns, fy, geom, v, |u, rr, ri| {
+        let (or, oi) = finite(row[u]);
+        // Re{(or + j oi)(rr - j ri)}.
+        f(u, or * rr + oi * ri);
+    });
+}
+
+fn check_field(geom: &HologramGeometry, len: usize, out_len: usize) -> Result<(), CghError> {
+    geom.validate()?;
+    if len != geom.pixels() {
+        return Err(CghError::BufferSize {
+            expected: geom.pixels(),
+            actual: len,
+        });
+    }
+    if out_len != geom.pixels() {
+        return Err(CghError::BufferSize {
+            expected: geom.pixels(),
+            actual: out_len,
+        });
+    }
+    Ok(())
+}
+
+/// A field sample as f64, non-finite ones as zero (as the reconstructor takes them).
+#[inline]
+fn finite(c: Complex32) -> (f64, f64) {
+    if c.re.is_finite() && c.im.is_finite() {
+        (f64::from(c.re), f64::from(c.im))
+    } else {
+        (0.0, 0.0)
+    }
+}
+
+/// Encodes `field` (object wave O on the hologram plane, `geom`'s pixels, row-major) as an
+/// amplitude hologram: the interference term `s = Re{O R*}` with the unit `reference` wave R at
+/// `wavelength_m` metres, normalised to `t = (s - s_min) / (s_max - s_min)` in [0, 1] over the
+/// whole field (the offset makes the transmittance non-negative, the scale uses the full grey
+/// range), then `out[k] = lut.levels[min(floor(256 t), 255)]`. A field whose `s` is constant (all
+/// zero, say) has no range to scale and encodes as flat mid-grey, `t = 0.5`. Non-finite samples
+/// count as zero. Reference phases are reduced in f64.
+///
+/// Errors (nothing written): bad geometry or wavelength, a non-finite reference angle, `field`
+/// or `out` not `width * height` long.
+pub fn encode_amplitude(
+    field: &[Complex32],
+    reference: &ReferenceWave,
+    geom: &HologramGeometry,
+    wavelength_m: f64,
+    lut: &AmplitudeLut,
+    out: &mut [u8],
+) -> Result<(), CghError> {
+    check_field(geom, field.len(), out.len())?;
+    check_wavelength(wavelength_m)?;
+    let (columns, fy) = reference.column_table(geom, wavelength_m)?;
+    let w = geom.width as usize;
+    let (lo, hi) = field
+        .par_chunks(w)
+        .enumerate()
+        .map(|(v, row)| {
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            interference_row(&columns, fy, geom, v, row, |_, s| {
+                lo = lo.min(s);
+                hi = hi.max(s);
+            });
+            (lo, hi)
+        })
+        .reduce(
+            || (f64::INFINITY, f64::NEG_INFINITY),
+            |a, b| (a.0.min(b.0), a.1.max(b.1)),
+        );
+    let range = hi - lo;
+    // `range > 0` is false for a constant field and for NaN alike.
+    let flat = !(range > 0.0 && range.is_finite());
+    out.par_chunks_mut(w)
+        .zip(field.par_chunks(w))
+        .enumerate()
+        .for_each(|(v, (o, row))| {
+            interference_row(&columns, fy, geom, v, row, |u, s| {
+                let t = if flat { 0.5 } else { (s - lo) / range };
+                o[u] = lut.levels[((t * 256.0) as usize).min(255)];
+            });
+        });
+    Ok(())
+}
+
+/// The field an amplitude hologram `levels` transmits when lit by `reference` at `wavelength_m`
+/// metres, for reconstruction: `amplitude_of_level(level) R(x, y)`. Re-illumination gives back
+/// the object wave (plus its twin and a bias term, which an off-axis reference separates).
+/// `out` is cleared and refilled to `width * height`.
+///
+/// Errors: bad geometry or wavelength, a non-finite reference angle, `levels` not
+/// `width * height` long.
+pub fn field_from_amplitude_levels(
+    levels: &[u8],
+    lut: &AmplitudeLut,
+    reference: &ReferenceWave,
+    geom: &HologramGeometry,
+    wavelength_m: f64,
+    out: &mut Vec<Complex32>,
+) -> Result<(), CghError> {
+    check_field(geom, levels.len(), levels.len())?;
+    check_wavelength(wavelength_m)?;
+    let (columns, fy) = reference.column_table(geom, wavelength_m)?;
+    let mut table = [0.0f64; 256];
+    for (l, t) in table.iter_mut().enumerate() {
+        *t = lut.amplitude_of_level(l as u8);
+    }
+    let w = geom.width as usize;
+    out.clear();
+    out.resize(levels.len(), Complex32::new(0.0, 0.0));
+    out.par_chunks_mut(w)
+        .zip(levels.par_chunks(w))
+        .enumerate()
+        .for_each(|(v, (o, row))| {
+            for_reference_row(&columns, fy, geom, v, |u, rr, ri| {
+                let a = table[row[u] as usize];
+                o[u] = Complex32::new((a * rr) as f32, (a * ri) as f32);
+            });
+        });
+    Ok(())
+}
+
+/// Double-phase encoding (Hsueh & Sawchuk, Appl. Opt. 17, 3874, 1978): each sample
+/// `A exp(j phi)` of `field` (`geom`'s pixels, row-major), its magnitude normalised by the
+/// field's largest, `a = |A| / max |A|` in [0, 1], is the mean of two unit phasors,
+/// `phi + acos(a)` and `phi - acos(a)`. The SLM pixel (u, v) shows the first where `u + v` is
+/// even and the second where it is odd (a checkerboard), so every 2x2 neighbourhood averages
+/// to about the normalised field: its low-pass part is the field, the rest sits at the grid's
+/// highest spatial frequency. Phases go to 8-bit through `lut` as in [`encode_phase_only`].
+/// An all-zero field encodes as `+-pi/2` on the checkerboard (zero mean). Non-finite samples
+/// count as zero.
+///
+/// Errors (nothing written): bad geometry, `field` or `out` not `width * height` long.
+pub fn encode_double_phase(
+    field: &[Complex32],
+    geom: &HologramGeometry,
+    lut: &PhaseLut,
+    out: &mut [u8],
+) -> Result<(), CghError> {
+    check_field(geom, field.len(), out.len())?;
+    let w = geom.width as usize;
+    let peak = field
+        .par_iter()
+        .map(|&c| {
+            let (re, im) = finite(c);
+            re.hypot(im)
+        })
+        .reduce(|| 0.0, f64::max);
+    let inv = if peak > 0.0 && peak.is_finite() {
+        1.0 / peak
+    } else {
+        0.0
+    };
+    out.par_chunks_mut(w)
+        .zip(field.par_chunks(w))
+        .enumerate()
+        .for_each(|(v, (o, row))| {
+            for (u, (o, &c)) in o.iter_mut().zip(row).enumerate() {
+                let (re, im) = finite(c);
+                // The clamp keeps acos off NaN when rounding puts a hair above 1.
+                let a = (re.hypot(im) * inv).clamp(0.0, 1.0);
+                let phi = im.atan2(re);
+                let half = a.acos();
+                let theta = if (u + v) % 2 == 0 {
+                    phi + half
+                } else {
+                    phi - half
+                };
+                *o = lut.levels[phase_bin(theta)];
+            }
+        });
+    Ok(())
 }
 
 /// Encodes `field` as phase-only grey levels: `out[k] = lut.levels[floor(256 frac(arg / 2 pi))]`,

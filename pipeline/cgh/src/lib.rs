@@ -5,6 +5,10 @@
 //! * [`reference_field`]: an f64 direct sum of the Fresnel or exact spherical model, the yardstick
 //!   for the fast path and for the Fresnel approximation itself.
 //! * [`encode_phase_only`] / [`PhaseLut`]: 8-bit phase-only encoding for an SLM.
+//! * [`encode_amplitude`] / [`AmplitudeLut`] / [`ReferenceWave`]: amplitude holograms;
+//!   [`encode_double_phase`]: double-phase (checkerboard) encoding.
+//! * [`OcclusionCull`]: a splatted z-buffer that drops hidden points.
+//! * [`npy`]: NumPy `.npy` output of fields and intensities.
 //! * [`Reconstructor`]: band-limited angular-spectrum propagation, to look at a hologram.
 //!
 //! Conventions (see DESIGN.md, "The hologram"): the hologram plane is z = 0; pixel (u, v), u the
@@ -15,14 +19,20 @@
 
 #![warn(missing_docs)]
 
+mod cull;
 mod encode;
 mod fresnel;
+pub mod npy;
 mod recon;
 mod reference;
 mod trig;
 mod zone;
 
-pub use encode::{PhaseLut, encode_phase_only, field_from_phase_levels};
+pub use cull::OcclusionCull;
+pub use encode::{
+    AmplitudeLut, PhaseLut, ReferenceWave, encode_amplitude, encode_double_phase,
+    encode_phase_only, field_from_amplitude_levels, field_from_phase_levels,
+};
 pub use fresnel::FresnelCgh;
 pub use recon::Reconstructor;
 pub use reference::reference_field;
@@ -186,6 +196,36 @@ pub enum CghError {
         expected: usize,
         /// Given length.
         actual: usize,
+    },
+    /// A measured SLM phase response holds a non-finite value.
+    #[error("phase response at grey level {level} is {phase_rad} rad, not a finite number")]
+    BadPhaseResponse {
+        /// Grey level, 0..=255.
+        level: usize,
+        /// The value, radians.
+        phase_rad: f64,
+    },
+    /// An amplitude LUT's gamma is not a positive finite number.
+    #[error("bad SLM gamma {gamma}")]
+    BadGamma {
+        /// The exponent.
+        gamma: f64,
+    },
+    /// A reference wave's tilt is not finite.
+    #[error("bad reference wave tilt ({angle_x_rad}, {angle_y_rad}) rad")]
+    BadReferenceAngle {
+        /// Tilt toward +x, radians.
+        angle_x_rad: f64,
+        /// Tilt toward +y, radians.
+        angle_y_rad: f64,
+    },
+    /// Occlusion culling's cell size or depth tolerance is not a positive finite number.
+    #[error("bad occlusion culling parameters: cell {cell_m} m, depth tolerance {tolerance_m} m")]
+    BadCull {
+        /// Cell side, metres.
+        cell_m: f64,
+        /// Depth tolerance, metres.
+        tolerance_m: f64,
     },
 }
 
