@@ -294,12 +294,17 @@ fn finite(c: Complex32) -> (f64, f64) {
     }
 }
 
+/// Relative range of `Re{O R*}` below which [`encode_amplitude`] takes a field as constant: about
+/// a hundred f32 rounding steps, far below the 1/256 an 8-bit SLM resolves.
+const FLAT_RELATIVE: f64 = 1e-5;
+
 /// Encodes `field` (object wave O on the hologram plane, `geom`'s pixels, row-major) as an
 /// amplitude hologram: the interference term `s = Re{O R*}` with the unit `reference` wave R at
 /// `wavelength_m` metres, normalised to `t = (s - s_min) / (s_max - s_min)` in [0, 1] over the
 /// whole field (the offset makes the transmittance non-negative, the scale uses the full grey
 /// range), then `out[k] = lut.levels[min(floor(256 t), 255)]`. A field whose `s` is constant (all
-/// zero, say) has no range to scale and encodes as flat mid-grey, `t = 0.5`. Non-finite samples
+/// zero, say; or varying by less than 1e-5 of its magnitude, which is f32 rounding) has no range
+/// to scale and encodes as flat mid-grey, `t = 0.5`. Non-finite samples
 /// count as zero. Reference phases are reduced in f64.
 ///
 /// Errors (nothing written): bad geometry or wavelength, a non-finite reference angle, `field`
@@ -332,8 +337,10 @@ pub fn encode_amplitude(
             |a, b| (a.0.min(b.0), a.1.max(b.1)),
         );
     let range = hi - lo;
-    // `range > 0` is false for a constant field and for NaN alike.
-    let flat = !(range > 0.0 && range.is_finite());
+    // A range below FLAT_RELATIVE of the level is the f32 field's own rounding, which scaling
+    // to full contrast would turn into noise. `range > ..` is false for NaN too.
+    let level = lo.abs().max(hi.abs());
+    let flat = !(range > FLAT_RELATIVE * level && range > 0.0 && range.is_finite());
     out.par_chunks_mut(w)
         .zip(field.par_chunks(w))
         .enumerate()
