@@ -1,5 +1,6 @@
 //! `holorig`: the command line of the holographic AR rig.
 
+mod cgh_cmd;
 mod demo;
 
 use clap::{Parser, Subcommand};
@@ -37,6 +38,9 @@ enum Command {
         #[arg(long)]
         points: Option<usize>,
     },
+    /// Compute the hologram of a PLY point cloud (metres, hologram frame), encode it for an SLM,
+    /// reconstruct it numerically and write PNGs, a report and optionally the field as .npy.
+    Cgh(cgh_cmd::CghArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -55,6 +59,7 @@ fn main() -> std::process::ExitCode {
             seed,
             points,
         }),
+        Command::Cgh(args) => cgh_cmd::run(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
