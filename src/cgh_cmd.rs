@@ -11,7 +11,9 @@
 //!
 //! Files written to `--out`: `hologram_<nm>nm.png` per wavelength (the 8-bit SLM image),
 //! `reconstruction.png` (the encoded holograms propagated back to the recorded points' mean
-//! depth, |U|^2 tone-mapped, one colour channel per wavelength, grey for a single wavelength),
+//! depth, |U|^2 tone-mapped, one colour channel per wavelength, grey for a single wavelength;
+//! a double-phase hologram through the low-pass its display's Fourier filter provides, an
+//! amplitude one lit by its reference wave with its zero order blocked),
 //! `report.txt`. With `--field PATH` the unencoded complex field goes to PATH as NumPy complex64,
 //! shape (height, width), row-major; with several wavelengths one file per wavelength,
 //! `<stem>_<nm>nm.npy` beside PATH.
@@ -22,9 +24,9 @@ use glam::Vec3;
 use holorig_cgh::npy::write_npy_complex64;
 use holorig_cgh::{
     AmplitudeLut, CghPoint, CghStats, Complex32, Complex64, FresnelCgh, HologramGeometry, Model,
-    OcclusionCull, PhaseLut, Reconstructor, ReferenceWave, Zone, encode_amplitude,
-    encode_double_phase, encode_phase_only, field_from_amplitude_levels, field_from_phase_levels,
-    reference_field,
+    OcclusionCull, PhaseLut, Reconstructor, ReferenceWave, Zone, double_phase_lowpass,
+    encode_amplitude, encode_double_phase, encode_phase_only, field_from_amplitude_levels,
+    field_from_phase_levels, reference_field,
 };
 use holorig_core::color::srgb_to_linear;
 use holorig_core::image_io::{tone_map, write_gray8, write_rgb8};
@@ -260,8 +262,8 @@ fn occlusion(args: &CghArgs) -> OcclusionCull {
 
 /// Reads, transforms and culls the cloud.
 fn prepare(args: &CghArgs) -> Result<Prepared> {
-    let ply = read_ply_file(&args.input)
-        .with_context(|| format!("reading {}", args.input.display()))?;
+    let ply =
+        read_ply_file(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
     let cloud = &ply.cloud;
     let (s, d) = (args.scale, args.distance);
     let mut positions = Vec::with_capacity(cloud.len());
@@ -568,11 +570,19 @@ pub fn run(args: &CghArgs) -> Result<()> {
         };
         // What a viewer would see: the SLM's field, not the ideal one, propagated back.
         match args.encoding {
-            EncodingArg::Phase | EncodingArg::DoublePhase => {
-                field_from_phase_levels(&levels, &phase_lut, &mut lit);
+            EncodingArg::Phase => field_from_phase_levels(&levels, &phase_lut, &mut lit),
+            EncodingArg::DoublePhase => {
+                // Through the low-pass that a double-phase display's Fourier filter provides;
+                // unfiltered, the checkerboard's carrier lands beside the image.
+                field_from_phase_levels(&levels, &phase_lut, &mut fast_field);
+                double_phase_lowpass(&fast_field, &geom, &mut lit)?;
             }
             EncodingArg::Amplitude => {
-                field_from_amplitude_levels(&levels, &amp_lut, &reference, &geom, lambda, &mut lit)?;
+                // The zero order blocked, as an amplitude display's DC stop does; otherwise
+                // the bias floods the picture.
+                field_from_amplitude_levels(
+                    &levels, &amp_lut, &reference, &geom, lambda, true, &mut lit,
+                )?;
             }
         }
         recon
@@ -652,7 +662,9 @@ mod tests {
     fn resolution_strings() {
         assert_eq!(parse_resolution("1920x1080"), Ok((1920, 1080)));
         assert_eq!(parse_resolution("256X128"), Ok((256, 128)));
-        for bad in ["", "1920", "1920x", "x1080", "0x10", "10x0", "-1x5", "1.5x2", "axb"] {
+        for bad in [
+            "", "1920", "1920x", "x1080", "0x10", "10x0", "-1x5", "1.5x2", "axb",
+        ] {
             assert!(parse_resolution(bad).is_err(), "{bad:?}");
         }
     }

@@ -39,7 +39,11 @@ fn png_info(path: &Path) -> (u32, u32, u8) {
 
 /// The dict of an .npy header, and the offset of the data.
 fn npy_header(bytes: &[u8]) -> (String, usize) {
-    assert_eq!(&bytes[..8], b"\x93NUMPY\x01\x00", "npy magic and version 1.0");
+    assert_eq!(
+        &bytes[..8],
+        b"\x93NUMPY\x01\x00",
+        "npy magic and version 1.0"
+    );
     let len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
     assert_eq!((10 + len) % 64, 0, "header aligned to 64");
     assert_eq!(bytes[10 + len - 1], b'\n');
@@ -121,7 +125,11 @@ fn cgh_writes_holograms_reconstruction_report_and_fields() {
     assert!(run.status.success(), "{}", text(&run));
     for nm in [638, 520] {
         let (w, h, ct) = png_info(&out.join(format!("hologram_{nm}nm.png")));
-        assert_eq!((w, h, ct), (256, 256, 0), "{nm} nm hologram: 8-bit grey 256x256");
+        assert_eq!(
+            (w, h, ct),
+            (256, 256, 0),
+            "{nm} nm hologram: 8-bit grey 256x256"
+        );
     }
     assert_eq!(png_info(&out.join("reconstruction.png")), (256, 256, 2));
     let report = std::fs::read_to_string(out.join("report.txt")).expect("report.txt");
@@ -142,7 +150,10 @@ fn cgh_writes_holograms_reconstruction_report_and_fields() {
         assert!(!line.contains("point-pixels 0,"), "{line}");
     }
     // Several wavelengths: one field file each, complex64 (H, W), non-zero.
-    assert!(!field.exists(), "the bare name is not used with several wavelengths");
+    assert!(
+        !field.exists(),
+        "the bare name is not used with several wavelengths"
+    );
     for nm in [638, 520] {
         let path = dir.join(format!("field_{nm}nm.npy"));
         let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
@@ -152,7 +163,10 @@ fn cgh_writes_holograms_reconstruction_report_and_fields() {
             "{'descr': '<c8', 'fortran_order': False, 'shape': (256, 256), }"
         );
         assert_eq!(bytes.len() - data, 256 * 256 * 8);
-        assert!(bytes[data..].iter().any(|&b| b != 0), "{nm} nm field is zero");
+        assert!(
+            bytes[data..].iter().any(|&b| b != 0),
+            "{nm} nm field is zero"
+        );
     }
 }
 
@@ -238,7 +252,10 @@ fn bad_input_fails_with_a_clear_message() {
     );
     assert!(!run.status.success(), "{}", text(&run));
     let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(stderr.contains("point 3") && stderr.contains("z ="), "{stderr}");
+    assert!(
+        stderr.contains("point 3") && stderr.contains("z ="),
+        "{stderr}"
+    );
     assert!(!out.join("report.txt").exists(), "no output on error");
 
     // The same cloud moved out by 2 cm is fine.
@@ -255,7 +272,10 @@ fn bad_input_fails_with_a_clear_message() {
     );
     assert!(ok.status.success(), "{}", text(&ok));
 
-    let run = holorig(&["--resolution", "256by256"], &[&ply, Path::new("--out"), &out]);
+    let run = holorig(
+        &["--resolution", "256by256"],
+        &[&ply, Path::new("--out"), &out],
+    );
     assert!(!run.status.success());
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(stderr.contains("resolution"), "{stderr}");

@@ -354,9 +354,12 @@ pub fn encode_amplitude(
 }
 
 /// The field an amplitude hologram `levels` transmits when lit by `reference` at `wavelength_m`
-/// metres, for reconstruction: `amplitude_of_level(level) R(x, y)`. Re-illumination gives back
-/// the object wave (plus its twin and a bias term, which an off-axis reference separates).
-/// `out` is cleared and refilled to `width * height`.
+/// metres, for reconstruction: `t R(x, y)` with `t = amplitude_of_level(level)`. Re-illumination
+/// gives back the object wave, plus its twin and the zero order (the bias that made `t`
+/// non-negative), which an off-axis reference sends elsewhere. With `block_zero_order` the mean
+/// of `t` over the hologram is subtracted first, as a display's zero-order (DC) stop would:
+/// the bias no longer floods the reconstruction. `out` is cleared and refilled to
+/// `width * height`.
 ///
 /// Errors: bad geometry or wavelength, a non-finite reference angle, `levels` not
 /// `width * height` long.
@@ -366,6 +369,7 @@ pub fn field_from_amplitude_levels(
     reference: &ReferenceWave,
     geom: &HologramGeometry,
     wavelength_m: f64,
+    block_zero_order: bool,
     out: &mut Vec<Complex32>,
 ) -> Result<(), CghError> {
     check_field(geom, levels.len(), levels.len())?;
@@ -374,6 +378,18 @@ pub fn field_from_amplitude_levels(
     let mut table = [0.0f64; 256];
     for (l, t) in table.iter_mut().enumerate() {
         *t = lut.amplitude_of_level(l as u8);
+    }
+    if block_zero_order {
+        // Mean by histogram: exact in f64 and no per-pixel float sum.
+        let mut hist = [0u64; 256];
+        for &l in levels {
+            hist[l as usize] += 1;
+        }
+        let sum: f64 = hist.iter().zip(&table).map(|(&n, &t)| n as f64 * t).sum();
+        let mean = sum / levels.len() as f64;
+        for t in &mut table {
+            *t -= mean;
+        }
     }
     let w = geom.width as usize;
     out.clear();
@@ -439,6 +455,46 @@ pub fn encode_double_phase(
                 *o = lut.levels[phase_bin(theta)];
             }
         });
+    Ok(())
+}
+
+/// The low-pass a double-phase display relies on (its Fourier-plane filter), for reconstruction:
+/// `out` is `field` (e.g. an SLM's unit phasors from [`field_from_phase_levels`]) smoothed by the
+/// separable kernel `[1 2 1] / 4` along each axis, edges replicated. That is the mean of the four
+/// 2x2 neighbourhood averages around each pixel, centred so nothing shifts; its response
+/// `cos^2(pi f p)` vanishes at the grid's highest frequency, where the checkerboard of
+/// [`encode_double_phase`] puts the part that is not the field. `out` is cleared and refilled to
+/// `width * height`.
+///
+/// Errors: bad geometry, `field` not `width * height` long.
+pub fn double_phase_lowpass(
+    field: &[Complex32],
+    geom: &HologramGeometry,
+    out: &mut Vec<Complex32>,
+) -> Result<(), CghError> {
+    check_field(geom, field.len(), field.len())?;
+    let (w, h) = (geom.width as usize, geom.height as usize);
+    let smooth = |a: Complex32, b: Complex32, c: Complex32| (a + b * 2.0 + c) * 0.25;
+    // Rows first into `out`, then columns from a copy of it row by row.
+    out.clear();
+    out.resize(field.len(), Complex32::new(0.0, 0.0));
+    out.par_chunks_mut(w)
+        .zip(field.par_chunks(w))
+        .for_each(|(o, row)| {
+            for (u, o) in o.iter_mut().enumerate() {
+                let (l, r) = (row[u.saturating_sub(1)], row[(u + 1).min(w - 1)]);
+                *o = smooth(l, row[u], r);
+            }
+        });
+    let rows = out.clone();
+    out.par_chunks_mut(w).enumerate().for_each(|(v, o)| {
+        let up = &rows[v.saturating_sub(1) * w..][..w];
+        let mid = &rows[v * w..][..w];
+        let down = &rows[(v + 1).min(h - 1) * w..][..w];
+        for (u, o) in o.iter_mut().enumerate() {
+            *o = smooth(up[u], mid[u], down[u]);
+        }
+    });
     Ok(())
 }
 

@@ -30,8 +30,8 @@ mod zone;
 
 pub use cull::OcclusionCull;
 pub use encode::{
-    AmplitudeLut, PhaseLut, ReferenceWave, encode_amplitude, encode_double_phase,
-    encode_phase_only, field_from_amplitude_levels, field_from_phase_levels,
+    AmplitudeLut, PhaseLut, ReferenceWave, double_phase_lowpass, encode_amplitude,
+    encode_double_phase, encode_phase_only, field_from_amplitude_levels, field_from_phase_levels,
 };
 pub use fresnel::FresnelCgh;
 pub use recon::Reconstructor;

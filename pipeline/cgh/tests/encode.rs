@@ -3,8 +3,8 @@
 use holorig_cgh::npy::{write_npy_complex64, write_npy_f32};
 use holorig_cgh::{
     AmplitudeLut, CghError, CghPoint, Complex32, FresnelCgh, HologramGeometry, PhaseLut,
-    Reconstructor, ReferenceWave, Zone, encode_amplitude, encode_double_phase, encode_phase_only,
-    field_from_amplitude_levels, field_from_phase_levels,
+    Reconstructor, ReferenceWave, Zone, double_phase_lowpass, encode_amplitude,
+    encode_double_phase, encode_phase_only, field_from_amplitude_levels, field_from_phase_levels,
 };
 use std::f64::consts::{PI, TAU};
 
@@ -276,9 +276,12 @@ fn zero_or_broken_field_gives_flat_mid_grey() {
     assert!(out.iter().all(|&l| l == 128));
     // Its reconstruction field is finite.
     let mut f = Vec::new();
-    field_from_amplitude_levels(&out, &lut, &off, &g, LAMBDA, &mut f).expect("valid");
+    field_from_amplitude_levels(&out, &lut, &off, &g, LAMBDA, false, &mut f).expect("valid");
     assert!(f.iter().all(|c| c.re.is_finite() && c.im.is_finite()));
     assert!(f.iter().all(|c| (c.norm() - 128.5 / 256.0).abs() < 1e-6));
+    // Blocking the zero order leaves nothing of a flat hologram.
+    field_from_amplitude_levels(&out, &lut, &off, &g, LAMBDA, true, &mut f).expect("valid");
+    assert!(f.iter().all(|c| c.norm() < 1e-9));
 }
 
 #[test]
@@ -336,20 +339,24 @@ fn amplitude_hologram_of_a_point_focuses_at_its_pixel() {
         },
     ] {
         encode_amplitude(&field, &reference, &g, LAMBDA, &lut, &mut levels).expect("valid");
-        field_from_amplitude_levels(&levels, &lut, &reference, &g, LAMBDA, &mut lit)
-            .expect("valid");
-        recon.intensity(&lit, LAMBDA, z, &mut img).expect("valid");
-        let (u, v) = argmax(&img, 256);
+        let mut contrast = [0.0f64; 2];
+        for (block, c) in [false, true].into_iter().zip(&mut contrast) {
+            field_from_amplitude_levels(&levels, &lut, &reference, &g, LAMBDA, block, &mut lit)
+                .expect("valid");
+            recon.intensity(&lit, LAMBDA, z, &mut img).expect("valid");
+            let (u, v) = argmax(&img, 256);
+            assert!(
+                u.abs_diff(pu) <= 1 && v.abs_diff(pv) <= 1,
+                "{reference:?}, block {block}: peak at ({u}, {v})"
+            );
+            // Focused: the peak stands far above the mean (twin and any bias included).
+            let mean = img.iter().map(|&x| f64::from(x)).sum::<f64>() / img.len() as f64;
+            *c = f64::from(img[pv * 256 + pu]) / mean;
+            assert!(*c > 50.0, "{reference:?}, block {block}: peak / mean {c}");
+        }
         assert!(
-            u.abs_diff(pu) <= 1 && v.abs_diff(pv) <= 1,
-            "{reference:?}: peak at ({u}, {v})"
-        );
-        // Focused: the peak stands far above the mean (bias, twin and DC included).
-        let mean = img.iter().map(|&x| f64::from(x)).sum::<f64>() / img.len() as f64;
-        let peak = f64::from(img[pv * 256 + pu]);
-        assert!(
-            peak > 50.0 * mean,
-            "{reference:?}: peak {peak}, mean {mean}"
+            contrast[1] > 2.0 * contrast[0],
+            "{reference:?}: blocking the zero order must raise the contrast, {contrast:?}"
         );
     }
 }
@@ -437,6 +444,31 @@ fn double_phase_2x2_average_is_the_normalised_field() {
         (single / den).sqrt() > 0.5,
         "the test would not notice a plain phase map"
     );
+
+    // The library's low-pass is, inside the frame, the mean of the four 2x2 averages around a
+    // pixel, and it too gives back the normalised field.
+    let mut lp = Vec::new();
+    double_phase_lowpass(&slm, &g, &mut lp).expect("valid");
+    let box2 = |u: usize, v: usize| -> Complex32 {
+        (slm[v * w + u] + slm[v * w + u + 1] + slm[(v + 1) * w + u] + slm[(v + 1) * w + u + 1])
+            / 4.0
+    };
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for v in 1..h - 1 {
+        for u in 1..w - 1 {
+            let want = (box2(u - 1, v - 1) + box2(u, v - 1) + box2(u - 1, v) + box2(u, v)) / 4.0;
+            let got = lp[v * w + u];
+            assert!((got - want).norm() < 1e-5, "({u}, {v}): {got} vs {want}");
+            num += f64::from((got - field[v * w + u] / peak).norm_sqr());
+            den += f64::from((field[v * w + u] / peak).norm_sqr());
+        }
+    }
+    let err = (num / den).sqrt();
+    assert!(err < 0.03, "centred low-pass relative error {err}");
+    assert!(matches!(
+        double_phase_lowpass(&slm[1..], &g, &mut lp),
+        Err(CghError::BufferSize { .. })
+    ));
 }
 
 #[test]
