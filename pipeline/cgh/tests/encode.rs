@@ -352,7 +352,7 @@ fn amplitude_hologram_of_a_point_focuses_at_its_pixel() {
             // Focused: the peak stands far above the mean (twin and any bias included).
             let mean = img.iter().map(|&x| f64::from(x)).sum::<f64>() / img.len() as f64;
             *c = f64::from(img[pv * 256 + pu]) / mean;
-            assert!(*c > 50.0, "{reference:?}, block {block}: peak / mean {c}");
+            assert!(*c > 500.0, "{reference:?}, block {block}: peak / mean {c}");
         }
         assert!(
             contrast[1] > 2.0 * contrast[0],
