@@ -15,6 +15,9 @@ use crate::{CghError, CghPoint, check_points};
 /// Dense z-buffers up to this many cells; sparser clouds over larger areas use a hash map.
 const MAX_DENSE_CELLS: usize = 1 << 24;
 
+/// Largest cell index magnitude.
+const MAX_CELL: f64 = (1u64 << 40) as f64;
+
 /// Parameters of the splatted z-buffer.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct OcclusionCull {
@@ -65,13 +68,10 @@ impl OcclusionCull {
         if points.is_empty() {
             return Ok(0);
         }
-        // Cell indices; the float-to-int cast saturates, so far-off points cannot overflow.
-        let cell = |p: &CghPoint| {
-            (
-                (p.x_m / self.cell_m).floor() as i64,
-                (p.y_m / self.cell_m).floor() as i64,
-            )
-        };
+        // Cell indices, clamped so that no later sum overflows: points beyond 2^40 cells (far
+        // outside any hologram's view) share the edge cells.
+        let index = |t: f64| (t / self.cell_m).floor().clamp(-MAX_CELL, MAX_CELL) as i64;
+        let cell = |p: &CghPoint| (index(p.x_m), index(p.y_m));
         let cells: Vec<(i64, i64)> = points.iter().map(cell).collect();
         let r = i64::from(self.splat_radius.min(1 << 16));
         let (mut lo, mut hi) = (cells[0], cells[0]);
@@ -79,10 +79,13 @@ impl OcclusionCull {
             lo = (lo.0.min(cx), lo.1.min(cy));
             hi = (hi.0.max(cx), hi.1.max(cy));
         }
-        // Span of the grid including the splat margin, in i128 so no extreme input overflows.
-        let nx = i128::from(hi.0) - i128::from(lo.0) + 1 + 2 * i128::from(r);
-        let ny = i128::from(hi.1) - i128::from(lo.1) + 1 + 2 * i128::from(r);
-        let mut zbuf = if nx * ny <= MAX_DENSE_CELLS as i128 {
+        // Span of the grid including the splat margin (indices are within 2^40, r within 2^16).
+        let nx = hi.0 - lo.0 + 1 + 2 * r;
+        let ny = hi.1 - lo.1 + 1 + 2 * r;
+        let mut zbuf = if nx
+            .checked_mul(ny)
+            .is_some_and(|n| n <= MAX_DENSE_CELLS as i64)
+        {
             ZBuffer::Dense {
                 x0: lo.0 - r,
                 y0: lo.1 - r,
@@ -95,7 +98,7 @@ impl OcclusionCull {
         for (p, &(cx, cy)) in points.iter().zip(&cells) {
             for dy in -r..=r {
                 for dx in -r..=r {
-                    zbuf.splat(cx.saturating_add(dx), cy.saturating_add(dy), p.z_m);
+                    zbuf.splat(cx + dx, cy + dy, p.z_m);
                 }
             }
         }
@@ -245,5 +248,13 @@ mod tests {
         ));
         assert_eq!(cull.visible(&[], &mut vis), Ok(0));
         assert!(vis.is_empty());
+        // Absurd but finite coordinates: no overflow, a sensible answer.
+        let far = [
+            pt(-1e300, 1e300, 0.1),
+            pt(-1e300, 1e300, 0.2),
+            pt(1e300, 0.0, 0.3),
+        ];
+        assert_eq!(cull.visible(&far, &mut vis), Ok(1));
+        assert_eq!(vis, [true, false, true]);
     }
 }
