@@ -207,6 +207,8 @@ struct Recorded {
 /// The cloud after the transform and the culls.
 struct Prepared {
     read: usize,
+    /// The PLY carries normals (else neither the cull nor the obliquity weight applies).
+    has_normals: bool,
     culled_backface: usize,
     culled_occlusion: usize,
     points: Vec<Recorded>,
@@ -337,6 +339,7 @@ fn prepare(args: &CghArgs) -> Result<Prepared> {
     }
     Ok(Prepared {
         read: cloud.len(),
+        has_normals: ply.has_normals,
         culled_backface,
         culled_occlusion,
         points: kept,
@@ -453,12 +456,17 @@ pub fn run(args: &CghArgs) -> Result<()> {
     let _ = writeln!(report, "cull: {:?}", args.cull);
     let _ = writeln!(
         report,
-        "culled back-face: {} (normal n_z >= 0{})",
+        "culled back-face: {} (normal n_z >= 0{}{})",
         prepared.culled_backface,
         if matches!(args.cull, CullArg::Backface | CullArg::All) {
             ""
         } else {
             "; rule off"
+        },
+        if prepared.has_normals {
+            ""
+        } else {
+            "; the cloud has no normals"
         }
     );
     let occ = occlusion(args);
@@ -525,7 +533,8 @@ pub fn run(args: &CghArgs) -> Result<()> {
         );
         let dark = recorded.len() - points.len();
         let t_cgh = Instant::now();
-        let (stats, fast_error): (CghStats, Option<f64>) = match args.method {
+        let mut cgh_s = 0.0;
+        let (stats, fast_check): (CghStats, Option<(f64, f64)>) = match args.method {
             Method::Fast => (
                 cgh.compute(&points, &geom, lambda, zone, &mut field)
                     .context("computing the hologram")?,
@@ -534,16 +543,21 @@ pub fn run(args: &CghArgs) -> Result<()> {
             Method::Reference => {
                 reference_in_strips(&points, &geom, lambda, zone, &progress, &mut field)
                     .context("computing the reference hologram")?;
-                // The fast path uses the same zones: it counts the point-pixels and its error
-                // against the reference is worth quoting.
+                cgh_s = t_cgh.elapsed().as_secs_f64();
+                // The fast path uses the same zones: it counts the point-pixels, and its error
+                // against the reference (with its time) is worth quoting.
                 fast_field.resize(w * h, Complex32::new(0.0, 0.0));
+                let t_fast = Instant::now();
                 let stats = cgh
                     .compute(&points, &geom, lambda, zone, &mut fast_field)
                     .context("computing the fast hologram")?;
-                (stats, Some(rel_l2(&fast_field, &field)))
+                let fast_s = t_fast.elapsed().as_secs_f64();
+                (stats, Some((rel_l2(&fast_field, &field), fast_s)))
             }
         };
-        let cgh_s = t_cgh.elapsed().as_secs_f64();
+        if args.method == Method::Fast {
+            cgh_s = t_cgh.elapsed().as_secs_f64();
+        }
         let t_enc = Instant::now();
         match args.encoding {
             EncodingArg::Phase => encode_phase_only(&field, &phase_lut, &mut levels)?,
@@ -613,11 +627,12 @@ pub fn run(args: &CghArgs) -> Result<()> {
             let _ = write!(report, ", field {}", p.display());
         }
         let _ = writeln!(report);
-        if let Some(e) = fast_error {
+        if let Some((e, fast_s)) = fast_check {
             let _ = writeln!(
                 report,
-                "wavelength {} nm: fast path relative L2 error against the reference: {e:.3e}",
-                nm(lambda)
+                "wavelength {} nm: fast path {:.1} ms, relative L2 error against the reference: {e:.3e}",
+                nm(lambda),
+                1e3 * fast_s
             );
         }
         progress.show(format_args!(

@@ -123,6 +123,11 @@ fn cgh_writes_holograms_reconstruction_report_and_fields() {
         &[&ply, Path::new("--out"), &out, Path::new("--field"), &field],
     );
     assert!(run.status.success(), "{}", text(&run));
+    assert!(
+        run.stderr.is_empty(),
+        "progress goes to a terminal only: {}",
+        text(&run)
+    );
     for nm in [638, 520] {
         let (w, h, ct) = png_info(&out.join(format!("hologram_{nm}nm.png")));
         assert_eq!(
