@@ -1,6 +1,7 @@
 //! `holorig`: the command line of the holographic AR rig.
 
 mod bench;
+mod cgh_cmd;
 mod demo;
 
 use clap::{Parser, Subcommand};
@@ -38,6 +39,9 @@ enum Command {
         #[arg(long)]
         points: Option<usize>,
     },
+    /// Compute the hologram of a PLY point cloud (metres, hologram frame), encode it for an SLM,
+    /// reconstruct it numerically and write PNGs, a report and optionally the field as .npy.
+    Cgh(cgh_cmd::CghArgs),
     /// Benchmarks: run time against error, compared in the same run; tables printed and saved.
     Bench {
         #[command(subcommand)]
@@ -106,6 +110,7 @@ fn main() -> std::process::ExitCode {
             seed,
             points,
         }),
+        Command::Cgh(args) => cgh_cmd::run(&args),
         Command::Bench {
             what:
                 BenchWhat::Cgh {
