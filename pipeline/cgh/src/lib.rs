@@ -5,6 +5,8 @@
 //! * [`reference_field`]: an f64 direct sum of the Fresnel or exact spherical model, the yardstick
 //!   for the fast path and for the Fresnel approximation itself.
 //! * [`encode_phase_only`] / [`PhaseLut`]: 8-bit phase-only encoding for an SLM.
+//! * [`LayerCgh`]: layer-based hologram, depths quantised to planes, FFT convolution per plane.
+//! * [`WrpCgh`]: wavefront-recording-plane hologram, short direct sum then one FFT propagation.
 //! * [`Reconstructor`]: band-limited angular-spectrum propagation, to look at a hologram.
 //!
 //! Conventions (see DESIGN.md, "The hologram"): the hologram plane is z = 0; pixel (u, v), u the
@@ -17,16 +19,20 @@
 
 mod encode;
 mod fresnel;
+mod layers;
 mod recon;
 mod reference;
 mod trig;
+mod wrp;
 mod zone;
 
 pub use encode::{PhaseLut, encode_phase_only, field_from_phase_levels};
 pub use fresnel::FresnelCgh;
+pub use layers::{LayerCgh, LayerParams, MAX_LAYERS};
 pub use recon::Reconstructor;
 pub use reference::reference_field;
 pub use rustfft::num_complex::{Complex32, Complex64};
+pub use wrp::{WrpCgh, WrpParams};
 
 /// The hologram's pixel grid.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -178,6 +184,15 @@ pub enum CghError {
     BadDistance {
         /// Distance, metres.
         distance_m: f64,
+    },
+    /// A method parameter is out of its documented range (`name` is the field, `value` its value
+    /// as f64).
+    #[error("parameter {name} = {value} is out of range")]
+    InvalidParameter {
+        /// Name of the parameter.
+        name: &'static str,
+        /// Its value.
+        value: f64,
     },
     /// A buffer's length does not match the geometry (or its companion buffer).
     #[error("buffer holds {actual} elements, expected {expected}")]

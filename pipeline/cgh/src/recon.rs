@@ -11,13 +11,29 @@ use crate::{CghError, Complex32, HologramGeometry, check_wavelength, reduce_cycl
 /// Rows per parallel FFT / transpose task.
 const ROWS_PER_TASK: usize = 16;
 
-struct Plans {
-    nx: usize,
-    ny: usize,
-    fwd_x: Arc<dyn Fft<f32>>,
-    inv_x: Arc<dyn Fft<f32>>,
-    fwd_y: Arc<dyn Fft<f32>>,
-    inv_y: Arc<dyn Fft<f32>>,
+/// Forward and inverse FFT plans along both axes of an `nx` x `ny` grid.
+pub(crate) struct Plans {
+    pub(crate) nx: usize,
+    pub(crate) ny: usize,
+    pub(crate) fwd_x: Arc<dyn Fft<f32>>,
+    pub(crate) inv_x: Arc<dyn Fft<f32>>,
+    pub(crate) fwd_y: Arc<dyn Fft<f32>>,
+    pub(crate) inv_y: Arc<dyn Fft<f32>>,
+}
+
+impl Plans {
+    /// Plans (allocates) for an `nx` x `ny` grid.
+    pub(crate) fn new(nx: usize, ny: usize) -> Self {
+        let mut planner = FftPlanner::new();
+        Self {
+            nx,
+            ny,
+            fwd_x: planner.plan_fft_forward(nx),
+            inv_x: planner.plan_fft_inverse(nx),
+            fwd_y: planner.plan_fft_forward(ny),
+            inv_y: planner.plan_fft_inverse(ny),
+        }
+    }
 }
 
 /// Propagates hologram-plane fields to planes toward the object (z > 0) and takes intensities.
@@ -143,15 +159,7 @@ impl Reconstructor {
         let nx = w * self.padding;
         let ny = h * self.padding;
         if self.plans.as_ref().is_none_or(|p| p.nx != nx || p.ny != ny) {
-            let mut planner = FftPlanner::new();
-            self.plans = Some(Plans {
-                nx,
-                ny,
-                fwd_x: planner.plan_fft_forward(nx),
-                inv_x: planner.plan_fft_inverse(nx),
-                fwd_y: planner.plan_fft_forward(ny),
-                inv_y: planner.plan_fft_inverse(ny),
-            });
+            self.plans = Some(Plans::new(nx, ny));
         }
         let Some(plans) = self.plans.as_ref() else {
             return Ok(());
@@ -238,19 +246,35 @@ impl Reconstructor {
 
 /// In-place FFT of each `len`-long row of `buf`, rows spread over rayon's pool.
 fn fft_rows(fft: &Arc<dyn Fft<f32>>, buf: &mut [Complex32], len: usize) {
-    if len == 0 {
+    let mut scratch = Vec::new();
+    fft_rows_with(fft, buf, len, &mut scratch);
+}
+
+/// [`fft_rows`] with caller-owned scratch, grown on first use only: one FFT scratch per task of
+/// [`ROWS_PER_TASK`] rows, so that a warm call allocates nothing.
+pub(crate) fn fft_rows_with(
+    fft: &Arc<dyn Fft<f32>>,
+    buf: &mut [Complex32],
+    len: usize,
+    scratch: &mut Vec<Complex32>,
+) {
+    if len == 0 || buf.is_empty() {
         return;
     }
-    let scratch_len = fft.get_inplace_scratch_len();
-    buf.par_chunks_mut(len * ROWS_PER_TASK).for_each_init(
-        || vec![Complex32::new(0.0, 0.0); scratch_len],
-        |scratch, rows| fft.process_with_scratch(rows, scratch),
-    );
+    // At least one element: chunks of length zero are not allowed.
+    let per = fft.get_inplace_scratch_len().max(1);
+    let tasks = buf.len().div_ceil(len * ROWS_PER_TASK);
+    if scratch.len() < per * tasks {
+        scratch.resize(per * tasks, Complex32::new(0.0, 0.0));
+    }
+    buf.par_chunks_mut(len * ROWS_PER_TASK)
+        .zip(scratch.par_chunks_mut(per))
+        .for_each(|(rows, s)| fft.process_with_scratch(rows, s));
 }
 
 /// `dst` row r (of `dst_cols`) becomes column r of `src` (rows of `src_cols`): element c is
 /// `src[c * src_cols + r]` for `c < src_rows`, zero beyond.
-fn transpose(
+pub(crate) fn transpose(
     src: &[Complex32],
     src_cols: usize,
     src_rows: usize,

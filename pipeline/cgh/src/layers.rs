@@ -1,0 +1,532 @@
+//! Layer-based hologram: depths quantised to planes, each plane convolved with its depth's Fresnel
+//! kernel by FFT, the planes summed in the frequency domain (one inverse FFT per hologram).
+//!
+//! The kernel of a plane at depth z is the crate's own Fresnel model sampled on the pixel grid,
+//! `exp(j pi (dx^2 + dy^2) / (lambda z))`, limited to the point's zone (|dx|, |dy| <= lambda z / (2 p)
+//! for [`Zone::Nyquist`], every offset for [`Zone::Full`]). Using the sampled impulse response rather
+//! than the analytic transfer function `exp(-j pi lambda z f^2)` is deliberate: a point on a pixel
+//! centre at a plane's depth then reproduces [`crate::reference_field`] exactly (same samples, same
+//! zone), in both zones, and the Nyquist zone is exactly the alias-free band (a chirp's local
+//! frequency dx / (lambda z) stays <= 1 / (2 p)). The analytic transfer function over the grid's band
+//! gives the same band but with diffraction-softened zone edges, a ~10 % difference from the model.
+//! The kernel is separable, so its 2-D spectrum is the outer product of two 1-D FFTs: per plane the
+//! cost is one 2-D FFT of the plane plus one multiply-accumulate.
+
+use rayon::prelude::*;
+
+use crate::recon::{Plans, fft_rows_with, transpose};
+use crate::trig::cis_cycles;
+use crate::zone::axis_range;
+use crate::{
+    CghError, CghPoint, CghStats, Complex32, Complex64, HologramGeometry, Zone, check_points,
+    check_wavelength, reduce_cycles,
+};
+
+/// Largest padding factor accepted (memory grows with its square).
+pub(crate) const MAX_PADDING: usize = 8;
+
+/// Largest number of layers accepted.
+pub const MAX_LAYERS: usize = 1 << 16;
+
+/// Rows per parallel multiply-accumulate task.
+const MAC_ROWS: usize = 8;
+
+/// Settings of [`LayerCgh::compute`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LayerParams {
+    /// Number of depth planes, 1 to [`MAX_LAYERS`]. With L >= 2 they sit at
+    /// `z_min + l (z_max - z_min) / (L - 1)`, l in `0..L` (both ends of the points' depth range
+    /// included); with L = 1 at the middle of the range. Each point goes to the nearest plane, so
+    /// the depth error is at most `(z_max - z_min) / (2 (L - 1))`. Planes with no point cost
+    /// nothing.
+    pub layers: usize,
+    /// Zero padding of the FFT grid along each axis, 2 to 8: the grid is `padding * width` by
+    /// `padding * height`. 2 makes the convolution linear over the hologram (no wrap-around) for
+    /// points whose nearest pixel lies inside it; each step of 1 above 2 admits points up to
+    /// another half hologram beyond each edge.
+    pub padding: usize,
+    /// Zone of each point at its plane's depth (see the module notes).
+    pub zone: Zone,
+}
+
+impl Default for LayerParams {
+    fn default() -> Self {
+        Self {
+            layers: 32,
+            padding: 2,
+            zone: Zone::Nyquist,
+        }
+    }
+}
+
+pub(crate) fn check_padding(padding: usize) -> Result<(), CghError> {
+    if (2..=MAX_PADDING).contains(&padding) {
+        Ok(())
+    } else {
+        Err(CghError::InvalidParameter {
+            name: "padding",
+            value: padding as f64,
+        })
+    }
+}
+
+/// A 1-D kernel along one axis of the padded grid, given by its spectrum or by its samples.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Kernel {
+    /// `scale exp(j pi (o p)^2 / (lambda z))` at offset o pixels where |o p| <= `half_m`, zero
+    /// elsewhere.
+    Impulse {
+        lambda: f64,
+        z: f64,
+        half_m: f64,
+        scale: Complex64,
+    },
+    /// The Fresnel transfer function `scale exp(-j pi lambda z f^2)`, zero beyond the frequency
+    /// whose impulse-response position lambda z f leaves the padded window (it would wrap).
+    Transfer {
+        lambda: f64,
+        z: f64,
+        scale: Complex64,
+    },
+}
+
+/// Signed pixel indices `lo..=hi` along an axis whose offsets to every hologram pixel fit the
+/// padded grid's offset window `-(n/2)..=(n-1)/2` without wrapping.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub(crate) struct Window {
+    pub(crate) lo: i64,
+    pub(crate) hi: i64,
+}
+
+impl Window {
+    fn new(size: usize, n: usize) -> Self {
+        Self {
+            lo: size as i64 - 1 - ((n as i64 - 1) / 2),
+            hi: n as i64 / 2,
+        }
+    }
+
+    pub(crate) fn contains(&self, i: i64) -> bool {
+        (self.lo..=self.hi).contains(&i)
+    }
+}
+
+/// Offset (pixels) that index `m` of an `n`-point circular grid stands for.
+#[inline]
+fn offset_of(m: usize, n: usize) -> i64 {
+    if m <= (n - 1) / 2 {
+        m as i64
+    } else {
+        m as i64 - n as i64
+    }
+}
+
+/// Sum over planes of (plane convolved with a separable kernel), by zero-padded FFTs. Shared by
+/// [`LayerCgh`] and [`crate::WrpCgh`]. Buffers and plans are kept; warm calls allocate nothing.
+#[derive(Default)]
+pub(crate) struct PlaneSum {
+    w: usize,
+    h: usize,
+    pitch: f64,
+    plans: Option<Plans>,
+    /// The plane being added: `ny` rows of `nx`, only rows of the window ever non-zero.
+    grid: Vec<Complex32>,
+    /// Its spectrum, transposed: `nx` rows (one per fx) of `ny`.
+    spec: Vec<Complex32>,
+    /// Sum of spectra times kernels, layout of `spec`.
+    acc: Vec<Complex32>,
+    kx: Vec<Complex32>,
+    ky: Vec<Complex32>,
+    scratch: Vec<Complex32>,
+    pub(crate) win_x: Window,
+    pub(crate) win_y: Window,
+}
+
+impl PlaneSum {
+    /// Sizes buffers and plans for `geom` padded `padding` times (already checked) and zeroes the
+    /// sum.
+    pub(crate) fn reset(&mut self, geom: &HologramGeometry, padding: usize) {
+        let (w, h) = (geom.width as usize, geom.height as usize);
+        let (nx, ny) = (w * padding, h * padding);
+        self.w = w;
+        self.h = h;
+        self.pitch = geom.pitch_m;
+        if self.plans.as_ref().is_none_or(|p| p.nx != nx || p.ny != ny) {
+            self.plans = Some(Plans::new(nx, ny));
+        }
+        let zero = Complex32::new(0.0, 0.0);
+        self.grid.resize(nx * ny, zero);
+        self.spec.resize(nx * ny, zero);
+        self.acc.clear();
+        self.acc.resize(nx * ny, zero);
+        self.kx.resize(nx, zero);
+        self.ky.resize(ny, zero);
+        self.win_x = Window::new(w, nx);
+        self.win_y = Window::new(h, ny);
+        // The whole grid once, then only the window's rows between planes.
+        self.grid.fill(zero);
+    }
+
+    /// Zeroes the plane.
+    pub(crate) fn clear_plane(&mut self) {
+        let nx = self.kx.len();
+        let ny = self.ky.len();
+        let zero = Complex32::new(0.0, 0.0);
+        let (top, bottom) = self.active_rows(ny);
+        self.grid[..top * nx].fill(zero);
+        self.grid[bottom * nx..].fill(zero);
+    }
+
+    /// Rows `0..top` and `bottom..ny` hold the window (signed rows mod ny).
+    fn active_rows(&self, ny: usize) -> (usize, usize) {
+        let top = (self.win_y.hi + 1) as usize;
+        let bottom = if self.win_y.lo < 0 {
+            (ny as i64 + self.win_y.lo) as usize
+        } else {
+            ny
+        };
+        (top.min(ny), bottom.max(top.min(ny)))
+    }
+
+    /// Index into the plane of signed pixel (u, v); both must lie in their windows.
+    #[inline]
+    pub(crate) fn index(&self, u: i64, v: i64) -> usize {
+        let nx = self.kx.len() as i64;
+        let ny = self.ky.len() as i64;
+        (v.rem_euclid(ny) * nx + u.rem_euclid(nx)) as usize
+    }
+
+    /// Writes `row` into the plane at signed pixels `(u0.., v)`, wrapping like the grid.
+    pub(crate) fn put_row(&mut self, u0: i64, v: i64, row: &[Complex32]) {
+        let nx = self.kx.len() as i64;
+        let base = self.index(0, v);
+        for (k, c) in row.iter().enumerate() {
+            self.grid[base + (u0 + k as i64).rem_euclid(nx) as usize] = *c;
+        }
+    }
+
+    /// The plane, `ny` rows of `nx`; address it with [`PlaneSum::index`].
+    pub(crate) fn plane_mut(&mut self) -> &mut [Complex32] {
+        &mut self.grid
+    }
+
+    /// Sets the kernel along x (`x_axis`) or y.
+    pub(crate) fn set_kernel(&mut self, x_axis: bool, kernel: Kernel) {
+        let Some(plans) = self.plans.as_ref() else {
+            return;
+        };
+        let p = self.pitch;
+        let (k, fft) = if x_axis {
+            (&mut self.kx, &plans.fwd_x)
+        } else {
+            (&mut self.ky, &plans.fwd_y)
+        };
+        let n = k.len();
+        match kernel {
+            Kernel::Impulse {
+                lambda,
+                z,
+                half_m,
+                scale,
+            } => {
+                let inv = 1.0 / (2.0 * lambda * z);
+                for (m, o) in k.iter_mut().enumerate() {
+                    let x = offset_of(m, n) as f64 * p;
+                    *o = if x.abs() <= half_m {
+                        let (c, s) = cis_cycles(reduce_cycles(x * x * inv));
+                        to32(scale * Complex64::new(c, s))
+                    } else {
+                        Complex32::new(0.0, 0.0)
+                    };
+                }
+                let need = fft.get_inplace_scratch_len();
+                if self.scratch.len() < need {
+                    self.scratch.resize(need, Complex32::new(0.0, 0.0));
+                }
+                fft.process_with_scratch(k, &mut self.scratch[..need]);
+            }
+            Kernel::Transfer { lambda, z, scale } => {
+                // Beyond this frequency the impulse response's stationary point lambda z f lies
+                // outside the padded window and would wrap around.
+                let f_max = n as f64 * p / (2.0 * lambda * z.abs());
+                for (m, o) in k.iter_mut().enumerate() {
+                    let f = offset_of(m, n) as f64 / (n as f64 * p);
+                    *o = if f.abs() <= f_max {
+                        let (c, s) = cis_cycles(reduce_cycles(-0.5 * lambda * z * f * f));
+                        to32(scale * Complex64::new(c, s))
+                    } else {
+                        Complex32::new(0.0, 0.0)
+                    };
+                }
+            }
+        }
+    }
+
+    /// Adds the current plane convolved with the current kernels to the sum.
+    pub(crate) fn add_plane(&mut self) {
+        let Some(plans) = self.plans.as_ref() else {
+            return;
+        };
+        let (nx, ny) = (plans.nx, plans.ny);
+        let (top, bottom) = self.active_rows(ny);
+        // Rows outside the window are zero and stay zero under the row FFT.
+        fft_rows_with(&plans.fwd_x, &mut self.grid[..top * nx], nx, &mut self.scratch);
+        fft_rows_with(&plans.fwd_x, &mut self.grid[bottom * nx..], nx, &mut self.scratch);
+        transpose(&self.grid, nx, ny, &mut self.spec, ny);
+        fft_rows_with(&plans.fwd_y, &mut self.spec, ny, &mut self.scratch);
+        let (kx, ky) = (&self.kx, &self.ky);
+        self.acc
+            .par_chunks_mut(ny * MAC_ROWS)
+            .zip(self.spec.par_chunks(ny * MAC_ROWS))
+            .enumerate()
+            .for_each(|(b, (acc, spec))| {
+                for (r, (acc, spec)) in acc.chunks_mut(ny).zip(spec.chunks(ny)).enumerate() {
+                    let kxr = kx[b * MAC_ROWS + r];
+                    for ((a, s), k) in acc.iter_mut().zip(spec).zip(ky) {
+                        *a += s * (k * kxr);
+                    }
+                }
+            });
+    }
+
+    /// Transforms the sum back and writes the hologram's `width * height` pixels into `out`.
+    pub(crate) fn finish(&mut self, out: &mut [Complex32]) {
+        let Some(plans) = self.plans.as_ref() else {
+            return;
+        };
+        let (nx, ny) = (plans.nx, plans.ny);
+        let (w, h) = (self.w, self.h);
+        fft_rows_with(&plans.inv_y, &mut self.acc, ny, &mut self.scratch);
+        transpose(&self.acc, ny, nx, &mut self.grid[..h * nx], nx);
+        fft_rows_with(&plans.inv_x, &mut self.grid[..h * nx], nx, &mut self.scratch);
+        let scale = 1.0 / (nx as f32 * ny as f32);
+        out.par_chunks_mut(w)
+            .zip(self.grid.par_chunks(nx))
+            .for_each(|(o, g)| {
+                for (o, g) in o.iter_mut().zip(g) {
+                    let c = g * scale;
+                    // Overflow to inf / NaN is only reachable with absurd amplitudes; never emit it.
+                    *o = if c.re.is_finite() && c.im.is_finite() {
+                        c
+                    } else {
+                        Complex32::new(0.0, 0.0)
+                    };
+                }
+            });
+        // The grid's first rows now hold the result, not a zero plane.
+        self.grid[..h * nx].fill(Complex32::new(0.0, 0.0));
+    }
+}
+
+#[inline]
+pub(crate) fn to32(c: Complex64) -> Complex32 {
+    Complex32::new(c.re as f32, c.im as f32)
+}
+
+/// One point placed on a plane.
+#[derive(Clone, Copy, Debug)]
+struct Splat {
+    layer: u32,
+    index: usize,
+    value: Complex32,
+}
+
+/// Layer-based Fresnel CGH with reusable FFT plans and buffers.
+///
+/// A warm call on the same geometry, padding and no more points allocates nothing.
+#[derive(Default)]
+pub struct LayerCgh {
+    sum: PlaneSum,
+    splats: Vec<Splat>,
+    depths: Vec<f64>,
+}
+
+impl std::fmt::Debug for LayerCgh {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LayerCgh")
+            .field("depths", &self.depths)
+            .finish_non_exhaustive()
+    }
+}
+
+impl LayerCgh {
+    /// Empty scratch; the first call sizes it.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Depths of the planes of the last successful call, metres (empty before one, or after a
+    /// call with no points).
+    pub fn depths(&self) -> &[f64] {
+        &self.depths
+    }
+
+    /// Computes the Fresnel field of `points` (the model of [`crate::reference_field`]) into `out`
+    /// (`width * height`, row-major, overwritten), `wavelength_m` in metres.
+    ///
+    /// Each point is moved to the nearest pixel centre and to the nearest plane (see
+    /// [`LayerParams::layers`]) and keeps its own on-axis phase `exp(j 2 pi z / lambda)` (reduced in
+    /// f64): a point on a pixel centre at a plane's depth is exact up to f32 rounding; otherwise
+    /// the lateral snap (up to p / 2 per axis) and the depth snap are the errors.
+    ///
+    /// Statistics: `skipped_outside` counts points whose zone misses the hologram and points whose
+    /// nearest pixel lies beyond the padded window (see [`LayerParams::padding`]); `point_pixels` is
+    /// the number of point-pixel pairs the equivalent direct sum would evaluate.
+    ///
+    /// Errors (nothing written): bad geometry, wavelength or parameters, wrong `out` length, a
+    /// point with a non-finite value, z <= 0 or a negative amplitude (first offending index).
+    pub fn compute(
+        &mut self,
+        points: &[CghPoint],
+        geom: &HologramGeometry,
+        wavelength_m: f64,
+        params: &LayerParams,
+        out: &mut [Complex32],
+    ) -> Result<CghStats, CghError> {
+        geom.validate()?;
+        check_wavelength(wavelength_m)?;
+        check_out(geom, out)?;
+        check_points(points)?;
+        check_padding(params.padding)?;
+        if !(1..=MAX_LAYERS).contains(&params.layers) {
+            return Err(CghError::InvalidParameter {
+                name: "layers",
+                value: params.layers as f64,
+            });
+        }
+        check_grid(geom, params.padding)?;
+        let mut stats = CghStats {
+            points: points.len(),
+            ..CghStats::default()
+        };
+        self.depths.clear();
+        if points.is_empty() {
+            out.fill(Complex32::new(0.0, 0.0));
+            return Ok(stats);
+        }
+        let lambda = wavelength_m;
+        let p = geom.pitch_m;
+        let (z_min, z_max) = depth_range(points);
+        let l_count = params.layers;
+        let step = if l_count > 1 {
+            (z_max - z_min) / (l_count - 1) as f64
+        } else {
+            0.0
+        };
+        self.depths.extend((0..l_count).map(|l| {
+            if l_count == 1 {
+                0.5 * (z_min + z_max)
+            } else {
+                z_min + l as f64 * step
+            }
+        }));
+
+        self.sum.reset(geom, params.padding);
+        self.splats.clear();
+        let (wx, wy) = (self.sum.win_x, self.sum.win_y);
+        let half_w = f64::from(geom.width) / 2.0;
+        let half_h = f64::from(geom.height) / 2.0;
+        for pt in points {
+            let layer = if step > 0.0 {
+                ((pt.z_m - z_min) / step).round().clamp(0.0, (l_count - 1) as f64) as usize
+            } else {
+                0
+            };
+            let zl = self.depths[layer];
+            // Saturating casts: a far-away point lands outside the window and is skipped.
+            let u = (pt.x_m / p + half_w).round() as i64;
+            let v = (pt.y_m / p + half_h).round() as i64;
+            if !(wx.contains(u) && wy.contains(v)) {
+                stats.skipped_outside += 1;
+                continue;
+            }
+            let half = match params.zone {
+                Zone::Nyquist => lambda * zl / (2.0 * p),
+                Zone::Full => f64::INFINITY,
+            };
+            let xs = (u as f64 - half_w) * p;
+            let ys = (v as f64 - half_h) * p;
+            let (Some((u0, u1)), Some((v0, v1))) = (
+                axis_range(xs, half, geom.width, p),
+                axis_range(ys, half, geom.height, p),
+            ) else {
+                stats.skipped_outside += 1;
+                continue;
+            };
+            stats.point_pixels += ((u1 - u0) * (v1 - v0)) as u64;
+            let (c, s) = cis_cycles(reduce_cycles(pt.z_m / lambda));
+            let a = f64::from(pt.amplitude);
+            self.splats.push(Splat {
+                layer: layer as u32,
+                index: self.sum.index(u, v),
+                value: Complex32::new((a * c) as f32, (a * s) as f32),
+            });
+        }
+        // sort_unstable does not allocate.
+        self.splats.sort_unstable_by_key(|s| s.layer);
+
+        let mut rest = &self.splats[..];
+        while let Some(first) = rest.first() {
+            let layer = first.layer;
+            let n = rest.partition_point(|s| s.layer == layer);
+            let (group, tail) = rest.split_at(n);
+            rest = tail;
+            self.sum.clear_plane();
+            let plane = self.sum.plane_mut();
+            for s in group {
+                plane[s.index] += s.value;
+            }
+            let z = self.depths[layer as usize];
+            let half_m = match params.zone {
+                Zone::Nyquist => lambda * z / (2.0 * p),
+                Zone::Full => f64::INFINITY,
+            };
+            let k = Kernel::Impulse {
+                lambda,
+                z,
+                half_m,
+                scale: Complex64::new(1.0, 0.0),
+            };
+            self.sum.set_kernel(true, k);
+            self.sum.set_kernel(false, k);
+            self.sum.add_plane();
+        }
+        self.sum.finish(out);
+        Ok(stats)
+    }
+}
+
+pub(crate) fn check_out(geom: &HologramGeometry, out: &[Complex32]) -> Result<(), CghError> {
+    if out.len() == geom.pixels() {
+        Ok(())
+    } else {
+        Err(CghError::BufferSize {
+            expected: geom.pixels(),
+            actual: out.len(),
+        })
+    }
+}
+
+/// Refuses padded grids whose element count overflows.
+pub(crate) fn check_grid(geom: &HologramGeometry, padding: usize) -> Result<(), CghError> {
+    let n = (geom.width as usize)
+        .checked_mul(padding)
+        .and_then(|nx| nx.checked_mul(geom.height as usize))
+        .and_then(|n| n.checked_mul(padding));
+    match n {
+        Some(n) if n <= isize::MAX as usize / std::mem::size_of::<Complex32>() => Ok(()),
+        _ => Err(CghError::InvalidParameter {
+            name: "padding",
+            value: padding as f64,
+        }),
+    }
+}
+
+/// Smallest and largest depth of a non-empty, checked point set.
+pub(crate) fn depth_range(points: &[CghPoint]) -> (f64, f64) {
+    points
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p.z_m), hi.max(p.z_m))
+        })
+}

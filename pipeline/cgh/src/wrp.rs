@@ -1,0 +1,219 @@
+//! Wavefront-recording-plane (WRP) hologram (Shimobaba et al., Opt. Lett. 34, 3133, 2009).
+//!
+//! Step 1: every point writes its Fresnel field on a plane parallel to the hologram at
+//! `z_wrp = z_min - wrp_distance_m`, just in front of the nearest point. There point i is only
+//! `d_i = z_i - z_wrp` away, so its alias-free zone has half-width `lambda d_i / (2 p)`: a few
+//! pixels instead of hundreds, which is the whole saving. Step 2: one FFT propagation carries the
+//! plane over `z_wrp` to the hologram.
+//!
+//! Why it is the same model: the continuous Fresnel kernels compose,
+//! `h_{z_wrp} * h_{d_i} = h_{z_i}` with `h_z = exp(j pi r^2 / (lambda z)) / (j lambda z)`. The crate's
+//! model writes point i as `a_i exp(j 2 pi z_i / lambda) j lambda z_i h_{z_i}`, so on the WRP the point
+//! is `a_i (z_i / d_i) exp(j 2 pi [z_i / lambda + r^2 / (2 lambda d_i)])` (the phase offset of the
+//! whole distance z_i, reduced in f64, so the global phase matches the reference) and the second
+//! step is the plain Fresnel transfer function `exp(-j pi lambda z_wrp f^2)`.
+//!
+//! The zone: on the WRP each point is limited to its own Nyquist zone at d_i (beyond it the chirp
+//! would alias on the WRP's grid). A ray from the point through WRP position s reaches the hologram
+//! at the same direction cosine, so the limit |s - x_i| <= lambda d_i / (2 p) is the limit
+//! |x - x_i| <= lambda z_i / (2 p) on the hologram: the WRP's zone *is* the hologram's Nyquist
+//! zone, and the transfer function over the grid's band (|f| <= 1 / (2 p)) adds no alias of its
+//! own. The zone's edges come out softened by diffraction at the WRP's truncation (edge width about
+//! `z_i sqrt(lambda / d_i)` on the hologram), which is the method's error against the model's
+//! hard-edged zone: it shrinks as the WRP moves away from the points (d grows), while the cost of
+//! step 1 grows as d^2. That is the trade-off `wrp_distance_m` sets.
+//!
+//! [`Zone::Full`] (the paper's unlimited sum) has an aliased, not band-limited, field on this grid,
+//! which no band-limited propagation reproduces; with it the second step uses the sampled Fresnel
+//! impulse response over every offset instead of the transfer function (the discrete analogue of
+//! the unlimited sum from each WRP sample). Step 1 stays zone-limited.
+
+use crate::layers::{Kernel, PlaneSum, check_grid, check_out, check_padding, depth_range};
+use crate::trig::cis_cycles;
+use crate::{
+    CghError, CghPoint, CghStats, Complex32, Complex64, FresnelCgh, HologramGeometry, Zone,
+    check_points, check_wavelength, reduce_cycles,
+};
+
+/// Settings of [`WrpCgh::compute`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WrpParams {
+    /// Distance of the WRP in front of the nearest point, metres, > 0: the WRP is the plane
+    /// `z = z_min - wrp_distance_m` (z_min the smallest point depth), which must be > 0, i.e. still
+    /// in front of the hologram. Larger is more accurate (sharper zone edges) and slower (each point
+    /// covers `(lambda d / p)^2 / p^2` WRP pixels, d its distance to the WRP).
+    pub wrp_distance_m: f64,
+    /// Zero padding of the propagation FFT along each axis, 2 to 8 (2: no wrap-around for WRP
+    /// samples over the hologram; more admits points further outside it).
+    pub padding: usize,
+    /// Zone of the final field (see the module notes).
+    pub zone: Zone,
+}
+
+impl Default for WrpParams {
+    fn default() -> Self {
+        Self {
+            wrp_distance_m: 2e-3,
+            padding: 2,
+            zone: Zone::Nyquist,
+        }
+    }
+}
+
+/// WRP Fresnel CGH with reusable buffers: step 1 runs on a [`FresnelCgh`], step 2 on a padded FFT.
+///
+/// A warm call on the same geometry, padding and no more points allocates nothing.
+#[derive(Default)]
+pub struct WrpCgh {
+    sum: PlaneSum,
+    step1: FresnelCgh,
+    wrp_points: Vec<CghPoint>,
+    wrp_field: Vec<Complex32>,
+    z_wrp: f64,
+}
+
+impl std::fmt::Debug for WrpCgh {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("WrpCgh")
+            .field("z_wrp", &self.z_wrp)
+            .finish_non_exhaustive()
+    }
+}
+
+impl WrpCgh {
+    /// Empty scratch; the first call sizes it.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Depth of the WRP in the last successful call with points, metres (0 before one).
+    pub fn wrp_depth_m(&self) -> f64 {
+        self.z_wrp
+    }
+
+    /// Computes the Fresnel field of `points` (the model of [`crate::reference_field`]) into `out`
+    /// (`width * height`, row-major, overwritten), `wavelength_m` in metres, by way of a WRP.
+    ///
+    /// Statistics: `skipped_outside` counts points whose WRP zone misses the WRP's window (the
+    /// hologram, widened by the padding); `point_pixels` counts the WRP pixels written in step 1.
+    ///
+    /// Errors (nothing written): bad geometry, wavelength or parameters (a WRP at or behind the
+    /// hologram plane is `InvalidParameter { name: "wrp_distance_m" }`), wrong `out` length, a
+    /// point with a non-finite value, z <= 0 or a negative amplitude (first offending index).
+    pub fn compute(
+        &mut self,
+        points: &[CghPoint],
+        geom: &HologramGeometry,
+        wavelength_m: f64,
+        params: &WrpParams,
+        out: &mut [Complex32],
+    ) -> Result<CghStats, CghError> {
+        geom.validate()?;
+        check_wavelength(wavelength_m)?;
+        check_out(geom, out)?;
+        check_points(points)?;
+        check_padding(params.padding)?;
+        check_grid(geom, params.padding)?;
+        let bad_distance = CghError::InvalidParameter {
+            name: "wrp_distance_m",
+            value: params.wrp_distance_m,
+        };
+        if !(params.wrp_distance_m.is_finite() && params.wrp_distance_m > 0.0) {
+            return Err(bad_distance);
+        }
+        if points.is_empty() {
+            out.fill(Complex32::new(0.0, 0.0));
+            return Ok(CghStats::default());
+        }
+        let (z_min, _) = depth_range(points);
+        let z_wrp = z_min - params.wrp_distance_m;
+        if !(z_wrp > 0.0) {
+            return Err(bad_distance);
+        }
+        let lambda = wavelength_m;
+        let p = geom.pitch_m;
+
+        // The WRP's pixels: the window of the padded grid, centred on the hologram so that a
+        // FresnelCgh of that size has the same pixel lattice (x = (u - W/2) p).
+        self.sum.reset(geom, params.padding);
+        let (wx, wy) = (self.sum.win_x, self.sum.win_y);
+        let wrp_geom = HologramGeometry {
+            width: (i64::from(geom.width) - 2 * wx.lo) as u32,
+            height: (i64::from(geom.height) - 2 * wy.lo) as u32,
+            pitch_m: p,
+        };
+
+        // Step 1. FresnelCgh adds the phase d_i / lambda; the rest of z_i / lambda, z_wrp / lambda,
+        // is common to all points and goes into the transfer function.
+        self.wrp_points.clear();
+        for pt in points {
+            let d = pt.z_m - z_wrp;
+            let amplitude = (f64::from(pt.amplitude) * pt.z_m / d) as f32;
+            if !amplitude.is_finite() {
+                return Err(bad_distance);
+            }
+            self.wrp_points.push(CghPoint {
+                z_m: d,
+                amplitude,
+                ..*pt
+            });
+        }
+        self.wrp_field
+            .resize(wrp_geom.pixels(), Complex32::new(0.0, 0.0));
+        let s1 = self.step1.compute(
+            &self.wrp_points,
+            &wrp_geom,
+            lambda,
+            Zone::Nyquist,
+            &mut self.wrp_field,
+        )?;
+        self.sum.clear_plane();
+        let ww = wrp_geom.width as usize;
+        for (r, row) in self.wrp_field.chunks(ww).enumerate() {
+            self.sum.put_row(wx.lo, wy.lo + r as i64, row);
+        }
+
+        // Step 2.
+        let (c, s) = cis_cycles(reduce_cycles(z_wrp / lambda));
+        let phase = Complex64::new(c, s);
+        let one = Complex64::new(1.0, 0.0);
+        let (kx, ky) = match params.zone {
+            Zone::Nyquist => (
+                Kernel::Transfer {
+                    lambda,
+                    z: z_wrp,
+                    scale: phase,
+                },
+                Kernel::Transfer {
+                    lambda,
+                    z: z_wrp,
+                    scale: one,
+                },
+            ),
+            Zone::Full => {
+                // Per axis p / sqrt(j lambda z): the sampled kernel's sum approximates the integral
+                // of h_z, the product over both axes being p^2 / (j lambda z).
+                let per_axis =
+                    Complex64::from_polar(p / (lambda * z_wrp).sqrt(), -std::f64::consts::FRAC_PI_4);
+                let k = |scale| Kernel::Impulse {
+                    lambda,
+                    z: z_wrp,
+                    half_m: f64::INFINITY,
+                    scale,
+                };
+                (k(per_axis * phase), k(per_axis))
+            }
+        };
+        self.sum.set_kernel(true, kx);
+        self.sum.set_kernel(false, ky);
+        self.sum.add_plane();
+        self.sum.finish(out);
+        self.z_wrp = z_wrp;
+        Ok(CghStats {
+            points: points.len(),
+            skipped_outside: s1.skipped_outside,
+            point_pixels: s1.point_pixels,
+        })
+    }
+
+}
