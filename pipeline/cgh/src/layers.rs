@@ -8,7 +8,8 @@
 //! centre at a plane's depth then reproduces [`crate::reference_field`] exactly (same samples, same
 //! zone), in both zones, and the Nyquist zone is exactly the alias-free band (a chirp's local
 //! frequency dx / (lambda z) stays <= 1 / (2 p)). The analytic transfer function over the grid's band
-//! gives the same band but with diffraction-softened zone edges, a ~10 % difference from the model.
+//! gives the same band but with diffraction-softened zone edges: about 30 % relative L2 from the model
+//! for one point at 256 x 256, p = 8 um, z = 10 mm (unit test below).
 //! The kernel is separable, so its 2-D spectrum is the outer product of two 1-D FFTs: per plane the
 //! cost is one 2-D FFT of the plane plus one multiply-accumulate.
 
@@ -270,8 +271,18 @@ impl PlaneSum {
         let (nx, ny) = (plans.nx, plans.ny);
         let (top, bottom) = self.active_rows(ny);
         // Rows outside the window are zero and stay zero under the row FFT.
-        fft_rows_with(&plans.fwd_x, &mut self.grid[..top * nx], nx, &mut self.scratch);
-        fft_rows_with(&plans.fwd_x, &mut self.grid[bottom * nx..], nx, &mut self.scratch);
+        fft_rows_with(
+            &plans.fwd_x,
+            &mut self.grid[..top * nx],
+            nx,
+            &mut self.scratch,
+        );
+        fft_rows_with(
+            &plans.fwd_x,
+            &mut self.grid[bottom * nx..],
+            nx,
+            &mut self.scratch,
+        );
         transpose(&self.grid, nx, ny, &mut self.spec, ny);
         fft_rows_with(&plans.fwd_y, &mut self.spec, ny, &mut self.scratch);
         let (kx, ky) = (&self.kx, &self.ky);
@@ -298,7 +309,12 @@ impl PlaneSum {
         let (w, h) = (self.w, self.h);
         fft_rows_with(&plans.inv_y, &mut self.acc, ny, &mut self.scratch);
         transpose(&self.acc, ny, nx, &mut self.grid[..h * nx], nx);
-        fft_rows_with(&plans.inv_x, &mut self.grid[..h * nx], nx, &mut self.scratch);
+        fft_rows_with(
+            &plans.inv_x,
+            &mut self.grid[..h * nx],
+            nx,
+            &mut self.scratch,
+        );
         let scale = 1.0 / (nx as f32 * ny as f32);
         out.par_chunks_mut(w)
             .zip(self.grid.par_chunks(nx))
@@ -383,6 +399,19 @@ impl LayerCgh {
         params: &LayerParams,
         out: &mut [Complex32],
     ) -> Result<CghStats, CghError> {
+        // One hand-over to rayon's pool per call, not one per parallel step: each hand-over from
+        // outside the pool takes a slot in its injector queue, which allocates a block every 63.
+        rayon::scope(|_| self.compute_in_pool(points, geom, wavelength_m, params, out))
+    }
+
+    fn compute_in_pool(
+        &mut self,
+        points: &[CghPoint],
+        geom: &HologramGeometry,
+        wavelength_m: f64,
+        params: &LayerParams,
+        out: &mut [Complex32],
+    ) -> Result<CghStats, CghError> {
         geom.validate()?;
         check_wavelength(wavelength_m)?;
         check_out(geom, out)?;
@@ -428,7 +457,9 @@ impl LayerCgh {
         let half_h = f64::from(geom.height) / 2.0;
         for pt in points {
             let layer = if step > 0.0 {
-                ((pt.z_m - z_min) / step).round().clamp(0.0, (l_count - 1) as f64) as usize
+                ((pt.z_m - z_min) / step)
+                    .round()
+                    .clamp(0.0, (l_count - 1) as f64) as usize
             } else {
                 0
             };
@@ -529,4 +560,71 @@ pub(crate) fn depth_range(points: &[CghPoint]) -> (f64, f64) {
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
             (lo.min(p.z_m), hi.max(p.z_m))
         })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Model, reference_field};
+
+    /// A delta propagated with the Fresnel transfer function differs from the model's hard-edged
+    /// zone by its softened edges; the sampled impulse response (what LayerCgh uses) does not.
+    #[test]
+    fn transfer_function_softens_the_zone_edge() {
+        let g = HologramGeometry {
+            width: 256,
+            height: 256,
+            pitch_m: 8e-6,
+        };
+        let (lambda, p, z) = (520e-9, 8e-6, 10e-3);
+        let pt = CghPoint {
+            x_m: 0.0,
+            y_m: 0.0,
+            z_m: z,
+            amplitude: 1.0,
+        };
+        let r = reference_field(&[pt], &g, lambda, Model::Fresnel, Zone::Nyquist).unwrap();
+        let (c, s) = cis_cycles(reduce_cycles(z / lambda));
+        let on_axis = Complex64::new(c, s);
+        let mut errs = Vec::new();
+        for (kernel, weight) in [
+            (
+                Kernel::Transfer {
+                    lambda,
+                    z,
+                    scale: Complex64::new(1.0, 0.0),
+                },
+                // The transfer function is the spectrum of h_z; the model is j lambda z h_z.
+                Complex64::new(0.0, lambda * z / (p * p)),
+            ),
+            (
+                Kernel::Impulse {
+                    lambda,
+                    z,
+                    half_m: lambda * z / (2.0 * p),
+                    scale: Complex64::new(1.0, 0.0),
+                },
+                Complex64::new(1.0, 0.0),
+            ),
+        ] {
+            let mut sum = PlaneSum::default();
+            sum.reset(&g, 2);
+            sum.clear_plane();
+            let i = sum.index(128, 128);
+            sum.plane_mut()[i] = to32(on_axis * weight);
+            sum.set_kernel(true, kernel);
+            sum.set_kernel(false, kernel);
+            sum.add_plane();
+            let mut out = vec![Complex32::new(0.0, 0.0); g.pixels()];
+            sum.finish(&mut out);
+            let (mut num, mut den) = (0.0, 0.0);
+            for (a, b) in out.iter().zip(&r) {
+                num += (Complex64::new(f64::from(a.re), f64::from(a.im)) - b).norm_sqr();
+                den += b.norm_sqr();
+            }
+            errs.push((num / den).sqrt());
+        }
+        assert!((0.2..0.45).contains(&errs[0]), "transfer {:.3e}", errs[0]);
+        assert!(errs[1] < 1e-5, "impulse {:.3e}", errs[1]);
+    }
 }

@@ -194,6 +194,14 @@ pub enum CghError {
         /// Its value.
         value: f64,
     },
+    /// The method cannot produce the requested zone.
+    #[error("{method} does not support zone {zone:?}")]
+    UnsupportedZone {
+        /// The method refusing it.
+        method: &'static str,
+        /// The zone asked for.
+        zone: Zone,
+    },
     /// A buffer's length does not match the geometry (or its companion buffer).
     #[error("buffer holds {actual} elements, expected {expected}")]
     BufferSize {

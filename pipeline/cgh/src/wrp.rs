@@ -23,10 +23,9 @@
 //! hard-edged zone: it shrinks as the WRP moves away from the points (d grows), while the cost of
 //! step 1 grows as d^2. That is the trade-off `wrp_distance_m` sets.
 //!
-//! [`Zone::Full`] (the paper's unlimited sum) has an aliased, not band-limited, field on this grid,
-//! which no band-limited propagation reproduces; with it the second step uses the sampled Fresnel
-//! impulse response over every offset instead of the transfer function (the discrete analogue of
-//! the unlimited sum from each WRP sample). Step 1 stays zone-limited.
+//! [`Zone::Full`] (the paper's unlimited sum) is refused: on a grid where a point's zone is smaller
+//! than the hologram its field aliases, and no band-limited propagation produces an aliased field
+//! (the discrete chirps do not compose beyond their zones).
 
 use crate::layers::{Kernel, PlaneSum, check_grid, check_out, check_padding, depth_range};
 use crate::trig::cis_cycles;
@@ -46,7 +45,8 @@ pub struct WrpParams {
     /// Zero padding of the propagation FFT along each axis, 2 to 8 (2: no wrap-around for WRP
     /// samples over the hologram; more admits points further outside it).
     pub padding: usize,
-    /// Zone of the final field (see the module notes).
+    /// Zone of the final field: only [`Zone::Nyquist`] (see the module notes); [`Zone::Full`] is
+    /// refused with [`CghError::UnsupportedZone`].
     pub zone: Zone,
 }
 
@@ -97,10 +97,23 @@ impl WrpCgh {
     /// Statistics: `skipped_outside` counts points whose WRP zone misses the WRP's window (the
     /// hologram, widened by the padding); `point_pixels` counts the WRP pixels written in step 1.
     ///
-    /// Errors (nothing written): bad geometry, wavelength or parameters (a WRP at or behind the
+    /// Errors (nothing written): bad geometry, wavelength or parameters ([`Zone::Full`]; a WRP at or behind the
     /// hologram plane is `InvalidParameter { name: "wrp_distance_m" }`), wrong `out` length, a
     /// point with a non-finite value, z <= 0 or a negative amplitude (first offending index).
     pub fn compute(
+        &mut self,
+        points: &[CghPoint],
+        geom: &HologramGeometry,
+        wavelength_m: f64,
+        params: &WrpParams,
+        out: &mut [Complex32],
+    ) -> Result<CghStats, CghError> {
+        // One hand-over to rayon's pool per call, not one per parallel step: each hand-over from
+        // outside the pool takes a slot in its injector queue, which allocates a block every 63.
+        rayon::scope(|_| self.compute_in_pool(points, geom, wavelength_m, params, out))
+    }
+
+    fn compute_in_pool(
         &mut self,
         points: &[CghPoint],
         geom: &HologramGeometry,
@@ -114,6 +127,12 @@ impl WrpCgh {
         check_points(points)?;
         check_padding(params.padding)?;
         check_grid(geom, params.padding)?;
+        if params.zone != Zone::Nyquist {
+            return Err(CghError::UnsupportedZone {
+                method: "WrpCgh",
+                zone: params.zone,
+            });
+        }
         let bad_distance = CghError::InvalidParameter {
             name: "wrp_distance_m",
             value: params.wrp_distance_m,
@@ -127,7 +146,8 @@ impl WrpCgh {
         }
         let (z_min, _) = depth_range(points);
         let z_wrp = z_min - params.wrp_distance_m;
-        if !(z_wrp > 0.0) {
+        // Both terms are finite here, so this is the whole check.
+        if z_wrp <= 0.0 {
             return Err(bad_distance);
         }
         let lambda = wavelength_m;
@@ -175,34 +195,15 @@ impl WrpCgh {
 
         // Step 2.
         let (c, s) = cis_cycles(reduce_cycles(z_wrp / lambda));
-        let phase = Complex64::new(c, s);
-        let one = Complex64::new(1.0, 0.0);
-        let (kx, ky) = match params.zone {
-            Zone::Nyquist => (
-                Kernel::Transfer {
-                    lambda,
-                    z: z_wrp,
-                    scale: phase,
-                },
-                Kernel::Transfer {
-                    lambda,
-                    z: z_wrp,
-                    scale: one,
-                },
-            ),
-            Zone::Full => {
-                // Per axis p / sqrt(j lambda z): the sampled kernel's sum approximates the integral
-                // of h_z, the product over both axes being p^2 / (j lambda z).
-                let per_axis =
-                    Complex64::from_polar(p / (lambda * z_wrp).sqrt(), -std::f64::consts::FRAC_PI_4);
-                let k = |scale| Kernel::Impulse {
-                    lambda,
-                    z: z_wrp,
-                    half_m: f64::INFINITY,
-                    scale,
-                };
-                (k(per_axis * phase), k(per_axis))
-            }
+        let kx = Kernel::Transfer {
+            lambda,
+            z: z_wrp,
+            scale: Complex64::new(c, s),
+        };
+        let ky = Kernel::Transfer {
+            lambda,
+            z: z_wrp,
+            scale: Complex64::new(1.0, 0.0),
         };
         self.sum.set_kernel(true, kx);
         self.sum.set_kernel(false, ky);
@@ -215,5 +216,4 @@ impl WrpCgh {
             point_pixels: s1.point_pixels,
         })
     }
-
 }
