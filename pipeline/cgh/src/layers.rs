@@ -139,6 +139,8 @@ pub(crate) struct PlaneSum {
     kx: Vec<Complex32>,
     ky: Vec<Complex32>,
     scratch: Vec<Complex32>,
+    /// Which rows of `grid` the current plane wrote.
+    rows: Vec<bool>,
     pub(crate) win_x: Window,
     pub(crate) win_y: Window,
 }
@@ -164,29 +166,22 @@ impl PlaneSum {
         self.ky.resize(ny, zero);
         self.win_x = Window::new(w, nx);
         self.win_y = Window::new(h, ny);
-        // The whole grid once, then only the window's rows between planes.
+        // The whole grid once, then only the written rows between planes.
         self.grid.fill(zero);
+        self.rows.clear();
+        self.rows.resize(ny, false);
     }
 
-    /// Zeroes the plane.
+    /// Zeroes the plane (only its rows that were written).
     pub(crate) fn clear_plane(&mut self) {
         let nx = self.kx.len();
-        let ny = self.ky.len();
         let zero = Complex32::new(0.0, 0.0);
-        let (top, bottom) = self.active_rows(ny);
-        self.grid[..top * nx].fill(zero);
-        self.grid[bottom * nx..].fill(zero);
-    }
-
-    /// Rows `0..top` and `bottom..ny` hold the window (signed rows mod ny).
-    fn active_rows(&self, ny: usize) -> (usize, usize) {
-        let top = (self.win_y.hi + 1) as usize;
-        let bottom = if self.win_y.lo < 0 {
-            (ny as i64 + self.win_y.lo) as usize
-        } else {
-            ny
-        };
-        (top.min(ny), bottom.max(top.min(ny)))
+        for (row, used) in self.grid.chunks_mut(nx).zip(self.rows.iter_mut()) {
+            if *used {
+                row.fill(zero);
+                *used = false;
+            }
+        }
     }
 
     /// Index into the plane of signed pixel (u, v); both must lie in their windows.
@@ -204,11 +199,14 @@ impl PlaneSum {
         for (k, c) in row.iter().enumerate() {
             self.grid[base + (u0 + k as i64).rem_euclid(nx) as usize] = *c;
         }
+        self.rows[base / nx as usize] = true;
     }
 
-    /// The plane, `ny` rows of `nx`; address it with [`PlaneSum::index`].
-    pub(crate) fn plane_mut(&mut self) -> &mut [Complex32] {
-        &mut self.grid
+    /// Adds `value` to the plane at `index` (from [`PlaneSum::index`]).
+    #[inline]
+    pub(crate) fn add_at(&mut self, index: usize, value: Complex32) {
+        self.grid[index] += value;
+        self.rows[index / self.kx.len()] = true;
     }
 
     /// Sets the kernel along x (`x_axis`) or y.
@@ -269,20 +267,8 @@ impl PlaneSum {
             return;
         };
         let (nx, ny) = (plans.nx, plans.ny);
-        let (top, bottom) = self.active_rows(ny);
-        // Rows outside the window are zero and stay zero under the row FFT.
-        fft_rows_with(
-            &plans.fwd_x,
-            &mut self.grid[..top * nx],
-            nx,
-            &mut self.scratch,
-        );
-        fft_rows_with(
-            &plans.fwd_x,
-            &mut self.grid[bottom * nx..],
-            nx,
-            &mut self.scratch,
-        );
+        // Unwritten rows are zero and stay zero under the row FFT: a sparse layer skips most.
+        fft_marked_rows(&plans.fwd_x, &mut self.grid, &self.rows, &mut self.scratch);
         transpose(&self.grid, nx, ny, &mut self.spec, ny);
         fft_rows_with(&plans.fwd_y, &mut self.spec, ny, &mut self.scratch);
         let (kx, ky) = (&self.kx, &self.ky);
@@ -331,7 +317,37 @@ impl PlaneSum {
             });
         // The grid's first rows now hold the result, not a zero plane.
         self.grid[..h * nx].fill(Complex32::new(0.0, 0.0));
+        self.rows[..h].fill(false);
     }
+}
+
+/// In-place FFT of the rows of `grid` (each `fft.len()` long) that `marked` flags, over rayon's
+/// pool; `scratch` grows on first use only.
+fn fft_marked_rows(
+    fft: &std::sync::Arc<dyn rustfft::Fft<f32>>,
+    grid: &mut [Complex32],
+    marked: &[bool],
+    scratch: &mut Vec<Complex32>,
+) {
+    let len = fft.len();
+    if len == 0 {
+        return;
+    }
+    let per = fft.get_inplace_scratch_len().max(1);
+    let tasks = marked.len().div_ceil(MAC_ROWS);
+    if scratch.len() < per * tasks {
+        scratch.resize(per * tasks, Complex32::new(0.0, 0.0));
+    }
+    grid.par_chunks_mut(len * MAC_ROWS)
+        .zip(marked.par_chunks(MAC_ROWS))
+        .zip(scratch.par_chunks_mut(per))
+        .for_each(|((rows, marks), s)| {
+            for (row, &m) in rows.chunks_mut(len).zip(marks) {
+                if m {
+                    fft.process_with_scratch(row, s);
+                }
+            }
+        });
 }
 
 #[inline]
@@ -503,9 +519,8 @@ impl LayerCgh {
             let (group, tail) = rest.split_at(n);
             rest = tail;
             self.sum.clear_plane();
-            let plane = self.sum.plane_mut();
             for s in group {
-                plane[s.index] += s.value;
+                self.sum.add_at(s.index, s.value);
             }
             let z = self.depths[layer as usize];
             let half_m = match params.zone {
@@ -611,7 +626,7 @@ mod tests {
             sum.reset(&g, 2);
             sum.clear_plane();
             let i = sum.index(128, 128);
-            sum.plane_mut()[i] = to32(on_axis * weight);
+            sum.add_at(i, to32(on_axis * weight));
             sum.set_kernel(true, kernel);
             sum.set_kernel(false, kernel);
             sum.add_plane();
