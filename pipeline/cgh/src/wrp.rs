@@ -18,10 +18,14 @@
 //! at the same direction cosine, so the limit |s - x_i| <= lambda d_i / (2 p) is the limit
 //! |x - x_i| <= lambda z_i / (2 p) on the hologram: the WRP's zone *is* the hologram's Nyquist
 //! zone, and the transfer function over the grid's band (|f| <= 1 / (2 p)) adds no alias of its
-//! own. The zone's edges come out softened by diffraction at the WRP's truncation (edge width about
+//! own. The zone's edges come out softened by diffraction at the WRP's truncation (edge width roughly
 //! `z_i sqrt(lambda / d_i)` on the hologram), which is the method's error against the model's
 //! hard-edged zone: it shrinks as the WRP moves away from the points (d grows), while the cost of
-//! step 1 grows as d^2. That is the trade-off `wrp_distance_m` sets.
+//! step 1 grows as d^2. That is the trade-off `wrp_distance_m` sets. Measured (tests/approx.rs,
+//! 256 x 256, p = 8 um, 520 nm, z in [10, 12] mm), relative L2 against the model with its Nyquist
+//! zone: 0.56 at d = 0.5 mm, 0.47 at 2 mm, 0.34 at 8 mm, 0.05 with the WRP 0.01 mm from the
+//! hologram (where step 1 is nearly the direct sum). A band-limited field is not worse as a
+//! hologram for having soft zone edges; this figure measures distance from the model, not quality.
 //!
 //! [`Zone::Full`] (the paper's unlimited sum) is refused: on a grid where a point's zone is smaller
 //! than the hologram its field aliases, and no band-limited propagation produces an aliased field
@@ -157,9 +161,17 @@ impl WrpCgh {
         // FresnelCgh of that size has the same pixel lattice (x = (u - W/2) p).
         self.sum.reset(geom, params.padding);
         let (wx, wy) = (self.sum.win_x, self.sum.win_y);
+        let side = |n: u32, lo: i64| u32::try_from(i64::from(n) - 2 * lo).ok();
+        let (Some(width), Some(height)) = (side(geom.width, wx.lo), side(geom.height, wy.lo))
+        else {
+            return Err(CghError::InvalidParameter {
+                name: "padding",
+                value: params.padding as f64,
+            });
+        };
         let wrp_geom = HologramGeometry {
-            width: (i64::from(geom.width) - 2 * wx.lo) as u32,
-            height: (i64::from(geom.height) - 2 * wy.lo) as u32,
+            width,
+            height,
             pitch_m: p,
         };
 
