@@ -41,10 +41,13 @@ pub struct LayerParams {
     /// the depth error is at most `(z_max - z_min) / (2 (L - 1))`. Planes with no point cost
     /// nothing.
     pub layers: usize,
-    /// Zero padding of the FFT grid along each axis, 2 to 8: the grid is `padding * width` by
-    /// `padding * height`. 2 makes the convolution linear over the hologram (no wrap-around) for
-    /// points whose nearest pixel lies inside it; each step of 1 above 2 admits points up to
-    /// another half hologram beyond each edge.
+    /// Zero padding of the FFT grid along each axis, 2 to 8: the grid is at most `padding * width`
+    /// by `padding * height`. 2 makes the convolution linear over the hologram (no wrap-around)
+    /// for points whose nearest pixel lies inside it; each step of 1 above 2 admits points up to
+    /// another half hologram beyond each edge (others are skipped, see [`LayerCgh::compute`]).
+    /// With [`Zone::Nyquist`] the grid is cut to the hologram plus two zone half-widths of the
+    /// deepest plane (rounded up to a size with factors 2, 3, 5) where that is smaller; then every
+    /// point whose zone reaches the hologram is included, whatever the padding.
     pub padding: usize,
     /// Zone of each point at its plane's depth (see the module notes).
     pub zone: Zone,
@@ -112,6 +115,47 @@ impl Window {
     }
 }
 
+/// Grid size along an axis of `size` pixels and the window of pixels that may hold input. Without
+/// a reach: `padding * size`, the window being every pixel whose offsets to the whole hologram fit
+/// the grid's offset window. With kernels zero beyond offset `r`: a pixel s contributes to
+/// hologram pixel u only through offset u - s or an alias u - s - k n, and for s in
+/// `size - n + r ..= n - r - 1` every alias lies beyond r. `n >= size + 2 r` makes that window
+/// `-r ..= size + r - 1`, i.e. every pixel whose kernel reaches the hologram at all.
+fn axis_size(size: usize, padding: usize, reach: Option<usize>) -> (usize, Window) {
+    let full = size * padding;
+    if let Some(r) = reach {
+        let n = smooth_at_least(size.saturating_add(r.saturating_mul(2)));
+        if n < full {
+            let (n_, s_, r_) = (n as i64, size as i64, r as i64);
+            return (
+                n,
+                Window {
+                    lo: s_ - n_ + r_,
+                    hi: n_ - r_ - 1,
+                },
+            );
+        }
+    }
+    (full, Window::new(size, full))
+}
+
+/// Smallest m >= n whose prime factors are 2, 3 and 5 only (fast FFT sizes).
+fn smooth_at_least(n: usize) -> usize {
+    let mut m = n.max(1);
+    loop {
+        let mut k = m;
+        for p in [2, 3, 5] {
+            while k % p == 0 {
+                k /= p;
+            }
+        }
+        if k == 1 {
+            return m;
+        }
+        m += 1;
+    }
+}
+
 /// Offset (pixels) that index `m` of an `n`-point circular grid stands for.
 #[inline]
 fn offset_of(m: usize, n: usize) -> i64 {
@@ -147,10 +191,17 @@ pub(crate) struct PlaneSum {
 
 impl PlaneSum {
     /// Sizes buffers and plans for `geom` padded `padding` times (already checked) and zeroes the
-    /// sum.
-    pub(crate) fn reset(&mut self, geom: &HologramGeometry, padding: usize) {
+    /// sum. With `reach` (pixels per axis: every kernel is zero beyond that offset) the grid is cut
+    /// to the smallest FFT-friendly size that still cannot wrap, if smaller.
+    pub(crate) fn reset(
+        &mut self,
+        geom: &HologramGeometry,
+        padding: usize,
+        reach: Option<(usize, usize)>,
+    ) {
         let (w, h) = (geom.width as usize, geom.height as usize);
-        let (nx, ny) = (w * padding, h * padding);
+        let (nx, win_x) = axis_size(w, padding, reach.map(|r| r.0));
+        let (ny, win_y) = axis_size(h, padding, reach.map(|r| r.1));
         self.w = w;
         self.h = h;
         self.pitch = geom.pitch_m;
@@ -164,8 +215,8 @@ impl PlaneSum {
         self.acc.resize(nx * ny, zero);
         self.kx.resize(nx, zero);
         self.ky.resize(ny, zero);
-        self.win_x = Window::new(w, nx);
-        self.win_y = Window::new(h, ny);
+        self.win_x = win_x;
+        self.win_y = win_y;
         // The whole grid once, then only the written rows between planes.
         self.grid.fill(zero);
         self.rows.clear();
@@ -466,7 +517,22 @@ impl LayerCgh {
             }
         }));
 
-        self.sum.reset(geom, params.padding);
+        // Nyquist kernels vanish beyond lambda z / (2 p) (deepest plane: z_max), which lets the
+        // grid shrink from padding x the hologram to hologram + two zone half-widths.
+        let reach = match params.zone {
+            Zone::Nyquist => {
+                let r = (lambda * z_max / (2.0 * p * p)).floor() + 1.0;
+                // Saturating cast; a reach beyond the grid falls back to the full padding.
+                let r = if r.is_finite() {
+                    r as usize
+                } else {
+                    usize::MAX / 4
+                };
+                Some((r.min(usize::MAX / 4), r.min(usize::MAX / 4)))
+            }
+            Zone::Full => None,
+        };
+        self.sum.reset(geom, params.padding, reach);
         self.splats.clear();
         let (wx, wy) = (self.sum.win_x, self.sum.win_y);
         let half_w = f64::from(geom.width) / 2.0;
@@ -623,7 +689,7 @@ mod tests {
             ),
         ] {
             let mut sum = PlaneSum::default();
-            sum.reset(&g, 2);
+            sum.reset(&g, 2, None);
             sum.clear_plane();
             let i = sum.index(128, 128);
             sum.add_at(i, to32(on_axis * weight));

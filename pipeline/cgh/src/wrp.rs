@@ -159,7 +159,7 @@ impl WrpCgh {
 
         // The WRP's pixels: the window of the padded grid, centred on the hologram so that a
         // FresnelCgh of that size has the same pixel lattice (x = (u - W/2) p).
-        self.sum.reset(geom, params.padding);
+        self.sum.reset(geom, params.padding, None);
         let (wx, wy) = (self.sum.win_x, self.sum.win_y);
         let side = |n: u32, lo: i64| u32::try_from(i64::from(n) - 2 * lo).ok();
         let (Some(width), Some(height)) = (side(geom.width, wx.lo), side(geom.height, wy.lo))

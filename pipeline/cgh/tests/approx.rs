@@ -460,3 +460,34 @@ fn second_compute_allocates_nothing() {
     drop(probe);
     assert_eq!(ALLOCS.swap(0, Ordering::SeqCst), 1);
 }
+
+#[test]
+fn layers_include_points_just_outside_the_hologram() {
+    let _g = serial();
+    // On pixel centres beyond the edges but within a zone half-width (48 px at 12 mm) of the
+    // hologram: their zones reach in, so they must count, exactly.
+    let pts = [
+        (-30, 100, Z.0),
+        (280, 40, Z.1),
+        (128, -45, Z.1),
+        (-20, 290, Z.0),
+    ]
+    .map(|(u, v, z)| CghPoint {
+        x_m: coord(u),
+        y_m: coord(v),
+        z_m: z,
+        amplitude: 1.0,
+    });
+    let g = geom();
+    let mut out = vec![Complex32::new(0.0, 0.0); g.pixels()];
+    let params = LayerParams {
+        layers: 2,
+        ..LayerParams::default()
+    };
+    let s = LayerCgh::new()
+        .compute(&pts, &g, LAMBDA, &params, &mut out)
+        .unwrap();
+    assert_eq!(s.skipped_outside, 0);
+    let e = rel_l2(&out, &reference(&pts, Zone::Nyquist));
+    assert!(e < 1e-3, "{e:.3e}");
+}
