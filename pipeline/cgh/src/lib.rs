@@ -2,13 +2,16 @@
 //!
 //! * [`FresnelCgh`]: the live pipeline's fast Fresnel point-source hologram (paper eq. 8), f32,
 //!   separable, multithreaded, allocation-free after warm-up.
-//! * [`reference_field`]: an f64 direct sum of the Fresnel or exact spherical model, the yardstick
+//! * [`GemmCgh`]: the same field as tiled complex matrix products through the `gemm` crate.
+//! * [`reference_field`] / [`reference_at`]: an f64 direct sum of the Fresnel or exact spherical model, the yardstick
 //!   for the fast path and for the Fresnel approximation itself.
 //! * [`encode_phase_only`] / [`PhaseLut`]: 8-bit phase-only encoding for an SLM.
 //! * [`encode_amplitude`] / [`AmplitudeLut`] / [`ReferenceWave`]: amplitude holograms;
 //!   [`encode_double_phase`]: double-phase (checkerboard) encoding.
 //! * [`OcclusionCull`]: a splatted z-buffer that drops hidden points.
 //! * [`npy`]: NumPy `.npy` output of fields and intensities.
+//! * [`LayerCgh`]: layer-based hologram, depths quantised to planes, FFT convolution per plane.
+//! * [`WrpCgh`]: wavefront-recording-plane hologram, short direct sum then one FFT propagation.
 //! * [`Reconstructor`]: band-limited angular-spectrum propagation, to look at a hologram.
 //!
 //! Conventions (see DESIGN.md, "The hologram"): the hologram plane is z = 0; pixel (u, v), u the
@@ -23,10 +26,12 @@ mod cull;
 mod encode;
 mod fresnel;
 mod gemm_cgh;
+mod layers;
 pub mod npy;
 mod recon;
 mod reference;
 mod trig;
+mod wrp;
 mod zone;
 
 pub use cull::OcclusionCull;
@@ -36,9 +41,11 @@ pub use encode::{
 };
 pub use fresnel::FresnelCgh;
 pub use gemm_cgh::GemmCgh;
+pub use layers::{LayerCgh, LayerParams, MAX_LAYERS};
 pub use recon::Reconstructor;
 pub use reference::{reference_at, reference_field};
 pub use rustfft::num_complex::{Complex32, Complex64};
+pub use wrp::{WrpCgh, WrpParams};
 
 /// The hologram's pixel grid.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -190,6 +197,23 @@ pub enum CghError {
     BadDistance {
         /// Distance, metres.
         distance_m: f64,
+    },
+    /// A method parameter is out of its documented range (`name` is the field, `value` its value
+    /// as f64).
+    #[error("parameter {name} = {value} is out of range")]
+    InvalidParameter {
+        /// Name of the parameter.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// The method cannot produce the requested zone.
+    #[error("{method} does not support zone {zone:?}")]
+    UnsupportedZone {
+        /// The method refusing it.
+        method: &'static str,
+        /// The zone asked for.
+        zone: Zone,
     },
     /// A buffer's length does not match the geometry (or its companion buffer).
     #[error("buffer holds {actual} elements, expected {expected}")]
