@@ -48,6 +48,12 @@ pub enum Method {
     Reference,
     /// The live pipeline's separable f32 Fresnel CGH.
     Fast,
+    /// The same field as tiled complex matrix products (the `gemm` crate).
+    Gemm,
+    /// Wavefront recording plane (approximate; knob: --wrp-distance).
+    Wrp,
+    /// Layer-based angular spectrum (approximate; knob: --layers).
+    Layers,
 }
 
 /// Which pixels each point writes to.
@@ -97,6 +103,12 @@ pub struct CghArgs {
     /// Point zones.
     #[arg(long, value_enum, default_value_t = ZoneArg::Nyquist)]
     pub zone: ZoneArg,
+    /// WRP method: distance of the recording plane in front of the nearest point, metres.
+    #[arg(long, default_value_t = 2e-3)]
+    pub wrp_distance: f64,
+    /// Layers method: number of depth layers.
+    #[arg(long, default_value_t = 32)]
+    pub layers: usize,
     /// Culling rules.
     #[arg(long, value_enum, default_value_t = CullArg::Backface)]
     pub cull: CullArg,
@@ -540,6 +552,38 @@ pub fn run(args: &CghArgs) -> Result<()> {
                     .context("computing the hologram")?,
                 None,
             ),
+            Method::Gemm => (
+                holorig_cgh::GemmCgh::default()
+                    .compute(&points, &geom, lambda, zone, &mut field)
+                    .context("computing the hologram (tiled GEMM)")?,
+                None,
+            ),
+            Method::Wrp => {
+                let params = holorig_cgh::WrpParams {
+                    wrp_distance_m: args.wrp_distance,
+                    zone,
+                    ..Default::default()
+                };
+                (
+                    holorig_cgh::WrpCgh::new()
+                        .compute(&points, &geom, lambda, &params, &mut field)
+                        .context("computing the hologram (WRP)")?,
+                    None,
+                )
+            }
+            Method::Layers => {
+                let params = holorig_cgh::LayerParams {
+                    layers: args.layers,
+                    zone,
+                    ..Default::default()
+                };
+                (
+                    holorig_cgh::LayerCgh::new()
+                        .compute(&points, &geom, lambda, &params, &mut field)
+                        .context("computing the hologram (layers)")?,
+                    None,
+                )
+            }
             Method::Reference => {
                 reference_in_strips(&points, &geom, lambda, zone, &progress, &mut field)
                     .context("computing the reference hologram")?;
@@ -555,7 +599,7 @@ pub fn run(args: &CghArgs) -> Result<()> {
                 (stats, Some((rel_l2(&fast_field, &field), fast_s)))
             }
         };
-        if args.method == Method::Fast {
+        if args.method != Method::Reference {
             cgh_s = t_cgh.elapsed().as_secs_f64();
         }
         let t_enc = Instant::now();

@@ -5,8 +5,8 @@ use super::plot::{Curve, plot_time_vs_error};
 use super::workload;
 use anyhow::{Context, Result};
 use holorig_cgh::{
-    CghPoint, Complex32, Complex64, FresnelCgh, GemmCgh, HologramGeometry, Model, Reconstructor,
-    Zone, reference_at, reference_field,
+    CghPoint, Complex32, Complex64, FresnelCgh, GemmCgh, HologramGeometry, LayerCgh, LayerParams,
+    Model, OcclusionCull, Reconstructor, WrpCgh, WrpParams, Zone, reference_at, reference_field,
 };
 use holorig_core::rng::Rng;
 use std::fmt::Write as _;
@@ -40,28 +40,55 @@ pub fn standard_geometries() -> Vec<HologramGeometry> {
     ]
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 enum Method {
     Fast,
     Gemm,
     Reference,
+    /// Wavefront recording plane at this distance (metres) in front of the nearest point.
+    Wrp(f64),
+    /// Layer-based angular spectrum with this many layers.
+    Layers(usize),
 }
 
 impl Method {
-    fn name(self) -> &'static str {
+    fn name(self) -> String {
+        match self {
+            Method::Fast => "fast".into(),
+            Method::Gemm => "gemm".into(),
+            Method::Reference => "reference".into(),
+            Method::Wrp(d) => format!("wrp-{}mm", d * 1e3),
+            Method::Layers(l) => format!("layers-{l}"),
+        }
+    }
+
+    /// The curve this method's points belong to in the plot.
+    fn family(self) -> &'static str {
         match self {
             Method::Fast => "fast",
             Method::Gemm => "gemm",
             Method::Reference => "reference",
+            Method::Wrp(_) => "wrp",
+            Method::Layers(_) => "layers",
         }
     }
 }
+
+const APPROXIMATE: [Method; 5] = [
+    Method::Wrp(1e-3),
+    Method::Wrp(5e-3),
+    Method::Layers(8),
+    Method::Layers(32),
+    Method::Layers(128),
+];
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Skip {
     None,
     Backface,
+    Occlusion,
     Amplitude,
+    All,
 }
 
 impl Skip {
@@ -69,7 +96,9 @@ impl Skip {
         match self {
             Skip::None => "none",
             Skip::Backface => "backface",
+            Skip::Occlusion => "occlusion",
             Skip::Amplitude => "amplitude",
+            Skip::All => "all",
         }
     }
 }
@@ -116,6 +145,24 @@ fn run_method(
         Method::Fast => {
             FresnelCgh::new()
                 .compute(pts, g, lambda, Zone::Nyquist, out)?
+                .point_pixels
+        }
+        Method::Wrp(d) => {
+            let params = WrpParams {
+                wrp_distance_m: d,
+                ..WrpParams::default()
+            };
+            WrpCgh::new()
+                .compute(pts, g, lambda, &params, out)?
+                .point_pixels
+        }
+        Method::Layers(l) => {
+            let params = LayerParams {
+                layers: l,
+                ..LayerParams::default()
+            };
+            LayerCgh::new()
+                .compute(pts, g, lambda, &params, out)?
                 .point_pixels
         }
         Method::Gemm => {
@@ -347,23 +394,37 @@ pub fn run(args: &Args) -> Result<()> {
                 None
             };
             let mut full_ref = full_ref;
-            for skip in [Skip::None, Skip::Backface, Skip::Amplitude] {
+            let mut visible = Vec::new();
+            OcclusionCull::for_pitch(g.pitch_m, 4.0).visible(&all, &mut visible)?;
+            for skip in [
+                Skip::None,
+                Skip::Backface,
+                Skip::Occlusion,
+                Skip::Amplitude,
+                Skip::All,
+            ] {
+                let keep = |i: usize, p: &CghPoint| {
+                    let (b, o, a) = (faces[i], visible[i], p.amplitude >= 0.05 * max_a);
+                    match skip {
+                        Skip::None => true,
+                        Skip::Backface => b,
+                        Skip::Occlusion => o,
+                        Skip::Amplitude => a,
+                        Skip::All => b && o && a,
+                    }
+                };
                 let pts: Vec<CghPoint> = all
                     .iter()
-                    .zip(&faces)
-                    .filter(|(p, f)| match skip {
-                        Skip::None => true,
-                        Skip::Backface => **f,
-                        Skip::Amplitude => p.amplitude >= 0.05 * max_a,
-                    })
-                    .map(|(p, _)| *p)
+                    .enumerate()
+                    .filter(|(i, p)| keep(*i, p))
+                    .map(|(_, p)| *p)
                     .collect();
-                let methods: &[Method] = if skip == Skip::None {
-                    &[Method::Fast, Method::Gemm, Method::Reference]
-                } else {
-                    &[Method::Fast]
-                };
-                for &method in methods {
+                let mut methods = vec![Method::Fast];
+                if skip == Skip::None {
+                    methods.extend([Method::Gemm, Method::Reference]);
+                    methods.extend(APPROXIMATE);
+                }
+                for method in methods {
                     if method == Method::Reference && n > 20_000 {
                         continue;
                     }
@@ -530,26 +591,24 @@ fn write_outputs(args: &Args, rows: &[Row], gemm_macs: f64) -> Result<()> {
     )?;
 
     let mut curves: Vec<Curve> = Vec::new();
-    for (method, skip) in [
-        (Method::Fast, Skip::None),
-        (Method::Gemm, Skip::None),
-        (Method::Reference, Skip::None),
-        (Method::Fast, Skip::Backface),
-        (Method::Fast, Skip::Amplitude),
-    ] {
+    let mut families: Vec<(String, &'static str, Skip)> = Vec::new();
+    for r in rows {
+        let label = if r.skip == Skip::None {
+            r.method.family().to_string()
+        } else {
+            format!("fast+{}", r.skip.name())
+        };
+        if !families.iter().any(|(l, _, _)| *l == label) {
+            families.push((label, r.method.family(), r.skip));
+        }
+    }
+    for (label, family, skip) in families {
         let pts: Vec<(f64, f64)> = rows
             .iter()
-            .filter(|r| r.method == method && r.skip == skip)
+            .filter(|r| r.method.family() == family && r.skip == skip)
             .map(|r| (r.time_s, r.rel_l2.max(1e-12)))
             .collect();
-        if !pts.is_empty() {
-            let label = if skip == Skip::None {
-                method.name().to_string()
-            } else {
-                format!("{}+{}", method.name(), skip.name())
-            };
-            curves.push(Curve { label, points: pts });
-        }
+        curves.push(Curve { label, points: pts });
     }
     plot_time_vs_error(&args.out.join("cgh_time_vs_error.png"), &curves)?;
     print!("\n{md}");
