@@ -214,17 +214,21 @@ fn time_method(
         let n = times.len();
         Ok((median(times), n, false, evaluated, pts.len()))
     } else {
+        // Time a subset that fits the budget and extrapolate with the line through the probe
+        // and the subset (a fixed cost, such as an FFT's, is then not scaled up with the points).
         let n = ((budget_s / per_point.max(1e-12)) as usize).clamp(probe_n, pts.len());
         let t = Instant::now();
         let evaluated = run_method(method, &pts[..n], g, lambda, out)?;
+        let t_n = t.elapsed().as_secs_f64();
+        let t_probe = per_point * probe_n as f64;
+        let time = if n > probe_n {
+            let slope = ((t_n - t_probe) / (n - probe_n) as f64).max(0.0);
+            t_n + slope * (pts.len() - n) as f64
+        } else {
+            t_n * pts.len() as f64 / n as f64
+        };
         let scale = pts.len() as f64 / n as f64;
-        Ok((
-            t.elapsed().as_secs_f64() * scale,
-            1,
-            n < pts.len(),
-            (evaluated as f64 * scale) as u64,
-            n,
-        ))
+        Ok((time, 1, n < pts.len(), (evaluated as f64 * scale) as u64, n))
     }
 }
 

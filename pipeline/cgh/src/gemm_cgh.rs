@@ -168,19 +168,33 @@ impl GemmCgh {
                     c[..rows * cols].fill(Complex32::new(0.0, 0.0));
                     for (blk, chunk) in list.chunks(K_BLOCK).enumerate() {
                         let k = chunk.len();
-                        // Gather: A is rows x k (c_i Y_i over this band), B is k x cols (X_i).
-                        a[..rows * k].fill(Complex32::new(0.0, 0.0));
-                        b[..k * cols].fill(Complex32::new(0.0, 0.0));
+                        // Gather: A (rows x k) is stored column by column, so each point's c_i Y_i
+                        // over this band is one contiguous copy; B (k x cols) row by row, one copy of
+                        // X_i each. Only the parts outside a zone are zeroed.
+                        let zero = Complex32::new(0.0, 0.0);
                         for (j, &i) in chunk.iter().enumerate() {
                             let s = spans[i as usize];
-                            let (r0, r1) = (s.v0.max(tv * t), s.v1.min(tv * t + rows));
-                            for r in r0..r1 {
-                                a[(r - tv * t) * k + j] = ys[s.yoff + r - s.v0];
+                            let col = &mut a[j * rows..(j + 1) * rows];
+                            let (r0, r1) =
+                                (s.v0.max(tv * t) - tv * t, s.v1.min(tv * t + rows) - tv * t);
+                            if r1 > r0 {
+                                col[..r0].fill(zero);
+                                col[r0..r1].copy_from_slice(
+                                    &ys[s.yoff + r0 + tv * t - s.v0..s.yoff + r1 + tv * t - s.v0],
+                                );
+                                col[r1..].fill(zero);
+                            } else {
+                                col.fill(zero);
                             }
+                            let row = &mut b[j * cols..(j + 1) * cols];
                             let (c0, c1) = (s.u0.max(u_lo), s.u1.min(u_lo + cols));
                             if c1 > c0 {
-                                b[j * cols + (c0 - u_lo)..j * cols + (c1 - u_lo)]
+                                row[..c0 - u_lo].fill(zero);
+                                row[c0 - u_lo..c1 - u_lo]
                                     .copy_from_slice(&xs[s.xoff + c0 - s.u0..s.xoff + c1 - s.u0]);
+                                row[c1 - u_lo..].fill(zero);
+                            } else {
+                                row.fill(zero);
                             }
                         }
                         // SAFETY: c is rows x cols (row stride cols), a is rows x k (row stride k),
@@ -196,8 +210,8 @@ impl GemmCgh {
                                 cols as isize,
                                 blk > 0,
                                 a.as_ptr(),
+                                rows as isize,
                                 1,
-                                k as isize,
                                 b.as_ptr(),
                                 1,
                                 cols as isize,
