@@ -5,8 +5,9 @@ use super::plot::{Curve, plot_time_vs_error};
 use super::workload;
 use anyhow::{Context, Result};
 use holorig_cgh::{
-    CghPoint, Complex32, Complex64, FresnelCgh, GemmCgh, HologramGeometry, LayerCgh, LayerParams,
-    Model, OcclusionCull, Reconstructor, WrpCgh, WrpParams, Zone, reference_at, reference_field,
+    ALayout, CghPoint, Complex32, Complex64, FresnelCgh, GemmCgh, HologramGeometry, LayerCgh,
+    LayerParams, Model, OcclusionCull, Reconstructor, WrpCgh, WrpParams, Zone, matmul,
+    reference_at, reference_field,
 };
 use holorig_core::rng::Rng;
 use std::fmt::Write as _;
@@ -269,30 +270,7 @@ pub fn gemm_rate() -> f64 {
         use rayon::prelude::*;
         (0..threads * reps).into_par_iter().for_each(|_| {
             let mut c = vec![Complex32::new(0.0, 0.0); m * n];
-            // SAFETY: c is m x n, a m x k, b k x n, all row-major and alive for the call.
-            unsafe {
-                gemm::gemm(
-                    m,
-                    n,
-                    k,
-                    c.as_mut_ptr(),
-                    1,
-                    n as isize,
-                    false,
-                    a.as_ptr(),
-                    1,
-                    k as isize,
-                    b.as_ptr(),
-                    1,
-                    n as isize,
-                    Complex32::new(1.0, 0.0),
-                    Complex32::new(1.0, 0.0),
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                );
-            }
+            matmul(m, n, k, &a, ALayout::RowMajor, &b, &mut c, false, 1).expect("sizes match");
             std::hint::black_box(&c);
         });
         (threads * reps * m * n * k) as f64 / t.elapsed().as_secs_f64()
@@ -303,30 +281,8 @@ pub fn gemm_rate() -> f64 {
         let b = vec![Complex32::new(0.25, -0.5); n * n];
         let mut c = vec![Complex32::new(0.0, 0.0); n * n];
         let t = Instant::now();
-        // SAFETY: all three are n x n row-major and alive for the call.
-        unsafe {
-            gemm::gemm(
-                n,
-                n,
-                n,
-                c.as_mut_ptr(),
-                1,
-                n as isize,
-                false,
-                a.as_ptr(),
-                1,
-                n as isize,
-                b.as_ptr(),
-                1,
-                n as isize,
-                Complex32::new(1.0, 0.0),
-                Complex32::new(1.0, 0.0),
-                false,
-                false,
-                false,
-                gemm::Parallelism::Rayon(0),
-            );
-        }
+        let threads = rayon::current_num_threads();
+        matmul(n, n, n, &a, ALayout::RowMajor, &b, &mut c, false, threads).expect("sizes match");
         std::hint::black_box(&c);
         (n * n * n) as f64 / t.elapsed().as_secs_f64()
     };

@@ -197,32 +197,19 @@ impl GemmCgh {
                                 row.fill(zero);
                             }
                         }
-                        // SAFETY: c is rows x cols (row stride cols), a is rows x k (row stride k),
-                        // b is k x cols (row stride cols); every index the product touches lies in
-                        // the slices, which are distinct and outlive the call.
-                        unsafe {
-                            gemm::gemm(
-                                rows,
-                                cols,
-                                k,
-                                c.as_mut_ptr(),
-                                1,
-                                cols as isize,
-                                blk > 0,
-                                a.as_ptr(),
-                                rows as isize,
-                                1,
-                                b.as_ptr(),
-                                1,
-                                cols as isize,
-                                Complex32::new(1.0, 0.0),
-                                Complex32::new(1.0, 0.0),
-                                false,
-                                false,
-                                false,
-                                gemm::Parallelism::None,
-                            );
-                        }
+                        // The sizes were set up above; a mismatch here is a bug, not bad input.
+                        matmul(
+                            rows,
+                            cols,
+                            k,
+                            &a[..rows * k],
+                            ALayout::ColMajor,
+                            &b[..k * cols],
+                            &mut c[..rows * cols],
+                            blk > 0,
+                            1,
+                        )
+                        .expect("tile matrices sized for their product");
                     }
                     for r in 0..rows {
                         band[r * w + u_lo..r * w + u_lo + cols]
@@ -232,6 +219,82 @@ impl GemmCgh {
             });
         Ok(stats)
     }
+}
+
+/// How the left matrix of [`matmul`] is stored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ALayout {
+    /// Row after row.
+    RowMajor,
+    /// Column after column.
+    ColMajor,
+}
+
+/// `c = a b` (or `c += a b` when `accumulate`) for complex f32 matrices through the `gemm` crate:
+/// `a` is m x k in `a_layout`, `b` is k x n and `c` m x n, both row-major. `threads` > 1 splits
+/// the product over rayon's pool. Sizes that do not match are an error and nothing is written.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[Complex32],
+    a_layout: ALayout,
+    b: &[Complex32],
+    c: &mut [Complex32],
+    accumulate: bool,
+    threads: usize,
+) -> Result<(), CghError> {
+    for (expected, actual) in [(m * k, a.len()), (k * n, b.len()), (m * n, c.len())] {
+        if expected != actual {
+            return Err(CghError::BufferSize { expected, actual });
+        }
+    }
+    if m == 0 || n == 0 {
+        return Ok(());
+    }
+    if k == 0 {
+        if !accumulate {
+            c.fill(Complex32::new(0.0, 0.0));
+        }
+        return Ok(());
+    }
+    let (a_cs, a_rs) = match a_layout {
+        ALayout::RowMajor => (1, k as isize),
+        ALayout::ColMajor => (m as isize, 1),
+    };
+    let parallelism = if threads > 1 {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the lengths were checked against the shapes and strides above, so every element
+    // the product reads or writes lies inside its slice; `c` is exclusively borrowed and distinct
+    // from `a` and `b`, and all three outlive the call.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.as_ptr(),
+            a_cs,
+            a_rs,
+            b.as_ptr(),
+            1,
+            n as isize,
+            Complex32::new(1.0, 0.0),
+            Complex32::new(1.0, 0.0),
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+    Ok(())
 }
 
 fn fill_tables(
@@ -281,6 +344,44 @@ fn fill_tables(
 mod tests {
     use super::*;
     use crate::{FresnelCgh, Model, reference_field};
+
+    #[test]
+    fn matmul_multiplies_in_both_layouts_and_checks_sizes() {
+        let a_rows = [
+            Complex32::new(1.0, 1.0),
+            Complex32::new(2.0, 0.0),
+            Complex32::new(0.0, 3.0),
+            Complex32::new(1.0, -1.0),
+        ];
+        // The same 2 x 2 matrix by columns.
+        let a_cols = [a_rows[0], a_rows[2], a_rows[1], a_rows[3]];
+        let b = [
+            Complex32::new(1.0, 0.0),
+            Complex32::new(0.0, 1.0),
+            Complex32::new(2.0, 0.0),
+            Complex32::new(1.0, 1.0),
+        ];
+        let expect = [
+            a_rows[0] * b[0] + a_rows[1] * b[2],
+            a_rows[0] * b[1] + a_rows[1] * b[3],
+            a_rows[2] * b[0] + a_rows[3] * b[2],
+            a_rows[2] * b[1] + a_rows[3] * b[3],
+        ];
+        for (a, layout) in [(&a_rows, ALayout::RowMajor), (&a_cols, ALayout::ColMajor)] {
+            let mut c = [Complex32::new(9.0, 9.0); 4];
+            matmul(2, 2, 2, a, layout, &b, &mut c, false, 1).expect("sizes match");
+            for (x, y) in c.iter().zip(&expect) {
+                assert!((x - y).norm() < 1e-6, "{layout:?}: {x} vs {y}");
+            }
+            matmul(2, 2, 2, a, layout, &b, &mut c, true, 1).expect("sizes match");
+            assert!((c[0] - expect[0] * 2.0).norm() < 1e-5, "accumulates");
+        }
+        let mut c = [Complex32::new(0.0, 0.0); 3];
+        assert!(matches!(
+            matmul(2, 2, 2, &a_rows, ALayout::RowMajor, &b, &mut c, false, 1),
+            Err(CghError::BufferSize { .. })
+        ));
+    }
 
     #[test]
     fn matches_the_reference_and_the_row_kernel() {

@@ -40,7 +40,7 @@ pub use encode::{
     encode_double_phase, encode_phase_only, field_from_amplitude_levels, field_from_phase_levels,
 };
 pub use fresnel::FresnelCgh;
-pub use gemm_cgh::GemmCgh;
+pub use gemm_cgh::{ALayout, GemmCgh, matmul};
 pub use layers::{LayerCgh, LayerParams, MAX_LAYERS};
 pub use recon::Reconstructor;
 pub use reference::{reference_at, reference_field};
