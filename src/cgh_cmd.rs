@@ -143,6 +143,10 @@ pub struct CghArgs {
     /// Occlusion depth tolerance, metres (default: two cells).
     #[arg(long)]
     pub cull_tolerance: Option<f64>,
+    /// Also write a focal stack of this many reconstructions (first wavelength) spanning the
+    /// recorded points' depth range: focal_<i>_<depth_um>um.png.
+    #[arg(long, default_value_t = 0)]
+    pub focal_stack: usize,
 }
 
 /// "1920x1080" to (1920, 1080).
@@ -646,6 +650,17 @@ pub fn run(args: &CghArgs) -> Result<()> {
         recon
             .intensity(&lit, lambda, recon_depth, &mut intensity)
             .context("reconstructing")?;
+        if k == 0 && args.focal_stack > 0 {
+            write_focal_stack(
+                args,
+                &geom,
+                recorded.iter().map(|r| r.z),
+                &lit,
+                lambda,
+                &mut recon,
+                &mut report,
+            )?;
+        }
         tone_map(&intensity, 0.999, &mut grey);
         for (px, &g) in rgb.chunks_exact_mut(3).zip(&grey) {
             px[ch] = px[ch].max(g);
@@ -746,4 +761,49 @@ mod tests {
             PathBuf::from("out/f_532nm.npy")
         );
     }
+}
+
+/// A focal stack over the depth range of the recorded points, written as PNGs.
+fn write_focal_stack(
+    args: &CghArgs,
+    geom: &HologramGeometry,
+    depths: impl Iterator<Item = f64>,
+    field: &[Complex32],
+    lambda: f64,
+    recon: &mut Reconstructor,
+    report: &mut String,
+) -> Result<()> {
+    let (lo, hi) = depths.fold((f64::INFINITY, 0.0f64), |(a, b), z| (a.min(z), b.max(z)));
+    let (lo, hi) = if lo.is_finite() {
+        (lo, hi)
+    } else {
+        (args.distance, args.distance)
+    };
+    let n = args.focal_stack;
+    let planes: Vec<f64> = (0..n)
+        .map(|i| {
+            if n == 1 {
+                0.5 * (lo + hi)
+            } else {
+                lo + (hi - lo) * i as f64 / (n - 1) as f64
+            }
+        })
+        .filter(|z| *z > 0.0)
+        .collect();
+    let mut stack = Vec::new();
+    recon
+        .focal_stack(field, lambda, &planes, &mut stack)
+        .context("focal stack")?;
+    let mut grey = Vec::new();
+    for (i, (img, z)) in stack.iter().zip(&planes).enumerate() {
+        tone_map(img, 0.999, &mut grey);
+        let name = format!("focal_{i:02}_{:.0}um.png", z * 1e6);
+        write_gray8(&args.out.join(&name), geom.width, geom.height, &grey)?;
+    }
+    let _ = writeln!(
+        report,
+        "focal stack: {} planes from {lo:.6} m to {hi:.6} m (focal_*.png)",
+        planes.len()
+    );
+    Ok(())
 }

@@ -296,3 +296,51 @@ fn bad_input_fails_with_a_clear_message() {
         text(&run)
     );
 }
+
+#[test]
+fn every_method_runs_and_a_focal_stack_is_written() {
+    let dir = scratch("methods");
+    let ply = dir.join("scene.ply");
+    write_ply_file(&ply, &scene(), PlyFormat::BinaryLittleEndian).expect("write ply");
+    for method in ["fast", "gemm", "wrp", "layers"] {
+        let out = dir.join(method);
+        let mut args = vec![
+            "--resolution",
+            "192x128",
+            "--wavelength",
+            "520e-9",
+            "--scale",
+            "1e-3",
+            "--distance",
+            "0.03",
+            "--method",
+            method,
+        ];
+        if method == "fast" {
+            args.extend(["--focal-stack", "3"]);
+        }
+        let run = holorig(&args, &[&ply, Path::new("--out"), &out]);
+        assert!(run.status.success(), "{method}: {}", text(&run));
+        let report = std::fs::read_to_string(out.join("report.txt")).expect("report");
+        assert!(
+            report.contains(&format!(
+                "method: {}",
+                match method {
+                    "fast" => "Fast",
+                    "gemm" => "Gemm",
+                    "wrp" => "Wrp",
+                    _ => "Layers",
+                }
+            )),
+            "{report}"
+        );
+        assert_eq!(png_info(&out.join("hologram_520nm.png")).0, 192);
+    }
+    let focal: Vec<_> = std::fs::read_dir(dir.join("fast"))
+        .expect("out dir")
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with("focal_"))
+        .collect();
+    assert_eq!(focal.len(), 3, "three focal planes");
+    let _ = std::fs::remove_dir_all(&dir);
+}
