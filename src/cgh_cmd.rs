@@ -728,41 +728,6 @@ pub fn run(args: &CghArgs) -> Result<()> {
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn resolution_strings() {
-        assert_eq!(parse_resolution("1920x1080"), Ok((1920, 1080)));
-        assert_eq!(parse_resolution("256X128"), Ok((256, 128)));
-        for bad in [
-            "", "1920", "1920x", "x1080", "0x10", "10x0", "-1x5", "1.5x2", "axb",
-        ] {
-            assert!(parse_resolution(bad).is_err(), "{bad:?}");
-        }
-    }
-
-    #[test]
-    fn tilt_strings() {
-        let (a, b) = parse_tilt("1.5,-2").expect("valid");
-        assert!((a - 1.5f64.to_radians()).abs() < 1e-15 && (b + 2f64.to_radians()).abs() < 1e-15);
-        for bad in ["", "1", "1,x", "90,0", "nan,0"] {
-            assert!(parse_tilt(bad).is_err(), "{bad:?}");
-        }
-    }
-
-    #[test]
-    fn field_paths() {
-        let base = Path::new("out/f.npy");
-        assert_eq!(field_path(base, 532e-9, false), PathBuf::from("out/f.npy"));
-        assert_eq!(
-            field_path(base, 532.2e-9, true),
-            PathBuf::from("out/f_532nm.npy")
-        );
-    }
-}
-
 /// A focal stack over the depth range of the recorded points, written as PNGs.
 fn write_focal_stack(
     args: &CghArgs,
@@ -806,4 +771,39 @@ fn write_focal_stack(
         planes.len()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resolution_strings() {
+        assert_eq!(parse_resolution("1920x1080"), Ok((1920, 1080)));
+        assert_eq!(parse_resolution("256X128"), Ok((256, 128)));
+        for bad in [
+            "", "1920", "1920x", "x1080", "0x10", "10x0", "-1x5", "1.5x2", "axb",
+        ] {
+            assert!(parse_resolution(bad).is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn tilt_strings() {
+        let (a, b) = parse_tilt("1.5,-2").expect("valid");
+        assert!((a - 1.5f64.to_radians()).abs() < 1e-15 && (b + 2f64.to_radians()).abs() < 1e-15);
+        for bad in ["", "1", "1,x", "90,0", "nan,0"] {
+            assert!(parse_tilt(bad).is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn field_paths() {
+        let base = Path::new("out/f.npy");
+        assert_eq!(field_path(base, 532e-9, false), PathBuf::from("out/f.npy"));
+        assert_eq!(
+            field_path(base, 532.2e-9, true),
+            PathBuf::from("out/f_532nm.npy")
+        );
+    }
 }
