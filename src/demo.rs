@@ -6,12 +6,13 @@ use holorig_cgh::{HologramGeometry, PhaseLut, Reconstructor, Zone, field_from_ph
 use holorig_config::RigFile;
 use holorig_core::capture::Capture;
 use holorig_core::image_io::{tone_map, write_gray8, write_rgb8};
-use holorig_core::ply::{PlyFormat, write_ply_file};
+use holorig_core::ply::{PlyFormat, read_ply_file, write_ply_file};
 use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
 use holorig_pipeline::fuse::FusionConfig;
 use holorig_pipeline::group::GroupingConfig;
 use holorig_pipeline::viewer::{HologramConfig, ViewerConfig, channel_of};
 use holorig_pipeline::{PipelineConfig, PipelineReport, RunningPipeline};
+use holorig_sim::scene::{Motion, Scene};
 use holorig_sim::{DepthNoise, Pacing, RigConfig, SimRig};
 use holorig_slm::{FileMode, FileSink};
 use std::io::{IsTerminal, Write};
@@ -25,6 +26,8 @@ pub struct DemoArgs {
     pub frames: Option<u64>,
     pub seed: Option<u64>,
     pub points: Option<usize>,
+    pub mesh: Option<PathBuf>,
+    pub mesh_scale: f64,
 }
 
 /// A file sink that also keeps the latest frame for the reconstruction.
@@ -96,8 +99,8 @@ pub fn pipeline_config(file: &RigFile, rig: &SimRig) -> PipelineConfig {
     }
 }
 
-/// The synthetic rig a rig file describes.
-pub fn sim_rig(file: &RigFile) -> Result<SimRig> {
+/// The synthetic rig a rig file describes, filming `mesh` (scaled to metres) or the person.
+pub fn sim_rig(file: &RigFile, mesh: Option<(&Path, f64)>) -> Result<SimRig> {
     let s = &file.sim;
     let config = RigConfig {
         seed: s.seed,
@@ -115,7 +118,24 @@ pub fn sim_rig(file: &RigFile) -> Result<SimRig> {
         frame_limit: Some(s.frames),
         ..RigConfig::default()
     };
-    SimRig::standard(config).context("building the synthetic rig")
+    match mesh {
+        None => SimRig::standard(config).context("building the synthetic rig"),
+        Some((path, scale)) => {
+            if !(scale > 0.0 && scale.is_finite()) {
+                bail!("--mesh-scale {scale}: must be a positive number");
+            }
+            let data = read_ply_file(path)?;
+            if data.faces.is_empty() {
+                bail!(
+                    "{}: the mesh has no faces to film (a point cloud is not a surface)",
+                    path.display()
+                );
+            }
+            let scene = Scene::from_ply(&data, scale, Motion::default());
+            let raw = holorig_sim::rig::load_default_calibration()?;
+            SimRig::new(config, scene, &raw).context("building the synthetic rig")
+        }
+    }
 }
 
 fn write_previews(rig: &SimRig, out: &Path) -> Result<()> {
@@ -248,7 +268,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let out = &args.out;
-    let rig = sim_rig(&file)?;
+    let rig = sim_rig(&file, args.mesh.as_deref().map(|p| (p, args.mesh_scale)))?;
     println!(
         "holorig demo: {} synthetic Azure Kinects ({}x{} depth, {}x{} colour), {} frames each; {} viewers, {}x{} holograms at {} um, {} wavelengths",
         rig.cameras.len(),

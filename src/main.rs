@@ -38,6 +38,12 @@ enum Command {
         /// Point budget of the fused cloud (overrides the rig file).
         #[arg(long)]
         points: Option<usize>,
+        /// Film this mesh (PLY, with faces) instead of the built-in person.
+        #[arg(long)]
+        mesh: Option<PathBuf>,
+        /// Scale applied to the mesh's coordinates to get metres.
+        #[arg(long, default_value_t = 1.0)]
+        mesh_scale: f64,
     },
     /// Compute the hologram of a PLY point cloud (metres, hologram frame), encode it for an SLM,
     /// reconstruct it numerically and write PNGs, a report and optionally the field as .npy.
@@ -103,12 +109,16 @@ fn main() -> std::process::ExitCode {
             frames,
             seed,
             points,
+            mesh,
+            mesh_scale,
         } => demo::run(&demo::DemoArgs {
             out,
             config,
             frames,
             seed,
             points,
+            mesh,
+            mesh_scale,
         }),
         Command::Cgh(args) => cgh_cmd::run(&args),
         Command::Bench {

@@ -97,3 +97,63 @@ fn a_bad_rig_file_is_refused_naming_the_key() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_demo_films_a_mesh_given_as_ply() {
+    let dir = scratch("mesh");
+    let mesh = dir.join("box.ply");
+    // A box 0.5 x 0.5 x 1.0 (in centimetres, scaled to metres on the command line).
+    let mut text = String::from(
+        "ply\nformat ascii 1.0\nelement vertex 8\nproperty float x\nproperty float y\nproperty float z\n\
+         element face 6\nproperty list uchar int vertex_indices\nend_header\n",
+    );
+    for i in 0..8 {
+        let (x, y, z) = (
+            (i & 1) as f32 * 50.0,
+            ((i >> 1) & 1) as f32 * 50.0,
+            ((i >> 2) & 1) as f32 * 100.0,
+        );
+        text.push_str(&format!("{x} {y} {z}\n"));
+    }
+    for f in [
+        "4 0 2 3 1",
+        "4 4 5 7 6",
+        "4 0 1 5 4",
+        "4 2 6 7 3",
+        "4 0 4 6 2",
+        "4 1 3 7 5",
+    ] {
+        text.push_str(f);
+        text.push('\n');
+    }
+    std::fs::write(&mesh, text).expect("write mesh");
+    let config = dir.join("small.toml");
+    std::fs::write(&config, "[sim]\nframes = 2\nreal_time = false\nnoise = \"none\"\n[hologram]\nwidth = 256\nheight = 256\nwavelengths_m = [520e-9]\ndistance_m = 0.02\n")
+        .expect("write config");
+    let out = dir.join("out");
+    let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
+        .args(["demo", "--mesh"])
+        .arg(&mesh)
+        .args(["--mesh-scale", "0.01", "--out"])
+        .arg(&out)
+        .arg("--config")
+        .arg(&config)
+        .output()
+        .expect("run holorig");
+    assert!(
+        run.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let cloud = read_ply_file(&out.join("fused.ply")).expect("fused.ply");
+    let (lo, hi) = cloud.cloud.aabb().expect("points");
+    // The box turns about the vertical axis, so its footprint is up to the diagonal wide.
+    assert!(hi.z > 0.95 && hi.z < 1.02, "box top at {}", hi.z);
+    assert!(
+        (hi.x - lo.x) < 0.72 && (hi.x - lo.x) > 0.45,
+        "box width {}",
+        hi.x - lo.x
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -163,3 +163,77 @@ fn unprojecting_noise_free_depth_recovers_ground_truth_points() {
         );
     }
 }
+
+#[test]
+fn a_mesh_read_from_ply_stands_in_for_the_person() {
+    use holorig_core::ply::read_ply_file;
+    use holorig_sim::geometry::Ray;
+    use holorig_sim::scene::{Motion, Scene};
+    // A 0.4 m cube as an ASCII PLY mesh with per-vertex colour.
+    let dir = std::env::temp_dir().join(format!("holorig-sim-ply-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let path = dir.join("cube.ply");
+    let mut text = String::from(
+        "ply\nformat ascii 1.0\nelement vertex 8\nproperty float x\nproperty float y\nproperty float z\n\
+         property uchar red\nproperty uchar green\nproperty uchar blue\nelement face 6\n\
+         property list uchar int vertex_indices\nend_header\n",
+    );
+    for i in 0..8 {
+        let (x, y, z) = (
+            (i & 1) as f32 * 0.4,
+            ((i >> 1) & 1) as f32 * 0.4,
+            ((i >> 2) & 1) as f32 * 0.4,
+        );
+        text.push_str(&format!("{x} {y} {z} 200 40 40\n"));
+    }
+    for f in [
+        "4 0 2 3 1",
+        "4 4 5 7 6",
+        "4 0 1 5 4",
+        "4 2 6 7 3",
+        "4 0 4 6 2",
+        "4 1 3 7 5",
+    ] {
+        text.push_str(f);
+        text.push('\n');
+    }
+    std::fs::write(&path, text).expect("write");
+    let data = read_ply_file(&path).expect("ply");
+    let scene = Scene::from_ply(&data, 1.0, Motion::still(0.0));
+    let pose = scene.object_pose(0.0);
+    let inv = pose.inverse();
+    // Stood on the floor and centred: the top face is at 0.4 m above the origin.
+    let hit = scene
+        .cast(
+            &Ray {
+                origin: DVec3::new(0.05, -0.05, 2.0),
+                dir: -DVec3::Z,
+            },
+            &pose,
+            &inv,
+        )
+        .expect("hit");
+    assert_eq!(hit.id, ID_OBJECT);
+    assert!(
+        (hit.point.z - 0.4).abs() < 1e-6,
+        "top at {} (f32 vertices)",
+        hit.point.z
+    );
+    assert!(
+        hit.albedo[0] > 0.5 && hit.albedo[1] < 0.1,
+        "vertex colour: {:?}",
+        hit.albedo
+    );
+    let miss = scene
+        .cast(
+            &Ray {
+                origin: DVec3::new(0.5, 0.5, 2.0),
+                dir: -DVec3::Z,
+            },
+            &pose,
+            &inv,
+        )
+        .expect("floor");
+    assert_eq!(miss.id, ID_FLOOR);
+    let _ = std::fs::remove_dir_all(&dir);
+}
