@@ -192,22 +192,30 @@ fn time_method(
     budget_s: f64,
     out: &mut Vec<Complex32>,
 ) -> Result<(f64, usize, bool, u64, usize)> {
-    let probe_n = pts.len().min(if method == Method::Reference {
-        200
+    // Two probes give a line a + b N: a fixed cost (an FFT's) is not scaled up with the points.
+    let small = if method == Method::Reference { 50 } else { 500 };
+    let n1 = pts.len().min(small);
+    let n2 = pts.len().min(4 * small);
+    let time_of = |n: usize, out: &mut Vec<Complex32>| -> Result<(f64, u64)> {
+        let t = Instant::now();
+        let evaluated = run_method(method, &pts[..n], g, lambda, out)?;
+        Ok((t.elapsed().as_secs_f64(), evaluated))
+    };
+    let (t1, _) = time_of(n1, out)?;
+    let (t2, _) = time_of(n2, out)?;
+    let slope = if n2 > n1 {
+        ((t2 - t1) / (n2 - n1) as f64).max(0.0)
     } else {
-        2000
-    });
-    let t = Instant::now();
-    run_method(method, &pts[..probe_n], g, lambda, out)?;
-    let per_point = t.elapsed().as_secs_f64() / probe_n.max(1) as f64;
-    let estimate = per_point * pts.len() as f64;
-    if estimate * runs as f64 <= budget_s || probe_n == pts.len() {
+        t2 / n2.max(1) as f64
+    };
+    let estimate = |n: usize| t2 + slope * (n as f64 - n2 as f64);
+    if estimate(pts.len()) <= budget_s || n2 == pts.len() {
         let mut times = Vec::new();
         let mut evaluated = 0;
         for _ in 0..runs.max(1) {
-            let t = Instant::now();
-            evaluated = run_method(method, pts, g, lambda, out)?;
-            times.push(t.elapsed().as_secs_f64());
+            let (t, e) = time_of(pts.len(), out)?;
+            evaluated = e;
+            times.push(t);
             if times.iter().sum::<f64>() > budget_s {
                 break;
             }
@@ -215,18 +223,18 @@ fn time_method(
         let n = times.len();
         Ok((median(times), n, false, evaluated, pts.len()))
     } else {
-        // Time a subset that fits the budget and extrapolate with the line through the probe
-        // and the subset (a fixed cost, such as an FFT's, is then not scaled up with the points).
-        let n = ((budget_s / per_point.max(1e-12)) as usize).clamp(probe_n, pts.len());
-        let t = Instant::now();
-        let evaluated = run_method(method, &pts[..n], g, lambda, out)?;
-        let t_n = t.elapsed().as_secs_f64();
-        let t_probe = per_point * probe_n as f64;
-        let time = if n > probe_n {
-            let slope = ((t_n - t_probe) / (n - probe_n) as f64).max(0.0);
-            t_n + slope * (pts.len() - n) as f64
+        // The largest subset that fits the budget, then the line through it and the probe.
+        let n = if slope > 0.0 {
+            (n2 as f64 + (budget_s - t2) / slope) as usize
         } else {
-            t_n * pts.len() as f64 / n as f64
+            pts.len()
+        };
+        let n = n.clamp(n2, pts.len());
+        let (t_n, evaluated) = time_of(n, out)?;
+        let time = if n > n2 {
+            t_n + (t_n - t2).max(0.0) / (n - n2) as f64 * (pts.len() - n) as f64
+        } else {
+            t_n
         };
         let scale = pts.len() as f64 / n as f64;
         Ok((time, 1, n < pts.len(), (evaluated as f64 * scale) as u64, n))
