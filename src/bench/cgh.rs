@@ -547,6 +547,7 @@ fn write_outputs(args: &Args, rows: &[Row], gemm_macs: f64) -> Result<()> {
         "fast_point_pixels_per_s": head.map(|r| r.nominal()),
         "fast_evaluated_point_pixels_per_s": head.map(|r| r.evaluated_rate()),
         "fast_fraction_of_gemm": head.map(|r| r.evaluated_rate() / gemm_macs),
+        "fast_nominal_fraction_of_gemm": head.map(|r| r.nominal() / gemm_macs),
         "fast_case": head.map(|r| format!("{} points, {}x{} @ {:.2} um", r.points, r.geom.width, r.geom.height, r.geom.pitch_m * 1e6)),
         "fast_rel_l2_error": max_err(Method::Fast),
         "tiled_gemm_evaluated_point_pixels_per_s": gemm_head.map(|r| r.evaluated_rate()),
