@@ -381,12 +381,13 @@ pub fn run(args: &Args) -> Result<()> {
                         Skip::All => b && o && a,
                     }
                 };
-                let pts: Vec<CghPoint> = all
+                let kept_index: Vec<usize> = all
                     .iter()
                     .enumerate()
                     .filter(|(i, p)| keep(*i, p))
-                    .map(|(_, p)| *p)
+                    .map(|(i, _)| i)
                     .collect();
+                let pts: Vec<CghPoint> = kept_index.iter().map(|&i| all[i]).collect();
                 let mut methods = vec![Method::Fast];
                 if skip == Skip::None {
                     methods.extend([Method::Gemm, Method::Reference]);
@@ -411,8 +412,11 @@ pub fn run(args: &Args) -> Result<()> {
                     let err_ref = if used == pts.len() {
                         &reference
                     } else {
+                        // Against every point up to the last one timed, skipped or not, so
+                        // that a skip's error still shows on a subset.
+                        let end = kept_index.get(used.max(1) - 1).map_or(0, |i| i + 1);
                         subset_ref = reference_at(
-                            &pts[..used],
+                            &all[..end],
                             g,
                             lambda,
                             Model::Fresnel,
