@@ -49,6 +49,7 @@ pub enum Method {
     /// The live pipeline's separable f32 Fresnel CGH.
     Fast,
     /// The same field as tiled complex matrix products (the `gemm` crate).
+    #[cfg(feature = "gemm")]
     Gemm,
     /// Wavefront recording plane (approximate; knob: --wrp-distance).
     Wrp,
@@ -556,6 +557,7 @@ pub fn run(args: &CghArgs) -> Result<()> {
                     .context("computing the hologram")?,
                 None,
             ),
+            #[cfg(feature = "gemm")]
             Method::Gemm => (
                 holorig_cgh::GemmCgh::default()
                     .compute(&points, &geom, lambda, zone, &mut field)

@@ -1,5 +1,6 @@
 //! `holorig`: the command line of the holographic AR rig.
 
+#[cfg(feature = "gemm")]
 mod bench;
 mod cgh_cmd;
 mod demo;
@@ -84,6 +85,7 @@ enum BenchWhat {
     },
 }
 
+#[cfg(feature = "gemm")]
 fn parse_geometry(s: &str) -> anyhow::Result<holorig_cgh::HologramGeometry> {
     let bad =
         || anyhow::anyhow!("geometry {s:?}: expected WIDTHxHEIGHT@PITCH_M, e.g. 1920x1080@8e-6");
@@ -132,26 +134,38 @@ fn main() -> std::process::ExitCode {
                     wavelength,
                     distance,
                 },
-        } => geometry
-            .iter()
-            .map(|g| parse_geometry(g))
-            .collect::<anyhow::Result<Vec<_>>>()
-            .and_then(|parsed| {
-                let geometries = if parsed.is_empty() {
-                    bench::cgh::standard_geometries()
-                } else {
-                    parsed
-                };
-                bench::cgh::run(&bench::cgh::Args {
-                    out,
-                    points,
-                    geometries,
-                    budget_s,
-                    runs,
-                    wavelength_m: wavelength,
-                    distance_m: distance,
-                })
-            }),
+        } => {
+            #[cfg(feature = "gemm")]
+            {
+                geometry
+                    .iter()
+                    .map(|g| parse_geometry(g))
+                    .collect::<anyhow::Result<Vec<_>>>()
+                    .and_then(|parsed| {
+                        let geometries = if parsed.is_empty() {
+                            bench::cgh::standard_geometries()
+                        } else {
+                            parsed
+                        };
+                        bench::cgh::run(&bench::cgh::Args {
+                            out,
+                            points,
+                            geometries,
+                            budget_s,
+                            runs,
+                            wavelength_m: wavelength,
+                            distance_m: distance,
+                        })
+                    })
+            }
+            #[cfg(not(feature = "gemm"))]
+            {
+                let _ = (out, points, geometry, budget_s, runs, wavelength, distance);
+                Err(anyhow::anyhow!(
+                    "this holorig was built without the gemm feature, which the CGH benchmark needs: build it with `cargo build --release`"
+                ))
+            }
+        }
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

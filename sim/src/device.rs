@@ -178,7 +178,7 @@ impl SimCamera {
                     let rgb = match ray.and_then(|xy| cast(&self.scene, &ccam, xy, &pose, &inv)) {
                         Some((hit, _)) => {
                             let shade = 0.35 + 0.65 * hit.normal.dot(light).max(0.0);
-                            hit.albedo.map(|a| linear_to_srgb(a as f64 * shade) * 255.0)
+                            hit.albedo.map(|a| srgb_lut(a as f64 * shade))
                         }
                         None => [0.0; 3],
                     };
@@ -228,6 +228,22 @@ impl SimCamera {
         }
         gt
     }
+}
+
+/// Linear intensity to an sRGB level in [0, 255] through a table (the colour image is 900k
+/// pixels a frame; `powf` per channel would dominate its cost). 4096 steps keep the error well
+/// under one level after rounding.
+fn srgb_lut(x: f64) -> f64 {
+    static LUT: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    let lut = LUT.get_or_init(|| {
+        (0..=4096)
+            .map(|i| (linear_to_srgb(i as f64 / 4096.0) * 255.0) as f32)
+            .collect()
+    });
+    let f = x.clamp(0.0, 1.0) * 4096.0;
+    let i = (f as usize).min(4095);
+    let w = f - i as f64;
+    lut[i] as f64 * (1.0 - w) + lut[i + 1] as f64 * w
 }
 
 fn cast(

@@ -484,8 +484,12 @@ impl Scene {
                 point: p,
                 normal: n,
                 id,
-                albedo: self.room_albedo(id, p, n),
+                albedo: [0.0; 3],
             });
+        }
+        // The texture only for the plane that is finally seen.
+        if let Some(h) = best.as_mut() {
+            h.albedo = self.room_albedo(h.id, h.point, h.normal);
         }
         best
     }

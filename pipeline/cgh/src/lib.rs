@@ -25,6 +25,7 @@
 mod cull;
 mod encode;
 mod fresnel;
+#[cfg(feature = "gemm")]
 mod gemm_cgh;
 mod layers;
 pub mod npy;
@@ -40,6 +41,7 @@ pub use encode::{
     encode_double_phase, encode_phase_only, field_from_amplitude_levels, field_from_phase_levels,
 };
 pub use fresnel::FresnelCgh;
+#[cfg(feature = "gemm")]
 pub use gemm_cgh::{ALayout, GemmCgh, matmul};
 pub use layers::{LayerCgh, LayerParams, MAX_LAYERS};
 pub use recon::Reconstructor;
