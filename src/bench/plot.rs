@@ -17,7 +17,7 @@ const LEFT: usize = 90;
 const RIGHT: usize = 250;
 const TOP: usize = 30;
 const BOTTOM: usize = 70;
-const COLOURS: [[u8; 3]; 8] = [
+const COLOURS: [[u8; 3]; 10] = [
     [31, 119, 180],
     [214, 39, 40],
     [44, 160, 44],
@@ -26,6 +26,8 @@ const COLOURS: [[u8; 3]; 8] = [
     [140, 86, 75],
     [227, 119, 194],
     [23, 190, 207],
+    [188, 189, 34],
+    [90, 90, 90],
 ];
 
 fn glyph(c: char) -> [u8; 7] {
