@@ -59,7 +59,7 @@ impl Default for SimSection {
     fn default() -> Self {
         Self {
             seed: 1,
-            frames: 20,
+            frames: 15,
             noise: "kinect".into(),
             ring_radius_m: 1.7,
             real_time: true,
