@@ -11,7 +11,7 @@ use rayon::prelude::*;
 use crate::trig::cis_cycles;
 use crate::zone::{axis_range, coord};
 use crate::{
-    CghError, CghPoint, CghStats, Complex32, HologramGeometry, Zone, check_points,
+    CghError, CghPoint, CghStats, Complex32, HologramGeometry, Zone, check_out, check_points,
     check_wavelength, reduce_cycles,
 };
 
@@ -73,12 +73,7 @@ impl GemmCgh {
     ) -> Result<CghStats, CghError> {
         geom.validate()?;
         check_wavelength(wavelength_m)?;
-        if out.len() != geom.pixels() {
-            return Err(CghError::BufferSize {
-                expected: geom.pixels(),
-                actual: out.len(),
-            });
-        }
+        check_out(geom, out)?;
         check_points(points)?;
         let (w, h, p) = (geom.width as usize, geom.height as usize, geom.pitch_m);
         let mut stats = CghStats {

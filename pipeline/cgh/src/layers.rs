@@ -15,6 +15,7 @@
 
 use rayon::prelude::*;
 
+use crate::check_out;
 use crate::recon::{Plans, fft_rows_with, transpose};
 use crate::trig::cis_cycles;
 use crate::zone::axis_range;
@@ -605,17 +606,6 @@ impl LayerCgh {
         }
         self.sum.finish(out);
         Ok(stats)
-    }
-}
-
-pub(crate) fn check_out(geom: &HologramGeometry, out: &[Complex32]) -> Result<(), CghError> {
-    if out.len() == geom.pixels() {
-        Ok(())
-    } else {
-        Err(CghError::BufferSize {
-            expected: geom.pixels(),
-            actual: out.len(),
-        })
     }
 }
 

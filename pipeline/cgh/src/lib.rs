@@ -265,6 +265,18 @@ pub(crate) fn check_wavelength(wavelength_m: f64) -> Result<(), CghError> {
     }
 }
 
+/// Checks that `out` holds exactly one value per hologram pixel.
+pub(crate) fn check_out(geom: &HologramGeometry, out: &[Complex32]) -> Result<(), CghError> {
+    if out.len() == geom.pixels() {
+        Ok(())
+    } else {
+        Err(CghError::BufferSize {
+            expected: geom.pixels(),
+            actual: out.len(),
+        })
+    }
+}
+
 /// Checks every point (finite, z > 0, amplitude >= 0), reporting the first bad index.
 pub(crate) fn check_points(points: &[CghPoint]) -> Result<(), CghError> {
     for (index, p) in points.iter().enumerate() {

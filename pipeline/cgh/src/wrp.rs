@@ -31,7 +31,8 @@
 //! than the hologram its field aliases, and no band-limited propagation produces an aliased field
 //! (the discrete chirps do not compose beyond their zones).
 
-use crate::layers::{Kernel, PlaneSum, check_grid, check_out, check_padding, depth_range};
+use crate::check_out;
+use crate::layers::{Kernel, PlaneSum, check_grid, check_padding, depth_range};
 use crate::trig::cis_cycles;
 use crate::{
     CghError, CghPoint, CghStats, Complex32, Complex64, FresnelCgh, HologramGeometry, Zone,
