@@ -1,0 +1,198 @@
+//! One camera's frame after unprojection: an organised grid of camera-frame points with a
+//! per-pixel status, so that every preprocessing step can use pixel neighbourhoods and every
+//! removed pixel is counted under the reason it was removed.
+
+use glam::Vec3;
+
+/// Why a pixel is (not) in the cloud. Each preprocessing step only ever moves a pixel from
+/// [`Status::Kept`] to its own reason, so the counts say what each step removed.
+#[repr(u8)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Status {
+    /// Still in the cloud.
+    #[default]
+    Kept = 0,
+    /// The sensor reported no depth (0 mm).
+    NoDepth,
+    /// The camera model has no ray for this pixel (beyond the metric radius).
+    InvalidRay,
+    /// Depth at the sensor's saturation value (65535 mm): not a measurement.
+    Saturated,
+    /// Outside the configured depth range.
+    OutOfRange,
+    /// Matches the learned background model.
+    Background,
+    /// Outside the world-space box of interest.
+    OutsideBox,
+    /// On the floor plane.
+    Floor,
+    /// A flying pixel at a depth discontinuity.
+    Flying,
+    /// An isolated outlier (statistical or radius test).
+    Outlier,
+}
+
+impl Status {
+    /// Every status, in discriminant order.
+    pub const ALL: [Status; 10] = [
+        Status::Kept,
+        Status::NoDepth,
+        Status::InvalidRay,
+        Status::Saturated,
+        Status::OutOfRange,
+        Status::Background,
+        Status::OutsideBox,
+        Status::Floor,
+        Status::Flying,
+        Status::Outlier,
+    ];
+
+    /// A short snake_case name (for reports and metrics).
+    pub fn name(self) -> &'static str {
+        match self {
+            Status::Kept => "kept",
+            Status::NoDepth => "no_depth",
+            Status::InvalidRay => "invalid_ray",
+            Status::Saturated => "saturated",
+            Status::OutOfRange => "out_of_range",
+            Status::Background => "background",
+            Status::OutsideBox => "outside_box",
+            Status::Floor => "floor",
+            Status::Flying => "flying",
+            Status::Outlier => "outlier",
+        }
+    }
+}
+
+/// Pixel counts per [`Status`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StatusCounts(pub [usize; Status::ALL.len()]);
+
+impl StatusCounts {
+    /// Count of pixels with `status`.
+    pub fn get(&self, status: Status) -> usize {
+        self.0[status as usize]
+    }
+
+    /// Add `other`'s counts.
+    pub fn add(&mut self, other: &StatusCounts) {
+        for (a, b) in self.0.iter_mut().zip(other.0) {
+            *a += b;
+        }
+    }
+
+    /// Total pixels counted.
+    pub fn total(&self) -> usize {
+        self.0.iter().sum()
+    }
+}
+
+/// Something wrong with a whole frame that the fusion worked around, counted and logged.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum FrameIssue {
+    /// The frame's depth image does not have the camera model's size.
+    DepthSizeMismatch,
+    /// No pixel had a valid depth.
+    NoValidDepth,
+    /// Every pixel with depth was saturated.
+    AllSaturated,
+    /// The frame came without colour: points are grey.
+    ColorMissing,
+    /// The colour image does not have the colour camera's size: points are grey.
+    ColorSizeMismatch,
+    /// Nearly every valid pixel was a flying pixel: the frame is noise.
+    MostlyFlying,
+}
+
+impl FrameIssue {
+    /// What happened, for logs.
+    pub fn describe(self) -> &'static str {
+        match self {
+            FrameIssue::DepthSizeMismatch => "depth image size differs from the camera model",
+            FrameIssue::NoValidDepth => "no pixel has a valid depth",
+            FrameIssue::AllSaturated => "every depth pixel is saturated",
+            FrameIssue::ColorMissing => "no colour image: points left grey",
+            FrameIssue::ColorSizeMismatch => {
+                "colour image size differs from the colour camera: points left grey"
+            }
+            FrameIssue::MostlyFlying => "nearly every valid pixel is a flying pixel",
+        }
+    }
+}
+
+/// One camera's organised frame, reused from capture to capture.
+#[derive(Clone, Debug, Default)]
+pub struct CameraFrame {
+    /// Index of the camera in the rig.
+    pub camera: usize,
+    /// Grid width in pixels (the depth image's).
+    pub width: usize,
+    /// Grid height in pixels.
+    pub height: usize,
+    /// Camera-frame points, metres, row-major; meaningful where `status` is [`Status::Kept`].
+    pub points: Vec<Vec3>,
+    /// Per-pixel status.
+    pub status: Vec<Status>,
+    /// sRGB colour per pixel (grey where unknown).
+    pub colors: Vec<[u8; 3]>,
+    /// Camera-frame unit normals facing the camera, zero where unknown.
+    pub normals: Vec<Vec3>,
+    /// Frame-level problems met while processing this frame.
+    pub issues: Vec<FrameIssue>,
+}
+
+impl CameraFrame {
+    /// Size the grid to `width` x `height` and mark every pixel [`Status::NoDepth`]
+    /// (allocates only when growing).
+    pub fn reset(&mut self, camera: usize, width: usize, height: usize) {
+        let n = width * height;
+        self.camera = camera;
+        self.width = width;
+        self.height = height;
+        self.points.clear();
+        self.points.resize(n, Vec3::ZERO);
+        self.status.clear();
+        self.status.resize(n, Status::NoDepth);
+        self.colors.clear();
+        self.colors.resize(n, GREY);
+        self.normals.clear();
+        self.normals.resize(n, Vec3::ZERO);
+        self.issues.clear();
+    }
+
+    /// Number of pixels.
+    pub fn len(&self) -> usize {
+        self.status.len()
+    }
+
+    /// True when the grid has no pixel.
+    pub fn is_empty(&self) -> bool {
+        self.status.is_empty()
+    }
+
+    /// The kept point at pixel (u, v), if any.
+    #[inline]
+    pub fn kept(&self, u: usize, v: usize) -> Option<Vec3> {
+        let i = v * self.width + u;
+        (self.status[i] == Status::Kept).then(|| self.points[i])
+    }
+
+    /// Pixel counts per status.
+    pub fn counts(&self) -> StatusCounts {
+        let mut c = StatusCounts::default();
+        for s in &self.status {
+            c.0[*s as usize] += 1;
+        }
+        c
+    }
+
+    /// Record a frame-level issue once.
+    pub fn note(&mut self, issue: FrameIssue) {
+        if !self.issues.contains(&issue) {
+            self.issues.push(issue);
+        }
+    }
+}
+
+/// Colour given to points whose colour is unknown.
+pub const GREY: [u8; 3] = [128, 128, 128];

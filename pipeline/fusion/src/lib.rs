@@ -1,0 +1,13 @@
+//! Fusion: eight depth+colour frames to one clean, dense, coloured point cloud with normals.
+//!
+//! Per camera, on its organised depth grid: unprojection and range crop ([`unproject`]),
+//! preprocessing ([`prep`]: background, floor, flying pixels, outliers, colour), fast grid
+//! normals and regularisation of sparse regions; then integration into the world frame with
+//! illumination compensation and a budgeted merge ([`integrate`]). Every pixel removed is
+//! counted under its reason ([`frame::Status`]).
+
+pub mod frame;
+pub mod unproject;
+
+pub use frame::{CameraFrame, FrameIssue, Status, StatusCounts};
+pub use unproject::CameraModel;

@@ -1,0 +1,185 @@
+//! Depth image to organised camera-frame points through a per-pixel ray table, with the range
+//! crop (the paper keeps 0.1-2.0 m).
+
+use crate::frame::{CameraFrame, FrameIssue, Status};
+use glam::Vec3;
+use holorig_core::camera::{DeviceCalibration, Intrinsics};
+use holorig_core::capture::DepthImage;
+use holorig_core::transform::RigidTransform;
+
+/// The value an Azure Kinect depth pixel takes when it is saturated: not a measurement.
+pub const SATURATED_MM: u16 = u16::MAX;
+
+/// What one camera's processing needs, prepared once per camera.
+#[derive(Clone, Debug)]
+pub struct CameraModel {
+    /// Normalised rays (x/z, y/z) per depth pixel, row-major; NaN where the model has none.
+    pub rays: Vec<[f32; 2]>,
+    /// Depth image width, pixels.
+    pub width: usize,
+    /// Depth image height, pixels.
+    pub height: usize,
+    /// Depth camera to world, f64.
+    pub depth_to_world: RigidTransform,
+    /// Depth camera to world as f32 columns and translation (metres), for bulk points.
+    pub depth_to_world_f32: ([Vec3; 3], Vec3),
+    /// Depth camera to colour camera.
+    pub depth_to_color: RigidTransform,
+    /// Depth camera to colour camera as f32 columns and translation (metres).
+    pub depth_to_color_f32: ([Vec3; 3], Vec3),
+    /// Colour camera intrinsics (mode-specific).
+    pub color: Intrinsics,
+    /// Depth camera intrinsics (mode-specific).
+    pub depth: Intrinsics,
+}
+
+impl CameraModel {
+    /// Prepare camera `calibration` mounted at `depth_to_world`.
+    pub fn new(calibration: &DeviceCalibration, depth_to_world: &RigidTransform) -> Self {
+        let rays = calibration
+            .depth_ray_table()
+            .into_iter()
+            .map(|r| r.unwrap_or([f32::NAN; 2]))
+            .collect();
+        let k = calibration.depth.intrinsics;
+        Self {
+            rays,
+            width: k.width as usize,
+            height: k.height as usize,
+            depth_to_world: *depth_to_world,
+            depth_to_world_f32: depth_to_world.to_f32(),
+            depth_to_color: calibration.depth_to_color,
+            depth_to_color_f32: calibration.depth_to_color.to_f32(),
+            color: calibration.color.intrinsics,
+            depth: k,
+        }
+    }
+
+    /// Rotate a camera-frame vector into the world frame (f32).
+    #[inline]
+    pub fn rotate_to_world(&self, v: Vec3) -> Vec3 {
+        let m = &self.depth_to_world_f32.0;
+        m[0] * v.x + m[1] * v.y + m[2] * v.z
+    }
+
+    /// Map a camera-frame point into the world frame (f32, metres).
+    #[inline]
+    pub fn to_world(&self, p: Vec3) -> Vec3 {
+        self.rotate_to_world(p) + self.depth_to_world_f32.1
+    }
+
+    /// The depth camera's centre in the world frame, metres.
+    pub fn centre_world(&self) -> Vec3 {
+        self.depth_to_world_f32.1
+    }
+}
+
+/// Unproject `depth` into `out` (resized to the model's grid), keeping depths within
+/// `range_m` (metres along the optical axis). A depth image of the wrong size leaves every
+/// pixel [`Status::NoDepth`] and notes [`FrameIssue::DepthSizeMismatch`].
+pub fn unproject(
+    model: &CameraModel,
+    camera: usize,
+    depth: &DepthImage,
+    range_m: (f32, f32),
+    out: &mut CameraFrame,
+) {
+    out.reset(camera, model.width, model.height);
+    if depth.width as usize != model.width
+        || depth.height as usize != model.height
+        || depth.data_mm.len() != model.rays.len()
+    {
+        out.note(FrameIssue::DepthSizeMismatch);
+        return;
+    }
+    let (lo, hi) = range_m;
+    let (mut any_depth, mut any_unsaturated) = (false, false);
+    for (((d, ray), p), s) in depth
+        .data_mm
+        .iter()
+        .zip(&model.rays)
+        .zip(out.points.iter_mut())
+        .zip(out.status.iter_mut())
+    {
+        let d = *d;
+        if d == 0 {
+            continue;
+        }
+        any_depth = true;
+        if d == SATURATED_MM {
+            *s = Status::Saturated;
+            continue;
+        }
+        any_unsaturated = true;
+        if ray[0].is_nan() {
+            *s = Status::InvalidRay;
+            continue;
+        }
+        let z = d as f32 * 1e-3;
+        if z < lo || z > hi {
+            *s = Status::OutOfRange;
+            continue;
+        }
+        *p = Vec3::new(ray[0] * z, ray[1] * z, z);
+        *s = Status::Kept;
+    }
+    if !any_depth {
+        out.note(FrameIssue::NoValidDepth);
+    } else if !any_unsaturated {
+        out.note(FrameIssue::AllSaturated);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use holorig_core::camera::{CameraCalibration, Intrinsics};
+
+    fn model() -> CameraModel {
+        let k = Intrinsics::pinhole(8, 6, 5.0, 5.0, 3.5, 2.5);
+        let cal = DeviceCalibration {
+            depth: CameraCalibration { intrinsics: k },
+            color: CameraCalibration { intrinsics: k },
+            depth_to_color: RigidTransform::IDENTITY,
+        };
+        CameraModel::new(&cal, &RigidTransform::IDENTITY)
+    }
+
+    #[test]
+    fn statuses_follow_the_depth_values() {
+        let m = model();
+        let mut d = DepthImage::new(8, 6);
+        d.data_mm[0] = 1000;
+        d.data_mm[1] = SATURATED_MM;
+        d.data_mm[2] = 50; // below 0.1 m
+        d.data_mm[3] = 2500; // beyond 2.0 m
+        let mut f = CameraFrame::default();
+        unproject(&m, 3, &d, (0.1, 2.0), &mut f);
+        assert_eq!(f.camera, 3);
+        assert_eq!(f.status[0], Status::Kept);
+        assert_eq!(f.status[1], Status::Saturated);
+        assert_eq!(f.status[2], Status::OutOfRange);
+        assert_eq!(f.status[3], Status::OutOfRange);
+        assert_eq!(f.status[4], Status::NoDepth);
+        assert_eq!(f.counts().total(), 48);
+        let p = f.points[0];
+        assert!((p.z - 1.0).abs() < 1e-6 && (p.x - (0.0 - 3.5) / 5.0).abs() < 1e-6);
+        assert!(f.issues.is_empty());
+    }
+
+    #[test]
+    fn empty_saturated_and_wrong_sized_frames_are_noted() {
+        let m = model();
+        let mut f = CameraFrame::default();
+        unproject(&m, 0, &DepthImage::new(8, 6), (0.1, 2.0), &mut f);
+        assert_eq!(f.issues, vec![FrameIssue::NoValidDepth]);
+        let mut d = DepthImage::new(8, 6);
+        d.data_mm.fill(SATURATED_MM);
+        unproject(&m, 0, &d, (0.1, 2.0), &mut f);
+        assert_eq!(f.issues, vec![FrameIssue::AllSaturated]);
+        assert_eq!(f.counts().get(Status::Saturated), 48);
+        unproject(&m, 0, &DepthImage::new(4, 4), (0.1, 2.0), &mut f);
+        assert_eq!(f.issues, vec![FrameIssue::DepthSizeMismatch]);
+        assert_eq!(f.counts().get(Status::NoDepth), 48);
+    }
+}
