@@ -7,6 +7,7 @@
 //! counted under its reason ([`frame::Status`]).
 
 pub mod frame;
+pub mod integrate;
 pub mod unproject;
 
 pub use frame::{CameraFrame, FrameIssue, Status, StatusCounts};

@@ -1,0 +1,288 @@
+//! Integration: every camera's kept points into the world frame, overlapping cameras' points
+//! merged on a voxel hash grid (mean position and colour, summed normal) under a point budget.
+
+use crate::frame::{CameraFrame, Status};
+use crate::unproject::CameraModel;
+use glam::Vec3;
+use holorig_core::cloud::PointCloud;
+
+/// Camera index given to points whose camera is unknown.
+pub const NO_CAMERA: u8 = u8::MAX;
+
+/// A cloud in the world frame with, per point, the camera that captured it (normals are
+/// oriented toward it).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct WorldCloud {
+    /// Points (world frame, metres), colours and unit normals (zero where unknown).
+    pub cloud: PointCloud,
+    /// Camera index per point ([`NO_CAMERA`] where unknown).
+    pub cameras: Vec<u8>,
+}
+
+impl WorldCloud {
+    /// Remove every point, keeping the buffers.
+    pub fn clear(&mut self) {
+        self.cloud.clear();
+        self.cameras.clear();
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.cameras.len()
+    }
+
+    /// True when the cloud holds no point.
+    pub fn is_empty(&self) -> bool {
+        self.cameras.is_empty()
+    }
+
+    /// Append one point.
+    #[inline]
+    pub fn push(&mut self, position: Vec3, color: [u8; 3], normal: Vec3, camera: u8) {
+        self.cloud.push(position, color, normal);
+        self.cameras.push(camera);
+    }
+
+    /// Append `frame`'s kept pixels moved into the world frame by `model`.
+    pub fn push_frame(&mut self, model: &CameraModel, frame: &CameraFrame) {
+        let camera = camera_id(frame.camera);
+        for (((p, s), c), n) in frame
+            .points
+            .iter()
+            .zip(&frame.status)
+            .zip(&frame.colors)
+            .zip(&frame.normals)
+        {
+            if *s == Status::Kept {
+                self.push(model.to_world(*p), *c, model.rotate_to_world(*n), camera);
+            }
+        }
+    }
+
+    /// Append camera-frame points (`positions`, `colors`, `normals` of equal length) moved
+    /// into the world frame by `model`.
+    pub fn push_camera_points(
+        &mut self,
+        model: &CameraModel,
+        camera: usize,
+        positions: &[Vec3],
+        colors: &[[u8; 3]],
+        normals: &[Vec3],
+    ) {
+        let camera = camera_id(camera);
+        for ((p, c), n) in positions.iter().zip(colors).zip(normals) {
+            self.push(model.to_world(*p), *c, model.rotate_to_world(*n), camera);
+        }
+    }
+}
+
+fn camera_id(camera: usize) -> u8 {
+    u8::try_from(camera).unwrap_or(NO_CAMERA)
+}
+
+#[derive(Clone, Copy, Default)]
+struct Cell {
+    key: u64,
+    position: Vec3,
+    normal: Vec3,
+    color: [u32; 3],
+    count: u32,
+    camera: u8,
+}
+
+const EMPTY: u32 = u32::MAX;
+
+/// Voxel merging into reused buffers (open-addressing hash of voxel keys: one pass, no sort).
+#[derive(Default)]
+pub struct VoxelMerger {
+    slots: Vec<u32>,
+    cells: Vec<Cell>,
+}
+
+/// What a budgeted merge did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MergeReport {
+    /// Points going in.
+    pub points_in: usize,
+    /// Points coming out.
+    pub points_out: usize,
+    /// Voxel edge finally used, metres.
+    pub voxel_m: f32,
+    /// Merge passes run (more than one when the budget forced a coarser voxel).
+    pub passes: u32,
+    /// Points dropped by even decimation after the last pass (0 unless the budget was still
+    /// exceeded).
+    pub decimated: usize,
+}
+
+#[inline]
+fn voxel_key(p: Vec3, inv: f32) -> Option<u64> {
+    // 21 bits per axis around the origin: +-1 M voxels, plenty at millimetre voxels.
+    const HALF: f32 = (1u32 << 20) as f32;
+    let q = (p * inv).floor() + Vec3::splat(HALF);
+    if !q.is_finite() || q.cmplt(Vec3::ZERO).any() || q.cmpge(Vec3::splat(2.0 * HALF)).any() {
+        return None;
+    }
+    Some((q.x as u64) << 42 | (q.y as u64) << 21 | q.z as u64)
+}
+
+#[inline]
+fn hash(key: u64) -> u64 {
+    // A 64-bit multiplicative mix (Fibonacci hashing): keys are spatially clustered.
+    (key ^ (key >> 29)).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+impl VoxelMerger {
+    /// Merge `input` on a grid of `voxel_m` cubes, writing `out`: per occupied voxel the mean
+    /// position and colour, the normalised sum of normals and the camera of its first point.
+    /// Points with non-finite positions are dropped.
+    pub fn merge(&mut self, input: &WorldCloud, voxel_m: f32, out: &mut WorldCloud) {
+        out.clear();
+        self.cells.clear();
+        let n = input.len();
+        let size = (2 * n).next_power_of_two().max(16);
+        self.slots.clear();
+        self.slots.resize(size, EMPTY);
+        let mask = (size - 1) as u64;
+        let shift = 64 - size.trailing_zeros();
+        let inv = 1.0 / voxel_m.max(1e-6);
+        let c = &input.cloud;
+        for i in 0..n {
+            let p = c.positions[i];
+            let Some(key) = voxel_key(p, inv) else {
+                continue;
+            };
+            let mut slot = (hash(key) >> shift) & mask;
+            let cell = loop {
+                let s = self.slots[slot as usize];
+                if s == EMPTY {
+                    self.slots[slot as usize] = self.cells.len() as u32;
+                    self.cells.push(Cell {
+                        key,
+                        camera: input.cameras[i],
+                        ..Cell::default()
+                    });
+                    break self.cells.len() - 1;
+                }
+                if self.cells[s as usize].key == key {
+                    break s as usize;
+                }
+                slot = (slot + 1) & mask;
+            };
+            let cell = &mut self.cells[cell];
+            cell.position += p;
+            cell.normal += c.normals[i];
+            for (a, b) in cell.color.iter_mut().zip(c.colors[i]) {
+                *a += b as u32;
+            }
+            cell.count += 1;
+        }
+        for cell in &self.cells {
+            let k = cell.count;
+            out.push(
+                cell.position / k as f32,
+                cell.color.map(|v| ((v + k / 2) / k) as u8),
+                cell.normal.normalize_or_zero(),
+                cell.camera,
+            );
+        }
+    }
+
+    /// Merge with `voxel_m`, and coarser voxels while the result exceeds `budget` points (the
+    /// count of a surface's voxels scales with the inverse square of their edge), then
+    /// decimate evenly if still over.
+    pub fn merge_within_budget(
+        &mut self,
+        input: &WorldCloud,
+        voxel_m: f32,
+        budget: usize,
+        out: &mut WorldCloud,
+    ) -> MergeReport {
+        let mut voxel = voxel_m;
+        let mut passes = 0;
+        loop {
+            self.merge(input, voxel, out);
+            passes += 1;
+            if out.len() <= budget || passes == 4 {
+                break;
+            }
+            voxel *= ((out.len() as f32 / budget.max(1) as f32).sqrt() * 1.05).max(1.05);
+        }
+        let before = out.len();
+        decimate(out, budget);
+        MergeReport {
+            points_in: input.len(),
+            points_out: out.len(),
+            voxel_m: voxel,
+            passes,
+            decimated: before - out.len(),
+        }
+    }
+}
+
+/// Keep at most `budget` points, evenly spread through the cloud's order.
+pub fn decimate(cloud: &mut WorldCloud, budget: usize) {
+    let n = cloud.len();
+    if n <= budget {
+        return;
+    }
+    let c = &mut cloud.cloud;
+    for k in 0..budget {
+        let i = k * n / budget;
+        c.positions[k] = c.positions[i];
+        c.colors[k] = c.colors[i];
+        c.normals[k] = c.normals[i];
+        cloud.cameras[k] = cloud.cameras[i];
+    }
+    c.positions.truncate(budget);
+    c.colors.truncate(budget);
+    c.normals.truncate(budget);
+    cloud.cameras.truncate(budget);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn merge_averages_points_within_a_voxel() {
+        let mut c = WorldCloud::default();
+        c.push(Vec3::new(0.001, 0.001, 0.001), [10, 20, 30], Vec3::Z, 2);
+        c.push(Vec3::new(0.003, 0.003, 0.003), [30, 40, 50], Vec3::Z, 5);
+        c.push(Vec3::new(-0.5, 0.5, 0.5), [1, 2, 3], Vec3::ZERO, 1);
+        c.push(Vec3::new(f32::NAN, 0.0, 0.0), [1, 2, 3], Vec3::ZERO, 1);
+        let (mut m, mut out) = (VoxelMerger::default(), WorldCloud::default());
+        m.merge(&c, 0.005, &mut out);
+        assert_eq!(out.len(), 2);
+        assert!((out.cloud.positions[0] - Vec3::splat(0.002)).length() < 1e-7);
+        assert_eq!(out.cloud.colors[0], [20, 30, 40]);
+        assert_eq!(out.cloud.normals[0], Vec3::Z);
+        assert_eq!(out.cameras, vec![2, 1]);
+        assert_eq!(out.cloud.normals[1], Vec3::ZERO);
+    }
+
+    #[test]
+    fn budget_coarsens_the_voxel_then_decimates() {
+        // A 1 m x 1 m plane sampled every millimetre: 1M points.
+        let mut c = WorldCloud::default();
+        for i in 0..1000 {
+            for j in 0..1000 {
+                c.push(
+                    Vec3::new(i as f32 * 1e-3, j as f32 * 1e-3, 1.0),
+                    [100, 100, 100],
+                    Vec3::Z,
+                    0,
+                );
+            }
+        }
+        let (mut m, mut out) = (VoxelMerger::default(), WorldCloud::default());
+        let r = m.merge_within_budget(&c, 0.002, 10_000, &mut out);
+        assert!(out.len() <= 10_000, "{r:?}");
+        // Coarsening, not decimation, did most of the work.
+        assert!(r.voxel_m >= 0.009 && r.passes >= 2, "{r:?}");
+        assert!(out.len() > 5_000, "{r:?}");
+        assert!(out.cloud.positions.iter().all(|p| p.is_finite()));
+        let r = m.merge_within_budget(&c, 0.002, 1_000_000, &mut out);
+        assert_eq!((r.passes, r.decimated, out.len()), (1, 0, 250_000));
+    }
+}
