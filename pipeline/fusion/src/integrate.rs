@@ -126,10 +126,17 @@ fn voxel_key(p: Vec3, inv: f32) -> Option<u64> {
     Some((q.x as u64) << 42 | (q.y as u64) << 21 | q.z as u64)
 }
 
+/// Home slot of a voxel key in a table of `mask + 1` slots (a power of two, at least 512).
+/// Voxels of one 8x8x8 block share a 512-slot run of the table, so that consecutive pixels of a
+/// scan (neighbours in space) touch the same cache lines; the blocks themselves are spread by a
+/// multiplicative (Fibonacci) hash.
 #[inline]
-fn hash(key: u64) -> u64 {
-    // A 64-bit multiplicative mix (Fibonacci hashing): keys are spatially clustered.
-    (key ^ (key >> 29)).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+fn home_slot(key: u64, mask: u64) -> u64 {
+    const LOW: u64 = 0b111 | 0b111 << 21 | 0b111 << 42;
+    let block = key & !LOW;
+    let local = (key & 0b111) | (key >> 21 & 0b111) << 3 | (key >> 42 & 0b111) << 6;
+    let spread = (block ^ (block >> 29)).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 32;
+    ((spread << 9) | local) & mask
 }
 
 impl VoxelMerger {
@@ -140,11 +147,10 @@ impl VoxelMerger {
         out.clear();
         self.cells.clear();
         let n = input.len();
-        let size = (2 * n).next_power_of_two().max(16);
+        let size = (2 * n).next_power_of_two().max(1024);
         self.slots.clear();
         self.slots.resize(size, EMPTY);
         let mask = (size - 1) as u64;
-        let shift = 64 - size.trailing_zeros();
         let inv = 1.0 / voxel_m.max(1e-6);
         let c = &input.cloud;
         for i in 0..n {
@@ -152,7 +158,7 @@ impl VoxelMerger {
             let Some(key) = voxel_key(p, inv) else {
                 continue;
             };
-            let mut slot = (hash(key) >> shift) & mask;
+            let mut slot = home_slot(key, mask);
             let cell = loop {
                 let s = self.slots[slot as usize];
                 if s == EMPTY {
