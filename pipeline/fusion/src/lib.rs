@@ -7,8 +7,10 @@
 //! counted under its reason ([`frame::Status`]).
 
 pub mod frame;
+pub mod fusion;
 pub mod integrate;
 pub mod unproject;
 
 pub use frame::{CameraFrame, FrameIssue, Status, StatusCounts};
 pub use unproject::CameraModel;
+pub use fusion::{Fusion, FusionConfig, FusionReport};
