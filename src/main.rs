@@ -1,6 +1,5 @@
 //! `holorig`: the command line of the holographic AR rig.
 
-#[cfg(feature = "gemm")]
 mod bench;
 mod cgh_cmd;
 mod demo;
@@ -83,6 +82,22 @@ enum BenchWhat {
         #[arg(long, default_value_t = 0.05)]
         distance: f64,
     },
+    /// Fusion of one capture set of the standard synthetic rig, noisy and noise-free: ms per
+    /// step, points, removal against ground truth, normal errors, density uniformity.
+    Fusion {
+        /// Output directory for fusion.md, fusion.csv and summary.json.
+        #[arg(long, default_value = "bench-out/fusion")]
+        out: PathBuf,
+        /// Timed fusions per case (the median is reported).
+        #[arg(long, default_value_t = 15)]
+        runs: usize,
+        /// Rig seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Point budget of the fused cloud.
+        #[arg(long, default_value_t = 200_000)]
+        points: usize,
+    },
 }
 
 #[cfg(feature = "gemm")]
@@ -123,6 +138,20 @@ fn main() -> std::process::ExitCode {
             mesh_scale,
         }),
         Command::Cgh(args) => cgh_cmd::run(&args),
+        Command::Bench {
+            what:
+                BenchWhat::Fusion {
+                    out,
+                    runs,
+                    seed,
+                    points,
+                },
+        } => bench::fusion::run(&bench::fusion::Args {
+            out,
+            runs,
+            seed,
+            point_budget: points,
+        }),
         Command::Bench {
             what:
                 BenchWhat::Cgh {

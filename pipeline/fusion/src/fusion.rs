@@ -150,7 +150,13 @@ impl Fusion {
                     return;
                 };
                 let t = Instant::now();
-                unproject(&cam.model, k, &capture.depth, config.range_m, &mut cam.frame);
+                unproject(
+                    &cam.model,
+                    k,
+                    &capture.depth,
+                    config.range_m,
+                    &mut cam.frame,
+                );
                 cam.unproject_ms = ms(t);
             });
         let t = Instant::now();
@@ -164,7 +170,8 @@ impl Fusion {
         let integrate_ms = ms(t);
 
         let r = &mut self.report;
-        r.cameras.resize_with(self.cameras.len(), CameraReport::default);
+        r.cameras
+            .resize_with(self.cameras.len(), CameraReport::default);
         for ((k, cam), rep) in self.cameras.iter().enumerate().zip(r.cameras.iter_mut()) {
             rep.present = captures.get(k).copied().flatten().is_some();
             rep.counts = cam.frame.counts();

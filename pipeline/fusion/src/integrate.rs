@@ -117,26 +117,30 @@ pub struct MergeReport {
 
 #[inline]
 fn voxel_key(p: Vec3, inv: f32) -> Option<u64> {
-    // 21 bits per axis around the origin: +-1 M voxels, plenty at millimetre voxels.
+    // 21 bits per axis around the origin: +-1 M voxels, plenty at millimetre voxels. Biased
+    // to be positive, so that truncation is the floor (the library floor is a software call
+    // on baseline x86_64).
     const HALF: f32 = (1u32 << 20) as f32;
-    let q = (p * inv).floor() + Vec3::splat(HALF);
-    if !q.is_finite() || q.cmplt(Vec3::ZERO).any() || q.cmpge(Vec3::splat(2.0 * HALF)).any() {
+    let q = p * inv + Vec3::splat(HALF);
+    // Written so that NaN fails the test.
+    if !(q.cmpge(Vec3::ZERO).all() && q.cmplt(Vec3::splat(2.0 * HALF)).all()) {
         return None;
     }
-    Some((q.x as u64) << 42 | (q.y as u64) << 21 | q.z as u64)
+    let (x, y, z) = (q.x as u32 as u64, q.y as u32 as u64, q.z as u32 as u64);
+    Some(x << 42 | y << 21 | z)
 }
 
-/// Home slot of a voxel key in a table of `mask + 1` slots (a power of two, at least 512).
-/// Voxels of one 8x8x8 block share a 512-slot run of the table, so that consecutive pixels of a
-/// scan (neighbours in space) touch the same cache lines; the blocks themselves are spread by a
-/// multiplicative (Fibonacci) hash.
+/// Home slot of a voxel key in a table of `1 << (run_bits + 9)` slots. Voxels of one 8x8x8
+/// block share a 512-slot run of the table, so that consecutive pixels of a scan (neighbours
+/// in space) touch the same cache lines; the blocks are spread over the runs by the top bits
+/// of a multiplicative (Fibonacci) hash.
 #[inline]
-fn home_slot(key: u64, mask: u64) -> u64 {
+fn home_slot(key: u64, run_bits: u32) -> u64 {
     const LOW: u64 = 0b111 | 0b111 << 21 | 0b111 << 42;
     let block = key & !LOW;
     let local = (key & 0b111) | (key >> 21 & 0b111) << 3 | (key >> 42 & 0b111) << 6;
-    let spread = (block ^ (block >> 29)).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 32;
-    ((spread << 9) | local) & mask
+    let run = block.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - run_bits);
+    run << 9 | local
 }
 
 impl VoxelMerger {
@@ -151,6 +155,7 @@ impl VoxelMerger {
         self.slots.clear();
         self.slots.resize(size, EMPTY);
         let mask = (size - 1) as u64;
+        let run_bits = size.trailing_zeros() - 9;
         let inv = 1.0 / voxel_m.max(1e-6);
         let c = &input.cloud;
         for i in 0..n {
@@ -158,7 +163,7 @@ impl VoxelMerger {
             let Some(key) = voxel_key(p, inv) else {
                 continue;
             };
-            let mut slot = home_slot(key, mask);
+            let mut slot = home_slot(key, run_bits);
             let cell = loop {
                 let s = self.slots[slot as usize];
                 if s == EMPTY {

@@ -12,5 +12,5 @@ pub mod integrate;
 pub mod unproject;
 
 pub use frame::{CameraFrame, FrameIssue, Status, StatusCounts};
-pub use unproject::CameraModel;
 pub use fusion::{Fusion, FusionConfig, FusionReport};
+pub use unproject::CameraModel;

@@ -1,0 +1,368 @@
+//! `holorig bench fusion`: one capture set of the standard synthetic rig (8 x NFOV unbinned),
+//! noisy and noise-free, fused again and again: milliseconds per step (median), points in and
+//! out, what preprocessing removed against the ground truth, normal errors of both normal
+//! methods, and density uniformity before and after regularisation.
+
+use anyhow::{Context, Result};
+use glam::{DVec3, Vec3};
+use holorig_core::capture::Capture;
+use holorig_fusion::integrate::WorldCloud;
+use holorig_fusion::{CameraModel, Fusion, FusionConfig, FusionReport, Status};
+use holorig_sim::scene::{ID_FLOOR, ID_NONE, ID_OBJECT};
+use holorig_sim::{DepthNoise, GroundTruthFrame, Pacing, RigConfig, SimRig};
+use serde_json::json;
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+/// What to run.
+pub struct Args {
+    /// Output directory.
+    pub out: PathBuf,
+    /// Timed fusions per case (the median is reported).
+    pub runs: usize,
+    /// Rig seed.
+    pub seed: u64,
+    /// Point budget of the fused cloud.
+    pub point_budget: usize,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Nearest ground-truth surface point by a uniform hash grid (cells of `cell_m`).
+struct TruthIndex {
+    cell_m: f64,
+    cells: HashMap<(i32, i32, i32), Vec<u32>>,
+    points: Vec<DVec3>,
+    normals: Vec<DVec3>,
+}
+
+impl TruthIndex {
+    fn new(truth: &[GroundTruthFrame], cell_m: f64) -> Self {
+        let mut ix = Self {
+            cell_m,
+            cells: HashMap::new(),
+            points: Vec::new(),
+            normals: Vec::new(),
+        };
+        for gt in truth {
+            for ((p, n), id) in gt.points_world.iter().zip(&gt.normals_world).zip(&gt.ids) {
+                if *id == ID_OBJECT {
+                    let c = ix.cell(*p);
+                    ix.cells.entry(c).or_default().push(ix.points.len() as u32);
+                    ix.points.push(*p);
+                    ix.normals.push(*n);
+                }
+            }
+        }
+        ix
+    }
+
+    fn cell(&self, p: DVec3) -> (i32, i32, i32) {
+        let q = (p / self.cell_m).floor();
+        (q.x as i32, q.y as i32, q.z as i32)
+    }
+
+    /// Index of the nearest truth point within one cell of `p`.
+    fn nearest(&self, p: DVec3) -> Option<usize> {
+        let (cx, cy, cz) = self.cell(p);
+        let mut best = (f64::INFINITY, None);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    for &i in self
+                        .cells
+                        .get(&(cx + dx, cy + dy, cz + dz))
+                        .into_iter()
+                        .flatten()
+                    {
+                        let d = self.points[i as usize].distance_squared(p);
+                        if d < best.0 {
+                            best = (d, Some(i as usize));
+                        }
+                    }
+                }
+            }
+        }
+        best.1
+    }
+
+    /// Mean angle (degrees) between the cloud's normals and the nearest truth normals, over
+    /// points with a normal and a truth point within `max_m`; and the fraction without a normal.
+    fn normal_error_deg(&self, cloud: &WorldCloud, max_m: f64) -> (f64, f64) {
+        let c = &cloud.cloud;
+        let (mut sum, mut n, mut missing) = (0.0, 0usize, 0usize);
+        for (p, nrm) in c.positions.iter().zip(&c.normals) {
+            if *nrm == Vec3::ZERO {
+                missing += 1;
+                continue;
+            }
+            let p = p.as_dvec3();
+            let Some(i) = self.nearest(p) else { continue };
+            if self.points[i].distance(p) > max_m {
+                continue;
+            }
+            let cos = nrm
+                .as_dvec3()
+                .normalize()
+                .dot(self.normals[i])
+                .clamp(-1.0, 1.0);
+            sum += cos.acos().to_degrees();
+            n += 1;
+        }
+        (
+            sum / n.max(1) as f64,
+            missing as f64 / c.len().max(1) as f64,
+        )
+    }
+}
+
+/// Removal fractions over pixels with a measured depth, by what the pixel truly sees.
+#[derive(Default, Clone, Copy)]
+struct Removal {
+    background_removed: f64,
+    floor_removed: f64,
+    object_wrongly_removed: f64,
+    object_pixels: usize,
+}
+
+fn removal(fusion: &Fusion, truth: &[GroundTruthFrame]) -> Removal {
+    let (mut bg, mut bg_rm, mut fl, mut fl_rm, mut ob, mut ob_rm) = (0, 0, 0, 0, 0, 0);
+    for (k, gt) in truth.iter().enumerate() {
+        let Some(frame) = fusion.frame(k) else {
+            continue;
+        };
+        for (s, id) in frame.status.iter().zip(&gt.ids) {
+            if matches!(s, Status::NoDepth | Status::InvalidRay | Status::Saturated) {
+                continue;
+            }
+            let removed = *s != Status::Kept;
+            match *id {
+                ID_OBJECT => {
+                    ob += 1;
+                    ob_rm += removed as usize;
+                }
+                ID_FLOOR => {
+                    fl += 1;
+                    fl_rm += removed as usize;
+                }
+                ID_NONE => {}
+                _ => {
+                    bg += 1;
+                    bg_rm += removed as usize;
+                }
+            }
+        }
+    }
+    let f = |a: usize, b: usize| a as f64 / b.max(1) as f64;
+    Removal {
+        background_removed: f(bg_rm, bg),
+        floor_removed: f(fl_rm, fl),
+        object_wrongly_removed: f(ob_rm, ob),
+        object_pixels: ob,
+    }
+}
+
+/// One case's measurements.
+struct Case {
+    name: &'static str,
+    steps: Vec<(&'static str, f64)>,
+    fusion_ms: f64,
+    points_in: usize,
+    points_out: usize,
+    removal: Removal,
+    normal_error_fast_deg: f64,
+    normal_missing_fast: f64,
+    normal_error_paper_deg: f64,
+    paper_normals_ms: f64,
+    density_cv_before: f64,
+    density_cv_after: f64,
+}
+
+fn timed_fusions(
+    fusion: &mut Fusion,
+    captures: &[Option<&Capture>],
+    runs: usize,
+    out: &mut WorldCloud,
+) -> Vec<FusionReport> {
+    // One untimed run first: buffers reach their working size.
+    fusion.fuse(captures, out);
+    (0..runs.max(1))
+        .map(|_| fusion.fuse(captures, out).clone())
+        .collect()
+}
+
+fn run_case(args: &Args, name: &'static str, noise: DepthNoise) -> Result<Case> {
+    let rig = SimRig::standard(RigConfig {
+        seed: args.seed,
+        noise,
+        pacing: Pacing::AsFastAsPossible,
+        ..RigConfig::default()
+    })
+    .context("building the synthetic rig")?;
+    let models: Vec<CameraModel> = rig
+        .cameras
+        .iter()
+        .map(|c| CameraModel::new(&rig.calibration, &c.depth_to_world))
+        .collect();
+    let mut captures = Vec::new();
+    let mut truth = Vec::new();
+    for k in 0..rig.cameras.len() {
+        let mut dev = rig.device(k);
+        let mut c = Capture::default();
+        dev.render(0, &mut c);
+        captures.push(c);
+        truth.push(dev.ground_truth(0));
+    }
+    let set: Vec<Option<&Capture>> = captures.iter().map(Some).collect();
+    let config = FusionConfig {
+        point_budget: args.point_budget,
+        ..FusionConfig::default()
+    };
+    let mut fusion = Fusion::new(models, config);
+    let mut out = WorldCloud::default();
+    let reports = timed_fusions(&mut fusion, &set, args.runs, &mut out);
+    let step = |f: fn(&FusionReport) -> f64| median(reports.iter().map(f).collect());
+    let steps = vec![
+        ("unproject", step(|r| r.times.unproject_ms)),
+        ("integrate", step(|r| r.times.integrate_ms)),
+    ];
+    let fusion_ms = step(|r| r.times.total_ms);
+    let last = reports.last().cloned().unwrap_or_default();
+    let index = TruthIndex::new(&truth, 0.01);
+    let (normal_error_fast_deg, normal_missing_fast) = index.normal_error_deg(&out, 0.01);
+    Ok(Case {
+        name,
+        steps,
+        fusion_ms,
+        points_in: last.points_in,
+        points_out: last.merge.points_out,
+        removal: removal(&fusion, &truth),
+        normal_error_fast_deg,
+        normal_missing_fast,
+        normal_error_paper_deg: f64::NAN,
+        paper_normals_ms: f64::NAN,
+        density_cv_before: f64::NAN,
+        density_cv_after: f64::NAN,
+    })
+}
+
+/// Run the benchmark, print its tables and write fusion.md, fusion.csv and summary.json.
+pub fn run(args: &Args) -> Result<()> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    println!(
+        "holorig bench fusion: {} threads, {} timed runs per case, budget {} points",
+        rayon::current_num_threads(),
+        args.runs,
+        args.point_budget
+    );
+    let cases = vec![
+        run_case(args, "kinect-noise", DepthNoise::kinect())?,
+        run_case(args, "noise-free", DepthNoise::none())?,
+    ];
+    write_outputs(args, &cases)
+}
+
+fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
+    let mut md = String::new();
+    let mut csv = String::from("case,step,ms_median\n");
+    writeln!(md, "# holorig bench fusion\n")?;
+    writeln!(
+        md,
+        "One capture set of the standard synthetic rig (8 x NFOV unbinned 640x576), {} timed runs, median ms; {} threads.\n",
+        args.runs,
+        rayon::current_num_threads()
+    )?;
+    let names: Vec<&str> = cases[0].steps.iter().map(|s| s.0).collect();
+    writeln!(md, "| case | {} | fusion (wall) |", names.join(" | "))?;
+    writeln!(md, "|{}", "---|".repeat(names.len() + 2))?;
+    for c in cases {
+        let cells: Vec<String> = c.steps.iter().map(|s| format!("{:.2}", s.1)).collect();
+        writeln!(
+            md,
+            "| {} | {} | {:.2} |",
+            c.name,
+            cells.join(" | "),
+            c.fusion_ms
+        )?;
+        for (s, v) in &c.steps {
+            writeln!(csv, "{},{s},{v:.4}", c.name)?;
+        }
+        writeln!(csv, "{},total,{:.4}", c.name, c.fusion_ms)?;
+    }
+    writeln!(md)?;
+    writeln!(
+        md,
+        "| case | points in | points out | background removed | floor removed | object wrongly removed | normal error fast (deg) | no normal | normal error paper (deg) | paper normals ms | density CV before | after |"
+    )?;
+    writeln!(md, "|{}", "---|".repeat(12))?;
+    for c in cases {
+        writeln!(
+            md,
+            "| {} | {} | {} | {:.2} % | {:.2} % | {:.2} % | {:.2} | {:.2} % | {:.2} | {:.1} | {:.3} | {:.3} |",
+            c.name,
+            c.points_in,
+            c.points_out,
+            100.0 * c.removal.background_removed,
+            100.0 * c.removal.floor_removed,
+            100.0 * c.removal.object_wrongly_removed,
+            c.normal_error_fast_deg,
+            100.0 * c.normal_missing_fast,
+            c.normal_error_paper_deg,
+            c.paper_normals_ms,
+            c.density_cv_before,
+            c.density_cv_after
+        )?;
+    }
+    print!("{md}");
+    let noisy = &cases[0];
+    let case_json = |c: &Case| {
+        json!({
+            "name": c.name,
+            "steps_ms_median": c.steps.iter().map(|(s, v)| (s.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
+            "fusion_ms_median": c.fusion_ms,
+            "points_in": c.points_in,
+            "points_out": c.points_out,
+            "background_removed": c.removal.background_removed,
+            "floor_removed": c.removal.floor_removed,
+            "object_wrongly_removed": c.removal.object_wrongly_removed,
+            "object_pixels": c.removal.object_pixels,
+            "normal_error_deg_fast": c.normal_error_fast_deg,
+            "normal_missing_fast": c.normal_missing_fast,
+            "normal_error_deg_paper": c.normal_error_paper_deg,
+            "paper_normals_ms": c.paper_normals_ms,
+            "density_cv_before": c.density_cv_before,
+            "density_cv_after": c.density_cv_after,
+        })
+    };
+    let summary = json!({
+        "threads": rayon::current_num_threads(),
+        "runs": args.runs,
+        "point_budget": args.point_budget,
+        "fusion_ms_median": noisy.fusion_ms,
+        "normal_error_deg_fast": noisy.normal_error_fast_deg,
+        "normal_error_deg_paper": noisy.normal_error_paper_deg,
+        "cases": cases.iter().map(case_json).collect::<Vec<_>>(),
+    });
+    let write = |name: &str, text: &str| {
+        let p = args.out.join(name);
+        std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))
+    };
+    write("fusion.md", &md)?;
+    write("fusion.csv", &csv)?;
+    write("summary.json", &serde_json::to_string_pretty(&summary)?)?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
