@@ -133,44 +133,40 @@ impl TruthIndex {
 struct Removal {
     background_removed: f64,
     floor_removed: f64,
+    /// Object pixels removed by a cleaning step (background, floor, box, flying, outlier).
     object_wrongly_removed: f64,
+    /// Object pixels beyond the configured depth range (the paper's 0.1-2.0 m crop).
+    object_out_of_range: f64,
     object_pixels: usize,
 }
 
 fn removal(fusion: &Fusion, truth: &[GroundTruthFrame]) -> Removal {
-    let (mut bg, mut bg_rm, mut fl, mut fl_rm, mut ob, mut ob_rm) = (0, 0, 0, 0, 0, 0);
+    // Per truth class (background, floor, object): pixels, removed, removed by the range crop.
+    let mut n = [[0usize; 3]; 3];
     for (k, gt) in truth.iter().enumerate() {
-        let Some(frame) = fusion.frame(k) else {
-            continue;
-        };
+        let Some(frame) = fusion.frame(k) else { continue };
         for (s, id) in frame.status.iter().zip(&gt.ids) {
             if matches!(s, Status::NoDepth | Status::InvalidRay | Status::Saturated) {
                 continue;
             }
-            let removed = *s != Status::Kept;
-            match *id {
-                ID_OBJECT => {
-                    ob += 1;
-                    ob_rm += removed as usize;
-                }
-                ID_FLOOR => {
-                    fl += 1;
-                    fl_rm += removed as usize;
-                }
-                ID_NONE => {}
-                _ => {
-                    bg += 1;
-                    bg_rm += removed as usize;
-                }
-            }
+            let class = match *id {
+                ID_NONE => continue,
+                ID_OBJECT => 2,
+                ID_FLOOR => 1,
+                _ => 0,
+            };
+            n[class][0] += 1;
+            n[class][1] += (*s != Status::Kept) as usize;
+            n[class][2] += (*s == Status::OutOfRange) as usize;
         }
     }
     let f = |a: usize, b: usize| a as f64 / b.max(1) as f64;
     Removal {
-        background_removed: f(bg_rm, bg),
-        floor_removed: f(fl_rm, fl),
-        object_wrongly_removed: f(ob_rm, ob),
-        object_pixels: ob,
+        background_removed: f(n[0][1], n[0][0]),
+        floor_removed: f(n[1][1], n[1][0]),
+        object_wrongly_removed: f(n[2][1] - n[2][2], n[2][0]),
+        object_out_of_range: f(n[2][2], n[2][0]),
+        object_pixels: n[2][0],
     }
 }
 
@@ -305,19 +301,20 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
     writeln!(md)?;
     writeln!(
         md,
-        "| case | points in | points out | background removed | floor removed | object wrongly removed | normal error fast (deg) | no normal | normal error paper (deg) | paper normals ms | density CV before | after |"
+        "| case | points in | points out | background removed | floor removed | object wrongly removed | object beyond range | normal error fast (deg) | no normal | normal error paper (deg) | paper normals ms | density CV before | after |"
     )?;
-    writeln!(md, "|{}", "---|".repeat(12))?;
+    writeln!(md, "|{}", "---|".repeat(13))?;
     for c in cases {
         writeln!(
             md,
-            "| {} | {} | {} | {:.2} % | {:.2} % | {:.2} % | {:.2} | {:.2} % | {:.2} | {:.1} | {:.3} | {:.3} |",
+            "| {} | {} | {} | {:.2} % | {:.2} % | {:.2} % | {:.2} % | {:.2} | {:.2} % | {:.2} | {:.1} | {:.3} | {:.3} |",
             c.name,
             c.points_in,
             c.points_out,
             100.0 * c.removal.background_removed,
             100.0 * c.removal.floor_removed,
             100.0 * c.removal.object_wrongly_removed,
+            100.0 * c.removal.object_out_of_range,
             c.normal_error_fast_deg,
             100.0 * c.normal_missing_fast,
             c.normal_error_paper_deg,
@@ -338,6 +335,7 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
             "background_removed": c.removal.background_removed,
             "floor_removed": c.removal.floor_removed,
             "object_wrongly_removed": c.removal.object_wrongly_removed,
+            "object_out_of_range": c.removal.object_out_of_range,
             "object_pixels": c.removal.object_pixels,
             "normal_error_deg_fast": c.normal_error_fast_deg,
             "normal_missing_fast": c.normal_missing_fast,
