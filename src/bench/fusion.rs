@@ -144,7 +144,9 @@ fn removal(fusion: &Fusion, truth: &[GroundTruthFrame]) -> Removal {
     // Per truth class (background, floor, object): pixels, removed, removed by the range crop.
     let mut n = [[0usize; 3]; 3];
     for (k, gt) in truth.iter().enumerate() {
-        let Some(frame) = fusion.frame(k) else { continue };
+        let Some(frame) = fusion.frame(k) else {
+            continue;
+        };
         for (s, id) in frame.status.iter().zip(&gt.ids) {
             if matches!(s, Status::NoDepth | Status::InvalidRay | Status::Saturated) {
                 continue;

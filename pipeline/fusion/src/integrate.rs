@@ -5,6 +5,7 @@ use crate::frame::{CameraFrame, Status};
 use crate::unproject::CameraModel;
 use glam::Vec3;
 use holorig_core::cloud::PointCloud;
+use rayon::prelude::*;
 
 /// Camera index given to points whose camera is unknown.
 pub const NO_CAMERA: u8 = u8::MAX;
@@ -92,11 +93,18 @@ struct Cell {
 
 const EMPTY: u32 = u32::MAX;
 
-/// Voxel merging into reused buffers (open-addressing hash of voxel keys: one pass, no sort).
+/// One share of the voxels (those whose block hashes to it), merged by one thread.
 #[derive(Default)]
-pub struct VoxelMerger {
+struct Part {
     slots: Vec<u32>,
     cells: Vec<Cell>,
+}
+
+/// Voxel merging into reused buffers: an open-addressing hash of voxel keys, one pass, no
+/// sort; the voxels are split by block hash into one share per thread, merged in parallel.
+#[derive(Default)]
+pub struct VoxelMerger {
+    parts: Vec<Part>,
 }
 
 /// What a budgeted merge did.
@@ -130,40 +138,40 @@ fn voxel_key(p: Vec3, inv: f32) -> Option<u64> {
     Some(x << 42 | y << 21 | z)
 }
 
-/// Home slot of a voxel key in a table of `1 << (run_bits + 9)` slots. Voxels of one 8x8x8
-/// block share a 512-slot run of the table, so that consecutive pixels of a scan (neighbours
-/// in space) touch the same cache lines; the blocks are spread over the runs by the top bits
-/// of a multiplicative (Fibonacci) hash.
+/// Block hash and home slot of a voxel key in a table of `1 << (run_bits + 9)` slots. Voxels
+/// of one 8x8x8 block share a 512-slot run of the table, so that consecutive pixels of a scan
+/// (neighbours in space) touch the same cache lines; the blocks are spread over the runs by
+/// the top bits of a multiplicative (Fibonacci) hash, and over the threads' shares by its low
+/// bits.
 #[inline]
-fn home_slot(key: u64, run_bits: u32) -> u64 {
+fn home_slot(key: u64, run_bits: u32) -> (u64, u64) {
     const LOW: u64 = 0b111 | 0b111 << 21 | 0b111 << 42;
     let block = key & !LOW;
     let local = (key & 0b111) | (key >> 21 & 0b111) << 3 | (key >> 42 & 0b111) << 6;
-    let run = block.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - run_bits);
-    run << 9 | local
+    let h = block.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    (h >> 32, (h >> (64 - run_bits)) << 9 | local)
 }
 
-impl VoxelMerger {
-    /// Merge `input` on a grid of `voxel_m` cubes, writing `out`: per occupied voxel the mean
-    /// position and colour, the normalised sum of normals and the camera of its first point.
-    /// Points with non-finite positions are dropped.
-    pub fn merge(&mut self, input: &WorldCloud, voxel_m: f32, out: &mut WorldCloud) {
-        out.clear();
+impl Part {
+    /// Accumulate the points of `input` whose voxel falls in share `part` of `parts`.
+    fn accumulate(&mut self, input: &WorldCloud, inv: f32, part: u64, parts: u64) {
         self.cells.clear();
         let n = input.len();
-        let size = (2 * n).next_power_of_two().max(1024);
+        let size = (2 * n / parts as usize).next_power_of_two().max(1024);
         self.slots.clear();
         self.slots.resize(size, EMPTY);
         let mask = (size - 1) as u64;
         let run_bits = size.trailing_zeros() - 9;
-        let inv = 1.0 / voxel_m.max(1e-6);
         let c = &input.cloud;
         for i in 0..n {
             let p = c.positions[i];
             let Some(key) = voxel_key(p, inv) else {
                 continue;
             };
-            let mut slot = home_slot(key, run_bits);
+            let (share, mut slot) = home_slot(key, run_bits);
+            if share % parts != part {
+                continue;
+            }
             let cell = loop {
                 let s = self.slots[slot as usize];
                 if s == EMPTY {
@@ -188,7 +196,23 @@ impl VoxelMerger {
             }
             cell.count += 1;
         }
-        for cell in &self.cells {
+    }
+}
+
+impl VoxelMerger {
+    /// Merge `input` on a grid of `voxel_m` cubes, writing `out`: per occupied voxel the mean
+    /// position and colour, the normalised sum of normals and the camera of its first point.
+    /// Points with non-finite positions are dropped. Runs on the current rayon pool.
+    pub fn merge(&mut self, input: &WorldCloud, voxel_m: f32, out: &mut WorldCloud) {
+        out.clear();
+        let parts = rayon::current_num_threads().clamp(1, 16);
+        self.parts.resize_with(parts, Part::default);
+        let inv = 1.0 / voxel_m.max(1e-6);
+        self.parts
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(j, part)| part.accumulate(input, inv, j as u64, parts as u64));
+        for cell in self.parts.iter().flat_map(|p| &p.cells) {
             let k = cell.count;
             out.push(
                 cell.position / k as f32,
@@ -265,11 +289,52 @@ mod tests {
         let (mut m, mut out) = (VoxelMerger::default(), WorldCloud::default());
         m.merge(&c, 0.005, &mut out);
         assert_eq!(out.len(), 2);
-        assert!((out.cloud.positions[0] - Vec3::splat(0.002)).length() < 1e-7);
-        assert_eq!(out.cloud.colors[0], [20, 30, 40]);
-        assert_eq!(out.cloud.normals[0], Vec3::Z);
-        assert_eq!(out.cameras, vec![2, 1]);
-        assert_eq!(out.cloud.normals[1], Vec3::ZERO);
+        let far = out
+            .cloud
+            .positions
+            .iter()
+            .position(|p| p.x < 0.0)
+            .expect("far point");
+        let near = 1 - far;
+        assert!((out.cloud.positions[near] - Vec3::splat(0.002)).length() < 1e-7);
+        assert_eq!(out.cloud.colors[near], [20, 30, 40]);
+        assert_eq!(out.cloud.normals[near], Vec3::Z);
+        assert_eq!((out.cameras[near], out.cameras[far]), (2, 1));
+        assert_eq!(out.cloud.normals[far], Vec3::ZERO);
+    }
+
+    #[test]
+    fn shares_split_the_voxels_without_changing_them() {
+        let mut rng = holorig_core::rng::Rng::new(3);
+        let mut c = WorldCloud::default();
+        for _ in 0..50_000 {
+            let p = Vec3::new(
+                rng.uniform() as f32,
+                rng.uniform() as f32,
+                0.2 * rng.uniform() as f32,
+            );
+            c.push(p, [1, 2, 3], Vec3::Z, 0);
+        }
+        let mut counts = Vec::new();
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            let (mut m, mut out) = (VoxelMerger::default(), WorldCloud::default());
+            pool.install(|| m.merge(&c, 0.01, &mut out));
+            let mut keys: Vec<u64> = out
+                .cloud
+                .positions
+                .iter()
+                .filter_map(|p| voxel_key(*p, 100.0))
+                .collect();
+            keys.sort_unstable();
+            counts.push(keys);
+        }
+        assert!(counts[0].len() > 10_000);
+        assert_eq!(counts[0], counts[1]);
+        assert_eq!(counts[0], counts[2]);
     }
 
     #[test]

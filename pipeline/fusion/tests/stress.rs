@@ -41,7 +41,13 @@ fn fuse(s: &mut Setup) -> (WorldCloud, holorig_fusion::FusionReport) {
     let mut out = WorldCloud::default();
     let report = s.fusion.fuse(&set, &mut out).clone();
     let c = &out.cloud;
-    for (i, ((p, n), _)) in c.positions.iter().zip(&c.normals).zip(&c.colors).enumerate() {
+    for (i, ((p, n), _)) in c
+        .positions
+        .iter()
+        .zip(&c.normals)
+        .zip(&c.colors)
+        .enumerate()
+    {
         assert!(p.is_finite() && n.is_finite(), "point {i}: {p} normal {n}");
     }
     (out, report)
@@ -73,6 +79,10 @@ fn hostile_frames_cost_only_their_camera() {
     assert_eq!(issues(1), vec![FrameIssue::AllSaturated]);
     assert_eq!(r.cameras[1].counts.get(Status::Saturated), n);
     assert_eq!(issues(2), vec![FrameIssue::DepthSizeMismatch]);
-    assert!(out.len() > 1000, "the other cameras still give {} points", out.len());
+    assert!(
+        out.len() > 1000,
+        "the other cameras still give {} points",
+        out.len()
+    );
     assert!(r.cameras[6].issues.is_empty() && r.cameras[7].issues.is_empty());
 }
