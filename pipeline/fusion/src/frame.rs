@@ -133,9 +133,10 @@ pub struct CameraFrame {
     pub points: Vec<Vec3>,
     /// Per-pixel status.
     pub status: Vec<Status>,
-    /// sRGB colour per pixel (grey where unknown).
+    /// sRGB colour per pixel, meaningful where kept (grey where unknown).
     pub colors: Vec<[u8; 3]>,
-    /// Camera-frame unit normals facing the camera, zero where unknown.
+    /// Camera-frame unit normals facing the camera, meaningful where kept (zero where
+    /// unknown).
     pub normals: Vec<Vec3>,
     /// Frame-level problems met while processing this frame.
     pub issues: Vec<FrameIssue>,
@@ -143,19 +144,18 @@ pub struct CameraFrame {
 
 impl CameraFrame {
     /// Size the grid to `width` x `height` and mark every pixel [`Status::NoDepth`]
-    /// (allocates only when growing).
+    /// (allocates only when growing). Points, colours and normals keep stale values: they are
+    /// meaningful only where a step has kept the pixel and written them (clearing 28 bytes a
+    /// pixel for eight cameras every frame would cost more than the unprojection).
     pub fn reset(&mut self, camera: usize, width: usize, height: usize) {
         let n = width * height;
         self.camera = camera;
         self.width = width;
         self.height = height;
-        self.points.clear();
         self.points.resize(n, Vec3::ZERO);
         self.status.clear();
         self.status.resize(n, Status::NoDepth);
-        self.colors.clear();
         self.colors.resize(n, GREY);
-        self.normals.clear();
         self.normals.resize(n, Vec3::ZERO);
         self.issues.clear();
     }

@@ -84,6 +84,20 @@ pub fn unproject(
     range_m: (f32, f32),
     out: &mut CameraFrame,
 ) {
+    unproject_with_background(model, camera, depth, range_m, None, out);
+}
+
+/// [`unproject`], also marking [`Status::Background`] every pixel whose depth is at or beyond
+/// `background_mm[i]` (0 = no background known there). Done here, in the one pass over the
+/// image, because most of a frame is background: its points are never computed or stored.
+pub fn unproject_with_background(
+    model: &CameraModel,
+    camera: usize,
+    depth: &DepthImage,
+    range_m: (f32, f32),
+    background_mm: Option<&[u16]>,
+    out: &mut CameraFrame,
+) {
     out.reset(camera, model.width, model.height);
     if depth.width as usize != model.width
         || depth.height as usize != model.height
@@ -92,35 +106,40 @@ pub fn unproject(
         out.note(FrameIssue::DepthSizeMismatch);
         return;
     }
-    let (lo, hi) = range_m;
+    let background = background_mm.filter(|b| b.len() == model.rays.len());
+    // Depth limits in whole millimetres: the test per pixel stays in integers.
+    let lo = (range_m.0 * 1e3).ceil().clamp(1.0, 65535.0) as u16;
+    let hi = (range_m.1 * 1e3).floor().clamp(0.0, 65535.0) as u16;
     let (mut any_depth, mut any_unsaturated) = (false, false);
-    for (((d, ray), p), s) in depth
-        .data_mm
-        .iter()
-        .zip(&model.rays)
-        .zip(out.points.iter_mut())
-        .zip(out.status.iter_mut())
-    {
-        let d = *d;
+    for (i, &d) in depth.data_mm.iter().enumerate() {
         if d == 0 {
             continue;
         }
         any_depth = true;
+        let s = &mut out.status[i];
         if d == SATURATED_MM {
             *s = Status::Saturated;
             continue;
         }
         any_unsaturated = true;
+        let ray = model.rays[i];
         if ray[0].is_nan() {
             *s = Status::InvalidRay;
             continue;
         }
-        let z = d as f32 * 1e-3;
-        if z < lo || z > hi {
+        if d < lo || d > hi {
             *s = Status::OutOfRange;
             continue;
         }
-        *p = Vec3::new(ray[0] * z, ray[1] * z, z);
+        if let Some(b) = background
+            && b[i] != 0
+            && d >= b[i]
+        {
+            *s = Status::Background;
+            continue;
+        }
+        let z = d as f32 * 1e-3;
+        out.points[i] = Vec3::new(ray[0] * z, ray[1] * z, z);
         *s = Status::Kept;
     }
     if !any_depth {
@@ -165,6 +184,24 @@ mod tests {
         let p = f.points[0];
         assert!((p.z - 1.0).abs() < 1e-6 && (p.x - (0.0 - 3.5) / 5.0).abs() < 1e-6);
         assert!(f.issues.is_empty());
+    }
+
+    #[test]
+    fn background_limits_mark_pixels_without_computing_them() {
+        let m = model();
+        let mut d = DepthImage::new(8, 6);
+        d.data_mm[..3].copy_from_slice(&[1000, 1500, 1499]);
+        let mut bg = vec![0u16; 48];
+        bg[..3].copy_from_slice(&[0, 1500, 1500]);
+        let mut f = CameraFrame::default();
+        unproject_with_background(&m, 0, &d, (0.1, 2.0), Some(&bg), &mut f);
+        assert_eq!(
+            &f.status[..3],
+            &[Status::Kept, Status::Background, Status::Kept]
+        );
+        // A table of the wrong size is ignored rather than misapplied.
+        unproject_with_background(&m, 0, &d, (0.1, 2.0), Some(&bg[..10]), &mut f);
+        assert_eq!(f.status[1], Status::Kept);
     }
 
     #[test]

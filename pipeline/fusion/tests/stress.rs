@@ -69,7 +69,11 @@ fn hostile_frames_cost_only_their_camera() {
     s.captures[3].color = None;
     let w = s.captures[4].depth.width as usize;
     for (i, d) in s.captures[4].depth.data_mm.iter_mut().enumerate() {
-        *d = if (i % w + i / w).is_multiple_of(2) { 800 } else { 1900 };
+        *d = if (i % w + i / w).is_multiple_of(2) {
+            800
+        } else {
+            1900
+        };
     }
     s.captures[5].color = Some(ColorImage::new(16, 16));
     let (out, r) = fuse(&mut s);
