@@ -6,7 +6,9 @@
 //! in the order cx, cy, fx, fy, k1..k6, codx, cody, p2, p1. A mode's pixel intrinsics are
 //! `param * binned_size`, minus the crop and half a pixel for the principal point.
 
-use holorig_core::camera::{CameraCalibration, DeviceCalibration, DistortionModel, Intrinsics};
+use holorig_core::camera::{
+    CameraCalibration, DEFAULT_METRIC_RADIUS, DeviceCalibration, DistortionModel, Intrinsics,
+};
 use holorig_core::transform::RigidTransform;
 use serde_json::Value;
 use std::path::Path;
@@ -26,6 +28,24 @@ pub enum DepthMode {
 }
 
 impl DepthMode {
+    /// Every mode, in the SDK's order.
+    pub const ALL: [Self; 4] = [
+        Self::NfovBinned,
+        Self::NfovUnbinned,
+        Self::WfovBinned,
+        Self::WfovUnbinned,
+    ];
+
+    /// The SDK's name (`K4A_DEPTH_MODE_` dropped), e.g. `NFOV_UNBINNED`.
+    pub fn sdk_name(self) -> &'static str {
+        match self {
+            Self::NfovBinned => "NFOV_2X2BINNED",
+            Self::NfovUnbinned => "NFOV_UNBINNED",
+            Self::WfovBinned => "WFOV_2X2BINNED",
+            Self::WfovUnbinned => "WFOV_UNBINNED",
+        }
+    }
+
     /// (binned width, binned height, crop x, crop y, output width, output height).
     fn geometry(self) -> (u32, u32, u32, u32, u32, u32) {
         match self {
@@ -78,6 +98,28 @@ pub enum ColorResolution {
 }
 
 impl ColorResolution {
+    /// Every resolution, in the SDK's order.
+    pub const ALL: [Self; 6] = [
+        Self::R720p,
+        Self::R1080p,
+        Self::R1440p,
+        Self::R1536p,
+        Self::R2160p,
+        Self::R3072p,
+    ];
+
+    /// The SDK's name (`K4A_COLOR_RESOLUTION_` dropped), e.g. `720P`.
+    pub fn sdk_name(self) -> &'static str {
+        match self {
+            Self::R720p => "720P",
+            Self::R1080p => "1080P",
+            Self::R1440p => "1440P",
+            Self::R1536p => "1536P",
+            Self::R2160p => "2160P",
+            Self::R3072p => "3072P",
+        }
+    }
+
     fn geometry(self) -> (u32, u32, u32, u32, u32, u32) {
         match self {
             Self::R720p => (1280, 960, 0, 120, 1280, 720),
@@ -165,7 +207,13 @@ impl RawCamera {
             cody: p[11],
             p2: p[12],
             p1: p[13],
-            metric_radius: self.metric_radius,
+            // A stored 0 means the default radius; the SDK's mode-specific calibration writes
+            // the default in, so do the same.
+            metric_radius: if self.metric_radius > 0.0 {
+                self.metric_radius
+            } else {
+                DEFAULT_METRIC_RADIUS
+            },
             model: self.model,
         }
     }
