@@ -4,6 +4,7 @@
 mod bench;
 mod cgh_cmd;
 mod demo;
+mod inspect;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -49,6 +50,9 @@ enum Command {
     /// Compute the hologram of a PLY point cloud (metres, hologram frame), encode it for an SLM,
     /// reconstruct it numerically and write PNGs, a report and optionally the field as .npy.
     Cgh(cgh_cmd::CghArgs),
+    /// Show a device calibration's mode-specific intrinsics of both cameras and the depth to
+    /// colour extrinsics (metres).
+    Inspect(inspect::InspectArgs),
     /// Benchmarks: run time against error, compared in the same run; tables printed and saved.
     Bench {
         #[command(subcommand)]
@@ -103,6 +107,11 @@ fn parse_geometry(s: &str) -> anyhow::Result<holorig_cgh::HologramGeometry> {
 }
 
 fn main() -> std::process::ExitCode {
+    if std::env::var_os("K4A_ENABLE_LOG_TO_STDOUT").is_none() {
+        // SAFETY: first thing in main, before any thread exists. The SDK's own logger would
+        // write to stdout (holorig routes its messages to stderr); an explicit setting wins.
+        unsafe { std::env::set_var("K4A_ENABLE_LOG_TO_STDOUT", "0") };
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo {
@@ -123,6 +132,7 @@ fn main() -> std::process::ExitCode {
             mesh_scale,
         }),
         Command::Cgh(args) => cgh_cmd::run(&args),
+        Command::Inspect(args) => inspect::run(&args),
         Command::Bench {
             what:
                 BenchWhat::Cgh {

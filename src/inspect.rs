@@ -1,0 +1,196 @@
+//! `holorig inspect FILE`: what a calibration file (later also a recording) holds, in one depth
+//! mode and colour resolution.
+
+use anyhow::{Context, bail};
+use holorig_core::camera::{DistortionModel, Intrinsics};
+use holorig_k4a_calibration::{ColorResolution, DepthMode, RawCalibration};
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+
+/// The command's arguments.
+#[derive(clap::Args)]
+pub struct InspectArgs {
+    /// A device calibration (`calibration.json`, the raw blob of a device or a recording).
+    pub file: PathBuf,
+    /// Depth mode: NFOV_UNBINNED, NFOV_2X2BINNED, WFOV_2X2BINNED or WFOV_UNBINNED.
+    #[arg(long, default_value = "NFOV_UNBINNED")]
+    pub depth_mode: String,
+    /// Colour resolution: 720P, 1080P, 1440P, 1536P, 2160P or 3072P.
+    #[arg(long, default_value = "720P")]
+    pub color_resolution: String,
+    /// Print one JSON object instead of tables.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The value of `all` whose SDK name is `s` (any case); the error lists the names.
+fn by_sdk_name<T: Copy>(
+    all: &[T],
+    name: fn(T) -> &'static str,
+    s: &str,
+    what: &str,
+) -> anyhow::Result<T> {
+    all.iter()
+        .copied()
+        .find(|x| name(*x).eq_ignore_ascii_case(s))
+        .with_context(|| {
+            let names: Vec<_> = all.iter().map(|x| name(*x)).collect();
+            format!("unknown {what} {s:?}: expected one of {}", names.join(", "))
+        })
+}
+
+/// Run the command.
+pub fn run(args: &InspectArgs) -> anyhow::Result<()> {
+    let depth = by_sdk_name(
+        &DepthMode::ALL,
+        DepthMode::sdk_name,
+        &args.depth_mode,
+        "depth mode",
+    )?;
+    let color = by_sdk_name(
+        &ColorResolution::ALL,
+        ColorResolution::sdk_name,
+        &args.color_resolution,
+        "colour resolution",
+    )?;
+    let bytes =
+        std::fs::read(&args.file).with_context(|| format!("reading {}", args.file.display()))?;
+    // Matroska (EBML) files start with 1A 45 DF A3.
+    if bytes.starts_with(&[0x1a, 0x45, 0xdf, 0xa3]) {
+        bail!(
+            "{}: a Matroska recording; holorig inspect reads calibration files for now",
+            args.file.display()
+        );
+    }
+    calibration(&args.file, &bytes, depth, color, args.json)
+}
+
+/// A row of the table: its name and how to read it from a camera's intrinsics.
+type Field = (&'static str, fn(&Intrinsics) -> f64);
+
+fn model_name(m: DistortionModel) -> &'static str {
+    match m {
+        DistortionModel::BrownConrady => "BROWN_CONRADY",
+        DistortionModel::Rational6Kt => "RATIONAL_6KT",
+    }
+}
+
+fn intrinsics_json(k: &Intrinsics) -> Value {
+    json!({
+        "model": model_name(k.model),
+        "width": k.width, "height": k.height,
+        "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy,
+        "k1": k.k[0], "k2": k.k[1], "k3": k.k[2], "k4": k.k[3], "k5": k.k[4], "k6": k.k[5],
+        "codx": k.codx, "cody": k.cody, "p1": k.p1, "p2": k.p2,
+        "metric_radius": k.metric_radius,
+    })
+}
+
+fn calibration(
+    path: &Path,
+    bytes: &[u8],
+    depth: DepthMode,
+    color: ColorResolution,
+    as_json: bool,
+) -> anyhow::Result<()> {
+    let text = std::str::from_utf8(bytes)
+        .with_context(|| format!("{}: not UTF-8 text", path.display()))?;
+    let raw = RawCalibration::parse(text, &path.display().to_string())?;
+    let cal = raw.device_calibration(depth, color);
+    let t = &cal.depth_to_color;
+    let r = t.rotation_row_major();
+    let tr = [t.translation_m.x, t.translation_m.y, t.translation_m.z];
+    let sdk = sdk_check(bytes, depth, color, &cal.depth.intrinsics);
+    if as_json {
+        let v = json!({
+            "file": path.display().to_string(),
+            "depth_mode": depth.sdk_name(),
+            "color_resolution": color.sdk_name(),
+            "depth": intrinsics_json(&cal.depth.intrinsics),
+            "color": intrinsics_json(&cal.color.intrinsics),
+            "depth_to_color": { "rotation": r, "translation_m": tr },
+            "sdk_max_2d_to_3d_difference_um": sdk.as_ref().ok(),
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!(
+        "{}: depth mode {}, colour resolution {}",
+        path.display(),
+        depth.sdk_name(),
+        color.sdk_name()
+    );
+    let (d, c) = (&cal.depth.intrinsics, &cal.color.intrinsics);
+    println!("{:<14} {:>22} {:>22}", "", "depth", "colour");
+    let row = |name: &str, a: String, b: String| println!("{name:<14} {a:>22} {b:>22}");
+    row(
+        "model",
+        model_name(d.model).into(),
+        model_name(c.model).into(),
+    );
+    row("width", d.width.to_string(), c.width.to_string());
+    row("height", d.height.to_string(), c.height.to_string());
+    let fields: [Field; 15] = [
+        ("fx", |k| k.fx),
+        ("fy", |k| k.fy),
+        ("cx", |k| k.cx),
+        ("cy", |k| k.cy),
+        ("k1", |k| k.k[0]),
+        ("k2", |k| k.k[1]),
+        ("k3", |k| k.k[2]),
+        ("k4", |k| k.k[3]),
+        ("k5", |k| k.k[4]),
+        ("k6", |k| k.k[5]),
+        ("codx", |k| k.codx),
+        ("cody", |k| k.cody),
+        ("p1", |k| k.p1),
+        ("p2", |k| k.p2),
+        ("metric radius", |k| k.metric_radius),
+    ];
+    for (name, get) in fields {
+        row(name, format!("{:.9}", get(d)), format!("{:.9}", get(c)));
+    }
+    println!("depth to colour: rotation (row-major), translation (m)");
+    for i in 0..3 {
+        println!(
+            "  [{:>12.9} {:>12.9} {:>12.9}]   {:>12.9}",
+            r[3 * i],
+            r[3 * i + 1],
+            r[3 * i + 2],
+            tr[i]
+        );
+    }
+    match sdk {
+        Ok(um) => println!("SDK agrees: max 2d_to_3d difference {um:.3} um (depth camera, 1 m)"),
+        Err(e) => println!("SDK cross-check skipped: {e}"),
+    }
+    Ok(())
+}
+
+/// The largest difference between holorig's unprojection and the SDK's `k4a_calibration_2d_to_3d`
+/// over every 8th depth pixel at 1 m, micrometres.
+fn sdk_check(
+    bytes: &[u8],
+    depth: DepthMode,
+    color: ColorResolution,
+    k: &Intrinsics,
+) -> anyhow::Result<f64> {
+    use holorig_k4a::{Camera, Sdk, SdkCalibration};
+    let sdk = Sdk::get()?;
+    let s = SdkCalibration::from_raw(&sdk, bytes, depth, color)?;
+    let mut worst: f64 = 0.0;
+    for v in (0..k.height).step_by(8) {
+        for u in (0..k.width).step_by(8) {
+            let uv = [u as f64, v as f64];
+            let theirs = s.point_2d_to_3d(Camera::Depth, uv, 1000.0, Camera::Depth)?;
+            match (k.unproject_depth(uv, 1.0), theirs) {
+                (Some(a), Some(b)) => {
+                    worst = worst.max(a.distance(glam::DVec3::from_array(b)) * 1e6);
+                }
+                (None, None) => {}
+                (a, b) => bail!("validity differs from the SDK at {uv:?}: {a:?} vs {b:?}"),
+            }
+        }
+    }
+    Ok(worst)
+}
