@@ -6,7 +6,9 @@
 //! the depth image's millimetres.
 
 use crate::{K4aError, Sdk};
-use holorig_core::camera::{CameraCalibration, DeviceCalibration, DistortionModel, Intrinsics};
+#[cfg(not(k4a_headers_missing))]
+use holorig_core::camera::{CameraCalibration, DistortionModel};
+use holorig_core::camera::{DeviceCalibration, Intrinsics};
 use holorig_core::transform::RigidTransform;
 use holorig_k4a_calibration::{ColorResolution, DepthMode};
 
