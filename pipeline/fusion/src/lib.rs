@@ -7,7 +7,9 @@
 //! counted under its reason ([`frame::Status`]).
 
 pub mod frame;
+pub mod knn;
 pub mod unproject;
 
 pub use frame::{CameraFrame, FrameIssue, Status, StatusCounts};
+pub use knn::KdTree;
 pub use unproject::CameraModel;
