@@ -8,8 +8,10 @@
 
 pub mod frame;
 pub mod knn;
+pub mod normals;
 pub mod unproject;
 
 pub use frame::{CameraFrame, FrameIssue, Status, StatusCounts};
 pub use knn::KdTree;
+pub use normals::{GridNormalConfig, GridNormalScratch, PaperNormalConfig, PaperNormals, View};
 pub use unproject::CameraModel;

@@ -1,0 +1,261 @@
+//! Fast normals on a camera's organised grid: per pixel, the sum of the cross products of the
+//! four quadrants spanned by its kept neighbours at a pixel step (with all four present, this
+//! equals the central-difference cross product; with some missing, it falls back to the
+//! one-sided ones), then a depth-aware box filter of those unnormalised normals to beat the
+//! sensor noise. Neighbours across a depth discontinuity are never used.
+
+use crate::frame::{CameraFrame, Status};
+use glam::Vec3;
+
+/// Parameters of [`grid_normals`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct GridNormalConfig {
+    /// Pixel step of the differences (1 = adjacent pixels).
+    pub step: usize,
+    /// A neighbour whose depth differs from the pixel's by more than this fraction of the
+    /// pixel's depth lies across a discontinuity and is not used (dimensionless).
+    pub max_jump: f32,
+    /// Half-width of the box filter, pixels (0 = none).
+    pub smooth_radius: usize,
+}
+
+impl Default for GridNormalConfig {
+    fn default() -> Self {
+        // Measured on the sim (see the tests): step 2 with a 7x7 filter keeps the mean error
+        // under 5 deg at 1.5-2 m with the Kinect-like noise; 3% is about 5 cm at 1.7 m, the
+        // sim's edge jump.
+        Self {
+            step: 2,
+            max_jump: 0.03,
+            smooth_radius: 3,
+        }
+    }
+}
+
+/// Scratch of [`grid_normals`], kept by the caller so that a frame allocates nothing.
+#[derive(Clone, Debug, Default)]
+pub struct GridNormalScratch {
+    /// One row's unfiltered normals, then its row-filtered ones.
+    raw: Vec<Vec3>,
+    row: Vec<Vec3>,
+    /// Running sums along one row segment.
+    prefix: Vec<Vec3>,
+    /// Per column: running sums down the current column segment, a ring of rows.
+    ring: Vec<Vec3>,
+    /// Per column: first row of the current column segment, or `NONE`.
+    start: Vec<u32>,
+    /// Per column: next row of the current segment whose normal is still to be written.
+    next: Vec<u32>,
+}
+
+const NONE: u32 = u32::MAX;
+
+/// The first and last kept pixel of a row of statuses.
+pub(crate) fn kept_span(row: &[Status]) -> Option<(usize, usize)> {
+    let first = row.iter().position(|s| *s == Status::Kept)?;
+    let last = row.iter().rposition(|s| *s == Status::Kept)?;
+    Some((first, last))
+}
+
+/// Write `frame.normals` at every kept pixel: the camera-frame unit normal facing the camera
+/// (the origin), or zero where the pixel has no kept neighbour on two axes. Never NaN. Pixels
+/// not kept are left as they are (zero since [`CameraFrame::reset`]): rewriting the whole grid
+/// would cost more than the normals.
+///
+/// One pass down the rows: each row's unfiltered normals, then the row filter, then running
+/// sums down the columns, a column's window written once the rows below it are in. Every
+/// filter sum runs within a segment (a run of kept pixels each within the depth jump of the
+/// next), so it never spans a discontinuity, and costs O(1) per pixel whatever the radius.
+pub fn grid_normals(
+    frame: &mut CameraFrame,
+    config: &GridNormalConfig,
+    scratch: &mut GridNormalScratch,
+) {
+    let (w, h) = (frame.width, frame.height);
+    let n = w * h;
+    if frame.points.len() != n || frame.status.len() != n || n >= NONE as usize {
+        return;
+    }
+    if frame.normals.len() != n {
+        frame.normals.clear();
+        frame.normals.resize(n, Vec3::ZERO);
+    }
+    let rad = config.smooth_radius;
+    let ring_rows = 2 * rad + 2;
+    let sc = scratch;
+    sc.raw.resize(w, Vec3::ZERO);
+    sc.row.resize(w, Vec3::ZERO);
+    sc.ring.resize(ring_rows * w, Vec3::ZERO);
+    sc.start.clear();
+    sc.start.resize(w, NONE);
+    sc.next.clear();
+    sc.next.resize(w, 0);
+    let s = config.step.max(1);
+    let jump = config.max_jump;
+    let (pts, st) = (&frame.points, &frame.status);
+    let near = |i: usize, z: f32| st[i] == Status::Kept && (pts[i].z - z).abs() <= jump * z;
+    let normals = &mut frame.normals;
+    // Write pixel (u, j)'s normal from the column sums of its segment (from row `top`) up to
+    // row `hi`, whose ring slot is `hi_slot` (slots without a division: this runs per pixel).
+    let emit = |normals: &mut [Vec3],
+                ring: &[Vec3],
+                u: usize,
+                j: usize,
+                top: usize,
+                hi: (usize, usize)| {
+        let (hi, hi_slot) = hi;
+        let lo = j.saturating_sub(rad).max(top);
+        let mut sum = ring[hi_slot * w + u];
+        if lo > top {
+            let back = hi - (lo - 1);
+            let slot = if hi_slot >= back {
+                hi_slot - back
+            } else {
+                hi_slot + ring_rows - back
+            };
+            sum -= ring[slot * w + u];
+        }
+        let i = j * w + u;
+        let m = sum.normalize_or_zero();
+        normals[i] = if m.dot(pts[i]) > 0.0 { -m } else { m };
+    };
+
+    let mut prev_span: Option<(usize, usize)> = None;
+    for v in 0..h {
+        let row = v * w;
+        let span = kept_span(&st[row..row + w]);
+        if let Some((a, b)) = span {
+            for u in a..=b {
+                let i = row + u;
+                if st[i] != Status::Kept {
+                    continue;
+                }
+                let p = pts[i];
+                let rel = |ok: bool, j: usize| (ok && near(j, p.z)).then(|| pts[j] - p);
+                let l = rel(u >= s, i.wrapping_sub(s));
+                let r = rel(u + s < w, i + s);
+                let t = rel(v >= s, i.wrapping_sub(s * w));
+                let b = rel(v + s < h, i + s * w);
+                let mut sum = Vec3::ZERO;
+                for (x, y) in [(r, b), (b, l), (l, t), (t, r)] {
+                    if let (Some(x), Some(y)) = (x, y) {
+                        sum += x.cross(y);
+                    }
+                }
+                // x right, y down, z forward: right x down points away from the camera.
+                sc.raw[u] = -sum;
+            }
+            row_filter(&st[row..row + w], &pts[row..row + w], (a, b), rad, jump, sc);
+        }
+        // Columns with work in this row: kept here, or with a segment open from the last row.
+        let cols = match (span, prev_span) {
+            (Some((a, b)), Some((c, d))) => Some((a.min(c), b.max(d))),
+            (x, y) => x.or(y),
+        };
+        prev_span = span;
+        let Some((a, b)) = cols else { continue };
+        let cur = v % ring_rows;
+        let prev = if cur == 0 { ring_rows - 1 } else { cur - 1 };
+        let (slot, prev_slot) = (cur * w, prev * w);
+        for u in a..=b {
+            let i = row + u;
+            let kept = st[i] == Status::Kept;
+            let open = sc.start[u] != NONE;
+            let joined = open && kept && (pts[i].z - pts[i - w].z).abs() <= jump * pts[i - w].z;
+            if open && !joined {
+                let top = sc.start[u] as usize;
+                for j in sc.next[u] as usize..v {
+                    emit(normals, &sc.ring, u, j, top, (v - 1, prev));
+                }
+                sc.start[u] = NONE;
+            }
+            if !kept {
+                continue;
+            }
+            sc.ring[slot + u] = if joined {
+                sc.ring[prev_slot + u] + sc.row[u]
+            } else {
+                sc.start[u] = v as u32;
+                sc.next[u] = v as u32;
+                sc.row[u]
+            };
+            let j = sc.next[u] as usize;
+            if j + rad == v {
+                emit(normals, &sc.ring, u, j, sc.start[u] as usize, (v, cur));
+                sc.next[u] += 1;
+            }
+        }
+    }
+    let last = (h.max(1) - 1, (h.max(1) - 1) % ring_rows);
+    for u in 0..w {
+        if sc.start[u] != NONE {
+            let top = sc.start[u] as usize;
+            for j in sc.next[u] as usize..h {
+                emit(normals, &sc.ring, u, j, top, last);
+            }
+        }
+    }
+}
+
+/// Filter one row's unfiltered normals (`scratch.raw`, kept pixels `a..=b`) into
+/// `scratch.row`: the sum over the pixels within `rad` in the same row segment.
+fn row_filter(
+    st: &[Status],
+    pts: &[Vec3],
+    (a, b): (usize, usize),
+    rad: usize,
+    jump: f32,
+    sc: &mut GridNormalScratch,
+) {
+    let mut k = a;
+    while k <= b {
+        if st[k] != Status::Kept {
+            k += 1;
+            continue;
+        }
+        // One segment k..e, with prefix[j] = sum of its first j.
+        sc.prefix.clear();
+        sc.prefix.push(Vec3::ZERO);
+        let mut e = k;
+        let mut acc = Vec3::ZERO;
+        loop {
+            acc += sc.raw[e];
+            sc.prefix.push(acc);
+            let z = pts[e].z;
+            e += 1;
+            if !(e <= b && st[e] == Status::Kept && (pts[e].z - z).abs() <= jump * z) {
+                break;
+            }
+        }
+        for j in k..e {
+            let (lo, hi) = (j.saturating_sub(rad).max(k), (j + rad + 1).min(e));
+            sc.row[j] = sc.prefix[hi - k] - sc.prefix[lo - k];
+        }
+        k = e;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::normals::test_frames::{angle_error, sim_frame};
+    use holorig_sim::DepthNoise;
+
+    #[test]
+    fn grid_normals_match_the_sim_truth() {
+        let cfg = GridNormalConfig::default();
+        let mut scratch = GridNormalScratch::default();
+        for (noise, max_mean_deg) in [(DepthNoise::none(), 3.0), (DepthNoise::kinect(), 5.0)] {
+            let mut f = sim_frame(1, noise);
+            grid_normals(&mut f.frame, &cfg, &mut scratch);
+            let (mean, coverage) = angle_error(&f, &f.frame.normals);
+            eprintln!("grid normals: mean {mean:.2} deg, coverage {coverage:.4}");
+            assert!(mean < max_mean_deg, "mean error {mean} deg");
+            assert!(coverage > 0.99, "coverage {coverage}");
+            for (n, s) in f.frame.normals.iter().zip(&f.frame.status) {
+                assert!(n.is_finite());
+                assert!(*s == Status::Kept || *n == Vec3::ZERO);
+            }
+        }
+    }
+}
