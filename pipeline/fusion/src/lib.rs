@@ -6,12 +6,15 @@
 //! illumination compensation and a budgeted merge ([`integrate`]). Every pixel removed is
 //! counted under its reason ([`frame::Status`]).
 
+pub mod density;
 pub mod frame;
 pub mod knn;
 pub mod normals;
+pub mod regularise;
 pub mod unproject;
 
 pub use frame::{CameraFrame, FrameIssue, Status, StatusCounts};
 pub use knn::KdTree;
 pub use normals::{GridNormalConfig, GridNormalScratch, PaperNormalConfig, PaperNormals, View};
+pub use regularise::{RegulariseConfig, Regularised, Regulariser};
 pub use unproject::CameraModel;
