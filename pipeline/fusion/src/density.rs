@@ -2,7 +2,9 @@
 //! point's local spacing, and the fraction of points in holes. The local spacing is the
 //! distance to the k-th nearest other point: with k = 1 it is blind to a surface sampled
 //! densely in one direction and sparsely in the other (an oblique surface seen on a depth
-//! grid), which a larger k sees.
+//! grid), which a larger k sees. Isolated points (spacing over [`ISOLATED`] x the median:
+//! flying pixels and outliers that the preprocessing removes) are counted apart and left out of
+//! the statistics, which they would otherwise dominate.
 
 use crate::knn::KdTree;
 use glam::Vec3;
@@ -10,8 +12,10 @@ use glam::Vec3;
 /// Density uniformity of a point set.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct DensityStats {
-    /// Points measured (those with a k-th neighbour).
+    /// Points measured (those with a k-th neighbour, isolated ones left out).
     pub points: usize,
+    /// Fraction of the points with a k-th neighbour that are isolated.
+    pub isolated_fraction: f32,
     /// Mean local spacing, metres.
     pub mean_m: f32,
     /// Median local spacing, metres.
@@ -21,6 +25,9 @@ pub struct DensityStats {
     /// Fraction of points whose local spacing exceeds twice the median (holes, sparse parts).
     pub hole_fraction: f32,
 }
+
+/// A point whose spacing exceeds this many times the median is isolated.
+pub const ISOLATED: f32 = 10.0;
 
 /// Reused buffers of [`density`].
 #[derive(Clone, Debug, Default)]
@@ -51,14 +58,17 @@ pub fn density(points: &[Vec3], k: usize, scratch: &mut DensityScratch) -> Densi
     if s.is_empty() {
         return DensityStats::default();
     }
+    let all = s.len();
+    let mid = s.len() / 2;
+    let median = *s.select_nth_unstable_by(mid, f32::total_cmp).1;
+    s.retain(|&x| x <= ISOLATED * median);
     let n = s.len() as f64;
     let mean = s.iter().map(|&x| x as f64).sum::<f64>() / n;
     let var = s.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n;
-    let mid = s.len() / 2;
-    let median = *s.select_nth_unstable_by(mid, f32::total_cmp).1;
     let holes = s.iter().filter(|&&x| x > 2.0 * median).count();
     DensityStats {
         points: s.len(),
+        isolated_fraction: (all - s.len()) as f32 / all as f32,
         mean_m: mean as f32,
         median_m: median,
         cv: if mean > 0.0 {
@@ -66,7 +76,7 @@ pub fn density(points: &[Vec3], k: usize, scratch: &mut DensityScratch) -> Densi
         } else {
             0.0
         },
-        hole_fraction: holes as f32 / s.len() as f32,
+        hole_fraction: holes as f32 / n as f32,
     }
 }
 
@@ -81,7 +91,7 @@ mod tests {
             .collect();
         let mut s = DensityScratch::default();
         let d = density(&pts, 4, &mut s);
-        assert_eq!(d.points, 1600);
+        assert_eq!((d.points, d.isolated_fraction), (1600, 0.0));
         assert!((d.median_m - 0.005).abs() < 1e-6);
         // Only the border points see farther 4th neighbours.
         assert!(d.cv < 0.2 && d.hole_fraction == 0.0, "{d:?}");
@@ -90,6 +100,13 @@ mod tests {
         pts.retain(|p| p.x < 0.1 || (on(p.x, 2) && on(p.y, 3)));
         let e = density(&pts, 4, &mut s);
         assert!(e.cv > d.cv && e.hole_fraction > 0.05, "{e:?}");
+        // A far point is isolated, not a hole.
+        pts.push(Vec3::splat(10.0));
+        let f = density(&pts, 4, &mut s);
+        assert!(
+            f.isolated_fraction > 0.0 && (f.cv - e.cv).abs() < 1e-6,
+            "{f:?}"
+        );
         assert_eq!(density(&[], 4, &mut s), DensityStats::default());
         assert_eq!(density(&[Vec3::ZERO], 4, &mut s), DensityStats::default());
     }

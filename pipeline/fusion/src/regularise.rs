@@ -626,18 +626,17 @@ mod tests {
         Regulariser::default().run(&f, &mut out);
         let all: Vec<Vec3> = kept.iter().chain(&out.cloud.positions).copied().collect();
         let mut s = DensityScratch::default();
-        for k in [1, 4, 8] {
-            let (b, a) = (density(&kept, k, &mut s), density(&all, k, &mut s));
-            eprintln!("k {k}: before {b:?}\n       after {a:?}");
-        }
-        eprintln!(
-            "{} kept, {} inserted ({} circ, {} mid, {} deg, {} capped)",
-            kept.len(),
-            out.cloud.len(),
-            out.circumcentres,
-            out.edge_midpoints,
-            out.degenerate,
-            out.capped
-        );
+        // Spacing to the 4th neighbour sees the sparse direction of an oblique surface. (The
+        // nearest neighbour does not: it stays the dense direction's pixel pitch, and a new
+        // point at a sparse quad's centre is farther from its nearest than that pitch, so the
+        // k = 1 spread grows slightly; see the profile example.)
+        let (b, a) = (density(&kept, 4, &mut s), density(&all, 4, &mut s));
+        eprintln!("before {b:?}\nafter  {a:?}\n{} inserted", out.cloud.len());
+        assert!(a.cv < b.cv - 0.03, "cv {} -> {}", b.cv, a.cv);
+        assert!(a.hole_fraction < 0.6 * b.hole_fraction);
+        assert!(out.cloud.len() > kept.len() / 10 && out.cloud.len() < kept.len() / 2);
+        assert_eq!((out.degenerate, out.capped), (0, 0));
+        let n = &out.cloud.normals;
+        assert!(n.iter().all(|n| (n.length() - 1.0).abs() < 1e-5));
     }
 }
