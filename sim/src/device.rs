@@ -172,6 +172,10 @@ impl SimCamera {
                 img.resize(ck.width, ck.height);
                 let mut rng = Rng::for_stream(self.config.seed, &[self.index as u64, n, 0xC0102]);
                 let sigma = self.config.noise.color_sigma_levels;
+                let (gain, offset) = (
+                    self.truth.bias.color_gain,
+                    self.truth.bias.color_offset_levels,
+                );
                 let light = LIGHT.normalize();
                 let ccam = self.truth.color_to_world;
                 for (i, ray) in self.tables.color.iter().enumerate() {
@@ -183,12 +187,14 @@ impl SimCamera {
                         None => [0.0; 3],
                     };
                     let px = &mut img.bgra[4 * i..4 * i + 4];
+                    // BGRA order: byte c holds channel 2 - c of (r, g, b).
                     for (c, value) in [rgb[2], rgb[1], rgb[0]].into_iter().enumerate() {
                         let g = if sigma > 0.0 {
                             rng.approx_gaussian() * sigma
                         } else {
                             0.0
                         };
+                        let value = value * gain[2 - c] + offset[2 - c];
                         px[c] = (value + g).round().clamp(0.0, 255.0) as u8;
                     }
                     px[3] = 255;

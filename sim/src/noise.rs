@@ -51,6 +51,14 @@ pub struct DepthNoise {
     pub device_scale_error_max: f64,
     /// Colour sensor noise sigma, in 8-bit levels.
     pub color_sigma_levels: f64,
+    /// Per-device colour gain spread: each device's exposure gain is drawn in
+    /// 1 +- 0.6 * this and its white balance per channel in 1 +- 0.4 * this, so the
+    /// per-channel gain (their product) stays within about 1 +- this. Applied to the sRGB
+    /// levels (the model an illumination compensation fits), dimensionless.
+    pub color_gain_max: f64,
+    /// Per-device colour offset per channel drawn uniformly in +-this, 8-bit sRGB levels
+    /// (black level differences).
+    pub color_offset_max_levels: f64,
 }
 
 impl Default for DepthNoise {
@@ -78,6 +86,10 @@ impl DepthNoise {
             device_bias_max_m: 0.002,
             device_scale_error_max: 0.0005,
             color_sigma_levels: 1.5,
+            // Differences of a few percent up to ~15 % between devices' auto exposure and white
+            // balance are what an uncompensated multi-camera rig shows at its seams.
+            color_gain_max: 0.15,
+            color_offset_max_levels: 4.0,
         }
     }
 
@@ -100,6 +112,8 @@ impl DepthNoise {
             device_bias_max_m: 0.0,
             device_scale_error_max: 0.0,
             color_sigma_levels: 0.0,
+            color_gain_max: 0.0,
+            color_offset_max_levels: 0.0,
         }
     }
 
@@ -121,15 +135,37 @@ pub struct DeviceBias {
     pub offset_m: f64,
     /// Relative scale error.
     pub scale: f64,
+    /// Colour gain per channel (r, g, b) on the sRGB levels: exposure times white balance.
+    pub color_gain: [f64; 3],
+    /// Colour offset per channel (r, g, b), 8-bit sRGB levels.
+    pub color_offset_levels: [f64; 3],
 }
 
 impl DeviceBias {
+    /// No systematic error at all.
+    pub const NONE: Self = Self {
+        offset_m: 0.0,
+        scale: 0.0,
+        color_gain: [1.0; 3],
+        color_offset_levels: [0.0; 3],
+    };
+
     /// Draw the bias of camera `camera` from the rig seed.
     pub fn draw(noise: &DepthNoise, seed: u64, camera: usize) -> Self {
         let mut rng = Rng::for_stream(seed, &[camera as u64, 0xB1A5]);
+        let offset_m = rng.range(-1.0, 1.0) * noise.device_bias_max_m;
+        let scale = rng.range(-1.0, 1.0) * noise.device_scale_error_max;
+        // Drawn after the depth terms so that adding colour left the depth bias unchanged.
+        let exposure = 1.0 + rng.range(-1.0, 1.0) * 0.6 * noise.color_gain_max;
+        let color_gain =
+            [(); 3].map(|_| exposure * (1.0 + rng.range(-1.0, 1.0) * 0.4 * noise.color_gain_max));
+        let color_offset_levels =
+            [(); 3].map(|_| rng.range(-1.0, 1.0) * noise.color_offset_max_levels);
         Self {
-            offset_m: rng.range(-1.0, 1.0) * noise.device_bias_max_m,
-            scale: rng.range(-1.0, 1.0) * noise.device_scale_error_max,
+            offset_m,
+            scale,
+            color_gain,
+            color_offset_levels,
         }
     }
 }
@@ -262,10 +298,7 @@ mod tests {
             multipath_bias_m: 0.0,
             ..DepthNoise::kinect()
         };
-        let bias = DeviceBias {
-            offset_m: 0.0,
-            scale: 0.0,
-        };
+        let bias = DeviceBias::NONE;
         let measure = |z: f64, cos: f64| {
             let truth = vec![
                 TruePixel {
@@ -302,10 +335,7 @@ mod tests {
     #[test]
     fn edges_get_invalid_and_flying_pixels() {
         let noise = DepthNoise::kinect();
-        let bias = DeviceBias {
-            offset_m: 0.0,
-            scale: 0.0,
-        };
+        let bias = DeviceBias::NONE;
         // Left half at 1 m, right half at 2 m: the two middle columns are edge pixels.
         let (w, h) = (20, 500);
         let mut truth = flat(1.0, w * h);

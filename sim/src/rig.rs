@@ -239,6 +239,23 @@ impl SimRig {
         Self::new(config, Scene::default_person(), &raw)
     }
 
+    /// The same rig (cameras, poses, device biases, calibration) filming the same room with
+    /// no object in it, for learning background models. Its random noise is drawn from a
+    /// seed derived from this rig's, so an empty-room frame never shares its noise with the
+    /// live frame of the same number (a background model would otherwise match it exactly).
+    pub fn empty_room(&self) -> SimRig {
+        let mut config = self.config.clone();
+        config.seed = Rng::for_stream(self.config.seed, &[0xE3B7]).next_u64();
+        SimRig {
+            config,
+            scene: Arc::new(self.scene.empty_room_like()),
+            calibration: self.calibration.clone(),
+            cameras: self.cameras.clone(),
+            epoch: Arc::new(OnceLock::new()),
+            tables: Arc::clone(&self.tables),
+        }
+    }
+
     /// Depth-camera-to-world extrinsics of every camera (the ground truth).
     pub fn extrinsics(&self) -> Vec<RigidTransform> {
         self.cameras.iter().map(|c| c.depth_to_world).collect()

@@ -264,6 +264,9 @@ impl Scene {
             ObjectGeometry::Mesh { .. } => Vec::new(),
         };
         let bound_box = match &object {
+            // No part: an empty box at the origin, not infinite corners (which would make the
+            // bounds NaN).
+            ObjectGeometry::Primitives(parts) if parts.is_empty() => (DVec3::ZERO, DVec3::ZERO),
             ObjectGeometry::Primitives(_) => part_spheres.iter().fold(
                 (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
                 |(a, b), (c, r)| (a.min(*c - *r), b.max(*c + *r)),
@@ -273,6 +276,7 @@ impl Scene {
             }
         };
         let (bound_centre, bound_radius, low_parts) = match &object {
+            ObjectGeometry::Primitives(parts) if parts.is_empty() => (DVec3::ZERO, 0.0, Vec::new()),
             ObjectGeometry::Primitives(parts) => {
                 let lo = parts.iter().map(|(s, _)| s.bounding_sphere()).fold(
                     (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
@@ -309,6 +313,22 @@ impl Scene {
             part_spheres,
             low_parts,
         }
+    }
+
+    /// The same room as `self` with no object in it: what the cameras see before the person
+    /// steps in (for learning a background model).
+    pub fn empty_room_like(&self) -> Self {
+        Self::new(
+            ObjectGeometry::Primitives(Vec::new()),
+            Motion::still(0.0),
+            self.room_half_width_m,
+            self.room_height_m,
+        )
+    }
+
+    /// The default scene's room (4.4 m square, 2.8 m high) with nothing in it.
+    pub fn empty_room() -> Self {
+        Self::default_person().empty_room_like()
     }
 
     /// The default scene: the person in a 4.4 m square room, turning and swaying.
