@@ -7,7 +7,9 @@
 //! counted under its reason ([`frame::Status`]).
 
 pub mod frame;
+pub mod prep;
 pub mod unproject;
 
 pub use frame::{CameraFrame, FrameIssue, Status, StatusCounts};
+pub use prep::{PrepConfig, PrepReport, PrepTimings, Preprocessor};
 pub use unproject::CameraModel;

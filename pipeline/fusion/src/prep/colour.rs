@@ -1,0 +1,360 @@
+//! Colour per kept point: each point is mapped into the colour camera and projected through
+//! the full Brown-Conrady model (an f32 fast path of the forward distortion), with an
+//! occlusion check. The colour camera sits about 32 mm from the depth camera, so it does not
+//! see everything the depth camera sees: a point hidden from it behind a nearer point would
+//! otherwise take the occluder's colour. The kept points' colour-camera depths are splatted
+//! into a coarse z-buffer over the colour image; a point takes the image's colour only if it is
+//! within a tolerance of the nearest depth around its cell. Occluded points (and those outside
+//! the colour image) take a visible grid neighbour's colour at a similar depth, else grey.
+
+use crate::frame::{CameraFrame, FrameIssue, GREY, Status};
+use crate::unproject::CameraModel;
+use glam::Vec3;
+use holorig_core::camera::{DistortionModel, Intrinsics};
+use holorig_core::capture::{Capture, ColorImage};
+
+/// Colour lookup parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ColourConfig {
+    /// Look colours up. Default true (off: every point stays grey).
+    pub enabled: bool,
+    /// Z-buffer cell edge, colour pixels. Default 2 (a depth pixel covers about 1.2 colour
+    /// pixels at 720p, so cells are nearly always hit; the check looks at the 3 x 3 cells
+    /// around a point so that gaps along an occluder's edge do not let its colour leak).
+    pub cell_px: u32,
+    /// Fixed part of the occlusion tolerance, metres. Default 0.015.
+    pub occlusion_tol_m: f32,
+    /// Part of the tolerance that grows with depth: this * z metres. Default 0.01.
+    pub occlusion_tol_fraction: f32,
+    /// Passes of neighbour filling for occluded points (each pass reaches one pixel further).
+    /// Default 8 (the parallax shadow behind an edge is a few depth pixels wide).
+    pub fill_passes: usize,
+}
+
+impl Default for ColourConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            cell_px: 2,
+            occlusion_tol_m: 0.015,
+            occlusion_tol_fraction: 0.01,
+            fill_passes: 8,
+        }
+    }
+}
+
+/// Where a pixel's colour came from.
+#[repr(u8)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ColourSource {
+    /// Not a kept pixel (or colour not looked up).
+    #[default]
+    None = 0,
+    /// Sampled from the colour image, where the colour camera sees the point.
+    Sampled,
+    /// Copied from a grid neighbour (the point was occluded or outside the colour image).
+    Filled,
+    /// Left grey.
+    Grey,
+}
+
+/// Counts of one frame's colour lookup.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ColourStats {
+    /// Kept points that projected into the colour image.
+    pub projected: usize,
+    /// Points that took the image's colour.
+    pub sampled: usize,
+    /// Points hidden from the colour camera by nearer points.
+    pub occluded: usize,
+    /// Points outside the colour image (or its model).
+    pub outside: usize,
+    /// Occluded or outside points coloured from a neighbour.
+    pub filled: usize,
+    /// Points left grey.
+    pub grey: usize,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Projected {
+    pixel: u32,
+    u: f32,
+    v: f32,
+    z: f32,
+    cell: u32,
+}
+
+/// Reused buffers of the colour step (one per camera).
+#[derive(Clone, Debug, Default)]
+pub struct ColourScratch {
+    sources: Vec<ColourSource>,
+    zbuf: Vec<f32>,
+    projected: Vec<Projected>,
+    pending: Vec<u32>,
+}
+
+impl ColourScratch {
+    /// Where each pixel's colour came from in the last lookup.
+    pub fn sources(&self) -> &[ColourSource] {
+        &self.sources
+    }
+}
+
+/// The colour camera's model in f32, for projecting many depth-camera points.
+#[derive(Clone, Copy, Debug)]
+pub struct ColourProjector {
+    rot: [Vec3; 3],
+    trans: Vec3,
+    fx: f32,
+    fy: f32,
+    cx: f32,
+    cy: f32,
+    k: [f32; 6],
+    p1: f32,
+    p2: f32,
+    codx: f32,
+    cody: f32,
+    tangential: f32,
+    max_r2: f32,
+    width: f32,
+    height: f32,
+}
+
+impl ColourProjector {
+    /// From a camera model (depth-to-colour extrinsics and colour intrinsics).
+    pub fn new(model: &CameraModel) -> Self {
+        let k: &Intrinsics = &model.color;
+        let r = if k.metric_radius > 0.0 {
+            k.metric_radius
+        } else {
+            holorig_core::camera::DEFAULT_METRIC_RADIUS
+        };
+        Self {
+            rot: model.depth_to_color_f32.0,
+            trans: model.depth_to_color_f32.1,
+            fx: k.fx as f32,
+            fy: k.fy as f32,
+            cx: k.cx as f32,
+            cy: k.cy as f32,
+            k: k.k.map(|c| c as f32),
+            p1: k.p1 as f32,
+            p2: k.p2 as f32,
+            codx: k.codx as f32,
+            cody: k.cody as f32,
+            tangential: match k.model {
+                DistortionModel::BrownConrady => 2.0,
+                DistortionModel::Rational6Kt => 1.0,
+            },
+            max_r2: (r * r) as f32,
+            width: k.width as f32,
+            height: k.height as f32,
+        }
+    }
+
+    /// Project a depth-camera point (metres) to colour pixel coordinates and its depth in the
+    /// colour camera (metres): the f32 twin of [`Intrinsics::project_to_image`] after the
+    /// depth-to-colour transform. `None` behind the camera, outside the metric radius or
+    /// outside the image.
+    #[inline]
+    pub fn project(&self, p: Vec3) -> Option<[f32; 3]> {
+        let pc = self.rot[0] * p.x + self.rot[1] * p.y + self.rot[2] * p.z + self.trans;
+        if pc.z.is_nan() || pc.z <= 0.0 {
+            return None;
+        }
+        let iz = 1.0 / pc.z;
+        let (x, y) = (pc.x * iz - self.codx, pc.y * iz - self.cody);
+        let (x2, y2, xy) = (x * x, y * y, x * y);
+        let rs = x2 + y2;
+        if rs.is_nan() || rs > self.max_r2 {
+            return None;
+        }
+        let [k1, k2, k3, k4, k5, k6] = self.k;
+        let a = 1.0 + rs * (k1 + rs * (k2 + rs * k3));
+        let b = 1.0 + rs * (k4 + rs * (k5 + rs * k6));
+        let d = if b != 0.0 { a / b } else { a };
+        let xd = x * d + (rs + 2.0 * x2) * self.p2 + self.tangential * xy * self.p1;
+        let yd = y * d + (rs + 2.0 * y2) * self.p1 + self.tangential * xy * self.p2;
+        let u = (xd + self.codx) * self.fx + self.cx;
+        let v = (yd + self.cody) * self.fy + self.cy;
+        let inside = u >= -0.5 && v >= -0.5 && u < self.width - 0.5 && v < self.height - 0.5;
+        inside.then_some([u, v, pc.z])
+    }
+}
+
+/// Bilinear (r, g, b) of a BGRA image at pixel coordinates (u, v) (pixel centres at integers).
+#[inline]
+fn sample(img: &ColorImage, u: f32, v: f32) -> [u8; 3] {
+    let (w, h) = (img.width as usize, img.height as usize);
+    let uf = u.clamp(0.0, (w - 1) as f32);
+    let vf = v.clamp(0.0, (h - 1) as f32);
+    let (u0, v0) = (uf as usize, vf as usize);
+    let (u1, v1) = ((u0 + 1).min(w - 1), (v0 + 1).min(h - 1));
+    let (fu, fv) = (uf - u0 as f32, vf - v0 as f32);
+    let px = |uu: usize, vv: usize| 4 * (vv * w + uu);
+    let (a, b, c, d) = (px(u0, v0), px(u1, v0), px(u0, v1), px(u1, v1));
+    let bgra = &img.bgra;
+    let mut out = [0u8; 3];
+    for (ch, o) in out.iter_mut().enumerate() {
+        // Output channel ch (r, g, b) is byte 2 - ch of BGRA.
+        let k = 2 - ch;
+        let top = bgra[a + k] as f32 * (1.0 - fu) + bgra[b + k] as f32 * fu;
+        let bot = bgra[c + k] as f32 * (1.0 - fu) + bgra[d + k] as f32 * fu;
+        *o = (top * (1.0 - fv) + bot * fv + 0.5) as u8;
+    }
+    out
+}
+
+/// Colour every kept point of `frame` from `capture`'s colour image (see the module docs).
+/// Without a colour image, or with one of the wrong size, the points stay grey and
+/// [`FrameIssue::ColorMissing`] or [`FrameIssue::ColorSizeMismatch`] is noted.
+pub fn apply(
+    model: &CameraModel,
+    capture: &Capture,
+    cfg: &ColourConfig,
+    scratch: &mut ColourScratch,
+    frame: &mut CameraFrame,
+) -> ColourStats {
+    let mut stats = ColourStats::default();
+    let n = frame.len();
+    scratch.sources.clear();
+    scratch.sources.resize(n, ColourSource::None);
+    scratch.projected.clear();
+    scratch.pending.clear();
+    let image = match &capture.color {
+        None => {
+            frame.note(FrameIssue::ColorMissing);
+            None
+        }
+        Some(img)
+            if img.width != model.color.width
+                || img.height != model.color.height
+                || img.bgra.len() != 4 * img.width as usize * img.height as usize
+                || img.width == 0
+                || img.height == 0 =>
+        {
+            frame.note(FrameIssue::ColorSizeMismatch);
+            None
+        }
+        Some(img) => Some(img),
+    };
+    let Some(img) = image else {
+        for ((s, c), src) in frame
+            .status
+            .iter()
+            .zip(frame.colors.iter_mut())
+            .zip(scratch.sources.iter_mut())
+        {
+            if *s == Status::Kept {
+                *c = GREY;
+                *src = ColourSource::Grey;
+                stats.grey += 1;
+            }
+        }
+        return stats;
+    };
+
+    let proj = ColourProjector::new(model);
+    let cell = cfg.cell_px.max(1);
+    let (cw, ch) = (img.width.div_ceil(cell), img.height.div_ceil(cell));
+    scratch.zbuf.clear();
+    scratch.zbuf.resize((cw * ch) as usize, f32::INFINITY);
+    for (i, (p, s)) in frame.points.iter().zip(&frame.status).enumerate() {
+        if *s != Status::Kept {
+            continue;
+        }
+        match proj.project(*p) {
+            Some([u, v, z]) => {
+                // Inside the image: rounding gives a pixel in [0, width) x [0, height).
+                let (ui, vi) = ((u + 0.5) as u32, (v + 0.5) as u32);
+                let c = (vi / cell) * cw + ui / cell;
+                let zb = &mut scratch.zbuf[c as usize];
+                *zb = zb.min(z);
+                scratch.projected.push(Projected {
+                    pixel: i as u32,
+                    u,
+                    v,
+                    z,
+                    cell: c,
+                });
+            }
+            None => {
+                stats.outside += 1;
+                scratch.pending.push(i as u32);
+            }
+        }
+    }
+    stats.projected = scratch.projected.len();
+    let (cw, ch) = (cw as usize, ch as usize);
+    for q in &scratch.projected {
+        let (cu, cv) = (q.cell as usize % cw, q.cell as usize / cw);
+        let mut zmin = f32::INFINITY;
+        for vv in cv.saturating_sub(1)..=(cv + 1).min(ch - 1) {
+            for uu in cu.saturating_sub(1)..=(cu + 1).min(cw - 1) {
+                zmin = zmin.min(scratch.zbuf[vv * cw + uu]);
+            }
+        }
+        let tol = cfg.occlusion_tol_m + cfg.occlusion_tol_fraction * q.z;
+        let i = q.pixel as usize;
+        if q.z <= zmin + tol {
+            frame.colors[i] = sample(img, q.u, q.v);
+            scratch.sources[i] = ColourSource::Sampled;
+            stats.sampled += 1;
+        } else {
+            stats.occluded += 1;
+            scratch.pending.push(q.pixel);
+        }
+    }
+    fill_from_neighbours(frame, cfg, scratch, &mut stats);
+    stats
+}
+
+/// Give pending (occluded or outside) points the colour of a 4-neighbour on the same surface
+/// that has one, growing one pixel per pass; the rest go grey.
+fn fill_from_neighbours(
+    frame: &mut CameraFrame,
+    cfg: &ColourConfig,
+    scratch: &mut ColourScratch,
+    stats: &mut ColourStats,
+) {
+    let w = frame.width;
+    let n = frame.len();
+    for _ in 0..cfg.fill_passes {
+        if scratch.pending.is_empty() {
+            break;
+        }
+        let before = scratch.pending.len();
+        let sources = &mut scratch.sources;
+        scratch.pending.retain(|&pixel| {
+            let i = pixel as usize;
+            let z = frame.points[i].z;
+            let tol = cfg.occlusion_tol_m + cfg.occlusion_tol_fraction * z;
+            let (u, v) = (i % w, i / w);
+            let nbrs = [
+                (u > 0).then(|| i - 1),
+                (u + 1 < w).then(|| i + 1),
+                (v > 0).then(|| i - w),
+                (i + w < n).then(|| i + w),
+            ];
+            for j in nbrs.into_iter().flatten() {
+                let ok = matches!(sources[j], ColourSource::Sampled | ColourSource::Filled)
+                    && (frame.points[j].z - z).abs() <= tol;
+                if ok {
+                    frame.colors[i] = frame.colors[j];
+                    sources[i] = ColourSource::Filled;
+                    return false;
+                }
+            }
+            true
+        });
+        stats.filled += before - scratch.pending.len();
+        if scratch.pending.len() == before {
+            break;
+        }
+    }
+    for &pixel in &scratch.pending {
+        frame.colors[pixel as usize] = GREY;
+        scratch.sources[pixel as usize] = ColourSource::Grey;
+    }
+    stats.grey += scratch.pending.len();
+    scratch.pending.clear();
+}

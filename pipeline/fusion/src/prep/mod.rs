@@ -1,0 +1,254 @@
+//! Per-camera preprocessing on the organised grid: unprojection with the range crop, then
+//! background subtraction, the world box, floor removal, flying pixels, isolated outliers and
+//! colour with an occlusion check. Every step only moves pixels from [`Status::Kept`] to its
+//! own status, so [`CameraFrame::counts`] says what each step removed.
+//!
+//! Cross-camera illumination compensation ([`illumination`]) runs after all cameras of a set
+//! are preprocessed.
+
+pub mod background;
+pub mod colour;
+pub mod floor;
+pub mod flying;
+pub mod illumination;
+pub mod outlier;
+
+use crate::frame::{CameraFrame, Status, StatusCounts};
+use crate::unproject::{CameraModel, unproject};
+use holorig_core::capture::Capture;
+use std::time::{Duration, Instant};
+
+pub use background::{BackgroundConfig, BackgroundError, BackgroundModel, WorldBox};
+pub use colour::{ColourConfig, ColourProjector, ColourScratch, ColourSource, ColourStats};
+pub use floor::{FloorConfig, FloorFit, FloorFitter, FloorPlane};
+pub use flying::FlyingConfig;
+pub use illumination::{
+    CameraView, ColorGain, Correspondence, CorrespondenceFinder, Gauge, IlluminationConfig,
+    camera_view, seam_levels,
+};
+pub use outlier::OutlierConfig;
+
+/// Every threshold of the preprocessing, with its unit. `Default` gives values tuned on the
+/// synthetic rig (NFOV unbinned at 1-2 m).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PrepConfig {
+    /// Keep depths in [min, max] metres along the optical axis. Default (0.1, 2.0), the paper's.
+    pub range_m: (f32, f32),
+    /// Background subtraction (applies only once a [`BackgroundModel`] is set).
+    pub background: BackgroundConfig,
+    /// World-space box of interest; `None` (default) keeps everything.
+    pub bounds: Option<WorldBox>,
+    /// Floor removal.
+    pub floor: FloorConfig,
+    /// Flying-pixel filter.
+    pub flying: FlyingConfig,
+    /// Isolated-outlier removal.
+    pub outlier: OutlierConfig,
+    /// Colour lookup with the occlusion check.
+    pub colour: ColourConfig,
+}
+
+impl Default for PrepConfig {
+    fn default() -> Self {
+        Self {
+            range_m: (0.1, 2.0),
+            background: BackgroundConfig::default(),
+            bounds: None,
+            floor: FloorConfig::default(),
+            flying: FlyingConfig::default(),
+            outlier: OutlierConfig::default(),
+            colour: ColourConfig::default(),
+        }
+    }
+}
+
+/// Wall-clock time of each step of one [`Preprocessor::run`].
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PrepTimings {
+    /// Unprojection and range crop.
+    pub unproject: Duration,
+    /// Background subtraction.
+    pub background: Duration,
+    /// World box.
+    pub bounds: Duration,
+    /// Floor fit (when it ran) and removal.
+    pub floor: Duration,
+    /// Flying pixels.
+    pub flying: Duration,
+    /// Outliers.
+    pub outlier: Duration,
+    /// Colour.
+    pub colour: Duration,
+}
+
+impl PrepTimings {
+    /// The steps' names and times, in pipeline order.
+    pub fn steps(&self) -> [(&'static str, Duration); 7] {
+        [
+            ("unproject", self.unproject),
+            ("background", self.background),
+            ("bounds", self.bounds),
+            ("floor", self.floor),
+            ("flying", self.flying),
+            ("outlier", self.outlier),
+            ("colour", self.colour),
+        ]
+    }
+
+    /// Sum of all steps.
+    pub fn total(&self) -> Duration {
+        self.steps().iter().map(|(_, d)| *d).sum()
+    }
+}
+
+/// What one [`Preprocessor::run`] did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PrepReport {
+    /// Time per step.
+    pub timings: PrepTimings,
+    /// Pixels per status after the run.
+    pub counts: StatusCounts,
+    /// Colour lookup counts.
+    pub colour: ColourStats,
+}
+
+/// One camera's preprocessor: owns its scratch buffers (reused, so a run allocates nothing
+/// once they have grown to the frame size), its background model and its floor plane.
+#[derive(Clone, Debug, Default)]
+pub struct Preprocessor {
+    camera: usize,
+    background: Option<BackgroundModel>,
+    floor: Option<FloorPlane>,
+    fitter: FloorFitter,
+    colour: ColourScratch,
+    report: PrepReport,
+}
+
+impl Preprocessor {
+    /// A preprocessor for camera `camera` (its index in the rig), with no background model and
+    /// no floor plane yet.
+    pub fn new(camera: usize) -> Self {
+        Self {
+            camera,
+            ..Self::default()
+        }
+    }
+
+    /// Use `model` for background subtraction from now on (`None` switches it off).
+    pub fn set_background(&mut self, model: Option<BackgroundModel>) {
+        self.background = model;
+    }
+
+    /// The background model, if any.
+    pub fn background(&self) -> Option<&BackgroundModel> {
+        self.background.as_ref()
+    }
+
+    /// Use `plane` (world frame) for floor removal from now on. `None` makes the next run fit
+    /// one again when [`FloorConfig::auto_fit`] is set.
+    pub fn set_floor(&mut self, plane: Option<FloorPlane>) {
+        self.floor = plane;
+    }
+
+    /// The floor plane in use, if any.
+    pub fn floor(&self) -> Option<FloorPlane> {
+        self.floor
+    }
+
+    /// Where each pixel's colour came from in the last run (for illumination correspondences).
+    pub fn colour_sources(&self) -> &[ColourSource] {
+        self.colour.sources()
+    }
+
+    /// The last run's report.
+    pub fn report(&self) -> &PrepReport {
+        &self.report
+    }
+
+    /// Preprocess one capture into `frame`: unproject -> background -> box -> floor -> flying
+    /// -> outlier -> colour, each step as enabled in `cfg`.
+    pub fn run(
+        &mut self,
+        model: &CameraModel,
+        capture: &Capture,
+        cfg: &PrepConfig,
+        frame: &mut CameraFrame,
+    ) -> &PrepReport {
+        let mut t = PrepTimings::default();
+        let mut clock = Instant::now();
+        unproject(model, self.camera, &capture.depth, cfg.range_m, frame);
+        t.unproject = lap(&mut clock);
+        // Fit the floor before the background removes it from the kept points.
+        let mut floor_fit_time = Duration::ZERO;
+        if cfg.floor.enabled && self.floor.is_none() && cfg.floor.auto_fit {
+            let start = Instant::now();
+            self.fitter.clear();
+            self.fitter.add_frame(model, frame, &cfg.floor);
+            self.floor = self.fitter.fit(&cfg.floor).map(|f| f.plane);
+            floor_fit_time = start.elapsed();
+            clock = Instant::now();
+        }
+        if cfg.background.enabled
+            && let Some(bg) = &self.background
+        {
+            bg.apply(frame, &cfg.background);
+        }
+        t.background = lap(&mut clock);
+        if let Some(b) = &cfg.bounds {
+            b.apply(model, frame);
+        }
+        t.bounds = lap(&mut clock);
+        if cfg.floor.enabled
+            && let Some(plane) = self.floor
+        {
+            floor::remove(&plane, model, frame, &cfg.floor);
+        }
+        t.floor = lap(&mut clock);
+        t.floor += floor_fit_time;
+        if cfg.flying.enabled {
+            flying::apply(frame, &cfg.flying);
+        }
+        t.flying = lap(&mut clock);
+        if cfg.outlier.enabled {
+            outlier::apply(frame, &cfg.outlier);
+        }
+        t.outlier = lap(&mut clock);
+        let colour = if cfg.colour.enabled {
+            colour::apply(model, capture, &cfg.colour, &mut self.colour, frame)
+        } else {
+            ColourStats::default()
+        };
+        t.colour = lap(&mut clock);
+        self.report = PrepReport {
+            timings: t,
+            counts: frame.counts(),
+            colour,
+        };
+        for issue in &frame.issues {
+            tracing::debug!(
+                camera = self.camera,
+                issue = issue.describe(),
+                "frame issue"
+            );
+        }
+        &self.report
+    }
+}
+
+/// Time since `clock`, restarting it.
+fn lap(clock: &mut Instant) -> Duration {
+    let now = Instant::now();
+    let d = now - *clock;
+    *clock = now;
+    d
+}
+
+/// True for pixels that carry a measured point (kept, or removed by a step after the
+/// unprojection, which leaves the point in place): the neighbours a grid test may look at.
+#[inline]
+pub(crate) fn has_point(s: Status) -> bool {
+    !matches!(
+        s,
+        Status::NoDepth | Status::InvalidRay | Status::Saturated | Status::OutOfRange
+    )
+}
