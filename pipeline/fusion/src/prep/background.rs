@@ -70,6 +70,12 @@ pub struct BackgroundModel {
     pub depth_m: Vec<f32>,
     /// Robust spread of the background depth (1.4826 x median absolute deviation), metres.
     pub spread_m: Vec<f32>,
+    /// Per pixel, the depth at and beyond which a pixel is background, millimetres (`u16::MAX`
+    /// where there is no background): the test then reads the raw depth image, a fifth of the
+    /// memory of the points.
+    limit_mm: Vec<u16>,
+    /// The tolerances `limit_mm` was computed with.
+    config: BackgroundConfig,
 }
 
 impl BackgroundModel {
@@ -114,12 +120,39 @@ impl BackgroundModel {
             depth_m[i] = med as f32 * 1e-3;
             spread_m[i] = 1.4826 * dev[dev.len() / 2] as f32 * 1e-3;
         }
-        Ok(Self {
+        let mut model = Self {
             width: w as usize,
             height: h as usize,
             depth_m,
             spread_m,
-        })
+            limit_mm: Vec::new(),
+            config: cfg.clone(),
+        };
+        model.retune(cfg);
+        Ok(model)
+    }
+
+    /// The tolerances in use.
+    pub fn config(&self) -> &BackgroundConfig {
+        &self.config
+    }
+
+    /// Recompute the per-pixel limits for new tolerances: a pixel of depth b and spread s is
+    /// background at depths from b - (`tolerance_m` + `tolerance_per_m2` * b^2 +
+    /// `spread_factor` * min(s, `spread_max_m`)) on.
+    pub fn retune(&mut self, cfg: &BackgroundConfig) {
+        self.config = cfg.clone();
+        self.limit_mm.clear();
+        self.limit_mm
+            .extend(self.depth_m.iter().zip(&self.spread_m).map(|(&b, &sp)| {
+                if b <= 0.0 {
+                    return u16::MAX;
+                }
+                let tol = cfg.tolerance_m
+                    + cfg.tolerance_per_m2 * b * b
+                    + cfg.spread_factor * sp.min(cfg.spread_max_m);
+                ((b - tol) * 1000.0).ceil().clamp(1.0, u16::MAX as f32) as u16
+            }));
     }
 
     /// Pixels that have a background.
@@ -127,32 +160,32 @@ impl BackgroundModel {
         self.depth_m.iter().filter(|&&d| d > 0.0).count()
     }
 
-    /// Mark [`Status::Background`] every kept pixel at or behind its background depth b minus
-    /// the tolerance `tolerance_m + tolerance_per_m2 * b^2 + spread_factor * min(spread,
-    /// spread_max_m)`. A frame of another size is left alone. Returns the pixels marked.
-    pub fn apply(&self, frame: &mut CameraFrame, cfg: &BackgroundConfig) -> usize {
-        if frame.width != self.width || frame.height != self.height {
+    /// Mark [`Status::Background`] every kept pixel of `frame` whose depth in `depth` (the
+    /// image `frame` was unprojected from) is at or behind its limit (see [`Self::retune`]).
+    /// A frame or image of another size is left alone. Returns the pixels marked.
+    pub fn apply(&self, depth: &DepthImage, frame: &mut CameraFrame) -> usize {
+        let n = self.width * self.height;
+        if frame.width != self.width
+            || frame.height != self.height
+            || frame.len() != n
+            || depth.data_mm.len() != n
+            || self.limit_mm.len() != n
+        {
             return 0;
         }
-        let mut n = 0;
-        for ((p, s), (&b, &sp)) in frame
-            .points
-            .iter()
-            .zip(frame.status.iter_mut())
-            .zip(self.depth_m.iter().zip(&self.spread_m))
+        let mut marked = 0;
+        for ((s, &d), &limit) in frame
+            .status
+            .iter_mut()
+            .zip(&depth.data_mm)
+            .zip(&self.limit_mm)
         {
-            if *s != Status::Kept || b <= 0.0 {
-                continue;
-            }
-            let tol = cfg.tolerance_m
-                + cfg.tolerance_per_m2 * b * b
-                + cfg.spread_factor * sp.min(cfg.spread_max_m);
-            if p.z >= b - tol {
+            if *s == Status::Kept && d >= limit {
                 *s = Status::Background;
-                n += 1;
+                marked += 1;
             }
         }
-        n
+        marked
     }
 }
 
@@ -223,15 +256,16 @@ mod tests {
 
     #[test]
     fn only_pixels_in_front_of_the_background_stay() {
-        let m = BackgroundModel::learn(&[depth(&[2000, 2000, 2000, 0])], &Default::default())
+        let mut m = BackgroundModel::learn(&[depth(&[2000, 2000, 2000, 0])], &Default::default())
             .expect("learns");
         let mut f = CameraFrame::default();
         f.reset(0, 4, 1);
-        for (i, z) in [1.99f32, 1.5, 2.1, 1.0].into_iter().enumerate() {
-            f.points[i] = Vec3::new(0.0, 0.0, z);
+        let live = depth(&[1990, 1500, 2100, 1000]);
+        for (i, &d) in live.data_mm.iter().enumerate() {
+            f.points[i] = Vec3::new(0.0, 0.0, d as f32 * 1e-3);
             f.status[i] = Status::Kept;
         }
-        assert_eq!(m.apply(&mut f, &BackgroundConfig::default()), 2);
+        assert_eq!(m.apply(&live, &mut f), 2);
         assert_eq!(
             f.status,
             vec![
@@ -241,5 +275,13 @@ mod tests {
                 Status::Kept
             ]
         );
+        // A wider tolerance takes the 1.5 m pixel too.
+        m.retune(&BackgroundConfig {
+            tolerance_m: 0.6,
+            ..Default::default()
+        });
+        f.status[1] = Status::Kept;
+        assert_eq!(m.apply(&live, &mut f), 1);
+        assert_eq!(f.status[1], Status::Background);
     }
 }

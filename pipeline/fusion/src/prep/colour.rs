@@ -7,6 +7,7 @@
 //! within a tolerance of the nearest depth around its cell. Occluded points (and those outside
 //! the colour image) take a visible grid neighbour's colour at a similar depth, else grey.
 
+use super::Pixels;
 use crate::frame::{CameraFrame, FrameIssue, GREY, Status};
 use crate::unproject::CameraModel;
 use glam::Vec3;
@@ -26,6 +27,11 @@ pub struct ColourConfig {
     pub occlusion_tol_m: f32,
     /// Part of the tolerance that grows with depth: this * z metres. Default 0.01.
     pub occlusion_tol_fraction: f32,
+    /// Interpolate the colour image bilinearly; otherwise take the nearest pixel. Default
+    /// false: a depth pixel covers about 1.2 colour pixels at 720p, so the nearest is within
+    /// its footprint, and one read instead of four halves the step's time (it is bound by
+    /// reads of the colour image).
+    pub bilinear: bool,
     /// Passes of neighbour filling for occluded points (each pass reaches one pixel further).
     /// Default 8 (the parallax shadow behind an edge is a few depth pixels wide).
     pub fill_passes: usize,
@@ -38,6 +44,7 @@ impl Default for ColourConfig {
             cell_px: 2,
             occlusion_tol_m: 0.015,
             occlusion_tol_fraction: 0.01,
+            bilinear: false,
             fill_passes: 8,
         }
     }
@@ -81,6 +88,7 @@ struct Projected {
     u: f32,
     v: f32,
     z: f32,
+    /// Z-buffer cell: row << 16 | column.
     cell: u32,
 }
 
@@ -204,7 +212,7 @@ fn sample(img: &ColorImage, u: f32, v: f32) -> [u8; 3] {
     out
 }
 
-/// Colour every kept point of `frame` from `capture`'s colour image (see the module docs).
+/// Colour the kept points among `pixels` of `frame` from `capture`'s colour image (see the module docs).
 /// Without a colour image, or with one of the wrong size, the points stay grey and
 /// [`FrameIssue::ColorMissing`] or [`FrameIssue::ColorSizeMismatch`] is noted.
 pub fn apply(
@@ -213,6 +221,7 @@ pub fn apply(
     cfg: &ColourConfig,
     scratch: &mut ColourScratch,
     frame: &mut CameraFrame,
+    pixels: Pixels,
 ) -> ColourStats {
     let mut stats = ColourStats::default();
     let n = frame.len();
@@ -238,43 +247,38 @@ pub fn apply(
         Some(img) => Some(img),
     };
     let Some(img) = image else {
-        for ((s, c), src) in frame
-            .status
-            .iter()
-            .zip(frame.colors.iter_mut())
-            .zip(scratch.sources.iter_mut())
-        {
-            if *s == Status::Kept {
-                *c = GREY;
-                *src = ColourSource::Grey;
+        pixels.each(n, |i| {
+            if frame.status[i] == Status::Kept {
+                frame.colors[i] = GREY;
+                scratch.sources[i] = ColourSource::Grey;
                 stats.grey += 1;
             }
-        }
+        });
         return stats;
     };
 
     let proj = ColourProjector::new(model);
     let cell = cfg.cell_px.max(1);
-    let (cw, ch) = (img.width.div_ceil(cell), img.height.div_ceil(cell));
-    scratch.zbuf.clear();
-    scratch.zbuf.resize((cw * ch) as usize, f32::INFINITY);
-    for (i, (p, s)) in frame.points.iter().zip(&frame.status).enumerate() {
-        if *s != Status::Kept {
-            continue;
+    // Cell bounds of the projected points: the z-buffer covers only them (the object fills
+    // a small part of the colour image), with one cell of margin all round so the 3 x 3 test
+    // needs no bounds checks.
+    let (mut c0, mut c1) = ([u32::MAX; 2], [0u32; 2]);
+    pixels.each(n, |i| {
+        if frame.status[i] != Status::Kept {
+            return;
         }
-        match proj.project(*p) {
+        match proj.project(frame.points[i]) {
             Some([u, v, z]) => {
                 // Inside the image: rounding gives a pixel in [0, width) x [0, height).
-                let (ui, vi) = ((u + 0.5) as u32, (v + 0.5) as u32);
-                let c = (vi / cell) * cw + ui / cell;
-                let zb = &mut scratch.zbuf[c as usize];
-                *zb = zb.min(z);
+                let (cu, cv) = ((u + 0.5) as u32 / cell, (v + 0.5) as u32 / cell);
+                c0 = [c0[0].min(cu), c0[1].min(cv)];
+                c1 = [c1[0].max(cu), c1[1].max(cv)];
                 scratch.projected.push(Projected {
                     pixel: i as u32,
                     u,
                     v,
                     z,
-                    cell: c,
+                    cell: cv << 16 | cu,
                 });
             }
             None => {
@@ -282,21 +286,36 @@ pub fn apply(
                 scratch.pending.push(i as u32);
             }
         }
-    }
+    });
     stats.projected = scratch.projected.len();
-    let (cw, ch) = (cw as usize, ch as usize);
+    if scratch.projected.is_empty() {
+        fill_from_neighbours(frame, cfg, scratch, &mut stats);
+        return stats;
+    }
+    let bw = (c1[0] - c0[0] + 3) as usize;
+    let bh = (c1[1] - c0[1] + 3) as usize;
+    let local =
+        |c: u32| ((c >> 16) - c0[1] + 1) as usize * bw + ((c & 0xFFFF) - c0[0] + 1) as usize;
+    scratch.zbuf.clear();
+    scratch.zbuf.resize(bw * bh, f32::INFINITY);
     for q in &scratch.projected {
-        let (cu, cv) = (q.cell as usize % cw, q.cell as usize / cw);
-        let mut zmin = f32::INFINITY;
-        for vv in cv.saturating_sub(1)..=(cv + 1).min(ch - 1) {
-            for uu in cu.saturating_sub(1)..=(cu + 1).min(cw - 1) {
-                zmin = zmin.min(scratch.zbuf[vv * cw + uu]);
-            }
-        }
+        let zb = &mut scratch.zbuf[local(q.cell)];
+        *zb = zb.min(q.z);
+    }
+    let zbuf = &scratch.zbuf;
+    for q in &scratch.projected {
+        let k = local(q.cell);
+        let row = |r: usize| zbuf[r - 1].min(zbuf[r]).min(zbuf[r + 1]);
+        let zmin = row(k - bw).min(row(k)).min(row(k + bw));
         let tol = cfg.occlusion_tol_m + cfg.occlusion_tol_fraction * q.z;
         let i = q.pixel as usize;
         if q.z <= zmin + tol {
-            frame.colors[i] = sample(img, q.u, q.v);
+            frame.colors[i] = if cfg.bilinear {
+                sample(img, q.u, q.v)
+            } else {
+                // Inside the image, so the rounded pixel is too.
+                img.rgb((q.u + 0.5) as u32, (q.v + 0.5) as u32)
+            };
             scratch.sources[i] = ColourSource::Sampled;
             stats.sampled += 1;
         } else {

@@ -2,6 +2,8 @@
 //! up direction, refined by least squares; then every kept point on or below the plane (within
 //! a height) is marked [`Status::Floor`].
 
+use super::Pixels;
+use super::background::BackgroundModel;
 use crate::frame::{CameraFrame, Status};
 use crate::unproject::CameraModel;
 use glam::{DVec3, Vec3};
@@ -12,9 +14,12 @@ use holorig_core::rng::Rng;
 pub struct FloorConfig {
     /// Remove the floor when a plane is known. Default true.
     pub enabled: bool,
-    /// Fit a plane from the first frame that has none (before background subtraction removes
-    /// the floor points), and keep it. Default true.
+    /// When no plane is set, fit one from the background model if there is one, else from
+    /// the frame before background subtraction (retrying every `refit_interval` frames while
+    /// fits fail), and keep it. Default true.
     pub auto_fit: bool,
+    /// Frames between fit attempts while none has succeeded. Default 30.
+    pub refit_interval: u32,
     /// The world's up direction (unit). Default +z (the sim's and the rig file's world).
     pub up: Vec3,
     /// Most angle between a candidate plane's normal and `up`, radians. Default 10 degrees.
@@ -24,12 +29,18 @@ pub struct FloorConfig {
     /// Distance from a candidate plane within which a point is an inlier, metres.
     /// Default 0.01.
     pub ransac_inlier_m: f32,
+    /// Points deeper than this are not sampled for the fit (depth noise grows with the square
+    /// of depth, and a far floor is seen at grazing incidence), metres. Default 2.5.
+    pub max_depth_m: f32,
     /// Points the fit uses at most (a regular subsample of the kept points). Default 4000.
     pub sample_points: usize,
-    /// A fit with fewer inliers than this is rejected. Default 300.
+    /// A fit with fewer inliers than this is rejected. Default 150.
     pub min_inliers: usize,
     /// Seed of the RANSAC draws (the fit is deterministic). Default 0x5EED_F100.
     pub seed: u64,
+    /// Every camera that contributed points sits at least this high above a floor candidate,
+    /// metres (rules out the ceiling). Default 0.2.
+    pub min_camera_height_m: f32,
     /// Points less than this high above the plane (and all below it) are floor, metres.
     /// Default 0.025 (4 sigma of the depth noise on a grazing floor at 2 m, plus the fit's
     /// error).
@@ -41,13 +52,16 @@ impl Default for FloorConfig {
         Self {
             enabled: true,
             auto_fit: true,
+            refit_interval: 30,
             up: Vec3::Z,
             max_tilt_rad: 10f32.to_radians(),
             ransac_iterations: 200,
             ransac_inlier_m: 0.01,
+            max_depth_m: 2.5,
             sample_points: 4000,
-            min_inliers: 300,
+            min_inliers: 150,
             seed: 0x5EED_F100,
+            min_camera_height_m: 0.2,
             remove_above_m: 0.025,
         }
     }
@@ -85,12 +99,15 @@ pub struct FloorFit {
 #[derive(Clone, Debug, Default)]
 pub struct FloorFitter {
     points: Vec<Vec3>,
+    /// Centres of the cameras the points came from: the floor lies below all of them.
+    cameras: Vec<Vec3>,
 }
 
 impl FloorFitter {
     /// Forget the collected points.
     pub fn clear(&mut self) {
         self.points.clear();
+        self.cameras.clear();
     }
 
     /// Points collected so far.
@@ -106,21 +123,48 @@ impl FloorFitter {
     /// Add a subsample (about `cfg.sample_points`) of `frame`'s kept points, in the world
     /// frame.
     pub fn add_frame(&mut self, model: &CameraModel, frame: &CameraFrame, cfg: &FloorConfig) {
-        let kept = frame.status.iter().filter(|&&s| s == Status::Kept).count();
-        let step = kept.div_ceil(cfg.sample_points.max(1)).max(1) as u32;
-        // A hashed rather than a regular pick, so the sample cannot alias with a pattern
-        // in the image (rows, or a periodic scene).
-        let kept_points = frame
-            .points
-            .iter()
-            .zip(&frame.status)
-            .enumerate()
-            .filter(|(i, (_, s))| {
-                **s == Status::Kept
-                    && ((*i as u32).wrapping_mul(0x9E37_79B1) >> 8).is_multiple_of(step)
-            })
-            .map(|(_, (p, _))| model.to_world(*p));
-        self.points.extend(kept_points);
+        self.add_sample(model, cfg, frame.len(), |i| {
+            (frame.status[i] == Status::Kept).then(|| frame.points[i])
+        });
+    }
+
+    /// Add a subsample (about `cfg.sample_points`) of a background model's points (the empty
+    /// scene: the best view of the floor), in the world frame.
+    pub fn add_background(
+        &mut self,
+        model: &CameraModel,
+        background: &BackgroundModel,
+        cfg: &FloorConfig,
+    ) {
+        if background.depth_m.len() != model.rays.len() {
+            return;
+        }
+        self.add_sample(model, cfg, model.rays.len(), |i| {
+            let (z, [x, y]) = (background.depth_m[i], model.rays[i]);
+            (z > 0.0 && !x.is_nan()).then(|| Vec3::new(x * z, y * z, z))
+        });
+    }
+
+    /// Add about `cfg.sample_points` of the camera-frame points `point(i)`, `i < n`, that
+    /// exist and lie within `cfg.max_depth_m`, in the world frame.
+    fn add_sample(
+        &mut self,
+        model: &CameraModel,
+        cfg: &FloorConfig,
+        n: usize,
+        point: impl Fn(usize) -> Option<Vec3>,
+    ) {
+        self.cameras.push(model.centre_world());
+        let near = |i: usize| point(i).filter(|p| p.z <= cfg.max_depth_m);
+        let count = (0..n).filter(|&i| near(i).is_some()).count();
+        let step = count.div_ceil(cfg.sample_points.max(1)).max(1) as u32;
+        for i in 0..n {
+            if hashed_pick(i, step)
+                && let Some(p) = near(i)
+            {
+                self.points.push(model.to_world(p));
+            }
+        }
     }
 
     /// Fit the floor to the collected points (at most `cfg.sample_points` of them, evenly
@@ -138,6 +182,12 @@ impl FloorFitter {
             return None;
         }
         let cos_tilt = cfg.max_tilt_rad.cos();
+        // The ceiling is as flat and level as the floor: the floor is the one under the rig.
+        let below_cameras = |plane: &FloorPlane| {
+            self.cameras
+                .iter()
+                .all(|c| plane.height(*c) >= cfg.min_camera_height_m)
+        };
         let tol = cfg.ransac_inlier_m;
         let count = |plane: &FloorPlane| pts().filter(|p| plane.height(**p).abs() < tol).count();
         let mut rng = Rng::new(cfg.seed);
@@ -162,6 +212,9 @@ impl FloorFitter {
                 normal,
                 offset_m: normal.dot(a),
             };
+            if !below_cameras(&plane) {
+                continue;
+            }
             let inliers = count(&plane);
             if best.is_none_or(|(k, _)| inliers > k) {
                 best = Some((inliers, plane));
@@ -169,7 +222,7 @@ impl FloorFitter {
         }
         let (_, plane) = best?;
         let plane = refine(pts().filter(|p| plane.height(**p).abs() < tol), up).unwrap_or(plane);
-        if plane.normal.dot(up) < cos_tilt {
+        if plane.normal.dot(up) < cos_tilt || !below_cameras(&plane) {
             return None;
         }
         let inliers = count(&plane);
@@ -179,6 +232,13 @@ impl FloorFitter {
             samples: n,
         })
     }
+}
+
+/// About one index in `step`: a hashed rather than a regular pick, so that a sample cannot
+/// alias with a pattern in the image (rows, or a periodic scene).
+#[inline]
+fn hashed_pick(i: usize, step: u32) -> bool {
+    ((i as u32).wrapping_mul(0x9E37_79B1) >> 8).is_multiple_of(step)
 }
 
 /// Least-squares plane through `points`, as a height field over the plane orthogonal to `up`
@@ -230,12 +290,14 @@ fn solve3(m: [[f64; 3]; 3], r: [f64; 3]) -> Option<[f64; 3]> {
 }
 
 /// Mark [`Status::Floor`] every kept point of `frame` lower than `cfg.remove_above_m` above
-/// `plane` (world frame), below-floor points included. Returns the pixels marked.
+/// `plane` (world frame), below-floor points included, among `pixels`. Returns the pixels
+/// marked.
 pub fn remove(
     plane: &FloorPlane,
     model: &CameraModel,
     frame: &mut CameraFrame,
     cfg: &FloorConfig,
+    pixels: Pixels,
 ) -> usize {
     // The plane in the camera frame: height = n_c . p + h0, so a point costs three multiplies.
     let (cols, t) = model.depth_to_world_f32;
@@ -247,12 +309,12 @@ pub fn remove(
     let h0 = plane.normal.dot(t) - plane.offset_m;
     let limit = cfg.remove_above_m;
     let mut n = 0;
-    for (p, s) in frame.points.iter().zip(frame.status.iter_mut()) {
-        if *s == Status::Kept && n_c.dot(*p) + h0 < limit {
-            *s = Status::Floor;
+    pixels.each(frame.len(), |i| {
+        if frame.status[i] == Status::Kept && n_c.dot(frame.points[i]) + h0 < limit {
+            frame.status[i] = Status::Floor;
             n += 1;
         }
-    }
+    });
     n
 }
 
@@ -303,7 +365,7 @@ mod tests {
         assert!(fit.plane.normal.dot(normal) > 0.9999, "{:?}", fit.plane);
         assert!((fit.plane.offset_m - plane.offset_m).abs() < 0.003);
         assert!(fit.inliers > fit.samples / 2);
-        let removed = remove(&fit.plane, &model, &mut f, &cfg);
+        let removed = remove(&fit.plane, &model, &mut f, &cfg, Pixels::All);
         assert_eq!(removed, 6666);
         // A floor steeper than the prior allows is not a floor.
         let strict = FloorConfig {

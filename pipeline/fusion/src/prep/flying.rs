@@ -3,7 +3,7 @@
 //! it lies between two opposite neighbours that differ from it (and each other) by more than
 //! the jump threshold, or when none of its four direct neighbours is within the threshold.
 
-use super::has_point;
+use super::{Pixels, has_point};
 use crate::frame::{CameraFrame, FrameIssue, Status};
 
 /// Flying-pixel parameters.
@@ -36,10 +36,10 @@ impl Default for FlyingConfig {
     }
 }
 
-/// Mark [`Status::Flying`] the kept pixels of `frame` that are flying (see the module docs).
+/// Mark [`Status::Flying`] the kept pixels among `pixels` of `frame` that are flying (see the module docs).
 /// Neighbours removed by an earlier step still count (their depth was measured), so the result
 /// does not depend on the scan order. Returns the pixels marked.
-pub fn apply(frame: &mut CameraFrame, cfg: &FlyingConfig) -> usize {
+pub fn apply(frame: &mut CameraFrame, cfg: &FlyingConfig, pixels: Pixels) -> usize {
     let (w, h) = (frame.width, frame.height);
     if w < 3 || h < 3 || frame.len() != w * h {
         return 0;
@@ -55,13 +55,10 @@ pub fn apply(frame: &mut CameraFrame, cfg: &FlyingConfig) -> usize {
             f32::NAN
         }
     };
-    // Border pixels have no complete neighbourhood: left to the outlier step.
-    for v in 1..h - 1 {
-        for u in 1..w - 1 {
-            let i = v * w + u;
-            if frame.status[i] != Status::Kept {
-                continue;
-            }
+    pixels.each(w * h, |i| {
+        let (u, v) = (i % w, i / w);
+        // Border pixels have no complete neighbourhood: left to the outlier step.
+        if frame.status[i] == Status::Kept && u > 0 && v > 0 && u + 1 < w && v + 1 < h {
             candidates += 1;
             let zi = frame.points[i].z;
             let t = (cfg.jump_fraction * zi).max(cfg.jump_min_m);
@@ -91,7 +88,7 @@ pub fn apply(frame: &mut CameraFrame, cfg: &FlyingConfig) -> usize {
                 flying += 1;
             }
         }
-    }
+    });
     if candidates >= cfg.mostly_min_pixels
         && flying as f32 >= cfg.mostly_fraction * candidates as f32
     {
@@ -128,7 +125,7 @@ mod tests {
             &[1.0, 1.0, 1.0, 2.0, 2.0],
             &[1.0, 1.0, 1.0, 2.0, 2.0],
         ]);
-        assert_eq!(apply(&mut f, &FlyingConfig::default()), 1);
+        assert_eq!(apply(&mut f, &FlyingConfig::default(), Pixels::All), 1);
         assert_eq!(f.status[5 + 2], Status::Flying);
         assert!(f.issues.is_empty());
     }
@@ -144,7 +141,10 @@ mod tests {
             .collect();
         let rows: Vec<&[f32]> = rows.iter().map(|r| r.as_slice()).collect();
         let mut f = frame(&rows);
-        assert_eq!(apply(&mut f, &FlyingConfig::default()), 18 * 18);
+        assert_eq!(
+            apply(&mut f, &FlyingConfig::default(), Pixels::All),
+            18 * 18
+        );
         assert_eq!(f.issues, vec![FrameIssue::MostlyFlying]);
     }
 }

@@ -69,7 +69,7 @@ pub struct PrepTimings {
     pub unproject: Duration,
     /// Background subtraction.
     pub background: Duration,
-    /// World box.
+    /// World box, and listing the pixels still kept for the later steps.
     pub bounds: Duration,
     /// Floor fit (when it ran) and removal.
     pub floor: Duration,
@@ -120,7 +120,11 @@ pub struct Preprocessor {
     background: Option<BackgroundModel>,
     floor: Option<FloorPlane>,
     fitter: FloorFitter,
+    /// Frames to wait before the next floor fit attempt.
+    floor_wait: u32,
     colour: ColourScratch,
+    /// Pixels kept after background subtraction and the box.
+    kept: Vec<u32>,
     report: PrepReport,
 }
 
@@ -137,6 +141,7 @@ impl Preprocessor {
     /// Use `model` for background subtraction from now on (`None` switches it off).
     pub fn set_background(&mut self, model: Option<BackgroundModel>) {
         self.background = model;
+        self.floor_wait = 0;
     }
 
     /// The background model, if any.
@@ -148,6 +153,7 @@ impl Preprocessor {
     /// one again when [`FloorConfig::auto_fit`] is set.
     pub fn set_floor(&mut self, plane: Option<FloorPlane>) {
         self.floor = plane;
+        self.floor_wait = 0;
     }
 
     /// The floor plane in use, if any.
@@ -181,40 +187,61 @@ impl Preprocessor {
         // Fit the floor before the background removes it from the kept points.
         let mut floor_fit_time = Duration::ZERO;
         if cfg.floor.enabled && self.floor.is_none() && cfg.floor.auto_fit {
-            let start = Instant::now();
-            self.fitter.clear();
-            self.fitter.add_frame(model, frame, &cfg.floor);
-            self.floor = self.fitter.fit(&cfg.floor).map(|f| f.plane);
-            floor_fit_time = start.elapsed();
-            clock = Instant::now();
+            if self.floor_wait == 0 {
+                let start = Instant::now();
+                self.fitter.clear();
+                match &self.background {
+                    Some(bg) => self.fitter.add_background(model, bg, &cfg.floor),
+                    None => self.fitter.add_frame(model, frame, &cfg.floor),
+                }
+                self.floor = self.fitter.fit(&cfg.floor).map(|f| f.plane);
+                self.floor_wait = cfg.floor.refit_interval;
+                floor_fit_time = start.elapsed();
+                clock = Instant::now();
+            } else {
+                self.floor_wait -= 1;
+            }
         }
         if cfg.background.enabled
-            && let Some(bg) = &self.background
+            && let Some(bg) = &mut self.background
         {
-            bg.apply(frame, &cfg.background);
+            if bg.config() != &cfg.background {
+                bg.retune(&cfg.background);
+            }
+            bg.apply(&capture.depth, frame);
         }
         t.background = lap(&mut clock);
         if let Some(b) = &cfg.bounds {
             b.apply(model, frame);
         }
+        self.kept.clear();
+        self.kept.extend(
+            frame
+                .status
+                .iter()
+                .enumerate()
+                .filter(|(_, s)| **s == Status::Kept)
+                .map(|(i, _)| i as u32),
+        );
         t.bounds = lap(&mut clock);
+        let kept = Pixels::List(&self.kept);
         if cfg.floor.enabled
             && let Some(plane) = self.floor
         {
-            floor::remove(&plane, model, frame, &cfg.floor);
+            floor::remove(&plane, model, frame, &cfg.floor, kept);
         }
         t.floor = lap(&mut clock);
         t.floor += floor_fit_time;
         if cfg.flying.enabled {
-            flying::apply(frame, &cfg.flying);
+            flying::apply(frame, &cfg.flying, kept);
         }
         t.flying = lap(&mut clock);
         if cfg.outlier.enabled {
-            outlier::apply(frame, &cfg.outlier);
+            outlier::apply(frame, &cfg.outlier, kept);
         }
         t.outlier = lap(&mut clock);
         let colour = if cfg.colour.enabled {
-            colour::apply(model, capture, &cfg.colour, &mut self.colour, frame)
+            colour::apply(model, capture, &cfg.colour, &mut self.colour, frame, kept)
         } else {
             ColourStats::default()
         };
@@ -232,6 +259,34 @@ impl Preprocessor {
             );
         }
         &self.report
+    }
+}
+
+/// The pixels a step looks at: the whole grid, or a list of pixel indices (the preprocessor
+/// passes the pixels kept after background subtraction, so that the later steps do not scan
+/// the whole grid for the few percent of pixels that remain).
+#[derive(Clone, Copy, Debug)]
+pub enum Pixels<'a> {
+    /// Every pixel of the grid.
+    All,
+    /// These pixel indices (row-major); out-of-grid indices are skipped.
+    List(&'a [u32]),
+}
+
+impl Pixels<'_> {
+    /// Call `f` with each pixel index below `n`.
+    #[inline]
+    pub(crate) fn each(self, n: usize, mut f: impl FnMut(usize)) {
+        match self {
+            Pixels::All => (0..n).for_each(f),
+            Pixels::List(list) => {
+                for &i in list {
+                    if (i as usize) < n {
+                        f(i as usize);
+                    }
+                }
+            }
+        }
     }
 }
 

@@ -3,6 +3,7 @@
 //! points close in 3D seen by one camera are close on its grid, except across occlusions,
 //! where closeness in 3D is not what makes a point trustworthy anyway.
 
+use super::Pixels;
 use crate::frame::{CameraFrame, Status};
 
 /// Outlier removal parameters.
@@ -33,23 +34,20 @@ impl Default for OutlierConfig {
     }
 }
 
-/// Mark [`Status::Outlier`] the kept points of `frame` with fewer than `cfg.min_neighbours`
+/// Mark [`Status::Outlier`] the kept points among `pixels` of `frame` with fewer than `cfg.min_neighbours`
 /// neighbours (kept before this step) within the radius in their window. Returns the pixels
 /// marked.
-pub fn apply(frame: &mut CameraFrame, cfg: &OutlierConfig) -> usize {
+pub fn apply(frame: &mut CameraFrame, cfg: &OutlierConfig, pixels: Pixels) -> usize {
     let (w, h) = (frame.width, frame.height);
     if frame.len() != w * h {
         return 0;
     }
     let k = cfg.window_half;
     let mut n = 0;
-    for v in 0..h {
+    pixels.each(w * h, |i| {
+        let (u, v) = (i % w, i / w);
         let (v0, v1) = (v.saturating_sub(k), (v + k).min(h - 1));
-        for u in 0..w {
-            let i = v * w + u;
-            if frame.status[i] != Status::Kept {
-                continue;
-            }
+        if frame.status[i] == Status::Kept {
             let p = frame.points[i];
             let r = cfg.radius_m + cfg.radius_per_m * p.z;
             let r2 = r * r;
@@ -76,7 +74,7 @@ pub fn apply(frame: &mut CameraFrame, cfg: &OutlierConfig) -> usize {
                 n += 1;
             }
         }
-    }
+    });
     n
 }
 
@@ -102,7 +100,7 @@ mod tests {
             f.points[2 * 10 + u] = Vec3::new(u as f32 * 0.003, 0.006, 1.6);
             f.status[2 * 10 + u] = Status::Kept;
         }
-        assert_eq!(apply(&mut f, &OutlierConfig::default()), 3);
+        assert_eq!(apply(&mut f, &OutlierConfig::default(), Pixels::All), 3);
         assert_eq!(f.status[55], Status::Outlier);
         assert_eq!(f.status[28], Status::Outlier);
         assert_eq!(f.counts().get(Status::Kept), 50);
