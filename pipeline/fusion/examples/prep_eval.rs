@@ -129,27 +129,10 @@ fn main() {
         seam_levels(&corr, None),
         seam_levels(&corr, Some(&gains))
     );
-    // Against the truth: each camera's corrected colour of a level c should be the
-    // reference camera's (camera 0), over the levels the scene shows.
-    let truth = |k: usize, c: f64, ch: usize| {
-        let b = rig.cameras[k].bias;
-        b.color_gain[ch] * c + b.color_offset_levels[ch]
-    };
-    let (mut before, mut after, mut samples) = (0.0, 0.0, 0);
-    for (k, g) in gains.iter().enumerate().skip(1) {
-        for ch in 0..3 {
-            for c in [40.0, 80.0, 120.0, 160.0] {
-                let (o, r) = (truth(k, c, ch), truth(0, c, ch));
-                before += (o - r).abs();
-                after += (g.gain[ch] as f64 * o + g.offset[ch] as f64 - r).abs();
-                samples += 1;
-            }
-        }
-    }
+    let (before, after) = common::colour_error_vs_reference(&rig, &gains);
     println!(
         "colour error against the reference camera (truth, levels 40-160): {:.2} -> {:.2} levels",
-        before / samples as f64,
-        after / samples as f64
+        before, after
     );
     let g0 = rig.cameras[0].bias.color_gain;
     for (k, g) in gains.iter().enumerate() {

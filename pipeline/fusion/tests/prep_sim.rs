@@ -263,24 +263,7 @@ fn illumination_compensation_closes_the_seams() {
     assert!(after < 0.6 * before, "seam {before} -> {after} levels");
     // Against the truth: camera k's corrected colours should map onto the reference's
     // (camera 0), over the levels the scene shows.
-    let truth = |k: usize, c: f64, ch: usize| {
-        let b = rig.cameras[k].bias;
-        b.color_gain[ch] * c + b.color_offset_levels[ch]
-    };
-    let (mut err_before, mut err_after, mut samples) = (0.0, 0.0, 0);
-    for (k, g) in gains.iter().enumerate().skip(1) {
-        for ch in 0..3 {
-            for c in [40.0, 80.0, 120.0, 160.0] {
-                let observed = truth(k, c, ch);
-                let reference = truth(0, c, ch);
-                let corrected = g.gain[ch] as f64 * observed + g.offset[ch] as f64;
-                err_before += (observed - reference).abs();
-                err_after += (corrected - reference).abs();
-                samples += 1;
-            }
-        }
-    }
-    let (err_before, err_after) = (err_before / samples as f64, err_after / samples as f64);
+    let (err_before, err_after) = common::colour_error_vs_reference(&rig, &gains);
     assert!(
         err_after < 0.4 * err_before && err_after < 3.0,
         "colour error vs the reference camera {err_before:.2} -> {err_after:.2} levels"

@@ -3,7 +3,7 @@
 #![allow(dead_code)]
 
 use holorig_core::capture::{Capture, DepthImage};
-use holorig_fusion::prep::{BackgroundConfig, BackgroundModel};
+use holorig_fusion::prep::{BackgroundConfig, BackgroundModel, ColorGain};
 use holorig_fusion::{CameraFrame, CameraModel, Status};
 use holorig_sim::scene::{ID_FLOOR, ID_OBJECT, ID_WALL};
 use holorig_sim::{GroundTruthFrame, RigConfig, SimRig};
@@ -210,4 +210,29 @@ impl Score {
         );
         out
     }
+}
+
+/// Mean colour error of cameras 1.. against the reference camera 0, before and after `gains`,
+/// from the sim's true per-device colour gains and offsets, over levels 40-160 of every
+/// channel (levels).
+pub fn colour_error_vs_reference(rig: &SimRig, gains: &[ColorGain]) -> (f64, f64) {
+    let truth = |k: usize, c: f64, ch: usize| {
+        let b = rig.cameras[k].bias;
+        b.color_gain[ch] * c + b.color_offset_levels[ch]
+    };
+    let (mut before, mut after, mut samples) = (0.0, 0.0, 0);
+    for (k, g) in gains.iter().enumerate().skip(1) {
+        for ch in 0..3 {
+            for c in [40.0, 80.0, 120.0, 160.0] {
+                let (observed, reference) = (truth(k, c, ch), truth(0, c, ch));
+                before += (observed - reference).abs();
+                after += (g.gain[ch] as f64 * observed + g.offset[ch] as f64 - reference).abs();
+                samples += 1;
+            }
+        }
+    }
+    (
+        before / samples.max(1) as f64,
+        after / samples.max(1) as f64,
+    )
 }
