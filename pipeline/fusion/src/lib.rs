@@ -12,6 +12,7 @@ pub mod fusion;
 pub mod integrate;
 pub mod knn;
 pub mod normals;
+pub mod prep;
 pub mod regularise;
 pub mod unproject;
 
@@ -20,4 +21,5 @@ pub use fusion::{Fusion, FusionConfig, FusionReport};
 pub use knn::KdTree;
 pub use normals::{GridNormalConfig, GridNormalScratch, PaperNormalConfig, PaperNormals, View};
 pub use regularise::{RegulariseConfig, Regularised, Regulariser};
+pub use prep::{PrepConfig, PrepReport, PrepTimings, Preprocessor};
 pub use unproject::CameraModel;
