@@ -6,8 +6,11 @@
 use anyhow::{Context, Result};
 use glam::{DVec3, Vec3};
 use holorig_core::capture::Capture;
+use holorig_core::capture::DepthImage;
+use holorig_fusion::density::{DensityScratch, density};
+use holorig_fusion::fusion::NormalMethod;
 use holorig_fusion::integrate::WorldCloud;
-use holorig_fusion::{CameraModel, Fusion, FusionConfig, FusionReport, Status};
+use holorig_fusion::{CameraModel, Fusion, FusionConfig, FusionReport, PaperNormalConfig, Status};
 use holorig_sim::scene::{ID_FLOOR, ID_NONE, ID_OBJECT};
 use holorig_sim::{DepthNoise, GroundTruthFrame, Pacing, RigConfig, SimRig};
 use serde_json::json;
@@ -201,6 +204,39 @@ fn timed_fusions(
         .collect()
 }
 
+/// Empty-room frames per camera the background model is learned from.
+const BACKGROUND_FRAMES: u64 = 4;
+
+fn density_cv(fusion: &Fusion, cameras: usize, with_inserted: bool) -> f64 {
+    let mut scratch = DensityScratch::default();
+    let mut pts = Vec::new();
+    let mut cvs = Vec::new();
+    for k in 0..cameras {
+        let Some(frame) = fusion.frame(k) else {
+            continue;
+        };
+        pts.clear();
+        pts.extend(
+            frame
+                .points
+                .iter()
+                .zip(&frame.status)
+                .filter(|(_, s)| **s == Status::Kept)
+                .map(|(p, _)| *p),
+        );
+        if with_inserted && let Some(r) = fusion.inserted(k) {
+            pts.extend_from_slice(&r.cloud.positions);
+        }
+        // Spacing to the 4th neighbour: the nearest one stays at the dense direction's pitch
+        // on an oblique surface, whatever the sparse direction does.
+        let d = density(&pts, 4, &mut scratch);
+        if d.points > 0 {
+            cvs.push(d.cv as f64);
+        }
+    }
+    cvs.iter().sum::<f64>() / cvs.len().max(1) as f64
+}
+
 fn run_case(args: &Args, name: &'static str, noise: DepthNoise) -> Result<Case> {
     let rig = SimRig::standard(RigConfig {
         seed: args.seed,
@@ -209,6 +245,7 @@ fn run_case(args: &Args, name: &'static str, noise: DepthNoise) -> Result<Case> 
         ..RigConfig::default()
     })
     .context("building the synthetic rig")?;
+    let empty = rig.empty_room();
     let models: Vec<CameraModel> = rig
         .cameras
         .iter()
@@ -216,43 +253,80 @@ fn run_case(args: &Args, name: &'static str, noise: DepthNoise) -> Result<Case> 
         .collect();
     let mut captures = Vec::new();
     let mut truth = Vec::new();
+    let mut backgrounds = Vec::new();
     for k in 0..rig.cameras.len() {
         let mut dev = rig.device(k);
         let mut c = Capture::default();
         dev.render(0, &mut c);
         captures.push(c);
         truth.push(dev.ground_truth(0));
+        let mut dev = empty.device(k);
+        let frames: Vec<DepthImage> = (0..BACKGROUND_FRAMES)
+            .map(|n| {
+                let mut c = Capture::default();
+                dev.render(n, &mut c);
+                c.depth
+            })
+            .collect();
+        backgrounds.push(frames);
     }
     let set: Vec<Option<&Capture>> = captures.iter().map(Some).collect();
+    let new_fusion = |config: FusionConfig| -> Result<Fusion> {
+        let mut f = Fusion::new(models.clone(), config);
+        for (k, frames) in backgrounds.iter().enumerate() {
+            f.learn_background(k, frames)
+                .with_context(|| format!("learning camera {k}'s background"))?;
+        }
+        Ok(f)
+    };
     let config = FusionConfig {
         point_budget: args.point_budget,
         ..FusionConfig::default()
     };
-    let mut fusion = Fusion::new(models, config);
+    let mut fusion = new_fusion(config.clone())?;
     let mut out = WorldCloud::default();
     let reports = timed_fusions(&mut fusion, &set, args.runs, &mut out);
     let step = |f: fn(&FusionReport) -> f64| median(reports.iter().map(f).collect());
     let steps = vec![
-        ("unproject", step(|r| r.times.unproject_ms)),
+        ("prep", step(|r| r.times.prep_ms)),
+        ("normals", step(|r| r.times.normals_ms)),
+        ("illumination", step(|r| r.times.illumination_ms)),
+        ("regularise", step(|r| r.times.regularise_ms)),
         ("integrate", step(|r| r.times.integrate_ms)),
     ];
     let fusion_ms = step(|r| r.times.total_ms);
     let last = reports.last().cloned().unwrap_or_default();
     let index = TruthIndex::new(&truth, 0.01);
     let (normal_error_fast_deg, normal_missing_fast) = index.normal_error_deg(&out, 0.01);
+    let removal = removal(&fusion, &truth);
+    let density_cv_after = density_cv(&fusion, models.len(), true);
+    let density_cv_before = density_cv(&fusion, models.len(), false);
+
+    // The paper's normals: the same fusion with them in place of the grid normals.
+    let mut paper = new_fusion(FusionConfig {
+        normals: NormalMethod::Paper(PaperNormalConfig::default()),
+        ..config
+    })?;
+    let mut paper_out = WorldCloud::default();
+    let paper_reports = timed_fusions(&mut paper, &set, args.runs.min(3), &mut paper_out);
+    let paper_normals_ms = median(paper_reports.iter().map(|r| r.times.normals_ms).collect());
+    let (normal_error_paper_deg, _) = index.normal_error_deg(&paper_out, 0.01);
+    println!(
+        "{name}: fusion {fusion_ms:.1} ms median; normals fast {normal_error_fast_deg:.2} deg, paper {normal_error_paper_deg:.2} deg in {paper_normals_ms:.0} ms"
+    );
     Ok(Case {
         name,
         steps,
         fusion_ms,
         points_in: last.points_in,
         points_out: last.merge.points_out,
-        removal: removal(&fusion, &truth),
+        removal,
         normal_error_fast_deg,
         normal_missing_fast,
-        normal_error_paper_deg: f64::NAN,
-        paper_normals_ms: f64::NAN,
-        density_cv_before: f64::NAN,
-        density_cv_after: f64::NAN,
+        normal_error_paper_deg,
+        paper_normals_ms,
+        density_cv_before,
+        density_cv_after,
     })
 }
 

@@ -5,10 +5,16 @@
 use crate::frame::{CameraFrame, FrameIssue, Status, StatusCounts};
 use crate::integrate::{MergeReport, VoxelMerger, WorldCloud};
 use crate::normals::{GridNormalConfig, GridNormalScratch, PaperNormalConfig, PaperNormals, View};
+use crate::prep::background::{BackgroundError, BackgroundModel};
+use crate::prep::illumination::{
+    self, ColorGain, Correspondence, CorrespondenceFinder, IlluminationConfig, camera_view,
+};
+use crate::prep::{PrepConfig, PrepReport, Preprocessor};
 use crate::regularise::{RegulariseConfig, Regularised, Regulariser};
-use crate::unproject::{CameraModel, unproject};
+use crate::unproject::CameraModel;
 use glam::Vec3;
 use holorig_core::capture::Capture;
+use holorig_core::capture::DepthImage;
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -28,11 +34,33 @@ impl Default for NormalMethod {
     }
 }
 
+/// Illumination compensation: per-camera colour gains solved on overlaps now and then (the
+/// lighting changes slowly; the solve costs several milliseconds), applied to every set.
+#[derive(Clone, Debug, PartialEq)]
+pub struct IlluminationSchedule {
+    /// The correspondence search and solve.
+    pub config: IlluminationConfig,
+    /// Solve on every n-th capture set (1 = every set), from the first.
+    pub every_sets: u32,
+}
+
+impl Default for IlluminationSchedule {
+    fn default() -> Self {
+        Self {
+            config: IlluminationConfig::default(),
+            every_sets: 30,
+        }
+    }
+}
+
 /// Fusion parameters (metres).
 #[derive(Clone, Debug, PartialEq)]
 pub struct FusionConfig {
-    /// Depths kept along the optical axis, metres (the paper keeps 0.1-2.0 m).
-    pub range_m: (f32, f32),
+    /// Per-camera preprocessing: range crop (the paper keeps 0.1-2.0 m), background, box,
+    /// floor, flying pixels, outliers, colour.
+    pub prep: PrepConfig,
+    /// Illumination compensation; `None` skips it.
+    pub illumination: Option<IlluminationSchedule>,
     /// Normals, computed per camera before regularisation (inserted points keep the normal
     /// of the triangle they were inserted in).
     pub normals: NormalMethod,
@@ -47,7 +75,8 @@ pub struct FusionConfig {
 impl Default for FusionConfig {
     fn default() -> Self {
         Self {
-            range_m: (0.1, 2.0),
+            prep: PrepConfig::default(),
+            illumination: Some(IlluminationSchedule::default()),
             normals: NormalMethod::default(),
             regularise: Some(RegulariseConfig::default()),
             voxel_m: 0.005,
@@ -60,8 +89,11 @@ impl Default for FusionConfig {
 /// cameras (CPU time; they run in parallel); `total_ms` is the wall time of the whole set.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StepTimes {
-    /// Unprojection and range crop.
-    pub unproject_ms: f64,
+    /// Preprocessing (unprojection, range crop, background, box, floor, flying pixels,
+    /// outliers, colour).
+    pub prep_ms: f64,
+    /// Illumination compensation: solving (on the sets it runs) and applying the gains.
+    pub illumination_ms: f64,
     /// Normals (grid or paper, whichever is configured).
     pub normals_ms: f64,
     /// Regularisation.
@@ -83,6 +115,8 @@ pub struct CameraReport {
     pub present: bool,
     /// Points inserted by regularisation.
     pub inserted: usize,
+    /// The preprocessing's own report (step times, counts, colour sources).
+    pub prep: PrepReport,
 }
 
 /// What the fusion of one capture set did.
@@ -92,6 +126,11 @@ pub struct FusionReport {
     pub cameras: Vec<CameraReport>,
     /// Points going into the merge (kept pixels plus inserted points).
     pub points_in: usize,
+    /// Colour correspondences found between cameras (on sets that solved the gains).
+    pub correspondences: usize,
+    /// Mean colour difference between cameras on their overlaps after compensation, sRGB
+    /// levels (on sets that solved the gains; NaN-free, 0 when none).
+    pub seam_levels: f32,
     /// The merge.
     pub merge: MergeReport,
     /// Step times.
@@ -114,9 +153,10 @@ impl FusionReport {
     }
 }
 
-#[derive(Default)]
 struct CameraState {
     model: Option<CameraModel>,
+    prep: Preprocessor,
+    gain: ColorGain,
     frame: CameraFrame,
     grid: GridNormalScratch,
     paper: PaperNormals,
@@ -124,27 +164,59 @@ struct CameraState {
     kept_normals: Vec<Vec3>,
     regulariser: Regulariser,
     regularised: Regularised,
-    times: [f64; 3],
+    /// prep, normals, regularisation, applying the colour gain; milliseconds.
+    times: [f64; 4],
 }
 
 impl CameraState {
-    /// Everything this camera does alone, on its own grid.
-    fn process(&mut self, k: usize, capture: Option<&Capture>, config: &FusionConfig) {
-        self.times = [0.0; 3];
+    fn new(k: usize, model: CameraModel) -> Self {
+        Self {
+            model: Some(model),
+            prep: Preprocessor::new(k),
+            gain: ColorGain::IDENTITY,
+            frame: CameraFrame::default(),
+            grid: GridNormalScratch::default(),
+            paper: PaperNormals::default(),
+            kept: Vec::new(),
+            kept_normals: Vec::new(),
+            regulariser: Regulariser::default(),
+            regularised: Regularised::default(),
+            times: [0.0; 4],
+        }
+    }
+
+    /// What this camera does alone before the cameras meet: preprocessing and normals.
+    fn prepare(&mut self, k: usize, capture: Option<&Capture>, config: &FusionConfig) {
+        self.times = [0.0; 4];
         self.regularised.cloud.clear();
         let (Some(model), Some(capture)) = (&self.model, capture) else {
             self.frame.reset(k, 0, 0);
             return;
         };
         let t = Instant::now();
-        unproject(model, k, &capture.depth, config.range_m, &mut self.frame);
+        self.prep.run(model, capture, &config.prep, &mut self.frame);
         self.times[0] = ms(t);
         let t = Instant::now();
         match &config.normals {
-            NormalMethod::Grid(c) => crate::normals::grid_normals(&mut self.frame, c, &mut self.grid),
+            NormalMethod::Grid(c) => {
+                crate::normals::grid_normals(&mut self.frame, c, &mut self.grid)
+            }
             NormalMethod::Paper(c) => self.paper_normals(c),
         }
         self.times[1] = ms(t);
+    }
+
+    /// What it does alone after the colour gains are known: correct its colours, then
+    /// regularise (inserted points take the corrected colours of their triangle).
+    fn finish(&mut self, config: &FusionConfig) {
+        if self.frame.is_empty() {
+            return;
+        }
+        let t = Instant::now();
+        if config.illumination.is_some() && self.gain != ColorGain::IDENTITY {
+            illumination::apply(&self.gain, &mut self.frame);
+        }
+        self.times[3] = ms(t);
         let t = Instant::now();
         if let Some(c) = &config.regularise {
             self.regulariser.config.clone_from(c);
@@ -165,8 +237,12 @@ impl CameraState {
                 .filter(|(_, s)| **s == Status::Kept)
                 .map(|(p, _)| *p),
         );
-        self.paper
-            .compute(&self.kept, View::Point(Vec3::ZERO), config, &mut self.kept_normals);
+        self.paper.compute(
+            &self.kept,
+            View::Point(Vec3::ZERO),
+            config,
+            &mut self.kept_normals,
+        );
         let mut it = self.kept_normals.iter();
         for (n, s) in f.normals.iter_mut().zip(&f.status) {
             if *s == Status::Kept {
@@ -182,6 +258,9 @@ pub struct Fusion {
     config: FusionConfig,
     raw: WorldCloud,
     merger: VoxelMerger,
+    finder: CorrespondenceFinder,
+    correspondences: Vec<Correspondence>,
+    sets: u64,
     report: FusionReport,
 }
 
@@ -194,18 +273,39 @@ impl Fusion {
     pub fn new(models: Vec<CameraModel>, config: FusionConfig) -> Self {
         let cameras = models
             .into_iter()
-            .map(|model| CameraState {
-                model: Some(model),
-                ..CameraState::default()
-            })
+            .enumerate()
+            .map(|(k, model)| CameraState::new(k, model))
             .collect();
         Self {
             cameras,
             config,
             raw: WorldCloud::default(),
             merger: VoxelMerger::default(),
+            finder: CorrespondenceFinder::default(),
+            correspondences: Vec::new(),
+            sets: 0,
             report: FusionReport::default(),
         }
+    }
+
+    /// Learn camera `k`'s background from depth frames of the empty scene (replacing any it
+    /// had); the floor is then fitted from it on the next set.
+    pub fn learn_background<'a>(
+        &mut self,
+        k: usize,
+        frames: impl IntoIterator<Item = &'a DepthImage>,
+    ) -> Result<(), BackgroundError> {
+        let model = BackgroundModel::learn(frames, &self.config.prep.background)?;
+        if let Some(cam) = self.cameras.get_mut(k) {
+            cam.prep.set_background(Some(model));
+            cam.prep.set_floor(None);
+        }
+        Ok(())
+    }
+
+    /// Camera `k`'s colour gain now in use.
+    pub fn color_gain(&self, k: usize) -> Option<ColorGain> {
+        self.cameras.get(k).map(|c| c.gain)
     }
 
     /// The configuration.
@@ -240,7 +340,37 @@ impl Fusion {
         self.cameras
             .par_iter_mut()
             .enumerate()
-            .for_each(|(k, cam)| cam.process(k, captures.get(k).copied().flatten(), config));
+            .for_each(|(k, cam)| cam.prepare(k, captures.get(k).copied().flatten(), config));
+        let t = Instant::now();
+        let mut solved = None;
+        if let Some(ill) = &config.illumination
+            && self.sets.is_multiple_of(ill.every_sets.max(1) as u64)
+        {
+            let views: Vec<_> = self
+                .cameras
+                .iter()
+                .filter_map(|c| {
+                    let model = c.model.as_ref()?;
+                    (!c.frame.is_empty())
+                        .then(|| camera_view(model, &c.frame, Some(c.prep.colour_sources())))
+                })
+                .collect();
+            self.finder
+                .collect(&views, &ill.config, &mut self.correspondences);
+            let gains = illumination::solve(&self.correspondences, self.cameras.len(), &ill.config);
+            for (cam, g) in self.cameras.iter_mut().zip(&gains) {
+                cam.gain = *g;
+            }
+            solved = Some(illumination::seam_levels(
+                &self.correspondences,
+                Some(&gains),
+            ));
+        }
+        let solve_ms = ms(t);
+        self.sets += 1;
+        self.cameras
+            .par_iter_mut()
+            .for_each(|cam| cam.finish(config));
         let t = Instant::now();
         self.raw.clear();
         for (k, cam) in self.cameras.iter().enumerate() {
@@ -262,6 +392,7 @@ impl Fusion {
             rep.present = captures.get(k).copied().flatten().is_some();
             rep.counts = cam.frame.counts();
             rep.inserted = cam.regularised.cloud.len();
+            rep.prep.clone_from(cam.prep.report());
             // Logged when a camera's issues change, not at every frame (30 per second).
             for issue in &cam.frame.issues {
                 if !rep.issues.contains(issue) {
@@ -271,9 +402,14 @@ impl Fusion {
             rep.issues.clone_from(&cam.frame.issues);
         }
         r.points_in = self.raw.len();
+        if let Some(seam) = solved {
+            r.correspondences = self.correspondences.len();
+            r.seam_levels = if seam.is_finite() { seam } else { 0.0 };
+        }
         r.merge = merge;
         r.times = StepTimes {
-            unproject_ms: self.cameras.iter().map(|c| c.times[0]).sum(),
+            prep_ms: self.cameras.iter().map(|c| c.times[0]).sum(),
+            illumination_ms: solve_ms + self.cameras.iter().map(|c| c.times[3]).sum::<f64>(),
             normals_ms: self.cameras.iter().map(|c| c.times[1]).sum(),
             regularise_ms: self.cameras.iter().map(|c| c.times[2]).sum(),
             integrate_ms,

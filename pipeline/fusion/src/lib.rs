@@ -20,6 +20,6 @@ pub use frame::{CameraFrame, FrameIssue, Status, StatusCounts};
 pub use fusion::{Fusion, FusionConfig, FusionReport};
 pub use knn::KdTree;
 pub use normals::{GridNormalConfig, GridNormalScratch, PaperNormalConfig, PaperNormals, View};
-pub use regularise::{RegulariseConfig, Regularised, Regulariser};
 pub use prep::{PrepConfig, PrepReport, PrepTimings, Preprocessor};
+pub use regularise::{RegulariseConfig, Regularised, Regulariser};
 pub use unproject::CameraModel;

@@ -88,7 +88,8 @@ pub fn unproject(
 }
 
 /// [`unproject`], also marking [`Status::Background`] every pixel whose depth is at or beyond
-/// `background_mm[i]` (0 = no background known there). Done here, in the one pass over the
+/// `background_mm[i]` (`u16::MAX` where no background is known: only saturated pixels reach
+/// it, and they are marked first). A table of the wrong size is ignored. Done here, in the one pass over the
 /// image, because most of a frame is background: its points are never computed or stored.
 pub fn unproject_with_background(
     model: &CameraModel,
@@ -132,7 +133,6 @@ pub fn unproject_with_background(
             continue;
         }
         if let Some(b) = background
-            && b[i] != 0
             && d >= b[i]
         {
             *s = Status::Background;
@@ -191,8 +191,8 @@ mod tests {
         let m = model();
         let mut d = DepthImage::new(8, 6);
         d.data_mm[..3].copy_from_slice(&[1000, 1500, 1499]);
-        let mut bg = vec![0u16; 48];
-        bg[..3].copy_from_slice(&[0, 1500, 1500]);
+        let mut bg = vec![u16::MAX; 48];
+        bg[..3].copy_from_slice(&[u16::MAX, 1500, 1500]);
         let mut f = CameraFrame::default();
         unproject_with_background(&m, 0, &d, (0.1, 2.0), Some(&bg), &mut f);
         assert_eq!(

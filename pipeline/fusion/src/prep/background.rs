@@ -155,6 +155,13 @@ impl BackgroundModel {
             }));
     }
 
+    /// Per-pixel limits, millimetres: a pixel is background at depths from its limit on
+    /// (`u16::MAX` where no background is known); for
+    /// [`crate::unproject::unproject_with_background`].
+    pub fn limits_mm(&self) -> &[u16] {
+        &self.limit_mm
+    }
+
     /// Pixels that have a background.
     pub fn known_pixels(&self) -> usize {
         self.depth_m.iter().filter(|&&d| d > 0.0).count()

@@ -14,7 +14,7 @@ pub mod illumination;
 pub mod outlier;
 
 use crate::frame::{CameraFrame, Status, StatusCounts};
-use crate::unproject::{CameraModel, unproject};
+use crate::unproject::{CameraModel, unproject_with_background};
 use holorig_core::capture::Capture;
 use std::time::{Duration, Instant};
 
@@ -182,9 +182,28 @@ impl Preprocessor {
     ) -> &PrepReport {
         let mut t = PrepTimings::default();
         let mut clock = Instant::now();
-        unproject(model, self.camera, &capture.depth, cfg.range_m, frame);
+        // The background test runs inside the unprojection's pass: most of a frame is
+        // background, and its points are then never computed or stored.
+        let limits = match &mut self.background {
+            Some(bg) if cfg.background.enabled => {
+                if bg.config() != &cfg.background {
+                    bg.retune(&cfg.background);
+                }
+                Some(bg.limits_mm())
+            }
+            _ => None,
+        };
+        unproject_with_background(
+            model,
+            self.camera,
+            &capture.depth,
+            cfg.range_m,
+            limits,
+            frame,
+        );
         t.unproject = lap(&mut clock);
-        // Fit the floor before the background removes it from the kept points.
+        // Fit the floor (from the background model when there is one, which still holds the
+        // floor the frame's background test removed).
         let mut floor_fit_time = Duration::ZERO;
         if cfg.floor.enabled && self.floor.is_none() && cfg.floor.auto_fit {
             if self.floor_wait == 0 {
@@ -201,14 +220,6 @@ impl Preprocessor {
             } else {
                 self.floor_wait -= 1;
             }
-        }
-        if cfg.background.enabled
-            && let Some(bg) = &mut self.background
-        {
-            if bg.config() != &cfg.background {
-                bg.retune(&cfg.background);
-            }
-            bg.apply(&capture.depth, frame);
         }
         t.background = lap(&mut clock);
         if let Some(b) = &cfg.bounds {
