@@ -42,7 +42,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             raw.push_frame(m, f);
         }
         let t2 = Instant::now();
-        let r = merger.merge_within_budget(&raw, 0.005, 200_000, &mut out);
+        let r = merger.merge_within_budget(&[&raw], 0.005, 200_000, &mut out);
         let t3 = Instant::now();
         println!(
             "run {run}: unproject {:.2} ms, to world {:.2} ms ({} pts), merge {:.2} ms -> {} pts ({} passes)",

@@ -179,9 +179,22 @@ impl CameraFrame {
 
     /// Pixel counts per status.
     pub fn counts(&self) -> StatusCounts {
+        // Four histograms, merged at the end: one counter per element would make every
+        // increment wait on the last (the grid is 368k pixels, counted every frame).
+        let mut h = [[0usize; Status::ALL.len()]; 4];
+        let mut chunks = self.status.chunks_exact(4);
+        for c in &mut chunks {
+            h[0][c[0] as usize] += 1;
+            h[1][c[1] as usize] += 1;
+            h[2][c[2] as usize] += 1;
+            h[3][c[3] as usize] += 1;
+        }
+        for s in chunks.remainder() {
+            h[0][*s as usize] += 1;
+        }
         let mut c = StatusCounts::default();
-        for s in &self.status {
-            c.0[*s as usize] += 1;
+        for (k, v) in c.0.iter_mut().enumerate() {
+            *v = h.iter().map(|x| x[k]).sum();
         }
         c
     }
@@ -194,5 +207,59 @@ impl CameraFrame {
     }
 }
 
+/// Row and column of grid indices by a multiply instead of two integer divisions (these run
+/// per kept pixel in several steps; a 64-bit division costs tens of cycles).
+#[derive(Clone, Copy, Debug)]
+pub struct GridIndex {
+    width: usize,
+    inv_width: f64,
+}
+
+impl GridIndex {
+    /// For a grid `width` pixels wide (at least 1).
+    pub fn new(width: usize) -> Self {
+        let width = width.max(1);
+        Self {
+            width,
+            inv_width: 1.0 / width as f64,
+        }
+    }
+
+    /// (u, v) = (column, row) of index `i`. Exact for grids of fewer than 2^40 pixels: the
+    /// half-pixel offset keeps the product away from integer boundaries.
+    #[inline]
+    pub fn uv(&self, i: usize) -> (usize, usize) {
+        let v = ((i as f64 + 0.5) * self.inv_width) as usize;
+        (i - v * self.width, v)
+    }
+}
+
 /// Colour given to points whose colour is unknown.
 pub const GREY: [u8; 3] = [128, 128, 128];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grid_index_matches_division() {
+        for w in [1usize, 7, 320, 640, 1024, 4096] {
+            let g = GridIndex::new(w);
+            for i in (0..w * 3000).step_by(w / 7 + 1).chain([w * 3000 - 1]) {
+                assert_eq!(g.uv(i), (i % w, i / w), "w {w} i {i}");
+            }
+        }
+    }
+
+    #[test]
+    fn counts_cover_every_pixel() {
+        let mut f = CameraFrame::default();
+        f.reset(0, 7, 3);
+        f.status[4] = Status::Kept;
+        f.status[20] = Status::Floor;
+        let c = f.counts();
+        assert_eq!(c.total(), 21);
+        assert_eq!((c.get(Status::Kept), c.get(Status::Floor)), (1, 1));
+        assert_eq!(c.get(Status::NoDepth), 19);
+    }
+}

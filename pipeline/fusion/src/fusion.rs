@@ -53,6 +53,9 @@ impl Default for IlluminationSchedule {
     }
 }
 
+/// Most cameras one fusion takes (a rig has up to 9; camera indices are stored as `u8`).
+pub const MAX_CAMERAS: usize = 32;
+
 /// Fusion parameters (metres).
 #[derive(Clone, Debug, PartialEq)]
 pub struct FusionConfig {
@@ -164,8 +167,11 @@ struct CameraState {
     kept_normals: Vec<Vec3>,
     regulariser: Regulariser,
     regularised: Regularised,
-    /// prep, normals, regularisation, applying the colour gain; milliseconds.
-    times: [f64; 4],
+    /// This camera's points (kept and inserted) in the world frame, for the merge.
+    world: WorldCloud,
+    /// prep, normals, regularisation, applying the colour gain, into the world frame;
+    /// milliseconds.
+    times: [f64; 5],
 }
 
 impl CameraState {
@@ -181,14 +187,16 @@ impl CameraState {
             kept_normals: Vec::new(),
             regulariser: Regulariser::default(),
             regularised: Regularised::default(),
-            times: [0.0; 4],
+            world: WorldCloud::default(),
+            times: [0.0; 5],
         }
     }
 
     /// What this camera does alone before the cameras meet: preprocessing and normals.
     fn prepare(&mut self, k: usize, capture: Option<&Capture>, config: &FusionConfig) {
-        self.times = [0.0; 4];
+        self.times = [0.0; 5];
         self.regularised.cloud.clear();
+        self.world.clear();
         let (Some(model), Some(capture)) = (&self.model, capture) else {
             self.frame.reset(k, 0, 0);
             return;
@@ -209,6 +217,7 @@ impl CameraState {
     /// What it does alone after the colour gains are known: correct its colours, then
     /// regularise (inserted points take the corrected colours of their triangle).
     fn finish(&mut self, config: &FusionConfig) {
+        let Some(model) = &self.model else { return };
         if self.frame.is_empty() {
             return;
         }
@@ -223,6 +232,14 @@ impl CameraState {
             self.regulariser.run(&self.frame, &mut self.regularised);
         }
         self.times[2] = ms(t);
+        let t = Instant::now();
+        self.world
+            .push_pixels(model, &self.frame, self.prep.candidates());
+        let r = &self.regularised.cloud;
+        let k = self.frame.camera;
+        self.world
+            .push_camera_points(model, k, &r.positions, &r.colors, &r.normals);
+        self.times[4] = ms(t);
     }
 
     /// The paper's normals over this camera's kept points, oriented toward the camera (the
@@ -256,7 +273,7 @@ impl CameraState {
 pub struct Fusion {
     cameras: Vec<CameraState>,
     config: FusionConfig,
-    raw: WorldCloud,
+    empty: WorldCloud,
     merger: VoxelMerger,
     finder: CorrespondenceFinder,
     correspondences: Vec<Correspondence>,
@@ -269,17 +286,18 @@ fn ms(t: Instant) -> f64 {
 }
 
 impl Fusion {
-    /// A fusion worker for cameras `models` (index = the captures' camera index).
+    /// A fusion worker for cameras `models` (index = the captures' camera index). At most [`MAX_CAMERAS`] are used.
     pub fn new(models: Vec<CameraModel>, config: FusionConfig) -> Self {
         let cameras = models
             .into_iter()
+            .take(MAX_CAMERAS)
             .enumerate()
             .map(|(k, model)| CameraState::new(k, model))
             .collect();
         Self {
             cameras,
             config,
-            raw: WorldCloud::default(),
+            empty: WorldCloud::default(),
             merger: VoxelMerger::default(),
             finder: CorrespondenceFinder::default(),
             correspondences: Vec::new(),
@@ -328,9 +346,9 @@ impl Fusion {
         self.cameras.get(k).map(|c| &c.regularised)
     }
 
-    /// The cloud of the last set as integrated, before the merge (world frame).
-    pub fn integrated(&self) -> &WorldCloud {
-        &self.raw
+    /// Camera `k`'s points of the last set in the world frame, before the merge.
+    pub fn integrated(&self, k: usize) -> Option<&WorldCloud> {
+        self.cameras.get(k).map(|c| &c.world)
     }
 
     /// Fuse one capture set (`captures[k]` from camera k, `None` where missing) into `out`.
@@ -372,27 +390,29 @@ impl Fusion {
             .par_iter_mut()
             .for_each(|cam| cam.finish(config));
         let t = Instant::now();
-        self.raw.clear();
-        for (k, cam) in self.cameras.iter().enumerate() {
-            let Some(model) = &cam.model else { continue };
-            self.raw.push_frame(model, &cam.frame);
-            let r = &cam.regularised.cloud;
-            self.raw
-                .push_camera_points(model, k, &r.positions, &r.colors, &r.normals);
+        let mut inputs = [&self.empty; MAX_CAMERAS];
+        for (slot, cam) in inputs.iter_mut().zip(&self.cameras) {
+            *slot = &cam.world;
         }
+        let inputs = &inputs[..self.cameras.len().min(MAX_CAMERAS)];
+        let points_in = inputs.iter().map(|c| c.len()).sum();
         let merge =
             self.merger
-                .merge_within_budget(&self.raw, config.voxel_m, config.point_budget, out);
-        let integrate_ms = ms(t);
+                .merge_within_budget(inputs, config.voxel_m, config.point_budget, out);
+        let integrate_ms = ms(t) + self.cameras.iter().map(|c| c.times[4]).sum::<f64>();
 
         let r = &mut self.report;
         r.cameras
             .resize_with(self.cameras.len(), CameraReport::default);
         for ((k, cam), rep) in self.cameras.iter().enumerate().zip(r.cameras.iter_mut()) {
             rep.present = captures.get(k).copied().flatten().is_some();
-            rep.counts = cam.frame.counts();
-            rep.inserted = cam.regularised.cloud.len();
             rep.prep.clone_from(cam.prep.report());
+            rep.counts = if rep.present {
+                rep.prep.counts
+            } else {
+                StatusCounts::default()
+            };
+            rep.inserted = cam.regularised.cloud.len();
             // Logged when a camera's issues change, not at every frame (30 per second).
             for issue in &cam.frame.issues {
                 if !rep.issues.contains(issue) {
@@ -401,7 +421,7 @@ impl Fusion {
             }
             rep.issues.clone_from(&cam.frame.issues);
         }
-        r.points_in = self.raw.len();
+        r.points_in = points_in;
         if let Some(seam) = solved {
             r.correspondences = self.correspondences.len();
             r.seam_levels = if seam.is_finite() { seam } else { 0.0 };

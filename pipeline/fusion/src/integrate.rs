@@ -60,6 +60,19 @@ impl WorldCloud {
         }
     }
 
+    /// Append `frame`'s kept pixels among `pixels` (indices into its grid) moved into the
+    /// world frame by `model`: [`Self::push_frame`] without the scan of the whole grid.
+    pub fn push_pixels(&mut self, model: &CameraModel, frame: &CameraFrame, pixels: &[u32]) {
+        let camera = camera_id(frame.camera);
+        for &i in pixels {
+            let i = i as usize;
+            if frame.status.get(i) == Some(&Status::Kept) {
+                let (p, c, n) = (frame.points[i], frame.colors[i], frame.normals[i]);
+                self.push(model.to_world(p), c, model.rotate_to_world(n), camera);
+            }
+        }
+    }
+
     /// Append camera-frame points (`positions`, `colors`, `normals` of equal length) moved
     /// into the world frame by `model`.
     pub fn push_camera_points(
@@ -153,48 +166,103 @@ fn home_slot(key: u64, run_bits: u32) -> (u64, u64) {
 }
 
 impl Part {
-    /// Accumulate the points of `input` whose voxel falls in share `part` of `parts`.
-    fn accumulate(&mut self, input: &WorldCloud, inv: f32, part: u64, parts: u64) {
+    /// Accumulate the points of `inputs` whose voxel falls in share `part` of `parts`.
+    fn accumulate(&mut self, inputs: &[&WorldCloud], inv: f32, part: u64, parts: u64) {
         self.cells.clear();
-        let n = input.len();
+        let n: usize = inputs.iter().map(|c| c.len()).sum();
         let size = (2 * n / parts as usize).next_power_of_two().max(1024);
         self.slots.clear();
         self.slots.resize(size, EMPTY);
         let mask = (size - 1) as u64;
         let run_bits = size.trailing_zeros() - 9;
-        let c = &input.cloud;
-        for i in 0..n {
-            let p = c.positions[i];
-            let Some(key) = voxel_key(p, inv) else {
-                continue;
-            };
-            let (share, mut slot) = home_slot(key, run_bits);
-            if share % parts != part {
-                continue;
-            }
-            let cell = loop {
-                let s = self.slots[slot as usize];
-                if s == EMPTY {
-                    self.slots[slot as usize] = self.cells.len() as u32;
-                    self.cells.push(Cell {
-                        key,
-                        camera: input.cameras[i],
-                        ..Cell::default()
-                    });
-                    break self.cells.len() - 1;
+        for input in inputs {
+            let c = &input.cloud;
+            for i in 0..input.len() {
+                let p = c.positions[i];
+                let Some(key) = voxel_key(p, inv) else {
+                    continue;
+                };
+                let (share, mut slot) = home_slot(key, run_bits);
+                if share % parts != part {
+                    continue;
                 }
-                if self.cells[s as usize].key == key {
-                    break s as usize;
+                let cell = loop {
+                    let s = self.slots[slot as usize];
+                    if s == EMPTY {
+                        self.slots[slot as usize] = self.cells.len() as u32;
+                        self.cells.push(Cell {
+                            key,
+                            camera: input.cameras[i],
+                            ..Cell::default()
+                        });
+                        break self.cells.len() - 1;
+                    }
+                    if self.cells[s as usize].key == key {
+                        break s as usize;
+                    }
+                    slot = (slot + 1) & mask;
+                };
+                let cell = &mut self.cells[cell];
+                cell.position += p;
+                cell.normal += c.normals[i];
+                for (a, b) in cell.color.iter_mut().zip(c.colors[i]) {
+                    *a += b as u32;
                 }
-                slot = (slot + 1) & mask;
-            };
-            let cell = &mut self.cells[cell];
-            cell.position += p;
-            cell.normal += c.normals[i];
-            for (a, b) in cell.color.iter_mut().zip(c.colors[i]) {
-                *a += b as u32;
+                cell.count += 1;
             }
-            cell.count += 1;
+        }
+    }
+
+    /// Write the merged points of this share into `out` (slices of its length).
+    fn emit(
+        &self,
+        positions: &mut [Vec3],
+        colors: &mut [[u8; 3]],
+        normals: &mut [Vec3],
+        cameras: &mut [u8],
+    ) {
+        for ((((cell, p), c), n), cam) in self
+            .cells
+            .iter()
+            .zip(positions)
+            .zip(colors)
+            .zip(normals)
+            .zip(cameras)
+        {
+            let k = cell.count;
+            // The count is at least 1 for every cell; the reciprocal spares three divisions.
+            let r = 1.0 / k as f32;
+            *p = cell.position * r;
+            *c = cell.color.map(|v| (v as f32 * r + 0.5) as u8);
+            *n = cell.normal.normalize_or_zero();
+            *cam = cell.camera;
+        }
+    }
+}
+
+/// Each share writes its own run of the output, in parallel (by halves, through `join`: no
+/// allocation).
+fn emit_shares(
+    parts: &[Part],
+    positions: &mut [Vec3],
+    colors: &mut [[u8; 3]],
+    normals: &mut [Vec3],
+    cameras: &mut [u8],
+) {
+    match parts {
+        [] => {}
+        [one] => one.emit(positions, colors, normals, cameras),
+        _ => {
+            let (left, right) = parts.split_at(parts.len() / 2);
+            let m: usize = left.iter().map(|p| p.cells.len()).sum();
+            let (p0, p1) = positions.split_at_mut(m);
+            let (c0, c1) = colors.split_at_mut(m);
+            let (n0, n1) = normals.split_at_mut(m);
+            let (a0, a1) = cameras.split_at_mut(m);
+            rayon::join(
+                || emit_shares(left, p0, c0, n0, a0),
+                || emit_shares(right, p1, c1, n1, a1),
+            );
         }
     }
 }
@@ -204,23 +272,31 @@ impl VoxelMerger {
     /// position and colour, the normalised sum of normals and the camera of its first point.
     /// Points with non-finite positions are dropped. Runs on the current rayon pool.
     pub fn merge(&mut self, input: &WorldCloud, voxel_m: f32, out: &mut WorldCloud) {
-        out.clear();
+        self.merge_all(&[input], voxel_m, out);
+    }
+
+    /// [`Self::merge`] of the union of several clouds (one per camera, say).
+    pub fn merge_all(&mut self, inputs: &[&WorldCloud], voxel_m: f32, out: &mut WorldCloud) {
         let parts = rayon::current_num_threads().clamp(1, 16);
         self.parts.resize_with(parts, Part::default);
         let inv = 1.0 / voxel_m.max(1e-6);
         self.parts
             .par_iter_mut()
             .enumerate()
-            .for_each(|(j, part)| part.accumulate(input, inv, j as u64, parts as u64));
-        for cell in self.parts.iter().flat_map(|p| &p.cells) {
-            let k = cell.count;
-            out.push(
-                cell.position / k as f32,
-                cell.color.map(|v| ((v + k / 2) / k) as u8),
-                cell.normal.normalize_or_zero(),
-                cell.camera,
-            );
-        }
+            .for_each(|(j, part)| part.accumulate(inputs, inv, j as u64, parts as u64));
+        let total: usize = self.parts.iter().map(|p| p.cells.len()).sum();
+        let c = &mut out.cloud;
+        c.positions.resize(total, Vec3::ZERO);
+        c.colors.resize(total, [0; 3]);
+        c.normals.resize(total, Vec3::ZERO);
+        out.cameras.resize(total, NO_CAMERA);
+        emit_shares(
+            &self.parts,
+            &mut c.positions,
+            &mut c.colors,
+            &mut c.normals,
+            &mut out.cameras,
+        );
     }
 
     /// Merge with `voxel_m`, and coarser voxels while the result exceeds `budget` points (the
@@ -228,7 +304,7 @@ impl VoxelMerger {
     /// decimate evenly if still over.
     pub fn merge_within_budget(
         &mut self,
-        input: &WorldCloud,
+        inputs: &[&WorldCloud],
         voxel_m: f32,
         budget: usize,
         out: &mut WorldCloud,
@@ -236,7 +312,7 @@ impl VoxelMerger {
         let mut voxel = voxel_m;
         let mut passes = 0;
         loop {
-            self.merge(input, voxel, out);
+            self.merge_all(inputs, voxel, out);
             passes += 1;
             if out.len() <= budget || passes == 4 {
                 break;
@@ -246,7 +322,7 @@ impl VoxelMerger {
         let before = out.len();
         decimate(out, budget);
         MergeReport {
-            points_in: input.len(),
+            points_in: inputs.iter().map(|c| c.len()).sum(),
             points_out: out.len(),
             voxel_m: voxel,
             passes,
@@ -352,13 +428,13 @@ mod tests {
             }
         }
         let (mut m, mut out) = (VoxelMerger::default(), WorldCloud::default());
-        let r = m.merge_within_budget(&c, 0.002, 10_000, &mut out);
+        let r = m.merge_within_budget(&[&c], 0.002, 10_000, &mut out);
         assert!(out.len() <= 10_000, "{r:?}");
         // Coarsening, not decimation, did most of the work.
         assert!(r.voxel_m >= 0.009 && r.passes >= 2, "{r:?}");
         assert!(out.len() > 5_000, "{r:?}");
         assert!(out.cloud.positions.iter().all(|p| p.is_finite()));
-        let r = m.merge_within_budget(&c, 0.002, 1_000_000, &mut out);
+        let r = m.merge_within_budget(&[&c], 0.002, 1_000_000, &mut out);
         assert_eq!((r.passes, r.decimated, out.len()), (1, 0, 250_000));
     }
 }

@@ -252,8 +252,10 @@ impl Regulariser {
     fn grid_triangle(&mut self, frame: &CameraFrame, t: [usize; 3], out: &mut Regularised) {
         let p = t.map(|i| frame.points[i]);
         let face = (p[1] - p[0]).cross(p[2] - p[0]);
-        // The tangent-plane area is at most the face's: most triangles stop here.
-        if !exceeds(0.5 * face.length() as f64, self.config.max_area_m2 as f64) {
+        // Squared, in f32, without a root: this runs for every grid triangle, and the
+        // tangent-plane area is at most the face's, so most triangles stop here.
+        let twice = 2.0 * self.config.max_area_m2;
+        if !exceeds_f32(face.length_squared(), twice * twice) {
             return;
         }
         let jump = self.config.max_jump;
@@ -265,6 +267,12 @@ impl Regulariser {
         }
         // The triangle's normal before any split: its vertices' grid normals, else its face.
         let mean = t.iter().map(|&i| frame.normals[i]).sum::<Vec3>();
+        // Tangent area test on the unnormalised mean (|face . m| > 2A |m|), again squared.
+        let along = face.dot(mean);
+        if mean != Vec3::ZERO && !exceeds_f32(along * along, twice * twice * mean.length_squared())
+        {
+            return;
+        }
         let normal = mean.try_normalize().unwrap_or_else(|| {
             let f = face.normalize_or_zero();
             if f.dot(p[0]) > 0.0 { -f } else { f }
@@ -384,6 +392,12 @@ fn tangent_area(cross: DVec3, normal: Vec3) -> f64 {
 /// `x > limit`, false for NaN: a NaN area or jump never passes a test.
 #[inline]
 fn exceeds(x: f64, limit: f64) -> bool {
+    x > limit
+}
+
+/// `x > limit` in f32, false for NaN.
+#[inline]
+fn exceeds_f32(x: f32, limit: f32) -> bool {
     x > limit
 }
 

@@ -89,8 +89,10 @@ pub fn unproject(
 
 /// [`unproject`], also marking [`Status::Background`] every pixel whose depth is at or beyond
 /// `background_mm[i]` (`u16::MAX` where no background is known: only saturated pixels reach
-/// it, and they are marked first). A table of the wrong size is ignored. Done here, in the one pass over the
-/// image, because most of a frame is background: its points are never computed or stored.
+/// it, and they are marked first). A table of the wrong size is ignored. Done here, in the
+/// one pass over the image, because most of a frame is background: its points are never
+/// computed or stored. A pixel gets the first reason that applies, in this order: no depth,
+/// saturated, out of range, background, no ray.
 pub fn unproject_with_background(
     model: &CameraModel,
     camera: usize,
@@ -123,11 +125,8 @@ pub fn unproject_with_background(
             continue;
         }
         any_unsaturated = true;
-        let ray = model.rays[i];
-        if ray[0].is_nan() {
-            *s = Status::InvalidRay;
-            continue;
-        }
+        // The integer tests first: the ray table (8 bytes a pixel) is then read only for the
+        // pixels that survive them.
         if d < lo || d > hi {
             *s = Status::OutOfRange;
             continue;
@@ -136,6 +135,11 @@ pub fn unproject_with_background(
             && d >= b[i]
         {
             *s = Status::Background;
+            continue;
+        }
+        let ray = model.rays[i];
+        if ray[0].is_nan() {
+            *s = Status::InvalidRay;
             continue;
         }
         let z = d as f32 * 1e-3;

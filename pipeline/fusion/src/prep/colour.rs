@@ -259,6 +259,7 @@ pub fn apply(
 
     let proj = ColourProjector::new(model);
     let cell = cfg.cell_px.max(1);
+    let inv_cell = 1.0 / cell as f32;
     // Cell bounds of the projected points: the z-buffer covers only them (the object fills
     // a small part of the colour image), with one cell of margin all round so the 3 x 3 test
     // needs no bounds checks.
@@ -270,7 +271,10 @@ pub fn apply(
         match proj.project(frame.points[i]) {
             Some([u, v, z]) => {
                 // Inside the image: rounding gives a pixel in [0, width) x [0, height).
-                let (cu, cv) = ((u + 0.5) as u32 / cell, (v + 0.5) as u32 / cell);
+                // A multiply, not two integer divisions (a third of this loop's time); the
+                // cell of a point is computed once, so splat and test agree whatever the
+                // rounding.
+                let (cu, cv) = (((u + 0.5) * inv_cell) as u32, ((v + 0.5) * inv_cell) as u32);
                 c0 = [c0[0].min(cu), c0[1].min(cv)];
                 c1 = [c1[0].max(cu), c1[1].max(cv)];
                 scratch.projected.push(Projected {
@@ -336,6 +340,7 @@ fn fill_from_neighbours(
     stats: &mut ColourStats,
 ) {
     let w = frame.width;
+    let grid = crate::frame::GridIndex::new(w);
     let n = frame.len();
     for _ in 0..cfg.fill_passes {
         if scratch.pending.is_empty() {
@@ -347,7 +352,7 @@ fn fill_from_neighbours(
             let i = pixel as usize;
             let z = frame.points[i].z;
             let tol = cfg.occlusion_tol_m + cfg.occlusion_tol_fraction * z;
-            let (u, v) = (i % w, i / w);
+            let (u, v) = grid.uv(i);
             let nbrs = [
                 (u > 0).then(|| i - 1),
                 (u + 1 < w).then(|| i + 1),

@@ -161,6 +161,12 @@ impl Preprocessor {
         self.floor
     }
 
+    /// The pixels kept after background subtraction and the box (some may have been removed
+    /// by a later step since: check their status).
+    pub fn candidates(&self) -> &[u32] {
+        &self.kept
+    }
+
     /// Where each pixel's colour came from in the last run (for illumination correspondences).
     pub fn colour_sources(&self) -> &[ColourSource] {
         self.colour.sources()

@@ -39,13 +39,14 @@ impl Default for OutlierConfig {
 /// marked.
 pub fn apply(frame: &mut CameraFrame, cfg: &OutlierConfig, pixels: Pixels) -> usize {
     let (w, h) = (frame.width, frame.height);
+    let grid = crate::frame::GridIndex::new(w);
     if frame.len() != w * h {
         return 0;
     }
     let k = cfg.window_half;
     let mut n = 0;
     pixels.each(w * h, |i| {
-        let (u, v) = (i % w, i / w);
+        let (u, v) = grid.uv(i);
         let (v0, v1) = (v.saturating_sub(k), (v + k).min(h - 1));
         if frame.status[i] == Status::Kept {
             let p = frame.points[i];

@@ -1,0 +1,94 @@
+//! Time the whole fusion of one synthetic capture set, step by step (release build):
+//! `cargo run --release -p holorig-fusion --example fusion_profile [-- RUNS [THREADS]]`.
+
+use holorig_core::capture::{Capture, DepthImage};
+use holorig_fusion::integrate::WorldCloud;
+use holorig_fusion::{CameraModel, Fusion, FusionConfig};
+use holorig_sim::{Pacing, RigConfig, SimRig};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let mut args = std::env::args().skip(1);
+    let runs: usize = args.next().and_then(|a| a.parse().ok()).unwrap_or(20);
+    let threads: usize = args.next().and_then(|a| a.parse().ok()).unwrap_or(0);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?;
+    let rig = SimRig::standard(RigConfig {
+        pacing: Pacing::AsFastAsPossible,
+        ..RigConfig::default()
+    })?;
+    let empty = rig.empty_room();
+    let models: Vec<CameraModel> = rig
+        .cameras
+        .iter()
+        .map(|c| CameraModel::new(&rig.calibration, &c.depth_to_world))
+        .collect();
+    let mut config = FusionConfig::default();
+    if let (Some(reg), Some(a)) = (
+        &mut config.regularise,
+        args.next().and_then(|a| a.parse().ok()),
+    ) {
+        reg.max_area_m2 = a;
+    }
+    let mut fusion = Fusion::new(models.clone(), config);
+    let mut captures = Vec::new();
+    for k in 0..models.len() {
+        let mut c = Capture::default();
+        rig.device(k).render(0, &mut c);
+        captures.push(c);
+        let mut dev = empty.device(k);
+        let frames: Vec<DepthImage> = (0..3)
+            .map(|n| {
+                let mut c = Capture::default();
+                dev.render(n, &mut c);
+                c.depth
+            })
+            .collect();
+        fusion.learn_background(k, &frames)?;
+    }
+    let set: Vec<Option<&Capture>> = captures.iter().map(Some).collect();
+    let mut out = WorldCloud::default();
+    let mut totals = Vec::new();
+    pool.install(|| {
+        for run in 0..runs {
+            let r = fusion.fuse(&set, &mut out);
+            let t = r.times;
+            totals.push(t.total_ms);
+            if run < 3 || run + 1 == runs {
+                let mut prep = [0.0f64; 7];
+                let mut names = [""; 7];
+                for c in &r.cameras {
+                    for (j, (name, d)) in c.prep.timings.steps().iter().enumerate() {
+                        prep[j] += d.as_secs_f64() * 1e3;
+                        names[j] = name;
+                    }
+                }
+                let inserted: usize = r.cameras.iter().map(|c| c.inserted).sum();
+                println!(
+                    "run {run}: total {:.1} ms | prep {:.1} ({}) | normals {:.1} | illum {:.1} | regularise {:.1} ({inserted} inserted) | integrate {:.1} ({} -> {})",
+                    t.total_ms,
+                    t.prep_ms,
+                    names
+                        .iter()
+                        .zip(prep)
+                        .map(|(n, v)| format!("{n} {v:.1}"))
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                    t.normals_ms,
+                    t.illumination_ms,
+                    t.regularise_ms,
+                    t.integrate_ms,
+                    r.points_in,
+                    r.merge.points_out,
+                );
+            }
+        }
+    });
+    totals.sort_by(f64::total_cmp);
+    println!(
+        "median total {:.1} ms over {runs} runs on {} threads",
+        totals[totals.len() / 2],
+        pool.current_num_threads()
+    );
+    Ok(())
+}
