@@ -4,17 +4,19 @@ use anyhow::{Context, Result, bail};
 use glam::{DVec3, Vec3};
 use holorig_cgh::{HologramGeometry, PhaseLut, Reconstructor, Zone, field_from_phase_levels};
 use holorig_config::RigFile;
-use holorig_core::capture::Capture;
+use holorig_core::capture::{Capture, DepthImage};
 use holorig_core::image_io::{tone_map, write_gray8, write_rgb8};
 use holorig_core::ply::{PlyFormat, read_ply_file, write_ply_file};
 use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
-use holorig_pipeline::fuse::FusionConfig;
+use holorig_fusion::prep::background::WorldBox;
+use holorig_fusion::{FusionConfig, PrepConfig};
 use holorig_pipeline::group::GroupingConfig;
 use holorig_pipeline::viewer::{HologramConfig, ViewerConfig, channel_of};
 use holorig_pipeline::{PipelineConfig, PipelineReport, RunningPipeline};
 use holorig_sim::scene::{Motion, Scene};
 use holorig_sim::{DepthNoise, Pacing, RigConfig, SimRig};
 use holorig_slm::{FileMode, FileSink};
+use rayon::prelude::*;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -53,6 +55,28 @@ impl SlmOutput for Keep {
     }
 }
 
+/// `frames` depth frames of the empty room per camera of `rig` (none when 0), rendered in
+/// parallel.
+pub fn empty_scene_frames(rig: &SimRig, frames: u32) -> Vec<Vec<DepthImage>> {
+    if frames == 0 {
+        return Vec::new();
+    }
+    let empty = rig.empty_room();
+    (0..rig.cameras.len())
+        .into_par_iter()
+        .map(|k| {
+            let mut dev = empty.device(k);
+            (0..frames as u64)
+                .map(|n| {
+                    let mut c = Capture::default();
+                    dev.render(n, &mut c);
+                    c.depth
+                })
+                .collect()
+        })
+        .collect()
+}
+
 /// The pipeline configuration a rig file describes, for the given synthetic rig.
 pub fn pipeline_config(file: &RigFile, rig: &SimRig) -> PipelineConfig {
     let f = &file.fusion;
@@ -77,13 +101,19 @@ pub fn pipeline_config(file: &RigFile, rig: &SimRig) -> PipelineConfig {
     PipelineConfig {
         grouping,
         fusion: FusionConfig {
-            range_m: (f.range_m[0] as f32, f.range_m[1] as f32),
-            roi_min_m: v3(f.roi_min_m),
-            roi_max_m: v3(f.roi_max_m),
+            prep: PrepConfig {
+                range_m: (f.range_m[0] as f32, f.range_m[1] as f32),
+                bounds: Some(WorldBox {
+                    min_m: v3(f.roi_min_m),
+                    max_m: v3(f.roi_max_m),
+                }),
+                ..PrepConfig::default()
+            },
             voxel_m: f.voxel_m as f32,
             point_budget: f.point_budget,
             ..FusionConfig::default()
         },
+        backgrounds: Vec::new(),
         hologram,
         viewers: file
             .viewers
@@ -96,6 +126,7 @@ pub fn pipeline_config(file: &RigFile, rig: &SimRig) -> PipelineConfig {
         queue_depth: file.pipeline.queue_depth,
         capture_timeout: Duration::from_millis(100),
         cgh_helper_threads: 0,
+        fusion_threads: 0,
     }
 }
 
@@ -286,7 +317,14 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     write_previews(&rig, out)?;
     println!("wrote per-camera depth and colour previews of frame 0");
 
-    let config = pipeline_config(&file, &rig);
+    let mut config = pipeline_config(&file, &rig);
+    config.backgrounds = empty_scene_frames(&rig, file.fusion.background_frames);
+    if !config.backgrounds.is_empty() {
+        println!(
+            "learning each camera's background from {} frames of the empty room",
+            file.fusion.background_frames
+        );
+    }
     let geometry = SlmGeometry {
         width: file.hologram.width,
         height: file.hologram.height,

@@ -2,10 +2,12 @@
 #![allow(dead_code)]
 
 use glam::DVec3;
+use glam::Vec3;
 use holorig_cgh::HologramGeometry;
 use holorig_core::slm::SlmGeometry;
+use holorig_fusion::prep::background::WorldBox;
+use holorig_fusion::{FusionConfig, PrepConfig};
 use holorig_pipeline::PipelineConfig;
-use holorig_pipeline::fuse::FusionConfig;
 use holorig_pipeline::group::GroupingConfig;
 use holorig_pipeline::viewer::{HologramConfig, ViewerConfig};
 use holorig_sim::scene::{Motion, ObjectGeometry, Scene, person};
@@ -44,9 +46,18 @@ pub fn pipeline_config(
     PipelineConfig {
         grouping,
         fusion: FusionConfig {
+            prep: PrepConfig {
+                // The demo's box around the person (config/demo.toml).
+                bounds: Some(WorldBox {
+                    min_m: Vec3::new(-0.7, -0.7, 0.03),
+                    max_m: Vec3::new(0.7, 0.7, 2.1),
+                }),
+                ..PrepConfig::default()
+            },
             point_budget: 3000,
             ..FusionConfig::default()
         },
+        backgrounds: Vec::new(),
         hologram: HologramConfig::new(
             HologramGeometry {
                 width: side,
@@ -68,6 +79,7 @@ pub fn pipeline_config(
         queue_depth: 2,
         capture_timeout: Duration::from_millis(50),
         cgh_helper_threads: 1,
+        fusion_threads: 0,
     }
 }
 

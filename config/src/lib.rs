@@ -81,6 +81,9 @@ pub struct FusionSection {
     pub voxel_m: f64,
     /// Most points in the fused cloud.
     pub point_budget: usize,
+    /// Frames of the empty scene each camera's background model is learned from at start
+    /// (0 = no background model; the box and the floor fit still apply).
+    pub background_frames: u32,
 }
 
 impl Default for FusionSection {
@@ -91,6 +94,7 @@ impl Default for FusionSection {
             roi_max_m: [0.7, 0.7, 2.1],
             voxel_m: 0.005,
             point_budget: 12_000,
+            background_frames: 3,
         }
     }
 }
@@ -298,6 +302,12 @@ impl RigFile {
                     "voxel {} m and budget {}: both must be positive",
                     f.voxel_m, f.point_budget
                 ),
+            );
+        }
+        if f.background_frames > 100 {
+            return bad(
+                "fusion.background_frames",
+                format!("{}: at most 100", f.background_frames),
             );
         }
         if self.viewers.is_empty() {

@@ -8,6 +8,7 @@ use holorig_core::capture::Capture;
 use holorig_core::cloud::PointCloud;
 use holorig_core::pool::Pool;
 use holorig_core::rng::Rng;
+use holorig_fusion::PrepConfig;
 use holorig_pipeline::fuse::{CameraModel, FusedCloud, Fuser, FusionConfig};
 use holorig_pipeline::group::CaptureSet;
 use holorig_pipeline::viewer::{HologramConfig, ViewerConfig, ViewerPoints, map_to_viewer};
@@ -35,6 +36,10 @@ pub fn person_cloud(seed: u64) -> Result<PointCloud> {
         .map(|c| CameraModel::new(&rig.calibration, &c.depth_to_world))
         .collect();
     let config = FusionConfig {
+        prep: PrepConfig {
+            bounds: Some(demo_box()),
+            ..PrepConfig::default()
+        },
         voxel_m: 0.002,
         point_budget: 4_000_000,
         ..FusionConfig::default()
@@ -42,6 +47,16 @@ pub fn person_cloud(seed: u64) -> Result<PointCloud> {
     let mut fused = FusedCloud::default();
     Fuser::new(cameras, config).fuse(&set, &mut fused);
     Ok(fused.cloud)
+}
+
+/// The world box around the synthetic person of the demo's rig file (`config/demo.toml`).
+pub fn demo_box() -> holorig_fusion::prep::background::WorldBox {
+    let f = holorig_config::FusionSection::default();
+    let v3 = |a: [f64; 3]| Vec3::new(a[0] as f32, a[1] as f32, a[2] as f32);
+    holorig_fusion::prep::background::WorldBox {
+        min_m: v3(f.roi_min_m),
+        max_m: v3(f.roi_max_m),
+    }
 }
 
 /// `n` points drawn from `cloud`: a random subset, or every point plus copies jittered within

@@ -114,7 +114,7 @@ fn main() {
         let views: Vec<_> = (0..cams)
             .map(|k| camera_view(&models[k], &frames[k], Some(preps[k].colour_sources())))
             .collect();
-        finder.collect(&views, &icfg, &mut corr);
+        finder.collect(views.iter().copied(), &icfg, &mut corr);
     }
     let collect_ms = start.elapsed().as_secs_f64() * 1e3 / repeats as f64;
     let start = Instant::now();

@@ -7,7 +7,8 @@ use crate::integrate::{MergeReport, VoxelMerger, WorldCloud};
 use crate::normals::{GridNormalConfig, GridNormalScratch, PaperNormalConfig, PaperNormals, View};
 use crate::prep::background::{BackgroundError, BackgroundModel};
 use crate::prep::illumination::{
-    self, ColorGain, Correspondence, CorrespondenceFinder, IlluminationConfig, camera_view,
+    self, ColorGain, Correspondence, CorrespondenceFinder, GainSolver, IlluminationConfig,
+    camera_view,
 };
 use crate::prep::{PrepConfig, PrepReport, Preprocessor};
 use crate::regularise::{RegulariseConfig, Regularised, Regulariser};
@@ -277,6 +278,8 @@ pub struct Fusion {
     merger: VoxelMerger,
     finder: CorrespondenceFinder,
     correspondences: Vec<Correspondence>,
+    solver: GainSolver,
+    gains: Vec<ColorGain>,
     sets: u64,
     report: FusionReport,
 }
@@ -301,6 +304,8 @@ impl Fusion {
             merger: VoxelMerger::default(),
             finder: CorrespondenceFinder::default(),
             correspondences: Vec::new(),
+            solver: GainSolver::default(),
+            gains: Vec::new(),
             sets: 0,
             report: FusionReport::default(),
         }
@@ -364,24 +369,25 @@ impl Fusion {
         if let Some(ill) = &config.illumination
             && self.sets.is_multiple_of(ill.every_sets.max(1) as u64)
         {
-            let views: Vec<_> = self
-                .cameras
-                .iter()
-                .filter_map(|c| {
-                    let model = c.model.as_ref()?;
-                    (!c.frame.is_empty())
-                        .then(|| camera_view(model, &c.frame, Some(c.prep.colour_sources())))
-                })
-                .collect();
+            let views = self.cameras.iter().filter_map(|c| {
+                let model = c.model.as_ref()?;
+                (!c.frame.is_empty())
+                    .then(|| camera_view(model, &c.frame, Some(c.prep.colour_sources())))
+            });
             self.finder
-                .collect(&views, &ill.config, &mut self.correspondences);
-            let gains = illumination::solve(&self.correspondences, self.cameras.len(), &ill.config);
-            for (cam, g) in self.cameras.iter_mut().zip(&gains) {
+                .collect(views, &ill.config, &mut self.correspondences);
+            self.solver.solve(
+                &self.correspondences,
+                self.cameras.len(),
+                &ill.config,
+                &mut self.gains,
+            );
+            for (cam, g) in self.cameras.iter_mut().zip(&self.gains) {
                 cam.gain = *g;
             }
             solved = Some(illumination::seam_levels(
                 &self.correspondences,
-                Some(&gains),
+                Some(self.gains.as_slice()),
             ));
         }
         let solve_ms = ms(t);

@@ -29,8 +29,11 @@ use std::hash::{BuildHasherDefault, Hasher};
 /// Parameters of [`Regulariser`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct RegulariseConfig {
-    /// A triangle larger than this is split, m^2. Default: half the square of the target point
-    /// spacing of 5 mm (the merge voxel), i.e. the area of a right triangle with 5 mm legs.
+    /// A triangle larger than this is split, m^2. Default: the square of the target point
+    /// spacing of 5 mm (the merge voxel). Half of it (a right triangle with 5 mm legs) is the
+    /// exact target density, but on the standard rig's noisy depth it splits ten times as many
+    /// triangles (78k points a set against 7k) for a small gain in uniformity once the merge
+    /// has averaged each voxel (measured with `holorig bench fusion`).
     pub max_area_m2: f32,
     /// An edge whose end depths differ by more than this fraction of the nearer depth crosses
     /// a discontinuity: its triangle is not used (dimensionless; 2% is 3 cm at 1.5 m).
@@ -47,7 +50,7 @@ pub const TARGET_SPACING_M: f32 = 0.005;
 impl Default for RegulariseConfig {
     fn default() -> Self {
         Self {
-            max_area_m2: 0.5 * TARGET_SPACING_M * TARGET_SPACING_M,
+            max_area_m2: TARGET_SPACING_M * TARGET_SPACING_M,
             max_jump: 0.02,
             max_depth: 8,
             max_points: 100_000,
@@ -427,6 +430,15 @@ mod tests {
     use holorig_core::rng::Rng;
     use holorig_sim::DepthNoise;
 
+    /// A regulariser at the exact target density: a right triangle with legs of the target
+    /// spacing (half the default threshold), so that the tests see every split.
+    fn exact_density() -> Regulariser {
+        Regulariser::new(RegulariseConfig {
+            max_area_m2: 0.5 * TARGET_SPACING_M * TARGET_SPACING_M,
+            ..RegulariseConfig::default()
+        })
+    }
+
     /// A `w` x `h` grid seen through a pinhole of focal length `f` pixels, with depth `z(u, v)`
     /// (metres, NaN = not kept), normal `n(u, v)` and a colour ramp.
     fn grid(
@@ -557,7 +569,7 @@ mod tests {
             |u, _| if u < 15 { na } else { nb },
         );
         let mut out = Regularised::default();
-        let mut reg = Regulariser::default();
+        let mut reg = exact_density();
         reg.run(&f, &mut out);
         assert!(out.cloud.len() > 1000, "{}", out.cloud.len());
         assert_eq!((out.degenerate, out.capped), (0, 0));
@@ -594,7 +606,7 @@ mod tests {
     #[test]
     fn degenerate_frames_insert_nothing_and_the_cap_holds() {
         let mut out = Regularised::default();
-        let mut reg = Regulariser::default();
+        let mut reg = exact_density();
         for f in [
             CameraFrame::default(),
             grid(10, 10, 100.0, |_, _| f32::NAN, |_, _| Vec3::ZERO),
@@ -637,7 +649,7 @@ mod tests {
             .map(|i| f.points[i])
             .collect();
         let mut out = Regularised::default();
-        Regulariser::default().run(&f, &mut out);
+        exact_density().run(&f, &mut out);
         let all: Vec<Vec3> = kept.iter().chain(&out.cloud.positions).copied().collect();
         let mut s = DensityScratch::default();
         // Spacing to the 4th neighbour sees the sparse direction of an oblique surface. (The

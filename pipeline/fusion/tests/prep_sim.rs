@@ -256,7 +256,7 @@ fn illumination_compensation_closes_the_seams() {
         .map(|k| camera_view(&models[k], &frames[k], Some(preps[k].colour_sources())))
         .collect();
     let mut corr = Vec::new();
-    CorrespondenceFinder::default().collect(&views, &icfg, &mut corr);
+    CorrespondenceFinder::default().collect(views.iter().copied(), &icfg, &mut corr);
     assert!(corr.len() > 5_000, "{} correspondences", corr.len());
     let gains = illumination::solve(&corr, n, &icfg);
     let (before, after) = (seam_levels(&corr, None), seam_levels(&corr, Some(&gains)));

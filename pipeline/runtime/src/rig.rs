@@ -24,6 +24,9 @@ pub struct PipelineConfig {
     pub grouping: GroupingConfig,
     /// Fusion.
     pub fusion: FusionConfig,
+    /// Depth frames of the empty scene, per camera (index = camera; empty = none), from which
+    /// each camera's background model is learned at start.
+    pub backgrounds: Vec<Vec<DepthImage>>,
     /// Hologram computation and encoding (all viewers).
     pub hologram: HologramConfig,
     /// The viewers, one SLM output each.
@@ -34,6 +37,8 @@ pub struct PipelineConfig {
     pub capture_timeout: Duration,
     /// Threads of the CGH pool beside the per-viewer stage threads (0 = cores - 1).
     pub cgh_helper_threads: usize,
+    /// Threads of the fusion's pool, its stage thread included (0 = one per core).
+    pub fusion_threads: usize,
 }
 
 /// Why the pipeline could not start.
@@ -201,16 +206,6 @@ struct FuseStage {
     tap: Arc<CloudTap>,
 }
 
-fn copy_fused(src: &FusedCloud, dst: &mut FusedCloud) {
-    dst.sequence = src.sequence;
-    dst.time_us = src.time_us;
-    dst.origin = src.origin;
-    dst.points_in = src.points_in;
-    dst.cameras = src.cameras;
-    dst.voxel_m = src.voxel_m;
-    dst.cloud.clone_from(&src.cloud);
-}
-
 impl Stage for FuseStage {
     type Input = Pooled<CaptureSet>;
 
@@ -221,7 +216,7 @@ impl Stage for FuseStage {
         self.tap.offer(fused.sequence, &fused.cloud);
         for (pool, link) in &self.out {
             let mut copy = pool.get();
-            copy_fused(&fused, &mut copy);
+            copy.copy_from(&fused);
             link.push(copy);
         }
         Ok(())
@@ -409,6 +404,15 @@ impl RunningPipeline {
             .zip(extrinsics)
             .map(|(s, e)| CameraModel::new(s.calibration(), e))
             .collect();
+        // Before any thread starts: a bad background frame fails the start cleanly.
+        let mut fuser = Fuser::new(cameras, config.fusion.clone());
+        for (k, frames) in config.backgrounds.iter().enumerate() {
+            if !frames.is_empty() {
+                fuser
+                    .learn_background(k, frames)
+                    .map_err(|e| PipelineError::Config(format!("camera {k}'s background: {e}")))?;
+            }
+        }
 
         let capture_link = Link::<CaptureMsg>::new("group", n);
         let set_link = Link::<Pooled<CaptureSet>>::new("fuse", depth_q);
@@ -424,6 +428,7 @@ impl RunningPipeline {
         let budget = config.fusion.point_budget;
         let make_cloud = move || FusedCloud {
             cloud: PointCloud::with_capacity(budget),
+            point_cameras: Vec::with_capacity(budget),
             ..Default::default()
         };
         let mut clouds = vec![Pool::new(depth_q + 4, depth_q + 4, make_cloud)];
@@ -490,15 +495,24 @@ impl RunningPipeline {
                 counters: Arc::clone(&group),
             },
         )?;
-        runtime.spawn_stage(
+        // The fusion runs in its own pool, its stage thread one of the workers: rayon work
+        // started from outside a pool is injected through a queue that allocates now and then,
+        // and the steady state must not allocate.
+        let fuse_pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(config.fusion_threads)
+            .thread_name(|i| format!("fuse-worker-{i}"))
+            .build()
+            .map_err(|e| PipelineError::Config(format!("fusion thread pool: {e}")))?;
+        runtime.spawn_stage_with(
             "fuse",
             Arc::clone(&set_link),
             FuseStage {
-                fuser: Fuser::new(cameras, config.fusion.clone()),
+                fuser,
                 own: clouds[0].clone(),
                 out: fuse_out,
                 tap: Arc::clone(&tap),
             },
+            move |body| fuse_pool.install(body),
         )?;
 
         // Each CGH stage runs as a worker of its own rayon pool: its parallel loops then use the

@@ -151,9 +151,9 @@ impl CorrespondenceFinder {
     /// Replace `out` with the correspondences between `views` (camera index = the frame's
     /// `camera`): for every voxel that holds sampled points of two or more cameras, one pair
     /// per two cameras, with each camera's mean colour in the voxel.
-    pub fn collect(
+    pub fn collect<'a>(
         &mut self,
-        views: &[CameraView],
+        views: impl IntoIterator<Item = CameraView<'a>>,
         cfg: &IlluminationConfig,
         out: &mut Vec<Correspondence>,
     ) {
@@ -253,21 +253,58 @@ pub fn solve(
     cameras: usize,
     cfg: &IlluminationConfig,
 ) -> Vec<ColorGain> {
-    let mut gains = vec![ColorGain::IDENTITY; cameras];
-    if cameras == 0 {
-        return gains;
+    let mut gains = Vec::new();
+    GainSolver::default().solve(correspondences, cameras, cfg, &mut gains);
+    gains
+}
+
+/// [`solve`] with its buffers kept from call to call (the fusion solves every few seconds and
+/// allocates nothing in its steady state).
+#[derive(Clone, Debug, Default)]
+pub struct GainSolver {
+    a: Vec<f64>,
+    b: Vec<f64>,
+    x: Vec<f64>,
+}
+
+impl GainSolver {
+    /// Solve into `gains` (resized to `cameras`); see [`solve`].
+    pub fn solve(
+        &mut self,
+        correspondences: &[Correspondence],
+        cameras: usize,
+        cfg: &IlluminationConfig,
+        gains: &mut Vec<ColorGain>,
+    ) {
+        gains.clear();
+        gains.resize(cameras, ColorGain::IDENTITY);
+        if cameras == 0 {
+            return;
+        }
+        solve_with(self, correspondences, cameras, cfg, gains);
     }
+}
+
+fn solve_with(
+    scratch: &mut GainSolver,
+    correspondences: &[Correspondence],
+    cameras: usize,
+    cfg: &IlluminationConfig,
+    gains: &mut [ColorGain],
+) {
     let reference = match cfg.gauge {
         Gauge::Reference(r) if r < cameras => r,
         _ => 0,
     };
     let m = 2 * cameras;
-    let mut a = vec![0.0f64; m * m];
-    let mut b = vec![0.0f64; m];
+    let GainSolver { a, b, x } = scratch;
+    a.clear();
+    a.resize(m * m, 0.0);
+    b.clear();
+    b.resize(m, 0.0);
     for ch in 0..3 {
-        let mut x: Vec<f64> = (0..m)
-            .map(|j| if j < cameras { 1.0 } else { 0.0 })
-            .collect();
+        x.clear();
+        x.extend((0..m).map(|j| if j < cameras { 1.0 } else { 0.0 }));
         for iter in 0..cfg.iterations.max(1) {
             a.fill(0.0);
             b.fill(0.0);
@@ -307,8 +344,8 @@ pub fn solve(
                 a[j * m + j] = 1.0;
                 b[j] = value;
             }
-            match solve_dense(&mut a, &mut b, m) {
-                Some(()) if b.iter().all(|v| v.is_finite()) => x.copy_from_slice(&b),
+            match solve_dense(a, b, m) {
+                Some(()) if b.iter().all(|v| v.is_finite()) => x.copy_from_slice(b),
                 _ => break,
             }
         }
@@ -336,7 +373,6 @@ pub fn solve(
     {
         gains.fill(ColorGain::IDENTITY);
     }
-    gains
 }
 
 /// Gaussian elimination with partial pivoting of the `m` x `m` row-major `a`; the solution
