@@ -78,8 +78,14 @@ fn a_slow_output_drops_frames_and_memory_stays_bounded() {
             display.processed <= 22,
             "display-{k} cannot show more than 4 frames a second: {display:?}"
         );
+        // Upstream ran ahead of the display and was never held back by it: every hologram
+        // reached the display's link, and what the display could not show was dropped there
+        // (a ratio of rates would depend on how loaded the machine is).
         assert!(
-            cgh.processed > 2 * display.processed,
+            cgh.processed > display.processed
+                && display.received + 1 >= cgh.processed
+                && display.processed + display.dropped + display.queue_max.1 as u64
+                    >= display.received,
             "upstream keeps its pace: cgh {cgh:?}, display {display:?}"
         );
         assert!(

@@ -3,7 +3,7 @@
 //! cloud under a point budget. Buffers live in [`Fusion`] and are reused set after set.
 
 use crate::frame::{CameraFrame, FrameIssue, Status, StatusCounts};
-use crate::integrate::{MergeReport, VoxelMerger, WorldCloud};
+use crate::integrate::{Bucketed, MergeReport, VoxelMerger, WorldCloud};
 use crate::normals::{GridNormalConfig, GridNormalScratch, PaperNormalConfig, PaperNormals, View};
 use crate::prep::background::{BackgroundError, BackgroundModel};
 use crate::prep::illumination::{
@@ -170,6 +170,8 @@ struct CameraState {
     regularised: Regularised,
     /// This camera's points (kept and inserted) in the world frame, for the merge.
     world: WorldCloud,
+    /// Its points sorted into the merge's shares.
+    buckets: Bucketed,
     /// prep, normals, regularisation, applying the colour gain, into the world frame;
     /// milliseconds.
     times: [f64; 5],
@@ -189,6 +191,7 @@ impl CameraState {
             regulariser: Regulariser::default(),
             regularised: Regularised::default(),
             world: WorldCloud::default(),
+            buckets: Bucketed::default(),
             times: [0.0; 5],
         }
     }
@@ -240,6 +243,9 @@ impl CameraState {
         let k = self.frame.camera;
         self.world
             .push_camera_points(model, k, &r.positions, &r.colors, &r.normals);
+        // The merge's shares sorted out here, in parallel, rather than in every share's scan.
+        self.buckets
+            .build(&self.world, config.voxel_m, rayon::current_num_threads());
         self.times[4] = ms(t);
     }
 
@@ -275,6 +281,7 @@ pub struct Fusion {
     cameras: Vec<CameraState>,
     config: FusionConfig,
     empty: WorldCloud,
+    no_buckets: Bucketed,
     merger: VoxelMerger,
     finder: CorrespondenceFinder,
     correspondences: Vec<Correspondence>,
@@ -301,6 +308,7 @@ impl Fusion {
             cameras,
             config,
             empty: WorldCloud::default(),
+            no_buckets: Bucketed::default(),
             merger: VoxelMerger::default(),
             finder: CorrespondenceFinder::default(),
             correspondences: Vec::new(),
@@ -397,14 +405,21 @@ impl Fusion {
             .for_each(|cam| cam.finish(config));
         let t = Instant::now();
         let mut inputs = [&self.empty; MAX_CAMERAS];
-        for (slot, cam) in inputs.iter_mut().zip(&self.cameras) {
+        let mut buckets = [&self.no_buckets; MAX_CAMERAS];
+        for ((slot, b), cam) in inputs.iter_mut().zip(buckets.iter_mut()).zip(&self.cameras) {
             *slot = &cam.world;
+            *b = &cam.buckets;
         }
-        let inputs = &inputs[..self.cameras.len().min(MAX_CAMERAS)];
+        let m = self.cameras.len().min(MAX_CAMERAS);
+        let (inputs, buckets) = (&inputs[..m], &buckets[..m]);
         let points_in = inputs.iter().map(|c| c.len()).sum();
-        let merge =
-            self.merger
-                .merge_within_budget(inputs, config.voxel_m, config.point_budget, out);
+        let merge = self.merger.merge_within_budget_bucketed(
+            inputs,
+            Some(buckets),
+            config.voxel_m,
+            config.point_budget,
+            out,
+        );
         let integrate_ms = ms(t) + self.cameras.iter().map(|c| c.times[4]).sum::<f64>();
 
         let r = &mut self.report;

@@ -165,50 +165,112 @@ fn home_slot(key: u64, run_bits: u32) -> (u64, u64) {
     (h >> 32, (h >> (64 - run_bits)) << 9 | local)
 }
 
+/// One camera's points sorted into the merge's shares ahead of the merge (in the parallel
+/// per-camera phase): per share, (voxel key, point index) for one voxel size.
+#[derive(Clone, Debug, Default)]
+pub struct Bucketed {
+    shares: Vec<Vec<(u64, u32)>>,
+    voxel_m: f32,
+}
+
+impl Bucketed {
+    /// Sort `cloud`'s points into `shares` shares for voxels of `voxel_m`.
+    pub fn build(&mut self, cloud: &WorldCloud, voxel_m: f32, shares: usize) {
+        let shares = shares.clamp(1, MAX_SHARES);
+        self.shares.resize_with(shares, Vec::new);
+        self.shares.iter_mut().for_each(Vec::clear);
+        self.voxel_m = voxel_m;
+        let inv = 1.0 / voxel_m.max(1e-6);
+        for (i, p) in cloud.cloud.positions.iter().enumerate() {
+            if let Some(key) = voxel_key(*p, inv) {
+                let share = (share_hash(key) % shares as u64) as usize;
+                self.shares[share].push((key, i as u32));
+            }
+        }
+    }
+}
+
+/// Most shares (threads) a merge splits into.
+const MAX_SHARES: usize = 16;
+
+/// The hash that picks a voxel's share (the low half of its block hash; the table slot uses
+/// the top bits).
+#[inline]
+fn share_hash(key: u64) -> u64 {
+    home_slot(key, 1).0
+}
+
 impl Part {
-    /// Accumulate the points of `inputs` whose voxel falls in share `part` of `parts`.
-    fn accumulate(&mut self, inputs: &[&WorldCloud], inv: f32, part: u64, parts: u64) {
+    fn reset(&mut self, points: usize, parts: usize) -> (u64, u32) {
         self.cells.clear();
-        let n: usize = inputs.iter().map(|c| c.len()).sum();
-        let size = (2 * n / parts as usize).next_power_of_two().max(1024);
+        let size = (2 * points / parts).next_power_of_two().max(1024);
         self.slots.clear();
         self.slots.resize(size, EMPTY);
-        let mask = (size - 1) as u64;
-        let run_bits = size.trailing_zeros() - 9;
+        ((size - 1) as u64, size.trailing_zeros() - 9)
+    }
+
+    /// Add point `i` of `input` (voxel `key`) to its cell.
+    #[inline]
+    fn insert(&mut self, key: u64, slot: u64, mask: u64, input: &WorldCloud, i: usize) {
+        let mut slot = slot;
+        let cell = loop {
+            let s = self.slots[slot as usize];
+            if s == EMPTY {
+                self.slots[slot as usize] = self.cells.len() as u32;
+                self.cells.push(Cell {
+                    key,
+                    camera: input.cameras[i],
+                    ..Cell::default()
+                });
+                break self.cells.len() - 1;
+            }
+            if self.cells[s as usize].key == key {
+                break s as usize;
+            }
+            slot = (slot + 1) & mask;
+        };
+        let c = &input.cloud;
+        let cell = &mut self.cells[cell];
+        cell.position += c.positions[i];
+        cell.normal += c.normals[i];
+        for (a, b) in cell.color.iter_mut().zip(c.colors[i]) {
+            *a += b as u32;
+        }
+        cell.count += 1;
+    }
+
+    /// Accumulate the points of `inputs` whose voxel falls in share `part` of `parts`.
+    fn accumulate(&mut self, inputs: &[&WorldCloud], inv: f32, part: u64, parts: u64) {
+        let n: usize = inputs.iter().map(|c| c.len()).sum();
+        let (mask, run_bits) = self.reset(n, parts as usize);
         for input in inputs {
-            let c = &input.cloud;
-            for i in 0..input.len() {
-                let p = c.positions[i];
-                let Some(key) = voxel_key(p, inv) else {
+            for (i, p) in input.cloud.positions.iter().enumerate() {
+                let Some(key) = voxel_key(*p, inv) else {
                     continue;
                 };
-                let (share, mut slot) = home_slot(key, run_bits);
-                if share % parts != part {
+                if share_hash(key) % parts != part {
                     continue;
                 }
-                let cell = loop {
-                    let s = self.slots[slot as usize];
-                    if s == EMPTY {
-                        self.slots[slot as usize] = self.cells.len() as u32;
-                        self.cells.push(Cell {
-                            key,
-                            camera: input.cameras[i],
-                            ..Cell::default()
-                        });
-                        break self.cells.len() - 1;
-                    }
-                    if self.cells[s as usize].key == key {
-                        break s as usize;
-                    }
-                    slot = (slot + 1) & mask;
-                };
-                let cell = &mut self.cells[cell];
-                cell.position += p;
-                cell.normal += c.normals[i];
-                for (a, b) in cell.color.iter_mut().zip(c.colors[i]) {
-                    *a += b as u32;
-                }
-                cell.count += 1;
+                let (_, slot) = home_slot(key, run_bits);
+                self.insert(key, slot, mask, input, i);
+            }
+        }
+    }
+
+    /// Accumulate share `part` of bucketed inputs.
+    fn accumulate_bucketed(
+        &mut self,
+        inputs: &[&WorldCloud],
+        buckets: &[&Bucketed],
+        part: usize,
+        parts: usize,
+    ) {
+        let n: usize = inputs.iter().map(|c| c.len()).sum();
+        let (mask, run_bits) = self.reset(n, parts);
+        for (input, b) in inputs.iter().zip(buckets) {
+            for &(key, i) in b.shares.get(part).into_iter().flatten() {
+                let (_, slot) = home_slot(key, run_bits);
+                self.insert(key, slot, mask, input, i as usize);
             }
         }
     }
@@ -277,13 +339,34 @@ impl VoxelMerger {
 
     /// [`Self::merge`] of the union of several clouds (one per camera, say).
     pub fn merge_all(&mut self, inputs: &[&WorldCloud], voxel_m: f32, out: &mut WorldCloud) {
-        let parts = rayon::current_num_threads().clamp(1, 16);
+        let parts = rayon::current_num_threads().clamp(1, MAX_SHARES);
         self.parts.resize_with(parts, Part::default);
         let inv = 1.0 / voxel_m.max(1e-6);
         self.parts
             .par_iter_mut()
             .enumerate()
             .for_each(|(j, part)| part.accumulate(inputs, inv, j as u64, parts as u64));
+        self.emit(out);
+    }
+
+    /// [`Self::merge_all`] of clouds already sorted into shares (`buckets[k]` of
+    /// `inputs[k]`, all with the same voxel size and share count, see [`Bucketed::build`]).
+    pub fn merge_bucketed(
+        &mut self,
+        inputs: &[&WorldCloud],
+        buckets: &[&Bucketed],
+        out: &mut WorldCloud,
+    ) {
+        let parts = buckets.first().map_or(1, |b| b.shares.len()).max(1);
+        self.parts.resize_with(parts, Part::default);
+        self.parts
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(j, part)| part.accumulate_bucketed(inputs, buckets, j, parts));
+        self.emit(out);
+    }
+
+    fn emit(&mut self, out: &mut WorldCloud) {
         let total: usize = self.parts.iter().map(|p| p.cells.len()).sum();
         let c = &mut out.cloud;
         c.positions.resize(total, Vec3::ZERO);
@@ -309,10 +392,32 @@ impl VoxelMerger {
         budget: usize,
         out: &mut WorldCloud,
     ) -> MergeReport {
+        self.merge_within_budget_bucketed(inputs, None, voxel_m, budget, out)
+    }
+
+    /// [`Self::merge_within_budget`], the first pass from `buckets` when they were built for
+    /// `voxel_m` (one per input).
+    pub fn merge_within_budget_bucketed(
+        &mut self,
+        inputs: &[&WorldCloud],
+        buckets: Option<&[&Bucketed]>,
+        voxel_m: f32,
+        budget: usize,
+        out: &mut WorldCloud,
+    ) -> MergeReport {
         let mut voxel = voxel_m;
         let mut passes = 0;
         loop {
-            self.merge_all(inputs, voxel, out);
+            match buckets {
+                Some(b)
+                    if passes == 0
+                        && b.len() == inputs.len()
+                        && b.iter().all(|b| b.voxel_m == voxel) =>
+                {
+                    self.merge_bucketed(inputs, b, out)
+                }
+                _ => self.merge_all(inputs, voxel, out),
+            }
             passes += 1;
             if out.len() <= budget || passes == 4 {
                 break;

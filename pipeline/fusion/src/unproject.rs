@@ -110,42 +110,69 @@ pub fn unproject_with_background(
         return;
     }
     let background = background_mm.filter(|b| b.len() == model.rays.len());
-    // Depth limits in whole millimetres: the test per pixel stays in integers.
+    // Depth limits in whole millimetres: the tests per pixel stay in integers.
     let lo = (range_m.0 * 1e3).ceil().clamp(1.0, 65535.0) as u16;
     let hi = (range_m.1 * 1e3).floor().clamp(0.0, 65535.0) as u16;
-    let (mut any_depth, mut any_unsaturated) = (false, false);
-    for (i, &d) in depth.data_mm.iter().enumerate() {
-        if d == 0 {
-            continue;
+    // Two passes. The first classifies every pixel from its depth alone, branch-free, so that
+    // it vectorises (the whole image, eight cameras, every frame); the second computes the
+    // points of the pixels left, reading the ray table (8 bytes a pixel) only for them.
+    let classify = |d: u16, limit: u16| -> Status {
+        let s = if d >= limit {
+            Status::Background
+        } else {
+            Status::Kept
+        };
+        let s = if d < lo || d > hi {
+            Status::OutOfRange
+        } else {
+            s
+        };
+        let s = if d == SATURATED_MM {
+            Status::Saturated
+        } else {
+            s
+        };
+        if d == 0 { Status::NoDepth } else { s }
+    };
+    match background {
+        Some(b) => {
+            for ((s, &d), &l) in out.status.iter_mut().zip(&depth.data_mm).zip(b) {
+                *s = classify(d, l);
+            }
         }
-        any_depth = true;
-        let s = &mut out.status[i];
-        if d == SATURATED_MM {
-            *s = Status::Saturated;
-            continue;
+        None => {
+            for (s, &d) in out.status.iter_mut().zip(&depth.data_mm) {
+                *s = classify(d, u16::MAX);
+            }
         }
-        any_unsaturated = true;
-        // The integer tests first: the ray table (8 bytes a pixel) is then read only for the
-        // pixels that survive them.
-        if d < lo || d > hi {
-            *s = Status::OutOfRange;
-            continue;
-        }
-        if let Some(b) = background
-            && d >= b[i]
-        {
-            *s = Status::Background;
-            continue;
-        }
-        let ray = model.rays[i];
-        if ray[0].is_nan() {
-            *s = Status::InvalidRay;
-            continue;
-        }
-        let z = d as f32 * 1e-3;
-        out.points[i] = Vec3::new(ray[0] * z, ray[1] * z, z);
-        *s = Status::Kept;
     }
+    // Runs of 64 pixels: most are wholly background or empty, skipped by one search.
+    for (c, chunk) in out.status.chunks_mut(64).enumerate() {
+        if !chunk.contains(&Status::Kept) {
+            continue;
+        }
+        for (j, s) in chunk.iter_mut().enumerate() {
+            if *s != Status::Kept {
+                continue;
+            }
+            let i = c * 64 + j;
+            let ray = model.rays[i];
+            if ray[0].is_nan() {
+                *s = Status::InvalidRay;
+                continue;
+            }
+            let z = depth.data_mm[i] as f32 * 1e-3;
+            out.points[i] = Vec3::new(ray[0] * z, ray[1] * z, z);
+        }
+    }
+    // Searches that stop at the first pixel with a depth (in a normal frame, within its
+    // first rows).
+    let any_depth = out.status.iter().any(|s| *s != Status::NoDepth);
+    let any_unsaturated = any_depth
+        && out
+            .status
+            .iter()
+            .any(|s| !matches!(s, Status::NoDepth | Status::Saturated));
     if !any_depth {
         out.note(FrameIssue::NoValidDepth);
     } else if !any_unsaturated {
