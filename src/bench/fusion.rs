@@ -10,7 +10,9 @@ use holorig_core::capture::DepthImage;
 use holorig_fusion::density::{DensityScratch, density};
 use holorig_fusion::fusion::NormalMethod;
 use holorig_fusion::integrate::WorldCloud;
-use holorig_fusion::{CameraModel, Fusion, FusionConfig, FusionReport, PaperNormalConfig, Status};
+use holorig_fusion::{
+    CameraModel, Fusion, FusionConfig, FusionReport, PaperNormalConfig, RegulariseConfig, Status,
+};
 use holorig_sim::scene::{ID_FLOOR, ID_NONE, ID_OBJECT};
 use holorig_sim::{DepthNoise, GroundTruthFrame, Pacing, RigConfig, SimRig};
 use serde_json::json;
@@ -189,6 +191,10 @@ struct Case {
     paper_normals_ms: f64,
     density_cv_before: f64,
     density_cv_after: f64,
+    /// Density after regularising at the exact target density (half the default area).
+    density_cv_after_exact: f64,
+    /// Regularisation time at that threshold, ms (CPU, summed over cameras).
+    regularise_exact_ms: f64,
 }
 
 fn timed_fusions(
@@ -302,6 +308,24 @@ fn run_case(args: &Args, name: &'static str, noise: DepthNoise) -> Result<Case> 
     let density_cv_after = density_cv(&fusion, models.len(), true);
     let density_cv_before = density_cv(&fusion, models.len(), false);
 
+    // Regularisation at the exact target density: a right triangle with legs of the voxel.
+    let mut exact = new_fusion(FusionConfig {
+        regularise: Some(RegulariseConfig {
+            max_area_m2: 0.5 * config.voxel_m * config.voxel_m,
+            ..RegulariseConfig::default()
+        }),
+        ..config.clone()
+    })?;
+    let mut exact_out = WorldCloud::default();
+    let exact_reports = timed_fusions(&mut exact, &set, args.runs.min(5), &mut exact_out);
+    let regularise_exact_ms = median(
+        exact_reports
+            .iter()
+            .map(|r| r.times.regularise_ms)
+            .collect(),
+    );
+    let density_cv_after_exact = density_cv(&exact, models.len(), true);
+
     // The paper's normals: the same fusion with them in place of the grid normals.
     let mut paper = new_fusion(FusionConfig {
         normals: NormalMethod::Paper(PaperNormalConfig::default()),
@@ -327,6 +351,8 @@ fn run_case(args: &Args, name: &'static str, noise: DepthNoise) -> Result<Case> 
         paper_normals_ms,
         density_cv_before,
         density_cv_after,
+        density_cv_after_exact,
+        regularise_exact_ms,
     })
 }
 
@@ -353,7 +379,7 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
     writeln!(md, "# holorig bench fusion\n")?;
     writeln!(
         md,
-        "One capture set of the standard synthetic rig (8 x NFOV unbinned 640x576), {} timed runs, median ms; {} threads.\n",
+        "One capture set of the standard synthetic rig (8 x NFOV unbinned 640x576), {} timed runs, median ms; {} threads. Per-step times are CPU time summed over the cameras (they run in parallel) and include the merge's wall time for `integrate`; `fusion (wall)` is the whole set's wall time.\n",
         args.runs,
         rayon::current_num_threads()
     )?;
@@ -377,13 +403,13 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
     writeln!(md)?;
     writeln!(
         md,
-        "| case | points in | points out | background removed | floor removed | object wrongly removed | object beyond range | normal error fast (deg) | no normal | normal error paper (deg) | paper normals ms | density CV before | after |"
+        "| case | points in | points out | background removed | floor removed | object wrongly removed | object beyond range | normal error fast (deg) | no normal | normal error paper (deg) | paper normals ms | density CV before | after | after, exact-density threshold | its regularise ms |"
     )?;
-    writeln!(md, "|{}", "---|".repeat(13))?;
+    writeln!(md, "|{}", "---|".repeat(15))?;
     for c in cases {
         writeln!(
             md,
-            "| {} | {} | {} | {:.2} % | {:.2} % | {:.2} % | {:.2} % | {:.2} | {:.2} % | {:.2} | {:.1} | {:.3} | {:.3} |",
+            "| {} | {} | {} | {:.2} % | {:.2} % | {:.2} % | {:.2} % | {:.2} | {:.2} % | {:.2} | {:.1} | {:.3} | {:.3} | {:.3} | {:.1} |",
             c.name,
             c.points_in,
             c.points_out,
@@ -396,7 +422,9 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
             c.normal_error_paper_deg,
             c.paper_normals_ms,
             c.density_cv_before,
-            c.density_cv_after
+            c.density_cv_after,
+            c.density_cv_after_exact,
+            c.regularise_exact_ms
         )?;
     }
     print!("{md}");
@@ -419,6 +447,8 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
             "paper_normals_ms": c.paper_normals_ms,
             "density_cv_before": c.density_cv_before,
             "density_cv_after": c.density_cv_after,
+            "density_cv_after_exact_threshold": c.density_cv_after_exact,
+            "regularise_exact_threshold_ms": c.regularise_exact_ms,
         })
     };
     let summary = json!({
