@@ -121,12 +121,34 @@ fn parse_geometry(s: &str) -> anyhow::Result<holorig_cgh::HologramGeometry> {
     Ok(g)
 }
 
+/// Log to stderr at the level `HOLORIG_LOG` names (error, warn, info, debug, trace; warn by
+/// default): the fusion logs the frame problems it works around, once each time they change.
+fn init_logging() {
+    let level = match std::env::var("HOLORIG_LOG")
+        .unwrap_or_default()
+        .to_ascii_lowercase()
+        .as_str()
+    {
+        "error" => tracing::Level::ERROR,
+        "info" => tracing::Level::INFO,
+        "debug" => tracing::Level::DEBUG,
+        "trace" => tracing::Level::TRACE,
+        _ => tracing::Level::WARN,
+    };
+    tracing_subscriber::fmt()
+        .with_max_level(level)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
+}
+
 fn main() -> std::process::ExitCode {
     if std::env::var_os("K4A_ENABLE_LOG_TO_STDOUT").is_none() {
         // SAFETY: first thing in main, before any thread exists. The SDK's own logger would
         // write to stdout (holorig routes its messages to stderr); an explicit setting wins.
         unsafe { std::env::set_var("K4A_ENABLE_LOG_TO_STDOUT", "0") };
     }
+    init_logging();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo {

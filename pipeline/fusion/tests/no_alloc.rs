@@ -1,13 +1,14 @@
 //! Once its buffers have grown, fusing a capture set allocates nothing, illumination solve
 //! included.
 
-use holorig_core::capture::{Capture, DepthImage};
+use holorig_core::capture::Capture;
 use holorig_fusion::fusion::IlluminationSchedule;
 use holorig_fusion::integrate::WorldCloud;
-use holorig_fusion::{CameraModel, Fusion, FusionConfig};
-use holorig_sim::{Pacing, RigConfig, SimRig};
+use holorig_fusion::{Fusion, FusionConfig};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+mod common;
 
 struct Counting;
 static COUNTING: AtomicBool = AtomicBool::new(false);
@@ -38,16 +39,8 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn fusing_again_allocates_nothing() {
-    let rig = SimRig::standard(RigConfig {
-        pacing: Pacing::AsFastAsPossible,
-        ..RigConfig::default()
-    })
-    .expect("the standard rig");
-    let models: Vec<CameraModel> = rig
-        .cameras
-        .iter()
-        .map(|c| CameraModel::new(&rig.calibration, &c.depth_to_world))
-        .collect();
+    let rig = common::rig();
+    let models = common::models(&rig);
     let config = FusionConfig {
         illumination: Some(IlluminationSchedule {
             every_sets: 1,
@@ -56,16 +49,12 @@ fn fusing_again_allocates_nothing() {
         ..FusionConfig::default()
     };
     let mut fusion = Fusion::new(models.clone(), config);
-    let empty = rig.empty_room();
     let mut captures = Vec::new();
     for k in 0..models.len() {
-        let mut c = Capture::default();
-        rig.device(k).render(0, &mut c);
-        captures.push(c);
-        let mut e = Capture::default();
-        empty.device(k).render(0, &mut e);
-        let frames: [&DepthImage; 1] = [&e.depth];
-        fusion.learn_background(k, frames).expect("background");
+        captures.push(common::capture(&rig, k, 0));
+        fusion
+            .learn_background(k, &common::empty_depths(&rig, k, 1))
+            .expect("background");
     }
     let set: Vec<Option<&Capture>> = captures.iter().map(Some).collect();
     let mut out = WorldCloud::default();

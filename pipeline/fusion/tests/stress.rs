@@ -4,8 +4,9 @@
 use holorig_core::capture::{Capture, ColorImage, DepthImage};
 use holorig_fusion::integrate::WorldCloud;
 use holorig_fusion::unproject::SATURATED_MM;
-use holorig_fusion::{CameraModel, FrameIssue, Fusion, FusionConfig, Status};
-use holorig_sim::{Pacing, RigConfig, SimRig};
+use holorig_fusion::{FrameIssue, Fusion, FusionConfig, Status};
+
+mod common;
 
 struct Setup {
     fusion: Fusion,
@@ -13,22 +14,10 @@ struct Setup {
 }
 
 fn setup() -> Setup {
-    let rig = SimRig::standard(RigConfig {
-        pacing: Pacing::AsFastAsPossible,
-        ..RigConfig::default()
-    })
-    .expect("the standard rig");
-    let models: Vec<CameraModel> = rig
-        .cameras
-        .iter()
-        .map(|c| CameraModel::new(&rig.calibration, &c.depth_to_world))
-        .collect();
+    let rig = common::rig();
+    let models = common::models(&rig);
     let captures = (0..models.len())
-        .map(|k| {
-            let mut c = Capture::default();
-            rig.device(k).render(0, &mut c);
-            c
-        })
+        .map(|k| common::capture(&rig, k, 0))
         .collect();
     Setup {
         fusion: Fusion::new(models, FusionConfig::default()),

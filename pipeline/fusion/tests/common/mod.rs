@@ -48,6 +48,13 @@ pub fn background(rig: &SimRig, camera: usize, frames: u64) -> BackgroundModel {
     .expect("same-size frames")
 }
 
+/// Live frame `n` of camera `camera`.
+pub fn capture(rig: &SimRig, camera: usize, n: u64) -> Capture {
+    let mut c = Capture::default();
+    rig.device(camera).render(n, &mut c);
+    c
+}
+
 /// Live frame `n` of camera `camera` and its ground truth.
 pub fn live(rig: &SimRig, camera: usize, n: u64) -> (Capture, GroundTruthFrame) {
     let mut dev = rig.device(camera);
