@@ -201,6 +201,7 @@ impl CameraState {
         self.times = [0.0; 5];
         self.regularised.cloud.clear();
         self.world.clear();
+        self.buckets.clear();
         let (Some(model), Some(capture)) = (&self.model, capture) else {
             self.frame.reset(k, 0, 0);
             return;

@@ -171,15 +171,30 @@ fn home_slot(key: u64, run_bits: u32) -> (u64, u64) {
 pub struct Bucketed {
     shares: Vec<Vec<(u64, u32)>>,
     voxel_m: f32,
+    /// Points of the cloud they were built from: buckets of another cloud are never used.
+    points: usize,
 }
 
 impl Bucketed {
+    /// Forget the points (a cloud with none matches them again).
+    pub fn clear(&mut self) {
+        self.shares.iter_mut().for_each(Vec::clear);
+        self.points = 0;
+    }
+
+    /// True when these are buckets of `cloud` for voxels of `voxel_m`, in `shares` shares.
+    fn fits(&self, cloud: &WorldCloud, voxel_m: f32, shares: usize) -> bool {
+        self.points == cloud.len()
+            && (cloud.is_empty() || (self.voxel_m == voxel_m && self.shares.len() == shares))
+    }
+
     /// Sort `cloud`'s points into `shares` shares for voxels of `voxel_m`.
     pub fn build(&mut self, cloud: &WorldCloud, voxel_m: f32, shares: usize) {
         let shares = shares.clamp(1, MAX_SHARES);
         self.shares.resize_with(shares, Vec::new);
         self.shares.iter_mut().for_each(Vec::clear);
         self.voxel_m = voxel_m;
+        self.points = cloud.len();
         let inv = 1.0 / voxel_m.max(1e-6);
         for (i, p) in cloud.cloud.positions.iter().enumerate() {
             if let Some(key) = voxel_key(*p, inv) {
@@ -357,7 +372,12 @@ impl VoxelMerger {
         buckets: &[&Bucketed],
         out: &mut WorldCloud,
     ) {
-        let parts = buckets.first().map_or(1, |b| b.shares.len()).max(1);
+        let parts = buckets
+            .iter()
+            .map(|b| b.shares.len())
+            .max()
+            .unwrap_or(1)
+            .max(1);
         self.parts.resize_with(parts, Part::default);
         self.parts
             .par_iter_mut()
@@ -408,11 +428,14 @@ impl VoxelMerger {
         let mut voxel = voxel_m;
         let mut passes = 0;
         loop {
+            let shares = buckets
+                .and_then(|b| b.iter().map(|b| b.shares.len()).max())
+                .unwrap_or(0);
             match buckets {
                 Some(b)
                     if passes == 0
                         && b.len() == inputs.len()
-                        && b.iter().all(|b| b.voxel_m == voxel) =>
+                        && b.iter().zip(inputs).all(|(b, c)| b.fits(c, voxel, shares)) =>
                 {
                     self.merge_bucketed(inputs, b, out)
                 }
@@ -516,6 +539,46 @@ mod tests {
         assert!(counts[0].len() > 10_000);
         assert_eq!(counts[0], counts[1]);
         assert_eq!(counts[0], counts[2]);
+    }
+
+    #[test]
+    fn bucketed_merge_equals_the_plain_one_and_stale_buckets_are_not_used() {
+        let mut a = WorldCloud::default();
+        let mut b = WorldCloud::default();
+        for i in 0..2000 {
+            let p = Vec3::new(i as f32 * 1e-3, (i % 37) as f32 * 2e-3, 1.0);
+            a.push(p, [10, 20, 30], Vec3::Z, 0);
+            b.push(p + Vec3::splat(1e-3), [30, 20, 10], Vec3::Z, 1);
+        }
+        let (mut ba, mut bb) = (Bucketed::default(), Bucketed::default());
+        ba.build(&a, 0.005, 2);
+        bb.build(&b, 0.005, 2);
+        let mut m = VoxelMerger::default();
+        let (mut plain, mut fast) = (WorldCloud::default(), WorldCloud::default());
+        m.merge_within_budget(&[&a, &b], 0.005, 1_000_000, &mut plain);
+        m.merge_within_budget_bucketed(&[&a, &b], Some(&[&ba, &bb]), 0.005, 1_000_000, &mut fast);
+        let sorted = |c: &WorldCloud| {
+            let mut v: Vec<[u32; 3]> = c
+                .cloud
+                .positions
+                .iter()
+                .map(|p| p.to_array().map(f32::to_bits))
+                .collect();
+            v.sort_unstable();
+            v
+        };
+        assert_eq!(sorted(&plain), sorted(&fast));
+        // Buckets of another cloud (a camera that delivered nothing this time) are ignored.
+        let empty = WorldCloud::default();
+        m.merge_within_budget_bucketed(
+            &[&a, &empty],
+            Some(&[&ba, &bb]),
+            0.005,
+            1_000_000,
+            &mut fast,
+        );
+        m.merge_within_budget(&[&a], 0.005, 1_000_000, &mut plain);
+        assert_eq!(sorted(&plain), sorted(&fast));
     }
 
     #[test]

@@ -72,10 +72,42 @@ fn hostile_frames_cost_only_their_camera() {
     assert_eq!(issues(1), vec![FrameIssue::AllSaturated]);
     assert_eq!(r.cameras[1].counts.get(Status::Saturated), n);
     assert_eq!(issues(2), vec![FrameIssue::DepthSizeMismatch]);
+    // Colour missing: the camera's points stay, grey, and the reason is noted.
+    assert_eq!(issues(3), vec![FrameIssue::ColorMissing]);
+    assert!(r.cameras[3].counts.get(Status::Kept) > 1000);
+    assert_eq!(r.cameras[3].prep.colour.sampled, 0);
+    assert_eq!(issues(5), vec![FrameIssue::ColorSizeMismatch]);
+    // Every pixel a flying pixel: nothing of it survives, and the frame is called noise.
+    assert!(
+        issues(4).contains(&FrameIssue::MostlyFlying),
+        "{:?}",
+        issues(4)
+    );
+    let c4 = &r.cameras[4].counts;
+    assert!(c4.get(Status::Flying) > n / 2, "{c4:?}");
+    assert!(c4.get(Status::Kept) < n / 100, "{c4:?}");
     assert!(
         out.len() > 1000,
         "the other cameras still give {} points",
         out.len()
     );
     assert!(r.cameras[6].issues.is_empty() && r.cameras[7].issues.is_empty());
+
+    // A camera missing from a set, after sets that had it, and back again.
+    for missing in [Some(7), None, Some(0), Some(7)] {
+        let set: Vec<Option<&Capture>> = s
+            .captures
+            .iter()
+            .enumerate()
+            .map(|(k, c)| (Some(k) != missing).then_some(c))
+            .collect();
+        let mut out = WorldCloud::default();
+        let r = s.fusion.fuse(&set, &mut out);
+        let expect = if missing.is_some() { 7 } else { 8 };
+        assert_eq!(r.present(), expect);
+        if let Some(k) = missing {
+            assert!(!r.cameras[k].present && r.cameras[k].counts.total() == 0);
+        }
+        assert!(out.cloud.positions.iter().all(|p| p.is_finite()));
+    }
 }
