@@ -65,8 +65,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 }
                 let inserted: usize = r.cameras.iter().map(|c| c.inserted).sum();
                 println!(
-                    "run {run}: total {:.1} ms | prep {:.1} ({}) | normals {:.1} | illum {:.1} | regularise {:.1} ({inserted} inserted) | integrate {:.1} ({} -> {})",
+                    "run {run}: total {:.1} ms (phases {:.1?}) | prep {:.1} ({}) | normals {:.1} | illum {:.1} | regularise {:.1} ({inserted} inserted) | integrate {:.1} ({} -> {})",
                     t.total_ms,
+                    t.phases_ms,
                     t.prep_ms,
                     names
                         .iter()

@@ -106,6 +106,10 @@ pub struct StepTimes {
     pub integrate_ms: f64,
     /// Wall time of the whole fusion.
     pub total_ms: f64,
+    /// Wall times of its phases: cameras alone before they meet (prep, normals), the colour
+    /// gains, cameras alone after (gains applied, regularisation, into the world frame and
+    /// the merge's shares), the merge.
+    pub phases_ms: [f64; 4],
 }
 
 /// What one camera's frame went through.
@@ -373,6 +377,7 @@ impl Fusion {
             .par_iter_mut()
             .enumerate()
             .for_each(|(k, cam)| cam.prepare(k, captures.get(k).copied().flatten(), config));
+        let prepare_ms = ms(start);
         let t = Instant::now();
         let mut solved = None;
         if let Some(ill) = &config.illumination
@@ -401,9 +406,11 @@ impl Fusion {
         }
         let solve_ms = ms(t);
         self.sets += 1;
+        let t = Instant::now();
         self.cameras
             .par_iter_mut()
             .for_each(|cam| cam.finish(config));
+        let finish_ms = ms(t);
         let t = Instant::now();
         let mut inputs = [&self.empty; MAX_CAMERAS];
         let mut buckets = [&self.no_buckets; MAX_CAMERAS];
@@ -421,7 +428,8 @@ impl Fusion {
             config.point_budget,
             out,
         );
-        let integrate_ms = ms(t) + self.cameras.iter().map(|c| c.times[4]).sum::<f64>();
+        let merge_ms = ms(t);
+        let integrate_ms = merge_ms + self.cameras.iter().map(|c| c.times[4]).sum::<f64>();
 
         let r = &mut self.report;
         r.cameras
@@ -456,6 +464,7 @@ impl Fusion {
             regularise_ms: self.cameras.iter().map(|c| c.times[2]).sum(),
             integrate_ms,
             total_ms: ms(start),
+            phases_ms: [prepare_ms, solve_ms, finish_ms, merge_ms],
         };
         &self.report
     }

@@ -94,7 +94,7 @@ fn camera_id(camera: usize) -> u8 {
     u8::try_from(camera).unwrap_or(NO_CAMERA)
 }
 
-#[derive(Clone, Copy, Default)]
+#[derive(Clone, Copy, Debug, Default)]
 struct Cell {
     key: u64,
     position: Vec3,
@@ -105,6 +105,28 @@ struct Cell {
 }
 
 const EMPTY: u32 = u32::MAX;
+
+impl Cell {
+    #[inline]
+    fn add(&mut self, position: Vec3, normal: Vec3, color: [u8; 3]) {
+        self.position += position;
+        self.normal += normal;
+        for (a, b) in self.color.iter_mut().zip(color) {
+            *a += b as u32;
+        }
+        self.count += 1;
+    }
+
+    #[inline]
+    fn add_cell(&mut self, other: &Cell) {
+        self.position += other.position;
+        self.normal += other.normal;
+        for (a, b) in self.color.iter_mut().zip(other.color) {
+            *a += b;
+        }
+        self.count += other.count;
+    }
+}
 
 /// One share of the voxels (those whose block hashes to it), merged by one thread.
 #[derive(Default)]
@@ -166,10 +188,12 @@ fn home_slot(key: u64, run_bits: u32) -> (u64, u64) {
 }
 
 /// One camera's points sorted into the merge's shares ahead of the merge (in the parallel
-/// per-camera phase): per share, (voxel key, point index) for one voxel size.
+/// per-camera phase), for one voxel size: per share, runs of consecutive points in one voxel
+/// already summed (neighbouring pixels of a scan often share a voxel). The merge then reads
+/// these partial sums in order instead of every point's fields at random.
 #[derive(Clone, Debug, Default)]
 pub struct Bucketed {
-    shares: Vec<Vec<(u64, u32)>>,
+    shares: Vec<Vec<Cell>>,
     voxel_m: f32,
     /// Points of the cloud they were built from: buckets of another cloud are never used.
     points: usize,
@@ -196,10 +220,23 @@ impl Bucketed {
         self.voxel_m = voxel_m;
         self.points = cloud.len();
         let inv = 1.0 / voxel_m.max(1e-6);
-        for (i, p) in cloud.cloud.positions.iter().enumerate() {
-            if let Some(key) = voxel_key(*p, inv) {
-                let share = (share_hash(key) % shares as u64) as usize;
-                self.shares[share].push((key, i as u32));
+        let c = &cloud.cloud;
+        for (i, p) in c.positions.iter().enumerate() {
+            let Some(key) = voxel_key(*p, inv) else {
+                continue;
+            };
+            let share = &mut self.shares[(share_hash(key) % shares as u64) as usize];
+            let (n, col) = (c.normals[i], c.colors[i]);
+            match share.last_mut() {
+                Some(last) if last.key == key => last.add(*p, n, col),
+                _ => share.push(Cell {
+                    key,
+                    position: *p,
+                    normal: n,
+                    color: col.map(u32::from),
+                    count: 1,
+                    camera: cloud.cameras[i],
+                }),
             }
         }
     }
@@ -224,34 +261,40 @@ impl Part {
         ((size - 1) as u64, size.trailing_zeros() - 9)
     }
 
-    /// Add point `i` of `input` (voxel `key`) to its cell.
+    /// The index of voxel `key`'s cell, made from `new` when the voxel is not there yet.
     #[inline]
-    fn insert(&mut self, key: u64, slot: u64, mask: u64, input: &WorldCloud, i: usize) {
+    fn cell(
+        &mut self,
+        key: u64,
+        slot: u64,
+        mask: u64,
+        new: impl FnOnce() -> Cell,
+    ) -> (usize, bool) {
         let mut slot = slot;
-        let cell = loop {
+        loop {
             let s = self.slots[slot as usize];
             if s == EMPTY {
                 self.slots[slot as usize] = self.cells.len() as u32;
-                self.cells.push(Cell {
-                    key,
-                    camera: input.cameras[i],
-                    ..Cell::default()
-                });
-                break self.cells.len() - 1;
+                self.cells.push(new());
+                return (self.cells.len() - 1, true);
             }
             if self.cells[s as usize].key == key {
-                break s as usize;
+                return (s as usize, false);
             }
             slot = (slot + 1) & mask;
-        };
-        let c = &input.cloud;
-        let cell = &mut self.cells[cell];
-        cell.position += c.positions[i];
-        cell.normal += c.normals[i];
-        for (a, b) in cell.color.iter_mut().zip(c.colors[i]) {
-            *a += b as u32;
         }
-        cell.count += 1;
+    }
+
+    /// Add point `i` of `input` (voxel `key`) to its cell.
+    #[inline]
+    fn insert(&mut self, key: u64, slot: u64, mask: u64, input: &WorldCloud, i: usize) {
+        let (cell, _) = self.cell(key, slot, mask, || Cell {
+            key,
+            camera: input.cameras[i],
+            ..Cell::default()
+        });
+        let c = &input.cloud;
+        self.cells[cell].add(c.positions[i], c.normals[i], c.colors[i]);
     }
 
     /// Accumulate the points of `inputs` whose voxel falls in share `part` of `parts`.
@@ -282,10 +325,13 @@ impl Part {
     ) {
         let n: usize = inputs.iter().map(|c| c.len()).sum();
         let (mask, run_bits) = self.reset(n, parts);
-        for (input, b) in inputs.iter().zip(buckets) {
-            for &(key, i) in b.shares.get(part).into_iter().flatten() {
-                let (_, slot) = home_slot(key, run_bits);
-                self.insert(key, slot, mask, input, i as usize);
+        for b in buckets {
+            for run in b.shares.get(part).into_iter().flatten() {
+                let (_, slot) = home_slot(run.key, run_bits);
+                let (cell, new) = self.cell(run.key, slot, mask, || *run);
+                if !new {
+                    self.cells[cell].add_cell(run);
+                }
             }
         }
     }
@@ -557,17 +603,26 @@ mod tests {
         let (mut plain, mut fast) = (WorldCloud::default(), WorldCloud::default());
         m.merge_within_budget(&[&a, &b], 0.005, 1_000_000, &mut plain);
         m.merge_within_budget_bucketed(&[&a, &b], Some(&[&ba, &bb]), 0.005, 1_000_000, &mut fast);
+        // The same voxels with the same means (the partial sums add in another order: equal
+        // to rounding).
         let sorted = |c: &WorldCloud| {
-            let mut v: Vec<[u32; 3]> = c
+            let mut v: Vec<(u64, Vec3)> = c
                 .cloud
                 .positions
                 .iter()
-                .map(|p| p.to_array().map(f32::to_bits))
+                .filter_map(|p| Some((voxel_key(*p, 200.0)?, *p)))
                 .collect();
-            v.sort_unstable();
+            v.sort_unstable_by_key(|e| e.0);
             v
         };
-        assert_eq!(sorted(&plain), sorted(&fast));
+        let same = |a: &WorldCloud, b: &WorldCloud| {
+            let (a, b) = (sorted(a), sorted(b));
+            a.len() == b.len()
+                && a.iter()
+                    .zip(&b)
+                    .all(|(x, y)| x.0 == y.0 && x.1.distance(y.1) < 1e-6)
+        };
+        assert!(same(&plain, &fast));
         // Buckets of another cloud (a camera that delivered nothing this time) are ignored.
         let empty = WorldCloud::default();
         m.merge_within_budget_bucketed(
@@ -578,7 +633,7 @@ mod tests {
             &mut fast,
         );
         m.merge_within_budget(&[&a], 0.005, 1_000_000, &mut plain);
-        assert_eq!(sorted(&plain), sorted(&fast));
+        assert!(same(&plain, &fast));
     }
 
     #[test]
