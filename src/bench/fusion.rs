@@ -181,6 +181,9 @@ fn removal(fusion: &Fusion, truth: &[GroundTruthFrame]) -> Removal {
 struct Case {
     name: &'static str,
     steps: Vec<(&'static str, f64)>,
+    /// Median wall times of the phases: cameras alone (prep, normals), colour gains, cameras
+    /// alone again (regularise, into the world frame), the merge.
+    phases_ms: [f64; 4],
     fusion_ms: f64,
     points_in: usize,
     points_out: usize,
@@ -301,6 +304,8 @@ fn run_case(args: &Args, name: &'static str, noise: DepthNoise) -> Result<Case> 
         ("integrate", step(|r| r.times.integrate_ms)),
     ];
     let fusion_ms = step(|r| r.times.total_ms);
+    let phases_ms =
+        [0, 1, 2, 3].map(|j| median(reports.iter().map(|r| r.times.phases_ms[j]).collect()));
     let last = reports.last().cloned().unwrap_or_default();
     let index = TruthIndex::new(&truth, 0.01);
     let (normal_error_fast_deg, normal_missing_fast) = index.normal_error_deg(&out, 0.01);
@@ -341,6 +346,7 @@ fn run_case(args: &Args, name: &'static str, noise: DepthNoise) -> Result<Case> 
     Ok(Case {
         name,
         steps,
+        phases_ms,
         fusion_ms,
         points_in: last.points_in,
         points_out: last.merge.points_out,
@@ -403,6 +409,24 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
     writeln!(md)?;
     writeln!(
         md,
+        "Wall time by phase (median ms): cameras alone before they meet (prep, normals) | colour gains (solved every 30th set) | cameras alone after (gains, regularise, into the world frame) | merge.\n"
+    )?;
+    writeln!(
+        md,
+        "| case | cameras, first | gains | cameras, second | merge |"
+    )?;
+    writeln!(md, "|---|---|---|---|---|")?;
+    for c in cases {
+        let p = c.phases_ms;
+        writeln!(
+            md,
+            "| {} | {:.2} | {:.2} | {:.2} | {:.2} |",
+            c.name, p[0], p[1], p[2], p[3]
+        )?;
+    }
+    writeln!(md)?;
+    writeln!(
+        md,
         "| case | points in | points out | background removed | floor removed | object wrongly removed | object beyond range | normal error fast (deg) | no normal | normal error paper (deg) | paper normals ms | density CV before | after | after, exact-density threshold | its regularise ms |"
     )?;
     writeln!(md, "|{}", "---|".repeat(15))?;
@@ -434,6 +458,7 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
             "name": c.name,
             "steps_ms_median": c.steps.iter().map(|(s, v)| (s.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
             "fusion_ms_median": c.fusion_ms,
+            "phases_ms_median": c.phases_ms,
             "points_in": c.points_in,
             "points_out": c.points_out,
             "background_removed": c.removal.background_removed,
