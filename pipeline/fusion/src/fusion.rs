@@ -106,9 +106,10 @@ pub struct StepTimes {
     pub integrate_ms: f64,
     /// Wall time of the whole fusion.
     pub total_ms: f64,
-    /// Wall times of its phases: cameras alone before they meet (prep, normals), the colour
-    /// gains, cameras alone after (gains applied, regularisation, into the world frame and
-    /// the merge's shares), the merge.
+    /// Wall times of its phases: cameras alone before they meet (prep, normals; on sets that
+    /// do not solve the colour gains, everything per camera), the colour gains, cameras alone
+    /// after (gains applied, regularisation, into the world frame and the merge's shares; only
+    /// on sets that solve the gains), the merge.
     pub phases_ms: [f64; 4],
 }
 
@@ -373,15 +374,27 @@ impl Fusion {
     pub fn fuse(&mut self, captures: &[Option<&Capture>], out: &mut WorldCloud) -> &FusionReport {
         let start = Instant::now();
         let config = &self.config;
+        // On the sets that solve the colour gains the cameras meet between their two halves
+        // (the gains come from this set's colours); on the others each camera runs straight
+        // through with the gains it has, one parallel region instead of two.
+        let solve = config
+            .illumination
+            .as_ref()
+            .is_some_and(|ill| self.sets.is_multiple_of(ill.every_sets.max(1) as u64));
         self.cameras
             .par_iter_mut()
             .enumerate()
-            .for_each(|(k, cam)| cam.prepare(k, captures.get(k).copied().flatten(), config));
+            .for_each(|(k, cam)| {
+                cam.prepare(k, captures.get(k).copied().flatten(), config);
+                if !solve {
+                    cam.finish(config);
+                }
+            });
         let prepare_ms = ms(start);
         let t = Instant::now();
         let mut solved = None;
         if let Some(ill) = &config.illumination
-            && self.sets.is_multiple_of(ill.every_sets.max(1) as u64)
+            && solve
         {
             let views = self.cameras.iter().filter_map(|c| {
                 let model = c.model.as_ref()?;
@@ -407,9 +420,11 @@ impl Fusion {
         let solve_ms = ms(t);
         self.sets += 1;
         let t = Instant::now();
-        self.cameras
-            .par_iter_mut()
-            .for_each(|cam| cam.finish(config));
+        if solve {
+            self.cameras
+                .par_iter_mut()
+                .for_each(|cam| cam.finish(config));
+        }
         let finish_ms = ms(t);
         let t = Instant::now();
         let mut inputs = [&self.empty; MAX_CAMERAS];
