@@ -409,7 +409,7 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
     writeln!(md)?;
     writeln!(
         md,
-        "Wall time by phase (median ms): cameras alone before they meet (prep, normals) | colour gains (solved every 30th set) | cameras alone after (gains, regularise, into the world frame) | merge.\n"
+        "Wall time by phase (median ms): cameras alone (prep, normals; on the sets that do not solve the colour gains, everything per camera) | colour gains (solved every 30th set) | cameras alone after the gains (regularise, into the world frame; only on sets that solve them) | merge.\n"
     )?;
     writeln!(
         md,
