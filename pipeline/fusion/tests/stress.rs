@@ -8,6 +8,37 @@ use holorig_fusion::{FrameIssue, Fusion, FusionConfig, Status};
 
 mod common;
 
+/// A log sink for the test's subscriber.
+#[derive(Clone, Default)]
+struct Log(std::sync::Arc<std::sync::Mutex<Vec<u8>>>);
+
+impl Log {
+    fn text(&self) -> String {
+        String::from_utf8_lossy(&self.0.lock().map(|b| b.clone()).unwrap_or_default()).into_owned()
+    }
+}
+
+impl std::io::Write for Log {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if let Ok(mut b) = self.0.lock() {
+            b.extend_from_slice(buf);
+        }
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+impl<'a> tracing_subscriber::fmt::MakeWriter<'a> for Log {
+    type Writer = Log;
+
+    fn make_writer(&'a self) -> Self::Writer {
+        self.clone()
+    }
+}
+
 struct Setup {
     fusion: Fusion,
     captures: Vec<Capture>,
@@ -65,7 +96,30 @@ fn hostile_frames_cost_only_their_camera() {
         };
     }
     s.captures[5].color = Some(ColorImage::new(16, 16));
-    let (out, r) = fuse(&mut s);
+    // Every problem is logged (once, when it appears) as well as counted.
+    let log = Log::default();
+    let subscriber = tracing_subscriber::fmt()
+        .with_writer(log.clone())
+        .with_ansi(false)
+        .finish();
+    let (out, r) = tracing::subscriber::with_default(subscriber, || fuse(&mut s));
+    let text = log.text();
+    for (camera, issue) in [
+        (0, FrameIssue::NoValidDepth),
+        (1, FrameIssue::AllSaturated),
+        (2, FrameIssue::DepthSizeMismatch),
+        (3, FrameIssue::ColorMissing),
+        (4, FrameIssue::MostlyFlying),
+        (5, FrameIssue::ColorSizeMismatch),
+    ] {
+        let line = text
+            .lines()
+            .find(|l| l.contains(&format!("camera={camera} ")) && l.contains(issue.describe()));
+        assert!(
+            line.is_some_and(|l| l.contains("WARN")),
+            "no warning of {issue:?} in:\n{text}"
+        );
+    }
     let issues = |k: usize| r.cameras[k].issues.clone();
     assert_eq!(issues(0), vec![FrameIssue::NoValidDepth]);
     assert_eq!(r.cameras[0].counts.get(Status::NoDepth), n);
