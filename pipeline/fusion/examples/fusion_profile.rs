@@ -1,5 +1,6 @@
 //! Time the whole fusion of one synthetic capture set, step by step (release build):
-//! `cargo run --release -p holorig-fusion --example fusion_profile [-- RUNS [THREADS]]`.
+//! `cargo run --release -p holorig-fusion --example fusion_profile [-- RUNS [THREADS [MAX_AREA_M2]]]`
+//! (THREADS 0 = one per core; MAX_AREA_M2 overrides the regularisation threshold).
 
 use holorig_core::capture::{Capture, DepthImage};
 use holorig_fusion::integrate::WorldCloud;
