@@ -12,8 +12,8 @@ use rayon::prelude::*;
 use crate::trig::cis_cycles;
 use crate::zone::{axis_range, coord};
 use crate::{
-    CghError, CghPoint, CghStats, Complex32, HologramGeometry, Zone, check_out, check_points,
-    check_wavelength, reduce_cycles,
+    CghError, CghPoint, CghStats, Complex32, HologramGeometry, Zone, check_field_inputs,
+    reduce_cycles,
 };
 
 /// Rows per parallel task. The block's accumulators (2 x 4 bytes x width x rows) stay in L2 and each
@@ -85,10 +85,7 @@ impl FresnelCgh {
         zone: Zone,
         out: &mut [Complex32],
     ) -> Result<CghStats, CghError> {
-        geom.validate()?;
-        check_wavelength(wavelength_m)?;
-        check_out(geom, out)?;
-        check_points(points)?;
+        check_field_inputs(points, geom, wavelength_m, Some(out))?;
         let ctx = Ctx {
             w: geom.width,
             h: geom.height,

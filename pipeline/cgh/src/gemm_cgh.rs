@@ -11,8 +11,8 @@ use rayon::prelude::*;
 use crate::trig::cis_cycles;
 use crate::zone::{axis_range, coord};
 use crate::{
-    CghError, CghPoint, CghStats, Complex32, HologramGeometry, Zone, check_out, check_points,
-    check_wavelength, reduce_cycles,
+    CghError, CghPoint, CghStats, Complex32, HologramGeometry, Zone, check_field_inputs,
+    reduce_cycles,
 };
 
 /// Points per matrix product: bounds the gathered matrices (tile x this complex values).
@@ -71,10 +71,7 @@ impl GemmCgh {
         zone: Zone,
         out: &mut [Complex32],
     ) -> Result<CghStats, CghError> {
-        geom.validate()?;
-        check_wavelength(wavelength_m)?;
-        check_out(geom, out)?;
-        check_points(points)?;
+        check_field_inputs(points, geom, wavelength_m, Some(out))?;
         let (w, h, p) = (geom.width as usize, geom.height as usize, geom.pitch_m);
         let mut stats = CghStats {
             points: points.len(),

@@ -15,13 +15,12 @@
 
 use rayon::prelude::*;
 
-use crate::check_out;
 use crate::recon::{Plans, fft_rows_with, transpose};
 use crate::trig::cis_cycles;
 use crate::zone::axis_range;
 use crate::{
-    CghError, CghPoint, CghStats, Complex32, Complex64, HologramGeometry, Zone, check_points,
-    check_wavelength, reduce_cycles,
+    CghError, CghPoint, CghStats, Complex32, Complex64, HologramGeometry, Zone, check_field_inputs,
+    reduce_cycles,
 };
 
 /// Largest padding factor accepted (memory grows with its square).
@@ -480,10 +479,7 @@ impl LayerCgh {
         params: &LayerParams,
         out: &mut [Complex32],
     ) -> Result<CghStats, CghError> {
-        geom.validate()?;
-        check_wavelength(wavelength_m)?;
-        check_out(geom, out)?;
-        check_points(points)?;
+        check_field_inputs(points, geom, wavelength_m, Some(out))?;
         check_padding(params.padding)?;
         if !(1..=MAX_LAYERS).contains(&params.layers) {
             return Err(CghError::InvalidParameter {

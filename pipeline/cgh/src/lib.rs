@@ -265,6 +265,22 @@ pub(crate) fn check_wavelength(wavelength_m: f64) -> Result<(), CghError> {
     }
 }
 
+/// The checks every method makes before it computes a field: geometry, wavelength, points
+/// and, when given, the output's size (in that order: the first failure is the one reported).
+pub(crate) fn check_field_inputs(
+    points: &[CghPoint],
+    geom: &HologramGeometry,
+    wavelength_m: f64,
+    out: Option<&[Complex32]>,
+) -> Result<(), CghError> {
+    geom.validate()?;
+    check_wavelength(wavelength_m)?;
+    if let Some(out) = out {
+        check_out(geom, out)?;
+    }
+    check_points(points)
+}
+
 /// Checks that `out` holds exactly one value per hologram pixel.
 pub(crate) fn check_out(geom: &HologramGeometry, out: &[Complex32]) -> Result<(), CghError> {
     if out.len() == geom.pixels() {

@@ -4,8 +4,7 @@ use rayon::prelude::*;
 
 use crate::zone::{axis_range, coord};
 use crate::{
-    CghError, CghPoint, Complex64, HologramGeometry, Model, Zone, check_points, check_wavelength,
-    reduce_cycles,
+    CghError, CghPoint, Complex64, HologramGeometry, Model, Zone, check_field_inputs, reduce_cycles,
 };
 
 /// Half-open column range and row range a point may reach.
@@ -24,9 +23,7 @@ pub fn reference_field(
     model: Model,
     zone: Zone,
 ) -> Result<Vec<Complex64>, CghError> {
-    geom.validate()?;
-    check_wavelength(wavelength_m)?;
-    check_points(points)?;
+    check_field_inputs(points, geom, wavelength_m, None)?;
     let (w, h, p) = (geom.width, geom.height, geom.pitch_m);
     let lambda = wavelength_m;
     // Sine of the largest representable ray angle, lambda / (2 p).
@@ -131,9 +128,7 @@ pub fn reference_at(
     zone: Zone,
     pixels: &[(u32, u32)],
 ) -> Result<Vec<Complex64>, CghError> {
-    geom.validate()?;
-    check_wavelength(wavelength_m)?;
-    check_points(points)?;
+    check_field_inputs(points, geom, wavelength_m, None)?;
     let (w, h, p) = (geom.width, geom.height, geom.pitch_m);
     let lambda = wavelength_m;
     let s = lambda / (2.0 * p);

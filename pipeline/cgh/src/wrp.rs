@@ -31,12 +31,11 @@
 //! than the hologram its field aliases, and no band-limited propagation produces an aliased field
 //! (the discrete chirps do not compose beyond their zones).
 
-use crate::check_out;
 use crate::layers::{Kernel, PlaneSum, check_grid, check_padding, depth_range};
 use crate::trig::cis_cycles;
 use crate::{
     CghError, CghPoint, CghStats, Complex32, Complex64, FresnelCgh, HologramGeometry, Zone,
-    check_points, check_wavelength, reduce_cycles,
+    check_field_inputs, reduce_cycles,
 };
 
 /// Settings of [`WrpCgh::compute`].
@@ -126,10 +125,7 @@ impl WrpCgh {
         params: &WrpParams,
         out: &mut [Complex32],
     ) -> Result<CghStats, CghError> {
-        geom.validate()?;
-        check_wavelength(wavelength_m)?;
-        check_out(geom, out)?;
-        check_points(points)?;
+        check_field_inputs(points, geom, wavelength_m, Some(out))?;
         check_padding(params.padding)?;
         check_grid(geom, params.padding)?;
         if params.zone != Zone::Nyquist {
