@@ -10,13 +10,14 @@ use holorig_core::capture::DepthImage;
 use holorig_fusion::density::{DensityScratch, density};
 use holorig_fusion::fusion::NormalMethod;
 use holorig_fusion::integrate::WorldCloud;
+use holorig_fusion::knn::Neighbours;
 use holorig_fusion::{
-    CameraModel, Fusion, FusionConfig, FusionReport, PaperNormalConfig, RegulariseConfig, Status,
+    CameraModel, Fusion, FusionConfig, FusionReport, KdTree, PaperNormalConfig, RegulariseConfig,
+    Status,
 };
 use holorig_sim::scene::{ID_FLOOR, ID_NONE, ID_OBJECT};
 use holorig_sim::{DepthNoise, GroundTruthFrame, Pacing, RigConfig, SimRig};
 use serde_json::json;
-use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -45,62 +46,37 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
-/// Nearest ground-truth surface point by a uniform hash grid (cells of `cell_m`).
+/// The ground truth's object points and normals, with a kd-tree for the nearest one.
 struct TruthIndex {
-    cell_m: f64,
-    cells: HashMap<(i32, i32, i32), Vec<u32>>,
+    tree: KdTree,
     points: Vec<DVec3>,
     normals: Vec<DVec3>,
 }
 
 impl TruthIndex {
-    fn new(truth: &[GroundTruthFrame], cell_m: f64) -> Self {
-        let mut ix = Self {
-            cell_m,
-            cells: HashMap::new(),
-            points: Vec::new(),
-            normals: Vec::new(),
-        };
+    fn new(truth: &[GroundTruthFrame]) -> Self {
+        let (mut points, mut normals) = (Vec::new(), Vec::new());
         for gt in truth {
             for ((p, n), id) in gt.points_world.iter().zip(&gt.normals_world).zip(&gt.ids) {
                 if *id == ID_OBJECT {
-                    let c = ix.cell(*p);
-                    ix.cells.entry(c).or_default().push(ix.points.len() as u32);
-                    ix.points.push(*p);
-                    ix.normals.push(*n);
+                    points.push(*p);
+                    normals.push(*n);
                 }
             }
         }
-        ix
-    }
-
-    fn cell(&self, p: DVec3) -> (i32, i32, i32) {
-        let q = (p / self.cell_m).floor();
-        (q.x as i32, q.y as i32, q.z as i32)
-    }
-
-    /// Index of the nearest truth point within one cell of `p`.
-    fn nearest(&self, p: DVec3) -> Option<usize> {
-        let (cx, cy, cz) = self.cell(p);
-        let mut best = (f64::INFINITY, None);
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    for &i in self
-                        .cells
-                        .get(&(cx + dx, cy + dy, cz + dz))
-                        .into_iter()
-                        .flatten()
-                    {
-                        let d = self.points[i as usize].distance_squared(p);
-                        if d < best.0 {
-                            best = (d, Some(i as usize));
-                        }
-                    }
-                }
-            }
+        let mut tree = KdTree::new();
+        tree.build(&points.iter().map(|p| p.as_vec3()).collect::<Vec<_>>());
+        Self {
+            tree,
+            points,
+            normals,
         }
-        best.1
+    }
+
+    /// Index of the truth point nearest `p`.
+    fn nearest(&self, p: DVec3, scratch: &mut Neighbours) -> Option<usize> {
+        self.tree.nearest(p.as_vec3(), 1, None, scratch);
+        scratch.indices().first().map(|&i| i as usize)
     }
 
     /// Mean angle (degrees) between the cloud's normals and the nearest truth normals, over
@@ -108,13 +84,16 @@ impl TruthIndex {
     fn normal_error_deg(&self, cloud: &WorldCloud, max_m: f64) -> (f64, f64) {
         let c = &cloud.cloud;
         let (mut sum, mut n, mut missing) = (0.0, 0usize, 0usize);
+        let mut scratch = Neighbours::default();
         for (p, nrm) in c.positions.iter().zip(&c.normals) {
             if *nrm == Vec3::ZERO {
                 missing += 1;
                 continue;
             }
             let p = p.as_dvec3();
-            let Some(i) = self.nearest(p) else { continue };
+            let Some(i) = self.nearest(p, &mut scratch) else {
+                continue;
+            };
             if self.points[i].distance(p) > max_m {
                 continue;
             }
@@ -307,7 +286,7 @@ fn run_case(args: &Args, name: &'static str, noise: DepthNoise) -> Result<Case> 
     let phases_ms =
         [0, 1, 2, 3].map(|j| median(reports.iter().map(|r| r.times.phases_ms[j]).collect()));
     let last = reports.last().cloned().unwrap_or_default();
-    let index = TruthIndex::new(&truth, 0.01);
+    let index = TruthIndex::new(&truth);
     let (normal_error_fast_deg, normal_missing_fast) = index.normal_error_deg(&out, 0.01);
     let removal = removal(&fusion, &truth);
     let density_cv_after = density_cv(&fusion, models.len(), true);
