@@ -3,77 +3,17 @@
 
 mod common;
 
+use holorig_core::alloc_count::CountingAllocator;
 use holorig_core::slm::SlmOutput;
 use holorig_pipeline::RunningPipeline;
 use holorig_sim::RigConfig;
 use holorig_slm::NullOutput;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-struct Counting;
-
-thread_local! {
-    static IN_TRACE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
-/// With HOLORIG_ALLOC_TRACE set, print where the first allocations come from (a debugging aid
-/// for when this test fails).
-fn trace() {
-    if !TRACE.load(Ordering::Relaxed) || ALLOCATIONS.load(Ordering::Relaxed) > 40 {
-        return;
-    }
-    IN_TRACE.with(|t| {
-        if !t.replace(true) {
-            eprintln!(
-                "allocation:\n{}",
-                std::backtrace::Backtrace::force_capture()
-            );
-            t.set(false);
-        }
-    });
-}
-
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-static TRACE: AtomicBool = AtomicBool::new(false);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) && !IN_TRACE.with(|t| t.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-            trace();
-        }
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) && !IN_TRACE.with(|t| t.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-            trace();
-        }
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) && !IN_TRACE.with(|t| t.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-            trace();
-        }
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
+/// Counts allocations while asked to; with HOLORIG_ALLOC_TRACE set, prints where the first
+/// ones come from (a debugging aid).
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static ALLOC: CountingAllocator = CountingAllocator::new();
 
 fn wait_for(pipeline: &RunningPipeline, holograms: u64, limit: Duration) -> bool {
     let t0 = Instant::now();
@@ -88,20 +28,14 @@ fn wait_for(pipeline: &RunningPipeline, holograms: u64, limit: Duration) -> bool
 
 #[test]
 fn the_steady_state_allocates_nothing() {
-    TRACE.store(
-        std::env::var_os("HOLORIG_ALLOC_TRACE").is_some(),
-        Ordering::SeqCst,
-    );
+    ALLOC.set_trace(std::env::var_os("HOLORIG_ALLOC_TRACE").is_some());
     // The counter must see an allocation when there is one (guards the test itself). One test
     // per binary, so nothing else runs while it counts.
-    COUNTING.store(true, Ordering::SeqCst);
+    ALLOC.set_counting(true);
     let v: Vec<u64> = std::hint::black_box(vec![1, 2, 3]);
-    COUNTING.store(false, Ordering::SeqCst);
+    ALLOC.set_counting(false);
     assert_eq!(v.len(), 3);
-    assert!(
-        ALLOCATIONS.swap(0, Ordering::SeqCst) > 0,
-        "the counting allocator counts"
-    );
+    assert!(ALLOC.take() > 0, "the counting allocator counts");
 
     let rig = common::still_rig(RigConfig {
         seed: 3,
@@ -120,11 +54,11 @@ fn the_steady_state_allocates_nothing() {
         "warm-up produced too few holograms"
     );
     let before = pipeline.holograms();
-    COUNTING.store(true, Ordering::SeqCst);
+    ALLOC.set_counting(true);
     let steady = wait_for(&pipeline, before + 12, Duration::from_secs(120));
-    COUNTING.store(false, Ordering::SeqCst);
+    ALLOC.set_counting(false);
     let during = pipeline.holograms() - before;
-    let allocations = ALLOCATIONS.load(Ordering::SeqCst);
+    let allocations = ALLOC.count();
 
     let report = pipeline.stop().expect("clean stop");
     assert!(steady, "the pipeline stalled: {during} holograms");

@@ -8,9 +8,8 @@ use holorig_core::Rng;
 
 mod common;
 
-use common::{ALLOCS, COUNTING};
+use common::ALLOC;
 use std::sync::Mutex;
-use std::sync::atomic::Ordering;
 
 /// Tests take `SERIAL` so that the allocation test sees no other test's allocations.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -404,26 +403,26 @@ fn second_compute_allocates_nothing() {
     // injector queue, which allocates a new block every 63 hand-overs (rayon's, not ours; the
     // methods hand over once per call).
     let (a, b, c, d) = rayon::scope(|_| {
-        COUNTING.store(true, Ordering::SeqCst);
+        ALLOC.set_counting(true);
         let r = (
             lc.compute(&pts, &g, LAMBDA, &lp, &mut out).is_ok(),
             lc.compute(&pts[..700], &g, LAMBDA, &lp, &mut out).is_ok(),
             wc.compute(&pts, &g, LAMBDA, &wp, &mut out).is_ok(),
             wc.compute(&pts[..700], &g, LAMBDA, &wp, &mut out).is_ok(),
         );
-        COUNTING.store(false, Ordering::SeqCst);
+        ALLOC.set_counting(false);
         r
     });
-    let n = ALLOCS.swap(0, Ordering::SeqCst);
+    let n = ALLOC.take();
     assert!(a && b && c && d);
     assert_eq!(n, 0, "{n} allocations in warm compute calls");
 
     // The counter itself works.
-    COUNTING.store(true, Ordering::SeqCst);
+    ALLOC.set_counting(true);
     let probe = std::hint::black_box(vec![1u8; 64]);
-    COUNTING.store(false, Ordering::SeqCst);
+    ALLOC.set_counting(false);
     drop(probe);
-    assert_eq!(ALLOCS.swap(0, Ordering::SeqCst), 1);
+    assert_eq!(ALLOC.take(), 1);
 }
 
 #[test]

@@ -2,8 +2,7 @@
 
 mod common;
 
-use common::{ALLOCS, COUNTING};
-use std::sync::atomic::Ordering;
+use common::ALLOC;
 
 use holorig_cgh::{CghPoint, Complex32, FresnelCgh, HologramGeometry, Zone};
 use holorig_core::Rng;
@@ -29,19 +28,19 @@ fn second_compute_allocates_nothing() {
     cgh.compute(&points, &g, 520e-9, Zone::Nyquist, &mut out)
         .unwrap();
 
-    COUNTING.store(true, Ordering::SeqCst);
+    ALLOC.set_counting(true);
     let same = cgh.compute(&points, &g, 520e-9, Zone::Nyquist, &mut out);
     let fewer = cgh.compute(&points[..700], &g, 520e-9, Zone::Nyquist, &mut out);
-    COUNTING.store(false, Ordering::SeqCst);
+    ALLOC.set_counting(false);
 
-    let n = ALLOCS.load(Ordering::SeqCst);
+    let n = ALLOC.count();
     assert!(same.is_ok() && fewer.is_ok());
     assert_eq!(n, 0, "{n} allocations in warm compute calls");
 
     // The counter itself works.
-    COUNTING.store(true, Ordering::SeqCst);
+    ALLOC.set_counting(true);
     let probe = std::hint::black_box(vec![1u8; 64]);
-    COUNTING.store(false, Ordering::SeqCst);
+    ALLOC.set_counting(false);
     drop(probe);
-    assert_eq!(ALLOCS.load(Ordering::SeqCst), 1);
+    assert_eq!(ALLOC.count(), 1);
 }

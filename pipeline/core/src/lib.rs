@@ -7,6 +7,7 @@
 //! Units: lengths in metres (`_m`), times in microseconds (`_us`), angles in radians, depth
 //! images in the Azure Kinect's native `u16` millimetres.
 
+pub mod alloc_count;
 pub mod camera;
 pub mod capture;
 pub mod cloud;

@@ -1,44 +1,27 @@
 //! Once its buffers have grown, fusing a capture set allocates nothing, illumination solve
 //! included.
 
+use holorig_core::alloc_count::CountingAllocator;
 use holorig_core::capture::Capture;
 use holorig_fusion::fusion::IlluminationSchedule;
 use holorig_fusion::integrate::WorldCloud;
 use holorig_fusion::{Fusion, FusionConfig};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 mod common;
 
-struct Counting;
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static ALLOC: CountingAllocator = CountingAllocator::new();
 
 #[test]
 fn fusing_again_allocates_nothing() {
+    // The counter must see an allocation when there is one (guards the test itself).
+    ALLOC.set_counting(true);
+    let v: Vec<u64> = std::hint::black_box(vec![1, 2, 3]);
+    ALLOC.set_counting(false);
+    assert!(
+        v.len() == 3 && ALLOC.take() > 0,
+        "the counting allocator counts"
+    );
     let rig = common::rig();
     let models = common::models(&rig);
     let config = FusionConfig {
@@ -68,18 +51,14 @@ fn fusing_again_allocates_nothing() {
         for _ in 0..3 {
             fusion.fuse(&set, &mut out);
         }
-        COUNTING.store(true, Ordering::SeqCst);
+        ALLOC.set_counting(true);
         for _ in 0..3 {
             fusion.fuse(&set, &mut out);
         }
-        COUNTING.store(false, Ordering::SeqCst);
+        ALLOC.set_counting(false);
     });
     let r = fusion.fuse(&set, &mut out);
     assert!(r.correspondences > 1000, "{}", r.correspondences);
     assert!(out.len() > 10_000);
-    assert_eq!(
-        ALLOCATIONS.load(Ordering::SeqCst),
-        0,
-        "allocations while fusing"
-    );
+    assert_eq!(ALLOC.count(), 0, "allocations while fusing");
 }
