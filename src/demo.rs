@@ -1,7 +1,7 @@
 //! `holorig demo`: the synthetic rig through the whole chain.
 
 use anyhow::{Context, Result, bail};
-use glam::{DVec3, Vec3};
+use glam::DVec3;
 use holorig_cgh::{HologramGeometry, PhaseLut, Reconstructor, Zone, field_from_phase_levels};
 use holorig_config::RigFile;
 use holorig_core::capture::{Capture, DepthImage};
@@ -81,7 +81,6 @@ pub fn empty_scene_frames(rig: &SimRig, frames: u32) -> Vec<Vec<DepthImage>> {
 pub fn pipeline_config(file: &RigFile, rig: &SimRig) -> PipelineConfig {
     let f = &file.fusion;
     let h = &file.hologram;
-    let v3 = |a: [f64; 3]| Vec3::new(a[0] as f32, a[1] as f32, a[2] as f32);
     let geometry = HologramGeometry {
         width: h.width,
         height: h.height,
@@ -103,10 +102,7 @@ pub fn pipeline_config(file: &RigFile, rig: &SimRig) -> PipelineConfig {
         fusion: FusionConfig {
             prep: PrepConfig {
                 range_m: (f.range_m[0] as f32, f.range_m[1] as f32),
-                bounds: Some(WorldBox {
-                    min_m: v3(f.roi_min_m),
-                    max_m: v3(f.roi_max_m),
-                }),
+                bounds: Some(WorldBox::from_corners_m(f.roi_min_m, f.roi_max_m)),
                 ..PrepConfig::default()
             },
             voxel_m: f.voxel_m as f32,

@@ -2,7 +2,6 @@
 #![allow(dead_code)]
 
 use glam::DVec3;
-use glam::Vec3;
 use holorig_cgh::HologramGeometry;
 use holorig_core::slm::SlmGeometry;
 use holorig_fusion::prep::background::WorldBox;
@@ -43,15 +42,13 @@ pub fn pipeline_config(
 ) -> PipelineConfig {
     let mut grouping = GroupingConfig::for_rig(rig.grouping_offsets_us(), rig.config.fps);
     grouping.max_wait = rig.suggested_max_wait();
+    let box_ = holorig_config::FusionSection::default();
     PipelineConfig {
         grouping,
         fusion: FusionConfig {
             prep: PrepConfig {
                 // The demo's box around the person (config/demo.toml).
-                bounds: Some(WorldBox {
-                    min_m: Vec3::new(-0.7, -0.7, 0.03),
-                    max_m: Vec3::new(0.7, 0.7, 2.1),
-                }),
+                bounds: Some(WorldBox::from_corners_m(box_.roi_min_m, box_.roi_max_m)),
                 ..PrepConfig::default()
             },
             point_budget: 3000,

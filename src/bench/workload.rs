@@ -52,11 +52,7 @@ pub fn person_cloud(seed: u64) -> Result<PointCloud> {
 /// The world box around the synthetic person of the demo's rig file (`config/demo.toml`).
 pub fn demo_box() -> holorig_fusion::prep::background::WorldBox {
     let f = holorig_config::FusionSection::default();
-    let v3 = |a: [f64; 3]| Vec3::new(a[0] as f32, a[1] as f32, a[2] as f32);
-    holorig_fusion::prep::background::WorldBox {
-        min_m: v3(f.roi_min_m),
-        max_m: v3(f.roi_max_m),
-    }
+    holorig_fusion::prep::background::WorldBox::from_corners_m(f.roi_min_m, f.roi_max_m)
 }
 
 /// `n` points drawn from `cloud`: a random subset, or every point plus copies jittered within

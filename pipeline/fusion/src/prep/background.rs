@@ -206,6 +206,15 @@ pub struct WorldBox {
 }
 
 impl WorldBox {
+    /// The box between corners given in f64 metres (as a rig file holds them).
+    pub fn from_corners_m(min_m: [f64; 3], max_m: [f64; 3]) -> Self {
+        let v = |a: [f64; 3]| Vec3::new(a[0] as f32, a[1] as f32, a[2] as f32);
+        Self {
+            min_m: v(min_m),
+            max_m: v(max_m),
+        }
+    }
+
     /// Mark [`Status::OutsideBox`] every kept pixel whose world point lies outside the box.
     /// Returns the pixels marked.
     pub fn apply(&self, model: &CameraModel, frame: &mut CameraFrame) -> usize {
