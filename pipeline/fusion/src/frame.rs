@@ -170,13 +170,6 @@ impl CameraFrame {
         self.status.is_empty()
     }
 
-    /// The kept point at pixel (u, v), if any.
-    #[inline]
-    pub fn kept(&self, u: usize, v: usize) -> Option<Vec3> {
-        let i = v * self.width + u;
-        (self.status[i] == Status::Kept).then(|| self.points[i])
-    }
-
     /// Pixel counts per status.
     pub fn counts(&self) -> StatusCounts {
         // Four histograms, merged at the end: one counter per element would make every

@@ -163,7 +163,7 @@ impl FusionReport {
 }
 
 struct CameraState {
-    model: Option<CameraModel>,
+    model: CameraModel,
     prep: Preprocessor,
     gain: ColorGain,
     frame: CameraFrame,
@@ -185,7 +185,7 @@ struct CameraState {
 impl CameraState {
     fn new(k: usize, model: CameraModel) -> Self {
         Self {
-            model: Some(model),
+            model,
             prep: Preprocessor::new(k),
             gain: ColorGain::IDENTITY,
             frame: CameraFrame::default(),
@@ -207,12 +207,13 @@ impl CameraState {
         self.regularised.cloud.clear();
         self.world.clear();
         self.buckets.clear();
-        let (Some(model), Some(capture)) = (&self.model, capture) else {
+        let Some(capture) = capture else {
             self.frame.reset(k, 0, 0);
             return;
         };
         let t = Instant::now();
-        self.prep.run(model, capture, &config.prep, &mut self.frame);
+        self.prep
+            .run(&self.model, capture, &config.prep, &mut self.frame);
         self.times[0] = ms(t);
         let t = Instant::now();
         match &config.normals {
@@ -227,7 +228,7 @@ impl CameraState {
     /// What it does alone after the colour gains are known: correct its colours, then
     /// regularise (inserted points take the corrected colours of their triangle).
     fn finish(&mut self, config: &FusionConfig) {
-        let Some(model) = &self.model else { return };
+        let model = &self.model;
         if self.frame.is_empty() {
             return;
         }
@@ -302,7 +303,8 @@ fn ms(t: Instant) -> f64 {
 }
 
 impl Fusion {
-    /// A fusion worker for cameras `models` (index = the captures' camera index). At most [`MAX_CAMERAS`] are used.
+    /// A fusion worker for cameras `models` (index = the captures' camera index). At most
+    /// [`MAX_CAMERAS`] are used.
     pub fn new(models: Vec<CameraModel>, config: FusionConfig) -> Self {
         let cameras = models
             .into_iter()
@@ -340,19 +342,9 @@ impl Fusion {
         Ok(())
     }
 
-    /// Camera `k`'s colour gain now in use.
-    pub fn color_gain(&self, k: usize) -> Option<ColorGain> {
-        self.cameras.get(k).map(|c| c.gain)
-    }
-
     /// The configuration.
     pub fn config(&self) -> &FusionConfig {
         &self.config
-    }
-
-    /// The cameras' models.
-    pub fn models(&self) -> impl Iterator<Item = &CameraModel> {
-        self.cameras.iter().filter_map(|c| c.model.as_ref())
     }
 
     /// Camera `k`'s organised frame from the last fused set.
@@ -363,11 +355,6 @@ impl Fusion {
     /// The points camera `k`'s regularisation inserted in the last set (camera frame).
     pub fn inserted(&self, k: usize) -> Option<&Regularised> {
         self.cameras.get(k).map(|c| &c.regularised)
-    }
-
-    /// Camera `k`'s points of the last set in the world frame, before the merge.
-    pub fn integrated(&self, k: usize) -> Option<&WorldCloud> {
-        self.cameras.get(k).map(|c| &c.world)
     }
 
     /// Fuse one capture set (`captures[k]` from camera k, `None` where missing) into `out`.
@@ -396,11 +383,11 @@ impl Fusion {
         if let Some(ill) = &config.illumination
             && solve
         {
-            let views = self.cameras.iter().filter_map(|c| {
-                let model = c.model.as_ref()?;
-                (!c.frame.is_empty())
-                    .then(|| camera_view(model, &c.frame, Some(c.prep.colour_sources())))
-            });
+            let views = self
+                .cameras
+                .iter()
+                .filter(|c| !c.frame.is_empty())
+                .map(|c| camera_view(&c.model, &c.frame, Some(c.prep.colour_sources())));
             self.finder
                 .collect(views, &ill.config, &mut self.correspondences);
             self.solver.solve(

@@ -44,24 +44,8 @@ impl WorldCloud {
         self.cameras.push(camera);
     }
 
-    /// Append `frame`'s kept pixels moved into the world frame by `model`.
-    pub fn push_frame(&mut self, model: &CameraModel, frame: &CameraFrame) {
-        let camera = camera_id(frame.camera);
-        for (((p, s), c), n) in frame
-            .points
-            .iter()
-            .zip(&frame.status)
-            .zip(&frame.colors)
-            .zip(&frame.normals)
-        {
-            if *s == Status::Kept {
-                self.push(model.to_world(*p), *c, model.rotate_to_world(*n), camera);
-            }
-        }
-    }
-
     /// Append `frame`'s kept pixels among `pixels` (indices into its grid) moved into the
-    /// world frame by `model`: [`Self::push_frame`] without the scan of the whole grid.
+    /// world frame by `model`.
     pub fn push_pixels(&mut self, model: &CameraModel, frame: &CameraFrame, pixels: &[u32]) {
         let camera = camera_id(frame.camera);
         for &i in pixels {

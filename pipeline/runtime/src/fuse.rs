@@ -5,7 +5,7 @@
 use crate::group::CaptureSet;
 use holorig_core::capture::{Capture, DepthImage};
 use holorig_core::cloud::PointCloud;
-pub use holorig_fusion::fusion::{MAX_CAMERAS, NormalMethod};
+use holorig_fusion::fusion::MAX_CAMERAS;
 use holorig_fusion::integrate::WorldCloud;
 pub use holorig_fusion::prep::background::BackgroundError;
 pub use holorig_fusion::{CameraModel, Fusion, FusionConfig, FusionReport};
