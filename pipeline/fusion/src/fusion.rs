@@ -162,6 +162,18 @@ impl FusionReport {
     }
 }
 
+/// One camera's step times in the last set, milliseconds.
+#[derive(Clone, Copy, Default)]
+struct CameraTimes {
+    prep_ms: f64,
+    normals_ms: f64,
+    regularise_ms: f64,
+    /// Applying the colour gain.
+    gain_ms: f64,
+    /// Into the world frame and the merge's shares.
+    world_ms: f64,
+}
+
 struct CameraState {
     model: CameraModel,
     prep: Preprocessor,
@@ -177,9 +189,7 @@ struct CameraState {
     world: WorldCloud,
     /// Its points sorted into the merge's shares.
     buckets: Bucketed,
-    /// prep, normals, regularisation, applying the colour gain, into the world frame;
-    /// milliseconds.
-    times: [f64; 5],
+    times: CameraTimes,
 }
 
 impl CameraState {
@@ -197,13 +207,13 @@ impl CameraState {
             regularised: Regularised::default(),
             world: WorldCloud::default(),
             buckets: Bucketed::default(),
-            times: [0.0; 5],
+            times: CameraTimes::default(),
         }
     }
 
     /// What this camera does alone before the cameras meet: preprocessing and normals.
     fn prepare(&mut self, k: usize, capture: Option<&Capture>, config: &FusionConfig) {
-        self.times = [0.0; 5];
+        self.times = CameraTimes::default();
         self.regularised.cloud.clear();
         self.world.clear();
         self.buckets.clear();
@@ -214,7 +224,7 @@ impl CameraState {
         let t = Instant::now();
         self.prep
             .run(&self.model, capture, &config.prep, &mut self.frame);
-        self.times[0] = ms(t);
+        self.times.prep_ms = ms(t);
         let t = Instant::now();
         match &config.normals {
             NormalMethod::Grid(c) => {
@@ -222,7 +232,7 @@ impl CameraState {
             }
             NormalMethod::Paper(c) => self.paper_normals(c),
         }
-        self.times[1] = ms(t);
+        self.times.normals_ms = ms(t);
     }
 
     /// What it does alone after the colour gains are known: correct its colours, then
@@ -236,13 +246,13 @@ impl CameraState {
         if config.illumination.is_some() && self.gain != ColorGain::IDENTITY {
             illumination::apply(&self.gain, &mut self.frame);
         }
-        self.times[3] = ms(t);
+        self.times.gain_ms = ms(t);
         let t = Instant::now();
         if let Some(c) = &config.regularise {
             self.regulariser.config.clone_from(c);
             self.regulariser.run(&self.frame, &mut self.regularised);
         }
-        self.times[2] = ms(t);
+        self.times.regularise_ms = ms(t);
         let t = Instant::now();
         self.world
             .push_pixels(model, &self.frame, self.prep.candidates());
@@ -253,7 +263,7 @@ impl CameraState {
         // The merge's shares sorted out here, in parallel, rather than in every share's scan.
         self.buckets
             .build(&self.world, config.voxel_m, rayon::current_num_threads());
-        self.times[4] = ms(t);
+        self.times.world_ms = ms(t);
     }
 
     /// The paper's normals over this camera's kept points, oriented toward the camera (the
@@ -431,7 +441,7 @@ impl Fusion {
             out,
         );
         let merge_ms = ms(t);
-        let integrate_ms = merge_ms + self.cameras.iter().map(|c| c.times[4]).sum::<f64>();
+        let integrate_ms = merge_ms + self.cameras.iter().map(|c| c.times.world_ms).sum::<f64>();
 
         let r = &mut self.report;
         r.cameras
@@ -460,10 +470,10 @@ impl Fusion {
         }
         r.merge = merge;
         r.times = StepTimes {
-            prep_ms: self.cameras.iter().map(|c| c.times[0]).sum(),
-            illumination_ms: solve_ms + self.cameras.iter().map(|c| c.times[3]).sum::<f64>(),
-            normals_ms: self.cameras.iter().map(|c| c.times[1]).sum(),
-            regularise_ms: self.cameras.iter().map(|c| c.times[2]).sum(),
+            prep_ms: self.cameras.iter().map(|c| c.times.prep_ms).sum(),
+            illumination_ms: solve_ms + self.cameras.iter().map(|c| c.times.gain_ms).sum::<f64>(),
+            normals_ms: self.cameras.iter().map(|c| c.times.normals_ms).sum(),
+            regularise_ms: self.cameras.iter().map(|c| c.times.regularise_ms).sum(),
             integrate_ms,
             total_ms: ms(start),
             phases_ms: [prepare_ms, solve_ms, finish_ms, merge_ms],
