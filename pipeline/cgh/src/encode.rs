@@ -26,11 +26,9 @@ impl Default for PhaseLut {
 impl PhaseLut {
     /// The identity table: bin b shows grey level b (an SLM whose 0..255 spans exactly 2 pi).
     pub fn linear() -> Self {
-        let mut levels = [0u8; 256];
-        for (b, l) in levels.iter_mut().enumerate() {
-            *l = b as u8;
+        Self {
+            levels: std::array::from_fn(|b| b as u8),
         }
-        Self { levels }
     }
 
     /// Phase shown for grey `level`, radians in [0, 2 pi): the centre of the bin(s) that map to
@@ -131,11 +129,9 @@ impl AmplitudeLut {
     /// The identity table: bin b shows grey level b (an SLM whose amplitude is linear in grey;
     /// the same table as `from_gamma(1.0)`).
     pub fn linear() -> Self {
-        let mut levels = [0u8; 256];
-        for (b, l) in levels.iter_mut().enumerate() {
-            *l = b as u8;
+        Self {
+            levels: std::array::from_fn(|b| b as u8),
         }
-        Self { levels }
     }
 
     /// The table for an SLM whose amplitude transmittance at grey `g` is `(g / 255)^gamma`:
