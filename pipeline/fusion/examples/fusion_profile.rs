@@ -50,9 +50,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let set: Vec<Option<&Capture>> = captures.iter().map(Some).collect();
     let mut out = WorldCloud::default();
     let mut totals = Vec::new();
+    let mut cpu = Vec::new();
     pool.install(|| {
         for run in 0..runs {
+            let c0 = process_cpu_s();
             let r = fusion.fuse(&set, &mut out);
+            cpu.push((process_cpu_s() - c0) * 1e3);
             let t = r.times;
             totals.push(t.total_ms);
             if run < 3 || run + 1 == runs {
@@ -87,10 +90,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     });
     totals.sort_by(f64::total_cmp);
+    cpu.sort_by(f64::total_cmp);
     println!(
-        "median total {:.1} ms over {runs} runs on {} threads",
+        "median total {:.1} ms over {runs} runs on {} threads (process CPU time {:.1} ms: on a \
+         loaded machine, with one thread, the steadier measure of the work done)",
         totals[totals.len() / 2],
-        pool.current_num_threads()
+        pool.current_num_threads(),
+        cpu[cpu.len() / 2],
     );
     Ok(())
+}
+
+/// CPU time of the whole process so far, seconds (every thread's, idle spinning included).
+fn process_cpu_s() -> f64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `t` is a valid timespec for the call to write.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut t) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
 }

@@ -142,7 +142,68 @@ pub struct CameraFrame {
     pub issues: Vec<FrameIssue>,
 }
 
+/// A frame's points and statuses, read-only: what the steps that write the colours and the
+/// normals both read, so that they can run at once (see [`CameraFrame::parts`]).
+#[derive(Clone, Copy, Debug)]
+pub struct Geometry<'a> {
+    /// Grid width, pixels.
+    pub width: usize,
+    /// Grid height, pixels.
+    pub height: usize,
+    /// Camera-frame points, metres, row-major.
+    pub points: &'a [Vec3],
+    /// Per-pixel status.
+    pub status: &'a [Status],
+}
+
+impl Geometry<'_> {
+    /// Number of pixels.
+    pub fn len(&self) -> usize {
+        self.status.len()
+    }
+
+    /// True when the grid has no pixel.
+    pub fn is_empty(&self) -> bool {
+        self.status.is_empty()
+    }
+}
+
+/// A frame split into its read-only geometry and its written buffers.
+#[derive(Debug)]
+pub struct FrameParts<'a> {
+    /// Points and statuses.
+    pub geometry: Geometry<'a>,
+    /// sRGB colour per pixel.
+    pub colors: &'a mut Vec<[u8; 3]>,
+    /// Unit normal per pixel.
+    pub normals: &'a mut Vec<Vec3>,
+    /// Frame-level issues.
+    pub issues: &'a mut Vec<FrameIssue>,
+}
+
+/// Record a frame-level issue once.
+pub(crate) fn note(issues: &mut Vec<FrameIssue>, issue: FrameIssue) {
+    if !issues.contains(&issue) {
+        issues.push(issue);
+    }
+}
+
 impl CameraFrame {
+    /// The frame split into its geometry and its colour, normal and issue buffers.
+    pub fn parts(&mut self) -> FrameParts<'_> {
+        FrameParts {
+            geometry: Geometry {
+                width: self.width,
+                height: self.height,
+                points: &self.points,
+                status: &self.status,
+            },
+            colors: &mut self.colors,
+            normals: &mut self.normals,
+            issues: &mut self.issues,
+        }
+    }
+
     /// Size the grid to `width` x `height` and mark every pixel [`Status::NoDepth`]
     /// (allocates only when growing). Points, colours and normals keep stale values: they are
     /// meaningful only where a step has kept the pixel and written them (clearing 28 bytes a
@@ -194,9 +255,7 @@ impl CameraFrame {
 
     /// Record a frame-level issue once.
     pub fn note(&mut self, issue: FrameIssue) {
-        if !self.issues.contains(&issue) {
-            self.issues.push(issue);
-        }
+        note(&mut self.issues, issue);
     }
 }
 

@@ -2,7 +2,7 @@
 //! grid (in parallel), given grid normals and regularised, then integrated into one world-frame
 //! cloud under a point budget. Buffers live in [`Fusion`] and are reused set after set.
 
-use crate::frame::{CameraFrame, FrameIssue, Status, StatusCounts};
+use crate::frame::{CameraFrame, FrameIssue, Geometry, Status, StatusCounts};
 use crate::integrate::{Bucketed, MergeReport, VoxelMerger, WorldCloud};
 use crate::normals::{GridNormalConfig, GridNormalScratch, PaperNormalConfig, PaperNormals, View};
 use crate::prep::background::{BackgroundError, BackgroundModel};
@@ -185,9 +185,8 @@ struct CameraState {
     kept_normals: Vec<Vec3>,
     regulariser: Regulariser,
     regularised: Regularised,
-    /// This camera's points (kept and inserted) in the world frame, for the merge.
-    world: WorldCloud,
-    /// Its points sorted into the merge's shares.
+    /// Its points (kept and inserted) in the world frame, summed per voxel and sorted into
+    /// the merge's shares.
     buckets: Bucketed,
     times: CameraTimes,
 }
@@ -205,7 +204,6 @@ impl CameraState {
             kept_normals: Vec::new(),
             regulariser: Regulariser::default(),
             regularised: Regularised::default(),
-            world: WorldCloud::default(),
             buckets: Bucketed::default(),
             times: CameraTimes::default(),
         }
@@ -215,24 +213,41 @@ impl CameraState {
     fn prepare(&mut self, k: usize, capture: Option<&Capture>, config: &FusionConfig) {
         self.times = CameraTimes::default();
         self.regularised.cloud.clear();
-        self.world.clear();
         self.buckets.clear();
         let Some(capture) = capture else {
             self.frame.reset(k, 0, 0);
             return;
         };
         let t = Instant::now();
-        self.prep
-            .run(&self.model, capture, &config.prep, &mut self.frame);
-        self.times.prep_ms = ms(t);
-        let t = Instant::now();
         match &config.normals {
+            // The grid normals run beside the colour lookup (both only read the geometry).
             NormalMethod::Grid(c) => {
-                crate::normals::grid_normals(&mut self.frame, c, &mut self.grid)
+                let grid = &mut self.grid;
+                let normals_ms = &mut self.times.normals_ms;
+                let normals = |g: &Geometry, n: &mut Vec<Vec3>| {
+                    let t = Instant::now();
+                    crate::normals::grid::grid_normals_of(g, n, c, grid);
+                    *normals_ms = ms(t);
+                };
+                let report = self.prep.run_with(
+                    &self.model,
+                    capture,
+                    &config.prep,
+                    &mut self.frame,
+                    Some(normals),
+                );
+                // The sum of its steps: the colour step ran beside the normals.
+                self.times.prep_ms = report.timings.total().as_secs_f64() * 1e3;
             }
-            NormalMethod::Paper(c) => self.paper_normals(c),
+            NormalMethod::Paper(c) => {
+                self.prep
+                    .run(&self.model, capture, &config.prep, &mut self.frame);
+                self.times.prep_ms = ms(t);
+                let t = Instant::now();
+                self.paper_normals(c);
+                self.times.normals_ms = ms(t);
+            }
         }
-        self.times.normals_ms = ms(t);
     }
 
     /// What it does alone after the colour gains are known: correct its colours, then
@@ -254,15 +269,16 @@ impl CameraState {
         }
         self.times.regularise_ms = ms(t);
         let t = Instant::now();
-        self.world
-            .push_pixels(model, &self.frame, self.prep.candidates());
         let r = &self.regularised.cloud;
-        let k = self.frame.camera;
-        self.world
-            .push_camera_points(model, k, &r.positions, &r.colors, &r.normals);
-        // The merge's shares sorted out here, in parallel, rather than in every share's scan.
-        self.buckets
-            .build(&self.world, config.voxel_m, rayon::current_num_threads());
+        // Summed per voxel here, in parallel, rather than in the merge's scan of every point.
+        self.buckets.build_camera(
+            model,
+            &self.frame,
+            self.prep.candidates(),
+            (&r.positions, &r.colors, &r.normals),
+            config.voxel_m,
+            rayon::current_num_threads(),
+        );
         self.times.world_ms = ms(t);
     }
 
@@ -297,7 +313,6 @@ impl CameraState {
 pub struct Fusion {
     cameras: Vec<CameraState>,
     config: FusionConfig,
-    empty: WorldCloud,
     no_buckets: Bucketed,
     merger: VoxelMerger,
     finder: CorrespondenceFinder,
@@ -325,7 +340,6 @@ impl Fusion {
         Self {
             cameras,
             config,
-            empty: WorldCloud::default(),
             no_buckets: Bucketed::default(),
             merger: VoxelMerger::default(),
             finder: CorrespondenceFinder::default(),
@@ -378,8 +392,11 @@ impl Fusion {
             .illumination
             .as_ref()
             .is_some_and(|ill| self.sets.is_multiple_of(ill.every_sets.max(1) as u64));
+        // One task per camera (not rayon's default halves): the cameras' loads differ (the
+        // front ones see more of the object), and whole cameras are what a thread can steal.
         self.cameras
             .par_iter_mut()
+            .with_max_len(1)
             .enumerate()
             .for_each(|(k, cam)| {
                 cam.prepare(k, captures.get(k).copied().flatten(), config);
@@ -420,26 +437,20 @@ impl Fusion {
         if solve {
             self.cameras
                 .par_iter_mut()
+                .with_max_len(1)
                 .for_each(|cam| cam.finish(config));
         }
         let finish_ms = ms(t);
         let t = Instant::now();
-        let mut inputs = [&self.empty; MAX_CAMERAS];
         let mut buckets = [&self.no_buckets; MAX_CAMERAS];
-        for ((slot, b), cam) in inputs.iter_mut().zip(buckets.iter_mut()).zip(&self.cameras) {
-            *slot = &cam.world;
+        for (b, cam) in buckets.iter_mut().zip(&self.cameras) {
             *b = &cam.buckets;
         }
-        let m = self.cameras.len().min(MAX_CAMERAS);
-        let (inputs, buckets) = (&inputs[..m], &buckets[..m]);
-        let points_in = inputs.iter().map(|c| c.len()).sum();
-        let merge = self.merger.merge_within_budget_bucketed(
-            inputs,
-            Some(buckets),
-            config.voxel_m,
-            config.point_budget,
-            out,
-        );
+        let buckets = &buckets[..self.cameras.len().min(MAX_CAMERAS)];
+        let points_in = buckets.iter().map(|b| b.points()).sum();
+        let merge = self
+            .merger
+            .merge_buckets_within_budget(buckets, config.point_budget, out);
         let merge_ms = ms(t);
         let integrate_ms = merge_ms + self.cameras.iter().map(|c| c.times.world_ms).sum::<f64>();
 

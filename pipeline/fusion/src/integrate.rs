@@ -112,8 +112,9 @@ impl Cell {
     }
 }
 
-/// One share of the voxels (those whose block hashes to it), merged by one thread.
-#[derive(Default)]
+/// One share of the voxels (those whose block hashes to it), merged by one thread; also one
+/// camera's own voxels while its points are pre-merged.
+#[derive(Clone, Debug, Default)]
 struct Part {
     slots: Vec<u32>,
     cells: Vec<Cell>,
@@ -171,69 +172,177 @@ fn home_slot(key: u64, run_bits: u32) -> (u64, u64) {
     (h >> 32, (h >> (64 - run_bits)) << 9 | local)
 }
 
-/// One camera's points sorted into the merge's shares ahead of the merge (in the parallel
-/// per-camera phase), for one voxel size: per share, runs of consecutive points in one voxel
-/// already summed (neighbouring pixels of a scan often share a voxel). The merge then reads
-/// these partial sums in order instead of every point's fields at random.
+/// One camera's points merged into voxels and sorted into the merge's shares ahead of the
+/// merge, in the parallel per-camera phase, for one voxel size. A camera puts about three points
+/// in each 5 mm voxel, so the merge then reads a third as many partial sums, in order, instead
+/// of every point's fields at random; and no world-frame copy of the points is made.
 #[derive(Clone, Debug, Default)]
 pub struct Bucketed {
     shares: Vec<Vec<Cell>>,
     voxel_m: f32,
-    /// Points of the cloud they were built from: buckets of another cloud are never used.
+    inv: f32,
+    /// Points added since the last [`Self::begin`] (with a finite voxel or not).
     points: usize,
+    camera: u8,
+    /// This camera's voxels while they are being summed.
+    own: Part,
+    mask: u64,
+    run_bits: u32,
+    /// The voxel of the last point added and its cell: neighbouring pixels of a row often
+    /// share a voxel, and then skip the hash.
+    last: Option<(u64, usize)>,
 }
 
 impl Bucketed {
-    /// Forget the points (a cloud with none matches them again).
+    /// Forget the points.
     pub fn clear(&mut self) {
         self.shares.iter_mut().for_each(Vec::clear);
+        self.own.cells.clear();
         self.points = 0;
+        self.last = None;
     }
 
-    /// True when these are buckets of `cloud` for voxels of `voxel_m`, in `shares` shares.
-    fn fits(&self, cloud: &WorldCloud, voxel_m: f32, shares: usize) -> bool {
-        self.points == cloud.len()
-            && (cloud.is_empty() || (self.voxel_m == voxel_m && self.shares.len() == shares))
-    }
-
-    /// Sort `cloud`'s points into `shares` shares for voxels of `voxel_m`.
-    pub fn build(&mut self, cloud: &WorldCloud, voxel_m: f32, shares: usize) {
+    /// Start collecting camera `camera`'s points (about `expected` of them: the hash table's
+    /// size) for voxels of `voxel_m` metres, to be split into `shares` shares.
+    pub fn begin(&mut self, camera: usize, voxel_m: f32, shares: usize, expected: usize) {
         let shares = shares.clamp(1, MAX_SHARES);
         self.shares.resize_with(shares, Vec::new);
         self.shares.iter_mut().for_each(Vec::clear);
         self.voxel_m = voxel_m;
-        self.points = cloud.len();
-        let inv = 1.0 / voxel_m.max(1e-6);
-        let c = &cloud.cloud;
-        for (i, p) in c.positions.iter().enumerate() {
-            let Some(key) = voxel_key(*p, inv) else {
-                continue;
-            };
-            let share = &mut self.shares[(share_hash(key) % shares as u64) as usize];
-            let (n, col) = (c.normals[i], c.colors[i]);
-            match share.last_mut() {
-                Some(last) if last.key == key => last.add(*p, n, col),
-                _ => share.push(Cell {
-                    key,
-                    position: *p,
-                    normal: n,
-                    color: col.map(u32::from),
-                    count: 1,
-                    camera: cloud.cameras[i],
-                }),
+        self.inv = 1.0 / voxel_m.max(1e-6);
+        self.points = 0;
+        self.camera = camera_id(camera);
+        (self.mask, self.run_bits) = self.own.reset(expected, 1);
+        self.last = None;
+    }
+
+    /// Add one point (world frame, metres; unit normal; colour). Points with no finite voxel
+    /// are counted and dropped.
+    #[inline]
+    pub fn add(&mut self, position: Vec3, normal: Vec3, color: [u8; 3]) {
+        self.points += 1;
+        let Some(key) = voxel_key(position, self.inv) else {
+            return;
+        };
+        if let Some((last, cell)) = self.last
+            && last == key
+        {
+            self.own.cells[cell].add(position, normal, color);
+            return;
+        }
+        let (_, slot) = home_slot(key, self.run_bits);
+        // The table was sized for the expected points; more (a caller's miscount) would fill
+        // it, so it grows by rehashing first.
+        if 2 * self.own.cells.len() >= self.own.slots.len() {
+            self.grow();
+        }
+        let camera = self.camera;
+        let (cell, _) = self.own.cell(key, slot, self.mask, || Cell {
+            key,
+            camera,
+            ..Cell::default()
+        });
+        self.own.cells[cell].add(position, normal, color);
+        self.last = Some((key, cell));
+    }
+
+    /// Double the table and re-insert the cells summed so far.
+    #[cold]
+    fn grow(&mut self) {
+        let size = (2 * self.own.slots.len()).max(1024);
+        self.own.slots.clear();
+        self.own.slots.resize(size, EMPTY);
+        self.mask = (size - 1) as u64;
+        self.run_bits = size.trailing_zeros() - 9;
+        for (j, c) in self.own.cells.iter().enumerate() {
+            let (_, mut slot) = home_slot(c.key, self.run_bits);
+            while self.own.slots[slot as usize] != EMPTY {
+                slot = (slot + 1) & self.mask;
+            }
+            self.own.slots[slot as usize] = j as u32;
+        }
+    }
+
+    /// Split the summed voxels into the shares (in the order they were first met, so the
+    /// merge is deterministic).
+    pub fn finish(&mut self) {
+        let shares = self.shares.len() as u64;
+        for c in &self.own.cells {
+            self.shares[share_of(c.key, shares) as usize].push(*c);
+        }
+        self.own.cells.clear();
+        self.last = None;
+    }
+
+    /// Collect camera `frame.camera`'s kept pixels among `pixels` and the camera-frame points
+    /// `extra` (positions, colours, normals), moved into the world frame by `model`.
+    pub fn build_camera(
+        &mut self,
+        model: &CameraModel,
+        frame: &CameraFrame,
+        pixels: &[u32],
+        extra: (&[Vec3], &[[u8; 3]], &[Vec3]),
+        voxel_m: f32,
+        shares: usize,
+    ) {
+        let (positions, colors, normals) = extra;
+        self.begin(
+            frame.camera,
+            voxel_m,
+            shares,
+            pixels.len() + positions.len(),
+        );
+        for &i in pixels {
+            let i = i as usize;
+            if frame.status.get(i) == Some(&Status::Kept) {
+                let (p, c, n) = (frame.points[i], frame.colors[i], frame.normals[i]);
+                self.add(model.to_world(p), model.rotate_to_world(n), c);
             }
         }
+        for ((p, c), n) in positions.iter().zip(colors).zip(normals) {
+            self.add(model.to_world(*p), model.rotate_to_world(*n), *c);
+        }
+        self.finish();
+    }
+
+    /// All of `cloud`'s points, as one camera's (the first point's camera is each voxel's).
+    pub fn build(&mut self, cloud: &WorldCloud, voxel_m: f32, shares: usize) {
+        self.begin(0, voxel_m, shares, cloud.len());
+        let c = &cloud.cloud;
+        for (i, p) in c.positions.iter().enumerate() {
+            self.camera = cloud.cameras[i];
+            self.add(*p, c.normals[i], c.colors[i]);
+        }
+        self.finish();
+    }
+
+    /// Points that went in.
+    pub fn points(&self) -> usize {
+        self.points
+    }
+
+    /// Voxels they were summed into.
+    pub fn voxels(&self) -> usize {
+        self.shares.iter().map(Vec::len).sum()
     }
 }
 
 /// Most shares (threads) a merge splits into.
 const MAX_SHARES: usize = 16;
 
-/// The hash that picks a voxel's share (the low half of its block hash; the table slot uses
-/// the top bits).
+/// The share of a voxel: its 8x8x8 block mixed by a 64-bit finaliser (the table's
+/// multiplicative hash leaves the middle bits depending on few of the block's: one share got
+/// twice the other's voxels), mapped onto `shares` by a multiply rather than a modulo.
 #[inline]
-fn share_hash(key: u64) -> u64 {
-    home_slot(key, 1).0
+fn share_of(key: u64, shares: u64) -> u64 {
+    const LOW: u64 = 0b111 | 0b111 << 21 | 0b111 << 42;
+    let mut h = key & !LOW;
+    h ^= h >> 33;
+    h = h.wrapping_mul(0xFF51_AFD7_ED55_8CCD);
+    h ^= h >> 33;
+    h = h.wrapping_mul(0xC4CE_B9FE_1A85_EC53);
+    h ^= h >> 33;
+    ((h >> 32) * shares) >> 32
 }
 
 impl Part {
@@ -290,7 +399,7 @@ impl Part {
                 let Some(key) = voxel_key(*p, inv) else {
                     continue;
                 };
-                if share_hash(key) % parts != part {
+                if share_of(key, parts) != part {
                     continue;
                 }
                 let (_, slot) = home_slot(key, run_bits);
@@ -299,22 +408,51 @@ impl Part {
         }
     }
 
-    /// Accumulate share `part` of bucketed inputs.
-    fn accumulate_bucketed(
+    /// Accumulate share `part` of `parts` of the buckets' voxels: their own share when they
+    /// were built for this voxel size (`coarse` is `None`), else every voxel re-keyed by its
+    /// mean position on the coarser grid of `1 / coarse` metres.
+    fn accumulate_cells(
         &mut self,
-        inputs: &[&WorldCloud],
         buckets: &[&Bucketed],
+        coarse: Option<f32>,
         part: usize,
         parts: usize,
     ) {
-        let n: usize = inputs.iter().map(|c| c.len()).sum();
-        let (mask, run_bits) = self.reset(n, parts);
+        let n = match coarse {
+            None => buckets
+                .iter()
+                .filter_map(|b| b.shares.get(part))
+                .map(Vec::len)
+                .sum(),
+            Some(_) => buckets.iter().map(|b| b.voxels()).sum::<usize>() / parts.max(1),
+        };
+        let (mask, run_bits) = self.reset(n, 1);
         for b in buckets {
-            for run in b.shares.get(part).into_iter().flatten() {
-                let (_, slot) = home_slot(run.key, run_bits);
-                let (cell, new) = self.cell(run.key, slot, mask, || *run);
-                if !new {
-                    self.cells[cell].add_cell(run);
+            match coarse {
+                None => {
+                    for run in b.shares.get(part).into_iter().flatten() {
+                        let (_, slot) = home_slot(run.key, run_bits);
+                        let (cell, new) = self.cell(run.key, slot, mask, || *run);
+                        if !new {
+                            self.cells[cell].add_cell(run);
+                        }
+                    }
+                }
+                Some(inv) => {
+                    for run in b.shares.iter().flatten() {
+                        let mean = run.position / run.count.max(1) as f32;
+                        let Some(key) = voxel_key(mean, inv) else {
+                            continue;
+                        };
+                        if share_of(key, parts as u64) != part as u64 {
+                            continue;
+                        }
+                        let (_, slot) = home_slot(key, run_bits);
+                        let (cell, new) = self.cell(key, slot, mask, || Cell { key, ..*run });
+                        if !new {
+                            self.cells[cell].add_cell(run);
+                        }
+                    }
                 }
             }
         }
@@ -394,25 +532,27 @@ impl VoxelMerger {
         self.emit(out);
     }
 
-    /// [`Self::merge_all`] of clouds already sorted into shares (`buckets[k]` of
-    /// `inputs[k]`, all with the same voxel size and share count, see [`Bucketed::build`]).
-    pub fn merge_bucketed(
+    /// Merge cameras' pre-merged voxels ([`Bucketed`], all built for one voxel size and
+    /// share count) into `out`; with `coarser_m`, on that coarser grid instead (each voxel
+    /// moved by its mean position).
+    pub fn merge_buckets(
         &mut self,
-        inputs: &[&WorldCloud],
         buckets: &[&Bucketed],
+        coarser_m: Option<f32>,
         out: &mut WorldCloud,
     ) {
-        let parts = buckets
-            .iter()
-            .map(|b| b.shares.len())
-            .max()
-            .unwrap_or(1)
-            .max(1);
+        let built = buckets.iter().map(|b| b.shares.len()).max().unwrap_or(1);
+        let parts = match coarser_m {
+            None => built,
+            Some(_) => rayon::current_num_threads(),
+        }
+        .clamp(1, MAX_SHARES);
+        let coarse = coarser_m.map(|v| 1.0 / v.max(1e-6));
         self.parts.resize_with(parts, Part::default);
         self.parts
             .par_iter_mut()
             .enumerate()
-            .for_each(|(j, part)| part.accumulate_bucketed(inputs, buckets, j, parts));
+            .for_each(|(j, part)| part.accumulate_cells(buckets, coarse, j, parts));
         self.emit(out);
     }
 
@@ -442,35 +582,41 @@ impl VoxelMerger {
         budget: usize,
         out: &mut WorldCloud,
     ) -> MergeReport {
-        self.merge_within_budget_bucketed(inputs, None, voxel_m, budget, out)
+        let points_in = inputs.iter().map(|c| c.len()).sum();
+        self.coarsen_to_budget(voxel_m, budget, points_in, out, |m, voxel, _, out| {
+            m.merge_all(inputs, voxel, out)
+        })
     }
 
-    /// [`Self::merge_within_budget`], the first pass from `buckets` when they were built for
-    /// `voxel_m` (one per input).
-    pub fn merge_within_budget_bucketed(
+    /// [`Self::merge_within_budget`] of cameras' pre-merged voxels, built for one voxel size:
+    /// the coarser passes re-merge those voxels (by their mean positions) rather than points.
+    pub fn merge_buckets_within_budget(
         &mut self,
-        inputs: &[&WorldCloud],
-        buckets: Option<&[&Bucketed]>,
-        voxel_m: f32,
+        buckets: &[&Bucketed],
         budget: usize,
         out: &mut WorldCloud,
+    ) -> MergeReport {
+        let voxel_m = buckets.iter().map(|b| b.voxel_m).fold(0.0, f32::max);
+        let points_in = buckets.iter().map(|b| b.points).sum();
+        self.coarsen_to_budget(voxel_m, budget, points_in, out, |m, voxel, pass, out| {
+            m.merge_buckets(buckets, (pass > 0).then_some(voxel), out)
+        })
+    }
+
+    /// Run `merge(self, voxel, pass, out)` with coarser voxels until `out` fits `budget`
+    /// (at most four passes), then decimate.
+    fn coarsen_to_budget(
+        &mut self,
+        voxel_m: f32,
+        budget: usize,
+        points_in: usize,
+        out: &mut WorldCloud,
+        mut merge: impl FnMut(&mut Self, f32, u32, &mut WorldCloud),
     ) -> MergeReport {
         let mut voxel = voxel_m;
         let mut passes = 0;
         loop {
-            let shares = buckets
-                .and_then(|b| b.iter().map(|b| b.shares.len()).max())
-                .unwrap_or(0);
-            match buckets {
-                Some(b)
-                    if passes == 0
-                        && b.len() == inputs.len()
-                        && b.iter().zip(inputs).all(|(b, c)| b.fits(c, voxel, shares)) =>
-                {
-                    self.merge_bucketed(inputs, b, out)
-                }
-                _ => self.merge_all(inputs, voxel, out),
-            }
+            merge(self, voxel, passes, out);
             passes += 1;
             if out.len() <= budget || passes == 4 {
                 break;
@@ -480,7 +626,7 @@ impl VoxelMerger {
         let before = out.len();
         decimate(out, budget);
         MergeReport {
-            points_in: inputs.iter().map(|c| c.len()).sum(),
+            points_in,
             points_out: out.len(),
             voxel_m: voxel,
             passes,
@@ -571,8 +717,27 @@ mod tests {
         assert_eq!(counts[0], counts[2]);
     }
 
+    /// The same voxels with the same means, to rounding (partial sums add in another order).
+    fn same_voxels(a: &WorldCloud, b: &WorldCloud, inv: f32) -> bool {
+        let sorted = |c: &WorldCloud| {
+            let mut v: Vec<(u64, Vec3)> = c
+                .cloud
+                .positions
+                .iter()
+                .filter_map(|p| Some((voxel_key(*p, inv)?, *p)))
+                .collect();
+            v.sort_unstable_by_key(|e| e.0);
+            v
+        };
+        let (a, b) = (sorted(a), sorted(b));
+        a.len() == b.len()
+            && a.iter()
+                .zip(&b)
+                .all(|(x, y)| x.0 == y.0 && x.1.distance(y.1) < 1e-6)
+    }
+
     #[test]
-    fn bucketed_merge_equals_the_plain_one_and_stale_buckets_are_not_used() {
+    fn bucketed_merge_equals_the_plain_one() {
         let mut a = WorldCloud::default();
         let mut b = WorldCloud::default();
         for i in 0..2000 {
@@ -581,43 +746,55 @@ mod tests {
             b.push(p + Vec3::splat(1e-3), [30, 20, 10], Vec3::Z, 1);
         }
         let (mut ba, mut bb) = (Bucketed::default(), Bucketed::default());
-        ba.build(&a, 0.005, 2);
+        // One with a table far too small for its points: it grows.
+        ba.begin(0, 0.005, 2, 10);
+        for (i, p) in a.cloud.positions.iter().enumerate() {
+            ba.add(*p, a.cloud.normals[i], a.cloud.colors[i]);
+        }
+        ba.finish();
         bb.build(&b, 0.005, 2);
+        assert_eq!((ba.points(), bb.points()), (2000, 2000));
+        assert!(ba.voxels() < 2000);
         let mut m = VoxelMerger::default();
         let (mut plain, mut fast) = (WorldCloud::default(), WorldCloud::default());
-        m.merge_within_budget(&[&a, &b], 0.005, 1_000_000, &mut plain);
-        m.merge_within_budget_bucketed(&[&a, &b], Some(&[&ba, &bb]), 0.005, 1_000_000, &mut fast);
-        // The same voxels with the same means (the partial sums add in another order: equal
-        // to rounding).
-        let sorted = |c: &WorldCloud| {
-            let mut v: Vec<(u64, Vec3)> = c
-                .cloud
-                .positions
-                .iter()
-                .filter_map(|p| Some((voxel_key(*p, 200.0)?, *p)))
-                .collect();
-            v.sort_unstable_by_key(|e| e.0);
-            v
-        };
-        let same = |a: &WorldCloud, b: &WorldCloud| {
-            let (a, b) = (sorted(a), sorted(b));
-            a.len() == b.len()
-                && a.iter()
-                    .zip(&b)
-                    .all(|(x, y)| x.0 == y.0 && x.1.distance(y.1) < 1e-6)
-        };
-        assert!(same(&plain, &fast));
-        // Buckets of another cloud (a camera that delivered nothing this time) are ignored.
-        let empty = WorldCloud::default();
-        m.merge_within_budget_bucketed(
-            &[&a, &empty],
-            Some(&[&ba, &bb]),
-            0.005,
-            1_000_000,
-            &mut fast,
-        );
+        let r = m.merge_within_budget(&[&a, &b], 0.005, 1_000_000, &mut plain);
+        let f = m.merge_buckets_within_budget(&[&ba, &bb], 1_000_000, &mut fast);
+        assert!(same_voxels(&plain, &fast, 200.0));
+        assert_eq!((r.points_in, r.points_out), (f.points_in, f.points_out));
+        // Each voxel keeps the camera of its first point.
+        let first_b = fast.cameras.iter().filter(|c| **c == 1).count();
+        let plain_b = plain.cameras.iter().filter(|c| **c == 1).count();
+        assert_eq!(first_b, plain_b);
+        // An emptied camera contributes nothing.
+        bb.clear();
+        m.merge_buckets_within_budget(&[&ba, &bb], 1_000_000, &mut fast);
         m.merge_within_budget(&[&a], 0.005, 1_000_000, &mut plain);
-        assert!(same(&plain, &fast));
+        assert!(same_voxels(&plain, &fast, 200.0));
+    }
+
+    #[test]
+    fn coarse_passes_of_buckets_respect_the_budget() {
+        let mut c = WorldCloud::default();
+        for i in 0..400 {
+            for j in 0..400 {
+                let p = Vec3::new(i as f32 * 1e-3, j as f32 * 1e-3, 1.0);
+                c.push(p, [100, 100, 100], Vec3::Z, 0);
+            }
+        }
+        let mut b = Bucketed::default();
+        b.build(&c, 0.002, 2);
+        let (mut m, mut out) = (VoxelMerger::default(), WorldCloud::default());
+        let r = m.merge_buckets_within_budget(&[&b], 10_000, &mut out);
+        assert!(out.len() <= 10_000 && out.len() > 5_000, "{r:?}");
+        assert!(r.passes >= 2 && r.voxel_m > 0.003, "{r:?}");
+        assert_eq!(r.points_in, 160_000);
+        assert!(out.cloud.positions.iter().all(|p| p.is_finite()));
+        assert!(
+            out.cloud
+                .normals
+                .iter()
+                .all(|n| (n.length() - 1.0).abs() < 1e-5)
+        );
     }
 
     #[test]

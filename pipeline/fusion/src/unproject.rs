@@ -84,7 +84,8 @@ pub fn unproject(
     range_m: (f32, f32),
     out: &mut CameraFrame,
 ) {
-    unproject_with_background(model, camera, depth, range_m, None, out);
+    let mut kept = Vec::new();
+    unproject_with_background(model, camera, depth, range_m, None, out, &mut kept);
 }
 
 /// [`unproject`], also marking [`Status::Background`] every pixel whose depth is at or beyond
@@ -92,7 +93,8 @@ pub fn unproject(
 /// it, and they are marked first). A table of the wrong size is ignored. Done here, in the
 /// one pass over the image, because most of a frame is background: its points are never
 /// computed or stored. A pixel gets the first reason that applies, in this order: no depth,
-/// saturated, out of range, background, no ray.
+/// saturated, out of range, background, no ray. `kept` is set to the row-major indices of the
+/// pixels left kept, in order (the later steps go through them rather than the whole grid).
 pub fn unproject_with_background(
     model: &CameraModel,
     camera: usize,
@@ -100,7 +102,9 @@ pub fn unproject_with_background(
     range_m: (f32, f32),
     background_mm: Option<&[u16]>,
     out: &mut CameraFrame,
+    kept: &mut Vec<u32>,
 ) {
+    kept.clear();
     out.reset(camera, model.width, model.height);
     if depth.width as usize != model.width
         || depth.height as usize != model.height
@@ -163,6 +167,7 @@ pub fn unproject_with_background(
             }
             let z = depth.data_mm[i] as f32 * 1e-3;
             out.points[i] = Vec3::new(ray[0] * z, ray[1] * z, z);
+            kept.push(i as u32);
         }
     }
     // Searches that stop at the first pixel with a depth (in a normal frame, within its
@@ -225,14 +230,17 @@ mod tests {
         let mut bg = vec![u16::MAX; 48];
         bg[..3].copy_from_slice(&[u16::MAX, 1500, 1500]);
         let mut f = CameraFrame::default();
-        unproject_with_background(&m, 0, &d, (0.1, 2.0), Some(&bg), &mut f);
+        let mut kept = vec![7];
+        unproject_with_background(&m, 0, &d, (0.1, 2.0), Some(&bg), &mut f, &mut kept);
         assert_eq!(
             &f.status[..3],
             &[Status::Kept, Status::Background, Status::Kept]
         );
+        assert_eq!(kept, [0, 2]);
         // A table of the wrong size is ignored rather than misapplied.
-        unproject_with_background(&m, 0, &d, (0.1, 2.0), Some(&bg[..10]), &mut f);
+        unproject_with_background(&m, 0, &d, (0.1, 2.0), Some(&bg[..10]), &mut f, &mut kept);
         assert_eq!(f.status[1], Status::Kept);
+        assert_eq!(kept, [0, 1, 2]);
     }
 
     #[test]

@@ -4,7 +4,7 @@
 //! one-sided ones), then a depth-aware box filter of those unnormalised normals to beat the
 //! sensor noise. Neighbours across a depth discontinuity are never used.
 
-use crate::frame::{CameraFrame, Status};
+use crate::frame::{CameraFrame, Geometry, Status};
 use glam::Vec3;
 
 /// Parameters of [`grid_normals`].
@@ -71,14 +71,25 @@ pub fn grid_normals(
     config: &GridNormalConfig,
     scratch: &mut GridNormalScratch,
 ) {
+    let parts = frame.parts();
+    grid_normals_of(&parts.geometry, parts.normals, config, scratch);
+}
+
+/// [`grid_normals`] of `frame`'s geometry into `normals` (resized to the grid).
+pub fn grid_normals_of(
+    frame: &Geometry,
+    normals: &mut Vec<Vec3>,
+    config: &GridNormalConfig,
+    scratch: &mut GridNormalScratch,
+) {
     let (w, h) = (frame.width, frame.height);
     let n = w * h;
     if frame.points.len() != n || frame.status.len() != n || n >= NONE as usize {
         return;
     }
-    if frame.normals.len() != n {
-        frame.normals.clear();
-        frame.normals.resize(n, Vec3::ZERO);
+    if normals.len() != n {
+        normals.clear();
+        normals.resize(n, Vec3::ZERO);
     }
     let rad = config.smooth_radius;
     let ring_rows = 2 * rad + 2;
@@ -92,9 +103,9 @@ pub fn grid_normals(
     sc.next.resize(w, 0);
     let s = config.step.max(1);
     let jump = config.max_jump;
-    let (pts, st) = (&frame.points, &frame.status);
+    let (pts, st) = (frame.points, frame.status);
     let near = |i: usize, z: f32| st[i] == Status::Kept && (pts[i].z - z).abs() <= jump * z;
-    let normals = &mut frame.normals;
+    let normals = &mut normals[..];
     // Write pixel (u, j)'s normal from the column sums of its segment (from row `top`) up to
     // row `hi`, whose ring slot is `hi_slot` (slots without a division: this runs per pixel).
     let emit = |normals: &mut [Vec3],

@@ -220,16 +220,41 @@ impl WorldBox {
     pub fn apply(&self, model: &CameraModel, frame: &mut CameraFrame) -> usize {
         let mut n = 0;
         for (p, s) in frame.points.iter().zip(frame.status.iter_mut()) {
-            if *s != Status::Kept {
-                continue;
-            }
-            let w = model.to_world(*p);
-            if w.cmplt(self.min_m).any() || w.cmpgt(self.max_m).any() {
+            if *s == Status::Kept && !self.contains(model.to_world(*p)) {
                 *s = Status::OutsideBox;
                 n += 1;
             }
         }
         n
+    }
+
+    /// [`Self::apply`] to the pixels listed in `kept` (row-major indices of kept pixels), which
+    /// keeps only those still kept after it. Returns the pixels marked.
+    pub fn apply_to_list(
+        &self,
+        model: &CameraModel,
+        frame: &mut CameraFrame,
+        kept: &mut Vec<u32>,
+    ) -> usize {
+        let before = kept.len();
+        kept.retain(|&i| {
+            let i = i as usize;
+            let Some(p) = frame.points.get(i) else {
+                return false;
+            };
+            let inside = self.contains(model.to_world(*p));
+            if !inside {
+                frame.status[i] = Status::OutsideBox;
+            }
+            inside
+        });
+        before - kept.len()
+    }
+
+    /// True when world point `p` (metres) lies in the box (NaN never does).
+    #[inline]
+    pub fn contains(&self, p: Vec3) -> bool {
+        p.cmpge(self.min_m).all() && p.cmple(self.max_m).all()
     }
 }
 

@@ -8,7 +8,7 @@
 //! the colour image) take a visible grid neighbour's colour at a similar depth, else grey.
 
 use super::Pixels;
-use crate::frame::{CameraFrame, FrameIssue, GREY, Status};
+use crate::frame::{self, CameraFrame, FrameIssue, GREY, Geometry, Status};
 use crate::unproject::CameraModel;
 use glam::Vec3;
 use holorig_core::camera::{DistortionModel, Intrinsics};
@@ -223,15 +223,45 @@ pub fn apply(
     frame: &mut CameraFrame,
     pixels: Pixels,
 ) -> ColourStats {
+    let parts = frame.parts();
+    let out = Written {
+        colors: parts.colors,
+        issues: parts.issues,
+    };
+    apply_to(model, capture, cfg, scratch, &parts.geometry, out, pixels)
+}
+
+/// What the colour step writes of a frame.
+pub(crate) struct Written<'a> {
+    pub(crate) colors: &'a mut Vec<[u8; 3]>,
+    pub(crate) issues: &'a mut Vec<FrameIssue>,
+}
+
+/// [`apply`] on a frame's parts: reads the geometry, writes the colours and issues.
+pub(crate) fn apply_to(
+    model: &CameraModel,
+    capture: &Capture,
+    cfg: &ColourConfig,
+    scratch: &mut ColourScratch,
+    geometry: &Geometry,
+    out: Written,
+    pixels: Pixels,
+) -> ColourStats {
+    let Written { colors, issues } = out;
+    let frame = geometry;
     let mut stats = ColourStats::default();
     let n = frame.len();
+    if colors.len() != n {
+        colors.resize(n, GREY);
+    }
+    let colors = &mut colors[..];
     scratch.sources.clear();
     scratch.sources.resize(n, ColourSource::None);
     scratch.projected.clear();
     scratch.pending.clear();
     let image = match &capture.color {
         None => {
-            frame.note(FrameIssue::ColorMissing);
+            frame::note(issues, FrameIssue::ColorMissing);
             None
         }
         Some(img)
@@ -241,7 +271,7 @@ pub fn apply(
                 || img.width == 0
                 || img.height == 0 =>
         {
-            frame.note(FrameIssue::ColorSizeMismatch);
+            frame::note(issues, FrameIssue::ColorSizeMismatch);
             None
         }
         Some(img) => Some(img),
@@ -249,7 +279,7 @@ pub fn apply(
     let Some(img) = image else {
         pixels.each(n, |i| {
             if frame.status[i] == Status::Kept {
-                frame.colors[i] = GREY;
+                colors[i] = GREY;
                 scratch.sources[i] = ColourSource::Grey;
                 stats.grey += 1;
             }
@@ -293,7 +323,7 @@ pub fn apply(
     });
     stats.projected = scratch.projected.len();
     if scratch.projected.is_empty() {
-        fill_from_neighbours(frame, cfg, scratch, &mut stats);
+        fill_from_neighbours(frame, colors, cfg, scratch, &mut stats);
         return stats;
     }
     let bw = (c1[0] - c0[0] + 3) as usize;
@@ -314,7 +344,7 @@ pub fn apply(
         let tol = cfg.occlusion_tol_m + cfg.occlusion_tol_fraction * q.z;
         let i = q.pixel as usize;
         if q.z <= zmin + tol {
-            frame.colors[i] = if cfg.bilinear {
+            colors[i] = if cfg.bilinear {
                 sample(img, q.u, q.v)
             } else {
                 // Inside the image, so the rounded pixel is too.
@@ -327,14 +357,15 @@ pub fn apply(
             scratch.pending.push(q.pixel);
         }
     }
-    fill_from_neighbours(frame, cfg, scratch, &mut stats);
+    fill_from_neighbours(frame, colors, cfg, scratch, &mut stats);
     stats
 }
 
 /// Give pending (occluded or outside) points the colour of a 4-neighbour on the same surface
 /// that has one, growing one pixel per pass; the rest go grey.
 fn fill_from_neighbours(
-    frame: &mut CameraFrame,
+    frame: &Geometry,
+    colors: &mut [[u8; 3]],
     cfg: &ColourConfig,
     scratch: &mut ColourScratch,
     stats: &mut ColourStats,
@@ -363,7 +394,7 @@ fn fill_from_neighbours(
                 let ok = matches!(sources[j], ColourSource::Sampled | ColourSource::Filled)
                     && (frame.points[j].z - z).abs() <= tol;
                 if ok {
-                    frame.colors[i] = frame.colors[j];
+                    colors[i] = colors[j];
                     sources[i] = ColourSource::Filled;
                     return false;
                 }
@@ -376,7 +407,7 @@ fn fill_from_neighbours(
         }
     }
     for &pixel in &scratch.pending {
-        frame.colors[pixel as usize] = GREY;
+        colors[pixel as usize] = GREY;
         scratch.sources[pixel as usize] = ColourSource::Grey;
     }
     stats.grey += scratch.pending.len();

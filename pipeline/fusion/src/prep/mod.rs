@@ -13,8 +13,9 @@ pub mod flying;
 pub mod illumination;
 pub mod outlier;
 
-use crate::frame::{CameraFrame, Status, StatusCounts};
+use crate::frame::{CameraFrame, Geometry, Status, StatusCounts};
 use crate::unproject::{CameraModel, unproject_with_background};
+use glam::Vec3;
 use holorig_core::capture::Capture;
 use std::time::{Duration, Instant};
 
@@ -69,7 +70,7 @@ pub struct PrepTimings {
     pub unproject: Duration,
     /// Background subtraction.
     pub background: Duration,
-    /// World box, and listing the pixels still kept for the later steps.
+    /// World box (tested on the list of kept pixels the unprojection made).
     pub bounds: Duration,
     /// Floor fit (when it ran) and removal.
     pub floor: Duration,
@@ -186,6 +187,27 @@ impl Preprocessor {
         cfg: &PrepConfig,
         frame: &mut CameraFrame,
     ) -> &PrepReport {
+        self.run_with(
+            model,
+            capture,
+            cfg,
+            frame,
+            None::<fn(&Geometry, &mut Vec<Vec3>)>,
+        )
+    }
+
+    /// [`Self::run`], with `alongside` run on the frame's final geometry and its normals
+    /// buffer at the same time as the colour step, on the current rayon pool: the normals need
+    /// only the points and statuses, which the colour step leaves as they are, and splitting a
+    /// camera's work in two evens out the threads' loads at the end of a set.
+    pub fn run_with(
+        &mut self,
+        model: &CameraModel,
+        capture: &Capture,
+        cfg: &PrepConfig,
+        frame: &mut CameraFrame,
+        alongside: Option<impl FnOnce(&Geometry, &mut Vec<Vec3>) + Send>,
+    ) -> &PrepReport {
         let mut t = PrepTimings::default();
         let mut clock = Instant::now();
         // The background test runs inside the unprojection's pass: most of a frame is
@@ -206,6 +228,7 @@ impl Preprocessor {
             cfg.range_m,
             limits,
             frame,
+            &mut self.kept,
         );
         t.unproject = lap(&mut clock);
         // Fit the floor (from the background model when there is one, which still holds the
@@ -229,17 +252,8 @@ impl Preprocessor {
         }
         t.background = lap(&mut clock);
         if let Some(b) = &cfg.bounds {
-            b.apply(model, frame);
+            b.apply_to_list(model, frame, &mut self.kept);
         }
-        self.kept.clear();
-        self.kept.extend(
-            frame
-                .status
-                .iter()
-                .enumerate()
-                .filter(|(_, s)| **s == Status::Kept)
-                .map(|(i, _)| i as u32),
-        );
         t.bounds = lap(&mut clock);
         let kept = Pixels::List(&self.kept);
         if cfg.floor.enabled
@@ -257,12 +271,28 @@ impl Preprocessor {
             outlier::apply(frame, &cfg.outlier, kept);
         }
         t.outlier = lap(&mut clock);
-        let colour = if cfg.colour.enabled {
-            colour::apply(model, capture, &cfg.colour, &mut self.colour, frame, kept)
-        } else {
-            ColourStats::default()
+        let parts = frame.parts();
+        let geometry = parts.geometry;
+        let scratch = &mut self.colour;
+        let mut colour_step = move || {
+            let start = Instant::now();
+            let stats = if cfg.colour.enabled {
+                let out = colour::Written {
+                    colors: parts.colors,
+                    issues: parts.issues,
+                };
+                colour::apply_to(model, capture, &cfg.colour, scratch, &geometry, out, kept)
+            } else {
+                ColourStats::default()
+            };
+            (stats, start.elapsed())
         };
-        t.colour = lap(&mut clock);
+        let normals = parts.normals;
+        let (colour, colour_time) = match alongside {
+            Some(f) => rayon::join(colour_step, || f(&geometry, normals)).0,
+            None => colour_step(),
+        };
+        t.colour = colour_time;
         self.report = PrepReport {
             timings: t,
             counts: frame.counts(),
