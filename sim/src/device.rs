@@ -4,7 +4,7 @@
 use crate::geometry::Ray;
 use crate::noise::{self, TruePixel};
 use crate::rig::{CameraTruth, RigConfig};
-use crate::scene::{ID_NONE, Scene};
+use crate::scene::{ID_NONE, ID_TARGET, Scene};
 use glam::DVec3;
 use holorig_core::camera::{DeviceCalibration, Intrinsics};
 use holorig_core::capture::{Capture, ColorImage};
@@ -86,6 +86,9 @@ pub struct SimCamera {
 }
 
 const LIGHT: DVec3 = DVec3::new(0.3, 0.2, 1.0);
+
+/// Rays per pixel side over a target's pixels (4 x 4 = 16 rays a pixel).
+const TARGET_SUBSAMPLES: u32 = 4;
 
 impl SimCamera {
     pub(crate) fn new(
@@ -178,12 +181,40 @@ impl SimCamera {
                 );
                 let light = LIGHT.normalize();
                 let ccam = self.truth.color_to_world;
+                let shaded = |hit: &crate::scene::SceneHit| {
+                    let shade = 0.35 + 0.65 * hit.normal.dot(light).max(0.0);
+                    hit.albedo.map(|a| a as f64 * shade)
+                };
                 for (i, ray) in self.tables.color.iter().enumerate() {
                     let rgb = match ray.and_then(|xy| cast(&self.scene, &ccam, xy, &pose, &inv)) {
-                        Some((hit, _)) => {
-                            let shade = 0.35 + 0.65 * hit.normal.dot(light).max(0.0);
-                            hit.albedo.map(|a| srgb_lut(a as f64 * shade))
+                        // A target's printed pattern has edges far sharper than a pixel: one
+                        // ray would alias them (jagged, biased edges that no real camera
+                        // shows), so its pixels average a grid of rays over the pixel's area.
+                        Some((hit, _)) if hit.id == ID_TARGET => {
+                            let (u, v) =
+                                ((i as u32 % ck.width) as f64, (i as u32 / ck.width) as f64);
+                            let mut sum = [0.0f64; 3];
+                            let mut n = 0u32;
+                            for sy in 0..TARGET_SUBSAMPLES {
+                                for sx in 0..TARGET_SUBSAMPLES {
+                                    let off =
+                                        |s: u32| (s as f64 + 0.5) / TARGET_SUBSAMPLES as f64 - 0.5;
+                                    let sub = ck
+                                        .unproject([u + off(sx), v + off(sy)])
+                                        .and_then(|xy| cast(&self.scene, &ccam, xy, &pose, &inv));
+                                    if let Some((h, _)) = sub {
+                                        let c = shaded(&h);
+                                        for k in 0..3 {
+                                            sum[k] += c[k];
+                                        }
+                                        n += 1;
+                                    }
+                                }
+                            }
+                            let n = n.max(1) as f64;
+                            sum.map(|c| srgb_lut(c / n))
                         }
+                        Some((hit, _)) => shaded(&hit).map(srgb_lut),
                         None => [0.0; 3],
                     };
                     let px = &mut img.bgra[4 * i..4 * i + 4];

@@ -5,6 +5,7 @@
 //!   160 us subordinate delays, per-device clocks with offset, drift and jitter.
 //! - [`device`]: the virtual camera, an [`holorig_core::RgbdSource`], rendering depth through the
 //!   real distortion model and colour at 720p.
+//! - [`target`]: a box with images on its faces (the calibration target), rendered by both cameras.
 //! - [`noise`]: the Azure Kinect-like depth noise model and its sources.
 //!
 //! Seeded and deterministic: the same seed gives the same bytes, whatever the thread timing.
@@ -14,8 +15,10 @@ pub mod geometry;
 pub mod noise;
 pub mod rig;
 pub mod scene;
+pub mod target;
 
 pub use device::{GroundTruthFrame, Pacing, SimCamera};
 pub use noise::DepthNoise;
 pub use rig::{RigConfig, SimRig};
 pub use scene::Scene;
+pub use target::{FaceTexture, Texture, TexturedBox};

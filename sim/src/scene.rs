@@ -6,6 +6,7 @@
 //! Object frame: origin on the floor under the object, x its front, z up.
 
 use crate::geometry::{Hit, Mesh, Ray, Shape};
+use crate::target::TexturedBox;
 use glam::{DMat3, DVec3};
 use holorig_core::color::srgb_to_linear;
 use holorig_core::ply::PlyData;
@@ -19,6 +20,8 @@ pub const ID_FLOOR: u16 = 1;
 pub const ID_WALL: u16 = 2;
 /// Ground-truth id: the object (the person or the mesh).
 pub const ID_OBJECT: u16 = 3;
+/// Ground-truth id: a textured box (a calibration target).
+pub const ID_TARGET: u16 = 4;
 
 /// Surface look of an object part.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -138,6 +141,8 @@ pub struct Scene {
     pub object: ObjectGeometry,
     /// The object's motion.
     pub motion: Motion,
+    /// Textured boxes standing still in the room (calibration targets), world placed.
+    pub targets: Vec<TexturedBox>,
     bound_centre: DVec3,
     bound_radius: f64,
     // Object-frame box around all parts, and each part's bounding sphere: cheap rejections
@@ -307,6 +312,7 @@ impl Scene {
             room_height_m,
             object,
             motion,
+            targets: Vec::new(),
             bound_centre,
             bound_radius,
             bound_box,
@@ -324,6 +330,18 @@ impl Scene {
             self.room_half_width_m,
             self.room_height_m,
         )
+    }
+
+    /// The default scene's room (4.4 m square, 2.8 m high) with only `target` in it: what the
+    /// rig films while it is being calibrated.
+    pub fn calibration_room(target: TexturedBox) -> Self {
+        Self::empty_room().with_target(target)
+    }
+
+    /// This scene with `target` added.
+    pub fn with_target(mut self, target: TexturedBox) -> Self {
+        self.targets.push(target);
+        self
     }
 
     /// The default scene's room (4.4 m square, 2.8 m high) with nothing in it.
@@ -423,6 +441,23 @@ impl Scene {
                 id: ID_OBJECT,
                 albedo,
             });
+        }
+        for target in &self.targets {
+            let (c, r) = target.bounding_sphere();
+            if !ray_hits_sphere(ray, c, r) {
+                continue;
+            }
+            if let Some((t, normal, albedo)) = target.intersect(ray)
+                && best.as_ref().is_none_or(|h| t < h.t)
+            {
+                best = Some(SceneHit {
+                    t,
+                    point: ray.origin + ray.dir * t,
+                    normal,
+                    id: ID_TARGET,
+                    albedo,
+                });
+            }
         }
         best
     }

@@ -12,6 +12,7 @@ pub mod camera;
 pub mod capture;
 pub mod cloud;
 pub mod color;
+pub mod cuboid;
 pub mod image_io;
 pub mod ply;
 pub mod pool;
