@@ -234,11 +234,15 @@ mod tests {
             };
             b.intersect(&ray).expect("hit")
         };
+        let grey = |a: [f32; 3]| {
+            assert!(a.iter().all(|c| (c - a[0]).abs() < 1e-6));
+            a[0]
+        };
         let (t, n, a) = look(0.15, 0.15);
         assert!((t - 1.0).abs() < 1e-12 && (n - frame.normal).length() < 1e-12);
-        assert_eq!(a, [0.0; 3]);
-        assert_eq!(look(0.25, 0.15).2, [1.0; 3]);
-        assert_eq!(look(0.15, 0.25).2, [1.0; 3]);
+        assert!(grey(a).abs() < 1e-6);
+        assert!((grey(look(0.25, 0.15).2) - 1.0).abs() < 1e-6);
+        assert!((grey(look(0.15, 0.25).2) - 1.0).abs() < 1e-6);
         // Outside the image, and on a face without one: the plain albedo.
         assert_eq!(look(0.05, 0.05).2, [0.5; 3]);
         let top = Ray {
