@@ -151,15 +151,7 @@ fn calibration(
         row(name, format!("{:.9}", get(d)), format!("{:.9}", get(c)));
     }
     println!("depth to colour: rotation (row-major), translation (m)");
-    for i in 0..3 {
-        println!(
-            "  [{:>12.9} {:>12.9} {:>12.9}]   {:>12.9}",
-            r[3 * i],
-            r[3 * i + 1],
-            r[3 * i + 2],
-            tr[i]
-        );
-    }
+    print_transform(&r, &tr);
     match sdk {
         Ok(um) => println!("SDK agrees: max 2d_to_3d difference {um:.3} um (depth camera, 1 m)"),
         Err(e) => println!("SDK cross-check skipped: {e}"),
@@ -193,4 +185,17 @@ fn sdk_check(
         }
     }
     Ok(worst)
+}
+
+/// Print a rigid transform as three rows: rotation row, then translation (metres).
+pub fn print_transform(r: &[f64; 9], t: &[f64; 3]) {
+    for i in 0..3 {
+        println!(
+            "  [{:>12.9} {:>12.9} {:>12.9}]   {:>12.9}",
+            r[3 * i],
+            r[3 * i + 1],
+            r[3 * i + 2],
+            t[i]
+        );
+    }
 }

@@ -1,6 +1,7 @@
 //! `holorig`: the command line of the holographic AR rig.
 
 mod bench;
+mod calibrate;
 mod cgh_cmd;
 mod demo;
 mod inspect;
@@ -52,6 +53,11 @@ enum Command {
     /// Show a device calibration's mode-specific intrinsics of both cameras and the depth to
     /// colour extrinsics (metres).
     Inspect(inspect::InspectArgs),
+    /// Extrinsic calibration with the ChArUco target: detection in single images.
+    Calibrate {
+        #[command(subcommand)]
+        what: calibrate::CalibrateCommand,
+    },
     /// Benchmarks: run time against error, compared in the same run; tables printed and saved.
     Bench {
         #[command(subcommand)]
@@ -170,6 +176,7 @@ fn main() -> std::process::ExitCode {
         }),
         Command::Cgh(args) => cgh_cmd::run(&args),
         Command::Inspect(args) => inspect::run(&args),
+        Command::Calibrate { what } => calibrate::run(&what),
         Command::Bench {
             what:
                 BenchWhat::Fusion {

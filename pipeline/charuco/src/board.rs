@@ -46,58 +46,41 @@ pub enum BoardError {
 }
 
 /// The predefined ArUco dictionaries, by OpenCV's names.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Dictionary {
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_4X4_50")]
+    /// OpenCV's `DICT_4X4_50`.
     Dict4x4_50,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_4X4_100")]
+    /// OpenCV's `DICT_4X4_100`.
     Dict4x4_100,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_4X4_250")]
+    /// OpenCV's `DICT_4X4_250`.
     Dict4x4_250,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_4X4_1000")]
+    /// OpenCV's `DICT_4X4_1000`.
     Dict4x4_1000,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_5X5_50")]
+    /// OpenCV's `DICT_5X5_50`.
     Dict5x5_50,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_5X5_100")]
+    /// OpenCV's `DICT_5X5_100`.
     Dict5x5_100,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_5X5_250")]
+    /// OpenCV's `DICT_5X5_250`.
     Dict5x5_250,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_5X5_1000")]
+    /// OpenCV's `DICT_5X5_1000`.
     Dict5x5_1000,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_6X6_50")]
+    /// OpenCV's `DICT_6X6_50`.
     Dict6x6_50,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_6X6_100")]
+    /// OpenCV's `DICT_6X6_100`.
     Dict6x6_100,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_6X6_250")]
+    /// OpenCV's `DICT_6X6_250`.
     Dict6x6_250,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_6X6_1000")]
+    /// OpenCV's `DICT_6X6_1000`.
     Dict6x6_1000,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_7X7_50")]
+    /// OpenCV's `DICT_7X7_50`.
     Dict7x7_50,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_7X7_100")]
+    /// OpenCV's `DICT_7X7_100`.
     Dict7x7_100,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_7X7_250")]
+    /// OpenCV's `DICT_7X7_250`.
     Dict7x7_250,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_7X7_1000")]
+    /// OpenCV's `DICT_7X7_1000`.
     Dict7x7_1000,
-    #[allow(missing_docs)]
-    #[serde(rename = "DICT_ARUCO_ORIGINAL")]
+    /// OpenCV's `DICT_ARUCO_ORIGINAL`.
     ArucoOriginal,
 }
 
@@ -176,8 +159,7 @@ impl Dictionary {
 }
 
 /// One ChArUco board as printed.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct BoardSpec {
     /// Squares along the board's x (columns) and y (rows).
     pub squares: [u32; 2],
@@ -188,7 +170,6 @@ pub struct BoardSpec {
     /// The marker dictionary.
     pub dictionary: Dictionary,
     /// Id of the board's first marker in the dictionary (markers take consecutive ids).
-    #[serde(default)]
     pub first_marker_id: u32,
 }
 
@@ -291,7 +272,8 @@ pub struct CuboidSpec {
     pub size_m: [f64; 3],
 }
 
-/// A board as placed in a board file: the board and, on a cuboid, its face.
+/// A board as written in a board file (the dictionary by name, checked when the target is
+/// built, so that an unknown name is reported with its field).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlacedBoardSpec {
@@ -299,9 +281,31 @@ pub struct PlacedBoardSpec {
     /// planar target.
     #[serde(default)]
     pub face: Option<String>,
-    /// The board.
-    #[serde(flatten)]
-    pub board: BoardSpec,
+    /// Squares along the board's x (columns) and y (rows).
+    pub squares: [u32; 2],
+    /// Edge of a chessboard square, metres.
+    pub square_size_m: f64,
+    /// Edge of a marker, metres.
+    pub marker_size_m: f64,
+    /// OpenCV's name of the marker dictionary, e.g. `DICT_4X4_100`.
+    pub dictionary: String,
+    /// Id of the board's first marker.
+    #[serde(default)]
+    pub first_marker_id: u32,
+}
+
+impl PlacedBoardSpec {
+    /// The entry for `board` on `face`.
+    pub fn new(board: &BoardSpec, face: Option<CuboidFace>) -> Self {
+        Self {
+            face: face.map(|f| f.name().to_string()),
+            squares: board.squares,
+            square_size_m: board.square_size_m,
+            marker_size_m: board.marker_size_m,
+            dictionary: board.dictionary.name().to_string(),
+            first_marker_id: board.first_marker_id,
+        }
+    }
 }
 
 /// A board file: one planar board, or a cuboid with a board on some faces (centred on it).
@@ -371,10 +375,7 @@ impl Target {
         Self::from_spec(
             &TargetSpec {
                 cuboid: None,
-                board: vec![PlacedBoardSpec {
-                    face: None,
-                    board: spec,
-                }],
+                board: vec![PlacedBoardSpec::new(&spec, None)],
             },
             source,
         )
@@ -436,7 +437,24 @@ impl Target {
         let mut used_markers: Vec<(Dictionary, u32, u32, usize)> = Vec::new();
         for (i, placed) in spec.board.iter().enumerate() {
             let field = format!("board[{i}].");
-            let b = &placed.board;
+            let dictionary = Dictionary::parse(&placed.dictionary).ok_or_else(|| {
+                let names: Vec<_> = Dictionary::ALL.iter().map(|d| d.name()).collect();
+                err(
+                    format!("{field}dictionary"),
+                    format!(
+                        "unknown {:?}; expected one of {}",
+                        placed.dictionary,
+                        names.join(", ")
+                    ),
+                )
+            })?;
+            let b = &BoardSpec {
+                squares: placed.squares,
+                square_size_m: placed.square_size_m,
+                marker_size_m: placed.marker_size_m,
+                dictionary,
+                first_marker_id: placed.first_marker_id,
+            };
             b.check(path, &field)?;
             let (face, origin, x_axis, y_axis, face_offset_m) = match (size, &placed.face) {
                 (None, None) => (None, DVec3::ZERO, DVec3::X, DVec3::Y, [0.0; 2]),

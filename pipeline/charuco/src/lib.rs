@@ -12,7 +12,9 @@
 pub mod board;
 pub mod cv;
 pub mod detect;
+pub mod features;
 pub mod image;
+pub mod intrinsics;
 pub mod lift;
 pub mod texture;
 

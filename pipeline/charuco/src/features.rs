@@ -1,0 +1,171 @@
+//! Markerless correspondences: ORB features matched between two colour images (OpenCV,
+//! brute-force Hamming matching with Lowe's ratio test), lifted to 3D through each device's depth:
+//! putative 3D-3D pairs for a robust (RANSAC) pose start. Wrong pairs are expected among them.
+
+use crate::cv::{self, CvError};
+use crate::image::GreyImage;
+use crate::lift::{DepthLifter, LiftFrame};
+use glam::DVec3;
+use opencv::core::{self, KeyPoint, Mat, Vector};
+use opencv::features2d::{BFMatcher, ORB, ORB_ScoreType};
+use opencv::prelude::*;
+
+/// A match between two images: pixel in the first, pixel in the second, Hamming distance.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FeatureMatch {
+    /// Pixel in the first image.
+    pub a: [f64; 2],
+    /// Pixel in the second image.
+    pub b: [f64; 2],
+    /// Hamming distance of the descriptors, bits (of 256).
+    pub distance: f32,
+}
+
+/// ORB settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OrbConfig {
+    /// Features kept per image.
+    pub features: i32,
+    /// Matches with a larger descriptor distance are dropped, bits.
+    pub max_distance: f32,
+    /// Matches whose distance exceeds this fraction of the second-best's are dropped.
+    pub max_ratio: f32,
+}
+
+impl Default for OrbConfig {
+    fn default() -> Self {
+        Self {
+            features: 3000,
+            max_distance: 50.0,
+            max_ratio: 0.75,
+        }
+    }
+}
+
+fn orb_features(img: &GreyImage, features: i32) -> Result<(Vector<KeyPoint>, Mat), CvError> {
+    let mut orb = ORB::create(
+        features,
+        1.2,
+        8,
+        31,
+        0,
+        2,
+        ORB_ScoreType::HARRIS_SCORE,
+        31,
+        20,
+    )?;
+    let mut kp = Vector::<KeyPoint>::new();
+    let mut desc = Mat::default();
+    orb.detect_and_compute(
+        &cv::grey_mat(img)?,
+        &core::no_array(),
+        &mut kp,
+        &mut desc,
+        false,
+    )?;
+    Ok((kp, desc))
+}
+
+/// ORB matches between images `a` and `b`, best first.
+pub fn orb_matches(
+    a: &GreyImage,
+    b: &GreyImage,
+    config: &OrbConfig,
+) -> Result<Vec<FeatureMatch>, CvError> {
+    let (ka, da) = orb_features(a, config.features)?;
+    let (kb, db) = orb_features(b, config.features)?;
+    if ka.is_empty() || kb.is_empty() {
+        return Ok(Vec::new());
+    }
+    let matcher = BFMatcher::new(core::NORM_HAMMING, false)?;
+    let mut knn = Vector::<Vector<core::DMatch>>::new();
+    matcher.knn_train_match(&da, &db, &mut knn, 2, &core::no_array(), false)?;
+    let mut out = Vec::new();
+    for pair in knn.iter() {
+        let Ok(m) = pair.get(0) else {
+            continue;
+        };
+        // Lowe's ratio test: a printed pattern and a striped room repeat themselves, and a
+        // feature whose second-best match is nearly as good is as likely wrong as right.
+        let ambiguous = pair
+            .get(1)
+            .is_ok_and(|second| m.distance > config.max_ratio * second.distance);
+        if m.distance > config.max_distance || ambiguous {
+            continue;
+        }
+        let (Ok(pa), Ok(pb)) = (ka.get(m.query_idx as usize), kb.get(m.train_idx as usize)) else {
+            continue;
+        };
+        out.push(FeatureMatch {
+            a: [pa.pt().x as f64, pa.pt().y as f64],
+            b: [pb.pt().x as f64, pb.pt().y as f64],
+            distance: m.distance,
+        });
+    }
+    out.sort_by(|x, y| x.distance.total_cmp(&y.distance));
+    Ok(out)
+}
+
+/// One device's view for matching: its colour image (grey), its prepared depth, its lifter.
+pub struct View<'a> {
+    /// The colour image as grey.
+    pub image: &'a GreyImage,
+    /// The depth image, prepared by `lifter`.
+    pub depth: &'a LiftFrame,
+    /// The device's lifter.
+    pub lifter: &'a DepthLifter,
+}
+
+/// Putative 3D-3D pairs (each in its own device's depth-camera frame, metres) from ORB matches
+/// between two views; matches that cannot be lifted on both sides are dropped.
+pub fn matched_points(
+    a: &View<'_>,
+    b: &View<'_>,
+    config: &OrbConfig,
+) -> Result<Vec<(DVec3, DVec3)>, CvError> {
+    Ok(orb_matches(a.image, b.image, config)?
+        .into_iter()
+        .filter_map(|m| {
+            Some((
+                a.lifter.lift_pixel(a.depth, m.a)?,
+                b.lifter.lift_pixel(b.depth, m.b)?,
+            ))
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use holorig_core::rng::Rng;
+
+    #[test]
+    fn a_shifted_image_matches_at_the_shift() {
+        // Random blotches, and the same image moved by (7, 3) pixels.
+        let (w, h) = (320u32, 240u32);
+        let mut rng = Rng::new(3);
+        let cells: Vec<u8> = (0..(w / 6 + 2) * (h / 6 + 2))
+            .map(|_| (rng.uniform() * 255.0) as u8)
+            .collect();
+        let at = |x: i64, y: i64| cells[((y / 6 + 1) * (w as i64 / 6 + 2) + x / 6 + 1) as usize];
+        let img = |dx: i64, dy: i64| GreyImage {
+            width: w,
+            height: h,
+            data: (0..(w * h) as i64)
+                .map(|i| at(i % w as i64 - dx, i / w as i64 - dy))
+                .collect(),
+        };
+        let m = orb_matches(&img(0, 0), &img(7, 3), &OrbConfig::default()).expect("matches");
+        assert!(m.len() >= 50, "{} matches", m.len());
+        let good = m
+            .iter()
+            .filter(|m| (m.b[0] - m.a[0] - 7.0).hypot(m.b[1] - m.a[1] - 3.0) < 1.5)
+            .count();
+        // Square blotches repeat locally: a few matches land one cell off.
+        assert!(
+            good * 4 >= m.len() * 3,
+            "{good} of {} at the shift",
+            m.len()
+        );
+    }
+}

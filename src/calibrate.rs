@@ -1,0 +1,147 @@
+//! `holorig calibrate detect IMAGE`: find the calibration target in one colour image and print
+//! its corners (id, pixel) and its pose in that camera.
+
+use anyhow::{Context, bail};
+use holorig_charuco::intrinsics::read_intrinsics;
+use holorig_charuco::{BoardDetector, BoardSpec, Dictionary, GreyImage, OpencvDetector, Target};
+use serde_json::json;
+use std::path::PathBuf;
+
+/// `calibrate` subcommands.
+#[derive(clap::Subcommand)]
+pub enum CalibrateCommand {
+    /// Detect the target in one image (PNG) and print its corners and pose.
+    Detect(DetectArgs),
+}
+
+/// Arguments of `calibrate detect`.
+#[derive(clap::Args)]
+pub struct DetectArgs {
+    /// The colour image (8-bit PNG).
+    pub image: PathBuf,
+    /// The target's board file (TOML, see config/boards/cuboid.toml); or give one planar board
+    /// by --squares, --square-size, --marker-size and --dictionary.
+    #[arg(long, conflicts_with_all = ["squares", "square_size", "marker_size", "dictionary"])]
+    pub board: Option<PathBuf>,
+    /// Squares of a planar board, COLSxROWS.
+    #[arg(long)]
+    pub squares: Option<String>,
+    /// Square edge of a planar board, metres.
+    #[arg(long)]
+    pub square_size: Option<f64>,
+    /// Marker edge of a planar board, metres.
+    #[arg(long)]
+    pub marker_size: Option<f64>,
+    /// Marker dictionary of a planar board, by OpenCV's name (e.g. DICT_5X5_250).
+    #[arg(long)]
+    pub dictionary: Option<String>,
+    /// The camera's intrinsics: an Azure Kinect calibration (.json) or an OpenCV YAML/XML file
+    /// (camera_matrix or K; distortion_coefficients, dist or D).
+    #[arg(long)]
+    pub intrinsics: PathBuf,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn target(args: &DetectArgs) -> anyhow::Result<Target> {
+    if let Some(path) = &args.board {
+        return Ok(Target::from_file(path)?);
+    }
+    let (Some(squares), Some(square), Some(marker), Some(dict)) = (
+        &args.squares,
+        args.square_size,
+        args.marker_size,
+        &args.dictionary,
+    ) else {
+        bail!(
+            "give the target: --board FILE, or all of --squares, --square-size, --marker-size and --dictionary"
+        );
+    };
+    let parsed = squares
+        .split_once(['x', 'X'])
+        .and_then(|(a, b)| Some([a.trim().parse().ok()?, b.trim().parse().ok()?]));
+    let Some(squares) = parsed else {
+        bail!("--squares {squares:?}: expected COLSxROWS, e.g. 14x9");
+    };
+    let dictionary = Dictionary::parse(dict).with_context(|| {
+        let names: Vec<_> = Dictionary::ALL.iter().map(|d| d.name()).collect();
+        format!(
+            "--dictionary {dict:?}: unknown; expected one of {}",
+            names.join(", ")
+        )
+    })?;
+    Ok(Target::planar(
+        BoardSpec {
+            squares,
+            square_size_m: square,
+            marker_size_m: marker,
+            dictionary,
+            first_marker_id: 0,
+        },
+        "flags",
+    )?)
+}
+
+/// Run `calibrate`.
+pub fn run(cmd: &CalibrateCommand) -> anyhow::Result<()> {
+    let CalibrateCommand::Detect(args) = cmd;
+    let target = target(args)?;
+    let image = GreyImage::read_png(&args.image)?;
+    let k = read_intrinsics(&args.intrinsics, image.width, image.height)?;
+    let detector = OpencvDetector::new(target)?;
+    let det = detector
+        .detect(&image, &k)
+        .with_context(|| format!("{}: detection failed", args.image.display()))?;
+    if det.corners.is_empty() {
+        bail!(
+            "{}: no board corner found ({} markers decoded)",
+            args.image.display(),
+            det.markers
+        );
+    }
+    let pose = det.pose.as_ref();
+    if args.json {
+        let corners: Vec<_> = det
+            .corners
+            .iter()
+            .map(|c| json!({"id": c.id, "pixel": c.pixel}))
+            .collect();
+        let pose = pose.map(|p| {
+            json!({
+                "rotation_row_major": p.target_to_camera.rotation_row_major(),
+                "translation_m": p.target_to_camera.translation_m.to_array(),
+                "reprojection_rms_px": p.rms_px,
+            })
+        });
+        let out = json!({
+            "image": args.image.display().to_string(),
+            "markers": det.markers,
+            "corners": corners,
+            "pose": pose,
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    println!(
+        "{}: {} markers, {} corners",
+        args.image.display(),
+        det.markers,
+        det.corners.len()
+    );
+    println!("{:>6} {:>10} {:>10}", "id", "u px", "v px");
+    for c in &det.corners {
+        println!("{:>6} {:>10.3} {:>10.3}", c.id, c.pixel[0], c.pixel[1]);
+    }
+    match pose {
+        Some(p) => {
+            let r = p.target_to_camera.rotation_row_major();
+            let t = p.target_to_camera.translation_m.to_array();
+            println!("target to camera: rotation (row-major), translation (m)");
+            crate::inspect::print_transform(&r, &t);
+            println!("reprojection RMS {:.3} px", p.rms_px);
+        }
+        None => println!("pose: too few corners"),
+    }
+    Ok(())
+}
