@@ -86,6 +86,22 @@ enum BenchWhat {
         #[arg(long, default_value_t = 0.05)]
         distance: f64,
     },
+    /// Extrinsic calibration solvers on the standard synthetic rig with 0, 1 and 5 % wrong
+    /// correspondences: held-out and pose errors against ground truth, ms per solve.
+    Calib {
+        /// Output directory for calib.md, calib.csv, summary.json and the plot.
+        #[arg(long, default_value = "bench-out/calib")]
+        out: PathBuf,
+        /// Timed solves per case for the fast solvers (the median is reported).
+        #[arg(long, default_value_t = 25)]
+        runs: usize,
+        /// Seed of the synthetic data.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// A quick run: the paper's gradient descent stops at 2,000 iterations instead of 200,000.
+        #[arg(long)]
+        quick: bool,
+    },
     /// Fusion of one capture set of the standard synthetic rig, noisy and noise-free: ms per
     /// step, points, removal against ground truth, normal errors, density uniformity.
     Fusion {
@@ -170,6 +186,20 @@ fn main() -> std::process::ExitCode {
         }),
         Command::Cgh(args) => cgh_cmd::run(&args),
         Command::Inspect(args) => inspect::run(&args),
+        Command::Bench {
+            what:
+                BenchWhat::Calib {
+                    out,
+                    runs,
+                    seed,
+                    quick,
+                },
+        } => bench::calib::run(&bench::calib::Args {
+            out,
+            runs,
+            seed,
+            gd_iterations: if quick { 2_000 } else { 200_000 },
+        }),
         Command::Bench {
             what:
                 BenchWhat::Fusion {

@@ -1,14 +1,68 @@
-//! `holorig bench cgh` end to end on a tiny case: it prints and saves its table, summary and plot.
+//! `holorig bench cgh` and `holorig bench calib` end to end on tiny cases: each prints and saves
+//! its table, summary and plot.
 
+use std::path::{Path, PathBuf};
 use std::process::Command;
+
+fn out_dir(name: &str) -> PathBuf {
+    let out = std::env::temp_dir().join(format!("holorig-bench-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    out
+}
+
+/// Run `holorig bench ARGS --out OUT`, check that it succeeded; its stdout.
+fn run_bench(args: &[&str], out: &Path) -> String {
+    let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
+        .arg("bench")
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("run holorig");
+    let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
+    assert!(
+        run.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    stdout
+}
+
+/// The CSV `name` in `out`, checked to hold a row starting with each of `rows`.
+fn csv_with_rows(out: &Path, name: &str, rows: &[&str]) -> String {
+    let csv = std::fs::read_to_string(out.join(name)).expect("csv");
+    for row in rows {
+        assert!(csv.lines().any(|l| l.starts_with(row)), "row {row}:\n{csv}");
+    }
+    csv
+}
+
+/// summary.json in `out`, checked to hold each of `keys` as a finite number >= 0.
+fn summary_with(out: &Path, keys: &[&str]) -> serde_json::Value {
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    for key in keys {
+        assert!(
+            summary[key]
+                .as_f64()
+                .is_some_and(|v| v.is_finite() && v >= 0.0),
+            "{key}: {summary}"
+        );
+    }
+    summary
+}
+
+fn assert_png(path: &Path) {
+    let png = std::fs::read(path).expect("plot");
+    assert_eq!(&png[1..4], b"PNG");
+}
 
 #[test]
 fn the_cgh_benchmark_writes_its_table_summary_and_plot() {
-    let out = std::env::temp_dir().join(format!("holorig-bench-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
-    let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
-        .args([
-            "bench",
+    let out = out_dir("cgh");
+    let stdout = run_bench(
+        &[
             "cgh",
             "--points",
             "300",
@@ -20,58 +74,75 @@ fn the_cgh_benchmark_writes_its_table_summary_and_plot() {
             "2",
             "--distance",
             "0.01",
-            "--out",
-        ])
-        .arg(&out)
-        .output()
-        .expect("run holorig");
-    let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(
-        run.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&run.stderr)
+        ],
+        &out,
     );
-    let csv = std::fs::read_to_string(out.join("cgh.csv")).expect("csv");
+    let csv = csv_with_rows(
+        &out,
+        "cgh.csv",
+        &[
+            "fast,none",
+            "gemm,none",
+            "reference,none",
+            "fast,backface",
+            "fast,amplitude",
+        ],
+    );
     assert!(
         csv.lines()
             .next()
             .is_some_and(|h| h.starts_with("method,skip,points"))
     );
-    for method in [
-        "fast,none",
-        "gemm,none",
-        "reference,none",
-        "fast,backface",
-        "fast,amplitude",
-    ] {
-        assert!(
-            csv.lines().any(|l| l.starts_with(method)),
-            "row {method}:\n{csv}"
-        );
-    }
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
-            .expect("json");
-    for key in [
-        "fast_point_pixels_per_s",
-        "gemm_point_pixels_per_s",
-        "fast_rel_l2_error",
-    ] {
-        assert!(
-            summary[key]
-                .as_f64()
-                .is_some_and(|v| v.is_finite() && v >= 0.0),
-            "{key}: {summary}"
-        );
-    }
+    let summary = summary_with(
+        &out,
+        &[
+            "fast_point_pixels_per_s",
+            "gemm_point_pixels_per_s",
+            "fast_rel_l2_error",
+        ],
+    );
     assert!(
         summary["fast_rel_l2_error"]
             .as_f64()
             .is_some_and(|e| e < 1e-4),
         "{summary}"
     );
-    let png = std::fs::read(out.join("cgh_time_vs_error.png")).expect("plot");
-    assert_eq!(&png[1..4], b"PNG");
+    assert_png(&out.join("cgh_time_vs_error.png"));
     assert!(stdout.contains("| method |"), "the table is printed");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn the_calibration_benchmark_writes_its_table_summary_and_plot() {
+    let out = out_dir("calib");
+    let stdout = run_bench(&["calib", "--runs", "1", "--quick"], &out);
+    csv_with_rows(
+        &out,
+        "calib.csv",
+        &["kabsch_chain,0,", "joint,5,", "paper_gd,1,"],
+    );
+    let summary = summary_with(
+        &out,
+        &[
+            "joint_mean_error_mm",
+            "joint_solve_ms",
+            "paper_gd_mean_error_mm",
+            "paper_gd_solve_ms",
+            "paper_gd_iterations",
+        ],
+    );
+    assert!(
+        summary["joint_mean_error_mm"]
+            .as_f64()
+            .is_some_and(|e| e > 0.0 && e < 0.8),
+        "{summary}"
+    );
+    assert_eq!(
+        summary["paper_gd_iterations"].as_u64(),
+        Some(2_000),
+        "--quick"
+    );
+    assert_png(&out.join("calib_time_vs_error.png"));
+    assert!(stdout.contains("| solver |"), "the table is printed");
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -464,13 +464,12 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
         "normal_error_deg_paper": noisy.normal_error_paper_deg,
         "cases": cases.iter().map(case_json).collect::<Vec<_>>(),
     });
-    let write = |name: &str, text: &str| {
-        let p = args.out.join(name);
-        std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))
-    };
-    write("fusion.md", &md)?;
-    write("fusion.csv", &csv)?;
-    write("summary.json", &serde_json::to_string_pretty(&summary)?)?;
-    println!("wrote {}", args.out.display());
-    Ok(())
+    super::write_outputs(
+        &args.out,
+        &[
+            ("fusion.md", md),
+            ("fusion.csv", csv),
+            ("summary.json", serde_json::to_string_pretty(&summary)?),
+        ],
+    )
 }

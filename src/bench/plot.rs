@@ -135,8 +135,16 @@ fn decades(lo: f64, hi: f64) -> (i32, i32) {
     (a, if b > a { b } else { a + 1 })
 }
 
-/// Plot every curve (log time on x, log error on y) into a PNG at `path`.
+/// Plot every curve (log time on x, log error on y) into a PNG at `path`, with the CGH
+/// benchmark's axis labels.
+#[cfg(feature = "gemm")]
 pub fn plot_time_vs_error(path: &Path, curves: &[Curve]) -> Result<()> {
+    plot_labelled(path, curves, "TIME PER HOLOGRAM (S)", "RELATIVE L2 ERROR")
+}
+
+/// Plot every curve (log time on x, log error on y) into a PNG at `path` under the given axis
+/// labels (upper case: the built-in font has no lower case).
+pub fn plot_labelled(path: &Path, curves: &[Curve], x_label: &str, y_label: &str) -> Result<()> {
     let mut cv = Canvas {
         px: vec![255; 3 * W * H],
     };
@@ -199,14 +207,8 @@ pub fn plot_time_vs_error(path: &Path, curves: &[Curve]) -> Result<()> {
     ] {
         cv.line(p, q, black, 1);
     }
-    cv.text(
-        LEFT as i64 + 140,
-        (H - 28) as i64,
-        "TIME PER HOLOGRAM (S)",
-        black,
-        2,
-    );
-    cv.text(8, 6, "RELATIVE L2 ERROR", black, 2);
+    cv.text(LEFT as i64 + 140, (H - 28) as i64, x_label, black, 2);
+    cv.text(8, 6, y_label, black, 2);
     for (k, c) in curves.iter().enumerate() {
         let col = COLOURS[k % COLOURS.len()];
         let mut pts: Vec<(f64, f64)> = c
