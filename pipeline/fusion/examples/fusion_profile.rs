@@ -92,9 +92,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     totals.sort_by(f64::total_cmp);
     cpu.sort_by(f64::total_cmp);
     println!(
-        "median total {:.1} ms over {runs} runs on {} threads (process CPU time {:.1} ms: on a \
-         loaded machine, with one thread, the steadier measure of the work done)",
+        "median total {:.1} ms (fastest {:.1}) over {runs} runs on {} threads (process CPU time \
+         {:.1} ms: on a loaded machine, with one thread, the steadier measure of the work done)",
         totals[totals.len() / 2],
+        totals[0],
         pool.current_num_threads(),
         cpu[cpu.len() / 2],
     );

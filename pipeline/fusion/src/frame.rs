@@ -233,30 +233,24 @@ impl CameraFrame {
 
     /// Pixel counts per status.
     pub fn counts(&self) -> StatusCounts {
-        // Per status, byte-wide counters over 16 lanes, widened every 255 rows: compares and
-        // subtracts the compiler turns into vector instructions, where a histogram indexed by
-        // the status would make every increment wait on the last (368k pixels, every frame).
-        const LANES: usize = 16;
-        const N: usize = Status::ALL.len();
-        let mut total = [0usize; N];
-        for block in self.status.chunks(255 * LANES) {
-            let mut acc = [[0u8; LANES]; N];
-            let mut rows = block.chunks_exact(LANES);
-            for row in &mut rows {
-                for (k, a) in acc.iter_mut().enumerate() {
-                    for (x, s) in a.iter_mut().zip(row) {
-                        *x += (*s as u8 == k as u8) as u8;
-                    }
-                }
-            }
-            for s in rows.remainder() {
-                total[*s as usize] += 1;
-            }
-            for (t, a) in total.iter_mut().zip(&acc) {
-                *t += a.iter().map(|&x| x as usize).sum::<usize>();
-            }
+        // Four histograms, merged at the end: one counter per element would make every
+        // increment wait on the last (the grid is 368k pixels, counted every frame).
+        let mut h = [[0usize; Status::ALL.len()]; 4];
+        let mut chunks = self.status.chunks_exact(4);
+        for c in &mut chunks {
+            h[0][c[0] as usize] += 1;
+            h[1][c[1] as usize] += 1;
+            h[2][c[2] as usize] += 1;
+            h[3][c[3] as usize] += 1;
         }
-        StatusCounts(total)
+        for s in chunks.remainder() {
+            h[0][*s as usize] += 1;
+        }
+        let mut c = StatusCounts::default();
+        for (k, v) in c.0.iter_mut().enumerate() {
+            *v = h.iter().map(|x| x[k]).sum();
+        }
+        c
     }
 
     /// Record a frame-level issue once.

@@ -112,8 +112,7 @@ impl Cell {
     }
 }
 
-/// One share of the voxels (those whose block hashes to it), merged by one thread; also one
-/// camera's own voxels while its points are pre-merged.
+/// One share of the voxels (those whose block hashes to it), merged by one thread.
 #[derive(Clone, Debug, Default)]
 struct Part {
     slots: Vec<u32>,
@@ -158,24 +157,27 @@ fn voxel_key(p: Vec3, inv: f32) -> Option<u64> {
     Some(x << 42 | y << 21 | z)
 }
 
-/// Block hash and home slot of a voxel key in a table of `1 << (run_bits + 9)` slots. Voxels
-/// of one 8x8x8 block share a 512-slot run of the table, so that consecutive pixels of a scan
-/// (neighbours in space) touch the same cache lines; the blocks are spread over the runs by
-/// the top bits of a multiplicative (Fibonacci) hash, and over the threads' shares by its low
-/// bits.
+/// Home slot of a voxel key in a table of `1 << (run_bits + 9)` slots. Voxels of one 8x8x8
+/// block share a 512-slot run of the table, so that consecutive pixels of a scan (neighbours in
+/// space) touch the same cache lines; the blocks are spread over the runs by the top bits of a
+/// multiplicative (Fibonacci) hash, and within a run their voxels' places are permuted by its
+/// low bits: blocks sharing a run would otherwise put a surface's voxels (the same pattern of
+/// low coordinates, block after block along a flat surface) on the same slots, and probe long.
 #[inline]
-fn home_slot(key: u64, run_bits: u32) -> (u64, u64) {
+fn home_slot(key: u64, run_bits: u32) -> u64 {
     const LOW: u64 = 0b111 | 0b111 << 21 | 0b111 << 42;
     let block = key & !LOW;
     let local = (key & 0b111) | (key >> 21 & 0b111) << 3 | (key >> 42 & 0b111) << 6;
     let h = block.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    (h >> 32, (h >> (64 - run_bits)) << 9 | local)
+    (h >> (64 - run_bits)) << 9 | (local ^ (h >> 23 & 0x1FF))
 }
 
-/// One camera's points merged into voxels and sorted into the merge's shares ahead of the
-/// merge, in the parallel per-camera phase, for one voxel size. A camera puts about three points
-/// in each 5 mm voxel, so the merge then reads a third as many partial sums, in order, instead
-/// of every point's fields at random; and no world-frame copy of the points is made.
+/// One camera's points sorted into the merge's shares ahead of the merge, in the parallel
+/// per-camera phase, for one voxel size: per share, runs of consecutive points in one voxel
+/// already summed (neighbouring pixels of a row often share a voxel). The merge then reads
+/// these partial sums in order instead of every point's fields at random, and no world-frame
+/// copy of the points is made. (Summing all of a camera's points per voxel with a hash here
+/// was measured slower overall: a camera puts only 1.3 points in a 5 mm voxel.)
 #[derive(Clone, Debug, Default)]
 pub struct Bucketed {
     shares: Vec<Vec<Cell>>,
@@ -184,27 +186,18 @@ pub struct Bucketed {
     /// Points added since the last [`Self::begin`] (with a finite voxel or not).
     points: usize,
     camera: u8,
-    /// This camera's voxels while they are being summed.
-    own: Part,
-    mask: u64,
-    run_bits: u32,
-    /// The voxel of the last point added and its cell: neighbouring pixels of a row often
-    /// share a voxel, and then skip the hash.
-    last: Option<(u64, usize)>,
 }
 
 impl Bucketed {
     /// Forget the points.
     pub fn clear(&mut self) {
         self.shares.iter_mut().for_each(Vec::clear);
-        self.own.cells.clear();
         self.points = 0;
-        self.last = None;
     }
 
-    /// Start collecting camera `camera`'s points (about `expected` of them: the hash table's
-    /// size) for voxels of `voxel_m` metres, to be split into `shares` shares.
-    pub fn begin(&mut self, camera: usize, voxel_m: f32, shares: usize, expected: usize) {
+    /// Start collecting camera `camera`'s points for voxels of `voxel_m` metres, to be split
+    /// into `shares` shares.
+    pub fn begin(&mut self, camera: usize, voxel_m: f32, shares: usize) {
         let shares = shares.clamp(1, MAX_SHARES);
         self.shares.resize_with(shares, Vec::new);
         self.shares.iter_mut().for_each(Vec::clear);
@@ -212,8 +205,6 @@ impl Bucketed {
         self.inv = 1.0 / voxel_m.max(1e-6);
         self.points = 0;
         self.camera = camera_id(camera);
-        (self.mask, self.run_bits) = self.own.reset(expected, 1);
-        self.last = None;
     }
 
     /// Add one point (world frame, metres; unit normal; colour). Points with no finite voxel
@@ -224,54 +215,19 @@ impl Bucketed {
         let Some(key) = voxel_key(position, self.inv) else {
             return;
         };
-        if let Some((last, cell)) = self.last
-            && last == key
-        {
-            self.own.cells[cell].add(position, normal, color);
-            return;
+        let j = share_of(key, self.shares.len() as u64) as usize;
+        let share = &mut self.shares[j];
+        match share.last_mut() {
+            Some(last) if last.key == key => last.add(position, normal, color),
+            _ => share.push(Cell {
+                key,
+                position,
+                normal,
+                color: color.map(u32::from),
+                count: 1,
+                camera: self.camera,
+            }),
         }
-        let (_, slot) = home_slot(key, self.run_bits);
-        // The table was sized for the expected points; more (a caller's miscount) would fill
-        // it, so it grows by rehashing first.
-        if 2 * self.own.cells.len() >= self.own.slots.len() {
-            self.grow();
-        }
-        let camera = self.camera;
-        let (cell, _) = self.own.cell(key, slot, self.mask, || Cell {
-            key,
-            camera,
-            ..Cell::default()
-        });
-        self.own.cells[cell].add(position, normal, color);
-        self.last = Some((key, cell));
-    }
-
-    /// Double the table and re-insert the cells summed so far.
-    #[cold]
-    fn grow(&mut self) {
-        let size = (2 * self.own.slots.len()).max(1024);
-        self.own.slots.clear();
-        self.own.slots.resize(size, EMPTY);
-        self.mask = (size - 1) as u64;
-        self.run_bits = size.trailing_zeros() - 9;
-        for (j, c) in self.own.cells.iter().enumerate() {
-            let (_, mut slot) = home_slot(c.key, self.run_bits);
-            while self.own.slots[slot as usize] != EMPTY {
-                slot = (slot + 1) & self.mask;
-            }
-            self.own.slots[slot as usize] = j as u32;
-        }
-    }
-
-    /// Split the summed voxels into the shares (in the order they were first met, so the
-    /// merge is deterministic).
-    pub fn finish(&mut self) {
-        let shares = self.shares.len() as u64;
-        for c in &self.own.cells {
-            self.shares[share_of(c.key, shares) as usize].push(*c);
-        }
-        self.own.cells.clear();
-        self.last = None;
     }
 
     /// Collect camera `frame.camera`'s kept pixels among `pixels` and the camera-frame points
@@ -286,12 +242,7 @@ impl Bucketed {
         shares: usize,
     ) {
         let (positions, colors, normals) = extra;
-        self.begin(
-            frame.camera,
-            voxel_m,
-            shares,
-            pixels.len() + positions.len(),
-        );
+        self.begin(frame.camera, voxel_m, shares);
         for &i in pixels {
             let i = i as usize;
             if frame.status.get(i) == Some(&Status::Kept) {
@@ -302,18 +253,16 @@ impl Bucketed {
         for ((p, c), n) in positions.iter().zip(colors).zip(normals) {
             self.add(model.to_world(*p), model.rotate_to_world(*n), *c);
         }
-        self.finish();
     }
 
     /// All of `cloud`'s points, as one camera's (the first point's camera is each voxel's).
     pub fn build(&mut self, cloud: &WorldCloud, voxel_m: f32, shares: usize) {
-        self.begin(0, voxel_m, shares, cloud.len());
+        self.begin(0, voxel_m, shares);
         let c = &cloud.cloud;
         for (i, p) in c.positions.iter().enumerate() {
             self.camera = cloud.cameras[i];
             self.add(*p, c.normals[i], c.colors[i]);
         }
-        self.finish();
     }
 
     /// Points that went in.
@@ -321,7 +270,7 @@ impl Bucketed {
         self.points
     }
 
-    /// Voxels they were summed into.
+    /// Partial sums they make (runs of consecutive points in one voxel).
     pub fn voxels(&self) -> usize {
         self.shares.iter().map(Vec::len).sum()
     }
@@ -402,7 +351,7 @@ impl Part {
                 if share_of(key, parts) != part {
                     continue;
                 }
-                let (_, slot) = home_slot(key, run_bits);
+                let slot = home_slot(key, run_bits);
                 self.insert(key, slot, mask, input, i);
             }
         }
@@ -431,7 +380,7 @@ impl Part {
             match coarse {
                 None => {
                     for run in b.shares.get(part).into_iter().flatten() {
-                        let (_, slot) = home_slot(run.key, run_bits);
+                        let slot = home_slot(run.key, run_bits);
                         let (cell, new) = self.cell(run.key, slot, mask, || *run);
                         if !new {
                             self.cells[cell].add_cell(run);
@@ -447,7 +396,7 @@ impl Part {
                         if share_of(key, parts as u64) != part as u64 {
                             continue;
                         }
-                        let (_, slot) = home_slot(key, run_bits);
+                        let slot = home_slot(key, run_bits);
                         let (cell, new) = self.cell(key, slot, mask, || Cell { key, ..*run });
                         if !new {
                             self.cells[cell].add_cell(run);
@@ -746,12 +695,10 @@ mod tests {
             b.push(p + Vec3::splat(1e-3), [30, 20, 10], Vec3::Z, 1);
         }
         let (mut ba, mut bb) = (Bucketed::default(), Bucketed::default());
-        // One with a table far too small for its points: it grows.
-        ba.begin(0, 0.005, 2, 10);
+        ba.begin(0, 0.005, 2);
         for (i, p) in a.cloud.positions.iter().enumerate() {
             ba.add(*p, a.cloud.normals[i], a.cloud.colors[i]);
         }
-        ba.finish();
         bb.build(&b, 0.005, 2);
         assert_eq!((ba.points(), bb.points()), (2000, 2000));
         assert!(ba.voxels() < 2000);
