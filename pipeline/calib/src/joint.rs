@@ -52,6 +52,9 @@ pub struct JointConfig {
     pub max_rounds: usize,
     /// Stop a round when the robust cost falls by less than this fraction.
     pub relative_tolerance: f64,
+    /// After the robust rounds, drop matches whose residual stands out of the noise and re-solve
+    /// on the rest; `None` stops at the robust solution.
+    pub rejection: Option<Rejection>,
     /// Weight each residual by the inverse of its covariance under this noise model (depth
     /// noise is mostly along the ray); `None` weighs all directions alike.
     pub noise: Option<PointNoise>,
@@ -71,6 +74,36 @@ impl Default for JointConfig {
             max_rounds: 4,
             relative_tolerance: 1e-6,
             noise: Some(PointNoise::azure_kinect()),
+            rejection: Some(Rejection::default()),
+        }
+    }
+}
+
+/// Median of the length of a 3D standard normal vector (chi with 3 degrees of freedom): turns
+/// the median whitened residual into a per-axis sigma.
+const CHI3_MEDIAN: f64 = 1.538_2;
+
+/// Outlier rejection after the robust solve: a match is dropped when its whitened residual
+/// length exceeds `sigmas` times the per-axis sigma (estimated from the median residual of the
+/// matches in use, so it needs no noise level given), and the poses are re-solved on the rest.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Rejection {
+    /// Threshold in sigmas (per axis) on the residual length.
+    pub sigmas: f64,
+    /// Most reject-and-resolve rounds (it stops early when the inlier set repeats).
+    pub rounds: usize,
+    /// Loss of the re-solve, its scale the threshold.
+    pub loss: Loss,
+}
+
+impl Default for Rejection {
+    fn default() -> Self {
+        // A Gaussian residual's length exceeds 4 sigma with probability ~1e-3 (chi-square, 3
+        // degrees of freedom), so few inliers are lost; the outliers here are centimetres off.
+        Self {
+            sigmas: 4.0,
+            rounds: 3,
+            loss: Loss::Squared,
         }
     }
 }
@@ -172,13 +205,22 @@ fn whitened(r: DVec3, w: &DMat3) -> f64 {
     r.dot(*w * r).max(0.0).sqrt()
 }
 
-fn robust_cost(problem: &Problem, poses: &[Pose], info: &[DMat3], loss: Loss, c: f64) -> f64 {
+/// `gate[i]` is 1 for a match in use and 0 for one rejected.
+fn robust_cost(
+    problem: &Problem,
+    poses: &[Pose],
+    info: &[DMat3],
+    gate: &[f64],
+    loss: Loss,
+    c: f64,
+) -> f64 {
     problem
         .matches
         .iter()
         .zip(info)
-        .map(|(m, w)| {
-            m.weight
+        .zip(gate)
+        .map(|((m, w), g)| {
+            g * m.weight
                 * loss
                     .eval(
                         whitened(poses[m.a].apply(m.pa) - poses[m.b].apply(m.pb), w),
@@ -189,22 +231,33 @@ fn robust_cost(problem: &Problem, poses: &[Pose], info: &[DMat3], loss: Loss, c:
         .sum()
 }
 
-fn scale_of(problem: &Problem, poses: &[Pose], info: &[DMat3], scale: Scale) -> f64 {
+/// Whitened residual lengths of the matches in use (gate > 0), metres.
+fn whitened_lengths(problem: &Problem, poses: &[Pose], info: &[DMat3], gate: &[f64]) -> Vec<f64> {
+    problem
+        .matches
+        .iter()
+        .zip(info)
+        .zip(gate)
+        .filter(|(_, g)| **g > 0.0)
+        .map(|((m, w), _)| whitened(poses[m.a].apply(m.pa) - poses[m.b].apply(m.pb), w))
+        .collect()
+}
+
+fn median_of(mut s: Vec<f64>) -> Option<f64> {
+    if s.is_empty() {
+        return None;
+    }
+    let mid = s.len() / 2;
+    let (_, median, _) = s.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(*median)
+}
+
+fn scale_of(problem: &Problem, poses: &[Pose], info: &[DMat3], gate: &[f64], scale: Scale) -> f64 {
     match scale {
         Scale::Fixed(c) => c,
         Scale::FromResiduals { factor, floor_m } => {
-            let mut s: Vec<f64> = problem
-                .matches
-                .iter()
-                .zip(info)
-                .map(|(m, w)| whitened(poses[m.a].apply(m.pa) - poses[m.b].apply(m.pb), w))
-                .collect();
-            if s.is_empty() {
-                return floor_m;
-            }
-            let mid = s.len() / 2;
-            let (_, median, _) = s.select_nth_unstable_by(mid, f64::total_cmp);
-            (factor * *median).max(floor_m)
+            median_of(whitened_lengths(problem, poses, info, gate))
+                .map_or(floor_m, |median| (factor * median).max(floor_m))
         }
     }
 }
@@ -215,17 +268,21 @@ fn pair_normal_equations(
     range: std::ops::Range<usize>,
     poses: &[Pose],
     info: &[DMat3],
+    gate: &[f64],
     loss: Loss,
     c: f64,
 ) -> ([[f64; 12]; 12], [f64; 12]) {
     let mut h = [[0.0; 12]; 12];
     let mut g = [0.0; 12];
     for i in range {
+        if gate[i] == 0.0 {
+            continue;
+        }
         let m = &problem.matches[i];
         let (x, y) = (poses[m.a].apply(m.pa), poses[m.b].apply(m.pb));
         let w = info[i];
         let r = x - y;
-        let wr = m.weight * loss.eval(whitened(r, &w), c).1;
+        let wr = gate[i] * m.weight * loss.eval(whitened(r, &w), c).1;
         let (ja, jb) = (jacobian(x, 1.0), jacobian(y, -1.0));
         // j: 3x12, the residual's derivative; wj = W j.
         let j: [[f64; 12]; 3] = std::array::from_fn(|q| {
@@ -250,6 +307,115 @@ fn pair_normal_equations(
         }
     }
     (h, g)
+}
+
+/// Levenberg-Marquardt at a fixed robust scale and information until the cost settles, from
+/// `poses` (updated in place); `iterations` counts across calls.
+#[allow(clippy::too_many_arguments)]
+fn levenberg_marquardt(
+    problem: &Problem,
+    poses: &mut Vec<Pose>,
+    info: &[DMat3],
+    gate: &[f64],
+    loss: Loss,
+    scale: f64,
+    relative_tolerance: f64,
+    max_iterations: usize,
+    iterations: &mut usize,
+) -> Result<(), CalibError> {
+    let n = problem.cameras;
+    // Parameter block of each camera; the reference has none.
+    let slot: Vec<Option<usize>> = (0..n)
+        .map(|c| (c != problem.reference).then(|| if c < problem.reference { c } else { c - 1 }))
+        .collect();
+    let dim = 6 * (n - 1);
+    let mut lambda = 1e-4;
+    let mut cost = robust_cost(problem, poses, info, gate, loss, scale);
+    loop {
+        if *iterations >= max_iterations {
+            return Err(CalibError::NotConverged {
+                solver: "joint",
+                iterations: *iterations,
+                reason: format!("iteration limit; robust cost {cost:.3e} m^2"),
+            });
+        }
+        *iterations += 1;
+        let blocks: Vec<_> = problem
+            .pairs
+            .par_iter()
+            .map(|(a, b, range)| {
+                (
+                    *a,
+                    *b,
+                    pair_normal_equations(problem, range.clone(), poses, info, gate, loss, scale),
+                )
+            })
+            .collect();
+        let mut h = vec![0.0; dim * dim];
+        let mut g = vec![0.0; dim];
+        for (a, b, (hp, gp)) in &blocks {
+            let cams = [slot[*a], slot[*b]];
+            for (bi, si) in cams.iter().enumerate() {
+                let Some(si) = *si else { continue };
+                for k in 0..6 {
+                    g[6 * si + k] += gp[6 * bi + k];
+                }
+                for (bj, sj) in cams.iter().enumerate() {
+                    let Some(sj) = *sj else { continue };
+                    for k in 0..6 {
+                        for l in 0..6 {
+                            h[(6 * si + k) * dim + 6 * sj + l] += hp[6 * bi + k][6 * bj + l];
+                        }
+                    }
+                }
+            }
+        }
+        // Try steps with growing damping until one lowers the cost.
+        let mut accepted = None;
+        while lambda < 1e12 {
+            let mut a = h.clone();
+            for i in 0..dim {
+                a[i * dim + i] += lambda * h[i * dim + i] + 1e-12;
+            }
+            let neg_g: Vec<f64> = g.iter().map(|v| -v).collect();
+            if let Some(delta) = cholesky_solve(&mut a, &neg_g, dim) {
+                let trial: Vec<Pose> = (0..n)
+                    .map(|c| match slot[c] {
+                        Some(s) => {
+                            let d = &delta[6 * s..6 * s + 6];
+                            left_update(
+                                &poses[c],
+                                DVec3::new(d[0], d[1], d[2]),
+                                DVec3::new(d[3], d[4], d[5]),
+                            )
+                        }
+                        None => poses[c],
+                    })
+                    .collect();
+                let trial_cost = robust_cost(problem, &trial, info, gate, loss, scale);
+                if trial_cost.is_finite() && trial_cost <= cost {
+                    let step = delta.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                    accepted = Some((trial, trial_cost, step));
+                    break;
+                }
+            }
+            lambda *= 8.0;
+        }
+        match accepted {
+            Some((trial, trial_cost, step)) => {
+                let drop = (cost - trial_cost) / cost.max(1e-300);
+                *poses = trial;
+                cost = trial_cost;
+                lambda = (lambda / 4.0).max(1e-9);
+                if drop < relative_tolerance || step < 1e-12 {
+                    break;
+                }
+            }
+            // No step lowers the cost any more: a minimum to working precision.
+            None => break,
+        }
+    }
+    Ok(())
 }
 
 /// Refine `initial` poses (camera to world, reference at the identity) jointly. `cost` of the
@@ -284,117 +450,69 @@ pub fn refine(
             ),
         });
     }
-    let n = problem.cameras;
-    // Parameter block of each camera; the reference has none.
-    let slot: Vec<Option<usize>> = (0..n)
-        .map(|c| (c != problem.reference).then(|| if c < problem.reference { c } else { c - 1 }))
-        .collect();
-    let dim = 6 * (n - 1);
     let mut poses = initial.to_vec();
     poses[problem.reference] = Pose::IDENTITY;
+    let lm = |poses: &mut Vec<Pose>, info: &[DMat3], gate: &[f64], loss, scale, it: &mut usize| {
+        let (tol, max) = (config.relative_tolerance, config.max_iterations);
+        levenberg_marquardt(problem, poses, info, gate, loss, scale, tol, max, it)
+    };
     let mut iterations = 0;
+    let mut gate = vec![1.0; problem.matches.len()];
     let mut info = information(problem, &poses, config.noise);
-    let mut scale = scale_of(problem, &poses, &info, config.scale);
+    let mut scale = scale_of(problem, &poses, &info, &gate, config.scale);
     for _round in 0..config.max_rounds.max(1) {
-        let mut lambda = 1e-4;
-        let mut cost = robust_cost(problem, &poses, &info, config.loss, scale);
-        loop {
-            if iterations >= config.max_iterations {
-                return Err(CalibError::NotConverged {
-                    solver: "joint",
-                    iterations,
-                    reason: format!("iteration limit; robust cost {cost:.3e} m^2"),
-                });
-            }
-            iterations += 1;
-            let blocks: Vec<_> = problem
-                .pairs
-                .par_iter()
-                .map(|(a, b, range)| {
-                    (
-                        *a,
-                        *b,
-                        pair_normal_equations(
-                            problem,
-                            range.clone(),
-                            &poses,
-                            &info,
-                            config.loss,
-                            scale,
-                        ),
-                    )
-                })
-                .collect();
-            let mut h = vec![0.0; dim * dim];
-            let mut g = vec![0.0; dim];
-            for (a, b, (hp, gp)) in &blocks {
-                let cams = [slot[*a], slot[*b]];
-                for (bi, si) in cams.iter().enumerate() {
-                    let Some(si) = *si else { continue };
-                    for k in 0..6 {
-                        g[6 * si + k] += gp[6 * bi + k];
-                    }
-                    for (bj, sj) in cams.iter().enumerate() {
-                        let Some(sj) = *sj else { continue };
-                        for k in 0..6 {
-                            for l in 0..6 {
-                                h[(6 * si + k) * dim + 6 * sj + l] += hp[6 * bi + k][6 * bj + l];
-                            }
-                        }
-                    }
-                }
-            }
-            // Try steps with growing damping until one lowers the cost.
-            let mut accepted = None;
-            while lambda < 1e12 {
-                let mut a = h.clone();
-                for i in 0..dim {
-                    a[i * dim + i] += lambda * h[i * dim + i] + 1e-12;
-                }
-                let neg_g: Vec<f64> = g.iter().map(|v| -v).collect();
-                if let Some(delta) = cholesky_solve(&mut a, &neg_g, dim) {
-                    let trial: Vec<Pose> = (0..n)
-                        .map(|c| match slot[c] {
-                            Some(s) => {
-                                let d = &delta[6 * s..6 * s + 6];
-                                left_update(
-                                    &poses[c],
-                                    DVec3::new(d[0], d[1], d[2]),
-                                    DVec3::new(d[3], d[4], d[5]),
-                                )
-                            }
-                            None => poses[c],
-                        })
-                        .collect();
-                    let trial_cost = robust_cost(problem, &trial, &info, config.loss, scale);
-                    if trial_cost.is_finite() && trial_cost <= cost {
-                        let step = delta.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-                        accepted = Some((trial, trial_cost, step));
-                        break;
-                    }
-                }
-                lambda *= 8.0;
-            }
-            match accepted {
-                Some((trial, trial_cost, step)) => {
-                    let drop = (cost - trial_cost) / cost.max(1e-300);
-                    poses = trial;
-                    cost = trial_cost;
-                    lambda = (lambda / 4.0).max(1e-9);
-                    if drop < config.relative_tolerance || step < 1e-12 {
-                        break;
-                    }
-                }
-                // No step lowers the cost any more: a minimum to working precision.
-                None => break,
-            }
-        }
+        lm(
+            &mut poses,
+            &info,
+            &gate,
+            config.loss,
+            scale,
+            &mut iterations,
+        )?;
         info = information(problem, &poses, config.noise);
-        let next = scale_of(problem, &poses, &info, config.scale);
+        let next = scale_of(problem, &poses, &info, &gate, config.scale);
         let settled = (next - scale).abs() <= 0.05 * scale;
         scale = next;
         if settled {
             break;
+        }
+    }
+    if let Some(rejection) = &config.rejection {
+        // The robust loss still lets each outlier pull a little; once the poses are near the
+        // truth, the outliers stand far out of the noise and can be dropped outright, and the
+        // inliers fitted by the loss that suits them (plain least squares for Gaussian noise).
+        for round in 0..rejection.rounds {
+            let lengths = whitened_lengths(problem, &poses, &info, &vec![1.0; gate.len()]);
+            let Some(median) = median_of(whitened_lengths(problem, &poses, &info, &gate)) else {
+                break;
+            };
+            let sigma = (median / CHI3_MEDIAN).max(f64::MIN_POSITIVE);
+            let next: Vec<f64> = lengths
+                .iter()
+                .map(|&s| {
+                    if s <= rejection.sigmas * sigma {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            // The first round always re-solves under the inliers' loss, later ones only when
+            // the inlier set changed.
+            if round > 0 && next == gate {
+                break;
+            }
+            gate = next;
+            let scale = (rejection.sigmas * sigma).max(1e-12);
+            lm(
+                &mut poses,
+                &info,
+                &gate,
+                rejection.loss,
+                scale,
+                &mut iterations,
+            )?;
+            info = information(problem, &poses, config.noise);
         }
     }
     if poses

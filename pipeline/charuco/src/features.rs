@@ -30,6 +30,11 @@ pub struct OrbConfig {
     pub max_distance: f32,
     /// Matches whose distance exceeds this fraction of the second-best's are dropped.
     pub max_ratio: f32,
+    /// Keep a match only when it is also the best match back from the second image (mutual
+    /// nearest neighbours): removes most one-sided matches into repeated texture.
+    pub cross_check: bool,
+    /// FAST corner threshold, grey levels: lower finds corners in softer texture.
+    pub fast_threshold: i32,
 }
 
 impl Default for OrbConfig {
@@ -38,11 +43,17 @@ impl Default for OrbConfig {
             features: 3000,
             max_distance: 50.0,
             max_ratio: 0.75,
+            cross_check: true,
+            fast_threshold: 20,
         }
     }
 }
 
-fn orb_features(img: &GreyImage, features: i32) -> Result<(Vector<KeyPoint>, Mat), CvError> {
+fn orb_features(
+    img: &GreyImage,
+    features: i32,
+    fast_threshold: i32,
+) -> Result<(Vector<KeyPoint>, Mat), CvError> {
     let mut orb = ORB::create(
         features,
         1.2,
@@ -52,7 +63,7 @@ fn orb_features(img: &GreyImage, features: i32) -> Result<(Vector<KeyPoint>, Mat
         2,
         ORB_ScoreType::HARRIS_SCORE,
         31,
-        20,
+        fast_threshold,
     )?;
     let mut kp = Vector::<KeyPoint>::new();
     let mut desc = Mat::default();
@@ -72,14 +83,24 @@ pub fn orb_matches(
     b: &GreyImage,
     config: &OrbConfig,
 ) -> Result<Vec<FeatureMatch>, CvError> {
-    let (ka, da) = orb_features(a, config.features)?;
-    let (kb, db) = orb_features(b, config.features)?;
+    let (ka, da) = orb_features(a, config.features, config.fast_threshold)?;
+    let (kb, db) = orb_features(b, config.features, config.fast_threshold)?;
     if ka.is_empty() || kb.is_empty() {
         return Ok(Vec::new());
     }
     let matcher = BFMatcher::new(core::NORM_HAMMING, false)?;
     let mut knn = Vector::<Vector<core::DMatch>>::new();
     matcher.knn_train_match(&da, &db, &mut knn, 2, &core::no_array(), false)?;
+    // Best match of each feature of b back in a (only when cross-checking).
+    let mut back: Vec<i32> = Vec::new();
+    if config.cross_check {
+        let mut best = Vector::<Vector<core::DMatch>>::new();
+        matcher.knn_train_match(&db, &da, &mut best, 1, &core::no_array(), false)?;
+        back = best
+            .iter()
+            .map(|v| v.get(0).map_or(-1, |m| m.train_idx))
+            .collect();
+    }
     let mut out = Vec::new();
     for pair in knn.iter() {
         let Ok(m) = pair.get(0) else {
@@ -90,7 +111,9 @@ pub fn orb_matches(
         let ambiguous = pair
             .get(1)
             .is_ok_and(|second| m.distance > config.max_ratio * second.distance);
-        if m.distance > config.max_distance || ambiguous {
+        let one_sided =
+            config.cross_check && back.get(m.train_idx as usize).copied() != Some(m.query_idx);
+        if m.distance > config.max_distance || ambiguous || one_sided {
             continue;
         }
         let (Ok(pa), Ok(pb)) = (ka.get(m.query_idx as usize), kb.get(m.train_idx as usize)) else {

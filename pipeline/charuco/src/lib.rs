@@ -8,6 +8,7 @@
 //! - [`lift`]: colour pixels to 3D points through the depth image.
 //! - [`intrinsics`]: camera intrinsics from an Azure Kinect calibration JSON or an OpenCV YAML.
 //! - [`features`]: ORB matches between two colour images, lifted to 3D-3D pairs.
+//! - [`markerless`]: relative poses of camera pairs from those pairs (RANSAC), chained into all.
 
 pub mod board;
 pub mod cv;
@@ -16,6 +17,7 @@ pub mod features;
 pub mod image;
 pub mod intrinsics;
 pub mod lift;
+pub mod markerless;
 pub mod texture;
 
 pub use board::{BoardError, BoardSpec, Dictionary, Target, TargetSpec};
