@@ -1,11 +1,24 @@
 //! `holorig calibrate detect IMAGE`: find the calibration target in one colour image and print
-//! its corners (id, pixel) and its pose in that camera.
+//! its corners (id, pixel) and its pose in that camera; `holorig calibrate --source ...`: the
+//! whole rig's extrinsics (see `rig_calib`).
 
 use anyhow::{Context, bail};
 use holorig_charuco::intrinsics::read_intrinsics;
 use holorig_charuco::{BoardDetector, BoardSpec, Dictionary, GreyImage, OpencvDetector, Target};
 use serde_json::json;
 use std::path::PathBuf;
+
+/// `calibrate`: either a subcommand, or the rig calibration's flags.
+#[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct CalibrateArgs {
+    /// A single-image tool.
+    #[command(subcommand)]
+    pub what: Option<CalibrateCommand>,
+    /// The rig calibration.
+    #[command(flatten)]
+    pub rig: crate::rig_calib::RigArgs,
+}
 
 /// `calibrate` subcommands.
 #[derive(clap::Subcommand)]
@@ -84,8 +97,14 @@ fn target(args: &DetectArgs) -> anyhow::Result<Target> {
 }
 
 /// Run `calibrate`.
-pub fn run(cmd: &CalibrateCommand) -> anyhow::Result<()> {
-    let CalibrateCommand::Detect(args) = cmd;
+pub fn run(args: &CalibrateArgs) -> anyhow::Result<()> {
+    match &args.what {
+        Some(CalibrateCommand::Detect(d)) => detect(d),
+        None => crate::rig_calib::run(&args.rig),
+    }
+}
+
+fn detect(args: &DetectArgs) -> anyhow::Result<()> {
     let target = target(args)?;
     let image = GreyImage::read_png(&args.image)?;
     let k = read_intrinsics(&args.intrinsics, image.width, image.height)?;

@@ -5,6 +5,7 @@ mod calibrate;
 mod cgh_cmd;
 mod demo;
 mod inspect;
+mod rig_calib;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -53,11 +54,9 @@ enum Command {
     /// Show a device calibration's mode-specific intrinsics of both cameras and the depth to
     /// colour extrinsics (metres).
     Inspect(inspect::InspectArgs),
-    /// Extrinsic calibration with the ChArUco target: detection in single images.
-    Calibrate {
-        #[command(subcommand)]
-        what: calibrate::CalibrateCommand,
-    },
+    /// Extrinsic calibration with the ChArUco target: the whole rig (`calibrate --source sim
+    /// --board BOARD.toml --out extrinsics.toml`), or detection in single images (`detect`).
+    Calibrate(calibrate::CalibrateArgs),
     /// Benchmarks: run time against error, compared in the same run; tables printed and saved.
     Bench {
         #[command(subcommand)]
@@ -192,7 +191,7 @@ fn main() -> std::process::ExitCode {
         }),
         Command::Cgh(args) => cgh_cmd::run(&args),
         Command::Inspect(args) => inspect::run(&args),
-        Command::Calibrate { what } => calibrate::run(&what),
+        Command::Calibrate(args) => calibrate::run(&args),
         Command::Bench {
             what:
                 BenchWhat::Calib {

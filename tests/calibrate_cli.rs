@@ -256,3 +256,247 @@ fn bad_input_is_refused_naming_the_file_or_field() {
     );
     std::fs::remove_dir_all(&r.dir).ok();
 }
+
+// ---- `holorig calibrate --source ...`: the whole rig ----
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("holorig-rig-{name}-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::create_dir_all(&dir).expect("dir");
+    dir
+}
+
+/// `calibrate --source SOURCE... --board BOARD --out OUT`, then `extra`.
+fn rig_calibrate(source: &[&str], board: &Path, out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec!["--source"];
+    args.extend_from_slice(source);
+    args.extend_from_slice(&["--board", s(board), "--out", s(out)]);
+    args.extend_from_slice(extra);
+    calibrate(&args)
+}
+
+fn poses(path: &Path) -> Vec<RigidTransform> {
+    let e = holorig_config::extrinsics::Extrinsics::load(path).expect("extrinsics.toml loads");
+    assert_eq!(e.reference_camera, 0);
+    e.cameras
+        .iter()
+        .map(|c| RigidTransform::from_row_major(c.rotation, c.translation_m))
+        .collect()
+}
+
+fn angle_deg(a: &RigidTransform, b: &RigidTransform) -> f64 {
+    let d = a.rotation * b.rotation.transpose();
+    ((d.x_axis.x + d.y_axis.y + d.z_axis.z - 1.0) / 2.0)
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees()
+}
+
+fn fails_with(o: &Output, needles: &[&str]) {
+    let out = text(o);
+    assert!(!o.status.success(), "{out}");
+    for n in needles {
+        assert!(out.contains(n), "{n:?} not in {out}");
+    }
+}
+
+fn edit_manifest(dir: &Path, f: impl FnOnce(&mut Value)) {
+    let path = dir.join("captures.json");
+    let mut v: Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).expect("read")).expect("JSON");
+    f(&mut v);
+    std::fs::write(&path, serde_json::to_string(&v).expect("JSON")).expect("write");
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("dir");
+    for e in std::fs::read_dir(from).expect("read dir") {
+        let e = e.expect("entry");
+        let dst = to.join(e.file_name());
+        if e.file_type().expect("type").is_dir() {
+            copy_dir(&e.path(), &dst);
+        } else {
+            std::fs::copy(e.path(), dst).expect("copy");
+        }
+    }
+}
+
+#[test]
+fn sim_rig_calibration_matches_the_truth_and_the_saved_files_give_the_same_result() {
+    let dir = tmp("sim");
+    let (out, report, caps) = (
+        dir.join("extrinsics.toml"),
+        dir.join("report"),
+        dir.join("captures"),
+    );
+    let o = rig_calibrate(
+        &["sim"],
+        &board_file(),
+        &out,
+        &["--report", s(&report), "--save-captures", s(&caps)],
+    );
+    let log = text(&o);
+    assert!(o.status.success(), "{log}");
+    assert!(log.contains("camera 8/8") || log.contains("8/8:"), "{log}");
+    let got = poses(&out);
+    let truth = SimRig::standard(RigConfig::default())
+        .expect("rig")
+        .extrinsics();
+    assert_eq!(got.len(), truth.len());
+    let to_ref = truth[0].inverse();
+    for (k, (g, t)) in got.iter().zip(&truth).enumerate() {
+        let t = to_ref.compose(t);
+        let dt_mm = (g.translation_m - t.translation_m).length() * 1e3;
+        let da = angle_deg(g, &t);
+        // The sim's per-device depth bias (a few mm, DESIGN.md's Kinect model) is not
+        // calibratable from corners: it sets the floor on the positions, not the solver.
+        assert!(
+            da < 0.2 && dt_mm < 8.0,
+            "camera {k}: {da:.3} deg, {dt_mm:.2} mm"
+        );
+    }
+    let j: Value = serde_json::from_str(
+        &std::fs::read_to_string(report.join("report.json")).expect("report.json"),
+    )
+    .expect("JSON");
+    let cams = j["cameras"].as_array().expect("cameras");
+    assert_eq!(cams.len(), 8);
+    for c in cams {
+        assert!(c["corners_used"].as_u64().expect("used") >= 12, "{c}");
+        let held = c["held_out"]["mean_mm"].as_f64().expect("held-out mean");
+        assert!(held > 0.0 && held < 3.0, "{c}");
+        assert!(c["truth_error"]["rotation_deg"].as_f64().expect("truth") < 0.2);
+    }
+    let md = std::fs::read_to_string(report.join("report.md")).expect("report.md");
+    assert!(
+        md.contains("held out") && md.contains("SIM000000008"),
+        "{md}"
+    );
+    for png in ["before.png", "after.png"] {
+        let bytes = std::fs::read(report.join(png)).expect(png);
+        assert!(
+            bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000,
+            "{png}"
+        );
+    }
+
+    // The saved capture sets, read back, give the same poses.
+    let out2 = dir.join("from-files.toml");
+    let o = rig_calibrate(&["files", s(&caps)], &board_file(), &out2, &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    for (k, (a, b)) in got.iter().zip(poses(&out2)).enumerate() {
+        assert!(
+            (a.translation_m - b.translation_m).length() < 1e-9 && angle_deg(a, &b) < 1e-6,
+            "camera {k}: files and sim differ"
+        );
+    }
+
+    // Too many corners asked for: every camera is named with its count.
+    let o = rig_calibrate(
+        &["files", s(&caps)],
+        &board_file(),
+        &out2,
+        &["--min-corners", "40"],
+    );
+    fails_with(
+        &o,
+        &["fewer than 40", "camera 0 (SIM000000001)", "camera 7"],
+    );
+
+    // A camera whose image shows no board.
+    let blank = dir.join("blank");
+    copy_dir(&caps, &blank);
+    holorig_core::image_io::write_gray8(
+        &blank.join("camera1/color-000.png"),
+        1280,
+        720,
+        &vec![128; 1280 * 720],
+    )
+    .expect("png");
+    let o = rig_calibrate(&["files", s(&blank)], &board_file(), &out2, &[]);
+    fails_with(
+        &o,
+        &["1 of 8 cameras", "camera 1 (SIM000000002): 0 detected"],
+    );
+
+    // Cameras 0 and 2 face opposite sides of the box: no shared corner.
+    let split = dir.join("split");
+    copy_dir(&caps, &split);
+    edit_manifest(&split, |v| {
+        let cams = v["cameras"].as_array_mut().expect("cameras");
+        let keep = vec![cams[0].clone(), cams[2].clone()];
+        *cams = keep;
+    });
+    let o = rig_calibrate(&["files", s(&split)], &board_file(), &out2, &[]);
+    fails_with(
+        &o,
+        &[
+            "not connected",
+            "[camera 0 (SIM000000001)] [camera 1 (SIM000000003)]",
+        ],
+    );
+
+    // Missing and corrupt files are named.
+    let broken = dir.join("broken");
+    copy_dir(&caps, &broken);
+    std::fs::remove_file(broken.join("camera3/depth-000.png")).expect("rm");
+    let o = rig_calibrate(&["files", s(&broken)], &board_file(), &out2, &[]);
+    fails_with(&o, &["camera3/depth-000.png"]);
+    std::fs::write(broken.join("camera0/color-000.png"), b"not a png").expect("write");
+    let o = rig_calibrate(&["files", s(&broken)], &board_file(), &out2, &[]);
+    fails_with(&o, &["camera0/color-000.png", "not a readable PNG"]);
+    std::fs::write(broken.join("camera0/calibration.json"), "{ not json").expect("write");
+    let o = rig_calibrate(&["files", s(&broken)], &board_file(), &out2, &[]);
+    fails_with(&o, &["camera0/calibration.json"]);
+    std::fs::write(broken.join("captures.json"), "{\"format\": 3}").expect("write");
+    let o = rig_calibrate(&["files", s(&broken)], &board_file(), &out2, &[]);
+    fails_with(&o, &["captures.json", "not a valid capture manifest"]);
+    let o = rig_calibrate(
+        &["files", s(&dir.join("nowhere"))],
+        &board_file(),
+        &out2,
+        &[],
+    );
+    fails_with(&o, &["nowhere/captures.json"]);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_target_too_small_to_detect_is_refused_naming_the_cameras() {
+    let dir = tmp("small");
+    // The shipped cuboid at a tenth of its size: 1 cm squares, about 3 px at 1.9 m.
+    let text_board = std::fs::read_to_string(board_file()).expect("board");
+    let small = text_board
+        .replace("0.56, 0.56, 0.56", "0.056, 0.056, 0.056")
+        .replace("square_size_m = 0.1", "square_size_m = 0.01")
+        .replace("marker_size_m = 0.075", "marker_size_m = 0.0075");
+    let board = dir.join("small.toml");
+    std::fs::write(&board, small).expect("write");
+    let out = dir.join("extrinsics.toml");
+    let o = rig_calibrate(&["sim"], &board, &out, &[]);
+    fails_with(
+        &o,
+        &["8 of 8 cameras", "fewer than 12", "camera 0 (SIM000000001)"],
+    );
+    assert!(!out.exists(), "no extrinsics written on refusal");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn recording_and_device_sources_say_what_is_missing() {
+    let dir = tmp("missing-source");
+    let out = dir.join("e.toml");
+    let o = rig_calibrate(&["recording", "a.mkv", "b.mkv"], &board_file(), &out, &[]);
+    fails_with(
+        &o,
+        &[
+            "--source recording a.mkv b.mkv",
+            "recording reader is not in the project",
+        ],
+    );
+    let o = rig_calibrate(&["devices"], &board_file(), &out, &[]);
+    fails_with(&o, &["--source devices", "device driver"]);
+    let o = rig_calibrate(&["files"], &board_file(), &out, &[]);
+    fails_with(&o, &["--source files", "files DIR"]);
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -4,6 +4,8 @@
 //!
 //! Units: metres, seconds, frames; wavelengths in metres.
 
+pub mod extrinsics;
+
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -37,6 +39,16 @@ pub enum ConfigError {
         /// What is wrong, with the allowed values.
         message: String,
     },
+}
+
+/// A file's text and its name for messages.
+pub(crate) fn read_text(path: &Path) -> Result<(String, String), ConfigError> {
+    let name = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        path: name.clone(),
+        source,
+    })?;
+    Ok((text, name))
 }
 
 /// The synthetic rig.
@@ -212,11 +224,7 @@ impl RigFile {
 
     /// Read, parse and validate a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: name.clone(),
-            source,
-        })?;
+        let (text, name) = read_text(path)?;
         Self::parse(&text, &name)
     }
 

@@ -59,24 +59,22 @@ impl GreyImage {
     /// Read an 8-bit PNG (grey, grey+alpha, RGB or RGBA; colour is converted to luma).
     pub fn read_png(path: &Path) -> Result<Self, ImageReadError> {
         let name = path.display().to_string();
-        let file = std::fs::File::open(path).map_err(|source| ImageReadError::Io {
-            path: name.clone(),
-            source,
+        let info = holorig_core::image_io::decode_png(path).map_err(|e| match e {
+            holorig_core::image_io::ImageError::Io { path, source } => {
+                ImageReadError::Io { path, source }
+            }
+            holorig_core::image_io::ImageError::Decode { path, message } => {
+                ImageReadError::Decode { path, message }
+            }
+            other => ImageReadError::Decode {
+                path: name.clone(),
+                message: other.to_string(),
+            },
         })?;
         let dec_err = |message: String| ImageReadError::Decode {
             path: name.clone(),
             message,
         };
-        let mut reader = png::Decoder::new(std::io::BufReader::new(file))
-            .read_info()
-            .map_err(|e| dec_err(format!("not a readable PNG: {e}")))?;
-        let size = reader
-            .output_buffer_size()
-            .ok_or_else(|| dec_err("image too large".into()))?;
-        let mut buf = vec![0; size];
-        let info = reader
-            .next_frame(&mut buf)
-            .map_err(|e| dec_err(format!("not a readable PNG: {e}")))?;
         if info.bit_depth != png::BitDepth::Eight {
             return Err(dec_err(format!(
                 "{:?} bits per channel; only 8 is read",
@@ -92,7 +90,7 @@ impl GreyImage {
                 return Err(dec_err("indexed colour is not read".into()));
             }
         };
-        let px = &buf[..info.buffer_size()];
+        let px = &info.data;
         let data = px
             .chunks_exact(channels)
             .map(|p| {

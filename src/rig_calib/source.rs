@@ -1,0 +1,376 @@
+//! Where the capture sets come from: the synthetic rig, or a directory of saved capture sets
+//! (written by `--save-captures`, or by an operator from a real rig's files).
+
+use anyhow::{Context, bail};
+use glam::DVec3;
+use holorig_charuco::texture::{centred_pose, sim_box};
+use holorig_charuco::{GreyImage, Target};
+use holorig_core::camera::DeviceCalibration;
+use holorig_core::capture::{Capture, DepthImage};
+use holorig_core::image_io;
+use holorig_core::transform::RigidTransform;
+use holorig_k4a_calibration::{ColorResolution, DepthMode, RawCalibration};
+use holorig_sim::rig::{default_calibration_paths, load_default_calibration};
+use holorig_sim::{Pacing, RigConfig, Scene, SimRig};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Which source `--source` names.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Source {
+    /// The standard synthetic rig filming the target.
+    Sim,
+    /// A directory of saved capture sets.
+    Files(PathBuf),
+    /// Azure Kinect recordings (not readable yet).
+    Recording(Vec<PathBuf>),
+    /// Connected Azure Kinect devices (not drivable yet).
+    Devices,
+}
+
+impl Source {
+    /// Parse `sim`, `files DIR`, `recording FILE...` or `devices`.
+    pub fn parse(words: &[String]) -> anyhow::Result<Self> {
+        let usage = "expected --source sim | files DIR | recording FILE... | devices";
+        let Some((kind, rest)) = words.split_first() else {
+            bail!("--source: {usage}");
+        };
+        match (kind.as_str(), rest) {
+            ("sim", []) => Ok(Self::Sim),
+            ("devices", []) => Ok(Self::Devices),
+            ("files", [dir]) => Ok(Self::Files(PathBuf::from(dir))),
+            ("recording", files) if !files.is_empty() => {
+                Ok(Self::Recording(files.iter().map(PathBuf::from).collect()))
+            }
+            _ => bail!("--source {}: {usage}", words.join(" ")),
+        }
+    }
+}
+
+/// One frame of one camera.
+pub struct Frame {
+    /// The colour image's luma (what the detector reads).
+    pub grey: GreyImage,
+    /// The colour image as RGB bytes, when the source had colour (for saving).
+    pub rgb: Option<Vec<u8>>,
+    /// Depth, millimetres.
+    pub depth: DepthImage,
+    /// Where the colour image came from, for messages.
+    pub color_name: String,
+}
+
+/// One camera's calibration and frames.
+pub struct CameraCaptures {
+    /// Serial number, when known.
+    pub serial: Option<String>,
+    /// Mode-specific calibration.
+    pub calibration: DeviceCalibration,
+    /// The Azure Kinect raw calibration JSON it came from (saved with the captures).
+    pub calibration_json: String,
+    /// One per frame.
+    pub frames: Vec<Frame>,
+}
+
+impl CameraCaptures {
+    /// "camera K (SERIAL)" for messages.
+    pub fn name(&self, index: usize) -> String {
+        match &self.serial {
+            Some(s) => format!("camera {index} ({s})"),
+            None => format!("camera {index}"),
+        }
+    }
+}
+
+/// The capture sets of a run.
+pub struct Captured {
+    /// Per camera, in rig order.
+    pub cameras: Vec<CameraCaptures>,
+    /// Depth-camera-to-world ground truth, for the sim (or a saved sim set).
+    pub truth: Option<Vec<RigidTransform>>,
+    /// Depth mode of every camera.
+    pub depth_mode: DepthMode,
+    /// Colour resolution of every camera.
+    pub color_resolution: ColorResolution,
+}
+
+/// Render `frames` capture sets of the standard synthetic rig (Kinect depth noise, seed
+/// `seed`) filming `target` at the rig's centre.
+pub fn sim(target: &Target, frames: usize, seed: u64) -> anyhow::Result<Captured> {
+    let Some(size) = target.cuboid_size_m else {
+        bail!("--source sim films a cuboid target; the board file describes a planar board");
+    };
+    let config = RigConfig {
+        seed,
+        pacing: Pacing::AsFastAsPossible,
+        ..RigConfig::default()
+    };
+    let depth_mode = config.depth_mode;
+    let color_resolution = config.color_resolution.unwrap_or_default();
+    let pose = centred_pose(size, DVec3::new(0.0, 0.0, config.target_height_m));
+    let scene = Scene::calibration_room(sim_box(target, pose, 0.001)?);
+    let raw = load_default_calibration()?;
+    let json_path = default_calibration_paths()
+        .into_iter()
+        .find(|p| p.is_file())
+        .context("the Azure Kinect calibration the sim uses")?;
+    let calibration_json = std::fs::read_to_string(&json_path)
+        .with_context(|| format!("{}: cannot read", json_path.display()))?;
+    let rig = SimRig::new(config, scene, &raw)?;
+    let n = rig.cameras.len();
+    eprintln!("source sim: rendering {n} cameras x {frames} frame(s)");
+    let cameras = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let mut device = rig.device(i);
+            let frames = (0..frames as u64)
+                .map(|f| {
+                    let mut cap = Capture::default();
+                    device.render(f, &mut cap);
+                    let color = cap.color.unwrap_or_default();
+                    Frame {
+                        grey: GreyImage::from_color(&color),
+                        rgb: Some(
+                            color
+                                .bgra
+                                .chunks_exact(4)
+                                .flat_map(|p| [p[2], p[1], p[0]])
+                                .collect(),
+                        ),
+                        depth: cap.depth,
+                        color_name: format!("sim camera {i} frame {f}"),
+                    }
+                })
+                .collect();
+            CameraCaptures {
+                serial: Some(rig.cameras[i].serial.clone()),
+                calibration: rig.calibration.clone(),
+                calibration_json: calibration_json.clone(),
+                frames,
+            }
+        })
+        .collect();
+    Ok(Captured {
+        cameras,
+        truth: Some(rig.extrinsics()),
+        depth_mode,
+        color_resolution,
+    })
+}
+
+/// The manifest of a capture directory (`captures.json`).
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    /// Always `holorig-captures`.
+    pub format: String,
+    /// Format version, 1.
+    pub version: u32,
+    /// Depth mode of every camera, e.g. `NFOV_UNBINNED`.
+    pub depth_mode: String,
+    /// Colour resolution of every camera, e.g. `720P`.
+    pub color_resolution: String,
+    /// Capture sets (frames per camera).
+    pub frames: usize,
+    /// Cameras in rig order (camera 0 first).
+    pub cameras: Vec<ManifestCamera>,
+}
+
+/// One camera of a manifest; paths are relative to the manifest's directory.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ManifestCamera {
+    /// Serial number, when known.
+    #[serde(default)]
+    pub serial: Option<String>,
+    /// Azure Kinect raw calibration JSON.
+    pub calibration: String,
+    /// Colour PNG per frame (8-bit grey, RGB or RGBA).
+    pub color: Vec<String>,
+    /// Depth PNG per frame (16-bit grey, millimetres).
+    pub depth: Vec<String>,
+    /// Ground-truth depth-camera-to-world pose, for synthetic sets only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth: Option<ManifestPose>,
+}
+
+/// A pose in a manifest: row-major rotation and translation in metres.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ManifestPose {
+    /// Row-major 3x3.
+    pub rotation: [f64; 9],
+    /// Metres.
+    pub translation_m: [f64; 3],
+}
+
+/// The manifest's file name inside a capture directory.
+pub const MANIFEST: &str = "captures.json";
+
+/// Read a capture directory.
+pub fn files(dir: &Path) -> anyhow::Result<Captured> {
+    let mpath = dir.join(MANIFEST);
+    let text = std::fs::read_to_string(&mpath)
+        .with_context(|| format!("{}: cannot read the capture manifest", mpath.display()))?;
+    let m: Manifest = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a valid capture manifest", mpath.display()))?;
+    let mname = mpath.display();
+    if m.format != "holorig-captures" || m.version != 1 {
+        bail!(
+            "{mname}: format {:?} version {}: expected \"holorig-captures\" version 1",
+            m.format,
+            m.version
+        );
+    }
+    let depth_mode = DepthMode::parse(&m.depth_mode)
+        .with_context(|| format!("{mname}: depth_mode {:?} is unknown", m.depth_mode))?;
+    let color_resolution = ColorResolution::parse(&m.color_resolution).with_context(|| {
+        format!(
+            "{mname}: color_resolution {:?} is unknown",
+            m.color_resolution
+        )
+    })?;
+    if m.cameras.is_empty() || m.frames == 0 {
+        bail!("{mname}: no camera or no frame");
+    }
+    eprintln!(
+        "source files: {} cameras x {} frame(s) from {}",
+        m.cameras.len(),
+        m.frames,
+        dir.display()
+    );
+    let mut cameras = Vec::new();
+    let mut truth = Some(Vec::new());
+    for (k, c) in m.cameras.iter().enumerate() {
+        if c.color.len() != m.frames || c.depth.len() != m.frames {
+            bail!(
+                "{mname}: cameras[{k}] lists {} colour and {} depth images; frames is {}",
+                c.color.len(),
+                c.depth.len(),
+                m.frames
+            );
+        }
+        let cal_path = dir.join(&c.calibration);
+        let calibration_json = std::fs::read_to_string(&cal_path)
+            .with_context(|| format!("{}: cannot read the calibration", cal_path.display()))?;
+        let raw = RawCalibration::parse(&calibration_json, &cal_path.display().to_string())?;
+        let calibration = raw.device_calibration(depth_mode, color_resolution);
+        let mut frames = Vec::new();
+        for (cn, dn) in c.color.iter().zip(&c.depth) {
+            let cp = dir.join(cn);
+            let grey = GreyImage::read_png(&cp)?;
+            let ck = calibration.color.intrinsics;
+            if (grey.width, grey.height) != (ck.width, ck.height) {
+                bail!(
+                    "{}: {}x{} pixels, but the calibration's {} colour mode is {}x{}",
+                    cp.display(),
+                    grey.width,
+                    grey.height,
+                    color_resolution.sdk_name(),
+                    ck.width,
+                    ck.height
+                );
+            }
+            let dp = dir.join(dn);
+            let (w, h, data_mm) = image_io::read_gray16(&dp)?;
+            let dk = calibration.depth.intrinsics;
+            if (w, h) != (dk.width, dk.height) {
+                bail!(
+                    "{}: {w}x{h} pixels, but the calibration's {} depth mode is {}x{}",
+                    dp.display(),
+                    depth_mode.sdk_name(),
+                    dk.width,
+                    dk.height
+                );
+            }
+            frames.push(Frame {
+                grey,
+                rgb: None,
+                depth: DepthImage {
+                    width: w,
+                    height: h,
+                    data_mm,
+                },
+                color_name: cp.display().to_string(),
+            });
+        }
+        truth = match (truth, &c.truth) {
+            (Some(mut v), Some(t)) => {
+                v.push(RigidTransform::from_row_major(t.rotation, t.translation_m));
+                Some(v)
+            }
+            _ => None,
+        };
+        cameras.push(CameraCaptures {
+            serial: c.serial.clone(),
+            calibration,
+            calibration_json,
+            frames,
+        });
+    }
+    Ok(Captured {
+        cameras,
+        truth,
+        depth_mode,
+        color_resolution,
+    })
+}
+
+/// Write `captured` as a capture directory that [`files`] reads back.
+pub fn save(captured: &Captured, dir: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let mut cams = Vec::new();
+    for (k, c) in captured.cameras.iter().enumerate() {
+        let sub = format!("camera{k}");
+        std::fs::create_dir_all(dir.join(&sub))
+            .with_context(|| format!("{}: cannot create", dir.join(&sub).display()))?;
+        let calibration = format!("{sub}/calibration.json");
+        std::fs::write(dir.join(&calibration), &c.calibration_json)
+            .with_context(|| format!("{}: cannot write", dir.join(&calibration).display()))?;
+        let (mut color, mut depth) = (Vec::new(), Vec::new());
+        for (f, fr) in c.frames.iter().enumerate() {
+            let cn = format!("{sub}/color-{f:03}.png");
+            let (w, h) = (fr.grey.width, fr.grey.height);
+            match &fr.rgb {
+                Some(rgb) => image_io::write_rgb8(&dir.join(&cn), w, h, rgb)?,
+                None => image_io::write_gray8(&dir.join(&cn), w, h, &fr.grey.data)?,
+            }
+            let dn = format!("{sub}/depth-{f:03}.png");
+            image_io::write_gray16(
+                &dir.join(&dn),
+                fr.depth.width,
+                fr.depth.height,
+                &fr.depth.data_mm,
+            )?;
+            color.push(cn);
+            depth.push(dn);
+        }
+        cams.push(ManifestCamera {
+            serial: c.serial.clone(),
+            calibration,
+            color,
+            depth,
+            truth: captured
+                .truth
+                .as_ref()
+                .and_then(|t| t.get(k))
+                .map(|p| ManifestPose {
+                    rotation: p.rotation_row_major(),
+                    translation_m: p.translation_m.to_array(),
+                }),
+        });
+    }
+    let m = Manifest {
+        format: "holorig-captures".into(),
+        version: 1,
+        depth_mode: captured.depth_mode.sdk_name().into(),
+        color_resolution: captured.color_resolution.sdk_name().into(),
+        frames: captured.cameras.first().map_or(0, |c| c.frames.len()),
+        cameras: cams,
+    };
+    let path = dir.join(MANIFEST);
+    std::fs::write(&path, serde_json::to_string_pretty(&m)?)
+        .with_context(|| format!("{}: cannot write", path.display()))?;
+    eprintln!("saved the capture sets to {}", dir.display());
+    Ok(())
+}
