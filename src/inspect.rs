@@ -57,12 +57,141 @@ pub fn run(args: &InspectArgs) -> anyhow::Result<()> {
         std::fs::read(&args.file).with_context(|| format!("reading {}", args.file.display()))?;
     // Matroska (EBML) files start with 1A 45 DF A3.
     if bytes.starts_with(&[0x1a, 0x45, 0xdf, 0xa3]) {
-        bail!(
-            "{}: a Matroska recording; holorig inspect reads calibration files for now",
-            args.file.display()
-        );
+        return recording(&args.file, bytes, args.json);
     }
     calibration(&args.file, &bytes, depth, color, args.json)
+}
+
+/// An Azure Kinect recording: tracks, modes, serial, start offset, captures and duration,
+/// calibration, depth statistics of the first capture.
+fn recording(path: &Path, bytes: Vec<u8>, as_json: bool) -> anyhow::Result<()> {
+    use holorig_k4a_record::{Decoder, RawCapture, Recording};
+    let name = path.display().to_string();
+    let mut rec = Recording::open(std::io::Cursor::new(bytes)).with_context(|| name.clone())?;
+    let info = rec.info().clone();
+    let decoder = Decoder::new(&info);
+    let mut raw = RawCapture::default();
+    let mut first = holorig_core::capture::Capture::default();
+    let (mut captures, mut first_us, mut last_us) = (0u64, None, 0u64);
+    let mut read_error = None;
+    loop {
+        match rec.next_raw(&mut raw, captures == 0) {
+            Ok(true) => {
+                if captures == 0 {
+                    decoder
+                        .decode(&raw, &mut first)
+                        .with_context(|| format!("{name}: first capture"))?;
+                }
+                let t = raw.device_timestamp_us().unwrap_or(0);
+                first_us.get_or_insert(t);
+                last_us = t;
+                captures += 1;
+            }
+            Ok(false) => break,
+            Err(e) => {
+                read_error = Some(e.to_string());
+                break;
+            }
+        }
+    }
+    let mut valid: Vec<u16> = first
+        .depth
+        .data_mm
+        .iter()
+        .copied()
+        .filter(|&d| d > 0)
+        .collect();
+    valid.sort_unstable();
+    let median = valid.get(valid.len() / 2).copied();
+    let calibration = rec.calibration().ok();
+    let duration_us = last_us.saturating_sub(first_us.unwrap_or(0));
+    let tracks: Vec<Value> = info
+        .tracks
+        .iter()
+        .map(|t| {
+            json!({
+                "number": t.number, "name": t.name, "codec": t.codec,
+                "fourcc": t.fourcc.map(|f| String::from_utf8_lossy(&f).into_owned()),
+                "width": t.width, "height": t.height,
+            })
+        })
+        .collect();
+    let v = json!({
+        "file": name,
+        "serial": info.serial,
+        "captures": captures,
+        "duration_us": duration_us,
+        "depth_mode": info.depth_mode.map(|m| m.sdk_name()),
+        "color_format": info.color_format.map(|f| f.name()),
+        "color_resolution": info.color_resolution.map(|r| r.sdk_name()),
+        "start_offset_us": info.start_offset_ns / 1000,
+        "has_calibration": calibration.is_some(),
+        "has_ir": info.track(holorig_k4a_record::TrackKind::Ir).is_some(),
+        "has_imu": info.track(holorig_k4a_record::TrackKind::Imu).is_some(),
+        "imu_samples": rec.imu_samples_read(),
+        "first_depth_valid_pixels": valid.len(),
+        "first_depth_median_mm": median,
+        "first_depth_min_mm": valid.first(),
+        "first_depth_max_mm": valid.last(),
+        "tracks": tracks,
+        "tags": info.tags.iter().map(|(n, v)| json!([n, v])).collect::<Vec<_>>(),
+        "read_error": read_error,
+    });
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!("{name}: Azure Kinect recording, serial {}", info.serial);
+    for t in &info.tracks {
+        let fourcc = t.fourcc.map(|f| String::from_utf8_lossy(&f).into_owned());
+        println!(
+            "  track {} {:<6} {} {} {}x{}",
+            t.number,
+            t.name,
+            t.codec,
+            fourcc.unwrap_or_default(),
+            t.width,
+            t.height
+        );
+    }
+    let opt = |x: &Value| x.as_str().unwrap_or("none").to_string();
+    println!(
+        "depth mode {}, colour {} {}",
+        opt(&v["depth_mode"]),
+        opt(&v["color_format"]),
+        opt(&v["color_resolution"])
+    );
+    println!("start offset {} us", info.start_offset_ns / 1000);
+    println!(
+        "{captures} captures over {:.3} s, {} IMU samples",
+        duration_us as f64 * 1e-6,
+        rec.imu_samples_read()
+    );
+    match &calibration {
+        Some(c) => println!(
+            "calibration: depth {}x{} fx {:.3}, colour {}x{} fx {:.3}",
+            c.depth.intrinsics.width,
+            c.depth.intrinsics.height,
+            c.depth.intrinsics.fx,
+            c.color.intrinsics.width,
+            c.color.intrinsics.height,
+            c.color.intrinsics.fx
+        ),
+        None => println!("calibration: none"),
+    }
+    match median {
+        Some(m) => println!(
+            "first depth frame: {} valid pixels, median {m} mm, min {} mm, max {} mm",
+            valid.len(),
+            valid[0],
+            valid[valid.len() - 1]
+        ),
+        None => println!("first depth frame: no valid pixels"),
+    }
+    if let Some(e) = read_error {
+        println!("read stopped early: {e}");
+    }
+    Ok(())
 }
 
 /// A row of the table: its name and how to read it from a camera's intrinsics.

@@ -188,3 +188,34 @@ fn malformed_calibrations_name_the_file_and_the_field() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn recording_json_and_table() {
+    let rec = shared("pyk4a-recording.mkv");
+    let o = inspect(&[path_str(&rec), "--json"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(v["serial"], "001514394512");
+    assert_eq!(v["captures"], 1);
+    assert_eq!(v["depth_mode"], "NFOV_UNBINNED");
+    assert_eq!(v["color_format"], "MJPG");
+    assert_eq!(v["color_resolution"], "720P");
+    assert_eq!(v["start_offset_us"], 336_277);
+    assert_eq!(v["has_calibration"], true);
+    assert_eq!(v["has_ir"], true);
+    assert_eq!(v["has_imu"], true);
+    assert_eq!(v["first_depth_median_mm"], 1491);
+    let o = inspect(&[path_str(&rec)]);
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    for needle in [
+        "serial 001514394512",
+        "DEPTH",
+        "b16g",
+        "MJPG",
+        "1 captures",
+        "median 1491 mm",
+    ] {
+        assert!(out.contains(needle), "missing {needle:?} in\n{out}");
+    }
+}

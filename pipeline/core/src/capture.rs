@@ -63,6 +63,27 @@ impl ColorImage {
     }
 }
 
+/// An infrared image as the Azure Kinect delivers it: `u16` raw intensity (no unit), passive or
+/// active IR in the depth camera's geometry.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct IrImage {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Row-major intensities, `width * height` entries.
+    pub data: Vec<u16>,
+}
+
+impl IrImage {
+    /// Resize in place (allocates only when growing beyond the current capacity).
+    pub fn resize(&mut self, width: u32, height: u32) {
+        self.width = width;
+        self.height = height;
+        self.data.resize((width * height) as usize, 0);
+    }
+}
+
 /// One frame from one RGB-D camera.
 #[derive(Clone, Debug, Default)]
 pub struct Capture {
@@ -76,4 +97,6 @@ pub struct Capture {
     pub depth: DepthImage,
     /// Colour, when the camera delivered one with this frame.
     pub color: Option<ColorImage>,
+    /// Infrared, when the source delivers it (recordings do; the pipeline does not use it).
+    pub ir: Option<IrImage>,
 }
