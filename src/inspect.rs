@@ -94,14 +94,7 @@ fn recording(path: &Path, bytes: Vec<u8>, as_json: bool) -> anyhow::Result<()> {
             }
         }
     }
-    let mut valid: Vec<u16> = first
-        .depth
-        .data_mm
-        .iter()
-        .copied()
-        .filter(|&d| d > 0)
-        .collect();
-    valid.sort_unstable();
+    let valid = first.depth.sorted_valid_mm();
     let median = valid.get(valid.len() / 2).copied();
     let calibration = rec.calibration().ok();
     let duration_us = last_us.saturating_sub(first_us.unwrap_or(0));

@@ -671,14 +671,27 @@ impl<R: Read + Seek> Recording<R> {
     }
 }
 
+/// Call `f` with each child element of `parent`, in order.
+fn each_child<R: Read + Seek>(
+    src: &mut Src<R>,
+    parent: &Header,
+    mut f: impl FnMut(&mut Src<R>, Header) -> Result<(), RecordError>,
+) -> Result<(), RecordError> {
+    let mut pos = parent.data;
+    while pos < parent.end {
+        let c = src.header(pos, parent.end)?;
+        pos = c.end;
+        f(src, c)?;
+    }
+    Ok(())
+}
+
 fn read_info<R: Read + Seek>(
     src: &mut Src<R>,
     h: &Header,
     info: &mut RecordingInfo,
 ) -> Result<(), RecordError> {
-    let mut pos = h.data;
-    while pos < h.end {
-        let c = src.header(pos, h.end)?;
+    each_child(src, h, |src, c| {
         if c.id == id::TIMESTAMP_SCALE {
             let s = src.uint(&c)?;
             if s == 0 {
@@ -690,9 +703,8 @@ fn read_info<R: Read + Seek>(
             }
             info.timestamp_scale_ns = s;
         }
-        pos = c.end;
-    }
-    Ok(())
+        Ok(())
+    })
 }
 
 fn read_tracks<R: Read + Seek>(
@@ -700,12 +712,9 @@ fn read_tracks<R: Read + Seek>(
     h: &Header,
     info: &mut RecordingInfo,
 ) -> Result<(), RecordError> {
-    let mut pos = h.data;
-    while pos < h.end {
-        let e = src.header(pos, h.end)?;
-        pos = e.end;
+    each_child(src, h, |src, e| {
         if e.id != id::TRACK_ENTRY {
-            continue;
+            return Ok(());
         }
         let mut t = TrackInfo {
             number: 0,
@@ -719,10 +728,7 @@ fn read_tracks<R: Read + Seek>(
             frame_period_ns: None,
         };
         let mut bih = (0u32, 0u32);
-        let mut p = e.data;
-        while p < e.end {
-            let c = src.header(p, e.end)?;
-            p = c.end;
+        each_child(src, &e, |src, c| {
             match c.id {
                 id::TRACK_NUMBER => t.number = src.uint(&c)?,
                 id::TRACK_UID => t.uid = src.uint(&c)?,
@@ -741,21 +747,18 @@ fn read_tracks<R: Read + Seek>(
                         t.fourcc = Some(b[16..20].try_into().expect("4 bytes"));
                     }
                 }
-                id::VIDEO => {
-                    let mut q = c.data;
-                    while q < c.end {
-                        let v = src.header(q, c.end)?;
-                        q = v.end;
-                        match v.id {
-                            id::PIXEL_WIDTH => t.width = src.uint(&v)?.min(1 << 16) as u32,
-                            id::PIXEL_HEIGHT => t.height = src.uint(&v)?.min(1 << 16) as u32,
-                            _ => {}
-                        }
+                id::VIDEO => each_child(src, &c, |src, v| {
+                    match v.id {
+                        id::PIXEL_WIDTH => t.width = src.uint(&v)?.min(1 << 16) as u32,
+                        id::PIXEL_HEIGHT => t.height = src.uint(&v)?.min(1 << 16) as u32,
+                        _ => {}
                     }
-                }
+                    Ok(())
+                })?,
                 _ => {}
             }
-        }
+            Ok(())
+        })?;
         if t.width == 0 || t.height == 0 {
             (t.width, t.height) = (bih.0.min(1 << 16), bih.1.min(1 << 16));
         }
@@ -767,8 +770,8 @@ fn read_tracks<R: Read + Seek>(
             _ => TrackKind::Other,
         };
         info.tracks.push(t);
-    }
-    Ok(())
+        Ok(())
+    })
 }
 
 fn read_attachments<R: Read + Seek>(
@@ -776,28 +779,22 @@ fn read_attachments<R: Read + Seek>(
     h: &Header,
     info: &mut RecordingInfo,
 ) -> Result<(), RecordError> {
-    let mut pos = h.data;
-    while pos < h.end {
-        let f = src.header(pos, h.end)?;
-        pos = f.end;
+    each_child(src, h, |src, f| {
         if f.id != id::ATTACHED_FILE {
-            continue;
+            return Ok(());
         }
         let (mut name, mut data) = (String::new(), Vec::new());
-        let mut p = f.data;
-        while p < f.end {
-            let c = src.header(p, f.end)?;
-            p = c.end;
+        each_child(src, &f, |src, c| {
             match c.id {
                 id::FILE_NAME => name = src.string(&c)?,
                 id::FILE_DATA => src.bytes(&c, &mut data)?,
-                id::FILE_UID => {}
                 _ => {}
             }
-        }
+            Ok(())
+        })?;
         info.attachments.push((name, data));
-    }
-    Ok(())
+        Ok(())
+    })
 }
 
 fn read_tags<R: Read + Seek>(
@@ -805,48 +802,36 @@ fn read_tags<R: Read + Seek>(
     h: &Header,
     out: &mut Vec<(Option<u64>, String, String)>,
 ) -> Result<(), RecordError> {
-    let mut pos = h.data;
-    while pos < h.end {
-        let tag = src.header(pos, h.end)?;
-        pos = tag.end;
+    each_child(src, h, |src, tag| {
         if tag.id != id::TAG {
-            continue;
+            return Ok(());
         }
         let mut target = None;
-        let mut p = tag.data;
-        while p < tag.end {
-            let c = src.header(p, tag.end)?;
-            p = c.end;
+        each_child(src, &tag, |src, c| {
             match c.id {
-                id::TARGETS => {
-                    let mut q = c.data;
-                    while q < c.end {
-                        let t = src.header(q, c.end)?;
-                        q = t.end;
-                        if t.id == id::TAG_TRACK_UID || t.id == id::TAG_ATTACHMENT_UID {
-                            target = Some(src.uint(&t)?);
-                        }
+                id::TARGETS => each_child(src, &c, |src, t| {
+                    if t.id == id::TAG_TRACK_UID || t.id == id::TAG_ATTACHMENT_UID {
+                        target = Some(src.uint(&t)?);
                     }
-                }
+                    Ok(())
+                })?,
                 id::SIMPLE_TAG => {
                     let (mut n, mut v) = (String::new(), String::new());
-                    let mut q = c.data;
-                    while q < c.end {
-                        let t = src.header(q, c.end)?;
-                        q = t.end;
+                    each_child(src, &c, |src, t| {
                         match t.id {
                             id::TAG_NAME => n = src.string(&t)?,
                             id::TAG_STRING => v = src.string(&t)?,
                             _ => {}
                         }
-                    }
+                        Ok(())
+                    })?;
                     out.push((target, n, v));
                 }
                 _ => {}
             }
-        }
-    }
-    Ok(())
+            Ok(())
+        })
+    })
 }
 
 /// Derive the K4A fields from tags and tracks.

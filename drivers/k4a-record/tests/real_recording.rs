@@ -63,15 +63,7 @@ fn one_capture_with_all_images_and_the_median_depth() {
     assert_eq!((color.width, color.height), (1280, 720));
     let ir = cap.ir.as_ref().expect("IR");
     assert_eq!((ir.width, ir.height), (640, 576));
-    let mut valid: Vec<u16> = cap
-        .depth
-        .data_mm
-        .iter()
-        .copied()
-        .filter(|&d| d > 0)
-        .collect();
-    valid.sort_unstable();
-    assert_eq!(valid[valid.len() / 2], 1491);
+    assert_eq!(cap.depth.median_valid_mm(), Some(1491));
     // Not a black image: the JPEG decoded into something.
     assert!(color.bgra.chunks_exact(4).any(|p| p[0] > 30));
 }

@@ -27,6 +27,20 @@ impl DepthImage {
         self.height = height;
         self.data_mm.resize((width * height) as usize, 0);
     }
+
+    /// The valid (non-zero) pixels' depths, millimetres, sorted (allocates: for reports, not
+    /// per frame).
+    pub fn sorted_valid_mm(&self) -> Vec<u16> {
+        let mut valid: Vec<u16> = self.data_mm.iter().copied().filter(|&d| d > 0).collect();
+        valid.sort_unstable();
+        valid
+    }
+
+    /// Median of the valid (non-zero) pixels, millimetres; `None` when there is none.
+    pub fn median_valid_mm(&self) -> Option<u16> {
+        let valid = self.sorted_valid_mm();
+        valid.get(valid.len() / 2).copied()
+    }
 }
 
 /// A colour image, 8-bit BGRA (the Azure Kinect's BGRA32 layout).
