@@ -15,6 +15,9 @@ use holorig_k4a_calibration::{ColorResolution, DepthMode};
 #[cfg(not(k4a_headers_missing))]
 use k4a_sys::bindings as ffi;
 
+#[cfg(not(k4a_headers_missing))]
+pub(crate) use imp::{color_resolution as sdk_color_resolution, depth_mode as sdk_depth_mode};
+
 /// A camera of the device, as the SDK's conversions name it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Camera {
@@ -52,7 +55,7 @@ mod imp {
         }
     }
 
-    pub(super) fn depth_mode(m: DepthMode) -> ffi::k4a_depth_mode_t {
+    pub(crate) fn depth_mode(m: DepthMode) -> ffi::k4a_depth_mode_t {
         use ffi::k4a_depth_mode_t as D;
         match m {
             DepthMode::NfovBinned => D::K4A_DEPTH_MODE_NFOV_2X2BINNED,
@@ -62,7 +65,7 @@ mod imp {
         }
     }
 
-    pub(super) fn color_resolution(r: ColorResolution) -> ffi::k4a_color_resolution_t {
+    pub(crate) fn color_resolution(r: ColorResolution) -> ffi::k4a_color_resolution_t {
         use ffi::k4a_color_resolution_t as C;
         match r {
             ColorResolution::R720p => C::K4A_COLOR_RESOLUTION_720P,

@@ -5,12 +5,22 @@
 //! - [`calibration`]: the SDK's own calibration from a raw blob, and its point conversions
 //!   (the oracle that holorig's camera model is tested against).
 //!
-//! Devices and recordings will sit beside these as `device` and `playback`/`record`.
+//! - [`config`]: a device's streaming configuration, typed, with the SDK's rules checked.
+//! - `device`: open devices by serial, stream captures, read calibration and temperature
+//!   (built only with the SDK's headers: it is SDK calls throughout).
+//! - [`rig`]: up to nine devices on a wired sync cable: roles, staggered delays, start order.
 
 pub mod calibration;
+pub mod config;
+#[cfg(not(k4a_headers_missing))]
+pub mod device;
+pub mod rig;
 pub mod sdk;
 
 pub use calibration::{Camera, SdkCalibration};
+pub use config::{ColorConfig, ColorFormat, DeviceConfig, Fps, SyncRole};
+#[cfg(not(k4a_headers_missing))]
+pub use device::{Device, DeviceError, K4aDevice};
 pub use sdk::Sdk;
 
 /// Why an SDK operation failed.
