@@ -99,7 +99,7 @@ pub fn yuy2_to_bgra(
     stride: usize,
     out: &mut ColorImage,
 ) -> Result<(), PixelError> {
-    if width % 2 != 0 {
+    if !width.is_multiple_of(2) {
         return Err(PixelError::BadSize {
             format: "YUY2",
             width,
@@ -134,7 +134,7 @@ pub fn nv12_to_bgra(
     stride: usize,
     out: &mut ColorImage,
 ) -> Result<(), PixelError> {
-    if width % 2 != 0 || height % 2 != 0 {
+    if !width.is_multiple_of(2) || !height.is_multiple_of(2) {
         return Err(PixelError::BadSize {
             format: "NV12",
             width,

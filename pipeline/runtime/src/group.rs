@@ -5,7 +5,12 @@
 //! agree within a tolerance. A set is emitted as soon as it is complete; an incomplete one is
 //! emitted or dropped (by policy) when it has waited too long or a newer set completed. Sets
 //! leave in time order, so a frame that arrives for a set already gone is late and is dropped.
+//!
+//! With [`Grouper::track_drift`], every emitted set feeds a [`DriftTracker`] (each camera's
+//! timestamp against the reference camera's) and the offsets follow the fitted drift, so sets
+//! keep forming over hours although device clocks differ by hundreds of ppm.
 
+use crate::drift::DriftTracker;
 use holorig_core::capture::Capture;
 use holorig_core::pool::{Pool, Pooled};
 use std::time::{Duration, Instant};
@@ -118,6 +123,8 @@ pub struct Grouper {
     next_sequence: u64,
     last_time_us: Option<i64>,
     stats: GroupStats,
+    /// The reference camera and the tracker, when drift is tracked.
+    drift: Option<(usize, DriftTracker)>,
 }
 
 impl Grouper {
@@ -141,6 +148,52 @@ impl Grouper {
             next_sequence: 0,
             last_time_us: None,
             stats: GroupStats::default(),
+            drift: None,
+        }
+    }
+
+    /// Track each camera's clock against camera `reference` (the master) over the last
+    /// `window` emitted sets, and move the offsets with the fitted drift. The configured
+    /// offsets must put the first frames within the tolerance.
+    pub fn track_drift(&mut self, reference: usize, window: usize) {
+        let n = self.config.offsets_us.len();
+        if reference < n {
+            self.drift = Some((reference, DriftTracker::new(n, window)));
+        }
+    }
+
+    /// The drift tracker, when enabled.
+    pub fn drift(&self) -> Option<&DriftTracker> {
+        self.drift.as_ref().map(|(_, d)| d)
+    }
+
+    /// The offsets now in use, microseconds (index = camera).
+    pub fn offsets_us(&self) -> &[i64] {
+        &self.config.offsets_us
+    }
+
+    /// Feed the drift tracker with an emitted set and move the offsets to its prediction.
+    fn follow_drift(&mut self, set: &CaptureSet) {
+        let Some((reference, tracker)) = self.drift.as_mut() else {
+            return;
+        };
+        let Some(Some(r)) = set.captures.get(*reference) else {
+            return;
+        };
+        let ref_us = r.device_timestamp_us as i64;
+        for (k, c) in set.captures.iter().enumerate() {
+            if let Some(c) = c {
+                tracker.observe(k, ref_us, c.device_timestamp_us as i64);
+            }
+        }
+        let base = self.config.offsets_us[*reference];
+        for k in 0..self.config.offsets_us.len() {
+            if k == *reference {
+                continue;
+            }
+            if let Some(d) = tracker.predict_offset_us(k, ref_us) {
+                self.config.offsets_us[k] = base + d.round() as i64;
+            }
         }
     }
 
@@ -272,6 +325,7 @@ impl Grouper {
             }
         };
         if keep {
+            self.follow_drift(&set);
             set.sequence = self.next_sequence;
             self.next_sequence += 1;
             emit(set);
