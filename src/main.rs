@@ -4,6 +4,7 @@ mod bench;
 mod calibrate;
 mod cgh_cmd;
 mod demo;
+mod devices;
 mod inspect;
 mod rig_calib;
 
@@ -57,6 +58,13 @@ enum Command {
     /// Extrinsic calibration with the ChArUco target: the whole rig (`calibrate --source sim
     /// --board BOARD.toml --out extrinsics.toml`), or detection in single images (`detect`).
     Calibrate(calibrate::CalibrateArgs),
+    /// The Azure Kinects on USB: serial, port path, speed, host controller, and warnings for
+    /// cameras that share a controller or run at USB 2 speed.
+    Devices {
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
     /// Benchmarks: run time against error, compared in the same run; tables printed and saved.
     Bench {
         #[command(subcommand)]
@@ -192,6 +200,7 @@ fn main() -> std::process::ExitCode {
         Command::Cgh(args) => cgh_cmd::run(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::Calibrate(args) => calibrate::run(&args),
+        Command::Devices { json } => devices::run(json),
         Command::Bench {
             what:
                 BenchWhat::Calib {

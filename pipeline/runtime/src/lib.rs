@@ -15,6 +15,7 @@ pub mod fuse;
 pub mod group;
 pub mod link;
 pub mod metrics;
+pub mod reacquire;
 pub mod rig;
 pub mod runtime;
 pub mod viewer;
