@@ -47,8 +47,10 @@ fn opening_by_serial_or_index_fails_with_no_device() {
         .err()
         .unwrap();
     assert!(matches!(e, DeviceError::NoDevice { .. }), "{e}");
-    let mut bad = DeviceConfig::default();
-    bad.color = None;
+    let bad = DeviceConfig {
+        color: None,
+        ..Default::default()
+    };
     let e = K4aDevice::open("000123412345", bad, 0).err().unwrap();
     assert!(matches!(e, DeviceError::Config { .. }), "{e}");
 }

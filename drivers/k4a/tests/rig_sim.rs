@@ -47,7 +47,10 @@ impl RgbdSource for Recorder {
     }
 }
 
-fn rig(fail: Option<usize>) -> (Vec<Box<dyn RgbdSource>>, Arc<Mutex<Vec<String>>>) {
+/// What the recorders wrote, in order.
+type Log = Arc<Mutex<Vec<String>>>;
+
+fn rig(fail: Option<usize>) -> (Vec<Box<dyn RgbdSource>>, Log) {
     let log = Arc::new(Mutex::new(Vec::new()));
     let raw = holorig_sim::rig::load_default_calibration().unwrap();
     let calibration = raw.device_calibration(Default::default(), Default::default());
