@@ -293,10 +293,12 @@ impl HotplugWatcher {
     /// Start watching; `None` where libusb has no hot-plug support here.
     pub fn start(tx: mpsc::Sender<HotplugEvent>) -> anyhow::Result<Option<Self>> {
         use rusb::UsbContext;
+        // An own context first: rusb's capability check uses the global one, which panics
+        // when libusb cannot start.
+        let context = rusb::Context::new()?;
         if !rusb::has_hotplug() {
             return Ok(None);
         }
-        let context = rusb::Context::new()?;
         let callback = Callback {
             tx,
             known: Arc::new(Mutex::new(HashMap::new())),

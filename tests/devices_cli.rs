@@ -27,7 +27,7 @@ fn no_kinect_is_reported_with_the_usb_count() {
         return;
     }
     assert!(
-        out.starts_with("no Azure Kinect found (") && out.contains("USB devices seen)"),
+        out.starts_with("no Azure Kinect found (") && out.contains(" USB devices seen"),
         "{out}"
     );
     let (ok, out, _) = devices(&["--json"]);
