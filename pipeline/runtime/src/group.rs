@@ -58,6 +58,16 @@ pub enum IncompletePolicy {
     },
     /// Drop every incomplete set.
     Drop,
+    /// Fill each missing camera with a copy of its previous frame when that frame is at most
+    /// `max_age_us` older than the set (on the rig's time base), then emit the set when at
+    /// least `min_cameras` are present; drop it otherwise. Costs one frame copy per capture
+    /// (the previous frame must outlive its own set), without allocating after warm-up.
+    FillFromPrevious {
+        /// Fewest cameras worth emitting, filled ones included.
+        min_cameras: usize,
+        /// Oldest a previous frame may be, microseconds.
+        max_age_us: i64,
+    },
 }
 
 /// Grouping parameters.
@@ -105,6 +115,8 @@ pub struct GroupStats {
     pub duplicate: u64,
     /// Frames whose camera index is not in the rig.
     pub unknown_camera: u64,
+    /// Missing frames filled from the camera's previous frame.
+    pub filled: u64,
 }
 
 /// Most capture sets the grouper keeps open at once.
@@ -125,6 +137,11 @@ pub struct Grouper {
     stats: GroupStats,
     /// The reference camera and the tracker, when drift is tracked.
     drift: Option<(usize, DriftTracker)>,
+    /// Per camera: a copy of its latest frame and that frame's time on the rig's time base
+    /// (kept only under [`IncompletePolicy::FillFromPrevious`]).
+    previous: Vec<Option<(Capture, i64)>>,
+    /// Buffers for filled frames.
+    fill_pool: Pool<Capture>,
 }
 
 impl Grouper {
@@ -149,6 +166,8 @@ impl Grouper {
             last_time_us: None,
             stats: GroupStats::default(),
             drift: None,
+            previous: (0..n).map(|_| None).collect(),
+            fill_pool: Pool::new(2 * n.max(1), 0, Capture::default),
         }
     }
 
@@ -255,6 +274,19 @@ impl Grouper {
             self.stats.duplicate += 1;
             return;
         }
+        if matches!(
+            self.config.incomplete,
+            IncompletePolicy::FillFromPrevious { .. }
+        ) && let Some(slot) = self.previous.get_mut(k)
+        {
+            match slot {
+                Some((copy, time)) => {
+                    copy.clone_from(&msg.capture);
+                    *time = t;
+                }
+                None => *slot = Some(((*msg.capture).clone(), t)),
+            }
+        }
         p.set.captures[k] = Some(msg.capture);
         if p.set.is_complete() {
             let time = p.set.time_us;
@@ -301,6 +333,26 @@ impl Grouper {
             .map(|(i, _)| i)
     }
 
+    /// Cameras missing from `set` whose previous frame is recent enough to stand in.
+    fn fillable<'a>(
+        &'a self,
+        set: &'a CaptureSet,
+        max_age_us: i64,
+    ) -> impl Iterator<Item = usize> + 'a {
+        set.captures
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c.is_none())
+            .filter_map(move |(k, _)| match self.previous.get(k) {
+                Some(Some((_, time)))
+                    if *time < set.time_us && set.time_us - *time <= max_age_us =>
+                {
+                    Some(k)
+                }
+                _ => None,
+            })
+    }
+
     fn flush(&mut self, slot: usize, emit: &mut impl FnMut(Pooled<CaptureSet>)) {
         let Some(Pending { mut set, .. }) = self.pending[slot].take() else {
             return;
@@ -313,19 +365,36 @@ impl Grouper {
             self.stats.complete += 1;
             true
         } else {
-            match self.config.incomplete {
-                IncompletePolicy::Emit { min_cameras } if set.present() >= min_cameras => {
-                    self.stats.incomplete_emitted += 1;
-                    true
-                }
-                _ => {
-                    self.stats.incomplete_dropped += 1;
-                    false
-                }
+            let enough = match self.config.incomplete {
+                IncompletePolicy::Emit { min_cameras } => set.present() >= min_cameras,
+                IncompletePolicy::FillFromPrevious {
+                    min_cameras,
+                    max_age_us,
+                } => set.present() + self.fillable(&set, max_age_us).count() >= min_cameras,
+                IncompletePolicy::Drop => false,
+            };
+            if enough {
+                self.stats.incomplete_emitted += 1;
+            } else {
+                self.stats.incomplete_dropped += 1;
             }
+            enough
         };
         if keep {
+            // Drift from the frames of this trigger only, before any stale copy joins them.
             self.follow_drift(&set);
+            if let IncompletePolicy::FillFromPrevious { max_age_us, .. } = self.config.incomplete {
+                for k in 0..set.captures.len() {
+                    if self.fillable(&set, max_age_us).any(|j| j == k) {
+                        let mut c = self.fill_pool.get();
+                        if let Some(Some((prev, _))) = self.previous.get(k) {
+                            c.clone_from(prev);
+                        }
+                        set.captures[k] = Some(c);
+                        self.stats.filled += 1;
+                    }
+                }
+            }
             set.sequence = self.next_sequence;
             self.next_sequence += 1;
             emit(set);
@@ -467,6 +536,36 @@ mod tests {
         stray.capture.camera_index = 9;
         g.push(stray, &mut collect(&mut out));
         assert_eq!(g.stats().unknown_camera, 1);
+    }
+
+    #[test]
+    fn a_missing_frame_is_filled_from_that_cameras_previous_one_if_recent() {
+        let rig = Rig::new(4);
+        let mut g = rig.grouper(IncompletePolicy::FillFromPrevious {
+            min_cameras: 4,
+            max_age_us: 40_000,
+        });
+        let mut out = Vec::new();
+        for k in 0..4 {
+            g.push(rig.frame(k, 0, 0, 0), &mut collect(&mut out));
+        }
+        // Frame 1 lacks camera 3: filled with its frame 0 (one period old).
+        for k in 0..3 {
+            g.push(rig.frame(k, 1, 0, 33), &mut collect(&mut out));
+        }
+        g.poll(rig.t0 + Duration::from_millis(200), &mut collect(&mut out));
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[1].2, vec![Some(1), Some(1), Some(1), Some(0)]);
+        assert_eq!(g.stats().filled, 1);
+        assert_eq!(g.stats().incomplete_emitted, 1);
+        // Frame 3 lacks camera 2, whose last frame (1) is two periods old: too old to stand
+        // in, and three cameras are too few: dropped.
+        for k in [0, 1, 3] {
+            g.push(rig.frame(k, 3, 0, 100), &mut collect(&mut out));
+        }
+        g.poll(rig.t0 + Duration::from_millis(400), &mut collect(&mut out));
+        assert_eq!(out.len(), 2);
+        assert_eq!(g.stats().incomplete_dropped, 1);
     }
 
     #[test]

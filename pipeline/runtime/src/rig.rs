@@ -115,6 +115,7 @@ struct GroupCounters {
     late: AtomicU64,
     duplicate: AtomicU64,
     unknown_camera: AtomicU64,
+    filled: AtomicU64,
 }
 
 impl GroupCounters {
@@ -128,6 +129,7 @@ impl GroupCounters {
         self.duplicate.store(s.duplicate, Ordering::Relaxed);
         self.unknown_camera
             .store(s.unknown_camera, Ordering::Relaxed);
+        self.filled.store(s.filled, Ordering::Relaxed);
     }
 
     fn load(&self) -> GroupStats {
@@ -138,6 +140,7 @@ impl GroupCounters {
             late: self.late.load(Ordering::Relaxed),
             duplicate: self.duplicate.load(Ordering::Relaxed),
             unknown_camera: self.unknown_camera.load(Ordering::Relaxed),
+            filled: self.filled.load(Ordering::Relaxed),
         }
     }
 }
