@@ -96,115 +96,29 @@ fn color_into(
     h: u32,
     out: &mut ColorImage,
 ) -> Result<(), RecordError> {
+    use holorig_core::pixel;
     let bad = |reason: String| RecordError::Image {
         offset: f.offset,
         track: "COLOR",
         reason,
     };
-    let (wu, hu) = (w as usize, h as usize);
-    let need = |n: usize| {
-        if f.data.len() < n {
-            Err(bad(format!(
-                "{} bytes, expected {n} for {w}x{h} {}",
-                f.data.len(),
-                fmt.name()
-            )))
-        } else {
+    let converted = match fmt {
+        // Bounded by the track's size: a corrupt header cannot make the decoder allocate more.
+        ColorFormat::Mjpg => pixel::mjpeg_to_bgra_sized(&f.data, Some((w, h)), out),
+        ColorFormat::Nv12 => pixel::nv12_to_bgra(&f.data, w, h, 0, out),
+        ColorFormat::Yuy2 => pixel::yuy2_to_bgra(&f.data, w, h, 0, out),
+        ColorFormat::Bgra => {
+            let n = 4 * w as usize * h as usize;
+            if f.data.len() < n {
+                return Err(bad(format!(
+                    "{} bytes, expected {n} for {w}x{h} BGRA",
+                    f.data.len()
+                )));
+            }
+            out.resize(w, h);
+            out.bgra.copy_from_slice(&f.data[..n]);
             Ok(())
         }
     };
-    match fmt {
-        ColorFormat::Mjpg => return jpeg_into(f, w, h, out),
-        ColorFormat::Bgra => {
-            need(4 * wu * hu)?;
-            out.resize(w, h);
-            out.bgra.copy_from_slice(&f.data[..4 * wu * hu]);
-        }
-        ColorFormat::Nv12 => {
-            need(wu * hu + 2 * wu.div_ceil(2) * hu.div_ceil(2))?;
-            out.resize(w, h);
-            let (y, uv) = f.data.split_at(wu * hu);
-            let uv_stride = 2 * wu.div_ceil(2);
-            for v in 0..hu {
-                for u in 0..wu {
-                    let c = (v / 2) * uv_stride + (u / 2) * 2;
-                    let px = bt601_to_bgra(y[v * wu + u], uv[c], uv[c + 1]);
-                    out.bgra[4 * (v * wu + u)..4 * (v * wu + u) + 4].copy_from_slice(&px);
-                }
-            }
-        }
-        ColorFormat::Yuy2 => {
-            let stride = 2 * 2 * wu.div_ceil(2);
-            need(stride * hu)?;
-            out.resize(w, h);
-            for v in 0..hu {
-                let row = &f.data[v * stride..(v + 1) * stride];
-                for u in 0..wu {
-                    let q = (u / 2) * 4;
-                    let (y, cb, cr) = (row[q + 2 * (u % 2)], row[q + 1], row[q + 3]);
-                    let px = bt601_to_bgra(y, cb, cr);
-                    out.bgra[4 * (v * wu + u)..4 * (v * wu + u) + 4].copy_from_slice(&px);
-                }
-            }
-        }
-    }
-    Ok(())
-}
-
-/// One BT.601 limited-range YCbCr pixel to opaque BGRA (the conversion the SDK applies to
-/// NV12 and YUY2), in 8-bit fixed point.
-#[inline]
-pub fn bt601_to_bgra(y: u8, cb: u8, cr: u8) -> [u8; 4] {
-    let c = (i32::from(y) - 16) * 298;
-    let d = i32::from(cb) - 128;
-    let e = i32::from(cr) - 128;
-    let clip = |x: i32| ((x + 128) >> 8).clamp(0, 255) as u8;
-    [
-        clip(c + 516 * d),
-        clip(c - 100 * d - 208 * e),
-        clip(c + 409 * e),
-        255,
-    ]
-}
-
-fn jpeg_into(f: &RawFrame, w: u32, h: u32, out: &mut ColorImage) -> Result<(), RecordError> {
-    use zune_core::bytestream::ZCursor;
-    use zune_core::colorspace::ColorSpace;
-    use zune_core::options::DecoderOptions;
-    let bad = |reason: String| RecordError::Image {
-        offset: f.offset,
-        track: "COLOR",
-        reason,
-    };
-    // Bound the decoder's allocation by the track's size (a corrupt header cannot ask for more).
-    let opts = DecoderOptions::default()
-        .jpeg_set_out_colorspace(ColorSpace::BGRA)
-        .set_max_width(w.max(1) as usize)
-        .set_max_height(h.max(1) as usize);
-    let mut dec = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(&f.data[..]), opts);
-    dec.decode_headers()
-        .map_err(|e| bad(format!("JPEG: {e:?}")))?;
-    let info = dec.info().ok_or_else(|| bad("JPEG: no header".into()))?;
-    let (jw, jh) = (u32::from(info.width), u32::from(info.height));
-    if (jw, jh) != (w, h) {
-        return Err(bad(format!("JPEG is {jw}x{jh}, the track says {w}x{h}")));
-    }
-    out.resize(w, h);
-    dec.decode_into(&mut out.bgra)
-        .map_err(|e| bad(format!("JPEG: {e:?}")))?;
-    Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn bt601_grey_and_primaries() {
-        assert_eq!(bt601_to_bgra(16, 128, 128), [0, 0, 0, 255]);
-        assert_eq!(bt601_to_bgra(235, 128, 128), [255, 255, 255, 255]);
-        // Pure red in BT.601 limited range: Y 81, Cb 90, Cr 240.
-        let [b, g, r, _] = bt601_to_bgra(81, 90, 240);
-        assert!(r >= 250 && g <= 5 && b <= 5, "{r} {g} {b}");
-    }
+    converted.map_err(|e| bad(e.to_string()))
 }

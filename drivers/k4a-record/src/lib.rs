@@ -17,7 +17,7 @@ pub mod ebml;
 mod recording;
 mod source;
 
-pub use decode::{Decoder, bt601_to_bgra};
+pub use decode::Decoder;
 pub use recording::{
     ColorFormat, ImuSample, RawCapture, RawFrame, Recording, RecordingInfo, TrackInfo, TrackKind,
 };

@@ -163,10 +163,25 @@ pub fn nv12_to_bgra(
 /// Decode one MJPG frame (a baseline JPEG; UVC frames without Huffman tables get the standard
 /// ones) into `out`, at the size the frame declares.
 pub fn mjpeg_to_bgra(data: &[u8], out: &mut ColorImage) -> Result<(), PixelError> {
+    mjpeg_to_bgra_sized(data, None, out)
+}
+
+/// [`mjpeg_to_bgra`] of a frame that must be `width` x `height` when `size` is given: the
+/// decoder then allocates no more than that, whatever a damaged header claims.
+pub fn mjpeg_to_bgra_sized(
+    data: &[u8],
+    size: Option<(u32, u32)>,
+    out: &mut ColorImage,
+) -> Result<(), PixelError> {
     use zune_jpeg::zune_core::bytestream::ZCursor;
     use zune_jpeg::zune_core::colorspace::ColorSpace;
     use zune_jpeg::zune_core::options::DecoderOptions;
-    let options = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::BGRA);
+    let mut options = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::BGRA);
+    if let Some((w, h)) = size {
+        options = options
+            .set_max_width(w.max(1) as usize)
+            .set_max_height(h.max(1) as usize);
+    }
     let mut dec = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(data), options);
     dec.decode_headers()
         .map_err(|e| PixelError::Jpeg(format!("{e:?}")))?;
@@ -176,6 +191,13 @@ pub fn mjpeg_to_bgra(data: &[u8], out: &mut ColorImage) -> Result<(), PixelError
     let (w, h) = (info.width as u32, info.height as u32);
     if w == 0 || h == 0 {
         return Err(PixelError::Jpeg(format!("frame of {w}x{h}")));
+    }
+    if let Some((ew, eh)) = size
+        && (w, h) != (ew, eh)
+    {
+        return Err(PixelError::Jpeg(format!(
+            "frame of {w}x{h}, expected {ew}x{eh}"
+        )));
     }
     out.resize(w, h);
     dec.decode_into(&mut out.bgra)
