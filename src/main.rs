@@ -93,7 +93,8 @@ enum BenchWhat {
         distance: f64,
     },
     /// Extrinsic calibration solvers on the standard synthetic rig with 0, 1 and 5 % wrong
-    /// correspondences: held-out and pose errors against ground truth, ms per solve.
+    /// correspondences, and the markerless ones (ICP, feature start) on the rendered rig:
+    /// held-out and pose errors against ground truth, ms per solve.
     Calib {
         /// Output directory for calib.md, calib.csv, summary.json and the plot.
         #[arg(long, default_value = "bench-out/calib")]
@@ -104,7 +105,8 @@ enum BenchWhat {
         /// Seed of the synthetic data.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// A quick run: the paper's gradient descent stops at 2,000 iterations instead of 200,000.
+        /// A quick run: the paper's gradient descent stops at 2,000 iterations instead of
+        /// 200,000; the rendered rig's rows use smaller clouds, fewer features and ICP iterations.
         #[arg(long)]
         quick: bool,
     },
@@ -206,6 +208,7 @@ fn main() -> std::process::ExitCode {
             runs,
             seed,
             gd_iterations: if quick { 2_000 } else { 200_000 },
+            quick,
         }),
         Command::Bench {
             what:

@@ -119,7 +119,15 @@ fn the_calibration_benchmark_writes_its_table_summary_and_plot() {
     csv_with_rows(
         &out,
         "calib.csv",
-        &["kabsch_chain,0,", "joint,5,", "paper_gd,1,"],
+        &[
+            "kabsch_chain,0,",
+            "joint,5,",
+            "paper_gd,1,",
+            "joint+icp,-,",
+            "icp_from_perturbed,-,",
+            "markerless_ransac,-,",
+            "markerless_ransac+icp,-,",
+        ],
     );
     let summary = summary_with(
         &out,
@@ -129,8 +137,34 @@ fn the_calibration_benchmark_writes_its_table_summary_and_plot() {
             "paper_gd_mean_error_mm",
             "paper_gd_solve_ms",
             "paper_gd_iterations",
+            "icp_mean_error_mm",
+            "icp_rotation_error_deg",
+            "icp_translation_error_mm",
+            "icp_solve_ms",
+            "icp_perturbed_rotation_error_deg",
+            "icp_perturbed_translation_error_mm",
+            "markerless_rotation_error_deg",
+            "markerless_translation_error_mm",
+            "markerless_solve_ms",
+            "markerless_icp_rotation_max_deg",
+            "markerless_icp_translation_max_mm",
+            "markerless_icp_solve_ms",
         ],
     );
+    // The rendered rig's rows: ICP lands within a fraction of a degree and about a centimetre
+    // from any of its starts (the sim's per-device depth biases keep it off the truth).
+    let below = |key: &str, limit: f64| {
+        assert!(
+            summary[key].as_f64().is_some_and(|v| v < limit),
+            "{key} >= {limit}: {summary}"
+        );
+    };
+    below("markerless_icp_rotation_max_deg", 0.5);
+    below("markerless_icp_translation_max_mm", 20.0);
+    below("icp_perturbed_rotation_error_deg", 0.3);
+    below("icp_perturbed_translation_error_mm", 12.0);
+    below("markerless_rotation_error_deg", 1.0);
+    below("markerless_translation_error_mm", 20.0);
     assert!(
         summary["joint_mean_error_mm"]
             .as_f64()

@@ -1,8 +1,10 @@
 //! `holorig bench calib`: every extrinsic-calibration solver on the standard synthetic rig (a
 //! ChArUco cuboid seen by the eight cameras, Kinect-like noise) with 0 %, 1 % and 5 % wrong
 //! correspondences: held-out point errors, pose errors against the ground truth, median time
-//! per solve and iterations.
+//! per solve and iterations; and the markerless solvers (point-to-plane ICP, the feature-match
+//! start) on the same cameras rendered filming a textured box (see `calib_scene`).
 
+use super::calib_scene;
 use super::plot::{Curve, plot_labelled};
 
 use anyhow::{Context, Result};
@@ -10,7 +12,7 @@ use holorig_calib::eval::{PointError, held_out_pairs, held_out_truth, pose_error
 use holorig_calib::joint::{self, JointConfig};
 use holorig_calib::paper_gd::{self, PaperGdConfig};
 use holorig_calib::synthetic::{SyntheticConfig, SyntheticData, generate, standard_rig};
-use holorig_calib::{Observation, ProblemConfig, Solution, kabsch};
+use holorig_calib::{Observation, Pose, ProblemConfig, Solution, kabsch};
 use serde_json::json;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -26,6 +28,8 @@ pub struct Args {
     pub seed: u64,
     /// Iteration limit of the paper's gradient descent (the paper: 200,000).
     pub gd_iterations: usize,
+    /// A quick run: smaller clouds, fewer features and ICP iterations on the rendered rig.
+    pub quick: bool,
 }
 
 /// One held-out target id in this many.
@@ -34,7 +38,8 @@ const OUTLIER_LEVELS: [f64; 3] = [0.0, 0.01, 0.05];
 
 struct Row {
     solver: &'static str,
-    outliers: f64,
+    /// Fraction of wrong corner correspondences; `None` for the rows on the rendered rig.
+    outliers: Option<f64>,
     truth: PointError,
     pairs: PointError,
     rot_mean_deg: f64,
@@ -66,7 +71,7 @@ fn measure(
     runs: usize,
     solve: impl Fn(&[Observation]) -> Result<Solution, holorig_calib::CalibError>,
 ) -> Result<Row> {
-    let (fit, held) = split(&data.observations, HOLD_OUT_EVERY);
+    let (fit, _) = split(&data.observations, HOLD_OUT_EVERY);
     let mut times = Vec::new();
     let mut last = None;
     for _ in 0..runs.max(1) {
@@ -77,6 +82,22 @@ fn measure(
         last = Some(s);
     }
     let s = last.context("no run")?;
+    let mut row = score(solver, data, &s.poses, times)?;
+    row.outliers = Some(outliers);
+    row.iterations = s.iterations;
+    row.status = format!("{:?}", s.status);
+    Ok(row)
+}
+
+/// A row for `poses` (camera to camera 0) against `data`'s truth and held-out corners, timed
+/// by `times` (ms).
+fn score(
+    solver: &'static str,
+    data: &SyntheticData,
+    poses: &[Pose],
+    times: Vec<f64>,
+) -> Result<Row> {
+    let (_, held) = split(&data.observations, HOLD_OUT_EVERY);
     // The measured pair distances use only correct held-out observations: a wrong
     // correspondence would measure itself, not the calibration.
     let inlier_held: Vec<Observation> = data
@@ -91,27 +112,39 @@ fn measure(
         })
         .map(|(o, _)| *o)
         .collect();
-    let errs = pose_errors(&s.poses, &data.truth, 0);
+    let errs = pose_errors(poses, &data.truth, 0);
     let others = &errs[1..];
     let mean = |f: fn(&holorig_calib::eval::PoseError) -> f64| {
         others.iter().map(f).sum::<f64>() / others.len().max(1) as f64
     };
     let max =
         |f: fn(&holorig_calib::eval::PoseError) -> f64| others.iter().map(f).fold(0.0, f64::max);
-    Ok(Row {
+    let runs = times.len();
+    let row = Row {
         solver,
-        outliers,
-        truth: held_out_truth(&held, &s.poses, &data.truth, 0, |id| data.corner(id)),
-        pairs: held_out_pairs(&inlier_held, &s.poses),
+        outliers: None,
+        truth: held_out_truth(&held, poses, &data.truth, 0, |id| data.corner(id)),
+        pairs: held_out_pairs(&inlier_held, poses),
         rot_mean_deg: mean(|e| e.rotation_deg),
         rot_max_deg: max(|e| e.rotation_deg),
         trans_mean_mm: mean(|e| e.translation_mm),
         trans_max_mm: max(|e| e.translation_mm),
         ms: median(times),
-        runs: runs.max(1),
-        iterations: s.iterations,
-        status: format!("{:?}", s.status),
-    })
+        runs,
+        iterations: 0,
+        status: String::new(),
+    };
+    let finite = [
+        row.truth.mean_mm,
+        row.truth.max_mm,
+        row.rot_max_deg,
+        row.trans_max_mm,
+        row.ms,
+    ]
+    .iter()
+    .all(|v| v.is_finite());
+    anyhow::ensure!(finite, "{solver}: a non-finite error or time");
+    Ok(row)
 }
 
 /// Run the benchmark, print its table and write calib.md, calib.csv, summary.json and
@@ -127,6 +160,7 @@ pub fn run(args: &Args) -> Result<()> {
         ..PaperGdConfig::default()
     };
     let mut rows = Vec::new();
+    let mut clean = None;
     for &outliers in &OUTLIER_LEVELS {
         let data = generate(
             &poses,
@@ -147,11 +181,118 @@ pub fn run(args: &Args) -> Result<()> {
         rows.push(measure("paper_gd", outliers, &data, 1, |o| {
             paper_gd::solve(o, &pc, &gc)
         })?);
+        if outliers == 0.0 {
+            clean = Some(data);
+        }
     }
-    write_report(args, &rows)
+    let clean = clean.context("the outlier-free data")?;
+    rows.extend(scene_rows(args, &clean, &pc, &jc)?);
+    write_report(args, &SceneSettings::of(args), &rows)
 }
 
-fn write_report(args: &Args, rows: &[Row]) -> Result<()> {
+/// Sizes of the rendered rig's rows.
+struct SceneSettings {
+    /// Most points per camera's cloud.
+    points: usize,
+    /// ORB features per image.
+    features: i32,
+    /// Most ICP iterations per stage.
+    icp_iterations: usize,
+}
+
+impl SceneSettings {
+    fn of(args: &Args) -> Self {
+        if args.quick {
+            Self {
+                points: 4_000,
+                features: 12_000,
+                icp_iterations: 15,
+            }
+        } else {
+            Self {
+                points: 20_000,
+                features: 12_000,
+                icp_iterations: 60,
+            }
+        }
+    }
+}
+
+/// The rows on the rendered rig: ICP from the joint corner solution and from a perturbed
+/// start, the markerless feature start and its ICP refinement. Scored against `data` (the
+/// same cameras' truth and held-out corners); the rendering is not timed.
+fn scene_rows(
+    args: &Args,
+    data: &SyntheticData,
+    pc: &ProblemConfig,
+    jc: &JointConfig,
+) -> Result<Vec<Row>> {
+    let SceneSettings {
+        points,
+        features,
+        icp_iterations,
+    } = SceneSettings::of(args);
+    let scene = calib_scene::render(points)?;
+    anyhow::ensure!(
+        scene
+            .truth
+            .iter()
+            .zip(&data.truth)
+            .all(|(a, b)| (a.translation_m - b.translation_m).length() < 1e-9),
+        "the rendered rig and the synthetic rig must be the same cameras"
+    );
+    let (fit, _) = split(&data.observations, HOLD_OUT_EVERY);
+    let start = joint::solve(&fit, pc, jc).context("joint start for ICP")?;
+    let perturbed = calib_scene::perturbed(&start.poses, 2.0, 0.03, args.seed);
+    // Every ICP solve takes the whole rendered rig; the feature start takes a second or more,
+    // so it is timed over at most 3 runs.
+    let runs = args.runs.max(1);
+    let mut rows = Vec::new();
+    let icp_row = |solver: &'static str, from: &[Pose], runs: usize| -> Result<(Row, Vec<Pose>)> {
+        let mut times = Vec::new();
+        let mut last = None;
+        for _ in 0..runs {
+            let t = Instant::now();
+            let s = calib_scene::refine(&scene, from, icp_iterations)
+                .with_context(|| solver.to_string())?;
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+            last = Some(s);
+        }
+        let s = last.context("no run")?;
+        let mut row = score(solver, data, &s.poses, times)?;
+        row.iterations = s.iterations;
+        row.status = format!("{:?}", s.status);
+        Ok((row, s.poses))
+    };
+    rows.push(icp_row("joint+icp", &start.poses, runs)?.0);
+    rows.push(icp_row("icp_from_perturbed", &perturbed, runs)?.0);
+    let feature_runs = runs.min(3);
+    let mut times = Vec::new();
+    let mut last = None;
+    for _ in 0..feature_runs {
+        let t = Instant::now();
+        let s = calib_scene::markerless_start(&scene, features).context("markerless start")?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        last = Some(s);
+    }
+    let (start, pairs) = last.context("no run")?;
+    let mut row = score("markerless_ransac", data, &start, times.clone())?;
+    row.iterations = pairs.len();
+    row.status = format!(
+        "{} pairs, fewest inliers {}",
+        pairs.len(),
+        pairs.iter().map(|p| p.inliers).min().unwrap_or(0)
+    );
+    rows.push(row);
+    // Its time is the feature start's plus the refinement's.
+    let start_ms = median(times);
+    let (mut row, _) = icp_row("markerless_ransac+icp", &start, runs)?;
+    row.ms += start_ms;
+    rows.push(row);
+    Ok(rows)
+}
+
+fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row]) -> Result<()> {
     let mut md = String::new();
     writeln!(
         md,
@@ -161,8 +302,18 @@ fn write_report(args: &Args, rows: &[Row]) -> Result<()> {
          (the calibration's own error). Held-out pairs: measured distance between two cameras' views of the same held-out \
          corner (includes both views' depth noise). Pose errors are over the 7 non-reference cameras, relative to camera 0. \
          Time: median over `runs` solves from the observations (validation included); the paper's gradient descent \
-         (limit {} iterations) runs once per outlier level.\n",
-        args.seed, args.gd_iterations
+         (limit {} iterations) runs once per outlier level.\n\n\
+         Rows with outliers `-` run on the same eight cameras rendered once by the sim (Kinect-like noise, colour 720p) \
+         filming a 0.6 x 0.6 x 1.0 m noise-textured box centred 0.9 m above the floor; each camera's depth is unprojected, \
+         cropped to a configured region of interest (the box and the floor around and under it), given grid normals and \
+         subsampled to at most {} points. ICP: joint point-to-plane over the 12 overlapping pairs (ring neighbours and \
+         the camera above), correspondences within 8, then 3, then 1.2 cm, at most {} iterations a stage. `joint+icp` \
+         starts from the joint corner solution (0 % outliers); `icp_from_perturbed` from it with every camera but the \
+         reference moved by 2 deg and 3 cm (seeded). `markerless_ransac`: ORB features ({} per image) matched per pair, \
+         lifted to 3D, RANSAC, chained over the pairs with most inliers (detection, matching and RANSAC timed, at most 3 \
+         runs; iterations = pairs used); `markerless_ransac+icp` refines it by ICP, its time the sum of both medians. \
+         Their held-out errors map the synthetic target's held-out corners through the poses, as the other rows do.\n",
+        args.seed, args.gd_iterations, scene.points, scene.icp_iterations, scene.features
     )?;
     let header = [
         "solver",
@@ -186,7 +337,8 @@ fn write_report(args: &Args, rows: &[Row]) -> Result<()> {
     for r in rows {
         let cells = [
             r.solver.to_string(),
-            format!("{:.0}", r.outliers * 100.0),
+            r.outliers
+                .map_or_else(|| "-".to_string(), |o| format!("{:.0}", o * 100.0)),
             format!("{:.3}", r.truth.mean_mm),
             format!("{:.3}", r.truth.max_mm),
             format!("{:.2}", r.pairs.mean_mm),
@@ -204,16 +356,23 @@ fn write_report(args: &Args, rows: &[Row]) -> Result<()> {
         writeln!(csv, "{}", cells.join(","))?;
     }
     print!("{md}");
-    let at = |solver: &str, outliers: f64| {
+    let at = |solver: &str, outliers: Option<f64>| {
         rows.iter()
             .find(|r| r.solver == solver && r.outliers == outliers)
+            .with_context(|| format!("{solver} row"))
     };
     let (joint0, gd0, chain0) = (
-        at("joint", 0.0).context("joint row")?,
-        at("paper_gd", 0.0).context("paper_gd row")?,
-        at("kabsch_chain", 0.0).context("chain row")?,
+        at("joint", Some(0.0))?,
+        at("paper_gd", Some(0.0))?,
+        at("kabsch_chain", Some(0.0))?,
     );
-    let summary = json!({
+    let (icp, perturbed, ml, ml_icp) = (
+        at("joint+icp", None)?,
+        at("icp_from_perturbed", None)?,
+        at("markerless_ransac", None)?,
+        at("markerless_ransac+icp", None)?,
+    );
+    let mut summary = json!({
         "threads": rayon::current_num_threads(),
         "runs": args.runs,
         "seed": args.seed,
@@ -230,6 +389,7 @@ fn write_report(args: &Args, rows: &[Row]) -> Result<()> {
         "rows": rows.iter().map(|r| json!({
             "solver": r.solver,
             "outliers": r.outliers,
+            "runs": r.runs,
             "held_out_truth_mean_mm": r.truth.mean_mm,
             "held_out_truth_max_mm": r.truth.max_mm,
             "held_out_pairs_mean_mm": r.pairs.mean_mm,
@@ -243,7 +403,38 @@ fn write_report(args: &Args, rows: &[Row]) -> Result<()> {
             "status": r.status,
         })).collect::<Vec<_>>(),
     });
-    let curves: Vec<Curve> = ["kabsch_chain", "joint", "paper_gd"]
+    let mut solvers: Vec<&str> = Vec::new();
+    for r in rows {
+        if !solvers.contains(&r.solver) {
+            solvers.push(r.solver);
+        }
+    }
+    // The markerless rows' keys, apart: one `json!` with every key passes its macro recursion
+    // limit.
+    let markerless = json!({
+        "icp_mean_error_mm": icp.truth.mean_mm,
+        "icp_rotation_error_deg": icp.rot_mean_deg,
+        "icp_translation_error_mm": icp.trans_mean_mm,
+        "icp_solve_ms": icp.ms,
+        "icp_perturbed_mean_error_mm": perturbed.truth.mean_mm,
+        "icp_perturbed_rotation_error_deg": perturbed.rot_mean_deg,
+        "icp_perturbed_translation_error_mm": perturbed.trans_mean_mm,
+        "icp_perturbed_solve_ms": perturbed.ms,
+        "markerless_mean_error_mm": ml.truth.mean_mm,
+        "markerless_rotation_error_deg": ml.rot_mean_deg,
+        "markerless_translation_error_mm": ml.trans_mean_mm,
+        "markerless_solve_ms": ml.ms,
+        "markerless_icp_mean_error_mm": ml_icp.truth.mean_mm,
+        "markerless_icp_rotation_error_deg": ml_icp.rot_mean_deg,
+        "markerless_icp_rotation_max_deg": ml_icp.rot_max_deg,
+        "markerless_icp_translation_error_mm": ml_icp.trans_mean_mm,
+        "markerless_icp_translation_max_mm": ml_icp.trans_max_mm,
+        "markerless_icp_solve_ms": ml_icp.ms,
+    });
+    if let (Some(all), Some(extra)) = (summary.as_object_mut(), markerless.as_object()) {
+        all.extend(extra.clone());
+    }
+    let curves: Vec<Curve> = solvers
         .iter()
         .map(|s| Curve {
             label: s.to_uppercase().replace('_', " "),

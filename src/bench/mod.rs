@@ -1,6 +1,7 @@
 //! `holorig bench ...`: benchmarks that print and save their tables.
 
 pub mod calib;
+mod calib_scene;
 #[cfg(feature = "gemm")]
 pub mod cgh;
 pub mod fusion;

@@ -141,6 +141,9 @@ fn check(clouds: &[Cloud], config: &IcpConfig) -> Result<(), CalibError> {
 
 /// Jointly refine the poses of every camera but `reference` over the overlapping `pairs`
 /// `(a, b)` (a's points matched to b's surface), from camera-to-world `initial` poses.
+/// Reaching `max_iterations` gives the poses reached with [`Status::IterationLimit`]; a pair
+/// left with too few correspondences (poses too far off, no overlap) is
+/// [`CalibError::NotConverged`].
 pub fn joint_point_to_plane(
     clouds: &[Cloud],
     initial: &[Pose],
@@ -262,13 +265,14 @@ pub fn joint_point_to_plane(
             });
         }
     }
-    Err(CalibError::NotConverged {
-        solver: "icp",
+    // Trimmed correspondences switch in and out, so the step can hover just above the
+    // tolerance: the poses reached are still the answer, marked as stopped by the limit.
+    Ok(IcpSolution {
+        poses,
         iterations: config.max_iterations,
-        reason: format!(
-            "the step is still above {} (rms {rms_m:.2e} m)",
-            config.step_tolerance
-        ),
+        correspondences: counts,
+        rms_m,
+        status: Status::IterationLimit,
     })
 }
 

@@ -1,0 +1,204 @@
+//! The markerless rows of `holorig bench calib`: the standard sim rig (Kinect-like noise) films
+//! a noise-textured box standing on the floor once; each camera's depth becomes a cropped cloud
+//! with normals for point-to-plane ICP, and its colour image feeds the feature-match start.
+
+use anyhow::{Context, Result};
+use glam::{DMat3, DVec3};
+use holorig_calib::Pose;
+use holorig_calib::icp::{self, Cloud, IcpConfig, IcpSolution};
+use holorig_calib::ransac::RansacConfig;
+use holorig_charuco::features::{OrbConfig, View};
+use holorig_charuco::lift::LiftFrame;
+use holorig_charuco::markerless::{self, PairPose};
+use holorig_charuco::texture::{centred_pose, noise_box};
+use holorig_charuco::{DepthLifter, GreyImage};
+use holorig_core::capture::Capture;
+use holorig_core::rng::Rng;
+use holorig_fusion::normals::{GridNormalConfig, GridNormalScratch, grid_normals};
+use holorig_fusion::unproject::unproject;
+use holorig_fusion::{CameraFrame, CameraModel, Status};
+use holorig_sim::rig::load_default_calibration;
+use holorig_sim::{Pacing, RigConfig, Scene, SimRig};
+
+/// The box: the size and place (centred at the cameras' aim point, 0.9 m up) the markerless
+/// test tunes its features on.
+const BOX_SIZE_M: DVec3 = DVec3::new(0.6, 0.6, 1.0);
+const BOX_CENTRE_Z_M: f64 = 0.9;
+/// The operator's region of interest (world, metres): the box and the floor around and under
+/// it, which pins the translations along the box faces that a pair shares.
+const ROI_LO_M: DVec3 = DVec3::new(-0.65, -0.65, -0.05);
+const ROI_HI_M: DVec3 = DVec3::new(0.65, 0.65, 1.45);
+
+/// Overlapping camera pairs on the rig (cameras 0-3 on the lower ring, 4-7 above them, 90 deg
+/// apart in azimuth): ring neighbours and the camera above.
+pub const PAIRS: [(usize, usize); 12] = [
+    (0, 1),
+    (1, 2),
+    (2, 3),
+    (3, 0),
+    (4, 5),
+    (5, 6),
+    (6, 7),
+    (7, 4),
+    (0, 4),
+    (1, 5),
+    (2, 6),
+    (3, 7),
+];
+
+/// The rendered rig: per camera its grey colour image, prepared depth and cropped cloud.
+pub struct Rendered {
+    /// Ground-truth depth-camera-to-world poses.
+    pub truth: Vec<Pose>,
+    lifter: DepthLifter,
+    views: Vec<(GreyImage, LiftFrame)>,
+    /// Cropped, subsampled clouds (camera frames) with normals.
+    pub clouds: Vec<Cloud>,
+}
+
+/// Render the rig once and build the clouds, at most `max_points` per camera.
+pub fn render(max_points: usize) -> Result<Rendered> {
+    let config = RigConfig {
+        pacing: Pacing::AsFastAsPossible,
+        ..RigConfig::default()
+    };
+    let pose = centred_pose(BOX_SIZE_M, DVec3::new(0.0, 0.0, BOX_CENTRE_Z_M));
+    let scene = Scene::calibration_room(noise_box(BOX_SIZE_M, pose, 0.001, 7)?);
+    let raw = load_default_calibration().context("the default device calibration")?;
+    let rig = SimRig::new(config, scene, &raw).context("the sim rig")?;
+    let lifter = DepthLifter::new(&rig.calibration);
+    let truth = rig.extrinsics();
+    let mut views = Vec::new();
+    let mut clouds = Vec::new();
+    let mut frame = CameraFrame::default();
+    let mut scratch = GridNormalScratch::default();
+    for (i, to_world) in truth.iter().enumerate() {
+        let mut cap = Capture::default();
+        rig.device(i).render(0, &mut cap);
+        let colour = cap.color.as_ref().context("the sim rig renders colour")?;
+        views.push((GreyImage::from_color(colour), lifter.prepare(&cap.depth)));
+        let model = CameraModel::new(&rig.calibration, &Pose::IDENTITY);
+        unproject(&model, i, &cap.depth, (0.1, 4.0), &mut frame);
+        grid_normals(&mut frame, &GridNormalConfig::default(), &mut scratch);
+        clouds.push(crop(&frame, to_world, max_points));
+    }
+    Ok(Rendered {
+        truth,
+        lifter,
+        views,
+        clouds,
+    })
+}
+
+/// The kept points of `frame` with a normal that fall inside the region of interest, every
+/// k-th of them so that at most `max_points` remain. `to_world` only places the region of
+/// interest in the camera's frame, as an operator's configured box would.
+fn crop(frame: &CameraFrame, to_world: &Pose, max_points: usize) -> Cloud {
+    let inside: Vec<(DVec3, DVec3)> = frame
+        .points
+        .iter()
+        .zip(&frame.normals)
+        .zip(&frame.status)
+        .filter(|(_, s)| **s == Status::Kept)
+        .map(|((p, n), _)| (p.as_dvec3(), n.as_dvec3()))
+        .filter(|(p, n)| {
+            let w = to_world.apply(*p);
+            n.length_squared() > 0.5 && w.cmpge(ROI_LO_M).all() && w.cmple(ROI_HI_M).all()
+        })
+        .collect();
+    let step = inside.len().div_ceil(max_points.max(1)).max(1);
+    let (points_m, normals) = inside.into_iter().step_by(step).unzip();
+    Cloud { points_m, normals }
+}
+
+/// A seeded perturbation of every pose but camera 0's: `deg` about a random axis and `m` along
+/// a random direction.
+pub fn perturbed(poses: &[Pose], deg: f64, m: f64, seed: u64) -> Vec<Pose> {
+    let mut rng = Rng::new(seed);
+    let mut unit = || {
+        let v = DVec3::new(rng.gaussian(), rng.gaussian(), rng.gaussian());
+        v.try_normalize().unwrap_or(DVec3::X)
+    };
+    poses
+        .iter()
+        .enumerate()
+        .map(|(c, p)| {
+            if c == 0 {
+                return *p;
+            }
+            let d = Pose {
+                rotation: DMat3::from_axis_angle(unit(), deg.to_radians()),
+                translation_m: unit() * m,
+            };
+            d.compose(p)
+        })
+        .collect()
+}
+
+/// Joint point-to-plane ICP over [`PAIRS`] from `initial`, coarse to fine: each stage's
+/// correspondence distance catches what the previous left, the last one rejects the sensor's
+/// outliers.
+pub fn refine(
+    r: &Rendered,
+    initial: &[Pose],
+    max_iterations: usize,
+) -> Result<IcpSolution, holorig_calib::CalibError> {
+    let mut poses = initial.to_vec();
+    let mut last = None;
+    let mut iterations = 0;
+    for max_distance_m in [0.08, 0.03, 0.012] {
+        let s = icp::joint_point_to_plane(
+            &r.clouds,
+            &poses,
+            &PAIRS,
+            0,
+            &IcpConfig {
+                max_distance_m,
+                max_iterations,
+                step_tolerance: 1e-6,
+                ..IcpConfig::default()
+            },
+        )?;
+        iterations += s.iterations;
+        poses.clone_from(&s.poses);
+        last = Some(s);
+    }
+    let mut s = last.ok_or(holorig_calib::CalibError::Config {
+        field: "stages",
+        message: "no ICP stage".into(),
+    })?;
+    s.iterations = iterations;
+    Ok(s)
+}
+
+/// The markerless start: pair poses from feature matches over [`PAIRS`], chained from camera
+/// 0 (poses in camera 0's frame), and the pair fits.
+pub fn markerless_start(
+    r: &Rendered,
+    features: i32,
+) -> Result<(Vec<Pose>, Vec<PairPose>), markerless::MarkerlessError> {
+    // The settings the markerless test tunes on this box (soft blobs, 30-90 deg viewpoint
+    // changes): many features at a low FAST threshold, loose ratio and distance limits, with
+    // cross-checking and RANSAC to remove what they let through.
+    let orb = OrbConfig {
+        features,
+        fast_threshold: 8,
+        max_distance: 70.0,
+        max_ratio: 0.85,
+        ..OrbConfig::default()
+    };
+    let view = |k: usize| View {
+        image: &r.views[k].0,
+        depth: &r.views[k].1,
+        lifter: &r.lifter,
+    };
+    // A pair without consensus is left out: the chain names any camera that it cuts off.
+    let pairs: Vec<PairPose> = PAIRS
+        .iter()
+        .filter_map(|&(a, b)| {
+            markerless::pair_pose((a, &view(a)), (b, &view(b)), &orb, &RansacConfig::default()).ok()
+        })
+        .collect();
+    let poses = markerless::chain(r.truth.len(), 0, &pairs, 8)?;
+    Ok((poses, pairs))
+}
