@@ -125,6 +125,10 @@ fn the_calibration_benchmark_writes_its_table_summary_and_plot() {
             "paper_gd,1,",
             "joint+icp,-,",
             "icp_from_perturbed,-,",
+            "joint+icp_unbiased,-,",
+            "icp_from_perturbed_unbiased,-,",
+            "joint+icp_noise_free,-,",
+            "icp_from_perturbed_noise_free,-,",
             "markerless_ransac,-,",
             "markerless_ransac+icp,-,",
         ],
@@ -149,10 +153,13 @@ fn the_calibration_benchmark_writes_its_table_summary_and_plot() {
             "markerless_icp_rotation_max_deg",
             "markerless_icp_translation_max_mm",
             "markerless_icp_solve_ms",
+            "icp_unbiased_mean_error_mm",
+            "icp_perturbed_noise_free_translation_error_mm",
         ],
     );
-    // The rendered rig's rows: ICP lands within a fraction of a degree and about a centimetre
-    // from any of its starts (the sim's per-device depth biases keep it off the truth).
+    // The rendered rig's rows: ICP lands within a fraction of a degree and a centimetre or two
+    // from any of its starts (the box's faces let ring pairs slide along them); on noise-free
+    // depth from the joint solution it stays within a millimetre of the truth.
     let below = |key: &str, limit: f64| {
         assert!(
             summary[key].as_f64().is_some_and(|v| v < limit),
@@ -162,7 +169,9 @@ fn the_calibration_benchmark_writes_its_table_summary_and_plot() {
     below("markerless_icp_rotation_max_deg", 0.5);
     below("markerless_icp_translation_max_mm", 20.0);
     below("icp_perturbed_rotation_error_deg", 0.3);
-    below("icp_perturbed_translation_error_mm", 12.0);
+    below("icp_perturbed_translation_error_mm", 25.0);
+    below("icp_noise_free_mean_error_mm", 1.0);
+    below("icp_noise_free_rotation_error_deg", 0.05);
     below("markerless_rotation_error_deg", 1.0);
     below("markerless_translation_error_mm", 20.0);
     assert!(

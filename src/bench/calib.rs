@@ -204,7 +204,9 @@ impl SceneSettings {
     fn of(args: &Args) -> Self {
         if args.quick {
             Self {
-                points: 4_000,
+                points: 2_000,
+                // Fewer features lose the vertical pairs' consensus (0-4 fell to 14 inliers
+                // at 6,000) and with it the upper ring's chain.
                 features: 12_000,
                 icp_iterations: 15,
             }
@@ -232,7 +234,10 @@ fn scene_rows(
         features,
         icp_iterations,
     } = SceneSettings::of(args);
-    let scene = calib_scene::render(points)?;
+    let scene = calib_scene::render(points, holorig_sim::DepthNoise::kinect(), true)?;
+    // The same cameras without the depth biases, and without any noise: depth only.
+    let unbiased = calib_scene::render(points, calib_scene::unbiased_noise(), false)?;
+    let noise_free = calib_scene::render(points, holorig_sim::DepthNoise::none(), false)?;
     anyhow::ensure!(
         scene
             .truth
@@ -244,16 +249,20 @@ fn scene_rows(
     let (fit, _) = split(&data.observations, HOLD_OUT_EVERY);
     let start = joint::solve(&fit, pc, jc).context("joint start for ICP")?;
     let perturbed = calib_scene::perturbed(&start.poses, 2.0, 0.03, args.seed);
-    // Every ICP solve takes the whole rendered rig; the feature start takes a second or more,
-    // so it is timed over at most 3 runs.
-    let runs = args.runs.max(1);
+    // Every ICP solve takes the whole rendered rig and the feature start seconds: both are
+    // timed over at most 3 runs.
+    let runs = args.runs.clamp(1, 3);
     let mut rows = Vec::new();
-    let icp_row = |solver: &'static str, from: &[Pose], runs: usize| -> Result<(Row, Vec<Pose>)> {
+    let icp_row = |solver: &'static str,
+                   scene: &calib_scene::Rendered,
+                   from: &[Pose],
+                   runs: usize|
+     -> Result<(Row, Vec<Pose>)> {
         let mut times = Vec::new();
         let mut last = None;
         for _ in 0..runs {
             let t = Instant::now();
-            let s = calib_scene::refine(&scene, from, icp_iterations)
+            let s = calib_scene::refine(scene, from, icp_iterations)
                 .with_context(|| solver.to_string())?;
             times.push(t.elapsed().as_secs_f64() * 1e3);
             last = Some(s);
@@ -264,9 +273,23 @@ fn scene_rows(
         row.status = format!("{:?}", s.status);
         Ok((row, s.poses))
     };
-    rows.push(icp_row("joint+icp", &start.poses, runs)?.0);
-    rows.push(icp_row("icp_from_perturbed", &perturbed, runs)?.0);
-    let feature_runs = runs.min(3);
+    rows.push(icp_row("joint+icp", &scene, &start.poses, runs)?.0);
+    rows.push(icp_row("icp_from_perturbed", &scene, &perturbed, runs)?.0);
+    // The same solves on the rig rendered without the depth biases: what is left of the ICP
+    // error once every camera sees the surfaces where they are.
+    rows.push(icp_row("joint+icp_unbiased", &unbiased, &start.poses, runs)?.0);
+    rows.push(icp_row("icp_from_perturbed_unbiased", &unbiased, &perturbed, runs)?.0);
+    rows.push(icp_row("joint+icp_noise_free", &noise_free, &start.poses, runs)?.0);
+    rows.push(
+        icp_row(
+            "icp_from_perturbed_noise_free",
+            &noise_free,
+            &perturbed,
+            runs,
+        )?
+        .0,
+    );
+    let feature_runs = runs;
     let mut times = Vec::new();
     let mut last = None;
     for _ in 0..feature_runs {
@@ -278,15 +301,29 @@ fn scene_rows(
     let (start, pairs) = last.context("no run")?;
     let mut row = score("markerless_ransac", data, &start, times.clone())?;
     row.iterations = pairs.len();
+    // Inliers per pair, a wrong pose (off the truth by 2 deg or 3 cm) marked: what the
+    // chain's inlier minimum separates.
+    let inliers: Vec<String> = pairs
+        .iter()
+        .map(|p| {
+            let mark = if calib_scene::pair_is_right(p, &scene.truth) {
+                ""
+            } else {
+                "(wrong)"
+            };
+            format!("{}-{}:{}{mark}", p.a, p.b, p.inliers)
+        })
+        .collect();
     row.status = format!(
-        "{} pairs, fewest inliers {}",
+        "{} pairs (chain uses >= {} inliers); inliers {}",
         pairs.len(),
-        pairs.iter().map(|p| p.inliers).min().unwrap_or(0)
+        calib_scene::MIN_PAIR_INLIERS,
+        inliers.join(" ")
     );
     rows.push(row);
     // Its time is the feature start's plus the refinement's.
     let start_ms = median(times);
-    let (mut row, _) = icp_row("markerless_ransac+icp", &start, runs)?;
+    let (mut row, _) = icp_row("markerless_ransac+icp", &scene, &start, runs)?;
     row.ms += start_ms;
     rows.push(row);
     Ok(rows)
@@ -309,11 +346,23 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row]) -> Result<()> 
          subsampled to at most {} points. ICP: joint point-to-plane over the 12 overlapping pairs (ring neighbours and \
          the camera above), correspondences within 8, then 3, then 1.2 cm, at most {} iterations a stage. `joint+icp` \
          starts from the joint corner solution (0 % outliers); `icp_from_perturbed` from it with every camera but the \
-         reference moved by 2 deg and 3 cm (seeded). `markerless_ransac`: ORB features ({} per image) matched per pair, \
-         lifted to 3D, RANSAC, chained over the pairs with most inliers (detection, matching and RANSAC timed, at most 3 \
-         runs; iterations = pairs used); `markerless_ransac+icp` refines it by ICP, its time the sum of both medians. \
+         reference moved by 2 deg and 3 cm (seeded); the ICP and markerless rows are timed over at most 3 runs. \
+         The `_unbiased` rows solve the same on the rig rendered without the sim's depth biases (per-device offset up to \
+         2 mm and scale error up to 0.05 %, 6 mm multipath at concave junctions), the `_noise_free` rows without any \
+         depth noise. Depth biases move each camera's surfaces; rigid poses cannot remove them, so a real rig's \
+         markerless result carries them (correct depth per device first). Here they are not what limits ICP: the \
+         box's flat faces leave each ring pair free to slide along the face it shares, so noise moves cameras along \
+         those directions; without noise ICP stays wherever the start put them along them. `markerless_ransac`: ORB features ({} per image) matched per pair, \
+         lifted to 3D, RANSAC, chained over the pairs with at least {} inliers, most first (detection once per camera, \
+         matching and RANSAC per pair in parallel, timed; iterations = pairs found, the status lists each pair's inliers, \
+         `(wrong)` where its pose is off the truth by 2 deg or 3 cm); `markerless_ransac+icp` refines it by ICP, its time the sum of both medians. \
          Their held-out errors map the synthetic target's held-out corners through the poses, as the other rows do.\n",
-        args.seed, args.gd_iterations, scene.points, scene.icp_iterations, scene.features
+        args.seed,
+        args.gd_iterations,
+        scene.points,
+        scene.icp_iterations,
+        scene.features,
+        calib_scene::MIN_PAIR_INLIERS
     )?;
     let header = [
         "solver",
@@ -365,6 +414,11 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row]) -> Result<()> 
         at("joint", Some(0.0))?,
         at("paper_gd", Some(0.0))?,
         at("kabsch_chain", Some(0.0))?,
+    );
+    let (unbiased, noise_free, perturbed_noise_free) = (
+        at("joint+icp_unbiased", None)?,
+        at("joint+icp_noise_free", None)?,
+        at("icp_from_perturbed_noise_free", None)?,
     );
     let (icp, perturbed, ml, ml_icp) = (
         at("joint+icp", None)?,
@@ -431,8 +485,21 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row]) -> Result<()> 
         "markerless_icp_translation_max_mm": ml_icp.trans_max_mm,
         "markerless_icp_solve_ms": ml_icp.ms,
     });
-    if let (Some(all), Some(extra)) = (summary.as_object_mut(), markerless.as_object()) {
-        all.extend(extra.clone());
+    let depth_noise = json!({
+        "icp_unbiased_mean_error_mm": unbiased.truth.mean_mm,
+        "icp_unbiased_translation_error_mm": unbiased.trans_mean_mm,
+        "icp_noise_free_mean_error_mm": noise_free.truth.mean_mm,
+        "icp_noise_free_rotation_error_deg": noise_free.rot_mean_deg,
+        "icp_noise_free_translation_error_mm": noise_free.trans_mean_mm,
+        "icp_perturbed_noise_free_rotation_error_deg": perturbed_noise_free.rot_mean_deg,
+        "icp_perturbed_noise_free_translation_error_mm": perturbed_noise_free.trans_mean_mm,
+    });
+    if let Some(all) = summary.as_object_mut() {
+        for extra in [&markerless, &depth_noise] {
+            if let Some(extra) = extra.as_object() {
+                all.extend(extra.clone());
+            }
+        }
     }
     let curves: Vec<Curve> = solvers
         .iter()

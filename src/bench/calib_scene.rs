@@ -18,7 +18,8 @@ use holorig_fusion::normals::{GridNormalConfig, GridNormalScratch, grid_normals}
 use holorig_fusion::unproject::unproject;
 use holorig_fusion::{CameraFrame, CameraModel, Status};
 use holorig_sim::rig::load_default_calibration;
-use holorig_sim::{Pacing, RigConfig, Scene, SimRig};
+use holorig_sim::{DepthNoise, Pacing, RigConfig, Scene, SimRig};
+use rayon::prelude::*;
 
 /// The box: the size and place (centred at the cameras' aim point, 0.9 m up) the markerless
 /// test tunes its features on.
@@ -28,6 +29,9 @@ const BOX_CENTRE_Z_M: f64 = 0.9;
 /// it, which pins the translations along the box faces that a pair shares.
 const ROI_LO_M: DVec3 = DVec3::new(-0.65, -0.65, -0.05);
 const ROI_HI_M: DVec3 = DVec3::new(0.65, 0.65, 1.45);
+
+/// Fewest RANSAC inliers for a pair to enter the markerless chain.
+pub const MIN_PAIR_INLIERS: usize = 20;
 
 /// Overlapping camera pairs on the rig (cameras 0-3 on the lower ring, 4-7 above them, 90 deg
 /// apart in azimuth): ring neighbours and the camera above.
@@ -51,16 +55,32 @@ pub struct Rendered {
     /// Ground-truth depth-camera-to-world poses.
     pub truth: Vec<Pose>,
     lifter: DepthLifter,
+    /// Per camera its grey colour image and prepared depth; empty when rendered without colour.
     views: Vec<(GreyImage, LiftFrame)>,
     /// Cropped, subsampled clouds (camera frames) with normals.
     pub clouds: Vec<Cloud>,
 }
 
-/// Render the rig once and build the clouds, at most `max_points` per camera.
-pub fn render(max_points: usize) -> Result<Rendered> {
+/// The sim's Kinect-like depth noise without its biases (per-device offset and scale error,
+/// multipath at concave junctions): only the random parts are left.
+pub fn unbiased_noise() -> DepthNoise {
+    DepthNoise {
+        multipath_bias_m: 0.0,
+        device_bias_max_m: 0.0,
+        device_scale_error_max: 0.0,
+        ..DepthNoise::kinect()
+    }
+}
+
+/// Render the rig once with depth noise `noise` and build the clouds, at most `max_points`
+/// per camera; with `colour` false the colour images are not rendered (no markerless start).
+pub fn render(max_points: usize, noise: DepthNoise, colour: bool) -> Result<Rendered> {
+    let defaults = RigConfig::default();
     let config = RigConfig {
         pacing: Pacing::AsFastAsPossible,
-        ..RigConfig::default()
+        noise,
+        color_resolution: defaults.color_resolution.filter(|_| colour),
+        ..defaults
     };
     let pose = centred_pose(BOX_SIZE_M, DVec3::new(0.0, 0.0, BOX_CENTRE_Z_M));
     let scene = Scene::calibration_room(noise_box(BOX_SIZE_M, pose, 0.001, 7)?);
@@ -68,20 +88,26 @@ pub fn render(max_points: usize) -> Result<Rendered> {
     let rig = SimRig::new(config, scene, &raw).context("the sim rig")?;
     let lifter = DepthLifter::new(&rig.calibration);
     let truth = rig.extrinsics();
-    let mut views = Vec::new();
-    let mut clouds = Vec::new();
-    let mut frame = CameraFrame::default();
-    let mut scratch = GridNormalScratch::default();
-    for (i, to_world) in truth.iter().enumerate() {
-        let mut cap = Capture::default();
-        rig.device(i).render(0, &mut cap);
-        let colour = cap.color.as_ref().context("the sim rig renders colour")?;
-        views.push((GreyImage::from_color(colour), lifter.prepare(&cap.depth)));
-        let model = CameraModel::new(&rig.calibration, &Pose::IDENTITY);
-        unproject(&model, i, &cap.depth, (0.1, 4.0), &mut frame);
-        grid_normals(&mut frame, &GridNormalConfig::default(), &mut scratch);
-        clouds.push(crop(&frame, to_world, max_points));
-    }
+    // Cameras render independently: in parallel.
+    let per_camera: Vec<(Option<(GreyImage, LiftFrame)>, Cloud)> = truth
+        .par_iter()
+        .enumerate()
+        .map(|(i, to_world)| {
+            let mut cap = Capture::default();
+            rig.device(i).render(0, &mut cap);
+            let view = cap
+                .color
+                .as_ref()
+                .map(|c| (GreyImage::from_color(c), lifter.prepare(&cap.depth)));
+            let (mut frame, mut scratch) = (CameraFrame::default(), GridNormalScratch::default());
+            let model = CameraModel::new(&rig.calibration, &Pose::IDENTITY);
+            unproject(&model, i, &cap.depth, (0.1, 4.0), &mut frame);
+            grid_normals(&mut frame, &GridNormalConfig::default(), &mut scratch);
+            Ok((view, crop(&frame, to_world, max_points)))
+        })
+        .collect::<Result<_>>()?;
+    let (views, clouds): (Vec<_>, _) = per_camera.into_iter().unzip();
+    let views = views.into_iter().flatten().collect();
     Ok(Rendered {
         truth,
         lifter,
@@ -173,10 +199,7 @@ pub fn refine(
 
 /// The markerless start: pair poses from feature matches over [`PAIRS`], chained from camera
 /// 0 (poses in camera 0's frame), and the pair fits.
-pub fn markerless_start(
-    r: &Rendered,
-    features: i32,
-) -> Result<(Vec<Pose>, Vec<PairPose>), markerless::MarkerlessError> {
+pub fn markerless_start(r: &Rendered, features: i32) -> Result<(Vec<Pose>, Vec<PairPose>)> {
     // The settings the markerless test tunes on this box (soft blobs, 30-90 deg viewpoint
     // changes): many features at a low FAST threshold, loose ratio and distance limits, with
     // cross-checking and RANSAC to remove what they let through.
@@ -187,18 +210,40 @@ pub fn markerless_start(
         max_ratio: 0.85,
         ..OrbConfig::default()
     };
-    let view = |k: usize| View {
-        image: &r.views[k].0,
-        depth: &r.views[k].1,
-        lifter: &r.lifter,
-    };
-    // A pair without consensus is left out: the chain names any camera that it cuts off.
-    let pairs: Vec<PairPose> = PAIRS
+    let views: Vec<View> = r
+        .views
         .iter()
-        .filter_map(|&(a, b)| {
-            markerless::pair_pose((a, &view(a)), (b, &view(b)), &orb, &RansacConfig::default()).ok()
+        .map(|(image, depth)| View {
+            image,
+            depth,
+            lifter: &r.lifter,
         })
         .collect();
-    let poses = markerless::chain(r.truth.len(), 0, &pairs, 8)?;
+    anyhow::ensure!(
+        views.len() == r.truth.len(),
+        "the markerless start needs the rig rendered with colour"
+    );
+    let pairs = markerless::pair_poses(&views, &PAIRS, &orb, &RansacConfig::default())?;
+    let poses =
+        markerless::chain(r.truth.len(), 0, &pairs, MIN_PAIR_INLIERS).with_context(|| {
+            format!(
+                "pair inliers {:?}",
+                pairs
+                    .iter()
+                    .map(|p| (p.a, p.b, p.inliers))
+                    .collect::<Vec<_>>()
+            )
+        })?;
     Ok((poses, pairs))
+}
+
+/// Whether pair `p`'s pose is within 2 deg and 3 cm of the truth's (camera-to-world `truth`).
+pub fn pair_is_right(p: &PairPose, truth: &[Pose]) -> bool {
+    let (Some(a), Some(b)) = (truth.get(p.a), truth.get(p.b)) else {
+        return false;
+    };
+    let t = a.inverse().compose(b);
+    let r = p.b_to_a.rotation.transpose() * t.rotation;
+    let cos = ((r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) / 2.0).clamp(-1.0, 1.0);
+    cos.acos().to_degrees() < 2.0 && (p.b_to_a.translation_m - t.translation_m).length() < 0.03
 }

@@ -7,7 +7,7 @@ use holorig_calib::joint::{self, JointConfig};
 use holorig_calib::kabsch::fit;
 use holorig_calib::ransac::{RansacConfig, ransac};
 use holorig_calib::synthetic::{SyntheticConfig, generate, standard_rig};
-use holorig_calib::{CalibError, Observation, Pose, Problem, ProblemConfig, kabsch};
+use holorig_calib::{CalibError, Observation, Pose, Problem, ProblemConfig, Status, kabsch};
 use holorig_core::rng::Rng;
 
 fn pose(axis: DVec3, deg: f64, t: DVec3) -> Pose {
@@ -168,7 +168,7 @@ fn non_finite_input_names_camera_and_index() {
 }
 
 #[test]
-fn joint_from_ninety_degrees_and_a_metre_off_converges_or_says_so() {
+fn joint_from_ninety_degrees_and_a_metre_off_converges_to_the_truth() {
     let (obs, truth) = rig_data();
     let p = Problem::new(&obs, &ProblemConfig::new(8)).expect("problem");
     let good = kabsch::chain(&p).expect("chain").poses;
@@ -183,18 +183,17 @@ fn joint_from_ninety_degrees_and_a_metre_off_converges_or_says_so() {
             }
         })
         .collect();
-    match joint::refine(&p, &bad, &JointConfig::default()) {
-        Ok(s) => {
-            s.poses.iter().for_each(assert_proper);
-            let errs = holorig_calib::eval::pose_errors(&s.poses, &truth, 0);
-            assert!(
-                errs.iter().all(|e| e.rotation_deg < 0.5),
-                "converged must mean right: {errs:?}"
-            );
-        }
-        Err(CalibError::NotConverged { solver, .. }) => assert_eq!(solver, "joint"),
-        Err(e) => panic!("unexpected {e}"),
-    }
+    // The corners pin every pose: Gauss-Newton from this far off still finds the truth (22
+    // iterations at the time of writing), to within the corner noise.
+    let s = joint::refine(&p, &bad, &JointConfig::default()).expect("converges");
+    assert_eq!(s.status, Status::Converged, "{} iterations", s.iterations);
+    s.poses.iter().for_each(assert_proper);
+    let errs = holorig_calib::eval::pose_errors(&s.poses, &truth, 0);
+    assert!(
+        errs.iter()
+            .all(|e| e.rotation_deg < 0.2 && e.translation_mm < 5.0),
+        "{errs:?}"
+    );
 }
 
 /// A box's surface sampled with normals, in a camera frame given by `cam_to_world`.

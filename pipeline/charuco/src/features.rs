@@ -77,25 +77,92 @@ fn orb_features(
     Ok((kp, desc))
 }
 
-/// ORB matches between images `a` and `b`, best first.
-pub fn orb_matches(
-    a: &GreyImage,
-    b: &GreyImage,
+/// One image's ORB features, detected once so that the image can be matched against any
+/// number of others.
+pub struct Features {
+    /// Keypoint pixels (OpenCV's keypoints are not shareable between threads).
+    pixels: Vec<[f64; 2]>,
+    descriptors: Mat,
+    /// Each keypoint lifted to 3D in its device's depth-camera frame (metres); `None` where
+    /// the depth has no valid sample. Empty when detected without a view.
+    pub points_m: Vec<Option<DVec3>>,
+}
+
+impl Features {
+    /// Detect the ORB features of `img`.
+    pub fn detect(img: &GreyImage, config: &OrbConfig) -> Result<Self, CvError> {
+        let (keypoints, descriptors) = orb_features(img, config.features, config.fast_threshold)?;
+        Ok(Self {
+            pixels: keypoints.iter().map(|k| pixel(&k)).collect(),
+            descriptors,
+            points_m: Vec::new(),
+        })
+    }
+
+    /// Detect the ORB features of `view`'s image and lift each through its depth; the
+    /// features without depth are dropped (they could give no 3D pair, and matching costs
+    /// the product of both sides' counts).
+    pub fn of_view(view: &View<'_>, config: &OrbConfig) -> Result<Self, CvError> {
+        let f = Self::detect(view.image, config)?;
+        let mut pixels = Vec::new();
+        let mut points_m = Vec::new();
+        let mut rows: Vec<&[u8]> = Vec::new();
+        for (i, &p) in f.pixels.iter().enumerate() {
+            let Some(point) = view.lifter.lift_pixel(view.depth, p) else {
+                continue;
+            };
+            let Ok(row) = i32::try_from(i) else {
+                break;
+            };
+            rows.push(f.descriptors.at_row::<u8>(row)?);
+            pixels.push(p);
+            points_m.push(Some(point));
+        }
+        let descriptors = if rows.is_empty() {
+            Mat::default()
+        } else {
+            Mat::from_slice_2d(&rows)?
+        };
+        Ok(Self {
+            pixels,
+            descriptors,
+            points_m,
+        })
+    }
+
+    /// Features detected.
+    pub fn len(&self) -> usize {
+        self.pixels.len()
+    }
+
+    /// Whether none were detected.
+    pub fn is_empty(&self) -> bool {
+        self.pixels.is_empty()
+    }
+}
+
+fn pixel(k: &KeyPoint) -> [f64; 2] {
+    [k.pt().x as f64, k.pt().y as f64]
+}
+
+/// Matches `(index in a, index in b, distance)` between two feature sets, best first.
+fn match_features(
+    a: &Features,
+    b: &Features,
     config: &OrbConfig,
-) -> Result<Vec<FeatureMatch>, CvError> {
-    let (ka, da) = orb_features(a, config.features, config.fast_threshold)?;
-    let (kb, db) = orb_features(b, config.features, config.fast_threshold)?;
-    if ka.is_empty() || kb.is_empty() {
+) -> Result<Vec<(usize, usize, f32)>, CvError> {
+    if a.is_empty() || b.is_empty() {
         return Ok(Vec::new());
     }
+    let (da, db) = (&a.descriptors, &b.descriptors);
     let matcher = BFMatcher::new(core::NORM_HAMMING, false)?;
     let mut knn = Vector::<Vector<core::DMatch>>::new();
-    matcher.knn_train_match(&da, &db, &mut knn, 2, &core::no_array(), false)?;
+    matcher.knn_train_match(da, db, &mut knn, 2, &core::no_array(), false)?;
     // Best match of each feature of b back in a (only when cross-checking).
     let mut back: Vec<i32> = Vec::new();
     if config.cross_check {
         let mut best = Vector::<Vector<core::DMatch>>::new();
-        matcher.knn_train_match(&db, &da, &mut best, 1, &core::no_array(), false)?;
+        matcher.knn_train_match(db, da, &mut best, 1, &core::no_array(), false)?;
         back = best
             .iter()
             .map(|v| v.get(0).map_or(-1, |m| m.train_idx))
@@ -113,19 +180,34 @@ pub fn orb_matches(
             .is_ok_and(|second| m.distance > config.max_ratio * second.distance);
         let one_sided =
             config.cross_check && back.get(m.train_idx as usize).copied() != Some(m.query_idx);
+        let (Ok(ia), Ok(ib)) = (usize::try_from(m.query_idx), usize::try_from(m.train_idx)) else {
+            continue;
+        };
         if m.distance > config.max_distance || ambiguous || one_sided {
             continue;
         }
-        let (Ok(pa), Ok(pb)) = (ka.get(m.query_idx as usize), kb.get(m.train_idx as usize)) else {
+        if ia < a.len() && ib < b.len() {
+            out.push((ia, ib, m.distance));
+        }
+    }
+    out.sort_by(|x, y| x.2.total_cmp(&y.2));
+    Ok(out)
+}
+
+/// ORB matches between images `a` and `b`, best first.
+pub fn orb_matches(
+    a: &GreyImage,
+    b: &GreyImage,
+    config: &OrbConfig,
+) -> Result<Vec<FeatureMatch>, CvError> {
+    let (fa, fb) = (Features::detect(a, config)?, Features::detect(b, config)?);
+    let mut out = Vec::new();
+    for (ia, ib, distance) in match_features(&fa, &fb, config)? {
+        let (Some(&a), Some(&b)) = (fa.pixels.get(ia), fb.pixels.get(ib)) else {
             continue;
         };
-        out.push(FeatureMatch {
-            a: [pa.pt().x as f64, pa.pt().y as f64],
-            b: [pb.pt().x as f64, pb.pt().y as f64],
-            distance: m.distance,
-        });
+        out.push(FeatureMatch { a, b, distance });
     }
-    out.sort_by(|x, y| x.distance.total_cmp(&y.distance));
     Ok(out)
 }
 
@@ -146,13 +228,24 @@ pub fn matched_points(
     b: &View<'_>,
     config: &OrbConfig,
 ) -> Result<Vec<(DVec3, DVec3)>, CvError> {
-    Ok(orb_matches(a.image, b.image, config)?
+    matched_features(
+        &Features::of_view(a, config)?,
+        &Features::of_view(b, config)?,
+        config,
+    )
+}
+
+/// [`matched_points`] from features detected once per view ([`Features::of_view`]): pairs
+/// `(point of a, point of b)`, metres, best match first.
+pub fn matched_features(
+    a: &Features,
+    b: &Features,
+    config: &OrbConfig,
+) -> Result<Vec<(DVec3, DVec3)>, CvError> {
+    Ok(match_features(a, b, config)?
         .into_iter()
-        .filter_map(|m| {
-            Some((
-                a.lifter.lift_pixel(a.depth, m.a)?,
-                b.lifter.lift_pixel(b.depth, m.b)?,
-            ))
+        .filter_map(|(ia, ib, _)| {
+            Some((a.points_m.get(ia).copied()??, b.points_m.get(ib).copied()??))
         })
         .collect())
 }

@@ -35,9 +35,77 @@ pub struct DepthLifter {
     pub min_points: usize,
 }
 
-/// A depth image's points with their colour-image positions, prepared once per frame.
+/// A depth image's points with their colour-image positions, prepared once per frame, binned
+/// by colour pixel so that a lift looks only at the points near its pixel.
 pub struct LiftFrame {
+    /// Points sorted by bin, row-major.
     points: Vec<(DVec3, [f64; 2])>,
+    /// `points[start[k]..start[k + 1]]` lie in bin `k`.
+    start: Vec<usize>,
+    /// Bins per row and rows.
+    bins: (usize, usize),
+}
+
+/// Side of a colour-pixel bin, pixels.
+const BIN_PX: f64 = 8.0;
+
+impl LiftFrame {
+    fn new(mut points: Vec<(DVec3, [f64; 2])>) -> Self {
+        // Projections are inside the colour image (non-negative); anything else would only
+        // come from a broken model and is dropped rather than binned wrongly.
+        points.retain(|(_, uv)| {
+            uv[0] >= 0.0 && uv[1] >= 0.0 && uv[0].is_finite() && uv[1].is_finite()
+        });
+        let bin = |uv: [f64; 2]| ((uv[0] / BIN_PX) as usize, (uv[1] / BIN_PX) as usize);
+        let cols = points.iter().map(|p| bin(p.1).0 + 1).max().unwrap_or(0);
+        let rows = points.iter().map(|p| bin(p.1).1 + 1).max().unwrap_or(0);
+        let key = |uv: [f64; 2]| {
+            let (x, y) = bin(uv);
+            y * cols + x
+        };
+        points.sort_by_key(|p| key(p.1));
+        let mut start = vec![0; cols * rows + 1];
+        for p in &points {
+            start[key(p.1) + 1] += 1;
+        }
+        for k in 1..start.len() {
+            start[k] += start[k - 1];
+        }
+        Self {
+            points,
+            start,
+            bins: (cols, rows),
+        }
+    }
+
+    /// The points whose colour pixel is within `radius` of `pixel`.
+    fn near(&self, pixel: [f64; 2], radius: f64) -> Vec<DVec3> {
+        let (cols, rows) = self.bins;
+        if cols == 0 || !(pixel[0].is_finite() && pixel[1].is_finite() && radius >= 0.0) {
+            return Vec::new();
+        }
+        let span = |c: f64, n: usize| {
+            let lo = ((c - radius) / BIN_PX).floor().max(0.0) as usize;
+            let hi = (((c + radius) / BIN_PX).floor().max(-1.0) as isize).min(n as isize - 1);
+            lo..(hi + 1).max(0) as usize
+        };
+        let r2 = radius * radius;
+        let mut out = Vec::new();
+        for y in span(pixel[1], rows) {
+            let xs = span(pixel[0], cols);
+            if xs.is_empty() {
+                continue;
+            }
+            let run = self.start[y * cols + xs.start]..self.start[y * cols + xs.end];
+            out.extend(
+                self.points[run]
+                    .iter()
+                    .filter(|(_, uv)| (uv[0] - pixel[0]).powi(2) + (uv[1] - pixel[1]).powi(2) <= r2)
+                    .map(|(p, _)| *p),
+            );
+        }
+        out
+    }
 }
 
 impl DepthLifter {
@@ -65,19 +133,13 @@ impl DepthLifter {
                 points.push((p, uv));
             }
         }
-        LiftFrame { points }
+        LiftFrame::new(points)
     }
 
     /// The 3D point (depth camera frame, metres) seen at colour pixel `pixel`, `None` where too
     /// few depth points surround it or they do not make a plane.
     pub fn lift_pixel(&self, frame: &LiftFrame, pixel: [f64; 2]) -> Option<DVec3> {
-        let r2 = self.radius_px * self.radius_px;
-        let near: Vec<DVec3> = frame
-            .points
-            .iter()
-            .filter(|(_, uv)| (uv[0] - pixel[0]).powi(2) + (uv[1] - pixel[1]).powi(2) <= r2)
-            .map(|(p, _)| *p)
-            .collect();
+        let near = frame.near(pixel, self.radius_px);
         let xy = self.model.color.unproject(pixel)?;
         let origin = self.color_to_depth.translation_m;
         let dir = self
@@ -176,5 +238,39 @@ mod tests {
             .collect();
         assert!(fit_plane(&line, 8).is_none());
         assert!(fit_plane(&pts[..5], 8).is_none());
+    }
+
+    #[test]
+    fn binned_neighbours_are_exactly_those_within_the_radius() {
+        let mut rng = holorig_core::rng::Rng::new(9);
+        let pts: Vec<(DVec3, [f64; 2])> = (0..3000)
+            .map(|i| {
+                (
+                    DVec3::splat(i as f64),
+                    [rng.uniform() * 200.0, rng.uniform() * 120.0],
+                )
+            })
+            .collect();
+        let frame = LiftFrame::new(pts.clone());
+        for q in [
+            [0.0, 0.0],
+            [57.3, 33.1],
+            [199.0, 119.5],
+            [250.0, 10.0],
+            [-20.0, -3.0],
+        ] {
+            for r in [0.0, 3.0, 6.0, 17.5] {
+                let mut got: Vec<f64> = frame.near(q, r).iter().map(|p| p.x).collect();
+                let mut want: Vec<f64> = pts
+                    .iter()
+                    .filter(|(_, uv)| (uv[0] - q[0]).powi(2) + (uv[1] - q[1]).powi(2) <= r * r)
+                    .map(|(p, _)| p.x)
+                    .collect();
+                got.sort_by(f64::total_cmp);
+                want.sort_by(f64::total_cmp);
+                assert_eq!(got, want, "query {q:?} radius {r}");
+            }
+        }
+        assert!(frame.near([f64::NAN, 1.0], 6.0).is_empty());
     }
 }

@@ -3,10 +3,11 @@
 //! pairs with most inliers.
 
 use crate::cv::CvError;
-use crate::features::{OrbConfig, View, matched_points};
+use crate::features::{Features, OrbConfig, View, matched_features};
 use holorig_calib::Connectivity;
 use holorig_calib::ransac::{RansacConfig, ransac};
 use holorig_calib::{CalibError, Pose};
+use rayon::prelude::*;
 
 /// One camera pair's relative pose from feature matches.
 #[derive(Clone, Debug, PartialEq)]
@@ -54,7 +55,19 @@ pub fn pair_pose(
     orb: &OrbConfig,
     config: &RansacConfig,
 ) -> Result<PairPose, MarkerlessError> {
-    let pairs: Vec<_> = matched_points(b, a, orb)?;
+    let (fa, fb) = (Features::of_view(a, orb)?, Features::of_view(b, orb)?);
+    pair_pose_from_features((ia, &fa), (ib, &fb), orb, config)
+}
+
+/// [`pair_pose`] from features detected (and lifted) once per camera with
+/// [`Features::of_view`], so that a camera in several pairs is detected once.
+pub fn pair_pose_from_features(
+    (ia, a): (usize, &Features),
+    (ib, b): (usize, &Features),
+    orb: &OrbConfig,
+    config: &RansacConfig,
+) -> Result<PairPose, MarkerlessError> {
+    let pairs = matched_features(b, a, orb)?;
     let fit = ransac(&pairs, config).map_err(|source| MarkerlessError::Pair {
         a: ia,
         b: ib,
@@ -67,6 +80,48 @@ pub fn pair_pose(
         matches: pairs.len(),
         inliers: fit.inliers.len(),
     })
+}
+
+/// The pose of every pair `(a, b)` of `pairs` (indices into `views`) that has a consensus:
+/// each view's features detected once, views and pairs in parallel. A pair without consensus
+/// is left out (the chain names any camera that this cuts off); a failed detection or match
+/// is an error.
+pub fn pair_poses(
+    views: &[View<'_>],
+    pairs: &[(usize, usize)],
+    orb: &OrbConfig,
+    config: &RansacConfig,
+) -> Result<Vec<PairPose>, MarkerlessError> {
+    if let Some(&(a, b)) = pairs
+        .iter()
+        .find(|&&(a, b)| a >= views.len() || b >= views.len())
+    {
+        return Err(MarkerlessError::Pair {
+            a,
+            b,
+            source: CalibError::Config {
+                field: "pairs",
+                message: format!("{} views", views.len()),
+            },
+        });
+    }
+    let features: Vec<Features> = views
+        .par_iter()
+        .map(|v| Features::of_view(v, orb))
+        .collect::<Result<_, _>>()?;
+    let fits: Vec<Result<PairPose, MarkerlessError>> = pairs
+        .par_iter()
+        .map(|&(a, b)| pair_pose_from_features((a, &features[a]), (b, &features[b]), orb, config))
+        .collect();
+    let mut out = Vec::new();
+    for fit in fits {
+        match fit {
+            Ok(p) => out.push(p),
+            Err(MarkerlessError::Pair { .. }) => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(out)
 }
 
 /// Every camera's pose (camera to the reference camera's frame) by chaining `pairs` over a

@@ -5,7 +5,7 @@
 use glam::DVec3;
 use holorig_calib::ransac::RansacConfig;
 use holorig_charuco::features::{OrbConfig, View};
-use holorig_charuco::markerless::pair_pose;
+use holorig_charuco::markerless::pair_poses;
 use holorig_charuco::texture::{centred_pose, noise_box};
 use holorig_charuco::{DepthLifter, GreyImage};
 use holorig_core::capture::Capture;
@@ -57,15 +57,13 @@ fn neighbouring_cameras_get_their_relative_pose_from_colour_features_alone() {
         max_ratio: 0.85,
         ..OrbConfig::default()
     };
-    for (ka, kb) in [(0usize, 2usize), (0, 1)] {
-        let (a, b) = (cams[ka], cams[kb]);
-        let p = pair_pose(
-            (a, &view(ka)),
-            (b, &view(kb)),
-            &orb,
-            &RansacConfig::default(),
-        )
-        .expect("pair pose");
+    // Camera 0 is in both pairs: its features are detected once.
+    let views: Vec<View> = (0..cams.len()).map(view).collect();
+    let fits =
+        pair_poses(&views, &[(0, 2), (0, 1)], &orb, &RansacConfig::default()).expect("pair poses");
+    assert_eq!(fits.len(), 2, "both pairs have a consensus");
+    for p in &fits {
+        let (a, b) = (cams[p.a], cams[p.b]);
         let truth = rig.cameras[a]
             .depth_to_world
             .inverse()
