@@ -483,20 +483,24 @@ fn a_target_too_small_to_detect_is_refused_naming_the_cameras() {
 }
 
 #[test]
-fn recording_and_device_sources_say_what_is_missing() {
+fn recordings_are_read_and_bad_sources_say_what_is_wrong() {
     let dir = tmp("missing-source");
     let out = dir.join("e.toml");
-    let o = rig_calibrate(&["recording", "a.mkv", "b.mkv"], &board_file(), &out, &[]);
+    // The real recording (one camera filming a room, no target): read through the recording
+    // reader, then refused, naming the camera by the serial the recording carries.
+    let real = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/k4a/pyk4a-recording.mkv");
+    let real = real.display().to_string();
+    let o = rig_calibrate(&["recording", &real], &board_file(), &out, &[]);
     fails_with(
         &o,
-        &[
-            "--source recording a.mkv b.mkv",
-            "recording reader is not in the project",
-        ],
+        &["camera 0 (001514394512)", "0 detected", "fewer than 12"],
     );
+    let o = rig_calibrate(&["recording", "a.mkv", "b.mkv"], &board_file(), &out, &[]);
+    fails_with(&o, &["a.mkv"]);
     let o = rig_calibrate(&["devices"], &board_file(), &out, &[]);
     fails_with(&o, &["--source devices", "device driver"]);
     let o = rig_calibrate(&["files"], &board_file(), &out, &[]);
     fails_with(&o, &["--source files", "files DIR"]);
+    assert!(!out.exists(), "no extrinsics written on refusal");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -115,14 +115,7 @@ pub fn run(args: &RigArgs) -> anyhow::Result<()> {
     let captured = match &source {
         Source::Sim => source::sim(&target, args.frames, args.seed)?,
         Source::Files(dir) => source::files(dir)?,
-        Source::Recording(files) => anyhow::bail!(
-            "--source recording {}: holorig cannot read Azure Kinect recordings yet (the recording reader is not in the project; a later issue adds it). Export the frames as a capture directory and use --source files DIR",
-            files
-                .iter()
-                .map(|f| f.display().to_string())
-                .collect::<Vec<_>>()
-                .join(" ")
-        ),
+        Source::Recording(files) => source::recordings(files, args.frames)?,
         Source::Devices => anyhow::bail!(
             "--source devices: holorig cannot drive Azure Kinect devices yet (the device driver's capture path is not in the project; a later issue adds it). Use --source files DIR with captured frames, or --source sim"
         ),

@@ -6,7 +6,7 @@ use glam::DVec3;
 use holorig_charuco::texture::{centred_pose, sim_box};
 use holorig_charuco::{GreyImage, Target};
 use holorig_core::camera::DeviceCalibration;
-use holorig_core::capture::{Capture, DepthImage};
+use holorig_core::capture::{Capture, ColorImage, DepthImage};
 use holorig_core::image_io;
 use holorig_core::transform::RigidTransform;
 use holorig_k4a_calibration::{ColorResolution, DepthMode, RawCalibration};
@@ -23,7 +23,7 @@ pub enum Source {
     Sim,
     /// A directory of saved capture sets.
     Files(PathBuf),
-    /// Azure Kinect recordings (not readable yet).
+    /// Azure Kinect recordings (.mkv), one per camera in rig order.
     Recording(Vec<PathBuf>),
     /// Connected Azure Kinect devices (not drivable yet).
     Devices,
@@ -58,6 +58,24 @@ pub struct Frame {
     pub depth: DepthImage,
     /// Where the colour image came from, for messages.
     pub color_name: String,
+}
+
+impl Frame {
+    /// A frame from a capture's colour image (BGRA) and depth.
+    fn from_capture(color: &ColorImage, depth: DepthImage, color_name: String) -> Self {
+        Frame {
+            grey: GreyImage::from_color(color),
+            rgb: Some(
+                color
+                    .bgra
+                    .chunks_exact(4)
+                    .flat_map(|p| [p[2], p[1], p[0]])
+                    .collect(),
+            ),
+            depth,
+            color_name,
+        }
+    }
 }
 
 /// One camera's calibration and frames.
@@ -128,18 +146,7 @@ pub fn sim(target: &Target, frames: usize, seed: u64) -> anyhow::Result<Captured
                     let mut cap = Capture::default();
                     device.render(f, &mut cap);
                     let color = cap.color.unwrap_or_default();
-                    Frame {
-                        grey: GreyImage::from_color(&color),
-                        rgb: Some(
-                            color
-                                .bgra
-                                .chunks_exact(4)
-                                .flat_map(|p| [p[2], p[1], p[0]])
-                                .collect(),
-                        ),
-                        depth: cap.depth,
-                        color_name: format!("sim camera {i} frame {f}"),
-                    }
+                    Frame::from_capture(&color, cap.depth, format!("sim camera {i} frame {f}"))
                 })
                 .collect();
             CameraCaptures {
@@ -202,6 +209,78 @@ pub struct ManifestPose {
     pub rotation: [f64; 9],
     /// Metres.
     pub translation_m: [f64; 3],
+}
+
+/// The first `frames` captures of each recording (`files[k]` from camera k), with the
+/// calibration each recording carries. Every recording must have the same depth mode and
+/// colour resolution, colour and depth in every capture used.
+pub fn recordings(files: &[PathBuf], frames: usize) -> anyhow::Result<Captured> {
+    use holorig_core::source::RgbdSource;
+    use holorig_k4a_record::{Pacing as Play, RecordedSource, Recording};
+    let mut cameras = Vec::new();
+    let mut modes = None;
+    eprintln!(
+        "source recording: {} file(s) x {frames} frame(s)",
+        files.len()
+    );
+    for (k, path) in files.iter().enumerate() {
+        let name = path.display();
+        let rec = Recording::open_file(path).with_context(|| format!("{name}"))?;
+        let info = rec.info();
+        let (Some(depth_mode), Some(color_resolution)) = (info.depth_mode, info.color_resolution)
+        else {
+            bail!("{name}: the recording has no depth track or no colour track");
+        };
+        match modes {
+            None => modes = Some((depth_mode, color_resolution)),
+            Some(m) if m != (depth_mode, color_resolution) => bail!(
+                "{name}: {} with {} colour, but {} is {} with {} colour: every camera must record the same modes",
+                depth_mode.sdk_name(),
+                color_resolution.sdk_name(),
+                files[0].display(),
+                m.0.sdk_name(),
+                m.1.sdk_name()
+            ),
+            Some(_) => {}
+        }
+        let calibration_json = rec
+            .info()
+            .calibration_json()
+            .map(|b| String::from_utf8_lossy(b).into_owned())
+            .with_context(|| format!("{name}: no calibration.json attachment"))?;
+        let serial = Some(info.serial.clone()).filter(|s| !s.is_empty());
+        let mut source = RecordedSource::new(rec, Play::AsFastAsPossible)
+            .with_context(|| format!("{name}"))?
+            .with_camera_index(k);
+        let calibration = source.calibration().clone();
+        source.start()?;
+        let mut out = Vec::new();
+        for f in 0..frames {
+            let mut cap = Capture::default();
+            source
+                .next_capture(std::time::Duration::from_secs(10), &mut cap)
+                .with_context(|| format!("{name}: capture {f}"))?;
+            let Some(color) = cap.color.as_ref() else {
+                bail!("{name}: capture {f} has no colour image");
+            };
+            let color_name = format!("{name} capture {f}");
+            out.push(Frame::from_capture(color, cap.depth, color_name));
+        }
+        eprintln!("  camera {k}: {name}: {} frame(s)", out.len());
+        cameras.push(CameraCaptures {
+            serial,
+            calibration,
+            calibration_json,
+            frames: out,
+        });
+    }
+    let (depth_mode, color_resolution) = modes.context("--source recording: no file given")?;
+    Ok(Captured {
+        cameras,
+        truth: None,
+        depth_mode,
+        color_resolution,
+    })
 }
 
 /// The manifest's file name inside a capture directory.
