@@ -497,8 +497,15 @@ fn recordings_are_read_and_bad_sources_say_what_is_wrong() {
     );
     let o = rig_calibrate(&["recording", "a.mkv", "b.mkv"], &board_file(), &out, &[]);
     fails_with(&o, &["a.mkv"]);
+    // Through the real SDK; this machine has no camera.
     let o = rig_calibrate(&["devices"], &board_file(), &out, &[]);
-    fails_with(&o, &["--source devices", "device driver"]);
+    fails_with(
+        &o,
+        &[
+            "--source devices",
+            "no device: 0 Azure Kinect devices installed",
+        ],
+    );
     let o = rig_calibrate(&["files"], &board_file(), &out, &[]);
     fails_with(&o, &["--source files", "files DIR"]);
     assert!(!out.exists(), "no extrinsics written on refusal");

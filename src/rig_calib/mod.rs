@@ -116,9 +116,7 @@ pub fn run(args: &RigArgs) -> anyhow::Result<()> {
         Source::Sim => source::sim(&target, args.frames, args.seed)?,
         Source::Files(dir) => source::files(dir)?,
         Source::Recording(files) => source::recordings(files, args.frames)?,
-        Source::Devices => anyhow::bail!(
-            "--source devices: holorig cannot drive Azure Kinect devices yet (the device driver's capture path is not in the project; a later issue adds it). Use --source files DIR with captured frames, or --source sim"
-        ),
+        Source::Devices => source::devices(args.frames)?,
     };
     if let Some(dir) = &args.save_captures {
         source::save(&captured, dir)?;

@@ -283,6 +283,44 @@ pub fn recordings(files: &[PathBuf], frames: usize) -> anyhow::Result<Captured> 
     })
 }
 
+/// `frames` captures from every Azure Kinect installed, each streaming standalone in the
+/// default modes (NFOV unbinned depth, 720p BGRA colour, 30 fps), in the SDK's device order.
+pub fn devices(frames: usize) -> anyhow::Result<Captured> {
+    let config = holorig_k4a::DeviceConfig::default();
+    let depth_mode = config.depth.unwrap_or_default();
+    let color_resolution = config.color.map(|c| c.resolution).unwrap_or_default();
+    eprintln!("source devices: opening every installed Azure Kinect, {frames} frame(s) each");
+    let grabbed = holorig_k4a::grab(&config, frames, std::time::Duration::from_secs(2))
+        .context("--source devices")?;
+    let mut cameras = Vec::new();
+    for (k, g) in grabbed.into_iter().enumerate() {
+        let mut out = Vec::new();
+        for (f, cap) in g.captures.into_iter().enumerate() {
+            let Some(color) = cap.color.as_ref() else {
+                bail!(
+                    "device {} (camera {k}): capture {f} has no colour image",
+                    g.serial
+                );
+            };
+            let color_name = format!("device {} capture {f}", g.serial);
+            out.push(Frame::from_capture(color, cap.depth, color_name));
+        }
+        eprintln!("  camera {k}: device {}: {} frame(s)", g.serial, out.len());
+        cameras.push(CameraCaptures {
+            serial: Some(g.serial),
+            calibration: g.calibration,
+            calibration_json: g.calibration_json,
+            frames: out,
+        });
+    }
+    Ok(Captured {
+        cameras,
+        truth: None,
+        depth_mode,
+        color_resolution,
+    })
+}
+
 /// The manifest's file name inside a capture directory.
 pub const MANIFEST: &str = "captures.json";
 

@@ -6,7 +6,7 @@
 //! functions at the top, tested without a camera.
 
 use crate::config::{ColorFormat, ConfigError, DeviceConfig, Fps, SyncRole};
-use crate::{K4aError, Sdk};
+use crate::{Grabbed, K4aError, Sdk};
 use holorig_core::camera::DeviceCalibration;
 use holorig_core::capture::{Capture, ColorImage};
 use holorig_core::pixel::PixelError;
@@ -428,18 +428,25 @@ impl Device {
         Ok(normalize_serial(&String::from_utf8_lossy(&buf)).to_string())
     }
 
-    /// The device's raw calibration blob (the JSON of `calibration.json`).
+    /// The device's raw calibration blob, parsed (the JSON of `calibration.json`).
     pub fn raw_calibration(&self) -> Result<RawCalibration, DeviceError> {
+        let text = self.raw_calibration_json()?;
+        Ok(RawCalibration::parse(
+            &text,
+            &format!("device {}", self.serial),
+        )?)
+    }
+
+    /// The device's raw calibration blob as the JSON text it stores.
+    pub fn raw_calibration_json(&self) -> Result<String, DeviceError> {
         let api = self.sdk.raw().api();
         let buf = self.read_buffer("k4a_device_get_raw_calibration", |p, size| {
             // SAFETY: as in `read_serial`.
             unsafe { api.k4a_device_get_raw_calibration(self.handle, p, size) }
         })?;
-        let text = String::from_utf8_lossy(&buf);
-        Ok(RawCalibration::parse(
-            text.trim_end_matches('\0'),
-            &format!("device {}", self.serial),
-        )?)
+        Ok(String::from_utf8_lossy(&buf)
+            .trim_end_matches('\0')
+            .to_string())
     }
 
     /// The calibration in `config`'s depth mode and colour resolution, in holorig's model.
@@ -746,6 +753,45 @@ impl RgbdSource for K4aDevice {
         out.camera_index = self.camera_index;
         Ok(())
     }
+}
+
+/// Open every installed device (in the SDK's order), stream each standalone with `config`,
+/// take `frames` captures from each (waiting up to `timeout` for each) and stop it. Fails
+/// with [`DeviceError::NoDevice`] when none is installed.
+pub fn grab(
+    config: &DeviceConfig,
+    frames: usize,
+    timeout: Duration,
+) -> Result<Vec<Grabbed>, DeviceError> {
+    let installed = installed_count()?;
+    if installed == 0 {
+        return Err(DeviceError::NoDevice {
+            installed,
+            wanted: "any device".into(),
+            found: Vec::new(),
+        });
+    }
+    let mut out = Vec::new();
+    for index in 0..installed {
+        let mut device = Device::open(index)?;
+        let calibration_json = device.raw_calibration_json()?;
+        let calibration = device.calibration(config)?;
+        device.start(config)?;
+        let mut captures = Vec::with_capacity(frames);
+        for _ in 0..frames {
+            let mut cap = Capture::default();
+            device.get_capture(timeout, &mut cap)?;
+            captures.push(cap);
+        }
+        device.stop();
+        out.push(Grabbed {
+            serial: device.serial().to_string(),
+            calibration_json,
+            calibration,
+            captures,
+        });
+    }
+    Ok(out)
 }
 
 #[cfg(test)]

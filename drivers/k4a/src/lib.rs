@@ -20,8 +20,38 @@ pub mod sdk;
 pub use calibration::{Camera, SdkCalibration};
 pub use config::{ColorConfig, ColorFormat, DeviceConfig, Fps, SyncRole};
 #[cfg(not(k4a_headers_missing))]
-pub use device::{Device, DeviceError, K4aDevice};
+pub use device::{Device, DeviceError, K4aDevice, grab};
 pub use sdk::Sdk;
+
+/// One device's frames taken by `grab`, for offline jobs (calibration).
+#[derive(Debug)]
+pub struct Grabbed {
+    /// Serial number.
+    pub serial: String,
+    /// The raw calibration JSON the device stores.
+    pub calibration_json: String,
+    /// Its calibration in the grab's modes.
+    pub calibration: holorig_core::camera::DeviceCalibration,
+    /// The captures, in order.
+    pub captures: Vec<holorig_core::capture::Capture>,
+}
+
+/// Built without the SDK's headers no device function is bound: the stand-in of `grab`
+/// reports why (loading the SDK says where the headers were looked for).
+#[cfg(k4a_headers_missing)]
+pub fn grab(
+    _config: &DeviceConfig,
+    _frames: usize,
+    _timeout: std::time::Duration,
+) -> Result<Vec<Grabbed>, K4aError> {
+    match Sdk::get() {
+        Err(e) => Err(e),
+        Ok(sdk) => Err(K4aError::MissingFunction {
+            library: sdk.k4a_path().to_string(),
+            function: "k4a_device_open",
+        }),
+    }
+}
 
 /// Why an SDK operation failed.
 #[derive(Debug, thiserror::Error)]
