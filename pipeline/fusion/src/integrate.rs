@@ -43,35 +43,6 @@ impl WorldCloud {
         self.cloud.push(position, color, normal);
         self.cameras.push(camera);
     }
-
-    /// Append `frame`'s kept pixels among `pixels` (indices into its grid) moved into the
-    /// world frame by `model`.
-    pub fn push_pixels(&mut self, model: &CameraModel, frame: &CameraFrame, pixels: &[u32]) {
-        let camera = camera_id(frame.camera);
-        for &i in pixels {
-            let i = i as usize;
-            if frame.status.get(i) == Some(&Status::Kept) {
-                let (p, c, n) = (frame.points[i], frame.colors[i], frame.normals[i]);
-                self.push(model.to_world(p), c, model.rotate_to_world(n), camera);
-            }
-        }
-    }
-
-    /// Append camera-frame points (`positions`, `colors`, `normals` of equal length) moved
-    /// into the world frame by `model`.
-    pub fn push_camera_points(
-        &mut self,
-        model: &CameraModel,
-        camera: usize,
-        positions: &[Vec3],
-        colors: &[[u8; 3]],
-        normals: &[Vec3],
-    ) {
-        let camera = camera_id(camera);
-        for ((p, c), n) in positions.iter().zip(colors).zip(normals) {
-            self.push(model.to_world(*p), *c, model.rotate_to_world(*n), camera);
-        }
-    }
 }
 
 fn camera_id(camera: usize) -> u8 {
