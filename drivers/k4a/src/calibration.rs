@@ -99,13 +99,7 @@ mod imp {
                 api.k4a_calibration_2d_to_2d.is_ok(),
             ),
         ];
-        match checks.iter().find(|(_, ok)| !ok) {
-            Some((function, _)) => Err(K4aError::MissingFunction {
-                library: sdk.k4a_path().to_string(),
-                function,
-            }),
-            None => Ok(()),
-        }
+        sdk.require(&checks)
     }
 
     pub(super) fn intrinsics(c: &ffi::k4a_calibration_camera_t) -> Result<Intrinsics, K4aError> {

@@ -275,13 +275,7 @@ fn require(sdk: &Sdk) -> Result<(), K4aError> {
         ("k4a_image_release", api.k4a_image_release.is_ok()),
         ("k4a_image_get_buffer", api.k4a_image_get_buffer.is_ok()),
     ];
-    match checks.iter().find(|(_, ok)| !ok) {
-        Some((function, _)) => Err(K4aError::MissingFunction {
-            library: sdk.k4a_path().to_string(),
-            function,
-        }),
-        None => Ok(()),
-    }
+    sdk.require(&checks)
 }
 
 fn sdk() -> Result<Sdk, DeviceError> {

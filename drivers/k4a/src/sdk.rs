@@ -31,6 +31,20 @@ impl Sdk {
     pub fn k4a_path(&self) -> &str {
         self.0.k4a_path()
     }
+
+    /// `Ok` when every function in `checks` (name, whether the loaded library has it) is
+    /// there; else the first missing one, before any call (the generated table would panic
+    /// on calling it).
+    #[cfg_attr(k4a_headers_missing, allow(dead_code))]
+    pub(crate) fn require(&self, checks: &[(&'static str, bool)]) -> Result<(), crate::K4aError> {
+        match checks.iter().find(|(_, ok)| !ok) {
+            Some((function, _)) => Err(crate::K4aError::MissingFunction {
+                library: self.k4a_path().to_string(),
+                function,
+            }),
+            None => Ok(()),
+        }
+    }
 }
 
 /// Route the SDK's log (errors and worse) to stderr through [`on_message`] instead of its own
