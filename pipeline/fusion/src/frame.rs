@@ -314,4 +314,24 @@ mod tests {
         assert_eq!((c.get(Status::Kept), c.get(Status::Floor)), (1, 1));
         assert_eq!(c.get(Status::NoDepth), 19);
     }
+
+    #[test]
+    fn counts_match_a_plain_count_on_a_mixed_grid() {
+        // Every status, from a seeded sequence, on a grid whose size is not a multiple of 4.
+        let mut f = CameraFrame::default();
+        f.reset(0, 641, 67);
+        let mut x = 0x2545_f491_u32;
+        for s in &mut f.status {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            *s = Status::ALL[x as usize % Status::ALL.len()];
+        }
+        let c = f.counts();
+        for s in Status::ALL {
+            let plain = f.status.iter().filter(|&&t| t == s).count();
+            assert_eq!(c.get(s), plain, "{s:?}");
+        }
+        assert_eq!(c.total(), f.len());
+    }
 }
