@@ -2,6 +2,14 @@
 //!
 //! - [`FileSink`]: writes each presented frame as 8-bit PNGs, one per wavelength plane.
 //! - [`NullOutput`]: accepts and counts frames (benchmarks, allocation tests).
+//! - [`raw::RawSink`]: appends frames to one raw stream file (layout in [`raw`]).
+//! - [`window::WindowOutput`]: a borderless fullscreen window on the SLM's monitor, drawn 1:1
+//!   with wgpu, optionally colour-sequential.
+//! - [`serial::LineControl`]: the SLM's controller over a serial line ([`serial::SlmControl`]).
+
+pub mod raw;
+pub mod serial;
+pub mod window;
 
 use holorig_core::image_io::write_gray8;
 use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
