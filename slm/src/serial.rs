@@ -339,3 +339,35 @@ impl SlmControl for LineControl {
         Ok(SlmStatus { fields })
     }
 }
+
+/// A [`crate::window::LaserSwitch`] that tells the SLM's controller each sub-frame's wavelength
+/// (`WL <nm>`), so it switches its phase calibration (and, on drivers that have one, the laser
+/// output) in step with a colour-sequential window.
+pub struct ControlSwitch<C: SlmControl> {
+    /// The controller.
+    pub control: C,
+    /// Name of the output in errors.
+    pub output: String,
+}
+
+impl<C: SlmControl> crate::window::LaserSwitch for ControlSwitch<C> {
+    fn select(
+        &mut self,
+        _index: usize,
+        wavelength_m: f64,
+    ) -> Result<(), holorig_core::slm::SlmError> {
+        let nm = (wavelength_m * 1e9).round();
+        if !(nm.is_finite() && nm >= 1.0 && nm <= u32::MAX as f64) {
+            return Err(holorig_core::slm::SlmError::Io {
+                output: self.output.clone(),
+                message: format!("wavelength {wavelength_m} m cannot be sent in nanometres"),
+            });
+        }
+        self.control
+            .set_wavelength_nm(nm as u32)
+            .map_err(|e| holorig_core::slm::SlmError::Io {
+                output: self.output.clone(),
+                message: e.to_string(),
+            })
+    }
+}

@@ -362,7 +362,11 @@ impl Gpu {
             compatible_surface: None,
             apply_limit_buckets: false,
         }))
-        .map_err(|e| WindowError::Gpu(format!("no Vulkan adapter: {e}")))?;
+        .map_err(|e| {
+            WindowError::Gpu(format!(
+                "no Vulkan adapter ({e}); without a GPU, Mesa's lavapipe provides one"
+            ))
+        })?;
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("slm-window"),
             required_limits: wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits()),

@@ -1,6 +1,7 @@
 //! The serial SLM control against a device played on the master side of a real pseudo-terminal.
 
-use holorig_slm::serial::{LineControl, LineSettings, SerialError, SlmControl};
+use holorig_slm::serial::{ControlSwitch, LineControl, LineSettings, SerialError, SlmControl};
+use holorig_slm::window::LaserSwitch;
 use std::io::{BufRead, BufReader, Write};
 use std::os::fd::{FromRawFd, OwnedFd};
 use std::sync::mpsc::{Sender, channel};
@@ -225,4 +226,39 @@ fn a_missing_or_busy_port_is_named() {
         matches!(&e, SerialError::Busy { path, .. } if *path == pty.path),
         "{e}"
     );
+}
+
+#[test]
+fn the_control_switch_sends_each_sub_frames_wavelength() {
+    let pty = openpty();
+    let (tx, rx) = channel();
+    let dev = device(
+        pty.master,
+        |_, line| {
+            let reply = if line == "WL 450" {
+                "ERR WL no blue laser\n".to_string()
+            } else {
+                format!("OK {}\n", keyword(line))
+            };
+            vec![(Duration::ZERO, reply)]
+        },
+        tx,
+    );
+    let mut switch = ControlSwitch {
+        control: LineControl::open(&pty.path, settings(2)).expect("open"),
+        output: "viewer0".into(),
+    };
+    switch.select(0, 638e-9).expect("red");
+    switch.select(1, 520.2e-9).expect("green");
+    let e = switch.select(2, 450e-9).expect_err("refused");
+    assert!(
+        e.to_string().contains("viewer0") && e.to_string().contains("no blue laser"),
+        "{e}"
+    );
+    assert!(switch.select(0, f64::NAN).is_err());
+    drop(switch);
+    drop(pty._slave);
+    dev.join().expect("device");
+    let seen: Vec<String> = rx.iter().collect();
+    assert_eq!(seen, ["WL 638", "WL 520", "WL 450"]);
 }

@@ -375,6 +375,18 @@ fn patterns_are_shown_pixel_exact_on_the_named_monitor() {
         },
         texture.size(),
     );
+    let wrong = out.device().create_texture(&wgpu::TextureDescriptor {
+        label: Some("rgba"),
+        size: texture.size(),
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: wgpu::TextureFormat::Rgba8Unorm,
+        usage: wgpu::TextureUsages::COPY_SRC,
+        view_formats: &[],
+    });
+    let e = out.present_textures(&[&wrong]).expect_err("not R8Unorm");
+    assert!(e.to_string().contains("Rgba8Unorm"), "{e}");
     out.present_textures(&[&texture])
         .expect("present a texture");
     capture
@@ -399,6 +411,8 @@ fn patterns_are_shown_pixel_exact_on_the_named_monitor() {
     let calls = Arc::new(Mutex::new(Vec::new()));
     let problems = Arc::new(Mutex::new(Vec::new()));
     let mut cfg = config(MonitorSelector::Index(0));
+    // Without vsync too: presentation is immediate but still complete and in order.
+    cfg.vsync = false;
     cfg.luts = luts;
     cfg.colour_sequential = Some(ColourSequential {
         laser_switch: Box::new(Recorder {
