@@ -6,7 +6,9 @@
 //! blocks of one capture (colour, depth and IR sharing a timestamp) into a [`RawCapture`];
 //! [`Decoder`] turns one into a [`holorig_core::capture::Capture`] (BGRA colour, depth in
 //! millimetres, IR). [`RecordedSource`] plays a recording as an
-//! [`holorig_core::source::RgbdSource`].
+//! [`holorig_core::source::RgbdSource`]. [`RecordingWriter`] writes recordings in the same
+//! layout (BGRA, MJPG, NV12 or YUY2 colour, b16g depth and IR, the calibration attachment, the
+//! tags libk4arecord's playback reads).
 //!
 //! Damaged files give a [`RecordError`] with the byte offset and the element; captures before
 //! the damage are still delivered. Element sizes are checked against their parent and the file's
@@ -16,12 +18,14 @@ pub mod decode;
 pub mod ebml;
 mod recording;
 mod source;
+mod writer;
 
 pub use decode::Decoder;
 pub use recording::{
     ColorFormat, ImuSample, RawCapture, RawFrame, Recording, RecordingInfo, TrackInfo, TrackKind,
 };
 pub use source::{Pacing, RecordedSource};
+pub use writer::{Frames, Image, RecordingHeader, RecordingWriter, WiredSync};
 
 /// Why a recording could not be read.
 #[derive(Debug, thiserror::Error)]
@@ -65,6 +69,20 @@ pub enum RecordError {
         /// What is wrong.
         reason: String,
     },
+    /// A capture handed to the writer does not fit the recording (wrong size, a track the
+    /// header has not, a timestamp before the start offset or not after the previous one).
+    #[error("{track} image of capture {index}: {reason}")]
+    Frame {
+        /// COLOR, DEPTH or IR (or `capture` for the capture as a whole).
+        track: &'static str,
+        /// Index of the capture in the recording being written, from 0.
+        index: u64,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The header given to the writer is not one the Azure Kinect records.
+    #[error("recording header: {0}")]
+    Header(String),
     /// The recording has no calibration attachment.
     #[error("the recording has no calibration attachment")]
     NoCalibration,

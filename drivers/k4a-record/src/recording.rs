@@ -850,10 +850,9 @@ fn finish_info(info: &mut RecordingInfo) -> Result<(), RecordError> {
         .and_then(DepthMode::parse)
         .or_else(|| {
             let t = info.track(TrackKind::Depth)?;
-            DepthMode::ALL.into_iter().find(|m| {
-                let k = RawCalibrationless::depth_size(*m);
-                k == (t.width, t.height)
-            })
+            DepthMode::ALL
+                .into_iter()
+                .find(|m| mode_size::depth(*m) == (t.width, t.height))
         });
     if let Some(t) = info.track(TrackKind::Color).cloned() {
         let mode = info.tag("K4A_COLOR_MODE").unwrap_or("").to_string();
@@ -880,17 +879,18 @@ fn finish_info(info: &mut RecordingInfo) -> Result<(), RecordError> {
             .or_else(|| {
                 ColorResolution::ALL
                     .into_iter()
-                    .find(|r| RawCalibrationless::color_size(*r) == (w, h))
+                    .find(|r| mode_size::color(*r) == (w, h))
             });
     }
     Ok(())
 }
 
 /// Image sizes of the modes (the calibration crate keeps its geometry private).
-struct RawCalibrationless;
+pub(crate) mod mode_size {
+    use holorig_k4a_calibration::{ColorResolution, DepthMode};
 
-impl RawCalibrationless {
-    fn depth_size(m: DepthMode) -> (u32, u32) {
+    /// Depth (and IR) image width and height, pixels.
+    pub(crate) fn depth(m: DepthMode) -> (u32, u32) {
         match m {
             DepthMode::NfovBinned => (320, 288),
             DepthMode::NfovUnbinned => (640, 576),
@@ -899,7 +899,8 @@ impl RawCalibrationless {
         }
     }
 
-    fn color_size(r: ColorResolution) -> (u32, u32) {
+    /// Colour image width and height, pixels.
+    pub(crate) fn color(r: ColorResolution) -> (u32, u32) {
         match r {
             ColorResolution::R720p => (1280, 720),
             ColorResolution::R1080p => (1920, 1080),

@@ -3,92 +3,13 @@
 //! must read identically in ours: depth pixel-exact, colour bytes, IR, device timestamps,
 //! calibration intrinsics.
 
+mod common;
+
+use common::{sdk, sdk_read};
 use holorig_k4a_record::{RawCapture, Recording};
 use k4a_sys::bindings::*;
 use std::ffi::CString;
 use std::path::{Path, PathBuf};
-
-fn sdk() -> k4a_sys::Sdk {
-    k4a_sys::Sdk::load().expect("the Azure Kinect SDK loads (./scripts/test fetches it)")
-}
-
-/// One image of an SDK capture: bytes and device timestamp (microseconds).
-#[derive(Debug, Default, PartialEq)]
-struct SdkImage {
-    bytes: Vec<u8>,
-    timestamp_us: u64,
-}
-
-#[derive(Debug, Default)]
-struct SdkCapture {
-    color: Option<SdkImage>,
-    depth: Option<SdkImage>,
-    ir: Option<SdkImage>,
-}
-
-struct SdkRecording {
-    captures: Vec<SdkCapture>,
-    calibration: Option<k4a_calibration_t>,
-    start_offset_us: u32,
-}
-
-/// Everything the SDK's playback gives for `path`.
-fn sdk_read(sdk: &k4a_sys::Sdk, path: &Path) -> SdkRecording {
-    let api = sdk.api();
-    let cpath = CString::new(path.to_str().unwrap()).unwrap();
-    let mut pb: k4a_playback_t = std::ptr::null_mut();
-    // SAFETY: a valid C string and out-pointer; every handle obtained is released below.
-    unsafe {
-        assert_eq!(
-            api.k4a_playback_open(cpath.as_ptr(), &mut pb),
-            k4a_result_t::K4A_RESULT_SUCCEEDED
-        );
-        let mut c = k4a_calibration_t::default();
-        // A recording written without a device has no calibration: the SDK fails here.
-        let calibration = (api.k4a_playback_get_calibration(pb, &mut c)
-            == k4a_result_t::K4A_RESULT_SUCCEEDED)
-            .then_some(c);
-        let mut config = k4a_record_configuration_t::default();
-        assert_eq!(
-            api.k4a_playback_get_record_configuration(pb, &mut config),
-            k4a_result_t::K4A_RESULT_SUCCEEDED
-        );
-        let mut captures = Vec::new();
-        loop {
-            let mut cap: k4a_capture_t = std::ptr::null_mut();
-            let r = api.k4a_playback_get_next_capture(pb, &mut cap);
-            if r != k4a_stream_result_t::K4A_STREAM_RESULT_SUCCEEDED {
-                break;
-            }
-            let get = |img: k4a_image_t| {
-                if img.is_null() {
-                    return None;
-                }
-                let n = api.k4a_image_get_size(img);
-                let p = api.k4a_image_get_buffer(img);
-                let bytes = std::slice::from_raw_parts(p, n).to_vec();
-                let timestamp_us = api.k4a_image_get_device_timestamp_usec(img);
-                api.k4a_image_release(img);
-                Some(SdkImage {
-                    bytes,
-                    timestamp_us,
-                })
-            };
-            captures.push(SdkCapture {
-                color: get(api.k4a_capture_get_color_image(cap)),
-                depth: get(api.k4a_capture_get_depth_image(cap)),
-                ir: get(api.k4a_capture_get_ir_image(cap)),
-            });
-            api.k4a_capture_release(cap);
-        }
-        api.k4a_playback_close(pb);
-        SdkRecording {
-            captures,
-            calibration,
-            start_offset_us: config.start_timestamp_offset_usec,
-        }
-    }
-}
 
 /// Our reader against the SDK's, capture by capture.
 fn compare(path: &Path) -> usize {
@@ -97,7 +18,7 @@ fn compare(path: &Path) -> usize {
     let mut rec = Recording::open_file(path).expect("ours opens it");
     assert_eq!(
         rec.info().start_offset_ns / 1000,
-        u64::from(theirs.start_offset_us)
+        u64::from(theirs.config.start_timestamp_offset_usec)
     );
     let mut raw = RawCapture::default();
     let mut n = 0;
