@@ -6,6 +6,7 @@ mod cgh_cmd;
 mod demo;
 mod devices;
 mod inspect;
+mod record;
 mod rig_calib;
 
 use clap::{Parser, Subcommand};
@@ -58,6 +59,8 @@ enum Command {
     /// Extrinsic calibration with the ChArUco target: the whole rig (`calibrate --source sim
     /// --board BOARD.toml --out extrinsics.toml`), or detection in single images (`detect`).
     Calibrate(calibrate::CalibrateArgs),
+    /// Record Azure Kinect recordings (.mkv, one per camera) from the sim or the devices.
+    Record(record::RecordArgs),
     /// The Azure Kinects on USB: serial, port path, speed, host controller, and warnings for
     /// cameras that share a controller or run at USB 2 speed.
     Devices {
@@ -202,6 +205,7 @@ fn main() -> std::process::ExitCode {
         Command::Cgh(args) => cgh_cmd::run(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::Calibrate(args) => calibrate::run(&args),
+        Command::Record(args) => record::run(&args),
         Command::Devices { json } => devices::run(json),
         Command::Bench {
             what:

@@ -112,29 +112,40 @@ pub struct Captured {
     pub color_resolution: ColorResolution,
 }
 
-/// Render `frames` capture sets of the standard synthetic rig (Kinect depth noise, seed
-/// `seed`) filming `target` at the rig's centre.
-pub fn sim(target: &Target, frames: usize, seed: u64) -> anyhow::Result<Captured> {
+/// The standard synthetic rig (Kinect depth noise, seed `seed`, as fast as it renders)
+/// filming `target` at the rig's centre in the calibration room.
+pub fn target_rig(target: &Target, seed: u64) -> anyhow::Result<SimRig> {
     let Some(size) = target.cuboid_size_m else {
-        bail!("--source sim films a cuboid target; the board file describes a planar board");
+        bail!("the sim films a cuboid target; the board file describes a planar board");
     };
     let config = RigConfig {
         seed,
         pacing: Pacing::AsFastAsPossible,
         ..RigConfig::default()
     };
-    let depth_mode = config.depth_mode;
-    let color_resolution = config.color_resolution.unwrap_or_default();
     let pose = centred_pose(size, DVec3::new(0.0, 0.0, config.target_height_m));
     let scene = Scene::calibration_room(sim_box(target, pose, 0.001)?);
     let raw = load_default_calibration()?;
+    Ok(SimRig::new(config, scene, &raw)?)
+}
+
+/// The Azure Kinect raw calibration JSON the sim's cameras use, as text.
+pub fn sim_calibration_json() -> anyhow::Result<String> {
     let json_path = default_calibration_paths()
         .into_iter()
         .find(|p| p.is_file())
         .context("the Azure Kinect calibration the sim uses")?;
-    let calibration_json = std::fs::read_to_string(&json_path)
-        .with_context(|| format!("{}: cannot read", json_path.display()))?;
-    let rig = SimRig::new(config, scene, &raw)?;
+    std::fs::read_to_string(&json_path)
+        .with_context(|| format!("{}: cannot read", json_path.display()))
+}
+
+/// Render `frames` capture sets of the standard synthetic rig (Kinect depth noise, seed
+/// `seed`) filming `target` at the rig's centre.
+pub fn sim(target: &Target, frames: usize, seed: u64) -> anyhow::Result<Captured> {
+    let rig = target_rig(target, seed).context("--source sim")?;
+    let depth_mode = rig.config.depth_mode;
+    let color_resolution = rig.config.color_resolution.unwrap_or_default();
+    let calibration_json = sim_calibration_json()?;
     let n = rig.cameras.len();
     eprintln!("source sim: rendering {n} cameras x {frames} frame(s)");
     let cameras = (0..n)

@@ -1,0 +1,217 @@
+//! `holorig record`: Azure Kinect recordings (k4arecorder's .mkv layout, one file per camera)
+//! from the synthetic rig or from every installed Azure Kinect, so that anything that reads
+//! recordings can run from files.
+
+use crate::rig_calib::source;
+use anyhow::{Context, Result, bail};
+use holorig_config::RigFile;
+use holorig_core::capture::Capture;
+use holorig_k4a_record::{ColorFormat, RecordingHeader, RecordingWriter, WiredSync};
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// Options of `holorig record`.
+#[derive(clap::Args, Debug)]
+pub struct RecordArgs {
+    /// `sim` (the synthetic rig) or `devices` (every installed Azure Kinect).
+    #[arg(long, value_parser = ["sim", "devices"])]
+    pub source: String,
+    /// Directory for the recordings, `camK-SERIAL.mkv` (created when missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Captures per camera.
+    #[arg(long, conflicts_with = "duration")]
+    pub frames: Option<u64>,
+    /// Seconds per camera (captures = seconds x frame rate, rounded up).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Rig file for the sim (the demo's; its seed, ring and noise).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Seed of the sim (overrides the rig file's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Film this calibration target (a board file) in the calibration room instead of the
+    /// person: the scene `holorig calibrate --source sim` uses, with the same seed.
+    #[arg(long)]
+    pub board: Option<PathBuf>,
+}
+
+/// Captures per camera when neither --frames nor --duration is given.
+const DEFAULT_FRAMES: u64 = 30;
+
+/// Run `holorig record`.
+pub fn run(args: &RecordArgs) -> Result<()> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    match args.source.as_str() {
+        "sim" => record_sim(args),
+        _ => record_devices(args),
+    }
+}
+
+/// Captures for `--frames` / `--duration` at `fps`.
+fn frame_count(args: &RecordArgs, fps: f64) -> Result<u64> {
+    let n = match (args.frames, args.duration) {
+        (Some(n), _) => n,
+        // Less a nanosecond of slack: 0.1 s at 30 fps is 3 captures, not 4 from rounding.
+        (None, Some(s)) if s > 0.0 && s.is_finite() => (s * fps - 1e-9).ceil() as u64,
+        (None, Some(s)) => bail!("--duration {s}: must be a positive number of seconds"),
+        (None, None) => DEFAULT_FRAMES,
+    };
+    if n == 0 {
+        bail!("--frames must be at least 1");
+    }
+    Ok(n)
+}
+
+/// The file of camera `index`: `camK-SERIAL.mkv` (characters outside [A-Za-z0-9_-] of the
+/// serial as `_`).
+pub fn file_name(index: usize, serial: &str) -> String {
+    let s: String = serial
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    format!("cam{index}-{s}.mkv")
+}
+
+/// Write `captures` (pulled until `None`) as the recording at `path`; the start offset is the
+/// first capture's device timestamp. Returns the captures written.
+fn write_file(
+    path: &Path,
+    mut header: RecordingHeader,
+    mut next: impl FnMut(&mut Capture) -> Result<bool>,
+) -> Result<u64> {
+    let name = path.display();
+    let mut cap = Capture::default();
+    if !next(&mut cap)? {
+        bail!("{name}: no capture to record");
+    }
+    header.start_offset_us = cap.device_timestamp_us;
+    let mut w = RecordingWriter::create_file(path, &header).with_context(|| format!("{name}"))?;
+    loop {
+        w.write_capture(&cap).with_context(|| format!("{name}"))?;
+        if !next(&mut cap)? {
+            break;
+        }
+    }
+    let n = w.captures_written();
+    w.finish().with_context(|| format!("{name}"))?;
+    Ok(n)
+}
+
+fn record_sim(args: &RecordArgs) -> Result<()> {
+    let rig = match &args.board {
+        Some(board) => {
+            let target = holorig_charuco::Target::from_file(board)?;
+            source::target_rig(&target, args.seed.unwrap_or(1))?
+        }
+        None => {
+            let mut file = match &args.config {
+                Some(p) => RigFile::load(p)?,
+                None => RigFile::default(),
+            };
+            if let Some(s) = args.seed {
+                file.sim.seed = s;
+            }
+            file.validate("command line")?;
+            crate::demo::sim_rig(&file, None)?
+        }
+    };
+    let frames = frame_count(args, rig.config.fps)?;
+    let json = source::sim_calibration_json()?.into_bytes();
+    let n = rig.cameras.len();
+    let color = rig.config.color_resolution.map(|r| (ColorFormat::Bgra, r));
+    eprintln!(
+        "holorig record: {n} synthetic cameras x {frames} capture(s) into {}",
+        args.out.display()
+    );
+    let results: Vec<Result<(PathBuf, u64)>> = (0..n)
+        .into_par_iter()
+        .map(|k| {
+            let truth = &rig.cameras[k];
+            let path = args.out.join(file_name(k, &truth.serial));
+            // Camera 0 is the rig's master; the others its subordinates, staggered.
+            let (sync, delay) = match (k, truth.sync_delay_us) {
+                (0, _) => (WiredSync::Master, 0),
+                (_, d) => (WiredSync::Subordinate, u32::try_from(d)?),
+            };
+            let header = RecordingHeader {
+                serial: truth.serial.clone(),
+                depth_mode: Some(rig.config.depth_mode),
+                color,
+                ir: false,
+                fps: rig.config.fps.round() as u32,
+                sync,
+                depth_delay_off_color_us: 0,
+                subordinate_delay_off_master_us: delay,
+                start_offset_us: 0,
+                calibration_json: Some(json.clone()),
+            };
+            let mut device = rig.device(k);
+            let mut f = 0;
+            let written = write_file(&path, header, |cap| {
+                if f == frames {
+                    return Ok(false);
+                }
+                device.render(f, cap);
+                f += 1;
+                Ok(true)
+            })?;
+            eprintln!(
+                "  camera {k} ({}): {written} capture(s) -> {}",
+                truth.serial,
+                path.display()
+            );
+            Ok((path, written))
+        })
+        .collect();
+    for r in results {
+        r?;
+    }
+    Ok(())
+}
+
+fn record_devices(args: &RecordArgs) -> Result<()> {
+    let config = holorig_k4a::DeviceConfig::default();
+    let frames = frame_count(args, config.fps.hz() as f64)?;
+    eprintln!(
+        "holorig record: every installed Azure Kinect x {frames} capture(s) into {}",
+        args.out.display()
+    );
+    let grabbed = holorig_k4a::grab(&config, frames as usize, std::time::Duration::from_secs(2))
+        .context("--source devices")?;
+    // The device layer hands colour over as BGRA whatever the camera streams.
+    let color = config.color.map(|c| (ColorFormat::Bgra, c.resolution));
+    for (k, g) in grabbed.into_iter().enumerate() {
+        let path = args.out.join(file_name(k, &g.serial));
+        let header = RecordingHeader {
+            serial: g.serial.clone(),
+            depth_mode: config.depth,
+            color,
+            ir: g.captures.first().is_some_and(|c| c.ir.is_some()),
+            fps: config.fps.hz(),
+            sync: WiredSync::Standalone,
+            depth_delay_off_color_us: config.depth_delay_off_color_us,
+            subordinate_delay_off_master_us: 0,
+            start_offset_us: 0,
+            calibration_json: Some(g.calibration_json.into_bytes()),
+        };
+        let mut caps = g.captures.into_iter();
+        let written = write_file(&path, header, |cap| {
+            Ok(caps.next().map(|c| *cap = c).is_some())
+        })?;
+        eprintln!(
+            "  camera {k} ({}): {written} capture(s) -> {}",
+            g.serial,
+            path.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,138 @@
+//! `holorig record` end to end: the sim recorded into one file per camera, each read back by
+//! `holorig inspect` (serial, captures, modes) and by the reader (frames equal to the sim's:
+//! depth and colour exact, device timestamps); `--source devices` without a camera fails with
+//! the SDK's no-device error.
+
+use holorig_core::capture::Capture;
+use holorig_k4a_record::{Decoder, RawCapture, Recording};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn holorig(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_holorig"))
+        .args(args)
+        .output()
+        .expect("run holorig")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("holorig-record-{}-{name}", std::process::id()));
+    std::fs::remove_dir_all(&d).ok();
+    d
+}
+
+fn record(out: &Path, extra: &[&str]) {
+    let mut args = vec!["record", "--source", "sim", "--out", out.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let o = holorig(&args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("8 synthetic cameras"), "{err}");
+}
+
+/// The rig `holorig record --source sim --seed SEED` films (the demo's default rig file).
+fn sim_rig(seed: u64) -> holorig_sim::SimRig {
+    let file = holorig_config::RigFile::default();
+    holorig_sim::SimRig::standard(holorig_sim::RigConfig {
+        seed,
+        ring_radius_m: file.sim.ring_radius_m,
+        ..Default::default()
+    })
+    .expect("the sim rig")
+}
+
+#[test]
+fn sim_recordings_inspect_and_read_back_as_the_sims_frames() {
+    let out = tmp("sim");
+    record(&out, &["--frames", "3", "--seed", "3"]);
+    let rig = sim_rig(3);
+    for (k, truth) in rig.cameras.iter().enumerate() {
+        let path = out.join(format!("cam{k}-{}.mkv", truth.serial));
+        let o = holorig(&["inspect", path.to_str().unwrap(), "--json"]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+        assert_eq!(v["serial"], truth.serial.as_str());
+        assert_eq!(v["captures"], 3);
+        assert_eq!(v["depth_mode"], "NFOV_UNBINNED");
+        assert_eq!(v["color_format"], "BGRA");
+        assert_eq!(v["color_resolution"], "720P");
+        assert_eq!(v["has_calibration"], true);
+        assert!(v["read_error"].is_null(), "{v}");
+        let sync = if k == 0 { "MASTER" } else { "SUBORDINATE" };
+        let tags = v["tags"].as_array().unwrap();
+        assert!(
+            tags.iter()
+                .any(|t| t[0] == "K4A_WIRED_SYNC_MODE" && t[1] == sync),
+            "camera {k}: {tags:?}"
+        );
+
+        // The frames: exactly what the sim renders for this camera.
+        let mut rec = Recording::open_file(&path).unwrap();
+        let dec = Decoder::new(rec.info());
+        let mut dev = rig.device(k);
+        let (mut raw, mut got, mut want) = (
+            RawCapture::default(),
+            Capture::default(),
+            Capture::default(),
+        );
+        for f in 0..3 {
+            assert!(
+                rec.next_raw(&mut raw, true).unwrap(),
+                "camera {k} capture {f}"
+            );
+            dec.decode(&raw, &mut got).unwrap();
+            dev.render(f, &mut want);
+            assert_eq!(
+                got.device_timestamp_us, want.device_timestamp_us,
+                "camera {k} capture {f}"
+            );
+            assert!(
+                got.depth.data_mm == want.depth.data_mm,
+                "camera {k} capture {f}: depth"
+            );
+            assert!(got.color == want.color, "camera {k} capture {f}: colour");
+        }
+        assert!(!rec.next_raw(&mut raw, false).unwrap());
+    }
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn duration_sets_the_capture_count() {
+    let out = tmp("duration");
+    // 0.1 s at 30 fps: 3 captures.
+    record(&out, &["--duration", "0.1"]);
+    let rec = std::fs::read_dir(&out).unwrap().count();
+    assert_eq!(rec, 8);
+    let o = holorig(&[
+        "inspect",
+        out.join("cam0-SIM000000001.mkv").to_str().unwrap(),
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(v["captures"], 3);
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn devices_without_a_camera_fail_with_the_sdks_no_device_error() {
+    let out = tmp("devices");
+    let o = holorig(&[
+        "record",
+        "--source",
+        "devices",
+        "--out",
+        out.to_str().unwrap(),
+        "--frames",
+        "1",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("--source devices")
+            && err.contains("no device: 0 Azure Kinect devices installed"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read_dir(&out).map(|d| d.count()).unwrap_or(0), 0);
+    std::fs::remove_dir_all(&out).ok();
+}
