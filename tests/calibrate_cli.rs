@@ -511,3 +511,43 @@ fn recordings_are_read_and_bad_sources_say_what_is_wrong() {
     assert!(!out.exists(), "no extrinsics written on refusal");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn recordings_of_the_sim_calibrate_as_the_sim_does() {
+    // `holorig record` films the target scene `--source sim` uses; calibrating from those files
+    // must see the same frames and so solve the same poses.
+    let dir = tmp("recorded");
+    let rec_dir = dir.join("recordings");
+    let o = Command::new(env!("CARGO_BIN_EXE_holorig"))
+        .args(["record", "--source", "sim", "--board", s(&board_file())])
+        .args(["--seed", "2", "--frames", "1", "--out", s(&rec_dir)])
+        .output()
+        .expect("run holorig");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&rec_dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    // camK-...: rig order is the index order (single digits here).
+    files.sort();
+    assert_eq!(files.len(), 8);
+    let mut source = vec!["recording"];
+    source.extend(files.iter().map(|p| s(p)));
+    let from_files = dir.join("files.toml");
+    let o = rig_calibrate(&source, &board_file(), &from_files, &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let from_sim = dir.join("sim.toml");
+    let o = rig_calibrate(&["sim"], &board_file(), &from_sim, &["--seed", "2"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for (k, (a, b)) in poses(&from_files).iter().zip(poses(&from_sim)).enumerate() {
+        assert!(
+            a.rotation.abs_diff_eq(b.rotation, 1e-9),
+            "camera {k}: {a:?} vs {b:?}"
+        );
+        assert!(
+            (a.translation_m - b.translation_m).length() < 1e-9,
+            "camera {k}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
