@@ -303,10 +303,12 @@ impl<R: Read + Seek> Recording<R> {
             ..Default::default()
         };
         let mut tag_targets: Vec<(Option<u64>, String, String)> = Vec::new();
+        let mut seeks = Vec::new();
         let mut pos = seg.data;
         while pos < seg.end {
             let h = src.header(pos, seg.end)?;
             match h.id {
+                id::SEEK_HEAD => read_seek_head(&mut src, &h, seg.data, &mut seeks)?,
                 id::INFO => read_info(&mut src, &h, &mut info)?,
                 id::TRACKS => read_tracks(&mut src, &h, &mut info)?,
                 id::ATTACHMENTS => read_attachments(&mut src, &h, &mut info)?,
@@ -318,6 +320,36 @@ impl<R: Read + Seek> Recording<R> {
                 _ => {}
             }
             pos = h.end;
+        }
+        // Remuxers (mkvmerge, ffmpeg) put Tags and Attachments after the clusters and list
+        // them in the SeekHead. Such trailing elements are read when they are whole; in a
+        // recording cut short they are gone, and its frames must still play, so a missing or
+        // damaged one is skipped rather than refused.
+        for &(el, at) in &seeks {
+            if at < info.first_cluster || at >= seg.end {
+                continue;
+            }
+            let Ok(h) = src.header(at, seg.end) else {
+                continue;
+            };
+            if h.id != el {
+                continue;
+            }
+            match el {
+                id::TAGS => {
+                    let mut more = Vec::new();
+                    if read_tags(&mut src, &h, &mut more).is_ok() {
+                        tag_targets.append(&mut more);
+                    }
+                }
+                id::ATTACHMENTS => {
+                    let mut more = RecordingInfo::default();
+                    if read_attachments(&mut src, &h, &mut more).is_ok() {
+                        info.attachments.append(&mut more.attachments);
+                    }
+                }
+                _ => {}
+            }
         }
         info.tags = tag_targets
             .iter()
@@ -617,6 +649,14 @@ impl<R: Read + Seek> Recording<R> {
         let time_ns = u64::try_from(ticks * i128::from(self.info.timestamp_scale_ns))
             .map_err(|_| bad("block timestamp overflows"))?;
         let lacing = (flags >> 1) & 3;
+        if lacing != 0 && matches!(kind, TrackKind::Color | TrackKind::Depth | TrackKind::Ir) {
+            // k4arecorder writes one image per block; a laced image block would be read as one
+            // frame made of several, so it is refused here with its place in the file.
+            return Err(bad(&format!(
+                "laced {} block: the image tracks hold one frame per block",
+                kind.name()
+            )));
+        }
         if lacing != 0 {
             // Laced frames: the payload holds several; lace sizes are only needed to split them,
             // which IMU samples (fixed 40 bytes) do not need, so skip the size fields.
@@ -684,6 +724,38 @@ fn each_child<R: Read + Seek>(
         f(src, c)?;
     }
     Ok(())
+}
+
+/// The SeekHead's entries as (element ID, absolute byte offset); positions are relative to the
+/// Segment's data, which starts at `segment_data`.
+fn read_seek_head<R: Read + Seek>(
+    src: &mut Src<R>,
+    h: &Header,
+    segment_data: u64,
+    out: &mut Vec<(u32, u64)>,
+) -> Result<(), RecordError> {
+    each_child(src, h, |src, seek| {
+        if seek.id != id::SEEK {
+            return Ok(());
+        }
+        let (mut el, mut at) = (None, None);
+        each_child(src, &seek, |src, c| {
+            match c.id {
+                id::SEEK_ID if c.len() <= 4 => {
+                    let mut b = Vec::new();
+                    src.bytes(&c, &mut b)?;
+                    el = Some(b.iter().fold(0u32, |a, &x| (a << 8) | u32::from(x)));
+                }
+                id::SEEK_POSITION => at = Some(src.uint(&c)?),
+                _ => {}
+            }
+            Ok(())
+        })?;
+        if let (Some(el), Some(at)) = (el, at) {
+            out.push((el, segment_data.saturating_add(at)));
+        }
+        Ok(())
+    })
 }
 
 fn read_info<R: Read + Seek>(

@@ -16,9 +16,6 @@ use holorig_k4a_calibration::{ColorResolution, DepthMode};
 use std::io::{Seek, SeekFrom, Write};
 use std::path::Path;
 
-const SEEK: u32 = 0x4DBB;
-const SEEK_ID: u32 = 0x53AB;
-const SEEK_POSITION: u32 = 0x53AC;
 const MUXING_APP: u32 = 0x4D80;
 const WRITING_APP: u32 = 0x5741;
 const DURATION: u32 = 0x4489;
@@ -665,11 +662,11 @@ fn track_entry(b: &mut Vec<u8>, t: &Track, period_ns: u64) {
 fn seek_head(b: &mut Vec<u8>, entries: &[(u32, u64)]) {
     master(b, id::SEEK_HEAD, |b| {
         for &(el, pos) in entries {
-            master(b, SEEK, |b| {
+            master(b, id::SEEK, |b| {
                 let mut idb = Vec::with_capacity(4);
                 put_id(&mut idb, el);
-                binary(b, SEEK_ID, &idb);
-                put_id(b, SEEK_POSITION);
+                binary(b, id::SEEK_ID, &idb);
+                put_id(b, id::SEEK_POSITION);
                 put_size(b, 8);
                 b.extend_from_slice(&pos.to_be_bytes());
             });

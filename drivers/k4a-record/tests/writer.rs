@@ -159,6 +159,23 @@ fn sdk_calibration(
     c
 }
 
+/// `c` with the intrinsic parameters past each camera's `parameter_count` zeroed: the SDK
+/// leaves those slots as it found them (stack garbage in its playback), so they carry nothing.
+fn used_parameters_only(mut c: k4a_calibration_t) -> k4a_calibration_t {
+    for cam in [
+        &mut c.depth_camera_calibration,
+        &mut c.color_camera_calibration,
+    ] {
+        let used = cam.intrinsics.parameter_count as usize;
+        // SAFETY: both union views are 15 plain f32s.
+        let v = unsafe { &mut cam.intrinsics.parameters.v };
+        for x in v.iter_mut().skip(used) {
+            *x = 0.0;
+        }
+    }
+    c
+}
+
 fn calibration_bytes(c: &k4a_calibration_t) -> &[u8] {
     // SAFETY: k4a_calibration_t is plain old data (floats, ints, enums); read as bytes.
     unsafe {
@@ -213,10 +230,17 @@ fn sdk_reads_ours(path: &Path, h: &RecordingHeader, caps: &[Capture]) {
         assert!(!cfg.color_track_enabled && !cfg.ir_track_enabled);
         k4a_color_resolution_t::K4A_COLOR_RESOLUTION_OFF
     };
-    let want = sdk_calibration(&sdk, &calibration_json(), depth_mode, color_res);
-    let got = theirs
-        .calibration
-        .expect("k4a_playback_get_calibration succeeds");
+    let want = used_parameters_only(sdk_calibration(
+        &sdk,
+        &calibration_json(),
+        depth_mode,
+        color_res,
+    ));
+    let got = used_parameters_only(
+        theirs
+            .calibration
+            .expect("k4a_playback_get_calibration succeeds"),
+    );
     assert!(
         calibration_bytes(&got) == calibration_bytes(&want),
         "the playback's calibration differs from k4a_calibration_get_from_raw's"
