@@ -57,4 +57,10 @@ pub trait RgbdSource: Send {
 
     /// Wait up to `timeout` for the next capture and write it into `out`, reusing its buffers.
     fn next_capture(&mut self, timeout: Duration, out: &mut Capture) -> Result<(), SourceError>;
+
+    /// Times the device was reopened after it was lost (a source that reacquires its device
+    /// counts them). Default: 0.
+    fn reacquired(&self) -> u64 {
+        0
+    }
 }

@@ -10,6 +10,7 @@
 //! timestamp against the reference camera's) and the offsets follow the fitted drift, so sets
 //! keep forming over hours although device clocks differ by hundreds of ppm.
 
+use crate::clock::{ClockError, ClockEstimate, ClockModel, ClockSample, estimate};
 use crate::drift::DriftTracker;
 use holorig_core::capture::Capture;
 use holorig_core::pool::{Pool, Pooled};
@@ -81,6 +82,47 @@ pub struct GroupingConfig {
     pub max_wait: Duration,
     /// Incomplete sets.
     pub incomplete: IncompletePolicy,
+    /// Estimate the offsets from the first frames instead of using `offsets_us` as given
+    /// (which then stand only for cameras left without an estimate).
+    pub warm_up: Option<WarmUp>,
+}
+
+/// Where the offsets come from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Offsets {
+    /// Known (the sim's truth, or a calibrated rig), microseconds per camera.
+    Given(Vec<i64>),
+    /// Estimated from the first frames (see [`crate::clock`]).
+    Estimate(WarmUp),
+}
+
+/// The warm-up phase: the first frames are only timed, not grouped, and estimate the offsets.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WarmUp {
+    /// The rig's timing (period, sync delays, reference camera, fewest frames per camera).
+    pub model: ClockModel,
+    /// Frames per camera the warm-up waits for.
+    pub frames: usize,
+    /// Longest the warm-up waits after its first frame; then cameras with at least
+    /// `model.min_samples` frames are estimated and the others keep their given offsets.
+    pub max_wait: Duration,
+}
+
+impl WarmUp {
+    /// A warm-up for a rig at `fps` with the given sync delays (camera 0 the reference):
+    /// ten frames per camera, at least three, at most two seconds.
+    pub fn for_rig(sync_delays_us: Vec<i64>, fps: f64) -> Self {
+        Self {
+            model: ClockModel {
+                period_us: 1e6 / fps,
+                sync_delays_us,
+                reference: 0,
+                min_samples: 3,
+            },
+            frames: 10,
+            max_wait: Duration::from_secs(2),
+        }
+    }
 }
 
 impl GroupingConfig {
@@ -96,6 +138,20 @@ impl GroupingConfig {
             incomplete: IncompletePolicy::Emit {
                 min_cameras: n.div_ceil(2).max(1),
             },
+            warm_up: None,
+        }
+    }
+
+    /// Defaults for `n` cameras at `fps` ([`Self::for_rig`]) with the offsets given or estimated
+    /// (then the sync delays stand in for cameras left without an estimate).
+    pub fn with_offsets(offsets: Offsets, fps: f64) -> Self {
+        match offsets {
+            Offsets::Given(o) => Self::for_rig(o, fps),
+            Offsets::Estimate(w) => {
+                let mut c = Self::for_rig(w.model.sync_delays_us.clone(), fps);
+                c.warm_up = Some(w);
+                c
+            }
         }
     }
 }
@@ -117,6 +173,8 @@ pub struct GroupStats {
     pub unknown_camera: u64,
     /// Missing frames filled from the camera's previous frame.
     pub filled: u64,
+    /// Frames used only to estimate the clock offsets (the warm-up's).
+    pub warm_up: u64,
 }
 
 /// Most capture sets the grouper keeps open at once.
@@ -142,6 +200,17 @@ pub struct Grouper {
     previous: Vec<Option<(Capture, i64)>>,
     /// Buffers for filled frames.
     fill_pool: Pool<Capture>,
+    /// The warm-up while it lasts.
+    warm: Option<Warming>,
+    /// The clock estimate, once the warm-up ended.
+    clock: Option<Result<ClockEstimate, ClockError>>,
+}
+
+struct Warming {
+    config: WarmUp,
+    samples: Vec<Vec<ClockSample>>,
+    /// The first frame's arrival: the host epoch of the samples.
+    first: Option<Instant>,
 }
 
 impl Grouper {
@@ -159,7 +228,6 @@ impl Grouper {
             |set: &mut CaptureSet| set.captures.iter_mut().for_each(|c| *c = None),
         );
         Self {
-            config,
             pool,
             pending: Default::default(),
             next_sequence: 0,
@@ -168,7 +236,57 @@ impl Grouper {
             drift: None,
             previous: (0..n).map(|_| None).collect(),
             fill_pool: Pool::new(2 * n.max(1), 0, Capture::default),
+            warm: config.warm_up.clone().map(|w| Warming {
+                samples: (0..n).map(|_| Vec::with_capacity(w.frames)).collect(),
+                config: w,
+                first: None,
+            }),
+            clock: None,
+            config,
         }
+    }
+
+    /// True while the first frames are only timed (the warm-up).
+    pub fn warming_up(&self) -> bool {
+        self.warm.is_some()
+    }
+
+    /// The clock estimate, once the warm-up has ended (`None` before, or without a warm-up).
+    pub fn clock(&self) -> Option<&Result<ClockEstimate, ClockError>> {
+        self.clock.as_ref()
+    }
+
+    /// Time one warm-up frame; ends the warm-up when every camera has its frames.
+    fn warm_up(&mut self, msg: &CaptureMsg) {
+        let Some(w) = self.warm.as_mut() else { return };
+        self.stats.warm_up += 1;
+        let first = *w.first.get_or_insert(msg.arrived);
+        let k = msg.capture.camera_index;
+        if let Some(s) = w.samples.get_mut(k)
+            && s.len() < w.config.frames
+        {
+            s.push(ClockSample {
+                device_us: msg.capture.device_timestamp_us as i64,
+                host_us: msg.arrived.saturating_duration_since(first).as_micros() as i64,
+            });
+        }
+        if w.samples.iter().all(|s| s.len() >= w.config.frames) {
+            self.end_warm_up();
+        }
+    }
+
+    /// Estimate from what the warm-up has and use it.
+    fn end_warm_up(&mut self) {
+        let Some(w) = self.warm.take() else { return };
+        let result = estimate(&w.samples, &w.config.model);
+        if let Ok(e) = &result {
+            for (o, e) in self.config.offsets_us.iter_mut().zip(&e.offsets_us) {
+                if let Some(e) = e {
+                    *o = *e;
+                }
+            }
+        }
+        self.clock = Some(result);
     }
 
     /// Track each camera's clock against camera `reference` (the master) over the last
@@ -228,6 +346,10 @@ impl Grouper {
 
     /// Add one capture; sets that become ready are passed to `emit`, oldest first.
     pub fn push(&mut self, msg: CaptureMsg, emit: &mut impl FnMut(Pooled<CaptureSet>)) {
+        if self.warm.is_some() {
+            self.warm_up(&msg);
+            return;
+        }
         let k = msg.capture.camera_index;
         let Some(&offset) = self.config.offsets_us.get(k) else {
             self.stats.unknown_camera += 1;
@@ -300,6 +422,12 @@ impl Grouper {
 
     /// Let incomplete sets that have waited longer than `max_wait` go.
     pub fn poll(&mut self, now: Instant, emit: &mut impl FnMut(Pooled<CaptureSet>)) {
+        if let Some(w) = &self.warm
+            && w.first
+                .is_some_and(|t| now.saturating_duration_since(t) >= w.config.max_wait)
+        {
+            self.end_warm_up();
+        }
         while let Some(i) = self.oldest() {
             let waited = self.pending[i]
                 .as_ref()

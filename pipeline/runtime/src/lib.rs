@@ -10,6 +10,7 @@
 //! frame with back-face selection and obliquity weighting, the Fresnel CGH and phase-only
 //! encoding ([`viewer`]). [`rig`] wires them between RGB-D sources and SLM outputs.
 
+pub mod clock;
 pub mod drift;
 pub mod fuse;
 pub mod group;

@@ -122,6 +122,10 @@ impl RgbdSource for Reacquiring {
         &self.calibration
     }
 
+    fn reacquired(&self) -> u64 {
+        self.reopened
+    }
+
     fn start(&mut self) -> Result<(), SourceError> {
         self.started = true;
         match self.source.as_mut() {

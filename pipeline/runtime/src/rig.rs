@@ -1,6 +1,7 @@
 //! The whole chain wired up: sources -> capture sets -> fusion -> per viewer (map, cull,
 //! weight, CGH, encode) -> SLM outputs, each stage on its own thread.
 
+use crate::clock::{ClockError, ClockEstimate};
 use crate::fuse::{CameraModel, FusedCloud, Fuser, FusionConfig};
 use crate::group::{CaptureMsg, CaptureSet, GroupStats, Grouper, GroupingConfig};
 use crate::link::Link;
@@ -116,6 +117,9 @@ struct GroupCounters {
     duplicate: AtomicU64,
     unknown_camera: AtomicU64,
     filled: AtomicU64,
+    warm_up: AtomicU64,
+    /// The clock estimate, stored once when the warm-up ends.
+    clock: Mutex<Option<Result<ClockEstimate, ClockError>>>,
 }
 
 impl GroupCounters {
@@ -130,6 +134,17 @@ impl GroupCounters {
         self.unknown_camera
             .store(s.unknown_camera, Ordering::Relaxed);
         self.filled.store(s.filled, Ordering::Relaxed);
+        self.warm_up.store(s.warm_up, Ordering::Relaxed);
+    }
+
+    /// Keep the grouper's clock estimate once it exists (one clone, once).
+    fn store_clock(&self, g: &Grouper) {
+        if let Some(c) = g.clock()
+            && let Ok(mut slot) = self.clock.try_lock()
+            && slot.is_none()
+        {
+            *slot = Some(c.clone());
+        }
     }
 
     fn load(&self) -> GroupStats {
@@ -141,6 +156,7 @@ impl GroupCounters {
             duplicate: self.duplicate.load(Ordering::Relaxed),
             unknown_camera: self.unknown_camera.load(Ordering::Relaxed),
             filled: self.filled.load(Ordering::Relaxed),
+            warm_up: self.warm_up.load(Ordering::Relaxed),
         }
     }
 }
@@ -160,6 +176,7 @@ impl Stage for GroupStage {
         self.grouper.push(input, &mut emit);
         self.grouper.poll(Instant::now(), &mut emit);
         self.counters.store(self.grouper.stats());
+        self.counters.store_clock(&self.grouper);
         Ok(())
     }
 
@@ -167,6 +184,7 @@ impl Stage for GroupStage {
         let out = &self.out;
         self.grouper.poll(Instant::now(), &mut |s| out.push(s));
         self.counters.store(self.grouper.stats());
+        self.counters.store_clock(&self.grouper);
     }
 
     fn stop(&mut self) {
@@ -320,6 +338,11 @@ pub struct PipelineReport {
     pub viewer_points_in: u64,
     /// Wall time since start, seconds.
     pub elapsed_s: f64,
+    /// The clock offsets estimated by the grouper's warm-up (`None` with given offsets, or
+    /// while the warm-up lasts).
+    pub clock: Option<Result<ClockEstimate, ClockError>>,
+    /// Per camera: times its device was reacquired after it was lost.
+    pub reacquired: Vec<u64>,
 }
 
 /// A started pipeline.
@@ -332,6 +355,7 @@ pub struct RunningPipeline {
     clouds: Vec<Pool<FusedCloud>>,
     frames: Vec<Pool<FrameMsg>>,
     live_sources: Arc<AtomicUsize>,
+    reacquired: Arc<Vec<AtomicU64>>,
     started: Instant,
 }
 
@@ -425,6 +449,7 @@ impl RunningPipeline {
             cloud: Mutex::new((0, PointCloud::with_capacity(config.fusion.point_budget))),
         });
         let live_sources = Arc::new(AtomicUsize::new(n));
+        let reacquired: Arc<Vec<AtomicU64>> = Arc::new((0..n).map(|_| AtomicU64::new(0)).collect());
 
         // Clouds and frames are made at their working size too (the fused cloud never exceeds
         // the point budget).
@@ -454,12 +479,15 @@ impl RunningPipeline {
             let pool = captures.clone();
             let link = Arc::clone(&capture_link);
             let live = Arc::clone(&live_sources);
+            let reacquired = Arc::clone(&reacquired);
             let timeout = config.capture_timeout;
             runtime.spawn_thread(&format!("camera-{k}"), move |stop, m| {
                 while !stop.load(Ordering::Acquire) {
                     let mut buf = pool.get();
                     let t0 = Instant::now();
-                    match source.next_capture(timeout, &mut buf) {
+                    let got = source.next_capture(timeout, &mut buf);
+                    reacquired[k].store(source.reacquired(), Ordering::Relaxed);
+                    match got {
                         Ok(()) => {
                             buf.camera_index = k;
                             let arrived = Instant::now();
@@ -576,6 +604,7 @@ impl RunningPipeline {
             clouds,
             frames,
             live_sources,
+            reacquired,
             started: Instant::now(),
         })
     }
@@ -597,6 +626,12 @@ impl RunningPipeline {
             culled_backface: c.culled_backface.load(Ordering::Relaxed),
             viewer_points_in: c.points_in.load(Ordering::Relaxed),
             elapsed_s: self.started.elapsed().as_secs_f64(),
+            clock: self.group.clock.lock().ok().and_then(|c| c.clone()),
+            reacquired: self
+                .reacquired
+                .iter()
+                .map(|r| r.load(Ordering::Relaxed))
+                .collect(),
         }
     }
 
