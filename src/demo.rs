@@ -1,5 +1,6 @@
 //! `holorig demo`: the synthetic rig through the whole chain.
 
+use crate::sources::{RigSources, SourceSpec};
 use anyhow::{Context, Result, bail};
 use glam::DVec3;
 use holorig_cgh::{HologramGeometry, PhaseLut, Reconstructor, Zone, field_from_phase_levels};
@@ -22,14 +23,40 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+/// `holorig demo`'s options.
+#[derive(clap::Args)]
 pub struct DemoArgs {
+    /// Output directory.
+    #[arg(long, default_value = "demo-out")]
     pub out: PathBuf,
+    /// A rig file (TOML); the built-in defaults otherwise (see config/demo.toml).
+    #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Frames per camera (overrides the rig file).
+    #[arg(long)]
     pub frames: Option<u64>,
+    /// Seed (overrides the rig file).
+    #[arg(long)]
     pub seed: Option<u64>,
+    /// Point budget of the fused cloud (overrides the rig file).
+    #[arg(long)]
     pub points: Option<usize>,
+    /// Film this mesh (PLY, with faces) instead of the built-in person.
+    #[arg(long)]
     pub mesh: Option<PathBuf>,
+    /// Scale applied to the mesh's coordinates to get metres.
+    #[arg(long, default_value_t = 1.0)]
     pub mesh_scale: f64,
+    /// Where the frames come from: `sim`, `recordings FILE...` (one Azure Kinect recording
+    /// per camera, in rig order) or `devices` (the Azure Kinects the extrinsics file names).
+    #[arg(long, num_args = 1.., default_values_t = ["sim".to_string()])]
+    pub source: Vec<String>,
+    /// The rig's extrinsics (from `holorig calibrate`), needed by recordings and devices.
+    #[arg(long)]
+    pub extrinsics: Option<PathBuf>,
+    /// Play recordings as fast as the pipeline takes them instead of at recorded speed.
+    #[arg(long)]
+    pub as_fast_as_possible: bool,
 }
 
 /// A file sink that also keeps the latest frame for the reconstruction.
@@ -79,6 +106,13 @@ pub fn empty_scene_frames(rig: &SimRig, frames: u32) -> Vec<Vec<DepthImage>> {
 
 /// The pipeline configuration a rig file describes, for the given synthetic rig.
 pub fn pipeline_config(file: &RigFile, rig: &SimRig) -> PipelineConfig {
+    let mut grouping = GroupingConfig::for_rig(rig.grouping_offsets_us(), rig.config.fps);
+    grouping.max_wait = rig.suggested_max_wait();
+    pipeline_config_with(file, grouping)
+}
+
+/// The pipeline configuration a rig file describes, grouping as given.
+pub fn pipeline_config_with(file: &RigFile, grouping: GroupingConfig) -> PipelineConfig {
     let f = &file.fusion;
     let h = &file.hologram;
     let geometry = HologramGeometry {
@@ -95,8 +129,6 @@ pub fn pipeline_config(file: &RigFile, rig: &SimRig) -> PipelineConfig {
     } else {
         Zone::Nyquist
     };
-    let mut grouping = GroupingConfig::for_rig(rig.grouping_offsets_us(), rig.config.fps);
-    grouping.max_wait = rig.suggested_max_wait();
     PipelineConfig {
         grouping,
         fusion: FusionConfig {
@@ -123,6 +155,7 @@ pub fn pipeline_config(file: &RigFile, rig: &SimRig) -> PipelineConfig {
         capture_timeout: Duration::from_millis(100),
         cgh_helper_threads: 0,
         fusion_threads: 0,
+        start_order: Vec::new(),
     }
 }
 
@@ -207,9 +240,15 @@ fn write_previews(rig: &SimRig, out: &Path) -> Result<()> {
     Ok(())
 }
 
+fn fused_sets(r: &PipelineReport) -> u64 {
+    r.stages
+        .iter()
+        .find(|s| s.name == "fuse")
+        .map_or(0, |s| s.processed)
+}
+
 fn status_line(r: &PipelineReport) -> String {
-    let get = |name: &str| r.stages.iter().find(|s| s.name == name);
-    let sets = get("fuse").map_or(0, |s| s.processed);
+    let sets = fused_sets(r);
     let captured: u64 = r
         .stages
         .iter()
@@ -295,32 +334,49 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let out = &args.out;
-    let rig = sim_rig(&file, args.mesh.as_deref().map(|p| (p, args.mesh_scale)))?;
-    println!(
-        "holorig demo: {} synthetic Azure Kinects ({}x{} depth, {}x{} colour), {} frames each; {} viewers, {}x{} holograms at {} um, {} wavelengths",
-        rig.cameras.len(),
-        rig.calibration.depth.intrinsics.width,
-        rig.calibration.depth.intrinsics.height,
-        rig.calibration.color.intrinsics.width,
-        rig.calibration.color.intrinsics.height,
-        file.sim.frames,
-        file.viewers.len(),
-        file.hologram.width,
-        file.hologram.height,
-        file.hologram.pitch_m * 1e6,
-        file.hologram.wavelengths_m.len()
-    );
-    write_previews(&rig, out)?;
-    println!("wrote per-camera depth and colour previews of frame 0");
-
-    let mut config = pipeline_config(&file, &rig);
-    config.backgrounds = empty_scene_frames(&rig, file.fusion.background_frames);
-    if !config.backgrounds.is_empty() {
-        println!(
-            "learning each camera's background from {} frames of the empty room",
-            file.fusion.background_frames
-        );
-    }
+    let source = SourceSpec::parse(&args.source)?;
+    let (sources, extrinsics, config, live) = match &source {
+        SourceSpec::Sim => {
+            let (sources, extrinsics, config) = sim_sources(args, &file)?;
+            (sources, extrinsics, config, None)
+        }
+        spec => {
+            let Some(path) = args.extrinsics.as_deref() else {
+                bail!(
+                    "--source recordings and --source devices need --extrinsics FILE (from holorig calibrate)"
+                );
+            };
+            let rig = match spec {
+                SourceSpec::Recordings(files) => {
+                    let pacing = if args.as_fast_as_possible {
+                        holorig_k4a_record::Pacing::AsFastAsPossible
+                    } else {
+                        holorig_k4a_record::Pacing::Recorded
+                    };
+                    crate::sources::recordings(files, path, pacing)?
+                }
+                _ => crate::sources::devices(path).context("--source devices")?,
+            };
+            let config = live_config(&file, &rig);
+            let RigSources {
+                sources,
+                extrinsics,
+                names,
+                hotplug,
+                ..
+            } = rig;
+            println!(
+                "holorig demo: {} cameras ({}); {} viewers, {}x{} holograms",
+                sources.len(),
+                names.join("; "),
+                file.viewers.len(),
+                file.hologram.width,
+                file.hologram.height
+            );
+            let stop_after = matches!(spec, SourceSpec::Devices).then_some(file.sim.frames);
+            (sources, extrinsics, config, Some((hotplug, stop_after)))
+        }
+    };
     let geometry = SlmGeometry {
         width: file.hologram.width,
         height: file.hologram.height,
@@ -341,12 +397,18 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         )?;
         outputs.push(Box::new(Keep { sink, latest: slot }));
     }
-    let pipeline = RunningPipeline::start(rig.sources(), &rig.extrinsics(), outputs, &config)?;
+    let pipeline = RunningPipeline::start(sources, &extrinsics, outputs, &config)?;
+    let stop_after = live.as_ref().and_then(|l| l.1);
     let tty = std::io::stdout().is_terminal();
     let budget = Duration::from_secs(600);
     let started = Instant::now();
     let mut last_print = Instant::now() - Duration::from_secs(1);
     while !pipeline.is_finished() && started.elapsed() < budget {
+        if let Some(n) = stop_after
+            && fused_sets(&pipeline.report()) >= n
+        {
+            break;
+        }
         if last_print.elapsed() >= Duration::from_millis(if tty { 250 } else { 2000 }) {
             let line = status_line(&pipeline.report());
             if tty {
@@ -363,6 +425,17 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let report = pipeline.wait(Duration::from_secs(30))?;
     println!("\r{}", status_line(&report));
     print_table(&report);
+    if live.is_some() {
+        match &report.clock {
+            Some(Ok(c)) => {
+                println!("clock offsets to camera 0, estimated from the first frames: {c}")
+            }
+            Some(Err(e)) => println!("clock offsets not estimated ({e}): sync delays used"),
+            None => {}
+        }
+        println!("cameras reacquired after a loss: {:?}", report.reacquired);
+    }
+    drop(live);
 
     let Some((sequence, cloud)) = cloud else {
         bail!("the pipeline fused no capture set")
@@ -424,4 +497,51 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         out.display()
     );
     Ok(())
+}
+
+/// The grouping of a rig without ground truth: offsets estimated (or given), the rig's rate.
+fn live_config(file: &RigFile, rig: &RigSources) -> PipelineConfig {
+    let grouping = GroupingConfig::with_offsets(rig.offsets.clone(), rig.fps);
+    let mut config = pipeline_config_with(file, grouping);
+    config.start_order = rig.start_order.clone();
+    config
+}
+
+/// Sources, their depth-to-world extrinsics and the pipeline configuration.
+type SimSources = (
+    Vec<Box<dyn holorig_core::source::RgbdSource>>,
+    Vec<holorig_core::transform::RigidTransform>,
+    PipelineConfig,
+);
+
+/// The synthetic rig's sources, truth and configuration (previews written on the way).
+fn sim_sources(args: &DemoArgs, file: &RigFile) -> Result<SimSources> {
+    let out = &args.out;
+    let rig = sim_rig(file, args.mesh.as_deref().map(|p| (p, args.mesh_scale)))?;
+    println!(
+        "holorig demo: {} synthetic Azure Kinects ({}x{} depth, {}x{} colour), {} frames each; {} viewers, {}x{} holograms at {} um, {} wavelengths",
+        rig.cameras.len(),
+        rig.calibration.depth.intrinsics.width,
+        rig.calibration.depth.intrinsics.height,
+        rig.calibration.color.intrinsics.width,
+        rig.calibration.color.intrinsics.height,
+        file.sim.frames,
+        file.viewers.len(),
+        file.hologram.width,
+        file.hologram.height,
+        file.hologram.pitch_m * 1e6,
+        file.hologram.wavelengths_m.len()
+    );
+    write_previews(&rig, out)?;
+    println!("wrote per-camera depth and colour previews of frame 0");
+
+    let mut config = pipeline_config(file, &rig);
+    config.backgrounds = empty_scene_frames(&rig, file.fusion.background_frames);
+    if !config.backgrounds.is_empty() {
+        println!(
+            "learning each camera's background from {} frames of the empty room",
+            file.fusion.background_frames
+        );
+    }
+    Ok((rig.sources(), rig.extrinsics(), config))
 }

@@ -250,15 +250,11 @@ pub fn run(json: bool) -> anyhow::Result<()> {
 
 /// Watches libusb's hot-plug events for Azure Kinect depth sensors and sends
 /// [`HotplugEvent`]s with their serials. Stops (and joins its thread) on drop.
-// The live-device pipeline (K4aDevice sources behind `Reacquiring`) is not wired into a
-// command yet; until then only the tests start a watcher.
-#[cfg_attr(not(test), allow(dead_code))]
 pub struct HotplugWatcher {
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
-#[cfg_attr(not(test), allow(dead_code))]
 struct Callback {
     tx: mpsc::Sender<HotplugEvent>,
     /// Serial by port path: a device that left can no longer be asked for its serial.
@@ -288,7 +284,6 @@ impl<T: rusb::UsbContext> rusb::Hotplug<T> for Callback {
     }
 }
 
-#[cfg_attr(not(test), allow(dead_code))]
 impl HotplugWatcher {
     /// Start watching; `None` where libusb has no hot-plug support here.
     pub fn start(tx: mpsc::Sender<HotplugEvent>) -> anyhow::Result<Option<Self>> {

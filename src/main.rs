@@ -7,6 +7,7 @@ mod demo;
 mod devices;
 mod inspect;
 mod rig_calib;
+mod sources;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -26,29 +27,7 @@ struct Cli {
 enum Command {
     /// Run the whole chain on the synthetic eight-camera rig for three viewers and write
     /// previews, the fused cloud, holograms and their reconstructions.
-    Demo {
-        /// Output directory.
-        #[arg(long, default_value = "demo-out")]
-        out: PathBuf,
-        /// A rig file (TOML); the built-in defaults otherwise (see config/demo.toml).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Frames per camera (overrides the rig file).
-        #[arg(long)]
-        frames: Option<u64>,
-        /// Seed (overrides the rig file).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Point budget of the fused cloud (overrides the rig file).
-        #[arg(long)]
-        points: Option<usize>,
-        /// Film this mesh (PLY, with faces) instead of the built-in person.
-        #[arg(long)]
-        mesh: Option<PathBuf>,
-        /// Scale applied to the mesh's coordinates to get metres.
-        #[arg(long, default_value_t = 1.0)]
-        mesh_scale: f64,
-    },
+    Demo(demo::DemoArgs),
     /// Compute the hologram of a PLY point cloud (metres, hologram frame), encode it for an SLM,
     /// reconstruct it numerically and write PNGs, a report and optionally the field as .npy.
     Cgh(cgh_cmd::CghArgs),
@@ -182,23 +161,7 @@ fn main() -> std::process::ExitCode {
     init_logging();
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Demo {
-            out,
-            config,
-            frames,
-            seed,
-            points,
-            mesh,
-            mesh_scale,
-        } => demo::run(&demo::DemoArgs {
-            out,
-            config,
-            frames,
-            seed,
-            points,
-            mesh,
-            mesh_scale,
-        }),
+        Command::Demo(args) => demo::run(&args),
         Command::Cgh(args) => cgh_cmd::run(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::Calibrate(args) => calibrate::run(&args),

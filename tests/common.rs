@@ -77,6 +77,7 @@ pub fn pipeline_config(
         capture_timeout: Duration::from_millis(50),
         cgh_helper_threads: 1,
         fusion_threads: 0,
+        start_order: Vec::new(),
     }
 }
 

@@ -216,7 +216,6 @@ pub struct ManifestPose {
 /// colour resolution, colour and depth in every capture used.
 pub fn recordings(files: &[PathBuf], frames: usize) -> anyhow::Result<Captured> {
     use holorig_core::source::RgbdSource;
-    use holorig_k4a_record::{Pacing as Play, RecordedSource, Recording};
     let mut cameras = Vec::new();
     let mut modes = None;
     eprintln!(
@@ -225,33 +224,16 @@ pub fn recordings(files: &[PathBuf], frames: usize) -> anyhow::Result<Captured> 
     );
     for (k, path) in files.iter().enumerate() {
         let name = path.display();
-        let rec = Recording::open_file(path).with_context(|| format!("{name}"))?;
-        let info = rec.info();
-        let (Some(depth_mode), Some(color_resolution)) = (info.depth_mode, info.color_resolution)
-        else {
-            bail!("{name}: the recording has no depth track or no colour track");
-        };
-        match modes {
-            None => modes = Some((depth_mode, color_resolution)),
-            Some(m) if m != (depth_mode, color_resolution) => bail!(
-                "{name}: {} with {} colour, but {} is {} with {} colour: every camera must record the same modes",
-                depth_mode.sdk_name(),
-                color_resolution.sdk_name(),
-                files[0].display(),
-                m.0.sdk_name(),
-                m.1.sdk_name()
-            ),
-            Some(_) => {}
-        }
-        let calibration_json = rec
-            .info()
-            .calibration_json()
-            .map(|b| String::from_utf8_lossy(b).into_owned())
-            .with_context(|| format!("{name}: no calibration.json attachment"))?;
-        let serial = Some(info.serial.clone()).filter(|s| !s.is_empty());
-        let mut source = RecordedSource::new(rec, Play::AsFastAsPossible)
-            .with_context(|| format!("{name}"))?
-            .with_camera_index(k);
+        let first = modes.map(|m| (files[0].as_path(), m));
+        let opened = crate::sources::open_recording(
+            path,
+            k,
+            holorig_k4a_record::Pacing::AsFastAsPossible,
+            first,
+        )?;
+        modes.get_or_insert(opened.modes);
+        let (serial, calibration_json, mut source) =
+            (opened.serial, opened.calibration_json, opened.source);
         let calibration = source.calibration().clone();
         source.start()?;
         let mut out = Vec::new();

@@ -53,6 +53,41 @@ pub fn grab(
     }
 }
 
+/// Open the camera with `serial` to stream with `config` as camera `camera_index` of a rig, as
+/// a boxed [`holorig_core::source::RgbdSource`] (what a live pipeline and its reacquiring
+/// wrapper take); the failure names what the SDK found instead.
+#[cfg(not(k4a_headers_missing))]
+pub fn open_source(
+    serial: &str,
+    config: DeviceConfig,
+    camera_index: usize,
+) -> Result<Box<dyn holorig_core::source::RgbdSource>, holorig_core::source::SourceError> {
+    K4aDevice::open(serial, config, camera_index)
+        .map(|d| Box::new(d) as Box<dyn holorig_core::source::RgbdSource>)
+        .map_err(|e| e.into_source_error(serial))
+}
+
+/// Built without the SDK's headers no device can be opened: the stand-in says why.
+#[cfg(k4a_headers_missing)]
+pub fn open_source(
+    serial: &str,
+    _config: DeviceConfig,
+    _camera_index: usize,
+) -> Result<Box<dyn holorig_core::source::RgbdSource>, holorig_core::source::SourceError> {
+    let message = match Sdk::get() {
+        Err(e) => e.to_string(),
+        Ok(sdk) => K4aError::MissingFunction {
+            library: sdk.k4a_path().to_string(),
+            function: "k4a_device_open",
+        }
+        .to_string(),
+    };
+    Err(holorig_core::source::SourceError::Device {
+        serial: serial.to_string(),
+        message,
+    })
+}
+
 /// Why an SDK operation failed.
 #[derive(Debug, thiserror::Error)]
 pub enum K4aError {

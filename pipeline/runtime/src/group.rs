@@ -175,7 +175,18 @@ pub struct GroupStats {
     pub filled: u64,
     /// Frames used only to estimate the clock offsets (the warm-up's).
     pub warm_up: u64,
+    /// Times a camera's clock jumped (a device restarted after it was reacquired) and its
+    /// offset was estimated anew.
+    pub resynced: u64,
 }
+
+/// A frame this far (microseconds) from the newest set on the rig's time base is taken for a
+/// clock jump, not a late or early frame: no wait or drift comes near a second.
+pub const CLOCK_JUMP_US: i64 = 1_000_000;
+
+/// Consecutive jumped frames of a camera before its offset is estimated anew (one stray
+/// timestamp does not move it).
+pub const JUMP_FRAMES: u32 = 3;
 
 /// Most capture sets the grouper keeps open at once.
 pub const MAX_PENDING: usize = 3;
@@ -204,6 +215,10 @@ pub struct Grouper {
     warm: Option<Warming>,
     /// The clock estimate, once the warm-up ended.
     clock: Option<Result<ClockEstimate, ClockError>>,
+    /// Per camera: its latest frame's device timestamp (microseconds) and arrival.
+    latest: Vec<Option<(i64, Instant)>>,
+    /// Per camera: consecutive frames that look like a clock jump.
+    jumped: Vec<u32>,
 }
 
 struct Warming {
@@ -242,6 +257,8 @@ impl Grouper {
                 first: None,
             }),
             clock: None,
+            latest: vec![None; n],
+            jumped: vec![0; n],
             config,
         }
     }
@@ -249,6 +266,42 @@ impl Grouper {
     /// True while the first frames are only timed (the warm-up).
     pub fn warming_up(&self) -> bool {
         self.warm.is_some()
+    }
+
+    /// Frame period, microseconds: the warm-up's, else four tolerances (as
+    /// [`GroupingConfig::for_rig`] sets them).
+    fn period_us(&self) -> f64 {
+        match &self.config.warm_up {
+            Some(w) => w.model.period_us,
+            None => 4.0 * self.config.tolerance_us as f64,
+        }
+    }
+
+    /// Camera `k`'s offset anew from its frame (`device_us`, `arrived`) and the newest frame
+    /// of a camera whose clock did not jump: the host arrivals pick the trigger, the device
+    /// timestamps give the phase (as [`crate::clock::estimate`] does with one frame each).
+    fn resync(&mut self, k: usize, device_us: i64, arrived: Instant) -> bool {
+        let other = (0..self.latest.len())
+            .filter(|&j| j != k && self.jumped[j] == 0)
+            .filter_map(|j| self.latest[j].map(|(d, a)| (j, d, a)))
+            .max_by_key(|&(_, _, a)| a);
+        let Some((j, dj, aj)) = other else {
+            return false;
+        };
+        let host_us = |a: Instant, b: Instant| {
+            if a >= b {
+                (a - b).as_micros() as f64
+            } else {
+                -((b - a).as_micros() as f64)
+            }
+        };
+        let p = self.period_us();
+        let exact = (device_us - dj) as f64;
+        let rough = exact - host_us(arrived, aj);
+        let rel = exact + ((rough - exact) / p).round() * p;
+        self.config.offsets_us[k] = self.config.offsets_us[j] + rel.round() as i64;
+        self.stats.resynced += 1;
+        true
     }
 
     /// The clock estimate, once the warm-up has ended (`None` before, or without a warm-up).
@@ -355,7 +408,22 @@ impl Grouper {
             self.stats.unknown_camera += 1;
             return;
         };
-        let t = msg.capture.device_timestamp_us as i64 - offset;
+        let device_us = msg.capture.device_timestamp_us as i64;
+        let mut t = device_us - offset;
+        if let Some(last) = self.last_time_us
+            && (t - last).abs() > CLOCK_JUMP_US
+        {
+            // A restarted device clock: its frames would wreck the sets (far-future ones push
+            // every other camera's frames out as late), so they wait out the jump, discarded.
+            self.jumped[k] += 1;
+            if self.jumped[k] < JUMP_FRAMES || !self.resync(k, device_us, msg.arrived) {
+                self.stats.late += 1;
+                return;
+            }
+            t = device_us - self.config.offsets_us[k];
+        }
+        self.jumped[k] = 0;
+        self.latest[k] = Some((device_us, msg.arrived));
         if self
             .last_time_us
             .is_some_and(|last| t <= last + self.config.tolerance_us)

@@ -162,3 +162,57 @@ impl RgbdSource for Reacquiring {
         }
     }
 }
+
+/// Fans one stream of hot-plug events (one USB watcher for the whole rig) out to each
+/// camera's [`Reacquiring`], by serial. Its thread ends when the event sender is dropped.
+pub struct HotplugDispatcher {
+    thread: Option<std::thread::JoinHandle<u64>>,
+}
+
+impl HotplugDispatcher {
+    /// Forward `events` to one receiver per serial of `serials` (returned in that order);
+    /// events of other serials are dropped. Serials compare with blanks and NULs trimmed.
+    pub fn spawn(
+        events: Receiver<HotplugEvent>,
+        serials: &[String],
+    ) -> std::io::Result<(Self, Vec<Receiver<HotplugEvent>>)> {
+        let trim = |s: &str| {
+            s.trim_matches(|c: char| c == '\0' || c.is_whitespace())
+                .to_string()
+        };
+        let mut senders = Vec::new();
+        let mut receivers = Vec::new();
+        for s in serials {
+            let (tx, rx) = std::sync::mpsc::channel();
+            senders.push((trim(s), tx));
+            receivers.push(rx);
+        }
+        let thread = std::thread::Builder::new()
+            .name("hotplug-dispatch".into())
+            .spawn(move || {
+                let mut forwarded = 0u64;
+                for e in events {
+                    let (HotplugEvent::Arrived { serial } | HotplugEvent::Left { serial }) = &e;
+                    let serial = trim(serial);
+                    for (s, tx) in &senders {
+                        // A camera that was dropped no longer listens: nothing to do.
+                        if *s == serial && tx.send(e.clone()).is_ok() {
+                            forwarded += 1;
+                        }
+                    }
+                }
+                forwarded
+            })?;
+        Ok((
+            Self {
+                thread: Some(thread),
+            },
+            receivers,
+        ))
+    }
+
+    /// Wait for the thread to end (after the event sender is dropped); events forwarded.
+    pub fn join(mut self) -> u64 {
+        self.thread.take().and_then(|t| t.join().ok()).unwrap_or(0)
+    }
+}

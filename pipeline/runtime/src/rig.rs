@@ -40,6 +40,9 @@ pub struct PipelineConfig {
     pub cgh_helper_threads: usize,
     /// Threads of the fusion's pool, its stage thread included (0 = one per core).
     pub fusion_threads: usize,
+    /// The order the sources are started in (camera indices; wired-sync subordinates before
+    /// their master); empty = index order.
+    pub start_order: Vec<usize>,
 }
 
 /// Why the pipeline could not start.
@@ -118,6 +121,7 @@ struct GroupCounters {
     unknown_camera: AtomicU64,
     filled: AtomicU64,
     warm_up: AtomicU64,
+    resynced: AtomicU64,
     /// The clock estimate, stored once when the warm-up ends.
     clock: Mutex<Option<Result<ClockEstimate, ClockError>>>,
 }
@@ -135,6 +139,7 @@ impl GroupCounters {
             .store(s.unknown_camera, Ordering::Relaxed);
         self.filled.store(s.filled, Ordering::Relaxed);
         self.warm_up.store(s.warm_up, Ordering::Relaxed);
+        self.resynced.store(s.resynced, Ordering::Relaxed);
     }
 
     /// Keep the grouper's clock estimate once it exists (one clone, once).
@@ -157,6 +162,7 @@ impl GroupCounters {
             unknown_camera: self.unknown_camera.load(Ordering::Relaxed),
             filled: self.filled.load(Ordering::Relaxed),
             warm_up: self.warm_up.load(Ordering::Relaxed),
+            resynced: self.resynced.load(Ordering::Relaxed),
         }
     }
 }
@@ -472,8 +478,26 @@ impl RunningPipeline {
         }
 
         let mut sources = sources;
-        for s in sources.iter_mut() {
-            s.start()?;
+        let order: Vec<usize> = if config.start_order.is_empty() {
+            (0..n).collect()
+        } else {
+            config.start_order.clone()
+        };
+        let mut sorted = order.clone();
+        sorted.sort_unstable();
+        if sorted != (0..n).collect::<Vec<_>>() {
+            return Err(PipelineError::Config(format!(
+                "start order {order:?} is not a permutation of the {n} cameras"
+            )));
+        }
+        for (i, &k) in order.iter().enumerate() {
+            if let Err(e) = sources[k].start() {
+                // Stop what already runs, the last started first.
+                for &j in order[..i].iter().rev() {
+                    let _ = sources[j].stop();
+                }
+                return Err(e.into());
+            }
         }
         for (k, mut source) in sources.into_iter().enumerate() {
             let pool = captures.clone();
