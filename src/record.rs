@@ -3,7 +3,7 @@
 //! recordings can run from files.
 
 use crate::rig_calib::source;
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use holorig_config::RigFile;
 use holorig_core::capture::Capture;
 use holorig_k4a_record::{ColorFormat, RecordingHeader, RecordingWriter, WiredSync};
@@ -13,7 +13,8 @@ use std::path::{Path, PathBuf};
 /// Options of `holorig record`.
 #[derive(clap::Args, Debug)]
 pub struct RecordArgs {
-    /// `sim` (the synthetic rig) or `devices` (every installed Azure Kinect).
+    /// `sim` (the synthetic rig) or `devices` (Azure Kinects on a wired-sync chain: subordinates
+    /// started before the master, 160 us apart).
     #[arg(long, value_parser = ["sim", "devices"])]
     pub source: String,
     /// Directory for the recordings, `camK-SERIAL.mkv` (created when missing).
@@ -35,6 +36,10 @@ pub struct RecordArgs {
     /// person: the scene `holorig calibrate --source sim` uses, with the same seed.
     #[arg(long)]
     pub board: Option<PathBuf>,
+    /// Devices to record, by serial, comma separated, in rig order (the first is the wired-sync
+    /// master); every installed Azure Kinect when absent.
+    #[arg(long, value_delimiter = ',')]
+    pub serials: Option<Vec<String>>,
 }
 
 /// Captures per camera when neither --frames nor --duration is given.
@@ -179,39 +184,109 @@ fn record_sim(args: &RecordArgs) -> Result<()> {
 }
 
 fn record_devices(args: &RecordArgs) -> Result<()> {
-    let config = holorig_k4a::DeviceConfig::default();
-    let frames = frame_count(args, config.fps.hz() as f64)?;
+    use holorig_k4a::rig::{RigMember, plan};
+    use holorig_k4a::{DeviceConfig, SyncRole};
+    let serials = match &args.serials {
+        Some(list) => list.clone(),
+        None => holorig_k4a::installed_serials().map_err(|e| anyhow!("--source devices: {e}"))?,
+    };
+    let n = serials.len();
+    // One camera streams alone; a rig is a wired-sync chain whose first camera is the master.
+    let members: Vec<RigMember> = serials
+        .iter()
+        .enumerate()
+        .map(|(k, serial)| RigMember {
+            serial: serial.clone(),
+            role: match (n, k) {
+                (1, _) => SyncRole::Standalone,
+                (_, 0) => SyncRole::Master,
+                _ => SyncRole::Subordinate,
+            },
+        })
+        .collect();
+    let base = DeviceConfig::default();
+    let rig = plan(&members, &base).context("--source devices: the rig's sync plan")?;
+    let frames = frame_count(args, f64::from(base.fps.hz()))?;
     eprintln!(
-        "holorig record: every installed Azure Kinect x {frames} capture(s) into {}",
+        "holorig record: {n} Azure Kinect(s) x {frames} capture(s) into {}",
         args.out.display()
     );
-    let grabbed = holorig_k4a::grab(&config, frames as usize, std::time::Duration::from_secs(2))
-        .context("--source devices")?;
-    // The device layer hands colour over as BGRA whatever the camera streams.
-    let color = config.color.map(|c| (ColorFormat::Bgra, c.resolution));
-    for (k, g) in grabbed.into_iter().enumerate() {
-        let path = args.out.join(file_name(k, &g.serial));
-        let header = RecordingHeader {
-            serial: g.serial.clone(),
-            depth_mode: config.depth,
-            color,
-            ir: g.captures.first().is_some_and(|c| c.ir.is_some()),
-            fps: config.fps.hz(),
-            sync: WiredSync::Standalone,
-            depth_delay_off_color_us: config.depth_delay_off_color_us,
-            subordinate_delay_off_master_us: 0,
-            start_offset_us: 0,
-            calibration_json: Some(g.calibration_json.into_bytes()),
-        };
-        let mut caps = g.captures.into_iter();
-        let written = write_file(&path, header, |cap| {
-            Ok(caps.next().map(|c| *cap = c).is_some())
-        })?;
-        eprintln!(
-            "  camera {k} ({}): {written} capture(s) -> {}",
-            g.serial,
-            path.display()
-        );
+    let mut cameras = Vec::with_capacity(n);
+    for (k, (serial, config)) in rig.devices.iter().enumerate() {
+        let (source, json) = holorig_k4a::open_recordable(serial, *config, k)
+            .with_context(|| format!("--source devices: camera {k} ({serial})"))?;
+        cameras.push((source, json, *config));
+    }
+    // Subordinates first: each waits for the master's trigger, which starts last.
+    for &k in &rig.start_order {
+        let serial = &rig.devices[k].0;
+        cameras[k]
+            .0
+            .start()
+            .with_context(|| format!("--source devices: starting camera {k} ({serial})"))?;
+    }
+    let timeout = std::time::Duration::from_secs(2);
+    // One writer per device, each streaming its captures to disk as they come.
+    let results: Vec<Result<u64>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = cameras
+            .iter_mut()
+            .enumerate()
+            .map(|(k, (source, json, config))| {
+                let serial = rig.devices[k].0.clone();
+                let path = args.out.join(file_name(k, &serial));
+                let header = RecordingHeader {
+                    serial: serial.clone(),
+                    depth_mode: config.depth,
+                    // The device layer hands colour over as BGRA whatever the camera streams.
+                    color: config.color.map(|c| (ColorFormat::Bgra, c.resolution)),
+                    ir: config.depth.is_some(),
+                    fps: config.fps.hz(),
+                    sync: match config.sync {
+                        SyncRole::Standalone => WiredSync::Standalone,
+                        SyncRole::Master => WiredSync::Master,
+                        SyncRole::Subordinate => WiredSync::Subordinate,
+                    },
+                    depth_delay_off_color_us: config.depth_delay_off_color_us,
+                    subordinate_delay_off_master_us: config.subordinate_delay_off_master_us,
+                    start_offset_us: 0,
+                    calibration_json: Some(std::mem::take(json).into_bytes()),
+                };
+                scope.spawn(move || {
+                    let mut taken = 0;
+                    let written = write_file(&path, header, |cap| {
+                        if taken == frames {
+                            return Ok(false);
+                        }
+                        source
+                            .next_capture(timeout, cap)
+                            .with_context(|| format!("camera {k} ({serial}), capture {taken}"))?;
+                        taken += 1;
+                        Ok(true)
+                    })?;
+                    eprintln!(
+                        "  camera {k} ({serial}): {written} capture(s) -> {}",
+                        path.display()
+                    );
+                    Ok(written)
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(anyhow!("a recording thread panicked")))
+            })
+            .collect()
+    });
+    for (source, _, _) in &mut cameras {
+        // Stopping cannot lose what was written; a failure here is only reported.
+        if let Err(e) = source.stop() {
+            tracing::warn!("stopping {}: {e}", source.serial());
+        }
+    }
+    for r in results {
+        r?;
     }
     Ok(())
 }

@@ -84,9 +84,12 @@ const TAGS: u32 = 0x1254_C367;
 const ATTACHMENTS: u32 = 0x1941_A469;
 const CLUSTER: u32 = 0x1F43_B675;
 
-/// The file's EBML header bytes, the Segment's top-level elements (ID, whole element bytes)
-/// and the byte offset of the Segment's data.
-fn split(file: &[u8]) -> (Vec<u8>, Vec<(u32, Vec<u8>)>, usize) {
+/// A top-level element: its ID and its whole bytes (header included).
+type Element = (u32, Vec<u8>);
+
+/// The file's EBML header bytes, the Segment's top-level elements and the byte offset of the
+/// Segment's data.
+fn split(file: &[u8]) -> (Vec<u8>, Vec<Element>, usize) {
     let mut p = 0;
     id(file, &mut p);
     let n = vint(file, &mut p) as usize;

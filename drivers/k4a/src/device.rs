@@ -291,6 +291,21 @@ pub fn installed_count() -> Result<u32, DeviceError> {
     Ok(unsafe { sdk.raw().api().k4a_device_get_installed_count() })
 }
 
+/// Serials of the installed devices that could be opened, in the SDK's order; fails with
+/// [`DeviceError::NoDevice`] (naming the busy ones) when there is none.
+pub fn openable_serials() -> Result<Vec<String>, DeviceError> {
+    let all = serials()?;
+    let found: Vec<String> = all.iter().flatten().cloned().collect();
+    if found.is_empty() {
+        return Err(DeviceError::NoDevice {
+            installed: all.len() as u32,
+            wanted: "any device".into(),
+            found: (0..all.len()).map(|i| format!("device {i} busy")).collect(),
+        });
+    }
+    Ok(found)
+}
+
 /// Serials of the installed devices by index (`None` where a device could not be opened:
 /// busy).
 pub fn serials() -> Result<Vec<Option<String>>, DeviceError> {
@@ -683,6 +698,7 @@ pub struct K4aDevice {
     device: Device,
     config: DeviceConfig,
     calibration: DeviceCalibration,
+    calibration_json: String,
     camera_index: usize,
 }
 
@@ -700,12 +716,19 @@ impl K4aDevice {
         })?;
         let device = Device::open_serial(serial)?;
         let calibration = device.calibration(&config)?;
+        let calibration_json = device.raw_calibration_json()?;
         Ok(Self {
             device,
             config,
             calibration,
+            calibration_json,
             camera_index,
         })
+    }
+
+    /// The calibration blob the device stores (what a recording attaches).
+    pub fn raw_calibration_json(&self) -> &str {
+        &self.calibration_json
     }
 
     /// The underlying device (temperature, sync jacks).

@@ -67,6 +67,57 @@ pub fn open_source(
         .map_err(|e| e.into_source_error(serial))
 }
 
+/// [`open_source`] with the calibration blob the device stores, for writing recordings.
+#[cfg(not(k4a_headers_missing))]
+pub fn open_recordable(
+    serial: &str,
+    config: DeviceConfig,
+    camera_index: usize,
+) -> Result<(Box<dyn holorig_core::source::RgbdSource>, String), holorig_core::source::SourceError>
+{
+    let d =
+        K4aDevice::open(serial, config, camera_index).map_err(|e| e.into_source_error(serial))?;
+    let json = d.raw_calibration_json().to_string();
+    Ok((Box::new(d), json))
+}
+
+/// Serials of the installed devices that can be opened, in the SDK's order; the failure
+/// (none installed, all busy, no SDK) says what was found.
+#[cfg(not(k4a_headers_missing))]
+pub fn installed_serials() -> Result<Vec<String>, String> {
+    device::openable_serials().map_err(|e| e.to_string())
+}
+
+/// Built without the SDK's headers no device can be listed: the stand-in says why.
+#[cfg(k4a_headers_missing)]
+pub fn installed_serials() -> Result<Vec<String>, String> {
+    Err(missing_device_functions())
+}
+
+/// Built without the SDK's headers no device can be opened: the stand-in says why.
+#[cfg(k4a_headers_missing)]
+pub fn open_recordable(
+    serial: &str,
+    config: DeviceConfig,
+    camera_index: usize,
+) -> Result<(Box<dyn holorig_core::source::RgbdSource>, String), holorig_core::source::SourceError>
+{
+    open_source(serial, config, camera_index).map(|s| (s, String::new()))
+}
+
+/// Why nothing can be done with devices in a build without the SDK's headers.
+#[cfg(k4a_headers_missing)]
+fn missing_device_functions() -> String {
+    match Sdk::get() {
+        Err(e) => e.to_string(),
+        Ok(sdk) => K4aError::MissingFunction {
+            library: sdk.k4a_path().to_string(),
+            function: "k4a_device_open",
+        }
+        .to_string(),
+    }
+}
+
 /// Built without the SDK's headers no device can be opened: the stand-in says why.
 #[cfg(k4a_headers_missing)]
 pub fn open_source(
@@ -74,17 +125,9 @@ pub fn open_source(
     _config: DeviceConfig,
     _camera_index: usize,
 ) -> Result<Box<dyn holorig_core::source::RgbdSource>, holorig_core::source::SourceError> {
-    let message = match Sdk::get() {
-        Err(e) => e.to_string(),
-        Ok(sdk) => K4aError::MissingFunction {
-            library: sdk.k4a_path().to_string(),
-            function: "k4a_device_open",
-        }
-        .to_string(),
-    };
     Err(holorig_core::source::SourceError::Device {
         serial: serial.to_string(),
-        message,
+        message: missing_device_functions(),
     })
 }
 
