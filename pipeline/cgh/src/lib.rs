@@ -47,7 +47,7 @@ pub use layers::{LayerCgh, LayerParams, MAX_LAYERS};
 pub use recon::Reconstructor;
 pub use reference::{reference_at, reference_field};
 pub use rustfft::num_complex::{Complex32, Complex64};
-pub use wrp::{WrpCgh, WrpParams};
+pub use wrp::{WrpCgh, WrpParams, WrpStep1};
 
 /// The hologram's pixel grid.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -279,6 +279,38 @@ pub(crate) fn check_field_inputs(
         check_out(geom, out)?;
     }
     check_points(points)
+}
+
+/// The checks every method makes before it computes a field (geometry, wavelength, then every
+/// point: finite, z > 0, amplitude >= 0, first bad index reported), for other crates' methods
+/// (the GPU CGH) so that they refuse exactly what this crate refuses.
+pub fn check_inputs(
+    points: &[CghPoint],
+    geom: &HologramGeometry,
+    wavelength_m: f64,
+) -> Result<(), CghError> {
+    check_field_inputs(points, geom, wavelength_m, None)
+}
+
+/// The pixels a point of the Fresnel model writes to: columns `[u0, u1)` and rows `[v0, v1)` as
+/// `((u0, u1), (v0, v1))`, or `None` when its zone misses the hologram. [`Zone::Nyquist`]: the
+/// square of half-width `lambda z / (2 p)` around its foot, decided per pixel by the same
+/// expression as [`reference_field`], so that other implementations agree on every edge pixel.
+/// `wavelength_m` in metres. The point is assumed checked ([`check_inputs`]).
+pub fn fresnel_zone_box(
+    point: &CghPoint,
+    geom: &HologramGeometry,
+    wavelength_m: f64,
+    zone: Zone,
+) -> Option<((usize, usize), (usize, usize))> {
+    let half = match zone {
+        Zone::Nyquist => wavelength_m * point.z_m / (2.0 * geom.pitch_m),
+        Zone::Full => f64::INFINITY,
+    };
+    Some((
+        zone::axis_range(point.x_m, half, geom.width, geom.pitch_m)?,
+        zone::axis_range(point.y_m, half, geom.height, geom.pitch_m)?,
+    ))
 }
 
 /// Checks that `out` holds exactly one value per hologram pixel.

@@ -38,6 +38,11 @@ use crate::{
     check_field_inputs, reduce_cycles,
 };
 
+/// Step 1 of [`WrpCgh::compute_with`]: writes the Fresnel field (Nyquist zone) of the points on
+/// the grid at the wavelength (metres) into the slice.
+pub type WrpStep1<'a, E> =
+    dyn FnMut(&[CghPoint], &HologramGeometry, f64, &mut [Complex32]) -> Result<CghStats, E> + 'a;
+
 /// Settings of [`WrpCgh::compute`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WrpParams {
@@ -114,17 +119,38 @@ impl WrpCgh {
     ) -> Result<CghStats, CghError> {
         // One hand-over to rayon's pool per call, not one per parallel step: each hand-over from
         // outside the pool takes a slot in its injector queue, which allocates a block every 63.
-        rayon::scope(|_| self.compute_in_pool(points, geom, wavelength_m, params, out))
+        rayon::scope(|_| {
+            let mut step1 = std::mem::take(&mut self.step1);
+            let r = self.compute_with(
+                points,
+                geom,
+                wavelength_m,
+                params,
+                &mut |p: &[CghPoint], g: &HologramGeometry, l: f64, o: &mut [Complex32]| {
+                    step1.compute(p, g, l, Zone::Nyquist, o)
+                },
+                out,
+            );
+            self.step1 = step1;
+            r
+        })
     }
 
-    fn compute_in_pool(
+    /// [`WrpCgh::compute`] with step 1 (the short Fresnel sum onto the WRP) done by `step1`, e.g.
+    /// on a GPU: it is given the WRP's points (depths measured from the WRP, amplitudes scaled),
+    /// the WRP's grid and the wavelength, and must write their Fresnel field with its Nyquist zone
+    /// (the model of [`crate::reference_field`]) into the slice, row-major, overwritten. Its
+    /// statistics are returned as the call's. Step 2 (the FFT propagation) runs here, on the CPU.
+    /// Errors: those of [`WrpCgh::compute`], and whatever `step1` returns.
+    pub fn compute_with<E: From<CghError>>(
         &mut self,
         points: &[CghPoint],
         geom: &HologramGeometry,
         wavelength_m: f64,
         params: &WrpParams,
+        step1: &mut WrpStep1<'_, E>,
         out: &mut [Complex32],
-    ) -> Result<CghStats, CghError> {
+    ) -> Result<CghStats, E> {
         check_field_inputs(points, geom, wavelength_m, Some(out))?;
         check_padding(params.padding)?;
         check_grid(geom, params.padding)?;
@@ -132,14 +158,15 @@ impl WrpCgh {
             return Err(CghError::UnsupportedZone {
                 method: "WrpCgh",
                 zone: params.zone,
-            });
+            }
+            .into());
         }
         let bad_distance = CghError::InvalidParameter {
             name: "wrp_distance_m",
             value: params.wrp_distance_m,
         };
         if !(params.wrp_distance_m.is_finite() && params.wrp_distance_m > 0.0) {
-            return Err(bad_distance);
+            return Err(bad_distance.into());
         }
         if points.is_empty() {
             out.fill(Complex32::new(0.0, 0.0));
@@ -149,7 +176,7 @@ impl WrpCgh {
         let z_wrp = z_min - params.wrp_distance_m;
         // Both terms are finite here, so this is the whole check.
         if z_wrp <= 0.0 {
-            return Err(bad_distance);
+            return Err(bad_distance.into());
         }
         let lambda = wavelength_m;
         let p = geom.pitch_m;
@@ -164,7 +191,8 @@ impl WrpCgh {
             return Err(CghError::InvalidParameter {
                 name: "padding",
                 value: params.padding as f64,
-            });
+            }
+            .into());
         };
         let wrp_geom = HologramGeometry {
             width,
@@ -179,7 +207,7 @@ impl WrpCgh {
             let d = pt.z_m - z_wrp;
             let amplitude = (f64::from(pt.amplitude) * pt.z_m / d) as f32;
             if !amplitude.is_finite() {
-                return Err(bad_distance);
+                return Err(bad_distance.into());
             }
             self.wrp_points.push(CghPoint {
                 z_m: d,
@@ -189,13 +217,7 @@ impl WrpCgh {
         }
         self.wrp_field
             .resize(wrp_geom.pixels(), Complex32::new(0.0, 0.0));
-        let s1 = self.step1.compute(
-            &self.wrp_points,
-            &wrp_geom,
-            lambda,
-            Zone::Nyquist,
-            &mut self.wrp_field,
-        )?;
+        let s1 = step1(&self.wrp_points, &wrp_geom, lambda, &mut self.wrp_field)?;
         self.sum.clear_plane();
         let ww = wrp_geom.width as usize;
         for (r, row) in self.wrp_field.chunks(ww).enumerate() {
