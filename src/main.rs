@@ -98,6 +98,14 @@ enum BenchWhat {
         /// Distance of the object's centre from the hologram, metres.
         #[arg(long, default_value_t = 0.05)]
         distance: f64,
+        /// Also run the GPU methods (wgpu, Vulkan) on the adapter that HOLORIG_GPU_ADAPTER names
+        /// (part of its name; unset: the best one), with the adapter's measured f32 rate.
+        #[arg(long)]
+        gpu: bool,
+        /// A quick run: 2000 points on a 960x540 @ 8 um hologram, 20 s per case, 2 runs
+        /// (replaces --points, --geometry, --budget-s and --runs).
+        #[arg(long)]
+        quick: bool,
     },
     /// Extrinsic calibration solvers on the standard synthetic rig with 0, 1 and 5 % wrong
     /// correspondences, and the markerless ones (ICP, feature start) on the rendered rig:
@@ -242,6 +250,8 @@ fn main() -> std::process::ExitCode {
                     runs,
                     wavelength,
                     distance,
+                    gpu,
+                    quick,
                 },
         } => {
             #[cfg(feature = "gemm")]
@@ -251,10 +261,21 @@ fn main() -> std::process::ExitCode {
                     .map(|g| parse_geometry(g))
                     .collect::<anyhow::Result<Vec<_>>>()
                     .and_then(|parsed| {
-                        let geometries = if parsed.is_empty() {
+                        let geometries = if quick {
+                            vec![holorig_cgh::HologramGeometry {
+                                width: 960,
+                                height: 540,
+                                pitch_m: 8e-6,
+                            }]
+                        } else if parsed.is_empty() {
                             bench::cgh::standard_geometries()
                         } else {
                             parsed
+                        };
+                        let (points, budget_s, runs) = if quick {
+                            (vec![2000], 20.0, 2)
+                        } else {
+                            (points, budget_s, runs)
                         };
                         bench::cgh::run(&bench::cgh::Args {
                             out,
@@ -264,12 +285,15 @@ fn main() -> std::process::ExitCode {
                             runs,
                             wavelength_m: wavelength,
                             distance_m: distance,
+                            gpu,
                         })
                     })
             }
             #[cfg(not(feature = "gemm"))]
             {
-                let _ = (out, points, geometry, budget_s, runs, wavelength, distance);
+                let _ = (
+                    out, points, geometry, budget_s, runs, wavelength, distance, gpu, quick,
+                );
                 Err(anyhow::anyhow!(
                     "this holorig was built without the gemm feature, which the CGH benchmark needs: build it with `cargo build --release`"
                 ))

@@ -112,6 +112,58 @@ fn the_cgh_benchmark_writes_its_table_summary_and_plot() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// `--gpu` adds the GPU rows to the same table, with the adapter's name and measured f32 rate;
+/// it needs a Vulkan adapter (lavapipe will do) and fails without one.
+#[test]
+fn the_cgh_benchmark_with_gpu_adds_gpu_rows_and_the_adapter() {
+    let out = out_dir("cgh-gpu");
+    let stdout = run_bench(
+        &[
+            "cgh",
+            "--gpu",
+            "--points",
+            "200",
+            "--geometry",
+            "128x96@8e-6",
+            "--budget-s",
+            "5",
+            "--runs",
+            "1",
+            "--distance",
+            "0.01",
+        ],
+        &out,
+    );
+    csv_with_rows(
+        &out,
+        "cgh.csv",
+        &[
+            "fast,none",
+            "gpu-fast,none",
+            "gpu-fast-3x3,none",
+            "gpu-wrp-1mm,none",
+        ],
+    );
+    let summary = summary_with(
+        &out,
+        &[
+            "gpu_point_pixels_per_s",
+            "gpu_rel_l2_error",
+            "gpu_f32_flops_measured",
+            "gpu_fraction_of_f32",
+        ],
+    );
+    assert!(
+        summary["gpu_rel_l2_error"]
+            .as_f64()
+            .is_some_and(|e| e < 1e-3),
+        "{summary}"
+    );
+    let adapter = summary["adapter"].as_str().expect("adapter name");
+    assert!(!adapter.is_empty() && stdout.contains(adapter), "{stdout}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 #[test]
 fn the_calibration_benchmark_writes_its_table_summary_and_plot() {
     let out = out_dir("calib");

@@ -9,6 +9,7 @@ use holorig_cgh::{
     LayerParams, Model, OcclusionCull, Reconstructor, WrpCgh, WrpParams, Zone, matmul,
     reference_at, reference_field,
 };
+use holorig_cgh_gpu::{GpuCgh, GpuContext, GpuWrp, measure_f32_flops};
 use holorig_core::rng::Rng;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -23,6 +24,19 @@ pub struct Args {
     pub runs: usize,
     pub wavelength_m: f64,
     pub distance_m: f64,
+    /// Also run the GPU methods (holorig-cgh-gpu) on the adapter `HOLORIG_GPU_ADAPTER` names.
+    pub gpu: bool,
+}
+
+/// Viewers and colours of the batched GPU row.
+const GPU_VIEWS: usize = 3;
+const GPU_COLOURS: usize = 3;
+
+/// The GPU, its CGH and its WRP, for the GPU rows.
+struct GpuBench {
+    adapter: String,
+    cgh: GpuCgh,
+    wrp: GpuWrp,
 }
 
 /// The standard geometries: a PLUTO-class and a GAEA-class SLM.
@@ -50,6 +64,12 @@ enum Method {
     Wrp(f64),
     /// Layer-based angular spectrum with this many layers.
     Layers(usize),
+    /// The fast exact method on the GPU, one hologram per dispatch.
+    GpuFast,
+    /// The same, 3 viewers x 3 colours in one dispatch; times are per hologram.
+    GpuBatch,
+    /// WRP with its sum on the GPU (the FFT on the CPU), at this distance (metres).
+    GpuWrp(f64),
 }
 
 impl Method {
@@ -60,6 +80,9 @@ impl Method {
             Method::Reference => "reference".into(),
             Method::Wrp(d) => format!("wrp-{}mm", d * 1e3),
             Method::Layers(l) => format!("layers-{l}"),
+            Method::GpuFast => "gpu-fast".into(),
+            Method::GpuBatch => format!("gpu-fast-{GPU_VIEWS}x{GPU_COLOURS}"),
+            Method::GpuWrp(d) => format!("gpu-wrp-{}mm", d * 1e3),
         }
     }
 
@@ -71,6 +94,9 @@ impl Method {
             Method::Reference => "reference",
             Method::Wrp(_) => "wrp",
             Method::Layers(_) => "layers",
+            Method::GpuFast => "gpu-fast",
+            Method::GpuBatch => "gpu-batch",
+            Method::GpuWrp(_) => "gpu-wrp",
         }
     }
 }
@@ -134,55 +160,109 @@ fn median(mut v: Vec<f64>) -> f64 {
     if v.is_empty() { 0.0 } else { v[v.len() / 2] }
 }
 
+/// Runs `method`, its field into `out`; the point-pixels evaluated and, for the GPU methods, the
+/// seconds the GPU took (dispatch to completion, without the read-back of the field).
 fn run_method(
     method: Method,
     pts: &[CghPoint],
     g: &HologramGeometry,
     lambda: f64,
     out: &mut Vec<Complex32>,
-) -> Result<u64> {
+    gpu: &mut Option<GpuBench>,
+) -> Result<(u64, Option<f64>)> {
     out.resize(g.pixels(), Complex32::new(0.0, 0.0));
-    Ok(match method {
-        Method::Fast => {
-            FresnelCgh::new()
-                .compute(pts, g, lambda, Zone::Nyquist, out)?
-                .point_pixels
-        }
-        Method::Wrp(d) => {
+    if let (Method::GpuFast | Method::GpuBatch | Method::GpuWrp(_), Some(gb)) = (method, &mut *gpu)
+    {
+        return run_gpu(method, pts, g, lambda, out, gb);
+    }
+    Ok((
+        match method {
+            Method::Fast => {
+                FresnelCgh::new()
+                    .compute(pts, g, lambda, Zone::Nyquist, out)?
+                    .point_pixels
+            }
+            Method::Wrp(d) => {
+                let params = WrpParams {
+                    wrp_distance_m: d,
+                    ..WrpParams::default()
+                };
+                WrpCgh::new()
+                    .compute(pts, g, lambda, &params, out)?
+                    .point_pixels
+            }
+            Method::Layers(l) => {
+                let params = LayerParams {
+                    layers: l,
+                    ..LayerParams::default()
+                };
+                LayerCgh::new()
+                    .compute(pts, g, lambda, &params, out)?
+                    .point_pixels
+            }
+            Method::Gemm => {
+                GemmCgh::new(128)
+                    .compute(pts, g, lambda, Zone::Nyquist, out)?
+                    .point_pixels
+            }
+            Method::Reference => {
+                let f = reference_field(pts, g, lambda, Model::Fresnel, Zone::Nyquist)?;
+                for (o, v) in out.iter_mut().zip(&f) {
+                    *o = Complex32::new(v.re as f32, v.im as f32);
+                }
+                0
+            }
+            Method::GpuFast | Method::GpuBatch | Method::GpuWrp(_) => {
+                anyhow::bail!("{} needs --gpu", method.name())
+            }
+        },
+        None,
+    ))
+}
+
+fn run_gpu(
+    method: Method,
+    pts: &[CghPoint],
+    g: &HologramGeometry,
+    lambda: f64,
+    out: &mut Vec<Complex32>,
+    gb: &mut GpuBench,
+) -> Result<(u64, Option<f64>)> {
+    let t = Instant::now();
+    match method {
+        Method::GpuWrp(d) => {
             let params = WrpParams {
                 wrp_distance_m: d,
                 ..WrpParams::default()
             };
-            WrpCgh::new()
-                .compute(pts, g, lambda, &params, out)?
-                .point_pixels
+            let s = gb.wrp.compute(&mut gb.cgh, pts, g, lambda, &params, out)?;
+            Ok((s.point_pixels, Some(t.elapsed().as_secs_f64())))
         }
-        Method::Layers(l) => {
-            let params = LayerParams {
-                layers: l,
-                ..LayerParams::default()
+        _ => {
+            // The batch: every viewer sees the same cloud; colours at the DESIGN ratios around
+            // the benchmark's wavelength, which is entry 1 (viewer 0), the one checked.
+            let (views, lambdas): (usize, Vec<f64>) = if method == Method::GpuBatch {
+                (
+                    GPU_VIEWS,
+                    vec![lambda * 638.0 / 520.0, lambda, lambda * 450.0 / 520.0],
+                )
+            } else {
+                (1, vec![lambda])
             };
-            LayerCgh::new()
-                .compute(pts, g, lambda, &params, out)?
-                .point_pixels
+            let slices = vec![pts; views];
+            let s = gb.cgh.compute(&slices, g, &lambdas, Zone::Nyquist)?;
+            gb.cgh.wait()?;
+            let entries = s.batches as f64;
+            let time = t.elapsed().as_secs_f64() / entries;
+            gb.cgh.read_field(usize::from(views > 1), out)?;
+            Ok(((s.cgh.point_pixels as f64 / entries) as u64, Some(time)))
         }
-        Method::Gemm => {
-            GemmCgh::new(128)
-                .compute(pts, g, lambda, Zone::Nyquist, out)?
-                .point_pixels
-        }
-        Method::Reference => {
-            let f = reference_field(pts, g, lambda, Model::Fresnel, Zone::Nyquist)?;
-            for (o, v) in out.iter_mut().zip(&f) {
-                *o = Complex32::new(v.re as f32, v.im as f32);
-            }
-            0
-        }
-    })
+    }
 }
 
 /// Time `method` on `pts`, within `budget_s`: the full cloud `runs` times (median), or, when
 /// that would take too long, a subset whose time is scaled up by the point count (marked).
+#[allow(clippy::too_many_arguments)]
 fn time_method(
     method: Method,
     pts: &[CghPoint],
@@ -191,15 +271,16 @@ fn time_method(
     runs: usize,
     budget_s: f64,
     out: &mut Vec<Complex32>,
+    gpu: &mut Option<GpuBench>,
 ) -> Result<(f64, usize, bool, u64, usize)> {
     // Two probes give a line a + b N: a fixed cost (an FFT's) is not scaled up with the points.
     let small = if method == Method::Reference { 50 } else { 500 };
     let n1 = pts.len().min(small);
     let n2 = pts.len().min(4 * small);
-    let time_of = |n: usize, out: &mut Vec<Complex32>| -> Result<(f64, u64)> {
+    let mut time_of = |n: usize, out: &mut Vec<Complex32>| -> Result<(f64, u64)> {
         let t = Instant::now();
-        let evaluated = run_method(method, &pts[..n], g, lambda, out)?;
-        Ok((t.elapsed().as_secs_f64(), evaluated))
+        let (evaluated, own) = run_method(method, &pts[..n], g, lambda, out, gpu)?;
+        Ok((own.unwrap_or(t.elapsed().as_secs_f64()), evaluated))
     };
     let (t1, _) = time_of(n1, out)?;
     let (t2, _) = time_of(n2, out)?;
@@ -313,6 +394,30 @@ pub fn run(args: &Args) -> Result<()> {
     );
     let gemm_macs = gemm_rate();
     println!("complex f32 GEMM (gemm crate) on this machine: {gemm_macs:.3e} complex MAC/s");
+    let gpu = if args.gpu {
+        let ctx = GpuContext::from_env().context("--gpu")?;
+        let cgh = GpuCgh::new(&ctx.device, &ctx.queue)?;
+        // About 1.3e10 flops: long enough to time on a real GPU, a few seconds on a CPU
+        // rasteriser.
+        let flops = measure_f32_flops(&ctx.device, &ctx.queue, 1 << 16, 3072)?;
+        println!(
+            "GPU adapter {}: measured f32 rate {flops:.3e} flop/s (FMA kernel)",
+            ctx.adapter_name
+        );
+        Some((
+            GpuBench {
+                adapter: ctx.adapter_name.clone(),
+                cgh,
+                wrp: GpuWrp::new(),
+            },
+            flops,
+        ))
+    } else {
+        None
+    };
+    let gpu_flops = gpu.as_ref().map(|(_, f)| *f);
+    let adapter = gpu.as_ref().map(|(b, _)| b.adapter.clone());
+    let mut gpu = gpu.map(|(b, _)| b);
     let person = workload::person_cloud(1)?;
     println!(
         "workload: synthetic person, {} fused points, resampled per case",
@@ -392,6 +497,9 @@ pub fn run(args: &Args) -> Result<()> {
                 if skip == Skip::None {
                     methods.extend([Method::Gemm, Method::Reference]);
                     methods.extend(APPROXIMATE);
+                    if gpu.is_some() {
+                        methods.extend([Method::GpuFast, Method::GpuBatch, Method::GpuWrp(1e-3)]);
+                    }
                 }
                 for method in methods {
                     if method == Method::Reference && n > 20_000 {
@@ -405,6 +513,7 @@ pub fn run(args: &Args) -> Result<()> {
                         args.runs,
                         args.budget_s,
                         &mut field,
+                        &mut gpu,
                     )?;
                     // Error against the reference of every point (so a skip's error shows);
                     // for an extrapolated case the field is that of the subset timed.
@@ -464,10 +573,19 @@ pub fn run(args: &Args) -> Result<()> {
             }
         }
     }
-    write_outputs(args, &rows, gemm_macs)
+    write_outputs(args, &rows, gemm_macs, adapter.zip(gpu_flops))
 }
 
-fn write_outputs(args: &Args, rows: &[Row], gemm_macs: f64) -> Result<()> {
+/// Flops of one evaluated point-pixel in the GPU kernel: one complex multiply-add (the chirp
+/// tables are shared by a tile's 16 rows or columns and not counted).
+const GPU_FLOPS_PER_POINT_PIXEL: f64 = 8.0;
+
+fn write_outputs(
+    args: &Args,
+    rows: &[Row],
+    gemm_macs: f64,
+    gpu: Option<(String, f64)>,
+) -> Result<()> {
     let mut csv = String::from(
         "method,skip,points,kept,width,height,pitch_um,time_ms,runs,extrapolated,nominal_point_pixels_per_s,evaluated_point_pixels_per_s,rel_l2,psnr_db\n",
     );
@@ -520,6 +638,12 @@ fn write_outputs(args: &Args, rows: &[Row], gemm_macs: f64) -> Result<()> {
         md,
         "\ncomplex f32 GEMM on this machine: {gemm_macs:.3e} complex MAC/s (point-pixel equivalents per second)"
     );
+    if let Some((adapter, flops)) = &gpu {
+        let _ = writeln!(
+            md,
+            "GPU rows (gpu-*) on adapter {adapter}: measured f32 rate {flops:.3e} flop/s; gpu-fast-{GPU_VIEWS}x{GPU_COLOURS} is {GPU_VIEWS} viewers x {GPU_COLOURS} colours in one dispatch, its times per hologram; gpu-wrp does its FFT on the CPU"
+        );
+    }
     std::fs::write(args.out.join("cgh.csv"), &csv)?;
     std::fs::write(args.out.join("cgh.md"), &md)?;
 
@@ -545,7 +669,17 @@ fn write_outputs(args: &Args, rows: &[Row], gemm_macs: f64) -> Result<()> {
             .map(|r| r.rel_l2)
             .fold(0.0, f64::max)
     };
-    let summary = serde_json::json!({
+    let largest = |m: Method| {
+        let all: Vec<&Row> = rows.iter().filter(|r| r.method == m).collect();
+        all.iter()
+            .filter(|r| !r.extrapolated)
+            .max_by_key(|r| r.points * r.geom.pixels())
+            .or(all.first())
+            .copied()
+    };
+    let gpu_head = largest(Method::GpuBatch);
+    let gpu_single = largest(Method::GpuFast);
+    let mut summary = serde_json::json!({
         "threads": rayon::current_num_threads(),
         "gemm_point_pixels_per_s": gemm_macs,
         "fast_point_pixels_per_s": head.map(|r| r.nominal()),
@@ -558,6 +692,23 @@ fn write_outputs(args: &Args, rows: &[Row], gemm_macs: f64) -> Result<()> {
         "tiled_gemm_fraction_of_gemm": gemm_head.map(|r| r.evaluated_rate() / gemm_macs),
         "tiled_gemm_rel_l2_error": max_err(Method::Gemm),
     });
+    if let Some((adapter, flops)) = &gpu {
+        let extra = serde_json::json!({
+            "adapter": adapter,
+            "gpu_f32_flops_measured": flops,
+            "gpu_point_pixels_per_s": gpu_head.map(|r| r.nominal()),
+            "gpu_evaluated_point_pixels_per_s": gpu_head.map(|r| r.evaluated_rate()),
+            "gpu_fraction_of_f32": gpu_head.map(|r| r.evaluated_rate() * GPU_FLOPS_PER_POINT_PIXEL / flops),
+            "gpu_single_point_pixels_per_s": gpu_single.map(|r| r.nominal()),
+            "gpu_case": gpu_head.map(|r| format!("{} points, {}x{} @ {:.2} um, {GPU_VIEWS} viewers x {GPU_COLOURS} colours", r.points, r.geom.width, r.geom.height, r.geom.pitch_m * 1e6)),
+            "gpu_colour_holograms_per_s_per_viewer": gpu_head.map(|r| 1.0 / (r.time_s * (GPU_VIEWS * GPU_COLOURS) as f64)),
+            "gpu_rel_l2_error": max_err(Method::GpuFast).max(max_err(Method::GpuBatch)),
+            "gpu_wrp_rel_l2_error": max_err(Method::GpuWrp(1e-3)),
+        });
+        if let (Some(m), serde_json::Value::Object(e)) = (summary.as_object_mut(), extra) {
+            m.extend(e);
+        }
+    }
     std::fs::write(
         args.out.join("summary.json"),
         serde_json::to_string_pretty(&summary)?,
