@@ -114,12 +114,14 @@ fn fresnel(
             }
             live[li] = hit;
         }
+        // The fill below skips the points that miss the tile (no record load, no cis).
+        workgroupBarrier();
         for (var k = li; k < CHUNK * TILE; k += THREADS) {
             let j = k / TILE;
             let c = k % TILE;
             var xv = vec2<f32>(0.0, 0.0);
             var yv = vec2<f32>(0.0, 0.0);
-            if (j < n) {
+            if (j < n && live[j] != 0u) {
                 let p = points[batch.offset + base + j];
                 let u = tu0 + c;
                 let v = tv0 + c;
