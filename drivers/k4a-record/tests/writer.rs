@@ -494,3 +494,95 @@ fn a_failing_stream_gives_the_byte_offset_and_a_cut_file_still_reads() {
     let e = rec.next_raw(&mut raw, true).unwrap_err();
     assert!(matches!(e, RecordError::Truncated { .. }), "{e}");
 }
+
+/// Stored colour bytes of `format` at 720p for capture `k`: a JPEG of a gradient (MJPG), or a
+/// pattern of the format's exact size (NV12: 1.5 bytes per pixel, YUY2: 2).
+fn colour_bytes(format: ColorFormat, k: usize) -> Vec<u8> {
+    let (w, h) = (1280usize, 720usize);
+    match format {
+        ColorFormat::Mjpg => {
+            let rgb: Vec<u8> = (0..w * h)
+                .flat_map(|i| [(i % w) as u8, (i / w) as u8, (k * 40) as u8])
+                .collect();
+            let mut jpeg = Vec::new();
+            jpeg_encoder::Encoder::new(&mut jpeg, 90)
+                .encode(&rgb, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
+                .expect("encode");
+            jpeg
+        }
+        ColorFormat::Nv12 => (0..w * h * 3 / 2).map(|i| (i * 7 + k) as u8).collect(),
+        ColorFormat::Yuy2 => (0..w * h * 2).map(|i| (i * 5 + k) as u8).collect(),
+        ColorFormat::Bgra => unreachable!("BGRA is covered with the sim's frames"),
+    }
+}
+
+/// MJPG, NV12 and YUY2 colour, as a camera streams them, written by ours: the SDK's playback
+/// reports the format and returns the stored bytes and timestamps unchanged, and our reader
+/// decodes them to 720p BGRA.
+#[test]
+fn sdk_playback_reads_ours_in_every_stored_colour_format() {
+    let sdk = sdk();
+    for (format, sdk_format) in [
+        (
+            ColorFormat::Mjpg,
+            k4a_image_format_t::K4A_IMAGE_FORMAT_COLOR_MJPG,
+        ),
+        (
+            ColorFormat::Nv12,
+            k4a_image_format_t::K4A_IMAGE_FORMAT_COLOR_NV12,
+        ),
+        (
+            ColorFormat::Yuy2,
+            k4a_image_format_t::K4A_IMAGE_FORMAT_COLOR_YUY2,
+        ),
+    ] {
+        let h = RecordingHeader {
+            serial: "000555000555".into(),
+            depth_mode: None,
+            color: Some((format, ColorResolution::R720p)),
+            ir: false,
+            start_offset_us: 500,
+            calibration_json: Some(calibration_json()),
+            ..Default::default()
+        };
+        let frames: Vec<Vec<u8>> = (0..3).map(|k| colour_bytes(format, k)).collect();
+        let path = tmp(&format!("colour-{}", format.name()));
+        let mut w = RecordingWriter::create_file(&path, &h).expect("create");
+        for (k, bytes) in frames.iter().enumerate() {
+            w.write_frames(&Frames {
+                color: Some(Image {
+                    data: bytes,
+                    device_timestamp_us: 500 + 33_333 * k as u64,
+                }),
+                ..Default::default()
+            })
+            .expect("write");
+        }
+        w.finish().expect("finish");
+        let theirs = sdk_read(&sdk, &path);
+        assert_eq!(theirs.config.color_format, sdk_format, "{}", format.name());
+        assert_eq!(theirs.captures.len(), 3, "{}", format.name());
+        for (k, (c, bytes)) in theirs.captures.iter().zip(&frames).enumerate() {
+            let img = c.color.as_ref().expect("a colour image");
+            assert!(
+                img.bytes == *bytes,
+                "{} capture {k}: bytes differ",
+                format.name()
+            );
+            assert_eq!(img.timestamp_us, 500 + 33_333 * k as u64);
+        }
+        let mut rec = Recording::open_file(&path).expect("ours opens it");
+        let dec = holorig_k4a_record::Decoder::new(rec.info());
+        let mut raw = RawCapture::default();
+        let mut cap = Capture::default();
+        let mut n = 0;
+        while rec.next_raw(&mut raw, true).expect("read") {
+            dec.decode(&raw, &mut cap).expect("decode");
+            let c = cap.color.as_ref().expect("colour");
+            assert_eq!((c.width, c.height), (1280, 720));
+            n += 1;
+        }
+        assert_eq!(n, 3);
+        std::fs::remove_file(&path).ok();
+    }
+}
