@@ -102,8 +102,19 @@ fn duration_sets_the_capture_count() {
     let out = tmp("duration");
     // 0.1 s at 30 fps: 3 captures.
     record(&out, &["--duration", "0.1"]);
-    let rec = std::fs::read_dir(&out).unwrap().count();
+    let rec = std::fs::read_dir(&out)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "mkv")
+        })
+        .count();
+    // One recording per camera, beside the sim's extrinsics.toml.
     assert_eq!(rec, 8);
+    assert!(out.join("extrinsics.toml").is_file());
     let o = holorig(&[
         "inspect",
         out.join("cam0-SIM000000001.mkv").to_str().unwrap(),
@@ -135,4 +146,67 @@ fn devices_without_a_camera_fail_with_the_sdks_no_device_error() {
     );
     assert_eq!(std::fs::read_dir(&out).map(|d| d.count()).unwrap_or(0), 0);
     std::fs::remove_dir_all(&out).ok();
+}
+
+/// Every test can also run from files: the sim recorded (with its true poses written beside
+/// the recordings) plays through the whole chain as eight recorded cameras, whose clock offsets
+/// the pipeline estimates itself, and forms complete capture sets.
+#[test]
+fn the_demo_runs_from_the_sims_recordings() {
+    let dir = tmp("demo-from-files");
+    // The first 10 frames per camera go to the clock-offset warm-up.
+    record(&dir, &["--frames", "20"]);
+    let extrinsics = dir.join("extrinsics.toml");
+    let truth = holorig_config::extrinsics::Extrinsics::load(&extrinsics).expect("extrinsics");
+    assert_eq!(truth.cameras.len(), 8);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "mkv"))
+        .collect();
+    // cam0 .. cam7: rig order.
+    files.sort();
+    assert_eq!(files.len(), 8);
+    let config = dir.join("small.toml");
+    // No empty-scene frames in a recording: no background model, the world box does the work.
+    std::fs::write(
+        &config,
+        "[fusion]\npoint_budget = 4000\nbackground_frames = 0\n\
+         [hologram]\nwidth = 128\nheight = 128\nwavelengths_m = [520e-9]\n",
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let mut args = vec![
+        "demo".to_string(),
+        "--out".into(),
+        out.display().to_string(),
+        "--config".into(),
+        config.display().to_string(),
+        "--extrinsics".into(),
+        extrinsics.display().to_string(),
+        "--source".into(),
+        "recordings".into(),
+    ];
+    args.extend(files.iter().map(|f| f.display().to_string()));
+    let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
+        .args(&args)
+        .output()
+        .expect("run holorig");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "demo failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(stdout.contains("holorig demo: 8 cameras"), "{stdout}");
+    let complete: usize = stdout
+        .split("capture sets: ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no capture-set count in:\n{stdout}"));
+    assert!(complete >= 3, "{complete} complete sets:\n{stdout}");
+    let cloud = holorig_core::ply::read_ply_file(&out.join("fused.ply")).expect("fused.ply");
+    assert!(cloud.cloud.len() > 1000, "{} points", cloud.cloud.len());
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -559,7 +559,7 @@ impl Report<'_> {
 }
 
 /// Now, UTC, as RFC 3339 (no time-zone database needed for UTC).
-fn utc_now() -> String {
+pub(crate) fn utc_now() -> String {
     let secs = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_secs());
