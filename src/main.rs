@@ -3,6 +3,7 @@
 mod bench;
 mod calibrate;
 mod cgh_cmd;
+mod check_config;
 mod demo;
 mod devices;
 mod inspect;
@@ -38,6 +39,9 @@ enum Command {
     /// Extrinsic calibration with the ChArUco target: the whole rig (`calibrate --source sim
     /// --board BOARD.toml --out extrinsics.toml`), or detection in single images (`detect`).
     Calibrate(calibrate::CalibrateArgs),
+    /// Check a rig file (TOML): print a summary, or every error with its file, line, column and
+    /// key, and fail.
+    CheckConfig(check_config::CheckConfigArgs),
     /// Record Azure Kinect recordings (.mkv, one per camera) from the sim or the devices.
     Record(record::RecordArgs),
     /// The Azure Kinects on USB: serial, port path, speed, host controller, and warnings for
@@ -177,6 +181,7 @@ fn main() -> std::process::ExitCode {
         Command::Inspect(args) => inspect::run(&args),
         Command::Calibrate(args) => calibrate::run(&args),
         Command::Record(args) => record::run(&args),
+        Command::CheckConfig(args) => check_config::run(&args),
         Command::Devices { json } => devices::run(json),
         Command::Bench {
             what:

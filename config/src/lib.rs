@@ -1,10 +1,16 @@
-//! The rig file: one TOML document describing a run. Every field has a default, so an empty
+//! The demo's rig file ([`RigFile`]) and the appliance's ([`Rig`], module [`rig`]). The demo's:
+//! one TOML document describing a run. Every field has a default, so an empty
 //! file is a valid configuration (the synthetic rig with three viewers); `demo.toml` beside this
 //! crate spells the defaults out.
 //!
 //! Units: metres, seconds, frames; wavelengths in metres.
 
 pub mod extrinsics;
+pub mod locate;
+pub mod rig;
+
+pub use locate::{ConfigErrors, Located};
+pub use rig::Rig;
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;

@@ -1,0 +1,1694 @@
+//! The rig file: one TOML document describing a whole appliance run — where frames come from
+//! (the synthetic rig, recordings, or Azure Kinects by serial with their modes and wired-sync
+//! roles), the extrinsics file, fusion thresholds and the point budget, the viewers (fixed
+//! positions or a live position feed), one SLM per viewer (output kind, monitor, serial control,
+//! geometry, wavelengths, LUTs), the CGH method and its knobs, queues, logging, metrics and the
+//! control endpoint. Every key has a default where one makes sense (an empty file runs the
+//! synthetic rig); `config/rig.toml` spells every key out.
+//!
+//! [`Rig::load`] parses, resolves relative paths against the file's directory and validates;
+//! every error it returns carries the file, line, column and key path ([`Located`]), and it
+//! reports all the errors it finds, not only the first (type errors first; the range and
+//! cross-checks run once every section has the right types).
+//!
+//! Units: metres, microseconds, radians; wavelengths in metres.
+//!
+//! The demo's [`crate::RigFile`] stays as it is; [`Rig::demo_rig_file`] converts a rig file to it.
+
+use crate::extrinsics::Extrinsics;
+use crate::locate::{ConfigErrors, Located, Locator};
+use crate::{FusionSection, HologramSection, PipelineSection, RigFile, SimSection, ViewerSection};
+use serde::Deserialize;
+use serde::de::DeserializeOwned;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+/// The most cameras a rig may have (the Azure Kinect's wired-sync chain limit).
+pub const MAX_CAMERAS: usize = 9;
+
+/// Visible wavelengths accepted for the hologram and the SLMs, metres.
+pub const WAVELENGTH_RANGE_M: (f64, f64) = (380e-9, 780e-9);
+
+/// Two wavelengths closer than this are the same laser, metres.
+const WAVELENGTH_MATCH_M: f64 = 0.5e-9;
+
+/// Where frames come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SourceKind {
+    /// The synthetic eight-camera rig (`[source.sim]`).
+    #[default]
+    Sim,
+    /// Azure Kinect recordings (`[source.recordings]`), one per camera in rig order.
+    Recordings,
+    /// Installed Azure Kinects, the `[[cameras]]` entries by serial.
+    Devices,
+}
+
+/// How recordings are played.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Pacing {
+    /// At the recorded frame rate.
+    #[default]
+    Recorded,
+    /// As fast as the pipeline takes frames.
+    AsFastAsPossible,
+}
+
+/// `[source.recordings]`.
+#[derive(Clone, Debug, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordingsSection {
+    /// The .mkv files, one per camera in rig order (relative to the rig file's directory).
+    pub files: Vec<PathBuf>,
+    /// Playback speed.
+    pub pacing: Pacing,
+}
+
+/// `[source]`.
+#[derive(Clone, Debug, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SourceSection {
+    /// Which source runs.
+    pub kind: SourceKind,
+    /// The synthetic rig's knobs (used when `kind = "sim"`), the demo's `[sim]`.
+    pub sim: SimSection,
+    /// The recordings (used when `kind = "recordings"`).
+    pub recordings: RecordingsSection,
+}
+
+/// The depth camera's mode (the SDK's names).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+pub enum DepthMode {
+    /// 640x576, narrow field of view.
+    #[default]
+    #[serde(rename = "NFOV_UNBINNED")]
+    NfovUnbinned,
+    /// 320x288, narrow field of view, 2x2 binned.
+    #[serde(rename = "NFOV_2X2BINNED")]
+    Nfov2x2Binned,
+    /// 512x512, wide field of view, 2x2 binned.
+    #[serde(rename = "WFOV_2X2BINNED")]
+    Wfov2x2Binned,
+    /// 1024x1024, wide field of view (15 fps at most).
+    #[serde(rename = "WFOV_UNBINNED")]
+    WfovUnbinned,
+}
+
+/// The colour camera's pixel format (the SDK's names).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+pub enum ColorFormat {
+    /// Motion JPEG.
+    #[serde(rename = "MJPG")]
+    Mjpg,
+    /// NV12 (720p only).
+    #[serde(rename = "NV12")]
+    Nv12,
+    /// YUY2 (720p only).
+    #[serde(rename = "YUY2")]
+    Yuy2,
+    /// BGRA, converted by the SDK.
+    #[default]
+    #[serde(rename = "BGRA32")]
+    Bgra32,
+}
+
+/// The colour camera's resolution (the SDK's names).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+pub enum ColorResolution {
+    /// 1280x720.
+    #[default]
+    #[serde(rename = "720P")]
+    R720p,
+    /// 1920x1080.
+    #[serde(rename = "1080P")]
+    R1080p,
+    /// 2560x1440.
+    #[serde(rename = "1440P")]
+    R1440p,
+    /// 2048x1536.
+    #[serde(rename = "1536P")]
+    R1536p,
+    /// 3840x2160.
+    #[serde(rename = "2160P")]
+    R2160p,
+    /// 4096x3072 (15 fps at most).
+    #[serde(rename = "3072P")]
+    R3072p,
+}
+
+/// A camera's role on the wired sync cable.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SyncRole {
+    /// No sync cable (a single camera).
+    #[default]
+    Standalone,
+    /// Drives sync-out; exactly one when the rig has several cameras.
+    Master,
+    /// Triggered through sync-in.
+    Subordinate,
+}
+
+/// One `[[cameras]]` entry: an Azure Kinect by serial.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSection {
+    /// The device's serial number (digits, as `holorig devices` lists it).
+    pub serial: String,
+    /// Depth mode.
+    #[serde(default)]
+    pub depth_mode: DepthMode,
+    /// Colour pixel format.
+    #[serde(default)]
+    pub color_format: ColorFormat,
+    /// Colour resolution.
+    #[serde(default)]
+    pub color_resolution: ColorResolution,
+    /// Frames per second: 5, 15 or 30.
+    #[serde(default = "default_fps")]
+    pub fps: u32,
+    /// Wired sync role.
+    #[serde(default)]
+    pub sync: SyncRole,
+    /// Depth capture delay after the colour capture, microseconds (negative: depth first),
+    /// within one frame period.
+    #[serde(default)]
+    pub depth_delay_off_color_us: i32,
+    /// A subordinate's capture delay after the master's, microseconds, within one frame
+    /// period; 0 unless subordinate.
+    #[serde(default)]
+    pub subordinate_delay_off_master_us: u32,
+}
+
+fn default_fps() -> u32 {
+    30
+}
+
+/// `[hologram]`: what every viewer's hologram is.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HologramSpec {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// Pixel pitch, metres.
+    pub pitch_m: f64,
+    /// Wavelengths, metres (each 380-780 nm).
+    pub wavelengths_m: Vec<f64>,
+    /// Distance of the object's centre from the hologram plane, metres.
+    pub distance_m: f64,
+    /// Fraction of the aperture the object fills, (0, 1].
+    pub fill: f64,
+}
+
+impl Default for HologramSpec {
+    fn default() -> Self {
+        let d = HologramSection::default();
+        Self {
+            width: d.width,
+            height: d.height,
+            pitch_m: d.pitch_m,
+            wavelengths_m: d.wavelengths_m,
+            distance_m: d.distance_m,
+            fill: d.fill,
+        }
+    }
+}
+
+/// Where a viewer's live positions come from.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum LiveSource {
+    /// UDP datagrams to this address (`udp://IP:PORT`).
+    Udp(SocketAddr),
+    /// A Unix stream socket at this path (`unix:PATH`, relative to the rig file's directory).
+    Unix(PathBuf),
+}
+
+impl TryFrom<String> for LiveSource {
+    type Error = String;
+
+    fn try_from(s: String) -> Result<Self, String> {
+        if let Some(addr) = s.strip_prefix("udp://") {
+            return addr.parse().map(Self::Udp).map_err(|_| {
+                format!("{s:?}: expected udp://IP:PORT, e.g. \"udp://127.0.0.1:9300\"")
+            });
+        }
+        match s.strip_prefix("unix:") {
+            Some(p) if !p.is_empty() => Ok(Self::Unix(PathBuf::from(p))),
+            _ => Err(format!(
+                "{s:?}: allowed forms are \"udp://IP:PORT\" and \"unix:PATH\""
+            )),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for LiveSource {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        Self::try_from(String::deserialize(d)?).map_err(serde::de::Error::custom)
+    }
+}
+
+/// One `[[viewers]]` entry.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ViewerSpec {
+    /// Name for messages and metrics (default `viewerK`).
+    #[serde(default)]
+    pub name: Option<String>,
+    /// Position, world metres: fixed, or the start position when `live` is set.
+    #[serde(default)]
+    pub position_m: Option<[f64; 3]>,
+    /// A feed of live positions (world metres); the viewer waits at `position_m` until the
+    /// first arrives.
+    #[serde(default)]
+    pub live: Option<LiveSource>,
+}
+
+/// What an SLM's holograms are written to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutputKind {
+    /// A borderless fullscreen window on the SLM's monitor.
+    Window,
+    /// PNG files in `path`.
+    Png,
+    /// Raw frames in the file `path`.
+    Raw,
+    /// Nothing (timing only).
+    #[default]
+    Null,
+}
+
+/// The monitor an SLM window goes to.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Monitor {
+    /// By RandR output name, e.g. `DP-1`.
+    Name(String),
+    /// By index in the RandR monitor list.
+    Index(u32),
+}
+
+impl<'de> Deserialize<'de> for Monitor {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = Monitor;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a monitor name (string, e.g. \"DP-1\") or index (integer >= 0)")
+            }
+            fn visit_str<E: serde::de::Error>(self, s: &str) -> Result<Monitor, E> {
+                if s.is_empty() {
+                    return Err(E::custom("an empty monitor name"));
+                }
+                Ok(Monitor::Name(s.to_string()))
+            }
+            fn visit_i64<E: serde::de::Error>(self, i: i64) -> Result<Monitor, E> {
+                u32::try_from(i)
+                    .map(Monitor::Index)
+                    .map_err(|_| E::custom(format!("monitor index {i}: must be 0 or more")))
+            }
+            fn visit_u64<E: serde::de::Error>(self, i: u64) -> Result<Monitor, E> {
+                u32::try_from(i)
+                    .map(Monitor::Index)
+                    .map_err(|_| E::custom(format!("monitor index {i} is too large")))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// `[slms.serial]`: the SLM driver's control port.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SerialSpec {
+    /// The port's device path, e.g. `/dev/ttyUSB0`.
+    pub port: PathBuf,
+    /// Line speed, bits per second.
+    #[serde(default = "default_baud")]
+    pub baud: u32,
+}
+
+fn default_baud() -> u32 {
+    115_200
+}
+
+/// `[slms.geometry]`: the panel, which must match `[hologram]`.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SlmGeometry {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// Pixel pitch, metres.
+    pub pitch_m: f64,
+    /// Bits per pixel of the panel's drive levels, 1 to 16.
+    #[serde(default = "default_bit_depth")]
+    pub bit_depth: u32,
+}
+
+fn default_bit_depth() -> u32 {
+    8
+}
+
+/// One `[[slms]]` entry: the SLM of the viewer with the same index.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SlmSpec {
+    /// Output kind.
+    #[serde(default)]
+    pub output: OutputKind,
+    /// `png`: the directory; `raw`: the file (relative to the rig file's directory).
+    #[serde(default)]
+    pub path: Option<PathBuf>,
+    /// `window`: the monitor (none: the primary one).
+    #[serde(default)]
+    pub monitor: Option<Monitor>,
+    /// `window`: wait for vertical blank.
+    #[serde(default = "yes")]
+    pub vsync: bool,
+    /// `window`: one wavelength per frame with a laser switch (false: all planes at once).
+    #[serde(default)]
+    pub colour_sequential: bool,
+    /// The driver's serial control port, when it has one.
+    #[serde(default)]
+    pub serial: Option<SerialSpec>,
+    /// The panel (none: the hologram's size and pitch, 8 bits).
+    #[serde(default)]
+    pub geometry: Option<SlmGeometry>,
+    /// Wavelengths it is lit with, metres (none: the hologram's); must match the hologram's.
+    #[serde(default)]
+    pub wavelengths_m: Option<Vec<f64>>,
+    /// One LUT file per wavelength (256 drive levels), relative to the rig file's directory.
+    #[serde(default)]
+    pub luts: Vec<PathBuf>,
+    /// A gamma for a LUT computed instead of read (not with `luts`), > 0.
+    #[serde(default)]
+    pub gamma: Option<f64>,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for SlmSpec {
+    /// A null output with the hologram's geometry and wavelengths.
+    fn default() -> Self {
+        Self {
+            output: OutputKind::Null,
+            path: None,
+            monitor: None,
+            vsync: true,
+            colour_sequential: false,
+            serial: None,
+            geometry: None,
+            wavelengths_m: None,
+            luts: Vec::new(),
+            gamma: None,
+        }
+    }
+}
+
+/// CGH methods a rig runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CghMethod {
+    /// Separable Fresnel, row kernel.
+    #[default]
+    Fast,
+    /// Separable Fresnel, tiled complex GEMM.
+    Gemm,
+    /// Wavefront-recording plane.
+    Wrp,
+    /// Layer-based.
+    Layers,
+}
+
+/// Each point's zone on the hologram.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Zone {
+    /// Cut at the Nyquist limit of the pitch.
+    #[default]
+    Nyquist,
+    /// The whole hologram.
+    Full,
+}
+
+/// Which points are skipped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Cull {
+    /// None.
+    None,
+    /// Back faces (paper eq. 6).
+    #[default]
+    Backface,
+    /// Occluded points.
+    Occlusion,
+    /// Both.
+    All,
+}
+
+/// How the complex field becomes SLM drive levels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Encoding {
+    /// Phase only.
+    #[default]
+    Phase,
+    /// Amplitude only.
+    Amplitude,
+    /// Double phase.
+    DoublePhase,
+}
+
+/// `[cgh]`.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CghSpec {
+    /// Method.
+    pub method: CghMethod,
+    /// Zone (`wrp` needs `nyquist`).
+    pub zone: Zone,
+    /// Culling.
+    pub cull: Cull,
+    /// Obliquity weighting (paper eq. 7).
+    pub angle_weight: bool,
+    /// Encoding.
+    pub encoding: Encoding,
+    /// `wrp`: distance of the recording plane in front of the nearest point, metres, > 0.
+    pub wrp_distance_m: f64,
+    /// `layers`: depth planes, 1 to 65536.
+    pub layers: usize,
+    /// Run the CGH on the GPU.
+    pub gpu: bool,
+}
+
+impl Default for CghSpec {
+    fn default() -> Self {
+        Self {
+            method: CghMethod::Fast,
+            zone: Zone::Nyquist,
+            cull: Cull::Backface,
+            angle_weight: true,
+            encoding: Encoding::Phase,
+            wrp_distance_m: 2e-3,
+            layers: 32,
+            gpu: false,
+        }
+    }
+}
+
+/// `[pipeline]`.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineSpec {
+    /// Capacity of each link between stages, 1 to 64.
+    pub queue_depth: usize,
+    /// How long a capture may take before the camera counts as stalled, microseconds.
+    pub capture_timeout_us: u64,
+    /// Worker threads for fusion and CGH (0: one per core).
+    pub threads: usize,
+}
+
+impl Default for PipelineSpec {
+    fn default() -> Self {
+        Self {
+            queue_depth: PipelineSection::default().queue_depth,
+            capture_timeout_us: 1_000_000,
+            threads: 0,
+        }
+    }
+}
+
+/// Log levels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LogLevel {
+    /// Errors only.
+    Error,
+    /// Warnings and errors.
+    #[default]
+    Warn,
+    /// Progress.
+    Info,
+    /// Detail.
+    Debug,
+    /// Everything.
+    Trace,
+}
+
+/// Whether logs go to the systemd journal.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Journald {
+    /// When running under systemd.
+    #[default]
+    Auto,
+    /// Always.
+    On,
+    /// Never (stderr).
+    Off,
+}
+
+/// `[logging]`.
+#[derive(Clone, Debug, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoggingSpec {
+    /// Level (`HOLORIG_LOG` overrides it).
+    pub level: LogLevel,
+    /// Journal.
+    pub journald: Journald,
+}
+
+/// `[metrics]`.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MetricsSpec {
+    /// Serve Prometheus metrics.
+    pub enabled: bool,
+    /// Where, `IP:PORT`.
+    pub listen: SocketAddr,
+    /// Print a one-line status to stderr each second.
+    pub status_line: bool,
+}
+
+impl Default for MetricsSpec {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            listen: SocketAddr::from(([127, 0, 0, 1], 9187)),
+            status_line: true,
+        }
+    }
+}
+
+/// Where the control endpoint listens.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Endpoint {
+    /// A Unix socket at this path (`unix:PATH`, relative to the rig file's directory).
+    Unix(PathBuf),
+    /// TCP on this address (`IP:PORT`).
+    Tcp(SocketAddr),
+}
+
+impl<'de> Deserialize<'de> for Endpoint {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        match s.strip_prefix("unix:") {
+            Some(p) if !p.is_empty() => Ok(Self::Unix(PathBuf::from(p))),
+            _ => s.parse().map(Self::Tcp).map_err(|_| {
+                serde::de::Error::custom(format!(
+                    "{s:?}: allowed forms are \"unix:PATH\" and \"IP:PORT\""
+                ))
+            }),
+        }
+    }
+}
+
+/// `[control]`.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlSpec {
+    /// Serve the control endpoint.
+    pub enabled: bool,
+    /// Where.
+    pub listen: Endpoint,
+    /// Shared secret the client must send; required (16 characters or more) when `listen` is
+    /// not a loopback address.
+    pub token: Option<String>,
+}
+
+impl Default for ControlSpec {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            listen: Endpoint::Unix(PathBuf::from("holorig-control.sock")),
+            token: None,
+        }
+    }
+}
+
+/// A validated rig file, its relative paths resolved against the file's directory.
+#[derive(Clone, Debug)]
+pub struct Rig {
+    /// The rig file.
+    pub path: PathBuf,
+    /// `[source]`.
+    pub source: SourceSection,
+    /// `[[cameras]]` (with `source.kind = "devices"`), in rig order.
+    pub cameras: Vec<CameraSection>,
+    /// The extrinsics file (required for recordings and devices; with the sim it replaces
+    /// the ground truth).
+    pub extrinsics: Option<PathBuf>,
+    /// `[fusion]`, the demo's.
+    pub fusion: FusionSection,
+    /// `[hologram]`.
+    pub hologram: HologramSpec,
+    /// `[cgh]`.
+    pub cgh: CghSpec,
+    /// `[[viewers]]`.
+    pub viewers: Vec<ViewerSpec>,
+    /// `[[slms]]`, one per viewer in viewer order (a null output each when the file has none).
+    pub slms: Vec<SlmSpec>,
+    /// `[pipeline]`.
+    pub pipeline: PipelineSpec,
+    /// `[logging]`.
+    pub logging: LoggingSpec,
+    /// `[metrics]`.
+    pub metrics: MetricsSpec,
+    /// `[control]`.
+    pub control: ControlSpec,
+    locator: Locator,
+}
+
+/// The top-level keys, for the unknown-key message.
+const TOP_KEYS: &[&str] = &[
+    "source",
+    "cameras",
+    "extrinsics",
+    "fusion",
+    "hologram",
+    "cgh",
+    "viewers",
+    "slms",
+    "pipeline",
+    "logging",
+    "metrics",
+    "control",
+];
+
+impl Rig {
+    /// Read, parse, resolve and validate a rig file.
+    pub fn load(path: &Path) -> Result<Rig, ConfigErrors> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            ConfigErrors(vec![Located {
+                file: name.clone(),
+                line: 1,
+                column: 1,
+                key: String::new(),
+                message: format!("cannot read the rig file: {e}"),
+            }])
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parse, resolve and validate rig-file text; `path` names it in errors and its directory
+    /// anchors relative paths.
+    pub fn parse(text: &str, path: &Path) -> Result<Rig, ConfigErrors> {
+        let name = path.display().to_string();
+        let (root, syntax) = toml::de::DeTable::parse_recoverable(text);
+        if !syntax.is_empty() {
+            let loc = Locator::empty(&name, text);
+            return Err(sorted(
+                syntax.iter().map(|e| loc.from_toml(e, "")).collect(),
+            ));
+        }
+        let loc = Locator::new(&name, text, &root);
+        let mut errors = Vec::new();
+        let mut rig = Rig {
+            path: path.to_path_buf(),
+            source: SourceSection::default(),
+            cameras: Vec::new(),
+            extrinsics: None,
+            fusion: FusionSection::default(),
+            hologram: HologramSpec::default(),
+            cgh: CghSpec::default(),
+            viewers: default_viewers(),
+            slms: Vec::new(),
+            pipeline: PipelineSpec::default(),
+            logging: LoggingSpec::default(),
+            metrics: MetricsSpec::default(),
+            control: ControlSpec::default(),
+            locator: Locator::default(),
+        };
+        // Each section on its own, so one bad section does not hide another's errors.
+        for (k, v) in root.get_ref() {
+            let key = k.get_ref().as_ref();
+            let e = &mut errors;
+            match key {
+                "source" => set(&mut rig.source, one(v, key, &loc, e)),
+                "extrinsics" => rig.extrinsics = one(v, key, &loc, e),
+                "fusion" => set(&mut rig.fusion, one(v, key, &loc, e)),
+                "hologram" => set(&mut rig.hologram, one(v, key, &loc, e)),
+                "cgh" => set(&mut rig.cgh, one(v, key, &loc, e)),
+                "pipeline" => set(&mut rig.pipeline, one(v, key, &loc, e)),
+                "logging" => set(&mut rig.logging, one(v, key, &loc, e)),
+                "metrics" => set(&mut rig.metrics, one(v, key, &loc, e)),
+                "control" => set(&mut rig.control, one(v, key, &loc, e)),
+                "cameras" => rig.cameras = many(v, key, &loc, e),
+                "viewers" => rig.viewers = many(v, key, &loc, e),
+                "slms" => rig.slms = many(v, key, &loc, e),
+                _ => e.push(loc.at_key(
+                    key,
+                    format!(
+                        "unknown key; allowed top-level keys are {}",
+                        quoted_list(TOP_KEYS)
+                    ),
+                )),
+            }
+        }
+        if !errors.is_empty() {
+            return Err(sorted(errors));
+        }
+        rig.resolve_paths();
+        if rig.slms.is_empty() && !loc.has("slms") {
+            rig.slms = vec![SlmSpec::default(); rig.viewers.len()];
+        }
+        rig.locator = loc;
+        let errors = rig.check();
+        if errors.is_empty() {
+            Ok(rig)
+        } else {
+            Err(sorted(errors))
+        }
+    }
+
+    /// An error about `key` (a path like `slms[1].monitor`) located where the file sets it,
+    /// for consumers that find a problem later (a monitor missing at start-up).
+    pub fn error_at(&self, key: &str, message: String) -> Located {
+        self.locator.at_value(key, message)
+    }
+
+    /// The demo's rig file for this rig: the sim's knobs, fusion, the hologram with the CGH's
+    /// zone and culling, the viewers' (start) positions and the queue depth.
+    pub fn demo_rig_file(&self) -> RigFile {
+        RigFile {
+            sim: self.source.sim.clone(),
+            fusion: self.fusion.clone(),
+            hologram: HologramSection {
+                width: self.hologram.width,
+                height: self.hologram.height,
+                pitch_m: self.hologram.pitch_m,
+                wavelengths_m: self.hologram.wavelengths_m.clone(),
+                distance_m: self.hologram.distance_m,
+                fill: self.hologram.fill,
+                backface_cull: matches!(self.cgh.cull, Cull::Backface | Cull::All),
+                angle_weight: self.cgh.angle_weight,
+                zone: match self.cgh.zone {
+                    Zone::Nyquist => "nyquist".into(),
+                    Zone::Full => "full".into(),
+                },
+            },
+            viewers: self
+                .viewers
+                .iter()
+                .map(|v| ViewerSection {
+                    // Validation guarantees a position (fixed or live start).
+                    position_m: v.position_m.unwrap_or_default(),
+                })
+                .collect(),
+            pipeline: PipelineSection {
+                queue_depth: self.pipeline.queue_depth,
+            },
+        }
+    }
+
+    /// A one-line summary: cameras, viewers, SLMs, method.
+    pub fn summary(&self) -> String {
+        let cameras = match self.source.kind {
+            SourceKind::Sim => "8 cameras (synthetic rig)".to_string(),
+            SourceKind::Recordings => {
+                format!(
+                    "{} cameras (recordings)",
+                    self.source.recordings.files.len()
+                )
+            }
+            SourceKind::Devices => format!("{} cameras (devices)", self.cameras.len()),
+        };
+        let live = self.viewers.iter().filter(|v| v.live.is_some()).count();
+        let outputs: Vec<&str> = self
+            .slms
+            .iter()
+            .map(|s| match s.output {
+                OutputKind::Window => "window",
+                OutputKind::Png => "png",
+                OutputKind::Raw => "raw",
+                OutputKind::Null => "null",
+            })
+            .collect();
+        format!(
+            "{cameras}, {} viewers ({live} live), {} SLMs ({}), {}x{} holograms at {:e} m pitch, {} wavelengths, CGH {}{}, metrics {}",
+            self.viewers.len(),
+            self.slms.len(),
+            outputs.join(", "),
+            self.hologram.width,
+            self.hologram.height,
+            self.hologram.pitch_m,
+            self.hologram.wavelengths_m.len(),
+            match self.cgh.method {
+                CghMethod::Fast => "fast",
+                CghMethod::Gemm => "gemm",
+                CghMethod::Wrp => "wrp",
+                CghMethod::Layers => "layers",
+            },
+            if self.cgh.gpu { " on the GPU" } else { "" },
+            if self.metrics.enabled {
+                self.metrics.listen.to_string()
+            } else {
+                "off".into()
+            }
+        )
+    }
+
+    /// Relative paths joined to the rig file's directory.
+    fn resolve_paths(&mut self) {
+        let base = self.path.parent().unwrap_or(Path::new("")).to_path_buf();
+        let fix = |p: &mut PathBuf| {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        };
+        self.source.recordings.files.iter_mut().for_each(fix);
+        if let Some(p) = &mut self.extrinsics {
+            fix(p);
+        }
+        for v in &mut self.viewers {
+            if let Some(LiveSource::Unix(p)) = &mut v.live {
+                fix(p);
+            }
+        }
+        for s in &mut self.slms {
+            if let Some(p) = &mut s.path {
+                fix(p);
+            }
+            s.luts.iter_mut().for_each(fix);
+        }
+        if let Endpoint::Unix(p) = &mut self.control.listen {
+            fix(p);
+        }
+    }
+
+    /// Every range and cross-check.
+    fn check(&self) -> Vec<Located> {
+        let mut c = Checker {
+            loc: &self.locator,
+            errors: Vec::new(),
+        };
+        self.check_source(&mut c);
+        self.check_fusion(&mut c);
+        self.check_hologram(&mut c);
+        self.check_viewers_and_slms(&mut c);
+        self.check_rest(&mut c);
+        c.errors
+    }
+
+    fn check_source(&self, c: &mut Checker<'_>) {
+        let s = &self.source.sim;
+        c.allowed("source.sim.noise", &s.noise, &["kinect", "none"]);
+        c.rule(s.frames >= 1, "source.sim.frames", "must be at least 1");
+        c.rule(
+            s.ring_radius_m > 0.0 && s.ring_radius_m.is_finite(),
+            "source.sim.ring_radius_m",
+            "must be a positive distance in metres",
+        );
+        let files = &self.source.recordings.files;
+        if self.source.kind == SourceKind::Recordings {
+            c.rule(
+                !files.is_empty(),
+                "source.recordings.files",
+                "source.kind = \"recordings\" needs one file per camera",
+            );
+            c.rule(
+                files.len() <= MAX_CAMERAS,
+                "source.recordings.files",
+                &format!("{} files: at most {MAX_CAMERAS} cameras", files.len()),
+            );
+            for (i, f) in files.iter().enumerate() {
+                c.file_exists(&format!("source.recordings.files[{i}]"), f);
+            }
+        } else if !files.is_empty() {
+            c.error(
+                "source.recordings.files",
+                "recordings are only read with source.kind = \"recordings\"",
+            );
+        }
+        if self.source.kind == SourceKind::Devices {
+            self.check_cameras(c);
+        } else if !self.cameras.is_empty() {
+            c.error(
+                "cameras",
+                "[[cameras]] are only opened with source.kind = \"devices\"",
+            );
+        }
+        let needs_extrinsics = self.source.kind != SourceKind::Sim;
+        match &self.extrinsics {
+            // Missing: located at the source kind that needs it.
+            None if needs_extrinsics => c.errors.push(Located {
+                key: "extrinsics".into(),
+                ..self.locator.at_value(
+                    "source.kind",
+                    "recordings and devices need an extrinsics file (holorig calibrate writes one)"
+                        .into(),
+                )
+            }),
+            Some(p) if c.file_exists("extrinsics", p) => self.check_extrinsics(c, p),
+            _ => {}
+        }
+    }
+
+    fn check_extrinsics(&self, c: &mut Checker<'_>, path: &Path) {
+        let e = match Extrinsics::load(path) {
+            Ok(e) => e,
+            Err(e) => return c.error("extrinsics", &e.to_string()),
+        };
+        let n = match self.source.kind {
+            SourceKind::Sim => 8,
+            SourceKind::Recordings => self.source.recordings.files.len(),
+            SourceKind::Devices => self.cameras.len(),
+        };
+        if e.cameras.len() != n {
+            return c.error(
+                "extrinsics",
+                &format!(
+                    "{} has {} cameras but the rig has {n}",
+                    path.display(),
+                    e.cameras.len()
+                ),
+            );
+        }
+        for (i, cam) in self.cameras.iter().enumerate() {
+            if let Some(s) = &e.cameras[i].serial
+                && *s != cam.serial
+            {
+                c.error(
+                    &format!("cameras[{i}].serial"),
+                    &format!(
+                        "{:?}, but {} has camera {i} as serial {s:?}",
+                        cam.serial,
+                        path.display()
+                    ),
+                );
+            }
+        }
+    }
+
+    fn check_cameras(&self, c: &mut Checker<'_>) {
+        let cams = &self.cameras;
+        if cams.is_empty() {
+            return c.error(
+                "cameras",
+                "source.kind = \"devices\" needs one [[cameras]] entry per device",
+            );
+        }
+        if cams.len() > MAX_CAMERAS {
+            c.error(
+                &format!("cameras[{MAX_CAMERAS}]"),
+                &format!("{} cameras: at most {MAX_CAMERAS}", cams.len()),
+            );
+        }
+        let masters = cams.iter().filter(|k| k.sync == SyncRole::Master).count();
+        for (i, cam) in cams.iter().enumerate() {
+            let key = |k: &str| format!("cameras[{i}].{k}");
+            if cam.serial.is_empty() || !cam.serial.bytes().all(|b| b.is_ascii_digit()) {
+                c.error(
+                    &key("serial"),
+                    &format!("{:?}: a serial is digits only", cam.serial),
+                );
+            }
+            if let Some(j) = cams[..i].iter().position(|o| o.serial == cam.serial) {
+                c.error(
+                    &key("serial"),
+                    &format!("{:?} is also cameras[{j}]'s serial", cam.serial),
+                );
+            }
+            if cams.len() > 1 {
+                if cam.sync == SyncRole::Standalone {
+                    c.error(
+                        &key("sync"),
+                        "\"standalone\" in a rig of several cameras: one \"master\", the others \"subordinate\"",
+                    );
+                }
+                if cam.sync == SyncRole::Master
+                    && cams[..i].iter().any(|o| o.sync == SyncRole::Master)
+                {
+                    c.error(
+                        &key("sync"),
+                        "a second \"master\": exactly one camera drives the sync cable",
+                    );
+                }
+            }
+            let Some(period_us) = [5u32, 15, 30]
+                .contains(&cam.fps)
+                .then(|| 1_000_000 / cam.fps)
+            else {
+                c.error(
+                    &key("fps"),
+                    &format!("{}: allowed values are 5, 15, 30", cam.fps),
+                );
+                continue;
+            };
+            if cam.fps != cams[0].fps {
+                c.error(
+                    &key("fps"),
+                    &format!(
+                        "{}: every camera of a wired-sync rig runs at cameras[0]'s {} fps",
+                        cam.fps, cams[0].fps
+                    ),
+                );
+            }
+            if cam.fps == 30 && cam.depth_mode == DepthMode::WfovUnbinned {
+                c.error(
+                    &key("depth_mode"),
+                    "WFOV_UNBINNED runs at 15 or 5 fps, not 30",
+                );
+            }
+            if cam.fps == 30 && cam.color_resolution == ColorResolution::R3072p {
+                c.error(
+                    &key("color_resolution"),
+                    "3072P colour runs at 15 or 5 fps, not 30",
+                );
+            }
+            if matches!(cam.color_format, ColorFormat::Nv12 | ColorFormat::Yuy2)
+                && cam.color_resolution != ColorResolution::R720p
+            {
+                c.error(
+                    &key("color_format"),
+                    "NV12 and YUY2 exist at color_resolution = \"720P\" only",
+                );
+            }
+            if cam.depth_delay_off_color_us.unsigned_abs() >= period_us {
+                c.error(
+                    &key("depth_delay_off_color_us"),
+                    &format!(
+                        "{} us: must be within one frame period, |delay| < {period_us} us at {} fps",
+                        cam.depth_delay_off_color_us, cam.fps
+                    ),
+                );
+            }
+            if cam.subordinate_delay_off_master_us >= period_us {
+                c.error(
+                    &key("subordinate_delay_off_master_us"),
+                    &format!(
+                        "{} us: must be within one frame period, < {period_us} us at {} fps",
+                        cam.subordinate_delay_off_master_us, cam.fps
+                    ),
+                );
+            } else if cam.subordinate_delay_off_master_us != 0 && cam.sync != SyncRole::Subordinate
+            {
+                c.error(
+                    &key("subordinate_delay_off_master_us"),
+                    "only a subordinate has a delay off the master",
+                );
+            }
+        }
+        if cams.len() > 1 && masters == 0 {
+            c.error(
+                "cameras",
+                "no camera has sync = \"master\": a rig of several cameras needs exactly one",
+            );
+        }
+    }
+
+    fn check_fusion(&self, c: &mut Checker<'_>) {
+        let f = &self.fusion;
+        c.rule(
+            f.range_m[0] >= 0.0 && f.range_m[0] < f.range_m[1] && f.range_m[1].is_finite(),
+            "fusion.range_m",
+            "need 0 <= min < max, metres",
+        );
+        c.rule(
+            (0..3).all(|i| f.roi_min_m[i] < f.roi_max_m[i]),
+            "fusion.roi_min_m",
+            "must be below roi_max_m on every axis",
+        );
+        c.rule(
+            f.voxel_m > 0.0 && f.voxel_m < 1.0,
+            "fusion.voxel_m",
+            "must be in (0, 1) m",
+        );
+        c.rule(
+            f.point_budget >= 1,
+            "fusion.point_budget",
+            "must be at least 1",
+        );
+        c.rule(
+            f.background_frames <= 100,
+            "fusion.background_frames",
+            "at most 100",
+        );
+    }
+
+    fn check_hologram(&self, c: &mut Checker<'_>) {
+        let h = &self.hologram;
+        for (k, v) in [("width", h.width), ("height", h.height)] {
+            c.rule(
+                (1..=16384).contains(&v),
+                &format!("hologram.{k}"),
+                "must be 1 to 16384 pixels",
+            );
+        }
+        c.rule(
+            h.pitch_m > 0.0 && h.pitch_m < 1e-3,
+            "hologram.pitch_m",
+            "must be in (0, 1e-3) m",
+        );
+        c.wavelengths("hologram.wavelengths_m", &h.wavelengths_m);
+        c.rule(
+            h.distance_m > 0.0 && h.distance_m.is_finite(),
+            "hologram.distance_m",
+            "must be a positive distance in metres",
+        );
+        c.rule(
+            h.fill > 0.0 && h.fill <= 1.0,
+            "hologram.fill",
+            "must be in (0, 1]",
+        );
+    }
+
+    fn check_viewers_and_slms(&self, c: &mut Checker<'_>) {
+        if self.viewers.is_empty() {
+            c.error("viewers", "at least one [[viewers]] entry is needed");
+        }
+        for (i, v) in self.viewers.iter().enumerate() {
+            match v.position_m {
+                None if v.live.is_none() => c.error(
+                    &format!("viewers[{i}]"),
+                    "needs position_m (world metres) or live (with position_m as its start)",
+                ),
+                None => c.error(
+                    &format!("viewers[{i}].position_m"),
+                    "a live viewer needs position_m as its start position",
+                ),
+                Some(p) => c.rule(
+                    p.iter().all(|x| x.is_finite()),
+                    &format!("viewers[{i}].position_m"),
+                    "must be finite",
+                ),
+            }
+        }
+        if self.slms.len() != self.viewers.len() {
+            let key = if self.slms.len() > self.viewers.len() {
+                format!("slms[{}]", self.viewers.len())
+            } else {
+                "slms".into()
+            };
+            c.error(
+                &key,
+                &format!(
+                    "{} SLMs for {} viewers: one [[slms]] entry per viewer, in viewer order",
+                    self.slms.len(),
+                    self.viewers.len()
+                ),
+            );
+        }
+        for (i, s) in self.slms.iter().enumerate() {
+            self.check_slm(c, i, s);
+        }
+    }
+
+    fn check_slm(&self, c: &mut Checker<'_>, i: usize, s: &SlmSpec) {
+        let key = |k: &str| format!("slms[{i}].{k}");
+        let h = &self.hologram;
+        match (s.output, &s.path) {
+            (OutputKind::Png | OutputKind::Raw, None) => c.error(
+                &key("output"),
+                "png and raw outputs need path (png: a directory, raw: a file)",
+            ),
+            (OutputKind::Window | OutputKind::Null, Some(_)) => {
+                c.error(&key("path"), "only png and raw outputs write to a path")
+            }
+            _ => {}
+        }
+        if s.output != OutputKind::Window {
+            if s.monitor.is_some() {
+                c.error(&key("monitor"), "only output = \"window\" has a monitor");
+            }
+            if s.colour_sequential {
+                c.error(
+                    &key("colour_sequential"),
+                    "only output = \"window\" runs colour-sequential",
+                );
+            }
+        }
+        if let Some(p) = &s.serial {
+            c.rule(
+                p.port.is_absolute(),
+                &key("serial.port"),
+                "must be an absolute device path, e.g. \"/dev/ttyUSB0\"",
+            );
+            c.rule(
+                (300..=4_000_000).contains(&p.baud),
+                &key("serial.baud"),
+                "must be 300 to 4000000 bits per second",
+            );
+        }
+        if let Some(g) = &s.geometry {
+            c.rule(
+                (g.width, g.height) == (h.width, h.height),
+                &key("geometry.width"),
+                &format!(
+                    "{}x{}: the hologram is {}x{} ([hologram] width, height)",
+                    g.width, g.height, h.width, h.height
+                ),
+            );
+            c.rule(
+                g.pitch_m > 0.0 && (g.pitch_m - h.pitch_m).abs() <= 1e-3 * h.pitch_m,
+                &key("geometry.pitch_m"),
+                &format!(
+                    "{} m: must be positive and the hologram's pitch_m {} m",
+                    g.pitch_m, h.pitch_m
+                ),
+            );
+            c.rule(
+                (1..=16).contains(&g.bit_depth),
+                &key("geometry.bit_depth"),
+                "must be 1 to 16 bits",
+            );
+        }
+        let wavelengths = s.wavelengths_m.as_ref().unwrap_or(&h.wavelengths_m);
+        if let Some(w) = &s.wavelengths_m
+            && c.wavelengths(&key("wavelengths_m"), w)
+        {
+            let same = w.len() == h.wavelengths_m.len()
+                && w.iter().all(|a| {
+                    h.wavelengths_m
+                        .iter()
+                        .any(|b| (a - b).abs() <= WAVELENGTH_MATCH_M)
+                });
+            c.rule(
+                same,
+                &key("wavelengths_m"),
+                &format!(
+                    "{w:?}: must be the hologram's wavelengths_m {:?}",
+                    h.wavelengths_m
+                ),
+            );
+        }
+        if !s.luts.is_empty() {
+            c.rule(
+                s.luts.len() == wavelengths.len(),
+                &key("luts"),
+                &format!(
+                    "{} LUT files for {} wavelengths: one per wavelength",
+                    s.luts.len(),
+                    wavelengths.len()
+                ),
+            );
+            for (j, f) in s.luts.iter().enumerate() {
+                c.file_exists(&format!("slms[{i}].luts[{j}]"), f);
+            }
+            if s.gamma.is_some() {
+                c.error(&key("gamma"), "give luts or gamma, not both");
+            }
+        }
+        if let Some(g) = s.gamma {
+            c.rule(g > 0.0 && g.is_finite(), &key("gamma"), "must be positive");
+        }
+    }
+
+    fn check_rest(&self, c: &mut Checker<'_>) {
+        let g = &self.cgh;
+        c.rule(
+            !(g.method == CghMethod::Wrp && g.zone == Zone::Full),
+            "cgh.zone",
+            "method = \"wrp\" computes the \"nyquist\" zone only",
+        );
+        c.rule(
+            g.wrp_distance_m > 0.0 && g.wrp_distance_m < self.hologram.distance_m,
+            "cgh.wrp_distance_m",
+            &format!(
+                "{} m: must be positive and less than hologram.distance_m ({} m)",
+                g.wrp_distance_m, self.hologram.distance_m
+            ),
+        );
+        c.rule(
+            (1..=crate::rig::MAX_LAYERS).contains(&g.layers),
+            "cgh.layers",
+            &format!("{}: must be 1 to {}", g.layers, MAX_LAYERS),
+        );
+        let p = &self.pipeline;
+        c.rule(
+            (1..=64).contains(&p.queue_depth),
+            "pipeline.queue_depth",
+            "must be 1 to 64",
+        );
+        c.rule(
+            (1_000..=60_000_000).contains(&p.capture_timeout_us),
+            "pipeline.capture_timeout_us",
+            "must be 1000 us to 60 s (60000000 us)",
+        );
+        c.rule(p.threads <= 1024, "pipeline.threads", "at most 1024");
+        let ctl = &self.control;
+        if let Endpoint::Tcp(a) = ctl.listen
+            && !a.ip().is_loopback()
+        {
+            c.rule(
+                ctl.token.as_ref().is_some_and(|t| t.chars().count() >= 16),
+                "control.token",
+                &format!("control.listen = \"{a}\" is not a loopback address: a token of 16 characters or more is required"),
+            );
+        }
+    }
+}
+
+/// Layers the CGH accepts (holorig-cgh's limit).
+pub const MAX_LAYERS: usize = 1 << 16;
+
+/// Collects located errors.
+struct Checker<'a> {
+    loc: &'a Locator,
+    errors: Vec<Located>,
+}
+
+impl Checker<'_> {
+    fn error(&mut self, key: &str, message: &str) {
+        self.errors
+            .push(self.loc.at_value(key, message.to_string()));
+    }
+
+    fn rule(&mut self, ok: bool, key: &str, message: &str) {
+        if !ok {
+            self.error(key, message);
+        }
+    }
+
+    fn allowed(&mut self, key: &str, value: &str, allowed: &[&str]) {
+        if !allowed.contains(&value) {
+            self.error(
+                key,
+                &format!("{value:?}: allowed values are {}", quoted_list(allowed)),
+            );
+        }
+    }
+
+    /// Whether `path` is an existing file (an error at `key` if not).
+    fn file_exists(&mut self, key: &str, path: &Path) -> bool {
+        let ok = path.is_file();
+        if !ok {
+            let why = if path.exists() {
+                "is not a file"
+            } else {
+                "does not exist"
+            };
+            self.error(key, &format!("{} {why}", path.display()));
+        }
+        ok
+    }
+
+    /// Whether every wavelength is visible (an error at `key` if not).
+    fn wavelengths(&mut self, key: &str, w: &[f64]) -> bool {
+        let (lo, hi) = WAVELENGTH_RANGE_M;
+        let ok = !w.is_empty() && w.iter().all(|l| *l >= lo && *l <= hi);
+        self.rule(
+            ok,
+            key,
+            &format!("{w:?}: one or more wavelengths, each 380e-9 to 780e-9 m"),
+        );
+        ok
+    }
+}
+
+fn quoted_list(items: &[&str]) -> String {
+    items
+        .iter()
+        .map(|s| format!("\"{s}\""))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+fn sorted(mut errors: Vec<Located>) -> ConfigErrors {
+    errors.sort_by_key(|e| (e.line, e.column));
+    ConfigErrors(errors)
+}
+
+fn set<T>(slot: &mut T, value: Option<T>) {
+    if let Some(v) = value {
+        *slot = v;
+    }
+}
+
+/// Deserialize one section; its error goes to `errors`.
+fn one<T: DeserializeOwned>(
+    v: &toml::Spanned<toml::de::DeValue<'_>>,
+    key: &str,
+    loc: &Locator,
+    errors: &mut Vec<Located>,
+) -> Option<T> {
+    let mut v = v.clone();
+    v.get_mut().make_owned();
+    T::deserialize(toml::de::ValueDeserializer::from(v))
+        .map_err(|e| errors.push(loc.from_toml(&e, key)))
+        .ok()
+}
+
+/// Deserialize an array section element by element, so every element's error is reported.
+fn many<T: DeserializeOwned>(
+    v: &toml::Spanned<toml::de::DeValue<'_>>,
+    key: &str,
+    loc: &Locator,
+    errors: &mut Vec<Located>,
+) -> Vec<T> {
+    let Some(items) = v.get_ref().as_array() else {
+        errors.push(loc.at_value(
+            key,
+            format!(
+                "expected an array of tables ([[{key}]]), found a {}",
+                v.get_ref().type_str()
+            ),
+        ));
+        return Vec::new();
+    };
+    items
+        .iter()
+        .enumerate()
+        .filter_map(|(i, item)| one(item, &format!("{key}[{i}]"), loc, errors))
+        .collect()
+}
+
+/// The demo's three viewers.
+fn default_viewers() -> Vec<ViewerSpec> {
+    RigFile::default()
+        .viewers
+        .into_iter()
+        .map(|v| ViewerSpec {
+            name: None,
+            position_m: Some(v.position_m),
+            live: None,
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Rig, ConfigErrors> {
+        Rig::parse(text, Path::new("/rigs/t.toml"))
+    }
+
+    /// The errors as `line:column: key: message` lines (the file name left out).
+    fn errors(text: &str) -> Vec<String> {
+        let e = parse(text).expect_err("the file has errors");
+        e.0.iter()
+            .map(|l| {
+                assert_eq!(l.file, "/rigs/t.toml");
+                format!("{}:{}: {}: {}", l.line, l.column, l.key, l.message)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_shipped_rig_file_is_the_demo_defaults() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("rig.toml");
+        let rig = Rig::load(&path).expect("rig.toml is valid");
+        assert_eq!(rig.demo_rig_file(), RigFile::default());
+        assert_eq!(rig.source.kind, SourceKind::Sim);
+        assert_eq!(rig.viewers.len(), 3);
+        assert_eq!(rig.slms.len(), 3);
+        assert!(rig.slms.iter().all(|s| s.output == OutputKind::Null));
+        assert_eq!(rig.metrics.listen, "127.0.0.1:9187".parse().expect("addr"));
+        // The control socket is resolved against config/.
+        assert_eq!(
+            rig.control.listen,
+            Endpoint::Unix(Path::new(env!("CARGO_MANIFEST_DIR")).join("holorig-control.sock"))
+        );
+        // Every section of the empty file's defaults is what rig.toml spells out.
+        let empty = Rig::parse("", &path).expect("empty file");
+        assert_eq!(empty.source, rig.source);
+        assert_eq!(empty.fusion, rig.fusion);
+        assert_eq!(empty.hologram, rig.hologram);
+        assert_eq!(empty.cgh, rig.cgh);
+        assert_eq!(empty.slms, rig.slms);
+        assert_eq!(empty.pipeline, rig.pipeline);
+        assert_eq!(empty.logging, rig.logging);
+        assert_eq!(empty.metrics, rig.metrics);
+        assert_eq!(empty.control, rig.control);
+        let positions = |r: &Rig| r.viewers.iter().map(|v| v.position_m).collect::<Vec<_>>();
+        assert_eq!(positions(&empty), positions(&rig));
+    }
+
+    #[test]
+    fn type_errors_of_every_section_are_reported_with_line_column_and_key() {
+        let text = "[hologram]\npitch = 8e-6\n\n[cgh]\ngpu = \"yes\"\n\n[[slms]]\n\n[[slms]]\noutput = \"window\"\nmonitor = 1.5\n";
+        assert_eq!(
+            errors(text),
+            [
+                "2:1: hologram.pitch: unknown key \"pitch\": allowed keys are \"width\", \"height\", \"pitch_m\", \"wavelengths_m\", \"distance_m\", \"fill\"",
+                "5:7: cgh.gpu: invalid type: string \"yes\", expected a boolean",
+                "11:11: slms[1].monitor: invalid type: floating point `1.5`, expected a monitor name (string, e.g. \"DP-1\") or index (integer >= 0)",
+            ]
+        );
+    }
+
+    #[test]
+    fn a_syntax_error_is_located() {
+        let e = errors("[fusion]\nvoxel_m = = 1\n");
+        assert!(e[0].starts_with("2:11: "), "{e:?}");
+    }
+
+    #[test]
+    fn range_errors_point_at_the_value_with_the_key_path() {
+        let text = "[[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n\n[[slms]]\noutput = \"png\"\n\n[[viewers]]\n  position_m = [0.0, 1.0, 1.0]\n\n[[slms]]\n  output   =   \"null\"\n  monitor = \"DP-1\"\n  wavelengths_m = [638e-9, 520e-9, 950e-9]\n";
+        assert_eq!(
+            errors(text),
+            [
+                "5:10: slms[0].output: png and raw outputs need path (png: a directory, raw: a file)",
+                "12:13: slms[1].monitor: only output = \"window\" has a monitor",
+                "13:19: slms[1].wavelengths_m: [6.38e-7, 5.2e-7, 9.5e-7]: one or more wavelengths, each 380e-9 to 780e-9 m",
+            ]
+        );
+    }
+
+    #[test]
+    fn slm_wavelengths_must_be_the_holograms() {
+        let text = "[hologram]\nwavelengths_m = [532e-9]\n[[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n[[slms]]\nwavelengths_m = [520e-9]\n";
+        assert_eq!(
+            errors(text),
+            [
+                "6:17: slms[0].wavelengths_m: [5.2e-7]: must be the hologram's wavelengths_m [5.32e-7]"
+            ]
+        );
+        let ok = "[hologram]\nwavelengths_m = [532e-9]\n[[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n[[slms]]\nwavelengths_m = [532.1e-9]\n";
+        parse(ok).expect("within half a nanometre");
+    }
+
+    #[test]
+    fn one_slm_per_viewer() {
+        let e = errors("[[slms]]\noutput = \"null\"\n");
+        assert_eq!(
+            e,
+            ["1:1: slms: 1 SLMs for 3 viewers: one [[slms]] entry per viewer, in viewer order"]
+        );
+    }
+
+    #[test]
+    fn cameras_are_checked_for_roles_rates_delays_and_serials() {
+        let cam = |serial: &str, rest: &str| format!("[[cameras]]\nserial = \"{serial}\"\n{rest}");
+        let text = [
+            "[source]\nkind = \"devices\"\n".to_string(),
+            cam("1", "sync = \"master\"\n"),
+            cam("2", "sync = \"master\"\nfps = 25\n"),
+            cam(
+                "1",
+                "sync = \"subordinate\"\ndepth_mode = \"WFOV_UNBINNED\"\nsubordinate_delay_off_master_us = 40000\n",
+            ),
+            cam("x4", "depth_delay_off_color_us = -33333\ncolor_format = \"NV12\"\ncolor_resolution = \"1080P\"\n"),
+        ]
+        .concat();
+        let e = errors(&text);
+        let want = [
+            "2:8: extrinsics: recordings and devices need an extrinsics file (holorig calibrate writes one)",
+            "8:8: cameras[1].sync: a second \"master\": exactly one camera drives the sync cable",
+            "9:7: cameras[1].fps: 25: allowed values are 5, 15, 30",
+            "11:10: cameras[2].serial: \"1\" is also cameras[0]'s serial",
+            "13:14: cameras[2].depth_mode: WFOV_UNBINNED runs at 15 or 5 fps, not 30",
+            "14:35: cameras[2].subordinate_delay_off_master_us: 40000 us: must be within one frame period, < 33333 us at 30 fps",
+            "15:1: cameras[3].sync: \"standalone\" in a rig of several cameras: one \"master\", the others \"subordinate\"",
+            "16:10: cameras[3].serial: \"x4\": a serial is digits only",
+            "17:28: cameras[3].depth_delay_off_color_us: -33333 us: must be within one frame period, |delay| < 33333 us at 30 fps",
+            "18:16: cameras[3].color_format: NV12 and YUY2 exist at color_resolution = \"720P\" only",
+        ];
+        assert_eq!(e, want);
+    }
+
+    #[test]
+    fn relative_paths_resolve_against_the_files_directory() {
+        let dir = std::env::temp_dir().join(format!("holorig-rig-paths-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("rec")).expect("dir");
+        std::fs::write(dir.join("rec/a.mkv"), b"not checked here").expect("write");
+        let rig = Rig::parse(
+            "[source]\nkind = \"recordings\"\n[source.recordings]\nfiles = [\"rec/a.mkv\", \"/abs/b.mkv\"]\n",
+            &dir.join("rig.toml"),
+        );
+        let e = rig.expect_err("b.mkv and the extrinsics are missing");
+        let keys: Vec<&str> = e.0.iter().map(|l| l.key.as_str()).collect();
+        assert_eq!(keys, ["extrinsics", "source.recordings.files[1]"]);
+        assert_eq!(e.0[1].message, "/abs/b.mkv does not exist");
+        assert_eq!((e.0[1].line, e.0[1].column), (4, 23));
+        let mut slm_dir = dir.join("out");
+        let rig = Rig::parse(
+            "[[viewers]]\nposition_m = [1.0, 0.0, 1.0]\nlive = \"unix:v.sock\"\n[[slms]]\noutput = \"png\"\npath = \"out\"\n",
+            &dir.join("rig.toml"),
+        )
+        .expect("valid");
+        assert_eq!(rig.slms[0].path.as_ref(), Some(&slm_dir));
+        slm_dir.set_file_name("v.sock");
+        assert_eq!(rig.viewers[0].live, Some(LiveSource::Unix(slm_dir)));
+        std::fs::remove_dir_all(&dir).expect("clean up");
+    }
+
+    #[test]
+    fn live_viewers_and_control_endpoints() {
+        let e = errors("[[viewers]]\nlive = \"udp://127.0.0.1:9300\"\n[[slms]]\n");
+        assert_eq!(
+            e,
+            ["1:1: viewers[0].position_m: a live viewer needs position_m as its start position"]
+        );
+        let ok = parse("[[viewers]]\nlive = \"udp://127.0.0.1:9300\"\nposition_m = [1.0, 0.0, 1.0]\n[[slms]]\n")
+            .expect("valid");
+        assert_eq!(
+            ok.viewers[0].live,
+            Some(LiveSource::Udp("127.0.0.1:9300".parse().expect("addr")))
+        );
+        let e = errors("[control]\nlisten = \"0.0.0.0:7000\"\ntoken = \"short\"\n");
+        assert_eq!(
+            e,
+            [
+                "3:9: control.token: control.listen = \"0.0.0.0:7000\" is not a loopback address: a token of 16 characters or more is required"
+            ]
+        );
+        parse("[control]\nlisten = \"127.0.0.1:7000\"\n").expect("loopback needs no token");
+        let e = errors("[control]\nlisten = \"localhost\"\n");
+        assert_eq!(
+            e,
+            [
+                "2:10: control.listen: \"localhost\": allowed forms are \"unix:PATH\" and \"IP:PORT\""
+            ]
+        );
+    }
+
+    #[test]
+    fn cgh_knobs_are_checked() {
+        let e = errors("[cgh]\nmethod = \"wrp\"\nzone = \"full\"\nlayers = 0\n");
+        assert_eq!(
+            e,
+            [
+                "3:8: cgh.zone: method = \"wrp\" computes the \"nyquist\" zone only",
+                "4:10: cgh.layers: 0: must be 1 to 65536",
+            ]
+        );
+        let e = errors("[cgh]\nencoding = \"double_phase\"\n");
+        assert_eq!(
+            e,
+            [
+                "2:12: cgh.encoding: \"double_phase\": allowed values are \"phase\", \"amplitude\", \"double-phase\""
+            ]
+        );
+    }
+
+    #[test]
+    fn an_unknown_section_lists_the_allowed_ones() {
+        let e = errors("\n[metric]\nlisten = \"127.0.0.1:1\"\n");
+        assert_eq!(e.len(), 1);
+        assert!(
+            e[0].starts_with("2:2: metric: unknown key; allowed top-level keys are \"source\""),
+            "{e:?}"
+        );
+    }
+}

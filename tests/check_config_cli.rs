@@ -1,0 +1,160 @@
+//! `holorig check-config`: the shipped rig file passes with its summary; files with a typo'd
+//! key, a wrong enum value, an out-of-range number, a missing extrinsics file or a duplicate
+//! serial fail with the file, line, column, key path and (for enums) the allowed values.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn check(file: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_holorig"))
+        .arg("check-config")
+        .arg(file)
+        .output()
+        .expect("run holorig")
+}
+
+/// A scratch directory of this test process.
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!(
+        "holorig-check-config-{}-{name}",
+        std::process::id()
+    ));
+    std::fs::create_dir_all(&dir).expect("scratch dir");
+    dir
+}
+
+/// Write `text` as `DIR/rig.toml`, check it, and return (success, stdout, stderr, file name).
+fn check_text(name: &str, text: &str) -> (bool, String, String, String) {
+    let path = scratch(name).join("rig.toml");
+    std::fs::write(&path, text).expect("write");
+    let o = check(&path);
+    (
+        o.status.success(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+        path.display().to_string(),
+    )
+}
+
+/// The error lines (those naming the file) of stderr.
+fn error_lines(stderr: &str, file: &str) -> Vec<String> {
+    stderr
+        .lines()
+        .filter(|l| l.starts_with(&format!("{file}:")))
+        .map(|l| l[file.len() + 1..].to_string())
+        .collect()
+}
+
+#[test]
+fn the_shipped_rig_file_passes() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/rig.toml");
+    let o = check(&path);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{out}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        out.starts_with("OK: 8 cameras (synthetic rig), 3 viewers (0 live), 3 SLMs (null, null, null), 1920x1080 holograms"),
+        "{out}"
+    );
+    assert!(out.contains("metrics 127.0.0.1:9187"), "{out}");
+}
+
+#[test]
+fn a_typo_in_a_key_names_line_column_key_and_the_allowed_keys() {
+    let (ok, _, err, file) =
+        check_text("typo", "[fusion]\nvoxel_m = 0.005\n  point_budgt = 1000\n");
+    assert!(!ok);
+    assert_eq!(
+        error_lines(&err, &file),
+        [
+            "3:3: fusion.point_budgt: unknown key \"point_budgt\": allowed keys are \"range_m\", \"roi_min_m\", \"roi_max_m\", \"voxel_m\", \"point_budget\", \"background_frames\""
+        ]
+    );
+    assert!(err.contains(&format!("{file}: 1 error")), "{err}");
+}
+
+#[test]
+fn a_wrong_enum_value_lists_the_allowed_values() {
+    let (ok, _, err, file) = check_text(
+        "enum",
+        "[cgh]\nmethod = \"fastest\"\n\n[logging]\njournald = \"maybe\"\n",
+    );
+    assert!(!ok);
+    // Both sections' errors, not only the first.
+    assert_eq!(
+        error_lines(&err, &file),
+        [
+            "2:10: cgh.method: \"fastest\": allowed values are \"fast\", \"gemm\", \"wrp\", \"layers\"",
+            "5:12: logging.journald: \"maybe\": allowed values are \"auto\", \"on\", \"off\"",
+        ]
+    );
+}
+
+#[test]
+fn an_out_of_range_number_is_located_at_its_value() {
+    let (ok, _, err, file) = check_text(
+        "range",
+        "[hologram]\nwidth = 1920\npitch_m = -8e-6\nwavelengths_m = [638e-9, 1064e-9]\n",
+    );
+    assert!(!ok);
+    assert_eq!(
+        error_lines(&err, &file),
+        [
+            "3:11: hologram.pitch_m: must be in (0, 1e-3) m",
+            "4:17: hologram.wavelengths_m: [6.38e-7, 1.064e-6]: one or more wavelengths, each 380e-9 to 780e-9 m",
+        ]
+    );
+}
+
+#[test]
+fn a_missing_extrinsics_file_is_named_resolved_against_the_rig_files_directory() {
+    let (ok, _, err, file) = check_text("extrinsics", "extrinsics = \"calib/missing.toml\"\n");
+    assert!(!ok);
+    let dir = scratch("extrinsics");
+    assert_eq!(
+        error_lines(&err, &file),
+        [format!(
+            "1:14: extrinsics: {} does not exist",
+            dir.join("calib/missing.toml").display()
+        )]
+    );
+}
+
+#[test]
+fn a_duplicate_serial_names_both_cameras() {
+    let dir = scratch("serial");
+    // A valid two-camera extrinsics file, so the serials are the only problem.
+    let camera = |i: usize, x: f64| {
+        format!(
+            "[[camera]]\nindex = {i}\nrotation = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]\ntranslation_m = [{x}, 0.0, 0.0]\nresidual_mean_mm = 1.0\nresidual_max_mm = 2.0\ncorners_used = 40\n"
+        )
+    };
+    let extrinsics = format!(
+        "reference_camera = 0\nworld_frame = \"camera 0 depth\"\nsolver = \"joint\"\niterations = 3\ndate = \"2026-01-01T00:00:00Z\"\n{}{}",
+        camera(0, 0.0),
+        camera(1, 1.0)
+    );
+    std::fs::write(dir.join("extrinsics.toml"), extrinsics).expect("write");
+    let (ok, _, err, file) = check_text(
+        "serial",
+        "extrinsics = \"extrinsics.toml\"\n[source]\nkind = \"devices\"\n\n[[cameras]]\nserial = \"000123\"\nsync = \"master\"\n\n[[cameras]]\nserial = \"000123\"\nsync = \"subordinate\"\nsubordinate_delay_off_master_us = 160\n",
+    );
+    assert!(!ok);
+    assert_eq!(
+        error_lines(&err, &file),
+        ["10:10: cameras[1].serial: \"000123\" is also cameras[0]'s serial"]
+    );
+    // With distinct serials the same rig passes.
+    let (ok, out, err, _) = check_text(
+        "serial",
+        "extrinsics = \"extrinsics.toml\"\n[source]\nkind = \"devices\"\n\n[[cameras]]\nserial = \"000123\"\nsync = \"master\"\n\n[[cameras]]\nserial = \"000124\"\nsync = \"subordinate\"\nsubordinate_delay_off_master_us = 160\n",
+    );
+    assert!(ok, "{err}");
+    assert!(
+        out.starts_with("OK: 2 cameras (devices), 3 viewers"),
+        "{out}"
+    );
+}
