@@ -137,7 +137,9 @@ impl Locator {
             } else {
                 entry.value.end - entry.value.start
             };
-            if best.is_none_or(|(_, s)| size < s) {
+            // Ties go to the later, deeper path (`cameras[0]` over `cameras`: an array of
+            // tables and its element share a span).
+            if best.is_none_or(|(_, s)| size <= s) {
                 best = Some((path, size));
             }
         }

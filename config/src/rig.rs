@@ -939,14 +939,11 @@ impl Rig {
         let needs_extrinsics = self.source.kind != SourceKind::Sim;
         match &self.extrinsics {
             // Missing: located at the source kind that needs it.
-            None if needs_extrinsics => c.errors.push(Located {
-                key: "extrinsics".into(),
-                ..self.locator.at_value(
-                    "source.kind",
-                    "recordings and devices need an extrinsics file (holorig calibrate writes one)"
-                        .into(),
-                )
-            }),
+            None if needs_extrinsics => c.error_near(
+                "extrinsics",
+                "source.kind",
+                "recordings and devices need an extrinsics file (holorig calibrate writes one)",
+            ),
             Some(p) if c.file_exists("extrinsics", p) => self.check_extrinsics(c, p),
             _ => {}
         }
@@ -991,8 +988,9 @@ impl Rig {
     fn check_cameras(&self, c: &mut Checker<'_>) {
         let cams = &self.cameras;
         if cams.is_empty() {
-            return c.error(
+            return c.error_near(
                 "cameras",
+                "source.kind",
                 "source.kind = \"devices\" needs one [[cameras]] entry per device",
             );
         }
@@ -1362,6 +1360,14 @@ impl Checker<'_> {
             .push(self.loc.at_value(key, message.to_string()));
     }
 
+    /// An error about `key`, which the file does not set, located at `near` (what needs it).
+    fn error_near(&mut self, key: &str, near: &str, message: &str) {
+        self.errors.push(Located {
+            key: key.to_string(),
+            ..self.loc.at_value(near, message.to_string())
+        });
+    }
+
     fn rule(&mut self, ok: bool, key: &str, message: &str) {
         if !ok {
             self.error(key, message);
@@ -1678,6 +1684,23 @@ mod tests {
             e,
             [
                 "2:12: cgh.encoding: \"double_phase\": allowed values are \"phase\", \"amplitude\", \"double-phase\""
+            ]
+        );
+    }
+
+    #[test]
+    fn a_missing_key_is_located_at_its_table_or_at_what_needs_it() {
+        assert_eq!(
+            errors(
+                "extrinsics = \"x.toml\"\n[source]\nkind = \"devices\"\n\n[[cameras]]\nfps = 15\n"
+            ),
+            ["5:1: cameras[0]: missing field `serial`"]
+        );
+        assert_eq!(
+            errors("[source]\nkind = \"devices\"\n"),
+            [
+                "2:8: cameras: source.kind = \"devices\" needs one [[cameras]] entry per device",
+                "2:8: extrinsics: recordings and devices need an extrinsics file (holorig calibrate writes one)",
             ]
         );
     }
