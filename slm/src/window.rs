@@ -138,6 +138,9 @@ pub enum WindowError {
     /// wgpu could not give what the window needs.
     #[error("SLM window: GPU: {0}")]
     Gpu(String),
+    /// No GPU device could be opened.
+    #[error("SLM window: {0}")]
+    Open(#[from] holorig_gpu::GpuError),
 }
 
 fn list(found: &[MonitorInfo]) -> String {
@@ -336,51 +339,9 @@ impl ApplicationHandler<Request> for DisplayApp {
     fn window_event(&mut self, _: &ActiveEventLoop, _: WindowId, _: WindowEvent) {}
 }
 
-/// The GPU a window output draws with: pass one to [`WindowOutput::open_on`] to share it (the
-/// surface is made by `instance`, so the adapter and device must come from the same instance).
-#[derive(Clone)]
-pub struct Gpu {
-    /// The wgpu instance.
-    pub instance: wgpu::Instance,
-    /// The adapter the device was made from.
-    pub adapter: wgpu::Adapter,
-    /// The device.
-    pub device: wgpu::Device,
-    /// Its queue.
-    pub queue: wgpu::Queue,
-}
-
-impl Gpu {
-    /// The first Vulkan adapter's device (a hardware GPU when there is one, else a software one).
-    pub fn new() -> Result<Self, WindowError> {
-        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
-        desc.backends = wgpu::Backends::VULKAN;
-        let instance = wgpu::Instance::new(desc);
-        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-            power_preference: wgpu::PowerPreference::HighPerformance,
-            force_fallback_adapter: false,
-            compatible_surface: None,
-            apply_limit_buckets: false,
-        }))
-        .map_err(|e| {
-            WindowError::Gpu(format!(
-                "no Vulkan adapter ({e}); without a GPU, Mesa's lavapipe provides one"
-            ))
-        })?;
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("slm-window"),
-            required_limits: wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits()),
-            ..Default::default()
-        }))
-        .map_err(|e| WindowError::Gpu(format!("no device on the adapter: {e}")))?;
-        Ok(Self {
-            instance,
-            adapter,
-            device,
-            queue,
-        })
-    }
-}
+/// The GPU a window output draws with (holorig-gpu's): pass one to [`WindowOutput::open_on`] to
+/// share it with a GPU CGH (the surface is made by its instance).
+pub use holorig_gpu::Gpu;
 
 const SHADER: &str = r"
 @group(0) @binding(0) var plane: texture_2d<f32>;
@@ -420,9 +381,10 @@ pub struct WindowOutput {
 }
 
 impl WindowOutput {
-    /// Open the window on a GPU of its own ([`Gpu::new`]).
+    /// Open the window on a GPU of its own ([`Gpu::from_env`]: the adapter named by
+    /// `HOLORIG_GPU_ADAPTER`, else the best one).
     pub fn open(config: WindowConfig, geometry: SlmGeometry) -> Result<Self, WindowError> {
-        Self::open_on(Gpu::new()?, config, geometry)
+        Self::open_on(Gpu::from_env()?, config, geometry)
     }
 
     /// Open the window drawing with `gpu` (share the device with a GPU CGH).
@@ -621,6 +583,12 @@ impl WindowOutput {
         &self.monitor
     }
 
+    /// The GPU the window draws with (its device and queue: compute and make textures for
+    /// [`Self::present_textures`] on them).
+    pub fn gpu(&self) -> &Gpu {
+        &self.gpu
+    }
+
     /// The GPU device the window draws with (make textures for [`Self::present_textures`] on it).
     pub fn device(&self) -> &wgpu::Device {
         &self.gpu.device
@@ -649,12 +617,16 @@ impl WindowOutput {
     /// Show planes that are already on this output's device: one `R8Unorm` texture per
     /// wavelength, the SLM's size, with `COPY_SRC` usage. They are copied GPU-side into the
     /// window's planes; nothing goes through host memory.
-    pub fn present_textures(&mut self, planes: &[&wgpu::Texture]) -> Result<(), SlmError> {
+    pub fn present_textures<T: std::borrow::Borrow<wgpu::Texture>>(
+        &mut self,
+        planes: &[T],
+    ) -> Result<(), SlmError> {
         let g = &self.geometry;
         if planes.len() != self.planes.len() {
             return Err(self.geometry_error(format!("{} textures", planes.len())));
         }
         for (i, t) in planes.iter().enumerate() {
+            let t: &wgpu::Texture = t.borrow();
             if t.format() != wgpu::TextureFormat::R8Unorm
                 || (t.width(), t.height()) != (g.width, g.height)
                 || !t.usage().contains(wgpu::TextureUsages::COPY_SRC)
@@ -680,6 +652,7 @@ impl WindowOutput {
                 label: Some("slm-copy"),
             });
         for (src, dst) in planes.iter().zip(&self.planes) {
+            let src: &wgpu::Texture = src.borrow();
             encoder.copy_texture_to_texture(src.as_image_copy(), dst.as_image_copy(), dst.size());
         }
         self.gpu.queue.submit([encoder.finish()]);

@@ -9,67 +9,13 @@ use holorig_slm::window::{
     ColourSequential, LaserSwitch, MonitorSelector, WindowConfig, WindowError, WindowOutput,
     monitors,
 };
-use std::io::BufRead;
-use std::process::{Child, Command, Stdio};
+use holorig_slm_testing::{Capture, Xvfb};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
-use x11rb::connection::Connection;
 use x11rb::protocol::randr::ConnectionExt as _;
-use x11rb::protocol::xproto::{ConnectionExt as _, ImageFormat};
-use x11rb::rust_connection::RustConnection;
+use x11rb::protocol::xproto::ConnectionExt as _;
 
 const W: u32 = 320;
 const H: u32 = 240;
-
-/// An Xvfb server on a free display, killed on drop.
-struct Xvfb {
-    child: Child,
-    display: String,
-}
-
-impl Xvfb {
-    fn start(width: u32, height: u32) -> Self {
-        // -displayfd: the server picks a free display and writes its number once it accepts
-        // connections, so there is no socket polling.
-        let mut child = Command::new("Xvfb")
-            .args([
-                "-displayfd",
-                "1",
-                "-nolisten",
-                "tcp",
-                "-noreset",
-                "-screen",
-                "0",
-            ])
-            .arg(format!("{width}x{height}x24"))
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap_or_else(|e| {
-                panic!("cannot run Xvfb ({e}): the window tests need the Debian package xvfb")
-            });
-        let mut line = String::new();
-        let stdout = child.stdout.take().expect("piped stdout");
-        let read = std::io::BufReader::new(stdout).read_line(&mut line);
-        let number = line.trim();
-        if read.is_err() || number.is_empty() {
-            let _ = child.kill();
-            let status = child.wait();
-            panic!("Xvfb did not report a display (exit: {status:?}); see its messages above");
-        }
-        Self {
-            display: format!(":{number}"),
-            child,
-        }
-    }
-}
-
-impl Drop for Xvfb {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
 
 /// Closes the window's display connection on drop.
 struct DisplayGuard;
@@ -77,85 +23,6 @@ struct DisplayGuard;
 impl Drop for DisplayGuard {
     fn drop(&mut self) {
         holorig_slm::window::shutdown_display();
-    }
-}
-
-/// Reads what the X server shows.
-struct Capture {
-    conn: RustConnection,
-    root: u32,
-}
-
-impl Capture {
-    fn new(display: &str) -> Self {
-        let (conn, screen) = x11rb::connect(Some(display)).expect("connect to Xvfb");
-        let setup = conn.setup();
-        let format = setup
-            .pixmap_formats
-            .iter()
-            .find(|f| f.depth == 24)
-            .expect("a depth-24 pixmap format");
-        assert_eq!(format.bits_per_pixel, 32, "capture expects 32-bit pixels");
-        assert_eq!(
-            setup.image_byte_order,
-            x11rb::protocol::xproto::ImageOrder::LSB_FIRST
-        );
-        let root = setup.roots[screen].root;
-        Self { conn, root }
-    }
-
-    /// The screen's pixels in the rectangle, as grey levels; `None` where a pixel is not grey.
-    fn grey(&self, x: i16, y: i16, w: u32, h: u32) -> Vec<Option<u8>> {
-        let image = self
-            .conn
-            .get_image(
-                ImageFormat::Z_PIXMAP,
-                self.root,
-                x,
-                y,
-                w as u16,
-                h as u16,
-                !0,
-            )
-            .expect("GetImage")
-            .reply()
-            .expect("GetImage reply");
-        // LSB-first 32-bit pixels: B, G, R, pad.
-        image
-            .data
-            .chunks_exact(4)
-            .map(|p| (p[0] == p[1] && p[1] == p[2]).then_some(p[0]))
-            .collect()
-    }
-
-    /// Wait (presentation is asynchronous) until the screen shows `expected` over the whole
-    /// monitor; the first mismatch otherwise.
-    fn wait_for(&self, expected: &[u8]) -> Result<(), String> {
-        let deadline = Instant::now() + Duration::from_secs(10);
-        loop {
-            let got = self.grey(0, 0, W, H);
-            let bad = got
-                .iter()
-                .zip(expected)
-                .enumerate()
-                .find(|(_, (g, e))| **g != Some(**e));
-            match bad {
-                None => return Ok(()),
-                Some((i, (g, e))) if Instant::now() > deadline => {
-                    let n = got
-                        .iter()
-                        .zip(expected)
-                        .filter(|(g, e)| **g != Some(**e))
-                        .count();
-                    return Err(format!(
-                        "{n} pixels differ; first at ({}, {}): shown {g:?}, expected {e}",
-                        i as u32 % W,
-                        i as u32 / W
-                    ));
-                }
-                Some(_) => std::thread::sleep(Duration::from_millis(20)),
-            }
-        }
     }
 }
 
@@ -213,7 +80,7 @@ impl LaserSwitch for Recorder {
     fn select(&mut self, index: usize, wavelength_m: f64) -> Result<(), SlmError> {
         let mut calls = self.calls.lock().expect("calls");
         if index > 0
-            && let Err(e) = self.capture.wait_for(&self.expected[index - 1])
+            && let Err(e) = self.capture.wait_for(W, H, &self.expected[index - 1])
         {
             self.problems.lock().expect("problems").push(format!(
                 "before sub-frame {index} ({} nm), sub-frame {} was not shown: {e}",
@@ -228,12 +95,11 @@ impl LaserSwitch for Recorder {
 
 #[test]
 fn patterns_are_shown_pixel_exact_on_the_named_monitor() {
-    let xvfb = Xvfb::start(W, H);
+    // SAFETY: this binary's only test, before any window thread: nothing else reads the
+    // environment meanwhile.
+    let xvfb = unsafe { Xvfb::start_as_display(W, H) };
     // Dropped before the server: the display connection closes first, also when a check fails.
     let _display = DisplayGuard;
-    // SAFETY: set before the window thread starts; no other thread of this process reads the
-    // environment concurrently (this is the binary's only test).
-    unsafe { std::env::set_var("DISPLAY", &xvfb.display) };
     let capture = Capture::new(&xvfb.display);
 
     // The monitor list is what RandR reports.
@@ -338,7 +204,7 @@ fn patterns_are_shown_pixel_exact_on_the_named_monitor() {
         frame.planes = vec![plane];
         out.present(&frame).expect("present");
         capture
-            .wait_for(&frame.planes[0])
+            .wait_for(W, H, &frame.planes[0])
             .unwrap_or_else(|e| panic!("{what}: {e}"));
     }
     let bad = SlmFrame {
@@ -390,7 +256,7 @@ fn patterns_are_shown_pixel_exact_on_the_named_monitor() {
     out.present_textures(&[&texture])
         .expect("present a texture");
     capture
-        .wait_for(&on_gpu)
+        .wait_for(W, H, &on_gpu)
         .unwrap_or_else(|e| panic!("texture: {e}"));
     let presented = out.presented();
     assert_eq!(presented, 4);
@@ -433,7 +299,7 @@ fn patterns_are_shown_pixel_exact_on_the_named_monitor() {
     for _ in 0..2 {
         out.present(&frame).expect("present");
         capture
-            .wait_for(&expected[2])
+            .wait_for(W, H, &expected[2])
             .unwrap_or_else(|e| panic!("last sub-frame: {e}"));
     }
     assert_eq!(*calls.lock().expect("calls"), [0, 1, 2, 0, 1, 2]);

@@ -9,7 +9,7 @@ use holorig_cgh::{
     LayerParams, Model, OcclusionCull, Reconstructor, WrpCgh, WrpParams, Zone, matmul,
     reference_at, reference_field,
 };
-use holorig_cgh_gpu::{GpuCgh, GpuContext, GpuWrp, measure_f32_flops};
+use holorig_cgh_gpu::{Gpu, GpuCgh, GpuWrp, measure_f32_flops};
 use holorig_core::rng::Rng;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -395,7 +395,7 @@ pub fn run(args: &Args) -> Result<()> {
     let gemm_macs = gemm_rate();
     println!("complex f32 GEMM (gemm crate) on this machine: {gemm_macs:.3e} complex MAC/s");
     let gpu = if args.gpu {
-        let ctx = GpuContext::from_env().context("--gpu")?;
+        let ctx = Gpu::from_env().context("--gpu")?;
         let cgh = GpuCgh::new(&ctx.device, &ctx.queue)?;
         // About 1.3e10 flops: long enough to time on a real GPU, a few seconds on a CPU
         // rasteriser.

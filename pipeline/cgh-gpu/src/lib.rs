@@ -1,8 +1,8 @@
 //! holorig-cgh-gpu: the CGH on a GPU through wgpu compute (Vulkan; lavapipe in CI).
 //!
-//! * [`GpuContext`]: an adapter, device and queue, chosen by name ([`GpuContext::open`], or the
-//!   `HOLORIG_GPU_ADAPTER` variable through [`GpuContext::from_env`]); a caller with its own device
-//!   (the window's) passes it to [`GpuCgh::new`] directly.
+//! * [`Gpu`] (holorig-gpu's, re-exported): the adapter, device and queue, chosen by name
+//!   ([`Gpu::open`], or the `HOLORIG_GPU_ADAPTER` variable through [`Gpu::from_env`]), the same
+//!   one the SLM window opens; [`GpuCgh::new`] takes its device and queue.
 //! * [`GpuCgh`]: the fast exact Fresnel sum of holorig-cgh (paper eq. 8, Nyquist or full zone),
 //!   batched over viewers x wavelengths in one dispatch, the field kept in a [`wgpu::Buffer`];
 //!   phase-only encoding to 8-bit levels on the GPU ([`GpuCgh::encode_phase`]) with the
@@ -31,8 +31,7 @@ use holorig_cgh::{
     check_inputs, fresnel_zone_box,
 };
 
-/// Name of the environment variable that picks an adapter by (part of) its name.
-pub const ADAPTER_ENV: &str = "HOLORIG_GPU_ADAPTER";
+pub use holorig_gpu::{ADAPTER_ENV, Gpu};
 
 /// Side of a workgroup's pixel tile (fresnel.wgsl's TILE).
 const TILE: u32 = 16;
@@ -44,26 +43,9 @@ const MAX_OFFSET: i64 = 65_535;
 /// Why a GPU call failed. Nothing is written to the caller's output on an error.
 #[derive(Debug, thiserror::Error)]
 pub enum GpuError {
-    /// No adapter (or none whose name contains the filter).
-    #[error(
-        "no GPU adapter{}; adapters found: [{}] (on Linux, Mesa's lavapipe comes with the packages mesa-vulkan-drivers and libvulkan1)",
-        .filter.as_ref().map_or(String::new(), |f| format!(" whose name contains {f:?}")),
-        .available.join(", ")
-    )]
-    NoAdapter {
-        /// The name filter asked for, if any.
-        filter: Option<String>,
-        /// Names of every adapter seen.
-        available: Vec<String>,
-    },
-    /// The adapter refused to open a device.
-    #[error("opening a device on {adapter}: {message}")]
-    Device {
-        /// Adapter name.
-        adapter: String,
-        /// wgpu's message.
-        message: String,
-    },
+    /// No device could be opened ([`Gpu::open`]).
+    #[error(transparent)]
+    Open(#[from] holorig_gpu::GpuError),
     /// A view's input was refused by the CGH's checks (the point index is in `source`).
     #[error("view {view}: {source}")]
     Input {
@@ -118,77 +100,6 @@ pub enum GpuError {
     /// wgpu reported an error (validation, out of memory, lost device, a failed map).
     #[error("GPU: {0}")]
     Wgpu(String),
-}
-
-/// An adapter's device and queue, with the adapter's name.
-#[derive(Clone, Debug)]
-pub struct GpuContext {
-    /// The device.
-    pub device: wgpu::Device,
-    /// Its queue.
-    pub queue: wgpu::Queue,
-    /// The adapter's name as the driver reports it (e.g. "llvmpipe (LLVM 19.1.7, 256 bits)").
-    pub adapter_name: String,
-}
-
-impl GpuContext {
-    /// Opens a device on the first Vulkan adapter whose name contains `filter` (case-insensitive;
-    /// `None`: any), preferring a discrete GPU, then an integrated one, then anything else (a CPU
-    /// rasteriser such as lavapipe). The device gets the adapter's full limits (large fields need
-    /// large storage buffers).
-    ///
-    /// Errors: [`GpuError::NoAdapter`] (with every adapter's name), [`GpuError::Device`].
-    pub fn open(filter: Option<&str>) -> Result<Self, GpuError> {
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
-            backends: wgpu::Backends::VULKAN,
-            ..wgpu::InstanceDescriptor::new_without_display_handle()
-        });
-        let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::VULKAN));
-        let available: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
-        let rank = |t: wgpu::DeviceType| match t {
-            wgpu::DeviceType::DiscreteGpu => 0,
-            wgpu::DeviceType::IntegratedGpu => 1,
-            wgpu::DeviceType::VirtualGpu => 2,
-            _ => 3,
-        };
-        let want = filter.map(str::to_lowercase);
-        let adapter = adapters
-            .into_iter()
-            .filter(|a| {
-                want.as_ref()
-                    .is_none_or(|f| a.get_info().name.to_lowercase().contains(f))
-            })
-            .min_by_key(|a| rank(a.get_info().device_type))
-            .ok_or_else(|| GpuError::NoAdapter {
-                filter: filter.map(str::to_string),
-                available: available.clone(),
-            })?;
-        let adapter_name = adapter.get_info().name;
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("holorig-cgh-gpu"),
-            required_features: wgpu::Features::empty(),
-            required_limits: adapter.limits(),
-            experimental_features: wgpu::ExperimentalFeatures::disabled(),
-            memory_hints: wgpu::MemoryHints::Performance,
-            trace: wgpu::Trace::Off,
-        }))
-        .map_err(|e| GpuError::Device {
-            adapter: adapter_name.clone(),
-            message: e.to_string(),
-        })?;
-        Ok(Self {
-            device,
-            queue,
-            adapter_name,
-        })
-    }
-
-    /// [`GpuContext::open`] with the filter taken from `HOLORIG_GPU_ADAPTER` (unset or empty: any
-    /// adapter).
-    pub fn from_env() -> Result<Self, GpuError> {
-        let filter = std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty());
-        Self::open(filter.as_deref())
-    }
 }
 
 /// What one [`GpuCgh::compute`] did, summed over its batch.
@@ -457,8 +368,8 @@ fn row_bytes(width: u32) -> u32 {
 }
 
 impl GpuCgh {
-    /// Builds the pipelines on `device` (the CGH's own from [`GpuContext`], or the window's, so
-    /// that the levels reach its texture on the same GPU).
+    /// Builds the pipelines on `device` (a [`Gpu`]'s; the one the SLM window draws with, so that the
+    /// levels reach its textures on the same GPU).
     ///
     /// Errors: [`GpuError::Wgpu`] if the shaders are refused.
     pub fn new(device: &wgpu::Device, queue: &wgpu::Queue) -> Result<Self, GpuError> {

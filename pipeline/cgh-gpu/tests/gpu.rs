@@ -5,16 +5,16 @@ use holorig_cgh::{
     CghError, CghPoint, Complex32, Complex64, HologramGeometry, Model, PhaseLut, WrpCgh, WrpParams,
     Zone, encode_phase_only, reference_field,
 };
-use holorig_cgh_gpu::{GpuCgh, GpuContext, GpuError, GpuWrp, measure_f32_flops};
+use holorig_cgh_gpu::{Gpu, GpuCgh, GpuError, GpuWrp, measure_f32_flops};
 use holorig_core::Rng;
 use std::sync::OnceLock;
 
 const RGB: [f64; 3] = [638e-9, 520e-9, 450e-9];
 
-fn ctx() -> &'static GpuContext {
-    static CTX: OnceLock<GpuContext> = OnceLock::new();
+fn ctx() -> &'static Gpu {
+    static CTX: OnceLock<Gpu> = OnceLock::new();
     CTX.get_or_init(|| {
-        GpuContext::from_env().unwrap_or_else(|e| {
+        Gpu::from_env().unwrap_or_else(|e| {
             panic!("the GPU CGH tests need a Vulkan adapter (lavapipe will do): {e}")
         })
     })
@@ -212,9 +212,9 @@ fn no_points_give_a_zero_field_and_outside_points_are_counted() {
 
 #[test]
 fn a_missing_adapter_is_a_typed_error() {
-    let e = GpuContext::open(Some("no-such-adapter-anywhere")).unwrap_err();
+    let e = GpuError::from(Gpu::open(Some("no-such-adapter-anywhere")).unwrap_err());
     match &e {
-        GpuError::NoAdapter { filter, available } => {
+        GpuError::Open(holorig_gpu::GpuError::NoAdapter { filter, available }) => {
             assert_eq!(filter.as_deref(), Some("no-such-adapter-anywhere"));
             // The machine's own adapter is listed, so the message says what there is instead.
             assert!(available.iter().any(|n| *n == ctx().adapter_name), "{e}");
