@@ -203,6 +203,28 @@ fn the_gpu_hologram_reaches_the_window_exact_and_matches_the_cpu() {
     assert_eq!(display.windows()[0].presented(), 2);
     drop(display);
 
+    // Two viewers, one batch: window k shows viewer k's hologram. Both windows cover the one
+    // monitor and the later one is on top, so the screen shows viewer 1's levels, not viewer 0's.
+    let mut display = GpuHologramDisplay::open(
+        &gpu,
+        vec![window(None), window(None)],
+        slm(vec![532e-9]),
+        lut.clone(),
+        Zone::Nyquist,
+    )
+    .expect("open two windows");
+    let stats = display.show(&[&points, &other]).expect("show two viewers");
+    assert_eq!(stats.batches, 2);
+    let (mut first, mut second) = (Vec::new(), Vec::new());
+    display.cgh().read_levels(0, &mut first).expect("levels");
+    display.cgh().read_levels(1, &mut second).expect("levels");
+    assert_eq!((first, &second), (levels, &next));
+    capture
+        .wait_for(W, H, &second)
+        .unwrap_or_else(|e| panic!("viewer 1: {e}"));
+    assert!(display.windows().iter().all(|w| w.presented() == 1));
+    drop(display);
+
     // Colour-sequential, three wavelengths: each plane in turn, the laser switched before each.
     let calls = Arc::new(Mutex::new(Vec::new()));
     let expected = Arc::new(Mutex::new(Vec::new()));
