@@ -23,18 +23,13 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// `holorig demo`'s options.
-#[derive(clap::Args)]
-pub struct DemoArgs {
-    /// Output directory.
-    #[arg(long, default_value = "demo-out")]
-    pub out: PathBuf,
+/// Where a live pipeline's frames come from and the rig file it runs, shared by `holorig demo`
+/// and `holorig run`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct SourceArgs {
     /// A rig file (TOML); the built-in defaults otherwise (see config/demo.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Frames per camera (overrides the rig file).
-    #[arg(long)]
-    pub frames: Option<u64>,
     /// Seed (overrides the rig file).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -57,6 +52,20 @@ pub struct DemoArgs {
     /// Play recordings as fast as the pipeline takes them instead of at recorded speed.
     #[arg(long)]
     pub as_fast_as_possible: bool,
+}
+
+/// `holorig demo`'s options.
+#[derive(clap::Args)]
+pub struct DemoArgs {
+    /// Output directory.
+    #[arg(long, default_value = "demo-out")]
+    pub out: PathBuf,
+    /// Frames per camera (overrides the rig file).
+    #[arg(long)]
+    pub frames: Option<u64>,
+    /// The rig file and the source.
+    #[command(flatten)]
+    pub rig: SourceArgs,
 }
 
 /// A file sink that also keeps the latest frame for the reconstruction.
@@ -240,14 +249,16 @@ fn write_previews(rig: &SimRig, out: &Path) -> Result<()> {
     Ok(())
 }
 
-fn fused_sets(r: &PipelineReport) -> u64 {
+/// Capture sets fused so far.
+pub fn fused_sets(r: &PipelineReport) -> u64 {
     r.stages
         .iter()
         .find(|s| s.name == "fuse")
         .map_or(0, |s| s.processed)
 }
 
-fn status_line(r: &PipelineReport) -> String {
+/// One line of progress: time, captures, sets fused, holograms, drops.
+pub fn status_line(r: &PipelineReport) -> String {
     let sets = fused_sets(r);
     let captured: u64 = r
         .stages
@@ -262,7 +273,8 @@ fn status_line(r: &PipelineReport) -> String {
     )
 }
 
-fn print_table(r: &PipelineReport) {
+/// The per-stage table of a report, on stdout.
+pub fn print_table(r: &PipelineReport) {
     println!();
     println!(
         "{:<12} {:>9} {:>8} {:>9} {:>7} {:>10} {:>10} {:>11} {:>11} {:>7}",
@@ -315,13 +327,14 @@ fn print_table(r: &PipelineReport) {
     );
 }
 
-pub fn run(args: &DemoArgs) -> Result<()> {
-    let t0 = Instant::now();
+/// The rig file `args` names (the defaults without one), with the command line's overrides
+/// (`frames`: frames per camera of the sim), validated.
+pub fn load_rig(args: &SourceArgs, frames: Option<u64>) -> Result<RigFile> {
     let mut file = match &args.config {
         Some(p) => RigFile::load(p)?,
         None => RigFile::default(),
     };
-    if let Some(n) = args.frames {
+    if let Some(n) = frames {
         file.sim.frames = n;
     }
     if let Some(s) = args.seed {
@@ -331,59 +344,149 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         file.fusion.point_budget = p;
     }
     file.validate("command line")?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    let out = &args.out;
-    let source = SourceSpec::parse(&args.source)?;
-    let (sources, extrinsics, config, live) = match &source {
-        SourceSpec::Sim => {
-            let (sources, extrinsics, config) = sim_sources(args, &file)?;
-            (sources, extrinsics, config, None)
+    Ok(file)
+}
+
+/// A rig ready for `RunningPipeline::start`: the config -> pipeline step of `holorig demo` and
+/// `holorig run`.
+pub struct Prepared {
+    /// One per camera, in rig order.
+    pub sources: Vec<Box<dyn holorig_core::source::RgbdSource>>,
+    /// Depth camera to world, per camera.
+    pub extrinsics: Vec<holorig_core::transform::RigidTransform>,
+    /// The pipeline's configuration.
+    pub config: PipelineConfig,
+    /// What was set up, one line each, for the user.
+    pub summary: Vec<String>,
+    /// The synthetic rig, when the source is the sim.
+    pub sim: Option<SimRig>,
+    /// The USB watcher and its dispatcher (devices), kept alive while the sources run.
+    pub hotplug: Option<(
+        crate::devices::HotplugWatcher,
+        holorig_pipeline::reacquire::HotplugDispatcher,
+    )>,
+}
+
+/// The sources, extrinsics and pipeline configuration of `file` for the source `args` names.
+/// `frame_limit`: frames per sim camera before its stream ends (`None`: endless, paced as the
+/// rig file says).
+pub fn prepare(file: &RigFile, args: &SourceArgs, frame_limit: Option<u64>) -> Result<Prepared> {
+    let spec = SourceSpec::parse(&args.source)?;
+    if spec == SourceSpec::Sim {
+        let mut rig = sim_rig(file, args.mesh.as_deref().map(|p| (p, args.mesh_scale)))?;
+        rig.config.frame_limit = frame_limit;
+        let mut summary = vec![format!(
+            "{} synthetic Azure Kinects ({}x{} depth, {}x{} colour), {} each; {} viewers, {}x{} holograms at {} um, {} wavelengths",
+            rig.cameras.len(),
+            rig.calibration.depth.intrinsics.width,
+            rig.calibration.depth.intrinsics.height,
+            rig.calibration.color.intrinsics.width,
+            rig.calibration.color.intrinsics.height,
+            frame_limit.map_or("endless".to_string(), |n| format!("{n} frames")),
+            file.viewers.len(),
+            file.hologram.width,
+            file.hologram.height,
+            file.hologram.pitch_m * 1e6,
+            file.hologram.wavelengths_m.len()
+        )];
+        let mut config = pipeline_config(file, &rig);
+        config.backgrounds = empty_scene_frames(&rig, file.fusion.background_frames);
+        if !config.backgrounds.is_empty() {
+            summary.push(format!(
+                "learned each camera's background from {} frames of the empty room",
+                file.fusion.background_frames
+            ));
         }
-        spec => {
-            let Some(path) = args.extrinsics.as_deref() else {
-                bail!(
-                    "--source recordings and --source devices need --extrinsics FILE (from holorig calibrate)"
-                );
-            };
-            let rig = match spec {
-                SourceSpec::Recordings(files) => {
-                    let pacing = if args.as_fast_as_possible {
-                        holorig_k4a_record::Pacing::AsFastAsPossible
-                    } else {
-                        holorig_k4a_record::Pacing::Recorded
-                    };
-                    crate::sources::recordings(files, path, pacing)?
-                }
-                _ => crate::sources::devices(path).context("--source devices")?,
-            };
-            let config = live_config(&file, &rig);
-            let RigSources {
-                sources,
-                extrinsics,
-                names,
-                hotplug,
-                ..
-            } = rig;
-            println!(
-                "holorig demo: {} cameras ({}); {} viewers, {}x{} holograms",
-                sources.len(),
-                names.join("; "),
-                file.viewers.len(),
-                file.hologram.width,
-                file.hologram.height
-            );
-            let stop_after = matches!(spec, SourceSpec::Devices).then_some(file.sim.frames);
-            (sources, extrinsics, config, Some((hotplug, stop_after)))
-        }
+        return Ok(Prepared {
+            sources: rig.sources(),
+            extrinsics: rig.extrinsics(),
+            config,
+            summary,
+            sim: Some(rig),
+            hotplug: None,
+        });
+    }
+    let Some(path) = args.extrinsics.as_deref() else {
+        bail!(
+            "--source recordings and --source devices need --extrinsics FILE (from holorig calibrate)"
+        );
     };
-    let geometry = SlmGeometry {
+    let rig = match &spec {
+        SourceSpec::Recordings(files) => {
+            let pacing = if args.as_fast_as_possible {
+                holorig_k4a_record::Pacing::AsFastAsPossible
+            } else {
+                holorig_k4a_record::Pacing::Recorded
+            };
+            crate::sources::recordings(files, path, pacing)?
+        }
+        _ => crate::sources::devices(path).context("--source devices")?,
+    };
+    let grouping = GroupingConfig::with_offsets(rig.offsets.clone(), rig.fps);
+    let mut config = pipeline_config_with(file, grouping);
+    config.start_order = rig.start_order.clone();
+    let RigSources {
+        sources,
+        extrinsics,
+        names,
+        hotplug,
+        ..
+    } = rig;
+    let summary = vec![format!(
+        "{} cameras ({}); {} viewers, {}x{} holograms",
+        sources.len(),
+        names.join("; "),
+        file.viewers.len(),
+        file.hologram.width,
+        file.hologram.height
+    )];
+    Ok(Prepared {
+        sources,
+        extrinsics,
+        config,
+        summary,
+        sim: None,
+        hotplug,
+    })
+}
+
+/// The SLM geometry of the rig file's hologram (8-bit levels).
+pub fn slm_geometry(file: &RigFile) -> SlmGeometry {
+    SlmGeometry {
         width: file.hologram.width,
         height: file.hologram.height,
         pixel_pitch_m: file.hologram.pitch_m,
         wavelengths_m: file.hologram.wavelengths_m.clone(),
         bit_depth: 8,
-    };
+    }
+}
+
+pub fn run(args: &DemoArgs) -> Result<()> {
+    let t0 = Instant::now();
+    let file = load_rig(&args.rig, args.frames)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let out = &args.out;
+    let Prepared {
+        sources,
+        extrinsics,
+        config,
+        summary,
+        sim,
+        hotplug,
+    } = prepare(&file, &args.rig, Some(file.sim.frames))?;
+    for line in &summary {
+        println!("holorig demo: {line}");
+    }
+    if let Some(rig) = &sim {
+        write_previews(rig, out)?;
+        println!("wrote per-camera depth and colour previews of frame 0");
+    }
+    let devices = SourceSpec::parse(&args.rig.source)? == SourceSpec::Devices;
+    let live = sim
+        .is_none()
+        .then_some((hotplug, devices.then_some(file.sim.frames)));
+    let geometry = slm_geometry(&file);
     let mut latest = Vec::new();
     let mut outputs: Vec<Box<dyn SlmOutput>> = Vec::new();
     for k in 0..file.viewers.len() {
@@ -497,51 +600,4 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         out.display()
     );
     Ok(())
-}
-
-/// The grouping of a rig without ground truth: offsets estimated (or given), the rig's rate.
-fn live_config(file: &RigFile, rig: &RigSources) -> PipelineConfig {
-    let grouping = GroupingConfig::with_offsets(rig.offsets.clone(), rig.fps);
-    let mut config = pipeline_config_with(file, grouping);
-    config.start_order = rig.start_order.clone();
-    config
-}
-
-/// Sources, their depth-to-world extrinsics and the pipeline configuration.
-type SimSources = (
-    Vec<Box<dyn holorig_core::source::RgbdSource>>,
-    Vec<holorig_core::transform::RigidTransform>,
-    PipelineConfig,
-);
-
-/// The synthetic rig's sources, truth and configuration (previews written on the way).
-fn sim_sources(args: &DemoArgs, file: &RigFile) -> Result<SimSources> {
-    let out = &args.out;
-    let rig = sim_rig(file, args.mesh.as_deref().map(|p| (p, args.mesh_scale)))?;
-    println!(
-        "holorig demo: {} synthetic Azure Kinects ({}x{} depth, {}x{} colour), {} frames each; {} viewers, {}x{} holograms at {} um, {} wavelengths",
-        rig.cameras.len(),
-        rig.calibration.depth.intrinsics.width,
-        rig.calibration.depth.intrinsics.height,
-        rig.calibration.color.intrinsics.width,
-        rig.calibration.color.intrinsics.height,
-        file.sim.frames,
-        file.viewers.len(),
-        file.hologram.width,
-        file.hologram.height,
-        file.hologram.pitch_m * 1e6,
-        file.hologram.wavelengths_m.len()
-    );
-    write_previews(&rig, out)?;
-    println!("wrote per-camera depth and colour previews of frame 0");
-
-    let mut config = pipeline_config(file, &rig);
-    config.backgrounds = empty_scene_frames(&rig, file.fusion.background_frames);
-    if !config.backgrounds.is_empty() {
-        println!(
-            "learning each camera's background from {} frames of the empty room",
-            file.fusion.background_frames
-        );
-    }
-    Ok((rig.sources(), rig.extrinsics(), config))
 }

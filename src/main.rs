@@ -6,8 +6,11 @@ mod cgh_cmd;
 mod demo;
 mod devices;
 mod inspect;
+mod prometheus;
 mod record;
 mod rig_calib;
+mod run;
+mod service;
 mod sources;
 
 use clap::{Parser, Subcommand};
@@ -29,6 +32,10 @@ enum Command {
     /// Run the whole chain on the synthetic eight-camera rig for three viewers and write
     /// previews, the fused cloud, holograms and their reconstructions.
     Demo(demo::DemoArgs),
+    /// Run the live pipeline (sim, recordings or devices to the SLM outputs) until SIGTERM,
+    /// SIGINT or --duration: sd_notify and journald under systemd, SIGHUP re-reads the rig
+    /// file, Prometheus metrics on localhost, a status line on a terminal.
+    Run(run::RunArgs),
     /// Compute the hologram of a PLY point cloud (metres, hologram frame), encode it for an SLM,
     /// reconstruct it numerically and write PNGs, a report and optionally the field as .npy.
     Cgh(cgh_cmd::CghArgs),
@@ -142,37 +149,17 @@ fn parse_geometry(s: &str) -> anyhow::Result<holorig_cgh::HologramGeometry> {
     Ok(g)
 }
 
-/// Log to stderr at the level `HOLORIG_LOG` names (error, warn, info, debug, trace; warn by
-/// default): the fusion logs the frame problems it works around, once each time they change.
-fn init_logging() {
-    let level = match std::env::var("HOLORIG_LOG")
-        .unwrap_or_default()
-        .to_ascii_lowercase()
-        .as_str()
-    {
-        "error" => tracing::Level::ERROR,
-        "info" => tracing::Level::INFO,
-        "debug" => tracing::Level::DEBUG,
-        "trace" => tracing::Level::TRACE,
-        _ => tracing::Level::WARN,
-    };
-    tracing_subscriber::fmt()
-        .with_max_level(level)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .init();
-}
-
 fn main() -> std::process::ExitCode {
     if std::env::var_os("K4A_ENABLE_LOG_TO_STDOUT").is_none() {
         // SAFETY: first thing in main, before any thread exists. The SDK's own logger would
         // write to stdout (holorig routes its messages to stderr); an explicit setting wins.
         unsafe { std::env::set_var("K4A_ENABLE_LOG_TO_STDOUT", "0") };
     }
-    init_logging();
+    service::init_logging();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(args) => demo::run(&args),
+        Command::Run(args) => run::run(&args),
         Command::Cgh(args) => cgh_cmd::run(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::Calibrate(args) => calibrate::run(&args),

@@ -109,6 +109,8 @@ pub struct CghCounters {
     pub skipped_outside: AtomicU64,
     /// Nanoseconds spent inside the CGH stages.
     pub busy_ns: AtomicU64,
+    /// Points in the fused clouds handed to the viewers, all capture sets (fusion's output).
+    pub fused_points: AtomicU64,
 }
 
 #[derive(Default)]
@@ -231,6 +233,7 @@ struct FuseStage {
     own: Pool<FusedCloud>,
     out: Vec<ViewerFeed>,
     tap: Arc<CloudTap>,
+    counters: Arc<CghCounters>,
 }
 
 impl Stage for FuseStage {
@@ -241,6 +244,9 @@ impl Stage for FuseStage {
         self.fuser.fuse(&set, &mut fused);
         drop(set);
         self.tap.offer(fused.sequence, &fused.cloud);
+        self.counters
+            .fused_points
+            .fetch_add(fused.cloud.len() as u64, Ordering::Relaxed);
         for (pool, link) in &self.out {
             let mut copy = pool.get();
             copy.copy_from(&fused);
@@ -254,8 +260,28 @@ impl Stage for FuseStage {
     }
 }
 
+/// A viewer position that another thread may change while its CGH stage runs: world metres as
+/// f64 bits, so the stage reads it without a lock or an allocation.
+#[derive(Default)]
+struct SharedPosition([AtomicU64; 3]);
+
+impl SharedPosition {
+    fn store(&self, p: glam::DVec3) {
+        for (a, v) in self.0.iter().zip(p.to_array()) {
+            a.store(v.to_bits(), Ordering::Relaxed);
+        }
+    }
+
+    fn load(&self) -> glam::DVec3 {
+        glam::DVec3::from_array(std::array::from_fn(|i| {
+            f64::from_bits(self.0[i].load(Ordering::Relaxed))
+        }))
+    }
+}
+
 struct CghStage {
     worker: HologramWorker,
+    position: Arc<SharedPosition>,
     index: usize,
     frames: Pool<FrameMsg>,
     out: Arc<Link<Pooled<FrameMsg>>>,
@@ -267,6 +293,10 @@ impl Stage for CghStage {
 
     fn process(&mut self, fused: Pooled<FusedCloud>) -> Result<(), StageError> {
         let t0 = Instant::now();
+        let position = self.position.load();
+        if position != self.worker.viewer().position_m {
+            self.worker.set_position(position);
+        }
         let mut msg = self.frames.get();
         msg.origin = fused.origin;
         let stats = self
@@ -342,6 +372,8 @@ pub struct PipelineReport {
     pub culled_backface: u64,
     /// Points given to the viewer stages, all holograms.
     pub viewer_points_in: u64,
+    /// Points the fusion put out, all capture sets.
+    pub fused_points: u64,
     /// Wall time since start, seconds.
     pub elapsed_s: f64,
     /// The clock offsets estimated by the grouper's warm-up (`None` with given offsets, or
@@ -362,6 +394,7 @@ pub struct RunningPipeline {
     frames: Vec<Pool<FrameMsg>>,
     live_sources: Arc<AtomicUsize>,
     reacquired: Arc<Vec<AtomicU64>>,
+    positions: Vec<Arc<SharedPosition>>,
     started: Instant,
 }
 
@@ -566,6 +599,7 @@ impl RunningPipeline {
                 own: clouds[0].clone(),
                 out: fuse_out,
                 tap: Arc::clone(&tap),
+                counters: Arc::clone(&cgh),
             },
             move |body| fuse_pool.install(body),
         )?;
@@ -582,6 +616,7 @@ impl RunningPipeline {
             config.cgh_helper_threads
         };
         let mut display_links = Vec::new();
+        let mut positions = Vec::new();
         for (k, (viewer, link)) in config.viewers.iter().zip(viewer_links).enumerate() {
             let (g, planes) = (
                 config.hologram.geometry,
@@ -599,8 +634,12 @@ impl RunningPipeline {
             frames.push(frame_pool.clone());
             let out = Link::<Pooled<FrameMsg>>::new(format!("display-{k}"), depth_q);
             display_links.push(Arc::clone(&out));
+            let position = Arc::new(SharedPosition::default());
+            position.store(viewer.position_m);
+            positions.push(Arc::clone(&position));
             let stage = CghStage {
                 worker: HologramWorker::new(viewer.clone(), config.hologram.clone(), budget),
+                position,
                 index: k,
                 frames: frame_pool,
                 out,
@@ -629,6 +668,7 @@ impl RunningPipeline {
             frames,
             live_sources,
             reacquired,
+            positions,
             started: Instant::now(),
         })
     }
@@ -649,6 +689,7 @@ impl RunningPipeline {
             cgh_busy_s: c.busy_ns.load(Ordering::Relaxed) as f64 * 1e-9,
             culled_backface: c.culled_backface.load(Ordering::Relaxed),
             viewer_points_in: c.points_in.load(Ordering::Relaxed),
+            fused_points: c.fused_points.load(Ordering::Relaxed),
             elapsed_s: self.started.elapsed().as_secs_f64(),
             clock: self.group.clock.lock().ok().and_then(|c| c.clone()),
             reacquired: self
@@ -657,6 +698,33 @@ impl RunningPipeline {
                 .map(|r| r.load(Ordering::Relaxed))
                 .collect(),
         }
+    }
+
+    /// Move viewer `k` to `position_m` (world metres, finite) while the pipeline runs: its CGH
+    /// stage uses it from its next hologram on.
+    pub fn set_viewer_position(
+        &self,
+        k: usize,
+        position_m: glam::DVec3,
+    ) -> Result<(), PipelineError> {
+        let Some(p) = self.positions.get(k) else {
+            return Err(PipelineError::Config(format!(
+                "viewer {k}: the pipeline has {} viewers",
+                self.positions.len()
+            )));
+        };
+        if !position_m.is_finite() {
+            return Err(PipelineError::Config(format!(
+                "viewer {k}: position {position_m} m is not finite"
+            )));
+        }
+        p.store(position_m);
+        Ok(())
+    }
+
+    /// Viewers the pipeline computes holograms for.
+    pub fn viewer_count(&self) -> usize {
+        self.positions.len()
     }
 
     /// Holograms computed so far, all viewers (cheap: one atomic load, no allocation).

@@ -211,6 +211,11 @@ impl HologramWorker {
         &self.viewer
     }
 
+    /// Move the viewer to `position_m` (world metres) from the next hologram on.
+    pub fn set_position(&mut self, position_m: glam::DVec3) {
+        self.viewer.position_m = position_m;
+    }
+
     /// Compute the hologram of `fused` for this viewer into `frame` (one plane per wavelength).
     pub fn render(
         &mut self,

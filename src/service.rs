@@ -1,0 +1,213 @@
+//! Running under systemd: the sd_notify protocol over `$NOTIFY_SOCKET` (written by hand on a
+//! Unix datagram socket, no libsystemd), the watchdog's timing, journald logging, and the
+//! signals that stop (SIGTERM, SIGINT) or reload (SIGHUP) `holorig run`.
+
+use std::io;
+use std::os::unix::net::{SocketAddr, UnixDatagram};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// The service manager's notification socket (`$NOTIFY_SOCKET`): a path, or `@name` for the
+/// abstract namespace.
+pub struct Notifier {
+    socket: UnixDatagram,
+    addr: SocketAddr,
+}
+
+impl Notifier {
+    /// The notifier `$NOTIFY_SOCKET` names; `None` when it is unset (not run by systemd).
+    pub fn from_env() -> io::Result<Option<Self>> {
+        match std::env::var_os("NOTIFY_SOCKET") {
+            None => Ok(None),
+            Some(v) => Self::connect(&v.to_string_lossy()).map(Some),
+        }
+    }
+
+    /// A notifier sending to `name` (a socket path, or `@name` in the abstract namespace).
+    pub fn connect(name: &str) -> io::Result<Self> {
+        let addr = if let Some(abs) = name.strip_prefix('@') {
+            use std::os::linux::net::SocketAddrExt;
+            SocketAddr::from_abstract_name(abs.as_bytes())?
+        } else if name.starts_with('/') {
+            SocketAddr::from_pathname(name)?
+        } else {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                format!("NOTIFY_SOCKET={name:?}: neither an absolute path nor @abstract"),
+            ));
+        };
+        Ok(Self {
+            socket: UnixDatagram::unbound()?,
+            addr,
+        })
+    }
+
+    /// Send one notification (newline-separated `KEY=value` assignments), one datagram.
+    pub fn send(&self, state: &str) -> io::Result<()> {
+        self.socket
+            .send_to_addr(state.as_bytes(), &self.addr)
+            .map(|_| ())
+    }
+}
+
+/// The watchdog interval systemd asks for (`$WATCHDOG_USEC`, for this process when
+/// `$WATCHDOG_PID` names it); `None` without a watchdog.
+pub fn watchdog_interval() -> Option<Duration> {
+    if let Some(pid) = std::env::var_os("WATCHDOG_PID")
+        && pid.to_string_lossy().trim().parse::<u32>().ok() != Some(std::process::id())
+    {
+        return None;
+    }
+    let usec: u64 = std::env::var("WATCHDOG_USEC").ok()?.trim().parse().ok()?;
+    (usec > 0).then(|| Duration::from_micros(usec))
+}
+
+/// When to pet the watchdog: every half interval, and only when the fusion made progress since
+/// the last pet, so that a stalled pipeline lets systemd restart the service.
+#[derive(Debug)]
+pub struct Watchdog {
+    period: Duration,
+    last_pet: Instant,
+    last_progress: u64,
+}
+
+impl Watchdog {
+    /// A watchdog with systemd's `interval`, started at `now` with the progress counter at
+    /// `progress` (e.g. capture sets fused).
+    pub fn new(interval: Duration, now: Instant, progress: u64) -> Self {
+        Self {
+            period: interval / 2,
+            last_pet: now,
+            last_progress: progress,
+        }
+    }
+
+    /// Whether to send WATCHDOG=1 now, with the progress counter at `progress`. Half an
+    /// interval without progress skips the pet; the next progress pets again.
+    pub fn due(&mut self, now: Instant, progress: u64) -> bool {
+        if now.duration_since(self.last_pet) < self.period || progress == self.last_progress {
+            return false;
+        }
+        self.last_pet = now;
+        self.last_progress = progress;
+        true
+    }
+}
+
+/// The signals `holorig run` acts on, as flags the run loop polls.
+pub struct Signals {
+    /// SIGTERM or SIGINT arrived: stop cleanly.
+    pub stop: Arc<AtomicBool>,
+    /// SIGHUP arrived: re-read the configuration (the loop clears it).
+    pub reload: Arc<AtomicBool>,
+}
+
+impl Signals {
+    /// Install the handlers (they only set flags: nothing else is async-signal-safe).
+    pub fn install() -> io::Result<Self> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let reload = Arc::new(AtomicBool::new(false));
+        for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+            signal_hook::flag::register(sig, Arc::clone(&stop))?;
+        }
+        signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&reload))?;
+        Ok(Self { stop, reload })
+    }
+
+    /// True once a stop was asked for.
+    pub fn stop_requested(&self) -> bool {
+        self.stop.load(Ordering::Acquire)
+    }
+
+    /// True (once) when a reload was asked for since the last call.
+    pub fn take_reload(&self) -> bool {
+        self.reload.swap(false, Ordering::AcqRel)
+    }
+}
+
+/// The log level `HOLORIG_LOG` names (error, warn, info, debug, trace; warn by default).
+pub fn log_level() -> tracing::Level {
+    match std::env::var("HOLORIG_LOG")
+        .unwrap_or_default()
+        .to_ascii_lowercase()
+        .as_str()
+    {
+        "error" => tracing::Level::ERROR,
+        "info" => tracing::Level::INFO,
+        "debug" => tracing::Level::DEBUG,
+        "trace" => tracing::Level::TRACE,
+        _ => tracing::Level::WARN,
+    }
+}
+
+/// Log at `log_level()`: to journald with structured fields (every event field a journal field,
+/// plus PRIORITY, CODE_FILE, CODE_LINE, SYSLOG_IDENTIFIER=holorig) when `$JOURNAL_STREAM` says
+/// stderr is the journal and its socket answers; to stderr otherwise.
+pub fn init_logging() {
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    let level = tracing_subscriber::filter::LevelFilter::from_level(log_level());
+    let journald = std::env::var_os("JOURNAL_STREAM")
+        .and_then(|_| tracing_journald::layer().ok())
+        .map(|l| l.with_syslog_identifier("holorig".into()));
+    let stderr = journald.is_none().then(|| {
+        tracing_subscriber::fmt::layer()
+            .with_writer(std::io::stderr)
+            .with_target(false)
+    });
+    tracing_subscriber::registry()
+        .with(level)
+        .with(journald)
+        .with(stderr)
+        .init();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn watchdog_pets_only_on_progress_and_at_half_interval() {
+        let t0 = Instant::now();
+        let s = Duration::from_secs(1);
+        let mut w = Watchdog::new(4 * s, t0, 0);
+        assert!(!w.due(t0 + s, 5), "before half the interval");
+        assert!(w.due(t0 + 2 * s, 5), "half the interval, progress");
+        assert!(!w.due(t0 + 4 * s, 5), "stalled: no pet");
+        assert!(!w.due(t0 + 9 * s, 5), "still stalled");
+        assert!(w.due(t0 + 10 * s, 6), "progress again");
+        assert!(!w.due(t0 + 11 * s, 7), "too soon after the last pet");
+    }
+
+    #[test]
+    fn notifier_sends_to_a_path_and_refuses_relative_names() {
+        let dir = std::env::temp_dir().join(format!("holorig-notify-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("notify.sock");
+        let _ = std::fs::remove_file(&path);
+        let listener = UnixDatagram::bind(&path).unwrap();
+        let n = Notifier::connect(path.to_str().unwrap()).unwrap();
+        n.send("READY=1\nSTATUS=up").unwrap();
+        let mut buf = [0u8; 64];
+        let got = listener.recv(&mut buf).unwrap();
+        assert_eq!(&buf[..got], b"READY=1\nSTATUS=up");
+        assert!(Notifier::connect("relative.sock").is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn notifier_reaches_the_abstract_namespace() {
+        use std::os::linux::net::SocketAddrExt;
+        let name = format!("holorig-test-{}", std::process::id());
+        let addr = SocketAddr::from_abstract_name(name.as_bytes()).unwrap();
+        let listener = UnixDatagram::bind_addr(&addr).unwrap();
+        Notifier::connect(&format!("@{name}"))
+            .unwrap()
+            .send("WATCHDOG=1")
+            .unwrap();
+        let mut buf = [0u8; 32];
+        let got = listener.recv(&mut buf).unwrap();
+        assert_eq!(&buf[..got], b"WATCHDOG=1");
+    }
+}

@@ -1,0 +1,445 @@
+//! `holorig run` end to end: the duration, sd_notify against a socket the test listens on,
+//! SIGTERM with file outputs, SIGHUP reloads and the Prometheus endpoint.
+
+use holorig_slm::raw::RawReader;
+use std::io::{BufRead, BufReader};
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{Receiver, channel};
+use std::time::{Duration, Instant};
+
+/// A small live rig: real-time sim, one background frame, small single-wavelength holograms.
+const SMALL: &str = "[sim]\nreal_time = true\n[fusion]\npoint_budget = 2000\nbackground_frames = 1\n\
+    [hologram]\nwidth = 256\nheight = 256\nwavelengths_m = [520e-9]\ndistance_m = 0.02\n";
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("holorig-run-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch dir");
+    dir
+}
+
+/// A running `holorig run` with its stderr lines and the notifications it sent.
+struct Run {
+    child: Child,
+    stderr: Receiver<String>,
+    notes: Option<Receiver<String>>,
+}
+
+/// Start `holorig run ARGS` in `dir`; with `notify`, a NOTIFY_SOCKET in `dir` is bound and its
+/// datagrams collected, and `WATCHDOG_USEC` set to `watchdog_us` when given.
+fn start(dir: &Path, args: &[&str], notify: bool, watchdog_us: Option<u64>) -> Run {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_holorig"));
+    cmd.arg("run")
+        .args(args)
+        .env("HOLORIG_LOG", "info")
+        .env_remove("NOTIFY_SOCKET")
+        .env_remove("WATCHDOG_USEC")
+        .env_remove("WATCHDOG_PID")
+        .env_remove("JOURNAL_STREAM")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let notes = notify.then(|| {
+        let path = dir.join("notify.sock");
+        let sock = UnixDatagram::bind(&path).expect("bind the notify socket");
+        cmd.env("NOTIFY_SOCKET", &path);
+        if let Some(us) = watchdog_us {
+            cmd.env("WATCHDOG_USEC", us.to_string());
+        }
+        let (tx, rx) = channel();
+        std::thread::spawn(move || {
+            let mut buf = vec![0u8; 4096];
+            while let Ok(n) = sock.recv(&mut buf) {
+                if tx
+                    .send(String::from_utf8_lossy(&buf[..n]).into_owned())
+                    .is_err()
+                {
+                    break;
+                }
+            }
+        });
+        rx
+    });
+    let mut child = cmd.spawn().expect("start holorig run");
+    let err = child.stderr.take().expect("stderr");
+    let (tx, stderr) = channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(err).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    Run {
+        child,
+        stderr,
+        notes,
+    }
+}
+
+impl Run {
+    /// Wait for the first stderr line containing `needle` (lines before it are kept in `seen`).
+    fn wait_line(&self, needle: &str, timeout: Duration, seen: &mut Vec<String>) -> String {
+        let t0 = Instant::now();
+        while t0.elapsed() < timeout {
+            if let Ok(line) = self.stderr.recv_timeout(Duration::from_millis(200)) {
+                let hit = line.contains(needle);
+                seen.push(line.clone());
+                if hit {
+                    return line;
+                }
+            }
+        }
+        panic!(
+            "no stderr line with {needle:?} in {timeout:?}; got:\n{}",
+            seen.join("\n")
+        );
+    }
+
+    /// Wait for a notification starting with `prefix`; every one received is kept in `seen`.
+    fn wait_note(&self, prefix: &str, timeout: Duration, seen: &mut Vec<String>) {
+        let rx = self.notes.as_ref().expect("a notify socket");
+        let t0 = Instant::now();
+        while t0.elapsed() < timeout {
+            if let Ok(n) = rx.recv_timeout(Duration::from_millis(200)) {
+                let hit = n.starts_with(prefix);
+                seen.push(n);
+                if hit {
+                    return;
+                }
+            }
+        }
+        panic!("no {prefix:?} notification in {timeout:?}; got {seen:?}");
+    }
+
+    fn signal(&self, sig: &str) {
+        let ok = Command::new("kill")
+            .arg(format!("-{sig}"))
+            .arg(self.child.id().to_string())
+            .status()
+            .expect("kill")
+            .success();
+        assert!(ok, "kill -{sig}");
+    }
+
+    /// Wait for the exit (at most `timeout`); the status and stdout.
+    fn finish(mut self, timeout: Duration) -> (std::process::ExitStatus, String) {
+        let t0 = Instant::now();
+        loop {
+            if let Some(status) = self.child.try_wait().expect("wait") {
+                let mut out = String::new();
+                if let Some(mut s) = self.child.stdout.take() {
+                    use std::io::Read;
+                    let _ = s.read_to_string(&mut out);
+                }
+                return (status, out);
+            }
+            if t0.elapsed() > timeout {
+                let _ = self.child.kill();
+                panic!("holorig run did not exit within {timeout:?}");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+#[test]
+fn a_duration_run_of_the_demo_rig_exits_zero_with_a_report() {
+    let dir = scratch("duration");
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/config/demo.toml");
+    let run = start(
+        &dir,
+        &[
+            "--config",
+            config,
+            "--duration",
+            "3",
+            "--metrics-addr",
+            "127.0.0.1:0",
+        ],
+        false,
+        None,
+    );
+    let (status, stdout) = run.finish(Duration::from_secs(300));
+    assert!(status.success(), "exit {status:?}\n{stdout}");
+    assert!(
+        stdout.contains("stopped after") && stdout.contains("(duration)"),
+        "{stdout}"
+    );
+    for stage in [
+        "camera-0",
+        "camera-7",
+        "group",
+        "fuse",
+        "cgh-0",
+        "display-2",
+    ] {
+        assert!(
+            stdout.lines().any(|l| l.starts_with(stage)),
+            "no {stage} row in the report:\n{stdout}"
+        );
+    }
+}
+
+#[test]
+fn notifications_arrive_in_order_with_the_watchdog() {
+    let dir = scratch("notify");
+    let (run, _) = start_small(&dir, &[], Some(2_000_000));
+    let mut notes = Vec::new();
+    run.wait_note("READY=1", Duration::from_secs(120), &mut notes);
+    let ready = notes.len() - 1;
+    // The watchdog is petted once the fusion has made progress (slow on a loaded machine).
+    run.wait_note("WATCHDOG=1", Duration::from_secs(240), &mut notes);
+    let watchdog = notes.len() - 1;
+    run.signal("TERM");
+    run.wait_note("STOPPING=1", Duration::from_secs(60), &mut notes);
+    let (status, stdout) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "exit {status:?}\n{stdout}");
+    assert!(notes[ready].contains("STATUS="), "{notes:?}");
+    assert!(
+        notes[ready + 1..watchdog]
+            .iter()
+            .any(|n| n.starts_with("STATUS=") && n.contains("capture sets fused")),
+        "no STATUS between READY and WATCHDOG: {notes:?}"
+    );
+    assert!(
+        notes[..ready].iter().all(|n| !n.contains("WATCHDOG=1")),
+        "WATCHDOG before READY: {notes:?}"
+    );
+}
+
+/// `holorig run --config dir/rig.toml (the small rig) --metrics-addr 127.0.0.1:0 EXTRA...`
+/// with a notify socket (and `WATCHDOG_USEC` = `watchdog_us`); the run and the config's path.
+fn start_small(dir: &Path, extra: &[&str], watchdog_us: Option<u64>) -> (Run, PathBuf) {
+    let config = dir.join("rig.toml");
+    std::fs::write(&config, SMALL).expect("write config");
+    let mut args = vec![
+        "--config",
+        config.to_str().unwrap(),
+        "--metrics-addr",
+        "127.0.0.1:0",
+    ];
+    args.extend_from_slice(extra);
+    let run = start(dir, &args, true, watchdog_us);
+    (run, config)
+}
+
+/// [`start_small`] writing `output` into `dir/out`, waited for until READY; the run, the
+/// config's and the output's paths.
+fn start_ready(dir: &Path, output: &str) -> (Run, PathBuf, PathBuf) {
+    let out = dir.join("out");
+    let (run, config) = start_small(
+        dir,
+        &["--output", output, "--out", out.to_str().unwrap()],
+        None,
+    );
+    let mut notes = Vec::new();
+    run.wait_note("READY=1", Duration::from_secs(120), &mut notes);
+    (run, config, out)
+}
+
+#[test]
+fn sigterm_stops_cleanly_with_whole_raw_frames() {
+    let dir = scratch("sigterm");
+    let (run, _, out) = start_ready(&dir, "raw");
+    // Wait until every viewer's stream holds a frame, then stop it mid-run.
+    let t0 = Instant::now();
+    let frame = 16 + 256 * 256;
+    while (0..3).any(|k| {
+        std::fs::metadata(out.join(format!("viewer{k}.raw"))).map_or(0, |m| m.len()) < 28 + frame
+    }) {
+        assert!(t0.elapsed() < Duration::from_secs(180), "no frames written");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    run.signal("TERM");
+    let (status, stdout) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "exit {status:?}\n{stdout}");
+    assert!(stdout.contains("(signal)"), "{stdout}");
+    for k in 0..3 {
+        let path = out.join(format!("viewer{k}.raw"));
+        let len = std::fs::metadata(&path).expect("raw file").len();
+        assert_eq!((len - 28) % frame, 0, "{}: a partial frame", path.display());
+        let mut r = RawReader::open(&path).expect("header");
+        let mut f = holorig_core::slm::SlmFrame::default();
+        let mut frames = 0;
+        while r.read_into(&mut f).expect("whole frames") {
+            assert_eq!(f.viewer, k);
+            frames += 1;
+        }
+        assert!(frames >= 1 && frames as u64 == (len - 28) / frame);
+    }
+}
+
+/// True when `bytes` is a whole PNG: the signature first and the IEND chunk last.
+fn whole_png(bytes: &[u8]) -> bool {
+    const IEND: [u8; 12] = [0, 0, 0, 0, b'I', b'E', b'N', b'D', 0xAE, 0x42, 0x60, 0x82];
+    bytes.starts_with(b"\x89PNG\r\n\x1a\n") && bytes.ends_with(&IEND)
+}
+
+#[test]
+fn sighup_rereads_the_rig_file_and_says_what_it_applied() {
+    let dir = scratch("sighup");
+    let (run, config, out) = start_ready(&dir, "png");
+    let moved = format!(
+        "{SMALL}[[viewers]]\nposition_m = [0.0, -1.0, 1.1]\n[[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n\
+         [[viewers]]\nposition_m = [0.766044443118978, 0.6427876096865393, 1.0]\n"
+    )
+    .replace("point_budget = 2000", "point_budget = 3000");
+    std::fs::write(&config, moved).expect("rewrite config");
+    run.signal("HUP");
+    let mut seen = Vec::new();
+    let line = run.wait_line("configuration re-read", Duration::from_secs(30), &mut seen);
+    assert!(
+        line.contains("viewer 0 moved to [0.0, -1.0, 1.1] m"),
+        "{line}"
+    );
+    assert!(!line.contains("viewer 1 moved"), "{line}");
+    assert!(
+        line.contains("needs a restart to change: [fusion]"),
+        "{line}"
+    );
+    // A broken file is refused and the run goes on.
+    std::fs::write(&config, "[fusion]\nvoxel_m = -1\n").expect("break config");
+    run.signal("HUP");
+    run.wait_line(
+        "configuration not re-read",
+        Duration::from_secs(30),
+        &mut seen,
+    );
+    let t0 = Instant::now();
+    while std::fs::read_dir(&out).map_or(0, |d| d.count()) < 3 {
+        assert!(t0.elapsed() < Duration::from_secs(180), "no PNG written");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    run.signal("TERM");
+    let (status, stdout) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "exit {status:?}\n{stdout}");
+    let mut pngs = 0;
+    for e in std::fs::read_dir(&out).expect("out dir") {
+        let p = e.expect("entry").path();
+        let name = p.file_name().unwrap().to_string_lossy().into_owned();
+        assert!(name.ends_with("_520nm.png"), "unexpected file {name}");
+        assert!(
+            whole_png(&std::fs::read(&p).expect("read")),
+            "{name}: not a whole PNG"
+        );
+        pngs += 1;
+    }
+    assert!(pngs >= 3);
+}
+
+/// GET /metrics at `addr`: the body.
+fn scrape(addr: &str) -> String {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).expect("connect to the metrics endpoint");
+    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: localhost\r\n\r\n")
+        .expect("request");
+    let mut text = String::new();
+    s.read_to_string(&mut text).expect("response");
+    let (head, body) = text.split_once("\r\n\r\n").expect("headers");
+    assert!(head.starts_with("HTTP/1.1 200"), "{head}");
+    assert!(head.contains("text/plain; version=0.0.4"), "{head}");
+    body.to_string()
+}
+
+/// The value of the sample `name{labels}` (exact match of the part before the value).
+fn sample(body: &str, series: &str) -> f64 {
+    body.lines()
+        .filter(|l| !l.starts_with('#'))
+        .find_map(|l| {
+            let (k, v) = l.rsplit_once(' ')?;
+            (k == series).then(|| v.parse::<f64>().expect("a number"))
+        })
+        .unwrap_or_else(|| panic!("no {series} in\n{body}"))
+}
+
+#[test]
+fn the_metrics_endpoint_serves_prometheus_text_that_grows() {
+    let dir = scratch("metrics");
+    let (run, _) = start_small(&dir, &["--duration", "60"], None);
+    let mut seen = Vec::new();
+    let line = run.wait_line("metrics at http://", Duration::from_secs(120), &mut seen);
+    let addr = line
+        .split("http://")
+        .nth(1)
+        .and_then(|s| s.split('/').next())
+        .expect("address")
+        .to_string();
+    let mut notes = Vec::new();
+    run.wait_note("READY=1", Duration::from_secs(120), &mut notes);
+    // The first scrape once the fusion has put out a cloud (slow on a loaded machine), the
+    // second once camera 0 has delivered more.
+    let fused = "holorig_stage_processed_total{stage=\"fuse\"}";
+    let camera = "holorig_stage_processed_total{stage=\"camera-0\"}";
+    let t0 = Instant::now();
+    let a = loop {
+        let body = scrape(&addr);
+        if body.contains(fused) && sample(&body, fused) >= 1.0 {
+            break body;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(240),
+            "no capture set fused"
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    };
+    let b = loop {
+        std::thread::sleep(Duration::from_millis(1500));
+        let body = scrape(&addr);
+        if sample(&body, camera) > sample(&a, camera) {
+            break body;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(300), "camera 0 stalled");
+    };
+    // A request for another path is refused without stopping the server.
+    {
+        use std::io::{Read, Write};
+        let mut s = std::net::TcpStream::connect(&addr).expect("connect");
+        s.write_all(b"GET / HTTP/1.1\r\n\r\n").expect("request");
+        let mut t = String::new();
+        s.read_to_string(&mut t).expect("response");
+        assert!(t.starts_with("HTTP/1.1 404"), "{t}");
+    }
+    run.signal("TERM");
+    let (status, _) = run.finish(Duration::from_secs(60));
+    assert!(status.success());
+
+    assert_eq!(sample(&a, "holorig_up"), 1.0);
+    for body in [&a, &b] {
+        for l in body
+            .lines()
+            .filter(|l| !l.starts_with('#') && !l.is_empty())
+        {
+            let v: f64 = l.rsplit_once(' ').unwrap().1.parse().expect(l);
+            assert!(v.is_finite() && v >= 0.0, "{l}");
+        }
+        for series in [
+            "holorig_stage_fps{stage=\"fuse\"}",
+            "holorig_stage_latency_seconds{stage=\"fuse\",quantile=\"0.99\"}",
+            "holorig_stage_process_seconds{stage=\"cgh-0\",quantile=\"0.5\"}",
+            "holorig_stage_dropped_total{stage=\"fuse\"}",
+            "holorig_stage_queue_depth{stage=\"group\"}",
+            "holorig_cgh_point_pixels_per_second",
+            "holorig_camera_reacquired_total{camera=\"7\"}",
+        ] {
+            sample(body, series);
+        }
+    }
+    // Counters never go back; time and camera 0's captures went on.
+    for l in a.lines().filter(|l| !l.starts_with('#')) {
+        let (series, v) = l.rsplit_once(' ').unwrap();
+        if series.split('{').next().unwrap().ends_with("_total") {
+            let v: f64 = v.parse().unwrap();
+            assert!(sample(&b, series) >= v, "{series} went back");
+        }
+    }
+    for series in [camera, "holorig_uptime_seconds"] {
+        assert!(
+            sample(&b, series) > sample(&a, series),
+            "{series} did not grow"
+        );
+    }
+    assert!(sample(&a, "holorig_fusion_points_out_total") > 0.0);
+    assert!(sample(&b, "holorig_stage_fps{stage=\"camera-0\"}") > 0.0);
+}
