@@ -527,6 +527,7 @@ fn recordings_of_the_sim_calibrate_as_the_sim_does() {
     let mut files: Vec<PathBuf> = std::fs::read_dir(&rec_dir)
         .unwrap()
         .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "mkv"))
         .collect();
     // camK-...: rig order is the index order (single digits here).
     files.sort();
