@@ -85,6 +85,35 @@ impl FresnelCgh {
         zone: Zone,
         out: &mut [Complex32],
     ) -> Result<CghStats, CghError> {
+        self.run(points, geom, wavelength_m, zone, Write::Set, out)
+    }
+
+    /// Like [`FresnelCgh::compute`], but adds the points' field to `out` (`subtract` false) or
+    /// subtracts it (`subtract` true) instead of overwriting: the CGH is linear in its points,
+    /// so a field can be updated by the points that came and went. The same arithmetic as
+    /// `compute`, so a point added then subtracted cancels up to one f32 rounding per pixel.
+    pub fn accumulate(
+        &mut self,
+        points: &[CghPoint],
+        geom: &HologramGeometry,
+        wavelength_m: f64,
+        zone: Zone,
+        subtract: bool,
+        out: &mut [Complex32],
+    ) -> Result<CghStats, CghError> {
+        let write = if subtract { Write::Sub } else { Write::Add };
+        self.run(points, geom, wavelength_m, zone, write, out)
+    }
+
+    fn run(
+        &mut self,
+        points: &[CghPoint],
+        geom: &HologramGeometry,
+        wavelength_m: f64,
+        zone: Zone,
+        write: Write,
+        out: &mut [Complex32],
+    ) -> Result<CghStats, CghError> {
         check_field_inputs(points, geom, wavelength_m, Some(out))?;
         let ctx = Ctx {
             w: geom.width,
@@ -168,12 +197,23 @@ impl FresnelCgh {
                 let r0 = b * BLOCK_ROWS;
                 let r1 = r0 + out.len() / w;
                 run_block(preps, &tables, w, r0, r1, re, im);
-                for ((o, &r), &i) in out.iter_mut().zip(re.iter()).zip(im.iter()) {
-                    *o = Complex32::new(r, i);
+                let pairs = out.iter_mut().zip(re.iter()).zip(im.iter());
+                match write {
+                    Write::Set => pairs.for_each(|((o, &r), &i)| *o = Complex32::new(r, i)),
+                    Write::Add => pairs.for_each(|((o, &r), &i)| *o += Complex32::new(r, i)),
+                    Write::Sub => pairs.for_each(|((o, &r), &i)| *o -= Complex32::new(r, i)),
                 }
             });
         Ok(stats)
     }
+}
+
+/// How a call's field meets the output buffer.
+#[derive(Clone, Copy)]
+enum Write {
+    Set,
+    Add,
+    Sub,
 }
 
 /// Borrowed per-point tables.

@@ -2,6 +2,8 @@
 //!
 //! * [`FresnelCgh`]: the live pipeline's fast Fresnel point-source hologram (paper eq. 8), f32,
 //!   separable, multithreaded, allocation-free after warm-up.
+//! * [`IncrementalField`]: a viewer's field kept over time, updated by the points that came and
+//!   went (the CGH is linear in its points), with a periodic full recompute bounding f32 drift.
 //! * [`GemmCgh`]: the same field as tiled complex matrix products through the `gemm` crate.
 //! * [`reference_field`] / [`reference_at`]: an f64 direct sum of the Fresnel or exact spherical model, the yardstick
 //!   for the fast path and for the Fresnel approximation itself.
@@ -27,6 +29,7 @@ mod encode;
 mod fresnel;
 #[cfg(feature = "gemm")]
 mod gemm_cgh;
+mod incremental;
 mod layers;
 pub mod npy;
 mod recon;
@@ -43,6 +46,7 @@ pub use encode::{
 pub use fresnel::FresnelCgh;
 #[cfg(feature = "gemm")]
 pub use gemm_cgh::{ALayout, GemmCgh, matmul};
+pub use incremental::{IncrementalConfig, IncrementalField, UpdateKind, UpdateStats};
 pub use layers::{LayerCgh, LayerParams, MAX_LAYERS};
 pub use recon::Reconstructor;
 pub use reference::{reference_at, reference_field};
