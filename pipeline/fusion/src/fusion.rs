@@ -74,6 +74,9 @@ pub struct FusionConfig {
     pub voxel_m: f32,
     /// Most points the fused cloud may hold.
     pub point_budget: usize,
+    /// Skip a capture set in which no camera's depth changed beyond the noise (the previous
+    /// fused cloud is reused; see [`crate::change`]); `None` fuses every set.
+    pub change: Option<crate::change::ChangeConfig>,
 }
 
 impl Default for FusionConfig {
@@ -85,6 +88,7 @@ impl Default for FusionConfig {
             regularise: Some(RegulariseConfig::default()),
             voxel_m: 0.005,
             point_budget: 200_000,
+            change: None,
         }
     }
 }
@@ -369,6 +373,11 @@ impl Fusion {
     /// The configuration.
     pub fn config(&self) -> &FusionConfig {
         &self.config
+    }
+
+    /// What the last [`Fusion::fuse`] did (default before the first).
+    pub fn report(&self) -> &FusionReport {
+        &self.report
     }
 
     /// Camera `k`'s organised frame from the last fused set.

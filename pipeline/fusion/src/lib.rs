@@ -6,6 +6,7 @@
 //! illumination compensation and a budgeted merge ([`integrate`]). Every pixel removed is
 //! counted under its reason ([`frame::Status`]).
 
+pub mod change;
 pub mod density;
 pub mod frame;
 pub mod fusion;
@@ -16,6 +17,7 @@ pub mod prep;
 pub mod regularise;
 pub mod unproject;
 
+pub use change::{ChangeConfig, ChangeConfigError, ChangeDetector, ChangeVerdict};
 pub use frame::{CameraFrame, FrameIssue, Status, StatusCounts};
 pub use fusion::{Fusion, FusionConfig, FusionReport};
 pub use knn::KdTree;

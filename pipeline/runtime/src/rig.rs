@@ -7,7 +7,7 @@ use crate::group::{CaptureMsg, CaptureSet, GroupStats, Grouper, GroupingConfig};
 use crate::link::Link;
 use crate::metrics::StageMetrics;
 use crate::runtime::{Runtime, Stage, StageError, StageReport, Timed};
-use crate::viewer::{HologramConfig, HologramWorker, ViewerConfig};
+use crate::viewer::{FieldUpdates, HologramConfig, HologramWorker, ViewerConfig};
 use holorig_core::capture::{Capture, ColorImage, DepthImage};
 use holorig_core::cloud::PointCloud;
 use holorig_core::pool::{Pool, Pooled};
@@ -109,6 +109,16 @@ pub struct CghCounters {
     pub skipped_outside: AtomicU64,
     /// Nanoseconds spent inside the CGH stages.
     pub busy_ns: AtomicU64,
+    /// Hologram planes whose kept field was already up to date.
+    pub fields_unchanged: AtomicU64,
+    /// Hologram planes updated incrementally.
+    pub fields_incremental: AtomicU64,
+    /// Hologram planes computed in full.
+    pub fields_full: AtomicU64,
+    /// Points added to kept fields.
+    pub points_added: AtomicU64,
+    /// Points removed from kept fields.
+    pub points_removed: AtomicU64,
 }
 
 #[derive(Default)]
@@ -231,6 +241,8 @@ struct FuseStage {
     own: Pool<FusedCloud>,
     out: Vec<ViewerFeed>,
     tap: Arc<CloudTap>,
+    /// Capture sets the change test let through unfused (a copy of [`Fuser::skipped`]).
+    skipped: Arc<AtomicU64>,
 }
 
 impl Stage for FuseStage {
@@ -239,6 +251,7 @@ impl Stage for FuseStage {
     fn process(&mut self, set: Pooled<CaptureSet>) -> Result<(), StageError> {
         let mut fused = self.own.get();
         self.fuser.fuse(&set, &mut fused);
+        self.skipped.store(self.fuser.skipped(), Ordering::Relaxed);
         drop(set);
         self.tap.offer(fused.sequence, &fused.cloud);
         for (pool, link) in &self.out {
@@ -290,6 +303,14 @@ impl Stage for CghStage {
             .fetch_add(stats.skipped_dark as u64, Ordering::Relaxed);
         c.skipped_outside
             .fetch_add(stats.skipped_outside as u64, Ordering::Relaxed);
+        let u = &stats.updates;
+        c.fields_unchanged.fetch_add(u.unchanged, Ordering::Relaxed);
+        c.fields_incremental
+            .fetch_add(u.incremental, Ordering::Relaxed);
+        c.fields_full.fetch_add(u.full, Ordering::Relaxed);
+        c.points_added.fetch_add(u.points_added, Ordering::Relaxed);
+        c.points_removed
+            .fetch_add(u.points_removed, Ordering::Relaxed);
         c.busy_ns
             .fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
         self.out.push(msg);
@@ -349,6 +370,11 @@ pub struct PipelineReport {
     pub clock: Option<Result<ClockEstimate, ClockError>>,
     /// Per camera: times its device was reacquired after it was lost.
     pub reacquired: Vec<u64>,
+    /// Capture sets not fused because no camera saw a change ([`FusionConfig::change`]).
+    pub fusion_sets_skipped: u64,
+    /// How the hologram planes' fields were brought up to date, all viewers
+    /// ([`HologramConfig::incremental`]).
+    pub field_updates: FieldUpdates,
 }
 
 /// A started pipeline.
@@ -362,6 +388,7 @@ pub struct RunningPipeline {
     frames: Vec<Pool<FrameMsg>>,
     live_sources: Arc<AtomicUsize>,
     reacquired: Arc<Vec<AtomicU64>>,
+    fusion_skipped: Arc<AtomicU64>,
     started: Instant,
 }
 
@@ -437,6 +464,15 @@ impl RunningPipeline {
             .zip(extrinsics)
             .map(|(s, e)| CameraModel::new(s.calibration(), e))
             .collect();
+        if let Some(c) = &config.fusion.change {
+            c.validate()
+                .map_err(|e| PipelineError::Config(e.to_string()))?;
+        }
+        if let Some(c) = &h.incremental {
+            c.validate()
+                .map_err(|e| PipelineError::Config(format!("incremental hologram: {e}")))?;
+        }
+        let fusion_skipped = Arc::new(AtomicU64::new(0));
         // Before any thread starts: a bad background frame fails the start cleanly.
         let mut fuser = Fuser::new(cameras, config.fusion.clone());
         for (k, frames) in config.backgrounds.iter().enumerate() {
@@ -566,6 +602,7 @@ impl RunningPipeline {
                 own: clouds[0].clone(),
                 out: fuse_out,
                 tap: Arc::clone(&tap),
+                skipped: Arc::clone(&fusion_skipped),
             },
             move |body| fuse_pool.install(body),
         )?;
@@ -629,6 +666,7 @@ impl RunningPipeline {
             frames,
             live_sources,
             reacquired,
+            fusion_skipped,
             started: Instant::now(),
         })
     }
@@ -656,6 +694,14 @@ impl RunningPipeline {
                 .iter()
                 .map(|r| r.load(Ordering::Relaxed))
                 .collect(),
+            fusion_sets_skipped: self.fusion_skipped.load(Ordering::Relaxed),
+            field_updates: FieldUpdates {
+                unchanged: c.fields_unchanged.load(Ordering::Relaxed),
+                incremental: c.fields_incremental.load(Ordering::Relaxed),
+                full: c.fields_full.load(Ordering::Relaxed),
+                points_added: c.points_added.load(Ordering::Relaxed),
+                points_removed: c.points_removed.load(Ordering::Relaxed),
+            },
         }
     }
 

@@ -5,7 +5,8 @@
 use crate::fuse::FusedCloud;
 use glam::DVec3;
 use holorig_cgh::{
-    CghError, CghPoint, Complex32, FresnelCgh, HologramGeometry, PhaseLut, Zone, encode_phase_only,
+    CghError, CghPoint, Complex32, FresnelCgh, HologramGeometry, IncrementalConfig,
+    IncrementalField, PhaseLut, UpdateKind, Zone, encode_phase_only,
 };
 use holorig_core::cloud::PointCloud;
 use holorig_core::color::srgb_to_linear;
@@ -41,6 +42,11 @@ pub struct HologramConfig {
     pub zone: Zone,
     /// One phase lookup table per wavelength.
     pub luts: Vec<PhaseLut>,
+    /// Keep each viewer's field and update it by the points that came and went (the CGH is
+    /// linear in its points) instead of recomputing it; `None` (the default) recomputes every
+    /// hologram. The result differs from a recompute by f32 rounding only (bounded by the
+    /// periodic full recompute).
+    pub incremental: Option<IncrementalConfig>,
 }
 
 impl HologramConfig {
@@ -56,6 +62,7 @@ impl HologramConfig {
             angle_weight: true,
             zone: Zone::Nyquist,
             luts,
+            incremental: None,
         }
     }
 }
@@ -163,6 +170,24 @@ pub struct HologramWorker {
     points: Vec<CghPoint>,
     field: Vec<Complex32>,
     mapped: ViewerPoints,
+    /// Per wavelength, the kept field (empty unless [`HologramConfig::incremental`] is set).
+    kept: Vec<IncrementalField>,
+}
+
+/// How the kept fields were brought up to date ([`HologramConfig::incremental`]), summed over
+/// wavelengths.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FieldUpdates {
+    /// Fields whose points had not changed (nothing computed).
+    pub unchanged: u64,
+    /// Fields updated by the points added and removed.
+    pub incremental: u64,
+    /// Fields recomputed in full (without `incremental`: every hologram plane).
+    pub full: u64,
+    /// Points added to the kept fields.
+    pub points_added: u64,
+    /// Points removed from the kept fields.
+    pub points_removed: u64,
 }
 
 /// What one hologram cost.
@@ -180,12 +205,24 @@ pub struct HologramStats {
     pub point_pixels: u64,
     /// Object-to-hologram scale.
     pub scale: f64,
+    /// How the fields were brought up to date.
+    pub updates: FieldUpdates,
 }
 
 impl HologramWorker {
-    /// A worker for one viewer, its buffers sized for clouds of up to `max_points`.
+    /// A worker for one viewer, its buffers sized for clouds of up to `max_points`. An
+    /// incremental configuration out of range ([`IncrementalConfig::validate`]) leaves every
+    /// hologram recomputed (`RunningPipeline::start` refuses one).
     pub fn new(viewer: ViewerConfig, config: HologramConfig, max_points: usize) -> Self {
         let n = config.geometry.pixels();
+        let kept = match config.incremental {
+            Some(c) => config
+                .wavelengths_m
+                .iter()
+                .filter_map(|_| IncrementalField::new(c).ok())
+                .collect(),
+            None => Vec::new(),
+        };
         let mapped = ViewerPoints {
             positions: Vec::with_capacity(max_points),
             amplitudes: Vec::with_capacity(max_points),
@@ -198,6 +235,7 @@ impl HologramWorker {
             points: Vec::with_capacity(max_points),
             field: vec![Complex32::new(0.0, 0.0); n],
             mapped,
+            kept,
         }
     }
 
@@ -248,14 +286,37 @@ impl HologramWorker {
                     stats.skipped_dark += 1;
                 }
             }
-            let s =
-                self.cgh
-                    .compute(&self.points, &g, lambda, self.config.zone, &mut self.field)?;
-            stats.skipped_outside += s.skipped_outside;
-            stats.point_pixels += s.point_pixels;
+            let u = &mut stats.updates;
+            let field = if let Some(kept) = self.kept.get_mut(w) {
+                // A moved viewer or a rescaled object moves every point in the hologram frame:
+                // the diff then holds them all and the field is recomputed in full.
+                let s = kept.update(&self.points, &g, lambda, self.config.zone)?;
+                stats.skipped_outside += s.skipped_outside;
+                stats.point_pixels += s.point_pixels;
+                match s.kind {
+                    UpdateKind::Unchanged => u.unchanged += 1,
+                    UpdateKind::Incremental => u.incremental += 1,
+                    UpdateKind::Full => u.full += 1,
+                }
+                u.points_added += s.added as u64;
+                u.points_removed += s.removed as u64;
+                kept.field()
+            } else {
+                let s = self.cgh.compute(
+                    &self.points,
+                    &g,
+                    lambda,
+                    self.config.zone,
+                    &mut self.field,
+                )?;
+                stats.skipped_outside += s.skipped_outside;
+                stats.point_pixels += s.point_pixels;
+                u.full += 1;
+                &self.field[..]
+            };
             let plane = &mut frame.planes[w];
             plane.resize(g.pixels(), 0);
-            encode_phase_only(&self.field, &self.config.luts[w], plane)?;
+            encode_phase_only(field, &self.config.luts[w], plane)?;
         }
         Ok(stats)
     }
@@ -318,6 +379,60 @@ mod tests {
             (out.amplitudes[2][2] - 1.0).abs() < 1e-6,
             "no normal: weight 1"
         );
+    }
+
+    #[test]
+    fn kept_fields_match_recomputed_ones_and_an_unchanged_cloud_costs_nothing() {
+        let mut cloud = PointCloud::default();
+        for k in 0..60 {
+            let t = k as f32 * 0.1;
+            cloud.push(
+                Vec3::new(0.1 * t.cos(), 0.1 * t.sin(), 1.0 + 0.01 * t),
+                [200, 150, 100],
+                Vec3::ZERO,
+            );
+        }
+        let viewer = ViewerConfig {
+            position_m: DVec3::new(-2.0, 0.0, 1.0),
+            up: DVec3::Z,
+        };
+        let mut inc_cfg = cfg();
+        inc_cfg.incremental = Some(IncrementalConfig::default());
+        let mut full = HologramWorker::new(viewer.clone(), cfg(), 100);
+        let mut inc = HologramWorker::new(viewer, inc_cfg, 100);
+        let mut fused = FusedCloud {
+            cloud,
+            ..FusedCloud::default()
+        };
+        let (mut a, mut b) = (SlmFrame::default(), SlmFrame::default());
+        let s = inc.render(&fused, 0, &mut b).unwrap();
+        assert_eq!(s.updates.full, 3);
+        let s = inc.render(&fused, 0, &mut b).unwrap();
+        assert_eq!((s.updates.unchanged, s.point_pixels), (3, 0));
+        // One point moves within the bounding box: the mapping stays, two points change.
+        fused.cloud.positions[10].z += 0.002;
+        let s = inc.render(&fused, 0, &mut b).unwrap();
+        assert_eq!(s.updates.incremental, 3);
+        assert_eq!((s.updates.points_added, s.updates.points_removed), (3, 3));
+        full.render(&fused, 0, &mut a).unwrap();
+        for (pa, pb) in a.planes.iter().zip(&b.planes) {
+            // Phase levels of a rounding-level difference differ by at most one level, and
+            // rarely (only where a phase sits on a level boundary).
+            let off = pa.iter().zip(pb).filter(|(x, y)| x != y).count();
+            // Levels wrap (phase): 255 and 0 are neighbours.
+            let worst = pa
+                .iter()
+                .zip(pb)
+                .map(|(&x, &y)| {
+                    let d = (i16::from(x) - i16::from(y)).rem_euclid(256);
+                    d.min(256 - d)
+                })
+                .max();
+            assert!(
+                worst <= Some(1) && off * 100 < pa.len(),
+                "{off} differ, worst {worst:?}"
+            );
+        }
     }
 
     #[test]
