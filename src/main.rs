@@ -123,6 +123,27 @@ enum BenchWhat {
         #[arg(long, default_value_t = 200_000)]
         points: usize,
     },
+    /// A small object turning in front of a larger static body: the hologram recomputed every
+    /// frame, updated incrementally, and over an unchanged scene; ms, point-pixels, and the
+    /// incremental field's error against a full recompute and the f64 reference.
+    Incremental {
+        /// Output directory for incremental.md, incremental.csv and summary.json.
+        #[arg(long, default_value = "bench-out/incremental")]
+        out: PathBuf,
+        /// Frames per run.
+        #[arg(long, default_value_t = 60)]
+        frames: usize,
+        /// Timed runs (the median is reported).
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Incremental updates between full recomputes.
+        #[arg(long, default_value_t = 50)]
+        full_every: u32,
+        /// A quick run: 480x270 @ 8 um, 2000 static and 100 moving points, 12 frames, 1 run,
+        /// a full recompute every 5 updates (replaces --frames, --runs and --full-every).
+        #[arg(long)]
+        quick: bool,
+    },
 }
 
 #[cfg(feature = "gemm")]
@@ -207,6 +228,43 @@ fn main() -> std::process::ExitCode {
             seed,
             point_budget: points,
         }),
+        Command::Bench {
+            what:
+                BenchWhat::Incremental {
+                    out,
+                    frames,
+                    runs,
+                    full_every,
+                    quick,
+                },
+        } => {
+            let (geometry, static_points, moving_points) = if quick {
+                ((480, 270), 2000, 100)
+            } else {
+                ((960, 540), 10_000, 500)
+            };
+            let (frames, runs, full_every) = if quick {
+                (12, 1, 5)
+            } else {
+                (frames, runs, full_every)
+            };
+            bench::incremental::run(&bench::incremental::Args {
+                out,
+                geometry: holorig_cgh::HologramGeometry {
+                    width: geometry.0,
+                    height: geometry.1,
+                    pitch_m: 8e-6,
+                },
+                static_points,
+                moving_points,
+                frames,
+                runs,
+                incremental: holorig_cgh::IncrementalConfig {
+                    full_every,
+                    ..holorig_cgh::IncrementalConfig::default()
+                },
+            })
+        }
         Command::Bench {
             what:
                 BenchWhat::Cgh {

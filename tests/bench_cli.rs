@@ -241,3 +241,41 @@ fn the_calibration_benchmark_writes_its_table_summary_and_plot() {
     assert!(stdout.contains("| solver |"), "the table is printed");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn the_incremental_benchmark_writes_its_table_and_summary() {
+    let out = out_dir("incremental");
+    let stdout = run_bench(&["incremental", "--quick"], &out);
+    assert!(stdout.contains("| incremental |"), "{stdout}");
+    let csv = csv_with_rows(
+        &out,
+        "incremental.csv",
+        &["full recompute,", "incremental,", "unchanged scene,"],
+    );
+    // The unchanged scene evaluates no point-pixel; the incremental one fewer than a recompute.
+    let pp = |row: &str| -> f64 {
+        let l = csv.lines().find(|l| l.starts_with(row)).expect("row");
+        l.split(',')
+            .nth(2)
+            .expect("column")
+            .parse()
+            .expect("number")
+    };
+    assert_eq!(pp("unchanged scene,"), 0.0);
+    assert!(pp("incremental,") < 0.5 * pp("full recompute,"), "{csv}");
+    let summary = summary_with(
+        &out,
+        &[
+            "incremental_speedup",
+            "incremental_rel_l2_error",
+            "static_scene_ms",
+            "incremental_rel_l2_vs_reference",
+        ],
+    );
+    let err = summary["incremental_rel_l2_error"].as_f64().expect("error");
+    assert!(err > 0.0 && err < 1e-5, "{summary}");
+    // --quick recomputes in full every 5 updates: the per-frame rows show it.
+    assert!(csv.lines().any(|l| l.starts_with("6,full,")), "{csv}");
+    assert!(out.join("incremental.md").exists());
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -5,6 +5,7 @@ mod calib_scene;
 #[cfg(feature = "gemm")]
 pub mod cgh;
 pub mod fusion;
+pub mod incremental;
 pub mod plot;
 #[cfg(feature = "gemm")]
 pub mod workload;
