@@ -218,7 +218,7 @@ fn truth_extrinsics(rig: &holorig_sim::SimRig) -> holorig_config::extrinsics::Ex
 }
 
 fn record_devices(args: &RecordArgs) -> Result<()> {
-    use holorig_k4a::rig::{RigMember, plan};
+    use holorig_k4a::rig::{chain, plan, start_all};
     use holorig_k4a::{DeviceConfig, SyncRole};
     let serials = match &args.serials {
         Some(list) => list.clone(),
@@ -226,47 +226,33 @@ fn record_devices(args: &RecordArgs) -> Result<()> {
     };
     let n = serials.len();
     // One camera streams alone; a rig is a wired-sync chain whose first camera is the master.
-    let members: Vec<RigMember> = serials
-        .iter()
-        .enumerate()
-        .map(|(k, serial)| RigMember {
-            serial: serial.clone(),
-            role: match (n, k) {
-                (1, _) => SyncRole::Standalone,
-                (_, 0) => SyncRole::Master,
-                _ => SyncRole::Subordinate,
-            },
-        })
-        .collect();
     let base = DeviceConfig::default();
-    let rig = plan(&members, &base).context("--source devices: the rig's sync plan")?;
+    let rig =
+        plan(&chain(&serials, Some(0)), &base).context("--source devices: the rig's sync plan")?;
     let frames = frame_count(args, f64::from(base.fps.hz()))?;
     eprintln!(
         "holorig record: {n} Azure Kinect(s) x {frames} capture(s) into {}",
         args.out.display()
     );
-    let mut cameras = Vec::with_capacity(n);
+    let mut sources = Vec::with_capacity(n);
+    let mut jsons = Vec::with_capacity(n);
     for (k, (serial, config)) in rig.devices.iter().enumerate() {
         let (source, json) = holorig_k4a::open_recordable(serial, *config, k)
             .with_context(|| format!("--source devices: camera {k} ({serial})"))?;
-        cameras.push((source, json, *config));
+        sources.push(source);
+        jsons.push(json);
     }
     // Subordinates first: each waits for the master's trigger, which starts last.
-    for &k in &rig.start_order {
-        let serial = &rig.devices[k].0;
-        cameras[k]
-            .0
-            .start()
-            .with_context(|| format!("--source devices: starting camera {k} ({serial})"))?;
-    }
+    start_all(&mut sources, &rig.start_order).context("--source devices: starting the rig")?;
     let timeout = std::time::Duration::from_secs(2);
     // One writer per device, each streaming its captures to disk as they come.
     let results: Vec<Result<u64>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = cameras
+        let handles: Vec<_> = sources
             .iter_mut()
+            .zip(jsons)
             .enumerate()
-            .map(|(k, (source, json, config))| {
-                let serial = rig.devices[k].0.clone();
+            .map(|(k, (source, json))| {
+                let (serial, config) = rig.devices[k].clone();
                 let path = args.out.join(file_name(k, &serial));
                 let header = RecordingHeader {
                     serial: serial.clone(),
@@ -283,7 +269,7 @@ fn record_devices(args: &RecordArgs) -> Result<()> {
                     depth_delay_off_color_us: config.depth_delay_off_color_us,
                     subordinate_delay_off_master_us: config.subordinate_delay_off_master_us,
                     start_offset_us: 0,
-                    calibration_json: Some(std::mem::take(json).into_bytes()),
+                    calibration_json: Some(json.into_bytes()),
                 };
                 scope.spawn(move || {
                     let mut taken = 0;
@@ -313,7 +299,7 @@ fn record_devices(args: &RecordArgs) -> Result<()> {
             })
             .collect()
     });
-    for (source, _, _) in &mut cameras {
+    for source in &mut sources {
         // Stopping cannot lose what was written; a failure here is only reported.
         if let Err(e) = source.stop() {
             tracing::warn!("stopping {}: {e}", source.serial());

@@ -6,8 +6,8 @@ use crate::devices::HotplugWatcher;
 use anyhow::{Context, bail};
 use holorig_core::source::RgbdSource;
 use holorig_core::transform::RigidTransform;
-use holorig_k4a::rig::{RigMember, plan};
-use holorig_k4a::{DeviceConfig, SyncRole};
+use holorig_k4a::DeviceConfig;
+use holorig_k4a::rig::{chain, plan};
 use holorig_k4a_calibration::{ColorResolution, DepthMode};
 use holorig_k4a_record::{Pacing, RecordedSource, Recording};
 use holorig_pipeline::group::{Offsets, WarmUp};
@@ -204,7 +204,7 @@ pub fn devices(extrinsics: &Path) -> anyhow::Result<RigSources> {
     let e =
         holorig_config::extrinsics::Extrinsics::parse(&text, &extrinsics.display().to_string())?;
     let n = e.cameras.len();
-    let mut members = Vec::new();
+    let mut serials = Vec::with_capacity(n);
     for c in &e.cameras {
         let Some(serial) = c.serial.clone() else {
             bail!(
@@ -213,15 +213,10 @@ pub fn devices(extrinsics: &Path) -> anyhow::Result<RigSources> {
                 c.index
             );
         };
-        let role = if n == 1 {
-            SyncRole::Standalone
-        } else if c.index == e.reference_camera {
-            SyncRole::Master
-        } else {
-            SyncRole::Subordinate
-        };
-        members.push(RigMember { serial, role });
+        serials.push(serial);
     }
+    let master = e.cameras.iter().position(|c| c.index == e.reference_camera);
+    let members = chain(&serials, master);
     let rig = plan(&members, &DeviceConfig::default()).context("the rig's sync plan")?;
     let serials: Vec<String> = rig.devices.iter().map(|(s, _)| s.clone()).collect();
     let (tx, rx) = std::sync::mpsc::channel();

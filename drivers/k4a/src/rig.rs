@@ -1,12 +1,11 @@
 //! A rig of up to nine Azure Kinects on one wired sync chain: each device's role and delays,
 //! the checks, and the start order (subordinates before the master, which triggers them).
-//! Pure planning plus [`start_all`] over any [`RgbdSource`].
+//! Pure planning plus [`start_all`] over any `RgbdSource`.
 //!
 //! Subordinate delays are staggered by [`DELAY_STEP_US`]: a depth camera's laser pulses for
 //! about 125 us of each frame, and two overlapping lasers corrupt each other's depth.
 
 use crate::config::{ConfigError, DeviceConfig, SyncRole};
-use holorig_core::source::{RgbdSource, SourceError};
 
 /// Most devices on one sync chain.
 pub const MAX_DEVICES: usize = 9;
@@ -128,24 +127,28 @@ pub fn start_order(roles: &[SyncRole]) -> Vec<usize> {
     order
 }
 
-/// Start `sources` in `order`; on a failure, stop the ones already started (in reverse) and
-/// return the error.
-pub fn start_all(sources: &mut [Box<dyn RgbdSource>], order: &[usize]) -> Result<(), SourceError> {
-    for (n, &i) in order.iter().enumerate() {
-        let Some(source) = sources.get_mut(i) else {
-            continue;
-        };
-        if let Err(e) = source.start() {
-            for &j in order[..n].iter().rev() {
-                if let Some(s) = sources.get_mut(j) {
-                    let _ = s.stop();
-                }
-            }
-            return Err(e);
-        }
-    }
-    Ok(())
+/// The members of a wired-sync chain of `serials` (rig order): one device alone streams
+/// standalone; of several, the one at `master` drives the chain and the others are its
+/// subordinates (`None`, or an index past the end: no master, which [`plan`] refuses).
+pub fn chain(serials: &[String], master: Option<usize>) -> Vec<RigMember> {
+    serials
+        .iter()
+        .enumerate()
+        .map(|(k, serial)| RigMember {
+            serial: serial.clone(),
+            role: if serials.len() == 1 {
+                SyncRole::Standalone
+            } else if Some(k) == master {
+                SyncRole::Master
+            } else {
+                SyncRole::Subordinate
+            },
+        })
+        .collect()
 }
+
+// Starting in order is not Azure Kinect specific: the pipeline uses the same function.
+pub use holorig_core::source::start_all;
 
 #[cfg(test)]
 mod tests {

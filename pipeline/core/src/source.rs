@@ -64,3 +64,23 @@ pub trait RgbdSource: Send {
         0
     }
 }
+
+/// Start `sources` in `order` (camera indices; a wired-sync rig's subordinates before their
+/// master); on a failure, stop the ones already started (the last started first) and return
+/// the error. Indices past the end are skipped.
+pub fn start_all(sources: &mut [Box<dyn RgbdSource>], order: &[usize]) -> Result<(), SourceError> {
+    for (n, &i) in order.iter().enumerate() {
+        let Some(source) = sources.get_mut(i) else {
+            continue;
+        };
+        if let Err(e) = source.start() {
+            for &j in order[..n].iter().rev() {
+                if let Some(s) = sources.get_mut(j) {
+                    let _ = s.stop();
+                }
+            }
+            return Err(e);
+        }
+    }
+    Ok(())
+}

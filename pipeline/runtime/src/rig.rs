@@ -559,15 +559,7 @@ impl RunningPipeline {
                 "start order {order:?} is not a permutation of the {n} cameras"
             )));
         }
-        for (i, &k) in order.iter().enumerate() {
-            if let Err(e) = sources[k].start() {
-                // Stop what already runs, the last started first.
-                for &j in order[..i].iter().rev() {
-                    let _ = sources[j].stop();
-                }
-                return Err(e.into());
-            }
-        }
+        holorig_core::source::start_all(&mut sources, &order)?;
         for (k, mut source) in sources.into_iter().enumerate() {
             let pool = captures.clone();
             let link = Arc::clone(&capture_link);
