@@ -2,6 +2,8 @@
 //! centre, camera 0): the corners at the rendered positions, the pose at the true one, with
 //! the intrinsics from an OpenCV YAML and from the Kinect JSON; clear errors on bad input.
 
+mod common;
+
 use glam::DVec3;
 use holorig_charuco::Target;
 use holorig_charuco::intrinsics::opencv_yaml;
@@ -524,13 +526,8 @@ fn recordings_of_the_sim_calibrate_as_the_sim_does() {
         .output()
         .expect("run holorig");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&rec_dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|x| x == "mkv"))
-        .collect();
     // camK-...: rig order is the index order (single digits here).
-    files.sort();
+    let files = common::recordings_in(&rec_dir);
     assert_eq!(files.len(), 8);
     let mut source = vec!["recording"];
     source.extend(files.iter().map(|p| s(p)));

@@ -92,3 +92,15 @@ pub fn slm_geometry(config: &PipelineConfig) -> SlmGeometry {
         bit_depth: 8,
     }
 }
+
+/// The recordings `holorig record` wrote into `dir` (`camK-SERIAL.mkv`), sorted: rig order for
+/// up to ten cameras. Other files there (the sim's extrinsics.toml) are left out.
+pub fn recordings_in(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut files: Vec<_> = std::fs::read_dir(dir)
+        .expect("the recordings' directory")
+        .map(|e| e.expect("a directory entry").path())
+        .filter(|p| p.extension().is_some_and(|x| x == "mkv"))
+        .collect();
+    files.sort();
+    files
+}

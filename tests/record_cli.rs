@@ -3,6 +3,8 @@
 //! depth and colour exact, device timestamps); `--source devices` without a camera fails with
 //! the SDK's no-device error.
 
+mod common;
+
 use holorig_core::capture::Capture;
 use holorig_k4a_record::{Decoder, RawCapture, Recording};
 use std::path::{Path, PathBuf};
@@ -102,16 +104,7 @@ fn duration_sets_the_capture_count() {
     let out = tmp("duration");
     // 0.1 s at 30 fps: 3 captures.
     record(&out, &["--duration", "0.1"]);
-    let rec = std::fs::read_dir(&out)
-        .unwrap()
-        .filter(|e| {
-            e.as_ref()
-                .unwrap()
-                .path()
-                .extension()
-                .is_some_and(|x| x == "mkv")
-        })
-        .count();
+    let rec = common::recordings_in(&out).len();
     // One recording per camera, beside the sim's extrinsics.toml.
     assert_eq!(rec, 8);
     assert!(out.join("extrinsics.toml").is_file());
@@ -159,13 +152,8 @@ fn the_demo_runs_from_the_sims_recordings() {
     let extrinsics = dir.join("extrinsics.toml");
     let truth = holorig_config::extrinsics::Extrinsics::load(&extrinsics).expect("extrinsics");
     assert_eq!(truth.cameras.len(), 8);
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|x| x == "mkv"))
-        .collect();
     // cam0 .. cam7: rig order.
-    files.sort();
+    let files = common::recordings_in(&dir);
     assert_eq!(files.len(), 8);
     let config = dir.join("small.toml");
     // No empty-scene frames in a recording: no background model, the world box does the work.
