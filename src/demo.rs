@@ -367,13 +367,58 @@ pub struct Prepared {
     )>,
 }
 
+/// Where a pipeline's frames come from, from the command line (`demo`) or a rig file (`run`).
+pub struct SourcePlan {
+    /// Which source.
+    pub spec: SourceSpec,
+    /// The extrinsics file: required for recordings and devices; with the sim it replaces the
+    /// ground-truth poses.
+    pub extrinsics: Option<PathBuf>,
+    /// How recordings are played.
+    pub pacing: holorig_k4a_record::Pacing,
+    /// The sim films this mesh (PLY with faces) scaled by the factor to metres, not the person.
+    pub mesh: Option<(PathBuf, f64)>,
+    /// Devices: serials, modes, sync roles and delays; `None` plans a chain from the extrinsics
+    /// file's serials.
+    pub devices: Option<holorig_k4a::rig::RigPlan>,
+}
+
+impl SourcePlan {
+    /// The source the command line names (`--extrinsics` is read for recordings and devices only).
+    pub fn from_args(args: &SourceArgs) -> Result<Self> {
+        let spec = SourceSpec::parse(&args.source)?;
+        Ok(Self {
+            extrinsics: (spec != SourceSpec::Sim)
+                .then(|| args.extrinsics.clone())
+                .flatten(),
+            spec,
+            pacing: if args.as_fast_as_possible {
+                holorig_k4a_record::Pacing::AsFastAsPossible
+            } else {
+                holorig_k4a_record::Pacing::Recorded
+            },
+            mesh: args.mesh.clone().map(|p| (p, args.mesh_scale)),
+            devices: None,
+        })
+    }
+}
+
 /// The sources, extrinsics and pipeline configuration of `file` for the source `args` names.
 /// `frame_limit`: frames per sim camera before its stream ends (`None`: endless, paced as the
 /// rig file says).
 pub fn prepare(file: &RigFile, args: &SourceArgs, frame_limit: Option<u64>) -> Result<Prepared> {
-    let spec = SourceSpec::parse(&args.source)?;
-    if spec == SourceSpec::Sim {
-        let mut rig = sim_rig(file, args.mesh.as_deref().map(|p| (p, args.mesh_scale)))?;
+    prepare_plan(file, &SourcePlan::from_args(args)?, frame_limit)
+}
+
+/// [`prepare`] for a resolved source.
+pub fn prepare_plan(
+    file: &RigFile,
+    plan: &SourcePlan,
+    frame_limit: Option<u64>,
+) -> Result<Prepared> {
+    let spec = &plan.spec;
+    if *spec == SourceSpec::Sim {
+        let mut rig = sim_rig(file, plan.mesh.as_ref().map(|(p, s)| (p.as_path(), *s)))?;
         rig.config.frame_limit = frame_limit;
         let mut summary = vec![format!(
             "{} synthetic Azure Kinects ({}x{} depth, {}x{} colour), {} each; {} viewers, {}x{} holograms at {} um, {} wavelengths",
@@ -397,29 +442,37 @@ pub fn prepare(file: &RigFile, args: &SourceArgs, frame_limit: Option<u64>) -> R
                 file.fusion.background_frames
             ));
         }
+        let extrinsics = match &plan.extrinsics {
+            None => rig.extrinsics(),
+            Some(path) => {
+                summary.push(format!(
+                    "camera poses from {} instead of the ground truth",
+                    path.display()
+                ));
+                crate::sources::transforms(&crate::sources::poses(path, rig.cameras.len())?)
+            }
+        };
         return Ok(Prepared {
             sources: rig.sources(),
-            extrinsics: rig.extrinsics(),
+            extrinsics,
             config,
             summary,
             sim: Some(rig),
             hotplug: None,
         });
     }
-    let Some(path) = args.extrinsics.as_deref() else {
+    let Some(path) = plan.extrinsics.as_deref() else {
         bail!(
             "--source recordings and --source devices need --extrinsics FILE (from holorig calibrate)"
         );
     };
-    let rig = match &spec {
-        SourceSpec::Recordings(files) => {
-            let pacing = if args.as_fast_as_possible {
-                holorig_k4a_record::Pacing::AsFastAsPossible
-            } else {
-                holorig_k4a_record::Pacing::Recorded
-            };
-            crate::sources::recordings(files, path, pacing)?
-        }
+    let rig = match (spec, &plan.devices) {
+        (SourceSpec::Recordings(files), _) => crate::sources::recordings(files, path, plan.pacing)?,
+        (_, Some(devices)) => crate::sources::open_devices(
+            devices,
+            &crate::sources::poses(path, devices.devices.len())?,
+        )
+        .context("source.kind = \"devices\"")?,
         _ => crate::sources::devices(path).context("--source devices")?,
     };
     let grouping = GroupingConfig::with_offsets(rig.offsets.clone(), rig.fps);

@@ -10,6 +10,7 @@ mod inspect;
 mod prometheus;
 mod record;
 mod rig_calib;
+mod rig_run;
 mod run;
 mod service;
 mod sources;
@@ -180,8 +181,11 @@ fn main() -> std::process::ExitCode {
         // write to stdout (holorig routes its messages to stderr); an explicit setting wins.
         unsafe { std::env::set_var("K4A_ENABLE_LOG_TO_STDOUT", "0") };
     }
-    service::init_logging();
     let cli = Cli::parse();
+    // `holorig run` installs its logger itself, at its rig file's level and journal setting.
+    if !matches!(cli.command, Command::Run(_)) {
+        service::init_logging();
+    }
     let result = match cli.command {
         Command::Demo(args) => demo::run(&args),
         Command::Run(args) => run::run(&args),

@@ -1,59 +1,46 @@
-//! `holorig run`: the live pipeline from any source to the SLM outputs, until SIGTERM/SIGINT or
-//! `--duration`, with sd_notify (READY, STATUS, WATCHDOG, STOPPING), SIGHUP reloads, Prometheus
-//! metrics on localhost and a status line on a terminal.
+//! `holorig run`: the live pipeline from the rig file (the schema of config/rig.toml; the
+//! built-in copy without `--config`) to its SLM outputs, until SIGTERM/SIGINT, `--duration` or
+//! the end of the sources, with sd_notify (READY, STATUS, WATCHDOG, STOPPING), SIGHUP reloads,
+//! Prometheus metrics and a status line on a terminal. The command line's flags override the
+//! file's `[metrics]`.
 
-use crate::demo::{Prepared, SourceArgs, fused_sets, load_rig, prepare, print_table, slm_geometry};
+use crate::demo::{Prepared, fused_sets, print_table};
 use crate::prometheus::{MetricsServer, SharedSnapshot, Snapshot};
-use crate::service::{Notifier, Signals, Watchdog, watchdog_interval};
-use anyhow::{Context, Result, bail};
+use crate::rig_run;
+use crate::service::{Journal, LogControl, Notifier, Signals, Watchdog, watchdog_interval};
+use anyhow::{Context, Result, anyhow, bail};
 use glam::DVec3;
-use holorig_config::RigFile;
-use holorig_core::slm::SlmOutput;
+use holorig_config::Rig;
+use holorig_config::rig::{Journald, LogLevel};
 use holorig_pipeline::{PipelineReport, RunningPipeline};
-use holorig_slm::raw::RawSink;
-use holorig_slm::{FileMode, FileSink, NullOutput};
 use std::io::{IsTerminal, Write};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// Where the holograms go.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum OutputKind {
-    /// Counted and discarded.
-    Null,
-    /// One PNG per frame and wavelength, `DIR/viewerK_<sequence>_<nm>nm.png`.
-    Png,
-    /// One raw stream per viewer, `DIR/viewerK.raw` (layout in holorig_slm::raw).
-    Raw,
-}
-
 /// `holorig run`'s options.
 #[derive(clap::Args)]
 pub struct RunArgs {
-    /// The rig file and the source.
-    #[command(flatten)]
-    pub rig: SourceArgs,
-    /// Stop cleanly after this many seconds (default: run until SIGTERM or SIGINT).
+    /// The rig file (TOML, the schema of config/rig.toml; `holorig check-config` checks one);
+    /// without it, the built-in config/rig.toml. SIGHUP re-reads it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Stop cleanly after this many seconds (default: run until SIGTERM, SIGINT or the end of
+    /// the sources).
     #[arg(long)]
     pub duration: Option<f64>,
-    /// The SLM output of every viewer.
-    #[arg(long, value_enum, default_value_t = OutputKind::Null)]
-    pub output: OutputKind,
-    /// Directory of the png and raw outputs.
-    #[arg(long, default_value = "run-out")]
-    pub out: PathBuf,
-    /// Address of the Prometheus text endpoint (GET /metrics); port 0 picks a free one.
-    #[arg(long, default_value = "127.0.0.1:9187")]
-    pub metrics_addr: SocketAddr,
-    /// Serve no metrics.
+    /// Serve the metrics here instead of the file's `metrics.listen`; port 0 picks a free one.
+    #[arg(long)]
+    pub metrics_addr: Option<SocketAddr>,
+    /// Serve no metrics, whatever `metrics.enabled` says.
     #[arg(long)]
     pub no_metrics: bool,
-    /// Print the status line on stderr even when it is not a terminal.
+    /// Print the status line on stderr even when it is not a terminal or `metrics.status_line`
+    /// is false.
     #[arg(long, conflicts_with = "no_status")]
     pub status: bool,
-    /// Never print the status line (default: printed when stderr is a terminal).
+    /// Never print the status line.
     #[arg(long)]
     pub no_status: bool,
     /// Seconds between status lines (and sd_notify STATUS updates).
@@ -61,35 +48,15 @@ pub struct RunArgs {
     pub status_interval: f64,
 }
 
-/// The SLM outputs `kind` names, one per viewer of `file`.
-fn outputs(
-    file: &RigFile,
-    kind: OutputKind,
-    dir: &std::path::Path,
-) -> Result<Vec<Box<dyn SlmOutput>>> {
-    let geometry = slm_geometry(file);
-    if kind != OutputKind::Null {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+/// The tracing level of a rig file's level.
+pub fn level(l: LogLevel) -> tracing::Level {
+    match l {
+        LogLevel::Error => tracing::Level::ERROR,
+        LogLevel::Warn => tracing::Level::WARN,
+        LogLevel::Info => tracing::Level::INFO,
+        LogLevel::Debug => tracing::Level::DEBUG,
+        LogLevel::Trace => tracing::Level::TRACE,
     }
-    (0..file.viewers.len())
-        .map(|k| -> Result<Box<dyn SlmOutput>> {
-            let name = format!("viewer{k}");
-            Ok(match kind {
-                OutputKind::Null => Box::new(NullOutput::new(geometry.clone())),
-                OutputKind::Png => Box::new(FileSink::new(
-                    &name,
-                    dir,
-                    geometry.clone(),
-                    FileMode::Sequence,
-                )?),
-                OutputKind::Raw => Box::new(RawSink::create(
-                    &name,
-                    dir.join(format!("{name}.raw")),
-                    geometry.clone(),
-                )?),
-            })
-        })
-        .collect()
 }
 
 /// What a SIGHUP changed: applied live, or needing a restart.
@@ -101,49 +68,111 @@ pub struct Reload {
     pub restart: Vec<&'static str>,
 }
 
-/// Compare the running rig file with `new`: viewer positions (when the viewer count is the
-/// same) apply live, everything else needs a restart.
-pub fn diff_rig(old: &RigFile, new: &RigFile) -> Reload {
+/// Compare the running rig with `new`: viewer start positions (when the viewers are the same
+/// otherwise), `logging.level` and `metrics.status_line` apply live; every other change names
+/// its section as needing a restart. `applied` lists the live changes (log level ones as
+/// `log level LEVEL`).
+pub fn diff_rig(old: &Rig, new: &Rig) -> Reload {
     let mut r = Reload::default();
-    if old.viewers.len() == new.viewers.len() {
+    let same_viewers = old.viewers.len() == new.viewers.len()
+        && old
+            .viewers
+            .iter()
+            .zip(&new.viewers)
+            .all(|(a, b)| a.name == b.name && a.live == b.live);
+    if same_viewers {
         for (k, (a, b)) in old.viewers.iter().zip(&new.viewers).enumerate() {
-            if a.position_m != b.position_m {
-                r.applied
-                    .push(format!("viewer {k} moved to {:?} m", b.position_m));
+            if a.position_m != b.position_m
+                && let Some(p) = b.position_m
+            {
+                r.applied.push(format!("viewer {k} moved to {p:?} m"));
             }
         }
     } else {
-        r.restart.push("viewers (count)");
+        r.restart.push("viewers");
     }
-    if old.sim != new.sim {
-        r.restart.push("sim");
+    if old.logging.level != new.logging.level {
+        r.applied.push(format!(
+            "log level {}",
+            level(new.logging.level).as_str().to_ascii_lowercase()
+        ));
     }
-    if old.fusion != new.fusion {
-        r.restart.push("fusion");
+    if old.metrics.status_line != new.metrics.status_line {
+        r.applied.push(format!(
+            "status line {}",
+            if new.metrics.status_line { "on" } else { "off" }
+        ));
     }
-    if old.hologram != new.hologram {
-        r.restart.push("hologram");
-    }
-    if old.pipeline != new.pipeline {
-        r.restart.push("pipeline");
-    }
+    let sections: [(&'static str, bool); 11] = [
+        ("source", old.source != new.source),
+        ("cameras", old.cameras != new.cameras),
+        ("extrinsics", old.extrinsics != new.extrinsics),
+        ("fusion", old.fusion != new.fusion),
+        ("hologram", old.hologram != new.hologram),
+        ("cgh", old.cgh != new.cgh),
+        ("slms", old.slms != new.slms),
+        ("pipeline", old.pipeline != new.pipeline),
+        (
+            "logging.journald",
+            old.logging.journald != new.logging.journald,
+        ),
+        (
+            "metrics",
+            (old.metrics.enabled, old.metrics.listen) != (new.metrics.enabled, new.metrics.listen),
+        ),
+        ("control", old.control != new.control),
+    ];
+    r.restart.extend(
+        sections
+            .iter()
+            .filter(|(_, changed)| *changed)
+            .map(|(s, _)| *s),
+    );
     r
 }
 
-/// Re-read the rig file and apply what can change live; the running file becomes the new one's
-/// live parts. Errors leave the running configuration as it was.
-fn reload(args: &RunArgs, running: &mut RigFile, pipeline: &RunningPipeline) -> Result<Reload> {
-    if args.rig.config.is_none() {
-        bail!("no --config file to re-read: the built-in defaults stay");
-    }
-    let new = load_rig(&args.rig, None)?;
-    let r = diff_rig(running, &new);
-    if r.restart.iter().all(|s| *s != "viewers (count)") {
+/// What the run loop changes live.
+struct Live<'a> {
+    pipeline: &'a RunningPipeline,
+    log: &'a LogControl,
+    /// `metrics.status_line` as in force.
+    status_line: bool,
+}
+
+/// Re-read the rig file and apply what can change live; `running` takes the new file's live
+/// parts only (so a section needing a restart is reported again on the next reload). A file
+/// that does not load leaves everything as it was.
+fn reload(args: &RunArgs, running: &mut Rig, live: &mut Live<'_>) -> Result<Reload> {
+    let Some(path) = &args.config else {
+        bail!("no --config file to re-read: the built-in rig file stays");
+    };
+    let new = rig_run::load(Some(path))?;
+    let mut r = diff_rig(running, &new);
+    if !r.restart.contains(&"viewers") {
         for (k, v) in new.viewers.iter().enumerate() {
-            pipeline.set_viewer_position(k, DVec3::from_array(v.position_m))?;
-            running.viewers[k].position_m = v.position_m;
+            if let Some(p) = v.position_m
+                && running.viewers[k].position_m != Some(p)
+            {
+                live.pipeline.set_viewer_position(k, DVec3::from_array(p))?;
+                running.viewers[k].position_m = Some(p);
+            }
         }
     }
+    if running.logging.level != new.logging.level {
+        let said = live
+            .log
+            .set_file_level(level(new.logging.level))
+            .map_err(|e| anyhow!("{e}"))?;
+        // The applied line says whether HOLORIG_LOG kept its level.
+        for a in &mut r.applied {
+            if a.starts_with("log level ") {
+                a.clone_from(&said);
+            }
+        }
+        running.logging.level = new.logging.level;
+    }
+    live.status_line = new.metrics.status_line;
+    running.metrics.status_line = new.metrics.status_line;
     Ok(r)
 }
 
@@ -170,6 +199,14 @@ pub fn run(args: &RunArgs) -> Result<()> {
     {
         bail!("--duration {d}: must be a positive number of seconds");
     }
+    let mut rig = rig_run::load(args.config.as_deref())?;
+    let journal = match rig.logging.journald {
+        Journald::Auto => Journal::Auto,
+        Journald::On => Journal::On,
+        Journald::Off => Journal::Off,
+    };
+    let log = crate::service::init_logging_with(level(rig.logging.level), journal)
+        .map_err(|e| anyhow!("{}", rig.error_at("logging.journald", e)))?;
     let signals = Signals::install().context("installing the signal handlers")?;
     let notifier = match Notifier::from_env() {
         Ok(n) => n,
@@ -185,8 +222,16 @@ pub fn run(args: &RunArgs) -> Result<()> {
             tracing::warn!("sd_notify {state:?}: {e}");
         }
     };
-    let mut file = load_rig(&args.rig, None)?;
     notify("STATUS=starting: building the rig");
+    tracing::info!("rig file {}: {}", rig.path.display(), rig.summary());
+    for (k, v) in rig.viewers.iter().enumerate() {
+        if let Some(feed) = &v.live {
+            tracing::warn!(
+                "viewers[{k}].live = {feed:?}: live position feeds are not wired into holorig run yet; viewer {k} stays at its start position {:?} m",
+                v.position_m.unwrap_or_default()
+            );
+        }
+    }
     let Prepared {
         sources,
         extrinsics,
@@ -194,22 +239,29 @@ pub fn run(args: &RunArgs) -> Result<()> {
         summary,
         hotplug,
         ..
-    } = prepare(&file, &args.rig, None)?;
+    } = rig_run::prepare(&rig)?;
     for line in &summary {
         tracing::info!("{line}");
     }
-    let outs = outputs(&file, args.output, &args.out)?;
+    let outs = rig_run::slm_outputs(&rig)?;
     let pipeline = RunningPipeline::start(sources, &extrinsics, outs, &config)?;
     let snapshot: SharedSnapshot = Arc::new(Mutex::new(Snapshot::default()));
-    let _server = if args.no_metrics {
+    let metrics_addr = args.metrics_addr.unwrap_or(rig.metrics.listen);
+    let _server = if args.no_metrics || !rig.metrics.enabled {
         None
     } else {
-        let s = MetricsServer::start(args.metrics_addr, Arc::clone(&snapshot))
-            .with_context(|| format!("metrics endpoint on {}", args.metrics_addr))?;
+        let s = MetricsServer::start(metrics_addr, Arc::clone(&snapshot))
+            .with_context(|| format!("metrics endpoint on {metrics_addr}"))?;
         tracing::info!(metrics_addr = %s.addr(), "metrics at http://{}/metrics", s.addr());
         Some(s)
     };
-    let show = !args.no_status && (args.status || std::io::stderr().is_terminal());
+    let terminal = std::io::stderr().is_terminal() && !log.journald;
+    let show = |status_line: bool| !args.no_status && (args.status || (status_line && terminal));
+    let mut live = Live {
+        pipeline: &pipeline,
+        log: &log,
+        status_line: rig.metrics.status_line,
+    };
     let interval = Duration::from_secs_f64(args.status_interval);
     let duration = args.duration.map(Duration::from_secs_f64);
     let started = Instant::now();
@@ -218,11 +270,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         "READY=1\nSTATUS={}",
         status(&pipeline.report(), &[])
     ));
-    tracing::info!(
-        viewers = file.viewers.len(),
-        output = ?args.output,
-        "pipeline started"
-    );
+    tracing::info!(viewers = rig.viewers.len(), "pipeline started");
 
     let mut prev: Option<PipelineReport> = None;
     let mut last_status = started;
@@ -240,7 +288,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         }
         if signals.take_reload() {
             notify("RELOADING=1");
-            match reload(args, &mut file, &pipeline) {
+            match reload(args, &mut rig, &mut live) {
                 Ok(r) => tracing::info!(
                     applied = r.applied.len(),
                     restart = r.restart.len(),
@@ -248,7 +296,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
                     r.applied.join("; "),
                     r.restart.join(", ")
                 ),
-                Err(e) => tracing::warn!("configuration not re-read: {e:#}"),
+                Err(e) => tracing::warn!("configuration not re-read, the running one stays: {e:#}"),
             }
             notify("READY=1");
         }
@@ -276,7 +324,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
                     .collect();
                 let line = status(&report, &fps);
                 notify(&format!("STATUS={line}"));
-                if show {
+                tracing::debug!("status: {line}");
+                if show(live.status_line) {
                     eprint!("\r{line}");
                     let _ = std::io::stderr().flush();
                 }
@@ -291,10 +340,11 @@ pub fn run(args: &RunArgs) -> Result<()> {
     };
     notify(&format!("STOPPING=1\nSTATUS=stopping ({why})"));
     tracing::info!(reason = why, "stopping");
+    let status_line = live.status_line;
     // Every stage thread is joined, so every output has been dropped (files flushed, closed).
     let report = pipeline.stop()?;
     drop(hotplug);
-    if show {
+    if show(status_line) {
         eprintln!();
     }
     println!(
@@ -311,19 +361,46 @@ pub fn run(args: &RunArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::Path;
+
+    fn rig(text: &str) -> Rig {
+        Rig::parse(text, Path::new("test.toml")).expect("a valid rig file")
+    }
 
     #[test]
-    fn reload_applies_viewer_moves_and_names_the_rest() {
-        let old = RigFile::default();
-        let mut new = old.clone();
-        new.viewers[1].position_m = [0.0, 1.0, 1.2];
-        new.fusion.voxel_m = 0.004;
+    fn reload_applies_viewer_moves_level_and_status_and_names_the_rest() {
+        let base = rig_run::DEFAULT_RIG;
+        let old = rig(base);
+        let new = rig(&base
+            .replace(
+                "position_m = [1.0, 0.0, 1.0]",
+                "position_m = [0.0, 1.0, 1.2]",
+            )
+            .replace("voxel_m = 0.005", "voxel_m = 0.004")
+            .replace("level = \"warn\"", "level = \"debug\"")
+            .replace("status_line = true", "status_line = false")
+            .replace("queue_depth = 2", "queue_depth = 3"));
         let r = diff_rig(&old, &new);
-        assert_eq!(r.applied, vec!["viewer 1 moved to [0.0, 1.0, 1.2] m"]);
-        assert_eq!(r.restart, vec!["fusion"]);
-        new.viewers.pop();
-        let r = diff_rig(&old, &new);
-        assert!(r.applied.is_empty());
-        assert_eq!(r.restart, vec!["viewers (count)", "fusion"]);
+        assert_eq!(
+            r.applied,
+            vec![
+                "viewer 1 moved to [0.0, 1.0, 1.2] m",
+                "log level debug",
+                "status line off"
+            ]
+        );
+        assert_eq!(r.restart, vec!["fusion", "pipeline"]);
+        // A viewer fewer (and its SLM): the viewers need a restart, nothing moves.
+        let cut = base.rfind("[[viewers]]").unwrap();
+        let slm = base.rfind("[[slms]]").unwrap();
+        let fewer = format!(
+            "{}{}",
+            &base[..cut],
+            &base[base.find("# One SLM").unwrap()..slm]
+        );
+        let r = diff_rig(&old, &rig(&fewer));
+        assert!(r.applied.is_empty(), "{r:?}");
+        assert_eq!(r.restart, vec!["viewers", "slms"]);
+        assert_eq!(diff_rig(&old, &rig(base)), Reload::default());
     }
 }

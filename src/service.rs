@@ -126,41 +126,112 @@ impl Signals {
     }
 }
 
-/// The log level `HOLORIG_LOG` names (error, warn, info, debug, trace; warn by default).
-pub fn log_level() -> tracing::Level {
-    match std::env::var("HOLORIG_LOG")
-        .unwrap_or_default()
-        .to_ascii_lowercase()
-        .as_str()
-    {
-        "error" => tracing::Level::ERROR,
-        "info" => tracing::Level::INFO,
-        "debug" => tracing::Level::DEBUG,
-        "trace" => tracing::Level::TRACE,
-        _ => tracing::Level::WARN,
+/// A log level's name (error, warn, info, debug, trace, any case).
+pub fn parse_level(name: &str) -> Option<tracing::Level> {
+    match name.trim().to_ascii_lowercase().as_str() {
+        "error" => Some(tracing::Level::ERROR),
+        "warn" => Some(tracing::Level::WARN),
+        "info" => Some(tracing::Level::INFO),
+        "debug" => Some(tracing::Level::DEBUG),
+        "trace" => Some(tracing::Level::TRACE),
+        _ => None,
     }
 }
 
-/// Log at `log_level()`: to journald with structured fields (every event field a journal field,
-/// plus PRIORITY, CODE_FILE, CODE_LINE, SYSLOG_IDENTIFIER=holorig) when `$JOURNAL_STREAM` says
-/// stderr is the journal and its socket answers; to stderr otherwise.
+/// The level `HOLORIG_LOG` sets, when it is set and not empty (an unknown name: warn).
+pub fn env_level() -> Option<tracing::Level> {
+    let v = std::env::var("HOLORIG_LOG").ok()?;
+    (!v.trim().is_empty()).then(|| parse_level(&v).unwrap_or(tracing::Level::WARN))
+}
+
+/// Where the logs go.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Journal {
+    /// To journald when `$JOURNAL_STREAM` says stderr is the journal and its socket answers;
+    /// stderr otherwise.
+    Auto,
+    /// To journald; failing when its socket does not answer.
+    On,
+    /// To stderr.
+    Off,
+}
+
+type LevelHandle = tracing_subscriber::reload::Handle<
+    tracing_subscriber::filter::LevelFilter,
+    tracing_subscriber::Registry,
+>;
+
+/// The installed logger's level, changeable while running (`holorig run`'s SIGHUP).
+pub struct LogControl {
+    handle: LevelHandle,
+    /// `HOLORIG_LOG`'s level, which wins over the rig file's.
+    env: Option<tracing::Level>,
+    /// Whether the logs go to journald.
+    pub journald: bool,
+}
+
+impl LogControl {
+    /// Set the rig file's level: in force unless `HOLORIG_LOG` is set. Returns what happened,
+    /// for the log.
+    pub fn set_file_level(&self, level: tracing::Level) -> Result<String, String> {
+        let name = level.as_str().to_ascii_lowercase();
+        if let Some(env) = self.env {
+            return Ok(format!(
+                "log level {name} in the file, HOLORIG_LOG={} stays in force",
+                env.as_str().to_ascii_lowercase()
+            ));
+        }
+        self.handle
+            .reload(tracing_subscriber::filter::LevelFilter::from_level(level))
+            .map_err(|e| format!("log level {name}: {e}"))?;
+        Ok(format!("log level {name}"))
+    }
+}
+
+/// Log at `HOLORIG_LOG`'s level (warn without it), journald as [`Journal::Auto`].
 pub fn init_logging() {
+    // Auto never fails, and a second logger cannot be installed: nothing to report.
+    let _ = init_logging_with(tracing::Level::WARN, Journal::Auto);
+}
+
+/// Log at `level` (`HOLORIG_LOG` wins over it): to journald with structured fields (every event
+/// field a journal field, plus PRIORITY, CODE_FILE, CODE_LINE, SYSLOG_IDENTIFIER=holorig) as
+/// `journal` says, to stderr otherwise. The level can be changed later through the returned
+/// control.
+pub fn init_logging_with(level: tracing::Level, journal: Journal) -> Result<LogControl, String> {
     use tracing_subscriber::layer::SubscriberExt;
     use tracing_subscriber::util::SubscriberInitExt;
-    let level = tracing_subscriber::filter::LevelFilter::from_level(log_level());
-    let journald = std::env::var_os("JOURNAL_STREAM")
-        .and_then(|_| tracing_journald::layer().ok())
-        .map(|l| l.with_syslog_identifier("holorig".into()));
+    let env = env_level();
+    let filter = tracing_subscriber::filter::LevelFilter::from_level(env.unwrap_or(level));
+    let (filter, handle) = tracing_subscriber::reload::Layer::new(filter);
+    let journald = match journal {
+        Journal::Off => None,
+        Journal::Auto => {
+            std::env::var_os("JOURNAL_STREAM").and_then(|_| tracing_journald::layer().ok())
+        }
+        Journal::On => Some(
+            tracing_journald::layer()
+                .map_err(|e| format!("journald = \"on\", but the journal does not answer: {e}"))?,
+        ),
+    }
+    .map(|l| l.with_syslog_identifier("holorig".into()));
+    let to_journal = journald.is_some();
     let stderr = journald.is_none().then(|| {
         tracing_subscriber::fmt::layer()
             .with_writer(std::io::stderr)
             .with_target(false)
     });
     tracing_subscriber::registry()
-        .with(level)
+        .with(filter)
         .with(journald)
         .with(stderr)
-        .init();
+        .try_init()
+        .map_err(|e| format!("installing the logger: {e}"))?;
+    Ok(LogControl {
+        handle,
+        env,
+        journald: to_journal,
+    })
 }
 
 #[cfg(test)]

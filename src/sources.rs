@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 use holorig_core::source::RgbdSource;
 use holorig_core::transform::RigidTransform;
 use holorig_k4a::DeviceConfig;
-use holorig_k4a::rig::{chain, plan};
+use holorig_k4a::rig::{RigPlan, chain, plan};
 use holorig_k4a_calibration::{ColorResolution, DepthMode};
 use holorig_k4a_record::{Pacing, RecordedSource, Recording};
 use holorig_pipeline::group::{Offsets, WarmUp};
@@ -128,7 +128,10 @@ pub fn open_recording(
 }
 
 /// The extrinsics file's poses, checked against the rig's camera count.
-fn poses(path: &Path, cameras: usize) -> anyhow::Result<holorig_config::extrinsics::Extrinsics> {
+pub fn poses(
+    path: &Path,
+    cameras: usize,
+) -> anyhow::Result<holorig_config::extrinsics::Extrinsics> {
     let e = holorig_config::extrinsics::Extrinsics::load(path)?;
     if e.cameras.len() != cameras {
         bail!(
@@ -140,7 +143,8 @@ fn poses(path: &Path, cameras: usize) -> anyhow::Result<holorig_config::extrinsi
     Ok(e)
 }
 
-fn transforms(e: &holorig_config::extrinsics::Extrinsics) -> Vec<RigidTransform> {
+/// Depth camera to world, per camera of `e`.
+pub fn transforms(e: &holorig_config::extrinsics::Extrinsics) -> Vec<RigidTransform> {
     e.cameras
         .iter()
         .map(|c| RigidTransform::from_row_major(c.rotation, c.translation_m))
@@ -218,6 +222,23 @@ pub fn devices(extrinsics: &Path) -> anyhow::Result<RigSources> {
     let master = e.cameras.iter().position(|c| c.index == e.reference_camera);
     let members = chain(&serials, master);
     let rig = plan(&members, &DeviceConfig::default()).context("the rig's sync plan")?;
+    open_devices(&rig, &e)
+}
+
+/// The Azure Kinects of `rig` (serials, modes, sync roles and delays as planned), with the poses
+/// of `e` (one per device, in rig order); each opened through the SDK and wrapped to be
+/// reopened when a hot-plug event brings it back.
+pub fn open_devices(
+    rig: &RigPlan,
+    e: &holorig_config::extrinsics::Extrinsics,
+) -> anyhow::Result<RigSources> {
+    let n = rig.devices.len();
+    if e.cameras.len() != n {
+        bail!(
+            "the extrinsics have {} cameras, but the rig has {n} devices",
+            e.cameras.len()
+        );
+    }
     let serials: Vec<String> = rig.devices.iter().map(|(s, _)| s.clone()).collect();
     let (tx, rx) = std::sync::mpsc::channel();
     let watcher = match HotplugWatcher::start(tx) {
@@ -240,10 +261,14 @@ pub fn devices(extrinsics: &Path) -> anyhow::Result<RigSources> {
         sources[k] = Some(Box::new(source));
     }
     let delays = rig.trigger_offsets_us();
-    let fps = DeviceConfig::default().fps.hz() as f64;
+    let fps = rig
+        .devices
+        .first()
+        .map_or(DeviceConfig::default().fps, |(_, c)| c.fps)
+        .hz() as f64;
     Ok(RigSources {
         sources: sources.into_iter().flatten().collect(),
-        extrinsics: transforms(&e),
+        extrinsics: transforms(e),
         offsets: offsets(delays, fps),
         fps,
         start_order: rig.start_order.clone(),

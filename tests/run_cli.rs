@@ -1,5 +1,6 @@
-//! `holorig run` end to end: the duration, sd_notify against a socket the test listens on,
-//! SIGTERM with file outputs, SIGHUP reloads and the Prometheus endpoint.
+//! `holorig run` end to end: the built-in rig file, sd_notify against a socket the test listens
+//! on, SIGTERM with the `[[slms]]` file outputs, located rig-file errors, SIGHUP reloads (viewer
+//! positions, log level, a broken file) and the Prometheus endpoint.
 
 use holorig_slm::raw::RawReader;
 use std::io::{BufRead, BufReader};
@@ -9,9 +10,32 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
-/// A small live rig: real-time sim, one background frame, small single-wavelength holograms.
-const SMALL: &str = "[sim]\nreal_time = true\n[fusion]\npoint_budget = 2000\nbackground_frames = 1\n\
-    [hologram]\nwidth = 256\nheight = 256\nwavelengths_m = [520e-9]\ndistance_m = 0.02\n";
+/// A small live rig: real-time sim (long enough never to end in a test), one background frame,
+/// small single-wavelength holograms, info logs.
+const SMALL: &str = "[source.sim]\nframes = 100000\nreal_time = true\n\
+    [fusion]\npoint_budget = 2000\nbackground_frames = 1\n\
+    [hologram]\nwidth = 256\nheight = 192\nwavelengths_m = [520e-9]\ndistance_m = 0.02\n\
+    [logging]\nlevel = \"info\"\n";
+
+/// The default rig's viewer positions, world metres.
+const VIEWERS: [[f64; 3]; 3] = [
+    [0.766044443118978, -0.6427876096865393, 1.0],
+    [1.0, 0.0, 1.0],
+    [0.766044443118978, 0.6427876096865393, 1.0],
+];
+
+/// [`SMALL`] with these viewers and one `[[slms]]` per viewer from `slm(k)` (TOML lines).
+fn small(viewers: &[[f64; 3]], slm: impl Fn(usize) -> String) -> String {
+    let mut s = SMALL.to_string();
+    for (k, p) in viewers.iter().enumerate() {
+        s += &format!("[[viewers]]\nposition_m = {p:?}\n");
+        s += &format!("[[slms]]\n{}\n", slm(k));
+    }
+    s
+}
+
+/// A pixel of the small rig's holograms, bytes per raw frame (16-byte frame header).
+const RAW_FRAME: u64 = 16 + 256 * 192;
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("holorig-run-{name}-{}", std::process::id()));
@@ -27,13 +51,15 @@ struct Run {
     notes: Option<Receiver<String>>,
 }
 
-/// Start `holorig run ARGS` in `dir`; with `notify`, a NOTIFY_SOCKET in `dir` is bound and its
-/// datagrams collected, and `WATCHDOG_USEC` set to `watchdog_us` when given.
+/// Start `holorig run ARGS` in `dir` (its working directory), without `HOLORIG_LOG` (the rig
+/// file's level holds); with `notify`, a NOTIFY_SOCKET in `dir` is bound and its datagrams
+/// collected, and `WATCHDOG_USEC` set to `watchdog_us` when given.
 fn start(dir: &Path, args: &[&str], notify: bool, watchdog_us: Option<u64>) -> Run {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_holorig"));
     cmd.arg("run")
         .args(args)
-        .env("HOLORIG_LOG", "info")
+        .current_dir(dir)
+        .env_remove("HOLORIG_LOG")
         .env_remove("NOTIFY_SOCKET")
         .env_remove("WATCHDOG_USEC")
         .env_remove("WATCHDOG_PID")
@@ -145,26 +171,20 @@ impl Run {
 }
 
 #[test]
-fn a_duration_run_of_the_demo_rig_exits_zero_with_a_report() {
-    let dir = scratch("duration");
-    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/config/demo.toml");
+fn without_a_config_the_built_in_rig_file_runs_from_any_directory() {
+    let dir = scratch("builtin");
     let run = start(
         &dir,
-        &[
-            "--config",
-            config,
-            "--duration",
-            "3",
-            "--metrics-addr",
-            "127.0.0.1:0",
-        ],
+        &["--duration", "3", "--metrics-addr", "127.0.0.1:0"],
         false,
         None,
     );
     let (status, stdout) = run.finish(Duration::from_secs(300));
     assert!(status.success(), "exit {status:?}\n{stdout}");
+    // The built-in rig's sim runs 15 frames: the run ends at them or at the duration.
     assert!(
-        stdout.contains("stopped after") && stdout.contains("(duration)"),
+        stdout.contains("stopped after")
+            && (stdout.contains("(duration)") || stdout.contains("(end of the sources)")),
         "{stdout}"
     );
     for stage in [
@@ -180,6 +200,57 @@ fn a_duration_run_of_the_demo_rig_exits_zero_with_a_report() {
             "no {stage} row in the report:\n{stdout}"
         );
     }
+}
+
+/// Run `holorig run --config dir/rig.toml` with `text` as the rig file to its exit; the status
+/// and stderr.
+fn run_to_exit(dir: &Path, text: &str) -> (std::process::ExitStatus, String) {
+    let config = dir.join("rig.toml");
+    std::fs::write(&config, text).expect("write config");
+    let out = Command::new(env!("CARGO_BIN_EXE_holorig"))
+        .args([
+            "run",
+            "--config",
+            config.to_str().unwrap(),
+            "--duration",
+            "1",
+        ])
+        .current_dir(dir)
+        .env_remove("NOTIFY_SOCKET")
+        .output()
+        .expect("run holorig");
+    (
+        out.status,
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn a_bad_key_or_value_fails_with_its_file_line_and_column() {
+    let dir = scratch("bad");
+    let name = dir.join("rig.toml").display().to_string();
+    let (status, err) = run_to_exit(&dir, &format!("{SMALL}[cgh]\nzone = \"near\"\n"));
+    assert!(!status.success());
+    assert!(err.contains(&format!("{name}:15:8: cgh.zone:")), "{err}");
+    let (status, err) = run_to_exit(&dir, &format!("{SMALL}[pipeline]\nqueue_deep = 2\n"));
+    assert!(!status.success());
+    assert!(
+        err.contains(&format!("{name}:15:1: pipeline.queue_deep:")),
+        "{err}"
+    );
+    // Valid, but not what the live pipeline computes: refused, located.
+    let (status, err) = run_to_exit(&dir, &format!("{SMALL}[cgh]\nmethod = \"gemm\"\n"));
+    assert!(!status.success());
+    assert!(err.contains(&format!("{name}:15:10: cgh.method:")), "{err}");
+    assert!(err.contains("\"fast\" only"), "{err}");
+    // A LUT file of the wrong length names the SLM and the LUT.
+    std::fs::write(dir.join("short.lut"), "0 1 2\n").unwrap();
+    let (status, err) = run_to_exit(&dir, &small(&VIEWERS, |_| "luts = [\"short.lut\"]".into()));
+    assert!(!status.success());
+    assert!(
+        err.contains("slms[0].luts[0]: ") && err.contains("3 entries"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -209,11 +280,17 @@ fn notifications_arrive_in_order_with_the_watchdog() {
     );
 }
 
-/// `holorig run --config dir/rig.toml (the small rig) --metrics-addr 127.0.0.1:0 EXTRA...`
-/// with a notify socket (and `WATCHDOG_USEC` = `watchdog_us`); the run and the config's path.
+/// `holorig run --config dir/rig.toml (the small rig, null outputs) --metrics-addr
+/// 127.0.0.1:0 EXTRA...` with a notify socket (and `WATCHDOG_USEC` = `watchdog_us`); the run
+/// and the config's path.
 fn start_small(dir: &Path, extra: &[&str], watchdog_us: Option<u64>) -> (Run, PathBuf) {
+    start_with(dir, &small(&VIEWERS, |_| String::new()), extra, watchdog_us)
+}
+
+/// [`start_small`] with `text` as the rig file.
+fn start_with(dir: &Path, text: &str, extra: &[&str], watchdog_us: Option<u64>) -> (Run, PathBuf) {
     let config = dir.join("rig.toml");
-    std::fs::write(&config, SMALL).expect("write config");
+    std::fs::write(&config, text).expect("write config");
     let mut args = vec![
         "--config",
         config.to_str().unwrap(),
@@ -225,15 +302,19 @@ fn start_small(dir: &Path, extra: &[&str], watchdog_us: Option<u64>) -> (Run, Pa
     (run, config)
 }
 
-/// [`start_small`] writing `output` into `dir/out`, waited for until READY; the run, the
-/// config's and the output's paths.
+/// The small rig with every SLM `output` ("png": into `out/`, "raw": `out/viewerK.raw`).
+fn small_with_output(output: &str, viewers: &[[f64; 3]]) -> String {
+    small(viewers, |k| match output {
+        "raw" => format!("output = \"raw\"\npath = \"out/viewer{k}.raw\""),
+        _ => format!("output = \"{output}\"\npath = \"out\""),
+    })
+}
+
+/// [`start_small`] with every SLM writing `output` into `dir/out`, waited for until READY; the
+/// run, the config's and the output's paths.
 fn start_ready(dir: &Path, output: &str) -> (Run, PathBuf, PathBuf) {
     let out = dir.join("out");
-    let (run, config) = start_small(
-        dir,
-        &["--output", output, "--out", out.to_str().unwrap()],
-        None,
-    );
+    let (run, config) = start_with(dir, &small_with_output(output, &VIEWERS), &[], None);
     let mut notes = Vec::new();
     run.wait_note("READY=1", Duration::from_secs(120), &mut notes);
     (run, config, out)
@@ -245,7 +326,7 @@ fn sigterm_stops_cleanly_with_whole_raw_frames() {
     let (run, _, out) = start_ready(&dir, "raw");
     // Wait until every viewer's stream holds a frame, then stop it mid-run.
     let t0 = Instant::now();
-    let frame = 16 + 256 * 256;
+    let frame = RAW_FRAME;
     while (0..3).any(|k| {
         std::fs::metadata(out.join(format!("viewer{k}.raw"))).map_or(0, |m| m.len()) < 28 + frame
     }) {
@@ -265,6 +346,7 @@ fn sigterm_stops_cleanly_with_whole_raw_frames() {
         let mut frames = 0;
         while r.read_into(&mut f).expect("whole frames") {
             assert_eq!(f.viewer, k);
+            assert_eq!((f.width, f.height, f.planes.len()), (256, 192, 1));
             frames += 1;
         }
         assert!(frames >= 1 && frames as u64 == (len - 28) / frame);
@@ -281,32 +363,54 @@ fn whole_png(bytes: &[u8]) -> bool {
 fn sighup_rereads_the_rig_file_and_says_what_it_applied() {
     let dir = scratch("sighup");
     let (run, config, out) = start_ready(&dir, "png");
-    let moved = format!(
-        "{SMALL}[[viewers]]\nposition_m = [0.0, -1.0, 1.1]\n[[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n\
-         [[viewers]]\nposition_m = [0.766044443118978, 0.6427876096865393, 1.0]\n"
-    )
-    .replace("point_budget = 2000", "point_budget = 3000");
+    let mut seen = Vec::new();
+    run.wait_line("pipeline started", Duration::from_secs(30), &mut seen);
+    // At info, the per-second status is not logged (it is at debug).
+    std::thread::sleep(Duration::from_millis(2500));
+    while let Ok(l) = run.stderr.try_recv() {
+        seen.push(l);
+    }
+    assert!(seen.iter().all(|l| !l.contains("status: ")), "{seen:?}");
+    let mut viewers = VIEWERS;
+    viewers[0] = [0.0, -1.0, 1.1];
+    let moved = small_with_output("png", &viewers)
+        .replace("point_budget = 2000", "point_budget = 3000")
+        .replace("level = \"info\"", "level = \"debug\"");
     std::fs::write(&config, moved).expect("rewrite config");
     run.signal("HUP");
-    let mut seen = Vec::new();
     let line = run.wait_line("configuration re-read", Duration::from_secs(30), &mut seen);
     assert!(
         line.contains("viewer 0 moved to [0.0, -1.0, 1.1] m"),
         "{line}"
     );
+    assert!(line.contains("log level debug"), "{line}");
     assert!(!line.contains("viewer 1 moved"), "{line}");
     assert!(
         line.contains("needs a restart to change: [fusion]"),
         "{line}"
     );
-    // A broken file is refused and the run goes on.
+    // The new level is in force: the status comes at debug now.
+    let status = run.wait_line("status: ", Duration::from_secs(30), &mut seen);
+    assert!(status.contains("DEBUG"), "{status}");
+    // A broken file is refused with its location and the run goes on.
     std::fs::write(&config, "[fusion]\nvoxel_m = -1\n").expect("break config");
     run.signal("HUP");
-    run.wait_line(
+    let refused = run.wait_line(
         "configuration not re-read",
         Duration::from_secs(30),
         &mut seen,
     );
+    let located = format!("{}:2:11: fusion.voxel_m", config.display());
+    let t0 = Instant::now();
+    while !refused.contains(&located) && !seen.iter().any(|l| l.contains(&located)) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "no {located} in {seen:?}"
+        );
+        if let Ok(l) = run.stderr.recv_timeout(Duration::from_millis(200)) {
+            seen.push(l);
+        }
+    }
     let t0 = Instant::now();
     while std::fs::read_dir(&out).map_or(0, |d| d.count()) < 3 {
         assert!(t0.elapsed() < Duration::from_secs(180), "no PNG written");
@@ -357,7 +461,7 @@ fn sample(body: &str, series: &str) -> f64 {
 #[test]
 fn the_metrics_endpoint_serves_prometheus_text_that_grows() {
     let dir = scratch("metrics");
-    let (run, _) = start_small(&dir, &["--duration", "60"], None);
+    let (run, _) = start_small(&dir, &["--duration", "200"], None);
     let mut seen = Vec::new();
     let line = run.wait_line("metrics at http://", Duration::from_secs(120), &mut seen);
     let addr = line

@@ -1,0 +1,614 @@
+//! From a rig file (`holorig_config::Rig`, the schema of config/rig.toml) to what
+//! `RunningPipeline::start` takes: the source, the pipeline's configuration and one SLM output
+//! per viewer. Whatever the pipeline cannot do yet is refused with the key that asks for it,
+//! located in the file.
+
+use crate::demo::{Prepared, SourcePlan, prepare_plan};
+use crate::sources::SourceSpec;
+use anyhow::{Context, Result, anyhow};
+use holorig_config::Rig;
+use holorig_config::rig::{
+    CameraSection, CghMethod, ColorFormat, ColorResolution, Cull, DepthMode, Encoding, Monitor,
+    OutputKind, Pacing, SlmSpec, SourceKind, SyncRole,
+};
+use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
+use holorig_k4a::rig::{RigPlan, start_order};
+use holorig_k4a::{ColorConfig, DeviceConfig, Fps};
+use holorig_slm::raw::RawSink;
+use holorig_slm::serial::{ControlSwitch, LineControl, LineSettings, SlmControl};
+use holorig_slm::window::{ColourSequential, MonitorSelector, WindowConfig, WindowOutput};
+use holorig_slm::{FileMode, FileSink, NullOutput};
+use std::path::Path;
+use std::time::Duration;
+
+/// The default rig file, compiled in: `holorig run` without `--config` runs it from anywhere.
+pub const DEFAULT_RIG: &str = include_str!("../config/rig.toml");
+
+/// The name the built-in rig file has in messages (its relative paths: the working directory).
+pub const DEFAULT_RIG_NAME: &str = "rig.toml (built in)";
+
+/// The rig file at `path`, or the built-in one; every error located (FILE:LINE:COL: key: ...).
+pub fn load(path: Option<&Path>) -> Result<Rig> {
+    let r = match path {
+        Some(p) => Rig::load(p),
+        None => Rig::parse(DEFAULT_RIG, Path::new(DEFAULT_RIG_NAME)),
+    };
+    r.map_err(|errors| {
+        let n = errors.0.len();
+        anyhow!(
+            "{errors}\n{}: {n} error{} in the rig file",
+            path.map_or(DEFAULT_RIG_NAME.into(), |p| p.display().to_string()),
+            if n == 1 { "" } else { "s" }
+        )
+    })
+}
+
+/// An error about `key`, located where the file sets it.
+fn at(rig: &Rig, key: &str, message: impl Into<String>) -> anyhow::Error {
+    anyhow!("{}", rig.error_at(key, message.into()))
+}
+
+/// Refuse what the rig file asks for and the pipeline cannot do yet.
+pub fn check_supported(rig: &Rig) -> Result<()> {
+    let g = &rig.cgh;
+    if g.method != CghMethod::Fast {
+        return Err(at(
+            rig,
+            "cgh.method",
+            "the live pipeline computes method = \"fast\" only (gemm, wrp and layers run in `holorig cgh`)",
+        ));
+    }
+    if g.encoding != Encoding::Phase {
+        return Err(at(
+            rig,
+            "cgh.encoding",
+            "the live pipeline encodes \"phase\" only (amplitude and double-phase run in `holorig cgh`)",
+        ));
+    }
+    if matches!(g.cull, Cull::Occlusion | Cull::All) {
+        return Err(at(
+            rig,
+            "cgh.cull",
+            "the live pipeline culls \"none\" or \"backface\" only (occlusion runs in `holorig cgh`)",
+        ));
+    }
+    if g.gpu {
+        return Err(at(
+            rig,
+            "cgh.gpu",
+            "the live pipeline computes the CGH on the CPU only (the GPU CGH runs in `holorig bench cgh --gpu`)",
+        ));
+    }
+    if rig.control.enabled {
+        return Err(at(
+            rig,
+            "control.enabled",
+            "`holorig run` does not serve the control endpoint yet: set enabled = false",
+        ));
+    }
+    Ok(())
+}
+
+/// Where the frames come from, as `rig` says.
+pub fn source_plan(rig: &Rig) -> Result<SourcePlan> {
+    let recordings = &rig.source.recordings;
+    Ok(SourcePlan {
+        spec: match rig.source.kind {
+            SourceKind::Sim => SourceSpec::Sim,
+            SourceKind::Recordings => SourceSpec::Recordings(recordings.files.clone()),
+            SourceKind::Devices => SourceSpec::Devices,
+        },
+        extrinsics: rig.extrinsics.clone(),
+        pacing: match recordings.pacing {
+            Pacing::Recorded => holorig_k4a_record::Pacing::Recorded,
+            Pacing::AsFastAsPossible => holorig_k4a_record::Pacing::AsFastAsPossible,
+        },
+        mesh: None,
+        devices: match rig.source.kind {
+            SourceKind::Devices => Some(device_plan(rig)?),
+            _ => None,
+        },
+    })
+}
+
+/// The device configuration of a `[[cameras]]` entry.
+pub fn device_config(c: &CameraSection) -> Option<DeviceConfig> {
+    use holorig_k4a::config::{ColorResolution as R, DepthMode as D};
+    Some(DeviceConfig {
+        depth: Some(match c.depth_mode {
+            DepthMode::NfovUnbinned => D::NfovUnbinned,
+            DepthMode::Nfov2x2Binned => D::NfovBinned,
+            DepthMode::Wfov2x2Binned => D::WfovBinned,
+            DepthMode::WfovUnbinned => D::WfovUnbinned,
+        }),
+        color: Some(ColorConfig {
+            format: match c.color_format {
+                ColorFormat::Mjpg => holorig_k4a::ColorFormat::Mjpg,
+                ColorFormat::Nv12 => holorig_k4a::ColorFormat::Nv12,
+                ColorFormat::Yuy2 => holorig_k4a::ColorFormat::Yuy2,
+                ColorFormat::Bgra32 => holorig_k4a::ColorFormat::Bgra32,
+            },
+            resolution: match c.color_resolution {
+                ColorResolution::R720p => R::R720p,
+                ColorResolution::R1080p => R::R1080p,
+                ColorResolution::R1440p => R::R1440p,
+                ColorResolution::R1536p => R::R1536p,
+                ColorResolution::R2160p => R::R2160p,
+                ColorResolution::R3072p => R::R3072p,
+            },
+        }),
+        fps: Fps::from_hz(c.fps)?,
+        sync: match c.sync {
+            SyncRole::Standalone => holorig_k4a::SyncRole::Standalone,
+            SyncRole::Master => holorig_k4a::SyncRole::Master,
+            SyncRole::Subordinate => holorig_k4a::SyncRole::Subordinate,
+        },
+        depth_delay_off_color_us: c.depth_delay_off_color_us,
+        subordinate_delay_off_master_us: c.subordinate_delay_off_master_us,
+        ..DeviceConfig::default()
+    })
+}
+
+/// The `[[cameras]]` as a rig plan: each device with its own modes, role and delays (as the
+/// file gives them, not staggered), subordinates started before the master.
+pub fn device_plan(rig: &Rig) -> Result<RigPlan> {
+    let mut devices = Vec::with_capacity(rig.cameras.len());
+    for (i, c) in rig.cameras.iter().enumerate() {
+        let config = device_config(c).ok_or_else(|| {
+            at(
+                rig,
+                &format!("cameras[{i}].fps"),
+                "allowed values are 5, 15, 30",
+            )
+        })?;
+        config
+            .validate()
+            .map_err(|e| at(rig, &format!("cameras[{i}]"), e.to_string()))?;
+        devices.push((c.serial.clone(), config));
+    }
+    let roles: Vec<_> = devices.iter().map(|(_, c)| c.sync).collect();
+    Ok(RigPlan {
+        start_order: start_order(&roles),
+        devices,
+    })
+}
+
+/// The sources, extrinsics and pipeline configuration of `rig`: the demo's chain with the rig
+/// file's `[pipeline]` (capture timeout, threads); the sim runs `source.sim.frames` frames.
+pub fn prepare(rig: &Rig) -> Result<Prepared> {
+    check_supported(rig)?;
+    let plan = source_plan(rig)?;
+    let file = rig.demo_rig_file();
+    let frame_limit = (plan.spec == SourceSpec::Sim).then_some(rig.source.sim.frames);
+    let mut p = prepare_plan(&file, &plan, frame_limit)?;
+    let c = &mut p.config;
+    c.capture_timeout = Duration::from_micros(rig.pipeline.capture_timeout_us);
+    if rig.pipeline.threads > 0 {
+        // The CGH's pool works beside the per-viewer stage threads (its 0 would mean cores - 1).
+        c.fusion_threads = rig.pipeline.threads;
+        c.cgh_helper_threads = (rig.pipeline.threads - 1).max(1);
+    }
+    Ok(p)
+}
+
+/// A viewer's name: its `name`, or `viewerK`.
+pub fn viewer_name(rig: &Rig, k: usize) -> String {
+    rig.viewers
+        .get(k)
+        .and_then(|v| v.name.clone())
+        .unwrap_or_else(|| format!("viewer{k}"))
+}
+
+/// A LUT file: 256 grey levels (0-255), one per phase level in order, separated by white space
+/// or commas; `#` starts a comment.
+pub fn read_lut(path: &Path) -> Result<[u8; 256], String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut lut = [0u8; 256];
+    let mut n = 0usize;
+    for (line_no, line) in text.lines().enumerate() {
+        let line = line.split('#').next().unwrap_or("");
+        for word in line
+            .split(|c: char| c.is_whitespace() || c == ',')
+            .filter(|w| !w.is_empty())
+        {
+            let v: u8 = word.parse().map_err(|_| {
+                format!(
+                    "{}:{}: entry {n} {word:?}: a grey level is an integer 0 to 255",
+                    path.display(),
+                    line_no + 1
+                )
+            })?;
+            if n == 256 {
+                return Err(format!(
+                    "{}:{}: more than 256 entries",
+                    path.display(),
+                    line_no + 1
+                ));
+            }
+            lut[n] = v;
+            n += 1;
+        }
+    }
+    if n != 256 {
+        return Err(format!(
+            "{}: {n} entries, a LUT has 256 (one per phase level)",
+            path.display()
+        ));
+    }
+    Ok(lut)
+}
+
+/// An output that maps every plane through its wavelength's LUT before the inner output gets it
+/// (the window applies its LUTs itself, on the GPU). The mapped frame is reused.
+struct LutOutput {
+    inner: Box<dyn SlmOutput>,
+    luts: Vec<[u8; 256]>,
+    frame: SlmFrame,
+}
+
+impl SlmOutput for LutOutput {
+    fn geometry(&self) -> &SlmGeometry {
+        self.inner.geometry()
+    }
+
+    fn present(&mut self, frame: &SlmFrame) -> Result<(), SlmError> {
+        self.frame.clone_from(frame);
+        for (plane, lut) in self.frame.planes.iter_mut().zip(&self.luts) {
+            for v in plane.iter_mut() {
+                *v = lut[*v as usize];
+            }
+        }
+        self.inner.present(&self.frame)
+    }
+}
+
+/// The SLM geometry of `rig`'s hologram (8-bit levels).
+pub fn slm_geometry(rig: &Rig) -> SlmGeometry {
+    let h = &rig.hologram;
+    SlmGeometry {
+        width: h.width,
+        height: h.height,
+        pixel_pitch_m: h.pitch_m,
+        wavelengths_m: h.wavelengths_m.clone(),
+        bit_depth: 8,
+    }
+}
+
+/// The SLM outputs of `[[slms]]`, one per viewer in viewer order.
+pub fn slm_outputs(rig: &Rig) -> Result<Vec<Box<dyn SlmOutput>>> {
+    rig.slms
+        .iter()
+        .enumerate()
+        .map(|(i, s)| slm_output(rig, i, s))
+        .collect()
+}
+
+/// The LUTs of `slms[i]`, one per wavelength (empty: the identity).
+fn luts(rig: &Rig, i: usize, s: &SlmSpec) -> Result<Vec<[u8; 256]>> {
+    if !s.luts.is_empty() {
+        return s
+            .luts
+            .iter()
+            .enumerate()
+            .map(|(j, p)| read_lut(p).map_err(|e| at(rig, &format!("slms[{i}].luts[{j}]"), e)))
+            .collect();
+    }
+    match s.gamma {
+        None => Ok(Vec::new()),
+        Some(g) => {
+            let lut =
+                gamma_lut(g).map_err(|e| at(rig, &format!("slms[{i}].gamma"), e.to_string()))?;
+            Ok(vec![lut; rig.hologram.wavelengths_m.len()])
+        }
+    }
+}
+
+/// The LUT of a phase SLM whose phase at grey `g` is `2 pi ((g + 0.5) / 256)^gamma` radians
+/// (gamma 1: the identity).
+pub fn gamma_lut(gamma: f64) -> Result<[u8; 256], holorig_cgh::CghError> {
+    if !(gamma.is_finite() && gamma > 0.0) {
+        return Err(holorig_cgh::CghError::BadGamma { gamma });
+    }
+    let response: [f64; 256] =
+        std::array::from_fn(|g| std::f64::consts::TAU * ((g as f64 + 0.5) / 256.0).powf(gamma));
+    Ok(holorig_cgh::PhaseLut::from_phase_response(&response)?.levels)
+}
+
+/// The wavelength in nanometres a controller is told.
+fn nanometres(wavelength_m: f64) -> u32 {
+    (wavelength_m * 1e9).round() as u32
+}
+
+fn slm_output(rig: &Rig, i: usize, s: &SlmSpec) -> Result<Box<dyn SlmOutput>> {
+    let key = |k: &str| format!("slms[{i}].{k}");
+    let name = viewer_name(rig, i);
+    let geometry = slm_geometry(rig);
+    if let Some(g) = &s.geometry
+        && g.bit_depth != 8
+    {
+        return Err(at(
+            rig,
+            &key("geometry.bit_depth"),
+            format!(
+                "{} bits: the pipeline encodes 8-bit levels only",
+                g.bit_depth
+            ),
+        ));
+    }
+    if let Some(w) = &s.wavelengths_m
+        && w.iter()
+            .zip(&geometry.wavelengths_m)
+            .any(|(a, b)| (a - b).abs() > 0.5e-9)
+    {
+        return Err(at(
+            rig,
+            &key("wavelengths_m"),
+            format!(
+                "{w:?}: list the hologram's wavelengths in its order {:?} (planes are in that order)",
+                geometry.wavelengths_m
+            ),
+        ));
+    }
+    let luts = luts(rig, i, s)?;
+    let mut control = match &s.serial {
+        None => None,
+        Some(p) => {
+            let settings = LineSettings {
+                baud: p.baud,
+                ..LineSettings::default()
+            };
+            let mut c = LineControl::open(&p.port.display().to_string(), settings)
+                .map_err(|e| at(rig, &key("serial.port"), e.to_string()))?;
+            match c.status() {
+                Ok(st) => tracing::info!("{name}: SLM controller {}: {st:?}", p.port.display()),
+                Err(e) => return Err(at(rig, &key("serial.port"), e.to_string())),
+            }
+            Some(c)
+        }
+    };
+    // Without colour sequence, a controller is told the one wavelength it is lit with.
+    if !s.colour_sequential
+        && let Some(c) = &mut control
+    {
+        if let [w] = geometry.wavelengths_m[..] {
+            c.set_wavelength_nm(nanometres(w))
+                .map_err(|e| at(rig, &key("serial.port"), e.to_string()))?;
+            tracing::info!("{name}: SLM controller set to {} nm", nanometres(w));
+        } else {
+            tracing::warn!(
+                "{name}: {} wavelengths shown at once: the SLM controller's wavelength is left as it is",
+                geometry.wavelengths_m.len()
+            );
+        }
+    }
+    let out: Box<dyn SlmOutput> = match s.output {
+        OutputKind::Null => Box::new(NullOutput::new(geometry)),
+        OutputKind::Png => {
+            let dir = s.path.as_deref().context("validated: png has a path")?;
+            std::fs::create_dir_all(dir)
+                .map_err(|e| at(rig, &key("path"), format!("{}: {e}", dir.display())))?;
+            Box::new(
+                FileSink::new(&name, dir, geometry, FileMode::Sequence)
+                    .map_err(|e| at(rig, &key("path"), e.to_string()))?,
+            )
+        }
+        OutputKind::Raw => {
+            let file = s.path.as_deref().context("validated: raw has a path")?;
+            if let Some(dir) = file.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)
+                    .map_err(|e| at(rig, &key("path"), format!("{}: {e}", dir.display())))?;
+            }
+            Box::new(
+                RawSink::create(&name, file, geometry)
+                    .map_err(|e| at(rig, &key("path"), e.to_string()))?,
+            )
+        }
+        OutputKind::Window => {
+            return window(rig, i, s, name, geometry, luts, control);
+        }
+    };
+    Ok(if luts.is_empty() {
+        out
+    } else {
+        Box::new(LutOutput {
+            inner: out,
+            luts,
+            frame: SlmFrame::default(),
+        })
+    })
+}
+
+fn window(
+    rig: &Rig,
+    i: usize,
+    s: &SlmSpec,
+    name: String,
+    geometry: SlmGeometry,
+    luts: Vec<[u8; 256]>,
+    control: Option<LineControl>,
+) -> Result<Box<dyn SlmOutput>> {
+    let key = |k: &str| format!("slms[{i}].{k}");
+    let colour_sequential = if s.colour_sequential {
+        let Some(control) = control else {
+            return Err(at(
+                rig,
+                &key("colour_sequential"),
+                "needs [slms.serial]: the SLM controller switches the wavelength each sub-frame",
+            ));
+        };
+        Some(ColourSequential {
+            laser_switch: Box::new(ControlSwitch {
+                control,
+                output: name.clone(),
+            }),
+        })
+    } else {
+        if geometry.wavelengths_m.len() != 1 {
+            return Err(at(
+                rig,
+                &key("colour_sequential"),
+                format!(
+                    "false, but the hologram has {} wavelengths: a window shows one at a time (colour_sequential = true)",
+                    geometry.wavelengths_m.len()
+                ),
+            ));
+        }
+        None
+    };
+    let config = WindowConfig {
+        name,
+        monitor: match &s.monitor {
+            None => MonitorSelector::Primary,
+            Some(Monitor::Name(n)) => MonitorSelector::Name(n.clone()),
+            Some(Monitor::Index(k)) => MonitorSelector::Index(*k as usize),
+        },
+        vsync: s.vsync,
+        luts,
+        colour_sequential,
+    };
+    let key = if s.monitor.is_some() {
+        key("monitor")
+    } else {
+        key("output")
+    };
+    let w = WindowOutput::open(config, geometry).map_err(|e| at(rig, &key, e.to_string()))?;
+    tracing::info!("slms[{i}]: window on {}", w.monitor());
+    Ok(Box::new(w))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> std::path::PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("holorig-rigrun-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn a_lut_file_has_256_levels_with_comments_and_commas() {
+        let dir = scratch("lut");
+        let good = dir.join("good.lut");
+        let levels: Vec<String> = (0..256).map(|i| (255 - i).to_string()).collect();
+        std::fs::write(&good, format!("# inverted\n{}\n", levels.join(", "))).unwrap();
+        let lut = read_lut(&good).unwrap();
+        assert_eq!((lut[0], lut[255]), (255, 0));
+        let bad = dir.join("bad.lut");
+        std::fs::write(&bad, "1 2\n300\n").unwrap();
+        let e = read_lut(&bad).unwrap_err();
+        assert!(e.contains(":2: entry 2 \"300\""), "{e}");
+        std::fs::write(&bad, format!("{} 7\n", levels.join(" "))).unwrap();
+        assert!(read_lut(&bad).unwrap_err().contains("more than 256"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn file_outputs_get_the_planes_through_their_luts() {
+        let dir = scratch("lutout");
+        let text = format!(
+            "[hologram]\nwidth = 4\nheight = 2\nwavelengths_m = [520e-9]\n\
+             [[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n\
+             [[slms]]\noutput = \"raw\"\npath = \"{}\"\ngamma = 2.0\n",
+            dir.join("v.raw").display()
+        );
+        let rig = Rig::parse(&text, &dir.join("rig.toml")).expect("valid");
+        let mut outs = slm_outputs(&rig).expect("outputs");
+        let mut frame = SlmFrame {
+            width: 4,
+            height: 2,
+            viewer: 0,
+            sequence: 3,
+            planes: vec![vec![0, 10, 64, 128, 200, 255, 1, 2]],
+        };
+        outs[0].present(&frame).unwrap();
+        drop(outs);
+        let lut = gamma_lut(2.0).unwrap();
+        assert_eq!(
+            gamma_lut(1.0).unwrap(),
+            holorig_cgh::PhaseLut::linear().levels
+        );
+        let mut r = holorig_slm::raw::RawReader::open(&dir.join("v.raw")).unwrap();
+        let sent = frame.planes[0].clone();
+        assert!(r.read_into(&mut frame).unwrap());
+        let want: Vec<u8> = sent.iter().map(|&v| lut[v as usize]).collect();
+        assert_eq!(frame.planes[0], want);
+        assert_ne!(want, sent, "gamma 2 changes mid levels");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn what_the_pipeline_cannot_do_is_refused_at_its_key() {
+        let p = Path::new("/rigs/t.toml");
+        for (text, key) in [
+            (
+                "[cgh]\nencoding = \"amplitude\"\n",
+                "/rigs/t.toml:2:12: cgh.encoding",
+            ),
+            ("[cgh]\ngpu = true\n", "/rigs/t.toml:2:7: cgh.gpu"),
+            (
+                "[cgh]\ncull = \"occlusion\"\n",
+                "/rigs/t.toml:2:8: cgh.cull",
+            ),
+            (
+                "[control]\nenabled = true\n",
+                "/rigs/t.toml:2:11: control.enabled",
+            ),
+        ] {
+            let rig = Rig::parse(text, p).expect("valid");
+            let e = check_supported(&rig).unwrap_err().to_string();
+            assert!(e.starts_with(key), "{e}");
+        }
+        let rig = Rig::parse("", p).expect("valid");
+        check_supported(&rig).unwrap();
+    }
+
+    #[test]
+    fn cameras_become_a_plan_with_their_modes_roles_and_delays() {
+        let dir = scratch("plan");
+        let ext = dir.join("extrinsics.toml");
+        let e = holorig_config::extrinsics::Extrinsics {
+            reference_camera: 0,
+            world_frame: "camera 0's depth frame".into(),
+            solver: "test".into(),
+            iterations: 0,
+            date: "2026-01-01T00:00:00Z".into(),
+            cameras: (0..2)
+                .map(|k| holorig_config::extrinsics::CameraExtrinsics {
+                    index: k,
+                    serial: Some(format!("00000{k}")),
+                    rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                    translation_m: [k as f64, 0.0, 0.0],
+                    residual_mean_mm: 0.0,
+                    residual_max_mm: 0.0,
+                    corners_used: 0,
+                })
+                .collect(),
+        };
+        e.save(&ext).unwrap();
+        let text = "extrinsics = \"extrinsics.toml\"\n[source]\nkind = \"devices\"\n\
+            [[cameras]]\nserial = \"000000\"\nsync = \"master\"\nfps = 15\n\
+            depth_mode = \"WFOV_UNBINNED\"\n\
+            [[cameras]]\nserial = \"000001\"\nsync = \"subordinate\"\nfps = 15\n\
+            subordinate_delay_off_master_us = 500\ncolor_format = \"MJPG\"\n";
+        let rig = Rig::parse(text, &dir.join("rig.toml")).expect("valid");
+        let plan = device_plan(&rig).unwrap();
+        assert_eq!(plan.start_order, vec![1, 0]);
+        let (s0, c0) = &plan.devices[0];
+        let (s1, c1) = &plan.devices[1];
+        assert_eq!((s0.as_str(), s1.as_str()), ("000000", "000001"));
+        assert_eq!(c0.sync, holorig_k4a::SyncRole::Master);
+        assert_eq!(c0.fps, Fps::Fps15);
+        assert_eq!(c0.depth, Some(holorig_k4a::config::DepthMode::WfovUnbinned));
+        assert_eq!(c1.sync, holorig_k4a::SyncRole::Subordinate);
+        assert_eq!(c1.subordinate_delay_off_master_us, 500);
+        assert_eq!(
+            c1.color.map(|c| c.format),
+            Some(holorig_k4a::ColorFormat::Mjpg)
+        );
+        assert_eq!(plan.trigger_offsets_us()[1], 500);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
