@@ -155,6 +155,52 @@ enum BenchWhat {
         #[arg(long)]
         quick: bool,
     },
+    /// The standard synthetic rig (8 cameras, 30 fps) through the live pipeline for a long
+    /// time: resident memory, queues, drops and capture-to-SLM latency window by window.
+    Soak {
+        /// Output directory for soak.md, soak.csv and summary.json.
+        #[arg(long, default_value = "bench-out/soak")]
+        out: PathBuf,
+        /// Length of the run, seconds.
+        #[arg(long, default_value_t = 600.0)]
+        duration_s: f64,
+        /// Seconds at the start left out of the figures.
+        #[arg(long, default_value_t = 30.0)]
+        warmup_s: f64,
+        /// Length of one reported window, seconds.
+        #[arg(long, default_value_t = 60.0)]
+        window_s: f64,
+        /// Viewers, one null SLM output each.
+        #[arg(long, default_value_t = 3)]
+        viewers: usize,
+        /// Hologram size, WIDTHxHEIGHT pixels (8 um pitch, the rig file's wavelengths).
+        #[arg(long, default_value = "1920x1080", value_parser = parse_size)]
+        hologram: (u32, u32),
+        /// Point budget of the fused cloud.
+        #[arg(long, default_value_t = 12_000)]
+        points: usize,
+        /// Seed of the synthetic rig.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Frames each camera renders first and then plays in a loop at 30 fps (0: render
+        /// every frame live, which a small machine does far slower than 30 fps).
+        #[arg(long, default_value_t = 8)]
+        loop_frames: usize,
+    },
+}
+
+/// `WIDTHxHEIGHT` in pixels.
+fn parse_size(s: &str) -> anyhow::Result<(u32, u32)> {
+    let bad = || anyhow::anyhow!("size {s:?}: expected WIDTHxHEIGHT in pixels, e.g. 1920x1080");
+    let (w, h) = s.split_once('x').ok_or_else(bad)?;
+    let size = (
+        w.trim().parse().map_err(|_| bad())?,
+        h.trim().parse().map_err(|_| bad())?,
+    );
+    if size.0 == 0 || size.1 == 0 {
+        return Err(bad());
+    }
+    Ok(size)
 }
 
 #[cfg(feature = "gemm")]
@@ -219,6 +265,30 @@ fn main() -> std::process::ExitCode {
             runs,
             seed,
             point_budget: points,
+        }),
+        Command::Bench {
+            what:
+                BenchWhat::Soak {
+                    out,
+                    duration_s,
+                    warmup_s,
+                    window_s,
+                    viewers,
+                    hologram,
+                    points,
+                    seed,
+                    loop_frames,
+                },
+        } => bench::soak::run(&bench::soak::Args {
+            out,
+            duration_s,
+            warmup_s,
+            window_s,
+            viewers,
+            hologram,
+            point_budget: points,
+            seed,
+            loop_frames,
         }),
         Command::Bench {
             what:

@@ -300,6 +300,24 @@ fn cast(
     Some((hit, ray.dir.normalize()))
 }
 
+/// Sleep until `due`, as a device waits for its next exposure; a wait longer than `timeout`
+/// sleeps `timeout` and gives the timeout error a real device's read gives.
+pub(crate) fn wait_until(due: Instant, timeout: Duration, serial: &str) -> Result<(), SourceError> {
+    let now = Instant::now();
+    if due > now {
+        let wait = due - now;
+        if wait > timeout {
+            std::thread::sleep(timeout);
+            return Err(SourceError::Timeout {
+                serial: serial.to_string(),
+                timeout,
+            });
+        }
+        std::thread::sleep(wait);
+    }
+    Ok(())
+}
+
 impl RgbdSource for SimCamera {
     fn serial(&self) -> &str {
         &self.truth.serial
@@ -335,18 +353,7 @@ impl RgbdSource for SimCamera {
         if self.config.pacing == Pacing::RealTime {
             let epoch = *self.epoch.get_or_init(Instant::now);
             let due = epoch + Duration::from_secs_f64(self.frame_time_s(n));
-            let now = Instant::now();
-            if due > now {
-                let wait = due - now;
-                if wait > timeout {
-                    std::thread::sleep(timeout);
-                    return Err(SourceError::Timeout {
-                        serial: self.truth.serial.clone(),
-                        timeout,
-                    });
-                }
-                std::thread::sleep(wait);
-            }
+            wait_until(due, timeout, &self.truth.serial)?;
         }
         self.render(n, out);
         self.next_frame += 1;

@@ -12,12 +12,14 @@
 
 pub mod device;
 pub mod geometry;
+pub mod looped;
 pub mod noise;
 pub mod rig;
 pub mod scene;
 pub mod target;
 
 pub use device::{GroundTruthFrame, Pacing, SimCamera};
+pub use looped::LoopedCamera;
 pub use noise::DepthNoise;
 pub use rig::{RigConfig, SimRig};
 pub use scene::Scene;

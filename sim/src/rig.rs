@@ -294,6 +294,28 @@ impl SimRig {
             .collect()
     }
 
+    /// Every camera as a [`LoopedCamera`]: frames `0..loop_frames` rendered now (in
+    /// parallel), then played in a loop at the rig's frame rate with fresh device timestamps,
+    /// whatever the machine's rendering speed. The pacing setting does not apply.
+    pub fn looped_sources(
+        &self,
+        loop_frames: usize,
+    ) -> Vec<Box<dyn holorig_core::source::RgbdSource>> {
+        use rayon::prelude::*;
+        let epoch = Arc::new(OnceLock::new());
+        (0..self.cameras.len())
+            .into_par_iter()
+            .map(|i| {
+                Box::new(crate::looped::LoopedCamera::new(
+                    self.device(i),
+                    loop_frames,
+                    self.config.fps,
+                    Arc::clone(&epoch),
+                )) as Box<dyn holorig_core::source::RgbdSource>
+            })
+            .collect()
+    }
+
     /// The virtual device of camera `index`.
     pub fn device(&self, index: usize) -> SimCamera {
         SimCamera::new(

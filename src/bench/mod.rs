@@ -7,6 +7,7 @@ pub mod cgh;
 pub mod fusion;
 pub mod incremental;
 pub mod plot;
+pub mod soak;
 #[cfg(feature = "gemm")]
 pub mod workload;
 

@@ -62,20 +62,7 @@ impl Histogram {
     /// The `q` quantile (0..1) in milliseconds (the upper edge of its bucket, capped at the
     /// maximum seen); 0 when empty.
     pub fn quantile_ms(&self, q: f64) -> f64 {
-        let n = self.count();
-        if n == 0 {
-            return 0.0;
-        }
-        let target = ((n as f64) * q.clamp(0.0, 1.0)).ceil().max(1.0) as u64;
-        let mut acc = 0;
-        for (b, c) in self.buckets.iter().enumerate() {
-            acc += c.load(Ordering::Relaxed);
-            if acc >= target {
-                let max = self.max_us.load(Ordering::Relaxed) as f64;
-                return bucket_upper_us(b).min(max) / 1000.0;
-            }
-        }
-        self.max_us.load(Ordering::Relaxed) as f64 / 1000.0
+        self.snapshot().quantile_ms(q).min(self.max_ms())
     }
 
     /// Mean in milliseconds.
@@ -91,6 +78,69 @@ impl Histogram {
     /// Maximum in milliseconds.
     pub fn max_ms(&self) -> f64 {
         self.max_us.load(Ordering::Relaxed) as f64 / 1000.0
+    }
+
+    /// The bucket counts now (a plain copy, no allocation), for quantiles over a time window:
+    /// see [`HistogramSnapshot::since`].
+    pub fn snapshot(&self) -> HistogramSnapshot {
+        HistogramSnapshot {
+            buckets: std::array::from_fn(|b| self.buckets[b].load(Ordering::Relaxed)),
+        }
+    }
+}
+
+/// A copy of a [`Histogram`]'s bucket counts. The difference of two snapshots holds the
+/// durations recorded between them, so a long run can report its quantiles window by window.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct HistogramSnapshot {
+    buckets: [u64; BUCKETS],
+}
+
+impl Default for HistogramSnapshot {
+    fn default() -> Self {
+        Self {
+            buckets: [0; BUCKETS],
+        }
+    }
+}
+
+impl HistogramSnapshot {
+    /// Durations counted.
+    pub fn count(&self) -> u64 {
+        self.buckets.iter().sum()
+    }
+
+    /// The durations recorded after `earlier` was taken (bucket counts subtracted; a counter
+    /// that went down, which cannot happen with one histogram, counts as zero).
+    pub fn since(&self, earlier: &HistogramSnapshot) -> HistogramSnapshot {
+        HistogramSnapshot {
+            buckets: std::array::from_fn(|b| self.buckets[b].saturating_sub(earlier.buckets[b])),
+        }
+    }
+
+    /// The counts of both (e.g. several stages' latencies as one).
+    pub fn merged(&self, other: &HistogramSnapshot) -> HistogramSnapshot {
+        HistogramSnapshot {
+            buckets: std::array::from_fn(|b| self.buckets[b] + other.buckets[b]),
+        }
+    }
+
+    /// The `q` quantile (0..1) in milliseconds: the upper edge of its bucket (about 19 %
+    /// coarse); 0 when empty.
+    pub fn quantile_ms(&self, q: f64) -> f64 {
+        let n = self.count();
+        if n == 0 {
+            return 0.0;
+        }
+        let target = ((n as f64) * q.clamp(0.0, 1.0)).ceil().max(1.0) as u64;
+        let mut acc = 0;
+        for (b, c) in self.buckets.iter().enumerate() {
+            acc += c;
+            if acc >= target {
+                return bucket_upper_us(b) / 1000.0;
+            }
+        }
+        bucket_upper_us(BUCKETS - 1) / 1000.0
     }
 }
 
@@ -137,6 +187,25 @@ mod tests {
         assert!((80.0..=100.0).contains(&p99), "p99 {p99}");
         assert_eq!(h.max_ms(), 100.0);
         assert!((h.mean_ms() - 50.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn snapshots_give_the_quantiles_of_a_window() {
+        let h = Histogram::default();
+        for _ in 0..100 {
+            h.record(Duration::from_millis(2));
+        }
+        let a = h.snapshot();
+        for _ in 0..100 {
+            h.record(Duration::from_millis(200));
+        }
+        let window = h.snapshot().since(&a);
+        assert_eq!(window.count(), 100);
+        // Only the window's slow durations: the whole run's median would be the fast ones.
+        let p50 = window.quantile_ms(0.5);
+        assert!((200.0..=240.0).contains(&p50), "p50 {p50}");
+        assert!(a.quantile_ms(0.99) < 3.0);
+        assert_eq!(HistogramSnapshot::default().quantile_ms(0.99), 0.0);
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! is finished, joining every thread.
 
 use crate::link::{Link, LinkStats};
-use crate::metrics::StageMetrics;
+use crate::metrics::{HistogramSnapshot, StageMetrics};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
@@ -72,6 +72,8 @@ pub struct StageReport {
     pub process_mean_ms: f64,
     /// Latency from capture to the end of this stage, median and 99th percentile, ms.
     pub latency_ms: (f64, f64),
+    /// The latency histogram's counts, for quantiles over a window of a long run.
+    pub latency: HistogramSnapshot,
     /// Input queue's deepest fill and its capacity.
     pub queue_max: (usize, usize),
     /// The last error message, if any.
@@ -231,6 +233,7 @@ impl Runtime {
                     ),
                     process_mean_ms: m.process_time.mean_ms(),
                     latency_ms: (m.latency.quantile_ms(0.5), m.latency.quantile_ms(0.99)),
+                    latency: m.latency.snapshot(),
                     queue_max: (link.max_depth, link.capacity),
                     last_error: e.last_error.lock().ok().and_then(|s| s.clone()),
                 }
