@@ -160,6 +160,7 @@ pub fn pipeline_config_with(file: &RigFile, grouping: GroupingConfig) -> Pipelin
                 up: DVec3::Z,
             })
             .collect(),
+        idle_slots: 0,
         queue_depth: file.pipeline.queue_depth,
         capture_timeout: Duration::from_millis(100),
         cgh_helper_threads: 0,

@@ -73,6 +73,7 @@ pub fn pipeline_config(
                 }
             })
             .collect(),
+        idle_slots: 0,
         queue_depth: 2,
         capture_timeout: Duration::from_millis(50),
         cgh_helper_threads: 1,

@@ -354,7 +354,8 @@ fn default_bit_depth() -> u32 {
     8
 }
 
-/// One `[[slms]]` entry: the SLM of the viewer with the same index.
+/// One `[[slms]]` entry: the SLM of the viewer with the same index; entries beyond the
+/// `[[viewers]]` are idle viewer slots, for viewers added while running.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SlmSpec {
@@ -596,17 +597,26 @@ pub enum Endpoint {
     Tcp(SocketAddr),
 }
 
-impl<'de> Deserialize<'de> for Endpoint {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let s = String::deserialize(d)?;
+impl std::str::FromStr for Endpoint {
+    type Err = String;
+
+    /// `unix:PATH` or `IP:PORT`; the error names the text and the allowed forms.
+    fn from_str(s: &str) -> Result<Self, String> {
         match s.strip_prefix("unix:") {
             Some(p) if !p.is_empty() => Ok(Self::Unix(PathBuf::from(p))),
-            _ => s.parse().map(Self::Tcp).map_err(|_| {
-                serde::de::Error::custom(format!(
-                    "{s:?}: allowed forms are \"unix:PATH\" and \"IP:PORT\""
-                ))
-            }),
+            _ => s
+                .parse()
+                .map(Self::Tcp)
+                .map_err(|_| format!("{s:?}: allowed forms are \"unix:PATH\" and \"IP:PORT\"")),
         }
+    }
+}
+
+impl<'de> Deserialize<'de> for Endpoint {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        String::deserialize(d)?
+            .parse()
+            .map_err(serde::de::Error::custom)
     }
 }
 
@@ -653,7 +663,8 @@ pub struct Rig {
     pub cgh: CghSpec,
     /// `[[viewers]]`.
     pub viewers: Vec<ViewerSpec>,
-    /// `[[slms]]`, one per viewer in viewer order (a null output each when the file has none).
+    /// `[[slms]]`: one per viewer in viewer order (a null output each when the file has none),
+    /// then the idle slots (SLMs with no viewer at start, for viewers added while running).
     pub slms: Vec<SlmSpec>,
     /// `[pipeline]`.
     pub pipeline: PipelineSpec,
@@ -1180,16 +1191,12 @@ impl Rig {
                 ),
             }
         }
-        if self.slms.len() != self.viewers.len() {
-            let key = if self.slms.len() > self.viewers.len() {
-                format!("slms[{}]", self.viewers.len())
-            } else {
-                "slms".into()
-            };
+        // More SLMs than viewers is fine: the extra ones start idle.
+        if self.slms.len() < self.viewers.len() {
             c.error(
-                &key,
+                "slms",
                 &format!(
-                    "{} SLMs for {} viewers: one [[slms]] entry per viewer, in viewer order",
+                    "{} SLMs for {} viewers: one [[slms]] entry per viewer, in viewer order (extra entries are idle slots for viewers added while running)",
                     self.slms.len(),
                     self.viewers.len()
                 ),
@@ -1575,12 +1582,22 @@ mod tests {
     }
 
     #[test]
-    fn one_slm_per_viewer() {
+    fn at_least_one_slm_per_viewer_and_the_extra_ones_are_idle_slots() {
         let e = errors("[[slms]]\noutput = \"null\"\n");
         assert_eq!(
             e,
-            ["1:1: slms: 1 SLMs for 3 viewers: one [[slms]] entry per viewer, in viewer order"]
+            [
+                "1:1: slms: 1 SLMs for 3 viewers: one [[slms]] entry per viewer, in viewer order (extra entries are idle slots for viewers added while running)"
+            ]
         );
+        let viewer = "[[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n";
+        let slm = "[[slms]]\noutput = \"null\"\n";
+        let rig = parse(&format!("{viewer}{slm}{slm}{slm}")).expect("two idle slots");
+        assert_eq!((rig.viewers.len(), rig.slms.len()), (1, 3));
+        // The extra entries are checked like the others.
+        let e = errors(&format!("{viewer}{slm}[[slms]]\nwavelengths_m = [1e-9]\n"));
+        assert_eq!(e.len(), 1, "{e:?}");
+        assert!(e[0].contains("slms[1].wavelengths_m"), "{e:?}");
     }
 
     #[test]

@@ -21,4 +21,7 @@ pub mod rig;
 pub mod runtime;
 pub mod viewer;
 
-pub use rig::{PipelineConfig, PipelineError, PipelineReport, RunningPipeline};
+pub use rig::{
+    PipelineConfig, PipelineError, PipelineReport, RunningPipeline, ViewerError, ViewerSlotInfo,
+    ViewerSlots,
+};

@@ -14,7 +14,7 @@ use holorig_core::pool::{Pool, Pooled};
 use holorig_core::slm::{SlmFrame, SlmOutput};
 use holorig_core::source::{RgbdSource, SourceError};
 use holorig_core::transform::RigidTransform;
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU8, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -30,8 +30,11 @@ pub struct PipelineConfig {
     pub backgrounds: Vec<Vec<DepthImage>>,
     /// Hologram computation and encoding (all viewers).
     pub hologram: HologramConfig,
-    /// The viewers, one SLM output each.
+    /// The viewers at start, one SLM output each (outputs `0..viewers.len()`).
     pub viewers: Vec<ViewerConfig>,
+    /// SLM outputs beyond `viewers` (the last `idle_slots` outputs) that start idle: they
+    /// compute and show nothing until [`RunningPipeline::add_viewer`] puts a viewer there.
+    pub idle_slots: usize,
     /// Capacity of every link between stages.
     pub queue_depth: usize,
     /// How long a source thread waits for one capture before checking for a stop request.
@@ -57,6 +60,42 @@ pub enum PipelineError {
     /// A thread could not be spawned.
     #[error("could not start a thread: {0}")]
     Thread(#[from] std::io::Error),
+}
+
+/// Why a viewer could not be added, moved or removed.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum ViewerError {
+    /// No slot with that index.
+    #[error("viewer slot {slot}: the pipeline has {slots} slots (0 to {})", slots.saturating_sub(1))]
+    NoSuchSlot {
+        /// The slot asked for.
+        slot: usize,
+        /// Slots there are.
+        slots: usize,
+    },
+    /// The slot has no viewer.
+    #[error("viewer slot {slot} is idle (no viewer there)")]
+    Idle {
+        /// The slot.
+        slot: usize,
+    },
+    /// Every slot has a viewer.
+    #[error("no idle viewer slot: all {slots} SLM outputs have a viewer")]
+    NoFreeSlot {
+        /// Slots there are.
+        slots: usize,
+    },
+    /// A position with a NaN or infinite coordinate.
+    #[error("position [{}, {}, {}] m is not finite", .0[0], .0[1], .0[2])]
+    NotFinite([f64; 3]),
+}
+
+fn check_position(p: glam::DVec3) -> Result<(), ViewerError> {
+    if p.is_finite() {
+        Ok(())
+    } else {
+        Err(ViewerError::NotFinite(p.to_array()))
+    }
 }
 
 impl Timed for CaptureMsg {
@@ -121,6 +160,12 @@ pub struct CghCounters {
     pub points_added: AtomicU64,
     /// Points removed from kept fields.
     pub points_removed: AtomicU64,
+    /// Fused clouds a CGH stage dropped uncomputed because its slot had gone idle.
+    pub idle_dropped: AtomicU64,
+    /// Viewers added at run time ([`RunningPipeline::add_viewer`]).
+    pub viewers_added: AtomicU64,
+    /// Viewers removed at run time ([`RunningPipeline::remove_viewer`]).
+    pub viewers_removed: AtomicU64,
 }
 
 #[derive(Default)]
@@ -241,7 +286,9 @@ type ViewerFeed = (Pool<FusedCloud>, Arc<Link<Pooled<FusedCloud>>>);
 struct FuseStage {
     fuser: Fuser,
     own: Pool<FusedCloud>,
+    /// Per viewer slot (index = slot).
     out: Vec<ViewerFeed>,
+    slots: Vec<Arc<ViewerSlot>>,
     tap: Arc<CloudTap>,
     counters: Arc<CghCounters>,
     /// Capture sets the change test let through unfused (a copy of [`Fuser::skipped`]).
@@ -260,7 +307,11 @@ impl Stage for FuseStage {
         self.counters
             .fused_points
             .fetch_add(fused.cloud.len() as u64, Ordering::Relaxed);
-        for (pool, link) in &self.out {
+        for ((pool, link), slot) in self.out.iter().zip(&self.slots) {
+            // An idle slot gets no copy: its CGH stage computes nothing.
+            if !slot.is_active() {
+                continue;
+            }
             let mut copy = pool.get();
             copy.copy_from(&fused);
             link.push(copy);
@@ -292,9 +343,153 @@ impl SharedPosition {
     }
 }
 
+/// One SLM output's viewer slot, shared by the control side ([`RunningPipeline::add_viewer`]
+/// and friends) and the slot's stages, lock-free: the CGH stage reads it per hologram.
+struct ViewerSlot {
+    position: SharedPosition,
+    /// [`SLOT_IDLE`], [`SLOT_CLAIMED`] (being set up by an add) or [`SLOT_ACTIVE`].
+    state: AtomicU8,
+    /// Bumped on every add and remove: a CGH stage that sees a new value starts its viewer
+    /// afresh (its kept incremental fields belong to the viewer before).
+    generation: AtomicU64,
+}
+
+const SLOT_IDLE: u8 = 0;
+const SLOT_CLAIMED: u8 = 1;
+const SLOT_ACTIVE: u8 = 2;
+
+impl ViewerSlot {
+    /// A slot with a viewer at `position_m` (world metres), or an idle one.
+    fn new(position_m: Option<glam::DVec3>) -> Self {
+        let slot = Self {
+            position: SharedPosition::default(),
+            state: AtomicU8::new(SLOT_IDLE),
+            generation: AtomicU64::new(0),
+        };
+        if let Some(p) = position_m {
+            slot.position.store(p);
+            slot.state.store(SLOT_ACTIVE, Ordering::Release);
+        }
+        slot
+    }
+
+    fn is_active(&self) -> bool {
+        self.state.load(Ordering::Acquire) == SLOT_ACTIVE
+    }
+}
+
+/// The viewer slots of a running pipeline, one per SLM output: a cheap handle (clone it) that
+/// adds, moves and removes viewers from any thread, lock-free. Once the pipeline has stopped,
+/// changes have no effect.
+#[derive(Clone)]
+pub struct ViewerSlots {
+    slots: Arc<Vec<Arc<ViewerSlot>>>,
+    counters: Arc<CghCounters>,
+}
+
+impl ViewerSlots {
+    /// Move the viewer in slot `k` to `position_m` (world metres, finite) while the pipeline
+    /// runs: its CGH stage uses it from its next hologram on. Errors: no slot `k`, the slot is
+    /// idle, a non-finite position.
+    pub fn set_position(&self, k: usize, position_m: glam::DVec3) -> Result<(), ViewerError> {
+        let slot = self.slot(k)?;
+        check_position(position_m)?;
+        if !slot.is_active() {
+            return Err(ViewerError::Idle { slot: k });
+        }
+        slot.position.store(position_m);
+        Ok(())
+    }
+
+    /// Put a viewer at `position_m` (world metres, finite) into the first idle slot; its SLM
+    /// output shows its holograms from the next capture set on. Returns the slot. Errors: a
+    /// non-finite position, no idle slot.
+    pub fn add(&self, position_m: glam::DVec3) -> Result<usize, ViewerError> {
+        check_position(position_m)?;
+        for (k, slot) in self.slots.iter().enumerate() {
+            // Claimed first, so that two adds never take the same slot and the CGH stage never
+            // sees the slot active with the position of the viewer before.
+            if slot
+                .state
+                .compare_exchange(SLOT_IDLE, SLOT_CLAIMED, Ordering::AcqRel, Ordering::Relaxed)
+                .is_ok()
+            {
+                slot.position.store(position_m);
+                slot.generation.fetch_add(1, Ordering::AcqRel);
+                slot.state.store(SLOT_ACTIVE, Ordering::Release);
+                self.counters.viewers_added.fetch_add(1, Ordering::Relaxed);
+                return Ok(k);
+            }
+        }
+        Err(ViewerError::NoFreeSlot {
+            slots: self.slots.len(),
+        })
+    }
+
+    /// Take the viewer out of slot `k`: the slot goes idle (computes nothing; its SLM output
+    /// keeps its last frame). Errors: no slot `k`, the slot is idle already.
+    pub fn remove(&self, k: usize) -> Result<(), ViewerError> {
+        let slot = self.slot(k)?;
+        slot.state
+            .compare_exchange(SLOT_ACTIVE, SLOT_IDLE, Ordering::AcqRel, Ordering::Relaxed)
+            .map_err(|_| ViewerError::Idle { slot: k })?;
+        slot.generation.fetch_add(1, Ordering::AcqRel);
+        self.counters
+            .viewers_removed
+            .fetch_add(1, Ordering::Relaxed);
+        Ok(())
+    }
+
+    /// Every viewer slot (one per SLM output, in output order): active or idle, and where.
+    pub fn list(&self) -> Vec<ViewerSlotInfo> {
+        self.slots
+            .iter()
+            .enumerate()
+            .map(|(k, s)| ViewerSlotInfo {
+                slot: k,
+                active: s.is_active(),
+                position_m: s.position.load(),
+            })
+            .collect()
+    }
+
+    /// Viewer slots, active or idle (= SLM outputs).
+    pub fn slot_count(&self) -> usize {
+        self.slots.len()
+    }
+
+    /// Viewers the pipeline computes holograms for now (active slots).
+    pub fn active(&self) -> usize {
+        self.slots.iter().filter(|s| s.is_active()).count()
+    }
+
+    fn slot(&self, k: usize) -> Result<&ViewerSlot, ViewerError> {
+        self.slots
+            .get(k)
+            .map(|s| &**s)
+            .ok_or(ViewerError::NoSuchSlot {
+                slot: k,
+                slots: self.slots.len(),
+            })
+    }
+}
+
+/// One viewer slot as [`ViewerSlots::list`] lists it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ViewerSlotInfo {
+    /// The slot (= its SLM output's index).
+    pub slot: usize,
+    /// A viewer is there (false: idle, computing and showing nothing).
+    pub active: bool,
+    /// The viewer's position, world metres (an idle slot: its last viewer's, or zero).
+    pub position_m: glam::DVec3,
+}
+
 struct CghStage {
     worker: HologramWorker,
-    position: Arc<SharedPosition>,
+    slot: Arc<ViewerSlot>,
+    /// The slot's generation the worker's state belongs to.
+    generation: u64,
     index: usize,
     frames: Pool<FrameMsg>,
     out: Arc<Link<Pooled<FrameMsg>>>,
@@ -306,7 +501,17 @@ impl Stage for CghStage {
 
     fn process(&mut self, fused: Pooled<FusedCloud>) -> Result<(), StageError> {
         let t0 = Instant::now();
-        let position = self.position.load();
+        // A cloud queued before the slot's viewer was removed is dropped uncomputed.
+        if !self.slot.is_active() {
+            self.counters.idle_dropped.fetch_add(1, Ordering::Relaxed);
+            return Ok(());
+        }
+        let generation = self.slot.generation.load(Ordering::Acquire);
+        if generation != self.generation {
+            self.generation = generation;
+            self.worker.reset();
+        }
+        let position = self.slot.position.load();
         if position != self.worker.viewer().position_m {
             self.worker.set_position(position);
         }
@@ -407,6 +612,10 @@ pub struct PipelineReport {
     /// How the hologram planes' fields were brought up to date, all viewers
     /// ([`HologramConfig::incremental`]).
     pub field_updates: FieldUpdates,
+    /// Viewers added while running ([`RunningPipeline::add_viewer`]).
+    pub viewers_added: u64,
+    /// Viewers removed while running ([`RunningPipeline::remove_viewer`]).
+    pub viewers_removed: u64,
 }
 
 /// A started pipeline.
@@ -420,7 +629,7 @@ pub struct RunningPipeline {
     frames: Vec<Pool<FrameMsg>>,
     live_sources: Arc<AtomicUsize>,
     reacquired: Arc<Vec<AtomicU64>>,
-    positions: Vec<Arc<SharedPosition>>,
+    viewers: ViewerSlots,
     fusion_skipped: Arc<AtomicU64>,
     started: Instant,
 }
@@ -445,11 +654,23 @@ impl RunningPipeline {
                 config.grouping.offsets_us.len()
             )));
         }
-        if outputs.len() != config.viewers.len() {
+        let slot_count = config.viewers.len() + config.idle_slots;
+        if outputs.len() != slot_count {
             return Err(PipelineError::Config(format!(
-                "{} viewers but {} SLM outputs",
+                "{} viewers and {} idle slots but {} SLM outputs",
                 config.viewers.len(),
+                config.idle_slots,
                 outputs.len()
+            )));
+        }
+        if let Some(k) = config
+            .viewers
+            .iter()
+            .position(|v| !v.position_m.is_finite())
+        {
+            return Err(PipelineError::Config(format!(
+                "viewer {k}: position {} m is not finite",
+                config.viewers[k].position_m
             )));
         }
         let h = &config.hologram;
@@ -538,7 +759,10 @@ impl RunningPipeline {
         let mut frames = Vec::new();
         let mut fuse_out = Vec::new();
         let mut viewer_links = Vec::new();
-        for k in 0..config.viewers.len() {
+        let slots: Vec<Arc<ViewerSlot>> = (0..slot_count)
+            .map(|k| Arc::new(ViewerSlot::new(config.viewers.get(k).map(|v| v.position_m))))
+            .collect();
+        for k in 0..slot_count {
             let pool = Pool::new(depth_q + 4, depth_q + 4, make_cloud);
             let link = Link::<Pooled<FusedCloud>>::new(format!("cgh-{k}"), depth_q);
             clouds.push(pool.clone());
@@ -626,6 +850,7 @@ impl RunningPipeline {
                 fuser,
                 own: clouds[0].clone(),
                 out: fuse_out,
+                slots: slots.clone(),
                 tap: Arc::clone(&tap),
                 counters: Arc::clone(&cgh),
                 skipped: Arc::clone(&fusion_skipped),
@@ -645,8 +870,13 @@ impl RunningPipeline {
             config.cgh_helper_threads
         };
         let mut display_links = Vec::new();
-        let mut positions = Vec::new();
-        for (k, (viewer, link)) in config.viewers.iter().zip(viewer_links).enumerate() {
+        for (k, link) in viewer_links.into_iter().enumerate() {
+            // An idle slot's viewer looks with world up +z (the rig files' convention) once one
+            // is added there.
+            let viewer = config.viewers.get(k).cloned().unwrap_or(ViewerConfig {
+                position_m: glam::DVec3::ZERO,
+                up: glam::DVec3::Z,
+            });
             let (g, planes) = (
                 config.hologram.geometry,
                 config.hologram.wavelengths_m.len(),
@@ -663,12 +893,10 @@ impl RunningPipeline {
             frames.push(frame_pool.clone());
             let out = Link::<Pooled<FrameMsg>>::new(format!("display-{k}"), depth_q);
             display_links.push(Arc::clone(&out));
-            let position = Arc::new(SharedPosition::default());
-            position.store(viewer.position_m);
-            positions.push(Arc::clone(&position));
             let stage = CghStage {
-                worker: HologramWorker::new(viewer.clone(), config.hologram.clone(), budget),
-                position,
+                worker: HologramWorker::new(viewer, config.hologram.clone(), budget),
+                slot: Arc::clone(&slots[k]),
+                generation: slots[k].generation.load(Ordering::Acquire),
                 index: k,
                 frames: frame_pool,
                 out,
@@ -687,6 +915,10 @@ impl RunningPipeline {
             runtime.spawn_stage(&format!("display-{k}"), link, DisplayStage { output })?;
         }
 
+        let viewers = ViewerSlots {
+            slots: Arc::new(slots),
+            counters: Arc::clone(&cgh),
+        };
         Ok(Self {
             runtime,
             group,
@@ -697,7 +929,7 @@ impl RunningPipeline {
             frames,
             live_sources,
             reacquired,
-            positions,
+            viewers,
             fusion_skipped,
             started: Instant::now(),
         })
@@ -735,34 +967,45 @@ impl RunningPipeline {
                 points_added: c.points_added.load(Ordering::Relaxed),
                 points_removed: c.points_removed.load(Ordering::Relaxed),
             },
+            viewers_added: c.viewers_added.load(Ordering::Relaxed),
+            viewers_removed: c.viewers_removed.load(Ordering::Relaxed),
         }
     }
 
-    /// Move viewer `k` to `position_m` (world metres, finite) while the pipeline runs: its CGH
-    /// stage uses it from its next hologram on.
+    /// Move the viewer in slot `k` to `position_m` (world metres); see
+    /// [`ViewerSlots::set_position`].
     pub fn set_viewer_position(
         &self,
         k: usize,
         position_m: glam::DVec3,
-    ) -> Result<(), PipelineError> {
-        let Some(p) = self.positions.get(k) else {
-            return Err(PipelineError::Config(format!(
-                "viewer {k}: the pipeline has {} viewers",
-                self.positions.len()
-            )));
-        };
-        if !position_m.is_finite() {
-            return Err(PipelineError::Config(format!(
-                "viewer {k}: position {position_m} m is not finite"
-            )));
-        }
-        p.store(position_m);
-        Ok(())
+    ) -> Result<(), ViewerError> {
+        self.viewers.set_position(k, position_m)
     }
 
-    /// Viewers the pipeline computes holograms for.
+    /// Put a viewer into the first idle slot; see [`ViewerSlots::add`].
+    pub fn add_viewer(&self, position_m: glam::DVec3) -> Result<usize, ViewerError> {
+        self.viewers.add(position_m)
+    }
+
+    /// Make slot `k` idle; see [`ViewerSlots::remove`].
+    pub fn remove_viewer(&self, k: usize) -> Result<(), ViewerError> {
+        self.viewers.remove(k)
+    }
+
+    /// Every viewer slot; see [`ViewerSlots::list`].
+    pub fn viewers(&self) -> Vec<ViewerSlotInfo> {
+        self.viewers.list()
+    }
+
+    /// Viewers the pipeline computes holograms for now (active slots).
     pub fn viewer_count(&self) -> usize {
-        self.positions.len()
+        self.viewers.active()
+    }
+
+    /// A handle on the viewer slots for another thread (a control endpoint): it adds, moves
+    /// and removes viewers as the methods here do, for as long as the pipeline runs.
+    pub fn viewer_slots(&self) -> ViewerSlots {
+        self.viewers.clone()
     }
 
     /// Holograms computed so far, all viewers (cheap: one atomic load, no allocation).

@@ -254,6 +254,12 @@ impl HologramWorker {
         self.viewer.position_m = position_m;
     }
 
+    /// Start afresh (a new viewer in this worker's slot): the kept fields are forgotten, so the
+    /// next hologram is computed in full, never from the viewer before's points.
+    pub fn reset(&mut self) {
+        self.kept.iter_mut().for_each(IncrementalField::invalidate);
+    }
+
     /// Compute the hologram of `fused` for this viewer into `frame` (one plane per wavelength).
     pub fn render(
         &mut self,

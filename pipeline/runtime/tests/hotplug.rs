@@ -186,6 +186,7 @@ fn an_unplugged_camera_is_missing_from_the_sets_then_reacquired_by_its_hotplug_e
             position_m: DVec3::new(1.0, 0.0, 1.0),
             up: DVec3::Z,
         }],
+        idle_slots: 0,
         queue_depth: 2,
         capture_timeout: Duration::from_millis(50),
         cgh_helper_threads: 1,
