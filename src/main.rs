@@ -4,6 +4,7 @@ mod bench;
 mod calibrate;
 mod cgh_cmd;
 mod check_config;
+mod control;
 mod demo;
 mod devices;
 mod inspect;

@@ -161,7 +161,17 @@ pub fn render(s: &Snapshot) -> String {
         "Frames that arrived after their capture set had left.",
     );
     let _ = writeln!(out, "holorig_late_frames_total {}", g.late);
-    let totals: [(&str, &str, u64); 5] = [
+    let totals: [(&str, &str, u64); 7] = [
+        (
+            "holorig_viewers_added_total",
+            "Viewers added while running (control endpoint).",
+            r.viewers_added,
+        ),
+        (
+            "holorig_viewers_removed_total",
+            "Viewers removed while running (control endpoint).",
+            r.viewers_removed,
+        ),
         (
             "holorig_holograms_total",
             "Holograms computed, all viewers.",

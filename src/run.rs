@@ -59,6 +59,14 @@ pub struct RunArgs {
     /// Seconds between status lines (and sd_notify STATUS updates).
     #[arg(long, default_value_t = 1.0)]
     pub status_interval: f64,
+    /// Serve the viewer control endpoint (add, move, remove viewers) on `unix:PATH` or
+    /// `IP:PORT`.
+    #[arg(long, value_parser = str::parse::<holorig_config::rig::Endpoint>)]
+    pub control: Option<holorig_config::rig::Endpoint>,
+    /// The token every control request must send (`Authorization: Bearer TOKEN`); required
+    /// when `--control` is not a loopback address.
+    #[arg(long, requires = "control")]
+    pub control_token: Option<String>,
 }
 
 /// The SLM outputs `kind` names, one per viewer of `file`.
@@ -200,6 +208,19 @@ pub fn run(args: &RunArgs) -> Result<()> {
     }
     let outs = outputs(&file, args.output, &args.out)?;
     let pipeline = RunningPipeline::start(sources, &extrinsics, outs, &config)?;
+    // The control endpoint drives the viewer slots through their own handle; dropped (its
+    // socket file removed) when run returns.
+    let _control = match &args.control {
+        Some(at) => {
+            let token = args.control_token.clone();
+            let s =
+                crate::control::ControlServer::start(at, token, Box::new(pipeline.viewer_slots()))
+                    .context("--control")?;
+            tracing::info!("control endpoint on {:?}", s.endpoint());
+            Some(s)
+        }
+        None => None,
+    };
     let snapshot: SharedSnapshot = Arc::new(Mutex::new(Snapshot::default()));
     let _server = if args.no_metrics {
         None
