@@ -79,13 +79,6 @@ pub fn check_supported(rig: &Rig) -> Result<()> {
             "the live pipeline computes the CGH on the CPU only (the GPU CGH runs in `holorig bench cgh --gpu`)",
         ));
     }
-    if rig.control.enabled {
-        return Err(at(
-            rig,
-            "control.enabled",
-            "`holorig run` does not serve the control endpoint yet: set enabled = false",
-        ));
-    }
     Ok(())
 }
 
@@ -183,6 +176,8 @@ pub fn prepare(rig: &Rig) -> Result<Prepared> {
     let mut p = prepare_plan(&file, &plan, frame_limit)?;
     let c = &mut p.config;
     c.capture_timeout = Duration::from_micros(rig.pipeline.capture_timeout_us);
+    // SLMs beyond the viewers start idle: slots for viewers added through the control endpoint.
+    c.idle_slots = rig.slms.len().saturating_sub(rig.viewers.len());
     if rig.pipeline.threads > 0 {
         // The CGH's pool works beside the per-viewer stage threads (its 0 would mean cores - 1).
         c.fusion_threads = rig.pipeline.threads;
@@ -274,7 +269,7 @@ pub fn slm_geometry(rig: &Rig) -> SlmGeometry {
     }
 }
 
-/// The SLM outputs of `[[slms]]`, one per viewer in viewer order.
+/// The SLM outputs of `[[slms]]`: one per viewer in viewer order, then the idle slots'.
 pub fn slm_outputs(rig: &Rig) -> Result<Vec<Box<dyn SlmOutput>>> {
     rig.slms
         .iter()
@@ -551,10 +546,6 @@ mod tests {
             (
                 "[cgh]\ncull = \"occlusion\"\n",
                 "/rigs/t.toml:2:8: cgh.cull",
-            ),
-            (
-                "[control]\nenabled = true\n",
-                "/rigs/t.toml:2:11: control.enabled",
             ),
         ] {
             let rig = Rig::parse(text, p).expect("valid");

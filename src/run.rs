@@ -46,6 +46,14 @@ pub struct RunArgs {
     /// Seconds between status lines (and sd_notify STATUS updates).
     #[arg(long, default_value_t = 1.0)]
     pub status_interval: f64,
+    /// Serve the viewer control endpoint (add, move, remove viewers) on `unix:PATH` or
+    /// `IP:PORT`.
+    #[arg(long, value_parser = str::parse::<holorig_config::rig::Endpoint>)]
+    pub control: Option<holorig_config::rig::Endpoint>,
+    /// The token every control request must send (`Authorization: Bearer TOKEN`); required
+    /// when `--control` is not a loopback address.
+    #[arg(long, requires = "control")]
+    pub control_token: Option<String>,
 }
 
 /// The tracing level of a rig file's level.
@@ -153,8 +161,16 @@ fn reload(args: &RunArgs, running: &mut Rig, live: &mut Live<'_>) -> Result<Relo
             if let Some(p) = v.position_m
                 && running.viewers[k].position_m != Some(p)
             {
-                live.pipeline.set_viewer_position(k, DVec3::from_array(p))?;
-                running.viewers[k].position_m = Some(p);
+                // A viewer removed through the control endpoint stays removed: its slot is
+                // idle, and the file's position waits for the next restart.
+                match live.pipeline.set_viewer_position(k, DVec3::from_array(p)) {
+                    Ok(()) => running.viewers[k].position_m = Some(p),
+                    Err(e) => {
+                        let moved = format!("viewer {k} moved");
+                        r.applied.retain(|a| !a.starts_with(&moved));
+                        r.applied.push(format!("viewer {k} not moved: {e}"));
+                    }
+                }
             }
         }
     }
@@ -245,6 +261,27 @@ pub fn run(args: &RunArgs) -> Result<()> {
     }
     let outs = rig_run::slm_outputs(&rig)?;
     let pipeline = RunningPipeline::start(sources, &extrinsics, outs, &config)?;
+    // The control endpoint drives the viewer slots through their own handle; dropped (its
+    // socket file removed) when run returns.
+    // `--control` and `--control-token` override `[control]`.
+    let control_at = args
+        .control
+        .clone()
+        .or_else(|| rig.control.enabled.then(|| rig.control.listen.clone()));
+    let _control = match &control_at {
+        Some(at) => {
+            let token = args
+                .control_token
+                .clone()
+                .or_else(|| rig.control.token.clone());
+            let s =
+                crate::control::ControlServer::start(at, token, Box::new(pipeline.viewer_slots()))
+                    .with_context(|| format!("control endpoint {at:?}"))?;
+            tracing::info!("control endpoint on {:?}", s.endpoint());
+            Some(s)
+        }
+        None => None,
+    };
     let snapshot: SharedSnapshot = Arc::new(Mutex::new(Snapshot::default()));
     let metrics_addr = args.metrics_addr.unwrap_or(rig.metrics.listen);
     let _server = if args.no_metrics || !rig.metrics.enabled {
