@@ -7,10 +7,13 @@
 //!   real distortion model and colour at 720p.
 //! - [`target`]: a box with images on its faces (the calibration target), rendered by both cameras.
 //! - [`noise`]: the Azure Kinect-like depth noise model and its sources.
+//! - [`faults`]: fault injection: a source or SLM output that stops, stalls, sends garbage,
+//!   restarts its clock, disappears, blocks or panics on a schedule.
 //!
 //! Seeded and deterministic: the same seed gives the same bytes, whatever the thread timing.
 
 pub mod device;
+pub mod faults;
 pub mod geometry;
 pub mod noise;
 pub mod rig;

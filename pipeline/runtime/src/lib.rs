@@ -8,8 +8,10 @@
 //! The stages, in order: capture sets grouped by device time ([`group`]), unprojection and
 //! merging into one world-frame cloud ([`fuse`]), and per viewer the mapping into its hologram
 //! frame with back-face selection and obliquity weighting, the Fresnel CGH and phase-only
-//! encoding ([`viewer`]). [`rig`] wires them between RGB-D sources and SLM outputs.
+//! encoding ([`viewer`]). [`rig`] wires them between RGB-D sources and SLM outputs; [`camera`] runs each source's thread,
+//! surviving its faults.
 
+pub mod camera;
 pub mod clock;
 pub mod drift;
 pub mod fuse;

@@ -101,6 +101,8 @@ pub struct StageMetrics {
     pub processed: AtomicU64,
     /// Items that failed (counted, logged, skipped).
     pub errors: AtomicU64,
+    /// Panics caught while processing an item (the stage was restarted each time).
+    pub panics: AtomicU64,
     /// Items this stage discarded on purpose (e.g. incomplete capture sets, late frames).
     pub discarded: AtomicU64,
     /// Time spent processing one item.
@@ -118,6 +120,23 @@ impl StageMetrics {
     /// Read a counter.
     pub fn get(counter: &AtomicU64) -> u64 {
         counter.load(Ordering::Relaxed)
+    }
+}
+
+/// Whether the `count`th occurrence of a recurring fault is logged: the first three, then the
+/// powers of two, so a fault that repeats every frame cannot flood the log.
+pub fn should_log(count: u64) -> bool {
+    count <= 3 || count.is_power_of_two()
+}
+
+/// The message of a caught panic's payload (`panic!` with a literal or a formatted string).
+pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> &str {
+    if let Some(s) = payload.downcast_ref::<&str>() {
+        s
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        s
+    } else {
+        "(no message)"
     }
 }
 

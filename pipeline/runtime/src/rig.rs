@@ -1,11 +1,11 @@
 //! The whole chain wired up: sources -> capture sets -> fusion -> per viewer (map, cull,
 //! weight, CGH, encode) -> SLM outputs, each stage on its own thread.
 
+use crate::camera::{CameraCounters, CameraFaults, CameraThread};
 use crate::clock::{ClockError, ClockEstimate};
 use crate::fuse::{CameraModel, FusedCloud, Fuser, FusionConfig};
 use crate::group::{CaptureMsg, CaptureSet, GroupStats, Grouper, GroupingConfig};
 use crate::link::Link;
-use crate::metrics::StageMetrics;
 use crate::runtime::{Runtime, Stage, StageError, StageReport, Timed};
 use crate::viewer::{FieldUpdates, HologramConfig, HologramWorker, ViewerConfig};
 use holorig_core::capture::{Capture, ColorImage, DepthImage};
@@ -402,12 +402,21 @@ pub struct PipelineReport {
     pub clock: Option<Result<ClockEstimate, ClockError>>,
     /// Per camera: times its device was reacquired after it was lost.
     pub reacquired: Vec<u64>,
+    /// Per camera: its faults (errors, timeouts, rejected captures, stalls, restarts,
+    /// reacquisitions).
+    pub cameras: Vec<CameraFaults>,
+    /// Threads still running at the stop deadline, left detached (empty while running and
+    /// after a clean stop).
+    pub stuck_threads: Vec<String>,
     /// Capture sets not fused because no camera saw a change ([`FusionConfig::change`]).
     pub fusion_sets_skipped: u64,
     /// How the hologram planes' fields were brought up to date, all viewers
     /// ([`HologramConfig::incremental`]).
     pub field_updates: FieldUpdates,
 }
+
+/// How long stopping waits for the threads by default.
+pub const DEFAULT_STOP_DEADLINE: Duration = Duration::from_secs(3);
 
 /// A started pipeline.
 pub struct RunningPipeline {
@@ -419,7 +428,8 @@ pub struct RunningPipeline {
     clouds: Vec<Pool<FusedCloud>>,
     frames: Vec<Pool<FrameMsg>>,
     live_sources: Arc<AtomicUsize>,
-    reacquired: Arc<Vec<AtomicU64>>,
+    cameras: Vec<Arc<CameraCounters>>,
+    stop_deadline: Duration,
     positions: Vec<Arc<SharedPosition>>,
     fusion_skipped: Arc<AtomicU64>,
     started: Instant,
@@ -524,7 +534,7 @@ impl RunningPipeline {
             cloud: Mutex::new((0, PointCloud::with_capacity(config.fusion.point_budget))),
         });
         let live_sources = Arc::new(AtomicUsize::new(n));
-        let reacquired: Arc<Vec<AtomicU64>> = Arc::new((0..n).map(|_| AtomicU64::new(0)).collect());
+        let cameras: Vec<Arc<CameraCounters>> = (0..n).map(|_| Arc::default()).collect();
 
         // Clouds and frames are made at their working size too (the fused cloud never exceeds
         // the point budget).
@@ -560,45 +570,17 @@ impl RunningPipeline {
             )));
         }
         holorig_core::source::start_all(&mut sources, &order)?;
-        for (k, mut source) in sources.into_iter().enumerate() {
-            let pool = captures.clone();
-            let link = Arc::clone(&capture_link);
-            let live = Arc::clone(&live_sources);
-            let reacquired = Arc::clone(&reacquired);
-            let timeout = config.capture_timeout;
+        for (k, source) in sources.into_iter().enumerate() {
+            let camera = CameraThread {
+                index: k,
+                pool: captures.clone(),
+                link: Arc::clone(&capture_link),
+                live: Arc::clone(&live_sources),
+                counters: Arc::clone(&cameras[k]),
+                timeout: config.capture_timeout,
+            };
             runtime.spawn_thread(&format!("camera-{k}"), move |stop, m| {
-                while !stop.load(Ordering::Acquire) {
-                    let mut buf = pool.get();
-                    let t0 = Instant::now();
-                    let got = source.next_capture(timeout, &mut buf);
-                    reacquired[k].store(source.reacquired(), Ordering::Relaxed);
-                    match got {
-                        Ok(()) => {
-                            buf.camera_index = k;
-                            let arrived = Instant::now();
-                            m.process_time.record(arrived - t0);
-                            StageMetrics::add(&m.processed, 1);
-                            link.push(CaptureMsg {
-                                capture: buf,
-                                arrived,
-                            });
-                        }
-                        Err(SourceError::Timeout { .. }) => {}
-                        Err(SourceError::EndOfStream { .. }) => break,
-                        Err(e) => {
-                            StageMetrics::add(&m.errors, 1);
-                            if StageMetrics::get(&m.errors) <= 3 {
-                                eprintln!("holorig: camera {k}: {e}");
-                            }
-                            std::thread::sleep(Duration::from_millis(10));
-                        }
-                    }
-                }
-                let _ = source.stop();
-                // The last source to end closes the grouper's input.
-                if live.fetch_sub(1, Ordering::AcqRel) == 1 {
-                    link.close();
-                }
+                camera.run(source, &stop, &m)
             })?;
         }
 
@@ -696,7 +678,8 @@ impl RunningPipeline {
             clouds,
             frames,
             live_sources,
-            reacquired,
+            cameras,
+            stop_deadline: DEFAULT_STOP_DEADLINE,
             positions,
             fusion_skipped,
             started: Instant::now(),
@@ -722,11 +705,9 @@ impl RunningPipeline {
             fused_points: c.fused_points.load(Ordering::Relaxed),
             elapsed_s: self.started.elapsed().as_secs_f64(),
             clock: self.group.clock.lock().ok().and_then(|c| c.clone()),
-            reacquired: self
-                .reacquired
-                .iter()
-                .map(|r| r.load(Ordering::Relaxed))
-                .collect(),
+            reacquired: self.cameras.iter().map(|c| c.load().reacquired).collect(),
+            cameras: self.cameras.iter().map(|c| c.load()).collect(),
+            stuck_threads: Vec::new(),
             fusion_sets_skipped: self.fusion_skipped.load(Ordering::Relaxed),
             field_updates: FieldUpdates {
                 unchanged: c.fields_unchanged.load(Ordering::Relaxed),
@@ -784,7 +765,16 @@ impl RunningPipeline {
         self.live_sources.load(Ordering::Acquire) == 0 && self.runtime.is_finished()
     }
 
-    /// Stop now: every thread is asked to stop and joined; frames in flight are dropped.
+    /// How long [`RunningPipeline::stop`] and [`RunningPipeline::wait`] wait for the threads
+    /// once asked to stop (default [`DEFAULT_STOP_DEADLINE`]); threads stuck past it (in an SLM
+    /// output or a source that does not return) are left detached and named in
+    /// [`PipelineReport::stuck_threads`].
+    pub fn set_stop_deadline(&mut self, deadline: Duration) {
+        self.stop_deadline = deadline;
+    }
+
+    /// Stop now: every thread is asked to stop and joined (within the stop deadline); frames
+    /// in flight are dropped.
     pub fn stop(mut self) -> Result<PipelineReport, PipelineError> {
         self.runtime.request_stop();
         self.finish()
@@ -803,13 +793,15 @@ impl RunningPipeline {
     }
 
     fn finish(&mut self) -> Result<PipelineReport, PipelineError> {
-        let panicked = self.runtime.join();
-        if !panicked.is_empty() {
+        let joined = self.runtime.join_within(self.stop_deadline);
+        if !joined.panicked.is_empty() {
             return Err(PipelineError::Config(format!(
                 "stage threads panicked: {}",
-                panicked.join(", ")
+                joined.panicked.join(", ")
             )));
         }
-        Ok(self.report())
+        let mut report = self.report();
+        report.stuck_threads = joined.stuck;
+        Ok(report)
     }
 }

@@ -1,9 +1,12 @@
 //! Stage threads: a tiny task trait with no-op lifecycle defaults, a runner that pops from the
 //! stage's input link, times every item, and shuts down cleanly on request or when its input
-//! is finished, joining every thread.
+//! is finished, joining every thread (within a deadline: a thread stuck in a device call is
+//! named and left behind). A panic while processing an item is caught, logged and counted, and
+//! the stage restarted ([`Stage::restart`]) before the next item.
 
 use crate::link::{Link, LinkStats};
-use crate::metrics::StageMetrics;
+use crate::metrics::{StageMetrics, panic_message, should_log};
+use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
@@ -36,6 +39,11 @@ pub trait Stage: Send + 'static {
     /// Called when no item arrived for a while (for time-outs).
     fn idle(&mut self) {}
 
+    /// Called after `process` panicked (the panic is caught, logged and counted), before the
+    /// next item: reset whatever state the interrupted item may have left half-changed.
+    /// Default: nothing to reset.
+    fn restart(&mut self) {}
+
     /// Called once when the stage ends; close the output links here.
     fn stop(&mut self) {}
 }
@@ -66,6 +74,8 @@ pub struct StageReport {
     pub discarded: u64,
     /// Items that failed.
     pub errors: u64,
+    /// Items whose processing panicked (each caught; the stage restarted and went on).
+    pub panics: u64,
     /// Processing time per item, median and 99th percentile, ms.
     pub process_ms: (f64, f64),
     /// Mean processing time per item, ms.
@@ -136,8 +146,9 @@ impl Runtime {
         let body = move || {
             let record_error = |e: StageError| {
                 StageMetrics::add(&m.errors, 1);
-                if StageMetrics::get(&m.errors) <= 3 {
-                    eprintln!("holorig: stage {stage_name}: {e}");
+                let count = StageMetrics::get(&m.errors);
+                if should_log(count) {
+                    tracing::warn!(stage = %stage_name, errors = count, "{e}");
                 }
                 if let Ok(mut slot) = err_slot.lock() {
                     *slot = Some(e.0);
@@ -146,15 +157,40 @@ impl Runtime {
             if let Err(e) = stage.start() {
                 record_error(e);
             }
+            // Items taken from the input, for naming the one a panic interrupted.
+            let mut item_no = 0u64;
             while !stop.load(Ordering::Acquire) {
                 match link.pop_timeout(idle) {
                     Some(item) => {
                         let origin = item.origin();
                         let t0 = Instant::now();
-                        match stage.process(item) {
-                            Ok(()) => StageMetrics::add(&m.processed, 1),
-                            Err(e) => record_error(e),
+                        // The stage's state may be half-changed by a panic: `restart` is
+                        // where it is put right, hence the assertion.
+                        match std::panic::catch_unwind(AssertUnwindSafe(|| stage.process(item))) {
+                            Ok(Ok(())) => StageMetrics::add(&m.processed, 1),
+                            Ok(Err(e)) => record_error(e),
+                            Err(payload) => {
+                                StageMetrics::add(&m.panics, 1);
+                                let count = StageMetrics::get(&m.panics);
+                                if should_log(count) {
+                                    tracing::error!(
+                                        stage = %stage_name,
+                                        item = item_no,
+                                        panics = count,
+                                        "stage panicked: {}; restarting it",
+                                        panic_message(payload.as_ref())
+                                    );
+                                }
+                                if let Ok(mut slot) = err_slot.lock() {
+                                    *slot = Some(format!(
+                                        "panic at item {item_no}: {}",
+                                        panic_message(payload.as_ref())
+                                    ));
+                                }
+                                stage.restart();
+                            }
                         }
+                        item_no += 1;
                         let t1 = Instant::now();
                         m.process_time.record(t1 - t0);
                         if let Some(o) = origin {
@@ -225,6 +261,7 @@ impl Runtime {
                     queued: link.depth,
                     discarded: StageMetrics::get(&m.discarded),
                     errors: StageMetrics::get(&m.errors),
+                    panics: StageMetrics::get(&m.panics),
                     process_ms: (
                         m.process_time.quantile_ms(0.5),
                         m.process_time.quantile_ms(0.99),
@@ -255,8 +292,29 @@ impl Runtime {
         }
     }
 
-    /// Join every thread (after a stop request, or once the sources have ended). Returns the
-    /// names of threads that panicked.
+    /// Join every thread (after a stop request, or once the sources have ended), waiting no
+    /// longer than `deadline` in all: threads still running then (stuck in a device call that
+    /// does not return) are left detached and named in [`Joined::stuck`].
+    pub fn join_within(&mut self, deadline: Duration) -> Joined {
+        let end = Instant::now() + deadline;
+        let mut joined = Joined::default();
+        for e in &mut self.entries {
+            let Some(h) = e.handle.take() else { continue };
+            while !h.is_finished() && Instant::now() < end {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            if !h.is_finished() {
+                tracing::error!(thread = %e.name, "still running at the stop deadline; left behind");
+                joined.stuck.push(e.name.clone());
+            } else if h.join().is_err() {
+                joined.panicked.push(e.name.clone());
+            }
+        }
+        joined
+    }
+
+    /// Join every thread, waiting for each however long it takes (see
+    /// [`Runtime::join_within`] for a bounded wait). Returns the names of threads that panicked.
     pub fn join(&mut self) -> Vec<String> {
         let mut panicked = Vec::new();
         for e in &mut self.entries {
@@ -270,9 +328,22 @@ impl Runtime {
     }
 }
 
+/// What [`Runtime::join_within`] found.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Joined {
+    /// Threads that ended by panicking.
+    pub panicked: Vec<String>,
+    /// Threads still running at the deadline, left detached.
+    pub stuck: Vec<String>,
+}
+
+/// How long a dropped [`Runtime`] waits for its threads.
+pub const DROP_JOIN_DEADLINE: Duration = Duration::from_secs(5);
+
 impl Drop for Runtime {
     fn drop(&mut self) {
         self.request_stop();
-        self.join();
+        // Bounded: a thread stuck in a device call must not hang whoever drops the runtime.
+        self.join_within(DROP_JOIN_DEADLINE);
     }
 }
