@@ -428,8 +428,9 @@ mod tests {
         );
         assert_eq!(r.restart, vec!["fusion", "pipeline"]);
         // A viewer fewer (and its SLM): the viewers need a restart, nothing moves.
-        let cut = base.rfind("[[viewers]]").unwrap();
-        let slm = base.rfind("[[slms]]").unwrap();
+        // (Whole-line headers: the comments name the sections too.)
+        let cut = base.rfind("\n[[viewers]]\n").unwrap() + 1;
+        let slm = base.rfind("\n[[slms]]\n").unwrap() + 1;
         let fewer = format!(
             "{}{}",
             &base[..cut],

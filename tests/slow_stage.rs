@@ -50,11 +50,26 @@ fn a_slow_output_drops_frames_and_memory_stays_bounded() {
         .collect();
     let pipeline =
         RunningPipeline::start(rig.sources(), &rig.extrinsics(), outputs, &config).expect("start");
+    let t0 = std::time::Instant::now();
     let pools_early = {
         std::thread::sleep(Duration::from_secs(2));
         pipeline.pool_stats()
     };
-    std::thread::sleep(Duration::from_secs(3));
+    // At least 5 s, and until the fusion has done 10 sets (a loaded machine fuses slower; the
+    // display's rate does not depend on it).
+    let fused = |p: &RunningPipeline| {
+        p.report()
+            .stages
+            .iter()
+            .find(|s| s.name == "fuse")
+            .map_or(0, |s| s.processed)
+    };
+    while t0.elapsed() < Duration::from_secs(5)
+        || (fused(&pipeline) < 10 && t0.elapsed() < Duration::from_secs(120))
+    {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let elapsed_s = t0.elapsed().as_secs_f64();
     let pools = pipeline.pool_stats();
     let report = pipeline.stop().expect("clean stop: every thread joined");
 
@@ -75,8 +90,8 @@ fn a_slow_output_drops_frames_and_memory_stays_bounded() {
             "display-{k} dropped nothing: {display:?}"
         );
         assert!(
-            display.processed <= 22,
-            "display-{k} cannot show more than 4 frames a second: {display:?}"
+            display.processed as f64 <= 4.0 * elapsed_s + 2.0,
+            "display-{k} cannot show more than 4 frames a second ({elapsed_s:.1} s): {display:?}"
         );
         // Upstream ran ahead of the display and was never held back by it: every hologram
         // reached the display's link, and what the display could not show was dropped there

@@ -49,6 +49,7 @@ fn one_minute_soak_stays_flat() {
     assert_eq!(s["pools_at_warmup"], s["pools_at_end"], "{text}");
     assert!(num("rss_end_over_start") < 1.05, "{text}");
     assert!(num("rss_slope_mib_per_min") < 24.0, "{text}");
+    assert!(num("rss_growth_second_half_mib") < 32.0, "{text}");
     // Queues: bounded, and every item a stage received was processed, failed, dropped or is
     // still queued once the pipeline stopped (nothing lost between stages).
     assert_eq!(s["queues_over_capacity"], serde_json::json!([]), "{text}");

@@ -326,6 +326,10 @@ pub fn run(args: &Args) -> Result<()> {
     let rss_start = ys[0];
     let rss_end = ys[ys.len() - 1];
     let rss_max = ys.iter().copied().fold(f64::MIN, f64::max);
+    // Buffers reach their high-water marks in steps early on (pages first touched, scratch
+    // grown for a larger set), so the second half shows whether memory is still climbing.
+    let rss_half = ys[ys.len() / 2];
+    let rss_growth_second_half = rss_end - rss_half;
     let (w0, wn) = (&windows[0], &windows[windows.len() - 1]);
     let worst_unaccounted = samples.iter().map(|s| s.unaccounted).max().unwrap_or(0);
     // After the stop every thread is joined: every item received is accounted for exactly.
@@ -379,7 +383,8 @@ pub fn run(args: &Args) -> Result<()> {
     writeln!(
         md,
         "- resident memory: {rss_start:.1} MiB after the warm-up, {rss_end:.1} MiB at the end \
-         (ratio {:.3}), at most {rss_max:.1} MiB; least-squares slope {rss_slope:+.2} MiB/min",
+         (ratio {:.3}), at most {rss_max:.1} MiB; least-squares slope {rss_slope:+.2} MiB/min; \
+         {rss_growth_second_half:+.1} MiB over the second half of the run",
         rss_end / rss_start
     )?;
     writeln!(
@@ -424,6 +429,7 @@ pub fn run(args: &Args) -> Result<()> {
         "rss_max_mib": rss_max,
         "rss_end_over_start": rss_end / rss_start,
         "rss_slope_mib_per_min": rss_slope,
+        "rss_growth_second_half_mib": rss_growth_second_half,
         "p99_ms_first_window": w0.p99_ms,
         "p99_ms_last_window": wn.p99_ms,
         "p99_ms_worst_window": windows.iter().map(|w| w.p99_ms).fold(0.0, f64::max),
