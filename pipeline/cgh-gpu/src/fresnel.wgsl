@@ -5,6 +5,10 @@
 // complex product per point. The zone is the product of the column and row ranges, so a table
 // entry outside it is zero.
 //
+// A workgroup loops only over the points whose zone meets its tile, binned on the CPU (lib.rs,
+// `HostTables`): first the entry's `full` records, whose zones meet every tile (all of them with
+// the full zone), taken straight from `points`, then its tile's list of record indices.
+//
 // Phases arrive reduced by the CPU in f64 (see lib.rs, `PointRecord`): for an integer pixel offset
 // d from the point's reference pixel, cycles = alpha d^2 + beta d + gamma. alpha d^2 is the large
 // term (thousands of cycles over a full-zone hologram), so it is taken exactly: alpha_hi has 12
@@ -31,10 +35,13 @@ struct Point {
 }
 
 struct Batch {
+    // First record of the entry; its first `full` records meet every tile.
     offset: u32,
-    count: u32,
+    full: u32,
+    // Index in `lists` of the entry's tile table: tile t's list is lists[lists[tiles + t]] up to
+    // lists[lists[tiles + t + 1]] (exclusive), tiles row-major.
+    tiles: u32,
     pad0: u32,
-    pad1: u32,
 }
 
 struct Params {
@@ -47,7 +54,8 @@ struct Params {
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> batches: array<Batch>;
 @group(0) @binding(2) var<storage, read> points: array<Point>;
-@group(0) @binding(3) var<storage, read_write> field: array<vec2<f32>>;
+@group(0) @binding(3) var<storage, read> lists: array<u32>;
+@group(0) @binding(4) var<storage, read_write> field: array<vec2<f32>>;
 
 const TILE: u32 = 16u;
 const CHUNK: u32 = 64u;
@@ -56,8 +64,8 @@ const PI2: f32 = 6.283185307179586;
 
 var<workgroup> xs: array<vec2<f32>, 1024>;
 var<workgroup> ys: array<vec2<f32>, 1024>;
-// Per point of the chunk: whether its zone meets this tile (most do not, with the Nyquist zone).
-var<workgroup> live: array<u32, 64>;
+// Record index of each point of the chunk.
+var<workgroup> chunk: array<u32, 64>;
 
 // (cos, sin) of 2 pi t for |t| <= a few cycles: quadrant reduction, then Taylor series on
 // [-pi/4, pi/4] (errors below 4e-7), independent of the driver's own sin/cos precision.
@@ -101,28 +109,28 @@ fn fresnel(
     let batch = batches[wg.z];
     let tu0 = wg.x * TILE;
     let tv0 = wg.y * TILE;
+    let tile = batch.tiles + wg.y * ((params.width + TILE - 1u) / TILE) + wg.x;
+    let list0 = lists[tile];
+    let total = batch.full + (lists[tile + 1u] - list0);
     var acc = vec2<f32>(0.0, 0.0);
-    for (var base = 0u; base < batch.count; base += CHUNK) {
-        let n = min(CHUNK, batch.count - base);
-        if (li < CHUNK) {
-            var hit = 0u;
-            if (li < n) {
-                let p = points[batch.offset + base + li];
-                if (p.u0 < tu0 + TILE && p.u1 > tu0 && p.v0 < tv0 + TILE && p.v1 > tv0) {
-                    hit = 1u;
-                }
+    for (var base = 0u; base < total; base += CHUNK) {
+        let n = min(CHUNK, total - base);
+        if (li < n) {
+            let k = base + li;
+            if (k < batch.full) {
+                chunk[li] = batch.offset + k;
+            } else {
+                chunk[li] = lists[list0 + k - batch.full];
             }
-            live[li] = hit;
         }
-        // The fill below skips the points that miss the tile (no record load, no cis).
         workgroupBarrier();
         for (var k = li; k < CHUNK * TILE; k += THREADS) {
             let j = k / TILE;
             let c = k % TILE;
             var xv = vec2<f32>(0.0, 0.0);
             var yv = vec2<f32>(0.0, 0.0);
-            if (j < n && live[j] != 0u) {
-                let p = points[batch.offset + base + j];
+            if (j < n) {
+                let p = points[chunk[j]];
                 let u = tu0 + c;
                 let v = tv0 + c;
                 if (u >= p.u0 && u < p.u1) {
@@ -137,9 +145,6 @@ fn fresnel(
         }
         workgroupBarrier();
         for (var j = 0u; j < n; j++) {
-            if (live[j] == 0u) {
-                continue;
-            }
             let x = xs[j * TILE + lid.x];
             let y = ys[j * TILE + lid.y];
             acc += vec2<f32>(x.x * y.x - x.y * y.y, x.x * y.y + x.y * y.x);

@@ -5,6 +5,7 @@
 //!   one the SLM window opens; [`GpuCgh::new`] takes its device and queue.
 //! * [`GpuCgh`]: the fast exact Fresnel sum of holorig-cgh (paper eq. 8, Nyquist or full zone),
 //!   batched over viewers x wavelengths in one dispatch, the field kept in a [`wgpu::Buffer`];
+//!   each 16 x 16 pixel tile sums only the points whose zone box meets it (binned on the CPU);
 //!   phase-only encoding to 8-bit levels on the GPU ([`GpuCgh::encode_phase`]) with the
 //!   [`PhaseLut`] of each wavelength, copied into the caller's texture without a trip through host
 //!   memory ([`GpuCgh::copy_levels_to_texture`]), or read back ([`GpuCgh::read_field`],
@@ -23,6 +24,9 @@
 //! fields. Batch entry `b = view * wavelengths + colour`.
 
 #![warn(missing_docs)]
+
+#[cfg(test)]
+mod alloc_tests;
 
 use std::time::Instant;
 
@@ -263,8 +267,9 @@ struct Layout {
 /// The GPU CGH on a caller's device: the fast exact Fresnel sum batched over views and
 /// wavelengths, phase encoding, and the outputs as GPU buffers.
 ///
-/// Device buffers and bind groups are reused: a call with no more points and no larger batch than
-/// an earlier one allocates no GPU memory (the host side still builds small per-call tables).
+/// Device buffers, bind groups and the host staging vectors are reused: a call with no more
+/// points, tile-list entries and batch entries than an earlier one allocates nothing of ours,
+/// on the host or the GPU (wgpu's own bookkeeping per submit aside).
 pub struct GpuCgh {
     device: wgpu::Device,
     queue: wgpu::Queue,
@@ -274,14 +279,15 @@ pub struct GpuCgh {
     encode_params: wgpu::Buffer,
     batches: Grow,
     points: Grow,
+    lists: Grow,
     field: Grow,
     luts: Grow,
     levels: Grow,
     staging: Grow,
     fresnel_bind: Option<wgpu::BindGroup>,
     encode_bind: Option<wgpu::BindGroup>,
-    records: Vec<u8>,
-    batch_words: Vec<u8>,
+    host: HostTables,
+    lut_bytes: Vec<u8>,
     layout: Option<Layout>,
     encoded: bool,
 }
@@ -355,6 +361,15 @@ fn reduce_cycles(t: f64) -> f64 {
     t - t.round()
 }
 
+/// Four words as the 16 little-endian bytes of a uniform block.
+fn le_block(words: [u32; 4]) -> [u8; 16] {
+    let mut b = [0; 16];
+    for (c, w) in b.chunks_exact_mut(4).zip(words) {
+        c.copy_from_slice(&w.to_le_bytes());
+    }
+    b
+}
+
 fn le_words(words: &[u32], out: &mut Vec<u8>) {
     out.clear();
     for w in words {
@@ -365,6 +380,139 @@ fn le_words(words: &[u32], out: &mut Vec<u8>) {
 /// Bytes of one encoded row in the levels buffer: the width, padded for texture copies.
 fn row_bytes(width: u32) -> u32 {
     width.next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
+}
+
+/// The host side of a batch, built per [`GpuCgh::compute`] into vectors kept between calls (they
+/// only grow), so that the steady state allocates nothing.
+///
+/// Per entry, its records are laid out with the points whose zone meets every tile first (the
+/// `full` ones: every tile takes them, no list needed; with [`Zone::Full`] that is all of them),
+/// then the others, each listed in the tile lists of the tiles its zone box meets: a counting
+/// sort, `lists[tiles + t] .. lists[tiles + t + 1]` the range of tile t's record indices.
+#[derive(Default)]
+struct HostTables {
+    /// Point records (fresnel.wgsl's `Point`), every entry's, the full ones of each entry first.
+    records: Vec<u8>,
+    /// The entry's records whose zone misses some tile, before they are appended to `records`.
+    partial: Vec<u8>,
+    /// Tile range (tu0, tu1, tv0, tv1), end exclusive, of each of `partial`'s records.
+    boxes: Vec<[u32; 4]>,
+    /// Per entry: first record, full records, start of its tile table in `lists`, 0.
+    table: Vec<u32>,
+    /// Per entry: `tiles + 1` list starts (absolute indices into `lists`), then the lists.
+    lists: Vec<u32>,
+    /// Next free slot of each tile's list during the counting sort.
+    cursor: Vec<u32>,
+    /// Little-endian bytes of `table` or `lists` on their way to the GPU.
+    bytes: Vec<u8>,
+}
+
+impl HostTables {
+    /// Reduces every entry's points (f64) into records and bins them into tile lists, refusing
+    /// lists of more than `allowed` bytes ([`GpuError::TooLarge`]) before they are made.
+    fn stage(
+        &mut self,
+        views: &[&[CghPoint]],
+        geom: &HologramGeometry,
+        wavelengths_m: &[f64],
+        zone: Zone,
+        allowed: u64,
+        stats: &mut GpuStats,
+    ) -> Result<(), GpuError> {
+        let (tx, ty) = (geom.width.div_ceil(TILE), geom.height.div_ceil(TILE));
+        let tiles = (tx * ty) as usize;
+        self.records.clear();
+        self.table.clear();
+        self.lists.clear();
+        for (view, pts) in views.iter().enumerate() {
+            for &lambda in wavelengths_m {
+                let first = self.records.len() / RECORD_BYTES;
+                self.partial.clear();
+                self.boxes.clear();
+                stats.cgh.points += pts.len();
+                for (index, pt) in pts.iter().enumerate() {
+                    let Some(zb) = fresnel_zone_box(pt, geom, lambda, zone) else {
+                        stats.cgh.skipped_outside += 1;
+                        continue;
+                    };
+                    let ((u0, u1), (v0, v1)) = zb;
+                    // Tiles met by [u0, u1) x [v0, v1): the kernel's old per-tile test.
+                    let span = |lo: usize, hi: usize, n: u32| {
+                        let a = (lo as u64 / u64::from(TILE)).min(u64::from(n)) as u32;
+                        let b = (hi as u64).div_ceil(u64::from(TILE)).min(u64::from(n)) as u32;
+                        (a, b.max(a))
+                    };
+                    let (tu0, tu1) = span(u0, u1, tx);
+                    let (tv0, tv1) = span(v0, v1, ty);
+                    let full = tu0 == 0 && tu1 == tx && tv0 == 0 && tv1 == ty;
+                    let out = if full {
+                        &mut self.records
+                    } else {
+                        self.boxes.push([tu0, tu1, tv0, tv1]);
+                        &mut self.partial
+                    };
+                    push_record(out, pt, geom, lambda, zb)
+                        .ok_or(GpuError::PointTooFar { view, index })?;
+                    stats.cgh.point_pixels += ((u1 - u0) * (v1 - v0)) as u64;
+                }
+                let full = self.records.len() / RECORD_BYTES - first;
+                let start = self.lists.len();
+                self.table
+                    .extend_from_slice(&[first as u32, full as u32, start as u32, 0]);
+                self.records.extend_from_slice(&self.partial);
+                self.bin(first + full, start, tiles, tx, allowed)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The tile lists of the entry's partial records (`boxes`, record indices from `first`),
+    /// appended to `lists` at `start`: counts, prefix sums into starts, then the indices.
+    fn bin(
+        &mut self,
+        first: usize,
+        start: usize,
+        tiles: usize,
+        tx: u32,
+        allowed: u64,
+    ) -> Result<(), GpuError> {
+        let each = |b: &[u32; 4], f: &mut dyn FnMut(usize)| {
+            for tv in b[2]..b[3] {
+                for tu in b[0]..b[1] {
+                    f((tv * tx + tu) as usize);
+                }
+            }
+        };
+        self.cursor.clear();
+        self.cursor.resize(tiles, 0);
+        let cursor = &mut self.cursor;
+        for b in &self.boxes {
+            each(b, &mut |t| cursor[t] += 1);
+        }
+        let listed: u64 = cursor.iter().map(|&c| u64::from(c)).sum();
+        let needed = (start + tiles + 1) as u64 * 4 + listed * 4;
+        // u32 indices in the shader; the device's limit is the smaller one in practice.
+        if needed > allowed.min(u64::from(u32::MAX)) {
+            return Err(GpuError::TooLarge { needed, allowed });
+        }
+        let mut at = (start + tiles + 1) as u32;
+        for c in cursor.iter_mut() {
+            let n = *c;
+            self.lists.push(at);
+            *c = at;
+            at += n;
+        }
+        self.lists.push(at);
+        self.lists.resize(at as usize, 0);
+        let lists = &mut self.lists;
+        for (i, b) in self.boxes.iter().enumerate() {
+            each(b, &mut |t| {
+                lists[cursor[t] as usize] = (first + i) as u32;
+                cursor[t] += 1;
+            });
+        }
+        Ok(())
+    }
 }
 
 impl GpuCgh {
@@ -389,7 +537,7 @@ impl GpuCgh {
                 device,
                 include_str!("fresnel.wgsl"),
                 "fresnel",
-                &[true, true, false],
+                &[true, true, true, false],
             ),
             encode: Kernel::new(
                 device,
@@ -401,6 +549,7 @@ impl GpuCgh {
             encode_params: uniform("encode params"),
             batches: Grow::new("batches", storage),
             points: Grow::new("points", storage),
+            lists: Grow::new("tile lists", storage),
             field: Grow::new("field", storage | wgpu::BufferUsages::COPY_SRC),
             luts: Grow::new("luts", storage),
             levels: Grow::new("levels", storage | wgpu::BufferUsages::COPY_SRC),
@@ -410,8 +559,8 @@ impl GpuCgh {
             ),
             fresnel_bind: None,
             encode_bind: None,
-            records: Vec::new(),
-            batch_words: Vec::new(),
+            host: HostTables::default(),
+            lut_bytes: Vec::new(),
             layout: None,
             encoded: false,
         })
@@ -464,44 +613,27 @@ impl GpuCgh {
             });
         }
 
-        // Records, per entry, on the CPU in f64.
-        self.records.clear();
-        let mut table: Vec<u32> = Vec::with_capacity(4 * nb);
         let mut stats = GpuStats {
             batches: nb,
             ..GpuStats::default()
         };
-        for (view, pts) in views.iter().enumerate() {
-            for &lambda in wavelengths_m {
-                let first = self.records.len() / RECORD_BYTES;
-                stats.cgh.points += pts.len();
-                for (index, pt) in pts.iter().enumerate() {
-                    let Some(zb) = fresnel_zone_box(pt, geom, lambda, zone) else {
-                        stats.cgh.skipped_outside += 1;
-                        continue;
-                    };
-                    let ((u0, u1), (v0, v1)) = zb;
-                    push_record(&mut self.records, pt, geom, lambda, zb)
-                        .ok_or(GpuError::PointTooFar { view, index })?;
-                    stats.cgh.point_pixels += ((u1 - u0) * (v1 - v0)) as u64;
-                }
-                let count = self.records.len() / RECORD_BYTES - first;
-                table.extend_from_slice(&[first as u32, count as u32, 0, 0]);
-            }
-        }
-        let points_bytes = self.records.len() as u64;
+        self.host
+            .stage(views, geom, wavelengths_m, zone, allowed, &mut stats)?;
+        let h = &mut self.host;
+        let points_bytes = h.records.len() as u64;
+        let lists_bytes = h.lists.len() as u64 * 4;
         if points_bytes > allowed {
             return Err(GpuError::TooLarge {
                 needed: points_bytes,
                 allowed,
             });
         }
-        le_words(&table, &mut self.batch_words);
 
         let device = self.device.clone();
         scoped(&device, || {
-            let mut rebind = self.batches.ensure(&device, self.batch_words.len() as u64);
+            let mut rebind = self.batches.ensure(&device, h.table.len() as u64 * 4);
             rebind |= self.points.ensure(&device, points_bytes);
+            rebind |= self.lists.ensure(&device, lists_bytes);
             rebind |= self.field.ensure(&device, field_bytes);
             if rebind || self.fresnel_bind.is_none() {
                 self.fresnel_bind = Some(self.fresnel.bind(
@@ -510,19 +642,26 @@ impl GpuCgh {
                         &self.params,
                         self.batches.get(),
                         self.points.get(),
+                        self.lists.get(),
                         self.field.get(),
                     ],
                 ));
                 // The encode pass reads the field buffer too.
                 self.encode_bind = None;
             }
-            let mut p = Vec::with_capacity(16);
-            le_words(&[geom.width, geom.height, nb as u32, 0], &mut p);
-            self.queue.write_buffer(&self.params, 0, &p);
-            self.queue
-                .write_buffer(self.batches.get(), 0, &self.batch_words);
-            if !self.records.is_empty() {
-                self.queue.write_buffer(self.points.get(), 0, &self.records);
+            self.queue.write_buffer(
+                &self.params,
+                0,
+                &le_block([geom.width, geom.height, nb as u32, 0]),
+            );
+            le_words(&h.table, &mut h.bytes);
+            self.queue.write_buffer(self.batches.get(), 0, &h.bytes);
+            if !h.records.is_empty() {
+                self.queue.write_buffer(self.points.get(), 0, &h.records);
+            }
+            if !h.lists.is_empty() {
+                le_words(&h.lists, &mut h.bytes);
+                self.queue.write_buffer(self.lists.get(), 0, &h.bytes);
             }
             let mut enc = device.create_command_encoder(&Default::default());
             {
@@ -658,12 +797,12 @@ impl GpuCgh {
         let rb = row_bytes(l.geom.width);
         let level_bytes = l.batches as u64 * u64::from(l.geom.height) * u64::from(rb);
         let device = self.device.clone();
-        let words: Vec<u32> = luts
-            .iter()
-            .flat_map(|t| t.levels.iter().map(|&v| u32::from(v)))
-            .collect();
-        let mut lut_bytes = Vec::with_capacity(words.len() * 4);
-        le_words(&words, &mut lut_bytes);
+        // One u32 a level, as encode.wgsl reads them.
+        let lut_bytes = &mut self.lut_bytes;
+        lut_bytes.clear();
+        for v in luts.iter().flat_map(|t| t.levels.iter()) {
+            lut_bytes.extend_from_slice(&u32::from(*v).to_le_bytes());
+        }
         scoped(&device, || {
             let mut rebind = self.luts.ensure(&device, lut_bytes.len() as u64);
             rebind |= self.levels.ensure(&device, level_bytes);
@@ -678,13 +817,12 @@ impl GpuCgh {
                     ],
                 ));
             }
-            let mut p = Vec::with_capacity(16);
-            le_words(
-                &[l.geom.width, l.geom.height, rb / 4, l.colours as u32],
-                &mut p,
+            self.queue.write_buffer(
+                &self.encode_params,
+                0,
+                &le_block([l.geom.width, l.geom.height, rb / 4, l.colours as u32]),
             );
-            self.queue.write_buffer(&self.encode_params, 0, &p);
-            self.queue.write_buffer(self.luts.get(), 0, &lut_bytes);
+            self.queue.write_buffer(self.luts.get(), 0, lut_bytes);
             let mut enc = device.create_command_encoder(&Default::default());
             {
                 let mut pass = enc.begin_compute_pass(&Default::default());
@@ -881,9 +1019,7 @@ pub fn measure_f32_flops(
     });
     let bind = kernel.bind(device, &[&params, &sink]);
     let run = |iters: u32| -> Result<f64, GpuError> {
-        let mut p = Vec::new();
-        le_words(&[iters, 0, 0, 0], &mut p);
-        queue.write_buffer(&params, 0, &p);
+        queue.write_buffer(&params, 0, &le_block([iters, 0, 0, 0]));
         wait(device)?;
         let t = Instant::now();
         scoped(device, || {
