@@ -94,8 +94,8 @@ impl Listener {
 pub struct ControlServer {
     /// Where it listens, the port resolved when 0 was asked for.
     endpoint: Endpoint,
-    /// The socket file this server made (device, inode), removed on drop if still there.
-    socket_file: Option<(PathBuf, (u64, u64))>,
+    /// The socket file this server made, removed after the thread has stopped.
+    _socket_file: Option<SocketFile>,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
@@ -125,16 +125,8 @@ impl ControlServer {
         }
         let (listener, endpoint, socket_file) = match endpoint {
             Endpoint::Unix(path) => {
-                clear_stale_socket(path)?;
-                let l = UnixListener::bind(path)
-                    .with_context(|| format!("binding the control socket {}", path.display()))?;
-                let m = std::fs::metadata(path)
-                    .with_context(|| format!("reading {}", path.display()))?;
-                (
-                    Listener::Unix(l),
-                    Endpoint::Unix(path.clone()),
-                    Some((path.clone(), (m.dev(), m.ino()))),
-                )
+                let (l, file) = SocketFile::bind(path, "control socket")?;
+                (Listener::Unix(l), Endpoint::Unix(path.clone()), Some(file))
             }
             Endpoint::Tcp(a) => {
                 let l = TcpListener::bind(a)
@@ -170,7 +162,7 @@ impl ControlServer {
             })?;
         Ok(Self {
             endpoint,
-            socket_file,
+            _socket_file: socket_file,
             stop,
             thread: Some(thread),
         })
@@ -188,34 +180,63 @@ impl Drop for ControlServer {
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
-        // Only the file this server bound: another server may have replaced it since.
-        if let Some((path, id)) = &self.socket_file
-            && std::fs::symlink_metadata(path).is_ok_and(|m| (m.dev(), m.ino()) == *id)
-        {
-            let _ = std::fs::remove_file(path);
+        // The socket file goes after this, with the field.
+    }
+}
+
+/// A Unix socket file a server bound, removed when dropped if it is still the one bound
+/// (another server may have replaced it since). Shared by the control endpoint and the viewer
+/// feeds.
+pub struct SocketFile {
+    path: PathBuf,
+    /// (device, inode) of the socket file bound.
+    id: (u64, u64),
+}
+
+impl SocketFile {
+    /// Listen on `path`: a live server behind it is refused; a stale socket file (no one
+    /// listening) is replaced; any other file there is refused. `what` names the socket in
+    /// errors ("control socket").
+    pub fn bind(path: &Path, what: &str) -> Result<(UnixListener, Self)> {
+        clear_stale_socket(path, what)?;
+        let l = UnixListener::bind(path)
+            .with_context(|| format!("binding the {what} {}", path.display()))?;
+        let m = std::fs::metadata(path).with_context(|| format!("reading {}", path.display()))?;
+        let file = Self {
+            path: path.to_path_buf(),
+            id: (m.dev(), m.ino()),
+        };
+        Ok((l, file))
+    }
+}
+
+impl Drop for SocketFile {
+    fn drop(&mut self) {
+        if std::fs::symlink_metadata(&self.path).is_ok_and(|m| (m.dev(), m.ino()) == self.id) {
+            let _ = std::fs::remove_file(&self.path);
         }
     }
 }
 
 /// Make way for a socket at `path`: nothing there, or a socket no one listens on (removed).
-fn clear_stale_socket(path: &Path) -> Result<()> {
+fn clear_stale_socket(path: &Path, what: &str) -> Result<()> {
     let Ok(m) = std::fs::symlink_metadata(path) else {
         return Ok(());
     };
     if !m.file_type().is_socket() {
         bail!(
-            "control socket {}: a file that is not a socket is in the way",
+            "{what} {}: a file that is not a socket is in the way",
             path.display()
         );
     }
     if UnixStream::connect(path).is_ok() {
         bail!(
-            "control socket {}: another server is listening there",
+            "{what} {}: another server is listening there",
             path.display()
         );
     }
     std::fs::remove_file(path)
-        .with_context(|| format!("removing the stale control socket {}", path.display()))
+        .with_context(|| format!("removing the stale {what} {}", path.display()))
 }
 
 /// Equal without an early exit, so that the time taken tells nothing of where they differ.
@@ -462,7 +483,7 @@ fn read_request(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use std::net::TcpStream;
     use std::sync::Mutex;
@@ -736,8 +757,15 @@ mod tests {
         assert!(!constant_time_eq(b"", b"a"));
     }
 
-    #[test]
-    fn a_real_pipeline_gets_a_viewer_through_the_endpoint() {
+    /// A small real pipeline (the sim rig, 32x32 single-wavelength holograms, null outputs):
+    /// one viewer at the default rig's first position and `idle` idle slots; with each
+    /// output's count of frames shown.
+    pub(crate) fn small_pipeline(
+        idle: usize,
+    ) -> (
+        holorig_pipeline::RunningPipeline,
+        Vec<Arc<std::sync::atomic::AtomicU64>>,
+    ) {
         let mut file = holorig_config::RigFile::default();
         file.hologram.width = 32;
         file.hologram.height = 32;
@@ -745,9 +773,9 @@ mod tests {
         file.viewers.truncate(1);
         let rig = crate::demo::sim_rig(&file, None).unwrap();
         let mut config = crate::demo::pipeline_config(&file, &rig);
-        config.idle_slots = 1;
+        config.idle_slots = idle;
         let geometry = crate::demo::slm_geometry(&file);
-        let shown: Vec<holorig_slm::NullOutput> = (0..2)
+        let shown: Vec<holorig_slm::NullOutput> = (0..1 + idle)
             .map(|_| holorig_slm::NullOutput::new(geometry.clone()))
             .collect();
         let counts: Vec<_> = shown.iter().map(|o| o.counter()).collect();
@@ -762,6 +790,12 @@ mod tests {
             &config,
         )
         .unwrap();
+        (pipeline, counts)
+    }
+
+    #[test]
+    fn a_real_pipeline_gets_a_viewer_through_the_endpoint() {
+        let (pipeline, counts) = small_pipeline(1);
         let path = temp_socket("pipeline");
         let server = ControlServer::start(
             &Endpoint::Unix(path.clone()),

@@ -15,6 +15,7 @@ mod rig_run;
 mod run;
 mod service;
 mod sources;
+mod viewer_feed;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;

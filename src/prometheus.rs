@@ -17,6 +17,8 @@ pub struct Snapshot {
     pub report: Option<PipelineReport>,
     /// Per stage (same order as the report's stages), items processed per second lately.
     pub fps: Vec<f64>,
+    /// The live viewer position feeds' figures.
+    pub viewer_feeds: Vec<crate::viewer_feed::FeedFigures>,
 }
 
 /// The snapshot shared between the run loop (writer) and the server (reader).
@@ -239,7 +241,52 @@ pub fn render(s: &Snapshot) -> String {
             }
         }
     }
+    render_viewer_feeds(&mut out, &s.viewer_feeds);
     out
+}
+
+/// The live viewer feeds' families, by viewer (slot); none without feeds.
+fn render_viewer_feeds(out: &mut String, feeds: &[crate::viewer_feed::FeedFigures]) {
+    if feeds.is_empty() {
+        return;
+    }
+    type Count = fn(&crate::viewer_feed::FeedFigures) -> u64;
+    let counters: [(&str, &str, Count); 3] = [
+        (
+            "applied",
+            "Live position updates that moved the viewer.",
+            |f| f.applied,
+        ),
+        (
+            "rejected",
+            "Live position messages dropped as malformed, out of range or late.",
+            |f| f.rejected,
+        ),
+        (
+            "ignored",
+            "Live position messages for a removed viewer (idle slot).",
+            |f| f.ignored,
+        ),
+    ];
+    for (what, help, get) in counters {
+        let name = format!("holorig_viewer_feed_{what}_total");
+        family(out, &name, "counter", help);
+        for f in feeds {
+            let _ = writeln!(out, "{name}{{viewer=\"{}\"}} {}", f.viewer, get(f));
+        }
+    }
+    let name = "holorig_viewer_feed_last_update_age_seconds";
+    family(
+        out,
+        name,
+        "gauge",
+        "Seconds since a viewer's feed last moved it (absent before the first update).",
+    );
+    for f in feeds {
+        if let Some(age) = f.last_update_age_s {
+            let _ = writeln!(out, "{name}{{viewer=\"{}\"}} {age:.3}", f.viewer);
+        }
+    }
 }
 
 /// The metrics server: a listener on its own thread, stopped when dropped.

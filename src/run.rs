@@ -8,6 +8,7 @@ use crate::demo::{Prepared, fused_sets, print_table};
 use crate::prometheus::{MetricsServer, SharedSnapshot, Snapshot};
 use crate::rig_run;
 use crate::service::{Journal, LogControl, Notifier, Signals, Watchdog, watchdog_interval};
+use crate::viewer_feed::ViewerFeeds;
 use anyhow::{Context, Result, anyhow, bail};
 use glam::DVec3;
 use holorig_config::Rig;
@@ -76,6 +77,9 @@ pub struct Reload {
     pub restart: Vec<&'static str>,
 }
 
+/// The restart entry of a live viewer's changed start position.
+const LIVE_START: &str = "viewers.position_m of live viewers (their start)";
+
 /// Compare the running rig with `new`: viewer start positions (when the viewers are the same
 /// otherwise), `logging.level` and `metrics.status_line` apply live; every other change names
 /// its section as needing a restart. `applied` lists the live changes (log level ones as
@@ -93,7 +97,14 @@ pub fn diff_rig(old: &Rig, new: &Rig) -> Reload {
             if a.position_m != b.position_m
                 && let Some(p) = b.position_m
             {
-                r.applied.push(format!("viewer {k} moved to {p:?} m"));
+                // A live viewer's feed moves it; its position_m is where it starts.
+                if b.live.is_some() {
+                    if !r.restart.contains(&LIVE_START) {
+                        r.restart.push(LIVE_START);
+                    }
+                } else {
+                    r.applied.push(format!("viewer {k} moved to {p:?} m"));
+                }
             }
         }
     } else {
@@ -160,6 +171,7 @@ fn reload(args: &RunArgs, running: &mut Rig, live: &mut Live<'_>) -> Result<Relo
         for (k, v) in new.viewers.iter().enumerate() {
             if let Some(p) = v.position_m
                 && running.viewers[k].position_m != Some(p)
+                && v.live.is_none()
             {
                 // A viewer removed through the control endpoint stays removed: its slot is
                 // idle, and the file's position waits for the next restart.
@@ -240,14 +252,6 @@ pub fn run(args: &RunArgs) -> Result<()> {
     };
     notify("STATUS=starting: building the rig");
     tracing::info!("rig file {}: {}", rig.path.display(), rig.summary());
-    for (k, v) in rig.viewers.iter().enumerate() {
-        if let Some(feed) = &v.live {
-            tracing::warn!(
-                "viewers[{k}].live = {feed:?}: live position feeds are not wired into holorig run yet; viewer {k} stays at its start position {:?} m",
-                v.position_m.unwrap_or_default()
-            );
-        }
-    }
     let Prepared {
         sources,
         extrinsics,
@@ -261,6 +265,24 @@ pub fn run(args: &RunArgs) -> Result<()> {
     }
     let outs = rig_run::slm_outputs(&rig)?;
     let pipeline = RunningPipeline::start(sources, &extrinsics, outs, &config)?;
+    // Viewer K's feed moves slot K; started before the control endpoint, so that a client that
+    // sees the control socket finds the feeds listening. Stopped (socket files removed) when
+    // run returns.
+    let mut feeds = ViewerFeeds::new(Arc::new(pipeline.viewer_slots()));
+    for (k, v) in rig.viewers.iter().enumerate() {
+        if let Some(source) = &v.live {
+            let at = feeds.add(k, source).map_err(|e| {
+                anyhow!(
+                    "{}",
+                    rig.error_at(&format!("viewers[{k}].live"), format!("{e:#}"))
+                )
+            })?;
+            tracing::info!(
+                "viewer {k}: live positions from {at}; it waits at {:?} m until the first",
+                v.position_m.unwrap_or_default()
+            );
+        }
+    }
     // The control endpoint drives the viewer slots through their own handle; dropped (its
     // socket file removed) when run returns.
     // `--control` and `--control-token` override `[control]`.
@@ -371,6 +393,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
             if let Ok(mut s) = snapshot.lock() {
                 s.fps.clone_from(&fps);
                 s.report = Some(report);
+                s.viewer_feeds = feeds.figures();
             }
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -389,8 +412,23 @@ pub fn run(args: &RunArgs) -> Result<()> {
         report.elapsed_s
     );
     print_table(&report);
+    let figures = feeds.figures();
+    drop(feeds);
+    for f in &figures {
+        println!(
+            "viewer feed {} ({}): {} applied, {} rejected, {} ignored{}",
+            f.viewer,
+            f.source,
+            f.applied,
+            f.rejected,
+            f.ignored,
+            f.last_update_age_s
+                .map_or(String::new(), |a| format!(", last update {a:.1} s ago"))
+        );
+    }
     if let Ok(mut s) = snapshot.lock() {
         s.report = Some(report);
+        s.viewer_feeds = figures;
     }
     Ok(())
 }
@@ -439,5 +477,17 @@ mod tests {
         assert!(r.applied.is_empty(), "{r:?}");
         assert_eq!(r.restart, vec!["viewers", "slms"]);
         assert_eq!(diff_rig(&old, &rig(base)), Reload::default());
+        // A live viewer's new start position waits for a restart (its feed moves it).
+        let live = base.replace(
+            "position_m = [1.0, 0.0, 1.0]",
+            "position_m = [1.0, 0.0, 1.0]\nlive = \"udp://127.0.0.1:9300\"",
+        );
+        let moved = live.replace(
+            "position_m = [1.0, 0.0, 1.0]",
+            "position_m = [0.0, 1.0, 1.2]",
+        );
+        let r = diff_rig(&rig(&live), &rig(&moved));
+        assert!(r.applied.is_empty(), "{r:?}");
+        assert_eq!(r.restart, vec![LIVE_START]);
     }
 }

@@ -105,3 +105,64 @@ pub fn recordings_in(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
     files.sort();
     files
 }
+
+/// One request to a `holorig run` control socket: the status code and the JSON body.
+pub fn control_call(
+    sock: &std::path::Path,
+    method: &str,
+    path: &str,
+    body: &str,
+) -> (u16, serde_json::Value) {
+    use std::io::{Read, Write};
+    let mut s =
+        std::os::unix::net::UnixStream::connect(sock).expect("connect to the control socket");
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap();
+    let mut text = String::new();
+    s.read_to_string(&mut text).unwrap();
+    let (head, body) = text.split_once("\r\n\r\n").expect("a response");
+    let code = head.split_whitespace().nth(1).unwrap().parse().unwrap();
+    (code, serde_json::from_str(body).expect("a JSON body"))
+}
+
+/// Start `holorig run --config RIG --duration 60 --no-status EXTRA...` (stdout piped, stderr
+/// dropped) and wait (a bounded time) until its control socket `sock` is there.
+pub fn run_until_control_socket(
+    rig: &std::path::Path,
+    extra: &[&str],
+    sock: &std::path::Path,
+) -> std::process::Child {
+    use std::time::{Duration, Instant};
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_holorig"))
+        .arg("run")
+        .arg("--config")
+        .arg(rig)
+        .args(["--duration", "60", "--no-status"])
+        .args(extra)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start holorig run");
+    let t0 = Instant::now();
+    while !sock.exists() {
+        assert!(t0.elapsed() < Duration::from_secs(60), "no control socket");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child
+}
+
+/// End a `holorig run` with SIGTERM: it must exit cleanly (status 0); its output.
+pub fn sigterm(child: std::process::Child) -> std::process::Output {
+    let killed = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(killed.success(), "kill -TERM");
+    let out = child.wait_with_output().expect("wait");
+    assert!(out.status.success(), "{:?}", out.status);
+    out
+}

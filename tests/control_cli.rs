@@ -2,11 +2,10 @@
 //! SLM, one removed, added back and moved through the socket while the pipeline runs; the
 //! socket file goes when the run ends.
 
-use serde_json::{Value, json};
-use std::io::{Read, Write};
-use std::os::unix::net::UnixStream;
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+mod common;
+
+use common::control_call as call;
+use serde_json::json;
 
 /// A small rig: an endless sim, small single-wavelength holograms, one viewer and two SLMs
 /// (the second an idle slot), the control socket beside the file.
@@ -17,22 +16,6 @@ const SMALL: &str = "[source.sim]\nframes = 1000000\n\
     [[slms]]\noutput = \"null\"\n[[slms]]\noutput = \"null\"\n\
     [control]\nenabled = true\nlisten = \"unix:control.sock\"\n";
 
-/// One request over the socket: the status code and the JSON body.
-fn call(sock: &std::path::Path, method: &str, path: &str, body: &str) -> (u16, Value) {
-    let mut s = UnixStream::connect(sock).expect("connect to the control socket");
-    write!(
-        s,
-        "{method} {path} HTTP/1.1\r\nContent-Length: {}\r\n\r\n{body}",
-        body.len()
-    )
-    .unwrap();
-    let mut text = String::new();
-    s.read_to_string(&mut text).unwrap();
-    let (head, body) = text.split_once("\r\n\r\n").expect("a response");
-    let code = head.split_whitespace().nth(1).unwrap().parse().unwrap();
-    (code, serde_json::from_str(body).expect("a JSON body"))
-}
-
 #[test]
 fn viewers_are_removed_added_and_moved_through_the_control_socket() {
     let dir = std::env::temp_dir().join(format!("holorig-control-cli-{}", std::process::id()));
@@ -41,20 +24,7 @@ fn viewers_are_removed_added_and_moved_through_the_control_socket() {
     let rig = dir.join("rig.toml");
     std::fs::write(&rig, SMALL).unwrap();
     let sock = dir.join("control.sock");
-    let child = Command::new(env!("CARGO_BIN_EXE_holorig"))
-        .arg("run")
-        .arg("--config")
-        .arg(&rig)
-        .args(["--duration", "60", "--no-metrics", "--no-status"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start holorig run");
-    let t0 = Instant::now();
-    while !sock.exists() {
-        assert!(t0.elapsed() < Duration::from_secs(60), "no control socket");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let child = common::run_until_control_socket(&rig, &["--no-metrics"], &sock);
     let (code, v) = call(&sock, "GET", "/viewers", "");
     assert_eq!(code, 200);
     assert_eq!(
@@ -90,13 +60,7 @@ fn viewers_are_removed_added_and_moved_through_the_control_socket() {
     assert_eq!(v[0]["position_m"], json!([0.5, 0.5, 1.5]));
 
     // SIGTERM ends the run cleanly; the socket file goes with it.
-    let killed = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .expect("kill");
-    assert!(killed.success(), "kill -TERM");
-    let out = child.wait_with_output().expect("wait");
-    assert!(out.status.success(), "{:?}", out.status);
+    common::sigterm(child);
     assert!(!sock.exists(), "the control socket is removed at the end");
     let _ = std::fs::remove_dir_all(&dir);
 }
