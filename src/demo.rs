@@ -268,10 +268,47 @@ pub fn status_line(r: &PipelineReport) -> String {
         .map(|s| s.processed)
         .sum();
     let dropped: u64 = r.stages.iter().map(|s| s.dropped).sum();
-    format!(
+    let mut line = format!(
         "{:5.1} s  captures {captured:4}  capture sets fused {sets:3}  holograms {:3}  dropped {dropped:4}",
         r.elapsed_s, r.holograms
-    )
+    );
+    // Faults only when there are any, so a healthy rig's line stays short.
+    let faults = fault_summary(r);
+    if !faults.is_empty() {
+        line += "  faults: ";
+        line += &faults;
+    }
+    line
+}
+
+/// The faults of a report in a few words (`camera 1: 3 errors 2 stalls; display-0: 1 panic`),
+/// empty when none occurred.
+pub fn fault_summary(r: &PipelineReport) -> String {
+    let mut parts = Vec::new();
+    for (k, c) in r.cameras.iter().enumerate() {
+        let counts = [
+            (c.errors, "errors"),
+            (c.timeouts, "timeouts"),
+            (c.rejected, "rejected"),
+            (c.stalls, "stalls"),
+            (c.restarts, "restarts"),
+        ];
+        let said: Vec<String> = counts
+            .iter()
+            .filter(|(n, _)| *n > 0)
+            .map(|(n, what)| format!("{n} {what}"))
+            .collect();
+        if !said.is_empty() {
+            parts.push(format!("camera {k}: {}", said.join(" ")));
+        }
+    }
+    for s in r.stages.iter().filter(|s| s.panics > 0) {
+        parts.push(format!("{}: {} panics", s.name, s.panics));
+    }
+    if !r.stuck_threads.is_empty() {
+        parts.push(format!("stuck at stop: {}", r.stuck_threads.join(", ")));
+    }
+    parts.join("; ")
 }
 
 /// The per-stage table of a report, on stdout.
@@ -308,6 +345,10 @@ pub fn print_table(r: &PipelineReport) {
         if let Some(e) = &s.last_error {
             println!("             last error: {e}");
         }
+    }
+    let faults = fault_summary(r);
+    if !faults.is_empty() {
+        println!("faults: {faults}");
     }
     let g = &r.grouping;
     println!(

@@ -223,6 +223,63 @@ pub fn render(s: &Snapshot) -> String {
     for (k, n) in r.reacquired.iter().enumerate() {
         let _ = writeln!(out, "holorig_camera_reacquired_total{{camera=\"{k}\"}} {n}");
     }
+    // Faults: each camera's, each stage's caught panics, and the threads a stop left behind.
+    type CameraCount = fn(&holorig_pipeline::camera::CameraFaults) -> u64;
+    let camera_faults: [(&str, &str, CameraCount); 5] = [
+        (
+            "errors",
+            "Source errors of a camera (device failures).",
+            |c| c.errors,
+        ),
+        (
+            "timeouts",
+            "Captures a camera did not deliver within the capture timeout.",
+            |c| c.timeouts,
+        ),
+        (
+            "rejected",
+            "Malformed captures of a camera dropped before fusion.",
+            |c| c.rejected,
+        ),
+        (
+            "stalls",
+            "Capture calls of a camera that took longer than the capture timeout.",
+            |c| c.stalls,
+        ),
+        (
+            "restarts",
+            "Times a camera's source panicked and was restarted.",
+            |c| c.restarts,
+        ),
+    ];
+    for (what, help, get) in camera_faults {
+        let name = format!("holorig_camera_{what}_total");
+        family(&mut out, &name, "counter", help);
+        for (k, c) in r.cameras.iter().enumerate() {
+            let _ = writeln!(out, "{name}{{camera=\"{k}\"}} {}", get(c));
+        }
+    }
+    family(
+        &mut out,
+        "holorig_stage_panics_total",
+        "counter",
+        "Items whose processing panicked in a stage (caught; the stage went on).",
+    );
+    for st in &r.stages {
+        let _ = writeln!(
+            out,
+            "holorig_stage_panics_total{{stage=\"{}\"}} {}",
+            escape(&st.name),
+            st.panics
+        );
+    }
+    family(
+        &mut out,
+        "holorig_stuck_threads",
+        "gauge",
+        "Threads still running at the stop deadline, left detached (0 while running).",
+    );
+    let _ = writeln!(out, "holorig_stuck_threads {}", r.stuck_threads.len());
     if let Some(Ok(c)) = &r.clock {
         family(
             &mut out,

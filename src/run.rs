@@ -111,7 +111,7 @@ pub fn diff_rig(old: &Rig, new: &Rig) -> Reload {
             if new.metrics.status_line { "on" } else { "off" }
         ));
     }
-    let sections: [(&'static str, bool); 11] = [
+    let sections: [(&'static str, bool); 12] = [
         ("source", old.source != new.source),
         ("cameras", old.cameras != new.cameras),
         ("extrinsics", old.extrinsics != new.extrinsics),
@@ -129,6 +129,7 @@ pub fn diff_rig(old: &Rig, new: &Rig) -> Reload {
             (old.metrics.enabled, old.metrics.listen) != (new.metrics.enabled, new.metrics.listen),
         ),
         ("control", old.control != new.control),
+        ("faults", old.faults != new.faults),
     ];
     r.restart.extend(
         sections
@@ -259,7 +260,11 @@ pub fn run(args: &RunArgs) -> Result<()> {
     for line in &summary {
         tracing::info!("{line}");
     }
-    let outs = rig_run::slm_outputs(&rig)?;
+    let mut outs = rig_run::slm_outputs(&rig)?;
+    let mut sources = sources;
+    for line in rig_run::inject_faults(&rig, &mut sources, &mut outs)? {
+        tracing::warn!("fault armed: {line}");
+    }
     let pipeline = RunningPipeline::start(sources, &extrinsics, outs, &config)?;
     // The control endpoint drives the viewer slots through their own handle; dropped (its
     // socket file removed) when run returns.

@@ -643,6 +643,108 @@ impl Default for ControlSpec {
     }
 }
 
+/// What an injected fault does (`[[faults]]` `fault`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultKind {
+    /// Camera: no more frames (every later capture times out).
+    Stop,
+    /// Camera: one capture blocks for `duration_s`, then frames go on.
+    Stall,
+    /// Camera: the next capture is malformed as `garbage` says.
+    Garbage,
+    /// Camera: every later timestamp moves by `jump_us` (a restarted device clock).
+    TimestampJump,
+    /// Camera: the device is lost for `duration_s`, then delivers again.
+    Disappear,
+    /// Camera or SLM: the driver panics once.
+    Panic,
+    /// SLM: one `present` blocks for `duration_s`.
+    Block,
+    /// SLM: one `present` fails.
+    Error,
+}
+
+impl FaultKind {
+    /// The kinds a camera fault may be.
+    pub const CAMERA: &[FaultKind] = &[
+        Self::Stop,
+        Self::Stall,
+        Self::Garbage,
+        Self::TimestampJump,
+        Self::Disappear,
+        Self::Panic,
+    ];
+    /// The kinds an SLM fault may be.
+    pub const SLM: &[FaultKind] = &[Self::Block, Self::Error, Self::Panic];
+
+    /// Its name in the rig file.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Stop => "stop",
+            Self::Stall => "stall",
+            Self::Garbage => "garbage",
+            Self::TimestampJump => "timestamp_jump",
+            Self::Disappear => "disappear",
+            Self::Panic => "panic",
+            Self::Block => "block",
+            Self::Error => "error",
+        }
+    }
+}
+
+/// How a `fault = "garbage"` capture is malformed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GarbageKind {
+    /// The depth image at half its size.
+    WrongSize,
+    /// Random depth values.
+    RandomDepth,
+    /// An empty colour buffer.
+    EmptyColor,
+    /// Device timestamp 0.
+    ZeroTimestamp,
+    /// A timestamp before the previous capture's.
+    BackwardTimestamp,
+}
+
+/// One `[[faults]]` entry: a fault injected into a synthetic or recorded camera (`camera`) or
+/// an SLM output (`slm`), for fault drills and tests.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultSpec {
+    /// The camera (index in rig order) the fault is injected into.
+    #[serde(default)]
+    pub camera: Option<usize>,
+    /// The SLM (index in `[[slms]]` order) the fault is injected into.
+    #[serde(default)]
+    pub slm: Option<usize>,
+    /// Camera: fire after this many captures were delivered.
+    #[serde(default)]
+    pub at_capture: Option<u64>,
+    /// Camera: fire this long after the camera started, seconds.
+    #[serde(default)]
+    pub after_s: Option<f64>,
+    /// SLM: fire at this frame (counted from 0).
+    #[serde(default)]
+    pub at_frame: Option<u64>,
+    /// What goes wrong.
+    pub fault: FaultKind,
+    /// `stall`, `disappear`, `block`: how long, seconds.
+    #[serde(default)]
+    pub duration_s: Option<f64>,
+    /// `garbage`: how the capture is malformed.
+    #[serde(default)]
+    pub garbage: Option<GarbageKind>,
+    /// `timestamp_jump`: how far the timestamps move, microseconds (negative: back).
+    #[serde(default)]
+    pub jump_us: Option<i64>,
+}
+
+/// The longest injected stall, disappearance or block, seconds (an hour).
+pub const MAX_FAULT_DURATION_S: f64 = 3600.0;
+
 /// A validated rig file, its relative paths resolved against the file's directory.
 #[derive(Clone, Debug)]
 pub struct Rig {
@@ -674,6 +776,8 @@ pub struct Rig {
     pub metrics: MetricsSpec,
     /// `[control]`.
     pub control: ControlSpec,
+    /// `[[faults]]`: faults injected into sim or recorded cameras and SLM outputs.
+    pub faults: Vec<FaultSpec>,
     locator: Locator,
 }
 
@@ -691,6 +795,7 @@ const TOP_KEYS: &[&str] = &[
     "logging",
     "metrics",
     "control",
+    "faults",
 ];
 
 impl Rig {
@@ -736,6 +841,7 @@ impl Rig {
             logging: LoggingSpec::default(),
             metrics: MetricsSpec::default(),
             control: ControlSpec::default(),
+            faults: Vec::new(),
             locator: Locator::default(),
         };
         // Each section on its own, so one bad section does not hide another's errors.
@@ -755,6 +861,7 @@ impl Rig {
                 "cameras" => rig.cameras = many(v, key, &loc, e),
                 "viewers" => rig.viewers = many(v, key, &loc, e),
                 "slms" => rig.slms = many(v, key, &loc, e),
+                "faults" => rig.faults = many(v, key, &loc, e),
                 _ => e.push(loc.at_key(
                     key,
                     format!(
@@ -906,6 +1013,7 @@ impl Rig {
         self.check_hologram(&mut c);
         self.check_viewers_and_slms(&mut c);
         self.check_rest(&mut c);
+        self.check_faults(&mut c);
         c.errors
     }
 
@@ -1304,6 +1412,158 @@ impl Rig {
         }
         if let Some(g) = s.gamma {
             c.rule(g > 0.0 && g.is_finite(), &key("gamma"), "must be positive");
+        }
+    }
+
+    fn check_faults(&self, c: &mut Checker<'_>) {
+        let cameras = match self.source.kind {
+            SourceKind::Sim => 8,
+            SourceKind::Recordings => self.source.recordings.files.len(),
+            SourceKind::Devices => self.cameras.len(),
+        };
+        for (i, f) in self.faults.iter().enumerate() {
+            let key = |k: &str| format!("faults[{i}].{k}");
+            let target = match (f.camera, f.slm) {
+                (Some(_), None) => key("camera"),
+                (None, Some(_)) => key("slm"),
+                (None, None) => {
+                    c.error(
+                        &format!("faults[{i}]"),
+                        "needs camera = K or slm = K (the device the fault is injected into)",
+                    );
+                    continue;
+                }
+                (Some(_), Some(_)) => {
+                    c.error(&key("slm"), "give camera or slm, not both");
+                    continue;
+                }
+            };
+            if self.source.kind == SourceKind::Devices {
+                c.error(
+                    &target,
+                    "source.kind = \"devices\": faults are injected with \"sim\" and \"recordings\" sources only (real hardware is not faked)",
+                );
+                continue;
+            }
+            let name = f.fault.name();
+            let is_camera = f.camera.is_some();
+            let (allowed, n, what) = if is_camera {
+                (FaultKind::CAMERA, cameras, "cameras")
+            } else {
+                (FaultKind::SLM, self.slms.len(), "SLMs")
+            };
+            let k = f.camera.or(f.slm).unwrap_or_default();
+            c.rule(
+                k < n,
+                &target,
+                &format!("{k}: the rig has {n} {what} (0 to {})", n.saturating_sub(1)),
+            );
+            if !allowed.contains(&f.fault) {
+                let names: Vec<&str> = allowed.iter().map(|f| f.name()).collect();
+                c.error(
+                    &key("fault"),
+                    &format!(
+                        "\"{name}\": allowed values for {} are {}",
+                        if is_camera { "a camera" } else { "an SLM" },
+                        quoted_list(&names)
+                    ),
+                );
+            }
+            // Each key belongs to one side or one kind; a stray one is an error, not ignored.
+            let stray = |c: &mut Checker<'_>, set: bool, k: &str, why: &str| {
+                if set {
+                    c.error(&key(k), why);
+                }
+            };
+            if is_camera {
+                stray(
+                    c,
+                    f.at_frame.is_some(),
+                    "at_frame",
+                    "only an SLM fault has at_frame (a camera's: at_capture or after_s)",
+                );
+                match (f.at_capture, f.after_s) {
+                    (None, None) => c.error(
+                        &target,
+                        "needs at_capture = N or after_s = SECONDS (when it fires)",
+                    ),
+                    (Some(_), Some(_)) => {
+                        c.error(&key("after_s"), "give at_capture or after_s, not both")
+                    }
+                    (None, Some(t)) => c.rule(
+                        t.is_finite() && (0.0..=MAX_FAULT_DURATION_S).contains(&t),
+                        &key("after_s"),
+                        &format!("{t}: must be 0 to {MAX_FAULT_DURATION_S} s"),
+                    ),
+                    (Some(_), None) => {}
+                }
+            } else {
+                stray(
+                    c,
+                    f.at_capture.is_some(),
+                    "at_capture",
+                    "only a camera fault has at_capture (an SLM's: at_frame)",
+                );
+                stray(
+                    c,
+                    f.after_s.is_some(),
+                    "after_s",
+                    "only a camera fault has after_s (an SLM's: at_frame)",
+                );
+                if f.at_frame.is_none() {
+                    c.error(
+                        &target,
+                        "needs at_frame = N (the frame it fires at, from 0)",
+                    );
+                }
+            }
+            let timed = matches!(
+                f.fault,
+                FaultKind::Stall | FaultKind::Disappear | FaultKind::Block
+            );
+            match f.duration_s {
+                None if timed => c.error_near(
+                    &key("duration_s"),
+                    &key("fault"),
+                    &format!("fault = \"{name}\" needs duration_s (seconds)"),
+                ),
+                Some(d) if timed => c.rule(
+                    d > 0.0 && d <= MAX_FAULT_DURATION_S,
+                    &key("duration_s"),
+                    &format!("{d}: must be more than 0 and at most {MAX_FAULT_DURATION_S} s"),
+                ),
+                d => stray(
+                    c,
+                    d.is_some(),
+                    "duration_s",
+                    "only \"stall\", \"disappear\" and \"block\" last for duration_s",
+                ),
+            }
+            let garbage = f.fault == FaultKind::Garbage;
+            if garbage && f.garbage.is_none() {
+                c.error_near(&key("garbage"), &key("fault"), "fault = \"garbage\" needs garbage = \"wrong_size\" | \"random_depth\" | \"empty_color\" | \"zero_timestamp\" | \"backward_timestamp\"");
+            }
+            stray(
+                c,
+                !garbage && f.garbage.is_some(),
+                "garbage",
+                "only fault = \"garbage\" has garbage",
+            );
+            let jump = f.fault == FaultKind::TimestampJump;
+            match f.jump_us {
+                None if jump => c.error_near(
+                    &key("jump_us"),
+                    &key("fault"),
+                    "fault = \"timestamp_jump\" needs jump_us (microseconds, negative: back)",
+                ),
+                Some(0) if jump => c.error(&key("jump_us"), "0 us: a jump moves the timestamps"),
+                j => stray(
+                    c,
+                    !jump && j.is_some(),
+                    "jump_us",
+                    "only fault = \"timestamp_jump\" has jump_us",
+                ),
+            }
         }
     }
 
@@ -1718,6 +1978,87 @@ mod tests {
             [
                 "2:8: cameras: source.kind = \"devices\" needs one [[cameras]] entry per device",
                 "2:8: extrinsics: recordings and devices need an extrinsics file (holorig calibrate writes one)",
+            ]
+        );
+    }
+
+    #[test]
+    fn faults_are_parsed_for_cameras_and_slms() {
+        let text = "[[faults]]\ncamera = 2\nat_capture = 100\nfault = \"stall\"\nduration_s = 1.5\n\
+            [[faults]]\ncamera = 0\nafter_s = 5.0\nfault = \"garbage\"\ngarbage = \"wrong_size\"\n\
+            [[faults]]\ncamera = 7\nat_capture = 3\nfault = \"timestamp_jump\"\njump_us = -2000000\n\
+            [[faults]]\nslm = 1\nat_frame = 10\nfault = \"block\"\nduration_s = 30.0\n";
+        let rig = parse(text).expect("valid");
+        assert_eq!(rig.faults.len(), 4);
+        assert_eq!(
+            rig.faults[0],
+            FaultSpec {
+                camera: Some(2),
+                slm: None,
+                at_capture: Some(100),
+                after_s: None,
+                at_frame: None,
+                fault: FaultKind::Stall,
+                duration_s: Some(1.5),
+                garbage: None,
+                jump_us: None,
+            }
+        );
+        assert_eq!(rig.faults[1].garbage, Some(GarbageKind::WrongSize));
+        assert_eq!(rig.faults[2].jump_us, Some(-2_000_000));
+        assert_eq!(
+            (rig.faults[3].slm, rig.faults[3].at_frame),
+            (Some(1), Some(10))
+        );
+    }
+
+    #[test]
+    fn fault_entries_are_checked_at_their_keys() {
+        let text = "[[faults]]\ncamera = 8\nat_capture = 1\nfault = \"block\"\nduration_s = 1.0\n\
+            [[faults]]\nslm = 0\nat_capture = 4\nfault = \"stall\"\n\
+            [[faults]]\ncamera = 1\nfault = \"garbage\"\njump_us = 5\n\
+            [[faults]]\nfault = \"panic\"\n\
+            [[faults]]\ncamera = 1\nat_capture = 0\nafter_s = -1.0\nfault = \"disappear\"\nduration_s = 0.0\n\
+            [[faults]]\ncamera = 1\nat_capture = 0\nfault = \"stop\"\nduration_s = 2.0\n";
+        assert_eq!(
+            errors(text),
+            [
+                "2:10: faults[0].camera: 8: the rig has 8 cameras (0 to 7)",
+                "4:9: faults[0].fault: \"block\": allowed values for a camera are \"stop\", \"stall\", \"garbage\", \"timestamp_jump\", \"disappear\", \"panic\"",
+                "7:7: faults[1].slm: needs at_frame = N (the frame it fires at, from 0)",
+                "8:14: faults[1].at_capture: only a camera fault has at_capture (an SLM's: at_frame)",
+                "9:9: faults[1].fault: \"stall\": allowed values for an SLM are \"block\", \"error\", \"panic\"",
+                "9:9: faults[1].duration_s: fault = \"stall\" needs duration_s (seconds)",
+                "11:10: faults[2].camera: needs at_capture = N or after_s = SECONDS (when it fires)",
+                "12:9: faults[2].garbage: fault = \"garbage\" needs garbage = \"wrong_size\" | \"random_depth\" | \"empty_color\" | \"zero_timestamp\" | \"backward_timestamp\"",
+                "13:11: faults[2].jump_us: only fault = \"timestamp_jump\" has jump_us",
+                "14:1: faults[3]: needs camera = K or slm = K (the device the fault is injected into)",
+                "19:11: faults[4].after_s: give at_capture or after_s, not both",
+                "21:14: faults[4].duration_s: 0: must be more than 0 and at most 3600 s",
+                "26:14: faults[5].duration_s: only \"stall\", \"disappear\" and \"block\" last for duration_s",
+            ]
+        );
+        let e = errors("[[faults]]\ncamera = 0\nat_capture = 1\nfault = \"explode\"\n");
+        assert_eq!(e.len(), 1);
+        assert!(
+            e[0].starts_with("4:9: faults[0].fault: \"explode\": allowed values are \"stop\""),
+            "{e:?}"
+        );
+    }
+
+    #[test]
+    fn faults_are_refused_with_real_devices_at_their_key() {
+        let text = "extrinsics = \"x.toml\"\n[source]\nkind = \"devices\"\n\
+            [[cameras]]\nserial = \"000001\"\n\
+            [[faults]]\ncamera = 0\nat_capture = 1\nfault = \"panic\"\n\
+            [[faults]]\nslm = 0\nat_frame = 1\nfault = \"panic\"\n";
+        let e = errors(text);
+        let faults: Vec<&String> = e.iter().filter(|l| l.contains("faults[")).collect();
+        assert_eq!(
+            faults,
+            [
+                "7:10: faults[0].camera: source.kind = \"devices\": faults are injected with \"sim\" and \"recordings\" sources only (real hardware is not faked)",
+                "11:7: faults[1].slm: source.kind = \"devices\": faults are injected with \"sim\" and \"recordings\" sources only (real hardware is not faked)",
             ]
         );
     }
