@@ -132,9 +132,13 @@ fn a_live_udp_feed_moves_its_viewer() {
         || send(r#"{"position_m": [0.5, 0.625, 0.75], "seq": 7}"#),
         at(json!([0.5, 0.625, 0.75])),
     );
+    // The metrics snapshot is refreshed every 200 ms: wait for it to show both updates.
+    until(
+        "both applied updates counted",
+        || {},
+        || value(&metrics(metrics_port), &series("applied")).is_some_and(|a| a >= 2.0),
+    );
     let text = metrics(metrics_port);
-    let applied = value(&text, &series("applied")).expect("the applied counter");
-    assert!(applied >= 2.0, "{text}");
     let age = value(
         &text,
         "holorig_viewer_feed_last_update_age_seconds{viewer=\"0\"}",
