@@ -166,3 +166,27 @@ pub fn sigterm(child: std::process::Child) -> std::process::Output {
     assert!(out.status.success(), "{:?}", out.status);
     out
 }
+
+/// GET /metrics at `addr` (IP:PORT): the body, checked to be a 200 in the Prometheus text
+/// format.
+pub fn scrape_metrics(addr: &str) -> String {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).expect("connect to the metrics endpoint");
+    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: localhost\r\n\r\n")
+        .expect("request");
+    let mut text = String::new();
+    s.read_to_string(&mut text).expect("response");
+    let (head, body) = text.split_once("\r\n\r\n").expect("headers");
+    assert!(head.starts_with("HTTP/1.1 200"), "{head}");
+    assert!(head.contains("text/plain; version=0.0.4"), "{head}");
+    body.to_string()
+}
+
+/// The value of the sample `series` (name and labels, exactly the part before the value), if
+/// the metrics text has it.
+pub fn metric_sample(body: &str, series: &str) -> Option<f64> {
+    body.lines().filter(|l| !l.starts_with('#')).find_map(|l| {
+        let (k, v) = l.rsplit_once(' ')?;
+        (k == series).then(|| v.parse::<f64>().expect("a number"))
+    })
+}

@@ -5,7 +5,9 @@
 //! viewers' holograms keep coming, and SIGTERM stops it with exit status 0 although an SLM is
 //! still blocked (the stop deadline leaves that thread behind, named).
 
-use std::io::{BufRead, BufReader, Read, Write};
+mod common;
+
+use std::io::{BufRead, BufReader, Read};
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
@@ -35,25 +37,7 @@ const HEALTHY_DISPLAYS: [usize; 2] = [2, 3];
 const START: Duration = Duration::from_secs(180);
 const FAULTS: Duration = Duration::from_secs(180);
 
-/// GET /metrics at `addr`: the body.
-fn scrape(addr: &str) -> String {
-    let mut s = std::net::TcpStream::connect(addr).expect("connect to the metrics endpoint");
-    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: localhost\r\n\r\n")
-        .expect("request");
-    let mut text = String::new();
-    s.read_to_string(&mut text).expect("response");
-    let (head, body) = text.split_once("\r\n\r\n").expect("headers");
-    assert!(head.starts_with("HTTP/1.1 200"), "{head}");
-    body.to_string()
-}
-
-/// The value of `series` (name and labels exactly), if the body has it.
-fn sample(body: &str, series: &str) -> Option<f64> {
-    body.lines().filter(|l| !l.starts_with('#')).find_map(|l| {
-        let (k, v) = l.rsplit_once(' ')?;
-        (k == series).then(|| v.parse::<f64>().expect("a number"))
-    })
-}
+use common::{metric_sample as sample, scrape_metrics as scrape};
 
 fn camera(what: &str, k: usize) -> String {
     format!("holorig_camera_{what}_total{{camera=\"{k}\"}}")

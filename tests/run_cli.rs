@@ -2,6 +2,8 @@
 //! on, SIGTERM with the `[[slms]]` file outputs, located rig-file errors, SIGHUP reloads (viewer
 //! positions, log level, a broken file) and the Prometheus endpoint.
 
+mod common;
+
 use holorig_slm::raw::RawReader;
 use std::io::{BufRead, BufReader};
 use std::os::unix::net::UnixDatagram;
@@ -433,29 +435,11 @@ fn sighup_rereads_the_rig_file_and_says_what_it_applied() {
     assert!(pngs >= 3);
 }
 
-/// GET /metrics at `addr`: the body.
-fn scrape(addr: &str) -> String {
-    use std::io::{Read, Write};
-    let mut s = std::net::TcpStream::connect(addr).expect("connect to the metrics endpoint");
-    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: localhost\r\n\r\n")
-        .expect("request");
-    let mut text = String::new();
-    s.read_to_string(&mut text).expect("response");
-    let (head, body) = text.split_once("\r\n\r\n").expect("headers");
-    assert!(head.starts_with("HTTP/1.1 200"), "{head}");
-    assert!(head.contains("text/plain; version=0.0.4"), "{head}");
-    body.to_string()
-}
+use common::scrape_metrics as scrape;
 
-/// The value of the sample `name{labels}` (exact match of the part before the value).
+/// The value of the sample `name{labels}`; it must be there.
 fn sample(body: &str, series: &str) -> f64 {
-    body.lines()
-        .filter(|l| !l.starts_with('#'))
-        .find_map(|l| {
-            let (k, v) = l.rsplit_once(' ')?;
-            (k == series).then(|| v.parse::<f64>().expect("a number"))
-        })
-        .unwrap_or_else(|| panic!("no {series} in\n{body}"))
+    common::metric_sample(body, series).unwrap_or_else(|| panic!("no {series} in\n{body}"))
 }
 
 #[test]

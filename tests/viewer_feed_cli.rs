@@ -35,11 +35,7 @@ fn metrics(port: u16) -> String {
     text
 }
 
-/// The value of the metrics line starting with `series` (name and labels), if there is one.
-fn value(text: &str, series: &str) -> Option<f64> {
-    text.lines()
-        .find_map(|l| l.strip_prefix(series)?.strip_prefix(' ')?.parse().ok())
-}
+use common::metric_sample as value;
 
 /// Wait (a bounded time) until `done`, doing `step` before each look.
 fn until(what: &str, mut step: impl FnMut(), mut done: impl FnMut() -> bool) {
