@@ -161,12 +161,22 @@ fn survives(
     schedule: Vec<(Trigger, Fault)>,
     counted: impl Fn(&PipelineReport) -> bool,
 ) -> PipelineReport {
+    survives_with(schedule, 3, counted)
+}
+
+/// [`survives`], with at least `min_incomplete` incomplete sets while the fault lasts.
+fn survives_with(
+    schedule: Vec<(Trigger, Fault)>,
+    min_incomplete: u64,
+    counted: impl Fn(&PipelineReport) -> bool,
+) -> PipelineReport {
     let rig = rig(FPS);
     let (out, shown) = output(Vec::new());
     let p = start(&rig, sources(&rig, schedule), vec![out]);
     let first = wait_for("complete sets first", &p, |r| r.grouping.complete >= 3);
     let during = wait_for("the fault counted, incomplete sets meanwhile", &p, |r| {
-        counted(r) && r.grouping.incomplete_emitted >= first.grouping.incomplete_emitted + 3
+        counted(r)
+            && r.grouping.incomplete_emitted >= first.grouping.incomplete_emitted + min_incomplete
     });
     let shown_during = shown.delivered();
     let after = wait_for("complete sets again", &p, |r| {
@@ -263,8 +273,11 @@ fn garbage_captures_are_rejected_before_fusion() {
 
 #[test]
 fn a_jumped_camera_clock_is_resynchronised() {
-    let r = survives(
+    // The grouper resynchronises after three frames off the grid; some of those may count
+    // as late rather than leave sets incomplete, so one incomplete set is all that is sure.
+    let r = survives_with(
         vec![(Trigger::AtCapture(10), Fault::TimestampJump(20_000_000))],
+        1,
         |r| r.grouping.resynced >= 1,
     );
     assert_eq!(r.cameras[BAD].rejected, 0, "a forward jump is no garbage");
