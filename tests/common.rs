@@ -190,3 +190,19 @@ pub fn metric_sample(body: &str, series: &str) -> Option<f64> {
         (k == series).then(|| v.parse::<f64>().expect("a number"))
     })
 }
+
+/// The child's stderr, line by line, through a channel fed by a thread (so tests can wait on
+/// lines with deadlines while the child runs).
+pub fn stderr_lines(child: &mut std::process::Child) -> std::sync::mpsc::Receiver<String> {
+    use std::io::BufRead;
+    let err = child.stderr.take().expect("stderr piped");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(err).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}

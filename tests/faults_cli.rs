@@ -7,9 +7,9 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader, Read};
+use std::io::Read;
 use std::process::{Child, Command, Stdio};
-use std::sync::mpsc::{Receiver, channel};
+use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
 /// An endless real-time sim, small holograms, four viewers with null SLMs, and the faults.
@@ -116,15 +116,7 @@ fn faulty_cameras_and_slms_are_counted_and_survived_until_sigterm() {
         .stderr(Stdio::piped())
         .spawn()
         .expect("start holorig run");
-    let err = child.stderr.take().expect("stderr");
-    let (tx, rx) = channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(err).lines().map_while(Result::ok) {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
+    let rx = common::stderr_lines(&mut child);
     let mut seen = Vec::new();
     let line = wait_line(&rx, "metrics at http://", &mut seen);
     let addr = line

@@ -5,7 +5,6 @@
 mod common;
 
 use holorig_slm::raw::RawReader;
-use std::io::{BufRead, BufReader};
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -90,15 +89,7 @@ fn start(dir: &Path, args: &[&str], notify: bool, watchdog_us: Option<u64>) -> R
         rx
     });
     let mut child = cmd.spawn().expect("start holorig run");
-    let err = child.stderr.take().expect("stderr");
-    let (tx, stderr) = channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(err).lines().map_while(Result::ok) {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
+    let stderr = common::stderr_lines(&mut child);
     Run {
         child,
         stderr,
