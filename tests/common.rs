@@ -167,6 +167,23 @@ pub fn sigterm(child: std::process::Child) -> std::process::Output {
     out
 }
 
+/// A fresh, empty scratch directory for test `name` of this process.
+pub fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("holorig-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch dir");
+    dir
+}
+
+/// The `IP:PORT` of a log line that says `... metrics at http://IP:PORT/metrics`.
+pub fn metrics_addr(line: &str) -> String {
+    line.split("http://")
+        .nth(1)
+        .and_then(|s| s.split('/').next())
+        .expect("address")
+        .to_string()
+}
+
 /// GET /metrics at `addr` (IP:PORT): the body, checked to be a 200 in the Prometheus text
 /// format.
 pub fn scrape_metrics(addr: &str) -> String {

@@ -18,9 +18,7 @@ const SMALL: &str = "[source.sim]\nframes = 1000000\n\
 
 #[test]
 fn viewers_are_removed_added_and_moved_through_the_control_socket() {
-    let dir = std::env::temp_dir().join(format!("holorig-control-cli-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::scratch("control-cli");
     let rig = dir.join("rig.toml");
     std::fs::write(&rig, SMALL).unwrap();
     let sock = dir.join("control.sock");

@@ -98,9 +98,7 @@ fn finish(mut child: Child, timeout: Duration) -> (std::process::ExitStatus, Str
 
 #[test]
 fn faulty_cameras_and_slms_are_counted_and_survived_until_sigterm() {
-    let dir = std::env::temp_dir().join(format!("holorig-faults-cli-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::scratch("faults-cli");
     let rig = dir.join("rig.toml");
     std::fs::write(&rig, RIG).unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_holorig"))
@@ -119,12 +117,7 @@ fn faulty_cameras_and_slms_are_counted_and_survived_until_sigterm() {
     let rx = common::stderr_lines(&mut child);
     let mut seen = Vec::new();
     let line = wait_line(&rx, "metrics at http://", &mut seen);
-    let addr = line
-        .split("http://")
-        .nth(1)
-        .and_then(|s| s.split('/').next())
-        .expect("address")
-        .to_string();
+    let addr = common::metrics_addr(&line);
     // Each armed fault was logged at start (before the metrics line).
     let armed: Vec<&String> = seen.iter().filter(|l| l.contains("fault armed")).collect();
     assert_eq!(armed.len(), 6, "{seen:#?}");

@@ -39,10 +39,7 @@ fn small(viewers: &[[f64; 3]], slm: impl Fn(usize) -> String) -> String {
 const RAW_FRAME: u64 = 16 + 256 * 192;
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("holorig-run-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("scratch dir");
-    dir
+    common::scratch(&format!("run-{name}"))
 }
 
 /// A running `holorig run` with its stderr lines and the notifications it sent.
@@ -439,12 +436,7 @@ fn the_metrics_endpoint_serves_prometheus_text_that_grows() {
     let (run, _) = start_small(&dir, &["--duration", "200"], None);
     let mut seen = Vec::new();
     let line = run.wait_line("metrics at http://", Duration::from_secs(120), &mut seen);
-    let addr = line
-        .split("http://")
-        .nth(1)
-        .and_then(|s| s.split('/').next())
-        .expect("address")
-        .to_string();
+    let addr = common::metrics_addr(&line);
     let mut notes = Vec::new();
     run.wait_note("READY=1", Duration::from_secs(120), &mut notes);
     // The first scrape once the fusion has put out a cloud (slow on a loaded machine), the

@@ -48,8 +48,12 @@ fn a_slow_output_drops_frames_and_memory_stays_bounded() {
             }) as Box<dyn SlmOutput>
         })
         .collect();
+    // Pre-rendered frames played at 30 fps: a live-rendered sim falls behind real time on a
+    // loaded machine, and the grouper then keeps resynchronising its cameras and forms no set
+    // for minutes (seen with other tests running beside this one).
     let pipeline =
-        RunningPipeline::start(rig.sources(), &rig.extrinsics(), outputs, &config).expect("start");
+        RunningPipeline::start(rig.looped_sources(4), &rig.extrinsics(), outputs, &config)
+            .expect("start");
     let t0 = std::time::Instant::now();
     let pools_early = {
         std::thread::sleep(Duration::from_secs(2));
@@ -87,7 +91,7 @@ fn a_slow_output_drops_frames_and_memory_stays_bounded() {
         let cgh = stage(&format!("cgh-{k}"));
         assert!(
             display.dropped > 0,
-            "display-{k} dropped nothing: {display:?}"
+            "display-{k} dropped nothing in {elapsed_s:.1} s: {display:?}; fuse {fuse:?}; cgh-{k} {cgh:?}"
         );
         assert!(
             display.processed as f64 <= 4.0 * elapsed_s + 2.0,

@@ -61,9 +61,7 @@ fn free_udp_port() -> u16 {
 
 #[test]
 fn a_live_udp_feed_moves_its_viewer() {
-    let dir = std::env::temp_dir().join(format!("holorig-feed-cli-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::scratch("feed-cli");
     let port = free_udp_port();
     let metrics_port = TcpListener::bind("127.0.0.1:0")
         .unwrap()

@@ -231,7 +231,10 @@ fn a_camera_that_disappears_and_returns_is_counted_and_rejoins() {
 
 #[test]
 fn a_panicking_camera_driver_is_restarted() {
-    let r = survives(
+    // Under load some of the other cameras' frames around the restarts count as late rather
+    // than leave sets incomplete (seen: 2 incomplete and 2 late), so one incomplete set is all
+    // that is sure.
+    let r = survives_with(
         vec![
             (Trigger::AtCapture(10), Fault::Panic),
             (Trigger::AtCapture(10), Fault::Panic),
@@ -240,6 +243,7 @@ fn a_panicking_camera_driver_is_restarted() {
                 Fault::Stall(Duration::from_millis(800)),
             ),
         ],
+        1,
         |r| r.cameras[BAD].restarts >= 2 && r.cameras[BAD].stalls >= 1,
     );
     assert_eq!(r.cameras[BAD].restarts, 2, "{:?}", r.cameras);
