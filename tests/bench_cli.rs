@@ -1,5 +1,5 @@
-//! `holorig bench cgh` and `holorig bench calib` end to end on tiny cases: each prints and saves
-//! its table, summary and plot.
+//! `holorig bench cgh`, `calib`, `incremental` and `fusion` end to end on small cases: each
+//! prints and saves its tables and summary, and its plot where it has one.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -277,5 +277,48 @@ fn the_incremental_benchmark_writes_its_table_and_summary() {
     // --quick recomputes in full every 5 updates: the per-frame rows show it.
     assert!(csv.lines().any(|l| l.starts_with("6,full,")), "{csv}");
     assert!(out.join("incremental.md").exists());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn the_fusion_benchmark_writes_its_tables_and_summary() {
+    let out = out_dir("fusion");
+    let stdout = run_bench(&["fusion", "--runs", "3"], &out);
+    assert!(stdout.contains("| kinect-noise |"), "{stdout}");
+    assert!(stdout.contains("threads idle in it"), "{stdout}");
+    csv_with_rows(
+        &out,
+        "fusion.csv",
+        &[
+            "kinect-noise,prep,",
+            "kinect-noise,total,",
+            "noise-free,total,",
+        ],
+    );
+    let summary = summary_with(
+        &out,
+        &[
+            "fusion_ms_median",
+            "fusion_ms_p10",
+            "normal_error_deg_fast",
+            "normal_error_deg_paper",
+        ],
+    );
+    let fast = summary["normal_error_deg_fast"].as_f64().expect("error");
+    assert!(fast < 5.0, "{summary}");
+    for case in summary["cases"].as_array().expect("cases") {
+        let (p10, p50, p90) = (
+            case["fusion_ms_p10"].as_f64().expect("p10"),
+            case["fusion_ms_median"].as_f64().expect("median"),
+            case["fusion_ms_p90"].as_f64().expect("p90"),
+        );
+        assert!(0.0 < p10 && p10 <= p50 && p50 <= p90, "{case}");
+        // The threads' idle time is the phase's wall time less their work shared out: it is
+        // finite and never more than the phase.
+        let idle = case["idle_ms_median"].as_f64().expect("idle");
+        let phase = case["phases_ms_median"][0].as_f64().expect("phase");
+        assert!(idle.is_finite() && idle <= phase, "{case}");
+    }
+    assert!(out.join("fusion.md").exists());
     let _ = std::fs::remove_dir_all(&out);
 }

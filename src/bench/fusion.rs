@@ -33,6 +33,14 @@ pub struct Args {
     pub point_budget: usize,
 }
 
+/// The `q` quantile of sorted `v` (nearest rank; NaN when empty).
+fn quantile(v: &[f64], q: f64) -> f64 {
+    match v.len() {
+        0 => f64::NAN,
+        n => v[((n - 1) as f64 * q).round() as usize],
+    }
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     if v.is_empty() {
         return f64::NAN;
@@ -164,6 +172,12 @@ struct Case {
     /// alone again (regularise, into the world frame), the merge.
     phases_ms: [f64; 4],
     fusion_ms: f64,
+    /// The 10th and 90th percentiles of the whole fusion's wall time (the machine is shared:
+    /// the spread says how much of the median is waiting on other work).
+    fusion_spread_ms: [f64; 2],
+    /// Median time the pool's threads stood idle in the cameras' first phase: its wall time
+    /// less the cameras' own work shared out evenly over the threads.
+    idle_ms: f64,
     points_in: usize,
     points_out: usize,
     removal: Removal,
@@ -283,6 +297,11 @@ fn run_case(args: &Args, name: &'static str, noise: DepthNoise) -> Result<Case> 
         ("integrate", step(|r| r.times.integrate_ms)),
     ];
     let fusion_ms = step(|r| r.times.total_ms);
+    let mut totals: Vec<f64> = reports.iter().map(|r| r.times.total_ms).collect();
+    totals.sort_by(f64::total_cmp);
+    let fusion_spread_ms = [0.1, 0.9].map(|q| quantile(&totals, q));
+    let threads = rayon::current_num_threads();
+    let idle_ms = median(reports.iter().map(|r| r.idle_ms(threads)).collect());
     let phases_ms =
         [0, 1, 2, 3].map(|j| median(reports.iter().map(|r| r.times.phases_ms[j]).collect()));
     let last = reports.last().cloned().unwrap_or_default();
@@ -327,6 +346,8 @@ fn run_case(args: &Args, name: &'static str, noise: DepthNoise) -> Result<Case> 
         steps,
         phases_ms,
         fusion_ms,
+        fusion_spread_ms,
+        idle_ms,
         points_in: last.points_in,
         points_out: last.merge.points_out,
         removal,
@@ -369,16 +390,22 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
         rayon::current_num_threads()
     )?;
     let names: Vec<&str> = cases[0].steps.iter().map(|s| s.0).collect();
-    writeln!(md, "| case | {} | fusion (wall) |", names.join(" | "))?;
-    writeln!(md, "|{}", "---|".repeat(names.len() + 2))?;
+    writeln!(
+        md,
+        "| case | {} | fusion (wall) | p10 | p90 |",
+        names.join(" | ")
+    )?;
+    writeln!(md, "|{}", "---|".repeat(names.len() + 4))?;
     for c in cases {
         let cells: Vec<String> = c.steps.iter().map(|s| format!("{:.2}", s.1)).collect();
         writeln!(
             md,
-            "| {} | {} | {:.2} |",
+            "| {} | {} | {:.2} | {:.2} | {:.2} |",
             c.name,
             cells.join(" | "),
-            c.fusion_ms
+            c.fusion_ms,
+            c.fusion_spread_ms[0],
+            c.fusion_spread_ms[1]
         )?;
         for (s, v) in &c.steps {
             writeln!(csv, "{},{s},{v:.4}", c.name)?;
@@ -388,19 +415,19 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
     writeln!(md)?;
     writeln!(
         md,
-        "Wall time by phase (median ms): cameras alone (prep, normals; on the sets that do not solve the colour gains, everything per camera) | colour gains (solved every 30th set) | cameras alone after the gains (regularise, into the world frame; only on sets that solve them) | merge.\n"
+        "Wall time by phase (median ms): cameras alone (prep, normals; on the sets that do not solve the colour gains, everything per camera), and how long the threads stood idle in it (its wall time less the cameras' own work shared evenly over the threads) | colour gains (solved every 30th set) | cameras alone after the gains (regularise, into the world frame; only on sets that solve them) | merge.\n"
     )?;
     writeln!(
         md,
-        "| case | cameras, first | gains | cameras, second | merge |"
+        "| case | cameras, first | threads idle in it | gains | cameras, second | merge |"
     )?;
-    writeln!(md, "|---|---|---|---|---|")?;
+    writeln!(md, "|---|---|---|---|---|---|")?;
     for c in cases {
         let p = c.phases_ms;
         writeln!(
             md,
-            "| {} | {:.2} | {:.2} | {:.2} | {:.2} |",
-            c.name, p[0], p[1], p[2], p[3]
+            "| {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
+            c.name, p[0], c.idle_ms, p[1], p[2], p[3]
         )?;
     }
     writeln!(md)?;
@@ -437,6 +464,9 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
             "name": c.name,
             "steps_ms_median": c.steps.iter().map(|(s, v)| (s.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
             "fusion_ms_median": c.fusion_ms,
+            "fusion_ms_p10": c.fusion_spread_ms[0],
+            "fusion_ms_p90": c.fusion_spread_ms[1],
+            "idle_ms_median": c.idle_ms,
             "phases_ms_median": c.phases_ms,
             "points_in": c.points_in,
             "points_out": c.points_out,
@@ -460,6 +490,7 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
         "runs": args.runs,
         "point_budget": args.point_budget,
         "fusion_ms_median": noisy.fusion_ms,
+        "fusion_ms_p10": noisy.fusion_spread_ms[0],
         "normal_error_deg_fast": noisy.normal_error_fast_deg,
         "normal_error_deg_paper": noisy.normal_error_paper_deg,
         "cases": cases.iter().map(case_json).collect::<Vec<_>>(),

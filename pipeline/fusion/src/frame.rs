@@ -204,21 +204,27 @@ impl CameraFrame {
         }
     }
 
-    /// Size the grid to `width` x `height` and mark every pixel [`Status::NoDepth`]
-    /// (allocates only when growing). Points, colours and normals keep stale values: they are
-    /// meaningful only where a step has kept the pixel and written them (clearing 28 bytes a
-    /// pixel for eight cameras every frame would cost more than the unprojection).
-    pub fn reset(&mut self, camera: usize, width: usize, height: usize) {
+    /// [`Self::reset`] for a caller that writes every pixel's status itself: the statuses
+    /// are left as they were (only resized), sparing a pass over the grid each frame.
+    pub(crate) fn reset_for_overwrite(&mut self, camera: usize, width: usize, height: usize) {
         let n = width * height;
         self.camera = camera;
         self.width = width;
         self.height = height;
         self.points.resize(n, Vec3::ZERO);
-        self.status.clear();
         self.status.resize(n, Status::NoDepth);
         self.colors.resize(n, GREY);
         self.normals.resize(n, Vec3::ZERO);
         self.issues.clear();
+    }
+
+    /// Size the grid to `width` x `height` and mark every pixel [`Status::NoDepth`]
+    /// (allocates only when growing). Points, colours and normals keep stale values: they are
+    /// meaningful only where a step has kept the pixel and written them (clearing 28 bytes a
+    /// pixel for eight cameras every frame would cost more than the unprojection).
+    pub fn reset(&mut self, camera: usize, width: usize, height: usize) {
+        self.reset_for_overwrite(camera, width, height);
+        self.status.fill(Status::NoDepth);
     }
 
     /// Number of pixels.

@@ -17,6 +17,8 @@ use glam::Vec3;
 use holorig_core::capture::Capture;
 use holorig_core::capture::DepthImage;
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, PoisonError};
 use std::time::Instant;
 
 /// How point normals are computed.
@@ -130,6 +132,9 @@ pub struct CameraReport {
     pub inserted: usize,
     /// The preprocessing's own report (step times, counts, colour sources).
     pub prep: PrepReport,
+    /// Wall time of this camera's own work in the set (everything but the colour-gain solve
+    /// and the merge), milliseconds.
+    pub work_ms: f64,
 }
 
 /// What the fusion of one capture set did.
@@ -164,6 +169,17 @@ impl FusionReport {
     pub fn present(&self) -> usize {
         self.cameras.iter().filter(|c| c.present).count()
     }
+
+    /// The cameras' own work summed over them, milliseconds.
+    pub fn work_ms(&self) -> f64 {
+        self.cameras.iter().map(|c| c.work_ms).sum()
+    }
+
+    /// How long `threads` threads stood idle in the cameras' first phase, milliseconds: its
+    /// wall time less their work shared out evenly.
+    pub fn idle_ms(&self, threads: usize) -> f64 {
+        self.times.phases_ms[0] - self.work_ms() / threads.max(1) as f64
+    }
 }
 
 /// One camera's step times in the last set, milliseconds.
@@ -176,9 +192,13 @@ struct CameraTimes {
     gain_ms: f64,
     /// Into the world frame and the merge's shares.
     world_ms: f64,
+    /// Wall time of all of it (the scheduler's cost estimate for the next set).
+    wall_ms: f64,
 }
 
 struct CameraState {
+    /// Its index in the rig.
+    k: usize,
     model: CameraModel,
     prep: Preprocessor,
     gain: ColorGain,
@@ -198,6 +218,7 @@ struct CameraState {
 impl CameraState {
     fn new(k: usize, model: CameraModel) -> Self {
         Self {
+            k,
             model,
             prep: Preprocessor::new(k),
             gain: ColorGain::IDENTITY,
@@ -281,7 +302,7 @@ impl CameraState {
             self.prep.candidates(),
             (&r.positions, &r.colors, &r.normals),
             config.voxel_m,
-            rayon::current_num_threads(),
+            rayon::current_num_threads() * crate::integrate::SHARES_PER_THREAD,
         );
         self.times.world_ms = ms(t);
     }
@@ -325,6 +346,45 @@ pub struct Fusion {
     gains: Vec<ColorGain>,
     sets: u64,
     report: FusionReport,
+}
+
+/// Run `work` on every camera, in parallel on the current rayon pool: the cameras' loads
+/// differ (the front ones see more of the object), so each thread takes the costliest camera
+/// left (by its wall time in the last set) as soon as it is free. This greedy
+/// longest-first order ends a set with the threads at most about one small camera apart;
+/// rayon's halving of the list left one thread idle for several milliseconds at the end.
+/// Allocates nothing.
+fn longest_first(cameras: &mut [CameraState], work: impl Fn(&mut CameraState) + Sync) {
+    let n = cameras.len().min(MAX_CAMERAS);
+    let mut order = [0usize; MAX_CAMERAS];
+    for (j, o) in order[..n].iter_mut().enumerate() {
+        *o = j;
+    }
+    order[..n].sort_unstable_by(|&a, &b| {
+        cameras[b]
+            .times
+            .wall_ms
+            .total_cmp(&cameras[a].times.wall_ms)
+            .then(a.cmp(&b))
+    });
+    // Each camera behind its own (uncontended) lock: a thread takes one by index.
+    let slots: [Mutex<Option<&mut CameraState>>; MAX_CAMERAS] =
+        std::array::from_fn(|_| Mutex::new(None));
+    for (slot, cam) in slots.iter().zip(cameras.iter_mut()) {
+        *slot.lock().unwrap_or_else(PoisonError::into_inner) = Some(cam);
+    }
+    let next = AtomicUsize::new(0);
+    let threads = rayon::current_num_threads().clamp(1, n.max(1));
+    (0..threads).into_par_iter().with_max_len(1).for_each(|_| {
+        loop {
+            let j = next.fetch_add(1, Ordering::Relaxed);
+            let Some(&k) = order[..n].get(j) else { break };
+            let mut slot = slots[k].lock().unwrap_or_else(PoisonError::into_inner);
+            if let Some(cam) = slot.as_deref_mut() {
+                work(cam);
+            }
+        }
+    });
 }
 
 fn ms(t: Instant) -> f64 {
@@ -401,18 +461,14 @@ impl Fusion {
             .illumination
             .as_ref()
             .is_some_and(|ill| self.sets.is_multiple_of(ill.every_sets.max(1) as u64));
-        // One task per camera (not rayon's default halves): the cameras' loads differ (the
-        // front ones see more of the object), and whole cameras are what a thread can steal.
-        self.cameras
-            .par_iter_mut()
-            .with_max_len(1)
-            .enumerate()
-            .for_each(|(k, cam)| {
-                cam.prepare(k, captures.get(k).copied().flatten(), config);
-                if !solve {
-                    cam.finish(config);
-                }
-            });
+        longest_first(&mut self.cameras, |cam| {
+            let t = Instant::now();
+            cam.prepare(cam.k, captures.get(cam.k).copied().flatten(), config);
+            if !solve {
+                cam.finish(config);
+            }
+            cam.times.wall_ms = ms(t);
+        });
         let prepare_ms = ms(start);
         let t = Instant::now();
         let mut solved = None;
@@ -444,10 +500,11 @@ impl Fusion {
         self.sets += 1;
         let t = Instant::now();
         if solve {
-            self.cameras
-                .par_iter_mut()
-                .with_max_len(1)
-                .for_each(|cam| cam.finish(config));
+            longest_first(&mut self.cameras, |cam| {
+                let t = Instant::now();
+                cam.finish(config);
+                cam.times.wall_ms += ms(t);
+            });
         }
         let finish_ms = ms(t);
         let t = Instant::now();
@@ -475,6 +532,7 @@ impl Fusion {
                 StatusCounts::default()
             };
             rep.inserted = cam.regularised.cloud.len();
+            rep.work_ms = cam.times.wall_ms;
             // Logged when a camera's issues change, not at every frame (30 per second).
             for issue in &cam.frame.issues {
                 if !rep.issues.contains(issue) {

@@ -55,8 +55,9 @@ struct Cell {
     position: Vec3,
     normal: Vec3,
     color: [u32; 3],
-    count: u32,
-    camera: u8,
+    /// Points summed (bits 8 and up; a set holds far fewer than 2^24) and the camera of the
+    /// first (bits 0-7), in one word: a cell is then 48 bytes, not 56.
+    count_camera: u32,
 }
 
 const EMPTY: u32 = u32::MAX;
@@ -69,17 +70,64 @@ impl Cell {
         for (a, b) in self.color.iter_mut().zip(color) {
             *a += b as u32;
         }
-        self.count += 1;
+        self.count_camera += 1 << 8;
+    }
+
+    /// Points summed.
+    #[inline]
+    fn count(&self) -> u32 {
+        self.count_camera >> 8
     }
 
     #[inline]
-    fn add_cell(&mut self, other: &Cell) {
-        self.position += other.position;
-        self.normal += other.normal;
-        for (a, b) in self.color.iter_mut().zip(other.color) {
-            *a += b;
+    fn add_run(&mut self, run: &Run) {
+        self.position += run.position;
+        self.normal += run.normal;
+        for (a, b) in self.color.iter_mut().zip(run.color) {
+            *a += b as u32;
         }
-        self.count += other.count;
+        self.count_camera += (run.count as u32) << 8;
+    }
+}
+
+/// A run of consecutive points of one camera in one voxel, summed: what [`Bucketed`] stores
+/// and the merge reads, in 40 bytes (a set makes about 230,000, and moving them through
+/// memory is much of the merge's cost).
+#[derive(Clone, Copy, Debug, Default)]
+struct Run {
+    key: u64,
+    position: Vec3,
+    normal: Vec3,
+    /// Colour sums: at most [`Run::MAX_POINTS`] x 255, within a u16.
+    color: [u16; 3],
+    count: u8,
+    camera: u8,
+}
+
+impl Run {
+    /// Most points a run sums (a longer run of one voxel starts another).
+    const MAX_POINTS: u8 = u8::MAX;
+
+    #[inline]
+    fn add(&mut self, position: Vec3, normal: Vec3, color: [u8; 3]) {
+        self.position += position;
+        self.normal += normal;
+        for (a, b) in self.color.iter_mut().zip(color) {
+            *a += b as u16;
+        }
+        self.count += 1;
+    }
+
+    /// The run as a merge cell (keyed `key`).
+    #[inline]
+    fn cell(&self, key: u64) -> Cell {
+        Cell {
+            key,
+            position: self.position,
+            normal: self.normal,
+            color: self.color.map(u32::from),
+            count_camera: (self.count as u32) << 8 | self.camera as u32,
+        }
     }
 }
 
@@ -94,7 +142,11 @@ struct Part {
 /// sort; the voxels are split by block hash into one share per thread, merged in parallel.
 #[derive(Default)]
 pub struct VoxelMerger {
+    /// Never shrunk (a budget's coarser pass uses fewer shares than the first): parts dropped
+    /// and made again would allocate every set.
     parts: Vec<Part>,
+    /// How many of `parts` the last merge used.
+    active: usize,
 }
 
 /// What a budgeted merge did.
@@ -151,7 +203,7 @@ fn home_slot(key: u64, run_bits: u32) -> u64 {
 /// was measured slower overall: a camera puts only 1.3 points in a 5 mm voxel.)
 #[derive(Clone, Debug, Default)]
 pub struct Bucketed {
-    shares: Vec<Vec<Cell>>,
+    shares: Vec<Vec<Run>>,
     voxel_m: f32,
     inv: f32,
     /// Points added since the last [`Self::begin`] (with a finite voxel or not).
@@ -189,12 +241,14 @@ impl Bucketed {
         let j = share_of(key, self.shares.len() as u64) as usize;
         let share = &mut self.shares[j];
         match share.last_mut() {
-            Some(last) if last.key == key => last.add(position, normal, color),
-            _ => share.push(Cell {
+            Some(last) if last.key == key && last.count < Run::MAX_POINTS => {
+                last.add(position, normal, color)
+            }
+            _ => share.push(Run {
                 key,
                 position,
                 normal,
-                color: color.map(u32::from),
+                color: color.map(u16::from),
                 count: 1,
                 camera: self.camera,
             }),
@@ -214,6 +268,7 @@ impl Bucketed {
     ) {
         let (positions, colors, normals) = extra;
         self.begin(frame.camera, voxel_m, shares);
+        self.make_room(pixels.len() + positions.len());
         for &i in pixels {
             let i = i as usize;
             if frame.status.get(i) == Some(&Status::Kept) {
@@ -229,10 +284,21 @@ impl Bucketed {
     /// All of `cloud`'s points, as one camera's (the first point's camera is each voxel's).
     pub fn build(&mut self, cloud: &WorldCloud, voxel_m: f32, shares: usize) {
         self.begin(0, voxel_m, shares);
+        self.make_room(cloud.len());
         let c = &cloud.cloud;
         for (i, p) in c.positions.iter().enumerate() {
             self.camera = cloud.cameras[i];
             self.add(*p, c.normals[i], c.colors[i]);
+        }
+    }
+
+    /// Room in every share for twice its even part of `points` (the block hash spreads them
+    /// within a few percent of even): a share growing during a set would allocate on the hot
+    /// path. A no-op once the room is there.
+    fn make_room(&mut self, points: usize) {
+        let even = points.div_ceil(self.shares.len().max(1));
+        for share in &mut self.shares {
+            share.reserve(2 * even);
         }
     }
 
@@ -247,8 +313,12 @@ impl Bucketed {
     }
 }
 
-/// Most shares (threads) a merge splits into.
-const MAX_SHARES: usize = 16;
+/// Most shares a merge splits into.
+const MAX_SHARES: usize = 64;
+
+/// Shares per thread of the pool: enough that one share's hash table (the standard rig's
+/// 140,000 voxels over 16 shares) stays within a core's L2 cache while it is filled at random.
+pub const SHARES_PER_THREAD: usize = 8;
 
 /// The share of a voxel: its 8x8x8 block mixed by a 64-bit finaliser (the table's
 /// multiplicative hash leaves the middle bits depending on few of the block's: one share got
@@ -268,6 +338,8 @@ fn share_of(key: u64, shares: u64) -> u64 {
 impl Part {
     fn reset(&mut self, points: usize, parts: usize) -> (u64, u32) {
         self.cells.clear();
+        // Room for a cell per input (the most there can be), so that filling never grows it.
+        self.cells.reserve(points / parts.max(1));
         let size = (2 * points / parts).next_power_of_two().max(1024);
         self.slots.clear();
         self.slots.resize(size, EMPTY);
@@ -303,7 +375,7 @@ impl Part {
     fn insert(&mut self, key: u64, slot: u64, mask: u64, input: &WorldCloud, i: usize) {
         let (cell, _) = self.cell(key, slot, mask, || Cell {
             key,
-            camera: input.cameras[i],
+            count_camera: input.cameras[i] as u32,
             ..Cell::default()
         });
         let c = &input.cloud;
@@ -352,9 +424,9 @@ impl Part {
                 None => {
                     for run in b.shares.get(part).into_iter().flatten() {
                         let slot = home_slot(run.key, run_bits);
-                        let (cell, new) = self.cell(run.key, slot, mask, || *run);
+                        let (cell, new) = self.cell(run.key, slot, mask, || run.cell(run.key));
                         if !new {
-                            self.cells[cell].add_cell(run);
+                            self.cells[cell].add_run(run);
                         }
                     }
                 }
@@ -368,9 +440,9 @@ impl Part {
                             continue;
                         }
                         let slot = home_slot(key, run_bits);
-                        let (cell, new) = self.cell(key, slot, mask, || Cell { key, ..*run });
+                        let (cell, new) = self.cell(key, slot, mask, || run.cell(key));
                         if !new {
-                            self.cells[cell].add_cell(run);
+                            self.cells[cell].add_run(run);
                         }
                     }
                 }
@@ -394,13 +466,13 @@ impl Part {
             .zip(normals)
             .zip(cameras)
         {
-            let k = cell.count;
+            let k = cell.count();
             // The count is at least 1 for every cell; the reciprocal spares three divisions.
             let r = 1.0 / k as f32;
             *p = cell.position * r;
             *c = cell.color.map(|v| (v as f32 * r + 0.5) as u8);
             *n = cell.normal.normalize_or_zero();
-            *cam = cell.camera;
+            *cam = cell.count_camera as u8;
         }
     }
 }
@@ -435,7 +507,8 @@ fn emit_shares(
 impl VoxelMerger {
     /// Merge `input` on a grid of `voxel_m` cubes, writing `out`: per occupied voxel the mean
     /// position and colour, the normalised sum of normals and the camera of its first point.
-    /// Points with non-finite positions are dropped. Runs on the current rayon pool.
+    /// Points with non-finite positions are dropped. A voxel sums at most 2^24 points (a
+    /// whole rig's capture set is under 2^22). Runs on the current rayon pool.
     pub fn merge(&mut self, input: &WorldCloud, voxel_m: f32, out: &mut WorldCloud) {
         self.merge_all(&[input], voxel_m, out);
     }
@@ -443,9 +516,9 @@ impl VoxelMerger {
     /// [`Self::merge`] of the union of several clouds (one per camera, say).
     pub fn merge_all(&mut self, inputs: &[&WorldCloud], voxel_m: f32, out: &mut WorldCloud) {
         let parts = rayon::current_num_threads().clamp(1, MAX_SHARES);
-        self.parts.resize_with(parts, Part::default);
+        self.use_parts(parts);
         let inv = 1.0 / voxel_m.max(1e-6);
-        self.parts
+        self.parts[..parts]
             .par_iter_mut()
             .enumerate()
             .for_each(|(j, part)| part.accumulate(inputs, inv, j as u64, parts as u64));
@@ -468,23 +541,32 @@ impl VoxelMerger {
         }
         .clamp(1, MAX_SHARES);
         let coarse = coarser_m.map(|v| 1.0 / v.max(1e-6));
-        self.parts.resize_with(parts, Part::default);
-        self.parts
+        self.use_parts(parts);
+        self.parts[..parts]
             .par_iter_mut()
             .enumerate()
             .for_each(|(j, part)| part.accumulate_cells(buckets, coarse, j, parts));
         self.emit(out);
     }
 
+    /// Make at least `parts` parts and use the first `parts`.
+    fn use_parts(&mut self, parts: usize) {
+        if self.parts.len() < parts {
+            self.parts.resize_with(parts, Part::default);
+        }
+        self.active = parts;
+    }
+
     fn emit(&mut self, out: &mut WorldCloud) {
-        let total: usize = self.parts.iter().map(|p| p.cells.len()).sum();
+        let parts = &self.parts[..self.active.min(self.parts.len())];
+        let total: usize = parts.iter().map(|p| p.cells.len()).sum();
         let c = &mut out.cloud;
         c.positions.resize(total, Vec3::ZERO);
         c.colors.resize(total, [0; 3]);
         c.normals.resize(total, Vec3::ZERO);
         out.cameras.resize(total, NO_CAMERA);
         emit_shares(
-            &self.parts,
+            parts,
             &mut c.positions,
             &mut c.colors,
             &mut c.normals,
@@ -688,6 +770,28 @@ mod tests {
         m.merge_buckets_within_budget(&[&ba, &bb], 1_000_000, &mut fast);
         m.merge_within_budget(&[&a], 0.005, 1_000_000, &mut plain);
         assert!(same_voxels(&plain, &fast, 200.0));
+    }
+
+    #[test]
+    fn a_long_run_in_one_voxel_is_split_and_merged_whole() {
+        // 1000 consecutive points in one voxel: a run sums at most 255 (its colour sums are
+        // 16-bit), so they make four runs, which the merge sums into one point.
+        let mut c = WorldCloud::default();
+        for i in 0..1000 {
+            let p = Vec3::new(0.0011 + (i % 10) as f32 * 1e-4, 0.0012, 0.0013);
+            c.push(p, [255, (i % 2) as u8 * 255, 128], Vec3::Z, 3);
+        }
+        let mut b = Bucketed::default();
+        b.build(&c, 0.005, 2);
+        assert_eq!((b.points(), b.voxels()), (1000, 4));
+        let (mut m, mut out) = (VoxelMerger::default(), WorldCloud::default());
+        m.merge_buckets_within_budget(&[&b], 1_000_000, &mut out);
+        assert_eq!(out.len(), 1);
+        assert_eq!(out.cloud.colors[0], [255, 128, 128]);
+        assert_eq!(out.cameras[0], 3);
+        let mean = c.cloud.positions.iter().sum::<Vec3>() / 1000.0;
+        assert!(out.cloud.positions[0].distance(mean) < 1e-7);
+        assert_eq!(out.cloud.normals[0], Vec3::Z);
     }
 
     #[test]

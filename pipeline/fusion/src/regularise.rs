@@ -222,6 +222,10 @@ impl Regulariser {
             return;
         }
         let kept = |i: usize| frame.status[i] == Status::Kept;
+        // The face test, squared, in f32, without a root: it runs for every grid triangle,
+        // and the tangent-plane area is at most the face's, so most triangles stop there.
+        let twice = 2.0 * self.config.max_area_m2;
+        let limit = twice * twice;
         for v in 0..h.saturating_sub(1) {
             // A quad needs kept pixels on both its rows: only the overlap of the rows' spans.
             let (Some((a0, b0)), Some((a1, b1))) = (
@@ -234,18 +238,26 @@ impl Regulariser {
                 let a = v * w + u;
                 let (b, c, d) = (a + 1, a + w, a + w + 1);
                 let k = [kept(a), kept(b), kept(c), kept(d)];
-                // Two triangles per quad on the a-d... b-c diagonal; with a corner missing,
-                // the triangle of the other three.
-                let tris: [Option<[usize; 3]>; 2] = match k {
-                    [true, true, true, true] => [Some([a, b, c]), Some([b, d, c])],
-                    [false, true, true, true] => [Some([b, d, c]), None],
-                    [true, false, true, true] => [Some([a, d, c]), None],
-                    [true, true, false, true] => [Some([a, b, d]), None],
-                    [true, true, true, false] => [Some([a, b, c]), None],
-                    _ => [None, None],
-                };
-                for t in tris.into_iter().flatten() {
-                    self.grid_triangle(frame, t, out);
+                // Two triangles per quad on the b-c diagonal; with a corner missing, the
+                // triangle of the other three.
+                match k {
+                    [true, true, true, true] => {
+                        // Nearly every quad: both faces from the shared corners, here.
+                        let p = [a, b, c, d].map(|i| frame.points[i]);
+                        let f0 = (p[1] - p[0]).cross(p[2] - p[0]);
+                        let f1 = (p[3] - p[1]).cross(p[2] - p[1]);
+                        if exceeds_f32(f0.length_squared(), limit) {
+                            self.refine(frame, [a, b, c], [p[0], p[1], p[2]], f0, out);
+                        }
+                        if exceeds_f32(f1.length_squared(), limit) {
+                            self.refine(frame, [b, d, c], [p[1], p[3], p[2]], f1, out);
+                        }
+                    }
+                    [false, true, true, true] => self.grid_triangle(frame, [b, d, c], out),
+                    [true, false, true, true] => self.grid_triangle(frame, [a, d, c], out),
+                    [true, true, false, true] => self.grid_triangle(frame, [a, b, d], out),
+                    [true, true, true, false] => self.grid_triangle(frame, [a, b, c], out),
+                    _ => {}
                 }
             }
         }
@@ -255,12 +267,25 @@ impl Regulariser {
     fn grid_triangle(&mut self, frame: &CameraFrame, t: [usize; 3], out: &mut Regularised) {
         let p = t.map(|i| frame.points[i]);
         let face = (p[1] - p[0]).cross(p[2] - p[0]);
-        // Squared, in f32, without a root: this runs for every grid triangle, and the
-        // tangent-plane area is at most the face's, so most triangles stop here.
         let twice = 2.0 * self.config.max_area_m2;
-        if !exceeds_f32(face.length_squared(), twice * twice) {
-            return;
+        if exceeds_f32(face.length_squared(), twice * twice) {
+            self.refine(frame, t, p, face, out);
         }
+    }
+
+    /// The rest of the tests of grid triangle `t` (points `p`, unnormalised face normal
+    /// `face`, whose area is over the threshold), then its refinement: out of line, as few
+    /// triangles get here.
+    #[inline(never)]
+    fn refine(
+        &mut self,
+        frame: &CameraFrame,
+        t: [usize; 3],
+        p: [Vec3; 3],
+        face: Vec3,
+        out: &mut Regularised,
+    ) {
+        let twice = 2.0 * self.config.max_area_m2;
         let jump = self.config.max_jump;
         for e in 0..3 {
             let (za, zb) = (p[e].z, p[(e + 1) % 3].z);

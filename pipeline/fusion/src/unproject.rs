@@ -105,14 +105,17 @@ pub fn unproject_with_background(
     kept: &mut Vec<u32>,
 ) {
     kept.clear();
-    out.reset(camera, model.width, model.height);
     if depth.width as usize != model.width
         || depth.height as usize != model.height
         || depth.data_mm.len() != model.rays.len()
+        || model.rays.len() != model.width * model.height
     {
+        out.reset(camera, model.width, model.height);
         out.note(FrameIssue::DepthSizeMismatch);
         return;
     }
+    // The classification below writes every pixel's status.
+    out.reset_for_overwrite(camera, model.width, model.height);
     let background = background_mm.filter(|b| b.len() == model.rays.len());
     // Depth limits in whole millimetres: the tests per pixel stay in integers.
     let lo = (range_m.0 * 1e3).ceil().clamp(1.0, 65535.0) as u16;

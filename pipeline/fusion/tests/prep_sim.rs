@@ -229,6 +229,37 @@ fn points_hidden_from_the_colour_camera_do_not_take_the_occluders_colour() {
         report.colour.grey, 0,
         "hidden wall points take the wall's colour"
     );
+
+    // Next frame, the wall the colour camera saw is gone (no depth) and only its hidden
+    // strip is left: the strip has no visible neighbour on its surface now, so it goes grey.
+    // The sources of the pixels that were sampled last frame are stale, not cleared (the
+    // preprocessor does not clear the grid each frame): they must not be used.
+    let mut second = capture.clone();
+    let mut hidden = 0;
+    for i in 0..frame.len() {
+        let wall = frame.points[i].z > 1.5;
+        if frame.status[i] == Status::Kept && wall {
+            if prep.colour_sources()[i] == ColourSource::Sampled {
+                second.depth.data_mm[i] = 0;
+            } else {
+                hidden += 1;
+            }
+        }
+    }
+    let report = *prep.run(&m, &second, &cfg, &mut frame);
+    let mut grey_wall = 0;
+    for i in 0..frame.len() {
+        if frame.status[i] == Status::Kept && frame.points[i].z > 1.5 {
+            assert_eq!(frame.colors[i], holorig_fusion::frame::GREY, "pixel {i}");
+            assert_eq!(prep.colour_sources()[i], ColourSource::Grey, "pixel {i}");
+            grey_wall += 1;
+        }
+    }
+    assert!(
+        hidden >= 60 && grey_wall >= hidden * 9 / 10,
+        "{grey_wall} of {hidden}"
+    );
+    assert_eq!(report.colour.grey, grey_wall, "{:?}", report.colour);
 }
 
 #[test]

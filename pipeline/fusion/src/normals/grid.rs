@@ -5,7 +5,7 @@
 //! sensor noise. Neighbours across a depth discontinuity are never used.
 
 use crate::frame::{CameraFrame, Geometry, Status};
-use glam::Vec3;
+use glam::{Vec3, Vec3A};
 
 /// Parameters of [`grid_normals`].
 #[derive(Clone, Debug, PartialEq)]
@@ -36,12 +36,12 @@ impl Default for GridNormalConfig {
 #[derive(Clone, Debug, Default)]
 pub struct GridNormalScratch {
     /// One row's unfiltered normals, then its row-filtered ones.
-    raw: Vec<Vec3>,
-    row: Vec<Vec3>,
-    /// Running sums along one row segment.
-    prefix: Vec<Vec3>,
+    raw: Vec<Vec3A>,
+    row: Vec<Vec3A>,
+    /// Running sums along one row segment, by column (one more than the row).
+    prefix: Vec<Vec3A>,
     /// Per column: running sums down the current column segment, a ring of rows.
-    ring: Vec<Vec3>,
+    ring: Vec<Vec3A>,
     /// Per column: first row of the current column segment, or `NONE`.
     start: Vec<u32>,
     /// Per column: next row of the current segment whose normal is still to be written.
@@ -94,9 +94,10 @@ pub fn grid_normals_of(
     let rad = config.smooth_radius;
     let ring_rows = 2 * rad + 2;
     let sc = scratch;
-    sc.raw.resize(w, Vec3::ZERO);
-    sc.row.resize(w, Vec3::ZERO);
-    sc.ring.resize(ring_rows * w, Vec3::ZERO);
+    sc.raw.resize(w, Vec3A::ZERO);
+    sc.row.resize(w, Vec3A::ZERO);
+    sc.prefix.resize(w + 1, Vec3A::ZERO);
+    sc.ring.resize(ring_rows * w, Vec3A::ZERO);
     sc.start.clear();
     sc.start.resize(w, NONE);
     sc.next.clear();
@@ -109,7 +110,7 @@ pub fn grid_normals_of(
     // Write pixel (u, j)'s normal from the column sums of its segment (from row `top`) up to
     // row `hi`, whose ring slot is `hi_slot` (slots without a division: this runs per pixel).
     let emit = |normals: &mut [Vec3],
-                ring: &[Vec3],
+                ring: &[Vec3A],
                 u: usize,
                 j: usize,
                 top: usize,
@@ -127,7 +128,7 @@ pub fn grid_normals_of(
             sum -= ring[slot * w + u];
         }
         let i = j * w + u;
-        let m = sum.normalize_or_zero();
+        let m = Vec3::from(sum.normalize_or_zero());
         normals[i] = if m.dot(pts[i]) > 0.0 { -m } else { m };
     };
 
@@ -142,19 +143,31 @@ pub fn grid_normals_of(
                     continue;
                 }
                 let p = pts[i];
-                let rel = |ok: bool, j: usize| (ok && near(j, p.z)).then(|| pts[j] - p);
-                let l = rel(u >= s, i.wrapping_sub(s));
-                let r = rel(u + s < w, i + s);
-                let t = rel(v >= s, i.wrapping_sub(s * w));
-                let b = rel(v + s < h, i + s * w);
-                let mut sum = Vec3::ZERO;
-                for (x, y) in [(r, b), (b, l), (l, t), (t, r)] {
-                    if let (Some(x), Some(y)) = (x, y) {
-                        sum += x.cross(y);
+                let (ol, or) = (u >= s && near(i - s, p.z), u + s < w && near(i + s, p.z));
+                let (ot, ob) = (
+                    v >= s && near(i - s * w, p.z),
+                    v + s < h && near(i + s * w, p.z),
+                );
+                // The filter's sums in SIMD vectors (a third of the instructions of Vec3's).
+                let p = Vec3A::from(p);
+                let at = |ok: bool, j: usize| {
+                    if ok {
+                        Vec3A::from(pts[j]) - p
+                    } else {
+                        Vec3A::ZERO
                     }
-                }
+                };
+                let (l, r) = (at(ol, i.wrapping_sub(s)), at(or, i + s));
+                let (t, b) = (at(ot, i.wrapping_sub(s * w)), at(ob, i + s * w));
                 // x right, y down, z forward: right x down points away from the camera.
-                sc.raw[u] = -sum;
+                sc.raw[u] = if ol && or && ot && ob {
+                    // The four quadrants' cross products sum to this one: r x b + b x l +
+                    // l x t + t x r = (r - l) x (b - t). Nearly every pixel takes this path.
+                    (b - t).cross(r - l)
+                } else {
+                    // A missing neighbour is zero, so its quadrants add nothing.
+                    -(r.cross(b) + b.cross(l) + l.cross(t) + t.cross(r))
+                };
             }
             row_filter(&st[row..row + w], &pts[row..row + w], (a, b), rad, jump, sc);
         }
@@ -224,14 +237,15 @@ fn row_filter(
             k += 1;
             continue;
         }
-        // One segment k..e, with prefix[j] = sum of its first j.
-        sc.prefix.clear();
-        sc.prefix.push(Vec3::ZERO);
+        // One segment k..e, with prefix[j + 1] = sum of raw[..=j] (prefix[k] = 0): indexed
+        // by column, sized once per frame, so the per-pixel loop has no push.
+        let prefix = &mut sc.prefix[..];
+        prefix[k] = Vec3A::ZERO;
         let mut e = k;
-        let mut acc = Vec3::ZERO;
+        let mut acc = Vec3A::ZERO;
         loop {
             acc += sc.raw[e];
-            sc.prefix.push(acc);
+            prefix[e + 1] = acc;
             let z = pts[e].z;
             e += 1;
             if !(e <= b && st[e] == Status::Kept && (pts[e].z - z).abs() <= jump * z) {
@@ -240,7 +254,7 @@ fn row_filter(
         }
         for j in k..e {
             let (lo, hi) = (j.saturating_sub(rad).max(k), (j + rad + 1).min(e));
-            sc.row[j] = sc.prefix[hi - k] - sc.prefix[lo - k];
+            sc.row[j] = prefix[hi] - prefix[lo];
         }
         k = e;
     }

@@ -97,12 +97,15 @@ struct Projected {
 pub struct ColourScratch {
     sources: Vec<ColourSource>,
     zbuf: Vec<f32>,
+    /// Row minima of the z-buffer.
+    zmin: Vec<f32>,
     projected: Vec<Projected>,
     pending: Vec<u32>,
 }
 
 impl ColourScratch {
-    /// Where each pixel's colour came from in the last lookup.
+    /// Where each kept pixel's colour came from in the last lookup (other pixels' entries are
+    /// stale).
     pub fn sources(&self) -> &[ColourSource] {
         &self.sources
     }
@@ -213,8 +216,10 @@ fn sample(img: &ColorImage, u: f32, v: f32) -> [u8; 3] {
 }
 
 /// Colour the kept points among `pixels` of `frame` from `capture`'s colour image (see the module docs).
-/// Without a colour image, or with one of the wrong size, the points stay grey and
-/// [`FrameIssue::ColorMissing`] or [`FrameIssue::ColorSizeMismatch`] is noted.
+/// A list of pixels must hold every kept pixel: the fill from neighbours reads the sources of
+/// kept neighbours, which are fresh only for the pixels looked at. Without a colour image, or
+/// with one of the wrong size, the points stay grey and [`FrameIssue::ColorMissing`] or
+/// [`FrameIssue::ColorSizeMismatch`] is noted.
 pub fn apply(
     model: &CameraModel,
     capture: &Capture,
@@ -255,8 +260,13 @@ pub(crate) fn apply_to(
         colors.resize(n, GREY);
     }
     let colors = &mut colors[..];
-    scratch.sources.clear();
-    scratch.sources.resize(n, ColourSource::None);
+    // Every kept pixel looked at gets its source below, and only kept pixels' sources are
+    // read, so a list of pixels (which holds every kept pixel: the preprocessor's) leaves the
+    // others as they were rather than clearing the grid each frame.
+    if scratch.sources.len() != n || matches!(pixels, Pixels::All) {
+        scratch.sources.clear();
+        scratch.sources.resize(n, ColourSource::None);
+    }
     scratch.projected.clear();
     scratch.pending.clear();
     let image = match &capture.color {
@@ -317,6 +327,7 @@ pub(crate) fn apply_to(
             }
             None => {
                 stats.outside += 1;
+                scratch.sources[i] = ColourSource::None;
                 scratch.pending.push(i as u32);
             }
         }
@@ -336,11 +347,14 @@ pub(crate) fn apply_to(
         let zb = &mut scratch.zbuf[local(q.cell)];
         *zb = zb.min(q.z);
     }
+    // The nearest depth of the 3 x 3 cells around each cell, by a separable min filter over
+    // the (small) box, rather than nine reads per point: `zmin` holds the rows' 3-wide minima,
+    // then `zbuf` the columns' of those.
+    min3_rows(&scratch.zbuf, bw, &mut scratch.zmin);
+    min3_columns(&scratch.zmin, bw, &mut scratch.zbuf);
     let zbuf = &scratch.zbuf;
     for q in &scratch.projected {
-        let k = local(q.cell);
-        let row = |r: usize| zbuf[r - 1].min(zbuf[r]).min(zbuf[r + 1]);
-        let zmin = row(k - bw).min(row(k)).min(row(k + bw));
+        let zmin = zbuf[local(q.cell)];
         let tol = cfg.occlusion_tol_m + cfg.occlusion_tol_fraction * q.z;
         let i = q.pixel as usize;
         if q.z <= zmin + tol {
@@ -354,11 +368,41 @@ pub(crate) fn apply_to(
             stats.sampled += 1;
         } else {
             stats.occluded += 1;
+            scratch.sources[i] = ColourSource::None;
             scratch.pending.push(q.pixel);
         }
     }
     fill_from_neighbours(frame, colors, cfg, scratch, &mut stats);
     stats
+}
+
+/// `out[k]` = the least of `z[k - 1..=k + 1]` within each row of `w` cells (the row's ends
+/// take the two they have).
+fn min3_rows(z: &[f32], w: usize, out: &mut Vec<f32>) {
+    out.clear();
+    out.resize(z.len(), f32::INFINITY);
+    for (zr, or) in z.chunks_exact(w).zip(out.chunks_exact_mut(w)) {
+        for (k, o) in or.iter_mut().enumerate() {
+            let lo = k.saturating_sub(1);
+            let hi = (k + 2).min(w);
+            *o = zr[lo..hi].iter().fold(f32::INFINITY, |a, &b| a.min(b));
+        }
+    }
+}
+
+/// `out[k]` = the least of the cells above, at and below `k` in `z` (rows of `w` cells; the
+/// first and last rows take the two they have).
+fn min3_columns(z: &[f32], w: usize, out: &mut [f32]) {
+    let h = z.len() / w.max(1);
+    for r in 0..h {
+        let above = &z[r.saturating_sub(1) * w..][..w];
+        let at = &z[r * w..][..w];
+        let below = &z[(r + 1).min(h - 1) * w..][..w];
+        let o = &mut out[r * w..][..w];
+        for k in 0..w {
+            o[k] = above[k].min(at[k]).min(below[k]);
+        }
+    }
 }
 
 /// Give pending (occluded or outside) points the colour of a 4-neighbour on the same surface
@@ -392,6 +436,7 @@ fn fill_from_neighbours(
             ];
             for j in nbrs.into_iter().flatten() {
                 let ok = matches!(sources[j], ColourSource::Sampled | ColourSource::Filled)
+                    && frame.status[j] == Status::Kept
                     && (frame.points[j].z - z).abs() <= tol;
                 if ok {
                     colors[i] = colors[j];

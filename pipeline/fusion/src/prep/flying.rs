@@ -41,7 +41,6 @@ impl Default for FlyingConfig {
 /// does not depend on the scan order. Returns the pixels marked.
 pub fn apply(frame: &mut CameraFrame, cfg: &FlyingConfig, pixels: Pixels) -> usize {
     let (w, h) = (frame.width, frame.height);
-    let grid = crate::frame::GridIndex::new(w);
     if w < 3 || h < 3 || frame.len() != w * h {
         return 0;
     }
@@ -56,8 +55,7 @@ pub fn apply(frame: &mut CameraFrame, cfg: &FlyingConfig, pixels: Pixels) -> usi
             f32::NAN
         }
     };
-    pixels.each(w * h, |i| {
-        let (u, v) = grid.uv(i);
+    pixels.each_uv(w * h, w, |i, u, v| {
         // Border pixels have no complete neighbourhood: left to the outlier step.
         if frame.status[i] == Status::Kept && u > 0 && v > 0 && u + 1 < w && v + 1 < h {
             candidates += 1;

@@ -168,7 +168,8 @@ impl Preprocessor {
         &self.kept
     }
 
-    /// Where each pixel's colour came from in the last run (for illumination correspondences).
+    /// Where each kept pixel's colour came from in the last run (for illumination
+    /// correspondences; the entries of other pixels are stale).
     pub fn colour_sources(&self) -> &[ColourSource] {
         self.colour.sources()
     }
@@ -334,6 +335,25 @@ impl Pixels<'_> {
                 }
             }
         }
+    }
+
+    /// Call `f(i, u, v)` with each pixel index `i` below `n` and its column and row on a grid
+    /// `w` wide. Moving to the next row needs no division, so the preprocessor's list (in
+    /// ascending order, rows after rows) and the whole grid pay one only per jump.
+    #[inline]
+    pub(crate) fn each_uv(self, n: usize, w: usize, mut f: impl FnMut(usize, usize, usize)) {
+        let w = w.max(1);
+        let (mut v, mut row) = (0usize, 0usize);
+        self.each(n, |i| {
+            if i < row || i >= row + 2 * w {
+                v = i / w;
+                row = v * w;
+            } else if i >= row + w {
+                v += 1;
+                row += w;
+            }
+            f(i, i - row, v);
+        });
     }
 }
 

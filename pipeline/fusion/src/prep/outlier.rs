@@ -39,16 +39,14 @@ impl Default for OutlierConfig {
 /// marked.
 pub fn apply(frame: &mut CameraFrame, cfg: &OutlierConfig, pixels: Pixels) -> usize {
     let (w, h) = (frame.width, frame.height);
-    let grid = crate::frame::GridIndex::new(w);
     if frame.len() != w * h {
         return 0;
     }
     let k = cfg.window_half;
     let mut n = 0;
-    pixels.each(w * h, |i| {
-        let (u, v) = grid.uv(i);
-        let (v0, v1) = (v.saturating_sub(k), (v + k).min(h - 1));
+    pixels.each_uv(w * h, w, |i, u, v| {
         if frame.status[i] == Status::Kept {
+            let (v0, v1) = (v.saturating_sub(k), (v + k).min(h - 1));
             let p = frame.points[i];
             let r = cfg.radius_m + cfg.radius_per_m * p.z;
             let r2 = r * r;
@@ -56,12 +54,14 @@ pub fn apply(frame: &mut CameraFrame, cfg: &OutlierConfig, pixels: Pixels) -> us
             let mut found = 0;
             'window: for vv in v0..=v1 {
                 let row = vv * w;
-                for j in row + u0..=row + u1 {
+                // The window's part of the row as slices: no index checks in the loop.
+                let st = &frame.status[row + u0..=row + u1];
+                let pts = &frame.points[row + u0..=row + u1];
+                for (jj, (s, q)) in st.iter().zip(pts).enumerate() {
                     // Points marked by this step still count, so the scan order is irrelevant.
-                    let s = frame.status[j];
-                    if j != i
-                        && (s == Status::Kept || s == Status::Outlier)
-                        && frame.points[j].distance_squared(p) <= r2
+                    if matches!(s, Status::Kept | Status::Outlier)
+                        && row + u0 + jj != i
+                        && q.distance_squared(p) <= r2
                     {
                         found += 1;
                         if found >= cfg.min_neighbours {
