@@ -74,6 +74,14 @@ impl CameraModel {
     }
 }
 
+/// `range_m` (metres) as the whole millimetres kept, [lo, hi]: lo at least 1, so that an
+/// empty pixel (0) is never in range.
+pub(crate) fn range_mm(range_m: (f32, f32)) -> (u16, u16) {
+    let lo = (range_m.0 * 1e3).ceil().clamp(1.0, 65535.0) as u16;
+    let hi = (range_m.1 * 1e3).floor().clamp(0.0, 65535.0) as u16;
+    (lo, hi)
+}
+
 /// Unproject `depth` into `out` (resized to the model's grid), keeping depths within
 /// `range_m` (metres along the optical axis). A depth image of the wrong size leaves every
 /// pixel [`Status::NoDepth`] and notes [`FrameIssue::DepthSizeMismatch`].
@@ -118,8 +126,7 @@ pub fn unproject_with_background(
     out.reset_for_overwrite(camera, model.width, model.height);
     let background = background_mm.filter(|b| b.len() == model.rays.len());
     // Depth limits in whole millimetres: the tests per pixel stay in integers.
-    let lo = (range_m.0 * 1e3).ceil().clamp(1.0, 65535.0) as u16;
-    let hi = (range_m.1 * 1e3).floor().clamp(0.0, 65535.0) as u16;
+    let (lo, hi) = range_mm(range_m);
     // Two passes. The first classifies every pixel from its depth alone, branch-free, so that
     // it vectorises (the whole image, eight cameras, every frame); the second computes the
     // points of the pixels left, reading the ray table (8 bytes a pixel) only for them.

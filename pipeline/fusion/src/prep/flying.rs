@@ -3,8 +3,32 @@
 //! it lies between two opposite neighbours that differ from it (and each other) by more than
 //! the jump threshold, or when none of its four direct neighbours is within the threshold.
 
-use super::{Pixels, has_point};
+use super::Pixels;
 use crate::frame::{CameraFrame, FrameIssue, Status};
+use crate::unproject::SATURATED_MM;
+
+/// The depth image the filter reads its depths from, with the range the unprojection kept.
+/// The depths come from the image rather than the frame's points: a pixel removed as
+/// background by the unprojection's own pass has a measured depth but no point computed (its
+/// slot holds an earlier frame's), and a stale depth beside a kept pixel would make that pixel
+/// look like it floats between two surfaces.
+#[derive(Clone, Copy, Debug)]
+pub struct MeasuredDepth<'a> {
+    /// Depth per pixel, millimetres, row-major (the capture's depth image).
+    pub mm: &'a [u16],
+    /// The depths kept by the range crop, whole millimetres, [lo, hi] (lo at least 1).
+    pub range_mm: (u16, u16),
+}
+
+impl MeasuredDepth<'_> {
+    /// The measured depths as one test: `d - lo <= span` in wrapping arithmetic holds
+    /// exactly for lo <= d <= lo + span. `None` when no depth can be in range.
+    fn window(&self) -> Option<(u16, u16)> {
+        let lo = self.range_mm.0.max(1);
+        let hi = self.range_mm.1.min(SATURATED_MM - 1);
+        (lo <= hi).then_some((lo, hi - lo))
+    }
+}
 
 /// Flying-pixel parameters.
 #[derive(Clone, Debug, PartialEq)]
@@ -36,43 +60,53 @@ impl Default for FlyingConfig {
     }
 }
 
-/// Mark [`Status::Flying`] the kept pixels among `pixels` of `frame` that are flying (see the module docs).
-/// Neighbours removed by an earlier step still count (their depth was measured), so the result
-/// does not depend on the scan order. Returns the pixels marked.
-pub fn apply(frame: &mut CameraFrame, cfg: &FlyingConfig, pixels: Pixels) -> usize {
+/// Mark [`Status::Flying`] the kept pixels among `pixels` of `frame` that are flying (see the
+/// module docs), judged on the depths of `depth` (the frame's own depth image). Every pixel
+/// with a depth in range counts as a neighbour, also one removed by an earlier step (its depth
+/// was measured), so the result does not depend on the scan order. A depth image of another
+/// size than the frame marks nothing. Returns the pixels marked.
+pub fn apply(
+    frame: &mut CameraFrame,
+    depth: MeasuredDepth,
+    cfg: &FlyingConfig,
+    pixels: Pixels,
+) -> usize {
     let (w, h) = (frame.width, frame.height);
-    if w < 3 || h < 3 || frame.len() != w * h {
+    if w < 3 || h < 3 || frame.len() != w * h || depth.mm.len() != w * h {
         return 0;
     }
+    let Some((lo, span)) = depth.window() else {
+        return 0;
+    };
     let mut candidates = 0;
     let mut flying = 0;
-    // Depth of a measured pixel, NaN where none: NaN fails every comparison below, so a missing
-    // neighbour is neither near nor part of a bracketing pair.
-    let z = |frame: &CameraFrame, j: usize| {
-        if has_point(frame.status[j]) {
-            frame.points[j].z
+    // Pixel j's depth in metres (as the unprojection computes it), NaN where nothing in range
+    // was measured (no depth, saturated, out of range): NaN fails every comparison below, so
+    // a missing neighbour is neither near nor part of a bracketing pair. Branch-free.
+    let mm = depth.mm;
+    let z = |d: u16| {
+        let z = d as f32 * 1e-3;
+        if d.wrapping_sub(lo) <= span {
+            z
         } else {
             f32::NAN
         }
     };
+    let status = &mut frame.status;
     pixels.each_uv(w * h, w, |i, u, v| {
         // Border pixels have no complete neighbourhood: left to the outlier step.
-        if frame.status[i] == Status::Kept && u > 0 && v > 0 && u + 1 < w && v + 1 < h {
+        if status[i] == Status::Kept && u > 0 && v > 0 && u + 1 < w && v + 1 < h {
             candidates += 1;
-            let zi = frame.points[i].z;
+            // The 3 x 3 window's rows as slices: three bounds checks rather than nine.
+            let (above, at, below) = (
+                &mm[i - w - 1..][..3],
+                &mm[i - 1..][..3],
+                &mm[i + w - 1..][..3],
+            );
+            let zi = z(at[1]);
             let t = (cfg.jump_fraction * zi).max(cfg.jump_min_m);
-            let (l, r, up, dn) = (
-                z(frame, i - 1),
-                z(frame, i + 1),
-                z(frame, i - w),
-                z(frame, i + w),
-            );
-            let (ul, dr, ur, dl) = (
-                z(frame, i - w - 1),
-                z(frame, i + w + 1),
-                z(frame, i - w + 1),
-                z(frame, i + w - 1),
-            );
+            let (l, r, up, dn) = (z(at[0]), z(at[2]), z(above[1]), z(below[1]));
+            let (ul, dr, ur, dl) = (z(above[0]), z(below[2]), z(above[2]), z(below[0]));
             let near = |zn: f32| (zn - zi).abs() <= t;
             let any_near = near(l) || near(r) || near(up) || near(dn);
             let any_valid = !(l.is_nan() && r.is_nan() && up.is_nan() && dn.is_nan());
@@ -83,7 +117,7 @@ pub fn apply(frame: &mut CameraFrame, cfg: &FlyingConfig, pixels: Pixels) -> usi
                 || between(ul, dr)
                 || between(ur, dl);
             if is_flying {
-                frame.status[i] = Status::Flying;
+                status[i] = Status::Flying;
                 flying += 1;
             }
         }
@@ -101,30 +135,43 @@ mod tests {
     use super::*;
     use glam::Vec3;
 
-    fn frame(depths: &[&[f32]]) -> CameraFrame {
+    const RANGE_MM: (u16, u16) = (100, 2000);
+
+    /// A frame of points straight ahead at `depths` (metres; 0 = no depth) and its depth image.
+    fn frame(depths: &[&[f32]]) -> (CameraFrame, Vec<u16>) {
         let (h, w) = (depths.len(), depths[0].len());
         let mut f = CameraFrame::default();
         f.reset(0, w, h);
+        let mut mm = vec![0u16; w * h];
         for (v, row) in depths.iter().enumerate() {
             for (u, &d) in row.iter().enumerate() {
                 if d > 0.0 {
                     f.points[v * w + u] = Vec3::new(0.0, 0.0, d);
                     f.status[v * w + u] = Status::Kept;
+                    mm[v * w + u] = (d * 1e3).round() as u16;
                 }
             }
         }
-        f
+        (f, mm)
+    }
+
+    fn run(f: &mut CameraFrame, mm: &[u16]) -> usize {
+        let depth = MeasuredDepth {
+            mm,
+            range_mm: RANGE_MM,
+        };
+        apply(f, depth, &FlyingConfig::default(), Pixels::All)
     }
 
     #[test]
     fn a_pixel_between_two_surfaces_flies_and_the_surfaces_stay() {
-        let mut f = frame(&[
+        let (mut f, mm) = frame(&[
             &[1.0, 1.0, 1.5, 2.0, 2.0],
             &[1.0, 1.0, 1.5, 2.0, 2.0],
             &[1.0, 1.0, 1.0, 2.0, 2.0],
             &[1.0, 1.0, 1.0, 2.0, 2.0],
         ]);
-        assert_eq!(apply(&mut f, &FlyingConfig::default(), Pixels::All), 1);
+        assert_eq!(run(&mut f, &mm), 1);
         assert_eq!(f.status[5 + 2], Status::Flying);
         assert!(f.issues.is_empty());
     }
@@ -139,11 +186,42 @@ mod tests {
             })
             .collect();
         let rows: Vec<&[f32]> = rows.iter().map(|r| r.as_slice()).collect();
-        let mut f = frame(&rows);
-        assert_eq!(
-            apply(&mut f, &FlyingConfig::default(), Pixels::All),
-            18 * 18
-        );
+        let (mut f, mm) = frame(&rows);
+        assert_eq!(run(&mut f, &mm), 18 * 18);
         assert_eq!(f.issues, vec![FrameIssue::MostlyFlying]);
+    }
+
+    #[test]
+    fn a_background_neighbour_counts_at_its_measured_depth_not_its_stale_point() {
+        // A surface at 1.0 m with a deeper one (1.5 m) on its right, and on its left a pixel
+        // the unprojection removed as background (wall at 1.95 m): its point slot still holds
+        // an earlier frame's 0.5 m. Judged on that stale point, the middle pixel would sit
+        // between 0.5 and 1.5 m and fly; on the measured 1.95 m it does not.
+        let (mut f, mut mm) = frame(&[
+            &[1.0, 1.0, 1.0, 1.0, 1.0],
+            &[1.0, 1.0, 1.0, 1.5, 1.5],
+            &[1.0, 1.0, 1.0, 1.0, 1.0],
+        ]);
+        let x = 5 + 1;
+        f.status[x] = Status::Background;
+        f.points[x] = Vec3::new(0.0, 0.0, 0.5);
+        mm[x] = 1950;
+        assert_eq!(run(&mut f, &mm), 0, "{:?}", f.status);
+        assert_eq!(f.status[x + 1], Status::Kept);
+        // Out-of-range, saturated and empty neighbours are not measured: with all four direct
+        // neighbours of the middle pixel so, it has none near but none valid either.
+        let (mut f, mut mm) = frame(&[
+            &[1.0, 1.0, 1.0, 1.0, 1.0],
+            &[1.0, 1.0, 1.0, 1.0, 1.0],
+            &[1.0, 1.0, 1.0, 1.0, 1.0],
+        ]);
+        for (j, d) in [(2, 2500), (6, SATURATED_MM), (8, 0), (12, 50)] {
+            mm[j] = d;
+            f.status[j] = Status::OutOfRange;
+        }
+        run(&mut f, &mm);
+        assert_eq!(f.status[7], Status::Kept);
+        // A depth image of another size marks nothing.
+        assert_eq!(run(&mut f, &mm[1..]), 0);
     }
 }

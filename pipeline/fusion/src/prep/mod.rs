@@ -13,7 +13,7 @@ pub mod flying;
 pub mod illumination;
 pub mod outlier;
 
-use crate::frame::{CameraFrame, Geometry, Status, StatusCounts};
+use crate::frame::{CameraFrame, Geometry, StatusCounts};
 use crate::unproject::{CameraModel, unproject_with_background};
 use glam::Vec3;
 use holorig_core::capture::Capture;
@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 pub use background::{BackgroundConfig, BackgroundError, BackgroundModel, WorldBox};
 pub use colour::{ColourConfig, ColourProjector, ColourScratch, ColourSource, ColourStats};
 pub use floor::{FloorConfig, FloorFit, FloorFitter, FloorPlane};
-pub use flying::FlyingConfig;
+pub use flying::{FlyingConfig, MeasuredDepth};
 pub use illumination::{
     CameraView, ColorGain, Correspondence, CorrespondenceFinder, Gauge, IlluminationConfig,
     camera_view, seam_levels,
@@ -265,7 +265,11 @@ impl Preprocessor {
         t.floor = lap(&mut clock);
         t.floor += floor_fit_time;
         if cfg.flying.enabled {
-            flying::apply(frame, &cfg.flying, kept);
+            let depth = flying::MeasuredDepth {
+                mm: &capture.depth.data_mm,
+                range_mm: crate::unproject::range_mm(cfg.range_m),
+            };
+            flying::apply(frame, depth, &cfg.flying, kept);
         }
         t.flying = lap(&mut clock);
         if cfg.outlier.enabled {
@@ -363,14 +367,4 @@ fn lap(clock: &mut Instant) -> Duration {
     let d = now - *clock;
     *clock = now;
     d
-}
-
-/// True for pixels that carry a measured point (kept, or removed by a step after the
-/// unprojection, which leaves the point in place): the neighbours a grid test may look at.
-#[inline]
-pub(crate) fn has_point(s: Status) -> bool {
-    !matches!(
-        s,
-        Status::NoDepth | Status::InvalidRay | Status::Saturated | Status::OutOfRange
-    )
 }
