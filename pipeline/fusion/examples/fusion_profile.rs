@@ -72,6 +72,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut merge = Vec::new();
     let mut cams = Vec::new();
     let mut works = Vec::new();
+    // Per set: each preprocessing step summed over the cameras, then normals, regularise and
+    // integrate (ms), for their medians.
+    let mut steps: Vec<[f64; 10]> = Vec::new();
     pool.install(|| {
         for run in 0..runs {
             let c0 = process_cpu_s();
@@ -83,6 +86,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             works.push(r.work_ms());
             merge.push(t.phases_ms[3]);
             cams.push(t.phases_ms[0]);
+            let mut row = [0.0f64; 10];
+            for c in &r.cameras {
+                for (j, (_, d)) in c.prep.timings.steps().iter().enumerate() {
+                    row[j] += d.as_secs_f64() * 1e3;
+                }
+            }
+            row[7] = t.normals_ms;
+            row[8] = t.regularise_ms;
+            row[9] = t.integrate_ms;
+            steps.push(row);
             if run < 3 || run + 1 == runs {
                 let mut prep = [0.0f64; 7];
                 let mut names = [""; 7];
@@ -93,6 +106,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     }
                 }
                 let inserted: usize = r.cameras.iter().map(|c| c.inserted).sum();
+                if run == 0 {
+                    // Pixels per status over the set: what each step saw and removed.
+                    let mut counts = holorig_fusion::frame::StatusCounts::default();
+                    for c in &r.cameras {
+                        counts.add(&c.counts);
+                    }
+                    let by_status: Vec<String> = holorig_fusion::frame::Status::ALL
+                        .iter()
+                        .map(|s| format!("{s:?} {}", counts.get(*s)))
+                        .collect();
+                    println!("pixels: {}", by_status.join(", "));
+                }
                 println!(
                     "run {run}: total {:.1} ms (phases {:.1?}) | prep {:.1} ({}) | normals {:.1} | illum {:.1} | regularise {:.1} ({inserted} inserted) | integrate {:.1} ({} -> {})",
                     t.total_ms,
@@ -130,6 +155,31 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             pct(&c, 0.5)
         },
         pct(&merge, 0.5),
+    );
+    let names = [
+        "unproject",
+        "background",
+        "bounds",
+        "floor",
+        "flying",
+        "outlier",
+        "colour",
+        "normals",
+        "regularise",
+        "integrate",
+    ];
+    let medians: Vec<String> = names
+        .iter()
+        .enumerate()
+        .map(|(j, n)| {
+            let mut v: Vec<f64> = steps.iter().map(|r| r[j]).collect();
+            v.sort_by(f64::total_cmp);
+            format!("{n} {:.2}", pct(&v, 0.5))
+        })
+        .collect();
+    println!(
+        "step medians (ms, summed over cameras): {}",
+        medians.join(", ")
     );
     works.sort_by(f64::total_cmp);
     println!(

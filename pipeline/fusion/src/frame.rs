@@ -239,19 +239,35 @@ impl CameraFrame {
 
     /// Pixel counts per status.
     pub fn counts(&self) -> StatusCounts {
-        // Four histograms, merged at the end: one counter per element would make every
-        // increment wait on the last (the grid is 368k pixels, counted every frame).
+        // Most of a frame is long runs of one status (empty, far, background): a block of
+        // 64 that is all one status (a fold with no early exit, which compiles to vector
+        // instructions) is counted at once. The others go through four histograms,
+        // merged at the end: one counter per element would make every increment wait on the
+        // last (the grid is 368k pixels, counted every frame).
+        const BLOCK: usize = 64;
         let mut h = [[0usize; Status::ALL.len()]; 4];
-        let mut chunks = self.status.chunks_exact(4);
-        for c in &mut chunks {
-            h[0][c[0] as usize] += 1;
-            h[1][c[1] as usize] += 1;
-            h[2][c[2] as usize] += 1;
-            h[3][c[3] as usize] += 1;
+        let mixed = |c: &[Status], h: &mut [[usize; Status::ALL.len()]; 4]| {
+            let mut quads = c.chunks_exact(4);
+            for q in &mut quads {
+                h[0][q[0] as usize] += 1;
+                h[1][q[1] as usize] += 1;
+                h[2][q[2] as usize] += 1;
+                h[3][q[3] as usize] += 1;
+            }
+            for s in quads.remainder() {
+                h[0][*s as usize] += 1;
+            }
+        };
+        let mut blocks = self.status.chunks_exact(BLOCK);
+        for b in &mut blocks {
+            match <&[Status; BLOCK]>::try_from(b) {
+                Ok(a) if a.iter().fold(true, |same, s| same & (*s == a[0])) => {
+                    h[0][a[0] as usize] += BLOCK
+                }
+                _ => mixed(b, &mut h),
+            }
         }
-        for s in chunks.remainder() {
-            h[0][*s as usize] += 1;
-        }
+        mixed(blocks.remainder(), &mut h);
         let mut c = StatusCounts::default();
         for (k, v) in c.0.iter_mut().enumerate() {
             *v = h.iter().map(|x| x[k]).sum();
@@ -319,6 +335,27 @@ mod tests {
         assert_eq!(c.total(), 21);
         assert_eq!((c.get(Status::Kept), c.get(Status::Floor)), (1, 1));
         assert_eq!(c.get(Status::NoDepth), 19);
+    }
+
+    #[test]
+    fn counts_match_a_plain_count_on_runs_of_one_status() {
+        // Runs of every length around the 64-pixel block, each of one status.
+        let mut f = CameraFrame::default();
+        f.reset(0, 997, 5);
+        let mut k = 0;
+        let mut run = 1;
+        while k < f.status.len() {
+            let end = (k + run).min(f.status.len());
+            f.status[k..end].fill(Status::ALL[run % Status::ALL.len()]);
+            k = end;
+            run = run * 3 % 200 + 1;
+        }
+        let c = f.counts();
+        for s in Status::ALL {
+            let plain = f.status.iter().filter(|&&t| t == s).count();
+            assert_eq!(c.get(s), plain, "{s:?}");
+        }
+        assert_eq!(c.total(), f.status.len());
     }
 
     #[test]

@@ -226,12 +226,14 @@ impl Regulariser {
         // and the tangent-plane area is at most the face's, so most triangles stop there.
         let twice = 2.0 * self.config.max_area_m2;
         let limit = twice * twice;
+        let span = |v: usize| kept_span(&frame.status[v * w..(v + 1) * w]);
+        let mut below = if h > 0 { span(0) } else { None };
         for v in 0..h.saturating_sub(1) {
-            // A quad needs kept pixels on both its rows: only the overlap of the rows' spans.
-            let (Some((a0, b0)), Some((a1, b1))) = (
-                kept_span(&frame.status[v * w..(v + 1) * w]),
-                kept_span(&frame.status[(v + 1) * w..(v + 2) * w]),
-            ) else {
+            // A quad needs kept pixels on both its rows: only the overlap of the rows' spans
+            // (each row's searched once, as the lower row and then as the upper).
+            let above = below;
+            below = span(v + 1);
+            let (Some((a0, b0)), Some((a1, b1))) = (above, below) else {
                 continue;
             };
             for u in a0.max(a1).saturating_sub(1)..b0.min(b1).min(w - 2) + 1 {

@@ -46,15 +46,40 @@ pub struct GridNormalScratch {
     start: Vec<u32>,
     /// Per column: next row of the current segment whose normal is still to be written.
     next: Vec<u32>,
+    /// A ring of rows of the kept pixels' depths (metres), NaN where not kept: the
+    /// neighbour tests read one f32 instead of a status and a point.
+    kz: Vec<f32>,
+    /// Each row's first and last kept pixel.
+    spans: Vec<Option<(usize, usize)>>,
 }
 
 const NONE: u32 = u32::MAX;
 
-/// The first and last kept pixel of a row of statuses.
+/// Pixels per block of [`kept_span`]'s search.
+const SPAN_BLOCK: usize = 32;
+
+/// The first and last kept pixel of a row of statuses. Searched by blocks whose test has no
+/// early exit, so that it compiles to a few vector instructions a block (the normals and the
+/// regularisation search every row of every frame, most of it empty: a plain search costs
+/// several instructions a pixel).
 pub(crate) fn kept_span(row: &[Status]) -> Option<(usize, usize)> {
-    let first = row.iter().position(|s| *s == Status::Kept)?;
-    let last = row.iter().rposition(|s| *s == Status::Kept)?;
-    Some((first, last))
+    // Whole blocks as arrays of a known length, so that the fold unrolls into vector
+    // instructions (on a slice it stays a loop of one pixel a step); the row's last, short
+    // block pixel by pixel.
+    let has_kept = |b: &[Status]| match <&[Status; SPAN_BLOCK]>::try_from(b) {
+        Ok(a) => a.iter().fold(false, |any, s| any | (*s == Status::Kept)),
+        Err(_) => b.contains(&Status::Kept),
+    };
+    let blocks = row.len().div_ceil(SPAN_BLOCK);
+    let block = |k: usize| &row[k * SPAN_BLOCK..((k + 1) * SPAN_BLOCK).min(row.len())];
+    let first_block = (0..blocks).find(|&k| has_kept(block(k)))?;
+    let last_block = (first_block..blocks).rev().find(|&k| has_kept(block(k)))?;
+    let first = block(first_block).iter().position(|s| *s == Status::Kept)?;
+    let last = block(last_block).iter().rposition(|s| *s == Status::Kept)?;
+    Some((
+        first_block * SPAN_BLOCK + first,
+        last_block * SPAN_BLOCK + last,
+    ))
 }
 
 /// Write `frame.normals` at every kept pixel: the camera-frame unit normal facing the camera
@@ -105,7 +130,32 @@ pub fn grid_normals_of(
     let s = config.step.max(1);
     let jump = config.max_jump;
     let (pts, st) = (frame.points, frame.status);
-    let near = |i: usize, z: f32| st[i] == Status::Kept && (pts[i].z - z).abs() <= jump * z;
+    sc.spans.clear();
+    sc.spans
+        .extend((0..h).map(|v| kept_span(&st[v * w..(v + 1) * w])));
+    // Rows v - s ..= v + s of the depths of kept pixels (NaN elsewhere; NaN fails every
+    // test, as a pixel not kept must): row r in slot r % kz_rows.
+    let kz_rows = 2 * s + 1;
+    sc.kz.resize(kz_rows * w, f32::NAN);
+    let fill = |kz: &mut [f32], spans: &[Option<(usize, usize)>], r: usize| {
+        let dst = &mut kz[(r % kz_rows) * w..][..w];
+        dst.fill(f32::NAN);
+        if let Some((a, b)) = spans[r] {
+            for ((d, p), t) in dst[a..=b]
+                .iter_mut()
+                .zip(&pts[r * w + a..=r * w + b])
+                .zip(&st[r * w + a..=r * w + b])
+            {
+                if *t == Status::Kept {
+                    *d = p.z;
+                }
+            }
+        }
+    };
+    for r in 0..s.min(h) {
+        fill(&mut sc.kz, &sc.spans, r);
+    }
+    let near = |zn: f32, z: f32| (zn - z).abs() <= jump * z;
     let normals = &mut normals[..];
     // Write pixel (u, j)'s normal from the column sums of its segment (from row `top`) up to
     // row `hi`, whose ring slot is `hi_slot` (slots without a division: this runs per pixel).
@@ -135,19 +185,26 @@ pub fn grid_normals_of(
     let mut prev_span: Option<(usize, usize)> = None;
     for v in 0..h {
         let row = v * w;
-        let span = kept_span(&st[row..row + w]);
+        if v + s < h {
+            fill(&mut sc.kz, &sc.spans, v + s);
+        }
+        let span = sc.spans[v];
+        let kz_row = |r: usize| &sc.kz[(r % kz_rows) * w..][..w];
+        // Rows out of the grid are never read (the tests check v against s and h first).
+        let (up, mid, dn) = (kz_row(v + kz_rows - s), kz_row(v), kz_row(v + s));
         if let Some((a, b)) = span {
             for u in a..=b {
                 let i = row + u;
-                if st[i] != Status::Kept {
+                let z = mid[u];
+                if z.is_nan() {
                     continue;
                 }
                 let p = pts[i];
-                let (ol, or) = (u >= s && near(i - s, p.z), u + s < w && near(i + s, p.z));
-                let (ot, ob) = (
-                    v >= s && near(i - s * w, p.z),
-                    v + s < h && near(i + s * w, p.z),
+                let (ol, or) = (
+                    u >= s && near(mid[u - s], z),
+                    u + s < w && near(mid[u + s], z),
                 );
+                let (ot, ob) = (v >= s && near(up[u], z), v + s < h && near(dn[u], z));
                 // The filter's sums in SIMD vectors (a third of the instructions of Vec3's).
                 let p = Vec3A::from(p);
                 let at = |ok: bool, j: usize| {
@@ -181,11 +238,14 @@ pub fn grid_normals_of(
         let cur = v % ring_rows;
         let prev = if cur == 0 { ring_rows - 1 } else { cur - 1 };
         let (slot, prev_slot) = (cur * w, prev * w);
+        // This row's and the last row's depths (the last row is read only where a segment is
+        // open, so never in row 0).
+        let mid = &sc.kz[(v % kz_rows) * w..][..w];
+        let above = &sc.kz[((v + kz_rows - 1) % kz_rows) * w..][..w];
         for u in a..=b {
-            let i = row + u;
-            let kept = st[i] == Status::Kept;
+            let kept = !mid[u].is_nan();
             let open = sc.start[u] != NONE;
-            let joined = open && kept && (pts[i].z - pts[i - w].z).abs() <= jump * pts[i - w].z;
+            let joined = open && kept && near(mid[u], above[u]);
             if open && !joined {
                 let top = sc.start[u] as usize;
                 for j in sc.next[u] as usize..v {
@@ -263,6 +323,41 @@ fn row_filter(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn kept_span_finds_the_first_and_last_kept_pixel() {
+        let plain = |row: &[Status]| {
+            let first = row.iter().position(|s| *s == Status::Kept)?;
+            let last = row.iter().rposition(|s| *s == Status::Kept)?;
+            Some((first, last))
+        };
+        let mut x = 0x9e37_79b9_u32;
+        for len in [0usize, 1, 5, 31, 32, 33, 64, 100, 640] {
+            for density in [0, 1, 3, 50] {
+                let row: Vec<Status> = (0..len)
+                    .map(|_| {
+                        x ^= x << 13;
+                        x ^= x >> 17;
+                        x ^= x << 5;
+                        if x % 100 < density {
+                            Status::Kept
+                        } else {
+                            Status::ALL[1 + x as usize % (Status::ALL.len() - 1)]
+                        }
+                    })
+                    .collect();
+                assert_eq!(kept_span(&row), plain(&row), "{len} {density}");
+                // A lone kept pixel at each end of a block.
+                for at in [0, len / 2, len.saturating_sub(1)] {
+                    let mut lone = vec![Status::Background; len];
+                    if len > 0 {
+                        lone[at] = Status::Kept;
+                        assert_eq!(kept_span(&lone), Some((at, at)));
+                    }
+                }
+            }
+        }
+    }
     use crate::normals::test_frames::{angle_error, sim_frame};
     use holorig_sim::DepthNoise;
 

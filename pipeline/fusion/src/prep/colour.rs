@@ -85,10 +85,12 @@ pub struct ColourStats {
 #[derive(Clone, Copy, Debug)]
 struct Projected {
     pixel: u32,
+    /// The colour image's pixel nearest (u, v), row-major.
+    texel: u32,
     u: f32,
     v: f32,
     z: f32,
-    /// Z-buffer cell: row << 16 | column.
+    /// Z-buffer cell: row << 16 | column while projecting, then its index in the z-buffer's box.
     cell: u32,
 }
 
@@ -190,6 +192,19 @@ impl ColourProjector {
         let inside = u >= -0.5 && v >= -0.5 && u < self.width - 0.5 && v < self.height - 0.5;
         inside.then_some([u, v, pc.z])
     }
+}
+
+/// The multiplier of [`per_cell`] for cells `cell` pixels wide (1 to 65535).
+fn cell_recip(cell: u32) -> u64 {
+    (1u64 << 32).div_ceil(u64::from(cell.clamp(1, u16::MAX as u32)))
+}
+
+/// floor(`n` / cell) as (n * ceil(2^32 / cell)) >> 32: exact for n and cell below 2^16 (the
+/// error term n * (m * cell - 2^32) / 2^32 stays below one step of n / cell), which every
+/// colour pixel coordinate is.
+#[inline]
+fn per_cell(n: u32, recip: u64) -> u32 {
+    ((u64::from(n) * recip) >> 32) as u32
 }
 
 /// Bilinear (r, g, b) of a BGRA image at pixel coordinates (u, v) (pixel centres at integers).
@@ -299,7 +314,8 @@ pub(crate) fn apply_to(
 
     let proj = ColourProjector::new(model);
     let cell = cfg.cell_px.max(1);
-    let inv_cell = 1.0 / cell as f32;
+    let recip = cell_recip(cell);
+    let per_cell = |n: u32| per_cell(n, recip);
     // Cell bounds of the projected points: the z-buffer covers only them (the object fills
     // a small part of the colour image), with one cell of margin all round so the 3 x 3 test
     // needs no bounds checks.
@@ -311,14 +327,18 @@ pub(crate) fn apply_to(
         match proj.project(frame.points[i]) {
             Some([u, v, z]) => {
                 // Inside the image: rounding gives a pixel in [0, width) x [0, height).
-                // A multiply, not two integer divisions (a third of this loop's time); the
-                // cell of a point is computed once, so splat and test agree whatever the
-                // rounding.
-                let (cu, cv) = (((u + 0.5) * inv_cell) as u32, ((v + 0.5) * inv_cell) as u32);
+                // Through i32: the values are small and non-negative, and x86 has no plain
+                // f32 to u32 conversion (Rust's `as u32` costs a few more steps). The cell is
+                // the pixel divided by the cell size, by a multiply rather than an integer
+                // division (a third of this loop's time); it is computed once, so the splat
+                // and the test agree.
+                let (pu, pv) = ((u + 0.5) as i32 as u32, (v + 0.5) as i32 as u32);
+                let (cu, cv) = (per_cell(pu), per_cell(pv));
                 c0 = [c0[0].min(cu), c0[1].min(cv)];
                 c1 = [c1[0].max(cu), c1[1].max(cv)];
                 scratch.projected.push(Projected {
                     pixel: i as u32,
+                    texel: pv * img.width + pu,
                     u,
                     v,
                     z,
@@ -343,8 +363,11 @@ pub(crate) fn apply_to(
         |c: u32| ((c >> 16) - c0[1] + 1) as usize * bw + ((c & 0xFFFF) - c0[0] + 1) as usize;
     scratch.zbuf.clear();
     scratch.zbuf.resize(bw * bh, f32::INFINITY);
-    for q in &scratch.projected {
-        let zb = &mut scratch.zbuf[local(q.cell)];
+    // Each point's cell becomes its index in the box once, for the splat and the test.
+    for q in &mut scratch.projected {
+        let k = local(q.cell);
+        q.cell = k as u32;
+        let zb = &mut scratch.zbuf[k];
         *zb = zb.min(q.z);
     }
     // The nearest depth of the 3 x 3 cells around each cell, by a separable min filter over
@@ -354,7 +377,7 @@ pub(crate) fn apply_to(
     min3_columns(&scratch.zmin, bw, &mut scratch.zbuf);
     let zbuf = &scratch.zbuf;
     for q in &scratch.projected {
-        let zmin = zbuf[local(q.cell)];
+        let zmin = zbuf[q.cell as usize];
         let tol = cfg.occlusion_tol_m + cfg.occlusion_tol_fraction * q.z;
         let i = q.pixel as usize;
         if q.z <= zmin + tol {
@@ -362,7 +385,9 @@ pub(crate) fn apply_to(
                 sample(img, q.u, q.v)
             } else {
                 // Inside the image, so the rounded pixel is too.
-                img.rgb((q.u + 0.5) as u32, (q.v + 0.5) as u32)
+                let t = 4 * q.texel as usize;
+                let bgra = &img.bgra[t..t + 3];
+                [bgra[2], bgra[1], bgra[0]]
             };
             scratch.sources[i] = ColourSource::Sampled;
             stats.sampled += 1;
@@ -457,4 +482,21 @@ fn fill_from_neighbours(
     }
     stats.grey += scratch.pending.len();
     scratch.pending.clear();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_cell_of_a_pixel_is_its_integer_quotient() {
+        for cell in (1..=17).chain([31, 64, 255, 1000, 65535]) {
+            let recip = cell_recip(cell);
+            for n in 0..=u16::MAX as u32 {
+                assert_eq!(per_cell(n, recip), n / cell, "{n} / {cell}");
+            }
+        }
+        // A zero cell size is taken as one.
+        assert_eq!(per_cell(77, cell_recip(0)), 77);
+    }
 }
