@@ -281,6 +281,23 @@ impl CameraFrame {
     }
 }
 
+/// Statuses per block of [`any_kept`]'s fast test.
+pub(crate) const KEPT_BLOCK: usize = 32;
+
+/// True when `statuses` holds a [`Status::Kept`]. Whole blocks of [`KEPT_BLOCK`] are tested as
+/// arrays of a known length by a fold with no early exit, which unrolls into a few vector
+/// instructions (a search of a slice stays a loop of one status a step; these searches run
+/// over every pixel of every frame, most of them empty).
+#[inline]
+pub(crate) fn any_kept(statuses: &[Status]) -> bool {
+    let mut blocks = statuses.chunks_exact(KEPT_BLOCK);
+    let whole = blocks.any(|b| match <&[Status; KEPT_BLOCK]>::try_from(b) {
+        Ok(a) => a.iter().fold(false, |any, s| any | (*s == Status::Kept)),
+        Err(_) => b.contains(&Status::Kept),
+    });
+    whole || blocks.remainder().contains(&Status::Kept)
+}
+
 /// Row and column of grid indices by a multiply instead of two integer divisions (these run
 /// per kept pixel in several steps; a 64-bit division costs tens of cycles).
 #[derive(Clone, Copy, Debug)]
@@ -335,6 +352,20 @@ mod tests {
         assert_eq!(c.total(), 21);
         assert_eq!((c.get(Status::Kept), c.get(Status::Floor)), (1, 1));
         assert_eq!(c.get(Status::NoDepth), 19);
+    }
+
+    #[test]
+    fn any_kept_agrees_with_a_plain_search() {
+        for len in [0usize, 1, 31, 32, 33, 64, 65, 200] {
+            let mut row = vec![Status::Background; len];
+            assert!(!any_kept(&row));
+            for at in 0..len {
+                row[at] = Status::Kept;
+                assert!(any_kept(&row), "{len} {at}");
+                assert!(!any_kept(&row[..at]) && any_kept(&row[at..]));
+                row[at] = Status::Flying;
+            }
+        }
     }
 
     #[test]

@@ -10,7 +10,7 @@ use crate::prep::illumination::{
     self, ColorGain, Correspondence, CorrespondenceFinder, GainSolver, IlluminationConfig,
     camera_view,
 };
-use crate::prep::{PrepConfig, PrepReport, Preprocessor};
+use crate::prep::{Pixels, PrepConfig, PrepReport, Preprocessor};
 use crate::regularise::{RegulariseConfig, Regularised, Regulariser};
 use crate::unproject::CameraModel;
 use glam::Vec3;
@@ -284,7 +284,11 @@ impl CameraState {
         }
         let t = Instant::now();
         if config.illumination.is_some() && self.gain != ColorGain::IDENTITY {
-            illumination::apply(&self.gain, &mut self.frame);
+            illumination::apply(
+                &self.gain,
+                &mut self.frame,
+                Pixels::List(self.prep.candidates()),
+            );
         }
         self.times.gain_ms = ms(t);
         let t = Instant::now();

@@ -162,7 +162,7 @@ pub fn unproject_with_background(
     }
     // Runs of 64 pixels: most are wholly background or empty, skipped by one search.
     for (c, chunk) in out.status.chunks_mut(64).enumerate() {
-        if !chunk.contains(&Status::Kept) {
+        if !crate::frame::any_kept(chunk) {
             continue;
         }
         for (j, s) in chunk.iter_mut().enumerate() {

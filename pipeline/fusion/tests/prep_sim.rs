@@ -9,8 +9,8 @@ use holorig_core::transform::RigidTransform;
 use holorig_fusion::prep::colour::ColourProjector;
 use holorig_fusion::prep::illumination::{self, seam_levels};
 use holorig_fusion::prep::{
-    ColourSource, CorrespondenceFinder, IlluminationConfig, PrepConfig, Preprocessor, WorldBox,
-    camera_view,
+    ColourSource, CorrespondenceFinder, IlluminationConfig, Pixels, PrepConfig, Preprocessor,
+    WorldBox, camera_view,
 };
 use holorig_fusion::{CameraFrame, CameraModel, FrameIssue, Status};
 
@@ -300,7 +300,7 @@ fn illumination_compensation_closes_the_seams() {
         "colour error vs the reference camera {err_before:.2} -> {err_after:.2} levels"
     );
     for (k, f) in frames.iter_mut().enumerate() {
-        illumination::apply(&gains[k], f);
+        illumination::apply(&gains[k], f, Pixels::All);
     }
 }
 

@@ -56,20 +56,14 @@ pub struct GridNormalScratch {
 const NONE: u32 = u32::MAX;
 
 /// Pixels per block of [`kept_span`]'s search.
-const SPAN_BLOCK: usize = 32;
+const SPAN_BLOCK: usize = crate::frame::KEPT_BLOCK;
 
 /// The first and last kept pixel of a row of statuses. Searched by blocks whose test has no
 /// early exit, so that it compiles to a few vector instructions a block (the normals and the
 /// regularisation search every row of every frame, most of it empty: a plain search costs
 /// several instructions a pixel).
 pub(crate) fn kept_span(row: &[Status]) -> Option<(usize, usize)> {
-    // Whole blocks as arrays of a known length, so that the fold unrolls into vector
-    // instructions (on a slice it stays a loop of one pixel a step); the row's last, short
-    // block pixel by pixel.
-    let has_kept = |b: &[Status]| match <&[Status; SPAN_BLOCK]>::try_from(b) {
-        Ok(a) => a.iter().fold(false, |any, s| any | (*s == Status::Kept)),
-        Err(_) => b.contains(&Status::Kept),
-    };
+    let has_kept = crate::frame::any_kept;
     let blocks = row.len().div_ceil(SPAN_BLOCK);
     let block = |k: usize| &row[k * SPAN_BLOCK..((k + 1) * SPAN_BLOCK).min(row.len())];
     let first_block = (0..blocks).find(|&k| has_kept(block(k)))?;

@@ -326,13 +326,12 @@ pub(crate) fn apply_to(
         }
         match proj.project(frame.points[i]) {
             Some([u, v, z]) => {
-                // Inside the image: rounding gives a pixel in [0, width) x [0, height).
-                // Through i32: the values are small and non-negative, and x86 has no plain
-                // f32 to u32 conversion (Rust's `as u32` costs a few more steps). The cell is
-                // the pixel divided by the cell size, by a multiply rather than an integer
-                // division (a third of this loop's time); it is computed once, so the splat
-                // and the test agree.
-                let (pu, pv) = ((u + 0.5) as i32 as u32, (v + 0.5) as i32 as u32);
+                // Inside the image: rounding gives a pixel in [0, width) x [0, height). The
+                // float to integer conversions (several instructions each, as Rust saturates)
+                // are done once per point: the image's pixel for the sample, and from it the
+                // cell by an integer multiply rather than a division. The cell is computed
+                // once, so the splat and the test agree.
+                let (pu, pv) = ((u + 0.5) as u32, (v + 0.5) as u32);
                 let (cu, cv) = (per_cell(pu), per_cell(pv));
                 c0 = [c0[0].min(cu), c0[1].min(cv)];
                 c1 = [c1[0].max(cu), c1[1].max(cv)];

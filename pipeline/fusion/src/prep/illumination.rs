@@ -6,6 +6,7 @@
 //! (texture edges inside a voxel), with a light prior towards gain 1 and offset 0 and one
 //! gauge (a reference camera fixed, or mean gain 1 and mean offset 0).
 
+use super::Pixels;
 use super::colour::ColourSource;
 use crate::frame::{CameraFrame, Status};
 use crate::unproject::CameraModel;
@@ -410,8 +411,10 @@ fn solve_dense(a: &mut [f64], b: &mut [f64], m: usize) -> Option<()> {
     Some(())
 }
 
-/// Correct the colours of `frame`'s kept points with `gain`.
-pub fn apply(gain: &ColorGain, frame: &mut CameraFrame) {
+/// Correct the colours of the kept points among `pixels` of `frame` with `gain` (the
+/// preprocessor's list of candidates holds every kept pixel, and spares a pass over the
+/// whole grid).
+pub fn apply(gain: &ColorGain, frame: &mut CameraFrame, pixels: Pixels) {
     // A table per channel: 768 multiplies instead of three per point.
     let lut: [[u8; 256]; 3] = [0, 1, 2].map(|k| {
         let mut t = [0u8; 256];
@@ -420,15 +423,18 @@ pub fn apply(gain: &ColorGain, frame: &mut CameraFrame) {
         }
         t
     });
-    for (c, s) in frame.colors.iter_mut().zip(&frame.status) {
-        if *s == Status::Kept {
+    let n = frame.colors.len().min(frame.status.len());
+    let (colors, status) = (&mut frame.colors, &frame.status);
+    pixels.each(n, |i| {
+        if status[i] == Status::Kept {
+            let c = &mut colors[i];
             *c = [
                 lut[0][c[0] as usize],
                 lut[1][c[1] as usize],
                 lut[2][c[2] as usize],
             ];
         }
-    }
+    });
 }
 
 #[cfg(test)]

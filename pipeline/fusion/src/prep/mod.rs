@@ -368,3 +368,29 @@ fn lap(clock: &mut Instant) -> Duration {
     *clock = now;
     d
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_uv_gives_every_pixels_column_and_row() {
+        let (w, n) = (7, 7 * 5 - 3);
+        let mut seen = Vec::new();
+        Pixels::All.each_uv(n, w, |i, u, v| seen.push((i, u, v)));
+        let all: Vec<_> = (0..n).map(|i| (i, i % w, i / w)).collect();
+        assert_eq!(seen, all);
+        // A sorted list with gaps of several rows, one that goes back, and indices past the
+        // grid (skipped).
+        let list = [0u32, 6, 7, 8, 30, 31, 3, 20, 13, 40, 12];
+        seen.clear();
+        Pixels::List(&list).each_uv(n, w, |i, u, v| seen.push((i, u, v)));
+        let want: Vec<_> = list
+            .iter()
+            .map(|&i| i as usize)
+            .filter(|&i| i < n)
+            .map(|i| (i, i % w, i / w))
+            .collect();
+        assert_eq!(seen, want);
+    }
+}
