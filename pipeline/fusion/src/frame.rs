@@ -298,6 +298,23 @@ pub(crate) fn any_kept(statuses: &[Status]) -> bool {
     whole || blocks.remainder().contains(&Status::Kept)
 }
 
+/// The first and last kept pixel of a row of statuses. Searched by blocks whose test has no
+/// early exit, so that it compiles to a few vector instructions a block (the normals and the
+/// regularisation search every row of every frame, most of it empty: a plain search costs
+/// several instructions a pixel).
+pub(crate) fn kept_span(row: &[Status]) -> Option<(usize, usize)> {
+    let blocks = row.len().div_ceil(KEPT_BLOCK);
+    let block = |k: usize| &row[k * KEPT_BLOCK..((k + 1) * KEPT_BLOCK).min(row.len())];
+    let first_block = (0..blocks).find(|&k| any_kept(block(k)))?;
+    let last_block = (first_block..blocks).rev().find(|&k| any_kept(block(k)))?;
+    let first = block(first_block).iter().position(|s| *s == Status::Kept)?;
+    let last = block(last_block).iter().rposition(|s| *s == Status::Kept)?;
+    Some((
+        first_block * KEPT_BLOCK + first,
+        last_block * KEPT_BLOCK + last,
+    ))
+}
+
 /// Row and column of grid indices by a multiply instead of two integer divisions (these run
 /// per kept pixel in several steps; a 64-bit division costs tens of cycles).
 #[derive(Clone, Copy, Debug)]
@@ -354,6 +371,40 @@ mod tests {
         assert_eq!(c.get(Status::NoDepth), 19);
     }
 
+    #[test]
+    fn kept_span_finds_the_first_and_last_kept_pixel() {
+        let plain = |row: &[Status]| {
+            let first = row.iter().position(|s| *s == Status::Kept)?;
+            let last = row.iter().rposition(|s| *s == Status::Kept)?;
+            Some((first, last))
+        };
+        let mut x = 0x9e37_79b9_u32;
+        for len in [0usize, 1, 5, 31, 32, 33, 64, 100, 640] {
+            for density in [0, 1, 3, 50] {
+                let row: Vec<Status> = (0..len)
+                    .map(|_| {
+                        x ^= x << 13;
+                        x ^= x >> 17;
+                        x ^= x << 5;
+                        if x % 100 < density {
+                            Status::Kept
+                        } else {
+                            Status::ALL[1 + x as usize % (Status::ALL.len() - 1)]
+                        }
+                    })
+                    .collect();
+                assert_eq!(kept_span(&row), plain(&row), "{len} {density}");
+                // A lone kept pixel at each end of a block.
+                for at in [0, len / 2, len.saturating_sub(1)] {
+                    let mut lone = vec![Status::Background; len];
+                    if len > 0 {
+                        lone[at] = Status::Kept;
+                        assert_eq!(kept_span(&lone), Some((at, at)));
+                    }
+                }
+            }
+        }
+    }
     #[test]
     fn any_kept_agrees_with_a_plain_search() {
         for len in [0usize, 1, 31, 32, 33, 64, 65, 200] {

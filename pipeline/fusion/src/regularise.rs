@@ -19,8 +19,7 @@
 //! its plane) and takes the mean colour of the vertices it was made from. Inserted points go to
 //! a separate buffer; the grid is left as it was.
 
-use crate::frame::{CameraFrame, Status};
-use crate::normals::grid::kept_span;
+use crate::frame::{CameraFrame, Status, kept_span};
 use glam::{DVec3, Vec3};
 use holorig_core::cloud::PointCloud;
 use std::collections::HashMap;

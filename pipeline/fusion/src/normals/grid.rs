@@ -4,7 +4,7 @@
 //! one-sided ones), then a depth-aware box filter of those unnormalised normals to beat the
 //! sensor noise. Neighbours across a depth discontinuity are never used.
 
-use crate::frame::{CameraFrame, Geometry, Status};
+use crate::frame::{CameraFrame, Geometry, Status, kept_span};
 use glam::{Vec3, Vec3A};
 
 /// Parameters of [`grid_normals`].
@@ -54,27 +54,6 @@ pub struct GridNormalScratch {
 }
 
 const NONE: u32 = u32::MAX;
-
-/// Pixels per block of [`kept_span`]'s search.
-const SPAN_BLOCK: usize = crate::frame::KEPT_BLOCK;
-
-/// The first and last kept pixel of a row of statuses. Searched by blocks whose test has no
-/// early exit, so that it compiles to a few vector instructions a block (the normals and the
-/// regularisation search every row of every frame, most of it empty: a plain search costs
-/// several instructions a pixel).
-pub(crate) fn kept_span(row: &[Status]) -> Option<(usize, usize)> {
-    let has_kept = crate::frame::any_kept;
-    let blocks = row.len().div_ceil(SPAN_BLOCK);
-    let block = |k: usize| &row[k * SPAN_BLOCK..((k + 1) * SPAN_BLOCK).min(row.len())];
-    let first_block = (0..blocks).find(|&k| has_kept(block(k)))?;
-    let last_block = (first_block..blocks).rev().find(|&k| has_kept(block(k)))?;
-    let first = block(first_block).iter().position(|s| *s == Status::Kept)?;
-    let last = block(last_block).iter().rposition(|s| *s == Status::Kept)?;
-    Some((
-        first_block * SPAN_BLOCK + first,
-        last_block * SPAN_BLOCK + last,
-    ))
-}
 
 /// Write `frame.normals` at every kept pixel: the camera-frame unit normal facing the camera
 /// (the origin), or zero where the pixel has no kept neighbour on two axes. Never NaN. Pixels
@@ -318,40 +297,6 @@ fn row_filter(
 mod tests {
     use super::*;
 
-    #[test]
-    fn kept_span_finds_the_first_and_last_kept_pixel() {
-        let plain = |row: &[Status]| {
-            let first = row.iter().position(|s| *s == Status::Kept)?;
-            let last = row.iter().rposition(|s| *s == Status::Kept)?;
-            Some((first, last))
-        };
-        let mut x = 0x9e37_79b9_u32;
-        for len in [0usize, 1, 5, 31, 32, 33, 64, 100, 640] {
-            for density in [0, 1, 3, 50] {
-                let row: Vec<Status> = (0..len)
-                    .map(|_| {
-                        x ^= x << 13;
-                        x ^= x >> 17;
-                        x ^= x << 5;
-                        if x % 100 < density {
-                            Status::Kept
-                        } else {
-                            Status::ALL[1 + x as usize % (Status::ALL.len() - 1)]
-                        }
-                    })
-                    .collect();
-                assert_eq!(kept_span(&row), plain(&row), "{len} {density}");
-                // A lone kept pixel at each end of a block.
-                for at in [0, len / 2, len.saturating_sub(1)] {
-                    let mut lone = vec![Status::Background; len];
-                    if len > 0 {
-                        lone[at] = Status::Kept;
-                        assert_eq!(kept_span(&lone), Some((at, at)));
-                    }
-                }
-            }
-        }
-    }
     use crate::normals::test_frames::{angle_error, sim_frame};
     use holorig_sim::DepthNoise;
 
