@@ -455,13 +455,20 @@ fn the_metrics_endpoint_serves_prometheus_text_that_grows() {
         );
         std::thread::sleep(Duration::from_millis(500));
     };
+    // The fps gauge covers the last status interval only: on a loaded machine camera 0 can
+    // deliver nothing in one interval after delivering before, so wait for a scrape where
+    // both have moved (seen: the counter grown and the gauge still 0 in the same scrape).
+    let fps = "holorig_stage_fps{stage=\"camera-0\"}";
     let b = loop {
         std::thread::sleep(Duration::from_millis(1500));
         let body = scrape(&addr);
-        if sample(&body, camera) > sample(&a, camera) {
+        if sample(&body, camera) > sample(&a, camera) && sample(&body, fps) > 0.0 {
             break body;
         }
-        assert!(t0.elapsed() < Duration::from_secs(300), "camera 0 stalled");
+        assert!(
+            t0.elapsed() < Duration::from_secs(300),
+            "camera 0 stalled (or its fps stayed 0)"
+        );
     };
     // A request for another path is refused without stopping the server.
     {
@@ -512,5 +519,5 @@ fn the_metrics_endpoint_serves_prometheus_text_that_grows() {
         );
     }
     assert!(sample(&a, "holorig_fusion_points_out_total") > 0.0);
-    assert!(sample(&b, "holorig_stage_fps{stage=\"camera-0\"}") > 0.0);
+    assert!(sample(&b, fps) > 0.0);
 }
