@@ -200,6 +200,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         pool.current_num_threads(),
         cpu[cpu.len() / 2],
     );
+    // A digest of the last fused cloud (every bit of every point): a change meant to make
+    // the fusion faster, not different, must leave it as it was.
+    let c = &out.cloud;
+    let mut digest = 0xcbf2_9ce4_8422_2325u64;
+    let mut eat = |bytes: &[u8]| {
+        for b in bytes {
+            digest = (digest ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    for ((p, n), col) in c.positions.iter().zip(&c.normals).zip(&c.colors) {
+        for v in p.to_array().into_iter().chain(n.to_array()) {
+            eat(&v.to_bits().to_le_bytes());
+        }
+        eat(col);
+    }
+    eat(&out.cameras);
+    println!("fused cloud: {} points, digest {digest:016x}", out.len());
     Ok(())
 }
 

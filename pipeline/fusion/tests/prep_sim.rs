@@ -6,7 +6,7 @@ use glam::{DVec3, Vec3};
 use holorig_core::camera::{CameraCalibration, DeviceCalibration, Intrinsics};
 use holorig_core::capture::{Capture, ColorImage, DepthImage};
 use holorig_core::transform::RigidTransform;
-use holorig_fusion::prep::colour::ColourProjector;
+use holorig_fusion::prep::colour::{ColourProjector, LANES};
 use holorig_fusion::prep::illumination::{self, seam_levels};
 use holorig_fusion::prep::{
     ColourSource, CorrespondenceFinder, IlluminationConfig, Pixels, PrepConfig, Preprocessor,
@@ -132,6 +132,55 @@ fn the_f32_colour_projection_agrees_with_the_f64_model() {
     }
     assert!(count > 20_000, "{count} points compared");
     assert!(worst < 0.05, "worst f32 error {worst} px");
+}
+
+#[test]
+fn the_projection_by_lanes_equals_the_one_by_point() {
+    let rig = common::rig();
+    let models = common::models(&rig);
+    let proj = ColourProjector::new(&models[5]);
+    // Points over the view and beyond it, behind the camera, at the origin, far off axis
+    // (beyond the metric radius) and not finite.
+    let mut points = Vec::new();
+    for x in [-3.0f32, -0.9, -0.31, 0.0, 0.02, 0.5, 1.7] {
+        for y in [-2.0f32, -0.4, 0.0, 0.13, 0.77] {
+            for z in [-1.0f32, 0.0, 0.05, 0.4, 1.2, 2.5, 40.0] {
+                points.push(Vec3::new(x * z.abs().max(0.1), y, z));
+            }
+        }
+    }
+    points.extend([
+        Vec3::NAN,
+        Vec3::new(0.1, f32::NAN, 1.0),
+        Vec3::new(0.0, 0.0, f32::INFINITY),
+    ]);
+    let mut inside = 0;
+    for chunk in points.chunks(LANES) {
+        let mut p = [[0.0f32; LANES]; 3];
+        for (k, q) in chunk.iter().enumerate() {
+            (p[0][k], p[1][k], p[2][k]) = (q.x, q.y, q.z);
+        }
+        let lanes = proj.project_lanes(&p);
+        for (k, q) in chunk.iter().enumerate() {
+            let by_lane = lanes.inside[k].then(|| [lanes.u[k], lanes.v[k], lanes.z[k]]);
+            let by_point = proj.project(*q);
+            // Bit for bit: the colour step's results must not depend on the path.
+            assert_eq!(
+                by_lane.map(|a| a.map(f32::to_bits)),
+                by_point.map(|a| a.map(f32::to_bits)),
+                "{q}"
+            );
+            if !q.is_finite() || q.z <= 0.0 {
+                assert_eq!(by_point, None, "{q} is behind the camera or not finite");
+            }
+            inside += usize::from(by_point.is_some());
+        }
+    }
+    assert!(
+        inside > 20 && inside < points.len() / 2,
+        "{inside} of {}",
+        points.len()
+    );
 }
 
 /// A depth camera and a colour camera 32 mm to its right (both pinhole, 200 x 160).

@@ -170,17 +170,41 @@ impl ColourProjector {
     /// outside the image.
     #[inline]
     pub fn project(&self, p: Vec3) -> Option<[f32; 3]> {
-        let pc = self.rot[0] * p.x + self.rot[1] * p.y + self.rot[2] * p.z + self.trans;
-        if pc.z.is_nan() || pc.z <= 0.0 {
-            return None;
+        let (uvz, inside) = self.lane(p.x, p.y, p.z);
+        inside.then_some(uvz)
+    }
+
+    /// [`Self::project`] of up to [`LANES`] points given by coordinate (`p[0]` the x of each,
+    /// then y, z; metres), lane by lane without branches (so that it compiles to vector
+    /// instructions) and with the same results: a lane's `inside` is false where `project`
+    /// gives `None`, and its other outputs are then meaningless.
+    #[inline]
+    pub fn project_lanes(&self, p: &[[f32; LANES]; 3]) -> Lanes {
+        let mut out = Lanes::default();
+        let points = p[0].iter().zip(&p[1]).zip(&p[2]);
+        for (j, ((&x, &y), &z)) in points.enumerate() {
+            let ([u, v, z], inside) = self.lane(x, y, z);
+            out.inside[j] = inside;
+            (out.u[j], out.v[j], out.z[j]) = (u, v, z);
         }
-        let iz = 1.0 / pc.z;
-        let (x, y) = (pc.x * iz - self.codx, pc.y * iz - self.cody);
+        out
+    }
+
+    /// One point's (u, v, colour-camera z) and whether it lands in the image, without
+    /// branches: the outputs are meaningless where it does not.
+    #[inline(always)]
+    fn lane(&self, x: f32, y: f32, z: f32) -> ([f32; 3], bool) {
+        let r = &self.rot;
+        let pcx = r[0].x * x + r[1].x * y + r[2].x * z + self.trans.x;
+        let pcy = r[0].y * x + r[1].y * y + r[2].y * z + self.trans.y;
+        let pcz = r[0].z * x + r[1].z * y + r[2].z * z + self.trans.z;
+        // False for NaN too, as for `within` below.
+        let front = pcz > 0.0;
+        let iz = 1.0 / pcz;
+        let (x, y) = (pcx * iz - self.codx, pcy * iz - self.cody);
         let (x2, y2, xy) = (x * x, y * y, x * y);
         let rs = x2 + y2;
-        if rs.is_nan() || rs > self.max_r2 {
-            return None;
-        }
+        let within = rs <= self.max_r2;
         let [k1, k2, k3, k4, k5, k6] = self.k;
         let a = 1.0 + rs * (k1 + rs * (k2 + rs * k3));
         let b = 1.0 + rs * (k4 + rs * (k5 + rs * k6));
@@ -189,9 +213,26 @@ impl ColourProjector {
         let yd = y * d + (rs + 2.0 * y2) * self.p1 + self.tangential * xy * self.p2;
         let u = (xd + self.codx) * self.fx + self.cx;
         let v = (yd + self.cody) * self.fy + self.cy;
-        let inside = u >= -0.5 && v >= -0.5 && u < self.width - 0.5 && v < self.height - 0.5;
-        inside.then_some([u, v, pc.z])
+        let inside = (u >= -0.5) & (v >= -0.5) & (u < self.width - 0.5) & (v < self.height - 0.5);
+        ([u, v, pcz], front & within & inside)
     }
+}
+
+/// Points [`ColourProjector::project_lanes`] takes at once.
+pub const LANES: usize = 8;
+
+/// Colour pixel coordinates and colour-camera depths (metres) of [`LANES`] points, and which
+/// of them land inside the image.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Lanes {
+    /// Column, colour pixels.
+    pub u: [f32; LANES],
+    /// Row, colour pixels.
+    pub v: [f32; LANES],
+    /// Depth in the colour camera, metres.
+    pub z: [f32; LANES],
+    /// Where `project` gives a pixel.
+    pub inside: [bool; LANES],
 }
 
 /// The multiplier of [`per_cell`] for cells `cell` pixels wide (1 to 65535).
@@ -320,37 +361,56 @@ pub(crate) fn apply_to(
     // a small part of the colour image), with one cell of margin all round so the 3 x 3 test
     // needs no bounds checks.
     let (mut c0, mut c1) = ([u32::MAX; 2], [0u32; 2]);
+    // The kept points are projected eight at a time, lane by lane without branches, so that
+    // the projection compiles to vector instructions; the results are then taken one by one.
+    let mut chunk = [0u32; LANES];
+    let mut len = 0;
+    let mut take = |chunk: &[u32], scratch: &mut ColourScratch, stats: &mut ColourStats| {
+        let mut p = [[0.0f32; LANES]; 3];
+        for (k, &i) in chunk.iter().enumerate() {
+            let q = frame.points[i as usize];
+            (p[0][k], p[1][k], p[2][k]) = (q.x, q.y, q.z);
+        }
+        let lanes = proj.project_lanes(&p);
+        for (k, &i) in chunk.iter().enumerate() {
+            if !lanes.inside[k] {
+                stats.outside += 1;
+                scratch.sources[i as usize] = ColourSource::None;
+                scratch.pending.push(i);
+                continue;
+            }
+            let (u, v, z) = (lanes.u[k], lanes.v[k], lanes.z[k]);
+            // Inside the image: rounding gives a pixel in [0, width) x [0, height). The float
+            // to integer conversions (several instructions each, as Rust saturates) are done
+            // once per point: the image's pixel for the sample, and from it the cell by an
+            // integer multiply rather than a division. The cell is computed once, so the
+            // splat and the test agree.
+            let (pu, pv) = ((u + 0.5) as u32, (v + 0.5) as u32);
+            let (cu, cv) = (per_cell(pu), per_cell(pv));
+            c0 = [c0[0].min(cu), c0[1].min(cv)];
+            c1 = [c1[0].max(cu), c1[1].max(cv)];
+            scratch.projected.push(Projected {
+                pixel: i,
+                texel: pv * img.width + pu,
+                u,
+                v,
+                z,
+                cell: cv << 16 | cu,
+            });
+        }
+    };
     pixels.each(n, |i| {
         if frame.status[i] != Status::Kept {
             return;
         }
-        match proj.project(frame.points[i]) {
-            Some([u, v, z]) => {
-                // Inside the image: rounding gives a pixel in [0, width) x [0, height). The
-                // float to integer conversions (several instructions each, as Rust saturates)
-                // are done once per point: the image's pixel for the sample, and from it the
-                // cell by an integer multiply rather than a division. The cell is computed
-                // once, so the splat and the test agree.
-                let (pu, pv) = ((u + 0.5) as u32, (v + 0.5) as u32);
-                let (cu, cv) = (per_cell(pu), per_cell(pv));
-                c0 = [c0[0].min(cu), c0[1].min(cv)];
-                c1 = [c1[0].max(cu), c1[1].max(cv)];
-                scratch.projected.push(Projected {
-                    pixel: i as u32,
-                    texel: pv * img.width + pu,
-                    u,
-                    v,
-                    z,
-                    cell: cv << 16 | cu,
-                });
-            }
-            None => {
-                stats.outside += 1;
-                scratch.sources[i] = ColourSource::None;
-                scratch.pending.push(i as u32);
-            }
+        chunk[len] = i as u32;
+        len += 1;
+        if len == LANES {
+            take(&chunk, scratch, &mut stats);
+            len = 0;
         }
     });
+    take(&chunk[..len], scratch, &mut stats);
     stats.projected = scratch.projected.len();
     if scratch.projected.is_empty() {
         fill_from_neighbours(frame, colors, cfg, scratch, &mut stats);

@@ -3,8 +3,7 @@
 //! it lies between two opposite neighbours that differ from it (and each other) by more than
 //! the jump threshold, or when none of its four direct neighbours is within the threshold.
 
-use super::Pixels;
-use crate::frame::{CameraFrame, FrameIssue, Status};
+use crate::frame::{CameraFrame, FrameIssue, Status, kept_span};
 use crate::unproject::SATURATED_MM;
 
 /// The depth image the filter reads its depths from, with the range the unprojection kept.
@@ -60,16 +59,17 @@ impl Default for FlyingConfig {
     }
 }
 
-/// Mark [`Status::Flying`] the kept pixels among `pixels` of `frame` that are flying (see the
-/// module docs), judged on the depths of `depth` (the frame's own depth image). Every pixel
-/// with a depth in range counts as a neighbour, also one removed by an earlier step (its depth
-/// was measured), so the result does not depend on the scan order. A depth image of another
-/// size than the frame marks nothing. Returns the pixels marked.
+/// Mark [`Status::Flying`] the kept pixels of `frame` that are flying (see the module docs),
+/// judged on the depths of `depth` (the frame's own depth image). Every pixel with a depth in
+/// range counts as a neighbour, also one removed by an earlier step (its depth was measured),
+/// so the result does not depend on the scan order. A depth image of another size than the
+/// frame marks nothing. `scratch` holds three rows of depths (reused: no allocation once
+/// grown). Returns the pixels marked.
 pub fn apply(
     frame: &mut CameraFrame,
     depth: MeasuredDepth,
     cfg: &FlyingConfig,
-    pixels: Pixels,
+    scratch: &mut Vec<f32>,
 ) -> usize {
     let (w, h) = (frame.width, frame.height);
     if w < 3 || h < 3 || frame.len() != w * h || depth.mm.len() != w * h {
@@ -80,10 +80,9 @@ pub fn apply(
     };
     let mut candidates = 0;
     let mut flying = 0;
-    // Pixel j's depth in metres (as the unprojection computes it), NaN where nothing in range
-    // was measured (no depth, saturated, out of range): NaN fails every comparison below, so
-    // a missing neighbour is neither near nor part of a bracketing pair. Branch-free.
-    let mm = depth.mm;
+    // Depth in metres (as the unprojection computes it), NaN where nothing in range was
+    // measured (no depth, saturated, out of range): NaN fails every comparison below, so a
+    // missing neighbour is neither near nor part of a bracketing pair. Branch-free.
     let z = |d: u16| {
         let z = d as f32 * 1e-3;
         if d.wrapping_sub(lo) <= span {
@@ -92,36 +91,63 @@ pub fn apply(
             f32::NAN
         }
     };
-    let status = &mut frame.status;
-    pixels.each_uv(w * h, w, |i, u, v| {
-        // Border pixels have no complete neighbourhood: left to the outlier step.
-        if status[i] == Status::Kept && u > 0 && v > 0 && u + 1 < w && v + 1 < h {
-            candidates += 1;
-            // The 3 x 3 window's rows as slices: three bounds checks rather than nine.
-            let (above, at, below) = (
-                &mm[i - w - 1..][..3],
-                &mm[i - 1..][..3],
-                &mm[i + w - 1..][..3],
-            );
-            let zi = z(at[1]);
-            let t = (cfg.jump_fraction * zi).max(cfg.jump_min_m);
-            let (l, r, up, dn) = (z(at[0]), z(at[2]), z(above[1]), z(below[1]));
-            let (ul, dr, ur, dl) = (z(above[0]), z(below[2]), z(above[2]), z(below[0]));
-            let near = |zn: f32| (zn - zi).abs() <= t;
-            let any_near = near(l) || near(r) || near(up) || near(dn);
-            let any_valid = !(l.is_nan() && r.is_nan() && up.is_nan() && dn.is_nan());
-            let between = |a: f32, b: f32| (a + t < zi && zi < b - t) || (b + t < zi && zi < a - t);
-            let is_flying = (any_valid && !any_near)
-                || between(l, r)
-                || between(up, dn)
-                || between(ul, dr)
-                || between(ur, dl);
-            if is_flying {
-                status[i] = Status::Flying;
-                flying += 1;
+    scratch.resize(3 * w, f32::NAN);
+    let (above, rest) = scratch.split_at_mut(w);
+    let (at, below) = rest.split_at_mut(w);
+    let (jump, jump_min) = (cfg.jump_fraction, cfg.jump_min_m);
+    // Row by row over the kept span of each (border pixels have no complete neighbourhood:
+    // left to the outlier step), with the three rows' depths converted once per pixel rather
+    // than nine times, and a test without branches that the compiler can vectorise.
+    for v in 1..h - 1 {
+        let row = v * w;
+        let Some((a, b)) = kept_span(&frame.status[row..row + w]) else {
+            continue;
+        };
+        let (a, b) = (a.max(1), b.min(w - 2));
+        if a > b {
+            continue;
+        }
+        for (dst, r) in [
+            (&mut *above, row - w),
+            (&mut *at, row),
+            (&mut *below, row + w),
+        ] {
+            for (o, &d) in dst[a - 1..=b + 1]
+                .iter_mut()
+                .zip(&depth.mm[r + a - 1..=r + b + 1])
+            {
+                *o = z(d);
             }
         }
-    });
+        let st = &mut frame.status[row + a..=row + b];
+        let mut n_kept = 0;
+        let mut n_fly = 0;
+        for (k, s) in st.iter_mut().enumerate() {
+            let u = a + k;
+            let zi = at[u];
+            let t = (jump * zi).max(jump_min);
+            let (l, r, up, dn) = (at[u - 1], at[u + 1], above[u], below[u]);
+            let (ul, dr, ur, dl) = (above[u - 1], below[u + 1], above[u + 1], below[u - 1]);
+            let near = |zn: f32| (zn - zi).abs() <= t;
+            // Non-short-circuit operators throughout: every test is a few vector lanes.
+            let any_near = near(l) | near(r) | near(up) | near(dn);
+            let any_valid = !(l.is_nan() & r.is_nan() & up.is_nan() & dn.is_nan());
+            let between =
+                |a: f32, b: f32| ((a + t < zi) & (zi < b - t)) | ((b + t < zi) & (zi < a - t));
+            let is_flying = (any_valid & !any_near)
+                | between(l, r)
+                | between(up, dn)
+                | between(ul, dr)
+                | between(ur, dl);
+            let kept = *s == Status::Kept;
+            let fly = kept & is_flying;
+            n_kept += kept as usize;
+            n_fly += fly as usize;
+            *s = if fly { Status::Flying } else { *s };
+        }
+        candidates += n_kept;
+        flying += n_fly;
+    }
     if candidates >= cfg.mostly_min_pixels
         && flying as f32 >= cfg.mostly_fraction * candidates as f32
     {
@@ -160,7 +186,7 @@ mod tests {
             mm,
             range_mm: RANGE_MM,
         };
-        apply(f, depth, &FlyingConfig::default(), Pixels::All)
+        apply(f, depth, &FlyingConfig::default(), &mut Vec::new())
     }
 
     #[test]
@@ -223,5 +249,84 @@ mod tests {
         assert_eq!(f.status[7], Status::Kept);
         // A depth image of another size marks nothing.
         assert_eq!(run(&mut f, &mm[1..]), 0);
+    }
+
+    #[test]
+    fn the_row_scan_agrees_with_the_plain_rule_per_pixel() {
+        let cfg = FlyingConfig::default();
+        let mut x = 0x2545_f491_u32;
+        let mut rnd = move || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            x
+        };
+        for (w, h) in [(3, 3), (5, 4), (19, 11), (64, 40)] {
+            // Two surfaces and their edge, noise, holes, saturated and out-of-range depths.
+            let mm: Vec<u16> = (0..w * h)
+                .map(|i| match rnd() % 100 {
+                    0..=4 => 0,
+                    5..=6 => SATURATED_MM,
+                    7..=8 => 2500,
+                    9..=14 => 1000 + (rnd() % 700) as u16,
+                    _ if i % w < w / 2 => 1000 + (rnd() % 8) as u16,
+                    _ => 1400 + (rnd() % 8) as u16,
+                })
+                .collect();
+            let mut f = CameraFrame::default();
+            f.reset(0, w, h);
+            for (i, d) in mm.iter().enumerate() {
+                f.status[i] = match *d {
+                    0 => Status::NoDepth,
+                    SATURATED_MM => Status::Saturated,
+                    2500 => Status::OutOfRange,
+                    _ if rnd() % 10 == 0 => Status::Background,
+                    _ => Status::Kept,
+                };
+            }
+            let z = |j: usize| {
+                let d = mm[j];
+                if (RANGE_MM.0..=RANGE_MM.1).contains(&d) && d != SATURATED_MM {
+                    d as f32 * 1e-3
+                } else {
+                    f32::NAN
+                }
+            };
+            let want: Vec<Status> = (0..w * h)
+                .map(|i| {
+                    let (u, v) = (i % w, i / w);
+                    let s = f.status[i];
+                    if s != Status::Kept || u == 0 || v == 0 || u + 1 == w || v + 1 == h {
+                        return s;
+                    }
+                    let zi = z(i);
+                    let t = (cfg.jump_fraction * zi).max(cfg.jump_min_m);
+                    let direct = [z(i - 1), z(i + 1), z(i - w), z(i + w)];
+                    let pairs = [
+                        (z(i - 1), z(i + 1)),
+                        (z(i - w), z(i + w)),
+                        (z(i - w - 1), z(i + w + 1)),
+                        (z(i - w + 1), z(i + w - 1)),
+                    ];
+                    let any_near = direct.iter().any(|zn| (zn - zi).abs() <= t);
+                    let any_valid = direct.iter().any(|zn| !zn.is_nan());
+                    let between = pairs
+                        .iter()
+                        .any(|&(a, b)| (a + t < zi && zi < b - t) || (b + t < zi && zi < a - t));
+                    if (any_valid && !any_near) || between {
+                        Status::Flying
+                    } else {
+                        s
+                    }
+                })
+                .collect();
+            let marked = run(&mut f, &mm);
+            assert_eq!(f.status, want, "{w}x{h}");
+            assert_eq!(
+                marked,
+                want.iter().filter(|s| **s == Status::Flying).count()
+            );
+            assert!(marked > 0 || w * h < 30, "{w}x{h}: nothing flew");
+        }
     }
 }

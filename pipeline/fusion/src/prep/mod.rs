@@ -126,6 +126,10 @@ pub struct Preprocessor {
     colour: ColourScratch,
     /// Pixels kept after background subtraction and the box.
     kept: Vec<u32>,
+    /// Three rows of depths for the flying-pixel test.
+    flying_rows: Vec<f32>,
+    /// Pixels the outlier step's quick test leaves to its window scan.
+    open: Vec<u32>,
     report: PrepReport,
 }
 
@@ -269,11 +273,11 @@ impl Preprocessor {
                 mm: &capture.depth.data_mm,
                 range_mm: crate::unproject::range_mm(cfg.range_m),
             };
-            flying::apply(frame, depth, &cfg.flying, kept);
+            flying::apply(frame, depth, &cfg.flying, &mut self.flying_rows);
         }
         t.flying = lap(&mut clock);
         if cfg.outlier.enabled {
-            outlier::apply(frame, &cfg.outlier, kept);
+            outlier::apply(frame, &cfg.outlier, &mut self.open);
         }
         t.outlier = lap(&mut clock);
         let parts = frame.parts();
@@ -340,25 +344,6 @@ impl Pixels<'_> {
             }
         }
     }
-
-    /// Call `f(i, u, v)` with each pixel index `i` below `n` and its column and row on a grid
-    /// `w` wide. Moving to the next row needs no division, so the preprocessor's list (in
-    /// ascending order, rows after rows) and the whole grid pay one only per jump.
-    #[inline]
-    pub(crate) fn each_uv(self, n: usize, w: usize, mut f: impl FnMut(usize, usize, usize)) {
-        let w = w.max(1);
-        let (mut v, mut row) = (0usize, 0usize);
-        self.each(n, |i| {
-            if i < row || i >= row + 2 * w {
-                v = i / w;
-                row = v * w;
-            } else if i >= row + w {
-                v += 1;
-                row += w;
-            }
-            f(i, i - row, v);
-        });
-    }
 }
 
 /// Time since `clock`, restarting it.
@@ -374,22 +359,19 @@ mod tests {
     use super::*;
 
     #[test]
-    fn each_uv_gives_every_pixels_column_and_row() {
-        let (w, n) = (7, 7 * 5 - 3);
+    fn each_gives_the_grid_or_the_list_within_it() {
+        let n = 7 * 5 - 3;
         let mut seen = Vec::new();
-        Pixels::All.each_uv(n, w, |i, u, v| seen.push((i, u, v)));
-        let all: Vec<_> = (0..n).map(|i| (i, i % w, i / w)).collect();
-        assert_eq!(seen, all);
-        // A sorted list with gaps of several rows, one that goes back, and indices past the
-        // grid (skipped).
+        Pixels::All.each(n, |i| seen.push(i));
+        assert_eq!(seen, (0..n).collect::<Vec<_>>());
+        // A list in any order, with indices past the grid (skipped).
         let list = [0u32, 6, 7, 8, 30, 31, 3, 20, 13, 40, 12];
         seen.clear();
-        Pixels::List(&list).each_uv(n, w, |i, u, v| seen.push((i, u, v)));
+        Pixels::List(&list).each(n, |i| seen.push(i));
         let want: Vec<_> = list
             .iter()
             .map(|&i| i as usize)
             .filter(|&i| i < n)
-            .map(|i| (i, i % w, i / w))
             .collect();
         assert_eq!(seen, want);
     }
