@@ -466,10 +466,16 @@ fn min3_rows(z: &[f32], w: usize, out: &mut Vec<f32>) {
     out.clear();
     out.resize(z.len(), f32::INFINITY);
     for (zr, or) in z.chunks_exact(w).zip(out.chunks_exact_mut(w)) {
-        for (k, o) in or.iter_mut().enumerate() {
-            let lo = k.saturating_sub(1);
-            let hi = (k + 2).min(w);
-            *o = zr[lo..hi].iter().fold(f32::INFINITY, |a, &b| a.min(b));
+        if w < 3 {
+            let m = zr.iter().fold(f32::INFINITY, |a, &b| a.min(b));
+            or.fill(m);
+            continue;
+        }
+        or[0] = zr[0].min(zr[1]);
+        or[w - 1] = zr[w - 2].min(zr[w - 1]);
+        // The inside of the row from three shifted slices: no index checks, vector code.
+        for (((o, a), b), c) in or[1..w - 1].iter_mut().zip(zr).zip(&zr[1..]).zip(&zr[2..]) {
+            *o = a.min(*b).min(*c);
         }
     }
 }
@@ -557,5 +563,51 @@ mod tests {
         }
         // A zero cell size is taken as one.
         assert_eq!(per_cell(77, cell_recip(0)), 77);
+    }
+
+    #[test]
+    fn the_min_filters_take_the_least_of_each_cells_three_neighbours() {
+        let mut x = 0x1234_5678_u32;
+        for (w, h) in [(1, 1), (1, 4), (2, 3), (3, 1), (3, 3), (7, 5), (40, 9)] {
+            let z: Vec<f32> = (0..w * h)
+                .map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 17;
+                    x ^= x << 5;
+                    if x % 5 == 0 {
+                        f32::INFINITY
+                    } else {
+                        (x % 1000) as f32 * 1e-3
+                    }
+                })
+                .collect();
+            let at = |u: isize, v: isize| {
+                let inside = (0..w as isize).contains(&u) && (0..h as isize).contains(&v);
+                if inside {
+                    z[v as usize * w + u as usize]
+                } else {
+                    f32::INFINITY
+                }
+            };
+            let mut rows = Vec::new();
+            min3_rows(&z, w, &mut rows);
+            let mut both = vec![0.0; w * h];
+            min3_columns(&rows, w, &mut both);
+            for v in 0..h as isize {
+                for u in 0..w as isize {
+                    let row = [-1, 0, 1]
+                        .map(|d| at(u + d, v))
+                        .into_iter()
+                        .fold(f32::INFINITY, f32::min);
+                    let all = (-1..=1)
+                        .flat_map(|dv| (-1..=1).map(move |du| (du, dv)))
+                        .map(|(du, dv)| at(u + du, v + dv))
+                        .fold(f32::INFINITY, f32::min);
+                    let k = v as usize * w + u as usize;
+                    assert_eq!(rows[k], row, "row minimum at ({u}, {v}) of {w}x{h}");
+                    assert_eq!(both[k], all, "3 x 3 minimum at ({u}, {v}) of {w}x{h}");
+                }
+            }
+        }
     }
 }
