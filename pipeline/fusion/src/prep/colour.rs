@@ -574,7 +574,7 @@ mod tests {
                     x ^= x << 13;
                     x ^= x >> 17;
                     x ^= x << 5;
-                    if x % 5 == 0 {
+                    if x.is_multiple_of(5) {
                         f32::INFINITY
                     } else {
                         (x % 1000) as f32 * 1e-3
