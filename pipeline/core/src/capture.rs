@@ -72,7 +72,13 @@ impl ColorImage {
     /// The (r, g, b) of pixel (u, v).
     #[inline]
     pub fn rgb(&self, u: u32, v: u32) -> [u8; 3] {
-        let i = 4 * (v * self.width + u) as usize;
+        self.rgb_at((v * self.width + u) as usize)
+    }
+
+    /// The (r, g, b) of the pixel with row-major index `texel` (`v * width + u`).
+    #[inline]
+    pub fn rgb_at(&self, texel: usize) -> [u8; 3] {
+        let i = 4 * texel;
         [self.bgra[i + 2], self.bgra[i + 1], self.bgra[i]]
     }
 }

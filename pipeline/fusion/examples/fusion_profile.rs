@@ -4,7 +4,7 @@
 
 use holorig_core::capture::{Capture, DepthImage};
 use holorig_fusion::integrate::WorldCloud;
-use holorig_fusion::{CameraModel, Fusion, FusionConfig};
+use holorig_fusion::{CameraModel, Fusion, FusionConfig, PrepTimings};
 use holorig_sim::{Pacing, RigConfig, SimRig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -74,7 +74,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut works = Vec::new();
     // Per set: each preprocessing step summed over the cameras, then normals, regularise and
     // integrate (ms), for their medians.
-    let mut steps: Vec<[f64; 10]> = Vec::new();
+    const PREP_STEPS: usize = PrepTimings::STEPS;
+    let mut steps: Vec<[f64; PREP_STEPS + 3]> = Vec::new();
     pool.install(|| {
         for run in 0..runs {
             let c0 = process_cpu_s();
@@ -86,15 +87,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             works.push(r.work_ms());
             merge.push(t.phases_ms[3]);
             cams.push(t.phases_ms[0]);
-            let mut row = [0.0f64; 10];
+            let mut row = [0.0f64; PREP_STEPS + 3];
             for c in &r.cameras {
                 for (j, (_, d)) in c.prep.timings.steps().iter().enumerate() {
                     row[j] += d.as_secs_f64() * 1e3;
                 }
             }
-            row[7] = t.normals_ms;
-            row[8] = t.regularise_ms;
-            row[9] = t.integrate_ms;
+            row[PREP_STEPS..].copy_from_slice(&[t.normals_ms, t.regularise_ms, t.integrate_ms]);
             steps.push(row);
             if run < 3 || run + 1 == runs {
                 let mut prep = [0.0f64; 7];
@@ -156,20 +155,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         },
         pct(&merge, 0.5),
     );
-    let names = [
-        "unproject",
-        "background",
-        "bounds",
-        "floor",
-        "flying",
-        "outlier",
-        "colour",
-        "normals",
-        "regularise",
-        "integrate",
-    ];
+    let names = PrepTimings::default()
+        .steps()
+        .map(|(name, _)| name)
+        .into_iter()
+        .chain(["normals", "regularise", "integrate"]);
     let medians: Vec<String> = names
-        .iter()
         .enumerate()
         .map(|(j, n)| {
             let mut v: Vec<f64> = steps.iter().map(|r| r[j]).collect();

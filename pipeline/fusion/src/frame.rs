@@ -299,9 +299,9 @@ pub(crate) fn any_kept(statuses: &[Status]) -> bool {
 }
 
 /// The first and last kept pixel of a row of statuses. Searched by blocks whose test has no
-/// early exit, so that it compiles to a few vector instructions a block (the normals and the
-/// regularisation search every row of every frame, most of it empty: a plain search costs
-/// several instructions a pixel).
+/// early exit, so that it compiles to a few vector instructions a block (the flying-pixel,
+/// outlier, normals and regularisation steps search every row of every frame, most of it
+/// empty: a plain search costs several instructions a pixel).
 pub(crate) fn kept_span(row: &[Status]) -> Option<(usize, usize)> {
     let blocks = row.len().div_ceil(KEPT_BLOCK);
     let block = |k: usize| &row[k * KEPT_BLOCK..((k + 1) * KEPT_BLOCK).min(row.len())];
@@ -345,6 +345,18 @@ impl GridIndex {
 /// Colour given to points whose colour is unknown.
 pub const GREY: [u8; 3] = [128, 128, 128];
 
+/// A seeded xorshift32 sequence, for the tests' random grids (the same numbers every run).
+#[cfg(test)]
+pub(crate) fn xorshift(seed: u32) -> impl FnMut() -> u32 {
+    let mut x = seed;
+    move || {
+        x ^= x << 13;
+        x ^= x >> 17;
+        x ^= x << 5;
+        x
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -378,14 +390,12 @@ mod tests {
             let last = row.iter().rposition(|s| *s == Status::Kept)?;
             Some((first, last))
         };
-        let mut x = 0x9e37_79b9_u32;
+        let mut rnd = xorshift(0x9e37_79b9);
         for len in [0usize, 1, 5, 31, 32, 33, 64, 100, 640] {
             for density in [0, 1, 3, 50] {
                 let row: Vec<Status> = (0..len)
                     .map(|_| {
-                        x ^= x << 13;
-                        x ^= x >> 17;
-                        x ^= x << 5;
+                        let x = rnd();
                         if x % 100 < density {
                             Status::Kept
                         } else {
@@ -445,12 +455,9 @@ mod tests {
         // Every status, from a seeded sequence, on a grid whose size is not a multiple of 4.
         let mut f = CameraFrame::default();
         f.reset(0, 641, 67);
-        let mut x = 0x2545_f491_u32;
+        let mut rnd = xorshift(0x2545_f491);
         for s in &mut f.status {
-            x ^= x << 13;
-            x ^= x >> 17;
-            x ^= x << 5;
-            *s = Status::ALL[x as usize % Status::ALL.len()];
+            *s = Status::ALL[rnd() as usize % Status::ALL.len()];
         }
         let c = f.counts();
         for s in Status::ALL {

@@ -444,9 +444,7 @@ pub(crate) fn apply_to(
                 sample(img, q.u, q.v)
             } else {
                 // Inside the image, so the rounded pixel is too.
-                let t = 4 * q.texel as usize;
-                let bgra = &img.bgra[t..t + 3];
-                [bgra[2], bgra[1], bgra[0]]
+                img.rgb_at(q.texel as usize)
             };
             scratch.sources[i] = ColourSource::Sampled;
             stats.sampled += 1;
@@ -567,13 +565,11 @@ mod tests {
 
     #[test]
     fn the_min_filters_take_the_least_of_each_cells_three_neighbours() {
-        let mut x = 0x1234_5678_u32;
+        let mut rnd = crate::frame::xorshift(0x1234_5678);
         for (w, h) in [(1, 1), (1, 4), (2, 3), (3, 1), (3, 3), (7, 5), (40, 9)] {
             let z: Vec<f32> = (0..w * h)
                 .map(|_| {
-                    x ^= x << 13;
-                    x ^= x >> 17;
-                    x ^= x << 5;
+                    let x = rnd();
                     if x.is_multiple_of(5) {
                         f32::INFINITY
                     } else {

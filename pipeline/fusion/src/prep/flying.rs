@@ -254,13 +254,7 @@ mod tests {
     #[test]
     fn the_row_scan_agrees_with_the_plain_rule_per_pixel() {
         let cfg = FlyingConfig::default();
-        let mut x = 0x2545_f491_u32;
-        let mut rnd = move || {
-            x ^= x << 13;
-            x ^= x >> 17;
-            x ^= x << 5;
-            x
-        };
+        let mut rnd = crate::frame::xorshift(0x2545_f491);
         for (w, h) in [(3, 3), (5, 4), (19, 11), (64, 40)] {
             // Two surfaces and their edge, noise, holes, saturated and out-of-range depths.
             let mm: Vec<u16> = (0..w * h)
@@ -280,7 +274,7 @@ mod tests {
                     0 => Status::NoDepth,
                     SATURATED_MM => Status::Saturated,
                     2500 => Status::OutOfRange,
-                    _ if rnd() % 10 == 0 => Status::Background,
+                    _ if rnd().is_multiple_of(10) => Status::Background,
                     _ => Status::Kept,
                 };
             }

@@ -83,8 +83,11 @@ pub struct PrepTimings {
 }
 
 impl PrepTimings {
+    /// How many steps [`Self::steps`] lists.
+    pub const STEPS: usize = 7;
+
     /// The steps' names and times, in pipeline order.
-    pub fn steps(&self) -> [(&'static str, Duration); 7] {
+    pub fn steps(&self) -> [(&'static str, Duration); Self::STEPS] {
         [
             ("unproject", self.unproject),
             ("background", self.background),

@@ -156,14 +156,8 @@ mod tests {
     }
 
     /// A ragged, noisy surface with holes, specks and other statuses, `w` x `h`.
-    pub(crate) fn speckled(w: usize, h: usize, seed: u32) -> CameraFrame {
-        let mut x = seed | 1;
-        let mut rnd = move || {
-            x ^= x << 13;
-            x ^= x >> 17;
-            x ^= x << 5;
-            x
-        };
+    fn speckled(w: usize, h: usize, seed: u32) -> CameraFrame {
+        let mut rnd = crate::frame::xorshift(seed | 1);
         let mut f = CameraFrame::default();
         f.reset(0, w, h);
         for v in 0..h {
