@@ -33,7 +33,7 @@ use holorig_core::image_io::{tone_map, write_gray8, write_rgb8};
 use holorig_core::ply::read_ply_file;
 use holorig_pipeline::viewer::channel_of;
 use std::fmt::Write as _;
-use std::io::{BufWriter, IsTerminal, Write};
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -190,26 +190,18 @@ fn field_path(base: &Path, wavelength_m: f64, several: bool) -> PathBuf {
     base.with_file_name(format!("{stem}_{}nm.npy", nm(wavelength_m)))
 }
 
-/// Progress on stderr, only when it is a terminal (a pipe or a log gets nothing).
-struct Progress {
-    tty: bool,
-}
+/// Progress on stderr: a bar per wavelength (indicatif draws it only on a terminal).
+type Progress = indicatif::ProgressBar;
 
-impl Progress {
-    fn show(&self, msg: std::fmt::Arguments<'_>) {
-        if self.tty {
-            // Carriage return and erase-to-end-of-line: one line rewritten in place.
-            eprint!("\r{msg}\x1b[K");
-            let _ = std::io::stderr().flush();
-        }
+/// The bar over `wavelengths`, with the stage in its message.
+fn progress_bar(wavelengths: usize) -> Progress {
+    let bar = indicatif::ProgressBar::new(wavelengths as u64);
+    if let Ok(style) = indicatif::ProgressStyle::with_template(
+        "holorig cgh: [{bar:30}] {pos}/{len} wavelengths {msg} ({elapsed})",
+    ) {
+        bar.set_style(style.progress_chars("=> "));
     }
-
-    fn finish(&self) {
-        if self.tty {
-            eprint!("\r\x1b[K");
-            let _ = std::io::stderr().flush();
-        }
-    }
+    bar
 }
 
 /// A recorded point: position in the hologram frame and per-channel amplitude.
@@ -394,11 +386,7 @@ fn reference_in_strips(
             *o = Complex32::new(c.re as f32, c.im as f32);
         }
         v0 += rows;
-        progress.show(format_args!(
-            "holorig cgh: {} nm reference, rows {v0}/{h} ({:.0}%)",
-            nm(wavelength_m),
-            100.0 * f64::from(v0) / f64::from(h)
-        ));
+        progress.set_message(format!("{} nm reference, rows {v0}/{h}", nm(wavelength_m)));
     }
     Ok(())
 }
@@ -520,9 +508,7 @@ pub fn run(args: &CghArgs) -> Result<()> {
         }
     }
 
-    let progress = Progress {
-        tty: std::io::stderr().is_terminal(),
-    };
+    let progress = progress_bar(args.wavelengths.len());
     let phase_lut = PhaseLut::linear();
     let amp_lut = AmplitudeLut::linear();
     let mut cgh = FresnelCgh::new();
@@ -696,14 +682,10 @@ pub fn run(args: &CghArgs) -> Result<()> {
                 1e3 * fast_s
             );
         }
-        progress.show(format_args!(
-            "holorig cgh: {}/{} wavelengths ({:.0}%)",
-            k + 1,
-            args.wavelengths.len(),
-            100.0 * (k + 1) as f64 / args.wavelengths.len() as f64
-        ));
+        progress.set_message("");
+        progress.inc(1);
     }
-    progress.finish();
+    progress.finish_and_clear();
     if !several {
         // One wavelength: a grey image rather than a single colour channel.
         let ch = channel_of(args.wavelengths[0]);

@@ -766,15 +766,20 @@ pub(crate) mod tests {
         holorig_pipeline::RunningPipeline,
         Vec<Arc<std::sync::atomic::AtomicU64>>,
     ) {
-        let mut file = holorig_config::RigFile::default();
-        file.hologram.width = 32;
-        file.hologram.height = 32;
-        file.hologram.wavelengths_m = vec![520e-9];
-        file.viewers.truncate(1);
-        let rig = crate::demo::sim_rig(&file, None).unwrap();
-        let mut config = crate::demo::pipeline_config(&file, &rig);
-        config.idle_slots = idle;
-        let geometry = crate::demo::slm_geometry(&file);
+        let text = format!(
+            "[source.sim]\nloop_frames = 0\n[hologram]\nwidth = 32\nheight = 32\nwavelengths_m = [520e-9]\n\
+             [[viewers]]\nposition_m = [0.766044443118978, -0.6427876096865393, 1.0]\n{}",
+            "[[slms]]\n".repeat(1 + idle)
+        );
+        let file = holorig_config::Rig::parse(&text, std::path::Path::new("small.toml")).unwrap();
+        let rig = crate::rig_run::sim_rig(&file).unwrap();
+        let mut grouping = holorig_pipeline::group::GroupingConfig::for_rig(
+            rig.grouping_offsets_us(),
+            rig.config.fps,
+        );
+        grouping.max_wait = rig.suggested_max_wait();
+        let config = crate::rig_run::pipeline_config(&file, grouping);
+        let geometry = crate::rig_run::slm_geometry(&file);
         let shown: Vec<holorig_slm::NullOutput> = (0..1 + idle)
             .map(|_| holorig_slm::NullOutput::new(geometry.clone()))
             .collect();

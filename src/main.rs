@@ -5,11 +5,12 @@ mod calibrate;
 mod cgh_cmd;
 mod check_config;
 mod control;
-mod demo;
 mod devices;
 mod inspect;
+mod preview;
 mod prometheus;
 mod record;
+mod report;
 mod rig_calib;
 mod rig_run;
 mod run;
@@ -33,12 +34,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run the whole chain on the synthetic eight-camera rig for three viewers and write
-    /// previews, the fused cloud, holograms and their reconstructions.
-    Demo(demo::DemoArgs),
     /// Run the live pipeline (sim, recordings or devices to the SLM outputs) until SIGTERM,
     /// SIGINT or --duration: sd_notify and journald under systemd, SIGHUP re-reads the rig
-    /// file, Prometheus metrics on localhost, a status line on a terminal.
+    /// file, Prometheus metrics on localhost, a status line on a terminal; with `[preview]` or
+    /// --preview DIR, pictures of what it saw and showed (the demo: --config config/demo.toml).
     Run(run::RunArgs),
     /// Compute the hologram of a PLY point cloud (metres, hologram frame), encode it for an SLM,
     /// reconstruct it numerically and write PNGs, a report and optionally the field as .npy.
@@ -235,7 +234,6 @@ fn main() -> std::process::ExitCode {
         service::init_logging();
     }
     let result = match cli.command {
-        Command::Demo(args) => demo::run(&args),
         Command::Run(args) => run::run(&args),
         Command::Cgh(args) => cgh_cmd::run(&args),
         Command::Inspect(args) => inspect::run(&args),

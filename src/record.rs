@@ -4,7 +4,6 @@
 
 use crate::rig_calib::source;
 use anyhow::{Context, Result, anyhow, bail};
-use holorig_config::RigFile;
 use holorig_core::capture::Capture;
 use holorig_k4a_record::{ColorFormat, RecordingHeader, RecordingWriter, WiredSync};
 use rayon::prelude::*;
@@ -118,15 +117,11 @@ fn record_sim(args: &RecordArgs) -> Result<()> {
             source::target_rig(&target, args.seed.unwrap_or(1))?
         }
         None => {
-            let mut file = match &args.config {
-                Some(p) => RigFile::load(p)?,
-                None => RigFile::default(),
-            };
+            let mut rig = crate::rig_run::load(args.config.as_deref())?;
             if let Some(s) = args.seed {
-                file.sim.seed = s;
+                rig.source.sim.seed = s;
             }
-            file.validate("command line")?;
-            crate::demo::sim_rig(&file, None)?
+            crate::rig_run::sim_rig(&rig)?
         }
     };
     let frames = frame_count(args, rig.config.fps)?;

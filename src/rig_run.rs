@@ -1,27 +1,39 @@
 //! From a rig file (`holorig_config::Rig`, the schema of config/rig.toml) to what
 //! `RunningPipeline::start` takes: the source, the pipeline's configuration and one SLM output
-//! per viewer. Whatever the pipeline cannot do yet is refused with the key that asks for it,
-//! located in the file.
+//! per viewer. What the pipeline cannot do is refused by the rig file's validation, so
+//! `holorig check-config` and `holorig run` accept the same files.
 
-use crate::demo::{Prepared, SourcePlan, prepare_plan};
-use crate::sources::SourceSpec;
+use crate::sources;
 use anyhow::{Context, Result, anyhow};
+use glam::DVec3;
+use holorig_cgh::HologramGeometry;
 use holorig_config::Rig;
 use holorig_config::rig::{
-    CameraSection, CghMethod, ColorFormat, ColorResolution, Cull, DepthMode, Encoding, FaultKind,
-    FaultSpec, GarbageKind, Monitor, OutputKind, Pacing, SlmSpec, SourceKind, SyncRole,
+    CameraSection, ColorFormat, ColorResolution, Cull, DepthMode, FaultKind, FaultSpec,
+    GarbageKind, Monitor, Noise, OutputKind, Pacing, SlmSpec, SourceKind, SyncRole, Zone,
 };
+use holorig_core::capture::{Capture, DepthImage};
+use holorig_core::ply::read_ply_file;
 use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
 use holorig_core::source::RgbdSource;
+use holorig_core::transform::RigidTransform;
+use holorig_fusion::prep::background::WorldBox;
+use holorig_fusion::{FusionConfig, PrepConfig};
 use holorig_k4a::rig::{RigPlan, start_order};
 use holorig_k4a::{ColorConfig, DeviceConfig, Fps};
+use holorig_pipeline::PipelineConfig;
+use holorig_pipeline::group::GroupingConfig;
+use holorig_pipeline::viewer::{HologramConfig, ViewerConfig};
 use holorig_sim::faults::{Fault, FaultyOutput, FaultySource, Garbage, OutputFault, Trigger};
+use holorig_sim::scene::{Motion, Scene};
+use holorig_sim::{DepthNoise, RigConfig, SimRig};
 use holorig_slm::raw::RawSink;
 use holorig_slm::serial::{ControlSwitch, LineControl, LineSettings, SlmControl};
 use holorig_slm::window::{ColourSequential, MonitorSelector, WindowConfig, WindowOutput};
 use holorig_slm::{FileMode, FileSink, NullOutput};
+use rayon::prelude::*;
 use std::path::Path;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// The default rig file, compiled in: `holorig run` without `--config` runs it from anywhere.
 pub const DEFAULT_RIG: &str = include_str!("../config/rig.toml");
@@ -48,62 +60,6 @@ pub fn load(path: Option<&Path>) -> Result<Rig> {
 /// An error about `key`, located where the file sets it.
 fn at(rig: &Rig, key: &str, message: impl Into<String>) -> anyhow::Error {
     anyhow!("{}", rig.error_at(key, message.into()))
-}
-
-/// Refuse what the rig file asks for and the pipeline cannot do yet.
-pub fn check_supported(rig: &Rig) -> Result<()> {
-    let g = &rig.cgh;
-    if g.method != CghMethod::Fast {
-        return Err(at(
-            rig,
-            "cgh.method",
-            "the live pipeline computes method = \"fast\" only (gemm, wrp and layers run in `holorig cgh`)",
-        ));
-    }
-    if g.encoding != Encoding::Phase {
-        return Err(at(
-            rig,
-            "cgh.encoding",
-            "the live pipeline encodes \"phase\" only (amplitude and double-phase run in `holorig cgh`)",
-        ));
-    }
-    if matches!(g.cull, Cull::Occlusion | Cull::All) {
-        return Err(at(
-            rig,
-            "cgh.cull",
-            "the live pipeline culls \"none\" or \"backface\" only (occlusion runs in `holorig cgh`)",
-        ));
-    }
-    if g.gpu {
-        return Err(at(
-            rig,
-            "cgh.gpu",
-            "the live pipeline computes the CGH on the CPU only (the GPU CGH runs in `holorig bench cgh --gpu`)",
-        ));
-    }
-    Ok(())
-}
-
-/// Where the frames come from, as `rig` says.
-pub fn source_plan(rig: &Rig) -> Result<SourcePlan> {
-    let recordings = &rig.source.recordings;
-    Ok(SourcePlan {
-        spec: match rig.source.kind {
-            SourceKind::Sim => SourceSpec::Sim,
-            SourceKind::Recordings => SourceSpec::Recordings(recordings.files.clone()),
-            SourceKind::Devices => SourceSpec::Devices,
-        },
-        extrinsics: rig.extrinsics.clone(),
-        pacing: match recordings.pacing {
-            Pacing::Recorded => holorig_k4a_record::Pacing::Recorded,
-            Pacing::AsFastAsPossible => holorig_k4a_record::Pacing::AsFastAsPossible,
-        },
-        mesh: None,
-        devices: match rig.source.kind {
-            SourceKind::Devices => Some(device_plan(rig)?),
-            _ => None,
-        },
-    })
 }
 
 /// The device configuration of a `[[cameras]]` entry.
@@ -168,24 +124,258 @@ pub fn device_plan(rig: &Rig) -> Result<RigPlan> {
     })
 }
 
-/// The sources, extrinsics and pipeline configuration of `rig`: the demo's chain with the rig
-/// file's `[pipeline]` (capture timeout, threads); the sim runs `source.sim.frames` frames.
-pub fn prepare(rig: &Rig) -> Result<Prepared> {
-    check_supported(rig)?;
-    let plan = source_plan(rig)?;
-    let file = rig.demo_rig_file();
-    let frame_limit = (plan.spec == SourceSpec::Sim).then_some(rig.source.sim.frames);
-    let mut p = prepare_plan(&file, &plan, frame_limit)?;
-    let c = &mut p.config;
-    c.capture_timeout = Duration::from_micros(rig.pipeline.capture_timeout_us);
-    // SLMs beyond the viewers start idle: slots for viewers added through the control endpoint.
-    c.idle_slots = rig.slms.len().saturating_sub(rig.viewers.len());
-    if rig.pipeline.threads > 0 {
-        // The CGH's pool works beside the per-viewer stage threads (its 0 would mean cores - 1).
-        c.fusion_threads = rig.pipeline.threads;
-        c.cgh_helper_threads = (rig.pipeline.threads - 1).max(1);
+/// A rig ready for `RunningPipeline::start`.
+pub struct Prepared {
+    /// One per camera, in rig order.
+    pub sources: Vec<Box<dyn RgbdSource>>,
+    /// Depth camera to world, per camera.
+    pub extrinsics: Vec<RigidTransform>,
+    /// The pipeline's configuration.
+    pub config: PipelineConfig,
+    /// What was set up, one line each, for the user.
+    pub summary: Vec<String>,
+    /// The USB watcher and its dispatcher (devices), kept alive while the sources run.
+    pub hotplug: Option<(
+        crate::devices::HotplugWatcher,
+        holorig_pipeline::reacquire::HotplugDispatcher,
+    )>,
+}
+
+/// The synthetic rig `[source.sim]` describes, filming its mesh (scaled to metres) or the
+/// built-in person; its cameras end after `frames` frames (0: endless).
+pub fn sim_rig(rig: &Rig) -> Result<SimRig> {
+    let s = &rig.source.sim;
+    let config = RigConfig {
+        seed: s.seed,
+        ring_radius_m: s.ring_radius_m,
+        noise: match s.noise {
+            Noise::None => DepthNoise::none(),
+            Noise::Kinect => DepthNoise::kinect(),
+        },
+        pacing: if s.real_time {
+            holorig_sim::Pacing::RealTime
+        } else {
+            holorig_sim::Pacing::AsFastAsPossible
+        },
+        frame_limit: (s.frames > 0).then_some(s.frames),
+        ..RigConfig::default()
+    };
+    let Some(path) = &s.mesh else {
+        return SimRig::standard(config).context("building the synthetic rig");
+    };
+    let data = read_ply_file(path).map_err(|e| at(rig, "source.sim.mesh", e.to_string()))?;
+    if data.faces.is_empty() {
+        return Err(at(
+            rig,
+            "source.sim.mesh",
+            format!(
+                "{}: the mesh has no faces to film (a point cloud is not a surface)",
+                path.display()
+            ),
+        ));
     }
-    Ok(p)
+    let scene = Scene::from_ply(&data, s.mesh_scale, Motion::default());
+    let raw = holorig_sim::rig::load_default_calibration()?;
+    SimRig::new(config, scene, &raw).context("building the synthetic rig")
+}
+
+/// `frames` depth frames of the empty room per camera of `rig` (none when 0), rendered in
+/// parallel: what each camera's background model is learned from.
+pub fn empty_scene_frames(rig: &SimRig, frames: u32) -> Vec<Vec<DepthImage>> {
+    if frames == 0 {
+        return Vec::new();
+    }
+    let empty = rig.empty_room();
+    (0..rig.cameras.len())
+        .into_par_iter()
+        .map(|k| {
+            let mut dev = empty.device(k);
+            (0..frames as u64)
+                .map(|n| {
+                    let mut c = Capture::default();
+                    dev.render(n, &mut c);
+                    c.depth
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// The pipeline configuration `rig` describes, grouping as given.
+pub fn pipeline_config(rig: &Rig, grouping: GroupingConfig) -> PipelineConfig {
+    let f = &rig.fusion;
+    let h = &rig.hologram;
+    let g = &rig.cgh;
+    let geometry = HologramGeometry {
+        width: h.width,
+        height: h.height,
+        pitch_m: h.pitch_m,
+    };
+    let mut hologram = HologramConfig::new(geometry, h.wavelengths_m.clone(), h.distance_m);
+    hologram.fill = h.fill;
+    hologram.backface_cull = matches!(g.cull, Cull::Backface | Cull::All);
+    hologram.angle_weight = g.angle_weight;
+    hologram.zone = match g.zone {
+        Zone::Nyquist => holorig_cgh::Zone::Nyquist,
+        Zone::Full => holorig_cgh::Zone::Full,
+    };
+    let p = &rig.pipeline;
+    PipelineConfig {
+        grouping,
+        fusion: FusionConfig {
+            prep: PrepConfig {
+                range_m: (f.range_m[0] as f32, f.range_m[1] as f32),
+                bounds: Some(WorldBox::from_corners_m(f.roi_min_m, f.roi_max_m)),
+                ..PrepConfig::default()
+            },
+            voxel_m: f.voxel_m as f32,
+            point_budget: f.point_budget,
+            ..FusionConfig::default()
+        },
+        backgrounds: Vec::new(),
+        hologram,
+        viewers: rig
+            .viewers
+            .iter()
+            .map(|v| ViewerConfig {
+                // Validation guarantees a position (fixed, or a live viewer's start).
+                position_m: DVec3::from_array(v.position_m.unwrap_or_default()),
+                up: DVec3::Z,
+            })
+            .collect(),
+        // SLMs beyond the viewers start idle: slots for viewers added through the control
+        // endpoint.
+        idle_slots: rig.slms.len().saturating_sub(rig.viewers.len()),
+        queue_depth: p.queue_depth,
+        capture_timeout: Duration::from_micros(p.capture_timeout_us),
+        // The CGH's pool works beside the per-viewer stage threads (its 0 means cores - 1).
+        cgh_helper_threads: if p.threads > 0 {
+            (p.threads - 1).max(1)
+        } else {
+            0
+        },
+        fusion_threads: p.threads,
+        start_order: Vec::new(),
+    }
+}
+
+/// The capture-set grouping of the synthetic rig's cameras, `looped` or rendered live.
+pub fn sim_grouping(sim: &SimRig, looped: bool) -> GroupingConfig {
+    let fps = sim.config.fps;
+    let mut grouping = GroupingConfig::for_rig(sim.grouping_offsets_us(), fps);
+    // Looped cameras deliver on time, as a real rig's do: a set waits for its late frames a few
+    // periods, not the seconds live rendering needs.
+    grouping.max_wait = if looped {
+        Duration::from_secs_f64(4.0 / fps)
+    } else {
+        sim.suggested_max_wait()
+    };
+    grouping
+}
+
+/// The sources, extrinsics and pipeline configuration of `rig`.
+pub fn prepare(rig: &Rig) -> Result<Prepared> {
+    let h = &rig.hologram;
+    if rig.source.kind == SourceKind::Sim {
+        let sim = sim_rig(rig)?;
+        let s = &rig.source.sim;
+        let fps = sim.config.fps;
+        let mut config = pipeline_config(rig, sim_grouping(&sim, s.loop_frames > 0));
+        let started = Instant::now();
+        config.backgrounds = empty_scene_frames(&sim, rig.fusion.background_frames);
+        let sources = if s.loop_frames > 0 {
+            sim.looped_sources(s.loop_frames as usize)
+        } else {
+            sim.sources()
+        };
+        let mut summary = vec![format!(
+            "{} synthetic Azure Kinects ({}x{} depth, {}x{} colour), {}, {}; {} viewers, {}x{} holograms at {} um, {} wavelengths",
+            sim.cameras.len(),
+            sim.calibration.depth.intrinsics.width,
+            sim.calibration.depth.intrinsics.height,
+            sim.calibration.color.intrinsics.width,
+            sim.calibration.color.intrinsics.height,
+            if s.frames > 0 {
+                format!("{} frames each", s.frames)
+            } else {
+                "endless".to_string()
+            },
+            if s.loop_frames > 0 {
+                format!(
+                    "{} frames pre-rendered and looped at {fps} fps",
+                    s.loop_frames
+                )
+            } else {
+                "rendered live".to_string()
+            },
+            rig.viewers.len(),
+            h.width,
+            h.height,
+            h.pitch_m * 1e6,
+            h.wavelengths_m.len()
+        )];
+        if !config.backgrounds.is_empty() || s.loop_frames > 0 {
+            summary.push(format!(
+                "rendered {} empty-room frames (background model) and {} looped frames per camera in {:.1} s",
+                rig.fusion.background_frames,
+                s.loop_frames,
+                started.elapsed().as_secs_f64()
+            ));
+        }
+        let extrinsics = match &rig.extrinsics {
+            None => sim.extrinsics(),
+            Some(path) => {
+                summary.push(format!(
+                    "camera poses from {} instead of the ground truth",
+                    path.display()
+                ));
+                sources::transforms(&sources::poses(path, sim.cameras.len())?)
+            }
+        };
+        return Ok(Prepared {
+            sources,
+            extrinsics,
+            config,
+            summary,
+            hotplug: None,
+        });
+    }
+    let path = rig
+        .extrinsics
+        .as_deref()
+        .context("validated: recordings and devices have an extrinsics file")?;
+    let opened = match rig.source.kind {
+        SourceKind::Recordings => {
+            let pacing = match rig.source.recordings.pacing {
+                Pacing::Recorded => holorig_k4a_record::Pacing::Recorded,
+                Pacing::AsFastAsPossible => holorig_k4a_record::Pacing::AsFastAsPossible,
+            };
+            sources::recordings(&rig.source.recordings.files, path, pacing)?
+        }
+        _ => {
+            let devices = device_plan(rig)?;
+            sources::open_devices(&devices, &sources::poses(path, devices.devices.len())?)
+                .context("source.kind = \"devices\"")?
+        }
+    };
+    let grouping = GroupingConfig::with_offsets(opened.offsets.clone(), opened.fps);
+    let mut config = pipeline_config(rig, grouping);
+    config.start_order = opened.start_order.clone();
+    let summary = vec![format!(
+        "{} cameras ({}); {} viewers, {}x{} holograms",
+        opened.sources.len(),
+        opened.names.join("; "),
+        rig.viewers.len(),
+        h.width,
+        h.height
+    )];
+    Ok(Prepared {
+        sources: opened.sources,
+        extrinsics: opened.extrinsics,
+        config,
+        summary,
+        hotplug: opened.hotplug,
+    })
 }
 
 /// Wrap the cameras and SLM outputs `[[faults]]` names with [`FaultySource`] and
@@ -372,45 +562,6 @@ pub fn viewer_name(rig: &Rig, k: usize) -> String {
         .unwrap_or_else(|| format!("viewer{k}"))
 }
 
-/// A LUT file: 256 grey levels (0-255), one per phase level in order, separated by white space
-/// or commas; `#` starts a comment.
-pub fn read_lut(path: &Path) -> Result<[u8; 256], String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut lut = [0u8; 256];
-    let mut n = 0usize;
-    for (line_no, line) in text.lines().enumerate() {
-        let line = line.split('#').next().unwrap_or("");
-        for word in line
-            .split(|c: char| c.is_whitespace() || c == ',')
-            .filter(|w| !w.is_empty())
-        {
-            let v: u8 = word.parse().map_err(|_| {
-                format!(
-                    "{}:{}: entry {n} {word:?}: a grey level is an integer 0 to 255",
-                    path.display(),
-                    line_no + 1
-                )
-            })?;
-            if n == 256 {
-                return Err(format!(
-                    "{}:{}: more than 256 entries",
-                    path.display(),
-                    line_no + 1
-                ));
-            }
-            lut[n] = v;
-            n += 1;
-        }
-    }
-    if n != 256 {
-        return Err(format!(
-            "{}: {n} entries, a LUT has 256 (one per phase level)",
-            path.display()
-        ));
-    }
-    Ok(lut)
-}
-
 /// An output that maps every plane through its wavelength's LUT before the inner output gets it
 /// (the window applies its LUTs itself, on the GPU). The mapped frame is reused.
 struct LutOutput {
@@ -463,7 +614,10 @@ fn luts(rig: &Rig, i: usize, s: &SlmSpec) -> Result<Vec<[u8; 256]>> {
             .luts
             .iter()
             .enumerate()
-            .map(|(j, p)| read_lut(p).map_err(|e| at(rig, &format!("slms[{i}].luts[{j}]"), e)))
+            .map(|(j, p)| {
+                holorig_config::lut::read_lut(p)
+                    .map_err(|e| at(rig, &format!("slms[{i}].luts[{j}]"), e))
+            })
             .collect();
     }
     match s.gamma {
@@ -496,32 +650,8 @@ fn slm_output(rig: &Rig, i: usize, s: &SlmSpec) -> Result<Box<dyn SlmOutput>> {
     let key = |k: &str| format!("slms[{i}].{k}");
     let name = viewer_name(rig, i);
     let geometry = slm_geometry(rig);
-    if let Some(g) = &s.geometry
-        && g.bit_depth != 8
-    {
-        return Err(at(
-            rig,
-            &key("geometry.bit_depth"),
-            format!(
-                "{} bits: the pipeline encodes 8-bit levels only",
-                g.bit_depth
-            ),
-        ));
-    }
-    if let Some(w) = &s.wavelengths_m
-        && w.iter()
-            .zip(&geometry.wavelengths_m)
-            .any(|(a, b)| (a - b).abs() > 0.5e-9)
-    {
-        return Err(at(
-            rig,
-            &key("wavelengths_m"),
-            format!(
-                "{w:?}: list the hologram's wavelengths in its order {:?} (planes are in that order)",
-                geometry.wavelengths_m
-            ),
-        ));
-    }
+    // Bit depth, wavelengths, LUTs and the window's colour sequence are validated with the
+    // rig file (holorig_config::rig), so the checker refuses what this would.
     let luts = luts(rig, i, s)?;
     let mut control = match &s.serial {
         None => None,
@@ -601,32 +731,21 @@ fn window(
     control: Option<LineControl>,
 ) -> Result<Box<dyn SlmOutput>> {
     let key = |k: &str| format!("slms[{i}].{k}");
-    let colour_sequential = if s.colour_sequential {
-        let Some(control) = control else {
-            return Err(at(
-                rig,
-                &key("colour_sequential"),
-                "needs [slms.serial]: the SLM controller switches the wavelength each sub-frame",
-            ));
-        };
-        Some(ColourSequential {
+    let colour_sequential = match (s.colour_sequential, control) {
+        (true, Some(control)) => Some(ColourSequential {
             laser_switch: Box::new(ControlSwitch {
                 control,
                 output: name.clone(),
             }),
-        })
-    } else {
-        if geometry.wavelengths_m.len() != 1 {
+        }),
+        (true, None) => {
             return Err(at(
                 rig,
                 &key("colour_sequential"),
-                format!(
-                    "false, but the hologram has {} wavelengths: a window shows one at a time (colour_sequential = true)",
-                    geometry.wavelengths_m.len()
-                ),
+                "validated: a colour-sequential window has [slms.serial]",
             ));
         }
-        None
+        (false, _) => None,
     };
     let config = WindowConfig {
         name,
@@ -662,23 +781,6 @@ mod tests {
     }
 
     #[test]
-    fn a_lut_file_has_256_levels_with_comments_and_commas() {
-        let dir = scratch("lut");
-        let good = dir.join("good.lut");
-        let levels: Vec<String> = (0..256).map(|i| (255 - i).to_string()).collect();
-        std::fs::write(&good, format!("# inverted\n{}\n", levels.join(", "))).unwrap();
-        let lut = read_lut(&good).unwrap();
-        assert_eq!((lut[0], lut[255]), (255, 0));
-        let bad = dir.join("bad.lut");
-        std::fs::write(&bad, "1 2\n300\n").unwrap();
-        let e = read_lut(&bad).unwrap_err();
-        assert!(e.contains(":2: entry 2 \"300\""), "{e}");
-        std::fs::write(&bad, format!("{} 7\n", levels.join(" "))).unwrap();
-        assert!(read_lut(&bad).unwrap_err().contains("more than 256"));
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
-
-    #[test]
     fn file_outputs_get_the_planes_through_their_luts() {
         let dir = scratch("lutout");
         let text = format!(
@@ -710,28 +812,6 @@ mod tests {
         assert_eq!(frame.planes[0], want);
         assert_ne!(want, sent, "gamma 2 changes mid levels");
         std::fs::remove_dir_all(&dir).unwrap();
-    }
-
-    #[test]
-    fn what_the_pipeline_cannot_do_is_refused_at_its_key() {
-        let p = Path::new("/rigs/t.toml");
-        for (text, key) in [
-            (
-                "[cgh]\nencoding = \"amplitude\"\n",
-                "/rigs/t.toml:2:12: cgh.encoding",
-            ),
-            ("[cgh]\ngpu = true\n", "/rigs/t.toml:2:7: cgh.gpu"),
-            (
-                "[cgh]\ncull = \"occlusion\"\n",
-                "/rigs/t.toml:2:8: cgh.cull",
-            ),
-        ] {
-            let rig = Rig::parse(text, p).expect("valid");
-            let e = check_supported(&rig).unwrap_err().to_string();
-            assert!(e.starts_with(key), "{e}");
-        }
-        let rig = Rig::parse("", p).expect("valid");
-        check_supported(&rig).unwrap();
     }
 
     #[test]

@@ -4,16 +4,18 @@
 //! Prometheus metrics and a status line on a terminal. The command line's flags override the
 //! file's `[metrics]`.
 
-use crate::demo::{Prepared, fused_sets, print_table};
 use crate::prometheus::{MetricsServer, SharedSnapshot, Snapshot};
+use crate::report::{fused_sets, print_table};
 use crate::rig_run;
-use crate::service::{Journal, LogControl, Notifier, Signals, Watchdog, watchdog_interval};
+use crate::rig_run::Prepared;
+use crate::service::{Journal, LogControl, Signals, Watchdog, notify, watchdog_interval};
 use crate::viewer_feed::ViewerFeeds;
 use anyhow::{Context, Result, anyhow, bail};
 use glam::DVec3;
 use holorig_config::Rig;
 use holorig_config::rig::{Journald, LogLevel};
 use holorig_pipeline::{PipelineReport, RunningPipeline};
+use sd_notify::NotifyState;
 use std::io::{IsTerminal, Write};
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -55,6 +57,10 @@ pub struct RunArgs {
     /// when `--control` is not a loopback address.
     #[arg(long, requires = "control")]
     pub control_token: Option<String>,
+    /// Write the preview here when the run ends (overrides `preview.dir`): each camera's
+    /// frames, the fused cloud, each viewer's hologram and reconstruction, and overview.png.
+    #[arg(long)]
+    pub preview: Option<PathBuf>,
 }
 
 /// The tracing level of a rig file's level.
@@ -213,7 +219,7 @@ fn status(r: &PipelineReport, fps: &[f64]) -> String {
         .zip(fps)
         .find(|(s, _)| s.name == "fuse")
         .map_or(0.0, |(_, f)| *f);
-    format!("{}  fuse {fuse_fps:.1} fps", crate::demo::status_line(r))
+    format!("{}  fuse {fuse_fps:.1} fps", crate::report::status_line(r))
 }
 
 pub fn run(args: &RunArgs) -> Result<()> {
@@ -237,21 +243,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let log = crate::service::init_logging_with(level(rig.logging.level), journal)
         .map_err(|e| anyhow!("{}", rig.error_at("logging.journald", e)))?;
     let signals = Signals::install().context("installing the signal handlers")?;
-    let notifier = match Notifier::from_env() {
-        Ok(n) => n,
-        Err(e) => {
-            tracing::warn!("NOTIFY_SOCKET unusable, not notifying systemd: {e}");
-            None
-        }
-    };
-    let notify = |state: &str| {
-        if let Some(n) = &notifier
-            && let Err(e) = n.send(state)
-        {
-            tracing::warn!("sd_notify {state:?}: {e}");
-        }
-    };
-    notify("STATUS=starting: building the rig");
+    notify(&[NotifyState::Status("starting: building the rig")]);
     tracing::info!("rig file {}: {}", rig.path.display(), rig.summary());
     let Prepared {
         sources,
@@ -263,13 +255,24 @@ pub fn run(args: &RunArgs) -> Result<()> {
     } = rig_run::prepare(&rig)?;
     for line in &summary {
         tracing::info!("{line}");
+        println!("holorig run: {line}");
     }
     let mut outs = rig_run::slm_outputs(&rig)?;
     let mut sources = sources;
     for line in rig_run::inject_faults(&rig, &mut sources, &mut outs)? {
         tracing::warn!("fault armed: {line}");
     }
+    let mut preview = match args.preview.as_ref().or(rig.preview.dir.as_ref()) {
+        Some(dir) => Some(crate::preview::Preview::new(dir)?),
+        None => None,
+    };
+    if let Some(p) = &mut preview {
+        outs = p.wrap(outs);
+    }
     let pipeline = RunningPipeline::start(sources, &extrinsics, outs, &config)?;
+    if let Some(p) = &preview {
+        p.attach(&pipeline);
+    }
     // Viewer K's feed moves slot K; started before the control endpoint, so that a client that
     // sees the control socket finds the feeds listening. Stopped (socket files removed) when
     // run returns.
@@ -330,10 +333,10 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let duration = args.duration.map(Duration::from_secs_f64);
     let started = Instant::now();
     let mut watchdog = watchdog_interval().map(|i| Watchdog::new(i, started, 0));
-    notify(&format!(
-        "READY=1\nSTATUS={}",
-        status(&pipeline.report(), &[])
-    ));
+    notify(&[
+        NotifyState::Ready,
+        NotifyState::Status(&status(&pipeline.report(), &[])),
+    ]);
     tracing::info!(viewers = rig.viewers.len(), "pipeline started");
 
     let mut prev: Option<PipelineReport> = None;
@@ -351,7 +354,11 @@ pub fn run(args: &RunArgs) -> Result<()> {
             break "end of the sources";
         }
         if signals.take_reload() {
-            notify("RELOADING=1");
+            // systemd's notify-reload protocol wants the monotonic time with RELOADING.
+            match NotifyState::monotonic_usec_now() {
+                Ok(now) => notify(&[NotifyState::Reloading, now]),
+                Err(_) => notify(&[NotifyState::Reloading]),
+            }
             match reload(args, &mut rig, &mut live) {
                 Ok(r) => tracing::info!(
                     applied = r.applied.len(),
@@ -362,7 +369,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
                 ),
                 Err(e) => tracing::warn!("configuration not re-read, the running one stays: {e:#}"),
             }
-            notify("READY=1");
+            notify(&[NotifyState::Ready]);
         }
         if last_sample.elapsed() >= Duration::from_millis(200) {
             last_sample = Instant::now();
@@ -370,7 +377,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
             if let Some(w) = &mut watchdog
                 && w.due(last_sample, fused_sets(&report))
             {
-                notify("WATCHDOG=1");
+                notify(&[NotifyState::Watchdog]);
             }
             if last_status.elapsed() >= interval {
                 let dt = last_status.elapsed().as_secs_f64();
@@ -387,7 +394,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
                     })
                     .collect();
                 let line = status(&report, &fps);
-                notify(&format!("STATUS={line}"));
+                notify(&[NotifyState::Status(&line)]);
                 tracing::debug!("status: {line}");
                 if show(live.status_line) {
                     eprint!("\r{line}");
@@ -403,9 +410,19 @@ pub fn run(args: &RunArgs) -> Result<()> {
         }
         std::thread::sleep(Duration::from_millis(20));
     };
-    notify(&format!("STOPPING=1\nSTATUS=stopping ({why})"));
+    notify(&[
+        NotifyState::Stopping,
+        NotifyState::Status(&format!("stopping ({why})")),
+    ]);
     tracing::info!(reason = why, "stopping");
     let status_line = live.status_line;
+    let written = match &preview {
+        Some(p) => Some(
+            p.write(&rig, &pipeline, &config.hologram.luts)
+                .with_context(|| format!("preview in {}", p.dir().display()))?,
+        ),
+        None => None,
+    };
     // Every stage thread is joined, so every output has been dropped (files flushed, closed).
     let report = pipeline.stop()?;
     drop(hotplug);
@@ -417,6 +434,16 @@ pub fn run(args: &RunArgs) -> Result<()> {
         report.elapsed_s
     );
     print_table(&report);
+    if rig.source.kind != holorig_config::rig::SourceKind::Sim {
+        match &report.clock {
+            Some(Ok(c)) => {
+                println!("clock offsets to camera 0, estimated from the first frames: {c}")
+            }
+            Some(Err(e)) => println!("clock offsets not estimated ({e}): sync delays used"),
+            None => {}
+        }
+        println!("cameras reacquired after a loss: {:?}", report.reacquired);
+    }
     let figures = feeds.figures();
     drop(feeds);
     for f in &figures {
@@ -430,6 +457,12 @@ pub fn run(args: &RunArgs) -> Result<()> {
             f.last_update_age_s
                 .map_or(String::new(), |a| format!(", last update {a:.1} s ago"))
         );
+    }
+    if let (Some(p), Some(w)) = (&preview, &written) {
+        println!("preview in {}:", p.dir().display());
+        for line in &w.lines {
+            println!("  {line}");
+        }
     }
     if let Ok(mut s) = snapshot.lock() {
         s.report = Some(report);

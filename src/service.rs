@@ -1,66 +1,24 @@
-//! Running under systemd: the sd_notify protocol over `$NOTIFY_SOCKET` (written by hand on a
-//! Unix datagram socket, no libsystemd), the watchdog's timing, journald logging, and the
+//! Running under systemd: sd_notify (through the `sd-notify` crate, no libsystemd), the
+//! watchdog's timing, journald logging, and the
 //! signals that stop (SIGTERM, SIGINT) or reload (SIGHUP) `holorig run`.
 
 use std::io;
-use std::os::unix::net::{SocketAddr, UnixDatagram};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-/// The service manager's notification socket (`$NOTIFY_SOCKET`): a path, or `@name` for the
-/// abstract namespace.
-pub struct Notifier {
-    socket: UnixDatagram,
-    addr: SocketAddr,
-}
-
-impl Notifier {
-    /// The notifier `$NOTIFY_SOCKET` names; `None` when it is unset (not run by systemd).
-    pub fn from_env() -> io::Result<Option<Self>> {
-        match std::env::var_os("NOTIFY_SOCKET") {
-            None => Ok(None),
-            Some(v) => Self::connect(&v.to_string_lossy()).map(Some),
-        }
-    }
-
-    /// A notifier sending to `name` (a socket path, or `@name` in the abstract namespace).
-    pub fn connect(name: &str) -> io::Result<Self> {
-        let addr = if let Some(abs) = name.strip_prefix('@') {
-            use std::os::linux::net::SocketAddrExt;
-            SocketAddr::from_abstract_name(abs.as_bytes())?
-        } else if name.starts_with('/') {
-            SocketAddr::from_pathname(name)?
-        } else {
-            return Err(io::Error::new(
-                io::ErrorKind::InvalidInput,
-                format!("NOTIFY_SOCKET={name:?}: neither an absolute path nor @abstract"),
-            ));
-        };
-        Ok(Self {
-            socket: UnixDatagram::unbound()?,
-            addr,
-        })
-    }
-
-    /// Send one notification (newline-separated `KEY=value` assignments), one datagram.
-    pub fn send(&self, state: &str) -> io::Result<()> {
-        self.socket
-            .send_to_addr(state.as_bytes(), &self.addr)
-            .map(|_| ())
+/// Tell systemd about the service's state (sd_notify over `$NOTIFY_SOCKET`; nothing when
+/// unset). A failure is logged, never fatal: the service runs on without its manager's news.
+pub fn notify(states: &[sd_notify::NotifyState<'_>]) {
+    if let Err(e) = sd_notify::notify(states) {
+        tracing::warn!("sd_notify: {e}");
     }
 }
 
 /// The watchdog interval systemd asks for (`$WATCHDOG_USEC`, for this process when
 /// `$WATCHDOG_PID` names it); `None` without a watchdog.
 pub fn watchdog_interval() -> Option<Duration> {
-    if let Some(pid) = std::env::var_os("WATCHDOG_PID")
-        && pid.to_string_lossy().trim().parse::<u32>().ok() != Some(std::process::id())
-    {
-        return None;
-    }
-    let usec: u64 = std::env::var("WATCHDOG_USEC").ok()?.trim().parse().ok()?;
-    (usec > 0).then(|| Duration::from_micros(usec))
+    sd_notify::watchdog_enabled().filter(|d| !d.is_zero())
 }
 
 /// When to pet the watchdog: every half interval, and only when the fusion made progress since
@@ -249,36 +207,5 @@ mod tests {
         assert!(!w.due(t0 + 9 * s, 5), "still stalled");
         assert!(w.due(t0 + 10 * s, 6), "progress again");
         assert!(!w.due(t0 + 11 * s, 7), "too soon after the last pet");
-    }
-
-    #[test]
-    fn notifier_sends_to_a_path_and_refuses_relative_names() {
-        let dir = std::env::temp_dir().join(format!("holorig-notify-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("notify.sock");
-        let _ = std::fs::remove_file(&path);
-        let listener = UnixDatagram::bind(&path).unwrap();
-        let n = Notifier::connect(path.to_str().unwrap()).unwrap();
-        n.send("READY=1\nSTATUS=up").unwrap();
-        let mut buf = [0u8; 64];
-        let got = listener.recv(&mut buf).unwrap();
-        assert_eq!(&buf[..got], b"READY=1\nSTATUS=up");
-        assert!(Notifier::connect("relative.sock").is_err());
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
-
-    #[test]
-    fn notifier_reaches_the_abstract_namespace() {
-        use std::os::linux::net::SocketAddrExt;
-        let name = format!("holorig-test-{}", std::process::id());
-        let addr = SocketAddr::from_abstract_name(name.as_bytes()).unwrap();
-        let listener = UnixDatagram::bind_addr(&addr).unwrap();
-        Notifier::connect(&format!("@{name}"))
-            .unwrap()
-            .send("WATCHDOG=1")
-            .unwrap();
-        let mut buf = [0u8; 32];
-        let got = listener.recv(&mut buf).unwrap();
-        assert_eq!(&buf[..got], b"WATCHDOG=1");
     }
 }

@@ -1,45 +1,19 @@
 //! Where a live pipeline's frames come from: recordings played as recorded devices, or the
 //! installed Azure Kinects, each reopened by serial when it comes back after a hot-plug. (The
-//! synthetic rig is built by the demo itself: it also renders previews and backgrounds.)
+//! synthetic rig is built in `rig_run`: it also renders the backgrounds.)
 
 use crate::devices::HotplugWatcher;
 use anyhow::{Context, bail};
 use holorig_core::source::RgbdSource;
 use holorig_core::transform::RigidTransform;
 use holorig_k4a::DeviceConfig;
-use holorig_k4a::rig::{RigPlan, chain, plan};
+use holorig_k4a::rig::RigPlan;
 use holorig_k4a_calibration::{ColorResolution, DepthMode};
 use holorig_k4a_record::{Pacing, RecordedSource, Recording};
 use holorig_pipeline::group::{Offsets, WarmUp};
 use holorig_pipeline::reacquire::{HotplugDispatcher, Reacquiring};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
-
-/// What `--source` names.
-#[derive(Clone, Debug, PartialEq)]
-pub enum SourceSpec {
-    /// The synthetic rig (its own truth for extrinsics and offsets).
-    Sim,
-    /// Azure Kinect recordings, one per camera in rig order.
-    Recordings(Vec<PathBuf>),
-    /// The installed Azure Kinects named by the extrinsics file's serials.
-    Devices,
-}
-
-impl SourceSpec {
-    /// Parse `sim`, `recordings FILE...` or `devices`.
-    pub fn parse(words: &[String]) -> anyhow::Result<Self> {
-        let usage = "expected --source sim | recordings FILE... | devices";
-        match words.split_first() {
-            Some((k, [])) if k == "sim" => Ok(Self::Sim),
-            Some((k, [])) if k == "devices" => Ok(Self::Devices),
-            Some((k, files)) if k == "recordings" && !files.is_empty() => {
-                Ok(Self::Recordings(files.iter().map(PathBuf::from).collect()))
-            }
-            _ => bail!("--source {}: {usage}", words.join(" ")),
-        }
-    }
-}
 
 /// A rig's sources, ready for `RunningPipeline::start`.
 pub struct RigSources {
@@ -197,32 +171,6 @@ pub fn recordings(
         names,
         hotplug: None,
     })
-}
-
-/// The Azure Kinects the extrinsics file names by serial: camera `reference_camera` the wired-
-/// sync master, the others its subordinates (160 us apart), standalone when alone; each opened
-/// through the SDK and wrapped to be reopened when a hot-plug event brings it back.
-pub fn devices(extrinsics: &Path) -> anyhow::Result<RigSources> {
-    let text = std::fs::read_to_string(extrinsics)
-        .with_context(|| format!("{}: cannot read", extrinsics.display()))?;
-    let e =
-        holorig_config::extrinsics::Extrinsics::parse(&text, &extrinsics.display().to_string())?;
-    let n = e.cameras.len();
-    let mut serials = Vec::with_capacity(n);
-    for c in &e.cameras {
-        let Some(serial) = c.serial.clone() else {
-            bail!(
-                "{}: camera {} has no serial: devices are opened by serial",
-                extrinsics.display(),
-                c.index
-            );
-        };
-        serials.push(serial);
-    }
-    let master = e.cameras.iter().position(|c| c.index == e.reference_camera);
-    let members = chain(&serials, master);
-    let rig = plan(&members, &DeviceConfig::default()).context("the rig's sync plan")?;
-    open_devices(&rig, &e)
 }
 
 /// The Azure Kinects of `rig` (serials, modes, sync roles and delays as planned), with the poses

@@ -158,3 +158,91 @@ fn a_duplicate_serial_names_both_cameras() {
         "{out}"
     );
 }
+
+/// The checker and `holorig run` agree on every value of the keys that choose what the live
+/// pipeline does: what the checker accepts, `run --duration 0.3` starts (and ends cleanly);
+/// what it refuses, `run` refuses with the same located first error.
+#[test]
+fn the_checker_accepts_exactly_what_run_starts() {
+    let dir = scratch("agree");
+    // A small synthetic rig that starts in about a second.
+    let base = "[source.sim]\nframes = 0\nloop_frames = 1\n[fusion]\nbackground_frames = 0\n\
+        point_budget = 500\n[hologram]\nwidth = 32\nheight = 32\nwavelengths_m = [520e-9]\n\
+        [[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n[metrics]\nenabled = false\n";
+    let png = dir.join("png");
+    let raw = dir.join("v.raw");
+    let slm = |body: &str| format!("[[slms]]\n{body}\n");
+    let mut cases: Vec<String> = Vec::new();
+    for method in ["fast", "gemm", "wrp", "layers"] {
+        cases.push(format!("[cgh]\nmethod = \"{method}\"\n"));
+    }
+    for zone in ["nyquist", "full"] {
+        cases.push(format!("[cgh]\nzone = \"{zone}\"\n"));
+    }
+    for cull in ["none", "backface", "occlusion", "all"] {
+        cases.push(format!("[cgh]\ncull = \"{cull}\"\n"));
+    }
+    for encoding in ["phase", "amplitude", "double-phase"] {
+        cases.push(format!("[cgh]\nencoding = \"{encoding}\"\n"));
+    }
+    for gpu in [false, true] {
+        cases.push(format!("[cgh]\ngpu = {gpu}\nangle_weight = {gpu}\n"));
+    }
+    for noise in ["kinect", "none"] {
+        cases.push(format!("[source.sim]\nnoise = \"{noise}\"\n").replace("[source.sim]\n", ""));
+    }
+    cases.push(slm("output = \"null\""));
+    cases.push(slm(&format!(
+        "output = \"png\"\npath = {:?}",
+        png.display().to_string()
+    )));
+    cases.push(slm(&format!(
+        "output = \"raw\"\npath = {:?}\ngamma = 2.0",
+        raw.display().to_string()
+    )));
+    cases.push(slm("output = \"window\"\ncolour_sequential = true"));
+    cases.push(slm("output = \"null\"\n[slms.geometry]\nwidth = 32\nheight = 32\npitch_m = 8e-6\nbit_depth = 10"));
+    cases.push(slm("output = \"null\"\nwavelengths_m = [532e-9]"));
+    for level in ["error", "warn", "info", "debug", "trace"] {
+        cases.push(format!(
+            "[logging]\nlevel = \"{level}\"\njournald = \"off\"\n"
+        ));
+    }
+    let mut accepted = 0;
+    for (i, case) in cases.iter().enumerate() {
+        // The noise keys belong in [source.sim]: spliced into the base's table.
+        let text = if case.starts_with("noise") {
+            base.replace("loop_frames = 1\n", &format!("loop_frames = 1\n{case}"))
+        } else {
+            format!("{base}{case}")
+        };
+        let path = dir.join(format!("case{i}.toml"));
+        std::fs::write(&path, &text).expect("write");
+        let checked = check(&path);
+        let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
+            .args(["run", "--duration", "0.3", "--no-status", "--config"])
+            .arg(&path)
+            .env_remove("NOTIFY_SOCKET")
+            .output()
+            .expect("run holorig");
+        let name = path.display().to_string();
+        // `holorig run` puts its name before the first line of an error.
+        let run_err = String::from_utf8_lossy(&run.stderr).replace("holorig: ", "");
+        let check_err = String::from_utf8_lossy(&checked.stderr).into_owned();
+        assert_eq!(
+            checked.status.success(),
+            run.status.success(),
+            "{case}\ncheck-config:\n{check_err}\nrun:\n{run_err}"
+        );
+        if checked.status.success() {
+            accepted += 1;
+        } else {
+            let first = |e: &str| error_lines(e, &name).into_iter().next();
+            assert!(first(&check_err).is_some(), "{case}: located: {check_err}");
+            assert_eq!(first(&check_err), first(&run_err), "{case}\n{run_err}");
+        }
+    }
+    // Most of the cases start: the test would pass vacuously if none did.
+    assert!(accepted >= 15, "{accepted} of {} accepted", cases.len());
+    let _ = std::fs::remove_dir_all(&dir);
+}

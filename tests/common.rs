@@ -42,7 +42,7 @@ pub fn pipeline_config(
 ) -> PipelineConfig {
     let mut grouping = GroupingConfig::for_rig(rig.grouping_offsets_us(), rig.config.fps);
     grouping.max_wait = rig.suggested_max_wait();
-    let box_ = holorig_config::FusionSection::default();
+    let box_ = holorig_config::rig::FusionSection::default();
     PipelineConfig {
         grouping,
         fusion: FusionConfig {

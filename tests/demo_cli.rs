@@ -1,4 +1,5 @@
-//! `holorig demo` end to end: the files it promises exist and make sense.
+//! The demo end to end: `holorig run` on a rig file with a preview (as `config/demo.toml`), the
+//! files it promises exist and make sense, and the shipped demo rig file is valid.
 
 use holorig_core::ply::read_ply_file;
 use std::path::PathBuf;
@@ -17,14 +18,14 @@ fn the_demo_writes_previews_cloud_holograms_and_reconstructions() {
     let config = dir.join("small.toml");
     std::fs::write(
         &config,
-        "[sim]\nframes = 3\nreal_time = false\n[fusion]\npoint_budget = 4000\n\
-         [hologram]\nwidth = 512\nheight = 512\nwavelengths_m = [520e-9, 638e-9]\ndistance_m = 0.02\n",
+        "[source.sim]\nframes = 6\nloop_frames = 2\n[fusion]\npoint_budget = 4000\n\
+         [hologram]\nwidth = 512\nheight = 512\nwavelengths_m = [520e-9, 638e-9]\ndistance_m = 0.02\n\
+         [metrics]\nenabled = false\n[preview]\ndir = \"out\"\n",
     )
     .expect("write config");
     let out = dir.join("out");
     let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
-        .args(["demo", "--out"])
-        .arg(&out)
+        .arg("run")
         .arg("--config")
         .arg(&config)
         .output()
@@ -55,6 +56,16 @@ fn the_demo_writes_previews_cloud_holograms_and_reconstructions() {
             "viewer {k} reconstruction"
         );
     }
+    // The overview: as wide as the cameras' row, tall enough for the cameras and 3 viewers.
+    let file = std::fs::File::open(out.join("overview.png")).expect("overview.png");
+    let info = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .expect("a PNG");
+    let (w, h) = (info.info().width, info.info().height);
+    assert!(w == 1920 && h > 1000, "overview {w}x{h}");
+    // Looped cameras run at a real 30 fps: no fault to report that did not happen.
+    assert!(!stdout.contains("faults:"), "{stdout}");
+    assert!(stdout.contains("0 incomplete emitted"), "{stdout}");
     let cloud = read_ply_file(&out.join("fused.ply")).expect("fused.ply reads back");
     assert!(
         cloud.cloud.len() > 1000 && cloud.cloud.len() <= 4000,
@@ -81,9 +92,10 @@ fn the_demo_writes_previews_cloud_holograms_and_reconstructions() {
 fn a_bad_rig_file_is_refused_naming_the_key() {
     let dir = scratch("badcfg");
     let config = dir.join("bad.toml");
-    std::fs::write(&config, "[hologram]\nzone = \"everywhere\"\n").expect("write config");
+    std::fs::write(&config, "[cgh]\nzone = \"everywhere\"\n").expect("write config");
     let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
-        .args(["demo", "--out"])
+        .arg("run")
+        .arg("--preview")
         .arg(dir.join("out"))
         .arg("--config")
         .arg(&config)
@@ -92,8 +104,12 @@ fn a_bad_rig_file_is_refused_naming_the_key() {
     assert!(!run.status.success());
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(
-        stderr.contains("hologram.zone") && stderr.contains("\"nyquist\""),
+        stderr.contains("bad.toml:2:8: cgh.zone") && stderr.contains("nyquist"),
         "{stderr}"
+    );
+    assert!(
+        !dir.join("out").exists(),
+        "nothing written for a refused file"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -128,13 +144,14 @@ fn the_demo_films_a_mesh_given_as_ply() {
     }
     std::fs::write(&mesh, text).expect("write mesh");
     let config = dir.join("small.toml");
-    std::fs::write(&config, "[sim]\nframes = 2\nreal_time = false\nnoise = \"none\"\n[hologram]\nwidth = 256\nheight = 256\nwavelengths_m = [520e-9]\ndistance_m = 0.02\n")
+    std::fs::write(&config, "[source.sim]\nframes = 2\nloop_frames = 0\nreal_time = false\nnoise = \"none\"\n\
+        mesh = \"box.ply\"\nmesh_scale = 0.01\n\
+        [hologram]\nwidth = 256\nheight = 256\nwavelengths_m = [520e-9]\ndistance_m = 0.02\n[metrics]\nenabled = false\n")
         .expect("write config");
     let out = dir.join("out");
     let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
-        .args(["demo", "--mesh"])
-        .arg(&mesh)
-        .args(["--mesh-scale", "0.01", "--out"])
+        .arg("run")
+        .arg("--preview")
         .arg(&out)
         .arg("--config")
         .arg(&config)
@@ -156,4 +173,28 @@ fn the_demo_films_a_mesh_given_as_ply() {
         hi.x - lo.x
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_shipped_demo_rig_file_checks_and_previews() {
+    let demo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/demo.toml");
+    let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
+        .arg("check-config")
+        .arg(&demo)
+        .output()
+        .expect("run holorig");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let rig = holorig_config::Rig::load(&demo).expect("demo.toml loads");
+    assert_eq!(rig.source.kind, holorig_config::rig::SourceKind::Sim);
+    assert!(
+        rig.source.sim.loop_frames > 0,
+        "the demo's cameras are looped"
+    );
+    assert!(rig.preview.dir.is_some(), "the demo writes its preview");
+    assert_eq!(rig.viewers.len(), 3);
 }

@@ -1,6 +1,6 @@
-//! `holorig demo` on a rig without ground truth: a real Azure Kinect recording played as the
-//! rig's camera through the whole chain, and `--source devices` failing with the SDK's
-//! no-device error naming what it looked for (there is no camera on this machine).
+//! `holorig run` on a rig without ground truth: a real Azure Kinect recording played as the
+//! rig's camera through the whole chain into a preview, and `source.kind = "devices"` failing
+//! with the SDK's no-device error naming what it looked for (there is no camera here).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -33,37 +33,47 @@ fn recording() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/k4a/pyk4a-recording.mkv")
 }
 
-#[test]
-fn the_demo_runs_on_a_recording_and_fuses_its_capture() {
-    let dir = scratch("live-recording");
-    let config = dir.join("small.toml");
-    // The recording films a room, not the sim's person: a wide box, no background frames.
-    std::fs::write(
-        &config,
-        "[fusion]\nrange_m = [0.1, 5.0]\nroi_min_m = [-5.0, -5.0, -5.0]\nroi_max_m = [5.0, 5.0, 6.0]\n\
-         point_budget = 3000\nbackground_frames = 0\n\
-         [hologram]\nwidth = 128\nheight = 128\nwavelengths_m = [520e-9]\ndistance_m = 0.02\n",
-    )
-    .expect("write config");
-    let out = dir.join("out");
-    let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
-        .args(["demo", "--out"])
-        .arg(&out)
+/// `holorig run --config FILE` in `dir`.
+fn run(dir: &Path, text: &str, extra: &[&str]) -> std::process::Output {
+    let config = dir.join("rig.toml");
+    std::fs::write(&config, text).expect("write config");
+    Command::new(env!("CARGO_BIN_EXE_holorig"))
+        .arg("run")
         .arg("--config")
         .arg(&config)
-        .arg("--extrinsics")
-        .arg(extrinsics(&dir, "000000000000"))
-        .args(["--as-fast-as-possible", "--source", "recordings"])
-        .arg(recording())
+        .args(extra)
         .output()
-        .expect("run holorig");
-    let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(
-        run.status.success(),
-        "demo failed:\n{stdout}\n{}",
-        String::from_utf8_lossy(&run.stderr)
+        .expect("run holorig")
+}
+
+#[test]
+fn a_recording_runs_through_the_chain_into_a_preview() {
+    let dir = scratch("live-recording");
+    extrinsics(&dir, "000000000000");
+    // The recording films a room, not the sim's person: a wide box, no background frames.
+    let text = format!(
+        "extrinsics = \"extrinsics.toml\"\n\
+         [source]\nkind = \"recordings\"\n\
+         [source.recordings]\nfiles = [\"{}\"]\npacing = \"as_fast_as_possible\"\n\
+         [fusion]\nrange_m = [0.1, 5.0]\nroi_min_m = [-5.0, -5.0, -5.0]\nroi_max_m = [5.0, 5.0, 6.0]\n\
+         point_budget = 3000\nbackground_frames = 0\n\
+         [hologram]\nwidth = 128\nheight = 128\nwavelengths_m = [520e-9]\ndistance_m = 0.02\n\
+         [[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n[metrics]\nenabled = false\n",
+        recording().display()
     );
-    assert!(stdout.contains("holorig demo: 1 cameras"), "{stdout}");
+    let out = dir.join("out");
+    let o = run(
+        &dir,
+        &text,
+        &["--preview", out.to_str().expect("utf-8 path")],
+    );
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "run failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(stdout.contains("holorig run: 1 cameras"), "{stdout}");
     assert!(stdout.contains("capture sets: 1 complete"), "{stdout}");
     assert!(
         stdout.contains("cameras reacquired after a loss: [0]"),
@@ -71,37 +81,37 @@ fn the_demo_runs_on_a_recording_and_fuses_its_capture() {
     );
     let cloud = holorig_core::ply::read_ply_file(&out.join("fused.ply")).expect("fused.ply");
     assert!(cloud.cloud.len() > 100, "{} points", cloud.cloud.len());
-    assert!(out.join("viewer0_reconstruction.png").is_file());
+    for f in [
+        "viewer0_reconstruction.png",
+        "camera0_depth.png",
+        "camera0_color.png",
+        "overview.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
-fn recordings_and_devices_need_extrinsics_and_devices_name_the_missing_camera() {
+fn devices_need_extrinsics_and_name_the_missing_camera() {
     let dir = scratch("live-devices");
-    let demo = |args: &[&str]| {
-        Command::new(env!("CARGO_BIN_EXE_holorig"))
-            .args(["demo", "--out"])
-            .arg(dir.join("out"))
-            .args(args)
-            .output()
-            .expect("run holorig")
-    };
-    let run = demo(&["--source", "devices"]);
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(!run.status.success());
-    assert!(stderr.contains("need --extrinsics"), "{stderr}");
+    let cameras = "[source]\nkind = \"devices\"\n[[cameras]]\nserial = \"000123456789\"\n";
+    let o = run(&dir, cameras, &[]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        stderr.contains("extrinsics: recordings and devices need an extrinsics file"),
+        "{stderr}"
+    );
 
-    let run = demo(&["--source", "cameras"]);
-    assert!(String::from_utf8_lossy(&run.stderr).contains("expected --source sim | recordings"));
-
-    let ext = extrinsics(&dir, "000123456789");
-    let run = demo(&[
-        "--source",
-        "devices",
-        "--extrinsics",
-        ext.to_str().expect("utf-8 path"),
-    ]);
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(!run.status.success());
+    extrinsics(&dir, "000123456789");
+    let o = run(
+        &dir,
+        &format!("extrinsics = \"extrinsics.toml\"\n{cameras}[metrics]\nenabled = false\n"),
+        &[],
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
     // The SDK reports no device installed (or, where it cannot load, why).
     assert!(
         stderr.contains("camera 0 (serial 000123456789)")
@@ -110,4 +120,5 @@ fn recordings_and_devices_need_extrinsics_and_devices_name_the_missing_camera() 
             ) || stderr.contains("Azure Kinect SDK")),
         "{stderr}"
     );
+    let _ = std::fs::remove_dir_all(&dir);
 }

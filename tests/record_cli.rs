@@ -32,12 +32,12 @@ fn record(out: &Path, extra: &[&str]) {
     assert!(err.contains("8 synthetic cameras"), "{err}");
 }
 
-/// The rig `holorig record --source sim --seed SEED` films (the demo's default rig file).
+/// The rig `holorig record --source sim --seed SEED` films (the default rig file's sim).
 fn sim_rig(seed: u64) -> holorig_sim::SimRig {
-    let file = holorig_config::RigFile::default();
+    let sim = holorig_config::rig::SimSection::default();
     holorig_sim::SimRig::standard(holorig_sim::RigConfig {
         seed,
-        ring_radius_m: file.sim.ring_radius_m,
+        ring_radius_m: sim.ring_radius_m,
         ..Default::default()
     })
     .expect("the sim rig")
@@ -145,7 +145,7 @@ fn devices_without_a_camera_fail_with_the_sdks_no_device_error() {
 /// the recordings) plays through the whole chain as eight recorded cameras, whose clock offsets
 /// the pipeline estimates itself, and forms complete capture sets.
 #[test]
-fn the_demo_runs_from_the_sims_recordings() {
+fn the_rig_runs_from_the_sims_recordings() {
     let dir = tmp("demo-from-files");
     // The first 10 frames per camera go to the clock-offset warm-up.
     record(&dir, &["--frames", "20"]);
@@ -157,36 +157,37 @@ fn the_demo_runs_from_the_sims_recordings() {
     assert_eq!(files.len(), 8);
     let config = dir.join("small.toml");
     // No empty-scene frames in a recording: no background model, the world box does the work.
+    let list: Vec<String> = files
+        .iter()
+        .map(|f| format!("{:?}", f.display().to_string()))
+        .collect();
     std::fs::write(
         &config,
-        "[fusion]\npoint_budget = 4000\nbackground_frames = 0\n\
-         [hologram]\nwidth = 128\nheight = 128\nwavelengths_m = [520e-9]\n",
+        format!(
+            "extrinsics = {:?}\n[source]\nkind = \"recordings\"\n[source.recordings]\nfiles = [{}]\n\
+             [fusion]\npoint_budget = 4000\nbackground_frames = 0\n\
+             [hologram]\nwidth = 128\nheight = 128\nwavelengths_m = [520e-9]\n[metrics]\nenabled = false\n",
+            extrinsics.display().to_string(),
+            list.join(", ")
+        ),
     )
     .unwrap();
     let out = dir.join("out");
-    let mut args = vec![
-        "demo".to_string(),
-        "--out".into(),
-        out.display().to_string(),
-        "--config".into(),
-        config.display().to_string(),
-        "--extrinsics".into(),
-        extrinsics.display().to_string(),
-        "--source".into(),
-        "recordings".into(),
-    ];
-    args.extend(files.iter().map(|f| f.display().to_string()));
     let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
-        .args(&args)
+        .arg("run")
+        .arg("--config")
+        .arg(&config)
+        .arg("--preview")
+        .arg(&out)
         .output()
         .expect("run holorig");
     let stdout = String::from_utf8_lossy(&run.stdout);
     assert!(
         run.status.success(),
-        "demo failed:\n{stdout}\n{}",
+        "run failed:\n{stdout}\n{}",
         String::from_utf8_lossy(&run.stderr)
     );
-    assert!(stdout.contains("holorig demo: 8 cameras"), "{stdout}");
+    assert!(stdout.contains("holorig run: 8 cameras"), "{stdout}");
     let complete: usize = stdout
         .split("capture sets: ")
         .nth(1)

@@ -258,11 +258,14 @@ fn notifications_arrive_in_order_with_the_watchdog() {
     let (status, stdout) = run.finish(Duration::from_secs(60));
     assert!(status.success(), "exit {status:?}\n{stdout}");
     assert!(notes[ready].contains("STATUS="), "{notes:?}");
+    // Looped cameras fuse within the first sample, so the first pet may come before the first
+    // status update: both follow READY, and the status updates go on.
+    assert!(watchdog > ready, "{notes:?}");
     assert!(
-        notes[ready + 1..watchdog]
+        notes[ready + 1..]
             .iter()
             .any(|n| n.starts_with("STATUS=") && n.contains("capture sets fused")),
-        "no STATUS between READY and WATCHDOG: {notes:?}"
+        "no STATUS after READY: {notes:?}"
     );
     assert!(
         notes[..ready].iter().all(|n| !n.contains("WATCHDOG=1")),
@@ -446,7 +449,12 @@ fn the_metrics_endpoint_serves_prometheus_text_that_grows() {
     let t0 = Instant::now();
     let a = loop {
         let body = scrape(&addr);
-        if body.contains(fused) && sample(&body, fused) >= 1.0 {
+        // The fps gauges appear with the first status interval, which looped cameras can
+        // beat to the first fused set.
+        if body.contains(fused)
+            && sample(&body, fused) >= 1.0
+            && body.contains("holorig_stage_fps{")
+        {
             break body;
         }
         assert!(

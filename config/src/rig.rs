@@ -12,12 +12,9 @@
 //! cross-checks run once every section has the right types).
 //!
 //! Units: metres, microseconds, radians; wavelengths in metres.
-//!
-//! The demo's [`crate::RigFile`] stays as it is; [`Rig::demo_rig_file`] converts a rig file to it.
 
 use crate::extrinsics::Extrinsics;
 use crate::locate::{ConfigErrors, Located, Locator};
-use crate::{FusionSection, HologramSection, PipelineSection, RigFile, SimSection, ViewerSection};
 use serde::Deserialize;
 use serde::de::DeserializeOwned;
 use std::net::SocketAddr;
@@ -25,6 +22,97 @@ use std::path::{Path, PathBuf};
 
 /// The most cameras a rig may have (the Azure Kinect's wired-sync chain limit).
 pub const MAX_CAMERAS: usize = 9;
+
+/// The synthetic rig's depth noise.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Noise {
+    /// The Azure Kinect-like model (range- and angle-dependent, multipath, flying pixels).
+    #[default]
+    Kinect,
+    /// Exact depth.
+    None,
+}
+
+/// `[source.sim]`: the synthetic eight-camera rig.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimSection {
+    /// Seed of every random draw.
+    pub seed: u64,
+    /// Frames per camera before the run ends (0: endless).
+    pub frames: u64,
+    /// Depth noise model.
+    pub noise: Noise,
+    /// Radius of the outer camera ring, metres.
+    pub ring_radius_m: f64,
+    /// Deliver frames at 30 fps (true) or as fast as the pipeline takes them (live rendering
+    /// only: looped cameras always run at 30 fps).
+    pub real_time: bool,
+    /// Frames each camera renders at start and then plays in a loop at 30 fps with fresh
+    /// timestamps, as a real device delivers them (0: render every frame live, far slower than
+    /// 30 fps on a small machine).
+    pub loop_frames: u32,
+    /// Film this mesh (PLY with faces) instead of the built-in person.
+    pub mesh: Option<PathBuf>,
+    /// Factor from the mesh's units to metres.
+    pub mesh_scale: f64,
+}
+
+impl Default for SimSection {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            frames: 15,
+            noise: Noise::Kinect,
+            ring_radius_m: 1.7,
+            real_time: true,
+            loop_frames: 8,
+            mesh: None,
+            mesh_scale: 1.0,
+        }
+    }
+}
+
+/// `[fusion]`.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FusionSection {
+    /// Depth range kept, metres.
+    pub range_m: [f64; 2],
+    /// World box kept, min corner, metres.
+    pub roi_min_m: [f64; 3],
+    /// World box kept, max corner, metres.
+    pub roi_max_m: [f64; 3],
+    /// Merge voxel edge, metres.
+    pub voxel_m: f64,
+    /// Most points in the fused cloud.
+    pub point_budget: usize,
+    /// Frames of the empty scene each camera's background model is learned from at start
+    /// (0 = no background model; the box and the floor fit still apply).
+    pub background_frames: u32,
+}
+
+impl Default for FusionSection {
+    fn default() -> Self {
+        Self {
+            range_m: [0.1, 2.0],
+            roi_min_m: [-0.7, -0.7, 0.03],
+            roi_max_m: [0.7, 0.7, 2.1],
+            voxel_m: 0.005,
+            point_budget: 12_000,
+            background_frames: 3,
+        }
+    }
+}
+
+/// `[preview]`: pictures of what the rig saw and showed, written when the run ends.
+#[derive(Clone, Debug, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PreviewSpec {
+    /// The directory to write them to (relative to the rig file's directory); unset: none.
+    pub dir: Option<PathBuf>,
+}
 
 /// Visible wavelengths accepted for the hologram and the SLMs, metres.
 pub const WAVELENGTH_RANGE_M: (f64, f64) = (380e-9, 780e-9);
@@ -72,7 +160,7 @@ pub struct RecordingsSection {
 pub struct SourceSection {
     /// Which source runs.
     pub kind: SourceKind,
-    /// The synthetic rig's knobs (used when `kind = "sim"`), the demo's `[sim]`.
+    /// The synthetic rig's knobs (used when `kind = "sim"`).
     pub sim: SimSection,
     /// The recordings (used when `kind = "recordings"`).
     pub recordings: RecordingsSection,
@@ -206,14 +294,13 @@ pub struct HologramSpec {
 
 impl Default for HologramSpec {
     fn default() -> Self {
-        let d = HologramSection::default();
         Self {
-            width: d.width,
-            height: d.height,
-            pitch_m: d.pitch_m,
-            wavelengths_m: d.wavelengths_m,
-            distance_m: d.distance_m,
-            fill: d.fill,
+            width: 1920,
+            height: 1080,
+            pitch_m: 8e-6,
+            wavelengths_m: vec![638e-9, 520e-9, 450e-9],
+            distance_m: 0.03,
+            fill: 0.85,
         }
     }
 }
@@ -519,7 +606,7 @@ pub struct PipelineSpec {
 impl Default for PipelineSpec {
     fn default() -> Self {
         Self {
-            queue_depth: PipelineSection::default().queue_depth,
+            queue_depth: 2,
             capture_timeout_us: 1_000_000,
             threads: 0,
         }
@@ -757,7 +844,7 @@ pub struct Rig {
     /// The extrinsics file (required for recordings and devices; with the sim it replaces
     /// the ground truth).
     pub extrinsics: Option<PathBuf>,
-    /// `[fusion]`, the demo's.
+    /// `[fusion]`.
     pub fusion: FusionSection,
     /// `[hologram]`.
     pub hologram: HologramSpec,
@@ -778,6 +865,8 @@ pub struct Rig {
     pub control: ControlSpec,
     /// `[[faults]]`: faults injected into sim or recorded cameras and SLM outputs.
     pub faults: Vec<FaultSpec>,
+    /// `[preview]`.
+    pub preview: PreviewSpec,
     locator: Locator,
 }
 
@@ -796,6 +885,7 @@ const TOP_KEYS: &[&str] = &[
     "metrics",
     "control",
     "faults",
+    "preview",
 ];
 
 impl Rig {
@@ -842,6 +932,7 @@ impl Rig {
             metrics: MetricsSpec::default(),
             control: ControlSpec::default(),
             faults: Vec::new(),
+            preview: PreviewSpec::default(),
             locator: Locator::default(),
         };
         // Each section on its own, so one bad section does not hide another's errors.
@@ -858,6 +949,7 @@ impl Rig {
                 "logging" => set(&mut rig.logging, one(v, key, &loc, e)),
                 "metrics" => set(&mut rig.metrics, one(v, key, &loc, e)),
                 "control" => set(&mut rig.control, one(v, key, &loc, e)),
+                "preview" => set(&mut rig.preview, one(v, key, &loc, e)),
                 "cameras" => rig.cameras = many(v, key, &loc, e),
                 "viewers" => rig.viewers = many(v, key, &loc, e),
                 "slms" => rig.slms = many(v, key, &loc, e),
@@ -891,40 +983,6 @@ impl Rig {
     /// for consumers that find a problem later (a monitor missing at start-up).
     pub fn error_at(&self, key: &str, message: String) -> Located {
         self.locator.at_value(key, message)
-    }
-
-    /// The demo's rig file for this rig: the sim's knobs, fusion, the hologram with the CGH's
-    /// zone and culling, the viewers' (start) positions and the queue depth.
-    pub fn demo_rig_file(&self) -> RigFile {
-        RigFile {
-            sim: self.source.sim.clone(),
-            fusion: self.fusion.clone(),
-            hologram: HologramSection {
-                width: self.hologram.width,
-                height: self.hologram.height,
-                pitch_m: self.hologram.pitch_m,
-                wavelengths_m: self.hologram.wavelengths_m.clone(),
-                distance_m: self.hologram.distance_m,
-                fill: self.hologram.fill,
-                backface_cull: matches!(self.cgh.cull, Cull::Backface | Cull::All),
-                angle_weight: self.cgh.angle_weight,
-                zone: match self.cgh.zone {
-                    Zone::Nyquist => "nyquist".into(),
-                    Zone::Full => "full".into(),
-                },
-            },
-            viewers: self
-                .viewers
-                .iter()
-                .map(|v| ViewerSection {
-                    // Validation guarantees a position (fixed or live start).
-                    position_m: v.position_m.unwrap_or_default(),
-                })
-                .collect(),
-            pipeline: PipelineSection {
-                queue_depth: self.pipeline.queue_depth,
-            },
-        }
     }
 
     /// A one-line summary: cameras, viewers, SLMs, method.
@@ -983,6 +1041,12 @@ impl Rig {
             }
         };
         self.source.recordings.files.iter_mut().for_each(fix);
+        if let Some(p) = &mut self.source.sim.mesh {
+            fix(p);
+        }
+        if let Some(p) = &mut self.preview.dir {
+            fix(p);
+        }
         if let Some(p) = &mut self.extrinsics {
             fix(p);
         }
@@ -1019,8 +1083,21 @@ impl Rig {
 
     fn check_source(&self, c: &mut Checker<'_>) {
         let s = &self.source.sim;
-        c.allowed("source.sim.noise", &s.noise, &["kinect", "none"]);
-        c.rule(s.frames >= 1, "source.sim.frames", "must be at least 1");
+        c.rule(
+            s.loop_frames <= 300,
+            "source.sim.loop_frames",
+            "at most 300 (10 s at 30 fps: each is a whole capture per camera in memory)",
+        );
+        if let Some(m) = &s.mesh
+            && self.source.kind == SourceKind::Sim
+        {
+            c.file_exists("source.sim.mesh", m);
+        }
+        c.rule(
+            s.mesh_scale > 0.0 && s.mesh_scale.is_finite(),
+            "source.sim.mesh_scale",
+            "must be a positive factor (mesh units to metres)",
+        );
         c.rule(
             s.ring_radius_m > 0.0 && s.ring_radius_m.is_finite(),
             "source.sim.ring_radius_m",
@@ -1328,7 +1405,27 @@ impl Rig {
             }
             _ => {}
         }
-        if s.output != OutputKind::Window {
+        if s.output == OutputKind::Window {
+            // A window shows one plane at a time; several wavelengths take turns, the
+            // controller switching the lasers.
+            if s.colour_sequential && s.serial.is_none() {
+                c.error(
+                    &key("colour_sequential"),
+                    "needs [slms.serial]: the SLM controller switches the wavelength each sub-frame",
+                );
+            }
+            if !s.colour_sequential && wavelengths_len(s, h) != 1 {
+                // Usually not set at all: located at the output that needs it.
+                c.error_near(
+                    &key("colour_sequential"),
+                    &key("output"),
+                    &format!(
+                        "false, but the hologram has {} wavelengths: a window shows one at a time (colour_sequential = true, with [slms.serial])",
+                        wavelengths_len(s, h)
+                    ),
+                );
+            }
+        } else {
             if s.monitor.is_some() {
                 c.error(&key("monitor"), "only output = \"window\" has a monitor");
             }
@@ -1369,26 +1466,28 @@ impl Rig {
                 ),
             );
             c.rule(
-                (1..=16).contains(&g.bit_depth),
+                g.bit_depth == 8,
                 &key("geometry.bit_depth"),
-                "must be 1 to 16 bits",
+                &format!(
+                    "{} bits: the pipeline encodes 8-bit levels only",
+                    g.bit_depth
+                ),
             );
         }
         let wavelengths = s.wavelengths_m.as_ref().unwrap_or(&h.wavelengths_m);
         if let Some(w) = &s.wavelengths_m
             && c.wavelengths(&key("wavelengths_m"), w)
         {
+            // In the hologram's order: the frames' planes come in that order.
             let same = w.len() == h.wavelengths_m.len()
-                && w.iter().all(|a| {
-                    h.wavelengths_m
-                        .iter()
-                        .any(|b| (a - b).abs() <= WAVELENGTH_MATCH_M)
-                });
+                && w.iter()
+                    .zip(&h.wavelengths_m)
+                    .all(|(a, b)| (a - b).abs() <= WAVELENGTH_MATCH_M);
             c.rule(
                 same,
                 &key("wavelengths_m"),
                 &format!(
-                    "{w:?}: must be the hologram's wavelengths_m {:?}",
+                    "{w:?}: must be the hologram's wavelengths_m {:?}, in its order",
                     h.wavelengths_m
                 ),
             );
@@ -1404,7 +1503,12 @@ impl Rig {
                 ),
             );
             for (j, f) in s.luts.iter().enumerate() {
-                c.file_exists(&format!("slms[{i}].luts[{j}]"), f);
+                let key = format!("slms[{i}].luts[{j}]");
+                if c.file_exists(&key, f)
+                    && let Err(e) = crate::lut::read_lut(f)
+                {
+                    c.error(&key, &e);
+                }
             }
             if s.gamma.is_some() {
                 c.error(&key("gamma"), "give luts or gamma, not both");
@@ -1569,6 +1673,28 @@ impl Rig {
 
     fn check_rest(&self, c: &mut Checker<'_>) {
         let g = &self.cgh;
+        // What the live pipeline does not compute yet is refused here, so that the checker
+        // and `holorig run` accept the same files.
+        c.rule(
+            g.method == CghMethod::Fast,
+            "cgh.method",
+            "the live pipeline computes method = \"fast\" only (gemm, wrp and layers run in `holorig cgh`)",
+        );
+        c.rule(
+            g.encoding == Encoding::Phase,
+            "cgh.encoding",
+            "the live pipeline encodes \"phase\" only (amplitude and double-phase run in `holorig cgh`)",
+        );
+        c.rule(
+            !matches!(g.cull, Cull::Occlusion | Cull::All),
+            "cgh.cull",
+            "the live pipeline culls \"none\" or \"backface\" only (occlusion runs in `holorig cgh`)",
+        );
+        c.rule(
+            !g.gpu,
+            "cgh.gpu",
+            "the live pipeline computes the CGH on the CPU only (the GPU CGH runs in `holorig bench cgh --gpu`)",
+        );
         c.rule(
             !(g.method == CghMethod::Wrp && g.zone == Zone::Full),
             "cgh.zone",
@@ -1612,6 +1738,11 @@ impl Rig {
     }
 }
 
+/// How many wavelengths an SLM shows.
+fn wavelengths_len(s: &SlmSpec, h: &HologramSpec) -> usize {
+    s.wavelengths_m.as_ref().unwrap_or(&h.wavelengths_m).len()
+}
+
 /// Layers the CGH accepts (holorig-cgh's limit).
 pub const MAX_LAYERS: usize = 1 << 16;
 
@@ -1638,15 +1769,6 @@ impl Checker<'_> {
     fn rule(&mut self, ok: bool, key: &str, message: &str) {
         if !ok {
             self.error(key, message);
-        }
-    }
-
-    fn allowed(&mut self, key: &str, value: &str, allowed: &[&str]) {
-        if !allowed.contains(&value) {
-            self.error(
-                key,
-                &format!("{value:?}: allowed values are {}", quoted_list(allowed)),
-            );
         }
     }
 
@@ -1734,15 +1856,17 @@ fn many<T: DeserializeOwned>(
         .collect()
 }
 
-/// The demo's three viewers.
+/// Three viewers 1 m from the ring's axis at eye height, 40 degrees apart.
 fn default_viewers() -> Vec<ViewerSpec> {
-    RigFile::default()
-        .viewers
-        .into_iter()
-        .map(|v| ViewerSpec {
-            name: None,
-            position_m: Some(v.position_m),
-            live: None,
+    [-40.0f64, 0.0, 40.0]
+        .iter()
+        .map(|a| {
+            let a = a.to_radians();
+            ViewerSpec {
+                name: None,
+                position_m: Some([a.cos(), a.sin(), 1.0]),
+                live: None,
+            }
         })
         .collect()
 }
@@ -1770,7 +1894,6 @@ mod tests {
     fn the_shipped_rig_file_is_the_demo_defaults() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("rig.toml");
         let rig = Rig::load(&path).expect("rig.toml is valid");
-        assert_eq!(rig.demo_rig_file(), RigFile::default());
         assert_eq!(rig.source.kind, SourceKind::Sim);
         assert_eq!(rig.viewers.len(), 3);
         assert_eq!(rig.slms.len(), 3);
@@ -1834,9 +1957,12 @@ mod tests {
         assert_eq!(
             errors(text),
             [
-                "6:17: slms[0].wavelengths_m: [5.2e-7]: must be the hologram's wavelengths_m [5.32e-7]"
+                "6:17: slms[0].wavelengths_m: [5.2e-7]: must be the hologram's wavelengths_m [5.32e-7], in its order"
             ]
         );
+        // The same lasers in another order would put each plane under the wrong one.
+        let swapped = "[hologram]\nwavelengths_m = [638e-9, 520e-9]\n[[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n[[slms]]\nwavelengths_m = [520e-9, 638e-9]\n";
+        assert_eq!(errors(swapped).len(), 1);
         let ok = "[hologram]\nwavelengths_m = [532e-9]\n[[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n[[slms]]\nwavelengths_m = [532.1e-9]\n";
         parse(ok).expect("within half a nanometre");
     }
@@ -1952,6 +2078,7 @@ mod tests {
         assert_eq!(
             e,
             [
+                "2:10: cgh.method: the live pipeline computes method = \"fast\" only (gemm, wrp and layers run in `holorig cgh`)",
                 "3:8: cgh.zone: method = \"wrp\" computes the \"nyquist\" zone only",
                 "4:10: cgh.layers: 0: must be 1 to 65536",
             ]
@@ -1963,6 +2090,40 @@ mod tests {
                 "2:12: cgh.encoding: \"double_phase\": allowed values are \"phase\", \"amplitude\", \"double-phase\""
             ]
         );
+    }
+
+    #[test]
+    fn what_the_live_pipeline_cannot_run_is_refused_at_its_key() {
+        for (text, key) in [
+            ("[cgh]\nmethod = \"gemm\"\n", "2:10: cgh.method"),
+            ("[cgh]\nmethod = \"layers\"\n", "2:10: cgh.method"),
+            ("[cgh]\nencoding = \"amplitude\"\n", "2:12: cgh.encoding"),
+            ("[cgh]\nencoding = \"double-phase\"\n", "2:12: cgh.encoding"),
+            ("[cgh]\ngpu = true\n", "2:7: cgh.gpu"),
+            ("[cgh]\ncull = \"occlusion\"\n", "2:8: cgh.cull"),
+            ("[cgh]\ncull = \"all\"\n", "2:8: cgh.cull"),
+            (
+                "[[slms]]\noutput = \"window\"\n[[slms]]\n[[slms]]\n",
+                "2:10: slms[0].colour_sequential",
+            ),
+            (
+                "[[slms]]\noutput = \"window\"\ncolour_sequential = true\n[[slms]]\n[[slms]]\n",
+                "3:21: slms[0].colour_sequential",
+            ),
+            (
+                "[[slms]]\n[slms.geometry]\nwidth = 1920\nheight = 1080\npitch_m = 8e-6\nbit_depth = 10\n[[slms]]\n[[slms]]\n",
+                "6:13: slms[0].geometry.bit_depth",
+            ),
+        ] {
+            let e = errors(text);
+            assert_eq!(e.len(), 1, "{text}: {e:?}");
+            assert!(e[0].starts_with(key), "{text}: {e:?}");
+        }
+        // One wavelength in a window needs no colour sequence.
+        parse(
+            "[hologram]\nwavelengths_m = [520e-9]\n[[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n[[slms]]\noutput = \"window\"\n",
+        )
+        .expect("a one-colour window");
     }
 
     #[test]

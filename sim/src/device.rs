@@ -120,6 +120,11 @@ impl SimCamera {
     }
 
     /// Scene time of frame `n`, seconds since rig start (the sync delay included).
+    /// Frames this camera delivers before its stream ends (`None`: endless).
+    pub fn frame_limit(&self) -> Option<u64> {
+        self.config.frame_limit
+    }
+
     pub fn frame_time_s(&self, n: u64) -> f64 {
         n as f64 / self.config.fps + self.truth.sync_delay_us as f64 * 1e-6
     }

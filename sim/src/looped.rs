@@ -1,7 +1,8 @@
 //! A synthetic camera that films its scene once and then plays those frames in a loop at the
 //! rig's frame rate, stamped with fresh device timestamps, so that a rig of eight runs at a
 //! real 30 fps on a small machine (rendering each frame is far slower). Like a real device it
-//! delivers the newest frame when its reader falls behind, and counts the frames it skipped.
+//! delivers the newest frame when its reader falls behind, and counts the frames it skipped;
+//! its stream ends at the rig's frame limit.
 
 use crate::device::SimCamera;
 use holorig_core::camera::DeviceCalibration;
@@ -111,6 +112,12 @@ impl RgbdSource for LoopedCamera {
             self.next_frame = newest;
         }
         let n = self.next_frame;
+        // The rig's frame limit counts frames of the loop's clock, as a live camera's does.
+        if self.camera.frame_limit().is_some_and(|limit| n >= limit) {
+            return Err(SourceError::EndOfStream {
+                serial: self.serial().to_string(),
+            });
+        }
         let due = epoch + Duration::from_secs_f64(self.camera.frame_time_s(n));
         crate::device::wait_until(due, timeout, self.camera.serial())?;
         let src = &self.frames[(n % self.frames.len() as u64) as usize];

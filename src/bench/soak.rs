@@ -4,9 +4,9 @@
 //! The reference is the run's own first window after the warm-up: the last window's memory
 //! and p99 latency are reported as ratios to it.
 
-use crate::demo::{empty_scene_frames, pipeline_config, slm_geometry};
-use anyhow::{Context, Result, bail};
-use holorig_config::RigFile;
+use crate::rig_run::{empty_scene_frames, pipeline_config, sim_grouping, slm_geometry};
+use anyhow::{Context, Result, anyhow, bail};
+use holorig_config::Rig;
 use holorig_core::slm::SlmOutput;
 use holorig_pipeline::metrics::HistogramSnapshot;
 use holorig_pipeline::runtime::StageReport;
@@ -224,18 +224,22 @@ pub fn run(args: &Args) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
 
-    let mut file = RigFile::default();
-    file.hologram.width = args.hologram.0;
-    file.hologram.height = args.hologram.1;
-    file.fusion.point_budget = args.point_budget;
-    let template = file.viewers[0].clone();
-    file.viewers.resize(args.viewers, template);
-    for (k, v) in file.viewers.iter_mut().enumerate() {
-        // Spread over 80 degrees in front of the rig, 1 m from its axis, at eye height.
+    // The default rig file with the benchmark's hologram, point budget and viewers (spread
+    // over 80 degrees in front of the rig, 1 m from its axis, at eye height).
+    let mut text = format!(
+        "[hologram]\nwidth = {}\nheight = {}\n[fusion]\npoint_budget = {}\n",
+        args.hologram.0, args.hologram.1, args.point_budget
+    );
+    for k in 0..args.viewers {
         let a = (-40.0 + 80.0 * k as f64 / (args.viewers.max(2) - 1) as f64).to_radians();
-        v.position_m = [a.cos(), a.sin(), 1.0];
+        text += &format!(
+            "[[viewers]]\nposition_m = [{:?}, {:?}, 1.0]\n[[slms]]\n",
+            a.cos(),
+            a.sin()
+        );
     }
-    file.validate("bench soak")?;
+    let file = Rig::parse(&text, std::path::Path::new("bench soak"))
+        .map_err(|e| anyhow!("the soak's rig: {e}"))?;
     let rig = SimRig::standard(RigConfig {
         seed: args.seed,
         pacing: Pacing::RealTime,
@@ -245,12 +249,7 @@ pub fn run(args: &Args) -> Result<()> {
     .context("building the synthetic rig")?;
     let cameras = rig.cameras.len();
     let fps = rig.config.fps;
-    let mut config = pipeline_config(&file, &rig);
-    if args.loop_frames > 0 {
-        // Looped cameras deliver on time, as a real rig's do: a set waits for its late frames
-        // a few periods, not the seconds live rendering needs.
-        config.grouping.max_wait = Duration::from_secs_f64(4.0 / fps);
-    }
+    let mut config = pipeline_config(&file, sim_grouping(&rig, args.loop_frames > 0));
     config.backgrounds = empty_scene_frames(&rig, file.fusion.background_frames);
     let geometry = slm_geometry(&file);
     let outputs: Vec<Box<dyn SlmOutput>> = (0..args.viewers)
@@ -293,7 +292,7 @@ pub fn run(args: &Args) -> Result<()> {
         let report = pipeline.report();
         samples.push(Sample::new(t_s, resident_bytes()?, load_average(), &report));
         if samples.len().is_multiple_of(10) {
-            eprintln!("  {t_s:5.0} s  {}", crate::demo::status_line(&report));
+            eprintln!("  {t_s:5.0} s  {}", crate::report::status_line(&report));
         }
     }
     let p = pipeline.pool_stats();
@@ -413,7 +412,7 @@ pub fn run(args: &Args) -> Result<()> {
         }
     )?;
     print!("{md}");
-    crate::demo::print_table(&final_report);
+    crate::report::print_table(&final_report);
     let summary = json!({
         "duration_s": args.duration_s,
         "warmup_s": args.warmup_s,

@@ -51,7 +51,7 @@ pub fn person_cloud(seed: u64) -> Result<PointCloud> {
 
 /// The world box around the synthetic person of the demo's rig file (`config/demo.toml`).
 pub fn demo_box() -> holorig_fusion::prep::background::WorldBox {
-    let f = holorig_config::FusionSection::default();
+    let f = holorig_config::rig::FusionSection::default();
     holorig_fusion::prep::background::WorldBox::from_corners_m(f.roi_min_m, f.roi_max_m)
 }
 

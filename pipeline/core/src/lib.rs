@@ -25,7 +25,7 @@ pub mod transform;
 pub use camera::{CameraCalibration, DeviceCalibration, DistortionModel, Intrinsics};
 pub use capture::{Capture, ColorImage, DepthImage};
 pub use cloud::PointCloud;
-pub use pool::{Pool, Pooled};
+pub use pool::{Pool, Pooled, SharedPool};
 pub use rng::Rng;
 pub use slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
 pub use source::{RgbdSource, SourceError};

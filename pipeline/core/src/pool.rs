@@ -147,6 +147,59 @@ impl<T: std::fmt::Debug> std::fmt::Debug for Pooled<T> {
     }
 }
 
+/// Buffers written by one producer and read by several consumers at once (the fused cloud,
+/// read by every viewer's CGH stage and the preview): each is handed out as an `Arc<T>`, so
+/// every consumer reads the same buffer and none gets a copy. The producer owns the ring and
+/// refills only a buffer that no consumer holds any more (`Arc::get_mut` succeeds), so a
+/// buffer never changes under a reader; when all are held it makes one more (counted), which
+/// bounds the ring by the buffers ever in flight at once.
+pub struct SharedPool<T> {
+    ring: Vec<Arc<T>>,
+    make: Factory<T>,
+    created: Arc<AtomicUsize>,
+}
+
+impl<T: Send + Sync + 'static> SharedPool<T> {
+    /// A ring pre-filled with `prefill` buffers, each made by `make`.
+    pub fn new(prefill: usize, make: impl Fn() -> T + Send + Sync + 'static) -> Self {
+        let ring = (0..prefill).map(|_| Arc::new(make())).collect();
+        Self {
+            ring,
+            make: Box::new(make),
+            created: Arc::new(AtomicUsize::new(prefill)),
+        }
+    }
+
+    /// Fill a buffer no consumer holds with `write` (it gets what the buffer's previous use
+    /// left: overwrite or clear it) and hand it out; every clone of the result reads it.
+    pub fn fill(&mut self, write: impl FnOnce(&mut T)) -> Arc<T> {
+        let free = self.ring.iter_mut().position(|a| Arc::get_mut(a).is_some());
+        let i = match free {
+            Some(i) => i,
+            None => {
+                self.created.fetch_add(1, Ordering::Relaxed);
+                self.ring.push(Arc::new((self.make)()));
+                self.ring.len() - 1
+            }
+        };
+        // Invariant: the ring alone holds slot i (checked above, or just made), and only this
+        // producer can clone it.
+        let slot = &mut self.ring[i];
+        write(Arc::get_mut(slot).expect("a shared buffer nobody else holds"));
+        Arc::clone(slot)
+    }
+
+    /// A counter of the buffers made so far (prefill plus growth), readable from elsewhere.
+    pub fn created_counter(&self) -> Arc<AtomicUsize> {
+        Arc::clone(&self.created)
+    }
+
+    /// Buffers made so far.
+    pub fn created(&self) -> usize {
+        self.created.load(Ordering::Relaxed)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -166,5 +219,32 @@ mod tests {
         drop((b, c, d));
         assert_eq!(pool.idle(), 2, "free list holds at most its capacity");
         assert_eq!(pool.created(), 3);
+    }
+
+    #[test]
+    fn shared_buffers_are_refilled_only_once_no_reader_holds_them() {
+        let mut pool = SharedPool::new(1, Vec::<u32>::new);
+        let a = pool.fill(|v| {
+            v.clear();
+            v.push(1)
+        });
+        let reader = Arc::clone(&a);
+        drop(a);
+        // The one buffer is still read: a second is made, the first left alone.
+        let b = pool.fill(|v| {
+            v.clear();
+            v.push(2)
+        });
+        assert_eq!((&*reader, &*b), (&vec![1], &vec![2]));
+        assert_eq!(pool.created(), 2);
+        drop((reader, b));
+        for n in 3..10 {
+            let c = pool.fill(|v| {
+                v.clear();
+                v.push(n)
+            });
+            assert_eq!(*c, vec![n]);
+        }
+        assert_eq!(pool.created(), 2, "released buffers are reused");
     }
 }

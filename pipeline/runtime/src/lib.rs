@@ -24,6 +24,6 @@ pub mod runtime;
 pub mod viewer;
 
 pub use rig::{
-    PipelineConfig, PipelineError, PipelineReport, RunningPipeline, ViewerError, ViewerSlotInfo,
-    ViewerSlots,
+    CaptureSnapshot, PipelineConfig, PipelineError, PipelineReport, RunningPipeline, ViewerError,
+    ViewerSlotInfo, ViewerSlots,
 };

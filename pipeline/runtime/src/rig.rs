@@ -10,11 +10,11 @@ use crate::runtime::{Runtime, Stage, StageError, StageReport, Timed};
 use crate::viewer::{FieldUpdates, HologramConfig, HologramWorker, ViewerConfig};
 use holorig_core::capture::{Capture, ColorImage, DepthImage};
 use holorig_core::cloud::PointCloud;
-use holorig_core::pool::{Pool, Pooled};
+use holorig_core::pool::{Pool, Pooled, SharedPool};
 use holorig_core::slm::{SlmFrame, SlmOutput};
 use holorig_core::source::{RgbdSource, SourceError};
 use holorig_core::transform::RigidTransform;
-use std::sync::atomic::{AtomicU8, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -110,7 +110,7 @@ impl Timed for Pooled<CaptureSet> {
     }
 }
 
-impl Timed for Pooled<FusedCloud> {
+impl Timed for Arc<FusedCloud> {
     fn origin(&self) -> Option<Instant> {
         self.origin
     }
@@ -258,36 +258,56 @@ impl Stage for GroupStage {
     }
 }
 
-/// The latest fused cloud, copied out without ever blocking the pipeline.
+/// The latest fused cloud and, once asked for, one capture set, kept for the preview without
+/// ever blocking the pipeline: the cloud is the viewers' own shared buffer (no copy), the
+/// capture set is copied once.
 #[derive(Default)]
-pub struct CloudTap {
-    cloud: Mutex<(u64, PointCloud)>,
+struct CloudTap {
+    cloud: Mutex<Option<Arc<FusedCloud>>>,
+    /// Set by [`RunningPipeline::snapshot_next_set`]; the fusion stage copies the next set
+    /// into `captures` and clears it.
+    want_set: AtomicBool,
+    captures: Mutex<Option<CaptureSnapshot>>,
+}
+
+/// One capture set's frames, copied out of the pipeline for a preview.
+#[derive(Clone, Debug, Default)]
+pub struct CaptureSnapshot {
+    /// The capture set's sequence number.
+    pub sequence: u64,
+    /// Per camera (index = camera), its capture in the set, if it had one.
+    pub captures: Vec<Option<Capture>>,
 }
 
 impl CloudTap {
-    fn offer(&self, sequence: u64, cloud: &PointCloud) {
-        // try_lock: a reader holding the lock costs one copy, never a stall.
+    fn offer(&self, cloud: &Arc<FusedCloud>) {
+        // try_lock: a reader holding the lock misses one cloud, the stage never waits. The
+        // cloud replaced is only released here (its buffer stays in the fusion's ring).
         if let Ok(mut slot) = self.cloud.try_lock() {
-            slot.0 = sequence;
-            slot.1.clone_from(cloud);
+            *slot = Some(Arc::clone(cloud));
         }
     }
 
-    /// The last cloud offered (its capture-set sequence and a copy), if any.
-    pub fn latest(&self) -> Option<(u64, PointCloud)> {
-        let slot = self.cloud.lock().ok()?;
-        (!slot.1.is_empty()).then(|| (slot.0, slot.1.clone()))
+    fn offer_set(&self, set: &CaptureSet) {
+        if !self.want_set.load(Ordering::Relaxed) {
+            return;
+        }
+        if let Ok(mut slot) = self.captures.try_lock() {
+            *slot = Some(CaptureSnapshot {
+                sequence: set.sequence,
+                captures: set.captures.iter().map(|c| c.as_deref().cloned()).collect(),
+            });
+            self.want_set.store(false, Ordering::Relaxed);
+        }
     }
 }
 
-/// Where the fusion stage sends one viewer's copy: the copy's pool and the viewer's link.
-type ViewerFeed = (Pool<FusedCloud>, Arc<Link<Pooled<FusedCloud>>>);
-
 struct FuseStage {
     fuser: Fuser,
-    own: Pool<FusedCloud>,
-    /// Per viewer slot (index = slot).
-    out: Vec<ViewerFeed>,
+    /// The fused clouds, shared by every viewer and the tap.
+    clouds: SharedPool<FusedCloud>,
+    /// Per viewer slot (index = slot), its CGH stage's link.
+    out: Vec<Arc<Link<Arc<FusedCloud>>>>,
     slots: Vec<Arc<ViewerSlot>>,
     tap: Arc<CloudTap>,
     counters: Arc<CghCounters>,
@@ -299,28 +319,28 @@ impl Stage for FuseStage {
     type Input = Pooled<CaptureSet>;
 
     fn process(&mut self, set: Pooled<CaptureSet>) -> Result<(), StageError> {
-        let mut fused = self.own.get();
-        self.fuser.fuse(&set, &mut fused);
+        let fuser = &mut self.fuser;
+        let fused = self.clouds.fill(|out| {
+            fuser.fuse(&set, out);
+        });
         self.skipped.store(self.fuser.skipped(), Ordering::Relaxed);
+        self.tap.offer_set(&set);
         drop(set);
-        self.tap.offer(fused.sequence, &fused.cloud);
+        self.tap.offer(&fused);
         self.counters
             .fused_points
             .fetch_add(fused.cloud.len() as u64, Ordering::Relaxed);
-        for ((pool, link), slot) in self.out.iter().zip(&self.slots) {
-            // An idle slot gets no copy: its CGH stage computes nothing.
-            if !slot.is_active() {
-                continue;
+        for (link, slot) in self.out.iter().zip(&self.slots) {
+            // An idle slot is sent nothing: its CGH stage computes nothing.
+            if slot.is_active() {
+                link.push(Arc::clone(&fused));
             }
-            let mut copy = pool.get();
-            copy.copy_from(&fused);
-            link.push(copy);
         }
         Ok(())
     }
 
     fn stop(&mut self) {
-        self.out.iter().for_each(|(_, l)| l.close());
+        self.out.iter().for_each(|l| l.close());
     }
 }
 
@@ -497,9 +517,9 @@ struct CghStage {
 }
 
 impl Stage for CghStage {
-    type Input = Pooled<FusedCloud>;
+    type Input = Arc<FusedCloud>;
 
-    fn process(&mut self, fused: Pooled<FusedCloud>) -> Result<(), StageError> {
+    fn process(&mut self, fused: Arc<FusedCloud>) -> Result<(), StageError> {
         let t0 = Instant::now();
         // A cloud queued before the slot's viewer was removed is dropped uncomputed.
         if !self.slot.is_active() {
@@ -581,7 +601,7 @@ impl Stage for DisplayStage {
 pub struct PoolStats {
     /// Capture buffers made.
     pub captures_created: usize,
-    /// Fused clouds made (the fusion stage's own plus the per-viewer copies).
+    /// Fused clouds made (one set of buffers, shared by the viewers and the preview).
     pub clouds_created: usize,
     /// SLM frames made.
     pub frames_created: usize,
@@ -640,7 +660,7 @@ pub struct RunningPipeline {
     cgh: Arc<CghCounters>,
     tap: Arc<CloudTap>,
     captures: Pool<Capture>,
-    clouds: Vec<Pool<FusedCloud>>,
+    clouds: Arc<AtomicUsize>,
     frames: Vec<Pool<FrameMsg>>,
     live_sources: Arc<AtomicUsize>,
     viewers: ViewerSlots,
@@ -757,9 +777,7 @@ impl RunningPipeline {
         let set_link = Link::<Pooled<CaptureSet>>::new("fuse", depth_q);
         let group = Arc::new(GroupCounters::default());
         let cgh = Arc::new(CghCounters::default());
-        let tap = Arc::new(CloudTap {
-            cloud: Mutex::new((0, PointCloud::with_capacity(config.fusion.point_budget))),
-        });
+        let tap = Arc::new(CloudTap::default());
         let live_sources = Arc::new(AtomicUsize::new(n));
         let cameras: Vec<Arc<CameraCounters>> = (0..n).map(|_| Arc::default()).collect();
 
@@ -771,7 +789,12 @@ impl RunningPipeline {
             point_cameras: Vec::with_capacity(budget),
             ..Default::default()
         };
-        let mut clouds = vec![Pool::new(depth_q + 4, depth_q + 4, make_cloud)];
+        // Every viewer reads the same cloud. The links all hold the newest `depth_q` clouds (or
+        // fewer), each CGH stage may still compute an older one of its own, one is being fused,
+        // one evicted from a full link is in transit, and the tap holds the newest: sized so the
+        // steady state never makes one.
+        let shared_clouds = SharedPool::new(depth_q + slot_count + 3, make_cloud);
+        let clouds = shared_clouds.created_counter();
         let mut frames = Vec::new();
         let mut fuse_out = Vec::new();
         let mut viewer_links = Vec::new();
@@ -779,10 +802,8 @@ impl RunningPipeline {
             .map(|k| Arc::new(ViewerSlot::new(config.viewers.get(k).map(|v| v.position_m))))
             .collect();
         for k in 0..slot_count {
-            let pool = Pool::new(depth_q + 4, depth_q + 4, make_cloud);
-            let link = Link::<Pooled<FusedCloud>>::new(format!("cgh-{k}"), depth_q);
-            clouds.push(pool.clone());
-            fuse_out.push((pool, Arc::clone(&link)));
+            let link = Link::<Arc<FusedCloud>>::new(format!("cgh-{k}"), depth_q);
+            fuse_out.push(Arc::clone(&link));
             viewer_links.push(link);
         }
 
@@ -836,7 +857,7 @@ impl RunningPipeline {
             Arc::clone(&set_link),
             FuseStage {
                 fuser,
-                own: clouds[0].clone(),
+                clouds: shared_clouds,
                 out: fuse_out,
                 slots: slots.clone(),
                 tap: Arc::clone(&tap),
@@ -924,9 +945,22 @@ impl RunningPipeline {
         })
     }
 
-    /// The latest fused cloud (world frame).
-    pub fn latest_cloud(&self) -> Option<(u64, PointCloud)> {
-        self.tap.latest()
+    /// The latest fused cloud (world frame), the buffer the viewers read (shared, not
+    /// copied; holding it keeps one more buffer in the fusion's ring).
+    pub fn latest_cloud(&self) -> Option<Arc<FusedCloud>> {
+        let slot = self.tap.cloud.lock().ok()?;
+        slot.as_ref().filter(|c| !c.cloud.is_empty()).cloned()
+    }
+
+    /// Ask the fusion stage to copy the next capture set it fuses (once; the copy is the
+    /// only allocation), for [`RunningPipeline::capture_snapshot`].
+    pub fn snapshot_next_set(&self) {
+        self.tap.want_set.store(true, Ordering::Relaxed);
+    }
+
+    /// The capture set copied after [`RunningPipeline::snapshot_next_set`], once there is one.
+    pub fn capture_snapshot(&self) -> Option<CaptureSnapshot> {
+        self.tap.captures.lock().ok()?.clone()
     }
 
     /// Figures so far.
@@ -1004,7 +1038,7 @@ impl RunningPipeline {
     pub fn pool_stats(&self) -> PoolStats {
         PoolStats {
             captures_created: self.captures.created(),
-            clouds_created: self.clouds.iter().map(|p| p.created()).sum(),
+            clouds_created: self.clouds.load(Ordering::Relaxed),
             frames_created: self.frames.iter().map(|p| p.created()).sum(),
         }
     }

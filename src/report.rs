@@ -1,0 +1,123 @@
+//! What a run reports to its operator: the status line, the faults in a few words and the
+//! closing per-stage table.
+
+use holorig_pipeline::PipelineReport;
+
+/// Capture sets fused so far.
+pub fn fused_sets(r: &PipelineReport) -> u64 {
+    r.stages
+        .iter()
+        .find(|s| s.name == "fuse")
+        .map_or(0, |s| s.processed)
+}
+
+/// One line of progress: time, captures, sets fused, holograms, drops.
+pub fn status_line(r: &PipelineReport) -> String {
+    let sets = fused_sets(r);
+    let captured: u64 = r
+        .stages
+        .iter()
+        .filter(|s| s.name.starts_with("camera-"))
+        .map(|s| s.processed)
+        .sum();
+    let dropped: u64 = r.stages.iter().map(|s| s.dropped).sum();
+    let mut line = format!(
+        "{:5.1} s  captures {captured:4}  capture sets fused {sets:3}  holograms {:3}  dropped {dropped:4}",
+        r.elapsed_s, r.holograms
+    );
+    // Faults only when there are any, so a healthy rig's line stays short.
+    let faults = fault_summary(r);
+    if !faults.is_empty() {
+        line += "  faults: ";
+        line += &faults;
+    }
+    line
+}
+
+/// The faults of a report in a few words (`camera 1: 3 errors 2 stalls; display-0: 1 panic`),
+/// empty when none occurred.
+pub fn fault_summary(r: &PipelineReport) -> String {
+    let mut parts = Vec::new();
+    for (k, c) in r.cameras.iter().enumerate() {
+        let counts = [
+            (c.errors, "errors"),
+            (c.timeouts, "timeouts"),
+            (c.rejected, "rejected"),
+            (c.stalls, "stalls"),
+            (c.restarts, "restarts"),
+        ];
+        let said: Vec<String> = counts
+            .iter()
+            .filter(|(n, _)| *n > 0)
+            .map(|(n, what)| format!("{n} {what}"))
+            .collect();
+        if !said.is_empty() {
+            parts.push(format!("camera {k}: {}", said.join(" ")));
+        }
+    }
+    for s in r.stages.iter().filter(|s| s.panics > 0) {
+        parts.push(format!("{}: {} panics", s.name, s.panics));
+    }
+    if !r.stuck_threads.is_empty() {
+        parts.push(format!("stuck at stop: {}", r.stuck_threads.join(", ")));
+    }
+    parts.join("; ")
+}
+
+/// The per-stage table of a report, on stdout.
+pub fn print_table(r: &PipelineReport) {
+    println!();
+    println!(
+        "{:<12} {:>9} {:>8} {:>9} {:>7} {:>10} {:>10} {:>11} {:>11} {:>7}",
+        "stage",
+        "processed",
+        "dropped",
+        "discarded",
+        "errors",
+        "p50 ms",
+        "p99 ms",
+        "lat p50 ms",
+        "lat p99 ms",
+        "queue"
+    );
+    for s in &r.stages {
+        println!(
+            "{:<12} {:>9} {:>8} {:>9} {:>7} {:>10.2} {:>10.2} {:>11.1} {:>11.1} {:>4}/{}",
+            s.name,
+            s.processed,
+            s.dropped,
+            s.discarded,
+            s.errors,
+            s.process_ms.0,
+            s.process_ms.1,
+            s.latency_ms.0,
+            s.latency_ms.1,
+            s.queue_max.0,
+            s.queue_max.1
+        );
+        if let Some(e) = &s.last_error {
+            println!("             last error: {e}");
+        }
+    }
+    let faults = fault_summary(r);
+    if !faults.is_empty() {
+        println!("faults: {faults}");
+    }
+    let g = &r.grouping;
+    println!(
+        "capture sets: {} complete, {} incomplete emitted, {} incomplete dropped, {} late frames",
+        g.complete, g.incomplete_emitted, g.incomplete_dropped, g.late
+    );
+    let rate = if r.cgh_busy_s > 0.0 {
+        r.point_pixels as f64 / r.cgh_busy_s
+    } else {
+        0.0
+    };
+    println!(
+        "CGH: {} holograms, {:.3e} point-pixels, {:.2e} point-pixels/s per busy stage, back-face culled {:.1}% of points",
+        r.holograms,
+        r.point_pixels as f64,
+        rate,
+        100.0 * r.culled_backface as f64 / (r.viewer_points_in.max(1)) as f64
+    );
+}
