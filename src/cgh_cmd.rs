@@ -1,7 +1,7 @@
 //! `holorig cgh`: the hologram of a PLY point cloud, encoded for an SLM, with its numerical
 //! reconstruction and a report.
 //!
-//! The cloud is taken in metres in the hologram frame (DESIGN.md, "The hologram": the plane is
+//! The cloud is taken in metres in the hologram frame (docs/conventions.md: the plane is
 //! z = 0, the viewer looks along +z, points at z > 0) after `x, y, z <- S x, S y, S z + D`. Each
 //! point's amplitude for a wavelength is the square root of the linear sRGB value of the colour
 //! channel that wavelength drives (>= 590 nm red, >= 495 nm green, else blue), times |n_z| of its

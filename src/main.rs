@@ -69,7 +69,8 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BenchWhat {
-    /// Every CGH method and skip on the standard workloads (DESIGN.md), against the f64 reference.
+    /// Every CGH method and skip on the standard workloads (docs/conventions.md), against the f64
+    /// reference.
     Cgh {
         /// Output directory for cgh.csv, cgh.md, summary.json and the plot.
         #[arg(long, default_value = "bench-out/cgh")]

@@ -350,7 +350,7 @@ fn sim_rig_calibration_matches_the_truth_and_the_saved_files_give_the_same_resul
         let t = to_ref.compose(t);
         let dt_mm = (g.translation_m - t.translation_m).length() * 1e3;
         let da = angle_deg(g, &t);
-        // The sim's per-device depth bias (a few mm, DESIGN.md's Kinect model) is not
+        // The sim's per-device depth bias (a few mm, the sim's Kinect model) is not
         // calibratable from corners: it sets the floor on the positions, not the solver.
         assert!(
             da < 0.2 && dt_mm < 8.0,

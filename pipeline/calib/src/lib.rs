@@ -2,7 +2,7 @@
 //! points (ChArUco corners of a cuboid box) that several cameras see, or from overlapping clouds.
 //!
 //! Units: metres and radians in every public type, `f64` throughout. The world frame is the
-//! reference camera's depth-camera frame (DESIGN.md): its pose is the identity.
+//! reference camera's depth-camera frame (docs/conventions.md): its pose is the identity.
 //!
 //! Solvers:
 //! - [`paper_gd`]: the paper's plain gradient descent from identity poses (the baseline).

@@ -14,7 +14,7 @@
 //!   on the GPU and the FFT propagation on the CPU (holorig-cgh's [`WrpCgh::compute_with`]).
 //! * [`measure_f32_flops`]: the adapter's f32 FMA rate, the yardstick for the CGH's rate.
 //!
-//! Precision (DESIGN.md, "Phase precision"): per point, the CPU reduces in f64 what f32 cannot
+//! Precision (docs/conventions.md): per point, the CPU reduces in f64 what f32 cannot
 //! hold: z / lambda modulo one cycle, and the chirp's coefficients relative to an integer
 //! reference pixel next to the point's foot. The shader evaluates, for an integer pixel offset d,
 //! `alpha d^2 + beta d + gamma` cycles with the large `alpha d^2` term exact (see fresnel.wgsl)

@@ -16,7 +16,7 @@
 //! * [`WrpCgh`]: wavefront-recording-plane hologram, short direct sum then one FFT propagation.
 //! * [`Reconstructor`]: band-limited angular-spectrum propagation, to look at a hologram.
 //!
-//! Conventions (see DESIGN.md, "The hologram"): the hologram plane is z = 0; pixel (u, v), u the
+//! Conventions (docs/conventions.md): the hologram plane is z = 0; pixel (u, v), u the
 //! column in `0..width`, v the row in `0..height`, sits at x = (u - width/2) p, y = (v - height/2) p
 //! metres (real division, so an odd size has its centre between pixels). Fields are row-major,
 //! index `v * width + u`. Points lie at z > 0. Phases are reduced modulo one cycle in f64 before any
