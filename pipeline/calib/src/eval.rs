@@ -1,6 +1,7 @@
 //! Measures of a calibration (docs/conventions.md): distances of held-out matched points (mm),
-//! and rotation (deg) and translation (mm) errors against ground truth, with the gauge fixed by the reference
-//! camera (the truth is expressed in the reference camera's frame before comparing).
+//! and rotation (deg) and translation (mm) errors against ground truth, with the gauge fixed by
+//! the reference camera (the truth is expressed in the reference camera's frame before
+//! comparing).
 
 use crate::linalg::rotation_angle;
 use crate::{Observation, Pose};
