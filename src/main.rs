@@ -4,19 +4,11 @@ mod bench;
 mod calibrate;
 mod cgh_cmd;
 mod check_config;
-mod control;
 mod devices;
 mod inspect;
-mod preview;
-mod prometheus;
 mod record;
-mod report;
 mod rig_calib;
-mod rig_run;
 mod run;
-mod service;
-mod sources;
-mod viewer_feed;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -232,7 +224,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     // `holorig run` installs its logger itself, at its rig file's level and journal setting.
     if !matches!(cli.command, Command::Run(_)) {
-        service::init_logging();
+        holorig_services::systemd::init_logging();
     }
     let result = match cli.command {
         Command::Run(args) => run::run(&args),

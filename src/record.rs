@@ -117,11 +117,11 @@ fn record_sim(args: &RecordArgs) -> Result<()> {
             source::target_rig(&target, args.seed.unwrap_or(1))?
         }
         None => {
-            let mut rig = crate::rig_run::load(args.config.as_deref())?;
+            let mut rig = holorig_rig::load(args.config.as_deref())?;
             if let Some(s) = args.seed {
                 rig.source.sim.seed = s;
             }
-            crate::rig_run::sim_rig(&rig)?
+            holorig_rig::sim_rig(&rig)?
         }
     };
     let frames = frame_count(args, rig.config.fps)?;

@@ -4,17 +4,18 @@
 //! Prometheus metrics and a status line on a terminal. The command line's flags override the
 //! file's `[metrics]`.
 
-use crate::prometheus::{MetricsServer, SharedSnapshot, Snapshot};
-use crate::report::{fused_sets, print_table};
-use crate::rig_run;
-use crate::rig_run::Prepared;
-use crate::service::{Journal, LogControl, Signals, Watchdog, notify, watchdog_interval};
-use crate::viewer_feed::ViewerFeeds;
 use anyhow::{Context, Result, anyhow, bail};
 use glam::DVec3;
 use holorig_config::Rig;
-use holorig_config::rig::{Journald, LogLevel};
+use holorig_config::rig::Journald;
 use holorig_pipeline::{PipelineReport, RunningPipeline};
+use holorig_rig::Prepared;
+use holorig_rig::reload::{Reload, diff_rig, level};
+use holorig_rig::report::{fused_sets, print_table};
+use holorig_services::systemd::{
+    Journal, LogControl, Signals, Watchdog, init_logging_with, notify, watchdog_interval,
+};
+use holorig_services::{ControlServer, MetricsServer, SharedSnapshot, Snapshot, ViewerFeeds};
 use sd_notify::NotifyState;
 use std::io::{IsTerminal, Write};
 use std::net::SocketAddr;
@@ -63,100 +64,6 @@ pub struct RunArgs {
     pub preview: Option<PathBuf>,
 }
 
-/// The tracing level of a rig file's level.
-pub fn level(l: LogLevel) -> tracing::Level {
-    match l {
-        LogLevel::Error => tracing::Level::ERROR,
-        LogLevel::Warn => tracing::Level::WARN,
-        LogLevel::Info => tracing::Level::INFO,
-        LogLevel::Debug => tracing::Level::DEBUG,
-        LogLevel::Trace => tracing::Level::TRACE,
-    }
-}
-
-/// What a SIGHUP changed: applied live, or needing a restart.
-#[derive(Debug, Default, PartialEq)]
-pub struct Reload {
-    /// Changes applied to the running pipeline, one line each.
-    pub applied: Vec<String>,
-    /// Sections that changed but only take effect after a restart.
-    pub restart: Vec<&'static str>,
-}
-
-/// The restart entry of a live viewer's changed start position.
-const LIVE_START: &str = "viewers.position_m of live viewers (their start)";
-
-/// Compare the running rig with `new`: viewer start positions (when the viewers are the same
-/// otherwise), `logging.level` and `metrics.status_line` apply live; every other change names
-/// its section as needing a restart. `applied` lists the live changes (log level ones as
-/// `log level LEVEL`).
-pub fn diff_rig(old: &Rig, new: &Rig) -> Reload {
-    let mut r = Reload::default();
-    let same_viewers = old.viewers.len() == new.viewers.len()
-        && old
-            .viewers
-            .iter()
-            .zip(&new.viewers)
-            .all(|(a, b)| a.name == b.name && a.live == b.live);
-    if same_viewers {
-        for (k, (a, b)) in old.viewers.iter().zip(&new.viewers).enumerate() {
-            if a.position_m != b.position_m
-                && let Some(p) = b.position_m
-            {
-                // A live viewer's feed moves it; its position_m is where it starts.
-                if b.live.is_some() {
-                    if !r.restart.contains(&LIVE_START) {
-                        r.restart.push(LIVE_START);
-                    }
-                } else {
-                    r.applied.push(format!("viewer {k} moved to {p:?} m"));
-                }
-            }
-        }
-    } else {
-        r.restart.push("viewers");
-    }
-    if old.logging.level != new.logging.level {
-        r.applied.push(format!(
-            "log level {}",
-            level(new.logging.level).as_str().to_ascii_lowercase()
-        ));
-    }
-    if old.metrics.status_line != new.metrics.status_line {
-        r.applied.push(format!(
-            "status line {}",
-            if new.metrics.status_line { "on" } else { "off" }
-        ));
-    }
-    let sections: [(&'static str, bool); 12] = [
-        ("source", old.source != new.source),
-        ("cameras", old.cameras != new.cameras),
-        ("extrinsics", old.extrinsics != new.extrinsics),
-        ("fusion", old.fusion != new.fusion),
-        ("hologram", old.hologram != new.hologram),
-        ("cgh", old.cgh != new.cgh),
-        ("slms", old.slms != new.slms),
-        ("pipeline", old.pipeline != new.pipeline),
-        (
-            "logging.journald",
-            old.logging.journald != new.logging.journald,
-        ),
-        (
-            "metrics",
-            (old.metrics.enabled, old.metrics.listen) != (new.metrics.enabled, new.metrics.listen),
-        ),
-        ("control", old.control != new.control),
-        ("faults", old.faults != new.faults),
-    ];
-    r.restart.extend(
-        sections
-            .iter()
-            .filter(|(_, changed)| *changed)
-            .map(|(s, _)| *s),
-    );
-    r
-}
-
 /// What the run loop changes live.
 struct Live<'a> {
     pipeline: &'a RunningPipeline,
@@ -172,7 +79,7 @@ fn reload(args: &RunArgs, running: &mut Rig, live: &mut Live<'_>) -> Result<Relo
     let Some(path) = &args.config else {
         bail!("no --config file to re-read: the built-in rig file stays");
     };
-    let new = rig_run::load(Some(path))?;
+    let new = holorig_rig::load(Some(path))?;
     let mut r = diff_rig(running, &new);
     if !r.restart.contains(&"viewers") {
         for (k, v) in new.viewers.iter().enumerate() {
@@ -219,7 +126,10 @@ fn status(r: &PipelineReport, fps: &[f64]) -> String {
         .zip(fps)
         .find(|(s, _)| s.name == "fuse")
         .map_or(0.0, |(_, f)| *f);
-    format!("{}  fuse {fuse_fps:.1} fps", crate::report::status_line(r))
+    format!(
+        "{}  fuse {fuse_fps:.1} fps",
+        holorig_rig::report::status_line(r)
+    )
 }
 
 pub fn run(args: &RunArgs) -> Result<()> {
@@ -234,13 +144,13 @@ pub fn run(args: &RunArgs) -> Result<()> {
     {
         bail!("--duration {d}: must be a positive number of seconds");
     }
-    let mut rig = rig_run::load(args.config.as_deref())?;
+    let mut rig = holorig_rig::load(args.config.as_deref())?;
     let journal = match rig.logging.journald {
         Journald::Auto => Journal::Auto,
         Journald::On => Journal::On,
         Journald::Off => Journal::Off,
     };
-    let log = crate::service::init_logging_with(level(rig.logging.level), journal)
+    let log = init_logging_with(level(rig.logging.level), journal)
         .map_err(|e| anyhow!("{}", rig.error_at("logging.journald", e)))?;
     let signals = Signals::install().context("installing the signal handlers")?;
     notify(&[NotifyState::Status("starting: building the rig")]);
@@ -252,18 +162,18 @@ pub fn run(args: &RunArgs) -> Result<()> {
         summary,
         hotplug,
         ..
-    } = rig_run::prepare(&rig)?;
+    } = holorig_rig::prepare(&rig)?;
     for line in &summary {
         tracing::info!("{line}");
         println!("holorig run: {line}");
     }
-    let mut outs = rig_run::slm_outputs(&rig)?;
+    let mut outs = holorig_rig::slm_outputs(&rig)?;
     let mut sources = sources;
-    for line in rig_run::inject_faults(&rig, &mut sources, &mut outs)? {
+    for line in holorig_rig::inject_faults(&rig, &mut sources, &mut outs)? {
         tracing::warn!("fault armed: {line}");
     }
     let mut preview = match args.preview.as_ref().or(rig.preview.dir.as_ref()) {
-        Some(dir) => Some(crate::preview::Preview::new(dir)?),
+        Some(dir) => Some(holorig_rig::preview::Preview::new(dir)?),
         None => None,
     };
     if let Some(p) = &mut preview {
@@ -304,9 +214,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
                 .control_token
                 .clone()
                 .or_else(|| rig.control.token.clone());
-            let s =
-                crate::control::ControlServer::start(at, token, Box::new(pipeline.viewer_slots()))
-                    .with_context(|| format!("control endpoint {at:?}"))?;
+            let s = ControlServer::start(at, token, Box::new(pipeline.viewer_slots()))
+                .with_context(|| format!("control endpoint {at:?}"))?;
             tracing::info!("control endpoint on {:?}", s.endpoint());
             Some(s)
         }
@@ -469,64 +378,4 @@ pub fn run(args: &RunArgs) -> Result<()> {
         s.viewer_feeds = figures;
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use std::path::Path;
-
-    fn rig(text: &str) -> Rig {
-        Rig::parse(text, Path::new("test.toml")).expect("a valid rig file")
-    }
-
-    #[test]
-    fn reload_applies_viewer_moves_level_and_status_and_names_the_rest() {
-        let base = rig_run::DEFAULT_RIG;
-        let old = rig(base);
-        let new = rig(&base
-            .replace(
-                "position_m = [1.0, 0.0, 1.0]",
-                "position_m = [0.0, 1.0, 1.2]",
-            )
-            .replace("voxel_m = 0.005", "voxel_m = 0.004")
-            .replace("level = \"warn\"", "level = \"debug\"")
-            .replace("status_line = true", "status_line = false")
-            .replace("queue_depth = 2", "queue_depth = 3"));
-        let r = diff_rig(&old, &new);
-        assert_eq!(
-            r.applied,
-            vec![
-                "viewer 1 moved to [0.0, 1.0, 1.2] m",
-                "log level debug",
-                "status line off"
-            ]
-        );
-        assert_eq!(r.restart, vec!["fusion", "pipeline"]);
-        // A viewer fewer (and its SLM): the viewers need a restart, nothing moves.
-        // (Whole-line headers: the comments name the sections too.)
-        let cut = base.rfind("\n[[viewers]]\n").unwrap() + 1;
-        let slm = base.rfind("\n[[slms]]\n").unwrap() + 1;
-        let fewer = format!(
-            "{}{}",
-            &base[..cut],
-            &base[base.find("# One SLM").unwrap()..slm]
-        );
-        let r = diff_rig(&old, &rig(&fewer));
-        assert!(r.applied.is_empty(), "{r:?}");
-        assert_eq!(r.restart, vec!["viewers", "slms"]);
-        assert_eq!(diff_rig(&old, &rig(base)), Reload::default());
-        // A live viewer's new start position waits for a restart (its feed moves it).
-        let live = base.replace(
-            "position_m = [1.0, 0.0, 1.0]",
-            "position_m = [1.0, 0.0, 1.0]\nlive = \"udp://127.0.0.1:9300\"",
-        );
-        let moved = live.replace(
-            "position_m = [1.0, 0.0, 1.0]",
-            "position_m = [0.0, 1.0, 1.2]",
-        );
-        let r = diff_rig(&rig(&live), &rig(&moved));
-        assert!(r.applied.is_empty(), "{r:?}");
-        assert_eq!(r.restart, vec![LIVE_START]);
-    }
 }

@@ -1,5 +1,6 @@
 //! The steady state of the whole chain allocates nothing: a counting global allocator sees zero
-//! allocations on any thread while holograms keep coming.
+//! allocations on any thread while holograms keep coming, with the services of `holorig run`
+//! (metrics server, control endpoint, a live viewer feed) running beside it.
 
 mod common;
 
@@ -47,6 +48,24 @@ fn the_steady_state_allocates_nothing() {
         .collect();
     let pipeline =
         RunningPipeline::start(rig.sources(), &rig.extrinsics(), outputs, &config).expect("start");
+    // The services, listening on loopback (idle: a request would allocate its answer).
+    let snapshot: holorig_services::SharedSnapshot = Default::default();
+    let metrics = holorig_services::MetricsServer::start("127.0.0.1:0".parse().unwrap(), snapshot)
+        .expect("metrics server");
+    let control = holorig_services::ControlServer::start(
+        &holorig_config::rig::Endpoint::Tcp("127.0.0.1:0".parse().unwrap()),
+        None,
+        Box::new(pipeline.viewer_slots()),
+    )
+    .expect("control endpoint");
+    let mut feeds =
+        holorig_services::ViewerFeeds::new(std::sync::Arc::new(pipeline.viewer_slots()));
+    feeds
+        .add(
+            0,
+            &holorig_config::rig::LiveSource::Udp("127.0.0.1:0".parse().unwrap()),
+        )
+        .expect("viewer feed");
 
     // Warm up: every pool and buffer reaches its working size.
     assert!(
@@ -60,6 +79,7 @@ fn the_steady_state_allocates_nothing() {
     let during = pipeline.holograms() - before;
     let allocations = ALLOC.count();
 
+    drop((metrics, control, feeds));
     let report = pipeline.stop().expect("clean stop");
     assert!(steady, "the pipeline stalled: {during} holograms");
     assert_eq!(

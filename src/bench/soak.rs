@@ -4,13 +4,13 @@
 //! The reference is the run's own first window after the warm-up: the last window's memory
 //! and p99 latency are reported as ratios to it.
 
-use crate::rig_run::{empty_scene_frames, pipeline_config, sim_grouping, slm_geometry};
 use anyhow::{Context, Result, anyhow, bail};
 use holorig_config::Rig;
 use holorig_core::slm::SlmOutput;
 use holorig_pipeline::metrics::HistogramSnapshot;
 use holorig_pipeline::runtime::StageReport;
 use holorig_pipeline::{PipelineReport, RunningPipeline};
+use holorig_rig::{empty_scene_frames, pipeline_config, sim_grouping, slm_geometry};
 use holorig_sim::{Pacing, RigConfig, SimRig};
 use holorig_slm::NullOutput;
 use serde_json::json;
@@ -292,7 +292,10 @@ pub fn run(args: &Args) -> Result<()> {
         let report = pipeline.report();
         samples.push(Sample::new(t_s, resident_bytes()?, load_average(), &report));
         if samples.len().is_multiple_of(10) {
-            eprintln!("  {t_s:5.0} s  {}", crate::report::status_line(&report));
+            eprintln!(
+                "  {t_s:5.0} s  {}",
+                holorig_rig::report::status_line(&report)
+            );
         }
     }
     let p = pipeline.pool_stats();
@@ -412,7 +415,7 @@ pub fn run(args: &Args) -> Result<()> {
         }
     )?;
     print!("{md}");
-    crate::report::print_table(&final_report);
+    holorig_rig::report::print_table(&final_report);
     let summary = json!({
         "duration_s": args.duration_s,
         "warmup_s": args.warmup_s,

@@ -236,7 +236,7 @@ pub fn recordings(files: &[PathBuf], frames: usize) -> anyhow::Result<Captured> 
     for (k, path) in files.iter().enumerate() {
         let name = path.display();
         let first = modes.map(|m| (files[0].as_path(), m));
-        let opened = crate::sources::open_recording(
+        let opened = holorig_rig::sources::open_recording(
             path,
             k,
             holorig_k4a_record::Pacing::AsFastAsPossible,

@@ -113,3 +113,18 @@ pub trait SlmOutput: Send {
         Ok(())
     }
 }
+
+/// A boxed output is an output.
+impl<T: SlmOutput + ?Sized> SlmOutput for Box<T> {
+    fn geometry(&self) -> &SlmGeometry {
+        (**self).geometry()
+    }
+
+    fn present(&mut self, frame: &SlmFrame) -> Result<(), SlmError> {
+        (**self).present(frame)
+    }
+
+    fn check_frame(&self, name: &str, frame: &SlmFrame) -> Result<(), SlmError> {
+        (**self).check_frame(name, frame)
+    }
+}

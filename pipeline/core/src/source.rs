@@ -65,6 +65,33 @@ pub trait RgbdSource: Send {
     }
 }
 
+/// A boxed source is a source: the pipeline and the fault wrappers take either.
+impl<T: RgbdSource + ?Sized> RgbdSource for Box<T> {
+    fn serial(&self) -> &str {
+        (**self).serial()
+    }
+
+    fn calibration(&self) -> &DeviceCalibration {
+        (**self).calibration()
+    }
+
+    fn start(&mut self) -> Result<(), SourceError> {
+        (**self).start()
+    }
+
+    fn stop(&mut self) -> Result<(), SourceError> {
+        (**self).stop()
+    }
+
+    fn next_capture(&mut self, timeout: Duration, out: &mut Capture) -> Result<(), SourceError> {
+        (**self).next_capture(timeout, out)
+    }
+
+    fn reacquired(&self) -> u64 {
+        (**self).reacquired()
+    }
+}
+
 /// Start `sources` in `order` (camera indices; a wired-sync rig's subordinates before their
 /// master); on a failure, stop the ones already started (the last started first) and return
 /// the error. Indices past the end are skipped.
@@ -83,4 +110,19 @@ pub fn start_all(sources: &mut [Box<dyn RgbdSource>], order: &[usize]) -> Result
         }
     }
     Ok(())
+}
+
+/// A device arriving on or leaving the bus, by serial.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum HotplugEvent {
+    /// The device (re)appeared.
+    Arrived {
+        /// Its serial.
+        serial: String,
+    },
+    /// The device went away.
+    Left {
+        /// Its serial.
+        serial: String,
+    },
 }

@@ -8,20 +8,7 @@ use holorig_core::source::{RgbdSource, SourceError};
 use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
-/// A device arriving on or leaving the bus, by serial.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum HotplugEvent {
-    /// The device (re)appeared.
-    Arrived {
-        /// Its serial.
-        serial: String,
-    },
-    /// The device went away.
-    Left {
-        /// Its serial.
-        serial: String,
-    },
-}
+pub use holorig_core::source::HotplugEvent;
 
 /// Opens the source of a serial.
 pub type Opener = Box<dyn FnMut(&str) -> Result<Box<dyn RgbdSource>, SourceError> + Send>;

@@ -6,7 +6,7 @@
 //! The preview taps the live pipeline, it adds no stage: a copy of one capture set (taken
 //! once), the shared last fused cloud, and each SLM output wrapped to keep its latest frame.
 
-use anyhow::{Context, Result, bail};
+use crate::{Context, Result, bail};
 use glam::DVec3;
 use holorig_cgh::{HologramGeometry, PhaseLut, Reconstructor, field_from_phase_levels};
 use holorig_config::Rig;
@@ -154,7 +154,7 @@ impl Preview {
         let mut recon = Reconstructor::new(&g, 1);
         for (k, latest) in self.latest.iter().enumerate() {
             let frame = latest.lock().ok().and_then(|f| f.clone());
-            let name = crate::rig_run::viewer_name(rig, k);
+            let name = crate::viewer_name(rig, k);
             let Some(frame) = frame else {
                 if slots.get(k).is_some_and(|s| s.active) {
                     lines.push(format!("viewer {k} ({name}): no hologram reached its SLM"));

@@ -2,8 +2,7 @@
 //! installed Azure Kinects, each reopened by serial when it comes back after a hot-plug. (The
 //! synthetic rig is built in `rig_run`: it also renders the backgrounds.)
 
-use crate::devices::HotplugWatcher;
-use anyhow::{Context, bail};
+use crate::{Context, Result, bail};
 use holorig_core::source::RgbdSource;
 use holorig_core::transform::RigidTransform;
 use holorig_k4a::DeviceConfig;
@@ -12,6 +11,7 @@ use holorig_k4a_calibration::{ColorResolution, DepthMode};
 use holorig_k4a_record::{Pacing, RecordedSource, Recording};
 use holorig_pipeline::group::{Offsets, WarmUp};
 use holorig_pipeline::reacquire::{HotplugDispatcher, Reacquiring};
+use holorig_usb::HotplugWatcher;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -54,7 +54,7 @@ pub fn open_recording(
     k: usize,
     pacing: Pacing,
     first: Option<(&Path, (DepthMode, ColorResolution))>,
-) -> anyhow::Result<OpenedRecording> {
+) -> Result<OpenedRecording> {
     let name = path.display();
     let rec = Recording::open_file(path).with_context(|| format!("{name}"))?;
     let info = rec.info();
@@ -102,10 +102,7 @@ pub fn open_recording(
 }
 
 /// The extrinsics file's poses, checked against the rig's camera count.
-pub fn poses(
-    path: &Path,
-    cameras: usize,
-) -> anyhow::Result<holorig_config::extrinsics::Extrinsics> {
+pub fn poses(path: &Path, cameras: usize) -> Result<holorig_config::extrinsics::Extrinsics> {
     let e = holorig_config::extrinsics::Extrinsics::load(path)?;
     if e.cameras.len() != cameras {
         bail!(
@@ -135,11 +132,7 @@ fn offsets(delays: Vec<i64>, fps: f64) -> Offsets {
 }
 
 /// The recordings `files` (camera k = `files[k]`) with the poses of `extrinsics`.
-pub fn recordings(
-    files: &[PathBuf],
-    extrinsics: &Path,
-    pacing: Pacing,
-) -> anyhow::Result<RigSources> {
+pub fn recordings(files: &[PathBuf], extrinsics: &Path, pacing: Pacing) -> Result<RigSources> {
     let e = poses(extrinsics, files.len())?;
     let mut first = None;
     let (mut sources, mut delays, mut names) = (Vec::new(), Vec::new(), Vec::new());
@@ -179,7 +172,7 @@ pub fn recordings(
 pub fn open_devices(
     rig: &RigPlan,
     e: &holorig_config::extrinsics::Extrinsics,
-) -> anyhow::Result<RigSources> {
+) -> Result<RigSources> {
     let n = rig.devices.len();
     if e.cameras.len() != n {
         bail!(

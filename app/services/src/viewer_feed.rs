@@ -41,7 +41,7 @@
 //! [`ViewerFeeds::figures`], the metrics and the end-of-run report.
 
 use crate::control::{SocketFile, ViewerControl};
-use anyhow::{Context, Result};
+use crate::{Context, Result};
 use glam::DVec3;
 use holorig_config::rig::LiveSource;
 use holorig_pipeline::ViewerError;

@@ -7,7 +7,7 @@
 //! `{"error": MESSAGE, "field": WHAT}`. With a token, every request must send
 //! `Authorization: Bearer TOKEN` (401 otherwise).
 
-use anyhow::{Context, Result, bail};
+use crate::{Context, Result, bail};
 use glam::DVec3;
 use holorig_config::rig::Endpoint;
 use holorig_pipeline::{ViewerError, ViewerSlotInfo, ViewerSlots};
@@ -772,14 +772,14 @@ pub(crate) mod tests {
             "[[slms]]\n".repeat(1 + idle)
         );
         let file = holorig_config::Rig::parse(&text, std::path::Path::new("small.toml")).unwrap();
-        let rig = crate::rig_run::sim_rig(&file).unwrap();
+        let rig = holorig_rig::sim_rig(&file).unwrap();
         let mut grouping = holorig_pipeline::group::GroupingConfig::for_rig(
             rig.grouping_offsets_us(),
             rig.config.fps,
         );
         grouping.max_wait = rig.suggested_max_wait();
-        let config = crate::rig_run::pipeline_config(&file, grouping);
-        let geometry = crate::rig_run::slm_geometry(&file);
+        let config = holorig_rig::pipeline_config(&file, grouping);
+        let geometry = holorig_rig::slm_geometry(&file);
         let shown: Vec<holorig_slm::NullOutput> = (0..1 + idle)
             .map(|_| holorig_slm::NullOutput::new(geometry.clone()))
             .collect();

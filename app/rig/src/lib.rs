@@ -1,0 +1,118 @@
+//! The appliance assembled from its rig file: a [`holorig_config::Rig`] turned into sources
+//! (the synthetic rig, recordings or Azure Kinects), the pipeline's configuration, SLM outputs
+//! and fault drills ([`prepare`], [`slm_outputs`], [`inject_faults`]), what changes live on a
+//! reload ([`reload::diff_rig`]), the preview of a run ([`preview`]) and its report to the
+//! operator ([`report`]). `holorig run` and the end-to-end tests call it the same way.
+
+mod assemble;
+mod faults;
+mod outputs;
+pub mod preview;
+pub mod reload;
+pub mod report;
+pub mod sources;
+
+pub use assemble::{
+    DEFAULT_RIG, DEFAULT_RIG_NAME, Prepared, device_config, device_plan, empty_scene_frames, load,
+    pipeline_config, prepare, sim_grouping, sim_rig, viewer_name,
+};
+pub use faults::inject_faults;
+pub use outputs::{gamma_lut, slm_geometry, slm_outputs};
+
+/// Why a rig could not be assembled.
+#[derive(Debug, thiserror::Error)]
+pub enum RigError {
+    /// The rig file does not load: every error, located.
+    #[error("{0}")]
+    File(String),
+    /// A value of the rig file that cannot be used, located where the file sets it.
+    #[error("{0}")]
+    Located(holorig_config::Located),
+    /// The extrinsics file does not load.
+    #[error(transparent)]
+    Extrinsics(#[from] holorig_config::ConfigError),
+    /// The synthetic rig could not be built (its calibration missing or unreadable).
+    #[error(transparent)]
+    Sim(#[from] holorig_sim::rig::RigError),
+    /// A preview picture or cloud could not be written.
+    #[error(transparent)]
+    Image(#[from] holorig_core::image_io::ImageError),
+    /// The preview's cloud could not be written.
+    #[error(transparent)]
+    Ply(#[from] holorig_core::ply::PlyError),
+    /// The preview's reconstruction failed.
+    #[error(transparent)]
+    Cgh(#[from] holorig_cgh::CghError),
+    /// A thread or file call failed.
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    /// A step failed: what it was, and why.
+    #[error("{what}: {source}")]
+    Step {
+        /// What was being done.
+        what: String,
+        /// The cause.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// Refused as it stands.
+    #[error("{0}")]
+    Refused(String),
+}
+
+impl From<holorig_config::Located> for RigError {
+    fn from(l: holorig_config::Located) -> Self {
+        Self::Located(l)
+    }
+}
+
+/// The assembly's result.
+pub type Result<T, E = RigError> = std::result::Result<T, E>;
+
+/// Name the step a fallible call was part of.
+pub(crate) trait Context<T> {
+    /// With a fixed description.
+    fn context(self, what: &str) -> Result<T>;
+    /// With a description made only on failure.
+    fn with_context(self, what: impl FnOnce() -> String) -> Result<T>;
+}
+
+impl<T, E: std::error::Error + Send + Sync + 'static> Context<T> for std::result::Result<T, E> {
+    fn context(self, what: &str) -> Result<T> {
+        self.with_context(|| what.to_string())
+    }
+
+    fn with_context(self, what: impl FnOnce() -> String) -> Result<T> {
+        self.map_err(|e| RigError::Step {
+            what: what(),
+            source: Box::new(e),
+        })
+    }
+}
+
+impl<T> Context<T> for Option<T> {
+    fn context(self, what: &str) -> Result<T> {
+        self.ok_or_else(|| RigError::Refused(what.to_string()))
+    }
+
+    fn with_context(self, what: impl FnOnce() -> String) -> Result<T> {
+        self.ok_or_else(|| RigError::Refused(what()))
+    }
+}
+
+/// Return a [`RigError::Refused`] with a formatted message.
+macro_rules! bail {
+    ($($t:tt)*) => {
+        return Err($crate::RigError::Refused(format!($($t)*)))
+    };
+}
+pub(crate) use bail;
+
+/// A fresh scratch directory of this test process, `name` in its name.
+#[cfg(test)]
+pub(crate) fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("holorig-rig-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch directory");
+    dir
+}
