@@ -15,7 +15,9 @@ use holorig_rig::report::{fused_sets, print_table};
 use holorig_services::systemd::{
     Journal, LogControl, Signals, Watchdog, init_logging_with, notify, watchdog_interval,
 };
-use holorig_services::{ControlServer, MetricsServer, SharedSnapshot, Snapshot, ViewerFeeds};
+use holorig_services::{
+    ControlServer, FeedFigures, MetricsServer, SharedSnapshot, Snapshot, ViewerFeeds,
+};
 use sd_notify::NotifyState;
 use std::io::{IsTerminal, Write};
 use std::net::SocketAddr;
@@ -132,7 +134,7 @@ fn status(r: &PipelineReport, fps: &[f64]) -> String {
     )
 }
 
-pub fn run(args: &RunArgs) -> Result<()> {
+fn check_args(args: &RunArgs) -> Result<()> {
     if !(args.status_interval > 0.0 && args.status_interval.is_finite()) {
         bail!(
             "--status-interval {}: must be a positive number of seconds",
@@ -144,48 +146,21 @@ pub fn run(args: &RunArgs) -> Result<()> {
     {
         bail!("--duration {d}: must be a positive number of seconds");
     }
-    let mut rig = holorig_rig::load(args.config.as_deref())?;
-    let journal = match rig.logging.journald {
-        Journald::Auto => Journal::Auto,
-        Journald::On => Journal::On,
-        Journald::Off => Journal::Off,
-    };
-    let log = init_logging_with(level(rig.logging.level), journal)
-        .map_err(|e| anyhow!("{}", rig.error_at("logging.journald", e)))?;
-    let signals = Signals::install().context("installing the signal handlers")?;
-    notify(&[NotifyState::Status("starting: building the rig")]);
-    tracing::info!("rig file {}: {}", rig.path.display(), rig.summary());
-    let Prepared {
-        sources,
-        extrinsics,
-        config,
-        summary,
-        hotplug,
-        ..
-    } = holorig_rig::prepare(&rig)?;
-    for line in &summary {
-        tracing::info!("{line}");
-        println!("holorig run: {line}");
-    }
-    let mut outs = holorig_rig::slm_outputs(&rig)?;
-    let mut sources = sources;
-    for line in holorig_rig::inject_faults(&rig, &mut sources, &mut outs)? {
-        tracing::warn!("fault armed: {line}");
-    }
-    let mut preview = match args.preview.as_ref().or(rig.preview.dir.as_ref()) {
-        Some(dir) => Some(holorig_rig::preview::Preview::new(dir)?),
-        None => None,
-    };
-    if let Some(p) = &mut preview {
-        outs = p.wrap(outs);
-    }
-    let pipeline = RunningPipeline::start(sources, &extrinsics, outs, &config)?;
-    if let Some(p) = &preview {
-        p.attach(&pipeline);
-    }
-    // Viewer K's feed moves slot K; started before the control endpoint, so that a client that
-    // sees the control socket finds the feeds listening. Stopped (socket files removed) when
-    // run returns.
+    Ok(())
+}
+
+/// The services beside a running pipeline; each stops (sockets removed) when dropped.
+struct Services {
+    feeds: ViewerFeeds,
+    _control: Option<ControlServer>,
+    _metrics: Option<MetricsServer>,
+    snapshot: SharedSnapshot,
+}
+
+/// The viewer feeds, the control endpoint and the metrics server the rig file and the flags
+/// ask for. Viewer K's feed moves slot K; the feeds start before the control endpoint, so that
+/// a client that sees the control socket finds the feeds listening.
+fn start_services(args: &RunArgs, rig: &Rig, pipeline: &RunningPipeline) -> Result<Services> {
     let mut feeds = ViewerFeeds::new(Arc::new(pipeline.viewer_slots()));
     for (k, v) in rig.viewers.iter().enumerate() {
         if let Some(source) = &v.live {
@@ -201,14 +176,12 @@ pub fn run(args: &RunArgs) -> Result<()> {
             );
         }
     }
-    // The control endpoint drives the viewer slots through their own handle; dropped (its
-    // socket file removed) when run returns.
     // `--control` and `--control-token` override `[control]`.
     let control_at = args
         .control
         .clone()
         .or_else(|| rig.control.enabled.then(|| rig.control.listen.clone()));
-    let _control = match &control_at {
+    let control = match &control_at {
         Some(at) => {
             let token = args
                 .control_token
@@ -223,7 +196,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     };
     let snapshot: SharedSnapshot = Arc::new(Mutex::new(Snapshot::default()));
     let metrics_addr = args.metrics_addr.unwrap_or(rig.metrics.listen);
-    let _server = if args.no_metrics || !rig.metrics.enabled {
+    let metrics = if args.no_metrics || !rig.metrics.enabled {
         None
     } else {
         let s = MetricsServer::start(metrics_addr, Arc::clone(&snapshot))
@@ -231,118 +204,104 @@ pub fn run(args: &RunArgs) -> Result<()> {
         tracing::info!(metrics_addr = %s.addr(), "metrics at http://{}/metrics", s.addr());
         Some(s)
     };
-    let terminal = std::io::stderr().is_terminal() && !log.journald;
-    let show = |status_line: bool| !args.no_status && (args.status || (status_line && terminal));
-    let mut live = Live {
-        pipeline: &pipeline,
-        log: &log,
-        status_line: rig.metrics.status_line,
-    };
-    let interval = Duration::from_secs_f64(args.status_interval);
-    let duration = args.duration.map(Duration::from_secs_f64);
-    let started = Instant::now();
-    let mut watchdog = watchdog_interval().map(|i| Watchdog::new(i, started, 0));
-    notify(&[
-        NotifyState::Ready,
-        NotifyState::Status(&status(&pipeline.report(), &[])),
-    ]);
-    tracing::info!(viewers = rig.viewers.len(), "pipeline started");
+    Ok(Services {
+        feeds,
+        _control: control,
+        _metrics: metrics,
+        snapshot,
+    })
+}
 
-    let mut prev: Option<PipelineReport> = None;
-    let mut last_status = started;
-    let mut last_sample = started - Duration::from_secs(1);
-    let mut fps: Vec<f64> = Vec::new();
-    let why = loop {
-        if signals.stop_requested() {
-            break "signal";
+/// The run loop's sampling: every 200 ms the report (watchdog, metrics snapshot), every status
+/// interval the per-stage rates and the status line.
+struct Sampler {
+    interval: Duration,
+    watchdog: Option<Watchdog>,
+    prev: Option<PipelineReport>,
+    last_status: Instant,
+    last_sample: Instant,
+    fps: Vec<f64>,
+}
+
+impl Sampler {
+    fn new(interval: Duration, started: Instant) -> Self {
+        Self {
+            interval,
+            watchdog: watchdog_interval().map(|i| Watchdog::new(i, started, 0)),
+            prev: None,
+            last_status: started,
+            last_sample: started - Duration::from_secs(1),
+            fps: Vec::new(),
         }
-        if duration.is_some_and(|d| started.elapsed() >= d) {
-            break "duration";
-        }
-        if pipeline.is_finished() {
-            break "end of the sources";
-        }
-        if signals.take_reload() {
-            // systemd's notify-reload protocol wants the monotonic time with RELOADING.
-            match NotifyState::monotonic_usec_now() {
-                Ok(now) => notify(&[NotifyState::Reloading, now]),
-                Err(_) => notify(&[NotifyState::Reloading]),
-            }
-            match reload(args, &mut rig, &mut live) {
-                Ok(r) => tracing::info!(
-                    applied = r.applied.len(),
-                    restart = r.restart.len(),
-                    "configuration re-read: applied [{}]; needs a restart to change: [{}]",
-                    r.applied.join("; "),
-                    r.restart.join(", ")
-                ),
-                Err(e) => tracing::warn!("configuration not re-read, the running one stays: {e:#}"),
-            }
-            notify(&[NotifyState::Ready]);
-        }
-        if last_sample.elapsed() >= Duration::from_millis(200) {
-            last_sample = Instant::now();
-            let report = pipeline.report();
-            if let Some(w) = &mut watchdog
-                && w.due(last_sample, fused_sets(&report))
-            {
-                notify(&[NotifyState::Watchdog]);
-            }
-            if last_status.elapsed() >= interval {
-                let dt = last_status.elapsed().as_secs_f64();
-                last_status = Instant::now();
-                fps = report
-                    .stages
-                    .iter()
-                    .map(|s| {
-                        let before = prev
-                            .as_ref()
-                            .and_then(|p| p.stages.iter().find(|q| q.name == s.name))
-                            .map_or(0, |q| q.processed);
-                        s.processed.saturating_sub(before) as f64 / dt
-                    })
-                    .collect();
-                let line = status(&report, &fps);
-                notify(&[NotifyState::Status(&line)]);
-                tracing::debug!("status: {line}");
-                if show(live.status_line) {
-                    eprint!("\r{line}");
-                    let _ = std::io::stderr().flush();
-                }
-                prev = Some(report.clone());
-            }
-            if let Ok(mut s) = snapshot.lock() {
-                s.fps.clone_from(&fps);
-                s.report = Some(report);
-                s.viewer_feeds = feeds.figures();
-            }
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    notify(&[
-        NotifyState::Stopping,
-        NotifyState::Status(&format!("stopping ({why})")),
-    ]);
-    tracing::info!(reason = why, "stopping");
-    let status_line = live.status_line;
-    let written = match &preview {
-        Some(p) => Some(
-            p.write(&rig, &pipeline, &config.hologram.luts)
-                .with_context(|| format!("preview in {}", p.dir().display()))?,
-        ),
-        None => None,
-    };
-    // Every stage thread is joined, so every output has been dropped (files flushed, closed).
-    let report = pipeline.stop()?;
-    drop(hotplug);
-    if show(status_line) {
-        eprintln!();
     }
-    println!(
-        "holorig run: stopped after {:.1} s ({why})",
-        report.elapsed_s
-    );
-    print_table(&report);
+
+    /// One turn of the loop: `show` says whether the status line goes to stderr.
+    fn tick(&mut self, pipeline: &RunningPipeline, services: &Services, show: bool) {
+        if self.last_sample.elapsed() < Duration::from_millis(200) {
+            return;
+        }
+        self.last_sample = Instant::now();
+        let report = pipeline.report();
+        if let Some(w) = &mut self.watchdog
+            && w.due(self.last_sample, fused_sets(&report))
+        {
+            notify(&[NotifyState::Watchdog]);
+        }
+        if self.last_status.elapsed() >= self.interval {
+            let dt = self.last_status.elapsed().as_secs_f64();
+            self.last_status = Instant::now();
+            let prev = self.prev.as_ref();
+            self.fps = report
+                .stages
+                .iter()
+                .map(|s| {
+                    let before = prev
+                        .and_then(|p| p.stages.iter().find(|q| q.name == s.name))
+                        .map_or(0, |q| q.processed);
+                    s.processed.saturating_sub(before) as f64 / dt
+                })
+                .collect();
+            let line = status(&report, &self.fps);
+            notify(&[NotifyState::Status(&line)]);
+            tracing::debug!("status: {line}");
+            if show {
+                eprint!("\r{line}");
+                let _ = std::io::stderr().flush();
+            }
+            self.prev = Some(report.clone());
+        }
+        if let Ok(mut s) = services.snapshot.lock() {
+            s.fps.clone_from(&self.fps);
+            s.report = Some(report);
+            s.viewer_feeds = services.feeds.figures();
+        }
+    }
+}
+
+/// Apply a SIGHUP: re-read the rig file, say what changed, tell systemd.
+fn on_reload(args: &RunArgs, rig: &mut Rig, live: &mut Live<'_>) {
+    // systemd's notify-reload protocol wants the monotonic time with RELOADING.
+    match NotifyState::monotonic_usec_now() {
+        Ok(now) => notify(&[NotifyState::Reloading, now]),
+        Err(_) => notify(&[NotifyState::Reloading]),
+    }
+    match reload(args, rig, live) {
+        Ok(r) => tracing::info!(
+            applied = r.applied.len(),
+            restart = r.restart.len(),
+            "configuration re-read: applied [{}]; needs a restart to change: [{}]",
+            r.applied.join("; "),
+            r.restart.join(", ")
+        ),
+        Err(e) => tracing::warn!("configuration not re-read, the running one stays: {e:#}"),
+    }
+    notify(&[NotifyState::Ready]);
+}
+
+/// The closing report on stdout: the per-stage table, the clock and reacquisitions of real
+/// cameras, the feeds, and what the preview wrote.
+fn print_end(rig: &Rig, report: &PipelineReport, feeds: &[FeedFigures], preview: &[String]) {
+    print_table(report);
     if rig.source.kind != holorig_config::rig::SourceKind::Sim {
         match &report.clock {
             Some(Ok(c)) => {
@@ -353,9 +312,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         }
         println!("cameras reacquired after a loss: {:?}", report.reacquired);
     }
-    let figures = feeds.figures();
-    drop(feeds);
-    for f in &figures {
+    for f in feeds {
         println!(
             "viewer feed {} ({}): {} applied, {} rejected, {} ignored{}",
             f.viewer,
@@ -367,12 +324,112 @@ pub fn run(args: &RunArgs) -> Result<()> {
                 .map_or(String::new(), |a| format!(", last update {a:.1} s ago"))
         );
     }
-    if let (Some(p), Some(w)) = (&preview, &written) {
-        println!("preview in {}:", p.dir().display());
-        for line in &w.lines {
-            println!("  {line}");
-        }
+    for line in preview {
+        println!("{line}");
     }
+}
+
+pub fn run(args: &RunArgs) -> Result<()> {
+    check_args(args)?;
+    let mut rig = holorig_rig::load(args.config.as_deref())?;
+    let journal = match rig.logging.journald {
+        Journald::Auto => Journal::Auto,
+        Journald::On => Journal::On,
+        Journald::Off => Journal::Off,
+    };
+    let log = init_logging_with(level(rig.logging.level), journal)
+        .map_err(|e| anyhow!("{}", rig.error_at("logging.journald", e)))?;
+    let signals = Signals::install().context("installing the signal handlers")?;
+    notify(&[NotifyState::Status("starting: building the rig")]);
+    tracing::info!("rig file {}: {}", rig.path.display(), rig.summary());
+    let Prepared {
+        mut sources,
+        extrinsics,
+        config,
+        summary,
+        hotplug,
+    } = holorig_rig::prepare(&rig)?;
+    for line in &summary {
+        tracing::info!("{line}");
+        println!("holorig run: {line}");
+    }
+    let mut outs = holorig_rig::slm_outputs(&rig)?;
+    for line in holorig_rig::inject_faults(&rig, &mut sources, &mut outs)? {
+        tracing::warn!("fault armed: {line}");
+    }
+    let mut preview = match args.preview.as_ref().or(rig.preview.dir.as_ref()) {
+        Some(dir) => Some(holorig_rig::preview::Preview::new(dir)?),
+        None => None,
+    };
+    if let Some(p) = &mut preview {
+        outs = p.wrap(outs);
+    }
+    let pipeline = RunningPipeline::start(sources, &extrinsics, outs, &config)?;
+    if let Some(p) = &preview {
+        p.attach(&pipeline);
+    }
+    let services = start_services(args, &rig, &pipeline)?;
+    let terminal = std::io::stderr().is_terminal() && !log.journald;
+    let show = |status_line: bool| !args.no_status && (args.status || (status_line && terminal));
+    let mut live = Live {
+        pipeline: &pipeline,
+        log: &log,
+        status_line: rig.metrics.status_line,
+    };
+    let duration = args.duration.map(Duration::from_secs_f64);
+    let started = Instant::now();
+    let mut sampler = Sampler::new(Duration::from_secs_f64(args.status_interval), started);
+    notify(&[
+        NotifyState::Ready,
+        NotifyState::Status(&status(&pipeline.report(), &[])),
+    ]);
+    tracing::info!(viewers = rig.viewers.len(), "pipeline started");
+    let why = loop {
+        if signals.stop_requested() {
+            break "signal";
+        }
+        if duration.is_some_and(|d| started.elapsed() >= d) {
+            break "duration";
+        }
+        if pipeline.is_finished() {
+            break "end of the sources";
+        }
+        if signals.take_reload() {
+            on_reload(args, &mut rig, &mut live);
+        }
+        sampler.tick(&pipeline, &services, show(live.status_line));
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    notify(&[
+        NotifyState::Stopping,
+        NotifyState::Status(&format!("stopping ({why})")),
+    ]);
+    tracing::info!(reason = why, "stopping");
+    let status_line = live.status_line;
+    let mut written = Vec::new();
+    if let Some(p) = &preview {
+        let w = p
+            .write(&rig, &pipeline, &config.hologram.luts)
+            .with_context(|| format!("preview in {}", p.dir().display()))?;
+        written.push(format!("preview in {}:", p.dir().display()));
+        written.extend(w.lines.iter().map(|l| format!("  {l}")));
+    }
+    // Every stage thread is joined, so every output has been dropped (files flushed, closed).
+    let report = pipeline.stop()?;
+    drop(hotplug);
+    if show(status_line) {
+        eprintln!();
+    }
+    println!(
+        "holorig run: stopped after {:.1} s ({why})",
+        report.elapsed_s
+    );
+    let Services {
+        feeds, snapshot, ..
+    } = services;
+    let figures = feeds.figures();
+    drop(feeds);
+    print_end(&rig, &report, &figures, &written);
     if let Ok(mut s) = snapshot.lock() {
         s.report = Some(report);
         s.viewer_feeds = figures;

@@ -154,7 +154,7 @@ pub fn sim_rig(rig: &Rig) -> Result<SimRig> {
         ..RigConfig::default()
     };
     let Some(path) = &s.mesh else {
-        return SimRig::standard(config).context("building the synthetic rig");
+        return Ok(SimRig::standard(config).context("building the synthetic rig")?);
     };
     let data = read_ply_file(path).map_err(|e| at(rig, "source.sim.mesh", e.to_string()))?;
     if data.faces.is_empty() {
@@ -169,7 +169,7 @@ pub fn sim_rig(rig: &Rig) -> Result<SimRig> {
     }
     let scene = Scene::from_ply(&data, s.mesh_scale, Motion::default());
     let raw = holorig_sim::rig::load_default_calibration()?;
-    SimRig::new(config, scene, &raw).context("building the synthetic rig")
+    Ok(SimRig::new(config, scene, &raw).context("building the synthetic rig")?)
 }
 
 /// `frames` depth frames of the empty room per camera of `rig` (none when 0), rendered in

@@ -47,14 +47,8 @@ pub enum RigError {
     #[error(transparent)]
     Io(#[from] std::io::Error),
     /// A step failed: what it was, and why.
-    #[error("{what}: {source}")]
-    Step {
-        /// What was being done.
-        what: String,
-        /// The cause.
-        #[source]
-        source: Box<dyn std::error::Error + Send + Sync>,
-    },
+    #[error(transparent)]
+    Step(#[from] holorig_core::step::StepError),
     /// Refused as it stands.
     #[error("{0}")]
     Refused(String),
@@ -69,36 +63,7 @@ impl From<holorig_config::Located> for RigError {
 /// The assembly's result.
 pub type Result<T, E = RigError> = std::result::Result<T, E>;
 
-/// Name the step a fallible call was part of.
-pub(crate) trait Context<T> {
-    /// With a fixed description.
-    fn context(self, what: &str) -> Result<T>;
-    /// With a description made only on failure.
-    fn with_context(self, what: impl FnOnce() -> String) -> Result<T>;
-}
-
-impl<T, E: std::error::Error + Send + Sync + 'static> Context<T> for std::result::Result<T, E> {
-    fn context(self, what: &str) -> Result<T> {
-        self.with_context(|| what.to_string())
-    }
-
-    fn with_context(self, what: impl FnOnce() -> String) -> Result<T> {
-        self.map_err(|e| RigError::Step {
-            what: what(),
-            source: Box::new(e),
-        })
-    }
-}
-
-impl<T> Context<T> for Option<T> {
-    fn context(self, what: &str) -> Result<T> {
-        self.ok_or_else(|| RigError::Refused(what.to_string()))
-    }
-
-    fn with_context(self, what: impl FnOnce() -> String) -> Result<T> {
-        self.ok_or_else(|| RigError::Refused(what()))
-    }
-}
+pub(crate) use holorig_core::step::Context;
 
 /// Return a [`RigError::Refused`] with a formatted message.
 macro_rules! bail {

@@ -20,6 +20,7 @@ pub mod pool;
 pub mod rng;
 pub mod slm;
 pub mod source;
+pub mod step;
 pub mod transform;
 
 pub use camera::{CameraCalibration, DeviceCalibration, DistortionModel, Intrinsics};

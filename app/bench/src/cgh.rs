@@ -1,9 +1,9 @@
 //! `holorig bench cgh`: every CGH method (and every skip) on the standard workloads, timed
 //! against its error in the same run, with this machine's complex GEMM rate for scale.
 
-use super::plot::{Curve, plot_time_vs_error};
-use super::workload;
-use anyhow::{Context, Result};
+use crate::Result;
+use crate::plot::{Curve, plot_time_vs_error};
+use crate::workload;
 use holorig_cgh::{
     ALayout, CghPoint, Complex32, Complex64, FresnelCgh, GemmCgh, HologramGeometry, LayerCgh,
     LayerParams, Model, OcclusionCull, Reconstructor, WrpCgh, WrpParams, Zone, matmul,
@@ -11,6 +11,7 @@ use holorig_cgh::{
 };
 use holorig_cgh_gpu::{Gpu, GpuCgh, GpuWrp, measure_f32_flops};
 use holorig_core::rng::Rng;
+use holorig_core::step::Context;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -213,7 +214,7 @@ fn run_method(
                 0
             }
             Method::GpuFast | Method::GpuBatch | Method::GpuWrp(_) => {
-                anyhow::bail!("{} needs --gpu", method.name())
+                crate::bail!("{} needs --gpu", method.name())
             }
         },
         None,

@@ -2,7 +2,7 @@
 //! a noise-textured box standing on the floor once; each camera's depth becomes a cropped cloud
 //! with normals for point-to-plane ICP, and its colour image feeds the feature-match start.
 
-use anyhow::{Context, Result};
+use crate::Result;
 use glam::{DMat3, DVec3};
 use holorig_calib::Pose;
 use holorig_calib::icp::{self, Cloud, IcpConfig, IcpSolution};
@@ -14,6 +14,7 @@ use holorig_charuco::texture::{centred_pose, noise_box};
 use holorig_charuco::{DepthLifter, GreyImage};
 use holorig_core::capture::Capture;
 use holorig_core::rng::Rng;
+use holorig_core::step::Context;
 use holorig_fusion::normals::{GridNormalConfig, GridNormalScratch, grid_normals};
 use holorig_fusion::unproject::unproject;
 use holorig_fusion::{CameraFrame, CameraModel, Status};
@@ -219,7 +220,7 @@ pub fn markerless_start(r: &Rendered, features: i32) -> Result<(Vec<Pose>, Vec<P
             lifter: &r.lifter,
         })
         .collect();
-    anyhow::ensure!(
+    crate::ensure!(
         views.len() == r.truth.len(),
         "the markerless start needs the rig rendered with colour"
     );

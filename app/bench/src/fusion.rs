@@ -3,10 +3,11 @@
 //! out, what preprocessing removed against the ground truth, normal errors of both normal
 //! methods, and density uniformity before and after regularisation.
 
-use anyhow::{Context, Result};
+use crate::Result;
 use glam::{DVec3, Vec3};
 use holorig_core::capture::Capture;
 use holorig_core::capture::DepthImage;
+use holorig_core::step::Context;
 use holorig_fusion::density::{DensityScratch, density};
 use holorig_fusion::fusion::NormalMethod;
 use holorig_fusion::integrate::WorldCloud;
@@ -495,7 +496,7 @@ fn write_outputs(args: &Args, cases: &[Case]) -> Result<()> {
         "normal_error_deg_paper": noisy.normal_error_paper_deg,
         "cases": cases.iter().map(case_json).collect::<Vec<_>>(),
     });
-    super::write_outputs(
+    crate::write_outputs(
         &args.out,
         &[
             ("fusion.md", md),

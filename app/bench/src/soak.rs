@@ -4,9 +4,10 @@
 //! The reference is the run's own first window after the warm-up: the last window's memory
 //! and p99 latency are reported as ratios to it.
 
-use anyhow::{Context, Result, anyhow, bail};
+use crate::{Result, bail};
 use holorig_config::Rig;
 use holorig_core::slm::SlmOutput;
+use holorig_core::step::Context;
 use holorig_pipeline::metrics::HistogramSnapshot;
 use holorig_pipeline::runtime::StageReport;
 use holorig_pipeline::{PipelineReport, RunningPipeline};
@@ -239,7 +240,7 @@ pub fn run(args: &Args) -> Result<()> {
         );
     }
     let file = Rig::parse(&text, std::path::Path::new("bench soak"))
-        .map_err(|e| anyhow!("the soak's rig: {e}"))?;
+        .map_err(|e| crate::BenchError::Refused(format!("the soak's rig: {e}")))?;
     let rig = SimRig::standard(RigConfig {
         seed: args.seed,
         pacing: Pacing::RealTime,
@@ -447,7 +448,7 @@ pub fn run(args: &Args) -> Result<()> {
         "pools_at_warmup": [pools_at_warmup.0, pools_at_warmup.1, pools_at_warmup.2],
         "pools_at_end": [pools_at_end.0, pools_at_end.1, pools_at_end.2],
     });
-    super::write_outputs(
+    crate::write_outputs(
         &args.out,
         &[
             ("soak.md", md),

@@ -1,13 +1,14 @@
 //! The standard CGH workload: the synthetic person, fused from the eight-camera rig without
 //! noise, resampled to N points and mapped into a viewer's hologram frame.
 
-use anyhow::{Context, Result};
+use crate::Result;
 use glam::{DVec3, Vec3};
 use holorig_cgh::{CghPoint, HologramGeometry};
 use holorig_core::capture::Capture;
 use holorig_core::cloud::PointCloud;
 use holorig_core::pool::Pool;
 use holorig_core::rng::Rng;
+use holorig_core::step::Context;
 use holorig_fusion::PrepConfig;
 use holorig_pipeline::fuse::{CameraModel, FusedCloud, Fuser, FusionConfig};
 use holorig_pipeline::group::CaptureSet;

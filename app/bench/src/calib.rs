@@ -4,15 +4,16 @@
 //! per solve and iterations; and the markerless solvers (point-to-plane ICP, the feature-match
 //! start) on the same cameras rendered filming a textured box (see `calib_scene`).
 
-use super::calib_scene;
-use super::plot::{Curve, plot_labelled};
+use crate::calib_scene;
+use crate::plot::{Curve, plot_labelled};
 
-use anyhow::{Context, Result};
+use crate::Result;
 use holorig_calib::eval::{PointError, held_out_pairs, held_out_truth, pose_errors, split};
 use holorig_calib::joint::{self, JointConfig};
 use holorig_calib::paper_gd::{self, PaperGdConfig};
 use holorig_calib::synthetic::{SyntheticConfig, SyntheticData, generate, standard_rig};
 use holorig_calib::{Observation, Pose, ProblemConfig, Solution, kabsch};
+use holorig_core::step::Context;
 use serde_json::json;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -143,7 +144,7 @@ fn score(
     ]
     .iter()
     .all(|v| v.is_finite());
-    anyhow::ensure!(finite, "{solver}: a non-finite error or time");
+    crate::ensure!(finite, "{solver}: a non-finite error or time");
     Ok(row)
 }
 
@@ -238,7 +239,7 @@ fn scene_rows(
     // The same cameras without the depth biases, and without any noise: depth only.
     let unbiased = calib_scene::render(points, calib_scene::unbiased_noise(), false)?;
     let noise_free = calib_scene::render(points, holorig_sim::DepthNoise::none(), false)?;
-    anyhow::ensure!(
+    crate::ensure!(
         scene
             .truth
             .iter()
@@ -518,7 +519,7 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row]) -> Result<()> 
         "TIME PER SOLVE (S)",
         "HELD-OUT ERROR (MM)",
     )?;
-    super::write_outputs(
+    crate::write_outputs(
         &args.out,
         &[
             ("calib.md", md),

@@ -3,12 +3,13 @@
 //! points that came and went), and an unchanged scene; ms and point-pixels per frame, and the
 //! incremental field's error against a full recompute (f32) and the f64 reference.
 
-use anyhow::{Context, Result};
+use crate::Result;
 use holorig_cgh::{
     CghPoint, Complex32, Complex64, FresnelCgh, HologramGeometry, IncrementalConfig,
     IncrementalField, Model, UpdateKind, Zone, reference_at,
 };
 use holorig_core::rng::Rng;
+use holorig_core::step::Context;
 use serde_json::json;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -231,7 +232,7 @@ fn errors(args: &Args, scene: &Scene) -> Result<(Vec<FrameError>, f64, f64)> {
 /// Run the benchmark, print the table and write incremental.md, incremental.csv and
 /// summary.json into `args.out`.
 pub fn run(args: &Args) -> Result<()> {
-    anyhow::ensure!(
+    crate::ensure!(
         args.frames > 0 && args.runs > 0,
         "frames and runs must be > 0"
     );
@@ -359,7 +360,7 @@ pub fn run(args: &Args) -> Result<()> {
         "incremental_rel_l2_vs_reference": inc_vs_ref,
         "full_rel_l2_vs_reference": full_vs_ref,
     });
-    super::write_outputs(
+    crate::write_outputs(
         &args.out,
         &[
             ("incremental.md", md),

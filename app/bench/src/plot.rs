@@ -1,7 +1,7 @@
 //! A small log-log plot of run time against error, drawn pixel by pixel (with a built-in 5x7
 //! font, so that no font file is needed), saved as PNG.
 
-use anyhow::Result;
+use crate::Result;
 use holorig_core::image_io::write_rgb8;
 use std::path::Path;
 
