@@ -21,7 +21,7 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 /// The most cameras a rig may have (the Azure Kinect's wired-sync chain limit).
-pub const MAX_CAMERAS: usize = 9;
+pub use holorig_core::source::MAX_CAMERAS;
 
 /// The synthetic rig's depth noise.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]

@@ -12,6 +12,7 @@
 //!
 //! Seeded and deterministic: the same seed gives the same bytes, whatever the thread timing.
 
+pub mod calib_target;
 pub mod device;
 pub mod faults;
 pub mod geometry;

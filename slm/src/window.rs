@@ -769,3 +769,11 @@ impl SlmOutput for WindowOutput {
         self.show()
     }
 }
+
+impl holorig_gpu::TextureDisplay for WindowOutput {
+    type Error = SlmError;
+
+    fn present_textures(&mut self, planes: &[wgpu::Texture]) -> Result<(), SlmError> {
+        WindowOutput::present_textures(self, planes)
+    }
+}

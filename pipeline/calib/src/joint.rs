@@ -149,7 +149,7 @@ pub struct PointNoise {
 impl PointNoise {
     /// The sim's Azure Kinect model (NFOV unbinned) with 0.2 px corner noise at fx = 504 px.
     pub fn azure_kinect() -> Self {
-        let n = holorig_sim::DepthNoise::kinect();
+        let n = holorig_core::noise::DepthNoise::kinect();
         Self {
             sigma_base_m: n.sigma_base_m,
             sigma_quadratic_per_m: n.sigma_quadratic_per_m,

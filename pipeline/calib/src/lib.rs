@@ -13,7 +13,8 @@
 //!   start from putative 3D-3D matches with many outliers.
 //!
 //! [`eval`] splits observations into fit and held-out sets and measures a solution;
-//! [`synthetic`] makes observations of the standard synthetic rig with ground truth.
+//! `holorig_sim::calib_target` makes observations of the standard synthetic rig with ground
+//! truth for it.
 
 pub mod eval;
 pub mod icp;
@@ -23,7 +24,6 @@ mod linalg;
 pub mod paper_gd;
 pub mod problem;
 pub mod ransac;
-pub mod synthetic;
 
 use glam::DVec3;
 pub use holorig_core::transform::RigidTransform;

@@ -4,9 +4,9 @@
 use holorig_calib::eval::{held_out_truth, pose_errors, split};
 use holorig_calib::joint::{self, JointConfig};
 use holorig_calib::paper_gd::{self, PaperGdConfig};
-use holorig_calib::synthetic::{SyntheticConfig, SyntheticData, generate, standard_rig};
 use holorig_calib::{Problem, ProblemConfig, Solution, Status, kabsch};
 use holorig_sim::DepthNoise;
+use holorig_sim::calib_target::{SyntheticConfig, SyntheticData, generate, standard_rig};
 
 fn data(outliers: f64, noise: DepthNoise) -> SyntheticData {
     let lateral_sigma_px = if noise == DepthNoise::none() {

@@ -6,9 +6,9 @@ use holorig_calib::icp::{Cloud, IcpConfig, point_to_plane};
 use holorig_calib::joint::{self, JointConfig};
 use holorig_calib::kabsch::fit;
 use holorig_calib::ransac::{RansacConfig, ransac};
-use holorig_calib::synthetic::{SyntheticConfig, generate, standard_rig};
 use holorig_calib::{CalibError, Observation, Pose, Problem, ProblemConfig, Status, kabsch};
 use holorig_core::rng::Rng;
+use holorig_sim::calib_target::{SyntheticConfig, generate, standard_rig};
 
 fn pose(axis: DVec3, deg: f64, t: DVec3) -> Pose {
     Pose {

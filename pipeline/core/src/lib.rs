@@ -14,6 +14,7 @@ pub mod cloud;
 pub mod color;
 pub mod cuboid;
 pub mod image_io;
+pub mod noise;
 pub mod pixel;
 pub mod ply;
 pub mod pool;

@@ -4,6 +4,10 @@ use crate::camera::DeviceCalibration;
 use crate::capture::Capture;
 use std::time::Duration;
 
+/// The most cameras a rig has: the Azure Kinect's wired-sync chain (a master and eight
+/// subordinates). The rig file, the grouping and the fusion all hold to it.
+pub const MAX_CAMERAS: usize = 9;
+
 /// Why a source could not deliver.
 #[derive(Debug, thiserror::Error)]
 pub enum SourceError {

@@ -1,7 +1,8 @@
 //! holorig-display-gpu: holograms computed on the GPU and shown by SLM windows drawing with the
 //! same GPU, with no round trip through host memory.
 //!
-//! [`GpuHologramDisplay`] opens one window per viewer on one [`Gpu`] and runs the GPU CGH
+//! [`GpuHologramDisplay`] drives one display per viewer (any [`TextureDisplay`] on the same
+//! [`Gpu`]: an SLM window of holorig-slm) and runs the GPU CGH
 //! (holorig-cgh-gpu) on that GPU's device: per frame, the Fresnel field of every viewer at every
 //! wavelength in one dispatch, the phase-only encoding through each wavelength's [`PhaseLut`] on
 //! the GPU, the levels copied buffer-to-texture into plane textures and those presented by the
@@ -11,9 +12,9 @@
 
 use holorig_cgh::{CghPoint, HologramGeometry, PhaseLut, Zone};
 use holorig_cgh_gpu::{GpuCgh, GpuError, GpuStats};
-use holorig_core::slm::{SlmError, SlmGeometry};
+use holorig_core::slm::SlmGeometry;
 use holorig_gpu::Gpu;
-use holorig_slm::window::{WindowConfig, WindowError, WindowOutput};
+use holorig_gpu::TextureDisplay;
 
 /// Why the display could not open or show a frame.
 #[derive(Debug, thiserror::Error)]
@@ -21,14 +22,6 @@ pub enum DisplayError {
     /// The configuration does not fit (counts of windows, LUTs, wavelengths).
     #[error("GPU hologram display: {0}")]
     Config(String),
-    /// Window `index` (viewer `index`) could not open.
-    #[error("GPU hologram display: window {index}: {source}")]
-    Window {
-        /// Index of the window (its viewer).
-        index: usize,
-        /// What the window said.
-        source: WindowError,
-    },
     /// The GPU CGH failed (bad points are named by view and index).
     #[error("GPU hologram display: {0}")]
     Cgh(#[from] GpuError),
@@ -38,14 +31,14 @@ pub enum DisplayError {
         /// Index of the window (its viewer).
         index: usize,
         /// What the window said.
-        source: SlmError,
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
 }
 
-/// One SLM window per viewer and the GPU CGH, all on one GPU (see the module docs).
-pub struct GpuHologramDisplay {
+/// One display per viewer and the GPU CGH, all on one GPU (see the module docs).
+pub struct GpuHologramDisplay<D: TextureDisplay> {
     cgh: GpuCgh,
-    windows: Vec<WindowOutput>,
+    windows: Vec<D>,
     /// One R8Unorm plane per wavelength, the SLM's size, reused for every window in turn.
     planes: Vec<wgpu::Texture>,
     geom: HologramGeometry,
@@ -54,7 +47,7 @@ pub struct GpuHologramDisplay {
     zone: Zone,
 }
 
-impl std::fmt::Debug for GpuHologramDisplay {
+impl<D: TextureDisplay> std::fmt::Debug for GpuHologramDisplay<D> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("GpuHologramDisplay")
             .field("windows", &self.windows.len())
@@ -64,18 +57,18 @@ impl std::fmt::Debug for GpuHologramDisplay {
     }
 }
 
-impl GpuHologramDisplay {
-    /// Opens `windows` (one per viewer, in viewer order) with `geometry` (the SLM: size, pitch in
-    /// metres, the wavelengths in metres, 8-bit) drawing with `gpu`, and builds the CGH on the same
-    /// device. `luts[c]` encodes wavelength c's phase into grey levels on the GPU; the windows'
-    /// own LUTs (`WindowConfig::luts`) apply after it, so leave those empty (identity) unless the
-    /// SLM needs a second table. `zone` is the CGH's per-point zone.
+impl<D: TextureDisplay> GpuHologramDisplay<D> {
+    /// Drives `windows` (one per viewer, in viewer order, opened on `gpu` with `geometry`: the
+    /// SLM's size, pitch in metres, wavelengths in metres, 8-bit) and builds the CGH on the same
+    /// device. `luts[c]` encodes wavelength c's phase into grey levels on the GPU; a window's own
+    /// LUTs apply after it, so leave those empty (identity) unless the SLM needs a second table.
+    /// `zone` is the CGH's per-point zone.
     ///
-    /// Errors: no windows, or not one LUT per wavelength ([`DisplayError::Config`]); a window
-    /// that does not open ([`DisplayError::Window`]); the CGH's shaders refused.
+    /// Errors: no windows, or not one LUT per wavelength ([`DisplayError::Config`]); the CGH's
+    /// shaders refused.
     pub fn open(
         gpu: &Gpu,
-        windows: Vec<WindowConfig>,
+        windows: Vec<D>,
         geometry: SlmGeometry,
         luts: Vec<PhaseLut>,
         zone: Zone,
@@ -96,14 +89,6 @@ impl GpuHologramDisplay {
             pitch_m: geometry.pixel_pitch_m,
         };
         let wavelengths_m = geometry.wavelengths_m.clone();
-        let windows = windows
-            .into_iter()
-            .enumerate()
-            .map(|(index, config)| {
-                WindowOutput::open_on(gpu.clone(), config, geometry.clone())
-                    .map_err(|source| DisplayError::Window { index, source })
-            })
-            .collect::<Result<Vec<_>, _>>()?;
         let cgh = GpuCgh::new(&gpu.device, &gpu.queue)?;
         let planes = (0..n)
             .map(|_| {
@@ -163,7 +148,10 @@ impl GpuHologramDisplay {
             // levels when the window copies them; the next viewer's copies queue behind that.
             window
                 .present_textures(&self.planes)
-                .map_err(|source| DisplayError::Present { index, source })?;
+                .map_err(|source| DisplayError::Present {
+                    index,
+                    source: Box::new(source),
+                })?;
         }
         Ok(stats)
     }
@@ -174,7 +162,7 @@ impl GpuHologramDisplay {
     }
 
     /// The windows, in viewer order.
-    pub fn windows(&self) -> &[WindowOutput] {
+    pub fn windows(&self) -> &[D] {
         &self.windows
     }
 }

@@ -14,7 +14,9 @@ use holorig_core::Rng;
 use holorig_core::slm::{SlmError, SlmGeometry};
 use holorig_display_gpu::{DisplayError, GpuHologramDisplay};
 use holorig_gpu::Gpu;
-use holorig_slm::window::{ColourSequential, LaserSwitch, MonitorSelector, WindowConfig};
+use holorig_slm::window::{
+    ColourSequential, LaserSwitch, MonitorSelector, WindowConfig, WindowOutput,
+};
 use holorig_slm_testing::{Capture, Xvfb};
 use std::sync::{Arc, Mutex};
 
@@ -40,6 +42,21 @@ fn slm(wavelengths_m: Vec<f64>) -> SlmGeometry {
         wavelengths_m,
         bit_depth: 8,
     }
+}
+
+/// The windows of `configs` opened on `gpu`, driven by a GPU hologram display.
+fn open_display(
+    gpu: &Gpu,
+    configs: Vec<WindowConfig>,
+    geometry: SlmGeometry,
+    luts: Vec<PhaseLut>,
+    zone: Zone,
+) -> Result<GpuHologramDisplay<WindowOutput>, DisplayError> {
+    let windows = configs
+        .into_iter()
+        .map(|c| WindowOutput::open_on(gpu.clone(), c, geometry.clone()).expect("a window opens"))
+        .collect();
+    GpuHologramDisplay::open(gpu, windows, geometry, luts, zone)
 }
 
 fn window(colour_sequential: Option<ColourSequential>) -> WindowConfig {
@@ -150,8 +167,8 @@ fn the_gpu_hologram_reaches_the_window_exact_and_matches_the_cpu() {
     let _display = DisplayGuard;
     let capture = Capture::new(&xvfb.display);
 
-    // Refused before any window opens.
-    let e = GpuHologramDisplay::open(
+    // Refused by the display (the window opened for it closes again).
+    let e = open_display(
         &gpu,
         vec![window(None)],
         slm(vec![532e-9]),
@@ -160,14 +177,14 @@ fn the_gpu_hologram_reaches_the_window_exact_and_matches_the_cpu() {
     )
     .expect_err("two LUTs, one wavelength");
     assert!(matches!(e, DisplayError::Config(_)), "{e}");
-    let e = GpuHologramDisplay::open(&gpu, Vec::new(), slm(vec![532e-9]), luts(1), Zone::Nyquist)
+    let e = open_display(&gpu, Vec::new(), slm(vec![532e-9]), luts(1), Zone::Nyquist)
         .expect_err("no windows");
     assert!(e.to_string().contains("no windows"), "{e}");
 
     // One wavelength, one viewer.
     let points = cloud(11, 500);
     let lut = luts(1);
-    let mut display = GpuHologramDisplay::open(
+    let mut display = open_display(
         &gpu,
         vec![window(None)],
         slm(vec![532e-9]),
@@ -205,7 +222,7 @@ fn the_gpu_hologram_reaches_the_window_exact_and_matches_the_cpu() {
 
     // Two viewers, one batch: window k shows viewer k's hologram. Both windows cover the one
     // monitor and the later one is on top, so the screen shows viewer 1's levels, not viewer 0's.
-    let mut display = GpuHologramDisplay::open(
+    let mut display = open_display(
         &gpu,
         vec![window(None), window(None)],
         slm(vec![532e-9]),
@@ -236,7 +253,7 @@ fn the_gpu_hologram_reaches_the_window_exact_and_matches_the_cpu() {
         problems: Arc::clone(&problems),
     };
     let luts = luts(3);
-    let mut display = GpuHologramDisplay::open(
+    let mut display = open_display(
         &gpu,
         vec![window(Some(ColourSequential {
             laser_switch: Box::new(recorder),

@@ -56,8 +56,8 @@ impl Default for IlluminationSchedule {
     }
 }
 
-/// Most cameras one fusion takes (a rig has up to 9; camera indices are stored as `u8`).
-pub const MAX_CAMERAS: usize = 32;
+/// Most cameras one fusion takes: the rig's limit (camera indices are stored as `u8`).
+pub use holorig_core::source::MAX_CAMERAS;
 
 /// Fusion parameters (metres).
 #[derive(Clone, Debug, PartialEq)]

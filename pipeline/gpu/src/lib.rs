@@ -128,6 +128,18 @@ impl Gpu {
     }
 }
 
+/// A display that shows frames copied from textures on its own GPU (an SLM window on the same
+/// adapter): whoever computes the frame on the GPU hands the textures over and nothing goes
+/// through host memory.
+pub trait TextureDisplay {
+    /// Why a frame could not be shown.
+    type Error: std::error::Error + Send + Sync + 'static;
+
+    /// Show one frame: `planes` are `R8Unorm` textures of the display's size with
+    /// `COPY_SRC`, one per wavelength in the display's order, on the display's GPU.
+    fn present_textures(&mut self, planes: &[wgpu::Texture]) -> Result<(), Self::Error>;
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -2,12 +2,12 @@
 //! its corners as each camera's depth camera would measure them (Kinect-like noise), a fraction
 //! of wrong correspondences, and the ground truth.
 
-use crate::{CalibError, Observation, Pose};
+use crate::noise::{DepthNoise, DeviceBias};
+use crate::{RigConfig, SimRig};
 use glam::DVec3;
+use holorig_calib::{CalibError, Observation, Pose};
 use holorig_core::camera::Intrinsics;
 use holorig_core::rng::Rng;
-use holorig_sim::noise::{DepthNoise, DeviceBias};
-use holorig_sim::{RigConfig, SimRig};
 
 /// The calibration target: an axis-aligned box with a grid of ChArUco corners on each face.
 #[derive(Clone, Debug, PartialEq)]
@@ -134,7 +134,7 @@ impl SyntheticData {
 
 /// Poses and depth intrinsics of the standard synthetic rig (`SimRig::standard` with the
 /// default config: eight cameras on two rings, NFOV unbinned).
-pub fn standard_rig() -> Result<(Vec<Pose>, Intrinsics), holorig_sim::rig::RigError> {
+pub fn standard_rig() -> Result<(Vec<Pose>, Intrinsics), crate::rig::RigError> {
     let rig = SimRig::standard(RigConfig {
         color_resolution: None,
         ..RigConfig::default()
