@@ -7,7 +7,7 @@ mod common;
 use glam::DVec3;
 use holorig_charuco::Target;
 use holorig_charuco::intrinsics::opencv_yaml;
-use holorig_charuco::texture::{centred_pose, sim_box};
+use holorig_sim_target::{centred_pose, sim_box};
 use holorig_core::capture::Capture;
 use holorig_core::transform::RigidTransform;
 use holorig_sim::rig::{default_calibration_paths, load_default_calibration};

@@ -3,7 +3,7 @@
 
 use anyhow::{Context, bail};
 use glam::DVec3;
-use holorig_charuco::texture::{centred_pose, sim_box};
+use holorig_sim_target::{centred_pose, sim_box};
 use holorig_charuco::{GreyImage, Target};
 use holorig_core::camera::DeviceCalibration;
 use holorig_core::capture::{Capture, ColorImage, DepthImage};

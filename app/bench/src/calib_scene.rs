@@ -10,7 +10,7 @@ use holorig_calib::ransac::RansacConfig;
 use holorig_charuco::features::{OrbConfig, View};
 use holorig_charuco::lift::LiftFrame;
 use holorig_charuco::markerless::{self, PairPose};
-use holorig_charuco::texture::{centred_pose, noise_box};
+use holorig_sim_target::{centred_pose, noise_box};
 use holorig_charuco::{DepthLifter, GreyImage};
 use holorig_core::capture::Capture;
 use holorig_core::rng::Rng;

@@ -6,7 +6,7 @@ use glam::DVec3;
 use holorig_calib::ransac::RansacConfig;
 use holorig_charuco::features::{OrbConfig, View};
 use holorig_charuco::markerless::pair_poses;
-use holorig_charuco::texture::{centred_pose, noise_box};
+use holorig_sim_target::{centred_pose, noise_box};
 use holorig_charuco::{DepthLifter, GreyImage};
 use holorig_core::capture::Capture;
 use holorig_sim::rig::load_default_calibration;
