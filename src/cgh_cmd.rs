@@ -190,19 +190,8 @@ fn field_path(base: &Path, wavelength_m: f64, several: bool) -> PathBuf {
     base.with_file_name(format!("{stem}_{}nm.npy", nm(wavelength_m)))
 }
 
-/// Progress on stderr: a bar per wavelength (indicatif draws it only on a terminal).
+/// Progress on stderr (drawn on a terminal only).
 type Progress = indicatif::ProgressBar;
-
-/// The bar over `wavelengths`, with the stage in its message.
-fn progress_bar(wavelengths: usize) -> Progress {
-    let bar = indicatif::ProgressBar::new(wavelengths as u64);
-    if let Ok(style) = indicatif::ProgressStyle::with_template(
-        "holorig cgh: [{bar:30}] {pos}/{len} wavelengths {msg} ({elapsed})",
-    ) {
-        bar.set_style(style.progress_chars("=> "));
-    }
-    bar
-}
 
 /// A recorded point: position in the hologram frame and per-channel amplitude.
 struct Recorded {
@@ -508,7 +497,8 @@ pub fn run(args: &CghArgs) -> Result<()> {
         }
     }
 
-    let progress = progress_bar(args.wavelengths.len());
+    let progress =
+        holorig_bench::progress_bar(args.wavelengths.len() as u64, "holorig cgh: wavelengths");
     let phase_lut = PhaseLut::linear();
     let amp_lut = AmplitudeLut::linear();
     let mut cgh = FresnelCgh::new();

@@ -132,6 +132,7 @@ fn record_sim(args: &RecordArgs) -> Result<()> {
         "holorig record: {n} synthetic cameras x {frames} capture(s) into {}",
         args.out.display()
     );
+    let bar = holorig_bench::progress_bar((n as u64) * frames, "recording: captures");
     let results: Vec<Result<(PathBuf, u64)>> = (0..n)
         .into_par_iter()
         .map(|k| {
@@ -162,6 +163,7 @@ fn record_sim(args: &RecordArgs) -> Result<()> {
                 }
                 device.render(f, cap);
                 f += 1;
+                bar.inc(1);
                 Ok(true)
             })?;
             eprintln!(
@@ -172,6 +174,7 @@ fn record_sim(args: &RecordArgs) -> Result<()> {
             Ok((path, written))
         })
         .collect();
+    bar.finish_and_clear();
     for r in results {
         r?;
     }

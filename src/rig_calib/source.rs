@@ -3,7 +3,6 @@
 
 use anyhow::{Context, bail};
 use glam::DVec3;
-use holorig_sim_target::{centred_pose, sim_box};
 use holorig_charuco::{GreyImage, Target};
 use holorig_core::camera::DeviceCalibration;
 use holorig_core::capture::{Capture, ColorImage, DepthImage};
@@ -12,6 +11,7 @@ use holorig_core::transform::RigidTransform;
 use holorig_k4a_calibration::{ColorResolution, DepthMode, RawCalibration};
 use holorig_sim::rig::{default_calibration_paths, load_default_calibration};
 use holorig_sim::{Pacing, RigConfig, Scene, SimRig};
+use holorig_sim_target::{centred_pose, sim_box};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -148,6 +148,7 @@ pub fn sim(target: &Target, frames: usize, seed: u64) -> anyhow::Result<Captured
     let calibration_json = sim_calibration_json()?;
     let n = rig.cameras.len();
     eprintln!("source sim: rendering {n} cameras x {frames} frame(s)");
+    let bar = holorig_bench::progress_bar((n * frames) as u64, "rendering: frames");
     let cameras = (0..n)
         .into_par_iter()
         .map(|i| {
@@ -156,6 +157,7 @@ pub fn sim(target: &Target, frames: usize, seed: u64) -> anyhow::Result<Captured
                 .map(|f| {
                     let mut cap = Capture::default();
                     device.render(f, &mut cap);
+                    bar.inc(1);
                     let color = cap.color.unwrap_or_default();
                     Frame::from_capture(&color, cap.depth, format!("sim camera {i} frame {f}"))
                 })
@@ -168,6 +170,7 @@ pub fn sim(target: &Target, frames: usize, seed: u64) -> anyhow::Result<Captured
             }
         })
         .collect();
+    bar.finish_and_clear();
     Ok(Captured {
         cameras,
         truth: Some(rig.extrinsics()),

@@ -162,7 +162,12 @@ pub fn run(args: &Args) -> Result<()> {
     };
     let mut rows = Vec::new();
     let mut clean = None;
+    let bar = crate::progress_bar(
+        OUTLIER_LEVELS.len() as u64 + 1,
+        "holorig bench calib: cases",
+    );
     for &outliers in &OUTLIER_LEVELS {
+        bar.set_message(format!("{} % wrong correspondences", outliers * 100.0));
         let data = generate(
             &poses,
             &depth,
@@ -185,9 +190,12 @@ pub fn run(args: &Args) -> Result<()> {
         if outliers == 0.0 {
             clean = Some(data);
         }
+        bar.inc(1);
     }
     let clean = clean.context("the outlier-free data")?;
+    bar.set_message("the rendered rig");
     rows.extend(scene_rows(args, &clean, &pc, &jc)?);
+    bar.finish_and_clear();
     write_report(args, &SceneSettings::of(args), &rows)
 }
 

@@ -10,7 +10,6 @@ use holorig_calib::ransac::RansacConfig;
 use holorig_charuco::features::{OrbConfig, View};
 use holorig_charuco::lift::LiftFrame;
 use holorig_charuco::markerless::{self, PairPose};
-use holorig_sim_target::{centred_pose, noise_box};
 use holorig_charuco::{DepthLifter, GreyImage};
 use holorig_core::capture::Capture;
 use holorig_core::rng::Rng;
@@ -20,6 +19,7 @@ use holorig_fusion::unproject::unproject;
 use holorig_fusion::{CameraFrame, CameraModel, Status};
 use holorig_sim::rig::load_default_calibration;
 use holorig_sim::{DepthNoise, Pacing, RigConfig, Scene, SimRig};
+use holorig_sim_target::{centred_pose, noise_box};
 use rayon::prelude::*;
 
 /// The box: the size and place (centred at the cameras' aim point, 0.9 m up) the markerless

@@ -427,8 +427,13 @@ pub fn run(args: &Args) -> Result<()> {
 
     let mut rows: Vec<Row> = Vec::new();
     let mut field = Vec::new();
+    let bar = crate::progress_bar(
+        (args.geometries.len() * args.points.len()) as u64,
+        "holorig bench cgh: cases",
+    );
     for g in &args.geometries {
         for &n in &args.points {
+            bar.set_message(format!("{}x{}, {n} points", g.width, g.height));
             let cloud = workload::resample(&person, n, 0.001, n as u64);
             let (all, faces) = workload::to_hologram(&cloud, *g, lambda, args.distance_m);
             let max_a = all.iter().map(|p| p.amplitude).fold(0.0f32, f32::max);
@@ -572,8 +577,10 @@ pub fn run(args: &Args) -> Result<()> {
                     rows.push(row);
                 }
             }
+            bar.inc(1);
         }
     }
+    bar.finish_and_clear();
     write_outputs(args, &rows, gemm_macs, adapter.zip(gpu_flops))
 }
 

@@ -373,10 +373,17 @@ pub fn run(args: &Args) -> Result<()> {
         args.runs,
         args.point_budget
     );
-    let cases = vec![
-        run_case(args, "kinect-noise", DepthNoise::kinect())?,
-        run_case(args, "noise-free", DepthNoise::none())?,
-    ];
+    let bar = crate::progress_bar(2, "holorig bench fusion: cases");
+    let mut cases = Vec::new();
+    for (name, noise) in [
+        ("kinect-noise", DepthNoise::kinect()),
+        ("noise-free", DepthNoise::none()),
+    ] {
+        bar.set_message(name);
+        cases.push(run_case(args, name, noise)?);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
     write_outputs(args, &cases)
 }
 

@@ -246,13 +246,20 @@ pub fn run(args: &Args) -> Result<()> {
     ];
     let mut ms = vec![Vec::new(); modes.len()];
     let mut pp = vec![0.0; modes.len()];
+    let bar = crate::progress_bar(
+        (args.runs * modes.len()) as u64,
+        "holorig bench incremental: runs",
+    );
     for _ in 0..args.runs {
-        for (k, (mode, _)) in modes.iter().enumerate() {
+        for (k, (mode, name)) in modes.iter().enumerate() {
+            bar.set_message(*name);
             let r = time_mode(args, &scene, *mode)?;
             ms[k].push(r.ms_per_frame);
             pp[k] = r.point_pixels_per_frame;
+            bar.inc(1);
         }
     }
+    bar.finish_and_clear();
     let ms: Vec<f64> = ms.into_iter().map(median).collect();
     let (per_frame, inc_vs_ref, full_vs_ref) = errors(args, &scene)?;
     let max_err = per_frame

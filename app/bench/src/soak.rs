@@ -276,6 +276,7 @@ pub fn run(args: &Args) -> Result<()> {
     let mut samples: Vec<Sample> = Vec::with_capacity(args.duration_s as usize + 2);
     let mut pools_at_warmup = None;
     let mut next = 0.0;
+    let bar = crate::progress_bar(args.duration_s as u64, "holorig bench soak: seconds");
     while started.elapsed().as_secs_f64() < args.duration_s {
         std::thread::sleep(Duration::from_millis(50));
         let t_s = started.elapsed().as_secs_f64();
@@ -292,13 +293,17 @@ pub fn run(args: &Args) -> Result<()> {
         }
         let report = pipeline.report();
         samples.push(Sample::new(t_s, resident_bytes()?, load_average(), &report));
-        if samples.len().is_multiple_of(10) {
+        bar.set_position(t_s as u64);
+        bar.set_message(holorig_rig::report::status_line(&report));
+        // Without a terminal (no bar drawn) a line every 10 s says how it goes.
+        if bar.is_hidden() && samples.len().is_multiple_of(10) {
             eprintln!(
                 "  {t_s:5.0} s  {}",
                 holorig_rig::report::status_line(&report)
             );
         }
     }
+    bar.finish_and_clear();
     let p = pipeline.pool_stats();
     let pools_at_end = (p.captures_created, p.clouds_created, p.frames_created);
     let final_report = pipeline.stop()?;

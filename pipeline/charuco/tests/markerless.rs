@@ -6,11 +6,11 @@ use glam::DVec3;
 use holorig_calib::ransac::RansacConfig;
 use holorig_charuco::features::{OrbConfig, View};
 use holorig_charuco::markerless::pair_poses;
-use holorig_sim_target::{centred_pose, noise_box};
 use holorig_charuco::{DepthLifter, GreyImage};
 use holorig_core::capture::Capture;
 use holorig_sim::rig::load_default_calibration;
 use holorig_sim::{Pacing, RigConfig, Scene, SimRig};
+use holorig_sim_target::{centred_pose, noise_box};
 
 fn angle_deg(r: glam::DMat3) -> f64 {
     ((r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) / 2.0)

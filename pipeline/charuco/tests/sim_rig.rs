@@ -3,11 +3,11 @@
 //! land near the true 3D corners; the pose matches the ground truth.
 
 use glam::DVec3;
-use holorig_sim_target::{centred_pose, sim_box};
 use holorig_charuco::{BoardDetector, DepthLifter, GreyImage, OpencvDetector, Target};
 use holorig_core::capture::Capture;
 use holorig_sim::rig::load_default_calibration;
 use holorig_sim::{Pacing, RigConfig, Scene, SimRig};
+use holorig_sim_target::{centred_pose, sim_box};
 use std::collections::BTreeSet;
 use std::path::Path;
 
