@@ -17,7 +17,7 @@ pub struct CalibrateArgs {
     pub what: Option<CalibrateCommand>,
     /// The rig calibration.
     #[command(flatten)]
-    pub rig: crate::rig_calib::RigArgs,
+    pub rig: RigArgs,
 }
 
 /// `calibrate` subcommands.
@@ -100,7 +100,7 @@ fn target(args: &DetectArgs) -> anyhow::Result<Target> {
 pub fn run(args: &CalibrateArgs) -> anyhow::Result<()> {
     match &args.what {
         Some(CalibrateCommand::Detect(d)) => detect(d),
-        None => crate::rig_calib::run(&args.rig),
+        None => Ok(holorig_calibrate::run(&args.rig.job())?),
     }
 }
 
@@ -163,4 +163,54 @@ fn detect(args: &DetectArgs) -> anyhow::Result<()> {
         None => println!("pose: too few corners"),
     }
     Ok(())
+}
+
+/// Arguments of `calibrate --source ...`.
+#[derive(clap::Args, Debug)]
+pub struct RigArgs {
+    /// Where the capture sets come from: `sim` (the synthetic rig), `files DIR` (a capture
+    /// directory as --save-captures writes it), `recording FILE...` or `devices`.
+    #[arg(long, num_args = 1.., value_name = "SOURCE", required = true)]
+    pub source: Vec<String>,
+    /// The target's board file (TOML, e.g. config/boards/cuboid.toml).
+    #[arg(long, required = true)]
+    pub board: Option<PathBuf>,
+    /// The extrinsics file to write (TOML).
+    #[arg(long, required = true)]
+    pub out: Option<PathBuf>,
+    /// Directory for report.md, report.json, before.png and after.png.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Fewest lifted corners a camera must see.
+    #[arg(long, default_value_t = 12)]
+    pub min_corners: usize,
+    /// Capture sets to take; each corner's 3D point is averaged over them.
+    #[arg(long, default_value_t = 1)]
+    pub frames: usize,
+    /// Also write the capture sets to this directory (readable by `--source files`).
+    #[arg(long)]
+    pub save_captures: Option<PathBuf>,
+    /// Seed of the synthetic rig (sim source).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Hold out one corner id in this many for the held-out check (0: no check).
+    #[arg(long, default_value_t = 5)]
+    pub hold_out_every: u32,
+}
+
+impl RigArgs {
+    /// The calibration these options ask for.
+    fn job(&self) -> holorig_calibrate::Job {
+        holorig_calibrate::Job {
+            source: self.source.clone(),
+            board: self.board.clone(),
+            out: self.out.clone(),
+            report: self.report.clone(),
+            min_corners: self.min_corners,
+            frames: self.frames,
+            save_captures: self.save_captures.clone(),
+            seed: self.seed,
+            hold_out_every: self.hold_out_every,
+        }
+    }
 }

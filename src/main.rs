@@ -7,7 +7,6 @@ mod check_config;
 mod devices;
 mod inspect;
 mod record;
-mod rig_calib;
 mod run;
 
 use clap::{Parser, Subcommand};

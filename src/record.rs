@@ -2,8 +2,8 @@
 //! from the synthetic rig or from every installed Azure Kinect, so that anything that reads
 //! recordings can run from files.
 
-use crate::rig_calib::source;
 use anyhow::{Context, Result, anyhow, bail};
+use holorig_calibrate::source;
 use holorig_core::capture::Capture;
 use holorig_k4a_record::{ColorFormat, RecordingHeader, RecordingWriter, WiredSync};
 use rayon::prelude::*;
@@ -197,7 +197,7 @@ fn truth_extrinsics(rig: &holorig_sim::SimRig) -> holorig_config::extrinsics::Ex
         world_frame: "the synthetic rig's world (z up, metres)".into(),
         solver: "ground truth of the synthetic rig".into(),
         iterations: 0,
-        date: crate::rig_calib::utc_now(),
+        date: holorig_calibrate::utc_now(),
         cameras: rig
             .cameras
             .iter()

@@ -74,7 +74,7 @@ pub fn target_points(
 
 /// Draw `points` moved by `poses` into `path`: top view (world x right, z up the picture) on
 /// the left, side view (world z right, -y up) on the right; each view fits its own bounds.
-pub fn render(path: &Path, points: &[Vec<DVec3>], poses: &[Pose]) -> anyhow::Result<()> {
+pub fn render(path: &Path, points: &[Vec<DVec3>], poses: &[Pose]) -> crate::Result<()> {
     let world: Vec<Vec<DVec3>> = points
         .iter()
         .zip(poses)

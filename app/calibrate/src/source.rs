@@ -1,12 +1,13 @@
 //! Where the capture sets come from: the synthetic rig, or a directory of saved capture sets
 //! (written by `--save-captures`, or by an operator from a real rig's files).
 
-use anyhow::{Context, bail};
+use crate::bail;
 use glam::DVec3;
 use holorig_charuco::{GreyImage, Target};
 use holorig_core::camera::DeviceCalibration;
 use holorig_core::capture::{Capture, ColorImage, DepthImage};
 use holorig_core::image_io;
+use holorig_core::step::Context;
 use holorig_core::transform::RigidTransform;
 use holorig_k4a_calibration::{ColorResolution, DepthMode, RawCalibration};
 use holorig_sim::rig::{default_calibration_paths, load_default_calibration};
@@ -31,7 +32,7 @@ pub enum Source {
 
 impl Source {
     /// Parse `sim`, `files DIR`, `recording FILE...` or `devices`.
-    pub fn parse(words: &[String]) -> anyhow::Result<Self> {
+    pub fn parse(words: &[String]) -> crate::Result<Self> {
         let usage = "expected --source sim | files DIR | recording FILE... | devices";
         let Some((kind, rest)) = words.split_first() else {
             bail!("--source: {usage}");
@@ -114,7 +115,7 @@ pub struct Captured {
 
 /// The standard synthetic rig (Kinect depth noise, seed `seed`, as fast as it renders)
 /// filming `target` at the rig's centre in the calibration room.
-pub fn target_rig(target: &Target, seed: u64) -> anyhow::Result<SimRig> {
+pub fn target_rig(target: &Target, seed: u64) -> crate::Result<SimRig> {
     let Some(size) = target.cuboid_size_m else {
         bail!("the sim films a cuboid target; the board file describes a planar board");
     };
@@ -130,25 +131,26 @@ pub fn target_rig(target: &Target, seed: u64) -> anyhow::Result<SimRig> {
 }
 
 /// The Azure Kinect raw calibration JSON the sim's cameras use, as text.
-pub fn sim_calibration_json() -> anyhow::Result<String> {
+pub fn sim_calibration_json() -> crate::Result<String> {
     let json_path = default_calibration_paths()
         .into_iter()
         .find(|p| p.is_file())
         .context("the Azure Kinect calibration the sim uses")?;
-    std::fs::read_to_string(&json_path)
-        .with_context(|| format!("{}: cannot read", json_path.display()))
+    Ok(std::fs::read_to_string(&json_path)
+        .with_context(|| format!("{}: cannot read", json_path.display()))?)
 }
 
 /// Render `frames` capture sets of the standard synthetic rig (Kinect depth noise, seed
 /// `seed`) filming `target` at the rig's centre.
-pub fn sim(target: &Target, frames: usize, seed: u64) -> anyhow::Result<Captured> {
+pub fn sim(target: &Target, frames: usize, seed: u64) -> crate::Result<Captured> {
     let rig = target_rig(target, seed).context("--source sim")?;
     let depth_mode = rig.config.depth_mode;
     let color_resolution = rig.config.color_resolution.unwrap_or_default();
     let calibration_json = sim_calibration_json()?;
     let n = rig.cameras.len();
     eprintln!("source sim: rendering {n} cameras x {frames} frame(s)");
-    let bar = holorig_bench::progress_bar((n * frames) as u64, "rendering: frames");
+    // Drawn on a terminal only.
+    let bar = indicatif::ProgressBar::new((n * frames) as u64).with_message("rendering frames");
     let cameras = (0..n)
         .into_par_iter()
         .map(|i| {
@@ -228,7 +230,7 @@ pub struct ManifestPose {
 /// The first `frames` captures of each recording (`files[k]` from camera k), with the
 /// calibration each recording carries. Every recording must have the same depth mode and
 /// colour resolution, colour and depth in every capture used.
-pub fn recordings(files: &[PathBuf], frames: usize) -> anyhow::Result<Captured> {
+pub fn recordings(files: &[PathBuf], frames: usize) -> crate::Result<Captured> {
     use holorig_core::source::RgbdSource;
     let mut cameras = Vec::new();
     let mut modes = None;
@@ -281,7 +283,7 @@ pub fn recordings(files: &[PathBuf], frames: usize) -> anyhow::Result<Captured> 
 
 /// `frames` captures from every Azure Kinect installed, each streaming standalone in the
 /// default modes (NFOV unbinned depth, 720p BGRA colour, 30 fps), in the SDK's device order.
-pub fn devices(frames: usize) -> anyhow::Result<Captured> {
+pub fn devices(frames: usize) -> crate::Result<Captured> {
     let config = holorig_k4a::DeviceConfig::default();
     let depth_mode = config.depth.unwrap_or_default();
     let color_resolution = config.color.map(|c| c.resolution).unwrap_or_default();
@@ -321,7 +323,7 @@ pub fn devices(frames: usize) -> anyhow::Result<Captured> {
 pub const MANIFEST: &str = "captures.json";
 
 /// Read a capture directory.
-pub fn files(dir: &Path) -> anyhow::Result<Captured> {
+pub fn files(dir: &Path) -> crate::Result<Captured> {
     let mpath = dir.join(MANIFEST);
     let text = std::fs::read_to_string(&mpath)
         .with_context(|| format!("{}: cannot read the capture manifest", mpath.display()))?;
@@ -430,7 +432,7 @@ pub fn files(dir: &Path) -> anyhow::Result<Captured> {
 }
 
 /// Write `captured` as a capture directory that [`files`] reads back.
-pub fn save(captured: &Captured, dir: &Path) -> anyhow::Result<()> {
+pub fn save(captured: &Captured, dir: &Path) -> crate::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let mut cams = Vec::new();
     for (k, c) in captured.cameras.iter().enumerate() {

@@ -1,5 +1,5 @@
-//! `holorig calibrate --source ... --board BOARD.toml --out extrinsics.toml`: the operator's
-//! extrinsic calibration of the whole rig from the ChArUco target.
+//! The operator's extrinsic calibration of the whole rig from the ChArUco target (`holorig
+//! calibrate --source ... --board BOARD.toml --out extrinsics.toml`).
 //!
 //! Stages: capture sets from the source; the target's corners detected in every camera's
 //! colour image and lifted to 3D through its depth image (averaged over frames per corner); the
@@ -10,13 +10,80 @@
 mod picture;
 pub mod source;
 
-use anyhow::Context;
+/// Why a calibration could not run or was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrateError {
+    /// A step failed: what it was, and why.
+    #[error(transparent)]
+    Step(#[from] holorig_core::step::StepError),
+    /// The cameras cannot be calibrated from what they saw (named, with counts).
+    #[error(transparent)]
+    Refusal(#[from] Refusal),
+    /// A solver failed.
+    #[error(transparent)]
+    Calib(#[from] holorig_calib::CalibError),
+    /// A file could not be written.
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    /// A report could not be formatted.
+    #[error("formatting the report: {0}")]
+    Format(#[from] std::fmt::Error),
+    /// The report could not be serialised.
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+    /// The input as given is refused.
+    #[error("{0}")]
+    Refused(String),
+    /// A picture could not be written.
+    #[error(transparent)]
+    Image(#[from] holorig_core::image_io::ImageError),
+    /// A capture's image could not be read.
+    #[error(transparent)]
+    ImageRead(#[from] holorig_charuco::image::ImageReadError),
+    /// The board file is refused.
+    #[error(transparent)]
+    Board(#[from] holorig_charuco::BoardError),
+    /// OpenCV failed.
+    #[error(transparent)]
+    Cv(#[from] holorig_charuco::cv::CvError),
+    /// A device calibration does not parse.
+    #[error(transparent)]
+    Intrinsics(#[from] holorig_k4a_calibration::CalibrationError),
+    /// A camera failed.
+    #[error(transparent)]
+    Source(#[from] holorig_core::source::SourceError),
+    /// The target could not be put into the sim.
+    #[error(transparent)]
+    SimBox(#[from] holorig_sim_target::SimBoxError),
+    /// The extrinsics could not be written.
+    #[error(transparent)]
+    Extrinsics(#[from] holorig_config::ConfigError),
+    /// A recording could not be opened.
+    #[error(transparent)]
+    Rig(#[from] holorig_rig::RigError),
+    /// The synthetic rig could not be built.
+    #[error(transparent)]
+    Sim(#[from] holorig_sim::rig::RigError),
+}
+
+/// A calibration's result.
+pub type Result<T, E = CalibrateError> = std::result::Result<T, E>;
+
+/// Return a [`CalibrateError::Refused`] with a formatted message.
+macro_rules! bail {
+    ($($t:tt)*) => {
+        return Err($crate::CalibrateError::Refused(format!($($t)*)))
+    };
+}
+pub(crate) use bail;
+
 use holorig_calib::eval::{self, PointError};
 use holorig_calib::joint::{self, JointConfig};
 use holorig_calib::problem::Problem;
 use holorig_calib::{Observation, Pose, ProblemConfig, Solution, kabsch};
 use holorig_charuco::{BoardDetector, DepthLifter, OpencvDetector, Target};
 use holorig_config::extrinsics::{CameraExtrinsics, Extrinsics};
+use holorig_core::step::Context;
 use serde_json::json;
 use source::{Captured, Source};
 use std::collections::{BTreeMap, BTreeSet};
@@ -24,35 +91,26 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 
 /// Arguments of `calibrate --source ...`.
-#[derive(clap::Args, Debug)]
-pub struct RigArgs {
+#[derive(Clone, Debug)]
+pub struct Job {
     /// Where the capture sets come from: `sim` (the synthetic rig), `files DIR` (a capture
     /// directory as --save-captures writes it), `recording FILE...` or `devices`.
-    #[arg(long, num_args = 1.., value_name = "SOURCE", required = true)]
     pub source: Vec<String>,
     /// The target's board file (TOML, e.g. config/boards/cuboid.toml).
-    #[arg(long, required = true)]
     pub board: Option<PathBuf>,
     /// The extrinsics file to write (TOML).
-    #[arg(long, required = true)]
     pub out: Option<PathBuf>,
     /// Directory for report.md, report.json, before.png and after.png.
-    #[arg(long)]
     pub report: Option<PathBuf>,
     /// Fewest lifted corners a camera must see.
-    #[arg(long, default_value_t = 12)]
     pub min_corners: usize,
     /// Capture sets to take; each corner's 3D point is averaged over them.
-    #[arg(long, default_value_t = 1)]
     pub frames: usize,
     /// Also write the capture sets to this directory (readable by `--source files`).
-    #[arg(long)]
     pub save_captures: Option<PathBuf>,
     /// Seed of the synthetic rig (sim source).
-    #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Hold out one corner id in this many for the held-out check (0: no check).
-    #[arg(long, default_value_t = 5)]
     pub hold_out_every: u32,
 }
 
@@ -103,12 +161,12 @@ struct CameraCorners {
 }
 
 /// Run `calibrate --source ...`.
-pub fn run(args: &RigArgs) -> anyhow::Result<()> {
+pub fn run(args: &Job) -> crate::Result<()> {
     let (Some(board), Some(out)) = (&args.board, &args.out) else {
-        anyhow::bail!("--board and --out are required");
+        crate::bail!("--board and --out are required");
     };
     if args.frames == 0 {
-        anyhow::bail!("--frames must be at least 1");
+        crate::bail!("--frames must be at least 1");
     }
     let source = Source::parse(&args.source)?;
     let target = Target::from_file(board)?;
@@ -233,7 +291,7 @@ fn detect_all(
     captured: &Captured,
     detector: &OpencvDetector,
     names: &[String],
-) -> anyhow::Result<Vec<CameraCorners>> {
+) -> crate::Result<Vec<CameraCorners>> {
     let n = captured.cameras.len();
     let mut out = Vec::with_capacity(n);
     for (k, cam) in captured.cameras.iter().enumerate() {
@@ -559,7 +617,7 @@ impl Report<'_> {
 }
 
 /// Now, UTC, as RFC 3339 (no time-zone database needed for UTC).
-pub(crate) fn utc_now() -> String {
+pub fn utc_now() -> String {
     let secs = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_secs());
