@@ -438,64 +438,7 @@ pub fn run(args: &CghArgs) -> Result<()> {
     // With no point there is nothing to focus on; the transform's distance is as good as any.
     let recon_depth = mean_depth.unwrap_or(args.distance);
 
-    let mut report = String::new();
-    let _ = writeln!(report, "holorig cgh");
-    let _ = writeln!(report, "input: {}", args.input.display());
-    let _ = writeln!(report, "points read: {}", prepared.read);
-    let _ = writeln!(
-        report,
-        "transform: (x, y, z) <- {} (x, y, z) + (0, 0, {}) m",
-        args.scale, args.distance
-    );
-    let _ = writeln!(report, "cull: {:?}", args.cull);
-    let _ = writeln!(
-        report,
-        "culled back-face: {} (normal n_z >= 0{}{})",
-        prepared.culled_backface,
-        if matches!(args.cull, CullArg::Backface | CullArg::All) {
-            ""
-        } else {
-            "; rule off"
-        },
-        if prepared.has_normals {
-            ""
-        } else {
-            "; the cloud has no normals"
-        }
-    );
-    let occ = occlusion(args);
-    let _ = writeln!(
-        report,
-        "culled occlusion: {} (z-buffer cell {:.3e} m, tolerance {:.3e} m{})",
-        prepared.culled_occlusion,
-        occ.cell_m,
-        occ.depth_tolerance_m,
-        if matches!(args.cull, CullArg::Occlusion | CullArg::All) {
-            ""
-        } else {
-            "; rule off"
-        }
-    );
-    let _ = writeln!(report, "points recorded: {}", recorded.len());
-    let _ = writeln!(report, "method: {:?}", args.method);
-    let _ = writeln!(report, "zone: {:?}", zone);
-    let _ = writeln!(report, "encoding: {:?}", args.encoding);
-    if args.encoding == EncodingArg::Amplitude {
-        let _ = writeln!(report, "reference wave: {reference:?}");
-    }
-    let _ = writeln!(
-        report,
-        "hologram: {}x{} pixels, pitch {:e} m",
-        geom.width, geom.height, geom.pitch_m
-    );
-    match mean_depth {
-        Some(z) => {
-            let _ = writeln!(report, "mean depth: {z:.6} m");
-        }
-        None => {
-            let _ = writeln!(report, "mean depth: none (no point recorded)");
-        }
-    }
+    let mut report = report_header(args, &geom, &prepared, zone, &reference, mean_depth);
 
     let progress =
         holorig_bench::progress_bar(args.wavelengths.len() as u64, "holorig cgh: wavelengths");
@@ -527,60 +470,18 @@ pub fn run(args: &CghArgs) -> Result<()> {
         let dark = recorded.len() - points.len();
         let t_cgh = Instant::now();
         let mut cgh_s = 0.0;
-        let (stats, fast_check): (CghStats, Option<(f64, f64)>) = match args.method {
-            Method::Fast => (
-                cgh.compute(&points, &geom, lambda, zone, &mut field)
-                    .context("computing the hologram")?,
-                None,
-            ),
-            #[cfg(feature = "gemm")]
-            Method::Gemm => (
-                holorig_cgh::GemmCgh::default()
-                    .compute(&points, &geom, lambda, zone, &mut field)
-                    .context("computing the hologram (tiled GEMM)")?,
-                None,
-            ),
-            Method::Wrp => {
-                let params = holorig_cgh::WrpParams {
-                    wrp_distance_m: args.wrp_distance,
-                    zone,
-                    ..Default::default()
-                };
-                (
-                    holorig_cgh::WrpCgh::new()
-                        .compute(&points, &geom, lambda, &params, &mut field)
-                        .context("computing the hologram (WRP)")?,
-                    None,
-                )
-            }
-            Method::Layers => {
-                let params = holorig_cgh::LayerParams {
-                    layers: args.layers,
-                    zone,
-                    ..Default::default()
-                };
-                (
-                    holorig_cgh::LayerCgh::new()
-                        .compute(&points, &geom, lambda, &params, &mut field)
-                        .context("computing the hologram (layers)")?,
-                    None,
-                )
-            }
-            Method::Reference => {
-                reference_in_strips(&points, &geom, lambda, zone, &progress, &mut field)
-                    .context("computing the reference hologram")?;
-                cgh_s = t_cgh.elapsed().as_secs_f64();
-                // The fast path uses the same zones: it counts the point-pixels, and its error
-                // against the reference (with its time) is worth quoting.
-                fast_field.resize(w * h, Complex32::new(0.0, 0.0));
-                let t_fast = Instant::now();
-                let stats = cgh
-                    .compute(&points, &geom, lambda, zone, &mut fast_field)
-                    .context("computing the fast hologram")?;
-                let fast_s = t_fast.elapsed().as_secs_f64();
-                (stats, Some((rel_l2(&fast_field, &field), fast_s)))
-            }
-        };
+        let (stats, fast_check) = compute(
+            args,
+            &mut cgh,
+            &points,
+            &geom,
+            lambda,
+            zone,
+            &progress,
+            &mut field,
+            &mut fast_field,
+            &mut cgh_s,
+        )?;
         if args.method != Method::Reference {
             cgh_s = t_cgh.elapsed().as_secs_f64();
         }
@@ -700,6 +601,149 @@ pub fn run(args: &CghArgs) -> Result<()> {
         .with_context(|| format!("writing {}", report_path.display()))?;
     print!("{report}");
     Ok(())
+}
+
+/// The report's opening lines: the input, what was culled and kept, and the settings.
+fn report_header(
+    args: &CghArgs,
+    geom: &HologramGeometry,
+    prepared: &Prepared,
+    zone: Zone,
+    reference: &ReferenceWave,
+    mean_depth: Option<f64>,
+) -> String {
+    let mut report = String::new();
+    let _ = writeln!(report, "holorig cgh");
+    let _ = writeln!(report, "input: {}", args.input.display());
+    let _ = writeln!(report, "points read: {}", prepared.read);
+    let _ = writeln!(
+        report,
+        "transform: (x, y, z) <- {} (x, y, z) + (0, 0, {}) m",
+        args.scale, args.distance
+    );
+    let _ = writeln!(report, "cull: {:?}", args.cull);
+    let _ = writeln!(
+        report,
+        "culled back-face: {} (normal n_z >= 0{}{})",
+        prepared.culled_backface,
+        if matches!(args.cull, CullArg::Backface | CullArg::All) {
+            ""
+        } else {
+            "; rule off"
+        },
+        if prepared.has_normals {
+            ""
+        } else {
+            "; the cloud has no normals"
+        }
+    );
+    let occ = occlusion(args);
+    let _ = writeln!(
+        report,
+        "culled occlusion: {} (z-buffer cell {:.3e} m, tolerance {:.3e} m{})",
+        prepared.culled_occlusion,
+        occ.cell_m,
+        occ.depth_tolerance_m,
+        if matches!(args.cull, CullArg::Occlusion | CullArg::All) {
+            ""
+        } else {
+            "; rule off"
+        }
+    );
+    let _ = writeln!(report, "points recorded: {}", prepared.points.len());
+    let _ = writeln!(report, "method: {:?}", args.method);
+    let _ = writeln!(report, "zone: {:?}", zone);
+    let _ = writeln!(report, "encoding: {:?}", args.encoding);
+    if args.encoding == EncodingArg::Amplitude {
+        let _ = writeln!(report, "reference wave: {reference:?}");
+    }
+    let _ = writeln!(
+        report,
+        "hologram: {}x{} pixels, pitch {:e} m",
+        geom.width, geom.height, geom.pitch_m
+    );
+    match mean_depth {
+        Some(z) => {
+            let _ = writeln!(report, "mean depth: {z:.6} m");
+        }
+        None => {
+            let _ = writeln!(report, "mean depth: none (no point recorded)");
+        }
+    }
+    report
+}
+
+/// The field of `points` by the method `args` names, into `field`; with the reference, also
+/// the fast path's error against it and its time (seconds). `cgh_s` gets the reference's own
+/// time (the caller times the others).
+#[allow(clippy::too_many_arguments)]
+fn compute(
+    args: &CghArgs,
+    cgh: &mut FresnelCgh,
+    points: &[CghPoint],
+    geom: &HologramGeometry,
+    lambda: f64,
+    zone: Zone,
+    progress: &Progress,
+    field: &mut [Complex32],
+    fast_field: &mut Vec<Complex32>,
+    cgh_s: &mut f64,
+) -> Result<(CghStats, Option<(f64, f64)>)> {
+    let t_cgh = Instant::now();
+    Ok(match args.method {
+        Method::Fast => (
+            cgh.compute(points, geom, lambda, zone, field)
+                .context("computing the hologram")?,
+            None,
+        ),
+        #[cfg(feature = "gemm")]
+        Method::Gemm => (
+            holorig_cgh::GemmCgh::default()
+                .compute(points, geom, lambda, zone, field)
+                .context("computing the hologram (tiled GEMM)")?,
+            None,
+        ),
+        Method::Wrp => {
+            let params = holorig_cgh::WrpParams {
+                wrp_distance_m: args.wrp_distance,
+                zone,
+                ..Default::default()
+            };
+            (
+                holorig_cgh::WrpCgh::new()
+                    .compute(points, geom, lambda, &params, field)
+                    .context("computing the hologram (WRP)")?,
+                None,
+            )
+        }
+        Method::Layers => {
+            let params = holorig_cgh::LayerParams {
+                layers: args.layers,
+                zone,
+                ..Default::default()
+            };
+            (
+                holorig_cgh::LayerCgh::new()
+                    .compute(points, geom, lambda, &params, field)
+                    .context("computing the hologram (layers)")?,
+                None,
+            )
+        }
+        Method::Reference => {
+            reference_in_strips(points, geom, lambda, zone, progress, field)
+                .context("computing the reference hologram")?;
+            *cgh_s = t_cgh.elapsed().as_secs_f64();
+            // The fast path uses the same zones: it counts the point-pixels, and its error
+            // against the reference (with its time) is worth quoting.
+            fast_field.resize(geom.pixels(), Complex32::new(0.0, 0.0));
+            let t_fast = Instant::now();
+            let stats = cgh
+                .compute(points, geom, lambda, zone, fast_field)
+                .context("computing the fast hologram")?;
+            let fast_s = t_fast.elapsed().as_secs_f64();
+            (stats, Some((rel_l2(fast_field, field), fast_s)))
+        }
+    })
 }
 
 /// A focal stack over the depth range of the recorded points, written as PNGs.
