@@ -134,6 +134,26 @@ fn recording(path: &Path, bytes: Vec<u8>, as_json: bool) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }
+    print_recording(
+        &name,
+        &info,
+        &v,
+        calibration.as_ref(),
+        &valid,
+        read_error.as_deref(),
+    );
+    Ok(())
+}
+
+/// The text form of `holorig inspect RECORDING.mkv`.
+fn print_recording(
+    name: &str,
+    info: &holorig_k4a_record::RecordingInfo,
+    v: &Value,
+    calibration: Option<&holorig_core::camera::DeviceCalibration>,
+    valid: &[u16],
+    read_error: Option<&str>,
+) {
     println!("{name}: Azure Kinect recording, serial {}", info.serial);
     for t in &info.tracks {
         let fourcc = t.fourcc.map(|f| String::from_utf8_lossy(&f).into_owned());
@@ -156,11 +176,12 @@ fn recording(path: &Path, bytes: Vec<u8>, as_json: bool) -> anyhow::Result<()> {
     );
     println!("start offset {} us", info.start_offset_ns / 1000);
     println!(
-        "{captures} captures over {:.3} s, {} IMU samples",
-        duration_us as f64 * 1e-6,
-        rec.imu_samples_read()
+        "{} captures over {:.3} s, {} IMU samples",
+        v["captures"],
+        v["duration_us"].as_f64().unwrap_or(0.0) * 1e-6,
+        v["imu_samples"]
     );
-    match &calibration {
+    match calibration {
         Some(c) => println!(
             "calibration: depth {}x{} fx {:.3}, colour {}x{} fx {:.3}",
             c.depth.intrinsics.width,
@@ -172,7 +193,7 @@ fn recording(path: &Path, bytes: Vec<u8>, as_json: bool) -> anyhow::Result<()> {
         ),
         None => println!("calibration: none"),
     }
-    match median {
+    match valid.get(valid.len() / 2) {
         Some(m) => println!(
             "first depth frame: {} valid pixels, median {m} mm, min {} mm, max {} mm",
             valid.len(),
@@ -184,7 +205,6 @@ fn recording(path: &Path, bytes: Vec<u8>, as_json: bool) -> anyhow::Result<()> {
     if let Some(e) = read_error {
         println!("read stopped early: {e}");
     }
-    Ok(())
 }
 
 /// A row of the table: its name and how to read it from a camera's intrinsics.

@@ -216,8 +216,8 @@ fn truth_extrinsics(rig: &holorig_sim::SimRig) -> holorig_config::extrinsics::Ex
 }
 
 fn record_devices(args: &RecordArgs) -> Result<()> {
+    use holorig_k4a::DeviceConfig;
     use holorig_k4a::rig::{chain, plan, start_all};
-    use holorig_k4a::{DeviceConfig, SyncRole};
     let serials = match &args.serials {
         Some(list) => list.clone(),
         None => holorig_k4a::installed_serials().map_err(|e| anyhow!("--source devices: {e}"))?,
@@ -252,23 +252,7 @@ fn record_devices(args: &RecordArgs) -> Result<()> {
             .map(|(k, (source, json))| {
                 let (serial, config) = rig.devices[k].clone();
                 let path = args.out.join(file_name(k, &serial));
-                let header = RecordingHeader {
-                    serial: serial.clone(),
-                    depth_mode: config.depth,
-                    // The device layer hands colour over as BGRA whatever the camera streams.
-                    color: config.color.map(|c| (ColorFormat::Bgra, c.resolution)),
-                    ir: config.depth.is_some(),
-                    fps: config.fps.hz(),
-                    sync: match config.sync {
-                        SyncRole::Standalone => WiredSync::Standalone,
-                        SyncRole::Master => WiredSync::Master,
-                        SyncRole::Subordinate => WiredSync::Subordinate,
-                    },
-                    depth_delay_off_color_us: config.depth_delay_off_color_us,
-                    subordinate_delay_off_master_us: config.subordinate_delay_off_master_us,
-                    start_offset_us: 0,
-                    calibration_json: Some(json.into_bytes()),
-                };
+                let header = device_header(&serial, &config, json);
                 scope.spawn(move || {
                     let mut taken = 0;
                     let written = write_file(&path, header, |cap| {
@@ -307,4 +291,30 @@ fn record_devices(args: &RecordArgs) -> Result<()> {
         r?;
     }
     Ok(())
+}
+
+/// The recording header of a device with `config`, its calibration `json` attached.
+fn device_header(
+    serial: &str,
+    config: &holorig_k4a::DeviceConfig,
+    json: String,
+) -> RecordingHeader {
+    use holorig_k4a::SyncRole;
+    RecordingHeader {
+        serial: serial.to_string(),
+        depth_mode: config.depth,
+        // The device layer hands colour over as BGRA whatever the camera streams.
+        color: config.color.map(|c| (ColorFormat::Bgra, c.resolution)),
+        ir: config.depth.is_some(),
+        fps: config.fps.hz(),
+        sync: match config.sync {
+            SyncRole::Standalone => WiredSync::Standalone,
+            SyncRole::Master => WiredSync::Master,
+            SyncRole::Subordinate => WiredSync::Subordinate,
+        },
+        depth_delay_off_color_us: config.depth_delay_off_color_us,
+        subordinate_delay_off_master_us: config.subordinate_delay_off_master_us,
+        start_offset_us: 0,
+        calibration_json: Some(json.into_bytes()),
+    }
 }
