@@ -440,8 +440,10 @@ pub fn run(args: &CghArgs) -> Result<()> {
 
     let mut report = report_header(args, &geom, &prepared, zone, &reference, mean_depth);
 
-    let progress =
-        holorig_bench::progress_bar(args.wavelengths.len() as u64, "holorig cgh: wavelengths");
+    let progress = holorig_rig::report::progress_bar(
+        args.wavelengths.len() as u64,
+        "holorig cgh: wavelengths",
+    );
     let phase_lut = PhaseLut::linear();
     let amp_lut = AmplitudeLut::linear();
     let mut cgh = FresnelCgh::new();

@@ -132,7 +132,7 @@ fn record_sim(args: &RecordArgs) -> Result<()> {
         "holorig record: {n} synthetic cameras x {frames} capture(s) into {}",
         args.out.display()
     );
-    let bar = holorig_bench::progress_bar((n as u64) * frames, "recording: captures");
+    let bar = holorig_rig::report::progress_bar((n as u64) * frames, "recording: captures");
     let results: Vec<Result<(PathBuf, u64)>> = (0..n)
         .into_par_iter()
         .map(|k| {

@@ -77,17 +77,7 @@ macro_rules! ensure {
 }
 pub(crate) use ensure;
 
-/// A progress bar of `len` steps on stderr, `what` before it: drawn on a terminal only (a
-/// pipe or a log gets the benchmark's own lines, unchanged).
-pub fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
-    let bar = indicatif::ProgressBar::new(len);
-    let template =
-        format!("{what} [{{bar:30}}] {{pos}}/{{len}} {{msg}} ({{elapsed}}, {{eta}} left)");
-    if let Ok(style) = indicatif::ProgressStyle::with_template(&template) {
-        bar.set_style(style.progress_chars("=> "));
-    }
-    bar
-}
+pub(crate) use holorig_rig::report::progress_bar;
 
 /// Write a benchmark's text outputs (file name, contents) into `dir` and say where.
 pub fn write_outputs(dir: &std::path::Path, files: &[(&str, String)]) -> Result<()> {

@@ -149,8 +149,7 @@ pub fn sim(target: &Target, frames: usize, seed: u64) -> crate::Result<Captured>
     let calibration_json = sim_calibration_json()?;
     let n = rig.cameras.len();
     eprintln!("source sim: rendering {n} cameras x {frames} frame(s)");
-    // Drawn on a terminal only.
-    let bar = indicatif::ProgressBar::new((n * frames) as u64).with_message("rendering frames");
+    let bar = holorig_rig::report::progress_bar((n * frames) as u64, "rendering: frames");
     let cameras = (0..n)
         .into_par_iter()
         .map(|i| {

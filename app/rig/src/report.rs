@@ -1,5 +1,5 @@
-//! What a run reports to its operator: the status line, the faults in a few words and the
-//! closing per-stage table.
+//! What a run reports to its operator: the status line, the faults in a few words, the
+//! closing per-stage table, and the progress bar of every long job.
 
 use holorig_pipeline::PipelineReport;
 
@@ -120,4 +120,16 @@ pub fn print_table(r: &PipelineReport) {
         rate,
         100.0 * r.culled_backface as f64 / (r.viewer_points_in.max(1)) as f64
     );
+}
+
+/// A progress bar of `len` steps on stderr, `what` before it: drawn on a terminal only (a
+/// pipe or a log gets the job's own lines, unchanged).
+pub fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len);
+    let template =
+        format!("{what} [{{bar:30}}] {{pos}}/{{len}} {{msg}} ({{elapsed}}, {{eta}} left)");
+    if let Ok(style) = indicatif::ProgressStyle::with_template(&template) {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar
 }

@@ -236,7 +236,8 @@ fn clear_stale_socket(path: &Path, what: &str) -> Result<()> {
         );
     }
     std::fs::remove_file(path)
-        .with_context(|| format!("removing the stale {what} {}", path.display()))
+        .with_context(|| format!("removing the stale {what} {}", path.display()))?;
+    Ok(())
 }
 
 /// Equal without an early exit, so that the time taken tells nothing of where they differ.
