@@ -82,7 +82,7 @@ pub enum BenchWhat {
         #[arg(long, default_value_t = 3)]
         viewers: usize,
         /// Hologram size, WIDTHxHEIGHT pixels (8 um pitch, the rig file's wavelengths).
-        #[arg(long, default_value = "1920x1080", value_parser = parse_size)]
+        #[arg(long, default_value = "1920x1080", value_parser = crate::args::resolution)]
         hologram: (u32, u32),
         /// Point budget of the fused cloud.
         #[arg(long, default_value_t = 12_000)]
@@ -108,8 +108,8 @@ pub struct CghBench {
     pub points: Vec<usize>,
     /// Holograms as WIDTHxHEIGHT@PITCH_M, comma separated (default: 1920x1080@8e-6 and
     /// 3840x2160@3.74e-6).
-    #[arg(long, value_delimiter = ',')]
-    pub geometry: Vec<String>,
+    #[arg(long, value_delimiter = ',', value_parser = crate::args::geometry)]
+    pub geometry: Vec<holorig_cgh::HologramGeometry>,
     /// Seconds a case may take before it is timed on a subset and extrapolated.
     #[arg(long, default_value_t = 60.0)]
     pub budget_s: f64,
@@ -130,37 +130,6 @@ pub struct CghBench {
     /// (replaces --points, --geometry, --budget-s and --runs).
     #[arg(long)]
     pub quick: bool,
-}
-
-/// `WIDTHxHEIGHT` in pixels.
-fn parse_size(s: &str) -> anyhow::Result<(u32, u32)> {
-    let bad = || anyhow::anyhow!("size {s:?}: expected WIDTHxHEIGHT in pixels, e.g. 1920x1080");
-    let (w, h) = s.split_once('x').ok_or_else(bad)?;
-    let size = (
-        w.trim().parse().map_err(|_| bad())?,
-        h.trim().parse().map_err(|_| bad())?,
-    );
-    if size.0 == 0 || size.1 == 0 {
-        return Err(bad());
-    }
-    Ok(size)
-}
-
-#[cfg(feature = "gemm")]
-fn parse_geometry(s: &str) -> anyhow::Result<holorig_cgh::HologramGeometry> {
-    let bad =
-        || anyhow::anyhow!("geometry {s:?}: expected WIDTHxHEIGHT@PITCH_M, e.g. 1920x1080@8e-6");
-    let (size, pitch) = s.split_once('@').ok_or_else(bad)?;
-    let (w, h) = size.split_once('x').ok_or_else(bad)?;
-    let g = holorig_cgh::HologramGeometry {
-        width: w.trim().parse().map_err(|_| bad())?,
-        height: h.trim().parse().map_err(|_| bad())?,
-        pitch_m: pitch.trim().parse().map_err(|_| bad())?,
-    };
-    if g.width == 0 || g.height == 0 || !(g.pitch_m > 0.0 && g.pitch_m < 1e-3) {
-        return Err(bad());
-    }
-    Ok(g)
 }
 
 /// Run the benchmark `what` names.
@@ -273,39 +242,33 @@ fn cgh(args: CghBench) -> anyhow::Result<()> {
     } = args;
     #[cfg(feature = "gemm")]
     {
-        geometry
-            .iter()
-            .map(|g| parse_geometry(g))
-            .collect::<anyhow::Result<Vec<_>>>()
-            .and_then(|parsed| {
-                let geometries = if quick {
-                    vec![holorig_cgh::HologramGeometry {
-                        width: 960,
-                        height: 540,
-                        pitch_m: 8e-6,
-                    }]
-                } else if parsed.is_empty() {
-                    holorig_bench::cgh::standard_geometries()
-                } else {
-                    parsed
-                };
-                let (points, budget_s, runs) = if quick {
-                    (vec![2000], 20.0, 2)
-                } else {
-                    (points, budget_s, runs)
-                };
-                holorig_bench::cgh::run(&holorig_bench::cgh::Args {
-                    out,
-                    points,
-                    geometries,
-                    budget_s,
-                    runs,
-                    wavelength_m: wavelength,
-                    distance_m: distance,
-                    gpu,
-                })?;
-                Ok(())
-            })
+        let geometries = if quick {
+            vec![holorig_cgh::HologramGeometry {
+                width: 960,
+                height: 540,
+                pitch_m: 8e-6,
+            }]
+        } else if geometry.is_empty() {
+            holorig_bench::cgh::standard_geometries()
+        } else {
+            geometry
+        };
+        let (points, budget_s, runs) = if quick {
+            (vec![2000], 20.0, 2)
+        } else {
+            (points, budget_s, runs)
+        };
+        holorig_bench::cgh::run(&holorig_bench::cgh::Args {
+            out,
+            points,
+            geometries,
+            budget_s,
+            runs,
+            wavelength_m: wavelength,
+            distance_m: distance,
+            gpu,
+        })?;
+        Ok(())
     }
     #[cfg(not(feature = "gemm"))]
     {

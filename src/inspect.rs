@@ -1,8 +1,8 @@
 //! `holorig inspect FILE`: what a calibration file (later also a recording) holds, in one depth
 //! mode and colour resolution.
 
-use anyhow::{Context, bail};
-use holorig_core::camera::{DistortionModel, Intrinsics};
+use anyhow::Context;
+use holorig_core::camera::Intrinsics;
 use holorig_k4a_calibration::{ColorResolution, DepthMode, RawCalibration};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
@@ -65,39 +65,19 @@ pub fn run(args: &InspectArgs) -> anyhow::Result<()> {
 /// An Azure Kinect recording: tracks, modes, serial, start offset, captures and duration,
 /// calibration, depth statistics of the first capture.
 fn recording(path: &Path, bytes: Vec<u8>, as_json: bool) -> anyhow::Result<()> {
-    use holorig_k4a_record::{Decoder, RawCapture, Recording};
     let name = path.display().to_string();
-    let mut rec = Recording::open(std::io::Cursor::new(bytes)).with_context(|| name.clone())?;
-    let info = rec.info().clone();
-    let decoder = Decoder::new(&info);
-    let mut raw = RawCapture::default();
-    let mut first = holorig_core::capture::Capture::default();
-    let (mut captures, mut first_us, mut last_us) = (0u64, None, 0u64);
-    let mut read_error = None;
-    loop {
-        match rec.next_raw(&mut raw, captures == 0) {
-            Ok(true) => {
-                if captures == 0 {
-                    decoder
-                        .decode(&raw, &mut first)
-                        .with_context(|| format!("{name}: first capture"))?;
-                }
-                let t = raw.device_timestamp_us().unwrap_or(0);
-                first_us.get_or_insert(t);
-                last_us = t;
-                captures += 1;
-            }
-            Ok(false) => break,
-            Err(e) => {
-                read_error = Some(e.to_string());
-                break;
-            }
-        }
-    }
-    let valid = first.depth.sorted_valid_mm();
+    let summary = holorig_k4a_record::Summary::read(std::io::Cursor::new(bytes))
+        .with_context(|| name.clone())?;
+    let holorig_k4a_record::Summary {
+        info,
+        captures,
+        duration_us,
+        imu_samples,
+        calibration,
+        first_depth_valid_mm: valid,
+        read_error,
+    } = summary;
     let median = valid.get(valid.len() / 2).copied();
-    let calibration = rec.calibration().ok();
-    let duration_us = last_us.saturating_sub(first_us.unwrap_or(0));
     let tracks: Vec<Value> = info
         .tracks
         .iter()
@@ -115,13 +95,13 @@ fn recording(path: &Path, bytes: Vec<u8>, as_json: bool) -> anyhow::Result<()> {
         "captures": captures,
         "duration_us": duration_us,
         "depth_mode": info.depth_mode.map(|m| m.sdk_name()),
-        "color_format": info.color_format.map(|f| f.name()),
+        "color_format": info.color_format.map(holorig_k4a_record::color_mode_name),
         "color_resolution": info.color_resolution.map(|r| r.sdk_name()),
         "start_offset_us": info.start_offset_ns / 1000,
         "has_calibration": calibration.is_some(),
         "has_ir": info.track(holorig_k4a_record::TrackKind::Ir).is_some(),
         "has_imu": info.track(holorig_k4a_record::TrackKind::Imu).is_some(),
-        "imu_samples": rec.imu_samples_read(),
+        "imu_samples": imu_samples,
         "first_depth_valid_pixels": valid.len(),
         "first_depth_median_mm": median,
         "first_depth_min_mm": valid.first(),
@@ -210,16 +190,9 @@ fn print_recording(
 /// A row of the table: its name and how to read it from a camera's intrinsics.
 type Field = (&'static str, fn(&Intrinsics) -> f64);
 
-fn model_name(m: DistortionModel) -> &'static str {
-    match m {
-        DistortionModel::BrownConrady => "BROWN_CONRADY",
-        DistortionModel::Rational6Kt => "RATIONAL_6KT",
-    }
-}
-
 fn intrinsics_json(k: &Intrinsics) -> Value {
     json!({
-        "model": model_name(k.model),
+        "model": k.model.sdk_name(),
         "width": k.width, "height": k.height,
         "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy,
         "k1": k.k[0], "k2": k.k[1], "k3": k.k[2], "k4": k.k[3], "k5": k.k[4], "k6": k.k[5],
@@ -267,8 +240,8 @@ fn calibration(
     let row = |name: &str, a: String, b: String| println!("{name:<14} {a:>22} {b:>22}");
     row(
         "model",
-        model_name(d.model).into(),
-        model_name(c.model).into(),
+        d.model.sdk_name().into(),
+        c.model.sdk_name().into(),
     );
     row("width", d.width.to_string(), c.width.to_string());
     row("height", d.height.to_string(), c.height.to_string());
@@ -301,32 +274,16 @@ fn calibration(
     Ok(())
 }
 
-/// The largest difference between holorig's unprojection and the SDK's `k4a_calibration_2d_to_3d`
-/// over every 8th depth pixel at 1 m, micrometres.
+/// The largest difference between holorig's unprojection and the SDK's, micrometres.
 fn sdk_check(
     bytes: &[u8],
     depth: DepthMode,
     color: ColorResolution,
     k: &Intrinsics,
 ) -> anyhow::Result<f64> {
-    use holorig_k4a::{Camera, Sdk, SdkCalibration};
-    let sdk = Sdk::get()?;
-    let s = SdkCalibration::from_raw(&sdk, bytes, depth, color)?;
-    let mut worst: f64 = 0.0;
-    for v in (0..k.height).step_by(8) {
-        for u in (0..k.width).step_by(8) {
-            let uv = [u as f64, v as f64];
-            let theirs = s.point_2d_to_3d(Camera::Depth, uv, 1000.0, Camera::Depth)?;
-            match (k.unproject_depth(uv, 1.0), theirs) {
-                (Some(a), Some(b)) => {
-                    worst = worst.max(a.distance(glam::DVec3::from_array(b)) * 1e6);
-                }
-                (None, None) => {}
-                (a, b) => bail!("validity differs from the SDK at {uv:?}: {a:?} vs {b:?}"),
-            }
-        }
-    }
-    Ok(worst)
+    let sdk = holorig_k4a::Sdk::get()?;
+    let s = holorig_k4a::SdkCalibration::from_raw(&sdk, bytes, depth, color)?;
+    Ok(s.unprojection_difference_um(k, 8)?)
 }
 
 /// Print a rigid transform as three rows: rotation row, then translation (metres).

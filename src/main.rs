@@ -1,5 +1,6 @@
 //! `holorig`: the command line of the holographic AR rig.
 
+mod args;
 mod bench_cmd;
 mod calibrate;
 mod cgh_cmd;

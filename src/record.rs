@@ -4,10 +4,9 @@
 
 use anyhow::{Context, Result, anyhow, bail};
 use holorig_calibrate::source;
-use holorig_core::capture::Capture;
-use holorig_k4a_record::{ColorFormat, RecordingHeader, RecordingWriter, WiredSync};
+use holorig_k4a_record::{ColorFormat, RecordingHeader, SyncRole, record_file};
 use rayon::prelude::*;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Options of `holorig record`.
 #[derive(clap::Args, Debug)]
@@ -85,31 +84,6 @@ pub fn file_name(index: usize, serial: &str) -> String {
     format!("cam{index}-{s}.mkv")
 }
 
-/// Write `captures` (pulled until `None`) as the recording at `path`; the start offset is the
-/// first capture's device timestamp. Returns the captures written.
-fn write_file(
-    path: &Path,
-    mut header: RecordingHeader,
-    mut next: impl FnMut(&mut Capture) -> Result<bool>,
-) -> Result<u64> {
-    let name = path.display();
-    let mut cap = Capture::default();
-    if !next(&mut cap)? {
-        bail!("{name}: no capture to record");
-    }
-    header.start_offset_us = cap.device_timestamp_us;
-    let mut w = RecordingWriter::create_file(path, &header).with_context(|| format!("{name}"))?;
-    loop {
-        w.write_capture(&cap).with_context(|| format!("{name}"))?;
-        if !next(&mut cap)? {
-            break;
-        }
-    }
-    let n = w.captures_written();
-    w.finish().with_context(|| format!("{name}"))?;
-    Ok(n)
-}
-
 fn record_sim(args: &RecordArgs) -> Result<()> {
     let rig = match &args.board {
         Some(board) => {
@@ -127,7 +101,10 @@ fn record_sim(args: &RecordArgs) -> Result<()> {
     let frames = frame_count(args, rig.config.fps)?;
     let json = source::sim_calibration_json()?.into_bytes();
     let n = rig.cameras.len();
-    let color = rig.config.color_resolution.map(|r| (ColorFormat::Bgra, r));
+    let color = rig
+        .config
+        .color_resolution
+        .map(|r| (ColorFormat::Bgra32, r));
     eprintln!(
         "holorig record: {n} synthetic cameras x {frames} capture(s) into {}",
         args.out.display()
@@ -140,8 +117,8 @@ fn record_sim(args: &RecordArgs) -> Result<()> {
             let path = args.out.join(file_name(k, &truth.serial));
             // Camera 0 is the rig's master; the others its subordinates, staggered.
             let (sync, delay) = match (k, truth.sync_delay_us) {
-                (0, _) => (WiredSync::Master, 0),
-                (_, d) => (WiredSync::Subordinate, u32::try_from(d)?),
+                (0, _) => (SyncRole::Master, 0),
+                (_, d) => (SyncRole::Subordinate, u32::try_from(d)?),
             };
             let header = RecordingHeader {
                 serial: truth.serial.clone(),
@@ -157,7 +134,7 @@ fn record_sim(args: &RecordArgs) -> Result<()> {
             };
             let mut device = rig.device(k);
             let mut f = 0;
-            let written = write_file(&path, header, |cap| {
+            let written = record_file::<anyhow::Error>(&path, header, |cap| {
                 if f == frames {
                     return Ok(false);
                 }
@@ -165,7 +142,8 @@ fn record_sim(args: &RecordArgs) -> Result<()> {
                 f += 1;
                 bar.inc(1);
                 Ok(true)
-            })?;
+            })
+            .with_context(|| path.display().to_string())?;
             eprintln!(
                 "  camera {k} ({}): {written} capture(s) -> {}",
                 truth.serial,
@@ -178,7 +156,7 @@ fn record_sim(args: &RecordArgs) -> Result<()> {
     for r in results {
         r?;
     }
-    let truth = truth_extrinsics(&rig);
+    let truth = source::truth_extrinsics(&rig);
     let path = args.out.join("extrinsics.toml");
     truth.save(&path)?;
     eprintln!(
@@ -188,52 +166,22 @@ fn record_sim(args: &RecordArgs) -> Result<()> {
     Ok(())
 }
 
-/// The sim's true depth-camera-to-world poses as an extrinsics file, so that its recordings
-/// play through anything that takes recordings and extrinsics (`demo --source recordings`).
-fn truth_extrinsics(rig: &holorig_sim::SimRig) -> holorig_config::extrinsics::Extrinsics {
-    use holorig_config::extrinsics::{CameraExtrinsics, Extrinsics};
-    Extrinsics {
-        reference_camera: 0,
-        world_frame: "the synthetic rig's world (z up, metres)".into(),
-        solver: "ground truth of the synthetic rig".into(),
-        iterations: 0,
-        date: holorig_calibrate::utc_now(),
-        cameras: rig
-            .cameras
-            .iter()
-            .enumerate()
-            .map(|(k, c)| CameraExtrinsics {
-                index: k,
-                serial: Some(c.serial.clone()),
-                rotation: c.depth_to_world.rotation_row_major(),
-                translation_m: c.depth_to_world.translation_m.to_array(),
-                residual_mean_mm: 0.0,
-                residual_max_mm: 0.0,
-                corners_used: 0,
-            })
-            .collect(),
-    }
-}
+/// Opened cameras, in rig order.
+type Sources = Vec<Box<dyn holorig_core::source::RgbdSource>>;
 
-fn record_devices(args: &RecordArgs) -> Result<()> {
+/// The installed (or named) Azure Kinects opened as a wired-sync chain and started,
+/// subordinates first; with each device's calibration blob.
+fn open_devices(args: &RecordArgs) -> Result<(holorig_k4a::rig::RigPlan, Sources, Vec<String>)> {
     use holorig_k4a::DeviceConfig;
     use holorig_k4a::rig::{chain, plan, start_all};
     let serials = match &args.serials {
         Some(list) => list.clone(),
         None => holorig_k4a::installed_serials().map_err(|e| anyhow!("--source devices: {e}"))?,
     };
-    let n = serials.len();
     // One camera streams alone; a rig is a wired-sync chain whose first camera is the master.
-    let base = DeviceConfig::default();
-    let rig =
-        plan(&chain(&serials, Some(0)), &base).context("--source devices: the rig's sync plan")?;
-    let frames = frame_count(args, f64::from(base.fps.hz()))?;
-    eprintln!(
-        "holorig record: {n} Azure Kinect(s) x {frames} capture(s) into {}",
-        args.out.display()
-    );
-    let mut sources = Vec::with_capacity(n);
-    let mut jsons = Vec::with_capacity(n);
+    let rig = plan(&chain(&serials, Some(0)), &DeviceConfig::default())
+        .context("--source devices: the rig's sync plan")?;
+    let (mut sources, mut jsons) = (Vec::new(), Vec::new());
     for (k, (serial, config)) in rig.devices.iter().enumerate() {
         let (source, json) = holorig_k4a::open_recordable(serial, *config, k)
             .with_context(|| format!("--source devices: camera {k} ({serial})"))?;
@@ -242,6 +190,18 @@ fn record_devices(args: &RecordArgs) -> Result<()> {
     }
     // Subordinates first: each waits for the master's trigger, which starts last.
     start_all(&mut sources, &rig.start_order).context("--source devices: starting the rig")?;
+    Ok((rig, sources, jsons))
+}
+
+fn record_devices(args: &RecordArgs) -> Result<()> {
+    let fps = f64::from(holorig_k4a::DeviceConfig::default().fps.hz());
+    let frames = frame_count(args, fps)?;
+    let (rig, mut sources, jsons) = open_devices(args)?;
+    eprintln!(
+        "holorig record: {} Azure Kinect(s) x {frames} capture(s) into {}",
+        sources.len(),
+        args.out.display()
+    );
     let timeout = std::time::Duration::from_secs(2);
     // One writer per device, each streaming its captures to disk as they come.
     let results: Vec<Result<u64>> = std::thread::scope(|scope| {
@@ -255,7 +215,7 @@ fn record_devices(args: &RecordArgs) -> Result<()> {
                 let header = device_header(&serial, &config, json);
                 scope.spawn(move || {
                     let mut taken = 0;
-                    let written = write_file(&path, header, |cap| {
+                    let written = record_file::<anyhow::Error>(&path, header, |cap| {
                         if taken == frames {
                             return Ok(false);
                         }
@@ -264,7 +224,8 @@ fn record_devices(args: &RecordArgs) -> Result<()> {
                             .with_context(|| format!("camera {k} ({serial}), capture {taken}"))?;
                         taken += 1;
                         Ok(true)
-                    })?;
+                    })
+                    .with_context(|| path.display().to_string())?;
                     eprintln!(
                         "  camera {k} ({serial}): {written} capture(s) -> {}",
                         path.display()
@@ -299,19 +260,14 @@ fn device_header(
     config: &holorig_k4a::DeviceConfig,
     json: String,
 ) -> RecordingHeader {
-    use holorig_k4a::SyncRole;
     RecordingHeader {
         serial: serial.to_string(),
         depth_mode: config.depth,
         // The device layer hands colour over as BGRA whatever the camera streams.
-        color: config.color.map(|c| (ColorFormat::Bgra, c.resolution)),
+        color: config.color.map(|c| (ColorFormat::Bgra32, c.resolution)),
         ir: config.depth.is_some(),
         fps: config.fps.hz(),
-        sync: match config.sync {
-            SyncRole::Standalone => WiredSync::Standalone,
-            SyncRole::Master => WiredSync::Master,
-            SyncRole::Subordinate => WiredSync::Subordinate,
-        },
+        sync: config.sync,
         depth_delay_off_color_us: config.depth_delay_off_color_us,
         subordinate_delay_off_master_us: config.subordinate_delay_off_master_us,
         start_offset_us: 0,

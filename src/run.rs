@@ -5,24 +5,19 @@
 //! file's `[metrics]`.
 
 use anyhow::{Context, Result, anyhow, bail};
-use glam::DVec3;
 use holorig_config::Rig;
-use holorig_config::rig::Journald;
 use holorig_pipeline::{PipelineReport, RunningPipeline};
 use holorig_rig::Prepared;
-use holorig_rig::reload::{Reload, diff_rig, level};
-use holorig_rig::report::{fused_sets, print_table};
-use holorig_services::systemd::{
-    Journal, LogControl, Signals, Watchdog, init_logging_with, notify, watchdog_interval,
-};
-use holorig_services::{
-    ControlServer, FeedFigures, MetricsServer, SharedSnapshot, Snapshot, ViewerFeeds,
-};
+use holorig_rig::preview::Preview;
+use holorig_rig::reload::level;
+use holorig_rig::report::print_table;
+use holorig_services::live::{Live, status};
+use holorig_services::systemd::{Signals, init_logging_with, notify};
+use holorig_services::{FeedFigures, Overrides, Sampler, Services};
 use sd_notify::NotifyState;
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// `holorig run`'s options.
@@ -66,236 +61,35 @@ pub struct RunArgs {
     pub preview: Option<PathBuf>,
 }
 
-/// What the run loop changes live.
-struct Live<'a> {
-    pipeline: &'a RunningPipeline,
-    log: &'a LogControl,
-    /// `metrics.status_line` as in force.
-    status_line: bool,
-}
-
-/// Re-read the rig file and apply what can change live; `running` takes the new file's live
-/// parts only (so a section needing a restart is reported again on the next reload). A file
-/// that does not load leaves everything as it was.
-fn reload(args: &RunArgs, running: &mut Rig, live: &mut Live<'_>) -> Result<Reload> {
-    let Some(path) = &args.config else {
-        bail!("no --config file to re-read: the built-in rig file stays");
-    };
-    let new = holorig_rig::load(Some(path))?;
-    let mut r = diff_rig(running, &new);
-    if !r.restart.contains(&"viewers") {
-        for (k, v) in new.viewers.iter().enumerate() {
-            if let Some(p) = v.position_m
-                && running.viewers[k].position_m != Some(p)
-                && v.live.is_none()
-            {
-                // A viewer removed through the control endpoint stays removed: its slot is
-                // idle, and the file's position waits for the next restart.
-                match live.pipeline.set_viewer_position(k, DVec3::from_array(p)) {
-                    Ok(()) => running.viewers[k].position_m = Some(p),
-                    Err(e) => {
-                        let moved = format!("viewer {k} moved");
-                        r.applied.retain(|a| !a.starts_with(&moved));
-                        r.applied.push(format!("viewer {k} not moved: {e}"));
-                    }
-                }
-            }
-        }
-    }
-    if running.logging.level != new.logging.level {
-        let said = live
-            .log
-            .set_file_level(level(new.logging.level))
-            .map_err(|e| anyhow!("{e}"))?;
-        // The applied line says whether HOLORIG_LOG kept its level.
-        for a in &mut r.applied {
-            if a.starts_with("log level ") {
-                a.clone_from(&said);
-            }
-        }
-        running.logging.level = new.logging.level;
-    }
-    live.status_line = new.metrics.status_line;
-    running.metrics.status_line = new.metrics.status_line;
-    Ok(r)
-}
-
-/// The status line: the demo's, plus the fusion's rate.
-fn status(r: &PipelineReport, fps: &[f64]) -> String {
-    let fuse_fps = r
-        .stages
-        .iter()
-        .zip(fps)
-        .find(|(s, _)| s.name == "fuse")
-        .map_or(0.0, |(_, f)| *f);
-    format!(
-        "{}  fuse {fuse_fps:.1} fps",
-        holorig_rig::report::status_line(r)
-    )
-}
-
-fn check_args(args: &RunArgs) -> Result<()> {
-    if !(args.status_interval > 0.0 && args.status_interval.is_finite()) {
-        bail!(
-            "--status-interval {}: must be a positive number of seconds",
-            args.status_interval
-        );
-    }
-    if let Some(d) = args.duration
-        && !(d > 0.0 && d.is_finite())
-    {
-        bail!("--duration {d}: must be a positive number of seconds");
-    }
-    Ok(())
-}
-
-/// The services beside a running pipeline; each stops (sockets removed) when dropped.
-struct Services {
-    feeds: ViewerFeeds,
-    _control: Option<ControlServer>,
-    _metrics: Option<MetricsServer>,
-    snapshot: SharedSnapshot,
-}
-
-/// The viewer feeds, the control endpoint and the metrics server the rig file and the flags
-/// ask for. Viewer K's feed moves slot K; the feeds start before the control endpoint, so that
-/// a client that sees the control socket finds the feeds listening.
-fn start_services(args: &RunArgs, rig: &Rig, pipeline: &RunningPipeline) -> Result<Services> {
-    let mut feeds = ViewerFeeds::new(Arc::new(pipeline.viewer_slots()));
-    for (k, v) in rig.viewers.iter().enumerate() {
-        if let Some(source) = &v.live {
-            let at = feeds.add(k, source).map_err(|e| {
-                anyhow!(
-                    "{}",
-                    rig.error_at(&format!("viewers[{k}].live"), format!("{e:#}"))
-                )
-            })?;
-            tracing::info!(
-                "viewer {k}: live positions from {at}; it waits at {:?} m until the first",
-                v.position_m.unwrap_or_default()
+impl RunArgs {
+    fn check(&self) -> Result<()> {
+        if !(self.status_interval > 0.0 && self.status_interval.is_finite()) {
+            bail!(
+                "--status-interval {}: must be a positive number of seconds",
+                self.status_interval
             );
         }
-    }
-    // `--control` and `--control-token` override `[control]`.
-    let control_at = args
-        .control
-        .clone()
-        .or_else(|| rig.control.enabled.then(|| rig.control.listen.clone()));
-    let control = match &control_at {
-        Some(at) => {
-            let token = args
-                .control_token
-                .clone()
-                .or_else(|| rig.control.token.clone());
-            let s = ControlServer::start(at, token, Box::new(pipeline.viewer_slots()))
-                .with_context(|| format!("control endpoint {at:?}"))?;
-            tracing::info!("control endpoint on {:?}", s.endpoint());
-            Some(s)
-        }
-        None => None,
-    };
-    let snapshot: SharedSnapshot = Arc::new(Mutex::new(Snapshot::default()));
-    let metrics_addr = args.metrics_addr.unwrap_or(rig.metrics.listen);
-    let metrics = if args.no_metrics || !rig.metrics.enabled {
-        None
-    } else {
-        let s = MetricsServer::start(metrics_addr, Arc::clone(&snapshot))
-            .with_context(|| format!("metrics endpoint on {metrics_addr}"))?;
-        tracing::info!(metrics_addr = %s.addr(), "metrics at http://{}/metrics", s.addr());
-        Some(s)
-    };
-    Ok(Services {
-        feeds,
-        _control: control,
-        _metrics: metrics,
-        snapshot,
-    })
-}
-
-/// The run loop's sampling: every 200 ms the report (watchdog, metrics snapshot), every status
-/// interval the per-stage rates and the status line.
-struct Sampler {
-    interval: Duration,
-    watchdog: Option<Watchdog>,
-    prev: Option<PipelineReport>,
-    last_status: Instant,
-    last_sample: Instant,
-    fps: Vec<f64>,
-}
-
-impl Sampler {
-    fn new(interval: Duration, started: Instant) -> Self {
-        Self {
-            interval,
-            watchdog: watchdog_interval().map(|i| Watchdog::new(i, started, 0)),
-            prev: None,
-            last_status: started,
-            last_sample: started - Duration::from_secs(1),
-            fps: Vec::new(),
-        }
-    }
-
-    /// One turn of the loop: `show` says whether the status line goes to stderr.
-    fn tick(&mut self, pipeline: &RunningPipeline, services: &Services, show: bool) {
-        if self.last_sample.elapsed() < Duration::from_millis(200) {
-            return;
-        }
-        self.last_sample = Instant::now();
-        let report = pipeline.report();
-        if let Some(w) = &mut self.watchdog
-            && w.due(self.last_sample, fused_sets(&report))
+        if let Some(d) = self.duration
+            && !(d > 0.0 && d.is_finite())
         {
-            notify(&[NotifyState::Watchdog]);
+            bail!("--duration {d}: must be a positive number of seconds");
         }
-        if self.last_status.elapsed() >= self.interval {
-            let dt = self.last_status.elapsed().as_secs_f64();
-            self.last_status = Instant::now();
-            let prev = self.prev.as_ref();
-            self.fps = report
-                .stages
-                .iter()
-                .map(|s| {
-                    let before = prev
-                        .and_then(|p| p.stages.iter().find(|q| q.name == s.name))
-                        .map_or(0, |q| q.processed);
-                    s.processed.saturating_sub(before) as f64 / dt
-                })
-                .collect();
-            let line = status(&report, &self.fps);
-            notify(&[NotifyState::Status(&line)]);
-            tracing::debug!("status: {line}");
-            if show {
-                eprint!("\r{line}");
-                let _ = std::io::stderr().flush();
-            }
-            self.prev = Some(report.clone());
-        }
-        if let Ok(mut s) = services.snapshot.lock() {
-            s.fps.clone_from(&self.fps);
-            s.report = Some(report);
-            s.viewer_feeds = services.feeds.figures();
-        }
+        Ok(())
     }
-}
 
-/// Apply a SIGHUP: re-read the rig file, say what changed, tell systemd.
-fn on_reload(args: &RunArgs, rig: &mut Rig, live: &mut Live<'_>) {
-    // systemd's notify-reload protocol wants the monotonic time with RELOADING.
-    match NotifyState::monotonic_usec_now() {
-        Ok(now) => notify(&[NotifyState::Reloading, now]),
-        Err(_) => notify(&[NotifyState::Reloading]),
+    fn overrides(&self) -> Overrides {
+        Overrides {
+            control: self.control.clone(),
+            control_token: self.control_token.clone(),
+            metrics_addr: self.metrics_addr,
+            no_metrics: self.no_metrics,
+        }
     }
-    match reload(args, rig, live) {
-        Ok(r) => tracing::info!(
-            applied = r.applied.len(),
-            restart = r.restart.len(),
-            "configuration re-read: applied [{}]; needs a restart to change: [{}]",
-            r.applied.join("; "),
-            r.restart.join(", ")
-        ),
-        Err(e) => tracing::warn!("configuration not re-read, the running one stays: {e:#}"),
+
+    /// Whether the status line goes to stderr, given `metrics.status_line` as in force.
+    fn show_status(&self, status_line: bool, terminal: bool) -> bool {
+        !self.no_status && (self.status || (status_line && terminal))
     }
-    notify(&[NotifyState::Ready]);
 }
 
 /// The closing report on stdout: the per-stage table, the clock and reacquisitions of real
@@ -329,110 +123,112 @@ fn print_end(rig: &Rig, report: &PipelineReport, feeds: &[FeedFigures], preview:
     }
 }
 
-pub fn run(args: &RunArgs) -> Result<()> {
-    check_args(args)?;
-    let mut rig = holorig_rig::load(args.config.as_deref())?;
-    let journal = match rig.logging.journald {
-        Journald::Auto => Journal::Auto,
-        Journald::On => Journal::On,
-        Journald::Off => Journal::Off,
-    };
-    let log = init_logging_with(level(rig.logging.level), journal)
-        .map_err(|e| anyhow!("{}", rig.error_at("logging.journald", e)))?;
-    let signals = Signals::install().context("installing the signal handlers")?;
-    notify(&[NotifyState::Status("starting: building the rig")]);
-    tracing::info!("rig file {}: {}", rig.path.display(), rig.summary());
-    let Prepared {
-        mut sources,
-        extrinsics,
-        config,
-        summary,
-        hotplug,
-    } = holorig_rig::prepare(&rig)?;
-    for line in &summary {
+/// The rig file's pipeline started: sources, SLM outputs (with the fault drills and the
+/// preview's taps), and the preview.
+fn start(args: &RunArgs, rig: &Rig) -> Result<(RunningPipeline, Option<Preview>, Prepared)> {
+    let mut prepared = holorig_rig::prepare(rig)?;
+    for line in &prepared.summary {
         tracing::info!("{line}");
         println!("holorig run: {line}");
     }
-    let mut outs = holorig_rig::slm_outputs(&rig)?;
-    for line in holorig_rig::inject_faults(&rig, &mut sources, &mut outs)? {
+    let mut outs = holorig_rig::slm_outputs(rig)?;
+    for line in holorig_rig::inject_faults(rig, &mut prepared.sources, &mut outs)? {
         tracing::warn!("fault armed: {line}");
     }
     let mut preview = match args.preview.as_ref().or(rig.preview.dir.as_ref()) {
-        Some(dir) => Some(holorig_rig::preview::Preview::new(dir)?),
+        Some(dir) => Some(Preview::new(dir)?),
         None => None,
     };
     if let Some(p) = &mut preview {
         outs = p.wrap(outs);
     }
-    let pipeline = RunningPipeline::start(sources, &extrinsics, outs, &config)?;
+    let sources = std::mem::take(&mut prepared.sources);
+    let pipeline = RunningPipeline::start(sources, &prepared.extrinsics, outs, &prepared.config)?;
     if let Some(p) = &preview {
         p.attach(&pipeline);
     }
-    let services = start_services(args, &rig, &pipeline)?;
+    Ok((pipeline, preview, prepared))
+}
+
+/// Runs until a stop signal, `--duration` or the end of the sources; says which.
+fn run_loop(
+    args: &RunArgs,
+    rig: &mut Rig,
+    live: &mut Live<'_>,
+    services: &Services,
+    signals: &Signals,
+    terminal: bool,
+) -> &'static str {
+    let duration = args.duration.map(Duration::from_secs_f64);
+    let started = Instant::now();
+    let mut sampler = Sampler::new(Duration::from_secs_f64(args.status_interval), started);
+    loop {
+        if signals.stop_requested() {
+            return "signal";
+        }
+        if duration.is_some_and(|d| started.elapsed() >= d) {
+            return "duration";
+        }
+        if live.pipeline.is_finished() {
+            return "end of the sources";
+        }
+        if signals.take_reload() {
+            live.reload(args.config.as_deref(), rig);
+        }
+        let show = args.show_status(live.status_line, terminal);
+        sampler.tick(live.pipeline, services, show);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Runs `holorig run`.
+pub fn run(args: &RunArgs) -> Result<()> {
+    args.check()?;
+    let mut rig = holorig_rig::load(args.config.as_deref())?;
+    let log = init_logging_with(level(rig.logging.level), rig.logging.journald)
+        .map_err(|e| anyhow!("{}", rig.error_at("logging.journald", e)))?;
+    let signals = Signals::install().context("installing the signal handlers")?;
+    notify(&[NotifyState::Status("starting: building the rig")]);
+    tracing::info!("rig file {}: {}", rig.path.display(), rig.summary());
+    let (pipeline, preview, prepared) = start(args, &rig)?;
+    let services = Services::start(&rig, &pipeline, &args.overrides())?;
     let terminal = std::io::stderr().is_terminal() && !log.journald;
-    let show = |status_line: bool| !args.no_status && (args.status || (status_line && terminal));
     let mut live = Live {
         pipeline: &pipeline,
         log: &log,
         status_line: rig.metrics.status_line,
     };
-    let duration = args.duration.map(Duration::from_secs_f64);
-    let started = Instant::now();
-    let mut sampler = Sampler::new(Duration::from_secs_f64(args.status_interval), started);
     notify(&[
         NotifyState::Ready,
         NotifyState::Status(&status(&pipeline.report(), &[])),
     ]);
     tracing::info!(viewers = rig.viewers.len(), "pipeline started");
-    let why = loop {
-        if signals.stop_requested() {
-            break "signal";
-        }
-        if duration.is_some_and(|d| started.elapsed() >= d) {
-            break "duration";
-        }
-        if pipeline.is_finished() {
-            break "end of the sources";
-        }
-        if signals.take_reload() {
-            on_reload(args, &mut rig, &mut live);
-        }
-        sampler.tick(&pipeline, &services, show(live.status_line));
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let why = run_loop(args, &mut rig, &mut live, &services, &signals, terminal);
     notify(&[
         NotifyState::Stopping,
         NotifyState::Status(&format!("stopping ({why})")),
     ]);
     tracing::info!(reason = why, "stopping");
-    let status_line = live.status_line;
+    let shown = args.show_status(live.status_line, terminal);
     let mut written = Vec::new();
     if let Some(p) = &preview {
         let w = p
-            .write(&rig, &pipeline, &config.hologram.luts)
+            .write(&rig, &pipeline, &prepared.config.hologram.luts)
             .with_context(|| format!("preview in {}", p.dir().display()))?;
         written.push(format!("preview in {}:", p.dir().display()));
         written.extend(w.lines.iter().map(|l| format!("  {l}")));
     }
     // Every stage thread is joined, so every output has been dropped (files flushed, closed).
     let report = pipeline.stop()?;
-    drop(hotplug);
-    if show(status_line) {
+    drop(prepared.hotplug);
+    if shown {
         eprintln!();
     }
     println!(
         "holorig run: stopped after {:.1} s ({why})",
         report.elapsed_s
     );
-    let Services {
-        feeds, snapshot, ..
-    } = services;
-    let figures = feeds.figures();
-    drop(feeds);
+    let figures = services.stop(&report);
     print_end(&rig, &report, &figures, &written);
-    if let Ok(mut s) = snapshot.lock() {
-        s.report = Some(report);
-        s.viewer_feeds = figures;
-    }
     Ok(())
 }

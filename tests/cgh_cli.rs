@@ -142,9 +142,9 @@ fn cgh_writes_holograms_reconstruction_report_and_fields() {
     assert_eq!(report_number(&report, "culled back-face"), 5, "{report}");
     assert_eq!(report_number(&report, "culled occlusion"), 1, "{report}");
     assert_eq!(report_number(&report, "points recorded"), 145, "{report}");
-    assert!(report.contains("method: Fast"), "{report}");
-    assert!(report.contains("zone: Nyquist"), "{report}");
-    assert!(report.contains("encoding: DoublePhase"), "{report}");
+    assert!(report.contains("method: fast"), "{report}");
+    assert!(report.contains("zone: nyquist"), "{report}");
+    assert!(report.contains("encoding: double-phase"), "{report}");
     assert!(report.contains("mean depth: 0.04"), "{report}");
     for nm in [638, 520] {
         let line = report
@@ -209,7 +209,7 @@ fn reference_method_amplitude_encoding_and_field_shape() {
     assert!(dict.contains("'shape': (48, 64)"), "(H, W): {dict}");
     assert_eq!(bytes.len() - data, 48 * 64 * 8);
     let report = std::fs::read_to_string(out.join("report.txt")).expect("report.txt");
-    assert!(report.contains("method: Reference"), "{report}");
+    assert!(report.contains("method: reference"), "{report}");
     assert_eq!(report_number(&report, "culled back-face"), 0, "{report}");
     let err_line = report
         .lines()
@@ -322,18 +322,7 @@ fn every_method_runs_and_a_focal_stack_is_written() {
         let run = holorig(&args, &[&ply, Path::new("--out"), &out]);
         assert!(run.status.success(), "{method}: {}", text(&run));
         let report = std::fs::read_to_string(out.join("report.txt")).expect("report");
-        assert!(
-            report.contains(&format!(
-                "method: {}",
-                match method {
-                    "fast" => "Fast",
-                    "gemm" => "Gemm",
-                    "wrp" => "Wrp",
-                    _ => "Layers",
-                }
-            )),
-            "{report}"
-        );
+        assert!(report.contains(&format!("method: {method}\n")), "{report}");
         assert_eq!(png_info(&out.join("hologram_520nm.png")).0, 192);
     }
     let focal: Vec<_> = std::fs::read_dir(dir.join("fast"))

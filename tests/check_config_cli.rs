@@ -87,7 +87,7 @@ fn a_wrong_enum_value_lists_the_allowed_values() {
     assert_eq!(
         error_lines(&err, &file),
         [
-            "2:10: cgh.method: \"fastest\": allowed values are \"fast\", \"gemm\", \"wrp\", \"layers\"",
+            "2:10: cgh.method: \"fastest\": allowed values are \"reference\", \"fast\", \"gemm\", \"wrp\", \"layers\"",
             "5:12: logging.journald: \"maybe\": allowed values are \"auto\", \"on\", \"off\"",
         ]
     );
@@ -160,8 +160,9 @@ fn a_duplicate_serial_names_both_cameras() {
 }
 
 /// The checker and `holorig run` agree on every value of the keys that choose what the live
-/// pipeline does: what the checker accepts, `run --duration 0.3` starts (and ends cleanly);
-/// what it refuses, `run` refuses with the same located first error.
+/// pipeline does, on the fault drills, the control endpoint, `[[cameras]]` and `[preview]`:
+/// what the checker accepts, `run --duration 0.3` starts (and ends cleanly); what it refuses,
+/// `run` refuses with the same located first error.
 #[test]
 fn the_checker_accepts_exactly_what_run_starts() {
     let dir = scratch("agree");
@@ -173,7 +174,7 @@ fn the_checker_accepts_exactly_what_run_starts() {
     let raw = dir.join("v.raw");
     let slm = |body: &str| format!("[[slms]]\n{body}\n");
     let mut cases: Vec<String> = Vec::new();
-    for method in ["fast", "gemm", "wrp", "layers"] {
+    for method in ["reference", "fast", "gemm", "wrp", "layers"] {
         cases.push(format!("[cgh]\nmethod = \"{method}\"\n"));
     }
     for zone in ["nyquist", "full"] {
@@ -208,7 +209,50 @@ fn the_checker_accepts_exactly_what_run_starts() {
             "[logging]\nlevel = \"{level}\"\njournald = \"off\"\n"
         ));
     }
-    let mut accepted = 0;
+    // Every fault drill, and faults the checker must refuse (no duration, no such camera).
+    let fault = |body: &str| format!("[[faults]]\n{body}\n");
+    cases.push(fault("camera = 0\nat_capture = 2\nfault = \"stop\""));
+    cases.push(fault(
+        "camera = 1\nafter_s = 0.1\nfault = \"stall\"\nduration_s = 0.1",
+    ));
+    cases.push(fault(
+        "camera = 2\nat_capture = 1\nfault = \"garbage\"\ngarbage = \"wrong_size\"",
+    ));
+    cases.push(fault(
+        "camera = 3\nat_capture = 1\nfault = \"timestamp_jump\"\njump_us = -5000",
+    ));
+    cases.push(fault(
+        "camera = 4\nat_capture = 1\nfault = \"disappear\"\nduration_s = 0.1",
+    ));
+    cases.push(fault("camera = 5\nafter_s = 0.1\nfault = \"panic\""));
+    cases.push(fault("slm = 0\nat_frame = 1\nfault = \"panic\""));
+    cases.push(fault(
+        "slm = 0\nat_frame = 0\nfault = \"block\"\nduration_s = 0.05",
+    ));
+    cases.push(fault("slm = 0\nat_frame = 1\nfault = \"error\""));
+    cases.push(fault("camera = 0\nfault = \"stall\""));
+    cases.push(fault("camera = 8\nat_capture = 1\nfault = \"stop\""));
+    cases.push(fault(
+        "camera = 0\nslm = 0\nat_capture = 1\nfault = \"panic\"",
+    ));
+    cases.push(fault(
+        "slm = 0\nat_frame = 1\nfault = \"garbage\"\ngarbage = \"random_depth\"",
+    ));
+    // The control endpoint on a Unix socket, on loopback, and beyond it with and without a
+    // token; cameras named on a synthetic rig.
+    let control = |body: &str| format!("[control]\nenabled = true\n{body}\n");
+    cases.push(control("listen = \"unix:ctl.sock\""));
+    cases.push(control("listen = \"127.0.0.1:0\""));
+    cases.push(control("listen = \"0.0.0.0:0\""));
+    cases.push(control(
+        "listen = \"0.0.0.0:0\"\ntoken = \"a-long-enough-secret\"",
+    ));
+    cases.push(control("listen = \"0.0.0.0:0\"\ntoken = \"short\""));
+    cases.push("[[cameras]]\nserial = \"000123\"\n".into());
+    cases.push("[preview]\ndir = \"preview\"\n".into());
+    // Every file written and checked first; then `run` on all of them, a few at a time (most
+    // of a short run is start-up and waiting, so they overlap well).
+    let mut files = Vec::new();
     for (i, case) in cases.iter().enumerate() {
         // The noise keys belong in [source.sim]: spliced into the base's table.
         let text = if case.starts_with("noise") {
@@ -219,30 +263,44 @@ fn the_checker_accepts_exactly_what_run_starts() {
         let path = dir.join(format!("case{i}.toml"));
         std::fs::write(&path, &text).expect("write");
         let checked = check(&path);
-        let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
-            .args(["run", "--duration", "0.3", "--no-status", "--config"])
-            .arg(&path)
-            .env_remove("NOTIFY_SOCKET")
-            .output()
-            .expect("run holorig");
-        let name = path.display().to_string();
-        // `holorig run` puts its name before the first line of an error.
-        let run_err = String::from_utf8_lossy(&run.stderr).replace("holorig: ", "");
-        let check_err = String::from_utf8_lossy(&checked.stderr).into_owned();
-        assert_eq!(
-            checked.status.success(),
-            run.status.success(),
-            "{case}\ncheck-config:\n{check_err}\nrun:\n{run_err}"
-        );
-        if checked.status.success() {
-            accepted += 1;
-        } else {
-            let first = |e: &str| error_lines(e, &name).into_iter().next();
-            assert!(first(&check_err).is_some(), "{case}: located: {check_err}");
-            assert_eq!(first(&check_err), first(&run_err), "{case}\n{run_err}");
+        files.push((case, path, checked));
+    }
+    let mut accepted = 0;
+    for batch in files.chunks(4) {
+        let children: Vec<_> = batch
+            .iter()
+            .map(|(_, path, _)| {
+                Command::new(env!("CARGO_BIN_EXE_holorig"))
+                    .args(["run", "--duration", "0.3", "--no-status", "--config"])
+                    .arg(path)
+                    .env_remove("NOTIFY_SOCKET")
+                    .stdout(std::process::Stdio::piped())
+                    .stderr(std::process::Stdio::piped())
+                    .spawn()
+                    .expect("run holorig")
+            })
+            .collect();
+        for ((case, path, checked), child) in batch.iter().zip(children) {
+            let run = child.wait_with_output().expect("wait for holorig");
+            let name = path.display().to_string();
+            // `holorig run` puts its name before the first line of an error.
+            let run_err = String::from_utf8_lossy(&run.stderr).replace("holorig: ", "");
+            let check_err = String::from_utf8_lossy(&checked.stderr).into_owned();
+            assert_eq!(
+                checked.status.success(),
+                run.status.success(),
+                "{case}\ncheck-config:\n{check_err}\nrun:\n{run_err}"
+            );
+            if checked.status.success() {
+                accepted += 1;
+            } else {
+                let first = |e: &str| error_lines(e, &name).into_iter().next();
+                assert!(first(&check_err).is_some(), "{case}: located: {check_err}");
+                assert_eq!(first(&check_err), first(&run_err), "{case}\n{run_err}");
+            }
         }
     }
     // Most of the cases start: the test would pass vacuously if none did.
-    assert!(accepted >= 15, "{accepted} of {} accepted", cases.len());
+    assert!(accepted >= 30, "{accepted} of {} accepted", cases.len());
     let _ = std::fs::remove_dir_all(&dir);
 }

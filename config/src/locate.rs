@@ -32,6 +32,8 @@ impl std::fmt::Display for Located {
     }
 }
 
+impl std::error::Error for Located {}
+
 /// Every error found in a rig file, in document order.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 pub struct ConfigErrors(pub Vec<Located>);

@@ -15,6 +15,10 @@
 
 use crate::extrinsics::Extrinsics;
 use crate::locate::{ConfigErrors, Located, Locator};
+pub use holorig_cgh::{Cull, Encoding, Method, Zone};
+pub use holorig_core::slm::MonitorSelector;
+pub use holorig_core::source::Pacing;
+pub use holorig_k4a_calibration::{ColorFormat, ColorResolution, DepthMode, SyncRole};
 use serde::Deserialize;
 use serde::de::DeserializeOwned;
 use std::net::SocketAddr;
@@ -133,17 +137,6 @@ pub enum SourceKind {
     Devices,
 }
 
-/// How recordings are played.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Pacing {
-    /// At the recorded frame rate.
-    #[default]
-    Recorded,
-    /// As fast as the pipeline takes frames.
-    AsFastAsPossible,
-}
-
 /// `[source.recordings]`.
 #[derive(Clone, Debug, PartialEq, Default, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -164,79 +157,6 @@ pub struct SourceSection {
     pub sim: SimSection,
     /// The recordings (used when `kind = "recordings"`).
     pub recordings: RecordingsSection,
-}
-
-/// The depth camera's mode (the SDK's names).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
-pub enum DepthMode {
-    /// 640x576, narrow field of view.
-    #[default]
-    #[serde(rename = "NFOV_UNBINNED")]
-    NfovUnbinned,
-    /// 320x288, narrow field of view, 2x2 binned.
-    #[serde(rename = "NFOV_2X2BINNED")]
-    Nfov2x2Binned,
-    /// 512x512, wide field of view, 2x2 binned.
-    #[serde(rename = "WFOV_2X2BINNED")]
-    Wfov2x2Binned,
-    /// 1024x1024, wide field of view (15 fps at most).
-    #[serde(rename = "WFOV_UNBINNED")]
-    WfovUnbinned,
-}
-
-/// The colour camera's pixel format (the SDK's names).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
-pub enum ColorFormat {
-    /// Motion JPEG.
-    #[serde(rename = "MJPG")]
-    Mjpg,
-    /// NV12 (720p only).
-    #[serde(rename = "NV12")]
-    Nv12,
-    /// YUY2 (720p only).
-    #[serde(rename = "YUY2")]
-    Yuy2,
-    /// BGRA, converted by the SDK.
-    #[default]
-    #[serde(rename = "BGRA32")]
-    Bgra32,
-}
-
-/// The colour camera's resolution (the SDK's names).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
-pub enum ColorResolution {
-    /// 1280x720.
-    #[default]
-    #[serde(rename = "720P")]
-    R720p,
-    /// 1920x1080.
-    #[serde(rename = "1080P")]
-    R1080p,
-    /// 2560x1440.
-    #[serde(rename = "1440P")]
-    R1440p,
-    /// 2048x1536.
-    #[serde(rename = "1536P")]
-    R1536p,
-    /// 3840x2160.
-    #[serde(rename = "2160P")]
-    R2160p,
-    /// 4096x3072 (15 fps at most).
-    #[serde(rename = "3072P")]
-    R3072p,
-}
-
-/// A camera's role on the wired sync cable.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum SyncRole {
-    /// No sync cable (a single camera).
-    #[default]
-    Standalone,
-    /// Drives sync-out; exactly one when the rig has several cameras.
-    Master,
-    /// Triggered through sync-in.
-    Subordinate,
 }
 
 /// One `[[cameras]]` entry: an Azure Kinect by serial.
@@ -369,44 +289,6 @@ pub enum OutputKind {
     Null,
 }
 
-/// The monitor an SLM window goes to.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum Monitor {
-    /// By RandR output name, e.g. `DP-1`.
-    Name(String),
-    /// By index in the RandR monitor list.
-    Index(u32),
-}
-
-impl<'de> Deserialize<'de> for Monitor {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        struct V;
-        impl serde::de::Visitor<'_> for V {
-            type Value = Monitor;
-            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-                f.write_str("a monitor name (string, e.g. \"DP-1\") or index (integer >= 0)")
-            }
-            fn visit_str<E: serde::de::Error>(self, s: &str) -> Result<Monitor, E> {
-                if s.is_empty() {
-                    return Err(E::custom("an empty monitor name"));
-                }
-                Ok(Monitor::Name(s.to_string()))
-            }
-            fn visit_i64<E: serde::de::Error>(self, i: i64) -> Result<Monitor, E> {
-                u32::try_from(i)
-                    .map(Monitor::Index)
-                    .map_err(|_| E::custom(format!("monitor index {i}: must be 0 or more")))
-            }
-            fn visit_u64<E: serde::de::Error>(self, i: u64) -> Result<Monitor, E> {
-                u32::try_from(i)
-                    .map(Monitor::Index)
-                    .map_err(|_| E::custom(format!("monitor index {i} is too large")))
-            }
-        }
-        d.deserialize_any(V)
-    }
-}
-
 /// `[slms.serial]`: the SLM driver's control port.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -425,7 +307,7 @@ fn default_baud() -> u32 {
 /// `[slms.geometry]`: the panel, which must match `[hologram]`.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct SlmGeometry {
+pub struct PanelSection {
     /// Width, pixels.
     pub width: u32,
     /// Height, pixels.
@@ -454,7 +336,7 @@ pub struct SlmSpec {
     pub path: Option<PathBuf>,
     /// `window`: the monitor (none: the primary one).
     #[serde(default)]
-    pub monitor: Option<Monitor>,
+    pub monitor: Option<MonitorSelector>,
     /// `window`: wait for vertical blank.
     #[serde(default = "yes")]
     pub vsync: bool,
@@ -466,7 +348,7 @@ pub struct SlmSpec {
     pub serial: Option<SerialSpec>,
     /// The panel (none: the hologram's size and pitch, 8 bits).
     #[serde(default)]
-    pub geometry: Option<SlmGeometry>,
+    pub geometry: Option<PanelSection>,
     /// Wavelengths it is lit with, metres (none: the hologram's); must match the hologram's.
     #[serde(default)]
     pub wavelengths_m: Option<Vec<f64>>,
@@ -500,66 +382,12 @@ impl Default for SlmSpec {
     }
 }
 
-/// CGH methods a rig runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum CghMethod {
-    /// Separable Fresnel, row kernel.
-    #[default]
-    Fast,
-    /// Separable Fresnel, tiled complex GEMM.
-    Gemm,
-    /// Wavefront-recording plane.
-    Wrp,
-    /// Layer-based.
-    Layers,
-}
-
-/// Each point's zone on the hologram.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Zone {
-    /// Cut at the Nyquist limit of the pitch.
-    #[default]
-    Nyquist,
-    /// The whole hologram.
-    Full,
-}
-
-/// Which points are skipped.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Cull {
-    /// None.
-    None,
-    /// Back faces (paper eq. 6).
-    #[default]
-    Backface,
-    /// Occluded points.
-    Occlusion,
-    /// Both.
-    All,
-}
-
-/// How the complex field becomes SLM drive levels.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Encoding {
-    /// Phase only.
-    #[default]
-    Phase,
-    /// Amplitude only.
-    Amplitude,
-    /// Double phase.
-    DoublePhase,
-}
-
 /// `[cgh]`.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CghSpec {
     /// Method.
-    pub method: CghMethod,
+    pub method: Method,
     /// Zone (`wrp` needs `nyquist`).
     pub zone: Zone,
     /// Culling.
@@ -579,7 +407,7 @@ pub struct CghSpec {
 impl Default for CghSpec {
     fn default() -> Self {
         Self {
-            method: CghMethod::Fast,
+            method: Method::Fast,
             zone: Zone::Nyquist,
             cull: Cull::Backface,
             angle_weight: true,
@@ -634,12 +462,13 @@ pub enum LogLevel {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Journald {
-    /// When running under systemd.
+    /// To journald when `$JOURNAL_STREAM` says stderr is the journal and its socket answers;
+    /// stderr otherwise.
     #[default]
     Auto,
-    /// Always.
+    /// To journald; failing when its socket does not answer.
     On,
-    /// Never (stderr).
+    /// To stderr.
     Off,
 }
 
@@ -1017,12 +846,7 @@ impl Rig {
             self.hologram.height,
             self.hologram.pitch_m,
             self.hologram.wavelengths_m.len(),
-            match self.cgh.method {
-                CghMethod::Fast => "fast",
-                CghMethod::Gemm => "gemm",
-                CghMethod::Wrp => "wrp",
-                CghMethod::Layers => "layers",
-            },
+            self.cgh.method.name(),
             if self.cgh.gpu { " on the GPU" } else { "" },
             if self.metrics.enabled {
                 self.metrics.listen.to_string()
@@ -1676,9 +1500,9 @@ impl Rig {
         // What the live pipeline does not compute yet is refused here, so that the checker
         // and `holorig run` accept the same files.
         c.rule(
-            g.method == CghMethod::Fast,
+            g.method == Method::Fast,
             "cgh.method",
-            "the live pipeline computes method = \"fast\" only (gemm, wrp and layers run in `holorig cgh`)",
+            "the live pipeline computes method = \"fast\" only (reference, gemm, wrp and layers run in `holorig cgh`)",
         );
         c.rule(
             g.encoding == Encoding::Phase,
@@ -1696,7 +1520,7 @@ impl Rig {
             "the live pipeline computes the CGH on the CPU only (the GPU CGH runs in `holorig bench cgh --gpu`)",
         );
         c.rule(
-            !(g.method == CghMethod::Wrp && g.zone == Zone::Full),
+            !(g.method == Method::Wrp && g.zone == Zone::Full),
             "cgh.zone",
             "method = \"wrp\" computes the \"nyquist\" zone only",
         );
@@ -2078,7 +1902,7 @@ mod tests {
         assert_eq!(
             e,
             [
-                "2:10: cgh.method: the live pipeline computes method = \"fast\" only (gemm, wrp and layers run in `holorig cgh`)",
+                "2:10: cgh.method: the live pipeline computes method = \"fast\" only (reference, gemm, wrp and layers run in `holorig cgh`)",
                 "3:8: cgh.zone: method = \"wrp\" computes the \"nyquist\" zone only",
                 "4:10: cgh.layers: 0: must be 1 to 65536",
             ]

@@ -10,19 +10,10 @@ use holorig_core::camera::{DeviceCalibration, Intrinsics};
 use holorig_core::capture::{Capture, ColorImage};
 use holorig_core::color::linear_to_srgb;
 use holorig_core::rng::Rng;
-use holorig_core::source::{RgbdSource, SourceError};
+use holorig_core::source::{Pacing, RgbdSource, SourceError};
 use holorig_core::transform::RigidTransform;
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
-
-/// How a virtual device paces its frames.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Pacing {
-    /// Deliver frame n no earlier than n / fps after the rig started, like a real camera.
-    RealTime,
-    /// Deliver as fast as the consumer asks (for tests and benchmarks).
-    AsFastAsPossible,
-}
 
 /// Normalised rays (x/z, y/z) of every pixel, `None` outside the model's validity.
 pub struct RayTables {

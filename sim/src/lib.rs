@@ -22,7 +22,8 @@ pub mod rig;
 pub mod scene;
 pub mod target;
 
-pub use device::{GroundTruthFrame, Pacing, SimCamera};
+pub use device::{GroundTruthFrame, SimCamera};
+pub use holorig_core::source::Pacing;
 pub use looped::LoopedCamera;
 pub use noise::DepthNoise;
 pub use rig::{RigConfig, SimRig};

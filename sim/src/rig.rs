@@ -1,12 +1,13 @@
 //! The synthetic rig: eight virtual Azure Kinects as in the paper (four at 0.7 m and four at
 //! 1.7 m high, on a ring around the object, each aimed at it), wired-sync timing, ground truth.
 
-use crate::device::{Pacing, SimCamera};
+use crate::device::SimCamera;
 use crate::noise::{DepthNoise, DeviceBias};
 use crate::scene::Scene;
 use glam::DVec3;
 use holorig_core::camera::DeviceCalibration;
 use holorig_core::rng::Rng;
+use holorig_core::source::Pacing;
 use holorig_core::transform::RigidTransform;
 use holorig_k4a_calibration::{CalibrationError, ColorResolution, DepthMode, RawCalibration};
 use std::path::{Path, PathBuf};

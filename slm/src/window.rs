@@ -29,26 +29,7 @@ use winit::monitor::MonitorHandle;
 use winit::platform::x11::EventLoopBuilderExtX11;
 use winit::window::{Fullscreen, Window, WindowId};
 
-/// Which monitor the SLM window goes to.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum MonitorSelector {
-    /// The display's primary monitor.
-    Primary,
-    /// The monitor of this name, as the display reports it (X11: the RandR output name, e.g. `HDMI-1`).
-    Name(String),
-    /// The monitor at this position in [`monitors`]' list.
-    Index(usize),
-}
-
-impl std::fmt::Display for MonitorSelector {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Self::Primary => write!(f, "the primary monitor"),
-            Self::Name(n) => write!(f, "monitor '{n}'"),
-            Self::Index(i) => write!(f, "monitor #{i}"),
-        }
-    }
-}
+pub use holorig_core::slm::MonitorSelector;
 
 /// A monitor of the display.
 #[derive(Clone, Debug, PartialEq, Eq)]

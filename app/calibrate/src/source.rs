@@ -488,3 +488,30 @@ pub fn save(captured: &Captured, dir: &Path) -> crate::Result<()> {
     eprintln!("saved the capture sets to {}", dir.display());
     Ok(())
 }
+
+/// The sim's true depth-camera-to-world poses as an extrinsics file, so that its recordings
+/// play through anything that takes recordings and extrinsics (a rig file with `source.kind = "recordings"`).
+pub fn truth_extrinsics(rig: &holorig_sim::SimRig) -> holorig_config::extrinsics::Extrinsics {
+    use holorig_config::extrinsics::{CameraExtrinsics, Extrinsics};
+    Extrinsics {
+        reference_camera: 0,
+        world_frame: "the synthetic rig's world (z up, metres)".into(),
+        solver: "ground truth of the synthetic rig".into(),
+        iterations: 0,
+        date: crate::utc_now(),
+        cameras: rig
+            .cameras
+            .iter()
+            .enumerate()
+            .map(|(k, c)| CameraExtrinsics {
+                index: k,
+                serial: Some(c.serial.clone()),
+                rotation: c.depth_to_world.rotation_row_major(),
+                translation_m: c.depth_to_world.translation_m.to_array(),
+                residual_mean_mm: 0.0,
+                residual_max_mm: 0.0,
+                corners_used: 0,
+            })
+            .collect(),
+    }
+}

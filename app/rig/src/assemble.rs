@@ -7,10 +7,7 @@ use crate::{Context, Result, RigError};
 use glam::DVec3;
 use holorig_cgh::HologramGeometry;
 use holorig_config::Rig;
-use holorig_config::rig::{
-    CameraSection, ColorFormat, ColorResolution, Cull, DepthMode, Noise, Pacing, SourceKind,
-    SyncRole, Zone,
-};
+use holorig_config::rig::{CameraSection, Noise, SourceKind};
 use holorig_core::capture::{Capture, DepthImage};
 use holorig_core::ply::read_ply_file;
 use holorig_core::source::RgbdSource;
@@ -57,36 +54,14 @@ pub(crate) fn at(rig: &Rig, key: &str, message: impl Into<String>) -> RigError {
 
 /// The device configuration of a `[[cameras]]` entry.
 pub fn device_config(c: &CameraSection) -> Option<DeviceConfig> {
-    use holorig_k4a::config::{ColorResolution as R, DepthMode as D};
     Some(DeviceConfig {
-        depth: Some(match c.depth_mode {
-            DepthMode::NfovUnbinned => D::NfovUnbinned,
-            DepthMode::Nfov2x2Binned => D::NfovBinned,
-            DepthMode::Wfov2x2Binned => D::WfovBinned,
-            DepthMode::WfovUnbinned => D::WfovUnbinned,
-        }),
+        depth: Some(c.depth_mode),
         color: Some(ColorConfig {
-            format: match c.color_format {
-                ColorFormat::Mjpg => holorig_k4a::ColorFormat::Mjpg,
-                ColorFormat::Nv12 => holorig_k4a::ColorFormat::Nv12,
-                ColorFormat::Yuy2 => holorig_k4a::ColorFormat::Yuy2,
-                ColorFormat::Bgra32 => holorig_k4a::ColorFormat::Bgra32,
-            },
-            resolution: match c.color_resolution {
-                ColorResolution::R720p => R::R720p,
-                ColorResolution::R1080p => R::R1080p,
-                ColorResolution::R1440p => R::R1440p,
-                ColorResolution::R1536p => R::R1536p,
-                ColorResolution::R2160p => R::R2160p,
-                ColorResolution::R3072p => R::R3072p,
-            },
+            format: c.color_format,
+            resolution: c.color_resolution,
         }),
         fps: Fps::from_hz(c.fps)?,
-        sync: match c.sync {
-            SyncRole::Standalone => holorig_k4a::SyncRole::Standalone,
-            SyncRole::Master => holorig_k4a::SyncRole::Master,
-            SyncRole::Subordinate => holorig_k4a::SyncRole::Subordinate,
-        },
+        sync: c.sync,
         depth_delay_off_color_us: c.depth_delay_off_color_us,
         subordinate_delay_off_master_us: c.subordinate_delay_off_master_us,
         ..DeviceConfig::default()
@@ -206,12 +181,9 @@ pub fn pipeline_config(rig: &Rig, grouping: GroupingConfig) -> PipelineConfig {
     };
     let mut hologram = HologramConfig::new(geometry, h.wavelengths_m.clone(), h.distance_m);
     hologram.fill = h.fill;
-    hologram.backface_cull = matches!(g.cull, Cull::Backface | Cull::All);
+    hologram.backface_cull = g.cull.backface();
     hologram.angle_weight = g.angle_weight;
-    hologram.zone = match g.zone {
-        Zone::Nyquist => holorig_cgh::Zone::Nyquist,
-        Zone::Full => holorig_cgh::Zone::Full,
-    };
+    hologram.zone = g.zone;
     let p = &rig.pipeline;
     PipelineConfig {
         grouping,
@@ -338,13 +310,11 @@ pub fn prepare(rig: &Rig) -> Result<Prepared> {
         .as_deref()
         .context("validated: recordings and devices have an extrinsics file")?;
     let opened = match rig.source.kind {
-        SourceKind::Recordings => {
-            let pacing = match rig.source.recordings.pacing {
-                Pacing::Recorded => holorig_k4a_record::Pacing::Recorded,
-                Pacing::AsFastAsPossible => holorig_k4a_record::Pacing::AsFastAsPossible,
-            };
-            crate::sources::recordings(&rig.source.recordings.files, path, pacing)?
-        }
+        SourceKind::Recordings => crate::sources::recordings(
+            &rig.source.recordings.files,
+            path,
+            rig.source.recordings.pacing,
+        )?,
         _ => {
             let devices = device_plan(rig)?;
             crate::sources::open_devices(

@@ -4,7 +4,7 @@
 use crate::assemble::{at, viewer_name};
 use crate::{Context, Result};
 use holorig_config::Rig;
-use holorig_config::rig::{Monitor, OutputKind, SlmSpec};
+use holorig_config::rig::{OutputKind, SlmSpec};
 use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
 use holorig_slm::raw::RawSink;
 use holorig_slm::serial::{ControlSwitch, LineControl, LineSettings, SlmControl};
@@ -198,11 +198,7 @@ fn window(
     };
     let config = WindowConfig {
         name,
-        monitor: match &s.monitor {
-            None => MonitorSelector::Primary,
-            Some(Monitor::Name(n)) => MonitorSelector::Name(n.clone()),
-            Some(Monitor::Index(k)) => MonitorSelector::Index(*k as usize),
-        },
+        monitor: s.monitor.clone().unwrap_or(MonitorSelector::Primary),
         vsync: s.vsync,
         luts,
         colour_sequential,

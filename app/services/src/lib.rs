@@ -1,15 +1,18 @@
 //! The services around the live pipeline: the viewer control endpoint (HTTP/1.1 + JSON over a
 //! Unix socket or TCP), live viewer position feeds (UDP or a Unix stream), the Prometheus
 //! metrics endpoint, and what running under systemd needs (sd_notify, the watchdog's timing,
-//! journald logging, the stop and reload signals). Each drives the pipeline only through its
+//! journald logging, the stop and reload signals), and the run loop's side of them ([`live`]:
+//! starting them for a rig, sampling the pipeline, applying a reload). Each drives the pipeline only through its
 //! viewer slots and reads it only through its reports.
 
 pub mod control;
+pub mod live;
 pub mod prometheus;
 pub mod systemd;
 pub mod viewer_feed;
 
 pub use control::{ControlServer, ViewerControl};
+pub use live::{Overrides, Sampler, Services};
 pub use prometheus::{MetricsServer, SharedSnapshot, Snapshot};
 pub use viewer_feed::{FeedFigures, ViewerFeeds};
 
@@ -23,6 +26,12 @@ pub enum ServiceError {
     /// A socket or thread call failed where the step names itself.
     #[error(transparent)]
     Io(#[from] std::io::Error),
+    /// A value of the rig file cannot be used, located where the file sets it.
+    #[error(transparent)]
+    Located(#[from] holorig_config::Located),
+    /// The rig file does not re-read.
+    #[error(transparent)]
+    Rig(#[from] holorig_rig::RigError),
     /// The request is refused as it stands (a missing token, another server in the way).
     #[error("{0}")]
     Refused(String),

@@ -2,6 +2,7 @@
 //! watchdog's timing, journald logging, and the
 //! signals that stop (SIGTERM, SIGINT) or reload (SIGHUP) `holorig run`.
 
+use holorig_config::rig::Journald;
 use std::io;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -102,18 +103,6 @@ pub fn env_level() -> Option<tracing::Level> {
     (!v.trim().is_empty()).then(|| parse_level(&v).unwrap_or(tracing::Level::WARN))
 }
 
-/// Where the logs go.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Journal {
-    /// To journald when `$JOURNAL_STREAM` says stderr is the journal and its socket answers;
-    /// stderr otherwise.
-    Auto,
-    /// To journald; failing when its socket does not answer.
-    On,
-    /// To stderr.
-    Off,
-}
-
 type LevelHandle = tracing_subscriber::reload::Handle<
     tracing_subscriber::filter::LevelFilter,
     tracing_subscriber::Registry,
@@ -146,28 +135,28 @@ impl LogControl {
     }
 }
 
-/// Log at `HOLORIG_LOG`'s level (warn without it), journald as [`Journal::Auto`].
+/// Log at `HOLORIG_LOG`'s level (warn without it), journald as [`Journald::Auto`].
 pub fn init_logging() {
     // Auto never fails, and a second logger cannot be installed: nothing to report.
-    let _ = init_logging_with(tracing::Level::WARN, Journal::Auto);
+    let _ = init_logging_with(tracing::Level::WARN, Journald::Auto);
 }
 
 /// Log at `level` (`HOLORIG_LOG` wins over it): to journald with structured fields (every event
 /// field a journal field, plus PRIORITY, CODE_FILE, CODE_LINE, SYSLOG_IDENTIFIER=holorig) as
 /// `journal` says, to stderr otherwise. The level can be changed later through the returned
 /// control.
-pub fn init_logging_with(level: tracing::Level, journal: Journal) -> Result<LogControl, String> {
+pub fn init_logging_with(level: tracing::Level, journal: Journald) -> Result<LogControl, String> {
     use tracing_subscriber::layer::SubscriberExt;
     use tracing_subscriber::util::SubscriberInitExt;
     let env = env_level();
     let filter = tracing_subscriber::filter::LevelFilter::from_level(env.unwrap_or(level));
     let (filter, handle) = tracing_subscriber::reload::Layer::new(filter);
     let journald = match journal {
-        Journal::Off => None,
-        Journal::Auto => {
+        Journald::Off => None,
+        Journald::Auto => {
             std::env::var_os("JOURNAL_STREAM").and_then(|_| tracing_journald::layer().ok())
         }
-        Journal::On => Some(
+        Journald::On => Some(
             tracing_journald::layer()
                 .map_err(|e| format!("journald = \"on\", but the journal does not answer: {e}"))?,
         ),

@@ -107,7 +107,7 @@ fn color_into(
         ColorFormat::Mjpg => pixel::mjpeg_to_bgra_sized(&f.data, Some((w, h)), out),
         ColorFormat::Nv12 => pixel::nv12_to_bgra(&f.data, w, h, 0, out),
         ColorFormat::Yuy2 => pixel::yuy2_to_bgra(&f.data, w, h, 0, out),
-        ColorFormat::Bgra => {
+        ColorFormat::Bgra32 => {
             let n = 4 * w as usize * h as usize;
             if f.data.len() < n {
                 return Err(bad(format!(

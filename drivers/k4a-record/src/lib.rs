@@ -18,14 +18,19 @@ pub mod decode;
 pub mod ebml;
 mod recording;
 mod source;
+mod summary;
 mod writer;
 
 pub use decode::Decoder;
+pub use holorig_core::source::Pacing;
+pub use holorig_k4a_calibration::SyncRole;
 pub use recording::{
     ColorFormat, ImuSample, RawCapture, RawFrame, Recording, RecordingInfo, TrackInfo, TrackKind,
+    color_mode_name,
 };
-pub use source::{Pacing, RecordedSource};
-pub use writer::{Frames, Image, RecordingHeader, RecordingWriter, WiredSync};
+pub use source::RecordedSource;
+pub use summary::Summary;
+pub use writer::{Frames, Image, RecordingHeader, RecordingWriter, record_file};
 
 /// Why a recording could not be read.
 #[derive(Debug, thiserror::Error)]

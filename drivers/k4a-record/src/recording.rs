@@ -4,6 +4,7 @@
 use crate::RecordError;
 use crate::ebml::{self, Header, Src, id, vint_in};
 use holorig_core::camera::DeviceCalibration;
+pub use holorig_k4a_calibration::ColorFormat;
 use holorig_k4a_calibration::{ColorResolution, DepthMode, RawCalibration};
 use std::io::{Read, Seek};
 use std::path::Path;
@@ -36,28 +37,12 @@ impl TrackKind {
     }
 }
 
-/// The colour track's pixel format.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ColorFormat {
-    /// Motion JPEG: each frame one JPEG.
-    Mjpg,
-    /// NV12: Y plane, then interleaved UV at half resolution.
-    Nv12,
-    /// YUY2: Y0 U Y1 V per two pixels.
-    Yuy2,
-    /// 8-bit BGRA.
-    Bgra,
-}
-
-impl ColorFormat {
-    /// The SDK's name (the prefix of K4A_COLOR_MODE).
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Mjpg => "MJPG",
-            Self::Nv12 => "NV12",
-            Self::Yuy2 => "YUY2",
-            Self::Bgra => "BGRA",
-        }
+/// The colour format's name in a recording's `K4A_COLOR_MODE` tag (the SDK writes `BGRA`, not
+/// `BGRA32`).
+pub fn color_mode_name(format: ColorFormat) -> &'static str {
+    match format {
+        ColorFormat::Bgra32 => "BGRA",
+        other => other.sdk_name(),
     }
 }
 
@@ -934,8 +919,8 @@ fn finish_info(info: &mut RecordingInfo) -> Result<(), RecordError> {
             (b"MJPG", _) => Some(ColorFormat::Mjpg),
             (b"NV12", _) => Some(ColorFormat::Nv12),
             (b"YUY2", _) => Some(ColorFormat::Yuy2),
-            (_, "BGRA") => Some(ColorFormat::Bgra),
-            (b"BGRA", _) | ([0, 0, 0, 0], _) => Some(ColorFormat::Bgra),
+            (_, "BGRA") => Some(ColorFormat::Bgra32),
+            (b"BGRA", _) | ([0, 0, 0, 0], _) => Some(ColorFormat::Bgra32),
             _ => {
                 return Err(RecordError::Unsupported(format!(
                     "colour FourCC {:?}",

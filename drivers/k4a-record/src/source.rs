@@ -5,19 +5,9 @@ use crate::decode::Decoder;
 use crate::recording::{RawCapture, Recording};
 use holorig_core::camera::DeviceCalibration;
 use holorig_core::capture::Capture;
-use holorig_core::source::{RgbdSource, SourceError};
+use holorig_core::source::{Pacing, RgbdSource, SourceError};
 use std::io::{Read, Seek};
 use std::time::{Duration, Instant};
-
-/// How fast a [`RecordedSource`] delivers.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum Pacing {
-    /// At recorded speed: each capture when its device timestamp, relative to the first, is due.
-    #[default]
-    Recorded,
-    /// As fast as the caller takes them.
-    AsFastAsPossible,
-}
 
 /// A recorded Azure Kinect: the captures of a recording, with its serial and calibration.
 pub struct RecordedSource<R> {
@@ -121,7 +111,7 @@ impl<R: Read + Seek + Send> RgbdSource for RecordedSource<R> {
         if self.sequence == 0 {
             // The clock starts at the first capture.
             self.started = Some((Instant::now(), ts));
-        } else if self.pacing == Pacing::Recorded {
+        } else if self.pacing == Pacing::RealTime {
             let due = t0 + Duration::from_micros(ts.saturating_sub(first_us));
             let now = Instant::now();
             if due > now + timeout {

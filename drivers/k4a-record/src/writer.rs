@@ -12,7 +12,7 @@ use crate::RecordError;
 use crate::ebml::id;
 use crate::recording::{ColorFormat, mode_size};
 use holorig_core::capture::Capture;
-use holorig_k4a_calibration::{ColorResolution, DepthMode};
+use holorig_k4a_calibration::{ColorResolution, DepthMode, SyncRole};
 use std::io::{Seek, SeekFrom, Write};
 use std::path::Path;
 
@@ -33,26 +33,12 @@ const COLOR_TRACK: u8 = 1;
 const DEPTH_TRACK: u8 = 2;
 const IR_TRACK: u8 = 3;
 
-/// A device's wired sync role, as the K4A_WIRED_SYNC_MODE tag names it.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum WiredSync {
-    /// No sync cable.
-    #[default]
-    Standalone,
-    /// Drives the sync-out jack.
-    Master,
-    /// Triggered by the sync-in jack.
-    Subordinate,
-}
-
-impl WiredSync {
-    /// The tag's value (`STANDALONE`, `MASTER`, `SUBORDINATE`).
-    pub fn tag(self) -> &'static str {
-        match self {
-            Self::Standalone => "STANDALONE",
-            Self::Master => "MASTER",
-            Self::Subordinate => "SUBORDINATE",
-        }
+/// The K4A_WIRED_SYNC_MODE tag's value of a sync role.
+fn sync_tag(role: SyncRole) -> &'static str {
+    match role {
+        SyncRole::Standalone => "STANDALONE",
+        SyncRole::Master => "MASTER",
+        SyncRole::Subordinate => "SUBORDINATE",
     }
 }
 
@@ -70,7 +56,7 @@ pub struct RecordingHeader {
     /// Frames per second: 5, 15 or 30 (each track's DefaultDuration is one period).
     pub fps: u32,
     /// Wired sync role.
-    pub sync: WiredSync,
+    pub sync: SyncRole,
     /// Depth capture delay after the colour capture, microseconds (K4A_DEPTH_DELAY_NS).
     pub depth_delay_off_color_us: i32,
     /// A subordinate's delay after the master, microseconds (K4A_SUBORDINATE_DELAY_NS,
@@ -89,10 +75,10 @@ impl Default for RecordingHeader {
         Self {
             serial: String::new(),
             depth_mode: Some(DepthMode::NfovUnbinned),
-            color: Some((ColorFormat::Bgra, ColorResolution::R720p)),
+            color: Some((ColorFormat::Bgra32, ColorResolution::R720p)),
             ir: true,
             fps: 30,
-            sync: WiredSync::Standalone,
+            sync: SyncRole::Standalone,
             depth_delay_off_color_us: 0,
             subordinate_delay_off_master_us: 0,
             start_offset_us: 0,
@@ -543,7 +529,7 @@ fn plan_tracks(header: &RecordingHeader) -> Result<[Option<Track>; 3], RecordErr
             ColorFormat::Mjpg => (*b"MJPG", 24, None),
             ColorFormat::Nv12 => (*b"NV12", 12, Some(px * 3 / 2)),
             ColorFormat::Yuy2 => (*b"YUY2", 16, Some(px * 2)),
-            ColorFormat::Bgra => (*b"BGRA", 32, Some(px * 4)),
+            ColorFormat::Bgra32 => (*b"BGRA", 32, Some(px * 4)),
         };
         Track {
             number: COLOR_TRACK,
@@ -600,7 +586,11 @@ fn write_tags(b: &mut Vec<u8>, h: &RecordingHeader, tracks: &[Option<Track>; 3],
     let on_track = |t: &Track| Some(("TRACK", id::TAG_TRACK_UID, t.uid));
     if let (Some(t), Some((fmt, res))) = (&tracks[0], h.color) {
         tag(b, on_track(t), "K4A_COLOR_TRACK", &t.uid.to_string());
-        let mode = format!("{}_{}", fmt.name(), res.sdk_name());
+        let mode = format!(
+            "{}_{}",
+            crate::recording::color_mode_name(fmt),
+            res.sdk_name()
+        );
         tag(b, on_track(t), "K4A_COLOR_MODE", &mode);
     }
     if let (Some(t), Some(m)) = (&tracks[1], h.depth_mode) {
@@ -615,8 +605,8 @@ fn write_tags(b: &mut Vec<u8>, h: &RecordingHeader, tracks: &[Option<Track>; 3],
         let ns = i64::from(h.depth_delay_off_color_us) * 1000;
         tag(b, None, "K4A_DEPTH_DELAY_NS", &ns.to_string());
     }
-    tag(b, None, "K4A_WIRED_SYNC_MODE", h.sync.tag());
-    if h.sync == WiredSync::Subordinate {
+    tag(b, None, "K4A_WIRED_SYNC_MODE", sync_tag(h.sync));
+    if h.sync == SyncRole::Subordinate {
         let ns = u64::from(h.subordinate_delay_off_master_us) * 1000;
         tag(b, None, "K4A_SUBORDINATE_DELAY_NS", &ns.to_string());
     }
@@ -810,4 +800,31 @@ fn binary(b: &mut Vec<u8>, el: u32, v: &[u8]) {
 
 fn string(b: &mut Vec<u8>, el: u32, v: &str) {
     binary(b, el, v.as_bytes());
+}
+
+/// Writes the captures `next` fills (until it returns `false`) as the recording at `path`; the
+/// start offset is the first capture's device timestamp. Returns the captures written; a
+/// recording with no capture is refused before the file is created.
+pub fn record_file<E: From<RecordError>>(
+    path: &Path,
+    mut header: RecordingHeader,
+    mut next: impl FnMut(&mut Capture) -> Result<bool, E>,
+) -> Result<u64, E> {
+    let mut cap = Capture::default();
+    if !next(&mut cap)? {
+        return Err(
+            RecordError::Unsupported(format!("{}: no capture to record", path.display())).into(),
+        );
+    }
+    header.start_offset_us = cap.device_timestamp_us;
+    let mut w = RecordingWriter::create_file(path, &header)?;
+    loop {
+        w.write_capture(&cap)?;
+        if !next(&mut cap)? {
+            break;
+        }
+    }
+    let n = w.captures_written();
+    w.finish()?;
+    Ok(n)
 }

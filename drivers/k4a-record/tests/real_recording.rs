@@ -95,7 +95,7 @@ fn in_memory_reads_the_same() {
 
 #[test]
 fn source_plays_then_ends() {
-    for pacing in [Pacing::Recorded, Pacing::AsFastAsPossible] {
+    for pacing in [Pacing::RealTime, Pacing::AsFastAsPossible] {
         let mut s = RecordedSource::open_file(&real(), pacing).unwrap();
         assert_eq!(s.serial(), "001514394512");
         assert_eq!(s.calibration().depth.intrinsics.width, 640);

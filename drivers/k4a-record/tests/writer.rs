@@ -9,7 +9,7 @@ use holorig_core::capture::{Capture, IrImage};
 use holorig_k4a_calibration::{ColorResolution, DepthMode};
 use holorig_k4a_record::{
     ColorFormat, Frames, Image, RawCapture, RecordError, Recording, RecordingHeader,
-    RecordingWriter, WiredSync,
+    RecordingWriter,
 };
 use k4a_sys::bindings::*;
 use std::io::Cursor;
@@ -57,10 +57,10 @@ fn header(serial: &str, caps: &[Capture], depth: DepthMode, color: bool) -> Reco
     RecordingHeader {
         serial: serial.to_string(),
         depth_mode: Some(depth),
-        color: color.then_some((ColorFormat::Bgra, ColorResolution::R720p)),
+        color: color.then_some((ColorFormat::Bgra32, ColorResolution::R720p)),
         ir: color,
         fps: 30,
-        sync: WiredSync::Subordinate,
+        sync: holorig_k4a_record::SyncRole::Subordinate,
         depth_delay_off_color_us: 0,
         subordinate_delay_off_master_us: 320,
         // Non-zero: device timestamps must come back as block time + the offset.
@@ -92,7 +92,7 @@ fn read_back_ours(bytes: Vec<u8>, h: &RecordingHeader, caps: &[Capture]) {
     assert_eq!(info.color_resolution, h.color.map(|c| c.1));
     assert_eq!(info.start_offset_ns, h.start_offset_us * 1000);
     assert_eq!(info.calibration_json(), h.calibration_json.as_deref());
-    assert_eq!(info.tag("K4A_WIRED_SYNC_MODE"), Some(h.sync.tag()));
+    assert_eq!(info.tag("K4A_WIRED_SYNC_MODE"), Some("SUBORDINATE"));
     let dec = holorig_k4a_record::Decoder::new(&info);
     let mut raw = RawCapture::default();
     let mut got = Capture::default();
@@ -512,7 +512,7 @@ fn colour_bytes(format: ColorFormat, k: usize) -> Vec<u8> {
         }
         ColorFormat::Nv12 => (0..w * h * 3 / 2).map(|i| (i * 7 + k) as u8).collect(),
         ColorFormat::Yuy2 => (0..w * h * 2).map(|i| (i * 5 + k) as u8).collect(),
-        ColorFormat::Bgra => unreachable!("BGRA is covered with the sim's frames"),
+        ColorFormat::Bgra32 => unreachable!("BGRA is covered with the sim's frames"),
     }
 }
 
@@ -546,7 +546,10 @@ fn sdk_playback_reads_ours_in_every_stored_colour_format() {
             ..Default::default()
         };
         let frames: Vec<Vec<u8>> = (0..3).map(|k| colour_bytes(format, k)).collect();
-        let path = tmp(&format!("colour-{}", format.name()));
+        let path = tmp(&format!(
+            "colour-{}",
+            holorig_k4a_record::color_mode_name(format)
+        ));
         let mut w = RecordingWriter::create_file(&path, &h).expect("create");
         for (k, bytes) in frames.iter().enumerate() {
             w.write_frames(&Frames {
@@ -560,14 +563,24 @@ fn sdk_playback_reads_ours_in_every_stored_colour_format() {
         }
         w.finish().expect("finish");
         let theirs = sdk_read(&sdk, &path);
-        assert_eq!(theirs.config.color_format, sdk_format, "{}", format.name());
-        assert_eq!(theirs.captures.len(), 3, "{}", format.name());
+        assert_eq!(
+            theirs.config.color_format,
+            sdk_format,
+            "{}",
+            holorig_k4a_record::color_mode_name(format)
+        );
+        assert_eq!(
+            theirs.captures.len(),
+            3,
+            "{}",
+            holorig_k4a_record::color_mode_name(format)
+        );
         for (k, (c, bytes)) in theirs.captures.iter().zip(&frames).enumerate() {
             let img = c.color.as_ref().expect("a colour image");
             assert!(
                 img.bytes == *bytes,
                 "{} capture {k}: bytes differ",
-                format.name()
+                holorig_k4a_record::color_mode_name(format)
             );
             assert_eq!(img.timestamp_us, 500 + 33_333 * k as u64);
         }

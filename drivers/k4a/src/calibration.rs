@@ -417,3 +417,34 @@ impl SdkCalibration {
         match self.never {}
     }
 }
+
+impl SdkCalibration {
+    /// The largest distance between holorig's unprojection of the depth camera `k` (these
+    /// intrinsics, as holorig reads them from the same blob) and the SDK's
+    /// `k4a_calibration_2d_to_3d`, over every `step`-th pixel at 1 m, micrometres. A pixel
+    /// that one calls valid and the other not is an error.
+    pub fn unprojection_difference_um(&self, k: &Intrinsics, step: u32) -> Result<f64, K4aError> {
+        let step = step.max(1) as usize;
+        let mut worst: f64 = 0.0;
+        for v in (0..k.height).step_by(step) {
+            for u in (0..k.width).step_by(step) {
+                let uv = [f64::from(u), f64::from(v)];
+                let theirs = self.point_2d_to_3d(Camera::Depth, uv, 1000.0, Camera::Depth)?;
+                match (k.unproject_depth(uv, 1.0), theirs) {
+                    (Some(a), Some(b)) => {
+                        worst = worst.max(a.distance(glam::DVec3::from_array(b)) * 1e6);
+                    }
+                    (None, None) => {}
+                    (ours, theirs) => {
+                        return Err(K4aError::Disagrees {
+                            pixel: uv,
+                            ours: ours.map(|p| p.to_array()),
+                            theirs,
+                        });
+                    }
+                }
+            }
+        }
+        Ok(worst)
+    }
+}

@@ -2,21 +2,7 @@
 //! any call (so a bad rig file fails with the rule broken, not with `k4a_device_start_cameras
 //! failed`). Pure: no SDK needed.
 
-pub use holorig_k4a_calibration::{ColorResolution, DepthMode};
-
-/// Pixel format of the colour camera.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub enum ColorFormat {
-    /// Motion JPEG, as the camera produces it (decoded to BGRA on the host).
-    Mjpg,
-    /// NV12 (720p only).
-    Nv12,
-    /// YUY2 (720p only).
-    Yuy2,
-    /// BGRA, converted by the SDK from MJPG (costs the SDK's CPU time).
-    #[default]
-    Bgra32,
-}
+pub use holorig_k4a_calibration::{ColorFormat, ColorResolution, DepthMode, SyncRole};
 
 /// Frame rate of both cameras.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -54,18 +40,6 @@ impl Fps {
             _ => None,
         }
     }
-}
-
-/// A device's role on the wired sync cable.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub enum SyncRole {
-    /// Free running: no sync cable used.
-    #[default]
-    Standalone,
-    /// Drives the sync-out jack; must start last.
-    Master,
-    /// Triggered through its sync-in jack; must start before the master.
-    Subordinate,
 }
 
 /// The colour camera's format and resolution.

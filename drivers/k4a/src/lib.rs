@@ -153,6 +153,18 @@ pub enum K4aError {
         /// What it was asked to do.
         context: String,
     },
+    /// holorig's camera model and the SDK's disagree on whether a pixel unprojects.
+    #[error(
+        "validity differs from the SDK at pixel {pixel:?}: holorig {ours:?}, the SDK {theirs:?} (metres)"
+    )]
+    Disagrees {
+        /// The depth pixel (u, v).
+        pixel: [f64; 2],
+        /// holorig's point at 1 m, metres.
+        ours: Option<[f64; 3]>,
+        /// The SDK's point at 1 m, metres.
+        theirs: Option<[f64; 3]>,
+    },
     /// The SDK returned a lens model holorig's camera model does not implement.
     #[error("the SDK reports lens distortion model {0}, which holorig does not implement")]
     UnsupportedModel(i32),

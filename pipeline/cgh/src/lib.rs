@@ -11,6 +11,8 @@
 //! * [`encode_amplitude`] / [`AmplitudeLut`] / [`ReferenceWave`]: amplitude holograms;
 //!   [`encode_double_phase`]: double-phase (checkerboard) encoding.
 //! * [`OcclusionCull`]: a splatted z-buffer that drops hidden points.
+//! * [`Method`], [`Zone`], [`Cull`], [`Encoding`]: the choices, named once for rig files and
+//!   command lines.
 //! * [`npy`]: NumPy `.npy` output of fields and intensities.
 //! * [`LayerCgh`]: layer-based hologram, depths quantised to planes, FFT convolution per plane.
 //! * [`WrpCgh`]: wavefront-recording-plane hologram, short direct sum then one FFT propagation.
@@ -31,6 +33,7 @@ mod fresnel;
 mod gemm_cgh;
 mod incremental;
 mod layers;
+mod method;
 pub mod npy;
 mod recon;
 mod reference;
@@ -48,6 +51,7 @@ pub use fresnel::FresnelCgh;
 pub use gemm_cgh::{ALayout, GemmCgh, matmul};
 pub use incremental::{IncrementalConfig, IncrementalField, UpdateKind, UpdateStats};
 pub use layers::{LayerCgh, LayerParams, MAX_LAYERS};
+pub use method::{Cull, Encoding, Method, UnknownName};
 pub use recon::Reconstructor;
 pub use reference::{reference_at, reference_field};
 pub use rustfft::num_complex::{Complex32, Complex64};
@@ -100,8 +104,9 @@ impl HologramGeometry {
     }
 }
 
-/// Which part of the hologram plane a point writes to.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+/// Which part of the hologram plane a point writes to (in rig files `nyquist` or `full`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Zone {
     /// Only where its chirp is representable on the grid: |dx|, |dy| <= lambda z / (2 p) for the
     /// Fresnel model, |dx| / r, |dy| / r <= lambda / (2 p) for the spherical one. Beyond that the

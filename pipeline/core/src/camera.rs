@@ -18,6 +18,16 @@ pub enum DistortionModel {
     Rational6Kt,
 }
 
+impl DistortionModel {
+    /// The SDK's name (`K4A_CALIBRATION_LENS_DISTORTION_MODEL_` dropped), e.g. `BROWN_CONRADY`.
+    pub fn sdk_name(self) -> &'static str {
+        match self {
+            Self::BrownConrady => "BROWN_CONRADY",
+            Self::Rational6Kt => "RATIONAL_6KT",
+        }
+    }
+}
+
 /// Mode-specific intrinsics of one camera, in pixels of the output image.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Intrinsics {

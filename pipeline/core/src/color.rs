@@ -20,6 +20,18 @@ pub fn linear_to_srgb(x: f64) -> f64 {
     }
 }
 
+/// Colour channel (0 = red, 1 = green, 2 = blue) that drives a wavelength in metres: red from
+/// 590 nm, green from 495 nm, blue below.
+pub fn channel_of(wavelength_m: f64) -> usize {
+    if wavelength_m >= 590e-9 {
+        0
+    } else if wavelength_m >= 495e-9 {
+        1
+    } else {
+        2
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

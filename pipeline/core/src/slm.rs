@@ -15,6 +15,58 @@ pub struct SlmGeometry {
     pub bit_depth: u8,
 }
 
+/// Which monitor the SLM window goes to.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum MonitorSelector {
+    /// The display's primary monitor.
+    Primary,
+    /// The monitor of this name, as the display reports it (X11: the RandR output name, e.g. `HDMI-1`).
+    Name(String),
+    /// The monitor at this position in the display's list of monitors.
+    Index(usize),
+}
+
+impl std::fmt::Display for MonitorSelector {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Primary => write!(f, "the primary monitor"),
+            Self::Name(n) => write!(f, "monitor '{n}'"),
+            Self::Index(i) => write!(f, "monitor #{i}"),
+        }
+    }
+}
+
+/// In rig files a monitor name (a string, e.g. `"DP-1"`) or index (an integer >= 0); the
+/// primary monitor is the key left out.
+impl<'de> serde::Deserialize<'de> for MonitorSelector {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = MonitorSelector;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a monitor name (string, e.g. \"DP-1\") or index (integer >= 0)")
+            }
+            fn visit_str<E: serde::de::Error>(self, s: &str) -> Result<MonitorSelector, E> {
+                if s.is_empty() {
+                    return Err(E::custom("an empty monitor name"));
+                }
+                Ok(MonitorSelector::Name(s.to_string()))
+            }
+            fn visit_i64<E: serde::de::Error>(self, i: i64) -> Result<MonitorSelector, E> {
+                usize::try_from(i)
+                    .map(MonitorSelector::Index)
+                    .map_err(|_| E::custom(format!("monitor index {i}: must be 0 or more")))
+            }
+            fn visit_u64<E: serde::de::Error>(self, i: u64) -> Result<MonitorSelector, E> {
+                usize::try_from(i)
+                    .map(MonitorSelector::Index)
+                    .map_err(|_| E::custom(format!("monitor index {i} is too large")))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
 /// One displayable frame: one 8-bit plane per wavelength of the geometry, row-major.
 #[derive(Debug, Default, PartialEq)]
 pub struct SlmFrame {

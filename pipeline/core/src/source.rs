@@ -8,6 +8,20 @@ use std::time::Duration;
 /// subordinates). The rig file, the grouping and the fusion all hold to it.
 pub const MAX_CAMERAS: usize = 9;
 
+/// How a source that could deliver faster than real time paces its frames (a recording, a
+/// synthetic camera). In rig files `recorded` or `as_fast_as_possible`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Deserialize)]
+pub enum Pacing {
+    /// Like a real camera: frame n no earlier than n / fps after the start (a recording's
+    /// own timestamps, relative to its first).
+    #[default]
+    #[serde(rename = "recorded")]
+    RealTime,
+    /// As fast as the consumer takes them (tests, benchmarks, offline work).
+    #[serde(rename = "as_fast_as_possible")]
+    AsFastAsPossible,
+}
+
 /// Why a source could not deliver.
 #[derive(Debug, thiserror::Error)]
 pub enum SourceError {

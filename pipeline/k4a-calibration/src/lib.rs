@@ -10,20 +10,25 @@ use holorig_core::camera::{
     CameraCalibration, DEFAULT_METRIC_RADIUS, DeviceCalibration, DistortionModel, Intrinsics,
 };
 use holorig_core::transform::RigidTransform;
+use serde::Deserialize;
 use serde_json::Value;
 use std::path::Path;
 
-/// Depth camera modes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+/// Depth camera modes (in rig files by the SDK's names, e.g. `NFOV_UNBINNED`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
 pub enum DepthMode {
     /// Narrow field of view, 2x2 binned: 320x288.
+    #[serde(rename = "NFOV_2X2BINNED")]
     NfovBinned,
     /// Narrow field of view, unbinned: 640x576 (holorig's default).
     #[default]
+    #[serde(rename = "NFOV_UNBINNED")]
     NfovUnbinned,
     /// Wide field of view, 2x2 binned: 512x512.
+    #[serde(rename = "WFOV_2X2BINNED")]
     WfovBinned,
-    /// Wide field of view, unbinned: 1024x1024.
+    /// Wide field of view, unbinned: 1024x1024 (15 fps at most).
+    #[serde(rename = "WFOV_UNBINNED")]
     WfovUnbinned,
 }
 
@@ -79,21 +84,27 @@ impl DepthMode {
     }
 }
 
-/// Colour camera resolutions.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+/// Colour camera resolutions (in rig files by the SDK's names, e.g. `720P`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
 pub enum ColorResolution {
     /// 1280x720 (holorig's default).
     #[default]
+    #[serde(rename = "720P")]
     R720p,
     /// 1920x1080.
+    #[serde(rename = "1080P")]
     R1080p,
     /// 2560x1440.
+    #[serde(rename = "1440P")]
     R1440p,
     /// 2048x1536 (4:3).
+    #[serde(rename = "1536P")]
     R1536p,
     /// 3840x2160.
+    #[serde(rename = "2160P")]
     R2160p,
-    /// 4096x3072 (4:3).
+    /// 4096x3072 (4:3, 15 fps at most).
+    #[serde(rename = "3072P")]
     R3072p,
 }
 
@@ -143,6 +154,49 @@ impl ColorResolution {
             _ => None,
         }
     }
+}
+
+/// Pixel format of the colour camera (in rig files by the SDK's names, e.g. `BGRA32`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+pub enum ColorFormat {
+    /// Motion JPEG, as the camera produces it (decoded to BGRA on the host).
+    #[serde(rename = "MJPG")]
+    Mjpg,
+    /// NV12: a Y plane, then interleaved UV at half resolution (720p only).
+    #[serde(rename = "NV12")]
+    Nv12,
+    /// YUY2: Y0 U Y1 V per two pixels (720p only).
+    #[serde(rename = "YUY2")]
+    Yuy2,
+    /// 8-bit BGRA, converted by the SDK from MJPG (costs the SDK's CPU time).
+    #[default]
+    #[serde(rename = "BGRA32")]
+    Bgra32,
+}
+
+impl ColorFormat {
+    /// The SDK's name (`K4A_IMAGE_FORMAT_COLOR_` dropped), e.g. `BGRA32`.
+    pub fn sdk_name(self) -> &'static str {
+        match self {
+            Self::Mjpg => "MJPG",
+            Self::Nv12 => "NV12",
+            Self::Yuy2 => "YUY2",
+            Self::Bgra32 => "BGRA32",
+        }
+    }
+}
+
+/// A device's role on the wired sync cable (in rig files `standalone`, `master`, `subordinate`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SyncRole {
+    /// Free running: no sync cable used.
+    #[default]
+    Standalone,
+    /// Drives the sync-out jack; must start last.
+    Master,
+    /// Triggered through its sync-in jack; must start before the master.
+    Subordinate,
 }
 
 /// Why a calibration blob could not be read.

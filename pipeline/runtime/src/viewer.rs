@@ -67,16 +67,7 @@ impl HologramConfig {
     }
 }
 
-/// Colour channel (0 = red, 1 = green, 2 = blue) that drives a wavelength.
-pub fn channel_of(wavelength_m: f64) -> usize {
-    if wavelength_m >= 590e-9 {
-        0
-    } else if wavelength_m >= 495e-9 {
-        1
-    } else {
-        2
-    }
-}
+pub use holorig_core::color::channel_of;
 
 /// A viewer's points in its hologram frame.
 #[derive(Default)]

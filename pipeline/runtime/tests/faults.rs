@@ -12,7 +12,7 @@ use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
 use holorig_core::source::RgbdSource;
 use holorig_fusion::FusionConfig;
 use holorig_k4a_calibration::DepthMode;
-use holorig_k4a_record::{RecordedSource, RecordingHeader, RecordingWriter, WiredSync};
+use holorig_k4a_record::{RecordedSource, RecordingHeader, RecordingWriter};
 use holorig_pipeline::camera::{Rejection, validate};
 use holorig_pipeline::group::{GroupingConfig, IncompletePolicy};
 use holorig_pipeline::viewer::{HologramConfig, ViewerConfig};
@@ -424,9 +424,9 @@ fn a_faulty_recorded_camera_is_survived_until_the_recordings_end() {
             ir: false,
             fps: FPS as u32,
             sync: if k == 0 {
-                WiredSync::Master
+                holorig_k4a_record::SyncRole::Master
             } else {
-                WiredSync::Subordinate
+                holorig_k4a_record::SyncRole::Subordinate
             },
             subordinate_delay_off_master_us: truth.sync_delay_us as u32,
             start_offset_us: cap.device_timestamp_us,
@@ -440,7 +440,7 @@ fn a_faulty_recorded_camera_is_survived_until_the_recordings_end() {
             w.write_capture(&cap).expect("write");
         }
         w.finish().expect("finish");
-        let played = RecordedSource::open_file(&path, holorig_k4a_record::Pacing::Recorded)
+        let played = RecordedSource::open_file(&path, holorig_k4a_record::Pacing::RealTime)
             .expect("open")
             .with_camera_index(k);
         sources.push(if k == BAD {

@@ -1,0 +1,187 @@
+//! The field by the chosen method; with the reference, also the fast path's error against it.
+
+use crate::{HologramError, Job, nm, step};
+use holorig_cgh::{
+    CghPoint, CghStats, Complex32, Complex64, FresnelCgh, HologramGeometry, Method, Model,
+    reference_field,
+};
+use std::time::Instant;
+
+/// Rows per call of the reference sum, so that its progress can be shown.
+const REFERENCE_STRIP_ROWS: u32 = 32;
+
+/// What one field cost.
+pub(crate) struct Computed {
+    /// Points and point-pixel pairs (for the reference: those the fast path evaluates over the
+    /// same zones).
+    pub stats: CghStats,
+    /// The method's own time, seconds.
+    pub seconds: f64,
+    /// With the reference: the fast path's relative L2 error against it, and its time (s).
+    pub fast_check: Option<(f64, f64)>,
+}
+
+/// The field of `points` at `lambda` by `job.method`, into `field`.
+pub(crate) fn compute(
+    job: &Job,
+    cgh: &mut FresnelCgh,
+    points: &[CghPoint],
+    lambda: f64,
+    progress: &indicatif::ProgressBar,
+    field: &mut [Complex32],
+    scratch: &mut Vec<Complex32>,
+) -> Result<Computed, HologramError> {
+    let (geom, zone) = (&job.geometry, job.zone);
+    let t = Instant::now();
+    let timed = |stats, t: Instant| Computed {
+        stats,
+        seconds: t.elapsed().as_secs_f64(),
+        fast_check: None,
+    };
+    match job.method {
+        Method::Fast => {
+            let s = step(
+                cgh.compute(points, geom, lambda, zone, field),
+                "computing the hologram",
+            )?;
+            Ok(timed(s, t))
+        }
+        #[cfg(feature = "gemm")]
+        Method::Gemm => {
+            let s = step(
+                holorig_cgh::GemmCgh::default().compute(points, geom, lambda, zone, field),
+                "computing the hologram (tiled GEMM)",
+            )?;
+            Ok(timed(s, t))
+        }
+        #[cfg(not(feature = "gemm"))]
+        Method::Gemm => Err(HologramError::NotBuilt(Method::Gemm)),
+        Method::Wrp => {
+            let params = holorig_cgh::WrpParams {
+                wrp_distance_m: job.wrp_distance_m,
+                zone,
+                ..Default::default()
+            };
+            let s = step(
+                holorig_cgh::WrpCgh::new().compute(points, geom, lambda, &params, field),
+                "computing the hologram (WRP)",
+            )?;
+            Ok(timed(s, t))
+        }
+        Method::Layers => {
+            let params = holorig_cgh::LayerParams {
+                layers: job.layers,
+                zone,
+                ..Default::default()
+            };
+            let s = step(
+                holorig_cgh::LayerCgh::new().compute(points, geom, lambda, &params, field),
+                "computing the hologram (layers)",
+            )?;
+            Ok(timed(s, t))
+        }
+        Method::Reference => reference(job, cgh, points, lambda, progress, field, scratch),
+    }
+}
+
+/// The reference field, then the fast path over the same zones: it counts the point-pixels,
+/// and its error against the reference (with its time) is worth quoting.
+fn reference(
+    job: &Job,
+    cgh: &mut FresnelCgh,
+    points: &[CghPoint],
+    lambda: f64,
+    progress: &indicatif::ProgressBar,
+    field: &mut [Complex32],
+    fast: &mut Vec<Complex32>,
+) -> Result<Computed, HologramError> {
+    let geom = &job.geometry;
+    let t = Instant::now();
+    step(
+        reference_in_strips(points, geom, lambda, job.zone, progress, field),
+        "computing the reference hologram",
+    )?;
+    let seconds = t.elapsed().as_secs_f64();
+    fast.resize(geom.pixels(), Complex32::new(0.0, 0.0));
+    let t_fast = Instant::now();
+    let stats = step(
+        cgh.compute(points, geom, lambda, job.zone, fast),
+        "computing the fast hologram",
+    )?;
+    let fast_s = t_fast.elapsed().as_secs_f64();
+    Ok(Computed {
+        stats,
+        seconds,
+        fast_check: Some((rel_l2(fast, field), fast_s)),
+    })
+}
+
+/// The reference sum in strips of rows, so that progress can be shown. Each strip is a
+/// hologram of its own rows with the points shifted to match, which is the same sum.
+fn reference_in_strips(
+    points: &[CghPoint],
+    geom: &HologramGeometry,
+    wavelength_m: f64,
+    zone: holorig_cgh::Zone,
+    progress: &indicatif::ProgressBar,
+    out: &mut [Complex32],
+) -> Result<(), holorig_cgh::CghError> {
+    let (w, h) = (geom.width as usize, geom.height);
+    let mut shifted = points.to_vec();
+    let mut v0 = 0u32;
+    while v0 < h {
+        let rows = REFERENCE_STRIP_ROWS.min(h - v0);
+        let strip = HologramGeometry {
+            height: rows,
+            ..*geom
+        };
+        // Row r of the strip sits at (r - rows/2) p; in the hologram it is at
+        // (v0 + r - h/2) p: shift the points by the difference instead.
+        let dy = (f64::from(v0) - f64::from(h) / 2.0 + f64::from(rows) / 2.0) * geom.pitch_m;
+        for (s, p) in shifted.iter_mut().zip(points) {
+            s.y_m = p.y_m - dy;
+        }
+        let f = reference_field(&shifted, &strip, wavelength_m, Model::Fresnel, zone)?;
+        let dst = &mut out[v0 as usize * w..(v0 + rows) as usize * w];
+        for (o, c) in dst.iter_mut().zip(&f) {
+            *o = Complex32::new(c.re as f32, c.im as f32);
+        }
+        v0 += rows;
+        progress.set_message(format!("{} nm reference, rows {v0}/{h}", nm(wavelength_m)));
+    }
+    Ok(())
+}
+
+/// Relative L2 distance of `a` from `b`, 0 when `b` is all zero and `a` too.
+pub(crate) fn rel_l2(a: &[Complex32], b: &[Complex32]) -> f64 {
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (a, b) in a.iter().zip(b) {
+        let (a, b) = (
+            Complex64::new(f64::from(a.re), f64::from(a.im)),
+            Complex64::new(f64::from(b.re), f64::from(b.im)),
+        );
+        num += (a - b).norm_sqr();
+        den += b.norm_sqr();
+    }
+    if den > 0.0 {
+        (num / den).sqrt()
+    } else if num > 0.0 {
+        f64::INFINITY
+    } else {
+        0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn relative_distance() {
+        let z = Complex32::new(0.0, 0.0);
+        let one = Complex32::new(1.0, 0.0);
+        assert_eq!(rel_l2(&[z], &[z]), 0.0);
+        assert_eq!(rel_l2(&[one], &[z]), f64::INFINITY);
+        assert!((rel_l2(&[Complex32::new(1.1, 0.0)], &[one]) - 0.1).abs() < 1e-6);
+    }
+}
