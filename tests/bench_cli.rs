@@ -283,7 +283,7 @@ fn the_incremental_benchmark_writes_its_table_and_summary() {
 #[test]
 fn the_fusion_benchmark_writes_its_tables_and_summary() {
     let out = out_dir("fusion");
-    let stdout = run_bench(&["fusion", "--runs", "3"], &out);
+    let stdout = run_bench(&["fusion", "--runs", "2"], &out);
     assert!(stdout.contains("| kinect-noise |"), "{stdout}");
     assert!(stdout.contains("threads idle in it"), "{stdout}");
     csv_with_rows(

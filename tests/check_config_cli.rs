@@ -104,7 +104,7 @@ fn an_out_of_range_number_is_located_at_its_value() {
         error_lines(&err, &file),
         [
             "3:11: hologram.pitch_m: must be in (0, 1e-3) m",
-            "4:17: hologram.wavelengths_m: [6.38e-7, 1.064e-6]: one or more wavelengths, each 380e-9 to 780e-9 m",
+            "4:17: hologram.wavelengths_m: [6.38e-7, 1.064e-6]: 1 to 8 wavelengths, each 380e-9 to 780e-9 m",
         ]
     );
 }
@@ -166,8 +166,8 @@ fn a_duplicate_serial_names_both_cameras() {
 #[test]
 fn the_checker_accepts_exactly_what_run_starts() {
     let dir = scratch("agree");
-    // A small synthetic rig that starts in about a second.
-    let base = "[source.sim]\nframes = 0\nloop_frames = 1\n[fusion]\nbackground_frames = 0\n\
+    // A small synthetic rig (two cameras) that starts in about a second.
+    let base = "[source.sim]\nframes = 0\nloop_frames = 1\nazimuths_deg = [45.0]\n[fusion]\nbackground_frames = 0\n\
         point_budget = 500\n[hologram]\nwidth = 32\nheight = 32\nwavelengths_m = [520e-9]\n\
         [[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n[metrics]\nenabled = false\n";
     let png = dir.join("png");
@@ -216,22 +216,22 @@ fn the_checker_accepts_exactly_what_run_starts() {
         "camera = 1\nafter_s = 0.1\nfault = \"stall\"\nduration_s = 0.1",
     ));
     cases.push(fault(
-        "camera = 2\nat_capture = 1\nfault = \"garbage\"\ngarbage = \"wrong_size\"",
+        "camera = 0\nat_capture = 1\nfault = \"garbage\"\ngarbage = \"wrong_size\"",
     ));
     cases.push(fault(
-        "camera = 3\nat_capture = 1\nfault = \"timestamp_jump\"\njump_us = -5000",
+        "camera = 1\nat_capture = 1\nfault = \"timestamp_jump\"\njump_us = -5000",
     ));
     cases.push(fault(
-        "camera = 4\nat_capture = 1\nfault = \"disappear\"\nduration_s = 0.1",
+        "camera = 0\nat_capture = 1\nfault = \"disappear\"\nduration_s = 0.1",
     ));
-    cases.push(fault("camera = 5\nafter_s = 0.1\nfault = \"panic\""));
+    cases.push(fault("camera = 1\nafter_s = 0.1\nfault = \"panic\""));
     cases.push(fault("slm = 0\nat_frame = 1\nfault = \"panic\""));
     cases.push(fault(
         "slm = 0\nat_frame = 0\nfault = \"block\"\nduration_s = 0.05",
     ));
     cases.push(fault("slm = 0\nat_frame = 1\nfault = \"error\""));
     cases.push(fault("camera = 0\nfault = \"stall\""));
-    cases.push(fault("camera = 8\nat_capture = 1\nfault = \"stop\""));
+    cases.push(fault("camera = 2\nat_capture = 1\nfault = \"stop\""));
     cases.push(fault(
         "camera = 0\nslm = 0\nat_capture = 1\nfault = \"panic\"",
     ));

@@ -79,6 +79,7 @@ pub fn pipeline_config(
         cgh_helper_threads: 1,
         fusion_threads: 0,
         start_order: Vec::new(),
+        engines: std::sync::Arc::new(holorig_cgh::CpuEngines),
     }
 }
 

@@ -9,7 +9,7 @@ use serde_json::json;
 
 /// A small rig: an endless sim, small single-wavelength holograms, one viewer and two SLMs
 /// (the second an idle slot), the control socket beside the file.
-const SMALL: &str = "[source.sim]\nframes = 1000000\n\
+const SMALL: &str = "[source.sim]\nframes = 1000000\nloop_frames = 2\n\
     [fusion]\npoint_budget = 1500\n\
     [hologram]\nwidth = 48\nheight = 48\nwavelengths_m = [520e-9]\ndistance_m = 0.02\n\
     [[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n\

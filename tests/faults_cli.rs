@@ -13,7 +13,7 @@ use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
 /// An endless real-time sim, small holograms, four viewers with null SLMs, and the faults.
-const RIG: &str = "[source.sim]\nframes = 1000000\n\
+const RIG: &str = "[source.sim]\nframes = 1000000\nloop_frames = 2\n\
     [fusion]\npoint_budget = 1500\nbackground_frames = 1\n\
     [hologram]\nwidth = 48\nheight = 48\nwavelengths_m = [520e-9]\ndistance_m = 0.02\n\
     [[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n\

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 /// A small live rig: real-time sim (long enough never to end in a test), one background frame,
 /// small single-wavelength holograms, info logs.
-const SMALL: &str = "[source.sim]\nframes = 100000\nreal_time = true\n\
+const SMALL: &str = "[source.sim]\nframes = 100000\nreal_time = true\nloop_frames = 2\n\
     [fusion]\npoint_budget = 2000\nbackground_frames = 1\n\
     [hologram]\nwidth = 256\nheight = 192\nwavelengths_m = [520e-9]\ndistance_m = 0.02\n\
     [logging]\nlevel = \"info\"\n";
@@ -221,18 +221,18 @@ fn a_bad_key_or_value_fails_with_its_file_line_and_column() {
     let name = dir.join("rig.toml").display().to_string();
     let (status, err) = run_to_exit(&dir, &format!("{SMALL}[cgh]\nzone = \"near\"\n"));
     assert!(!status.success());
-    assert!(err.contains(&format!("{name}:15:8: cgh.zone:")), "{err}");
+    assert!(err.contains(&format!("{name}:16:8: cgh.zone:")), "{err}");
     let (status, err) = run_to_exit(&dir, &format!("{SMALL}[pipeline]\nqueue_deep = 2\n"));
     assert!(!status.success());
     assert!(
-        err.contains(&format!("{name}:15:1: pipeline.queue_deep:")),
+        err.contains(&format!("{name}:16:1: pipeline.queue_deep:")),
         "{err}"
     );
     // Valid, but not what the live pipeline computes: refused, located.
-    let (status, err) = run_to_exit(&dir, &format!("{SMALL}[cgh]\nmethod = \"gemm\"\n"));
+    let (status, err) = run_to_exit(&dir, &format!("{SMALL}[cgh]\ngpu = true\n"));
     assert!(!status.success());
-    assert!(err.contains(&format!("{name}:15:10: cgh.method:")), "{err}");
-    assert!(err.contains("\"fast\" only"), "{err}");
+    assert!(err.contains(&format!("{name}:16:7: cgh.gpu:")), "{err}");
+    assert!(err.contains("on the CPU only"), "{err}");
     // A LUT file of the wrong length names the SLM and the LUT.
     std::fs::write(dir.join("short.lut"), "0 1 2\n").unwrap();
     let (status, err) = run_to_exit(&dir, &small(&VIEWERS, |_| "luts = [\"short.lut\"]".into()));

@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 /// and one SLM, the control socket beside the file.
 fn small_rig(port: u16) -> String {
     format!(
-        "[source.sim]\nframes = 1000000\n\
+        "[source.sim]\nframes = 1000000\nloop_frames = 2\n\
         [fusion]\npoint_budget = 1500\n\
         [hologram]\nwidth = 48\nheight = 48\nwavelengths_m = [520e-9]\ndistance_m = 0.02\n\
         [[viewers]]\nposition_m = [1.0, 0.0, 1.0]\nlive = \"udp://127.0.0.1:{port}\"\n\

@@ -50,6 +50,9 @@ pub struct SimSection {
     pub noise: Noise,
     /// Radius of the outer camera ring, metres.
     pub ring_radius_m: f64,
+    /// Where the cameras stand around the object, degrees from +x: one camera per angle on
+    /// each of the two rings (1 to 4 angles: 2 to 8 cameras).
+    pub azimuths_deg: Vec<f64>,
     /// Deliver frames at 30 fps (true) or as fast as the pipeline takes them (live rendering
     /// only: looped cameras always run at 30 fps).
     pub real_time: bool,
@@ -70,6 +73,7 @@ impl Default for SimSection {
             frames: 15,
             noise: Noise::Kinect,
             ring_radius_m: 1.7,
+            azimuths_deg: vec![45.0, 135.0, 225.0, 315.0],
             real_time: true,
             loop_frames: 8,
             mesh: None,
@@ -400,6 +404,9 @@ pub struct CghSpec {
     pub wrp_distance_m: f64,
     /// `layers`: depth planes, 1 to 65536.
     pub layers: usize,
+    /// `occlusion` and `all`: the z-buffer's cell, hologram pixels (a point is hidden behind
+    /// nearer points within two cells of depth).
+    pub cull_cell_px: f64,
     /// Run the CGH on the GPU.
     pub gpu: bool,
 }
@@ -414,6 +421,7 @@ impl Default for CghSpec {
             encoding: Encoding::Phase,
             wrp_distance_m: 2e-3,
             layers: 32,
+            cull_cell_px: 4.0,
             gpu: false,
         }
     }
@@ -816,16 +824,15 @@ impl Rig {
 
     /// A one-line summary: cameras, viewers, SLMs, method.
     pub fn summary(&self) -> String {
-        let cameras = match self.source.kind {
-            SourceKind::Sim => "8 cameras (synthetic rig)".to_string(),
-            SourceKind::Recordings => {
-                format!(
-                    "{} cameras (recordings)",
-                    self.source.recordings.files.len()
-                )
+        let cameras = format!(
+            "{} cameras ({})",
+            self.camera_count(),
+            match self.source.kind {
+                SourceKind::Sim => "synthetic rig",
+                SourceKind::Recordings => "recordings",
+                SourceKind::Devices => "devices",
             }
-            SourceKind::Devices => format!("{} cameras (devices)", self.cameras.len()),
-        };
+        );
         let live = self.viewers.iter().filter(|v| v.live.is_some()).count();
         let outputs: Vec<&str> = self
             .slms
@@ -908,6 +915,14 @@ impl Rig {
     fn check_source(&self, c: &mut Checker<'_>) {
         let s = &self.source.sim;
         c.rule(
+            (1..=4).contains(&s.azimuths_deg.len()) && s.azimuths_deg.iter().all(|a| a.is_finite()),
+            "source.sim.azimuths_deg",
+            &format!(
+                "{:?}: 1 to 4 angles in degrees (one camera per angle on each of the two rings)",
+                s.azimuths_deg
+            ),
+        );
+        c.rule(
             s.loop_frames <= 300,
             "source.sim.loop_frames",
             "at most 300 (10 s at 30 fps: each is a whole capture per camera in memory)",
@@ -969,16 +984,22 @@ impl Rig {
         }
     }
 
+    /// The cameras the source has: the synthetic rig's two rings of `azimuths_deg`, one file
+    /// per recording, one `[[cameras]]` entry per device.
+    pub fn camera_count(&self) -> usize {
+        match self.source.kind {
+            SourceKind::Sim => 2 * self.source.sim.azimuths_deg.len(),
+            SourceKind::Recordings => self.source.recordings.files.len(),
+            SourceKind::Devices => self.cameras.len(),
+        }
+    }
+
     fn check_extrinsics(&self, c: &mut Checker<'_>, path: &Path) {
         let e = match Extrinsics::load(path) {
             Ok(e) => e,
             Err(e) => return c.error("extrinsics", &e.to_string()),
         };
-        let n = match self.source.kind {
-            SourceKind::Sim => 8,
-            SourceKind::Recordings => self.source.recordings.files.len(),
-            SourceKind::Devices => self.cameras.len(),
-        };
+        let n = self.camera_count();
         if e.cameras.len() != n {
             return c.error(
                 "extrinsics",
@@ -1344,11 +1365,7 @@ impl Rig {
     }
 
     fn check_faults(&self, c: &mut Checker<'_>) {
-        let cameras = match self.source.kind {
-            SourceKind::Sim => 8,
-            SourceKind::Recordings => self.source.recordings.files.len(),
-            SourceKind::Devices => self.cameras.len(),
-        };
+        let cameras = self.camera_count();
         for (i, f) in self.faults.iter().enumerate() {
             let key = |k: &str| format!("faults[{i}].{k}");
             let target = match (f.camera, f.slm) {
@@ -1500,19 +1517,12 @@ impl Rig {
         // What the live pipeline does not compute yet is refused here, so that the checker
         // and `holorig run` accept the same files.
         c.rule(
-            g.method == Method::Fast,
+            g.method.built(),
             "cgh.method",
-            "the live pipeline computes method = \"fast\" only (reference, gemm, wrp and layers run in `holorig cgh`)",
-        );
-        c.rule(
-            g.encoding == Encoding::Phase,
-            "cgh.encoding",
-            "the live pipeline encodes \"phase\" only (amplitude and double-phase run in `holorig cgh`)",
-        );
-        c.rule(
-            !matches!(g.cull, Cull::Occlusion | Cull::All),
-            "cgh.cull",
-            "the live pipeline culls \"none\" or \"backface\" only (occlusion runs in `holorig cgh`)",
+            &format!(
+                "this holorig was built without method = \"{}\" (the gemm feature)",
+                g.method
+            ),
         );
         c.rule(
             !g.gpu,
@@ -1530,6 +1540,14 @@ impl Rig {
             &format!(
                 "{} m: must be positive and less than hologram.distance_m ({} m)",
                 g.wrp_distance_m, self.hologram.distance_m
+            ),
+        );
+        c.rule(
+            g.cull_cell_px.is_finite() && g.cull_cell_px > 0.0 && g.cull_cell_px <= 1e4,
+            "cgh.cull_cell_px",
+            &format!(
+                "{}: must be a positive number of pixels (up to 1e4)",
+                g.cull_cell_px
             ),
         );
         c.rule(
@@ -1567,8 +1585,8 @@ fn wavelengths_len(s: &SlmSpec, h: &HologramSpec) -> usize {
     s.wavelengths_m.as_ref().unwrap_or(&h.wavelengths_m).len()
 }
 
-/// Layers the CGH accepts (holorig-cgh's limit).
-pub const MAX_LAYERS: usize = 1 << 16;
+pub use holorig_cgh::MAX_LAYERS;
+pub use holorig_core::slm::MAX_WAVELENGTHS;
 
 /// Collects located errors.
 struct Checker<'a> {
@@ -1613,11 +1631,12 @@ impl Checker<'_> {
     /// Whether every wavelength is visible (an error at `key` if not).
     fn wavelengths(&mut self, key: &str, w: &[f64]) -> bool {
         let (lo, hi) = WAVELENGTH_RANGE_M;
-        let ok = !w.is_empty() && w.iter().all(|l| *l >= lo && *l <= hi);
+        let ok =
+            !w.is_empty() && w.len() <= MAX_WAVELENGTHS && w.iter().all(|l| *l >= lo && *l <= hi);
         self.rule(
             ok,
             key,
-            &format!("{w:?}: one or more wavelengths, each 380e-9 to 780e-9 m"),
+            &format!("{w:?}: 1 to {MAX_WAVELENGTHS} wavelengths, each 380e-9 to 780e-9 m"),
         );
         ok
     }
@@ -1770,7 +1789,7 @@ mod tests {
             [
                 "5:10: slms[0].output: png and raw outputs need path (png: a directory, raw: a file)",
                 "12:13: slms[1].monitor: only output = \"window\" has a monitor",
-                "13:19: slms[1].wavelengths_m: [6.38e-7, 5.2e-7, 9.5e-7]: one or more wavelengths, each 380e-9 to 780e-9 m",
+                "13:19: slms[1].wavelengths_m: [6.38e-7, 5.2e-7, 9.5e-7]: 1 to 8 wavelengths, each 380e-9 to 780e-9 m",
             ]
         );
     }
@@ -1902,7 +1921,6 @@ mod tests {
         assert_eq!(
             e,
             [
-                "2:10: cgh.method: the live pipeline computes method = \"fast\" only (reference, gemm, wrp and layers run in `holorig cgh`)",
                 "3:8: cgh.zone: method = \"wrp\" computes the \"nyquist\" zone only",
                 "4:10: cgh.layers: 0: must be 1 to 65536",
             ]
@@ -1919,13 +1937,8 @@ mod tests {
     #[test]
     fn what_the_live_pipeline_cannot_run_is_refused_at_its_key() {
         for (text, key) in [
-            ("[cgh]\nmethod = \"gemm\"\n", "2:10: cgh.method"),
-            ("[cgh]\nmethod = \"layers\"\n", "2:10: cgh.method"),
-            ("[cgh]\nencoding = \"amplitude\"\n", "2:12: cgh.encoding"),
-            ("[cgh]\nencoding = \"double-phase\"\n", "2:12: cgh.encoding"),
             ("[cgh]\ngpu = true\n", "2:7: cgh.gpu"),
-            ("[cgh]\ncull = \"occlusion\"\n", "2:8: cgh.cull"),
-            ("[cgh]\ncull = \"all\"\n", "2:8: cgh.cull"),
+            ("[cgh]\ncull_cell_px = 0.0\n", "2:16: cgh.cull_cell_px"),
             (
                 "[[slms]]\noutput = \"window\"\n[[slms]]\n[[slms]]\n",
                 "2:10: slms[0].colour_sequential",
@@ -1942,6 +1955,15 @@ mod tests {
             let e = errors(text);
             assert_eq!(e.len(), 1, "{text}: {e:?}");
             assert!(e[0].starts_with(key), "{text}: {e:?}");
+        }
+        // Every method, encoding and cull runs live.
+        for text in [
+            "[cgh]\nmethod = \"reference\"\n",
+            "[cgh]\nmethod = \"layers\"\nencoding = \"amplitude\"\n",
+            "[cgh]\nmethod = \"wrp\"\nencoding = \"double-phase\"\ncull = \"all\"\n",
+            "[cgh]\ncull = \"occlusion\"\ncull_cell_px = 2.5\n",
+        ] {
+            parse(text).unwrap_or_else(|e| panic!("{text}: {e}"));
         }
         // One wavelength in a window needs no colour sequence.
         parse(

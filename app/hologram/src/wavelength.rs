@@ -6,9 +6,8 @@ use crate::report::reference_wave;
 use crate::{HologramError, Job, Prepared, field_path, nm, step};
 use holorig_cgh::npy::write_npy_complex64;
 use holorig_cgh::{
-    AmplitudeLut, CghPoint, Complex32, Encoding, FresnelCgh, PhaseLut, Reconstructor,
-    ReferenceWave, double_phase_lowpass, encode_amplitude, encode_double_phase, encode_phase_only,
-    field_from_amplitude_levels, field_from_phase_levels,
+    AmplitudeLut, CghPoint, Complex32, Display, Encoding, FresnelCgh, PhaseLut, Reconstructor,
+    ReferenceWave, displayed_field, encode_amplitude, encode_double_phase, encode_phase_only,
 };
 use holorig_core::color::channel_of;
 use holorig_core::image_io::{tone_map, write_gray8};
@@ -147,36 +146,23 @@ impl Work {
 
     /// The SLM's field, not the ideal one, as a viewer is lit by it.
     fn light(&mut self, job: &Job, lambda: f64) -> Result<(), HologramError> {
-        let g = &job.geometry;
-        match job.encoding {
-            Encoding::Phase => {
-                field_from_phase_levels(&self.levels, &self.phase_lut, &mut self.lit);
-                Ok(())
-            }
-            Encoding::DoublePhase => {
-                // Through the low-pass that a double-phase display's Fourier filter provides;
-                // unfiltered, the checkerboard's carrier lands beside the image.
-                field_from_phase_levels(&self.levels, &self.phase_lut, &mut self.scratch);
-                step(
-                    double_phase_lowpass(&self.scratch, g, &mut self.lit),
-                    "filtering",
-                )
-            }
-            // The zero order blocked, as an amplitude display's DC stop does; otherwise the
-            // bias floods the picture.
-            Encoding::Amplitude => step(
-                field_from_amplitude_levels(
-                    &self.levels,
-                    &self.amp_lut,
-                    &self.reference,
-                    g,
-                    lambda,
-                    true,
-                    &mut self.lit,
-                ),
-                "lighting",
+        let display = Display {
+            encoding: job.encoding,
+            phase_lut: &self.phase_lut,
+            amplitude_lut: &self.amp_lut,
+            reference: &self.reference,
+        };
+        step(
+            displayed_field(
+                &self.levels,
+                &display,
+                &job.geometry,
+                lambda,
+                &mut self.scratch,
+                &mut self.lit,
             ),
-        }
+            "lighting",
+        )
     }
 
     fn write_field(&self, job: &Job, lambda: f64) -> Result<Option<PathBuf>, HologramError> {

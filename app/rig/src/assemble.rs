@@ -5,7 +5,7 @@
 
 use crate::{Context, Result, RigError};
 use glam::DVec3;
-use holorig_cgh::HologramGeometry;
+use holorig_cgh::{EngineSettings, HologramGeometry, OcclusionCull};
 use holorig_config::Rig;
 use holorig_config::rig::{CameraSection, Noise, SourceKind};
 use holorig_core::capture::{Capture, DepthImage};
@@ -116,6 +116,7 @@ pub fn sim_rig(rig: &Rig) -> Result<SimRig> {
     let config = RigConfig {
         seed: s.seed,
         ring_radius_m: s.ring_radius_m,
+        azimuths_deg: s.azimuths_deg.clone(),
         noise: match s.noise {
             Noise::None => DepthNoise::none(),
             Noise::Kinect => DepthNoise::kinect(),
@@ -183,7 +184,17 @@ pub fn pipeline_config(rig: &Rig, grouping: GroupingConfig) -> PipelineConfig {
     hologram.fill = h.fill;
     hologram.backface_cull = g.cull.backface();
     hologram.angle_weight = g.angle_weight;
-    hologram.zone = g.zone;
+    hologram.occlusion = g
+        .cull
+        .occlusion()
+        .then(|| OcclusionCull::for_pitch(h.pitch_m, g.cull_cell_px));
+    hologram.engine = EngineSettings {
+        method: g.method,
+        zone: g.zone,
+        wrp_distance_m: g.wrp_distance_m,
+        layers: g.layers,
+    };
+    hologram.encoding = g.encoding;
     let p = &rig.pipeline;
     PipelineConfig {
         grouping,
@@ -221,6 +232,7 @@ pub fn pipeline_config(rig: &Rig, grouping: GroupingConfig) -> PipelineConfig {
         },
         fusion_threads: p.threads,
         start_order: Vec::new(),
+        engines: std::sync::Arc::new(holorig_cgh::CpuEngines),
     }
 }
 

@@ -6,9 +6,12 @@
 //! The preview taps the live pipeline, it adds no stage: a copy of one capture set (taken
 //! once), the shared last fused cloud, and each SLM output wrapped to keep its latest frame.
 
-use crate::{Context, Result, bail};
+use crate::{Context, Result};
 use glam::DVec3;
-use holorig_cgh::{HologramGeometry, PhaseLut, Reconstructor, field_from_phase_levels};
+use holorig_cgh::{
+    AmplitudeLut, Display, Encoding, HologramGeometry, PhaseLut, Reconstructor, ReferenceWave,
+    displayed_field,
+};
 use holorig_config::Rig;
 use holorig_core::capture::Capture;
 use holorig_core::cloud::PointCloud;
@@ -97,8 +100,8 @@ impl Preview {
     }
 
     /// Write everything from what the pipeline left: its capture snapshot, last cloud and the
-    /// viewers' last frames. A viewer that received no hologram is said so, not an error; a
-    /// run that fused nothing is one.
+    /// viewers' last frames. A viewer that received no hologram, or a run that fused nothing,
+    /// is said so, not an error.
     pub fn write(
         &self,
         rig: &Rig,
@@ -131,7 +134,11 @@ impl Preview {
             }
         };
         let Some(fused) = pipeline.latest_cloud() else {
-            bail!("the pipeline fused no capture set: nothing to preview");
+            // A run too short to fuse anything still ends cleanly; the preview says so.
+            lines.push(
+                "the pipeline fused no capture set (a run too short?): no fused.ply, holograms or overview.png".into(),
+            );
+            return Ok(Written { lines });
         };
         write_ply_file(
             &self.dir.join("fused.ply"),
@@ -161,7 +168,15 @@ impl Preview {
                 }
                 continue;
             };
-            let rgb = reconstruct(&frame, &h.wavelengths_m, luts, h.distance_m, &mut recon, &g)?;
+            let rgb = reconstruct(
+                &frame,
+                &h.wavelengths_m,
+                luts,
+                rig.cgh.encoding,
+                h.distance_m,
+                &mut recon,
+                &g,
+            )?;
             for (plane, &lambda) in frame.planes.iter().zip(&h.wavelengths_m) {
                 let nm = (lambda * 1e9).round() as u32;
                 write_gray8(
@@ -218,15 +233,24 @@ fn reconstruct(
     frame: &SlmFrame,
     wavelengths_m: &[f64],
     luts: &[PhaseLut],
+    encoding: Encoding,
     distance_m: f64,
     recon: &mut Reconstructor,
     g: &HologramGeometry,
 ) -> Result<Vec<u8>> {
     let (mut field, mut intensity, mut grey) = (Vec::new(), Vec::new(), Vec::new());
+    let mut scratch = Vec::new();
     let mut rgb = vec![0u8; 3 * g.pixels()];
-    let linear = PhaseLut::linear();
+    let (linear, amplitude_lut) = (PhaseLut::linear(), AmplitudeLut::linear());
     for (i, (plane, &lambda)) in frame.planes.iter().zip(wavelengths_m).enumerate() {
-        field_from_phase_levels(plane, luts.get(i).unwrap_or(&linear), &mut field);
+        // As the live pipeline encodes: amplitude against the on-axis reference wave.
+        let display = Display {
+            encoding,
+            phase_lut: luts.get(i).unwrap_or(&linear),
+            amplitude_lut: &amplitude_lut,
+            reference: &ReferenceWave::OnAxis,
+        };
+        displayed_field(plane, &display, g, lambda, &mut scratch, &mut field)?;
         recon.intensity(&field, lambda, distance_m, &mut intensity)?;
         tone_map(&intensity, 0.999, &mut grey);
         let ch = channel_of(lambda);

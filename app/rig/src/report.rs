@@ -113,12 +113,14 @@ pub fn print_table(r: &PipelineReport) {
     } else {
         0.0
     };
+    let share = |n: u64| 100.0 * n as f64 / (r.viewer_points_in.max(1)) as f64;
     println!(
-        "CGH: {} holograms, {:.3e} point-pixels, {:.2e} point-pixels/s per busy stage, back-face culled {:.1}% of points",
+        "CGH: {} holograms, {:.3e} point-pixels, {:.2e} point-pixels/s per busy stage, culled {:.1}% of points as back faces and {:.1}% as hidden",
         r.holograms,
         r.point_pixels as f64,
         rate,
-        100.0 * r.culled_backface as f64 / (r.viewer_points_in.max(1)) as f64
+        share(r.culled_backface),
+        share(r.culled_occlusion)
     );
 }
 

@@ -163,7 +163,7 @@ pub fn render(s: &Snapshot) -> String {
         "Frames that arrived after their capture set had left.",
     );
     let _ = writeln!(out, "holorig_late_frames_total {}", g.late);
-    let totals: [(&str, &str, u64); 7] = [
+    let totals: [(&str, &str, u64); 8] = [
         (
             "holorig_viewers_added_total",
             "Viewers added while running (control endpoint).",
@@ -193,6 +193,11 @@ pub fn render(s: &Snapshot) -> String {
             "holorig_cgh_points_culled_backface_total",
             "Points dropped by back-face selection, all holograms.",
             r.culled_backface,
+        ),
+        (
+            "holorig_cgh_points_culled_occlusion_total",
+            "Points dropped as hidden by the occlusion cull, all holograms.",
+            r.culled_occlusion,
         ),
         (
             "holorig_cgh_point_pixels_total",

@@ -53,6 +53,17 @@ impl OcclusionCull {
     /// finite non-negative one), or a point that [`crate::FresnelCgh::compute`] would refuse
     /// (non-finite, z <= 0, negative amplitude; the first such index).
     pub fn visible(&self, points: &[CghPoint], visible: &mut Vec<bool>) -> Result<usize, CghError> {
+        self.visible_with(points, &mut CullBuffers::default(), visible)
+    }
+
+    /// [`OcclusionCull::visible`] with its z-buffer and cell list kept in `buffers`, so that a
+    /// warm call on no more points over no larger an area allocates nothing.
+    pub fn visible_with(
+        &self,
+        points: &[CghPoint],
+        buffers: &mut CullBuffers,
+        visible: &mut Vec<bool>,
+    ) -> Result<usize, CghError> {
         let ok = self.cell_m.is_finite()
             && self.cell_m > 0.0
             && self.depth_tolerance_m.is_finite()
@@ -71,11 +82,16 @@ impl OcclusionCull {
         // Cell indices, clamped so that no later sum overflows: points beyond 2^40 cells (far
         // outside any hologram's view) share the edge cells.
         let index = |t: f64| (t / self.cell_m).floor().clamp(-MAX_CELL, MAX_CELL) as i64;
-        let cell = |p: &CghPoint| (index(p.x_m), index(p.y_m));
-        let cells: Vec<(i64, i64)> = points.iter().map(cell).collect();
+        let CullBuffers {
+            cells,
+            dense,
+            sparse,
+        } = buffers;
+        cells.clear();
+        cells.extend(points.iter().map(|p| (index(p.x_m), index(p.y_m))));
         let r = i64::from(self.splat_radius.min(1 << 16));
         let (mut lo, mut hi) = (cells[0], cells[0]);
-        for &(cx, cy) in &cells {
+        for &(cx, cy) in cells.iter() {
             lo = (lo.0.min(cx), lo.1.min(cy));
             hi = (hi.0.max(cx), hi.1.max(cy));
         }
@@ -86,16 +102,19 @@ impl OcclusionCull {
             .checked_mul(ny)
             .is_some_and(|n| n <= MAX_DENSE_CELLS as i64)
         {
+            dense.clear();
+            dense.resize((nx * ny) as usize, f64::INFINITY);
             ZBuffer::Dense {
                 x0: lo.0 - r,
                 y0: lo.1 - r,
                 nx: nx as usize,
-                z: vec![f64::INFINITY; (nx * ny) as usize],
+                z: dense,
             }
         } else {
-            ZBuffer::Sparse(HashMap::with_capacity(points.len()))
+            sparse.clear();
+            ZBuffer::Sparse(sparse)
         };
-        for (p, &(cx, cy)) in points.iter().zip(&cells) {
+        for (p, &(cx, cy)) in points.iter().zip(cells.iter()) {
             for dy in -r..=r {
                 for dx in -r..=r {
                     zbuf.splat(cx + dx, cy + dy, p.z_m);
@@ -103,7 +122,7 @@ impl OcclusionCull {
             }
         }
         let mut culled = 0;
-        visible.extend(points.iter().zip(&cells).map(|(p, &(cx, cy))| {
+        visible.extend(points.iter().zip(cells.iter()).map(|(p, &(cx, cy))| {
             let keep = p.z_m <= zbuf.nearest(cx, cy) + self.depth_tolerance_m;
             culled += usize::from(!keep);
             keep
@@ -112,20 +131,28 @@ impl OcclusionCull {
     }
 }
 
+/// The working buffers of [`OcclusionCull::visible_with`].
+#[derive(Debug, Default)]
+pub struct CullBuffers {
+    cells: Vec<(i64, i64)>,
+    dense: Vec<f64>,
+    sparse: HashMap<(i64, i64), f64>,
+}
+
 /// The nearest depth per cell.
-enum ZBuffer {
+enum ZBuffer<'a> {
     /// A rectangle of cells from (x0, y0), `nx` per row.
     Dense {
         x0: i64,
         y0: i64,
         nx: usize,
-        z: Vec<f64>,
+        z: &'a mut Vec<f64>,
     },
     /// Only the cells touched.
-    Sparse(HashMap<(i64, i64), f64>),
+    Sparse(&'a mut HashMap<(i64, i64), f64>),
 }
 
-impl ZBuffer {
+impl ZBuffer<'_> {
     fn splat(&mut self, cx: i64, cy: i64, z: f64) {
         match self {
             Self::Dense { x0, y0, nx, z: buf } => {

@@ -536,6 +536,52 @@ pub fn field_from_phase_levels(levels: &[u8], lut: &PhaseLut, out: &mut Vec<Comp
     out.extend(levels.iter().map(|&l| table[l as usize]));
 }
 
+/// What an SLM's display gives the viewer.
+#[derive(Clone, Copy, Debug)]
+pub struct Display<'a> {
+    /// How the levels were made.
+    pub encoding: crate::Encoding,
+    /// The panel's phase response (phase and double-phase encodings).
+    pub phase_lut: &'a PhaseLut,
+    /// The panel's amplitude response (amplitude encoding).
+    pub amplitude_lut: &'a AmplitudeLut,
+    /// The amplitude encoding's reference wave.
+    pub reference: &'a ReferenceWave,
+}
+
+/// The field a display showing `levels` sends to the viewer, into `out`: a phase hologram as
+/// its LUT's phasors; a double-phase one through the low-pass its Fourier filter provides
+/// (unfiltered, the checkerboard's carrier lands beside the image); an amplitude one lit by its
+/// reference wave with the zero order blocked, as its DC stop does. `scratch` is a work buffer.
+pub fn displayed_field(
+    levels: &[u8],
+    display: &Display<'_>,
+    geom: &HologramGeometry,
+    wavelength_m: f64,
+    scratch: &mut Vec<Complex32>,
+    out: &mut Vec<Complex32>,
+) -> Result<(), CghError> {
+    match display.encoding {
+        crate::Encoding::Phase => {
+            field_from_phase_levels(levels, display.phase_lut, out);
+            Ok(())
+        }
+        crate::Encoding::DoublePhase => {
+            field_from_phase_levels(levels, display.phase_lut, scratch);
+            double_phase_lowpass(scratch, geom, out)
+        }
+        crate::Encoding::Amplitude => field_from_amplitude_levels(
+            levels,
+            display.amplitude_lut,
+            display.reference,
+            geom,
+            wavelength_m,
+            true,
+            out,
+        ),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

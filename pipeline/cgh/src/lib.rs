@@ -1,5 +1,7 @@
 //! holorig-cgh: computer-generated holograms of point clouds.
 //!
+//! * [`CghEngine`]: one interface to every method ([`cpu_engine`] makes the CPU ones from
+//!   [`EngineSettings`]), a viewer's fields per wavelength into pooled buffers.
 //! * [`FresnelCgh`]: the live pipeline's fast Fresnel point-source hologram (paper eq. 8), f32,
 //!   separable, multithreaded, allocation-free after warm-up.
 //! * [`IncrementalField`]: a viewer's field kept over time, updated by the points that came and
@@ -28,6 +30,7 @@
 
 mod cull;
 mod encode;
+mod engine;
 mod fresnel;
 #[cfg(feature = "gemm")]
 mod gemm_cgh;
@@ -35,25 +38,29 @@ mod incremental;
 mod layers;
 mod method;
 pub mod npy;
+mod quality;
 mod recon;
 mod reference;
 mod trig;
 mod wrp;
 mod zone;
 
-pub use cull::OcclusionCull;
+pub use cull::{CullBuffers, OcclusionCull};
 pub use encode::{
-    AmplitudeLut, PhaseLut, ReferenceWave, double_phase_lowpass, encode_amplitude,
-    encode_double_phase, encode_phase_only, field_from_amplitude_levels, field_from_phase_levels,
+    AmplitudeLut, Display, PhaseLut, ReferenceWave, displayed_field, double_phase_lowpass,
+    encode_amplitude, encode_double_phase, encode_phase_only, field_from_amplitude_levels,
+    field_from_phase_levels,
 };
+pub use engine::{CghEngine, CpuEngines, EngineFactory, EngineSettings, Wave, cpu_engine};
 pub use fresnel::FresnelCgh;
 #[cfg(feature = "gemm")]
 pub use gemm_cgh::{ALayout, GemmCgh, matmul};
 pub use incremental::{IncrementalConfig, IncrementalField, UpdateKind, UpdateStats};
 pub use layers::{LayerCgh, LayerParams, MAX_LAYERS};
 pub use method::{Cull, Encoding, Method, UnknownName};
+pub use quality::psnr_db;
 pub use recon::Reconstructor;
-pub use reference::{reference_at, reference_field};
+pub use reference::{ReferenceCgh, reference_at, reference_field};
 pub use rustfft::num_complex::{Complex32, Complex64};
 pub use wrp::{WrpCgh, WrpParams, WrpStep1};
 
@@ -225,6 +232,12 @@ pub enum CghError {
         method: &'static str,
         /// The zone asked for.
         zone: Zone,
+    },
+    /// The method is not in this build (a cargo feature left out).
+    #[error("method {method} is not in this build (built without its cargo feature)")]
+    NotBuilt {
+        /// The method.
+        method: &'static str,
     },
     /// A buffer's length does not match the geometry (or its companion buffer).
     #[error("buffer holds {actual} elements, expected {expected}")]

@@ -82,6 +82,13 @@ named!(Method {
     Layers => "layers",
 });
 
+impl Method {
+    /// Whether this build computes it (the GEMM method needs the `gemm` feature).
+    pub fn built(self) -> bool {
+        self != Self::Gemm || cfg!(feature = "gemm")
+    }
+}
+
 /// Which points are dropped before the CGH.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Deserialize)]
 #[serde(rename_all = "snake_case")]

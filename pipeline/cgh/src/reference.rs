@@ -4,7 +4,8 @@ use rayon::prelude::*;
 
 use crate::zone::{axis_range, coord};
 use crate::{
-    CghError, CghPoint, Complex64, HologramGeometry, Model, Zone, check_field_inputs, reduce_cycles,
+    CghError, CghPoint, CghStats, Complex32, Complex64, HologramGeometry, Model, Zone,
+    check_field_inputs, reduce_cycles,
 };
 
 /// Half-open column range and row range a point may reach.
@@ -23,16 +24,43 @@ pub fn reference_field(
     model: Model,
     zone: Zone,
 ) -> Result<Vec<Complex64>, CghError> {
-    check_field_inputs(points, geom, wavelength_m, None)?;
-    let (w, h, p) = (geom.width, geom.height, geom.pitch_m);
-    let lambda = wavelength_m;
-    // Sine of the largest representable ray angle, lambda / (2 p).
-    let s = lambda / (2.0 * p);
+    let mut r = ReferenceCgh::default();
+    r.compute_f64(points, geom, wavelength_m, model, zone)?;
+    Ok(r.field)
+}
 
-    // Per point, the rectangle of pixels that can possibly receive it.
-    let boxes: Vec<Option<PixelBox>> = points
-        .iter()
-        .map(|pt| {
+/// The f64 direct sum ([`reference_field`]) with its buffers kept from call to call, so that
+/// the live pipeline can run the yardstick itself (on holograms small enough for it).
+#[derive(Debug, Default)]
+pub struct ReferenceCgh {
+    boxes: Vec<Option<PixelBox>>,
+    field: Vec<Complex64>,
+}
+
+impl ReferenceCgh {
+    /// A reference sum with no buffers yet (they are made by the first call, at its size).
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The f64 field of `points` (as [`reference_field`]), kept in this value until the next
+    /// call; returns it with the point-pixel pairs summed.
+    pub fn compute_f64(
+        &mut self,
+        points: &[CghPoint],
+        geom: &HologramGeometry,
+        wavelength_m: f64,
+        model: Model,
+        zone: Zone,
+    ) -> Result<(&[Complex64], CghStats), CghError> {
+        check_field_inputs(points, geom, wavelength_m, None)?;
+        let (w, h, p) = (geom.width, geom.height, geom.pitch_m);
+        let lambda = wavelength_m;
+        // Sine of the largest representable ray angle, lambda / (2 p).
+        let s = lambda / (2.0 * p);
+        // Per point, the rectangle of pixels that can possibly receive it.
+        self.boxes.clear();
+        self.boxes.extend(points.iter().map(|pt| {
             let half = match (zone, model) {
                 (Zone::Full, _) => f64::INFINITY,
                 (Zone::Nyquist, Model::Fresnel) => lambda * pt.z_m / (2.0 * p),
@@ -47,44 +75,76 @@ pub fn reference_field(
                 axis_range(pt.x_m, half, w, p)?,
                 axis_range(pt.y_m, half, h, p)?,
             ))
-        })
-        .collect();
-
-    let mut out = vec![Complex64::new(0.0, 0.0); geom.pixels()];
-    out.par_chunks_mut(w as usize)
-        .enumerate()
-        .for_each(|(v, row)| {
-            let y = coord(v, h, p);
-            for (pt, bx) in points.iter().zip(&boxes) {
-                let Some(((u0, u1), (v0, v1))) = *bx else {
-                    continue;
-                };
-                if v < v0 || v >= v1 {
-                    continue;
+        }));
+        let mut stats = CghStats {
+            points: points.len(),
+            ..CghStats::default()
+        };
+        for b in &self.boxes {
+            match b {
+                Some(((u0, u1), (v0, v1))) => {
+                    stats.point_pixels += ((u1 - u0) * (v1 - v0)) as u64;
                 }
-                let a = f64::from(pt.amplitude);
-                let z = pt.z_m;
-                let dy = y - pt.y_m;
-                match model {
-                    Model::Fresnel => {
-                        let base = reduce_cycles(z / lambda);
-                        let inv = 1.0 / (2.0 * lambda * z);
-                        for (u, o) in row.iter_mut().enumerate().take(u1).skip(u0) {
-                            *o += fresnel_term(a, base, inv, coord(u, w, p) - pt.x_m, dy);
-                        }
+                None => stats.skipped_outside += 1,
+            }
+        }
+        self.field.clear();
+        self.field.resize(geom.pixels(), Complex64::new(0.0, 0.0));
+        let boxes = &self.boxes;
+        self.field
+            .par_chunks_mut(w as usize)
+            .enumerate()
+            .for_each(|(v, row)| {
+                let y = coord(v, h, p);
+                for (pt, bx) in points.iter().zip(boxes) {
+                    let Some(((u0, u1), (v0, v1))) = *bx else {
+                        continue;
+                    };
+                    if v < v0 || v >= v1 {
+                        continue;
                     }
-                    Model::Spherical => {
-                        for (u, o) in row.iter_mut().enumerate().take(u1).skip(u0) {
-                            let dx = coord(u, w, p) - pt.x_m;
-                            if let Some(t) = spherical_term(a, z, lambda, s, zone, dx, dy) {
-                                *o += t;
+                    let a = f64::from(pt.amplitude);
+                    let z = pt.z_m;
+                    let dy = y - pt.y_m;
+                    match model {
+                        Model::Fresnel => {
+                            let base = reduce_cycles(z / lambda);
+                            let inv = 1.0 / (2.0 * lambda * z);
+                            for (u, o) in row.iter_mut().enumerate().take(u1).skip(u0) {
+                                *o += fresnel_term(a, base, inv, coord(u, w, p) - pt.x_m, dy);
+                            }
+                        }
+                        Model::Spherical => {
+                            for (u, o) in row.iter_mut().enumerate().take(u1).skip(u0) {
+                                let dx = coord(u, w, p) - pt.x_m;
+                                if let Some(t) = spherical_term(a, z, lambda, s, zone, dx, dy) {
+                                    *o += t;
+                                }
                             }
                         }
                     }
                 }
-            }
-        });
-    Ok(out)
+            });
+        Ok((&self.field, stats))
+    }
+
+    /// The same sum rounded to f32 into `out` (`width * height`, overwritten).
+    pub fn compute(
+        &mut self,
+        points: &[CghPoint],
+        geom: &HologramGeometry,
+        wavelength_m: f64,
+        model: Model,
+        zone: Zone,
+        out: &mut [Complex32],
+    ) -> Result<CghStats, CghError> {
+        check_field_inputs(points, geom, wavelength_m, Some(out))?;
+        let (field, stats) = self.compute_f64(points, geom, wavelength_m, model, zone)?;
+        for (o, c) in out.iter_mut().zip(field) {
+            *o = Complex32::new(c.re as f32, c.im as f32);
+        }
+        Ok(stats)
+    }
 }
 
 /// Fresnel term of one point at one pixel; `base` = frac(z / lambda), `inv` = 1 / (2 lambda z).

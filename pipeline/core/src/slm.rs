@@ -1,5 +1,8 @@
 //! The SLM output trait: what a window on the SLM's monitor, a file sink and a null output share.
 
+/// The most wavelengths (colour planes) an SLM is driven at, and so a hologram has.
+pub const MAX_WAVELENGTHS: usize = 8;
+
 /// What an SLM can show.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SlmGeometry {

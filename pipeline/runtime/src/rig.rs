@@ -8,6 +8,7 @@ use crate::group::{CaptureMsg, CaptureSet, GroupStats, Grouper, GroupingConfig};
 use crate::link::Link;
 use crate::runtime::{Runtime, Stage, StageError, StageReport, Timed};
 use crate::viewer::{FieldUpdates, HologramConfig, HologramWorker, ViewerConfig};
+use holorig_cgh::EngineFactory;
 use holorig_core::capture::{Capture, ColorImage, DepthImage};
 use holorig_core::cloud::PointCloud;
 use holorig_core::pool::{Pool, Pooled, SharedPool};
@@ -46,6 +47,9 @@ pub struct PipelineConfig {
     /// The order the sources are started in (camera indices; wired-sync subordinates before
     /// their master); empty = index order.
     pub start_order: Vec<usize>,
+    /// Where the holograms are computed: the factory makes each viewer's engine
+    /// ([`holorig_cgh::CpuEngines`] for the CPU).
+    pub engines: Arc<dyn EngineFactory>,
 }
 
 /// Why the pipeline could not start.
@@ -142,6 +146,8 @@ pub struct CghCounters {
     pub points_in: AtomicU64,
     /// Points dropped by back-face selection.
     pub culled_backface: AtomicU64,
+    /// Points dropped as hidden by the occlusion cull.
+    pub culled_occlusion: AtomicU64,
     /// Points with zero amplitude in a channel.
     pub skipped_dark: AtomicU64,
     /// Points whose zone misses the hologram.
@@ -264,8 +270,8 @@ impl Stage for GroupStage {
 #[derive(Default)]
 struct CloudTap {
     cloud: Mutex<Option<Arc<FusedCloud>>>,
-    /// Set by [`RunningPipeline::snapshot_next_set`]; the fusion stage copies the next set
-    /// into `captures` and clears it.
+    /// Set by [`RunningPipeline::snapshot_next_set`]; the fusion stage copies the next
+    /// complete set into `captures` and clears it.
     want_set: AtomicBool,
     captures: Mutex<Option<CaptureSnapshot>>,
 }
@@ -292,12 +298,19 @@ impl CloudTap {
         if !self.want_set.load(Ordering::Relaxed) {
             return;
         }
-        if let Ok(mut slot) = self.captures.try_lock() {
+        // A complete set is what the preview wants; an incomplete one is kept only until a
+        // complete one comes (a short run may never see one), and copied at most once.
+        let complete = set.captures.iter().all(Option::is_some);
+        if let Ok(mut slot) = self.captures.try_lock()
+            && (complete || slot.is_none())
+        {
             *slot = Some(CaptureSnapshot {
                 sequence: set.sequence,
                 captures: set.captures.iter().map(|c| c.as_deref().cloned()).collect(),
             });
-            self.want_set.store(false, Ordering::Relaxed);
+            if complete {
+                self.want_set.store(false, Ordering::Relaxed);
+            }
         }
     }
 }
@@ -554,6 +567,8 @@ impl Stage for CghStage {
             .fetch_add(stats.points_in as u64, Ordering::Relaxed);
         c.culled_backface
             .fetch_add(stats.culled_backface as u64, Ordering::Relaxed);
+        c.culled_occlusion
+            .fetch_add(stats.culled_occlusion as u64, Ordering::Relaxed);
         c.skipped_dark
             .fetch_add(stats.skipped_dark as u64, Ordering::Relaxed);
         c.skipped_outside
@@ -622,6 +637,8 @@ pub struct PipelineReport {
     pub cgh_busy_s: f64,
     /// Points dropped by back-face selection, all holograms.
     pub culled_backface: u64,
+    /// Points dropped as hidden by the occlusion cull, all holograms.
+    pub culled_occlusion: u64,
     /// Points given to the viewer stages, all holograms.
     pub viewer_points_in: u64,
     /// Points the fusion put out, all capture sets.
@@ -710,13 +727,7 @@ impl RunningPipeline {
             )));
         }
         let h = &config.hologram;
-        if h.luts.len() != h.wavelengths_m.len() {
-            return Err(PipelineError::Config(format!(
-                "{} wavelengths but {} LUTs",
-                h.wavelengths_m.len(),
-                h.luts.len()
-            )));
-        }
+        h.validate().map_err(PipelineError::Config)?;
         for (i, out) in outputs.iter().enumerate() {
             let g = out.geometry();
             if g.width != h.geometry.width
@@ -757,10 +768,6 @@ impl RunningPipeline {
         if let Some(c) = &config.fusion.change {
             c.validate()
                 .map_err(|e| PipelineError::Config(e.to_string()))?;
-        }
-        if let Some(c) = &h.incremental {
-            c.validate()
-                .map_err(|e| PipelineError::Config(format!("incremental hologram: {e}")))?;
         }
         let fusion_skipped = Arc::new(AtomicU64::new(0));
         // Before any thread starts: a bad background frame fails the start cleanly.
@@ -903,7 +910,20 @@ impl RunningPipeline {
             let out = Link::<Pooled<FrameMsg>>::new(format!("display-{k}"), depth_q);
             display_links.push(Arc::clone(&out));
             let stage = CghStage {
-                worker: HologramWorker::new(viewer, config.hologram.clone(), budget),
+                worker: config
+                    .engines
+                    .engine(&config.hologram.engine)
+                    .map_err(|e| {
+                        format!(
+                            "CGH {} on {}: {e}",
+                            config.hologram.engine,
+                            config.engines.device()
+                        )
+                    })
+                    .and_then(|engine| {
+                        HologramWorker::with_engine(viewer, config.hologram.clone(), budget, engine)
+                    })
+                    .map_err(|e| PipelineError::Config(format!("viewer {k}: {e}")))?,
                 slot: Arc::clone(&slots[k]),
                 generation: slots[k].generation.load(Ordering::Acquire),
                 index: k,
@@ -952,8 +972,9 @@ impl RunningPipeline {
         slot.as_ref().filter(|c| !c.cloud.is_empty()).cloned()
     }
 
-    /// Ask the fusion stage to copy the next capture set it fuses (once; the copy is the
-    /// only allocation), for [`RunningPipeline::capture_snapshot`].
+    /// Ask the fusion stage to copy the next complete capture set it fuses (or, until one
+    /// comes, the first incomplete one; the copies are the only allocations), for
+    /// [`RunningPipeline::capture_snapshot`].
     pub fn snapshot_next_set(&self) {
         self.tap.want_set.store(true, Ordering::Relaxed);
     }
@@ -973,6 +994,7 @@ impl RunningPipeline {
             point_pixels: c.point_pixels.load(Ordering::Relaxed),
             cgh_busy_s: c.busy_ns.load(Ordering::Relaxed) as f64 * 1e-9,
             culled_backface: c.culled_backface.load(Ordering::Relaxed),
+            culled_occlusion: c.culled_occlusion.load(Ordering::Relaxed),
             viewer_points_in: c.points_in.load(Ordering::Relaxed),
             fused_points: c.fused_points.load(Ordering::Relaxed),
             elapsed_s: self.started.elapsed().as_secs_f64(),

@@ -1,16 +1,18 @@
 //! Per viewer: the fused cloud mapped into the viewer/hologram frame (paper eq. 6), back-face
-//! selection (eq. 6's condition), obliquity weighting (eq. 7), and the Fresnel CGH (eq. 8)
-//! encoded phase-only for the SLM.
+//! selection (eq. 6's condition), obliquity weighting (eq. 7), occlusion culling, the CGH
+//! (eq. 8) by the configured engine, and the field encoded for the SLM.
 
 use crate::fuse::FusedCloud;
 use glam::DVec3;
 use holorig_cgh::{
-    CghError, CghPoint, Complex32, FresnelCgh, HologramGeometry, IncrementalConfig,
-    IncrementalField, PhaseLut, UpdateKind, Zone, encode_phase_only,
+    AmplitudeLut, CghEngine, CghError, CghPoint, Complex32, CullBuffers, Encoding, EngineSettings,
+    HologramGeometry, IncrementalConfig, IncrementalField, Method, OcclusionCull, PhaseLut,
+    ReferenceWave, UpdateKind, Wave, cpu_engine, encode_amplitude, encode_double_phase,
+    encode_phase_only,
 };
 use holorig_core::cloud::PointCloud;
 use holorig_core::color::srgb_to_linear;
-use holorig_core::slm::SlmFrame;
+use holorig_core::slm::{MAX_WAVELENGTHS, SlmFrame};
 use holorig_core::transform::RigidTransform;
 use std::time::Instant;
 
@@ -38,14 +40,19 @@ pub struct HologramConfig {
     pub backface_cull: bool,
     /// Weight amplitudes by |nu . N| (paper eq. 7).
     pub angle_weight: bool,
-    /// Point zones.
-    pub zone: Zone,
-    /// One phase lookup table per wavelength.
+    /// Drop the points hidden behind nearer ones, as this viewer sees them (`None`: keep them).
+    pub occlusion: Option<OcclusionCull>,
+    /// The method, its zone and knobs.
+    pub engine: EngineSettings,
+    /// How the field becomes drive levels (amplitude: against the on-axis reference wave).
+    pub encoding: Encoding,
+    /// One phase lookup table per wavelength (phase and double-phase encodings).
     pub luts: Vec<PhaseLut>,
     /// Keep each viewer's field and update it by the points that came and went (the CGH is
     /// linear in its points) instead of recomputing it; `None` (the default) recomputes every
     /// hologram. The result differs from a recompute by f32 rounding only (bounded by the
-    /// periodic full recompute).
+    /// periodic full recompute). Kept fields are updated by the fast kernel: only with
+    /// [`Method::Fast`].
     pub incremental: Option<IncrementalConfig>,
 }
 
@@ -60,10 +67,42 @@ impl HologramConfig {
             fill: 0.8,
             backface_cull: true,
             angle_weight: true,
-            zone: Zone::Nyquist,
+            occlusion: None,
+            engine: EngineSettings::default(),
+            encoding: Encoding::Phase,
             luts,
             incremental: None,
         }
+    }
+
+    /// Refuses what no worker could run: an engine's bad settings, LUTs that do not match the
+    /// wavelengths, incremental fields with another method than the fast one.
+    pub fn validate(&self) -> Result<(), String> {
+        cpu_engine(&self.engine).map_err(|e| format!("CGH {}: {e}", self.engine))?;
+        if self.wavelengths_m.is_empty() || self.wavelengths_m.len() > MAX_WAVELENGTHS {
+            return Err(format!(
+                "{} wavelengths: a hologram has 1 to {MAX_WAVELENGTHS}",
+                self.wavelengths_m.len()
+            ));
+        }
+        if self.luts.len() != self.wavelengths_m.len() {
+            return Err(format!(
+                "{} wavelengths but {} LUTs",
+                self.wavelengths_m.len(),
+                self.luts.len()
+            ));
+        }
+        if let Some(c) = &self.incremental {
+            c.validate()
+                .map_err(|e| format!("incremental hologram: {e}"))?;
+            if self.engine.method != Method::Fast {
+                return Err(format!(
+                    "incremental hologram: kept fields are updated by the fast kernel, not by {}",
+                    self.engine.method
+                ));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -157,12 +196,24 @@ pub fn map_to_viewer(
 pub struct HologramWorker {
     viewer: ViewerConfig,
     config: HologramConfig,
-    cgh: FresnelCgh,
-    points: Vec<CghPoint>,
-    field: Vec<Complex32>,
+    engine: Box<dyn CghEngine>,
+    /// Per wavelength, the points that light it.
+    points: Vec<Vec<CghPoint>>,
+    /// Per wavelength, the field.
+    fields: Vec<Vec<Complex32>>,
     mapped: ViewerPoints,
     /// Per wavelength, the kept field (empty unless [`HologramConfig::incremental`] is set).
     kept: Vec<IncrementalField>,
+    cull: CullScratch,
+    amplitude_lut: AmplitudeLut,
+}
+
+/// The occlusion cull's working buffers.
+#[derive(Default)]
+struct CullScratch {
+    points: Vec<CghPoint>,
+    visible: Vec<bool>,
+    buffers: CullBuffers,
 }
 
 /// How the kept fields were brought up to date ([`HologramConfig::incremental`]), summed over
@@ -188,6 +239,8 @@ pub struct HologramStats {
     pub points_in: usize,
     /// Points dropped by back-face selection.
     pub culled_backface: usize,
+    /// Points dropped as hidden (occlusion culling).
+    pub culled_occlusion: usize,
     /// Points with zero amplitude in a channel, summed over wavelengths.
     pub skipped_dark: usize,
     /// Points whose zone misses the hologram, summed over wavelengths.
@@ -201,17 +254,34 @@ pub struct HologramStats {
 }
 
 impl HologramWorker {
-    /// A worker for one viewer, its buffers sized for clouds of up to `max_points`. An
-    /// incremental configuration out of range ([`IncrementalConfig::validate`]) leaves every
-    /// hologram recomputed (`RunningPipeline::start` refuses one).
-    pub fn new(viewer: ViewerConfig, config: HologramConfig, max_points: usize) -> Self {
+    /// A worker for one viewer computing on the CPU ([`holorig_cgh::cpu_engine`]), its
+    /// buffers sized for clouds of up to `max_points`. Refused: what
+    /// [`HologramConfig::validate`] refuses.
+    pub fn new(
+        viewer: ViewerConfig,
+        config: HologramConfig,
+        max_points: usize,
+    ) -> Result<Self, String> {
+        config.validate()?;
+        let engine =
+            cpu_engine(&config.engine).map_err(|e| format!("CGH {}: {e}", config.engine))?;
+        Self::with_engine(viewer, config, max_points, engine)
+    }
+
+    /// A worker computing through `engine` (made for `config.engine`).
+    pub fn with_engine(
+        viewer: ViewerConfig,
+        config: HologramConfig,
+        max_points: usize,
+        engine: Box<dyn CghEngine>,
+    ) -> Result<Self, String> {
+        config.validate()?;
         let n = config.geometry.pixels();
+        let waves = config.wavelengths_m.len();
         let kept = match config.incremental {
-            Some(c) => config
-                .wavelengths_m
-                .iter()
-                .filter_map(|_| IncrementalField::new(c).ok())
-                .collect(),
+            Some(c) => (0..waves)
+                .map(|_| IncrementalField::new(c).map_err(|e| e.to_string()))
+                .collect::<Result<_, _>>()?,
             None => Vec::new(),
         };
         let mapped = ViewerPoints {
@@ -219,15 +289,23 @@ impl HologramWorker {
             amplitudes: Vec::with_capacity(max_points),
             ..Default::default()
         };
-        Self {
+        Ok(Self {
             viewer,
-            config,
-            cgh: FresnelCgh::new(),
-            points: Vec::with_capacity(max_points),
-            field: vec![Complex32::new(0.0, 0.0); n],
+            engine,
+            points: (0..waves).map(|_| Vec::with_capacity(max_points)).collect(),
+            fields: (0..waves)
+                .map(|_| vec![Complex32::new(0.0, 0.0); n])
+                .collect(),
             mapped,
             kept,
-        }
+            cull: CullScratch {
+                points: Vec::with_capacity(max_points),
+                visible: Vec::with_capacity(max_points),
+                buffers: CullBuffers::default(),
+            },
+            amplitude_lut: AmplitudeLut::linear(),
+            config,
+        })
     }
 
     /// The hologram configuration.
@@ -259,6 +337,7 @@ impl HologramWorker {
         frame: &mut SlmFrame,
     ) -> Result<HologramStats, CghError> {
         map_to_viewer(&fused.cloud, &self.viewer, &self.config, &mut self.mapped);
+        let culled_occlusion = self.occlusion_cull()?;
         let g = self.config.geometry;
         frame.width = g.width;
         frame.height = g.height;
@@ -270,15 +349,17 @@ impl HologramWorker {
         let mut stats = HologramStats {
             points_in: self.mapped.points_in,
             culled_backface: self.mapped.culled_backface,
+            culled_occlusion,
             scale: self.mapped.scale,
             ..Default::default()
         };
         for (w, &lambda) in self.config.wavelengths_m.iter().enumerate() {
             let ch = channel_of(lambda);
-            self.points.clear();
+            let points = &mut self.points[w];
+            points.clear();
             for (p, a) in self.mapped.positions.iter().zip(&self.mapped.amplitudes) {
                 if a[ch] > 0.0 {
-                    self.points.push(CghPoint {
+                    points.push(CghPoint {
                         x_m: p.x,
                         y_m: p.y,
                         z_m: p.z,
@@ -288,39 +369,118 @@ impl HologramWorker {
                     stats.skipped_dark += 1;
                 }
             }
-            let u = &mut stats.updates;
-            let field = if let Some(kept) = self.kept.get_mut(w) {
-                // A moved viewer or a rescaled object moves every point in the hologram frame:
-                // the diff then holds them all and the field is recomputed in full.
-                let s = kept.update(&self.points, &g, lambda, self.config.zone)?;
-                stats.skipped_outside += s.skipped_outside;
-                stats.point_pixels += s.point_pixels;
-                match s.kind {
-                    UpdateKind::Unchanged => u.unchanged += 1,
-                    UpdateKind::Incremental => u.incremental += 1,
-                    UpdateKind::Full => u.full += 1,
-                }
-                u.points_added += s.added as u64;
-                u.points_removed += s.removed as u64;
-                kept.field()
-            } else {
-                let s = self.cgh.compute(
-                    &self.points,
-                    &g,
-                    lambda,
-                    self.config.zone,
-                    &mut self.field,
-                )?;
-                stats.skipped_outside += s.skipped_outside;
-                stats.point_pixels += s.point_pixels;
-                u.full += 1;
-                &self.field[..]
+        }
+        if self.kept.is_empty() {
+            self.compute_fields(&mut stats)?;
+        } else {
+            self.update_kept(&mut stats)?;
+        }
+        for (w, &lambda) in self.config.wavelengths_m.iter().enumerate() {
+            let field = match self.kept.get(w) {
+                Some(kept) => kept.field(),
+                None => &self.fields[w][..],
             };
             let plane = &mut frame.planes[w];
             plane.resize(g.pixels(), 0);
-            encode_phase_only(field, &self.config.luts[w], plane)?;
+            let lut = &self.config.luts[w];
+            match self.config.encoding {
+                Encoding::Phase => encode_phase_only(field, lut, plane)?,
+                Encoding::DoublePhase => encode_double_phase(field, &g, lut, plane)?,
+                Encoding::Amplitude => encode_amplitude(
+                    field,
+                    &ReferenceWave::OnAxis,
+                    &g,
+                    lambda,
+                    &self.amplitude_lut,
+                    plane,
+                )?,
+            }
         }
         Ok(stats)
+    }
+
+    /// Drops the mapped points hidden behind nearer ones; returns how many.
+    fn occlusion_cull(&mut self) -> Result<usize, CghError> {
+        let Some(cull) = &self.config.occlusion else {
+            return Ok(0);
+        };
+        let c = &mut self.cull;
+        c.points.clear();
+        c.points
+            .extend(self.mapped.positions.iter().map(|p| CghPoint {
+                x_m: p.x,
+                y_m: p.y,
+                z_m: p.z,
+                amplitude: 1.0,
+            }));
+        let culled = cull.visible_with(&c.points, &mut c.buffers, &mut c.visible)?;
+        if culled > 0 {
+            let mut keep = c.visible.iter();
+            self.mapped
+                .positions
+                .retain(|_| keep.next().copied().unwrap_or(true));
+            let mut keep = c.visible.iter();
+            self.mapped
+                .amplitudes
+                .retain(|_| keep.next().copied().unwrap_or(true));
+        }
+        Ok(culled)
+    }
+
+    /// Every wavelength's field by the engine.
+    fn compute_fields(&mut self, stats: &mut HologramStats) -> Result<(), CghError> {
+        // At most a handful of wavelengths: an array, not a per-frame Vec.
+        let mut waves = [Wave {
+            wavelength_m: 0.0,
+            points: &[],
+        }; MAX_WAVELENGTHS];
+        let n = self.config.wavelengths_m.len().min(MAX_WAVELENGTHS);
+        for (w, (&lambda, pts)) in self
+            .config
+            .wavelengths_m
+            .iter()
+            .zip(&self.points)
+            .take(n)
+            .enumerate()
+        {
+            waves[w] = Wave {
+                wavelength_m: lambda,
+                points: pts,
+            };
+        }
+        let s = self
+            .engine
+            .compute(&self.config.geometry, &waves[..n], &mut self.fields[..n])?;
+        stats.skipped_outside += s.skipped_outside;
+        stats.point_pixels += s.point_pixels;
+        stats.updates.full += n as u64;
+        Ok(())
+    }
+
+    /// The kept fields brought up to date by the points that came and went. A moved viewer or
+    /// a rescaled object moves every point in the hologram frame: the diff then holds them all
+    /// and the field is recomputed in full.
+    fn update_kept(&mut self, stats: &mut HologramStats) -> Result<(), CghError> {
+        let (g, zone) = (self.config.geometry, self.config.engine.zone);
+        for ((kept, &lambda), pts) in self
+            .kept
+            .iter_mut()
+            .zip(&self.config.wavelengths_m)
+            .zip(&self.points)
+        {
+            let s = kept.update(pts, &g, lambda, zone)?;
+            stats.skipped_outside += s.skipped_outside;
+            stats.point_pixels += s.point_pixels;
+            let u = &mut stats.updates;
+            match s.kind {
+                UpdateKind::Unchanged => u.unchanged += 1,
+                UpdateKind::Incremental => u.incremental += 1,
+                UpdateKind::Full => u.full += 1,
+            }
+            u.points_added += s.added as u64;
+            u.points_removed += s.removed as u64;
+        }
+        Ok(())
     }
 }
 
@@ -400,8 +560,8 @@ mod tests {
         };
         let mut inc_cfg = cfg();
         inc_cfg.incremental = Some(IncrementalConfig::default());
-        let mut full = HologramWorker::new(viewer.clone(), cfg(), 100);
-        let mut inc = HologramWorker::new(viewer, inc_cfg, 100);
+        let mut full = HologramWorker::new(viewer.clone(), cfg(), 100).unwrap();
+        let mut inc = HologramWorker::new(viewer, inc_cfg, 100).unwrap();
         let mut fused = FusedCloud {
             cloud,
             ..FusedCloud::default()

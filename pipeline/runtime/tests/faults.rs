@@ -72,6 +72,7 @@ fn config(rig: &SimRig, viewers: usize) -> PipelineConfig {
         cgh_helper_threads: 1,
         fusion_threads: 1,
         start_order: Vec::new(),
+        engines: std::sync::Arc::new(holorig_cgh::CpuEngines),
         idle_slots: 0,
     }
 }

@@ -192,6 +192,7 @@ fn an_unplugged_camera_is_missing_from_the_sets_then_reacquired_by_its_hotplug_e
         cgh_helper_threads: 1,
         fusion_threads: 1,
         start_order: Vec::new(),
+        engines: std::sync::Arc::new(holorig_cgh::CpuEngines),
     };
     let slm = SlmGeometry {
         width: 64,

@@ -114,6 +114,7 @@ fn start(
         cgh_helper_threads: 1,
         fusion_threads: 1,
         start_order: Vec::new(),
+        engines: std::sync::Arc::new(holorig_cgh::CpuEngines),
     };
     let shown: Vec<_> = (0..=idle).map(|_| Arc::default()).collect();
     let outputs = shown
