@@ -407,8 +407,11 @@ pub struct CghSpec {
     /// `occlusion` and `all`: the z-buffer's cell, hologram pixels (a point is hidden behind
     /// nearer points within two cells of depth).
     pub cull_cell_px: f64,
-    /// Run the CGH on the GPU.
+    /// Compute the holograms on the GPU (the fast method and WRP's sum; the others stay on
+    /// the CPU).
     pub gpu: bool,
+    /// The GPU adapter, by part of its name (none: `HOLORIG_GPU_ADAPTER`, else the best one).
+    pub gpu_adapter: Option<String>,
 }
 
 impl Default for CghSpec {
@@ -423,6 +426,7 @@ impl Default for CghSpec {
             layers: 32,
             cull_cell_px: 4.0,
             gpu: false,
+            gpu_adapter: None,
         }
     }
 }
@@ -1525,11 +1529,6 @@ impl Rig {
             ),
         );
         c.rule(
-            !g.gpu,
-            "cgh.gpu",
-            "the live pipeline computes the CGH on the CPU only (the GPU CGH runs in `holorig bench cgh --gpu`)",
-        );
-        c.rule(
             !(g.method == Method::Wrp && g.zone == Zone::Full),
             "cgh.zone",
             "method = \"wrp\" computes the \"nyquist\" zone only",
@@ -1937,7 +1936,6 @@ mod tests {
     #[test]
     fn what_the_live_pipeline_cannot_run_is_refused_at_its_key() {
         for (text, key) in [
-            ("[cgh]\ngpu = true\n", "2:7: cgh.gpu"),
             ("[cgh]\ncull_cell_px = 0.0\n", "2:16: cgh.cull_cell_px"),
             (
                 "[[slms]]\noutput = \"window\"\n[[slms]]\n[[slms]]\n",

@@ -5,7 +5,8 @@
 
 use crate::{Context, Result, RigError};
 use glam::DVec3;
-use holorig_cgh::{EngineSettings, HologramGeometry, OcclusionCull};
+use holorig_cgh::{CpuEngines, EngineFactory, EngineSettings, HologramGeometry, OcclusionCull};
+use holorig_cgh_gpu::{Gpu, GpuEngines};
 use holorig_config::Rig;
 use holorig_config::rig::{CameraSection, Noise, SourceKind};
 use holorig_core::capture::{Capture, DepthImage};
@@ -23,6 +24,7 @@ use holorig_sim::scene::{Motion, Scene};
 use holorig_sim::{DepthNoise, RigConfig, SimRig};
 use rayon::prelude::*;
 use std::path::Path;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// The default rig file, compiled in: `holorig run` without `--config` runs it from anywhere.
@@ -251,7 +253,8 @@ pub fn sim_grouping(sim: &SimRig, looped: bool) -> GroupingConfig {
 }
 
 /// The sources, extrinsics and pipeline configuration of `rig`.
-pub fn prepare(rig: &Rig) -> Result<Prepared> {
+/// The sources and the pipeline's configuration, computing on the CPU.
+fn prepare_sources(rig: &Rig) -> Result<Prepared> {
     let h = &rig.hologram;
     if rig.source.kind == SourceKind::Sim {
         let sim = sim_rig(rig)?;
@@ -354,6 +357,35 @@ pub fn prepare(rig: &Rig) -> Result<Prepared> {
         summary,
         hotplug: opened.hotplug,
     })
+}
+
+/// A rig ready for `RunningPipeline::start` (see [`Prepared`]): its sources, and the
+/// holograms computed where `[cgh]` says (`gpu = true`: on the adapter `gpu_adapter` or
+/// `HOLORIG_GPU_ADAPTER` names, or the best one).
+pub fn prepare(rig: &Rig) -> Result<Prepared> {
+    let mut p = prepare_sources(rig)?;
+    let g = &rig.cgh;
+    let engines: Arc<dyn EngineFactory> = if g.gpu {
+        let gpu = match &g.gpu_adapter {
+            Some(name) => Gpu::open(Some(name)),
+            None => Gpu::from_env(),
+        }
+        .map_err(|e| at(rig, "cgh.gpu", e.to_string()))?;
+        Arc::new(GpuEngines::new(gpu))
+    } else {
+        Arc::new(CpuEngines)
+    };
+    let on = if g.gpu && !GpuEngines::on_gpu(g.method) {
+        format!("CPU (the GPU has no {} kernel)", g.method)
+    } else {
+        engines.device()
+    };
+    p.summary.push(format!(
+        "CGH {} on {on}, {} encoding, cull {}",
+        p.config.hologram.engine, g.encoding, g.cull
+    ));
+    p.config.engines = engines;
+    Ok(p)
 }
 
 /// A viewer's name: its `name`, or `viewerK`.

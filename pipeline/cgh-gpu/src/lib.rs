@@ -12,6 +12,7 @@
 //!   [`GpuCgh::read_levels`]) for tests and file sinks.
 //! * [`GpuWrp`]: the wavefront-recording-plane method with its heavy part, the sum onto the WRP,
 //!   on the GPU and the FFT propagation on the CPU (holorig-cgh's [`WrpCgh::compute_with`]).
+//! * [`GpuEngines`]: the GPU as the pipeline's engine factory (fast and WRP on the adapter).
 //! * [`measure_f32_flops`]: the adapter's f32 FMA rate, the yardstick for the CGH's rate.
 //!
 //! Precision (docs/conventions.md): per point, the CPU reduces in f64 what f32 cannot
@@ -27,6 +28,9 @@
 
 #[cfg(test)]
 mod alloc_tests;
+mod engine;
+
+pub use engine::GpuEngines;
 
 use std::time::Instant;
 

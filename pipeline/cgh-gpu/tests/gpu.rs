@@ -404,3 +404,83 @@ fn the_f32_rate_is_measured() {
     let flops = measure_f32_flops(&ctx().device, &ctx().queue, 4096, 2000).expect("rate");
     assert!(flops.is_finite() && flops > 1e6, "{flops}");
 }
+
+/// The GPU as the pipeline's engine factory: the fast method and WRP on the adapter agree with
+/// the CPU engines of the same settings; the methods without a GPU kernel are the CPU's.
+#[test]
+fn the_gpu_engines_match_the_cpu_engines() {
+    use holorig_cgh::{CpuEngines, EngineFactory, EngineSettings, Method, Wave};
+    use holorig_cgh_gpu::GpuEngines;
+    let g = geom(96);
+    let pts = cloud(11, 60, &g, 0.02, 0.03);
+    let dim: Vec<CghPoint> = pts
+        .iter()
+        .map(|p| CghPoint {
+            amplitude: 0.5 * p.amplitude,
+            ..*p
+        })
+        .collect();
+    let waves = [
+        Wave {
+            wavelength_m: RGB[0],
+            points: &pts,
+        },
+        Wave {
+            wavelength_m: RGB[2],
+            points: &dim,
+        },
+    ];
+    let factory = GpuEngines::new(ctx().clone());
+    assert!(factory.device().starts_with("GPU "), "{}", factory.device());
+    for method in [Method::Fast, Method::Wrp, Method::Layers] {
+        let settings = EngineSettings {
+            method,
+            ..EngineSettings::default()
+        };
+        let (mut on_gpu, mut on_cpu) = (vec![Vec::new(); 2], vec![Vec::new(); 2]);
+        let s = factory
+            .engine(&settings)
+            .and_then(|mut e| e.compute(&g, &waves, &mut on_gpu))
+            .expect("GPU engine");
+        let c = CpuEngines
+            .engine(&settings)
+            .and_then(|mut e| e.compute(&g, &waves, &mut on_cpu))
+            .expect("CPU engine");
+        assert_eq!((s.points, s.skipped_outside), (c.points, c.skipped_outside));
+        for (a, b) in on_gpu.iter().zip(&on_cpu) {
+            let (num, den) = a.iter().zip(b).fold((0.0f64, 0.0f64), |(n, d), (x, y)| {
+                (
+                    n + f64::from((x - y).norm_sqr()),
+                    d + f64::from(y.norm_sqr()),
+                )
+            });
+            let rel = (num / den).sqrt();
+            assert!(
+                rel < 1e-3,
+                "{method}: relative L2 {rel:e} between GPU and CPU"
+            );
+        }
+    }
+    // A bad point is the CGH's own error, with its index.
+    let bad = [CghPoint {
+        z_m: -1.0,
+        ..pts[0]
+    }];
+    let e = factory
+        .engine(&EngineSettings::default())
+        .and_then(|mut e| {
+            e.compute(
+                &g,
+                &[Wave {
+                    wavelength_m: RGB[1],
+                    points: &bad,
+                }],
+                &mut [Vec::new()],
+            )
+        })
+        .expect_err("refused");
+    assert!(
+        matches!(e, CghError::NonPositiveDepth { index: 0, .. }),
+        "{e}"
+    );
+}

@@ -233,6 +233,9 @@ pub enum CghError {
         /// The zone asked for.
         zone: Zone,
     },
+    /// The device computing the hologram (a GPU) failed.
+    #[error("device: {0}")]
+    Device(String),
     /// The method is not in this build (a cargo feature left out).
     #[error("method {method} is not in this build (built without its cargo feature)")]
     NotBuilt {

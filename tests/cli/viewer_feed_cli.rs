@@ -3,7 +3,7 @@
 //! nothing, a removed viewer ignores its feed until added back, and the figures are in the
 //! metrics and the end-of-run report.
 
-mod common;
+use crate::common;
 
 use common::control_call as call;
 use serde_json::json;

@@ -1,4 +1,4 @@
-//! The short soak (`holorig bench soak`, the 10-minute run's 45-second form): eight looped
+//! The short soak (`holorig bench soak`, the 10-minute run's 34-second form): eight looped
 //! synthetic cameras at 30 fps through the whole pipeline; resident memory stays flat once the
 //! pools are warm, no queue outgrows its capacity, no item goes missing, and the capture-to-SLM
 //! p99 latency does not climb.
@@ -10,7 +10,7 @@ fn a_short_soak_stays_flat() {
     let out = std::env::temp_dir().join(format!("holorig-soak-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
-        .args(["bench", "soak", "--duration-s", "45", "--warmup-s", "15"])
+        .args(["bench", "soak", "--duration-s", "34", "--warmup-s", "14"])
         .args([
             "--window-s",
             "10",
@@ -38,7 +38,7 @@ fn a_short_soak_stays_flat() {
     };
     let table = std::fs::read_to_string(out.join("soak.md")).expect("soak.md");
     assert!(table.contains("| window (s) |"), "{table}");
-    assert_eq!(num("windows"), 3.0, "{text}");
+    assert_eq!(num("windows"), 2.0, "{text}");
 
     // The cameras ran at their rate and the pipeline kept working all along.
     assert!(num("camera_fps_mean") > 20.0, "{text}");

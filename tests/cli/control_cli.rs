@@ -2,7 +2,7 @@
 //! SLM, one removed, added back and moved through the socket while the pipeline runs; the
 //! socket file goes when the run ends.
 
-mod common;
+use crate::common;
 
 use common::control_call as call;
 use serde_json::json;

@@ -1,4 +1,5 @@
-//! Every CGH method, encoding and cull live through `holorig run`, judged on what it showed:
+//! Every CGH method, encoding and cull live through `holorig run`, on the CPU and on the GPU
+//! (Mesa's lavapipe where there is none), judged on what it showed:
 //! the preview's hologram, reconstructed as its display shows it, against the f64 reference
 //! method's on the same scene (a still, noise-free synthetic rig whose looped frame fuses to
 //! the same cloud every time), by the PSNR of the reconstructions.
@@ -79,7 +80,7 @@ fn seen(levels: &[u8], encoding: Encoding) -> Vec<f32> {
 fn every_method_encoding_and_cull_runs_live_within_its_bound() {
     let dir = scratch();
     // (name, [cgh] keys, encoding, the reference run to judge against, least PSNR in dB).
-    let cases: [(&str, &str, Encoding, &str, f64); 10] = [
+    let cases: [(&str, &str, Encoding, &str, f64); 12] = [
         (
             "reference",
             "method = \"reference\"",
@@ -111,6 +112,15 @@ fn every_method_encoding_and_cull_runs_live_within_its_bound() {
         (
             "layers",
             "method = \"layers\"",
+            Encoding::Phase,
+            "reference",
+            30.0,
+        ),
+        // On the GPU (Mesa's lavapipe without one): the fast method, and WRP's sum.
+        ("gpu", "gpu = true", Encoding::Phase, "reference", 40.0),
+        (
+            "gpu-wrp",
+            "gpu = true\nmethod = \"wrp\"",
             Encoding::Phase,
             "reference",
             30.0,

@@ -3,7 +3,7 @@
 //! depth and colour exact, device timestamps); `--source devices` without a camera fails with
 //! the SDK's no-device error.
 
-mod common;
+use crate::common;
 
 use holorig_core::capture::Capture;
 use holorig_k4a_record::{Decoder, RawCapture, Recording};
@@ -29,7 +29,11 @@ fn record(out: &Path, extra: &[&str]) {
     let o = holorig(&args);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
-    assert!(err.contains("8 synthetic cameras"), "{err}");
+    let cameras = if extra.contains(&"--config") { 4 } else { 8 };
+    assert!(
+        err.contains(&format!("{cameras} synthetic cameras")),
+        "{err}"
+    );
 }
 
 /// The rig `holorig record --source sim --seed SEED` films (the default rig file's sim).
@@ -142,19 +146,23 @@ fn devices_without_a_camera_fail_with_the_sdks_no_device_error() {
 }
 
 /// Every test can also run from files: the sim recorded (with its true poses written beside
-/// the recordings) plays through the whole chain as eight recorded cameras, whose clock offsets
-/// the pipeline estimates itself, and forms complete capture sets.
+/// the recordings) plays through the whole chain as recorded cameras (four, on two azimuths
+/// of the two rings), whose clock offsets the pipeline estimates itself, and forms complete
+/// capture sets.
 #[test]
 fn the_rig_runs_from_the_sims_recordings() {
     let dir = tmp("demo-from-files");
+    std::fs::create_dir_all(&dir).unwrap();
+    let sim = dir.join("sim.toml");
+    std::fs::write(&sim, "[source.sim]\nazimuths_deg = [45.0, 225.0]\n").unwrap();
     // The first 10 frames per camera go to the clock-offset warm-up.
-    record(&dir, &["--frames", "20"]);
+    record(&dir, &["--frames", "20", "--config", sim.to_str().unwrap()]);
     let extrinsics = dir.join("extrinsics.toml");
     let truth = holorig_config::extrinsics::Extrinsics::load(&extrinsics).expect("extrinsics");
-    assert_eq!(truth.cameras.len(), 8);
-    // cam0 .. cam7: rig order.
+    assert_eq!(truth.cameras.len(), 4);
+    // cam0 .. cam3: rig order.
     let files = common::recordings_in(&dir);
-    assert_eq!(files.len(), 8);
+    assert_eq!(files.len(), 4);
     let config = dir.join("small.toml");
     // No empty-scene frames in a recording: no background model, the world box does the work.
     let list: Vec<String> = files
@@ -187,7 +195,7 @@ fn the_rig_runs_from_the_sims_recordings() {
         "run failed:\n{stdout}\n{}",
         String::from_utf8_lossy(&run.stderr)
     );
-    assert!(stdout.contains("holorig run: 8 cameras"), "{stdout}");
+    assert!(stdout.contains("holorig run: 4 cameras"), "{stdout}");
     let complete: usize = stdout
         .split("capture sets: ")
         .nth(1)

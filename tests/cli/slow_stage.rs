@@ -1,7 +1,7 @@
 //! A deliberately slow stage makes frames drop (newest wins), never memory grow, and every
 //! frame is accounted for: received = processed + dropped + failed + still queued.
 
-mod common;
+use crate::common;
 
 use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
 use holorig_k4a_calibration::DepthMode;

@@ -2,7 +2,7 @@
 //! centre, camera 0): the corners at the rendered positions, the pose at the true one, with
 //! the intrinsics from an OpenCV YAML and from the Kinect JSON; clear errors on bad input.
 
-mod common;
+use crate::common;
 
 use glam::DVec3;
 use holorig_charuco::Target;

@@ -2,7 +2,7 @@
 //! on, SIGTERM with the `[[slms]]` file outputs, located rig-file errors, SIGHUP reloads (viewer
 //! positions, log level, a broken file) and the Prometheus endpoint.
 
-mod common;
+use crate::common;
 
 use holorig_slm::raw::RawReader;
 use std::os::unix::net::UnixDatagram;
@@ -228,11 +228,14 @@ fn a_bad_key_or_value_fails_with_its_file_line_and_column() {
         err.contains(&format!("{name}:16:1: pipeline.queue_deep:")),
         "{err}"
     );
-    // Valid, but not what the live pipeline computes: refused, located.
-    let (status, err) = run_to_exit(&dir, &format!("{SMALL}[cgh]\ngpu = true\n"));
+    // Of the right type, but out of range: refused, located.
+    let (status, err) = run_to_exit(&dir, &format!("{SMALL}[cgh]\ncull_cell_px = 0.0\n"));
     assert!(!status.success());
-    assert!(err.contains(&format!("{name}:16:7: cgh.gpu:")), "{err}");
-    assert!(err.contains("on the CPU only"), "{err}");
+    assert!(
+        err.contains(&format!("{name}:16:16: cgh.cull_cell_px:")),
+        "{err}"
+    );
+    assert!(err.contains("positive number of pixels"), "{err}");
     // A LUT file of the wrong length names the SLM and the LUT.
     std::fs::write(dir.join("short.lut"), "0 1 2\n").unwrap();
     let (status, err) = run_to_exit(&dir, &small(&VIEWERS, |_| "luts = [\"short.lut\"]".into()));

@@ -5,7 +5,7 @@
 //! viewers' holograms keep coming, and SIGTERM stops it with exit status 0 although an SLM is
 //! still blocked (the stop deadline leaves that thread behind, named).
 
-mod common;
+use crate::common;
 
 use std::io::Read;
 use std::process::{Child, Command, Stdio};

@@ -1,0 +1,119 @@
+//! The GPU as a [`holorig_cgh::EngineFactory`]: the fast Fresnel method and WRP's sum on the
+//! adapter, the fields read back into the caller's buffers; the methods without a GPU kernel
+//! (GEMM, layers, the f64 reference) on the CPU.
+
+use crate::{Gpu, GpuCgh, GpuError, GpuWrp};
+use holorig_cgh::{
+    CghEngine, CghError, CghStats, Complex32, EngineFactory, EngineSettings, HologramGeometry,
+    Method, Wave, WrpParams, cpu_engine,
+};
+
+/// Engines on one GPU (cloning [`Gpu`] shares its device).
+#[derive(Debug, Clone)]
+pub struct GpuEngines {
+    gpu: Gpu,
+}
+
+impl GpuEngines {
+    /// Engines on `gpu`.
+    pub fn new(gpu: Gpu) -> Self {
+        Self { gpu }
+    }
+
+    /// Whether `method` runs on the GPU (the others run on the CPU).
+    pub fn on_gpu(method: Method) -> bool {
+        matches!(method, Method::Fast | Method::Wrp)
+    }
+}
+
+/// A GPU failure as the CGH's error: a point the CGH refuses stays that error.
+fn cgh_error(e: GpuError) -> CghError {
+    match e {
+        GpuError::Input { source, .. } | GpuError::Cgh(source) => source,
+        e => CghError::Device(e.to_string()),
+    }
+}
+
+impl EngineFactory for GpuEngines {
+    fn engine(&self, settings: &EngineSettings) -> Result<Box<dyn CghEngine>, CghError> {
+        // The CPU engine checks the settings for both (and is the engine where the GPU has
+        // no kernel).
+        let cpu = cpu_engine(settings)?;
+        if !Self::on_gpu(settings.method) {
+            return Ok(cpu);
+        }
+        let cgh = GpuCgh::new(&self.gpu.device, &self.gpu.queue).map_err(cgh_error)?;
+        Ok(Box::new(OnGpu {
+            settings: *settings,
+            cgh,
+            wrp: GpuWrp::new(),
+        }))
+    }
+
+    fn device(&self) -> String {
+        format!("GPU {}", self.gpu.adapter_name)
+    }
+}
+
+/// The fast method or WRP with its sum on the GPU.
+struct OnGpu {
+    settings: EngineSettings,
+    cgh: GpuCgh,
+    wrp: GpuWrp,
+}
+
+impl CghEngine for OnGpu {
+    fn settings(&self) -> EngineSettings {
+        self.settings
+    }
+
+    fn compute(
+        &mut self,
+        geometry: &HologramGeometry,
+        waves: &[Wave<'_>],
+        fields: &mut [Vec<Complex32>],
+    ) -> Result<CghStats, CghError> {
+        if fields.len() != waves.len() {
+            return Err(CghError::BufferSize {
+                expected: waves.len(),
+                actual: fields.len(),
+            });
+        }
+        let s = self.settings;
+        let mut total = CghStats::default();
+        for (w, field) in waves.iter().zip(fields.iter_mut()) {
+            let stats = match s.method {
+                Method::Wrp => {
+                    field.resize(geometry.pixels(), Complex32::new(0.0, 0.0));
+                    let params = WrpParams {
+                        wrp_distance_m: s.wrp_distance_m,
+                        zone: s.zone,
+                        ..WrpParams::default()
+                    };
+                    self.wrp
+                        .compute(
+                            &mut self.cgh,
+                            w.points,
+                            geometry,
+                            w.wavelength_m,
+                            &params,
+                            field,
+                        )
+                        .map_err(cgh_error)?
+                }
+                _ => {
+                    let g = self
+                        .cgh
+                        .compute(&[w.points], geometry, &[w.wavelength_m], s.zone)
+                        .map_err(cgh_error)?;
+                    self.cgh.read_field(0, field).map_err(cgh_error)?;
+                    g.cgh
+                }
+            };
+            total.points += stats.points;
+            total.skipped_outside += stats.skipped_outside;
+            total.point_pixels += stats.point_pixels;
+        }
+        Ok(total)
+    }
+}
