@@ -412,6 +412,11 @@ pub struct CghSpec {
     pub gpu: bool,
     /// The GPU adapter, by part of its name (none: `HOLORIG_GPU_ADAPTER`, else the best one).
     pub gpu_adapter: Option<String>,
+    /// Keep each viewer's field and update it by the points that came and went instead of
+    /// recomputing it (the fast method on the CPU).
+    pub incremental: bool,
+    /// `incremental`: updates between full recomputes (bounding the f32 drift), 1 to 10000.
+    pub incremental_full_every: u32,
 }
 
 impl Default for CghSpec {
@@ -427,6 +432,8 @@ impl Default for CghSpec {
             cull_cell_px: 4.0,
             gpu: false,
             gpu_adapter: None,
+            incremental: false,
+            incremental_full_every: 50,
         }
     }
 }
@@ -1540,6 +1547,16 @@ impl Rig {
                 "{} m: must be positive and less than hologram.distance_m ({} m)",
                 g.wrp_distance_m, self.hologram.distance_m
             ),
+        );
+        c.rule(
+            !g.incremental || (g.method == Method::Fast && !g.gpu),
+            "cgh.incremental",
+            "kept fields are updated by the fast kernel on the CPU: method = \"fast\" and gpu = false",
+        );
+        c.rule(
+            (1..=10_000).contains(&g.incremental_full_every),
+            "cgh.incremental_full_every",
+            &format!("{}: must be 1 to 10000", g.incremental_full_every),
         );
         c.rule(
             g.cull_cell_px.is_finite() && g.cull_cell_px > 0.0 && g.cull_cell_px <= 1e4,

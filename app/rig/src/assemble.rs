@@ -5,7 +5,9 @@
 
 use crate::{Context, Result, RigError};
 use glam::DVec3;
-use holorig_cgh::{CpuEngines, EngineFactory, EngineSettings, HologramGeometry, OcclusionCull};
+use holorig_cgh::{
+    CpuEngines, EngineFactory, EngineSettings, HologramGeometry, IncrementalConfig, OcclusionCull,
+};
 use holorig_cgh_gpu::{Gpu, GpuEngines};
 use holorig_config::Rig;
 use holorig_config::rig::{CameraSection, Noise, SourceKind};
@@ -197,6 +199,10 @@ pub fn pipeline_config(rig: &Rig, grouping: GroupingConfig) -> PipelineConfig {
         layers: g.layers,
     };
     hologram.encoding = g.encoding;
+    hologram.incremental = g.incremental.then(|| IncrementalConfig {
+        full_every: g.incremental_full_every,
+        ..IncrementalConfig::default()
+    });
     let p = &rig.pipeline;
     PipelineConfig {
         grouping,
