@@ -2,8 +2,8 @@
 
 use crate::{HologramError, Job, nm, step};
 use holorig_cgh::{
-    CghPoint, CghStats, Complex32, Complex64, FresnelCgh, HologramGeometry, Method, Model,
-    reference_field,
+    CghEngine, CghPoint, CghStats, Complex32, Complex64, EngineSettings, HologramGeometry, Method,
+    Model, Wave, cpu_engine, reference_field,
 };
 use std::time::Instant;
 
@@ -21,74 +21,67 @@ pub(crate) struct Computed {
     pub fast_check: Option<(f64, f64)>,
 }
 
-/// The field of `points` at `lambda` by `job.method`, into `field`.
+/// The engine `job`'s method runs on (for the reference, the fast kernel its error is
+/// quoted for).
+pub(crate) fn engine(job: &Job) -> Result<Box<dyn CghEngine>, HologramError> {
+    let settings = EngineSettings {
+        method: match job.method {
+            Method::Reference => Method::Fast,
+            m => m,
+        },
+        zone: job.zone,
+        wrp_distance_m: job.wrp_distance_m,
+        layers: job.layers,
+    };
+    step(cpu_engine(&settings), "choosing the method")
+}
+
+/// The field of `points` at `lambda` by `job.method`, into `field`; `engine` is [`engine`]'s.
 pub(crate) fn compute(
     job: &Job,
-    cgh: &mut FresnelCgh,
+    engine: &mut dyn CghEngine,
     points: &[CghPoint],
     lambda: f64,
     progress: &indicatif::ProgressBar,
-    field: &mut [Complex32],
+    field: &mut Vec<Complex32>,
     scratch: &mut Vec<Complex32>,
 ) -> Result<Computed, HologramError> {
-    let (geom, zone) = (&job.geometry, job.zone);
+    if job.method == Method::Reference {
+        return reference(job, engine, points, lambda, progress, field, scratch);
+    }
     let t = Instant::now();
-    let timed = |stats, t: Instant| Computed {
+    let stats = one_wave(job, engine, points, lambda, field, "computing the hologram")?;
+    Ok(Computed {
         stats,
         seconds: t.elapsed().as_secs_f64(),
         fast_check: None,
+    })
+}
+
+/// One wavelength's field through `engine`.
+fn one_wave(
+    job: &Job,
+    engine: &mut dyn CghEngine,
+    points: &[CghPoint],
+    lambda: f64,
+    field: &mut Vec<Complex32>,
+    what: &'static str,
+) -> Result<CghStats, HologramError> {
+    let wave = Wave {
+        wavelength_m: lambda,
+        points,
     };
-    match job.method {
-        Method::Fast => {
-            let s = step(
-                cgh.compute(points, geom, lambda, zone, field),
-                "computing the hologram",
-            )?;
-            Ok(timed(s, t))
-        }
-        #[cfg(feature = "gemm")]
-        Method::Gemm => {
-            let s = step(
-                holorig_cgh::GemmCgh::default().compute(points, geom, lambda, zone, field),
-                "computing the hologram (tiled GEMM)",
-            )?;
-            Ok(timed(s, t))
-        }
-        #[cfg(not(feature = "gemm"))]
-        Method::Gemm => Err(HologramError::NotBuilt(Method::Gemm)),
-        Method::Wrp => {
-            let params = holorig_cgh::WrpParams {
-                wrp_distance_m: job.wrp_distance_m,
-                zone,
-                ..Default::default()
-            };
-            let s = step(
-                holorig_cgh::WrpCgh::new().compute(points, geom, lambda, &params, field),
-                "computing the hologram (WRP)",
-            )?;
-            Ok(timed(s, t))
-        }
-        Method::Layers => {
-            let params = holorig_cgh::LayerParams {
-                layers: job.layers,
-                zone,
-                ..Default::default()
-            };
-            let s = step(
-                holorig_cgh::LayerCgh::new().compute(points, geom, lambda, &params, field),
-                "computing the hologram (layers)",
-            )?;
-            Ok(timed(s, t))
-        }
-        Method::Reference => reference(job, cgh, points, lambda, progress, field, scratch),
-    }
+    step(
+        engine.compute(&job.geometry, &[wave], std::slice::from_mut(field)),
+        what,
+    )
 }
 
 /// The reference field, then the fast path over the same zones: it counts the point-pixels,
 /// and its error against the reference (with its time) is worth quoting.
 fn reference(
     job: &Job,
-    cgh: &mut FresnelCgh,
+    fast_engine: &mut dyn CghEngine,
     points: &[CghPoint],
     lambda: f64,
     progress: &indicatif::ProgressBar,
@@ -102,10 +95,13 @@ fn reference(
         "computing the reference hologram",
     )?;
     let seconds = t.elapsed().as_secs_f64();
-    fast.resize(geom.pixels(), Complex32::new(0.0, 0.0));
     let t_fast = Instant::now();
-    let stats = step(
-        cgh.compute(points, geom, lambda, job.zone, fast),
+    let stats = one_wave(
+        job,
+        fast_engine,
+        points,
+        lambda,
+        fast,
         "computing the fast hologram",
     )?;
     let fast_s = t_fast.elapsed().as_secs_f64();

@@ -71,9 +71,6 @@ pub enum HologramError {
         /// Why.
         source: holorig_cgh::CghError,
     },
-    /// The method is not in this build.
-    #[error("method {0} is not in this build (built without the gemm feature)")]
-    NotBuilt(Method),
 }
 
 /// Names the CGH step a failure came from.
@@ -251,7 +248,7 @@ pub fn run(job: &Job, progress: &indicatif::ProgressBar) -> Result<String, Holog
     // With no point there is nothing to focus on; the transform's distance is as good as any.
     let recon_depth = mean_depth.unwrap_or(job.distance_m);
     let mut report = report::header(job, &prepared, mean_depth);
-    let mut work = wavelength::Work::new(job, recon_depth);
+    let mut work = wavelength::Work::new(job, recon_depth)?;
     for (k, &lambda) in job.wavelengths_m.iter().enumerate() {
         let line = work.one(job, &prepared, k, lambda, progress)?;
         report.push_str(&line);

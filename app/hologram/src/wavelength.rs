@@ -6,7 +6,7 @@ use crate::report::reference_wave;
 use crate::{HologramError, Job, Prepared, field_path, nm, step};
 use holorig_cgh::npy::write_npy_complex64;
 use holorig_cgh::{
-    AmplitudeLut, CghPoint, Complex32, Display, Encoding, FresnelCgh, PhaseLut, Reconstructor,
+    AmplitudeLut, CghEngine, CghPoint, Complex32, Display, Encoding, PhaseLut, Reconstructor,
     ReferenceWave, displayed_field, encode_amplitude, encode_double_phase, encode_phase_only,
 };
 use holorig_core::color::channel_of;
@@ -21,7 +21,7 @@ pub(crate) struct Work {
     phase_lut: PhaseLut,
     amp_lut: AmplitudeLut,
     reference: ReferenceWave,
-    cgh: FresnelCgh,
+    engine: Box<dyn CghEngine>,
     recon: Reconstructor,
     recon_depth_m: f64,
     field: Vec<Complex32>,
@@ -35,13 +35,13 @@ pub(crate) struct Work {
 }
 
 impl Work {
-    pub(crate) fn new(job: &Job, recon_depth_m: f64) -> Self {
+    pub(crate) fn new(job: &Job, recon_depth_m: f64) -> Result<Self, HologramError> {
         let n = job.geometry.pixels();
-        Self {
+        Ok(Self {
             phase_lut: PhaseLut::linear(),
             amp_lut: AmplitudeLut::linear(),
             reference: reference_wave(job),
-            cgh: FresnelCgh::new(),
+            engine: crate::compute::engine(job)?,
             recon: Reconstructor::new(&job.geometry, 1),
             recon_depth_m,
             field: vec![Complex32::new(0.0, 0.0); n],
@@ -52,7 +52,7 @@ impl Work {
             grey: Vec::new(),
             rgb: vec![0; 3 * n],
             points: Vec::new(),
-        }
+        })
     }
 
     /// The hologram of wavelength number `k`, `lambda` metres: its files written, its
@@ -70,7 +70,7 @@ impl Work {
         let dark = prepared.points.len() - self.points.len();
         let done = compute(
             job,
-            &mut self.cgh,
+            self.engine.as_mut(),
             &self.points,
             lambda,
             progress,

@@ -5,7 +5,7 @@
 use crate::{Gpu, GpuCgh, GpuError, GpuWrp};
 use holorig_cgh::{
     CghEngine, CghError, CghStats, Complex32, EngineFactory, EngineSettings, HologramGeometry,
-    Method, Wave, WrpParams, cpu_engine,
+    Method, Wave, WrpParams, cpu_engine, per_wave,
 };
 
 /// Engines on one GPU (cloning [`Gpu`] shares its device).
@@ -73,47 +73,26 @@ impl CghEngine for OnGpu {
         waves: &[Wave<'_>],
         fields: &mut [Vec<Complex32>],
     ) -> Result<CghStats, CghError> {
-        if fields.len() != waves.len() {
-            return Err(CghError::BufferSize {
-                expected: waves.len(),
-                actual: fields.len(),
-            });
-        }
         let s = self.settings;
-        let mut total = CghStats::default();
-        for (w, field) in waves.iter().zip(fields.iter_mut()) {
-            let stats = match s.method {
-                Method::Wrp => {
-                    field.resize(geometry.pixels(), Complex32::new(0.0, 0.0));
-                    let params = WrpParams {
-                        wrp_distance_m: s.wrp_distance_m,
-                        zone: s.zone,
-                        ..WrpParams::default()
-                    };
-                    self.wrp
-                        .compute(
-                            &mut self.cgh,
-                            w.points,
-                            geometry,
-                            w.wavelength_m,
-                            &params,
-                            field,
-                        )
-                        .map_err(cgh_error)?
-                }
-                _ => {
-                    let g = self
-                        .cgh
-                        .compute(&[w.points], geometry, &[w.wavelength_m], s.zone)
-                        .map_err(cgh_error)?;
-                    self.cgh.read_field(0, field).map_err(cgh_error)?;
-                    g.cgh
-                }
-            };
-            total.points += stats.points;
-            total.skipped_outside += stats.skipped_outside;
-            total.point_pixels += stats.point_pixels;
-        }
-        Ok(total)
+        let (cgh, wrp) = (&mut self.cgh, &mut self.wrp);
+        per_wave(geometry, waves, fields, |w, field| match s.method {
+            Method::Wrp => {
+                let params = WrpParams {
+                    wrp_distance_m: s.wrp_distance_m,
+                    zone: s.zone,
+                    ..WrpParams::default()
+                };
+                wrp.compute(cgh, w.points, geometry, w.wavelength_m, &params, field)
+                    .map_err(cgh_error)
+            }
+            _ => {
+                let g = cgh
+                    .compute(&[w.points], geometry, &[w.wavelength_m], s.zone)
+                    .map_err(cgh_error)?;
+                // Into the caller's buffer (kept at its size: no allocation once warm).
+                cgh.read_field(0, field).map_err(cgh_error)?;
+                Ok(g.cgh)
+            }
+        })
     }
 }

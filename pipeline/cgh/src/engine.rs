@@ -42,6 +42,37 @@ impl Default for EngineSettings {
     }
 }
 
+impl EngineSettings {
+    /// Refuses what no engine computes: WRP with the full zone, a WRP distance that is not a
+    /// positive number of metres, a layer count out of range, a method this build lacks.
+    pub fn validate(&self) -> Result<(), CghError> {
+        if !self.method.built() {
+            return Err(CghError::NotBuilt {
+                method: self.method.name(),
+            });
+        }
+        match self.method {
+            Method::Wrp if self.zone != Zone::Nyquist => Err(CghError::UnsupportedZone {
+                method: "wrp",
+                zone: self.zone,
+            }),
+            Method::Wrp if !(self.wrp_distance_m.is_finite() && self.wrp_distance_m > 0.0) => {
+                Err(CghError::InvalidParameter {
+                    name: "wrp_distance_m",
+                    value: self.wrp_distance_m,
+                })
+            }
+            Method::Layers if !(1..=crate::MAX_LAYERS).contains(&self.layers) => {
+                Err(CghError::InvalidParameter {
+                    name: "layers",
+                    value: self.layers as f64,
+                })
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
 impl std::fmt::Display for EngineSettings {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "{} ({} zone", self.method, self.zone)?;
@@ -78,12 +109,14 @@ fn add(total: &mut CghStats, s: CghStats) {
     total.point_pixels += s.point_pixels;
 }
 
-/// Runs `one` per wave, each into its own field, checking the counts match.
-fn per_wave(
+/// Runs `one` per wave, each into its own field (resized to the geometry), checking that there
+/// is one field per wave; returns the statistics summed. The loop every engine computing one
+/// wave at a time shares.
+pub fn per_wave(
     geometry: &HologramGeometry,
     waves: &[Wave<'_>],
     fields: &mut [Vec<Complex32>],
-    mut one: impl FnMut(&Wave<'_>, &mut [Complex32]) -> Result<CghStats, CghError>,
+    mut one: impl FnMut(&Wave<'_>, &mut Vec<Complex32>) -> Result<CghStats, CghError>,
 ) -> Result<CghStats, CghError> {
     if fields.len() != waves.len() {
         return Err(CghError::BufferSize {
@@ -157,45 +190,21 @@ impl CghEngine for Cpu {
     }
 }
 
-/// The CPU engine `settings` describe. Refused: WRP with the full zone, a WRP distance that is
-/// not a positive number of metres, a layer count out of range, and the GEMM method in a build
-/// without the `gemm` feature.
+/// The CPU engine `settings` describe; refused: what [`EngineSettings::validate`] refuses.
 pub fn cpu_engine(settings: &EngineSettings) -> Result<Box<dyn CghEngine>, CghError> {
-    let s = *settings;
-    let kernel = match s.method {
+    settings.validate()?;
+    let kernel = match settings.method {
         Method::Fast => Kernel::Fast(FresnelCgh::new()),
         #[cfg(feature = "gemm")]
         Method::Gemm => Kernel::Gemm(crate::GemmCgh::default()),
         #[cfg(not(feature = "gemm"))]
         Method::Gemm => return Err(CghError::NotBuilt { method: "gemm" }),
-        Method::Wrp => {
-            if s.zone != Zone::Nyquist {
-                return Err(CghError::UnsupportedZone {
-                    method: "wrp",
-                    zone: s.zone,
-                });
-            }
-            if !(s.wrp_distance_m.is_finite() && s.wrp_distance_m > 0.0) {
-                return Err(CghError::InvalidParameter {
-                    name: "wrp_distance_m",
-                    value: s.wrp_distance_m,
-                });
-            }
-            Kernel::Wrp(WrpCgh::new())
-        }
-        Method::Layers => {
-            if !(1..=crate::MAX_LAYERS).contains(&s.layers) {
-                return Err(CghError::InvalidParameter {
-                    name: "layers",
-                    value: s.layers as f64,
-                });
-            }
-            Kernel::Layers(LayerCgh::new())
-        }
+        Method::Wrp => Kernel::Wrp(WrpCgh::new()),
+        Method::Layers => Kernel::Layers(LayerCgh::new()),
         Method::Reference => Kernel::Reference(ReferenceCgh::new()),
     };
     Ok(Box::new(Cpu {
-        settings: s,
+        settings: *settings,
         kernel,
     }))
 }

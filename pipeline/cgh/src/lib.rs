@@ -51,7 +51,9 @@ pub use encode::{
     encode_amplitude, encode_double_phase, encode_phase_only, field_from_amplitude_levels,
     field_from_phase_levels,
 };
-pub use engine::{CghEngine, CpuEngines, EngineFactory, EngineSettings, Wave, cpu_engine};
+pub use engine::{
+    CghEngine, CpuEngines, EngineFactory, EngineSettings, Wave, cpu_engine, per_wave,
+};
 pub use fresnel::FresnelCgh;
 #[cfg(feature = "gemm")]
 pub use gemm_cgh::{ALayout, GemmCgh, matmul};

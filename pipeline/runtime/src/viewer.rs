@@ -78,7 +78,9 @@ impl HologramConfig {
     /// Refuses what no worker could run: an engine's bad settings, LUTs that do not match the
     /// wavelengths, incremental fields with another method than the fast one.
     pub fn validate(&self) -> Result<(), String> {
-        cpu_engine(&self.engine).map_err(|e| format!("CGH {}: {e}", self.engine))?;
+        self.engine
+            .validate()
+            .map_err(|e| format!("CGH {}: {e}", self.engine))?;
         if self.wavelengths_m.is_empty() || self.wavelengths_m.len() > MAX_WAVELENGTHS {
             return Err(format!(
                 "{} wavelengths: a hologram has 1 to {MAX_WAVELENGTHS}",
@@ -262,7 +264,6 @@ impl HologramWorker {
         config: HologramConfig,
         max_points: usize,
     ) -> Result<Self, String> {
-        config.validate()?;
         let engine =
             cpu_engine(&config.engine).map_err(|e| format!("CGH {}: {e}", config.engine))?;
         Self::with_engine(viewer, config, max_points, engine)
