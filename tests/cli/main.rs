@@ -1,7 +1,7 @@
 //! The end-to-end tests of the `holorig` command and the live chain, one module per command or
 //! theme, in one test binary (one build and link for all of them).
 
-#[path = "../common.rs"]
+#[path = "../common/mod.rs"]
 mod common;
 
 mod bench_cli;
