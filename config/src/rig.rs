@@ -417,6 +417,11 @@ pub struct CghSpec {
     pub incremental: bool,
     /// `incremental`: updates between full recomputes (bounding the f32 drift), 1 to 10000.
     pub incremental_full_every: u32,
+    /// `auto`: the least PSNR of what the viewer sees (the hologram's reconstruction against
+    /// the exact field's), dB, 10 to 150.
+    pub min_psnr_db: f64,
+    /// `auto`: seconds between the engine's measurement rounds, 0.5 to 3600.
+    pub auto_refresh_s: f64,
 }
 
 impl Default for CghSpec {
@@ -434,6 +439,8 @@ impl Default for CghSpec {
             gpu_adapter: None,
             incremental: false,
             incremental_full_every: 50,
+            min_psnr_db: holorig_cgh::DEFAULT_MIN_PSNR_DB,
+            auto_refresh_s: holorig_cgh::DEFAULT_REFRESH_S,
         }
     }
 }
@@ -1552,6 +1559,16 @@ impl Rig {
             !g.incremental || (g.method == Method::Fast && !g.gpu),
             "cgh.incremental",
             "kept fields are updated by the fast kernel on the CPU: method = \"fast\" and gpu = false",
+        );
+        c.rule(
+            (10.0..=150.0).contains(&g.min_psnr_db),
+            "cgh.min_psnr_db",
+            &format!("{} dB: must be 10 to 150", g.min_psnr_db),
+        );
+        c.rule(
+            (0.5..=3600.0).contains(&g.auto_refresh_s),
+            "cgh.auto_refresh_s",
+            &format!("{} s: must be 0.5 to 3600", g.auto_refresh_s),
         );
         c.rule(
             (1..=10_000).contains(&g.incremental_full_every),

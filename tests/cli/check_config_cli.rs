@@ -87,7 +87,7 @@ fn a_wrong_enum_value_lists_the_allowed_values() {
     assert_eq!(
         error_lines(&err, &file),
         [
-            "2:10: cgh.method: \"fastest\": allowed values are \"reference\", \"fast\", \"gemm\", \"wrp\", \"layers\"",
+            "2:10: cgh.method: \"fastest\": allowed values are \"reference\", \"fast\", \"gemm\", \"wrp\", \"layers\", \"auto\"",
             "5:12: logging.journald: \"maybe\": allowed values are \"auto\", \"on\", \"off\"",
         ]
     );
@@ -174,9 +174,13 @@ fn the_checker_accepts_exactly_what_run_starts() {
     let raw = dir.join("v.raw");
     let slm = |body: &str| format!("[[slms]]\n{body}\n");
     let mut cases: Vec<String> = Vec::new();
-    for method in ["reference", "fast", "gemm", "wrp", "layers"] {
+    for method in ["reference", "fast", "gemm", "wrp", "layers", "auto"] {
         cases.push(format!("[cgh]\nmethod = \"{method}\"\n"));
     }
+    cases.push("[cgh]\nmethod = \"auto\"\nmin_psnr_db = 30.0\nauto_refresh_s = 1.0\n".into());
+    cases.push("[cgh]\nmethod = \"auto\"\nmin_psnr_db = 5.0\n".into());
+    cases.push("[cgh]\nauto_refresh_s = 0.0\n".into());
+    cases.push("[cgh]\nmethod = \"auto\"\nincremental = true\n".into());
     for zone in ["nyquist", "full"] {
         cases.push(format!("[cgh]\nzone = \"{zone}\"\n"));
     }

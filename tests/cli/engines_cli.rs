@@ -21,8 +21,11 @@ const GEOMETRY: HologramGeometry = HologramGeometry {
 /// ends when the pipeline has taken them all, however loaded the machine), one viewer, one
 /// wavelength, a small hologram.
 fn rig(cgh: &str, preview: &Path) -> String {
+    // `auto` measures on a thread of its own while the holograms go on: endless frames and a
+    // run of a fixed length, for its first measurement and trials to be in before the end.
+    let frames = if cgh.contains("auto") { 0 } else { 4 };
     format!(
-        "[source.sim]\nframes = 4\nloop_frames = 1\nazimuths_deg = [45.0, 225.0]\nreal_time = false\nnoise = \"none\"\n\
+        "[source.sim]\nframes = {frames}\nloop_frames = 1\nazimuths_deg = [45.0, 225.0]\nreal_time = false\nnoise = \"none\"\n\
          [fusion]\nbackground_frames = 0\npoint_budget = 800\n\
          [hologram]\nwidth = {}\nheight = {}\nwavelengths_m = [520e-9]\ndistance_m = 0.02\n\
          [[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n[metrics]\nenabled = false\n\
@@ -80,7 +83,7 @@ fn seen(levels: &[u8], encoding: Encoding) -> Vec<f32> {
 fn every_method_encoding_and_cull_runs_live_within_its_bound() {
     let dir = scratch();
     // (name, [cgh] keys, encoding, the reference run to judge against, least PSNR in dB).
-    let cases: [(&str, &str, Encoding, &str, f64); 12] = [
+    let cases: [(&str, &str, Encoding, &str, f64); 13] = [
         (
             "reference",
             "method = \"reference\"",
@@ -125,6 +128,14 @@ fn every_method_encoding_and_cull_runs_live_within_its_bound() {
             "reference",
             30.0,
         ),
+        // The fastest within the default 40 dB, judged (as the approximations are) live.
+        (
+            "auto",
+            "method = \"auto\"",
+            Encoding::Phase,
+            "reference",
+            30.0,
+        ),
         ("full", "zone = \"full\"", Encoding::Phase, "", 0.0),
         ("occlusion", "cull = \"all\"", Encoding::Phase, "", 0.0),
         (
@@ -157,8 +168,9 @@ fn every_method_encoding_and_cull_runs_live_within_its_bound() {
                 let out = dir.join(name);
                 let file = dir.join(format!("{name}.toml"));
                 std::fs::write(&file, rig(keys, &out)).expect("write rig");
+                let duration = if *name == "auto" { "8" } else { "120" };
                 Command::new(env!("CARGO_BIN_EXE_holorig"))
-                    .args(["run", "--duration", "120", "--no-status", "--config"])
+                    .args(["run", "--duration", duration, "--no-status", "--config"])
                     .arg(&file)
                     .env_remove("NOTIFY_SOCKET")
                     .stdout(Stdio::piped())
@@ -193,6 +205,12 @@ fn every_method_encoding_and_cull_runs_live_within_its_bound() {
             used.iter().filter(|u| **u).count() > 64,
             "{keys}: a flat hologram"
         );
+        if *name == "auto" {
+            assert!(
+                stdout.contains("CGH auto: v0 ") && stdout.contains(" dB "),
+                "{keys}: no choice reported\n{stdout}"
+            );
+        }
         if *name == "occlusion" {
             assert!(
                 !stdout.contains("and 0.0% as hidden"),

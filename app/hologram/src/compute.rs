@@ -32,6 +32,7 @@ pub(crate) fn engine(job: &Job) -> Result<Box<dyn CghEngine>, HologramError> {
         zone: job.zone,
         wrp_distance_m: job.wrp_distance_m,
         layers: job.layers,
+        ..EngineSettings::default()
     };
     step(cpu_engine(&settings), "choosing the method")
 }

@@ -6,7 +6,8 @@
 use crate::{Context, Result, RigError};
 use glam::DVec3;
 use holorig_cgh::{
-    CpuEngines, EngineFactory, EngineSettings, HologramGeometry, IncrementalConfig, OcclusionCull,
+    CpuEngines, EngineFactory, EngineSettings, HologramGeometry, IncrementalConfig, Method,
+    OcclusionCull,
 };
 use holorig_cgh_gpu::{Gpu, GpuEngines};
 use holorig_config::Rig;
@@ -197,6 +198,8 @@ pub fn pipeline_config(rig: &Rig, grouping: GroupingConfig) -> PipelineConfig {
         zone: g.zone,
         wrp_distance_m: g.wrp_distance_m,
         layers: g.layers,
+        min_psnr_db: g.min_psnr_db,
+        auto_refresh_s: g.auto_refresh_s,
     };
     hologram.encoding = g.encoding;
     hologram.incremental = g.incremental.then(|| IncrementalConfig {
@@ -381,7 +384,9 @@ pub fn prepare(rig: &Rig) -> Result<Prepared> {
     } else {
         Arc::new(CpuEngines)
     };
-    let on = if g.gpu && !GpuEngines::on_gpu(g.method) {
+    let on = if g.gpu && g.method == Method::Auto {
+        format!("{} (fast, wrp) and the CPU (the others)", engines.device())
+    } else if g.gpu && !GpuEngines::on_gpu(g.method) {
         format!("CPU (the GPU has no {} kernel)", g.method)
     } else {
         engines.device()

@@ -25,6 +25,11 @@ pub fn status_line(r: &PipelineReport) -> String {
         "{:5.1} s  captures {captured:4}  capture sets fused {sets:3}  holograms {:3}  dropped {dropped:4}",
         r.elapsed_s, r.holograms
     );
+    let auto = auto_summary(r);
+    if !auto.is_empty() {
+        line += "  auto: ";
+        line += &auto;
+    }
     // Faults only when there are any, so a healthy rig's line stays short.
     let faults = fault_summary(r);
     if !faults.is_empty() {
@@ -32,6 +37,27 @@ pub fn status_line(r: &PipelineReport) -> String {
         line += &faults;
     }
     line
+}
+
+/// With `method = "auto"`: each viewer's choice, its measured PSNR and time
+/// (`v0 wrp (nyquist zone, WRP 2.00 mm) 44.1 dB 120 ms; v1 ...`), empty otherwise. A choice
+/// that misses the budget (none met it) is marked `below budget`.
+pub fn auto_summary(r: &PipelineReport) -> String {
+    r.auto
+        .iter()
+        .enumerate()
+        .filter_map(|(k, a)| {
+            let a = a.as_ref()?;
+            let below = if a.within_budget { "" } else { " below budget" };
+            Some(format!(
+                "v{k} {} {:.1} dB {:.0} ms{below}",
+                a.settings,
+                a.psnr_db,
+                a.seconds * 1e3
+            ))
+        })
+        .collect::<Vec<_>>()
+        .join("; ")
 }
 
 /// The faults of a report in a few words (`camera 1: 3 errors 2 stalls; display-0: 1 panic`),
@@ -122,6 +148,10 @@ pub fn print_table(r: &PipelineReport) {
         share(r.culled_backface),
         share(r.culled_occlusion)
     );
+    let auto = auto_summary(r);
+    if !auto.is_empty() {
+        println!("CGH auto: {auto}");
+    }
 }
 
 /// A progress bar of `len` steps on stderr, `what` before it: drawn on a terminal only (a

@@ -303,8 +303,66 @@ pub fn render(s: &Snapshot) -> String {
             }
         }
     }
+    render_auto(&mut out, r);
     render_viewer_feeds(&mut out, &s.viewer_feeds);
     out
+}
+
+/// With `method = "auto"`: each viewer's choice (labelled with its method and knobs), its
+/// measured PSNR and time, whether it met the budget, and how often it changed.
+fn render_auto(out: &mut String, r: &PipelineReport) {
+    let chosen: Vec<(usize, &holorig_cgh::AutoChoice)> = r
+        .auto
+        .iter()
+        .enumerate()
+        .filter_map(|(k, a)| Some((k, a.as_ref()?)))
+        .collect();
+    if chosen.is_empty() {
+        return;
+    }
+    type Value = fn(&holorig_cgh::AutoChoice) -> f64;
+    let families: [(&str, &str, &str, Value); 3] = [
+        (
+            "holorig_cgh_auto_psnr_db",
+            "gauge",
+            "PSNR of the chosen method's reconstruction against the exact field's, dB, as measured.",
+            |a| a.psnr_db,
+        ),
+        (
+            "holorig_cgh_auto_hologram_seconds",
+            "gauge",
+            "The chosen method's time for one hologram (all wavelengths), seconds.",
+            |a| a.seconds,
+        ),
+        (
+            "holorig_cgh_auto_within_budget",
+            "gauge",
+            "1 when the chosen method meets min_psnr_db (0: none did, the most accurate is used).",
+            |a| f64::from(u8::from(a.within_budget)),
+        ),
+    ];
+    for (name, kind, help, get) in families {
+        family(out, name, kind, help);
+        for (k, a) in &chosen {
+            let _ = writeln!(
+                out,
+                "{name}{{viewer=\"{k}\",method=\"{}\",choice=\"{}\"}} {}",
+                a.settings.method,
+                escape(&a.settings.to_string()),
+                get(a)
+            );
+        }
+    }
+    let name = "holorig_cgh_auto_switches_total";
+    family(
+        out,
+        name,
+        "counter",
+        "Times the automatic choice of method changed.",
+    );
+    for (k, a) in &chosen {
+        let _ = writeln!(out, "{name}{{viewer=\"{k}\"}} {}", a.switches);
+    }
 }
 
 /// The live viewer feeds' families, by viewer (slot); none without feeds.

@@ -1,11 +1,11 @@
 //! The GPU as a [`holorig_cgh::EngineFactory`]: the fast Fresnel method and WRP's sum on the
 //! adapter, the fields read back into the caller's buffers; the methods without a GPU kernel
-//! (GEMM, layers, the f64 reference) on the CPU.
+//! (GEMM, layers, the f64 reference) on the CPU; `auto` chooses among them.
 
 use crate::{Gpu, GpuCgh, GpuError, GpuWrp};
 use holorig_cgh::{
-    CghEngine, CghError, CghStats, Complex32, EngineFactory, EngineSettings, HologramGeometry,
-    Method, Wave, WrpParams, cpu_engine, per_wave,
+    AutoEngine, CghEngine, CghError, CghStats, Complex32, EngineFactory, EngineSettings,
+    HologramGeometry, Method, Wave, WrpParams, cpu_engine, per_wave,
 };
 
 /// Engines on one GPU (cloning [`Gpu`] shares its device).
@@ -36,6 +36,10 @@ fn cgh_error(e: GpuError) -> CghError {
 
 impl EngineFactory for GpuEngines {
     fn engine(&self, settings: &EngineSettings) -> Result<Box<dyn CghEngine>, CghError> {
+        if settings.method == Method::Auto {
+            // Chooses among this GPU's engines (and the CPU's where the GPU has no kernel).
+            return Ok(Box::new(AutoEngine::new(settings, Box::new(self.clone()))?));
+        }
         // The CPU engine checks the settings for both (and is the engine where the GPU has
         // no kernel).
         let cpu = cpu_engine(settings)?;

@@ -4,8 +4,8 @@
 //! holorig-cgh-gpu's.
 
 use crate::{
-    CghError, CghPoint, CghStats, Complex32, FresnelCgh, HologramGeometry, LayerCgh, LayerParams,
-    Method, Model, ReferenceCgh, WrpCgh, WrpParams, Zone,
+    AutoChoice, AutoEngine, CghError, CghPoint, CghStats, Complex32, FresnelCgh, HologramGeometry,
+    LayerCgh, LayerParams, Method, Model, ReferenceCgh, WrpCgh, WrpParams, Zone,
 };
 
 /// One wavelength of a viewer's hologram: its points (amplitudes for this wavelength's colour)
@@ -29,6 +29,11 @@ pub struct EngineSettings {
     pub wrp_distance_m: f64,
     /// Layers: depth planes, 1 to [`crate::MAX_LAYERS`].
     pub layers: usize,
+    /// Auto: the least PSNR, dB, of a hologram's reconstruction against the exact field's
+    /// (finite, > 0).
+    pub min_psnr_db: f64,
+    /// Auto: seconds between measurement rounds (finite, > 0).
+    pub auto_refresh_s: f64,
 }
 
 impl Default for EngineSettings {
@@ -38,13 +43,16 @@ impl Default for EngineSettings {
             zone: Zone::Nyquist,
             wrp_distance_m: WrpParams::default().wrp_distance_m,
             layers: LayerParams::default().layers,
+            min_psnr_db: crate::auto::DEFAULT_MIN_PSNR_DB,
+            auto_refresh_s: crate::auto::DEFAULT_REFRESH_S,
         }
     }
 }
 
 impl EngineSettings {
     /// Refuses what no engine computes: WRP with the full zone, a WRP distance that is not a
-    /// positive number of metres, a layer count out of range, a method this build lacks.
+    /// positive number of metres, a layer count out of range, a method this build lacks, an
+    /// auto budget or refresh that is not a positive number.
     pub fn validate(&self) -> Result<(), CghError> {
         if !self.method.built() {
             return Err(CghError::NotBuilt {
@@ -68,6 +76,18 @@ impl EngineSettings {
                     value: self.layers as f64,
                 })
             }
+            Method::Auto if !(self.min_psnr_db.is_finite() && self.min_psnr_db > 0.0) => {
+                Err(CghError::InvalidParameter {
+                    name: "min_psnr_db",
+                    value: self.min_psnr_db,
+                })
+            }
+            Method::Auto if !(self.auto_refresh_s.is_finite() && self.auto_refresh_s > 0.0) => {
+                Err(CghError::InvalidParameter {
+                    name: "auto_refresh_s",
+                    value: self.auto_refresh_s,
+                })
+            }
             _ => Ok(()),
         }
     }
@@ -79,6 +99,7 @@ impl std::fmt::Display for EngineSettings {
         match self.method {
             Method::Wrp => write!(f, ", WRP {:.2} mm)", self.wrp_distance_m * 1e3),
             Method::Layers => write!(f, ", {} layers)", self.layers),
+            Method::Auto => write!(f, ", at least {:.1} dB)", self.min_psnr_db),
             _ => f.write_str(")"),
         }
     }
@@ -100,6 +121,12 @@ pub trait CghEngine: Send {
         waves: &[Wave<'_>],
         fields: &mut [Vec<Complex32>],
     ) -> Result<CghStats, CghError>;
+
+    /// What an engine that chooses its method ([`Method::Auto`]) computes with now; `None` for
+    /// the others.
+    fn choice(&self) -> Option<AutoChoice> {
+        None
+    }
 }
 
 /// Adds `s` to `total`.
@@ -202,6 +229,9 @@ pub fn cpu_engine(settings: &EngineSettings) -> Result<Box<dyn CghEngine>, CghEr
         Method::Wrp => Kernel::Wrp(WrpCgh::new()),
         Method::Layers => Kernel::Layers(LayerCgh::new()),
         Method::Reference => Kernel::Reference(ReferenceCgh::new()),
+        Method::Auto => {
+            return Ok(Box::new(AutoEngine::new(settings, Box::new(CpuEngines))?));
+        }
     };
     Ok(Box::new(Cpu {
         settings: *settings,

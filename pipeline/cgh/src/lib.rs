@@ -28,6 +28,7 @@
 
 #![warn(missing_docs)]
 
+mod auto;
 mod cull;
 mod encode;
 mod engine;
@@ -45,6 +46,10 @@ mod trig;
 mod wrp;
 mod zone;
 
+pub use auto::{
+    AutoChoice, AutoEngine, DEFAULT_MIN_PSNR_DB, DEFAULT_REFRESH_S, MAX_PROBE_PX, PROBE_CROPS,
+    PROBE_PX, auto_candidates,
+};
 pub use cull::{CullBuffers, OcclusionCull};
 pub use encode::{
     AmplitudeLut, Display, PhaseLut, ReferenceWave, displayed_field, double_phase_lowpass,

@@ -72,6 +72,9 @@ pub enum Method {
     Wrp,
     /// Layer-based angular spectrum ([`crate::LayerCgh`]): approximate, knob its layer count.
     Layers,
+    /// The fastest of the others (and their knobs) whose measured error on the scene stays within
+    /// a PSNR budget ([`crate::AutoEngine`]).
+    Auto,
 }
 
 named!(Method {
@@ -80,6 +83,7 @@ named!(Method {
     Gemm => "gemm",
     Wrp => "wrp",
     Layers => "layers",
+    Auto => "auto",
 });
 
 impl Method {
@@ -169,7 +173,7 @@ mod tests {
         let e = "wrpp".parse::<Method>().unwrap_err();
         assert_eq!(
             e.to_string(),
-            "unknown value \"wrpp\", expected one of reference, fast, gemm, wrp, layers"
+            "unknown value \"wrpp\", expected one of reference, fast, gemm, wrp, layers, auto"
         );
     }
 }

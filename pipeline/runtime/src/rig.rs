@@ -8,7 +8,7 @@ use crate::group::{CaptureMsg, CaptureSet, GroupStats, Grouper, GroupingConfig};
 use crate::link::Link;
 use crate::runtime::{Runtime, Stage, StageError, StageReport, Timed};
 use crate::viewer::{FieldUpdates, HologramConfig, HologramWorker, ViewerConfig};
-use holorig_cgh::EngineFactory;
+use holorig_cgh::{AutoChoice, EngineFactory};
 use holorig_core::capture::{Capture, ColorImage, DepthImage};
 use holorig_core::cloud::PointCloud;
 use holorig_core::pool::{Pool, Pooled, SharedPool};
@@ -385,6 +385,8 @@ struct ViewerSlot {
     /// Bumped on every add and remove: a CGH stage that sees a new value starts its viewer
     /// afresh (its kept incremental fields belong to the viewer before).
     generation: AtomicU64,
+    /// With `method = "auto"`: the CGH stage's latest choice (written when it changes).
+    auto: Mutex<Option<AutoChoice>>,
 }
 
 const SLOT_IDLE: u8 = 0;
@@ -398,6 +400,7 @@ impl ViewerSlot {
             position: SharedPosition::default(),
             state: AtomicU8::new(SLOT_IDLE),
             generation: AtomicU64::new(0),
+            auto: Mutex::new(None),
         };
         if let Some(p) = position_m {
             slot.position.store(p);
@@ -482,6 +485,7 @@ impl ViewerSlots {
                 slot: k,
                 active: s.is_active(),
                 position_m: s.position.load(),
+                auto: s.auto.lock().ok().and_then(|a| *a),
             })
             .collect()
     }
@@ -516,6 +520,9 @@ pub struct ViewerSlotInfo {
     pub active: bool,
     /// The viewer's position, world metres (an idle slot: its last viewer's, or zero).
     pub position_m: glam::DVec3,
+    /// With `method = "auto"`: what its engine computes with, and why (`None` before the first
+    /// hologram, and with the other methods).
+    pub auto: Option<AutoChoice>,
 }
 
 struct CghStage {
@@ -583,6 +590,12 @@ impl Stage for CghStage {
             .fetch_add(u.points_removed, Ordering::Relaxed);
         c.busy_ns
             .fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        if let Some(choice) = stats.auto
+            && let Ok(mut a) = self.slot.auto.lock()
+            && *a != Some(choice)
+        {
+            *a = Some(choice);
+        }
         self.out.push(msg);
         Ok(())
     }
@@ -665,6 +678,9 @@ pub struct PipelineReport {
     pub viewers_added: u64,
     /// Viewers removed while running ([`RunningPipeline::remove_viewer`]).
     pub viewers_removed: u64,
+    /// Per viewer slot, with `method = "auto"`: what its engine computes with, its measured
+    /// error and time (`None` before its first hologram, and with the other methods).
+    pub auto: Vec<Option<AutoChoice>>,
 }
 
 /// How long stopping waits for the threads by default.
@@ -1012,6 +1028,7 @@ impl RunningPipeline {
             },
             viewers_added: c.viewers_added.load(Ordering::Relaxed),
             viewers_removed: c.viewers_removed.load(Ordering::Relaxed),
+            auto: self.viewers.list().iter().map(|v| v.auto).collect(),
         }
     }
 

@@ -5,9 +5,9 @@
 use crate::fuse::FusedCloud;
 use glam::DVec3;
 use holorig_cgh::{
-    AmplitudeLut, CghEngine, CghError, CghPoint, Complex32, CullBuffers, Encoding, EngineSettings,
-    HologramGeometry, IncrementalConfig, IncrementalField, Method, OcclusionCull, PhaseLut,
-    ReferenceWave, UpdateKind, Wave, cpu_engine, encode_amplitude, encode_double_phase,
+    AmplitudeLut, AutoChoice, CghEngine, CghError, CghPoint, Complex32, CullBuffers, Encoding,
+    EngineSettings, HologramGeometry, IncrementalConfig, IncrementalField, Method, OcclusionCull,
+    PhaseLut, ReferenceWave, UpdateKind, Wave, cpu_engine, encode_amplitude, encode_double_phase,
     encode_phase_only,
 };
 use holorig_core::cloud::PointCloud;
@@ -253,6 +253,8 @@ pub struct HologramStats {
     pub scale: f64,
     /// How the fields were brought up to date.
     pub updates: FieldUpdates,
+    /// With `method = "auto"`: what the engine chose, with its measured error and time.
+    pub auto: Option<AutoChoice>,
 }
 
 impl HologramWorker {
@@ -455,6 +457,7 @@ impl HologramWorker {
         stats.skipped_outside += s.skipped_outside;
         stats.point_pixels += s.point_pixels;
         stats.updates.full += n as u64;
+        stats.auto = self.engine.choice();
         Ok(())
     }
 

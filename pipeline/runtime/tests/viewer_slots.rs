@@ -170,12 +170,14 @@ fn a_viewer_added_moved_and_removed_starts_changes_and_stops_its_outputs_frames(
             ViewerSlotInfo {
                 slot: 0,
                 active: true,
-                position_m: p0
+                position_m: p0,
+                auto: None,
             },
             ViewerSlotInfo {
                 slot: 1,
                 active: false,
-                position_m: DVec3::ZERO
+                position_m: DVec3::ZERO,
+                auto: None,
             },
         ]
     );
