@@ -11,17 +11,6 @@ ensure_rust() {
     fi
 }
 
-ensure_clippy() {
-    if ! command -v clippy-driver >/dev/null 2>&1; then
-        if command -v rustup >/dev/null 2>&1; then
-            rustup component add clippy
-        else
-            echo "the tests lint with clippy: install the toolchain's clippy component, then run this again." >&2
-            exit 1
-        fi
-    fi
-}
-
 ensure_nextest() {
     if ! cargo nextest --version >/dev/null 2>&1; then
         echo "installing cargo-nextest from crates.io"
