@@ -809,13 +809,13 @@ mod tests {
     fn a_tighter_budget_switches_to_a_more_accurate_method() {
         let pts = scene(400, 0.02, 2e-3, 2);
         let mut e = auto(25.0, 3600.0);
-        settle(&G, &mut e, &pts);
+        settle_at(&G, &[450e-9], &mut e, &pts);
         let loose = e.choice().expect("choice");
         eprintln!("25 dB: {loose:?}");
         assert!(loose.within_budget, "{loose:?}");
         // Beyond what any approximation reaches: only a direct sum (f32 rounding) is left.
         e.set_min_psnr_db(70.0);
-        settle(&G, &mut e, &pts);
+        settle_at(&G, &[450e-9], &mut e, &pts);
         let tight = e.choice().expect("choice");
         assert!(
             matches!(tight.settings.method, Method::Fast | Method::Gemm),
@@ -828,7 +828,7 @@ mod tests {
         }
         // A budget nothing meets: the most accurate candidate, said to be below it.
         e.set_min_psnr_db(1e4);
-        settle(&G, &mut e, &pts);
+        settle_at(&G, &[450e-9], &mut e, &pts);
         let none = e.choice().expect("choice");
         assert!(!none.within_budget, "{none:?}");
     }
@@ -844,9 +844,9 @@ mod tests {
         };
         // Many points: a direct sum costs points x zone pixels, an FFT method a little more
         // than its FFTs. A handful: the other way round.
-        let many = run(&wide(4000, 2e-3, 3));
+        let many = run(&wide(3000, 2e-3, 3));
         let few = run(&wide(10, 2e-3, 4));
-        let again = run(&wide(4000, 2e-3, 5));
+        let again = run(&wide(3000, 2e-3, 5));
         eprintln!("many: {many:?}\nfew: {few:?}\nagain: {again:?}");
         let direct = |c: &AutoChoice| matches!(c.settings.method, Method::Fast | Method::Gemm);
         assert!(many.within_budget && few.within_budget, "{many:?} {few:?}");
