@@ -5,6 +5,9 @@ use std::path::PathBuf;
 
 #[derive(Subcommand)]
 pub enum BenchWhat {
+    /// The shipped rig file's whole live pipeline once per CGH engine, side by side:
+    /// holograms per second per viewer, latency, drops and the PSNR of what was shown.
+    Run(crate::bench_run_cmd::RunBench),
     /// Every CGH method and skip on the standard workloads (docs/conventions.md), against the f64
     /// reference.
     Cgh(CghBench),
@@ -187,6 +190,7 @@ pub fn run(what: BenchWhat) -> anyhow::Result<()> {
             quick,
         } => incremental(out, frames, runs, full_every, quick),
         BenchWhat::Cgh(args) => cgh(args),
+        BenchWhat::Run(args) => crate::bench_run_cmd::run(args),
     }
 }
 

@@ -2,6 +2,7 @@
 
 mod args;
 mod bench_cmd;
+mod bench_run_cmd;
 mod calibrate;
 mod cgh_cmd;
 mod check_config;

@@ -386,6 +386,45 @@ impl Default for SlmSpec {
     }
 }
 
+/// `[cgh] incremental`: whether each viewer's field is kept and updated by the points that
+/// came and went (the Fresnel CGH is linear in its points) instead of recomputed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Incremental {
+    /// `false`: every hologram recomputed.
+    Off,
+    /// `true`: always kept, with the fixed rules (a diff above half the points or every
+    /// `incremental_full_every` updates recomputes); the fast method on the CPU only.
+    On,
+    /// `"auto"`: kept where the method allows it (fast, on the CPU; otherwise off) and judged
+    /// by measurement: the cheaper of a diff and a recompute as timed, standing by while the
+    /// scene changes everywhere, the drift measured at each periodic recompute and held above
+    /// `min_psnr_db` (see `holorig_cgh::IncrementalConfig::min_psnr_db`).
+    #[default]
+    Auto,
+}
+
+impl<'de> Deserialize<'de> for Incremental {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = Incremental;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("true, false or \"auto\"")
+            }
+            fn visit_bool<E: serde::de::Error>(self, v: bool) -> Result<Incremental, E> {
+                Ok(if v { Incremental::On } else { Incremental::Off })
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Incremental, E> {
+                match v {
+                    "auto" => Ok(Incremental::Auto),
+                    _ => Err(E::invalid_value(serde::de::Unexpected::Str(v), &self)),
+                }
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
 /// `[cgh]`.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -413,8 +452,8 @@ pub struct CghSpec {
     /// The GPU adapter, by part of its name (none: `HOLORIG_GPU_ADAPTER`, else the best one).
     pub gpu_adapter: Option<String>,
     /// Keep each viewer's field and update it by the points that came and went instead of
-    /// recomputing it (the fast method on the CPU).
-    pub incremental: bool,
+    /// recomputing it: `true`, `false` or `"auto"`.
+    pub incremental: Incremental,
     /// `incremental`: updates between full recomputes (bounding the f32 drift), 1 to 10000.
     pub incremental_full_every: u32,
     /// `auto`: the least PSNR of what the viewer sees (the hologram's reconstruction against
@@ -437,7 +476,7 @@ impl Default for CghSpec {
             cull_cell_px: 4.0,
             gpu: false,
             gpu_adapter: None,
-            incremental: false,
+            incremental: Incremental::Auto,
             incremental_full_every: 50,
             min_psnr_db: holorig_cgh::DEFAULT_MIN_PSNR_DB,
             auto_refresh_s: holorig_cgh::DEFAULT_REFRESH_S,
@@ -1556,7 +1595,7 @@ impl Rig {
             ),
         );
         c.rule(
-            !g.incremental || (g.method == Method::Fast && !g.gpu),
+            g.incremental != Incremental::On || (g.method == Method::Fast && !g.gpu),
             "cgh.incremental",
             "kept fields are updated by the fast kernel on the CPU: method = \"fast\" and gpu = false",
         );

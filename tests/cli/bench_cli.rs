@@ -250,7 +250,14 @@ fn the_incremental_benchmark_writes_its_table_and_summary() {
     let csv = csv_with_rows(
         &out,
         "incremental.csv",
-        &["full recompute,", "incremental,", "unchanged scene,"],
+        &[
+            "full recompute,",
+            "incremental,",
+            "unchanged scene,",
+            "auto,",
+            "full recompute (noisy scene),",
+            "auto (noisy scene),",
+        ],
     );
     // The unchanged scene evaluates no point-pixel; the incremental one fewer than a recompute.
     let pp = |row: &str| -> f64 {
@@ -263,6 +270,14 @@ fn the_incremental_benchmark_writes_its_table_and_summary() {
     };
     assert_eq!(pp("unchanged scene,"), 0.0);
     assert!(pp("incremental,") < 0.5 * pp("full recompute,"), "{csv}");
+    // The measuring field diffs the turning scene, and on the noisy one (every point new)
+    // stands by, doing exactly a recompute's work.
+    assert!(pp("auto,") < 0.5 * pp("full recompute,"), "{csv}");
+    assert_eq!(
+        pp("auto (noisy scene),"),
+        pp("full recompute (noisy scene),"),
+        "{csv}"
+    );
     let summary = summary_with(
         &out,
         &[
@@ -320,5 +335,71 @@ fn the_fusion_benchmark_writes_its_tables_and_summary() {
         assert!(idle.is_finite() && idle <= phase, "{case}");
     }
     assert!(out.join("fusion.md").exists());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn the_live_benchmark_runs_each_engine_through_the_pipeline() {
+    let out = out_dir("run");
+    std::fs::create_dir_all(&out).expect("out dir");
+    // A light rig (two cameras, one looped frame) so that the run is about the engines.
+    let rig = out.join("rig.toml");
+    std::fs::write(
+        &rig,
+        "[source.sim]\nloop_frames = 1\nazimuths_deg = [45.0, 225.0]\nnoise = \"none\"\n\
+         [fusion]\nbackground_frames = 0\npoint_budget = 1500\n\
+         [hologram]\nwidth = 256\nheight = 192\nwavelengths_m = [520e-9]\ndistance_m = 0.02\n\
+         [[viewers]]\nposition_m = [1.0, 0.0, 1.0]\n[[slms]]\noutput = \"null\"\n\
+         [metrics]\nenabled = false\n",
+    )
+    .expect("rig file");
+    let stdout = run_bench(
+        &[
+            "run",
+            "--config",
+            rig.to_str().expect("utf-8 path"),
+            "--duration-s",
+            "6",
+            "--warmup-s",
+            "2",
+            "--runs",
+            "1",
+            "--engines",
+            "fast,auto,gpu-fast",
+        ],
+        &out,
+    );
+    assert!(stdout.contains("| fast | CPU |"), "{stdout}");
+    csv_with_rows(
+        &out,
+        "run.csv",
+        &[
+            "fast,fast,false,",
+            "auto,auto,false,",
+            "gpu-fast,fast,true,",
+        ],
+    );
+    let summary = summary_with(&out, &["duration_s", "warmup_s"]);
+    let engines = summary["engines"].as_array().expect("engines");
+    assert_eq!(engines.len(), 3, "{summary}");
+    for e in engines {
+        for key in [
+            "holograms_per_s_per_viewer",
+            "latency_p50_ms",
+            "latency_p99_ms",
+            "psnr_db",
+        ] {
+            assert!(
+                e[key].as_f64().is_some_and(|v| v.is_finite() && v >= 0.0),
+                "{key}: {e}"
+            );
+        }
+        assert!(e["holograms_per_s_per_viewer"].as_f64() > Some(0.0), "{e}");
+        assert!(e["method"].is_string() && e["adapter"].is_string() && e["gpu"].is_boolean());
+    }
+    // The fast engine is a direct sum: what it showed is the f64 sum to f32 rounding.
+    assert!(engines[0]["psnr_db"].as_f64() > Some(80.0), "{summary}");
+    // Auto shows a method within its 40 dB budget.
+    assert!(engines[1]["psnr_db"].as_f64() >= Some(39.0), "{summary}");
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -193,6 +193,9 @@ fn the_checker_accepts_exactly_what_run_starts() {
     cases.push("[cgh]\nincremental = true\nincremental_full_every = 5\n".into());
     cases.push("[cgh]\nincremental = true\nmethod = \"wrp\"\n".into());
     cases.push("[cgh]\nincremental_full_every = 0\n".into());
+    cases.push("[cgh]\nincremental = \"auto\"\nmethod = \"wrp\"\n".into());
+    cases.push("[cgh]\nincremental = \"sometimes\"\n".into());
+    cases.push("[cgh]\nincremental = false\n".into());
     for gpu in [false, true] {
         cases.push(format!("[cgh]\ngpu = {gpu}\nangle_weight = {gpu}\n"));
     }

@@ -146,6 +146,23 @@ enum Mode {
     Full,
     Incremental,
     Static,
+    /// A measuring field (`incremental = "auto"`) on the turning scene.
+    Auto,
+    /// Recomputed every frame, the scene jittered everywhere (depth noise: every point new).
+    NoisyFull,
+    /// A measuring field on the jittered scene: it stands by.
+    NoisyAuto,
+}
+
+/// The budget the measuring field holds its drift to (the rig file's default).
+const AUTO_MIN_PSNR_DB: f64 = holorig_cgh::DEFAULT_MIN_PSNR_DB;
+
+/// Frame `f`'s points moved by a frame-dependent sub-nanometre depth jitter: the same scene,
+/// every point a new one (as a depth camera's noise makes it).
+fn jitter(f: usize, points: &mut [CghPoint]) {
+    for (i, p) in points.iter_mut().enumerate() {
+        p.z_m += 1e-10 * ((f * 7919 + i * 104_729) % 997) as f64;
+    }
 }
 
 fn time_mode(args: &Args, scene: &Scene, mode: Mode) -> Result<RunFigures> {
@@ -153,7 +170,12 @@ fn time_mode(args: &Args, scene: &Scene, mode: Mode) -> Result<RunFigures> {
     let mut points = Vec::new();
     let mut field = vec![Complex32::new(0.0, 0.0); g.pixels()];
     let mut cgh = FresnelCgh::new();
-    let mut inc = IncrementalField::new(args.incremental)?;
+    let measuring = matches!(mode, Mode::Auto | Mode::NoisyAuto);
+    let mut inc = IncrementalField::new(IncrementalConfig {
+        min_psnr_db: measuring.then_some(AUTO_MIN_PSNR_DB),
+        ..args.incremental
+    })?;
+    let noisy = matches!(mode, Mode::NoisyFull | Mode::NoisyAuto);
     // Frame 0 outside the clock: every mode starts from a computed field (and warm buffers).
     scene.frame(0, &mut points);
     cgh.compute(&points, g, LAMBDA_M, Zone::Nyquist, &mut field)?;
@@ -164,12 +186,15 @@ fn time_mode(args: &Args, scene: &Scene, mode: Mode) -> Result<RunFigures> {
         if mode != Mode::Static {
             scene.frame(f, &mut points);
         }
+        if noisy {
+            jitter(f, &mut points);
+        }
         pp += match mode {
-            Mode::Full => {
+            Mode::Full | Mode::NoisyFull => {
                 cgh.compute(&points, g, LAMBDA_M, Zone::Nyquist, &mut field)?
                     .point_pixels
             }
-            Mode::Incremental | Mode::Static => {
+            Mode::Incremental | Mode::Static | Mode::Auto | Mode::NoisyAuto => {
                 inc.update(&points, g, LAMBDA_M, Zone::Nyquist)?
                     .point_pixels
             }
@@ -243,6 +268,9 @@ pub fn run(args: &Args) -> Result<()> {
         (Mode::Full, "full recompute"),
         (Mode::Incremental, "incremental"),
         (Mode::Static, "unchanged scene"),
+        (Mode::Auto, "auto"),
+        (Mode::NoisyFull, "full recompute (noisy scene)"),
+        (Mode::NoisyAuto, "auto (noisy scene)"),
     ];
     let mut ms = vec![Vec::new(); modes.len()];
     let mut pp = vec![0.0; modes.len()];
@@ -277,7 +305,7 @@ pub fn run(args: &Args) -> Result<()> {
     let mut md = String::new();
     writeln!(
         md,
-        "# Incremental CGH\n\n{}x{} hologram at {} um, {} nm, Nyquist zones; {} static points (a dome) and {} moving ones (a ring turning {} rad per frame), {} frames, median of {} runs, {} threads. Incremental: full recompute every {} updates or above {} of the points changed ({} periodic recomputes in these frames).\n",
+        "# Incremental CGH\n\n{}x{} hologram at {} um, {} nm, Nyquist zones; {} static points (a dome) and {} moving ones (a ring turning {} rad per frame), {} frames, median of {} runs, {} threads. Incremental: full recompute every {} updates or above {} of the points changed ({} periodic recomputes in these frames). Auto: a measuring field (the rig file's `incremental = \"auto\"`, drift held above {} dB): the cheaper of a diff and a recompute as timed, standby while the scene changes everywhere. The noisy scene: the same scene with every point's depth jittered by under 0.1 nm each frame (as depth noise makes every point new).\n",
         g.width,
         g.height,
         g.pitch_m * 1e6,
@@ -290,29 +318,48 @@ pub fn run(args: &Args) -> Result<()> {
         rayon::current_num_threads(),
         args.incremental.full_every,
         args.incremental.max_change_fraction,
-        fulls
+        fulls,
+        AUTO_MIN_PSNR_DB
     )?;
     writeln!(
         md,
-        "| mode | ms per frame | point-pixels per frame | speed-up vs full | rel. L2 vs full f32 (max over frames) | rel. L2 vs f64 reference (last frame, {REF_PIXELS} pixels) |"
+        "| mode | ms per frame | point-pixels per frame | speed-up vs full (noisy rows: vs the noisy scene's) | rel. L2 vs full f32 (max over frames) | rel. L2 vs f64 reference (last frame, {REF_PIXELS} pixels) |"
     )?;
     writeln!(md, "|---|---|---|---|---|---|")?;
-    let errs = [(0.0, full_vs_ref), (max_err, inc_vs_ref), (0.0, f64::NAN)];
+    let errs = [
+        (0.0, full_vs_ref),
+        (max_err, inc_vs_ref),
+        (0.0, f64::NAN),
+        (f64::NAN, f64::NAN),
+        (0.0, f64::NAN),
+        (f64::NAN, f64::NAN),
+    ];
     let mut csv = String::from(
         "mode,ms_per_frame,point_pixels_per_frame,speedup_vs_full,rel_l2_vs_full_max,rel_l2_vs_reference\n",
     );
-    for (k, (_, name)) in modes.iter().enumerate() {
-        let speedup = ms[0] / ms[k];
-        let (e_full, e_ref) = errs[k];
-        let e_ref_txt = if e_ref.is_nan() {
+    let dash = |e: f64| {
+        if e.is_nan() {
             "-".to_string()
         } else {
-            format!("{e_ref:.2e}")
+            format!("{e:.2e}")
+        }
+    };
+    for (k, (mode, name)) in modes.iter().enumerate() {
+        // The noisy scene's rows against its own recompute.
+        let reference = if matches!(mode, Mode::NoisyFull | Mode::NoisyAuto) {
+            ms[4]
+        } else {
+            ms[0]
         };
+        let speedup = reference / ms[k];
+        let (e_full, e_ref) = errs[k];
         writeln!(
             md,
-            "| {name} | {:.3} | {:.3e} | {speedup:.1}x | {e_full:.2e} | {e_ref_txt} |",
-            ms[k], pp[k]
+            "| {name} | {:.3} | {:.3e} | {speedup:.2}x | {} | {} |",
+            ms[k],
+            pp[k],
+            dash(e_full),
+            dash(e_ref)
         )?;
         writeln!(
             csv,
@@ -362,6 +409,13 @@ pub fn run(args: &Args) -> Result<()> {
         "point_pixels_full": pp[0],
         "point_pixels_incremental": pp[1],
         "point_pixels_static": pp[2],
+        "auto_ms": ms[3],
+        "auto_speedup": ms[0] / ms[3],
+        "noisy_full_ms": ms[4],
+        "noisy_auto_ms": ms[5],
+        "noisy_auto_over_full": ms[5] / ms[4],
+        "point_pixels_noisy_full": pp[4],
+        "point_pixels_noisy_auto": pp[5],
         "incremental_rel_l2_error": max_err,
         "incremental_rel_l2_error_last": last_err,
         "incremental_rel_l2_vs_reference": inc_vs_ref,

@@ -8,6 +8,7 @@ mod calib_scene;
 pub mod cgh;
 pub mod fusion;
 pub mod incremental;
+pub mod live;
 pub mod plot;
 pub mod soak;
 #[cfg(feature = "gemm")]
@@ -51,6 +52,9 @@ pub enum BenchError {
     /// The pipeline did not start.
     #[error(transparent)]
     Pipeline(#[from] holorig_pipeline::PipelineError),
+    /// The rig file could not be assembled.
+    #[error(transparent)]
+    Rig(#[from] holorig_rig::RigError),
     /// The benchmark's own check failed, or its options are out of range.
     #[error("{0}")]
     Refused(String),

@@ -11,7 +11,7 @@ use holorig_cgh::{
 };
 use holorig_cgh_gpu::{Gpu, GpuEngines};
 use holorig_config::Rig;
-use holorig_config::rig::{CameraSection, Noise, SourceKind};
+use holorig_config::rig::{CameraSection, Incremental, Noise, SourceKind};
 use holorig_core::capture::{Capture, DepthImage};
 use holorig_core::ply::read_ply_file;
 use holorig_core::source::RgbdSource;
@@ -202,10 +202,19 @@ pub fn pipeline_config(rig: &Rig, grouping: GroupingConfig) -> PipelineConfig {
         auto_refresh_s: g.auto_refresh_s,
     };
     hologram.encoding = g.encoding;
-    hologram.incremental = g.incremental.then(|| IncrementalConfig {
+    let kept = |min_psnr_db| IncrementalConfig {
         full_every: g.incremental_full_every,
+        min_psnr_db,
         ..IncrementalConfig::default()
-    });
+    };
+    hologram.incremental = match g.incremental {
+        Incremental::Off => None,
+        Incremental::On => Some(kept(None)),
+        // Kept fields are the fast kernel's on the CPU: other engines recompute.
+        Incremental::Auto => {
+            (g.method == Method::Fast && !g.gpu).then(|| kept(Some(g.min_psnr_db)))
+        }
+    };
     let p = &rig.pipeline;
     PipelineConfig {
         grouping,

@@ -2,6 +2,7 @@
 //! closing per-stage table, and the progress bar of every long job.
 
 use holorig_pipeline::PipelineReport;
+use std::fmt::Write as _;
 
 /// Capture sets fused so far.
 pub fn fused_sets(r: &PipelineReport) -> u64 {
@@ -29,6 +30,19 @@ pub fn status_line(r: &PipelineReport) -> String {
     if !auto.is_empty() {
         line += "  auto: ";
         line += &auto;
+    }
+    // Kept fields: the share of planes that cost nothing or only their changes.
+    let u = &r.field_updates;
+    let planes = u.unchanged + u.incremental + u.full + u.standby;
+    if u.unchanged + u.incremental + u.standby > 0 {
+        let pct = |n: u64| 100.0 * n as f64 / planes.max(1) as f64;
+        let _ = write!(
+            line,
+            "  fields: {:.0}% unchanged, {:.0}% incremental, {:.0}% standby",
+            pct(u.unchanged),
+            pct(u.incremental),
+            pct(u.standby)
+        );
     }
     // Faults only when there are any, so a healthy rig's line stays short.
     let faults = fault_summary(r);
@@ -152,6 +166,26 @@ pub fn print_table(r: &PipelineReport) {
     if !auto.is_empty() {
         println!("CGH auto: {auto}");
     }
+    let fields = fields_summary(r);
+    if !fields.is_empty() {
+        println!("CGH fields: {fields}");
+    }
+}
+
+/// What the kept fields did (`incremental`), or empty when no field was kept.
+fn fields_summary(r: &PipelineReport) -> String {
+    let u = &r.field_updates;
+    if u.unchanged + u.incremental + u.standby == 0 && r.incremental_drift_psnr_db.is_none() {
+        return String::new();
+    }
+    let mut line = format!(
+        "{} unchanged, {} updated by {} points added and {} removed, {} recomputed, {} recomputed on standby (the scene changing everywhere)",
+        u.unchanged, u.incremental, u.points_added, u.points_removed, u.full, u.standby
+    );
+    if let Some(db) = r.incremental_drift_psnr_db {
+        let _ = write!(line, "; least drift measured {db:.0} dB");
+    }
+    line
 }
 
 /// A progress bar of `len` steps on stderr, `what` before it: drawn on a terminal only (a

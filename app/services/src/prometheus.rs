@@ -304,8 +304,40 @@ pub fn render(s: &Snapshot) -> String {
         }
     }
     render_auto(&mut out, r);
+    render_fields(&mut out, r);
     render_viewer_feeds(&mut out, &s.viewer_feeds);
     out
+}
+
+/// How the hologram planes' fields were brought up to date, by kind, and the least drift a
+/// kept field measured (`incremental`).
+fn render_fields(out: &mut String, r: &PipelineReport) {
+    let name = "holorig_cgh_fields_total";
+    family(
+        out,
+        name,
+        "counter",
+        "Hologram planes by how their field was brought up to date: unchanged (kept, nothing computed), incremental (the points that changed), full (recomputed), standby (recomputed without a diff, the scene changing everywhere).",
+    );
+    let u = &r.field_updates;
+    for (kind, n) in [
+        ("unchanged", u.unchanged),
+        ("incremental", u.incremental),
+        ("full", u.full),
+        ("standby", u.standby),
+    ] {
+        let _ = writeln!(out, "{name}{{kind=\"{kind}\"}} {n}");
+    }
+    if let Some(db) = r.incremental_drift_psnr_db {
+        let name = "holorig_cgh_incremental_drift_psnr_db";
+        family(
+            out,
+            name,
+            "gauge",
+            "The least PSNR bound of a kept field's drift against its periodic recompute, dB.",
+        );
+        let _ = writeln!(out, "{name} {db}");
+    }
 }
 
 /// With `method = "auto"`: each viewer's choice (labelled with its method and knobs), its

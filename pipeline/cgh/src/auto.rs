@@ -303,6 +303,8 @@ struct Lab {
     probe_waves: Vec<usize>,
     /// Per candidate, per probed wave (as `probe_waves`), PSNR, dB.
     results: Vec<Vec<f64>>,
+    /// Crops per probed wave.
+    crops: usize,
 }
 
 impl Lab {
@@ -318,7 +320,7 @@ impl Lab {
             let (lambda, points) = (self.waves[k].0, &self.waves[k].1);
             sse.iter_mut().for_each(|e| *e = 0.0);
             let (mut pixels, mut peak) = (0usize, 0.0f64);
-            let (mut crops, mut crop) = (PROBE_CROPS, 0);
+            let (mut crops, mut crop) = (self.crops, 0);
             while crop < crops {
                 crop += 1;
                 let lit = probe.prepare(points, lambda, &mut self.rng)?;
@@ -346,6 +348,38 @@ impl Lab {
         }
         Ok(())
     }
+}
+
+/// The PSNR (dB) of the hologram `settings` describe, made by `factory`'s engine, of `waves` on
+/// `geometry`, measured as `auto` measures its candidates (on `crops` random crops per wave,
+/// seeded by `seed`, against the f64 sum's reconstruction): the worst wave's.
+pub fn measured_psnr_db(
+    settings: &EngineSettings,
+    factory: &dyn EngineFactory,
+    geometry: &HologramGeometry,
+    waves: &[Wave<'_>],
+    crops: usize,
+    seed: u64,
+) -> Result<f64, CghError> {
+    let mut lab = Lab {
+        engines: vec![factory.engine(settings)?],
+        probe: None,
+        rng: Rng::new(seed),
+        geometry: *geometry,
+        waves: waves
+            .iter()
+            .map(|w| (w.wavelength_m, w.points.to_vec()))
+            .collect(),
+        probe_waves: (0..waves.len()).collect(),
+        results: Vec::new(),
+        crops: crops.max(1),
+    };
+    lab.measure()?;
+    Ok(lab.results[0]
+        .iter()
+        .copied()
+        .map(|db| if db.is_nan() { 0.0 } else { db })
+        .fold(f64::INFINITY, f64::min))
 }
 
 /// The `auto` engine: see the module's description. Its errors are measured on a thread of
@@ -419,6 +453,7 @@ impl AutoEngine {
                 waves: Vec::new(),
                 probe_waves: Vec::new(),
                 results: Vec::new(),
+                crops: PROBE_CROPS,
             }),
             measuring: None,
             last_round: None,

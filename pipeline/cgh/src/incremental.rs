@@ -12,6 +12,15 @@
 //! identity contribute exactly the same field, so the diff is exact by construction. A viewer
 //! that moves maps every point to new hologram coordinates, which the diff then sees as "all
 //! changed" (a full recompute); [`IncrementalField::invalidate`] forces one explicitly.
+//!
+//! With a budget ([`IncrementalConfig::min_psnr_db`], the rig file's `incremental = "auto"`)
+//! the field judges by measurement whether diffing pays: it times its full recomputes and its
+//! updates and takes the cheaper path each time (the size rule only until both are timed); a
+//! scene that changes everywhere (three recomputes in a row forced by the diff) puts it on
+//! standby, where it computes in full without sorting or diffing, looking again every
+//! [`PROBE_EVERY`] updates; and at each periodic recompute it measures its own drift (the
+//! updated field against the recomputed one) and recomputes more often while the drift comes
+//! within [`DRIFT_MARGIN_DB`] of the budget.
 
 use crate::{
     CghError, CghPoint, Complex32, FresnelCgh, HologramGeometry, Zone, check_field_inputs,
@@ -26,6 +35,9 @@ pub struct IncrementalConfig {
     /// A diff (added + removed) above this fraction of the new point count is recomputed in
     /// full, in `[0, 2]` (2: never for size alone).
     pub max_change_fraction: f64,
+    /// Judge by measurement against this budget, dB (the PSNR bound the measured drift must
+    /// keep above it; see the module's description), 10 to 150; `None`: fixed rules only.
+    pub min_psnr_db: Option<f64>,
 }
 
 impl Default for IncrementalConfig {
@@ -33,9 +45,24 @@ impl Default for IncrementalConfig {
         Self {
             full_every: 50,
             max_change_fraction: 0.5,
+            min_psnr_db: None,
         }
     }
 }
+
+/// Standing by, a field diffs the points again every this many updates.
+pub const PROBE_EVERY: u32 = 16;
+
+/// Recomputes forced by the diff's size in a row that put a measuring field on standby.
+const STANDBY_AFTER: u32 = 3;
+
+/// A measuring field recomputes twice as often while its drift's PSNR bound comes within
+/// this many dB of the budget, and half as often (up to `full_every`) when it is three
+/// times as far above.
+pub const DRIFT_MARGIN_DB: f64 = 10.0;
+
+/// Weight of the newest timing in the measured costs (an exponential moving average).
+const COST_WEIGHT: f64 = 0.3;
 
 impl IncrementalConfig {
     /// Checks the ranges documented on the fields.
@@ -53,6 +80,14 @@ impl IncrementalConfig {
                 value: f,
             });
         }
+        if let Some(db) = self.min_psnr_db
+            && !(10.0..=150.0).contains(&db)
+        {
+            return Err(CghError::InvalidParameter {
+                name: "min_psnr_db",
+                value: db,
+            });
+        }
         Ok(())
     }
 }
@@ -68,10 +103,13 @@ pub enum UpdateKind {
     /// The whole field recomputed (first call, new geometry, wavelength or zone, a forced or
     /// periodic recompute, or too large a diff).
     Full,
+    /// Recomputed in full without a diff: a measuring field on standby, the scene having
+    /// changed everywhere (see [`IncrementalConfig::min_psnr_db`]).
+    Standby,
 }
 
 /// What one update cost.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct UpdateStats {
     /// What was done.
     pub kind: UpdateKind,
@@ -85,6 +123,53 @@ pub struct UpdateStats {
     pub point_pixels: u64,
     /// Points computed whose zone misses the hologram.
     pub skipped_outside: usize,
+    /// A measuring field's drift at this update's periodic recompute: the PSNR bound (dB,
+    /// -20 log10 of the updated field's relative L2 error against the recomputed one; the
+    /// reconstruction's PSNR is at least this) - `None` when not measured.
+    pub drift_psnr_db: Option<f64>,
+}
+
+/// The PSNR bound of a relative L2 error, dB (capped at 300 for an exact match).
+fn psnr_bound_db(rel_l2: f64) -> f64 {
+    if rel_l2 > 0.0 {
+        (-20.0 * rel_l2.log10()).min(300.0)
+    } else {
+        300.0
+    }
+}
+
+/// What a measuring field has learnt.
+#[derive(Debug, Clone, Copy)]
+struct Measured {
+    min_psnr_db: f64,
+    /// Seconds per point of a full recompute (moving average).
+    full_s_per_point: Option<f64>,
+    /// Seconds per added or removed point of an update.
+    update_s_per_point: Option<f64>,
+    /// Recomputes in a row forced by the diff.
+    too_many_run: u32,
+    standby: bool,
+    /// Updates since standing by or since the last probe.
+    since_probe: u32,
+    /// Updates between periodic recomputes now, 1 to `full_every`.
+    interval: u32,
+}
+
+fn average(old: Option<f64>, new: f64) -> Option<f64> {
+    Some(match old {
+        Some(o) => o + COST_WEIGHT * (new - o),
+        None => new,
+    })
+}
+
+/// The relative L2 difference of `a` against `b`, in f64.
+fn rel_l2(a: &[Complex32], b: &[Complex32]) -> f64 {
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (x, y) in a.iter().zip(b) {
+        num += f64::from((x - y).norm_sqr());
+        den += f64::from(y.norm_sqr());
+    }
+    if den > 0.0 { (num / den).sqrt() } else { 0.0 }
 }
 
 /// A point's identity: the bits of x, y, z (f64) and amplitude (f32).
@@ -124,6 +209,10 @@ pub struct IncrementalField {
     added: Vec<CghPoint>,
     removed: Vec<CghPoint>,
     since_full: u32,
+    /// With a budget: the costs and drift measured so far.
+    measured: Option<Measured>,
+    /// A measuring field's fresh recompute at a periodic check (reused).
+    check: Vec<Complex32>,
 }
 
 impl IncrementalField {
@@ -140,6 +229,16 @@ impl IncrementalField {
             added: Vec::new(),
             removed: Vec::new(),
             since_full: 0,
+            measured: config.min_psnr_db.map(|min_psnr_db| Measured {
+                min_psnr_db,
+                full_s_per_point: None,
+                update_s_per_point: None,
+                too_many_run: 0,
+                standby: false,
+                since_probe: 0,
+                interval: config.full_every,
+            }),
+            check: Vec::new(),
         })
     }
 
@@ -157,6 +256,29 @@ impl IncrementalField {
     /// Incremental updates since the last full recompute.
     pub fn since_full(&self) -> u32 {
         self.since_full
+    }
+
+    /// Room for sets of up to `max_points` points, so that updates within it allocate
+    /// nothing (the diff's added and removed sets can each hold every point).
+    pub fn reserve(&mut self, max_points: usize) {
+        for keys in [&mut self.current, &mut self.next] {
+            keys.reserve(max_points.saturating_sub(keys.len()));
+        }
+        for set in [&mut self.added, &mut self.removed] {
+            set.reserve(max_points.saturating_sub(set.len()));
+        }
+    }
+
+    /// A measuring field on standby (the scene changing everywhere: computed in full, no
+    /// diff); `false` without a budget.
+    pub fn standing_by(&self) -> bool {
+        self.measured.is_some_and(|m| m.standby)
+    }
+
+    /// A measuring field's updates between periodic recomputes now (`full_every` without a
+    /// budget).
+    pub fn interval(&self) -> u32 {
+        self.measured.map_or(self.config.full_every, |m| m.interval)
     }
 
     /// Forget the field: the next update recomputes it in full (a moved viewer).
@@ -177,54 +299,162 @@ impl IncrementalField {
         zone: Zone,
     ) -> Result<UpdateStats, CghError> {
         check_field_inputs(points, geom, wavelength_m, None)?;
+        let same_basis = self.basis == Some((*geom, wavelength_m, zone));
+        if let Some(m) = &mut self.measured
+            && m.standby
+        {
+            m.since_probe += 1;
+            let probe = m.since_probe >= PROBE_EVERY;
+            self.current.clear();
+            if probe {
+                // A probe: this set's keys kept, so that the next update diffs against them;
+                // one more recompute forced by the diff puts the field back on standby.
+                m.since_probe = 0;
+                m.standby = false;
+                m.too_many_run = STANDBY_AFTER - 1;
+                self.current.extend(points.iter().map(key_of));
+                self.current.sort_unstable();
+            }
+            let mut stats = self.recompute(points, geom, wavelength_m, zone)?;
+            stats.kind = UpdateKind::Standby;
+            return Ok(stats);
+        }
         self.next.clear();
         self.next.extend(points.iter().map(key_of));
         self.next.sort_unstable();
         self.diff();
-        let mut stats = UpdateStats {
-            points: points.len(),
-            added: self.added.len(),
-            removed: self.removed.len(),
-            ..UpdateStats::default()
-        };
-        let same_basis = self.basis == Some((*geom, wavelength_m, zone));
         let changed = self.added.len() + self.removed.len();
-        let too_many =
-            changed as f64 > self.config.max_change_fraction * points.len().max(1) as f64;
-        if same_basis && changed == 0 {
-            stats.kind = UpdateKind::Unchanged;
-        } else if same_basis && !too_many && self.since_full < self.config.full_every {
-            for (set, subtract) in [(&self.added, false), (&self.removed, true)] {
-                if set.is_empty() {
-                    continue;
-                }
-                let s = self.cgh.accumulate(
-                    set,
-                    geom,
-                    wavelength_m,
-                    zone,
-                    subtract,
-                    &mut self.field,
-                )?;
-                stats.point_pixels += s.point_pixels;
-                stats.skipped_outside += s.skipped_outside;
+        let too_many = match self.measured {
+            Some(Measured {
+                full_s_per_point: Some(full),
+                update_s_per_point: Some(update),
+                ..
+            }) => changed as f64 * update >= points.len() as f64 * full,
+            _ => changed as f64 > self.config.max_change_fraction * points.len().max(1) as f64,
+        };
+        let interval = self.interval();
+        let mut stats = if same_basis && changed == 0 {
+            UpdateStats {
+                kind: UpdateKind::Unchanged,
+                points: points.len(),
+                ..UpdateStats::default()
             }
-            self.since_full += 1;
-            stats.kind = UpdateKind::Incremental;
-        } else {
-            self.field.resize(geom.pixels(), Complex32::new(0.0, 0.0));
-            // On error the old basis no longer describes the field's buffer: forget it.
-            self.basis = None;
+        } else if same_basis && !too_many && self.since_full < interval {
+            self.apply_diff(points.len(), geom, wavelength_m, zone)?
+        } else if same_basis && !too_many && self.measured.is_some() {
+            // The periodic recompute of a measuring field: the update first, then the
+            // recompute beside it, the difference being the drift.
+            self.apply_diff(points.len(), geom, wavelength_m, zone)?;
+            self.check.resize(geom.pixels(), Complex32::new(0.0, 0.0));
             let s = self
                 .cgh
-                .compute(points, geom, wavelength_m, zone, &mut self.field)?;
-            stats.point_pixels = s.point_pixels;
-            stats.skipped_outside = s.skipped_outside;
-            self.basis = Some((*geom, wavelength_m, zone));
+                .compute(points, geom, wavelength_m, zone, &mut self.check)?;
+            let db = psnr_bound_db(rel_l2(&self.field, &self.check));
+            std::mem::swap(&mut self.field, &mut self.check);
             self.since_full = 0;
-            stats.kind = UpdateKind::Full;
+            if let Some(m) = &mut self.measured {
+                m.interval = if db < m.min_psnr_db + DRIFT_MARGIN_DB {
+                    (m.interval / 2).max(1)
+                } else if db > m.min_psnr_db + 3.0 * DRIFT_MARGIN_DB {
+                    m.interval.saturating_mul(2).min(self.config.full_every)
+                } else {
+                    m.interval
+                };
+            }
+            UpdateStats {
+                kind: UpdateKind::Full,
+                points: points.len(),
+                point_pixels: s.point_pixels,
+                skipped_outside: s.skipped_outside,
+                drift_psnr_db: Some(db),
+                ..UpdateStats::default()
+            }
+        } else {
+            self.recompute(points, geom, wavelength_m, zone)?
+        };
+        if let Some(m) = &mut self.measured {
+            let forced = same_basis && too_many && stats.kind == UpdateKind::Full;
+            m.too_many_run = if forced { m.too_many_run + 1 } else { 0 };
+            if m.too_many_run >= STANDBY_AFTER {
+                m.standby = true;
+                m.since_probe = 0;
+            }
         }
+        stats.added = self.added.len();
+        stats.removed = self.removed.len();
         std::mem::swap(&mut self.current, &mut self.next);
+        Ok(stats)
+    }
+
+    /// The field of `points` computed in full (timed when measuring).
+    fn recompute(
+        &mut self,
+        points: &[CghPoint],
+        geom: &HologramGeometry,
+        wavelength_m: f64,
+        zone: Zone,
+    ) -> Result<UpdateStats, CghError> {
+        let t0 = std::time::Instant::now();
+        self.field.resize(geom.pixels(), Complex32::new(0.0, 0.0));
+        // On error the old basis no longer describes the field's buffer: forget it.
+        self.basis = None;
+        let s = self
+            .cgh
+            .compute(points, geom, wavelength_m, zone, &mut self.field)?;
+        self.basis = Some((*geom, wavelength_m, zone));
+        self.since_full = 0;
+        if self.measured.is_some() {
+            // The periodic check's buffer, made while warming up rather than at the check.
+            self.check.resize(geom.pixels(), Complex32::new(0.0, 0.0));
+        }
+        if let Some(m) = &mut self.measured
+            && !points.is_empty()
+        {
+            let per_point = t0.elapsed().as_secs_f64() / points.len() as f64;
+            m.full_s_per_point = average(m.full_s_per_point, per_point);
+        }
+        Ok(UpdateStats {
+            kind: UpdateKind::Full,
+            points: points.len(),
+            point_pixels: s.point_pixels,
+            skipped_outside: s.skipped_outside,
+            ..UpdateStats::default()
+        })
+    }
+
+    /// The added points' field added to the kept one and the removed ones' subtracted (timed
+    /// when measuring).
+    fn apply_diff(
+        &mut self,
+        points: usize,
+        geom: &HologramGeometry,
+        wavelength_m: f64,
+        zone: Zone,
+    ) -> Result<UpdateStats, CghError> {
+        let t0 = std::time::Instant::now();
+        let mut stats = UpdateStats {
+            kind: UpdateKind::Incremental,
+            points,
+            ..UpdateStats::default()
+        };
+        for (set, subtract) in [(&self.added, false), (&self.removed, true)] {
+            if set.is_empty() {
+                continue;
+            }
+            let s =
+                self.cgh
+                    .accumulate(set, geom, wavelength_m, zone, subtract, &mut self.field)?;
+            stats.point_pixels += s.point_pixels;
+            stats.skipped_outside += s.skipped_outside;
+        }
+        self.since_full += 1;
+        let changed = self.added.len() + self.removed.len();
+        if let Some(m) = &mut self.measured
+            && changed > 0
+        {
+            let per_point = t0.elapsed().as_secs_f64() / changed as f64;
+            m.update_s_per_point = average(m.update_s_per_point, per_point);
+        }
         Ok(stats)
     }
 
@@ -287,15 +517,6 @@ mod tests {
         out
     }
 
-    fn rel_l2(a: &[Complex32], b: &[Complex32]) -> f64 {
-        let (mut num, mut den) = (0.0f64, 0.0f64);
-        for (x, y) in a.iter().zip(b) {
-            num += f64::from((x - y).norm_sqr());
-            den += f64::from(y.norm_sqr());
-        }
-        (num / den).sqrt()
-    }
-
     /// A scene of `n_static` fixed points and `n_moving` that are replaced every frame.
     fn frames(n_static: usize, n_moving: usize, count: usize) -> Vec<Vec<CghPoint>> {
         let mut rng = Rng::new(7);
@@ -314,6 +535,7 @@ mod tests {
         let cfg = IncrementalConfig {
             full_every: 1000,
             max_change_fraction: 0.5,
+            min_psnr_db: None,
         };
         let mut inc = IncrementalField::new(cfg).unwrap();
         let frames = frames(300, 30, 51);
@@ -334,6 +556,7 @@ mod tests {
         let mut inc = IncrementalField::new(IncrementalConfig {
             full_every: 100,
             max_change_fraction: 1.0,
+            min_psnr_db: None,
         })
         .unwrap();
         let mut errs = Vec::new();
@@ -411,6 +634,7 @@ mod tests {
         let mut inc = IncrementalField::new(IncrementalConfig {
             full_every: 10,
             max_change_fraction: 0.3,
+            min_psnr_db: None,
         })
         .unwrap();
         inc.update(&f[0], &geom(), LAMBDA, Zone::Nyquist).unwrap();
@@ -429,7 +653,8 @@ mod tests {
         assert!(
             IncrementalField::new(IncrementalConfig {
                 full_every: 0,
-                max_change_fraction: 0.5
+                max_change_fraction: 0.5,
+                min_psnr_db: None,
             })
             .is_err()
         );
@@ -446,5 +671,101 @@ mod tests {
         assert_eq!(inc.field(), &before[..]);
         let s = inc.update(&base, &geom(), LAMBDA, Zone::Nyquist).unwrap();
         assert_eq!(s.kind, UpdateKind::Unchanged);
+    }
+
+    fn measuring(min_psnr_db: f64, full_every: u32) -> IncrementalField {
+        IncrementalField::new(IncrementalConfig {
+            full_every,
+            min_psnr_db: Some(min_psnr_db),
+            ..IncrementalConfig::default()
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn a_scene_changing_everywhere_stands_by_and_probes_without_loss() {
+        // Every point new every frame: nothing to gain from a diff.
+        let f = frames(0, 120, 2 * PROBE_EVERY as usize + 8);
+        let mut inc = measuring(40.0, 50);
+        let mut kinds = Vec::new();
+        for frame in &f {
+            let s = inc.update(frame, &geom(), LAMBDA, Zone::Nyquist).unwrap();
+            // Whatever the path, the field is the full recompute's and costs what it does.
+            let plain = full(frame);
+            assert_eq!(inc.field(), &plain[..]);
+            let mut one = IncrementalField::new(IncrementalConfig::default()).unwrap();
+            let reference = one.update(frame, &geom(), LAMBDA, Zone::Nyquist).unwrap();
+            assert_eq!(s.point_pixels, reference.point_pixels);
+            kinds.push(s.kind);
+        }
+        // The first, then three recomputes forced by the diff: on standby from then on.
+        assert!(
+            kinds[..4].iter().all(|&k| k == UpdateKind::Full),
+            "{kinds:?}"
+        );
+        assert!(inc.standing_by() || kinds.last() == Some(&UpdateKind::Full));
+        let standby = kinds.iter().filter(|&&k| k == UpdateKind::Standby).count();
+        assert!(standby >= kinds.len() - 8, "{kinds:?}");
+        // Every PROBE_EVERY-th standby update keeps its keys; the next one diffs, finds the
+        // scene still changing and stands by again.
+        let probes = kinds
+            .windows(2)
+            .filter(|w| w == &[UpdateKind::Standby, UpdateKind::Full])
+            .count();
+        assert_eq!(probes, 2, "{kinds:?}");
+    }
+
+    #[test]
+    fn a_scene_that_stills_leaves_standby_at_the_next_probe() {
+        let moving = frames(0, 100, 6);
+        let still = moving[5].clone();
+        let mut inc = measuring(40.0, 50);
+        for f in &moving {
+            inc.update(f, &geom(), LAMBDA, Zone::Nyquist).unwrap();
+        }
+        assert!(inc.standing_by());
+        let mut kinds = Vec::new();
+        for _ in 0..PROBE_EVERY + 3 {
+            kinds.push(
+                inc.update(&still, &geom(), LAMBDA, Zone::Nyquist)
+                    .unwrap()
+                    .kind,
+            );
+        }
+        assert!(!inc.standing_by(), "{kinds:?}");
+        assert_eq!(kinds.last(), Some(&UpdateKind::Unchanged), "{kinds:?}");
+        assert_eq!(inc.field(), &full(&still)[..]);
+    }
+
+    #[test]
+    fn the_drift_is_measured_at_each_periodic_recompute_and_held_within_the_budget() {
+        let f = frames(2000, 20, 41);
+        // A loose budget: the drift (f32 rounding, ~1e-6) is far above it and the interval
+        // stays as configured.
+        let mut loose = measuring(40.0, 10);
+        let mut drifts = Vec::new();
+        for frame in &f {
+            let s = loose.update(frame, &geom(), LAMBDA, Zone::Nyquist).unwrap();
+            if let Some(db) = s.drift_psnr_db {
+                // Measured against an independent recompute of the same points.
+                assert_eq!(loose.field(), &full(frame)[..]);
+                drifts.push(db);
+            }
+        }
+        assert_eq!(drifts.len(), 3, "every 10 updates after the first");
+        assert!(
+            drifts.iter().all(|&db| db > 80.0 && db < 300.0),
+            "{drifts:?}"
+        );
+        assert_eq!(loose.interval(), 10);
+        // A budget the drift cannot keep: the field recomputes ever more often, down to
+        // every update.
+        let mut strict = measuring(150.0, 8);
+        for frame in &f {
+            strict
+                .update(frame, &geom(), LAMBDA, Zone::Nyquist)
+                .unwrap();
+        }
+        assert_eq!(strict.interval(), 1);
     }
 }

@@ -48,7 +48,7 @@ mod zone;
 
 pub use auto::{
     AutoChoice, AutoEngine, DEFAULT_MIN_PSNR_DB, DEFAULT_REFRESH_S, MAX_PROBE_PX, PROBE_CROPS,
-    PROBE_PX, auto_candidates,
+    PROBE_PX, auto_candidates, measured_psnr_db,
 };
 pub use cull::{CullBuffers, OcclusionCull};
 pub use encode::{

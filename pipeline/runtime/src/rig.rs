@@ -162,6 +162,10 @@ pub struct CghCounters {
     pub fields_incremental: AtomicU64,
     /// Hologram planes computed in full.
     pub fields_full: AtomicU64,
+    /// Hologram planes computed in full by a kept field on standby (no diff).
+    pub fields_standby: AtomicU64,
+    /// The least drift PSNR bound a measuring kept field has measured, dB.
+    pub drift_psnr_db: Mutex<Option<f64>>,
     /// Points added to kept fields.
     pub points_added: AtomicU64,
     /// Points removed from kept fields.
@@ -585,6 +589,12 @@ impl Stage for CghStage {
         c.fields_incremental
             .fetch_add(u.incremental, Ordering::Relaxed);
         c.fields_full.fetch_add(u.full, Ordering::Relaxed);
+        c.fields_standby.fetch_add(u.standby, Ordering::Relaxed);
+        if let Some(db) = stats.drift_psnr_db
+            && let Ok(mut least) = c.drift_psnr_db.lock()
+        {
+            *least = Some(least.map_or(db, |l| l.min(db)));
+        }
         c.points_added.fetch_add(u.points_added, Ordering::Relaxed);
         c.points_removed
             .fetch_add(u.points_removed, Ordering::Relaxed);
@@ -674,6 +684,8 @@ pub struct PipelineReport {
     /// How the hologram planes' fields were brought up to date, all viewers
     /// ([`HologramConfig::incremental`]).
     pub field_updates: FieldUpdates,
+    /// The least drift PSNR bound measured by a kept field (`incremental = "auto"`), dB.
+    pub incremental_drift_psnr_db: Option<f64>,
     /// Viewers added while running ([`RunningPipeline::add_viewer`]).
     pub viewers_added: u64,
     /// Viewers removed while running ([`RunningPipeline::remove_viewer`]).
@@ -1023,9 +1035,11 @@ impl RunningPipeline {
                 unchanged: c.fields_unchanged.load(Ordering::Relaxed),
                 incremental: c.fields_incremental.load(Ordering::Relaxed),
                 full: c.fields_full.load(Ordering::Relaxed),
+                standby: c.fields_standby.load(Ordering::Relaxed),
                 points_added: c.points_added.load(Ordering::Relaxed),
                 points_removed: c.points_removed.load(Ordering::Relaxed),
             },
+            incremental_drift_psnr_db: c.drift_psnr_db.lock().ok().and_then(|d| *d),
             viewers_added: c.viewers_added.load(Ordering::Relaxed),
             viewers_removed: c.viewers_removed.load(Ordering::Relaxed),
             auto: self.viewers.list().iter().map(|v| v.auto).collect(),

@@ -228,6 +228,9 @@ pub struct FieldUpdates {
     pub incremental: u64,
     /// Fields recomputed in full (without `incremental`: every hologram plane).
     pub full: u64,
+    /// Fields recomputed in full without a diff, the scene changing everywhere (a measuring
+    /// kept field on standby: `incremental = "auto"`).
+    pub standby: u64,
     /// Points added to the kept fields.
     pub points_added: u64,
     /// Points removed from the kept fields.
@@ -255,6 +258,9 @@ pub struct HologramStats {
     pub updates: FieldUpdates,
     /// With `method = "auto"`: what the engine chose, with its measured error and time.
     pub auto: Option<AutoChoice>,
+    /// A measuring kept field's drift, where this hologram measured it: the least PSNR bound
+    /// over wavelengths, dB ([`holorig_cgh::UpdateStats::drift_psnr_db`]).
+    pub drift_psnr_db: Option<f64>,
 }
 
 impl HologramWorker {
@@ -283,7 +289,11 @@ impl HologramWorker {
         let waves = config.wavelengths_m.len();
         let kept = match config.incremental {
             Some(c) => (0..waves)
-                .map(|_| IncrementalField::new(c).map_err(|e| e.to_string()))
+                .map(|_| {
+                    let mut f = IncrementalField::new(c).map_err(|e| e.to_string())?;
+                    f.reserve(max_points);
+                    Ok::<_, String>(f)
+                })
                 .collect::<Result<_, _>>()?,
             None => Vec::new(),
         };
@@ -309,6 +319,11 @@ impl HologramWorker {
             amplitude_lut: AmplitudeLut::linear(),
             config,
         })
+    }
+
+    /// Per wavelength, the points (hologram frame) the last hologram was computed from.
+    pub fn points(&self) -> &[Vec<CghPoint>] {
+        &self.points
     }
 
     /// The hologram configuration.
@@ -475,11 +490,15 @@ impl HologramWorker {
             let s = kept.update(pts, &g, lambda, zone)?;
             stats.skipped_outside += s.skipped_outside;
             stats.point_pixels += s.point_pixels;
+            if let Some(db) = s.drift_psnr_db {
+                stats.drift_psnr_db = Some(stats.drift_psnr_db.map_or(db, |d: f64| d.min(db)));
+            }
             let u = &mut stats.updates;
             match s.kind {
                 UpdateKind::Unchanged => u.unchanged += 1,
                 UpdateKind::Incremental => u.incremental += 1,
                 UpdateKind::Full => u.full += 1,
+                UpdateKind::Standby => u.standby += 1,
             }
             u.points_added += s.added as u64;
             u.points_removed += s.removed as u64;

@@ -197,3 +197,53 @@ fn settings_no_engine_runs_are_refused_with_the_reason() {
     let e = HologramWorker::new(viewer(), c, 10).err().expect("refused");
     assert!(e.contains("fast kernel"), "{e}");
 }
+
+/// Phase levels that differ by more than one (around the circle of 256).
+fn levels_apart(a: &SlmFrame, b: &SlmFrame) -> usize {
+    a.planes
+        .iter()
+        .zip(&b.planes)
+        .flat_map(|(p, q)| p.iter().zip(q))
+        .filter(|&(&x, &y)| {
+            let d = u16::from(x.abs_diff(y));
+            d.min(256 - d) > 1
+        })
+        .count()
+}
+
+#[test]
+fn measuring_kept_fields_skip_a_still_scene_and_stand_by_when_it_changes_everywhere() {
+    let mut kept_config = config(EngineSettings::default());
+    kept_config.incremental = Some(holorig_cgh::IncrementalConfig {
+        min_psnr_db: Some(40.0),
+        ..holorig_cgh::IncrementalConfig::default()
+    });
+    let plain_config = config(EngineSettings::default());
+    let mut kept = HologramWorker::new(viewer(), kept_config, 1500).expect("worker");
+    let mut plain = HologramWorker::new(viewer(), plain_config, 1500).expect("worker");
+    let (mut a, mut b) = (SlmFrame::default(), SlmFrame::default());
+    let total = 3 * GEOMETRY.pixels();
+    // A still scene: computed once, then nothing; what it shows is what a recompute shows.
+    let still = ball(1500, 11);
+    for k in 0..4 {
+        let s = kept.render(&still, 0, &mut a).expect("render");
+        plain.render(&still, 0, &mut b).expect("render");
+        let expect = if k == 0 { (0, 3) } else { (3, 0) };
+        assert_eq!(
+            (s.updates.unchanged, s.updates.full),
+            expect,
+            "hologram {k}"
+        );
+        assert!(levels_apart(&a, &b) * 1000 <= total, "hologram {k}");
+    }
+    // A scene new everywhere every frame: three recomputes forced by the diff, then standby
+    // (no diff), each as accurate as a recompute.
+    for k in 0..6 {
+        let cloud = ball(1500, 100 + k);
+        let s = kept.render(&cloud, 0, &mut a).expect("render");
+        plain.render(&cloud, 0, &mut b).expect("render");
+        let standby = if k < 3 { 0 } else { 3 };
+        assert_eq!(s.updates.standby, standby, "hologram {k}: {:?}", s.updates);
+        assert!(levels_apart(&a, &b) * 1000 <= total, "hologram {k}");
+    }
+}
