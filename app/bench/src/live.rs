@@ -261,7 +261,15 @@ pub fn run(args: &Args) -> Result<()> {
     for _ in 0..runs {
         for (e, done) in args.engines.iter().zip(&mut all) {
             bar.set_message(e.clone());
-            done.push(run_one(args, &base, e)?);
+            let row = run_one(args, &base, e)?;
+            // A line per run where no bar is drawn (a pipe, a log).
+            if bar.is_hidden() {
+                println!(
+                    "{e}: {:.3} holograms/s per viewer, latency p50 {:.0} ms",
+                    row.holograms_per_s_per_viewer, row.latency_p50_ms
+                );
+            }
+            done.push(row);
             bar.inc(1);
         }
     }
