@@ -3,10 +3,10 @@
 //! points that came and went), and an unchanged scene; ms and point-pixels per frame, and the
 //! incremental field's error against a full recompute (f32) and the f64 reference.
 
-use crate::Result;
+use crate::{Result, median};
 use holorig_cgh::{
     CghPoint, Complex32, Complex64, FresnelCgh, HologramGeometry, IncrementalConfig,
-    IncrementalField, Model, UpdateKind, Zone, reference_at,
+    IncrementalField, Model, UpdateKind, Zone, reference_at, relative_l2,
 };
 use holorig_core::rng::Rng;
 use holorig_core::step::Context;
@@ -108,20 +108,6 @@ impl Scene {
 struct RunFigures {
     ms_per_frame: f64,
     point_pixels_per_frame: f64,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
-}
-
-fn rel_l2(a: &[Complex32], b: &[Complex32]) -> f64 {
-    let (mut num, mut den) = (0.0f64, 0.0f64);
-    for (x, y) in a.iter().zip(b) {
-        num += f64::from((x - y).norm_sqr());
-        den += f64::from(y.norm_sqr());
-    }
-    (num / den.max(f64::MIN_POSITIVE)).sqrt()
 }
 
 fn rel_l2_sampled(
@@ -234,7 +220,7 @@ fn errors(args: &Args, scene: &Scene) -> Result<(Vec<FrameError>, f64, f64)> {
             kind: s.kind,
             added: s.added,
             removed: s.removed,
-            rel_l2_vs_full: rel_l2(inc.field(), &field),
+            rel_l2_vs_full: relative_l2(inc.field(), &field),
         });
     }
     let mut rng = Rng::new(11);

@@ -83,6 +83,12 @@ pub(crate) use ensure;
 
 pub(crate) use holorig_rig::report::progress_bar;
 
+/// The median of `v`, its upper middle for an even count (NaN when empty).
+pub(crate) fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
 /// Write a benchmark's text outputs (file name, contents) into `dir` and say where.
 pub fn write_outputs(dir: &std::path::Path, files: &[(&str, String)]) -> Result<()> {
     for (name, text) in files {

@@ -187,11 +187,7 @@ fn shown_psnr(
 
 /// The median of each figure over an engine's runs (the last run's `shown` and device).
 fn median_row(mut runs: Vec<Row>) -> Row {
-    let median = |runs: &[Row], f: fn(&Row) -> f64| {
-        let mut v: Vec<f64> = runs.iter().map(f).collect();
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
+    let median = |runs: &[Row], f: fn(&Row) -> f64| crate::median(runs.iter().map(f).collect());
     let hps = median(&runs, |r| r.holograms_per_s_per_viewer);
     let p50 = median(&runs, |r| r.latency_p50_ms);
     let p99 = median(&runs, |r| r.latency_p99_ms);
@@ -362,15 +358,12 @@ pub fn run(args: &Args) -> Result<()> {
         "viewers": base.viewers.len(),
         "engines": engines,
     });
-    std::fs::write(args.out.join("run.md"), &md)?;
-    std::fs::write(args.out.join("run.csv"), csv)?;
-    std::fs::write(
-        args.out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
-    )?;
-    println!(
-        "wrote run.md, run.csv, summary.json to {}",
-        args.out.display()
-    );
-    Ok(())
+    crate::write_outputs(
+        &args.out,
+        &[
+            ("run.md", md),
+            ("run.csv", csv),
+            ("summary.json", serde_json::to_string_pretty(&summary)?),
+        ],
+    )
 }

@@ -2,8 +2,8 @@
 
 use crate::{HologramError, Job, nm, step};
 use holorig_cgh::{
-    CghEngine, CghPoint, CghStats, Complex32, Complex64, EngineSettings, HologramGeometry, Method,
-    Model, Wave, cpu_engine, reference_field,
+    CghEngine, CghPoint, CghStats, Complex32, EngineSettings, HologramGeometry, Method, Model,
+    Wave, cpu_engine, reference_field,
 };
 use std::time::Instant;
 
@@ -109,7 +109,7 @@ fn reference(
     Ok(Computed {
         stats,
         seconds,
-        fast_check: Some((rel_l2(fast, field), fast_s)),
+        fast_check: Some((holorig_cgh::relative_l2(fast, field), fast_s)),
     })
 }
 
@@ -147,38 +147,4 @@ fn reference_in_strips(
         progress.set_message(format!("{} nm reference, rows {v0}/{h}", nm(wavelength_m)));
     }
     Ok(())
-}
-
-/// Relative L2 distance of `a` from `b`, 0 when `b` is all zero and `a` too.
-pub(crate) fn rel_l2(a: &[Complex32], b: &[Complex32]) -> f64 {
-    let (mut num, mut den) = (0.0f64, 0.0f64);
-    for (a, b) in a.iter().zip(b) {
-        let (a, b) = (
-            Complex64::new(f64::from(a.re), f64::from(a.im)),
-            Complex64::new(f64::from(b.re), f64::from(b.im)),
-        );
-        num += (a - b).norm_sqr();
-        den += b.norm_sqr();
-    }
-    if den > 0.0 {
-        (num / den).sqrt()
-    } else if num > 0.0 {
-        f64::INFINITY
-    } else {
-        0.0
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn relative_distance() {
-        let z = Complex32::new(0.0, 0.0);
-        let one = Complex32::new(1.0, 0.0);
-        assert_eq!(rel_l2(&[z], &[z]), 0.0);
-        assert_eq!(rel_l2(&[one], &[z]), f64::INFINITY);
-        assert!((rel_l2(&[Complex32::new(1.1, 0.0)], &[one]) - 0.1).abs() < 1e-6);
-    }
 }

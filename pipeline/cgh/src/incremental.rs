@@ -162,16 +162,6 @@ fn average(old: Option<f64>, new: f64) -> Option<f64> {
     })
 }
 
-/// The relative L2 difference of `a` against `b`, in f64.
-fn rel_l2(a: &[Complex32], b: &[Complex32]) -> f64 {
-    let (mut num, mut den) = (0.0f64, 0.0f64);
-    for (x, y) in a.iter().zip(b) {
-        num += f64::from((x - y).norm_sqr());
-        den += f64::from(y.norm_sqr());
-    }
-    if den > 0.0 { (num / den).sqrt() } else { 0.0 }
-}
-
 /// A point's identity: the bits of x, y, z (f64) and amplitude (f32).
 type Key = [u64; 4];
 
@@ -344,12 +334,12 @@ impl IncrementalField {
         } else if same_basis && !too_many && self.measured.is_some() {
             // The periodic recompute of a measuring field: the update first, then the
             // recompute beside it, the difference being the drift.
-            self.apply_diff(points.len(), geom, wavelength_m, zone)?;
+            let update = self.apply_diff(points.len(), geom, wavelength_m, zone)?;
             self.check.resize(geom.pixels(), Complex32::new(0.0, 0.0));
             let s = self
                 .cgh
                 .compute(points, geom, wavelength_m, zone, &mut self.check)?;
-            let db = psnr_bound_db(rel_l2(&self.field, &self.check));
+            let db = psnr_bound_db(crate::relative_l2(&self.field, &self.check));
             std::mem::swap(&mut self.field, &mut self.check);
             self.since_full = 0;
             if let Some(m) = &mut self.measured {
@@ -364,7 +354,8 @@ impl IncrementalField {
             UpdateStats {
                 kind: UpdateKind::Full,
                 points: points.len(),
-                point_pixels: s.point_pixels,
+                // Both were computed: the work counts both.
+                point_pixels: update.point_pixels + s.point_pixels,
                 skipped_outside: s.skipped_outside,
                 drift_psnr_db: Some(db),
                 ..UpdateStats::default()
@@ -545,7 +536,7 @@ mod tests {
         }
         assert_eq!(kinds[0], UpdateKind::Full);
         assert!(kinds[1..].iter().all(|&k| k == UpdateKind::Incremental));
-        let err = rel_l2(inc.field(), &full(&frames[50]));
+        let err = crate::relative_l2(inc.field(), &full(&frames[50]));
         assert!(err <= 1e-5, "relative L2 after 50 updates {err}");
         assert!(err > 0.0, "incremental arithmetic differs from a recompute");
     }
@@ -562,7 +553,7 @@ mod tests {
         let mut errs = Vec::new();
         for f in &frames {
             let s = inc.update(f, &geom(), LAMBDA, Zone::Nyquist).unwrap();
-            errs.push((s.kind, rel_l2(inc.field(), &full(f))));
+            errs.push((s.kind, crate::relative_l2(inc.field(), &full(f))));
         }
         // Updates 1..=100 incremental, 101 full, 102..=200 incremental again.
         assert_eq!(errs[101].0, UpdateKind::Full);

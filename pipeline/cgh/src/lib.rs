@@ -65,7 +65,7 @@ pub use gemm_cgh::{ALayout, GemmCgh, matmul};
 pub use incremental::{IncrementalConfig, IncrementalField, UpdateKind, UpdateStats};
 pub use layers::{LayerCgh, LayerParams, MAX_LAYERS};
 pub use method::{Cull, Encoding, Method, UnknownName};
-pub use quality::psnr_db;
+pub use quality::{psnr_db, relative_l2};
 pub use recon::Reconstructor;
 pub use reference::{ReferenceCgh, reference_at, reference_field};
 pub use rustfft::num_complex::{Complex32, Complex64};
