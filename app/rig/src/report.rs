@@ -179,8 +179,8 @@ fn fields_summary(r: &PipelineReport) -> String {
         return String::new();
     }
     let mut line = format!(
-        "{} unchanged, {} updated by {} points added and {} removed, {} recomputed, {} recomputed on standby (the scene changing everywhere)",
-        u.unchanged, u.incremental, u.points_added, u.points_removed, u.full, u.standby
+        "{} unchanged, {} updated incrementally, {} recomputed, {} recomputed on standby (the scene changing everywhere); the diffs held {} points added and {} removed",
+        u.unchanged, u.incremental, u.full, u.standby, u.points_added, u.points_removed
     );
     if let Some(db) = r.incremental_drift_psnr_db {
         let _ = write!(line, "; least drift measured {db:.0} dB");
