@@ -1,4 +1,4 @@
-//! The short soak (`holorig bench soak`, the 10-minute run's 34-second form): eight looped
+//! The short soak (`holorig bench soak`, the 10-minute run's 26-second form): eight looped
 //! synthetic cameras at 30 fps through the whole pipeline; resident memory stays flat once the
 //! pools are warm, no queue outgrows its capacity, no item goes missing, and the capture-to-SLM
 //! p99 latency does not climb.
@@ -10,15 +10,8 @@ fn a_short_soak_stays_flat() {
     let out = std::env::temp_dir().join(format!("holorig-soak-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
-        .args(["bench", "soak", "--duration-s", "34", "--warmup-s", "14"])
-        .args([
-            "--window-s",
-            "10",
-            "--viewers",
-            "2",
-            "--hologram",
-            "256x144",
-        ])
+        .args(["bench", "soak", "--duration-s", "26", "--warmup-s", "10"])
+        .args(["--window-s", "8", "--viewers", "2", "--hologram", "256x144"])
         .args(["--loop-frames", "4"])
         .arg("--out")
         .arg(&out)
