@@ -131,11 +131,16 @@ fn start(args: &RunArgs, rig: &Rig) -> Result<(RunningPipeline, Option<Preview>,
         tracing::info!("{line}");
         println!("holorig run: {line}");
     }
-    let mut outs = holorig_rig::slm_outputs(rig)?;
+    let preview_dir = args.preview.as_ref().or(rig.preview.dir.as_ref());
+    let (mut outs, on_gpu) = holorig_rig::slm_sinks(rig, &prepared, preview_dir.is_some())?;
+    for line in on_gpu {
+        tracing::info!("{line}");
+        println!("holorig run: {line}");
+    }
     for line in holorig_rig::inject_faults(rig, &mut prepared.sources, &mut outs)? {
         tracing::warn!("fault armed: {line}");
     }
-    let mut preview = match args.preview.as_ref().or(rig.preview.dir.as_ref()) {
+    let mut preview = match preview_dir {
         Some(dir) => Some(Preview::new(dir)?),
         None => None,
     };

@@ -67,16 +67,9 @@ fn parse_engine(name: &str) -> Result<(Method, bool)> {
 
 /// Holograms, display latency counts and drops so far.
 fn sample(r: &PipelineReport) -> (u64, HistogramSnapshot, u64) {
-    let latency = r
-        .stages
-        .iter()
-        .filter(|s| s.name.starts_with("display-"))
-        .fold(HistogramSnapshot::default(), |acc, s| {
-            acc.merged(&s.latency)
-        });
     (
         r.holograms,
-        latency,
+        r.shown_latency(),
         r.stages.iter().map(|s| s.dropped).sum(),
     )
 }
@@ -94,7 +87,7 @@ fn run_one(args: &Args, base: &Rig, name: &str) -> Result<Row> {
     }
     let mut prepared = holorig_rig::prepare(&rig)?;
     let device = prepared.config.engines.device();
-    let outputs = holorig_rig::slm_outputs(&rig)?;
+    let (outputs, _) = holorig_rig::slm_sinks(&rig, &prepared, false)?;
     let viewers = prepared.config.viewers.len().max(1);
     let sources = std::mem::take(&mut prepared.sources);
     let pipeline =

@@ -85,13 +85,7 @@ impl Sample {
                 .map(|s| unaccounted(s).abs())
                 .max()
                 .unwrap_or(0),
-            latency: r
-                .stages
-                .iter()
-                .filter(|s| s.name.starts_with("display-"))
-                .fold(HistogramSnapshot::default(), |acc, s| {
-                    acc.merged(&s.latency)
-                }),
+            latency: r.shown_latency(),
         }
     }
 }

@@ -107,6 +107,8 @@ pub struct Prepared {
     pub config: PipelineConfig,
     /// What was set up, one line each, for the user.
     pub summary: Vec<String>,
+    /// The GPU the holograms are computed on (`[cgh] gpu = true`), where SLM windows open too.
+    pub gpu: Option<Gpu>,
     /// The USB watcher and its dispatcher (devices), kept alive while the sources run.
     pub hotplug: Option<(
         holorig_usb::HotplugWatcher,
@@ -335,6 +337,7 @@ fn prepare_sources(rig: &Rig) -> Result<Prepared> {
             extrinsics,
             config,
             summary,
+            gpu: None,
             hotplug: None,
         });
     }
@@ -373,6 +376,7 @@ fn prepare_sources(rig: &Rig) -> Result<Prepared> {
         extrinsics: opened.extrinsics,
         config,
         summary,
+        gpu: None,
         hotplug: opened.hotplug,
     })
 }
@@ -389,6 +393,7 @@ pub fn prepare(rig: &Rig) -> Result<Prepared> {
             None => Gpu::from_env(),
         }
         .map_err(|e| at(rig, "cgh.gpu", e.to_string()))?;
+        p.gpu = Some(gpu.clone());
         Arc::new(GpuEngines::new(gpu))
     } else {
         Arc::new(CpuEngines)

@@ -5,8 +5,8 @@ use crate::Result;
 use crate::assemble::{at, viewer_name};
 use holorig_config::Rig;
 use holorig_config::rig::{FaultKind, FaultSpec, GarbageKind};
-use holorig_core::slm::SlmOutput;
 use holorig_core::source::RgbdSource;
+use holorig_pipeline::ViewerSink;
 use holorig_sim::faults::{Fault, FaultyOutput, FaultySource, Garbage, OutputFault, Trigger};
 use std::time::Duration;
 
@@ -16,7 +16,7 @@ use std::time::Duration;
 pub fn inject_faults(
     rig: &Rig,
     sources: &mut Vec<Box<dyn RgbdSource>>,
-    outputs: &mut Vec<Box<dyn SlmOutput>>,
+    outputs: &mut Vec<ViewerSink>,
 ) -> Result<Vec<String>> {
     let mut cameras: Vec<Vec<(Trigger, Fault)>> = vec![Vec::new(); sources.len()];
     let mut slms: Vec<Vec<(u64, OutputFault)>> = vec![Vec::new(); outputs.len()];
@@ -106,14 +106,16 @@ pub fn inject_faults(
             }
         })
         .collect();
+    // A drilled SLM is fed host frames ([`crate::slm_sinks`]), so every schedule finds its
+    // output here.
     *outputs = std::mem::take(outputs)
         .into_iter()
         .zip(slms)
-        .map(|(o, schedule)| -> Box<dyn SlmOutput> {
+        .map(|(o, schedule)| {
             if schedule.is_empty() {
                 o
             } else {
-                Box::new(FaultyOutput::new(o, schedule))
+                o.map_host(|o| Box::new(FaultyOutput::new(o, schedule)))
             }
         })
         .collect();

@@ -17,7 +17,7 @@ pub use assemble::{
     pipeline_config, prepare, sim_grouping, sim_rig, viewer_name,
 };
 pub use faults::inject_faults;
-pub use outputs::{gamma_lut, slm_geometry, slm_outputs};
+pub use outputs::{gamma_lut, slm_geometry, slm_outputs, slm_sinks};
 
 /// Why a rig could not be assembled.
 #[derive(Debug, thiserror::Error)]

@@ -1,11 +1,15 @@
 //! The SLM outputs `[[slms]]` describes: null, PNG, raw file or a window on the SLM's monitor,
 //! each through its LUTs, with the SLM driver's serial control when it has one.
 
-use crate::assemble::{at, viewer_name};
+use crate::assemble::{Prepared, at, viewer_name};
 use crate::{Context, Result};
+use holorig_cgh::{DeviceDisplay, Encoding, Method};
+use holorig_cgh_gpu::Gpu;
 use holorig_config::Rig;
 use holorig_config::rig::{OutputKind, SlmSpec};
 use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
+use holorig_display_gpu::GpuHologramDisplay;
+use holorig_pipeline::ViewerSink;
 use holorig_slm::raw::RawSink;
 use holorig_slm::serial::{ControlSwitch, LineControl, LineSettings, SlmControl};
 use holorig_slm::window::{ColourSequential, MonitorSelector, WindowConfig, WindowOutput};
@@ -47,13 +51,73 @@ pub fn slm_geometry(rig: &Rig) -> SlmGeometry {
     }
 }
 
-/// The SLM outputs of `[[slms]]`: one per viewer in viewer order, then the idle slots'.
+/// The SLM outputs of `[[slms]]`: one per viewer in viewer order, then the idle slots', all
+/// fed with host frames (windows on the GPU `HOLORIG_GPU_ADAPTER` names, or the best one).
 pub fn slm_outputs(rig: &Rig) -> Result<Vec<Box<dyn SlmOutput>>> {
     rig.slms
         .iter()
         .enumerate()
-        .map(|(i, s)| slm_output(rig, i, s))
+        .map(|(i, s)| slm_output(rig, i, s, None))
         .collect()
+}
+
+/// The viewers' sinks of `[[slms]]`, in slot order, with one line per slot fed on the GPU for
+/// the user. Where `[cgh]` computes on the GPU (`prepared.gpu`) with the fast method, phase
+/// encoding and no kept fields, a window SLM gets its levels straight into its texture on that
+/// GPU, with no round trip through host memory ([`holorig_display_gpu::GpuHologramDisplay`]),
+/// unless `host_frames` (a preview keeps the frames) or a fault drill targets it; every other
+/// output is fed host frames as [`slm_outputs`] makes them, its windows opened on that GPU too.
+pub fn slm_sinks(
+    rig: &Rig,
+    prepared: &Prepared,
+    host_frames: bool,
+) -> Result<(Vec<ViewerSink>, Vec<String>)> {
+    let mut lines = Vec::new();
+    let mut sinks = Vec::with_capacity(rig.slms.len());
+    for (i, s) in rig.slms.iter().enumerate() {
+        let gpu = prepared.gpu.as_ref();
+        let on_gpu = gpu.filter(|_| {
+            s.output == OutputKind::Window && !host_frames && device_path(rig, prepared, i).is_ok()
+        });
+        let Some(gpu) = on_gpu else {
+            sinks.push(ViewerSink::Host(slm_output(rig, i, s, gpu)?));
+            continue;
+        };
+        let geometry = slm_geometry(rig);
+        let h = &prepared.config.hologram;
+        let window = window(rig, i, s, viewer_name(rig, i), geometry.clone(), Some(gpu))?;
+        let display =
+            GpuHologramDisplay::open(gpu, vec![window], geometry, h.luts.clone(), h.engine.zone)
+                .map_err(|e| at(rig, &format!("slms[{i}].output"), e.to_string()))?;
+        lines.push(format!(
+            "{}: computed, encoded and shown on {}",
+            viewer_name(rig, i),
+            display.describe()
+        ));
+        sinks.push(ViewerSink::Device(Box::new(display)));
+    }
+    Ok((sinks, lines))
+}
+
+/// Why slot `i`'s window cannot be fed on the GPU (`Ok`: it can, where the GPU computes).
+fn device_path(rig: &Rig, prepared: &Prepared, i: usize) -> std::result::Result<(), &'static str> {
+    let h = &prepared.config.hologram;
+    if prepared.gpu.is_none() {
+        return Err("the CGH runs on the CPU");
+    }
+    if h.engine.method != Method::Fast {
+        return Err("only the fast method computes and encodes on the GPU");
+    }
+    if h.encoding != Encoding::Phase {
+        return Err("only phase encoding runs on the GPU");
+    }
+    if h.incremental.is_some() {
+        return Err("kept fields are updated on the CPU");
+    }
+    if rig.faults.iter().any(|f| f.slm == Some(i)) {
+        return Err("a fault drill wraps the output's host frames");
+    }
+    Ok(())
 }
 
 /// The LUTs of `slms[i]`, one per wavelength (empty: the identity).
@@ -95,44 +159,18 @@ fn nanometres(wavelength_m: f64) -> u32 {
     (wavelength_m * 1e9).round() as u32
 }
 
-fn slm_output(rig: &Rig, i: usize, s: &SlmSpec) -> Result<Box<dyn SlmOutput>> {
+fn slm_output(rig: &Rig, i: usize, s: &SlmSpec, gpu: Option<&Gpu>) -> Result<Box<dyn SlmOutput>> {
     let key = |k: &str| format!("slms[{i}].{k}");
     let name = viewer_name(rig, i);
     let geometry = slm_geometry(rig);
+    if s.output == OutputKind::Window {
+        return Ok(Box::new(window(rig, i, s, name, geometry, gpu)?));
+    }
     // Bit depth, wavelengths, LUTs and the window's colour sequence are validated with the
     // rig file (holorig_config::rig), so the checker refuses what this would.
     let luts = luts(rig, i, s)?;
-    let mut control = match &s.serial {
-        None => None,
-        Some(p) => {
-            let settings = LineSettings {
-                baud: p.baud,
-                ..LineSettings::default()
-            };
-            let mut c = LineControl::open(&p.port.display().to_string(), settings)
-                .map_err(|e| at(rig, &key("serial.port"), e.to_string()))?;
-            match c.status() {
-                Ok(st) => tracing::info!("{name}: SLM controller {}: {st:?}", p.port.display()),
-                Err(e) => return Err(at(rig, &key("serial.port"), e.to_string())),
-            }
-            Some(c)
-        }
-    };
-    // Without colour sequence, a controller is told the one wavelength it is lit with.
-    if !s.colour_sequential
-        && let Some(c) = &mut control
-    {
-        if let [w] = geometry.wavelengths_m[..] {
-            c.set_wavelength_nm(nanometres(w))
-                .map_err(|e| at(rig, &key("serial.port"), e.to_string()))?;
-            tracing::info!("{name}: SLM controller set to {} nm", nanometres(w));
-        } else {
-            tracing::warn!(
-                "{name}: {} wavelengths shown at once: the SLM controller's wavelength is left as it is",
-                geometry.wavelengths_m.len()
-            );
-        }
-    }
+    // A file output's controller is set up (told its wavelength) like a window's.
+    serial_control(rig, i, s, &name, &geometry)?;
     let out: Box<dyn SlmOutput> = match s.output {
         OutputKind::Null => Box::new(NullOutput::new(geometry)),
         OutputKind::Png => {
@@ -155,9 +193,7 @@ fn slm_output(rig: &Rig, i: usize, s: &SlmSpec) -> Result<Box<dyn SlmOutput>> {
                     .map_err(|e| at(rig, &key("path"), e.to_string()))?,
             )
         }
-        OutputKind::Window => {
-            return window(rig, i, s, name, geometry, luts, control);
-        }
+        OutputKind::Window => unreachable!("windows returned above"),
     };
     Ok(if luts.is_empty() {
         out
@@ -170,16 +206,62 @@ fn slm_output(rig: &Rig, i: usize, s: &SlmSpec) -> Result<Box<dyn SlmOutput>> {
     })
 }
 
+/// Slot `i`'s SLM controller (`[slms.serial]`), checked and, without colour sequence, told the
+/// one wavelength it is lit with.
+fn serial_control(
+    rig: &Rig,
+    i: usize,
+    s: &SlmSpec,
+    name: &str,
+    geometry: &SlmGeometry,
+) -> Result<Option<LineControl>> {
+    let key = |k: &str| format!("slms[{i}].{k}");
+    let mut control = match &s.serial {
+        None => None,
+        Some(p) => {
+            let settings = LineSettings {
+                baud: p.baud,
+                ..LineSettings::default()
+            };
+            let mut c = LineControl::open(&p.port.display().to_string(), settings)
+                .map_err(|e| at(rig, &key("serial.port"), e.to_string()))?;
+            match c.status() {
+                Ok(st) => tracing::info!("{name}: SLM controller {}: {st:?}", p.port.display()),
+                Err(e) => return Err(at(rig, &key("serial.port"), e.to_string())),
+            }
+            Some(c)
+        }
+    };
+    if !s.colour_sequential
+        && let Some(c) = &mut control
+    {
+        if let [w] = geometry.wavelengths_m[..] {
+            c.set_wavelength_nm(nanometres(w))
+                .map_err(|e| at(rig, &key("serial.port"), e.to_string()))?;
+            tracing::info!("{name}: SLM controller set to {} nm", nanometres(w));
+        } else {
+            tracing::warn!(
+                "{name}: {} wavelengths shown at once: the SLM controller's wavelength is left as it is",
+                geometry.wavelengths_m.len()
+            );
+        }
+    }
+    Ok(control)
+}
+
+/// Slot `i`'s window (its LUTs applied on the GPU, its controller switching the lasers when
+/// colour-sequential), opened on `gpu` or on the one `HOLORIG_GPU_ADAPTER` names.
 fn window(
     rig: &Rig,
     i: usize,
     s: &SlmSpec,
     name: String,
     geometry: SlmGeometry,
-    luts: Vec<[u8; 256]>,
-    control: Option<LineControl>,
-) -> Result<Box<dyn SlmOutput>> {
+    gpu: Option<&Gpu>,
+) -> Result<WindowOutput> {
     let key = |k: &str| format!("slms[{i}].{k}");
+    let luts = luts(rig, i, s)?;
+    let control = serial_control(rig, i, s, &name, &geometry)?;
     let colour_sequential = match (s.colour_sequential, control) {
         (true, Some(control)) => Some(ColourSequential {
             laser_switch: Box::new(ControlSwitch {
@@ -208,9 +290,13 @@ fn window(
     } else {
         key("output")
     };
-    let w = WindowOutput::open(config, geometry).map_err(|e| at(rig, &key, e.to_string()))?;
+    let w = match gpu {
+        Some(gpu) => WindowOutput::open_on(gpu.clone(), config, geometry),
+        None => WindowOutput::open(config, geometry),
+    }
+    .map_err(|e| at(rig, &key, e.to_string()))?;
     tracing::info!("slms[{i}]: window on {}", w.monitor());
-    Ok(Box::new(w))
+    Ok(w)
 }
 
 #[cfg(test)]

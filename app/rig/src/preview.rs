@@ -19,7 +19,7 @@ use holorig_core::image_io::{tone_map, write_gray8, write_rgb8};
 use holorig_core::ply::{PlyFormat, write_ply_file};
 use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
 use holorig_pipeline::viewer::channel_of;
-use holorig_pipeline::{CaptureSnapshot, RunningPipeline, ViewerSlotInfo};
+use holorig_pipeline::{CaptureSnapshot, RunningPipeline, ViewerSink, ViewerSlotInfo};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
@@ -81,14 +81,15 @@ impl Preview {
     }
 
     /// Wrap each SLM output (in slot order) so that its latest frame is kept for the preview.
-    /// The wrapper sits outside any LUT: it keeps the pipeline's own phase levels.
-    pub fn wrap(&mut self, outputs: Vec<Box<dyn SlmOutput>>) -> Vec<Box<dyn SlmOutput>> {
+    /// The wrapper sits outside any LUT: it keeps the pipeline's own phase levels. A sink fed
+    /// on the GPU has no host frame to keep ([`crate::slm_sinks`] makes none with a preview).
+    pub fn wrap(&mut self, outputs: Vec<ViewerSink>) -> Vec<ViewerSink> {
         outputs
             .into_iter()
-            .map(|inner| {
+            .map(|sink| {
                 let latest: Latest = Arc::default();
                 self.latest.push(Arc::clone(&latest));
-                Box::new(Keep { inner, latest }) as Box<dyn SlmOutput>
+                sink.map_host(|inner| Box::new(Keep { inner, latest }))
             })
             .collect()
     }

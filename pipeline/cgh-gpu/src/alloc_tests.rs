@@ -94,7 +94,14 @@ fn compute_allocates_nothing_of_ours_in_the_steady_state() {
             let mut stats = GpuStats::default();
             let ours = allocations(|| {
                 cgh.host
-                    .stage(views, &g, &RGB, zone, u64::MAX, &mut stats)
+                    .stage(
+                        (views.len(), RGB.len()),
+                        |v, c| (views[v], RGB[c]),
+                        &g,
+                        zone,
+                        u64::MAX,
+                        &mut stats,
+                    )
                     .expect("stage");
             });
             assert_eq!(

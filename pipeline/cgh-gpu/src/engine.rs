@@ -79,8 +79,8 @@ impl CghEngine for OnGpu {
     ) -> Result<CghStats, CghError> {
         let s = self.settings;
         let (cgh, wrp) = (&mut self.cgh, &mut self.wrp);
-        per_wave(geometry, waves, fields, |w, field| match s.method {
-            Method::Wrp => {
+        if s.method == Method::Wrp {
+            return per_wave(geometry, waves, fields, |w, field| {
                 let params = WrpParams {
                     wrp_distance_m: s.wrp_distance_m,
                     zone: s.zone,
@@ -88,15 +88,22 @@ impl CghEngine for OnGpu {
                 };
                 wrp.compute(cgh, w.points, geometry, w.wavelength_m, &params, field)
                     .map_err(cgh_error)
-            }
-            _ => {
-                let g = cgh
-                    .compute(&[w.points], geometry, &[w.wavelength_m], s.zone)
-                    .map_err(cgh_error)?;
-                // Into the caller's buffer (kept at its size: no allocation once warm).
-                cgh.read_field(0, field).map_err(cgh_error)?;
-                Ok(g.cgh)
-            }
-        })
+            });
+        }
+        if fields.len() != waves.len() {
+            return Err(CghError::BufferSize {
+                expected: waves.len(),
+                actual: fields.len(),
+            });
+        }
+        // Every wavelength in one dispatch, each read into the caller's buffer (kept at its
+        // size: no allocation once warm).
+        let g = cgh
+            .compute_waves(&[waves], geometry, s.zone)
+            .map_err(cgh_error)?;
+        for (b, field) in fields.iter_mut().enumerate() {
+            cgh.read_field(b, field).map_err(cgh_error)?;
+        }
+        Ok(g.cgh)
     }
 }

@@ -35,8 +35,8 @@ pub use engine::GpuEngines;
 use std::time::Instant;
 
 use holorig_cgh::{
-    CghError, CghPoint, CghStats, Complex32, HologramGeometry, PhaseLut, WrpCgh, WrpParams, Zone,
-    check_inputs, fresnel_zone_box,
+    CghError, CghPoint, CghStats, Complex32, HologramGeometry, PhaseLut, Wave, WrpCgh, WrpParams,
+    Zone, check_inputs, fresnel_zone_box,
 };
 
 pub use holorig_gpu::{ADAPTER_ENV, Gpu};
@@ -414,11 +414,11 @@ struct HostTables {
 impl HostTables {
     /// Reduces every entry's points (f64) into records and bins them into tile lists, refusing
     /// lists of more than `allowed` bytes ([`GpuError::TooLarge`]) before they are made.
-    fn stage(
+    fn stage<'p>(
         &mut self,
-        views: &[&[CghPoint]],
+        (views, colours): (usize, usize),
+        entry: impl Fn(usize, usize) -> (&'p [CghPoint], f64),
         geom: &HologramGeometry,
-        wavelengths_m: &[f64],
         zone: Zone,
         allowed: u64,
         stats: &mut GpuStats,
@@ -428,8 +428,9 @@ impl HostTables {
         self.records.clear();
         self.table.clear();
         self.lists.clear();
-        for (view, pts) in views.iter().enumerate() {
-            for &lambda in wavelengths_m {
+        for view in 0..views {
+            for colour in 0..colours {
+                let (pts, lambda) = entry(view, colour);
                 let first = self.records.len() / RECORD_BYTES;
                 self.partial.clear();
                 self.boxes.clear();
@@ -588,7 +589,59 @@ impl GpuCgh {
         wavelengths_m: &[f64],
         zone: Zone,
     ) -> Result<GpuStats, GpuError> {
-        for (what, n) in [("views", views.len()), ("wavelengths", wavelengths_m.len())] {
+        self.compute_entries(
+            (views.len(), wavelengths_m.len()),
+            |v, c| (views[v], wavelengths_m[c]),
+            geom,
+            zone,
+        )
+    }
+
+    /// Like [`GpuCgh::compute`], with each view's own points per wavelength: `views[k][c]` is
+    /// view k's points lit by wavelength c (their amplitudes that colour's), in one dispatch.
+    /// Every view has the wavelengths of view 0 in the same order (one LUT each for
+    /// [`GpuCgh::encode_phase`]). Entry `b = k * views[0].len() + c`.
+    ///
+    /// Errors: those of [`GpuCgh::compute`]; a view whose wavelengths differ from view 0's
+    /// ([`GpuError::Mismatch`]).
+    pub fn compute_waves(
+        &mut self,
+        views: &[&[Wave<'_>]],
+        geom: &HologramGeometry,
+        zone: Zone,
+    ) -> Result<GpuStats, GpuError> {
+        let colours = views.first().map_or(0, |v| v.len());
+        for v in views {
+            let same = v.len() == colours
+                && v.iter()
+                    .zip(views[0].iter())
+                    .all(|(a, b)| a.wavelength_m.to_bits() == b.wavelength_m.to_bits());
+            if !same {
+                return Err(GpuError::Mismatch {
+                    what: "wavelengths of a view (those of view 0, in order)",
+                    expected: colours,
+                    actual: v.len(),
+                });
+            }
+        }
+        self.compute_entries(
+            (views.len(), colours),
+            |v, c| (views[v][c].points, views[v][c].wavelength_m),
+            geom,
+            zone,
+        )
+    }
+
+    /// The batch of `views x colours` entries, entry (view, colour)'s points and wavelength
+    /// given by `entry`.
+    fn compute_entries<'p>(
+        &mut self,
+        (views, colours): (usize, usize),
+        entry: impl Fn(usize, usize) -> (&'p [CghPoint], f64),
+        geom: &HologramGeometry,
+        zone: Zone,
+    ) -> Result<GpuStats, GpuError> {
+        for (what, n) in [("views", views), ("wavelengths", colours)] {
             if n == 0 {
                 return Err(GpuError::Mismatch {
                     what,
@@ -597,14 +650,17 @@ impl GpuCgh {
                 });
             }
         }
-        for &l in wavelengths_m {
-            check_inputs(&[], geom, l)?;
+        for c in 0..colours {
+            check_inputs(&[], geom, entry(0, c).1)?;
         }
-        for (view, pts) in views.iter().enumerate() {
-            check_inputs(pts, geom, wavelengths_m[0])
-                .map_err(|source| GpuError::Input { view, source })?;
+        for view in 0..views {
+            for c in 0..colours {
+                let (pts, lambda) = entry(view, c);
+                check_inputs(pts, geom, lambda)
+                    .map_err(|source| GpuError::Input { view, source })?;
+            }
         }
-        let nb = views.len() * wavelengths_m.len();
+        let nb = views * colours;
         let field_bytes = nb as u64 * geom.pixels() as u64 * 8;
         let limits = self.device.limits();
         let allowed = limits
@@ -622,7 +678,7 @@ impl GpuCgh {
             ..GpuStats::default()
         };
         self.host
-            .stage(views, geom, wavelengths_m, zone, allowed, &mut stats)?;
+            .stage((views, colours), entry, geom, zone, allowed, &mut stats)?;
         let h = &mut self.host;
         let points_bytes = h.records.len() as u64;
         let lists_bytes = h.lists.len() as u64 * 4;
@@ -683,7 +739,7 @@ impl GpuCgh {
         self.layout = Some(Layout {
             geom: *geom,
             batches: nb,
-            colours: wavelengths_m.len(),
+            colours,
         });
         self.encoded = false;
         Ok(stats)

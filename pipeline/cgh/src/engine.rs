@@ -129,6 +129,27 @@ pub trait CghEngine: Send {
     }
 }
 
+/// A viewer's hologram computed, phase-encoded and shown on one device: a GPU whose window is
+/// the viewer's SLM. Neither the field nor the levels come back to host memory, so the SLM's
+/// frame exists only there (file outputs and the preview need a [`CghEngine`] instead).
+pub trait DeviceDisplay: Send {
+    /// What it computes (the method it runs, its zone).
+    fn settings(&self) -> EngineSettings;
+
+    /// Computes the field of each wave, encodes it with that wavelength's LUT and shows the
+    /// planes on the SLM (in turn when colour-sequential); returns the points given, those
+    /// skipped (zone off the hologram) and the point-pixel pairs evaluated, summed over waves.
+    /// The waves are the SLM's wavelengths, in its order.
+    fn show(
+        &mut self,
+        geometry: &HologramGeometry,
+        waves: &[Wave<'_>],
+    ) -> Result<CghStats, CghError>;
+
+    /// Where it computes and shows, for the user ("GPU NAME, window NAME").
+    fn describe(&self) -> String;
+}
+
 /// Adds `s` to `total`.
 fn add(total: &mut CghStats, s: CghStats) {
     total.points += s.points;

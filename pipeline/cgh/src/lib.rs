@@ -57,7 +57,7 @@ pub use encode::{
     field_from_phase_levels,
 };
 pub use engine::{
-    CghEngine, CpuEngines, EngineFactory, EngineSettings, Wave, cpu_engine, per_wave,
+    CghEngine, CpuEngines, DeviceDisplay, EngineFactory, EngineSettings, Wave, cpu_engine, per_wave,
 };
 pub use fresnel::FresnelCgh;
 #[cfg(feature = "gemm")]

@@ -10,7 +10,10 @@
 
 #![warn(missing_docs)]
 
-use holorig_cgh::{CghPoint, HologramGeometry, PhaseLut, Zone};
+use holorig_cgh::{
+    CghError, CghPoint, CghStats, DeviceDisplay, EngineSettings, HologramGeometry, Method,
+    PhaseLut, Wave, Zone,
+};
 use holorig_cgh_gpu::{GpuCgh, GpuError, GpuStats};
 use holorig_core::slm::SlmGeometry;
 use holorig_gpu::Gpu;
@@ -45,6 +48,8 @@ pub struct GpuHologramDisplay<D: TextureDisplay> {
     wavelengths_m: Vec<f64>,
     luts: Vec<PhaseLut>,
     zone: Zone,
+    /// The adapter's name, for the user.
+    adapter: String,
 }
 
 impl<D: TextureDisplay> std::fmt::Debug for GpuHologramDisplay<D> {
@@ -116,27 +121,66 @@ impl<D: TextureDisplay> GpuHologramDisplay<D> {
             wavelengths_m,
             luts,
             zone,
+            adapter: gpu.adapter_name.clone(),
         })
     }
 
     /// Computes and shows one frame: `views[k]` is viewer k's points (metres, in its hologram
-    /// frame), shown on window k, every wavelength's plane (in turn when colour-sequential).
-    /// Returns the CGH's statistics. The levels of the frame stay readable through
-    /// [`Self::cgh`] (`read_levels(k * wavelengths + c, ..)`) until the next frame.
+    /// frame), lit by every wavelength with the same amplitudes, shown on window k, every
+    /// wavelength's plane (in turn when colour-sequential). Returns the CGH's statistics. The
+    /// levels of the frame stay readable through [`Self::cgh`] (`read_levels(k * wavelengths +
+    /// c, ..)`) until the next frame.
     ///
     /// Errors: not one point slice per window ([`DisplayError::Config`]); the CGH's errors
     /// (a bad point, named by view and index); a window that cannot present.
     pub fn show(&mut self, views: &[&[CghPoint]]) -> Result<GpuStats, DisplayError> {
-        if views.len() != self.windows.len() {
-            return Err(DisplayError::Config(format!(
-                "{} point sets for {} windows (one per viewer)",
-                views.len(),
-                self.windows.len()
-            )));
-        }
+        self.check_views(views.len())?;
         let stats = self
             .cgh
             .compute(views, &self.geom, &self.wavelengths_m, self.zone)?;
+        self.present_all()?;
+        Ok(stats)
+    }
+
+    /// Like [`Self::show`], with each viewer's own points per wavelength (a colour's
+    /// amplitudes): `views[k][c]` is viewer k's wave at wavelength c, the display's
+    /// wavelengths in its order.
+    ///
+    /// Errors: those of [`Self::show`]; waves of other wavelengths than the display's
+    /// ([`DisplayError::Config`]).
+    pub fn show_waves(&mut self, views: &[&[Wave<'_>]]) -> Result<GpuStats, DisplayError> {
+        self.check_views(views.len())?;
+        for (k, waves) in views.iter().enumerate() {
+            let ours = waves.len() == self.wavelengths_m.len()
+                && waves
+                    .iter()
+                    .zip(&self.wavelengths_m)
+                    .all(|(w, &l)| w.wavelength_m.to_bits() == l.to_bits());
+            if !ours {
+                return Err(DisplayError::Config(format!(
+                    "viewer {k}: waves at {:?} m, the display shows {:?} m",
+                    waves.iter().map(|w| w.wavelength_m).collect::<Vec<_>>(),
+                    self.wavelengths_m
+                )));
+            }
+        }
+        let stats = self.cgh.compute_waves(views, &self.geom, self.zone)?;
+        self.present_all()?;
+        Ok(stats)
+    }
+
+    fn check_views(&self, n: usize) -> Result<(), DisplayError> {
+        if n == self.windows.len() {
+            return Ok(());
+        }
+        Err(DisplayError::Config(format!(
+            "{n} point sets for {} windows (one per viewer)",
+            self.windows.len()
+        )))
+    }
+
+    /// The computed fields encoded and copied into each window's planes, then shown.
+    fn present_all(&mut self) -> Result<(), DisplayError> {
         self.cgh.encode_phase(&self.luts)?;
         let colours = self.wavelengths_m.len();
         for (index, window) in self.windows.iter_mut().enumerate() {
@@ -153,7 +197,7 @@ impl<D: TextureDisplay> GpuHologramDisplay<D> {
                     source: Box::new(source),
                 })?;
         }
-        Ok(stats)
+        Ok(())
     }
 
     /// The GPU CGH (its last frame's field and levels, for checks and file sinks).
@@ -164,5 +208,44 @@ impl<D: TextureDisplay> GpuHologramDisplay<D> {
     /// The windows, in viewer order.
     pub fn windows(&self) -> &[D] {
         &self.windows
+    }
+}
+
+/// One viewer's SLM window as the pipeline's [`DeviceDisplay`]: a display of one window,
+/// computing the fast method on the window's GPU.
+impl<D: TextureDisplay + Send> DeviceDisplay for GpuHologramDisplay<D> {
+    fn settings(&self) -> EngineSettings {
+        EngineSettings {
+            method: Method::Fast,
+            zone: self.zone,
+            ..EngineSettings::default()
+        }
+    }
+
+    /// Shows on the one window and waits for the GPU, so that a viewer has at most one
+    /// hologram in flight and its stage's busy time is the hologram's.
+    fn show(
+        &mut self,
+        geometry: &HologramGeometry,
+        waves: &[Wave<'_>],
+    ) -> Result<CghStats, CghError> {
+        let device = |e: DisplayError| match e {
+            DisplayError::Cgh(holorig_cgh_gpu::GpuError::Input { source, .. })
+            | DisplayError::Cgh(holorig_cgh_gpu::GpuError::Cgh(source)) => source,
+            e => CghError::Device(e.to_string()),
+        };
+        if *geometry != self.geom {
+            return Err(CghError::Device(format!(
+                "GPU hologram display: a {}x{} hologram for a {}x{} window",
+                geometry.width, geometry.height, self.geom.width, self.geom.height
+            )));
+        }
+        let stats = self.show_waves(&[waves]).map_err(device)?;
+        self.cgh.wait().map_err(|e| device(e.into()))?;
+        Ok(stats.cgh)
+    }
+
+    fn describe(&self) -> String {
+        format!("GPU {}, its window's texture", self.adapter)
     }
 }

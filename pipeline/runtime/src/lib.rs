@@ -25,5 +25,5 @@ pub mod viewer;
 
 pub use rig::{
     CaptureSnapshot, PipelineConfig, PipelineError, PipelineReport, RunningPipeline, ViewerError,
-    ViewerSlotInfo, ViewerSlots,
+    ViewerSink, ViewerSlotInfo, ViewerSlots,
 };

@@ -8,7 +8,7 @@ use crate::group::{CaptureMsg, CaptureSet, GroupStats, Grouper, GroupingConfig};
 use crate::link::Link;
 use crate::runtime::{Runtime, Stage, StageError, StageReport, Timed};
 use crate::viewer::{FieldUpdates, HologramConfig, HologramWorker, ViewerConfig};
-use holorig_cgh::{AutoChoice, EngineFactory};
+use holorig_cgh::{AutoChoice, DeviceDisplay, EngineFactory};
 use holorig_core::capture::{Capture, ColorImage, DepthImage};
 use holorig_core::cloud::PointCloud;
 use holorig_core::pool::{Pool, Pooled, SharedPool};
@@ -529,14 +529,51 @@ pub struct ViewerSlotInfo {
     pub auto: Option<AutoChoice>,
 }
 
+/// Where a viewer slot's holograms go.
+pub enum ViewerSink {
+    /// Encoded into host frames that a display stage hands to the SLM output.
+    Host(Box<dyn SlmOutput>),
+    /// Computed, encoded and shown on a device (a GPU whose window is the SLM): no frame
+    /// comes back, and the slot has no display stage.
+    Device(Box<dyn DeviceDisplay>),
+}
+
+impl From<Box<dyn SlmOutput>> for ViewerSink {
+    fn from(output: Box<dyn SlmOutput>) -> Self {
+        Self::Host(output)
+    }
+}
+
+impl ViewerSink {
+    /// A host output replaced by `f(output)` (a wrapper); a device sink as it is.
+    pub fn map_host(self, f: impl FnOnce(Box<dyn SlmOutput>) -> Box<dyn SlmOutput>) -> Self {
+        match self {
+            Self::Host(o) => Self::Host(f(o)),
+            d => d,
+        }
+    }
+}
+
+impl std::fmt::Debug for ViewerSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Host(o) => write!(f, "Host({:?})", o.geometry()),
+            Self::Device(d) => write!(f, "Device({})", d.describe()),
+        }
+    }
+}
+
+/// A CGH stage's link to its display stage.
+type FrameLink = Arc<Link<Pooled<FrameMsg>>>;
+
 struct CghStage {
     worker: HologramWorker,
     slot: Arc<ViewerSlot>,
     /// The slot's generation the worker's state belongs to.
     generation: u64,
     index: usize,
-    frames: Pool<FrameMsg>,
-    out: Arc<Link<Pooled<FrameMsg>>>,
+    /// The frames and the display stage's link (`None`: shown on the worker's device).
+    to_display: Option<(Pool<FrameMsg>, FrameLink)>,
     counters: Arc<CghCounters>,
 }
 
@@ -559,17 +596,24 @@ impl Stage for CghStage {
         if position != self.worker.viewer().position_m {
             self.worker.set_position(position);
         }
-        let mut msg = self.frames.get();
-        msg.origin = fused.origin;
-        let stats = self
-            .worker
-            .render(&fused, self.index, &mut msg.frame)
-            .map_err(|e| {
-                StageError(format!(
-                    "viewer {}: capture set {}: {e}",
-                    self.index, fused.sequence
-                ))
-            })?;
+        let located = |e| {
+            StageError(format!(
+                "viewer {}: capture set {}: {e}",
+                self.index, fused.sequence
+            ))
+        };
+        let (stats, msg) = match &self.to_display {
+            Some((frames, _)) => {
+                let mut msg = frames.get();
+                msg.origin = fused.origin;
+                let stats = self
+                    .worker
+                    .render(&fused, self.index, &mut msg.frame)
+                    .map_err(located)?;
+                (stats, Some(msg))
+            }
+            None => (self.worker.show(&fused).map_err(located)?, None),
+        };
         let c = &self.counters;
         c.holograms.fetch_add(1, Ordering::Relaxed);
         c.point_pixels
@@ -606,7 +650,9 @@ impl Stage for CghStage {
         {
             *a = Some(choice);
         }
-        self.out.push(msg);
+        if let (Some(msg), Some((_, out))) = (msg, &self.to_display) {
+            out.push(msg);
+        }
         Ok(())
     }
 
@@ -617,7 +663,9 @@ impl Stage for CghStage {
     }
 
     fn stop(&mut self) {
-        self.out.close();
+        if let Some((_, out)) = &self.to_display {
+            out.close();
+        }
     }
 }
 
@@ -695,6 +743,24 @@ pub struct PipelineReport {
     pub auto: Vec<Option<AutoChoice>>,
 }
 
+impl PipelineReport {
+    /// The capture-to-SLM latency of every viewer: each slot's display stage's, or its CGH
+    /// stage's where that shows the hologram on its device ([`ViewerSink::Device`]: no display
+    /// stage).
+    pub fn shown_latency(&self) -> crate::metrics::HistogramSnapshot {
+        let has = |name: &str| self.stages.iter().any(|s| s.name == name);
+        self.stages
+            .iter()
+            .filter(|s| {
+                s.name.starts_with("display-")
+                    || s.name
+                        .strip_prefix("cgh-")
+                        .is_some_and(|k| !has(&format!("display-{k}")))
+            })
+            .fold(Default::default(), |acc, s| acc.merged(&s.latency))
+    }
+}
+
 /// How long stopping waits for the threads by default.
 pub const DEFAULT_STOP_DEADLINE: Duration = Duration::from_secs(3);
 
@@ -717,13 +783,16 @@ pub struct RunningPipeline {
 
 impl RunningPipeline {
     /// Start the chain: one source thread per device, then group, fuse, and per viewer a CGH
-    /// and a display stage. `extrinsics[k]` maps camera k's depth frame to the world.
-    pub fn start(
+    /// and a display stage (none where the slot's sink is a [`ViewerSink::Device`]: the CGH
+    /// stage shows the hologram there). `extrinsics[k]` maps camera k's depth frame to the
+    /// world; `outputs[k]` is slot k's SLM output or sink.
+    pub fn start<O: Into<ViewerSink>>(
         sources: Vec<Box<dyn RgbdSource>>,
         extrinsics: &[RigidTransform],
-        outputs: Vec<Box<dyn SlmOutput>>,
+        outputs: Vec<O>,
         config: &PipelineConfig,
     ) -> Result<Self, PipelineError> {
+        let outputs: Vec<ViewerSink> = outputs.into_iter().map(Into::into).collect();
         let n = sources.len();
         if n == 0 {
             return Err(PipelineError::Config("no camera".into()));
@@ -757,6 +826,9 @@ impl RunningPipeline {
         let h = &config.hologram;
         h.validate().map_err(PipelineError::Config)?;
         for (i, out) in outputs.iter().enumerate() {
+            let ViewerSink::Host(out) = out else {
+                continue;
+            };
             let g = out.geometry();
             if g.width != h.geometry.width
                 || g.height != h.geometry.height
@@ -913,50 +985,63 @@ impl RunningPipeline {
         } else {
             config.cgh_helper_threads
         };
-        let mut display_links = Vec::new();
-        for (k, link) in viewer_links.into_iter().enumerate() {
+        let mut displays = Vec::new();
+        for (k, (link, sink)) in viewer_links.into_iter().zip(outputs).enumerate() {
             // An idle slot's viewer looks with world up +z (the rig files' convention) once one
             // is added there.
             let viewer = config.viewers.get(k).cloned().unwrap_or(ViewerConfig {
                 position_m: glam::DVec3::ZERO,
                 up: glam::DVec3::Z,
             });
-            let (g, planes) = (
-                config.hologram.geometry,
-                config.hologram.wavelengths_m.len(),
-            );
-            let frame_pool = Pool::new(depth_q + 4, depth_q + 4, move || FrameMsg {
-                frame: SlmFrame {
-                    width: g.width,
-                    height: g.height,
-                    planes: vec![vec![0; g.pixels()]; planes],
-                    ..Default::default()
-                },
-                origin: None,
-            });
-            frames.push(frame_pool.clone());
-            let out = Link::<Pooled<FrameMsg>>::new(format!("display-{k}"), depth_q);
-            display_links.push(Arc::clone(&out));
+            let (worker, to_display) = match sink {
+                ViewerSink::Host(output) => {
+                    let (g, planes) = (
+                        config.hologram.geometry,
+                        config.hologram.wavelengths_m.len(),
+                    );
+                    let frame_pool = Pool::new(depth_q + 4, depth_q + 4, move || FrameMsg {
+                        frame: SlmFrame {
+                            width: g.width,
+                            height: g.height,
+                            planes: vec![vec![0; g.pixels()]; planes],
+                            ..Default::default()
+                        },
+                        origin: None,
+                    });
+                    frames.push(frame_pool.clone());
+                    let out = Link::<Pooled<FrameMsg>>::new(format!("display-{k}"), depth_q);
+                    displays.push((k, output, Arc::clone(&out)));
+                    let worker = config
+                        .engines
+                        .engine(&config.hologram.engine)
+                        .map_err(|e| {
+                            format!(
+                                "CGH {} on {}: {e}",
+                                config.hologram.engine,
+                                config.engines.device()
+                            )
+                        })
+                        .and_then(|engine| {
+                            HologramWorker::with_engine(
+                                viewer,
+                                config.hologram.clone(),
+                                budget,
+                                engine,
+                            )
+                        });
+                    (worker, Some((frame_pool, out)))
+                }
+                ViewerSink::Device(display) => (
+                    HologramWorker::on_device(viewer, config.hologram.clone(), budget, display),
+                    None,
+                ),
+            };
             let stage = CghStage {
-                worker: config
-                    .engines
-                    .engine(&config.hologram.engine)
-                    .map_err(|e| {
-                        format!(
-                            "CGH {} on {}: {e}",
-                            config.hologram.engine,
-                            config.engines.device()
-                        )
-                    })
-                    .and_then(|engine| {
-                        HologramWorker::with_engine(viewer, config.hologram.clone(), budget, engine)
-                    })
-                    .map_err(|e| PipelineError::Config(format!("viewer {k}: {e}")))?,
+                worker: worker.map_err(|e| PipelineError::Config(format!("viewer {k}: {e}")))?,
                 slot: Arc::clone(&slots[k]),
                 generation: slots[k].generation.load(Ordering::Acquire),
                 index: k,
-                frames: frame_pool,
-                out,
+                to_display,
                 counters: Arc::clone(&cgh),
             };
             let pool = rayon::ThreadPoolBuilder::new()
@@ -968,7 +1053,7 @@ impl RunningPipeline {
                 pool.install(body)
             })?;
         }
-        for (k, (output, link)) in outputs.into_iter().zip(display_links).enumerate() {
+        for (k, output, link) in displays {
             runtime.spawn_stage(&format!("display-{k}"), link, DisplayStage { output })?;
         }
 

@@ -5,10 +5,10 @@
 use crate::fuse::FusedCloud;
 use glam::DVec3;
 use holorig_cgh::{
-    AmplitudeLut, AutoChoice, CghEngine, CghError, CghPoint, Complex32, CullBuffers, Encoding,
-    EngineSettings, HologramGeometry, IncrementalConfig, IncrementalField, Method, OcclusionCull,
-    PhaseLut, ReferenceWave, UpdateKind, Wave, cpu_engine, encode_amplitude, encode_double_phase,
-    encode_phase_only,
+    AmplitudeLut, AutoChoice, CghEngine, CghError, CghPoint, Complex32, CullBuffers, DeviceDisplay,
+    Encoding, EngineSettings, HologramGeometry, IncrementalConfig, IncrementalField, Method,
+    OcclusionCull, PhaseLut, ReferenceWave, UpdateKind, Wave, cpu_engine, encode_amplitude,
+    encode_double_phase, encode_phase_only,
 };
 use holorig_core::cloud::PointCloud;
 use holorig_core::color::srgb_to_linear;
@@ -198,7 +198,7 @@ pub fn map_to_viewer(
 pub struct HologramWorker {
     viewer: ViewerConfig,
     config: HologramConfig,
-    engine: Box<dyn CghEngine>,
+    compute: Compute,
     /// Per wavelength, the points that light it.
     points: Vec<Vec<CghPoint>>,
     /// Per wavelength, the field.
@@ -208,6 +208,14 @@ pub struct HologramWorker {
     kept: Vec<IncrementalField>,
     cull: CullScratch,
     amplitude_lut: AmplitudeLut,
+}
+
+/// Where a worker's fields are computed.
+enum Compute {
+    /// By an engine into host buffers, then encoded into the SLM frame.
+    Host(Box<dyn CghEngine>),
+    /// Computed, encoded and shown on a device: nothing comes back.
+    Device(Box<dyn DeviceDisplay>),
 }
 
 /// The occlusion cull's working buffers.
@@ -284,9 +292,56 @@ impl HologramWorker {
         max_points: usize,
         engine: Box<dyn CghEngine>,
     ) -> Result<Self, String> {
+        Self::build(viewer, config, max_points, Compute::Host(engine))
+    }
+
+    /// A worker whose holograms are computed, encoded and shown by `display` (the viewer's SLM
+    /// on the display's device): [`HologramWorker::show`], not `render`. Refused besides what
+    /// [`HologramConfig::validate`] refuses: another encoding than phase, kept fields, a method
+    /// or zone other than the display's.
+    pub fn on_device(
+        viewer: ViewerConfig,
+        config: HologramConfig,
+        max_points: usize,
+        display: Box<dyn DeviceDisplay>,
+    ) -> Result<Self, String> {
+        let d = display.settings();
+        let e = &config.engine;
+        if (e.method, e.zone) != (d.method, d.zone) {
+            return Err(format!(
+                "CGH {e}: the display on its device computes {d} ({})",
+                display.describe()
+            ));
+        }
+        if config.encoding != Encoding::Phase {
+            return Err(format!(
+                "{} encoding: a display on its device encodes phase only",
+                config.encoding
+            ));
+        }
+        if config.incremental.is_some() {
+            return Err(
+                "incremental hologram: kept fields live in host memory, and a display on \
+                 its device keeps none"
+                    .into(),
+            );
+        }
+        Self::build(viewer, config, max_points, Compute::Device(display))
+    }
+
+    fn build(
+        viewer: ViewerConfig,
+        config: HologramConfig,
+        max_points: usize,
+        compute: Compute,
+    ) -> Result<Self, String> {
         config.validate()?;
-        let n = config.geometry.pixels();
         let waves = config.wavelengths_m.len();
+        // Host fields only where the host computes them.
+        let n = match compute {
+            Compute::Host(_) => config.geometry.pixels(),
+            Compute::Device(_) => 0,
+        };
         let kept = match config.incremental {
             Some(c) => (0..waves)
                 .map(|_| {
@@ -304,7 +359,7 @@ impl HologramWorker {
         };
         Ok(Self {
             viewer,
-            engine,
+            compute,
             points: (0..waves).map(|_| Vec::with_capacity(max_points)).collect(),
             fields: (0..waves)
                 .map(|_| vec![Complex32::new(0.0, 0.0); n])
@@ -347,15 +402,25 @@ impl HologramWorker {
         self.kept.iter_mut().for_each(IncrementalField::invalidate);
     }
 
+    /// Whether the holograms are shown on a device ([`HologramWorker::on_device`]).
+    pub fn shows_on_device(&self) -> bool {
+        matches!(self.compute, Compute::Device(_))
+    }
+
     /// Compute the hologram of `fused` for this viewer into `frame` (one plane per wavelength).
+    /// A worker [`HologramWorker::on_device`] has no frame to fill: an error.
     pub fn render(
         &mut self,
         fused: &FusedCloud,
         viewer_index: usize,
         frame: &mut SlmFrame,
     ) -> Result<HologramStats, CghError> {
-        map_to_viewer(&fused.cloud, &self.viewer, &self.config, &mut self.mapped);
-        let culled_occlusion = self.occlusion_cull()?;
+        if let Compute::Device(d) = &self.compute {
+            return Err(CghError::Device(format!(
+                "the hologram is shown on {}: no host frame to render",
+                d.describe()
+            )));
+        }
         let g = self.config.geometry;
         frame.width = g.width;
         frame.height = g.height;
@@ -364,30 +429,7 @@ impl HologramWorker {
         frame
             .planes
             .resize_with(self.config.wavelengths_m.len(), Vec::new);
-        let mut stats = HologramStats {
-            points_in: self.mapped.points_in,
-            culled_backface: self.mapped.culled_backface,
-            culled_occlusion,
-            scale: self.mapped.scale,
-            ..Default::default()
-        };
-        for (w, &lambda) in self.config.wavelengths_m.iter().enumerate() {
-            let ch = channel_of(lambda);
-            let points = &mut self.points[w];
-            points.clear();
-            for (p, a) in self.mapped.positions.iter().zip(&self.mapped.amplitudes) {
-                if a[ch] > 0.0 {
-                    points.push(CghPoint {
-                        x_m: p.x,
-                        y_m: p.y,
-                        z_m: p.z,
-                        amplitude: a[ch],
-                    });
-                } else {
-                    stats.skipped_dark += 1;
-                }
-            }
-        }
+        let mut stats = self.points_of(fused)?;
         if self.kept.is_empty() {
             self.compute_fields(&mut stats)?;
         } else {
@@ -412,6 +454,50 @@ impl HologramWorker {
                     &self.amplitude_lut,
                     plane,
                 )?,
+            }
+        }
+        Ok(stats)
+    }
+
+    /// Compute the hologram of `fused` for this viewer and show it on the worker's device
+    /// ([`HologramWorker::on_device`]); a host worker has nowhere to show it: an error.
+    pub fn show(&mut self, fused: &FusedCloud) -> Result<HologramStats, CghError> {
+        if !self.shows_on_device() {
+            return Err(CghError::Device(
+                "the hologram is computed on the host: render it into a frame".into(),
+            ));
+        }
+        let mut stats = self.points_of(fused)?;
+        self.compute_fields(&mut stats)?;
+        Ok(stats)
+    }
+
+    /// The viewer's points per wavelength (`self.points`): mapped, culled, split by colour.
+    fn points_of(&mut self, fused: &FusedCloud) -> Result<HologramStats, CghError> {
+        map_to_viewer(&fused.cloud, &self.viewer, &self.config, &mut self.mapped);
+        let culled_occlusion = self.occlusion_cull()?;
+        let mut stats = HologramStats {
+            points_in: self.mapped.points_in,
+            culled_backface: self.mapped.culled_backface,
+            culled_occlusion,
+            scale: self.mapped.scale,
+            ..Default::default()
+        };
+        for (w, &lambda) in self.config.wavelengths_m.iter().enumerate() {
+            let ch = channel_of(lambda);
+            let points = &mut self.points[w];
+            points.clear();
+            for (p, a) in self.mapped.positions.iter().zip(&self.mapped.amplitudes) {
+                if a[ch] > 0.0 {
+                    points.push(CghPoint {
+                        x_m: p.x,
+                        y_m: p.y,
+                        z_m: p.z,
+                        amplitude: a[ch],
+                    });
+                } else {
+                    stats.skipped_dark += 1;
+                }
             }
         }
         Ok(stats)
@@ -466,13 +552,18 @@ impl HologramWorker {
                 points: pts,
             };
         }
-        let s = self
-            .engine
-            .compute(&self.config.geometry, &waves[..n], &mut self.fields[..n])?;
+        let g = &self.config.geometry;
+        let s = match &mut self.compute {
+            Compute::Host(engine) => {
+                let s = engine.compute(g, &waves[..n], &mut self.fields[..n])?;
+                stats.auto = engine.choice();
+                s
+            }
+            Compute::Device(display) => display.show(g, &waves[..n])?,
+        };
         stats.skipped_outside += s.skipped_outside;
         stats.point_pixels += s.point_pixels;
         stats.updates.full += n as u64;
-        stats.auto = self.engine.choice();
         Ok(())
     }
 

@@ -204,7 +204,7 @@ fn an_unplugged_camera_is_missing_from_the_sets_then_reacquired_by_its_hotplug_e
     let pipeline = RunningPipeline::start(
         sources,
         &rig.extrinsics(),
-        vec![Box::new(Null(slm))],
+        vec![Box::new(Null(slm)) as Box<dyn SlmOutput>],
         &config,
     )
     .expect("start");
