@@ -824,11 +824,8 @@ mod tests {
         let fields = settle(&LARGE, &mut e, &pts);
         let c = e.choice().expect("a choice");
         assert!(c.within_budget && c.psnr_db >= 35.0, "{c:?}");
-        // An approximation is fast enough to win here: the probe's estimate is what is tested.
-        assert!(
-            matches!(c.settings.method, Method::Wrp | Method::Layers),
-            "{c:?}"
-        );
+        // Which method wins is the machine's timing (an approximation on some CPUs, the tiled
+        // GEMM on others): not asserted. What is tested is the probe's estimate of the error.
         assert!(c.seconds > 0.0 && c.rounds == 1, "{c:?}");
         assert_eq!(e.settings().method, Method::Auto);
         // Measured on a probe, checked here on the whole hologram against the f64 sum.
