@@ -96,17 +96,27 @@ fn the_cgh_benchmark_writes_its_table_summary_and_plot() {
     let summary = summary_with(
         &out,
         &[
-            "fast_point_pixels_per_s",
+            "fast_evaluated_point_pixels_per_s",
             "gemm_point_pixels_per_s",
+            "fma_peak_flops",
+            "fast_fraction_of_fma_peak",
+            "fast_fraction_of_gemm",
             "fast_rel_l2_error",
+            "fresnel_nyquist_model_rel_l2_vs_exact",
         ],
     );
-    assert!(
-        summary["fast_rel_l2_error"]
-            .as_f64()
-            .is_some_and(|e| e < 1e-4),
-        "{summary}"
-    );
+    let num = |k: &str| summary[k].as_f64().unwrap_or(f64::NAN);
+    // Against the benchmark's own f64 Fresnel-Nyquist sum: f32 rounding only, for the fast
+    // kernel and for the library's f64 reference (its field rounded to f32) alike.
+    assert!(num("fast_rel_l2_error") < 1e-4, "{summary}");
+    assert!(num("reference_rel_l2_error") < 1e-6, "{summary}");
+    // Work done never beats the machine's ceilings.
+    assert!(num("fast_fraction_of_fma_peak") < 1.0, "{summary}");
+    // Nothing nominal or extrapolated in the summary.
+    let text = summary.to_string();
+    assert!(!text.contains("nominal"), "{text}");
+    assert!(csv.contains("extrapolated,timed_points"), "{csv}");
+    assert!(stdout.contains("rel L2 vs exact"), "{stdout}");
     assert_png(&out.join("cgh_time_vs_error.png"));
     assert!(stdout.contains("| method |"), "the table is printed");
     let _ = std::fs::remove_dir_all(&out);
@@ -147,7 +157,7 @@ fn the_cgh_benchmark_with_gpu_adds_gpu_rows_and_the_adapter() {
     let summary = summary_with(
         &out,
         &[
-            "gpu_point_pixels_per_s",
+            "gpu_evaluated_point_pixels_per_s",
             "gpu_rel_l2_error",
             "gpu_f32_flops_measured",
             "gpu_fraction_of_f32",

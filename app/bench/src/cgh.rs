@@ -1,17 +1,23 @@
 //! `holorig bench cgh`: every CGH method (and every skip) on the standard workloads, timed
-//! against its error in the same run, with this machine's complex GEMM rate for scale.
+//! against its error in the same run. Rates count the point-pixel pairs a method evaluated
+//! (the nominal N x W x H figure is labelled as such); a skip's time includes the skip; errors
+//! are measured against the benchmark's own f64 yardstick ([`crate::exact`]), written apart
+//! from the library; the machine's ceilings (its f32 FMA peak and its complex GEMM) are
+//! measured in the same run and every rate is given as a fraction of both. Figures timed on a
+//! random subset and scaled up are marked as extrapolated and never reach the summary.
 
 use crate::Result;
-use crate::plot::{Curve, plot_time_vs_error};
+use crate::cgh_plot::{PlotPoint, plot_panels};
+use crate::exact::{self, Physics};
 use crate::workload;
 use holorig_cgh::{
     ALayout, CghPoint, Complex32, Complex64, FresnelCgh, GemmCgh, HologramGeometry, LayerCgh,
     LayerParams, Model, OcclusionCull, Reconstructor, WrpCgh, WrpParams, Zone, matmul,
-    reference_at, reference_field,
 };
 use holorig_cgh_gpu::{Gpu, GpuCgh, GpuWrp, measure_f32_flops};
 use holorig_core::rng::Rng;
 use holorig_core::step::Context;
+use holorig_pipeline::viewer::{HologramConfig, ViewerPoints, map_to_viewer};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -138,28 +144,65 @@ struct Row {
     points: usize,
     kept: usize,
     geom: HologramGeometry,
+    /// The method's time plus the skip's, seconds (for an extrapolated row, scaled up from
+    /// `timed_points`).
     time_s: f64,
+    /// The skip's own time (selecting the points), seconds; part of `time_s`.
+    skip_s: f64,
     runs: usize,
-    extrapolated: bool,
-    evaluated: u64,
-    rel_l2: f64,
+    /// Points of the random subset that was timed (= `kept` unless extrapolated).
+    timed_points: usize,
+    /// Point-pixel pairs evaluated (`None`: the method evaluates none; layers propagate by FFT).
+    evaluated: Option<u64>,
+    /// Relative L2 error against the independent Fresnel-Nyquist f64 sum (the model the methods
+    /// implement) over every point of the case (of the subset timed, when extrapolated).
+    rel_model: f64,
+    /// Relative L2 error against the exact spherical wave over the full hologram.
+    rel_exact: f64,
     psnr_db: Option<f64>,
 }
 
 impl Row {
+    fn extrapolated(&self) -> bool {
+        self.timed_points < self.kept
+    }
+
+    /// N x W x H per second: a nominal figure, not work done.
     fn nominal(&self) -> f64 {
         self.points as f64 * self.geom.pixels() as f64 / self.time_s
     }
 
-    fn evaluated_rate(&self) -> f64 {
-        self.evaluated as f64 / self.time_s
+    fn evaluated_rate(&self) -> Option<f64> {
+        self.evaluated.map(|e| e as f64 / self.time_s)
+    }
+
+    fn case(&self) -> String {
+        case_name(self.points, &self.geom)
     }
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() { 0.0 } else { v[v.len() / 2] }
+/// The error of a model and zone against the exact wave, per case (not timed: a yardstick).
+struct ModelRow {
+    points: usize,
+    geom: HologramGeometry,
+    physics: Physics,
+    rel_exact: f64,
 }
+
+fn case_name(points: usize, g: &HologramGeometry) -> String {
+    format!(
+        "{points} points, {}x{} @ {:.2} um",
+        g.width,
+        g.height,
+        g.pitch_m * 1e6
+    )
+}
+
+/// Pixels an extrapolated row's error is judged on (its subset's own f64 sums).
+const SUBSET_PIXELS: usize = 1024;
+
+/// One complex multiply-add: 8 real flops (4 FMAs), the cost model of a point-pixel pair.
+const FLOPS_PER_PAIR: f64 = 8.0;
 
 /// Runs `method`, its field into `out`; the point-pixels evaluated and, for the GPU methods, the
 /// seconds the GPU took (dispatch to completion, without the read-back of the field).
@@ -170,14 +213,15 @@ fn run_method(
     lambda: f64,
     out: &mut Vec<Complex32>,
     gpu: &mut Option<GpuBench>,
-) -> Result<(u64, Option<f64>)> {
+) -> Result<(Option<u64>, Option<f64>)> {
     out.resize(g.pixels(), Complex32::new(0.0, 0.0));
     if let (Method::GpuFast | Method::GpuBatch | Method::GpuWrp(_), Some(gb)) = (method, &mut *gpu)
     {
-        return run_gpu(method, pts, g, lambda, out, gb);
+        let (e, t) = run_gpu(method, pts, g, lambda, out, gb)?;
+        return Ok((Some(e), t));
     }
     Ok((
-        match method {
+        Some(match method {
             Method::Fast => {
                 FresnelCgh::new()
                     .compute(pts, g, lambda, Zone::Nyquist, out)?
@@ -197,9 +241,10 @@ fn run_method(
                     layers: l,
                     ..LayerParams::default()
                 };
-                LayerCgh::new()
-                    .compute(pts, g, lambda, &params, out)?
-                    .point_pixels
+                // Its statistics count the pairs an equivalent direct sum would evaluate; the
+                // method evaluates none (it splats the points and propagates by FFT).
+                LayerCgh::new().compute(pts, g, lambda, &params, out)?;
+                return Ok((None, None));
             }
             Method::Gemm => {
                 GemmCgh::new(128)
@@ -207,16 +252,14 @@ fn run_method(
                     .point_pixels
             }
             Method::Reference => {
-                let f = reference_field(pts, g, lambda, Model::Fresnel, Zone::Nyquist)?;
-                for (o, v) in out.iter_mut().zip(&f) {
-                    *o = Complex32::new(v.re as f32, v.im as f32);
-                }
-                0
+                let mut r = holorig_cgh::ReferenceCgh::new();
+                r.compute(pts, g, lambda, Model::Fresnel, Zone::Nyquist, out)?
+                    .point_pixels
             }
             Method::GpuFast | Method::GpuBatch | Method::GpuWrp(_) => {
                 crate::bail!("{} needs --gpu", method.name())
             }
-        },
+        }),
         None,
     ))
 }
@@ -261,8 +304,10 @@ fn run_gpu(
     }
 }
 
-/// Time `method` on `pts`, within `budget_s`: the full cloud `runs` times (median), or, when
-/// that would take too long, a subset whose time is scaled up by the point count (marked).
+/// Time `method` on `pts` (the kept points in a random order), within `budget_s`: the full set
+/// `runs` times (median), or, when that would take too long, its first `n` points (a random
+/// subset) with the time scaled up by the point count. Returns the time, the runs, the points
+/// timed and the pairs evaluated (scaled up like the time).
 #[allow(clippy::too_many_arguments)]
 fn time_method(
     method: Method,
@@ -273,12 +318,12 @@ fn time_method(
     budget_s: f64,
     out: &mut Vec<Complex32>,
     gpu: &mut Option<GpuBench>,
-) -> Result<(f64, usize, bool, u64, usize)> {
+) -> Result<(f64, usize, usize, Option<u64>)> {
     // Two probes give a line a + b N: a fixed cost (an FFT's) is not scaled up with the points.
     let small = if method == Method::Reference { 50 } else { 500 };
     let n1 = pts.len().min(small);
     let n2 = pts.len().min(4 * small);
-    let mut time_of = |n: usize, out: &mut Vec<Complex32>| -> Result<(f64, u64)> {
+    let mut time_of = |n: usize, out: &mut Vec<Complex32>| -> Result<(f64, Option<u64>)> {
         let t = Instant::now();
         let (evaluated, own) = run_method(method, &pts[..n], g, lambda, out, gpu)?;
         Ok((own.unwrap_or(t.elapsed().as_secs_f64()), evaluated))
@@ -293,7 +338,7 @@ fn time_method(
     let estimate = |n: usize| t2 + slope * (n as f64 - n2 as f64);
     if estimate(pts.len()) <= budget_s || n2 == pts.len() {
         let mut times = Vec::new();
-        let mut evaluated = 0;
+        let mut evaluated = None;
         for _ in 0..runs.max(1) {
             let (t, e) = time_of(pts.len(), out)?;
             evaluated = e;
@@ -303,7 +348,7 @@ fn time_method(
             }
         }
         let n = times.len();
-        Ok((median(times), n, false, evaluated, pts.len()))
+        Ok((crate::median(times), n, pts.len(), evaluated))
     } else {
         // The largest subset that fits the budget, then the line through it and the probe.
         let n = if slope > 0.0 {
@@ -319,18 +364,30 @@ fn time_method(
             t_n
         };
         let scale = pts.len() as f64 / n as f64;
-        Ok((time, 1, n < pts.len(), (evaluated as f64 * scale) as u64, n))
+        Ok((time, 1, n, evaluated.map(|e| (e as f64 * scale) as u64)))
     }
 }
 
-fn rel_l2(a: &[Complex32], pixels: &[(u32, u32)], width: u32, reference: &[Complex64]) -> f64 {
-    let (mut num, mut den) = (0.0, 0.0);
-    for (&(u, v), r) in pixels.iter().zip(reference) {
-        let x = a[v as usize * width as usize + u as usize];
-        num += (x.re as f64 - r.re).powi(2) + (x.im as f64 - r.im).powi(2);
-        den += r.norm_sqr();
+/// The f32 field at the sampled pixels, in f64.
+fn sampled(a: &[Complex32], pixels: &[(u32, u32)], width: u32) -> Vec<Complex64> {
+    pixels
+        .iter()
+        .map(|&(u, v)| {
+            let x = a[v as usize * width as usize + u as usize];
+            Complex64::new(f64::from(x.re), f64::from(x.im))
+        })
+        .collect()
+}
+
+/// The median time of `runs` calls of `f`, seconds.
+fn time_median(runs: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    let mut times = Vec::with_capacity(runs.max(1));
+    for _ in 0..runs.max(1) {
+        let t = Instant::now();
+        f()?;
+        times.push(t.elapsed().as_secs_f64());
     }
-    if den > 0.0 { (num / den).sqrt() } else { 0.0 }
+    Ok(crate::median(times))
 }
 
 fn psnr(reference: &[f32], test: &[f32]) -> f64 {
@@ -393,6 +450,13 @@ pub fn run(args: &Args) -> Result<()> {
         args.budget_s,
         args.runs
     );
+    // The two ceilings, measured now, on this run's machine.
+    let fma_peak = crate::peak::fma_peak_flops(5);
+    println!(
+        "f32 FMA peak ({}, register-only loop, best of 5): {fma_peak:.3e} flop/s = {:.3e} pairs/s at {FLOPS_PER_PAIR} flops a pair",
+        crate::peak::vector_unit(),
+        fma_peak / FLOPS_PER_PAIR
+    );
     let gemm_macs = gemm_rate();
     println!("complex f32 GEMM (gemm crate) on this machine: {gemm_macs:.3e} complex MAC/s");
     let gpu = if args.gpu {
@@ -426,6 +490,7 @@ pub fn run(args: &Args) -> Result<()> {
     );
 
     let mut rows: Vec<Row> = Vec::new();
+    let mut models: Vec<ModelRow> = Vec::new();
     let mut field = Vec::new();
     let bar = crate::progress_bar(
         (args.geometries.len() * args.points.len()) as u64,
@@ -435,7 +500,12 @@ pub fn run(args: &Args) -> Result<()> {
         for &n in &args.points {
             bar.set_message(format!("{}x{}, {n} points", g.width, g.height));
             let cloud = workload::resample(&person, n, 0.001, n as u64);
-            let (all, faces) = workload::to_hologram(&cloud, *g, lambda, args.distance_m);
+            let (mapped, mapped_faces) = workload::to_hologram(&cloud, *g, lambda, args.distance_m);
+            // A seeded random order: every timed subset (a prefix) is a random sample.
+            let mut order: Vec<usize> = (0..mapped.len()).collect();
+            Rng::new(0x5eed ^ n as u64).shuffle(&mut order);
+            let all: Vec<CghPoint> = order.iter().map(|&i| mapped[i]).collect();
+            let faces: Vec<bool> = order.iter().map(|&i| mapped_faces[i]).collect();
             let max_a = all.iter().map(|p| p.amplitude).fold(0.0f32, f32::max);
             // Sampled pixels for the error: more for small clouds, fewer for large ones.
             let samples = (4e9 / n as f64).clamp(256.0, 4096.0) as usize;
@@ -449,22 +519,36 @@ pub fn run(args: &Args) -> Result<()> {
                 })
                 .collect();
             let t = Instant::now();
-            let reference = reference_at(&all, g, lambda, Model::Fresnel, Zone::Nyquist, &pixels)?;
+            let ref_model = exact::field_at(&all, g, lambda, &pixels, Physics::FresnelNyquist);
+            let ref_exact = exact::field_at(&all, g, lambda, &pixels, Physics::Exact);
+            for physics in [Physics::FresnelNyquist, Physics::ExactNyquist] {
+                let f = match physics {
+                    Physics::FresnelNyquist => ref_model.clone(),
+                    p => exact::field_at(&all, g, lambda, &pixels, p),
+                };
+                models.push(ModelRow {
+                    points: n,
+                    geom: *g,
+                    physics,
+                    rel_exact: exact::rel_l2(&f, &ref_exact),
+                });
+            }
             println!(
-                "case {}x{} p={:.2} um, {n} points: f64 reference at {samples} pixels in {:.1} s",
-                g.width,
-                g.height,
-                g.pitch_m * 1e6,
-                t.elapsed().as_secs_f64()
+                "case {}: independent f64 sums at {samples} random pixels in {:.1} s; the Fresnel-Nyquist model is {:.2e} from the exact wave",
+                case_name(n, g),
+                t.elapsed().as_secs_f64(),
+                models[models.len() - 2].rel_exact
             );
-            // A full reference (for the reconstruction PSNR) only where it is affordable.
-            let zone_px = (lambda * args.distance_m / (g.pitch_m * g.pitch_m)).powi(2);
-            let full_ref = if n as f64 * zone_px <= 2e9 {
-                let f = reference_field(&all, g, lambda, Model::Fresnel, Zone::Nyquist)?;
-                let f32s: Vec<Complex32> = f
-                    .iter()
-                    .map(|c| Complex32::new(c.re as f32, c.im as f32))
+            // The reconstruction's PSNR against the yardstick's whole field, where affordable.
+            let mut full_ref = if n as f64 * g.pixels() as f64 <= 2e9 {
+                let every: Vec<(u32, u32)> = (0..g.height)
+                    .flat_map(|v| (0..g.width).map(move |u| (u, v)))
                     .collect();
+                let f32s: Vec<Complex32> =
+                    exact::field_at(&all, g, lambda, &every, Physics::FresnelNyquist)
+                        .iter()
+                        .map(|c| Complex32::new(c.re as f32, c.im as f32))
+                        .collect();
                 let mut recon = Reconstructor::new(g, 1);
                 let mut img = Vec::new();
                 recon.intensity(&f32s, lambda, args.distance_m, &mut img)?;
@@ -472,9 +556,29 @@ pub fn run(args: &Args) -> Result<()> {
             } else {
                 None
             };
-            let mut full_ref = full_ref;
             let mut visible = Vec::new();
-            OcclusionCull::for_pitch(g.pitch_m, 4.0).visible(&all, &mut visible)?;
+            let occlusion = OcclusionCull::for_pitch(g.pitch_m, 4.0);
+            occlusion.visible(&all, &mut visible)?;
+            // The skips' own costs: each selection as the pipeline makes it.
+            let backface_s = time_median(args.runs, || {
+                let mut cfg = HologramConfig::new(*g, vec![lambda], args.distance_m);
+                cfg.backface_cull = true;
+                let mut out = ViewerPoints::default();
+                map_to_viewer(&cloud, &workload::standard_viewer(), &cfg, &mut out);
+                std::hint::black_box(&out);
+                Ok(())
+            })?;
+            let occlusion_s = time_median(args.runs, || {
+                let mut v = Vec::new();
+                occlusion.visible(&all, &mut v)?;
+                std::hint::black_box(&v);
+                Ok(())
+            })?;
+            let amplitude_s = time_median(args.runs, || {
+                let kept = all.iter().filter(|p| p.amplitude >= 0.05 * max_a).count();
+                std::hint::black_box(kept);
+                Ok(())
+            })?;
             for skip in [
                 Skip::None,
                 Skip::Backface,
@@ -491,6 +595,13 @@ pub fn run(args: &Args) -> Result<()> {
                         Skip::Amplitude => a,
                         Skip::All => b && o && a,
                     }
+                };
+                let skip_s = match skip {
+                    Skip::None => 0.0,
+                    Skip::Backface => backface_s,
+                    Skip::Occlusion => occlusion_s,
+                    Skip::Amplitude => amplitude_s,
+                    Skip::All => backface_s + occlusion_s + amplitude_s,
                 };
                 let kept_index: Vec<usize> = all
                     .iter()
@@ -511,7 +622,7 @@ pub fn run(args: &Args) -> Result<()> {
                     if method == Method::Reference && n > 20_000 {
                         continue;
                     }
-                    let (time_s, runs, extrapolated, evaluated, used) = time_method(
+                    let (method_s, runs, timed, evaluated) = time_method(
                         method,
                         &pts,
                         g,
@@ -521,27 +632,34 @@ pub fn run(args: &Args) -> Result<()> {
                         &mut field,
                         &mut gpu,
                     )?;
-                    // Error against the reference of every point (so a skip's error shows);
-                    // for an extrapolated case the field is that of the subset timed.
-                    let subset_ref;
-                    let err_ref = if used == pts.len() {
-                        &reference
+                    // Against every point of the case, skipped or not, so that a skip's error
+                    // shows; a timed subset against every point up to its last one (a random
+                    // sample of the case, skipped points included).
+                    let (rel_model, rel_exact) = if timed == pts.len() {
+                        let got = sampled(&field, &pixels, g.width);
+                        (
+                            exact::rel_l2(&got, &ref_model),
+                            exact::rel_l2(&got, &ref_exact),
+                        )
                     } else {
-                        // Against every point up to the last one timed, skipped or not, so
-                        // that a skip's error still shows on a subset.
-                        let end = kept_index.get(used.max(1) - 1).map_or(0, |i| i + 1);
-                        subset_ref = reference_at(
-                            &all[..end],
-                            g,
-                            lambda,
-                            Model::Fresnel,
-                            Zone::Nyquist,
-                            &pixels,
-                        )?;
-                        &subset_ref
+                        // The subset's own sums, at the first (random) pixels only: they cost
+                        // as much as the case's.
+                        let px = &pixels[..pixels.len().min(SUBSET_PIXELS)];
+                        let got = sampled(&field, px, g.width);
+                        let end = kept_index.get(timed.max(1) - 1).map_or(0, |i| i + 1);
+                        let sub = &all[..end];
+                        (
+                            exact::rel_l2(
+                                &got,
+                                &exact::field_at(sub, g, lambda, px, Physics::FresnelNyquist),
+                            ),
+                            exact::rel_l2(
+                                &got,
+                                &exact::field_at(sub, g, lambda, px, Physics::Exact),
+                            ),
+                        )
                     };
-                    let rel = rel_l2(&field, &pixels, g.width, err_ref);
-                    let psnr_db = match (&mut full_ref, used == pts.len()) {
+                    let psnr_db = match (&mut full_ref, timed == pts.len()) {
                         (Some((recon, img)), true) => {
                             let mut test = Vec::new();
                             recon.intensity(&field, lambda, args.distance_m, &mut test)?;
@@ -555,23 +673,30 @@ pub fn run(args: &Args) -> Result<()> {
                         points: n,
                         kept: pts.len(),
                         geom: *g,
-                        time_s,
+                        time_s: method_s + skip_s,
+                        skip_s,
                         runs,
-                        extrapolated,
+                        timed_points: timed,
                         evaluated,
-                        rel_l2: rel,
+                        rel_model,
+                        rel_exact,
                         psnr_db,
                     };
                     println!(
-                        "  {:<9} skip {:<9} kept {:>8}: {:>10.1} ms{} {:.3e} nominal pp/s, {:.3e} evaluated pp/s, rel L2 {:.2e}{}",
+                        "  {:<9} skip {:<9} kept {:>8}: {:>10.1} ms{} {} evaluated pairs/s, rel L2 {:.2e} (Fresnel-Nyquist), {:.2e} (exact){}",
                         method.name(),
                         skip.name(),
                         row.kept,
-                        time_s * 1e3,
-                        if extrapolated { " (extrapolated)" } else { "" },
-                        row.nominal(),
-                        row.evaluated_rate(),
-                        rel,
+                        row.time_s * 1e3,
+                        if row.extrapolated() {
+                            format!(" (extrapolated from {timed} points)")
+                        } else {
+                            String::new()
+                        },
+                        row.evaluated_rate()
+                            .map_or("no".to_string(), |r| format!("{r:.3e}")),
+                        rel_model,
+                        rel_exact,
                         psnr_db.map_or(String::new(), |p| format!(", PSNR {p:.1} dB"))
                     );
                     rows.push(row);
@@ -581,29 +706,65 @@ pub fn run(args: &Args) -> Result<()> {
         }
     }
     bar.finish_and_clear();
-    write_outputs(args, &rows, gemm_macs, adapter.zip(gpu_flops))
+    // Measured again at the end, the better of the two kept: a shared machine's neighbours
+    // can hold a ceiling down for a while, and a low ceiling would flatter every fraction.
+    let fma_end = crate::peak::fma_peak_flops(5);
+    let gemm_end = gemm_rate();
+    println!(
+        "ceilings at the end: FMA peak {fma_end:.3e} flop/s, GEMM {gemm_end:.3e} complex MAC/s (the better of start and end is used)"
+    );
+    let ceilings = Ceilings {
+        fma_peak_flops: fma_peak.max(fma_end),
+        gemm_macs: gemm_macs.max(gemm_end),
+    };
+    write_outputs(args, &rows, &models, &ceilings, adapter.zip(gpu_flops))
+}
+
+/// The machine's ceilings, measured in the same run.
+struct Ceilings {
+    /// f32 FMA peak of all threads, flop/s.
+    fma_peak_flops: f64,
+    /// Complex f32 GEMM, complex multiply-adds per second.
+    gemm_macs: f64,
+}
+
+impl Ceilings {
+    /// A pair rate as a fraction of the FMA peak (at [`FLOPS_PER_PAIR`]) and of the GEMM.
+    fn fractions(&self, pairs_per_s: f64) -> (f64, f64) {
+        (
+            pairs_per_s * FLOPS_PER_PAIR / self.fma_peak_flops,
+            pairs_per_s / self.gemm_macs,
+        )
+    }
 }
 
 /// Flops of one evaluated point-pixel in the GPU kernel: one complex multiply-add (the chirp
 /// tables are shared by a tile's 16 rows or columns and not counted).
 const GPU_FLOPS_PER_POINT_PIXEL: f64 = 8.0;
 
+fn opt(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
+    v.map_or("-".to_string(), f)
+}
+
 fn write_outputs(
     args: &Args,
     rows: &[Row],
-    gemm_macs: f64,
+    models: &[ModelRow],
+    ceilings: &Ceilings,
     gpu: Option<(String, f64)>,
 ) -> Result<()> {
     let mut csv = String::from(
-        "method,skip,points,kept,width,height,pitch_um,time_ms,runs,extrapolated,nominal_point_pixels_per_s,evaluated_point_pixels_per_s,rel_l2,psnr_db\n",
+        "method,skip,points,kept,width,height,pitch_um,time_ms,skip_ms,runs,extrapolated,timed_points,evaluated_point_pixels_per_s,fraction_of_fma_peak,fraction_of_gemm,nominal_point_pixels_per_s,rel_l2_fresnel_nyquist,rel_l2_exact,psnr_db\n",
     );
     let mut md = String::from(
-        "| method | skip | points | kept | hologram | time ms | runs | nominal pp/s | evaluated pp/s | rel L2 | PSNR dB |\n|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|\n",
+        "| method | skip | points | kept | hologram | time ms | skip ms | runs | evaluated pairs/s | of FMA peak | of GEMM | nominal N·W·H/s | rel L2 vs Fresnel-Nyquist | rel L2 vs exact | PSNR dB |\n|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for r in rows {
+        let rate = r.evaluated_rate();
+        let fr = rate.map(|x| ceilings.fractions(x));
         let _ = writeln!(
             csv,
-            "{},{},{},{},{},{},{:.2},{:.3},{},{},{:.4e},{:.4e},{:.4e},{}",
+            "{},{},{},{},{},{},{:.2},{:.3},{:.3},{},{},{},{},{},{},{:.4e},{:.4e},{:.4e},{}",
             r.method.name(),
             r.skip.name(),
             r.points,
@@ -612,16 +773,21 @@ fn write_outputs(
             r.geom.height,
             r.geom.pitch_m * 1e6,
             r.time_s * 1e3,
+            r.skip_s * 1e3,
             r.runs,
-            r.extrapolated,
+            r.extrapolated(),
+            r.timed_points,
+            rate.map_or(String::new(), |x| format!("{x:.4e}")),
+            fr.map_or(String::new(), |f| format!("{:.4}", f.0)),
+            fr.map_or(String::new(), |f| format!("{:.4}", f.1)),
             r.nominal(),
-            r.evaluated_rate(),
-            r.rel_l2,
+            r.rel_model,
+            r.rel_exact,
             r.psnr_db.map_or(String::new(), |p| format!("{p:.2}"))
         );
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {}x{} @ {:.2} um | {:.1}{} | {} | {:.2e} | {:.2e} | {:.2e} | {} |",
+            "| {} | {} | {} | {} | {}x{} @ {:.2} um | {:.1}{} | {:.2} | {} | {} | {} | {} | {:.2e} | {:.2e} | {:.2e} | {} |",
             r.method.name(),
             r.skip.name(),
             r.points,
@@ -630,21 +796,47 @@ fn write_outputs(
             r.geom.height,
             r.geom.pitch_m * 1e6,
             r.time_s * 1e3,
-            if r.extrapolated {
-                " (extrapolated)"
+            if r.extrapolated() {
+                format!(" (extrapolated from {} points)", r.timed_points)
             } else {
-                ""
+                String::new()
             },
+            r.skip_s * 1e3,
             r.runs,
+            opt(rate, |x| format!("{x:.2e}")),
+            opt(fr.map(|f| f.0), |x| format!("{:.1} %", 100.0 * x)),
+            opt(fr.map(|f| f.1), |x| format!("{:.1} %", 100.0 * x)),
             r.nominal(),
-            r.evaluated_rate(),
-            r.rel_l2,
-            r.psnr_db.map_or("-".to_string(), |p| format!("{p:.1}"))
+            r.rel_model,
+            r.rel_exact,
+            opt(r.psnr_db, |p| format!("{p:.1}"))
         );
     }
     let _ = writeln!(
         md,
-        "\ncomplex f32 GEMM on this machine: {gemm_macs:.3e} complex MAC/s (point-pixel equivalents per second)"
+        "\nThe models the methods implement, against the exact spherical wave over the full hologram (the benchmark's own f64 sums at the same random pixels):\n\n| model and zone | points | hologram | rel L2 vs exact |\n|---|---:|---|---:|"
+    );
+    let mut models_csv = String::from("model,points,width,height,pitch_um,rel_l2_exact\n");
+    for m in models {
+        let (name, g) = (m.physics.name(), &m.geom);
+        let (w, h, um) = (g.width, g.height, g.pitch_m * 1e6);
+        let _ = writeln!(
+            md,
+            "| {name} | {} | {w}x{h} @ {um:.2} um | {:.2e} |",
+            m.points, m.rel_exact
+        );
+        let _ = writeln!(
+            models_csv,
+            "{name},{},{w},{h},{um:.2},{:.4e}",
+            m.points, m.rel_exact
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\nCeilings, measured in this run at its start and its end (the better of the two): f32 FMA peak {:.3e} flop/s ({}, all threads; a pair is one complex multiply-add, {FLOPS_PER_PAIR} flops); complex f32 GEMM {:.3e} complex MAC/s. Evaluated pairs are those a method actually computed; the nominal N·W·H figure is not work done. A skip's time includes the skip's own (its column). Extrapolated rows were timed on a seeded random subset of the points (its size given) and scaled up; they are left out of the summary. Layers evaluate no pairs (they propagate by FFT).",
+        ceilings.fma_peak_flops,
+        crate::peak::vector_unit(),
+        ceilings.gemm_macs
     );
     if let Some((adapter, flops)) = &gpu {
         let _ = writeln!(
@@ -652,102 +844,110 @@ fn write_outputs(
             "GPU rows (gpu-*) on adapter {adapter}: measured f32 rate {flops:.3e} flop/s; gpu-fast-{GPU_VIEWS}x{GPU_COLOURS} is {GPU_VIEWS} viewers x {GPU_COLOURS} colours in one dispatch, its times per hologram; gpu-wrp does its FFT on the CPU"
         );
     }
-    std::fs::write(args.out.join("cgh.csv"), &csv)?;
-    std::fs::write(args.out.join("cgh.md"), &md)?;
 
-    // Headline figures: the fast method on its largest case that was timed in full.
-    let fast: Vec<&Row> = rows
-        .iter()
-        .filter(|r| r.method == Method::Fast && r.skip == Skip::None)
-        .collect();
-    let head = fast
-        .iter()
-        .filter(|r| !r.extrapolated)
-        .max_by_key(|r| r.points * r.geom.pixels())
-        .or(fast.first());
-    let gemm_rows: Vec<&Row> = rows.iter().filter(|r| r.method == Method::Gemm).collect();
-    let gemm_head = gemm_rows
-        .iter()
-        .filter(|r| !r.extrapolated)
-        .max_by_key(|r| r.points * r.geom.pixels())
-        .or(gemm_rows.first());
-    let max_err = |m: Method| {
-        rows.iter()
-            .filter(|r| r.method == m && r.skip == Skip::None)
-            .map(|r| r.rel_l2)
-            .fold(0.0, f64::max)
-    };
+    // The summary: figures timed in full only.
+    let timed: Vec<&Row> = rows.iter().filter(|r| !r.extrapolated()).collect();
     let largest = |m: Method| {
-        let all: Vec<&Row> = rows.iter().filter(|r| r.method == m).collect();
-        all.iter()
-            .filter(|r| !r.extrapolated)
+        timed
+            .iter()
+            .filter(|r| r.method == m && r.skip == Skip::None)
             .max_by_key(|r| r.points * r.geom.pixels())
-            .or(all.first())
             .copied()
     };
-    let gpu_head = largest(Method::GpuBatch);
-    let gpu_single = largest(Method::GpuFast);
+    let max_err = |m: Method, f: fn(&Row) -> f64| {
+        timed
+            .iter()
+            .filter(|r| r.method == m && r.skip == Skip::None)
+            .map(|r| f(r))
+            .reduce(f64::max)
+    };
+    let head = largest(Method::Fast);
+    let gemm_head = largest(Method::Gemm);
+    let fast_rate = head.and_then(Row::evaluated_rate);
+    let gemm_rate_ = gemm_head.and_then(Row::evaluated_rate);
+    let model_err = models
+        .iter()
+        .filter(|m| m.physics == Physics::FresnelNyquist)
+        .map(|m| m.rel_exact)
+        .reduce(f64::max);
     let mut summary = serde_json::json!({
         "threads": rayon::current_num_threads(),
-        "gemm_point_pixels_per_s": gemm_macs,
-        "fast_point_pixels_per_s": head.map(|r| r.nominal()),
-        "fast_evaluated_point_pixels_per_s": head.map(|r| r.evaluated_rate()),
-        "fast_fraction_of_gemm": head.map(|r| r.evaluated_rate() / gemm_macs),
-        "fast_nominal_fraction_of_gemm": head.map(|r| r.nominal() / gemm_macs),
-        "fast_case": head.map(|r| format!("{} points, {}x{} @ {:.2} um", r.points, r.geom.width, r.geom.height, r.geom.pitch_m * 1e6)),
-        "fast_rel_l2_error": max_err(Method::Fast),
-        "tiled_gemm_evaluated_point_pixels_per_s": gemm_head.map(|r| r.evaluated_rate()),
-        "tiled_gemm_fraction_of_gemm": gemm_head.map(|r| r.evaluated_rate() / gemm_macs),
-        "tiled_gemm_rel_l2_error": max_err(Method::Gemm),
+        "vector_unit": crate::peak::vector_unit(),
+        "fma_peak_flops": ceilings.fma_peak_flops,
+        "gemm_point_pixels_per_s": ceilings.gemm_macs,
+        "fast_evaluated_point_pixels_per_s": fast_rate,
+        "fast_fraction_of_fma_peak": fast_rate.map(|r| ceilings.fractions(r).0),
+        "fast_fraction_of_gemm": fast_rate.map(|r| ceilings.fractions(r).1),
+        "fast_case": head.map(Row::case),
+        "fast_rel_l2_error": max_err(Method::Fast, |r| r.rel_model),
+        "fast_rel_l2_error_vs_exact": max_err(Method::Fast, |r| r.rel_exact),
+        "reference_rel_l2_error": max_err(Method::Reference, |r| r.rel_model),
+        "fresnel_nyquist_model_rel_l2_vs_exact": model_err,
+        "tiled_gemm_evaluated_point_pixels_per_s": gemm_rate_,
+        "tiled_gemm_fraction_of_gemm": gemm_rate_.map(|r| ceilings.fractions(r).1),
+        "tiled_gemm_case": gemm_head.map(Row::case),
+        "tiled_gemm_rel_l2_error": max_err(Method::Gemm, |r| r.rel_model),
+        "extrapolated_rows_left_out": rows.len() - timed.len(),
     });
     if let Some((adapter, flops)) = &gpu {
+        let gpu_head = largest(Method::GpuBatch);
+        let gpu_single = largest(Method::GpuFast);
+        let gpu_rate = gpu_head.and_then(Row::evaluated_rate);
         let extra = serde_json::json!({
             "adapter": adapter,
             "gpu_f32_flops_measured": flops,
-            "gpu_point_pixels_per_s": gpu_head.map(|r| r.nominal()),
-            "gpu_evaluated_point_pixels_per_s": gpu_head.map(|r| r.evaluated_rate()),
-            "gpu_fraction_of_f32": gpu_head.map(|r| r.evaluated_rate() * GPU_FLOPS_PER_POINT_PIXEL / flops),
-            "gpu_single_point_pixels_per_s": gpu_single.map(|r| r.nominal()),
-            "gpu_case": gpu_head.map(|r| format!("{} points, {}x{} @ {:.2} um, {GPU_VIEWS} viewers x {GPU_COLOURS} colours", r.points, r.geom.width, r.geom.height, r.geom.pitch_m * 1e6)),
+            "gpu_evaluated_point_pixels_per_s": gpu_rate,
+            "gpu_fraction_of_f32": gpu_rate.map(|r| r * GPU_FLOPS_PER_POINT_PIXEL / flops),
+            "gpu_single_evaluated_point_pixels_per_s": gpu_single.and_then(Row::evaluated_rate),
+            "gpu_case": gpu_head.map(|r| format!("{}, {GPU_VIEWS} viewers x {GPU_COLOURS} colours", r.case())),
             "gpu_colour_holograms_per_s_per_viewer": gpu_head.map(|r| 1.0 / (r.time_s * (GPU_VIEWS * GPU_COLOURS) as f64)),
-            "gpu_rel_l2_error": max_err(Method::GpuFast).max(max_err(Method::GpuBatch)),
-            "gpu_wrp_rel_l2_error": max_err(Method::GpuWrp(1e-3)),
+            "gpu_rel_l2_error": max_err(Method::GpuFast, |r| r.rel_model).into_iter().chain(max_err(Method::GpuBatch, |r| r.rel_model)).reduce(f64::max),
+            "gpu_wrp_rel_l2_error": max_err(Method::GpuWrp(1e-3), |r| r.rel_model),
         });
         if let (Some(m), serde_json::Value::Object(e)) = (summary.as_object_mut(), extra) {
             m.extend(e);
         }
     }
-    std::fs::write(
-        args.out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
-    )?;
+    let summary_text = serde_json::to_string_pretty(&summary)?;
 
-    let mut curves: Vec<Curve> = Vec::new();
-    let mut families: Vec<(String, &'static str, Skip)> = Vec::new();
+    // One panel per workload: time against error, extrapolated points hollow.
+    let mut panels: Vec<(String, Vec<PlotPoint>)> = Vec::new();
     for r in rows {
-        let label = if r.skip == Skip::None {
+        let case = r.case();
+        let at = match panels.iter().position(|(c, _)| *c == case) {
+            Some(i) => i,
+            None => {
+                panels.push((case, Vec::new()));
+                panels.len() - 1
+            }
+        };
+        let series = if r.skip == Skip::None {
             r.method.family().to_string()
         } else {
             format!("fast+{}", r.skip.name())
         };
-        if !families.iter().any(|(l, _, _)| *l == label) {
-            families.push((label, r.method.family(), r.skip));
-        }
+        panels[at].1.push(PlotPoint {
+            series,
+            time_s: r.time_s,
+            error: r.rel_model,
+            hollow: r.extrapolated(),
+        });
     }
-    for (label, family, skip) in families {
-        let pts: Vec<(f64, f64)> = rows
-            .iter()
-            .filter(|r| r.method.family() == family && r.skip == skip)
-            .map(|r| (r.time_s, r.rel_l2.max(1e-12)))
-            .collect();
-        curves.push(Curve { label, points: pts });
-    }
-    plot_time_vs_error(&args.out.join("cgh_time_vs_error.png"), &curves)?;
+    plot_panels(
+        &args.out.join("cgh_time_vs_error.png"),
+        "relative L2 error vs Fresnel-Nyquist f64",
+        &panels,
+    )?;
+    crate::write_outputs(
+        &args.out,
+        &[
+            ("cgh.csv", csv),
+            ("cgh-models.csv", models_csv),
+            ("cgh.md", md.clone()),
+            ("summary.json", summary_text.clone()),
+        ],
+    )?;
     print!("\n{md}");
-    println!(
-        "\nwrote cgh.csv, cgh.md, summary.json and cgh_time_vs_error.png to {}",
-        args.out.display()
-    );
-    println!("{}", serde_json::to_string_pretty(&summary)?);
+    println!("{summary_text}");
     Ok(())
 }

@@ -6,9 +6,13 @@ pub mod calib;
 mod calib_scene;
 #[cfg(feature = "gemm")]
 pub mod cgh;
+#[cfg(feature = "gemm")]
+mod cgh_plot;
+pub mod exact;
 pub mod fusion;
 pub mod incremental;
 pub mod live;
+pub mod peak;
 pub mod plot;
 pub mod soak;
 #[cfg(feature = "gemm")]

@@ -135,13 +135,6 @@ fn decades(lo: f64, hi: f64) -> (i32, i32) {
     (a, if b > a { b } else { a + 1 })
 }
 
-/// Plot every curve (log time on x, log error on y) into a PNG at `path`, with the CGH
-/// benchmark's axis labels.
-#[cfg(feature = "gemm")]
-pub fn plot_time_vs_error(path: &Path, curves: &[Curve]) -> Result<()> {
-    plot_labelled(path, curves, "TIME PER HOLOGRAM (S)", "RELATIVE L2 ERROR")
-}
-
 /// Plot every curve (log time on x, log error on y) into a PNG at `path` under the given axis
 /// labels (upper case: the built-in font has no lower case).
 pub fn plot_labelled(path: &Path, curves: &[Curve], x_label: &str, y_label: &str) -> Result<()> {

@@ -76,6 +76,16 @@ impl Rng {
         (s as f64 / 65536.0 - 2.0) * 3f64.sqrt()
     }
 
+    /// Puts `items` in a random order (Fisher-Yates): every order equally likely, up to the
+    /// 2^-64 bias of reducing a 64-bit draw to the range.
+    pub fn shuffle<T>(&mut self, items: &mut [T]) {
+        for i in (1..items.len()).rev() {
+            // The high half of a 64 x 64 product: a draw in 0..=i without a division.
+            let j = ((u128::from(self.next_u64()) * (i as u128 + 1)) >> 64) as usize;
+            items.swap(i, j);
+        }
+    }
+
     /// Standard normal deviate (Box-Muller; one of the pair is discarded to keep the state simple).
     pub fn gaussian(&mut self) -> f64 {
         let u1 = 1.0 - self.uniform(); // (0, 1]
@@ -87,6 +97,22 @@ impl Rng {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_shuffle_is_a_seeded_permutation_that_moves_items_everywhere() {
+        let mut v: Vec<usize> = (0..1000).collect();
+        Rng::new(3).shuffle(&mut v);
+        let mut w: Vec<usize> = (0..1000).collect();
+        Rng::new(3).shuffle(&mut w);
+        assert_eq!(v, w, "same seed, same order");
+        let mut sorted = v.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..1000).collect::<Vec<_>>(), "a permutation");
+        // A prefix of the order is a sample of the whole range, not of its start.
+        let head = &v[..100];
+        assert!(head.iter().filter(|&&i| i >= 500).count() > 30, "{head:?}");
+        assert!(v.iter().zip(0..).filter(|(a, b)| **a == *b).count() < 10);
+    }
 
     #[test]
     fn same_seed_same_sequence_and_streams_differ() {
