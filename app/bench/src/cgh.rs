@@ -65,6 +65,8 @@ pub fn standard_geometries() -> Vec<HologramGeometry> {
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Method {
     Fast,
+    /// The fast method by its row AXPY alone (no register tiles): the kernel before the tiles.
+    FastUntiled,
     Gemm,
     Reference,
     /// Wavefront recording plane at this distance (metres) in front of the nearest point.
@@ -83,6 +85,7 @@ impl Method {
     fn name(self) -> String {
         match self {
             Method::Fast => "fast".into(),
+            Method::FastUntiled => "fast-untiled".into(),
             Method::Gemm => "gemm".into(),
             Method::Reference => "reference".into(),
             Method::Wrp(d) => format!("wrp-{}mm", d * 1e3),
@@ -97,6 +100,7 @@ impl Method {
     fn family(self) -> &'static str {
         match self {
             Method::Fast => "fast",
+            Method::FastUntiled => "fast-untiled",
             Method::Gemm => "gemm",
             Method::Reference => "reference",
             Method::Wrp(_) => "wrp",
@@ -224,6 +228,11 @@ fn run_method(
         Some(match method {
             Method::Fast => {
                 FresnelCgh::new()
+                    .compute(pts, g, lambda, Zone::Nyquist, out)?
+                    .point_pixels
+            }
+            Method::FastUntiled => {
+                FresnelCgh::untiled()
                     .compute(pts, g, lambda, Zone::Nyquist, out)?
                     .point_pixels
             }
@@ -612,7 +621,7 @@ pub fn run(args: &Args) -> Result<()> {
                 let pts: Vec<CghPoint> = kept_index.iter().map(|&i| all[i]).collect();
                 let mut methods = vec![Method::Fast];
                 if skip == Skip::None {
-                    methods.extend([Method::Gemm, Method::Reference]);
+                    methods.extend([Method::FastUntiled, Method::Gemm, Method::Reference]);
                     methods.extend(APPROXIMATE);
                     if gpu.is_some() {
                         methods.extend([Method::GpuFast, Method::GpuBatch, Method::GpuWrp(1e-3)]);
@@ -862,6 +871,14 @@ fn write_outputs(
             .reduce(f64::max)
     };
     let head = largest(Method::Fast);
+    // The untiled kernel on the fast row's own case.
+    let untiled = head.and_then(|h| {
+        timed.iter().copied().find(|r| {
+            r.method == Method::FastUntiled
+                && r.skip == Skip::None
+                && (r.points, r.geom) == (h.points, h.geom)
+        })
+    });
     let gemm_head = largest(Method::Gemm);
     let fast_rate = head.and_then(Row::evaluated_rate);
     let gemm_rate_ = gemm_head.and_then(Row::evaluated_rate);
@@ -879,6 +896,8 @@ fn write_outputs(
         "fast_fraction_of_fma_peak": fast_rate.map(|r| ceilings.fractions(r).0),
         "fast_fraction_of_gemm": fast_rate.map(|r| ceilings.fractions(r).1),
         "fast_case": head.map(Row::case),
+        "fast_untiled_evaluated_point_pixels_per_s": untiled.and_then(Row::evaluated_rate),
+        "fast_speedup_over_untiled": head.zip(untiled).map(|(f, u)| u.time_s / f.time_s),
         "fast_rel_l2_error": max_err(Method::Fast, |r| r.rel_model),
         "fast_rel_l2_error_vs_exact": max_err(Method::Fast, |r| r.rel_exact),
         "reference_rel_l2_error": max_err(Method::Reference, |r| r.rel_model),

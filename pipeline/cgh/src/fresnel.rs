@@ -3,9 +3,12 @@
 //! H(u, v) = sum_i c_i X_i(u) Y_i(v), with c_i = a_i exp(j 2 pi frac(z_i / lambda)),
 //! X_i(u) = exp(j pi (x_u - x_i)^2 / (lambda z_i)) and Y_i likewise. Per point we tabulate X_i over
 //! its zone's columns and c_i Y_i over its zone's rows (phases reduced in f64, stored as f32), then
-//! every hologram row is a sum of scaled X segments: a complex AXPY per (point, row), which
-//! vectorises. Rows are processed in blocks so that one point's X segment, loaded once into L1,
-//! serves every row of the block.
+//! every hologram row is a sum of scaled X segments. Rows are processed in blocks of
+//! `BLOCK_ROWS`; where the CPU has AVX-512, the points that cover every row of a block are
+//! summed in register tiles (four rows by 32 columns, the accumulators held in registers while
+//! each point adds its X segment times its four row weights: a small complex product),
+//! the rest - points that start or end inside the block, and the columns at a zone's ragged
+//! edges - by a complex AXPY per (point, row), which vectorises.
 
 use rayon::prelude::*;
 
@@ -54,6 +57,10 @@ pub struct FresnelCgh {
     y_im: Vec<f32>,
     /// Per row block, its re accumulators then its im accumulators.
     acc: Vec<f32>,
+    /// Per row block, its point lists for the register tiles.
+    lists: Vec<BlockLists>,
+    /// The tiles to use instead of the CPU's widest (tests of each unit).
+    tiles: Option<Tiles>,
 }
 
 /// Constants of one call, shared by the table fill.
@@ -68,6 +75,15 @@ impl FresnelCgh {
     /// Empty scratch; the first call sizes it.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// The same sum by the row AXPY alone, without register tiles: the kernel before them, for
+    /// benchmarks to compare against in the same run.
+    pub fn untiled() -> Self {
+        Self {
+            tiles: Some(Tiles::None),
+            ..Self::default()
+        }
     }
 
     /// Computes the Fresnel field of `points` (paper eq. 8, in f32) into `out`, which must hold
@@ -181,6 +197,9 @@ impl FresnelCgh {
         );
 
         self.acc.resize(2 * w * h, 0.0);
+        self.lists
+            .resize_with(h.div_ceil(BLOCK_ROWS), BlockLists::default);
+        let tiles = self.tiles.unwrap_or_else(Tiles::detect);
         let preps = &self.preps[..];
         let tables = Tables {
             x_re: &self.x_re,
@@ -191,12 +210,13 @@ impl FresnelCgh {
         self.acc
             .par_chunks_mut(2 * w * BLOCK_ROWS)
             .zip(out.par_chunks_mut(w * BLOCK_ROWS))
+            .zip(self.lists.par_iter_mut())
             .enumerate()
-            .for_each(|(b, (acc, out))| {
+            .for_each(|(b, ((acc, out), lists))| {
                 let (re, im) = acc.split_at_mut(acc.len() / 2);
                 let r0 = b * BLOCK_ROWS;
                 let r1 = r0 + out.len() / w;
-                run_block(preps, &tables, w, r0, r1, re, im);
+                run_block(preps, &tables, w, r0, r1, re, im, lists, tiles);
                 let pairs = out.iter_mut().zip(re.iter()).zip(im.iter());
                 match write {
                     Write::Set => pairs.for_each(|((o, &r), &i)| *o = Complex32::new(r, i)),
@@ -224,7 +244,75 @@ struct Tables<'a> {
     y_im: &'a [f32],
 }
 
-/// Accumulates rows `[r0, r1)` into `re`/`im` (row-major, width `w`, row `r0` first).
+/// Rows of a register tile: every tiled point's four row weights are broadcast once per tile.
+const TILE_ROWS: usize = 4;
+
+/// The register tiles a call uses, or none (the row AXPY alone). Only AVX-512 has them: with
+/// AVX2's sixteen registers a tile holds 4 x 8 accumulators, and measured on this project's
+/// machines that was no faster than the row AXPY (0.8x to 1.1x), while AVX-512's 4 x 32 tiles
+/// were 1.6x on zones covering the whole hologram and 1.0x to 1.3x on Nyquist zones.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Tiles {
+    /// The row AXPY alone.
+    None,
+    /// AVX-512F: 32 columns (two 16-lane vectors).
+    Avx512,
+}
+
+impl Tiles {
+    fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                return Tiles::Avx512;
+            }
+        }
+        Tiles::None
+    }
+
+    /// A tile's width in columns.
+    fn cols(self) -> Option<usize> {
+        match self {
+            Tiles::None => None,
+            Tiles::Avx512 => Some(32),
+        }
+    }
+}
+
+/// A block's working lists (point indices), kept from call to call.
+#[derive(Debug, Default)]
+struct BlockLists {
+    /// Points that cover every row of the block and at least one whole tile column, by first
+    /// tile column.
+    tiled: Vec<u32>,
+    /// The tiled points covering the current tile column, as the tiles read them.
+    live: Vec<Live>,
+}
+
+/// A tiled point as a tile reads it: where its tables sit relative to pixel indices, and the
+/// tile column its whole columns end at.
+#[derive(Clone, Copy, Debug)]
+struct Live {
+    /// Index into the X tables of column 0 (`xoff - u0`; column c is at `x + c`).
+    x: isize,
+    /// Index into the Y tables of row 0 (`yoff - v0`).
+    y: isize,
+    /// End of its whole tile columns.
+    c1: usize,
+}
+
+/// The tile columns `[c0, c1)` (multiples of `cw`) a point's zone covers whole.
+#[inline]
+fn tile_span(p: &Prep, cw: usize) -> (usize, usize) {
+    (p.u0.div_ceil(cw) * cw, (p.u0 + p.uw) / cw * cw)
+}
+
+/// Accumulates rows `[r0, r1)` into `re`/`im` (row-major, width `w`, row `r0` first). Points
+/// that cover every row of the block are summed in register tiles (`TILE_ROWS` rows by one
+/// tile of columns, the accumulators in registers while every such point is added: a small
+/// complex product) over the tile columns they cover whole; everything else - their leftover
+/// columns, the points that start or end inside the block - by the row AXPY.
+#[allow(clippy::too_many_arguments)]
 fn run_block(
     preps: &[Prep],
     t: &Tables<'_>,
@@ -233,62 +321,223 @@ fn run_block(
     r1: usize,
     re: &mut [f32],
     im: &mut [f32],
-) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU supports the features the function was compiled for (checked above).
-            unsafe { run_block_avx2(preps, t, w, r0, r1, re, im) };
-            return;
-        }
-    }
-    run_block_generic(preps, t, w, r0, r1, re, im);
-}
-
-/// [`run_block_generic`] compiled for AVX2 + FMA (8-lane f32), chosen at run time.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn run_block_avx2(
-    preps: &[Prep],
-    t: &Tables<'_>,
-    w: usize,
-    r0: usize,
-    r1: usize,
-    re: &mut [f32],
-    im: &mut [f32],
-) {
-    run_block_generic(preps, t, w, r0, r1, re, im);
-}
-
-#[inline(always)]
-fn run_block_generic(
-    preps: &[Prep],
-    t: &Tables<'_>,
-    w: usize,
-    r0: usize,
-    r1: usize,
-    re: &mut [f32],
-    im: &mut [f32],
+    lists: &mut BlockLists,
+    tiles: Tiles,
 ) {
     re.fill(0.0);
     im.fill(0.0);
     let active = preps.partition_point(|p| p.v0 < r1);
-    for p in &preps[..active] {
+    let cw = tiles.cols().filter(|_| (r1 - r0).is_multiple_of(TILE_ROWS));
+    lists.tiled.clear();
+    for (i, p) in preps[..active].iter().enumerate() {
         if p.v1 <= r0 {
             continue;
         }
-        let xr = &t.x_re[p.xoff..p.xoff + p.uw];
-        let xi = &t.x_im[p.xoff..p.xoff + p.uw];
-        for v in p.v0.max(r0)..p.v1.min(r1) {
-            let k = p.yoff + (v - p.v0);
-            let (wr, wi) = (t.y_re[k], t.y_im[k]);
-            let s = (v - r0) * w + p.u0;
-            let ar = &mut re[s..s + p.uw];
-            let ai = &mut im[s..s + p.uw];
-            for (((ar, ai), &xr), &xi) in ar.iter_mut().zip(ai.iter_mut()).zip(xr).zip(xi) {
-                *ar += wr * xr - wi * xi;
-                *ai += wr * xi + wi * xr;
+        let rows = p.v0.max(r0)..p.v1.min(r1);
+        let cols = p.u0..p.u0 + p.uw;
+        match cw {
+            Some(cw) if p.v0 <= r0 && p.v1 >= r1 => {
+                let (c0, c1) = tile_span(p, cw);
+                if c1 > c0 {
+                    lists.tiled.push(i as u32);
+                    axpy(p, t, w, r0, rows.clone(), p.u0..c0, re, im);
+                    axpy(p, t, w, r0, rows, c1..cols.end, re, im);
+                } else {
+                    axpy(p, t, w, r0, rows, cols, re, im);
+                }
             }
+            _ => axpy(p, t, w, r0, rows, cols, re, im),
+        }
+    }
+    let Some(cw) = cw else { return };
+    if lists.tiled.is_empty() {
+        return;
+    }
+    // By first tile column, so that a sweep across the columns takes the points up in order.
+    lists
+        .tiled
+        .sort_unstable_by_key(|&i| tile_span(&preps[i as usize], cw).0);
+    // Column by column, every row tile of the block: a live point's X segment, loaded for the
+    // first row tile, stays in cache for the others.
+    lists.live.clear();
+    let mut next = 0;
+    for c in (0..w - w % cw).step_by(cw) {
+        while let Some(&i) = lists.tiled.get(next) {
+            let p = &preps[i as usize];
+            let (c0, c1) = tile_span(p, cw);
+            if c0 > c {
+                break;
+            }
+            lists.live.push(Live {
+                x: p.xoff as isize - p.u0 as isize,
+                y: p.yoff as isize - p.v0 as isize,
+                c1,
+            });
+            next += 1;
+        }
+        lists.live.retain(|l| l.c1 >= c + cw);
+        if lists.live.is_empty() {
+            continue;
+        }
+        for rs in (r0..r1).step_by(TILE_ROWS) {
+            let at = (rs - r0) * w + c;
+            let (re, im) = (&mut re[at..], &mut im[at..]);
+            tile(tiles, t, &lists.live, rs, c, w, re, im);
+        }
+    }
+}
+
+/// Adds the tiled points `live` to the tile at row `rs`, column `c` (`re`/`im` start at its
+/// top-left accumulator; rows `w` apart), on the unit `tiles` names (one the CPU has).
+#[allow(clippy::too_many_arguments)]
+fn tile(
+    tiles: Tiles,
+    t: &Tables<'_>,
+    live: &[Live],
+    rs: usize,
+    c: usize,
+    w: usize,
+    re: &mut [f32],
+    im: &mut [f32],
+) {
+    match tiles {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `Tiles::Avx512` is only chosen where the CPU has AVX-512F.
+        Tiles::Avx512 => unsafe { x86::tile_avx512(t, live, rs, c, w, re, im) },
+        // No tiles are made without a vector unit (`Tiles::cols` is `None`).
+        _ => {}
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use super::{Live, TILE_ROWS, Tables};
+    use std::arch::x86_64::*;
+
+    /// Tile of `TILE_ROWS` x 32 columns in 16 AVX-512 accumulators. Bounds: `tile_span`
+    /// guarantees the columns `[c, c + 32)` and the rows `[rs, rs + TILE_ROWS)` are inside every
+    /// live point's tables; the slices below are checked anyway.
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn tile_avx512(
+        t: &Tables<'_>,
+        live: &[Live],
+        rs: usize,
+        c: usize,
+        w: usize,
+        re: &mut [f32],
+        im: &mut [f32],
+    ) {
+        let z = _mm512_setzero_ps();
+        let mut ar = [[z; 2]; TILE_ROWS];
+        let mut ai = [[z; 2]; TILE_ROWS];
+        for l in live {
+            let xo = (l.x + c as isize) as usize;
+            let (xr, xi) = (&t.x_re[xo..xo + 32], &t.x_im[xo..xo + 32]);
+            // SAFETY: each slice holds 32 floats: two unaligned 16-lane loads.
+            let (xr0, xr1, xi0, xi1) = unsafe {
+                (
+                    _mm512_loadu_ps(xr.as_ptr()),
+                    _mm512_loadu_ps(xr.as_ptr().add(16)),
+                    _mm512_loadu_ps(xi.as_ptr()),
+                    _mm512_loadu_ps(xi.as_ptr().add(16)),
+                )
+            };
+            let yo = (l.y + rs as isize) as usize;
+            let (yr, yi) = (&t.y_re[yo..yo + TILE_ROWS], &t.y_im[yo..yo + TILE_ROWS]);
+            for k in 0..TILE_ROWS {
+                let (wr, wi) = (_mm512_set1_ps(yr[k]), _mm512_set1_ps(yi[k]));
+                // (wr + j wi)(xr + j xi): re += wr xr - wi xi, im += wr xi + wi xr.
+                ar[k][0] = _mm512_fnmadd_ps(wi, xi0, _mm512_fmadd_ps(wr, xr0, ar[k][0]));
+                ar[k][1] = _mm512_fnmadd_ps(wi, xi1, _mm512_fmadd_ps(wr, xr1, ar[k][1]));
+                ai[k][0] = _mm512_fmadd_ps(wi, xr0, _mm512_fmadd_ps(wr, xi0, ai[k][0]));
+                ai[k][1] = _mm512_fmadd_ps(wi, xr1, _mm512_fmadd_ps(wr, xi1, ai[k][1]));
+            }
+        }
+        for k in 0..TILE_ROWS {
+            let (dr, di) = (&mut re[k * w..k * w + 32], &mut im[k * w..k * w + 32]);
+            // SAFETY: each slice holds 32 floats: two unaligned 16-lane loads and stores.
+            unsafe {
+                for (h, off) in [0usize, 16].into_iter().enumerate() {
+                    let r = _mm512_add_ps(_mm512_loadu_ps(dr.as_ptr().add(off)), ar[k][h]);
+                    _mm512_storeu_ps(dr.as_mut_ptr().add(off), r);
+                    let m = _mm512_add_ps(_mm512_loadu_ps(di.as_ptr().add(off)), ai[k][h]);
+                    _mm512_storeu_ps(di.as_mut_ptr().add(off), m);
+                }
+            }
+        }
+    }
+}
+
+/// Adds point `p`'s field over `rows` x `cols` (absolute pixel indices) to the block's
+/// accumulators (row `r0` first, width `w`): one complex AXPY per row.
+#[allow(clippy::too_many_arguments)]
+fn axpy(
+    p: &Prep,
+    t: &Tables<'_>,
+    w: usize,
+    r0: usize,
+    rows: std::ops::Range<usize>,
+    cols: std::ops::Range<usize>,
+    re: &mut [f32],
+    im: &mut [f32],
+) {
+    if cols.is_empty() {
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports the features the function was compiled for (checked above).
+            unsafe { axpy_avx2(p, t, w, r0, rows, cols, re, im) };
+            return;
+        }
+    }
+    axpy_generic(p, t, w, r0, rows, cols, re, im);
+}
+
+/// [`axpy_generic`] compiled for AVX2 + FMA (8-lane f32), chosen at run time.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+fn axpy_avx2(
+    p: &Prep,
+    t: &Tables<'_>,
+    w: usize,
+    r0: usize,
+    rows: std::ops::Range<usize>,
+    cols: std::ops::Range<usize>,
+    re: &mut [f32],
+    im: &mut [f32],
+) {
+    axpy_generic(p, t, w, r0, rows, cols, re, im);
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn axpy_generic(
+    p: &Prep,
+    t: &Tables<'_>,
+    w: usize,
+    r0: usize,
+    rows: std::ops::Range<usize>,
+    cols: std::ops::Range<usize>,
+    re: &mut [f32],
+    im: &mut [f32],
+) {
+    let n = cols.len();
+    let xo = p.xoff + (cols.start - p.u0);
+    let xr = &t.x_re[xo..xo + n];
+    let xi = &t.x_im[xo..xo + n];
+    for v in rows {
+        let k = p.yoff + (v - p.v0);
+        let (wr, wi) = (t.y_re[k], t.y_im[k]);
+        let s = (v - r0) * w + cols.start;
+        let ar = &mut re[s..s + n];
+        let ai = &mut im[s..s + n];
+        for (((ar, ai), &xr), &xi) in ar.iter_mut().zip(ai.iter_mut()).zip(xr).zip(xi) {
+            *ar += wr * xr - wi * xi;
+            *ai += wr * xi + wi * xr;
         }
     }
 }
@@ -340,6 +589,71 @@ fn fill_tables(
             let (c, s) = cis_cycles(reduce_cycles(base + reduce_cycles(dy * dy * inv)));
             *r = (a * c) as f32;
             *i = (a * s) as f32;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Model, reference_field};
+    use holorig_core::Rng;
+
+    /// The units this CPU can run, the row AXPY alone first.
+    fn units() -> Vec<Tiles> {
+        let mut u = vec![Tiles::None];
+        if Tiles::detect() != Tiles::None {
+            u.push(Tiles::detect());
+        }
+        u
+    }
+
+    #[test]
+    fn every_tile_unit_gives_the_reference_field_and_tiles_do_run() {
+        // 250 x 190: neither side a multiple of a tile or a block, so ragged edges, a short
+        // last block and the columns beyond the last whole tile all occur.
+        let g = HologramGeometry {
+            width: 250,
+            height: 190,
+            pitch_m: 8e-6,
+        };
+        let lambda = 520e-9;
+        let mut rng = Rng::new(5);
+        let pts: Vec<CghPoint> = (0..300)
+            .map(|_| CghPoint {
+                x_m: rng.range(-1.1e-3, 1.1e-3),
+                y_m: rng.range(-0.8e-3, 0.8e-3),
+                // Zones of 50 to 160 pixels: most cover whole blocks and tiles, some do not.
+                z_m: rng.range(6e-3, 20e-3),
+                amplitude: rng.range(0.1, 1.0) as f32,
+            })
+            .collect();
+        for zone in [Zone::Nyquist, Zone::Full] {
+            let reference = reference_field(&pts, &g, lambda, Model::Fresnel, zone).unwrap();
+            let fields: Vec<Vec<Complex32>> = units()
+                .into_iter()
+                .map(|u| {
+                    let mut cgh = FresnelCgh {
+                        tiles: Some(u),
+                        ..FresnelCgh::default()
+                    };
+                    let mut out = vec![Complex32::new(f32::NAN, 0.0); g.pixels()];
+                    cgh.compute(&pts, &g, lambda, zone, &mut out).unwrap();
+                    let (mut num, mut den) = (0.0, 0.0);
+                    for (a, r) in out.iter().zip(&reference) {
+                        num += (f64::from(a.re) - r.re).powi(2) + (f64::from(a.im) - r.im).powi(2);
+                        den += r.norm_sqr();
+                    }
+                    let e = (num / den).sqrt();
+                    assert!(e <= 1e-5, "{u:?} {zone:?}: rel L2 {e:.3e}");
+                    out
+                })
+                .collect();
+            // The tiles sum in another order than the AXPY: some pixel's rounding differs,
+            // which shows that they ran.
+            for f in &fields[1..] {
+                assert!(f.iter().zip(&fields[0]).any(|(a, b)| a != b), "{zone:?}");
+            }
         }
     }
 }
