@@ -247,10 +247,14 @@ struct Tables<'a> {
 /// Rows of a register tile: every tiled point's four row weights are broadcast once per tile.
 const TILE_ROWS: usize = 4;
 
+/// Live points a tile pass takes at a time: 96 X segments of 32 columns (24 KiB) and their row
+/// weights fit in L1 beside the accumulators.
+const TILE_GROUP: usize = 96;
+
 /// The register tiles a call uses, or none (the row AXPY alone). Only AVX-512 has them: with
 /// AVX2's sixteen registers a tile holds 4 x 8 accumulators, and measured on this project's
 /// machines that was no faster than the row AXPY (0.8x to 1.1x), while AVX-512's 4 x 32 tiles
-/// were 1.6x on zones covering the whole hologram and 1.0x to 1.3x on Nyquist zones.
+/// were 1.5x to 2x on zones covering the whole hologram and on a par on Nyquist zones.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Tiles {
     /// The row AXPY alone.
@@ -379,10 +383,14 @@ fn run_block(
         if lists.live.is_empty() {
             continue;
         }
-        for rs in (r0..r1).step_by(TILE_ROWS) {
-            let at = (rs - r0) * w + c;
-            let (re, im) = (&mut re[at..], &mut im[at..]);
-            tile(tiles, t, &lists.live, rs, c, w, re, im);
+        // In groups small enough that their X segments and row weights stay in L1 for all the
+        // block's row tiles (a whole column's live points can span megabytes).
+        for group in lists.live.chunks(TILE_GROUP) {
+            for rs in (r0..r1).step_by(TILE_ROWS) {
+                let at = (rs - r0) * w + c;
+                let (re, im) = (&mut re[at..], &mut im[at..]);
+                tile(tiles, t, group, rs, c, w, re, im);
+            }
         }
     }
 }
