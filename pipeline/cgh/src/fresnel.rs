@@ -333,6 +333,14 @@ fn run_block(
     let active = preps.partition_point(|p| p.v0 < r1);
     let cw = tiles.cols().filter(|_| (r1 - r0).is_multiple_of(TILE_ROWS));
     lists.tiled.clear();
+    if cw.is_some() {
+        // The block's active points bound both lists. A quarter more than that, so that the
+        // next clouds' counts (which vary a little from set to set) do not grow them again in
+        // the steady state.
+        let room = active + active / 4;
+        lists.tiled.reserve(room);
+        lists.live.reserve(room);
+    }
     for (i, p) in preps[..active].iter().enumerate() {
         if p.v1 <= r0 {
             continue;
@@ -575,6 +583,44 @@ fn fill_tables(
         );
         return;
     }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports the features the function was compiled for (checked above).
+            unsafe { fill_leaf_avx2(preps, x_re, x_im, y_re, y_im, ctx) };
+            return;
+        }
+    }
+    fill_leaf(preps, x_re, x_im, y_re, y_im, ctx);
+}
+
+/// [`fill_leaf`] compiled for AVX2 + FMA, chosen at run time: the baseline x86-64 target has no
+/// SSE4.1 rounding instruction, so each `f64::round` of the phase reductions is a libm call
+/// there (a tenth of the fast method's time, measured), and the loops do not vectorise. The
+/// arithmetic is the same: no multiply-add is fused.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn fill_leaf_avx2(
+    preps: &[Prep],
+    x_re: &mut [f32],
+    x_im: &mut [f32],
+    y_re: &mut [f32],
+    y_im: &mut [f32],
+    ctx: &Ctx,
+) {
+    fill_leaf(preps, x_re, x_im, y_re, y_im, ctx);
+}
+
+/// The tables of a leaf's points (see [`fill_tables`]).
+#[inline(always)]
+fn fill_leaf(
+    preps: &[Prep],
+    x_re: &mut [f32],
+    x_im: &mut [f32],
+    y_re: &mut [f32],
+    y_im: &mut [f32],
+    ctx: &Ctx,
+) {
     let Some(first) = preps.first() else {
         return;
     };
