@@ -339,6 +339,9 @@ fn run_block(
         // the steady state.
         let room = active + active / 4;
         lists.tiled.reserve(room);
+        // Emptied first: `reserve` counts from the length, and the last column's live points
+        // are still there.
+        lists.live.clear();
         lists.live.reserve(room);
     }
     for (i, p) in preps[..active].iter().enumerate() {
