@@ -205,7 +205,9 @@ fn case_name(points: usize, g: &HologramGeometry) -> String {
 /// Pixels an extrapolated row's error is judged on (its subset's own f64 sums).
 const SUBSET_PIXELS: usize = 1024;
 
-/// One complex multiply-add: 8 real flops (4 FMAs), the cost model of a point-pixel pair.
+/// One complex multiply-add: 8 real flops (4 FMAs), the cost model of a point-pixel pair, on
+/// the CPU and the GPU alike (the GPU's chirp tables, shared by a tile's rows or columns, are
+/// not counted).
 const FLOPS_PER_PAIR: f64 = 8.0;
 
 /// Runs `method`, its field into `out`; the point-pixels evaluated and, for the GPU methods, the
@@ -399,21 +401,6 @@ fn time_median(runs: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
     Ok(crate::median(times))
 }
 
-fn psnr(reference: &[f32], test: &[f32]) -> f64 {
-    let peak = reference.iter().copied().fold(0.0f32, f32::max) as f64;
-    let mse = reference
-        .iter()
-        .zip(test)
-        .map(|(a, b)| (*a as f64 - *b as f64).powi(2))
-        .sum::<f64>()
-        / reference.len().max(1) as f64;
-    if mse == 0.0 {
-        f64::INFINITY
-    } else {
-        10.0 * (peak * peak / mse).log10()
-    }
-}
-
 /// This machine's complex f32 GEMM rate through the same crate, in complex multiply-adds per
 /// second: tile-shaped products in parallel (as the tiled CGH uses it) and one large product
 /// across all threads; the better of the two.
@@ -530,16 +517,16 @@ pub fn run(args: &Args) -> Result<()> {
             let t = Instant::now();
             let ref_model = exact::field_at(&all, g, lambda, &pixels, Physics::FresnelNyquist);
             let ref_exact = exact::field_at(&all, g, lambda, &pixels, Physics::Exact);
-            for physics in [Physics::FresnelNyquist, Physics::ExactNyquist] {
-                let f = match physics {
-                    Physics::FresnelNyquist => ref_model.clone(),
-                    p => exact::field_at(&all, g, lambda, &pixels, p),
-                };
+            let exact_nyquist = exact::field_at(&all, g, lambda, &pixels, Physics::ExactNyquist);
+            for (physics, f) in [
+                (Physics::FresnelNyquist, &ref_model),
+                (Physics::ExactNyquist, &exact_nyquist),
+            ] {
                 models.push(ModelRow {
                     points: n,
                     geom: *g,
                     physics,
-                    rel_exact: exact::rel_l2(&f, &ref_exact),
+                    rel_exact: exact::rel_l2(f, &ref_exact),
                 });
             }
             println!(
@@ -569,11 +556,11 @@ pub fn run(args: &Args) -> Result<()> {
             let occlusion = OcclusionCull::for_pitch(g.pitch_m, 4.0);
             occlusion.visible(&all, &mut visible)?;
             // The skips' own costs: each selection as the pipeline makes it.
+            let mut culling = HologramConfig::new(*g, vec![lambda], args.distance_m);
+            culling.backface_cull = true;
             let backface_s = time_median(args.runs, || {
-                let mut cfg = HologramConfig::new(*g, vec![lambda], args.distance_m);
-                cfg.backface_cull = true;
                 let mut out = ViewerPoints::default();
-                map_to_viewer(&cloud, &workload::standard_viewer(), &cfg, &mut out);
+                map_to_viewer(&cloud, &workload::standard_viewer(), &culling, &mut out);
                 std::hint::black_box(&out);
                 Ok(())
             })?;
@@ -672,7 +659,7 @@ pub fn run(args: &Args) -> Result<()> {
                         (Some((recon, img)), true) => {
                             let mut test = Vec::new();
                             recon.intensity(&field, lambda, args.distance_m, &mut test)?;
-                            Some(psnr(img, &test))
+                            Some(holorig_cgh::psnr_db(&test, img))
                         }
                         _ => None,
                     };
@@ -746,10 +733,6 @@ impl Ceilings {
         )
     }
 }
-
-/// Flops of one evaluated point-pixel in the GPU kernel: one complex multiply-add (the chirp
-/// tables are shared by a tile's 16 rows or columns and not counted).
-const GPU_FLOPS_PER_POINT_PIXEL: f64 = 8.0;
 
 fn opt(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
     v.map_or("-".to_string(), f)
@@ -916,7 +899,7 @@ fn write_outputs(
             "adapter": adapter,
             "gpu_f32_flops_measured": flops,
             "gpu_evaluated_point_pixels_per_s": gpu_rate,
-            "gpu_fraction_of_f32": gpu_rate.map(|r| r * GPU_FLOPS_PER_POINT_PIXEL / flops),
+            "gpu_fraction_of_f32": gpu_rate.map(|r| r * FLOPS_PER_PAIR / flops),
             "gpu_single_evaluated_point_pixels_per_s": gpu_single.and_then(Row::evaluated_rate),
             "gpu_case": gpu_head.map(|r| format!("{}, {GPU_VIEWS} viewers x {GPU_COLOURS} colours", r.case())),
             "gpu_colour_holograms_per_s_per_viewer": gpu_head.map(|r| 1.0 / (r.time_s * (GPU_VIEWS * GPU_COLOURS) as f64)),

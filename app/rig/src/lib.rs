@@ -1,6 +1,6 @@
 //! The appliance assembled from its rig file: a [`holorig_config::Rig`] turned into sources
 //! (the synthetic rig, recordings or Azure Kinects), the pipeline's configuration, SLM outputs
-//! and fault drills ([`prepare`], [`slm_outputs`], [`inject_faults`]), what changes live on a
+//! and fault drills ([`prepare`], [`slm_sinks`], [`inject_faults`]), what changes live on a
 //! reload ([`reload::diff_rig`]), the preview of a run ([`preview`]) and its report to the
 //! operator ([`report`]). `holorig run` and the end-to-end tests call it the same way.
 
@@ -17,7 +17,7 @@ pub use assemble::{
     pipeline_config, prepare, sim_grouping, sim_rig, viewer_name,
 };
 pub use faults::inject_faults;
-pub use outputs::{gamma_lut, slm_geometry, slm_outputs, slm_sinks};
+pub use outputs::{gamma_lut, slm_geometry, slm_sinks};
 
 /// Why a rig could not be assembled.
 #[derive(Debug, thiserror::Error)]

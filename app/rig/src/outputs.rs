@@ -51,22 +51,13 @@ pub fn slm_geometry(rig: &Rig) -> SlmGeometry {
     }
 }
 
-/// The SLM outputs of `[[slms]]`: one per viewer in viewer order, then the idle slots', all
-/// fed with host frames (windows on the GPU `HOLORIG_GPU_ADAPTER` names, or the best one).
-pub fn slm_outputs(rig: &Rig) -> Result<Vec<Box<dyn SlmOutput>>> {
-    rig.slms
-        .iter()
-        .enumerate()
-        .map(|(i, s)| slm_output(rig, i, s, None))
-        .collect()
-}
-
 /// The viewers' sinks of `[[slms]]`, in slot order, with one line per slot fed on the GPU for
 /// the user. Where `[cgh]` computes on the GPU (`prepared.gpu`) with the fast method, phase
 /// encoding and no kept fields, a window SLM gets its levels straight into its texture on that
 /// GPU, with no round trip through host memory ([`holorig_display_gpu::GpuHologramDisplay`]),
 /// unless `host_frames` (a preview keeps the frames) or a fault drill targets it; every other
-/// output is fed host frames as [`slm_outputs`] makes them, its windows opened on that GPU too.
+/// output is fed host frames, its windows opened on that GPU too (`HOLORIG_GPU_ADAPTER`'s, or the
+/// best one, without a GPU CGH).
 pub fn slm_sinks(
     rig: &Rig,
     prepared: &Prepared,
@@ -77,7 +68,7 @@ pub fn slm_sinks(
     for (i, s) in rig.slms.iter().enumerate() {
         let gpu = prepared.gpu.as_ref();
         let on_gpu = gpu.filter(|_| {
-            s.output == OutputKind::Window && !host_frames && device_path(rig, prepared, i).is_ok()
+            s.output == OutputKind::Window && !host_frames && feeds_on_gpu(rig, prepared, i)
         });
         let Some(gpu) = on_gpu else {
             sinks.push(ViewerSink::Host(slm_output(rig, i, s, gpu)?));
@@ -99,25 +90,16 @@ pub fn slm_sinks(
     Ok((sinks, lines))
 }
 
-/// Why slot `i`'s window cannot be fed on the GPU (`Ok`: it can, where the GPU computes).
-fn device_path(rig: &Rig, prepared: &Prepared, i: usize) -> std::result::Result<(), &'static str> {
+/// Whether slot `i`'s window can be fed on the GPU: the CGH runs there with the fast method
+/// (the one the GPU encodes), phase encoding, no kept fields (they are updated on the CPU), and
+/// no fault drill wraps the output's host frames.
+fn feeds_on_gpu(rig: &Rig, prepared: &Prepared, i: usize) -> bool {
     let h = &prepared.config.hologram;
-    if prepared.gpu.is_none() {
-        return Err("the CGH runs on the CPU");
-    }
-    if h.engine.method != Method::Fast {
-        return Err("only the fast method computes and encodes on the GPU");
-    }
-    if h.encoding != Encoding::Phase {
-        return Err("only phase encoding runs on the GPU");
-    }
-    if h.incremental.is_some() {
-        return Err("kept fields are updated on the CPU");
-    }
-    if rig.faults.iter().any(|f| f.slm == Some(i)) {
-        return Err("a fault drill wraps the output's host frames");
-    }
-    Ok(())
+    prepared.gpu.is_some()
+        && h.engine.method == Method::Fast
+        && h.encoding == Encoding::Phase
+        && h.incremental.is_none()
+        && !rig.faults.iter().any(|f| f.slm == Some(i))
 }
 
 /// The LUTs of `slms[i]`, one per wavelength (empty: the identity).
@@ -315,7 +297,7 @@ mod tests {
             dir.join("v.raw").display()
         );
         let rig = Rig::parse(&text, &dir.join("rig.toml")).expect("valid");
-        let mut outs = slm_outputs(&rig).expect("outputs");
+        let mut out = slm_output(&rig, 0, &rig.slms[0], None).expect("output");
         let mut frame = SlmFrame {
             width: 4,
             height: 2,
@@ -323,8 +305,8 @@ mod tests {
             sequence: 3,
             planes: vec![vec![0, 10, 64, 128, 200, 255, 1, 2]],
         };
-        outs[0].present(&frame).unwrap();
-        drop(outs);
+        out.present(&frame).unwrap();
+        drop(out);
         let lut = gamma_lut(2.0).unwrap();
         assert_eq!(
             gamma_lut(1.0).unwrap(),

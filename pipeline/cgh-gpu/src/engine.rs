@@ -26,14 +26,6 @@ impl GpuEngines {
     }
 }
 
-/// A GPU failure as the CGH's error: a point the CGH refuses stays that error.
-fn cgh_error(e: GpuError) -> CghError {
-    match e {
-        GpuError::Input { source, .. } | GpuError::Cgh(source) => source,
-        e => CghError::Device(e.to_string()),
-    }
-}
-
 impl EngineFactory for GpuEngines {
     fn engine(&self, settings: &EngineSettings) -> Result<Box<dyn CghEngine>, CghError> {
         if settings.method == Method::Auto {
@@ -46,7 +38,7 @@ impl EngineFactory for GpuEngines {
         if !Self::on_gpu(settings.method) {
             return Ok(cpu);
         }
-        let cgh = GpuCgh::new(&self.gpu.device, &self.gpu.queue).map_err(cgh_error)?;
+        let cgh = GpuCgh::new(&self.gpu.device, &self.gpu.queue).map_err(GpuError::into_cgh)?;
         Ok(Box::new(OnGpu {
             settings: *settings,
             cgh,
@@ -87,7 +79,7 @@ impl CghEngine for OnGpu {
                     ..WrpParams::default()
                 };
                 wrp.compute(cgh, w.points, geometry, w.wavelength_m, &params, field)
-                    .map_err(cgh_error)
+                    .map_err(GpuError::into_cgh)
             });
         }
         if fields.len() != waves.len() {
@@ -100,9 +92,9 @@ impl CghEngine for OnGpu {
         // size: no allocation once warm).
         let g = cgh
             .compute_waves(&[waves], geometry, s.zone)
-            .map_err(cgh_error)?;
+            .map_err(GpuError::into_cgh)?;
         for (b, field) in fields.iter_mut().enumerate() {
-            cgh.read_field(b, field).map_err(cgh_error)?;
+            cgh.read_field(b, field).map_err(GpuError::into_cgh)?;
         }
         Ok(g.cgh)
     }

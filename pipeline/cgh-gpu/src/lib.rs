@@ -110,6 +110,17 @@ pub enum GpuError {
     Wgpu(String),
 }
 
+impl GpuError {
+    /// This failure as the CGH's error: a point or parameter the CGH refuses stays that error
+    /// (its index and value kept); the rest becomes [`CghError::Device`].
+    pub fn into_cgh(self) -> CghError {
+        match self {
+            GpuError::Input { source, .. } | GpuError::Cgh(source) => source,
+            e => CghError::Device(e.to_string()),
+        }
+    }
+}
+
 /// What one [`GpuCgh::compute`] did, summed over its batch.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct GpuStats {

@@ -328,6 +328,49 @@ fn run_block(
     lists: &mut BlockLists,
     tiles: Tiles,
 ) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports the features the function was compiled for (checked above).
+            unsafe { run_block_avx2(preps, t, w, r0, r1, re, im, lists, tiles) };
+            return;
+        }
+    }
+    run_block_generic(preps, t, w, r0, r1, re, im, lists, tiles);
+}
+
+/// [`run_block_generic`] compiled for AVX2 + FMA (the row AXPY in 8-lane f32), chosen at run
+/// time once per block.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+fn run_block_avx2(
+    preps: &[Prep],
+    t: &Tables<'_>,
+    w: usize,
+    r0: usize,
+    r1: usize,
+    re: &mut [f32],
+    im: &mut [f32],
+    lists: &mut BlockLists,
+    tiles: Tiles,
+) {
+    run_block_generic(preps, t, w, r0, r1, re, im, lists, tiles);
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn run_block_generic(
+    preps: &[Prep],
+    t: &Tables<'_>,
+    w: usize,
+    r0: usize,
+    r1: usize,
+    re: &mut [f32],
+    im: &mut [f32],
+    lists: &mut BlockLists,
+    tiles: Tiles,
+) {
     re.fill(0.0);
     im.fill(0.0);
     let active = preps.partition_point(|p| p.v0 < r1);
@@ -373,8 +416,7 @@ fn run_block(
         .tiled
         .sort_unstable_by_key(|&i| tile_span(&preps[i as usize], cw).0);
     // Column by column, every row tile of the block: a live point's X segment, loaded for the
-    // first row tile, stays in cache for the others.
-    lists.live.clear();
+    // first row tile, stays in cache for the others. (`live` was emptied above.)
     let mut next = 0;
     for c in (0..w - w % cw).step_by(cw) {
         while let Some(&i) = lists.tiled.get(next) {
@@ -489,7 +531,9 @@ mod x86 {
 }
 
 /// Adds point `p`'s field over `rows` x `cols` (absolute pixel indices) to the block's
-/// accumulators (row `r0` first, width `w`): one complex AXPY per row.
+/// accumulators (row `r0` first, width `w`): one complex AXPY per row, vectorised where the
+/// block's caller was compiled for AVX2.
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn axpy(
     p: &Prep,
@@ -501,50 +545,10 @@ fn axpy(
     re: &mut [f32],
     im: &mut [f32],
 ) {
-    if cols.is_empty() {
+    let n = cols.len();
+    if n == 0 {
         return;
     }
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU supports the features the function was compiled for (checked above).
-            unsafe { axpy_avx2(p, t, w, r0, rows, cols, re, im) };
-            return;
-        }
-    }
-    axpy_generic(p, t, w, r0, rows, cols, re, im);
-}
-
-/// [`axpy_generic`] compiled for AVX2 + FMA (8-lane f32), chosen at run time.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-fn axpy_avx2(
-    p: &Prep,
-    t: &Tables<'_>,
-    w: usize,
-    r0: usize,
-    rows: std::ops::Range<usize>,
-    cols: std::ops::Range<usize>,
-    re: &mut [f32],
-    im: &mut [f32],
-) {
-    axpy_generic(p, t, w, r0, rows, cols, re, im);
-}
-
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn axpy_generic(
-    p: &Prep,
-    t: &Tables<'_>,
-    w: usize,
-    r0: usize,
-    rows: std::ops::Range<usize>,
-    cols: std::ops::Range<usize>,
-    re: &mut [f32],
-    im: &mut [f32],
-) {
-    let n = cols.len();
     let xo = p.xoff + (cols.start - p.u0);
     let xr = &t.x_re[xo..xo + n];
     let xi = &t.x_im[xo..xo + n];

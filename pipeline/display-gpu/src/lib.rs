@@ -230,8 +230,7 @@ impl<D: TextureDisplay + Send> DeviceDisplay for GpuHologramDisplay<D> {
         waves: &[Wave<'_>],
     ) -> Result<CghStats, CghError> {
         let device = |e: DisplayError| match e {
-            DisplayError::Cgh(holorig_cgh_gpu::GpuError::Input { source, .. })
-            | DisplayError::Cgh(holorig_cgh_gpu::GpuError::Cgh(source)) => source,
+            DisplayError::Cgh(e) => e.into_cgh(),
             e => CghError::Device(e.to_string()),
         };
         if *geometry != self.geom {
@@ -241,7 +240,7 @@ impl<D: TextureDisplay + Send> DeviceDisplay for GpuHologramDisplay<D> {
             )));
         }
         let stats = self.show_waves(&[waves]).map_err(device)?;
-        self.cgh.wait().map_err(|e| device(e.into()))?;
+        self.cgh.wait().map_err(GpuError::into_cgh)?;
         Ok(stats.cgh)
     }
 
