@@ -281,11 +281,21 @@ fn a_new_viewer_in_a_slot_starts_from_a_full_field() {
         Err(ViewerError::NoFreeSlot { slots: 1 })
     );
     let s = wait_frames("at start", &shown[0], 0, 4);
-    let before = pipeline.report().field_updates;
-    assert!(
-        before.unchanged >= 2,
-        "a still scene's field is kept: {before:?}"
-    );
+    // A still scene's field is kept. On a loaded machine a camera can miss a capture set's
+    // window, and that set's cloud (one camera short) is a real change: wait until two sets in
+    // a row fused alike rather than counting on the first four.
+    let t0 = Instant::now();
+    let before = loop {
+        let u = pipeline.report().field_updates;
+        if u.unchanged >= 2 {
+            break u;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "a still scene's field is kept: {u:?}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
     // The same position again: without a reset the kept field would count as up to date.
     pipeline.remove_viewer(0).unwrap();
     std::thread::sleep(Duration::from_millis(300));
