@@ -2,18 +2,20 @@
 //!
 //! H(u, v) = sum_i c_i X_i(u) Y_i(v), with c_i = a_i exp(j 2 pi frac(z_i / lambda)),
 //! X_i(u) = exp(j pi (x_u - x_i)^2 / (lambda z_i)) and Y_i likewise. Per point we tabulate X_i over
-//! its zone's columns and c_i Y_i over its zone's rows (phases reduced in f64, stored as f32), then
-//! every hologram row is a sum of scaled X segments. Rows are processed in blocks of
-//! `BLOCK_ROWS`; where the CPU has AVX-512, the points that cover every row of a block are
-//! summed in register tiles (four rows by 32 columns, the accumulators held in registers while
-//! each point adds its X segment times its four row weights: a small complex product),
-//! the rest - points that start or end inside the block, and the columns at a zone's ragged
-//! edges - by a complex AXPY per (point, row), which vectorises.
+//! its zone's columns and c_i Y_i over its zone's rows (phases reduced in f64, the exponentials
+//! in f32), then every hologram row is a sum of scaled X segments. Rows are processed in blocks
+//! of `BLOCK_ROWS`; where the CPU has AVX-512, every point is summed in register tiles (four rows
+//! by 32 columns, the accumulators held in registers while each point adds its X segment times
+//! its four row weights: a small complex product). For that its tables are widened with zeros
+//! to whole tile columns and row blocks: a zone's ragged edges cost a few multiplications by
+//! zero at the tiles' rate instead of a memory-bound AXPY. What is left - the columns past the
+//! last whole tile column, a last block whose rows are not a multiple of four, and CPUs without
+//! AVX-512 - is a complex AXPY per (point, row), which vectorises.
 
 use rayon::prelude::*;
 
-use crate::trig::cis_cycles;
-use crate::zone::{axis_range, coord};
+use crate::trig::cis_reduced_f32;
+use crate::zone::axis_range;
 use crate::{
     CghError, CghPoint, CghStats, Complex32, HologramGeometry, Zone, check_field_inputs,
     reduce_cycles,
@@ -32,10 +34,17 @@ struct Prep {
     /// Zone rows `[v0, v1)`.
     v0: usize,
     v1: usize,
-    /// Zone columns `[u0, u0 + uw)`.
+    /// Zone columns `[u0, u1)`.
     u0: usize,
-    uw: usize,
-    /// Offsets of this point's X and Y tables.
+    u1: usize,
+    /// The columns `[tu0, tu1)` and rows `[tv0, tv1)` its tables hold: the zone, widened with
+    /// zeros to whole tile columns and row blocks where register tiles are used (so that every
+    /// pixel of its zone is summed in tiles).
+    tu0: usize,
+    tu1: usize,
+    tv0: usize,
+    tv1: usize,
+    /// Offsets of this point's X and Y tables (column `tu0`, row `tv0`).
     xoff: usize,
     yoff: usize,
     x: f64,
@@ -139,6 +148,9 @@ impl FresnelCgh {
         };
         let w = geom.width as usize;
         let h = geom.height as usize;
+        let tiles = self.tiles.unwrap_or_else(Tiles::detect);
+        // The tables' grid: tile columns and row blocks where there are tiles.
+        let (gu, gv) = tiles.cols().map_or((1, 1), |cw| (cw, BLOCK_ROWS));
 
         // Zones.
         let mut stats = CghStats {
@@ -163,7 +175,11 @@ impl FresnelCgh {
                 v0,
                 v1,
                 u0,
-                uw: u1 - u0,
+                u1,
+                tu0: u0 / gu * gu,
+                tu1: u1.next_multiple_of(gu).min(w),
+                tv0: v0 / gv * gv,
+                tv1: v1.next_multiple_of(gv).min(h),
                 xoff: 0,
                 yoff: 0,
                 x: pt.x_m,
@@ -179,8 +195,8 @@ impl FresnelCgh {
         for p in &mut self.preps {
             p.xoff = nx;
             p.yoff = ny;
-            nx += p.uw;
-            ny += p.v1 - p.v0;
+            nx += p.tu1 - p.tu0;
+            ny += p.tv1 - p.tv0;
         }
         // resize within capacity does not allocate; stale values are overwritten by the fill.
         self.x_re.resize(nx, 0.0);
@@ -199,7 +215,6 @@ impl FresnelCgh {
         self.acc.resize(2 * w * h, 0.0);
         self.lists
             .resize_with(h.div_ceil(BLOCK_ROWS), BlockLists::default);
-        let tiles = self.tiles.unwrap_or_else(Tiles::detect);
         let preps = &self.preps[..];
         let tables = Tables {
             x_re: &self.x_re,
@@ -254,7 +269,8 @@ const TILE_GROUP: usize = 96;
 /// The register tiles a call uses, or none (the row AXPY alone). Only AVX-512 has them: with
 /// AVX2's sixteen registers a tile holds 4 x 8 accumulators, and measured on this project's
 /// machines that was no faster than the row AXPY (0.8x to 1.1x), while AVX-512's 4 x 32 tiles
-/// were 1.5x to 2x on zones covering the whole hologram and on a par on Nyquist zones.
+/// were 1.5x to 2x on zones covering the whole hologram, and with the zero-widened tables 1.4x
+/// to 1.8x on Nyquist zones.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Tiles {
     /// The row AXPY alone.
@@ -297,18 +313,19 @@ struct BlockLists {
 /// tile column its whole columns end at.
 #[derive(Clone, Copy, Debug)]
 struct Live {
-    /// Index into the X tables of column 0 (`xoff - u0`; column c is at `x + c`).
+    /// Index into the X tables of column 0 (`xoff - tu0`; column c is at `x + c`).
     x: isize,
-    /// Index into the Y tables of row 0 (`yoff - v0`).
+    /// Index into the Y tables of row 0 (`yoff - tv0`).
     y: isize,
     /// End of its whole tile columns.
     c1: usize,
 }
 
-/// The tile columns `[c0, c1)` (multiples of `cw`) a point's zone covers whole.
+/// The tile columns `[c0, c1)` (multiples of `cw`) a point's tables cover whole: all its zone's
+/// but those past the hologram's last whole tile column.
 #[inline]
 fn tile_span(p: &Prep, cw: usize) -> (usize, usize) {
-    (p.u0.div_ceil(cw) * cw, (p.u0 + p.uw) / cw * cw)
+    (p.tu0.div_ceil(cw) * cw, p.tu1 / cw * cw)
 }
 
 /// Accumulates rows `[r0, r1)` into `re`/`im` (row-major, width `w`, row `r0` first). Points
@@ -392,19 +409,20 @@ fn run_block_generic(
             continue;
         }
         let rows = p.v0.max(r0)..p.v1.min(r1);
-        let cols = p.u0..p.u0 + p.uw;
+        let cols = p.u0..p.u1;
         match cw {
-            Some(cw) if p.v0 <= r0 && p.v1 >= r1 => {
+            // The tables hold the whole block's rows (zeros outside the zone's) and whole tile
+            // columns.
+            Some(cw) => {
                 let (c0, c1) = tile_span(p, cw);
                 if c1 > c0 {
                     lists.tiled.push(i as u32);
-                    axpy(p, t, w, r0, rows.clone(), p.u0..c0, re, im);
-                    axpy(p, t, w, r0, rows, c1..cols.end, re, im);
+                    axpy(p, t, w, r0, rows, c1.max(cols.start)..cols.end, re, im);
                 } else {
                     axpy(p, t, w, r0, rows, cols, re, im);
                 }
             }
-            _ => axpy(p, t, w, r0, rows, cols, re, im),
+            None => axpy(p, t, w, r0, rows, cols, re, im),
         }
     }
     let Some(cw) = cw else { return };
@@ -426,8 +444,8 @@ fn run_block_generic(
                 break;
             }
             lists.live.push(Live {
-                x: p.xoff as isize - p.u0 as isize,
-                y: p.yoff as isize - p.v0 as isize,
+                x: p.xoff as isize - p.tu0 as isize,
+                y: p.yoff as isize - p.tv0 as isize,
                 c1,
             });
             next += 1;
@@ -475,6 +493,9 @@ mod x86 {
     use super::{Live, TILE_ROWS, Tables};
     use std::arch::x86_64::*;
 
+    /// How many points ahead the tile loop prefetches.
+    const PREFETCH: usize = 16;
+
     /// Tile of `TILE_ROWS` x 32 columns in 16 AVX-512 accumulators. Bounds: `tile_span`
     /// guarantees the columns `[c, c + 32)` and the rows `[rs, rs + TILE_ROWS)` are inside every
     /// live point's tables; the slices below are checked anyway.
@@ -492,7 +513,21 @@ mod x86 {
         let z = _mm512_setzero_ps();
         let mut ar = [[z; 2]; TILE_ROWS];
         let mut ai = [[z; 2]; TILE_ROWS];
-        for l in live {
+        for (n, l) in live.iter().enumerate() {
+            // The points' tables are scattered (one per point): fetch a later point's ahead.
+            if let Some(f) = live.get(n + PREFETCH).filter(|_| PREFETCH > 0) {
+                let xo = (f.x + c as isize) as usize;
+                let yo = (f.y + rs as isize) as usize;
+                for (table, at) in [(t.x_re, xo), (t.x_im, xo), (t.y_re, yo), (t.y_im, yo)] {
+                    if let Some(v) = table.get(at..at + 32) {
+                        // SAFETY: a prefetch of memory inside a live slice.
+                        unsafe {
+                            _mm_prefetch::<_MM_HINT_T0>(v.as_ptr().cast());
+                            _mm_prefetch::<_MM_HINT_T0>(v.as_ptr().add(16).cast());
+                        }
+                    }
+                }
+            }
             let xo = (l.x + c as isize) as usize;
             let (xr, xi) = (&t.x_re[xo..xo + 32], &t.x_im[xo..xo + 32]);
             // SAFETY: each slice holds 32 floats: two unaligned 16-lane loads.
@@ -549,11 +584,11 @@ fn axpy(
     if n == 0 {
         return;
     }
-    let xo = p.xoff + (cols.start - p.u0);
+    let xo = p.xoff + (cols.start - p.tu0);
     let xr = &t.x_re[xo..xo + n];
     let xi = &t.x_im[xo..xo + n];
     for v in rows {
-        let k = p.yoff + (v - p.v0);
+        let k = p.yoff + (v - p.tv0);
         let (wr, wi) = (t.y_re[k], t.y_im[k]);
         let s = (v - r0) * w + cols.start;
         let ar = &mut re[s..s + n];
@@ -634,23 +669,54 @@ fn fill_leaf(
     let (bx, by) = (first.xoff, first.yoff);
     for p in preps {
         let inv = 1.0 / (2.0 * ctx.lambda * p.z);
-        let xs = p.xoff - bx..p.xoff - bx + p.uw;
-        for (k, (r, i)) in x_re[xs.clone()].iter_mut().zip(&mut x_im[xs]).enumerate() {
-            let dx = coord(p.u0 + k, ctx.w, ctx.pitch) - p.x;
-            let (c, s) = cis_cycles(reduce_cycles(dx * dx * inv));
-            *r = c as f32;
-            *i = s as f32;
+        // The zone's columns, between the zeros that widen its table to the tiles' grid.
+        let x0 = p.xoff - bx;
+        let (zx, x1) = (x0 + (p.u0 - p.tu0), x0 + (p.u1 - p.tu0));
+        let xe = x0 + (p.tu1 - p.tu0);
+        for range in [x0..zx, x1..xe] {
+            x_re[range.clone()].fill(0.0);
+            x_im[range].fill(0.0);
+        }
+        // Two passes so that both vectorise: the phases, reduced in f64 and stored as f32
+        // cycles in [-0.5, 0.5], then their exponentials in f32.
+        let cu = p.u0 as f64 - f64::from(ctx.w) / 2.0;
+        for (k, r) in (0..).zip(&mut x_re[zx..x1]) {
+            let dx = (cu + f64::from(k)) * ctx.pitch - p.x;
+            *r = reduced(dx * dx * inv) as f32;
+        }
+        for (r, i) in x_re[zx..x1].iter_mut().zip(&mut x_im[zx..x1]) {
+            (*r, *i) = cis_reduced_f32(*r);
         }
         // The huge z / lambda term is reduced alone first, then folded into the Y phase.
         let base = reduce_cycles(p.z / ctx.lambda);
-        let a = f64::from(p.a);
-        let ys = p.yoff - by..p.yoff - by + (p.v1 - p.v0);
-        for (k, (r, i)) in y_re[ys.clone()].iter_mut().zip(&mut y_im[ys]).enumerate() {
-            let dy = coord(p.v0 + k, ctx.h, ctx.pitch) - p.y;
-            let (c, s) = cis_cycles(reduce_cycles(base + reduce_cycles(dy * dy * inv)));
-            *r = (a * c) as f32;
-            *i = (a * s) as f32;
+        let a = p.a;
+        let y0 = p.yoff - by;
+        let (zy, y1) = (y0 + (p.v0 - p.tv0), y0 + (p.v1 - p.tv0));
+        let ye = y0 + (p.tv1 - p.tv0);
+        for range in [y0..zy, y1..ye] {
+            y_re[range.clone()].fill(0.0);
+            y_im[range].fill(0.0);
         }
+        let cv = p.v0 as f64 - f64::from(ctx.h) / 2.0;
+        for (k, r) in (0..).zip(&mut y_re[zy..y1]) {
+            let dy = (cv + f64::from(k)) * ctx.pitch - p.y;
+            *r = reduced(base + reduced(dy * dy * inv)) as f32;
+        }
+        for (r, i) in y_re[zy..y1].iter_mut().zip(&mut y_im[zy..y1]) {
+            let (c, s) = cis_reduced_f32(*r);
+            (*r, *i) = (a * c, a * s);
+        }
+    }
+}
+
+/// `t` minus its nearest integer, in `[-0.5, 0.5]` (0 for a non-finite `t`): [`reduce_cycles`]
+/// without its library call for `round`, so that the fill loops vectorise.
+#[inline(always)]
+fn reduced(t: f64) -> f64 {
+    if t.is_finite() {
+        t - t.round_ties_even()
+    } else {
+        0.0
     }
 }
 

@@ -559,11 +559,16 @@ mod tests {
         assert_eq!(errs[101].0, UpdateKind::Full);
         assert_eq!(errs[101].1, 0.0, "a full recompute is exactly a recompute");
         assert!(errs[100].0 == UpdateKind::Incremental);
-        let early: f64 = errs[1..6].iter().map(|e| e.1).sum::<f64>() / 5.0;
-        let late: f64 = errs[96..101].iter().map(|e| e.1).sum::<f64>() / 5.0;
+        // The first update's error is the floor of two summation orders (the full sum against
+        // the kept field plus the change); the drift grows on top of it, update by update.
+        let mean = |r: std::ops::Range<usize>| {
+            let n = r.len() as f64;
+            errs[r].iter().map(|e| e.1).sum::<f64>() / n
+        };
+        let (early, mid, late) = (mean(1..6), mean(46..51), mean(96..101));
         assert!(
-            late > 2.0 * early,
-            "drift grows: early {early}, late {late}"
+            early < mid && mid < late && late > 1.5 * early,
+            "drift grows: early {early:.3e}, mid {mid:.3e}, late {late:.3e}"
         );
         assert!(errs[106].1 < late, "reset by the recompute");
     }

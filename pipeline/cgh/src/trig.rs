@@ -35,9 +35,41 @@ pub(crate) fn cis_cycles(t: f64) -> (f64, f64) {
     }
 }
 
+/// (cos, sin) of 2 pi r for a phase `r` already reduced (in f64) to `[-0.5, 0.5]` cycles, in f32:
+/// branch-free, so that table loops vectorise. Accurate to about 1e-7, the f32 tables' own
+/// rounding.
+#[inline(always)]
+pub(crate) fn cis_reduced_f32(r: f32) -> (f32, f32) {
+    let q = (4.0 * r).round_ties_even();
+    // rr in [-1/8, 1/8] cycles: theta in [-pi/4, pi/4]; the series' tails are below 3e-8 there.
+    let th = std::f32::consts::TAU * (r - 0.25 * q);
+    let t2 = th * th;
+    let s =
+        th * (1.0 + t2 * (-1.0 / 6.0 + t2 * (1.0 / 120.0 + t2 * (-1.0 / 5040.0 + t2 / 362_880.0))));
+    let c = 1.0 + t2 * (-0.5 + t2 * (1.0 / 24.0 + t2 * (-1.0 / 720.0 + t2 / 40_320.0)));
+    // Quarter turns: multiply by j^k (k = q mod 4, q in -2..=2).
+    let k = q as i32;
+    let (c, s) = if k & 1 != 0 { (-s, c) } else { (c, s) };
+    if k & 2 != 0 { (-c, -s) } else { (c, s) }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_f32_version_matches_std_on_reduced_phases() {
+        let mut worst = 0.0f64;
+        for i in -50_000..=50_000 {
+            let r = i as f64 * 1e-5;
+            let (c, s) = cis_reduced_f32(r as f32);
+            let (s0, c0) = (TAU * r).sin_cos();
+            worst = worst
+                .max((f64::from(c) - c0).abs())
+                .max((f64::from(s) - s0).abs());
+        }
+        assert!(worst < 3e-7, "worst {worst}");
+    }
 
     #[test]
     fn matches_std() {
