@@ -3,14 +3,10 @@
 //! H(u, v) = sum_i c_i X_i(u) Y_i(v), with c_i = a_i exp(j 2 pi frac(z_i / lambda)),
 //! X_i(u) = exp(j pi (x_u - x_i)^2 / (lambda z_i)) and Y_i likewise. Per point we tabulate X_i over
 //! its zone's columns and c_i Y_i over its zone's rows (phases reduced in f64, the exponentials
-//! in f32), then every hologram row is a sum of scaled X segments. Rows are processed in blocks
-//! of `BLOCK_ROWS`; where the CPU has AVX-512, every point is summed in register tiles (four rows
-//! by 32 columns, the accumulators held in registers while each point adds its X segment times
-//! its four row weights: a small complex product). For that its tables are widened with zeros
-//! to whole tile columns and row blocks: a zone's ragged edges cost a few multiplications by
-//! zero at the tiles' rate instead of a memory-bound AXPY. What is left - the columns past the
-//! last whole tile column, a last block whose rows are not a multiple of four, and CPUs without
-//! AVX-512 - is a complex AXPY per (point, row), which vectorises.
+//! in f32); the field is then a product of those tables restricted to the zones. Where the CPU
+//! has AVX-512 the tables are laid out as a GEMM's panels and summed in register tiles
+//! ([`panels`]); elsewhere every hologram row is a sum of scaled X segments, a complex AXPY per
+//! (point, row) in blocks of `BLOCK_ROWS` rows, which vectorises.
 
 use rayon::prelude::*;
 
@@ -21,14 +17,16 @@ use crate::{
     reduce_cycles,
 };
 
-/// Rows per parallel task. The block's accumulators (2 x 4 bytes x width x rows) stay in L2 and each
-/// X segment is reused this many times from L1.
+mod panels;
+
+/// Rows per parallel task of the AXPY path. The block's accumulators (2 x 4 bytes x width x
+/// rows) stay in L2 and each X segment is reused this many times from L1.
 const BLOCK_ROWS: usize = 32;
 
 /// Points per leaf of the parallel table fill.
 const FILL_LEAF: usize = 64;
 
-/// A point reduced to what the row sweep needs.
+/// A point reduced to what the sums need.
 #[derive(Clone, Copy, Debug)]
 struct Prep {
     /// Zone rows `[v0, v1)`.
@@ -37,20 +35,25 @@ struct Prep {
     /// Zone columns `[u0, u1)`.
     u0: usize,
     u1: usize,
-    /// The columns `[tu0, tu1)` and rows `[tv0, tv1)` its tables hold: the zone, widened with
-    /// zeros to whole tile columns and row blocks where register tiles are used (so that every
-    /// pixel of its zone is summed in tiles).
-    tu0: usize,
-    tu1: usize,
-    tv0: usize,
-    tv1: usize,
-    /// Offsets of this point's X and Y tables (column `tu0`, row `tv0`).
+    /// Offsets of this point's X and Y tables (the AXPY path's).
     xoff: usize,
     yoff: usize,
     x: f64,
     y: f64,
     z: f64,
     a: f32,
+}
+
+impl Prep {
+    /// 1 / (2 lambda z): the chirps' rate, cycles per square metre.
+    fn inv(&self, ctx: &Ctx) -> f64 {
+        1.0 / (2.0 * ctx.lambda * self.z)
+    }
+
+    /// The Y tables' constant phase: the huge z / lambda, reduced alone first.
+    fn base(&self, ctx: &Ctx) -> f64 {
+        reduce_cycles(self.z / ctx.lambda)
+    }
 }
 
 /// Fast Fresnel CGH with reusable scratch.
@@ -64,10 +67,10 @@ pub struct FresnelCgh {
     x_im: Vec<f32>,
     y_re: Vec<f32>,
     y_im: Vec<f32>,
-    /// Per row block, its re accumulators then its im accumulators.
+    /// Per row block, its re accumulators then its im accumulators (the AXPY path's).
     acc: Vec<f32>,
-    /// Per row block, its point lists for the register tiles.
-    lists: Vec<BlockLists>,
+    /// The register tiles' panels and accumulators.
+    panels: Box<panels::Panels>,
     /// The tiles to use instead of the CPU's widest (tests of each unit).
     tiles: Option<Tiles>,
 }
@@ -146,11 +149,6 @@ impl FresnelCgh {
             pitch: geom.pitch_m,
             lambda: wavelength_m,
         };
-        let w = geom.width as usize;
-        let h = geom.height as usize;
-        let tiles = self.tiles.unwrap_or_else(Tiles::detect);
-        // The tables' grid: tile columns and row blocks where there are tiles.
-        let (gu, gv) = tiles.cols().map_or((1, 1), |cw| (cw, BLOCK_ROWS));
 
         // Zones.
         let mut stats = CghStats {
@@ -176,10 +174,6 @@ impl FresnelCgh {
                 v1,
                 u0,
                 u1,
-                tu0: u0 / gu * gu,
-                tu1: u1.next_multiple_of(gu).min(w),
-                tv0: v0 / gv * gv,
-                tv1: v1.next_multiple_of(gv).min(h),
                 xoff: 0,
                 yoff: 0,
                 x: pt.x_m,
@@ -191,12 +185,26 @@ impl FresnelCgh {
         // Sorted by first row, the points active in a row block are a prefix (minus those that
         // already ended), found by binary search. sort_unstable does not allocate.
         self.preps.sort_unstable_by_key(|p| p.v0);
+        match self.tiles.unwrap_or_else(Tiles::detect) {
+            #[cfg(target_arch = "x86_64")]
+            Tiles::Avx512 if panels::Panels::fits(&self.preps) => {
+                self.panels.run(&self.preps, &ctx, write, out);
+            }
+            _ => self.run_axpy(&ctx, write, out),
+        }
+        Ok(stats)
+    }
+
+    /// The sum by the row AXPY (per-point tables, row blocks in parallel).
+    fn run_axpy(&mut self, ctx: &Ctx, write: Write, out: &mut [Complex32]) {
+        let w = ctx.w as usize;
+        let h = ctx.h as usize;
         let (mut nx, mut ny) = (0usize, 0usize);
         for p in &mut self.preps {
             p.xoff = nx;
             p.yoff = ny;
-            nx += p.tu1 - p.tu0;
-            ny += p.tv1 - p.tv0;
+            nx += p.u1 - p.u0;
+            ny += p.v1 - p.v0;
         }
         // resize within capacity does not allocate; stale values are overwritten by the fill.
         self.x_re.resize(nx, 0.0);
@@ -209,12 +217,10 @@ impl FresnelCgh {
             &mut self.x_im,
             &mut self.y_re,
             &mut self.y_im,
-            &ctx,
+            ctx,
         );
 
         self.acc.resize(2 * w * h, 0.0);
-        self.lists
-            .resize_with(h.div_ceil(BLOCK_ROWS), BlockLists::default);
         let preps = &self.preps[..];
         let tables = Tables {
             x_re: &self.x_re,
@@ -225,21 +231,14 @@ impl FresnelCgh {
         self.acc
             .par_chunks_mut(2 * w * BLOCK_ROWS)
             .zip(out.par_chunks_mut(w * BLOCK_ROWS))
-            .zip(self.lists.par_iter_mut())
             .enumerate()
-            .for_each(|(b, ((acc, out), lists))| {
+            .for_each(|(b, (acc, out))| {
                 let (re, im) = acc.split_at_mut(acc.len() / 2);
                 let r0 = b * BLOCK_ROWS;
                 let r1 = r0 + out.len() / w;
-                run_block(preps, &tables, w, r0, r1, re, im, lists, tiles);
-                let pairs = out.iter_mut().zip(re.iter()).zip(im.iter());
-                match write {
-                    Write::Set => pairs.for_each(|((o, &r), &i)| *o = Complex32::new(r, i)),
-                    Write::Add => pairs.for_each(|((o, &r), &i)| *o += Complex32::new(r, i)),
-                    Write::Sub => pairs.for_each(|((o, &r), &i)| *o -= Complex32::new(r, i)),
-                }
+                run_block(preps, &tables, w, r0, r1, re, im);
+                write.rows(out, re, im, w, w);
             });
-        Ok(stats)
     }
 }
 
@@ -251,6 +250,25 @@ enum Write {
     Sub,
 }
 
+impl Write {
+    /// Writes the accumulators `re`/`im` (rows `stride` apart) into `out` (rows `w` wide, as
+    /// many as it holds).
+    fn rows(self, out: &mut [Complex32], re: &[f32], im: &[f32], w: usize, stride: usize) {
+        for ((o, r), i) in out
+            .chunks_mut(w)
+            .zip(re.chunks(stride))
+            .zip(im.chunks(stride))
+        {
+            let pairs = o.iter_mut().zip(r).zip(i);
+            match self {
+                Write::Set => pairs.for_each(|((o, &r), &i)| *o = Complex32::new(r, i)),
+                Write::Add => pairs.for_each(|((o, &r), &i)| *o += Complex32::new(r, i)),
+                Write::Sub => pairs.for_each(|((o, &r), &i)| *o -= Complex32::new(r, i)),
+            }
+        }
+    }
+}
+
 /// Borrowed per-point tables.
 struct Tables<'a> {
     x_re: &'a [f32],
@@ -259,23 +277,14 @@ struct Tables<'a> {
     y_im: &'a [f32],
 }
 
-/// Rows of a register tile: every tiled point's four row weights are broadcast once per tile.
-const TILE_ROWS: usize = 4;
-
-/// Live points a tile pass takes at a time: 96 X segments of 32 columns (24 KiB) and their row
-/// weights fit in L1 beside the accumulators.
-const TILE_GROUP: usize = 96;
-
 /// The register tiles a call uses, or none (the row AXPY alone). Only AVX-512 has them: with
 /// AVX2's sixteen registers a tile holds 4 x 8 accumulators, and measured on this project's
-/// machines that was no faster than the row AXPY (0.8x to 1.1x), while AVX-512's 4 x 32 tiles
-/// were 1.5x to 2x on zones covering the whole hologram, and with the zero-widened tables 1.4x
-/// to 1.8x on Nyquist zones.
+/// machines that was no faster than the row AXPY (0.8x to 1.1x).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Tiles {
     /// The row AXPY alone.
     None,
-    /// AVX-512F: 32 columns (two 16-lane vectors).
+    /// AVX-512F: 4 rows by 32 columns (two 16-lane vectors) over GEMM-style panels.
     Avx512,
 }
 
@@ -289,51 +298,10 @@ impl Tiles {
         }
         Tiles::None
     }
-
-    /// A tile's width in columns.
-    fn cols(self) -> Option<usize> {
-        match self {
-            Tiles::None => None,
-            Tiles::Avx512 => Some(32),
-        }
-    }
 }
 
-/// A block's working lists (point indices), kept from call to call.
-#[derive(Debug, Default)]
-struct BlockLists {
-    /// Points that cover every row of the block and at least one whole tile column, by first
-    /// tile column.
-    tiled: Vec<u32>,
-    /// The tiled points covering the current tile column, as the tiles read them.
-    live: Vec<Live>,
-}
-
-/// A tiled point as a tile reads it: where its tables sit relative to pixel indices, and the
-/// tile column its whole columns end at.
-#[derive(Clone, Copy, Debug)]
-struct Live {
-    /// Index into the X tables of column 0 (`xoff - tu0`; column c is at `x + c`).
-    x: isize,
-    /// Index into the Y tables of row 0 (`yoff - tv0`).
-    y: isize,
-    /// End of its whole tile columns.
-    c1: usize,
-}
-
-/// The tile columns `[c0, c1)` (multiples of `cw`) a point's tables cover whole: all its zone's
-/// but those past the hologram's last whole tile column.
-#[inline]
-fn tile_span(p: &Prep, cw: usize) -> (usize, usize) {
-    (p.tu0.div_ceil(cw) * cw, p.tu1 / cw * cw)
-}
-
-/// Accumulates rows `[r0, r1)` into `re`/`im` (row-major, width `w`, row `r0` first). Points
-/// that cover every row of the block are summed in register tiles (`TILE_ROWS` rows by one
-/// tile of columns, the accumulators in registers while every such point is added: a small
-/// complex product) over the tile columns they cover whole; everything else - their leftover
-/// columns, the points that start or end inside the block - by the row AXPY.
-#[allow(clippy::too_many_arguments)]
+/// Accumulates rows `[r0, r1)` into `re`/`im` (row-major, width `w`, row `r0` first): one
+/// complex AXPY per (point, row).
 fn run_block(
     preps: &[Prep],
     t: &Tables<'_>,
@@ -342,25 +310,22 @@ fn run_block(
     r1: usize,
     re: &mut [f32],
     im: &mut [f32],
-    lists: &mut BlockLists,
-    tiles: Tiles,
 ) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU supports the features the function was compiled for (checked above).
-            unsafe { run_block_avx2(preps, t, w, r0, r1, re, im, lists, tiles) };
+            unsafe { run_block_avx2(preps, t, w, r0, r1, re, im) };
             return;
         }
     }
-    run_block_generic(preps, t, w, r0, r1, re, im, lists, tiles);
+    run_block_generic(preps, t, w, r0, r1, re, im);
 }
 
 /// [`run_block_generic`] compiled for AVX2 + FMA (the row AXPY in 8-lane f32), chosen at run
 /// time once per block.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
 fn run_block_avx2(
     preps: &[Prep],
     t: &Tables<'_>,
@@ -369,14 +334,11 @@ fn run_block_avx2(
     r1: usize,
     re: &mut [f32],
     im: &mut [f32],
-    lists: &mut BlockLists,
-    tiles: Tiles,
 ) {
-    run_block_generic(preps, t, w, r0, r1, re, im, lists, tiles);
+    run_block_generic(preps, t, w, r0, r1, re, im);
 }
 
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn run_block_generic(
     preps: &[Prep],
     t: &Tables<'_>,
@@ -385,217 +347,27 @@ fn run_block_generic(
     r1: usize,
     re: &mut [f32],
     im: &mut [f32],
-    lists: &mut BlockLists,
-    tiles: Tiles,
 ) {
     re.fill(0.0);
     im.fill(0.0);
     let active = preps.partition_point(|p| p.v0 < r1);
-    let cw = tiles.cols().filter(|_| (r1 - r0).is_multiple_of(TILE_ROWS));
-    lists.tiled.clear();
-    if cw.is_some() {
-        // The block's active points bound both lists. A quarter more than that, so that the
-        // next clouds' counts (which vary a little from set to set) do not grow them again in
-        // the steady state.
-        let room = active + active / 4;
-        lists.tiled.reserve(room);
-        // Emptied first: `reserve` counts from the length, and the last column's live points
-        // are still there.
-        lists.live.clear();
-        lists.live.reserve(room);
-    }
-    for (i, p) in preps[..active].iter().enumerate() {
+    for p in &preps[..active] {
         if p.v1 <= r0 {
             continue;
         }
-        let rows = p.v0.max(r0)..p.v1.min(r1);
-        let cols = p.u0..p.u1;
-        match cw {
-            // The tables hold the whole block's rows (zeros outside the zone's) and whole tile
-            // columns.
-            Some(cw) => {
-                let (c0, c1) = tile_span(p, cw);
-                if c1 > c0 {
-                    lists.tiled.push(i as u32);
-                    axpy(p, t, w, r0, rows, c1.max(cols.start)..cols.end, re, im);
-                } else {
-                    axpy(p, t, w, r0, rows, cols, re, im);
-                }
+        let n = p.u1 - p.u0;
+        let xr = &t.x_re[p.xoff..p.xoff + n];
+        let xi = &t.x_im[p.xoff..p.xoff + n];
+        for v in p.v0.max(r0)..p.v1.min(r1) {
+            let k = p.yoff + (v - p.v0);
+            let (wr, wi) = (t.y_re[k], t.y_im[k]);
+            let s = (v - r0) * w + p.u0;
+            let ar = &mut re[s..s + n];
+            let ai = &mut im[s..s + n];
+            for (((ar, ai), &xr), &xi) in ar.iter_mut().zip(ai.iter_mut()).zip(xr).zip(xi) {
+                *ar += wr * xr - wi * xi;
+                *ai += wr * xi + wi * xr;
             }
-            None => axpy(p, t, w, r0, rows, cols, re, im),
-        }
-    }
-    let Some(cw) = cw else { return };
-    if lists.tiled.is_empty() {
-        return;
-    }
-    // By first tile column, so that a sweep across the columns takes the points up in order.
-    lists
-        .tiled
-        .sort_unstable_by_key(|&i| tile_span(&preps[i as usize], cw).0);
-    // Column by column, every row tile of the block: a live point's X segment, loaded for the
-    // first row tile, stays in cache for the others. (`live` was emptied above.)
-    let mut next = 0;
-    for c in (0..w - w % cw).step_by(cw) {
-        while let Some(&i) = lists.tiled.get(next) {
-            let p = &preps[i as usize];
-            let (c0, c1) = tile_span(p, cw);
-            if c0 > c {
-                break;
-            }
-            lists.live.push(Live {
-                x: p.xoff as isize - p.tu0 as isize,
-                y: p.yoff as isize - p.tv0 as isize,
-                c1,
-            });
-            next += 1;
-        }
-        lists.live.retain(|l| l.c1 >= c + cw);
-        if lists.live.is_empty() {
-            continue;
-        }
-        // In groups small enough that their X segments and row weights stay in L1 for all the
-        // block's row tiles (a whole column's live points can span megabytes).
-        for group in lists.live.chunks(TILE_GROUP) {
-            for rs in (r0..r1).step_by(TILE_ROWS) {
-                let at = (rs - r0) * w + c;
-                let (re, im) = (&mut re[at..], &mut im[at..]);
-                tile(tiles, t, group, rs, c, w, re, im);
-            }
-        }
-    }
-}
-
-/// Adds the tiled points `live` to the tile at row `rs`, column `c` (`re`/`im` start at its
-/// top-left accumulator; rows `w` apart), on the unit `tiles` names (one the CPU has).
-#[allow(clippy::too_many_arguments)]
-fn tile(
-    tiles: Tiles,
-    t: &Tables<'_>,
-    live: &[Live],
-    rs: usize,
-    c: usize,
-    w: usize,
-    re: &mut [f32],
-    im: &mut [f32],
-) {
-    match tiles {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: `Tiles::Avx512` is only chosen where the CPU has AVX-512F.
-        Tiles::Avx512 => unsafe { x86::tile_avx512(t, live, rs, c, w, re, im) },
-        // No tiles are made without a vector unit (`Tiles::cols` is `None`).
-        _ => {}
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-mod x86 {
-    use super::{Live, TILE_ROWS, Tables};
-    use std::arch::x86_64::*;
-
-    /// How many points ahead the tile loop prefetches.
-    const PREFETCH: usize = 16;
-
-    /// Tile of `TILE_ROWS` x 32 columns in 16 AVX-512 accumulators. Bounds: `tile_span`
-    /// guarantees the columns `[c, c + 32)` and the rows `[rs, rs + TILE_ROWS)` are inside every
-    /// live point's tables; the slices below are checked anyway.
-    #[target_feature(enable = "avx512f")]
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn tile_avx512(
-        t: &Tables<'_>,
-        live: &[Live],
-        rs: usize,
-        c: usize,
-        w: usize,
-        re: &mut [f32],
-        im: &mut [f32],
-    ) {
-        let z = _mm512_setzero_ps();
-        let mut ar = [[z; 2]; TILE_ROWS];
-        let mut ai = [[z; 2]; TILE_ROWS];
-        for (n, l) in live.iter().enumerate() {
-            // The points' tables are scattered (one per point): fetch a later point's ahead.
-            if let Some(f) = live.get(n + PREFETCH).filter(|_| PREFETCH > 0) {
-                let xo = (f.x + c as isize) as usize;
-                let yo = (f.y + rs as isize) as usize;
-                for (table, at) in [(t.x_re, xo), (t.x_im, xo), (t.y_re, yo), (t.y_im, yo)] {
-                    if let Some(v) = table.get(at..at + 32) {
-                        // SAFETY: a prefetch of memory inside a live slice.
-                        unsafe {
-                            _mm_prefetch::<_MM_HINT_T0>(v.as_ptr().cast());
-                            _mm_prefetch::<_MM_HINT_T0>(v.as_ptr().add(16).cast());
-                        }
-                    }
-                }
-            }
-            let xo = (l.x + c as isize) as usize;
-            let (xr, xi) = (&t.x_re[xo..xo + 32], &t.x_im[xo..xo + 32]);
-            // SAFETY: each slice holds 32 floats: two unaligned 16-lane loads.
-            let (xr0, xr1, xi0, xi1) = unsafe {
-                (
-                    _mm512_loadu_ps(xr.as_ptr()),
-                    _mm512_loadu_ps(xr.as_ptr().add(16)),
-                    _mm512_loadu_ps(xi.as_ptr()),
-                    _mm512_loadu_ps(xi.as_ptr().add(16)),
-                )
-            };
-            let yo = (l.y + rs as isize) as usize;
-            let (yr, yi) = (&t.y_re[yo..yo + TILE_ROWS], &t.y_im[yo..yo + TILE_ROWS]);
-            for k in 0..TILE_ROWS {
-                let (wr, wi) = (_mm512_set1_ps(yr[k]), _mm512_set1_ps(yi[k]));
-                // (wr + j wi)(xr + j xi): re += wr xr - wi xi, im += wr xi + wi xr.
-                ar[k][0] = _mm512_fnmadd_ps(wi, xi0, _mm512_fmadd_ps(wr, xr0, ar[k][0]));
-                ar[k][1] = _mm512_fnmadd_ps(wi, xi1, _mm512_fmadd_ps(wr, xr1, ar[k][1]));
-                ai[k][0] = _mm512_fmadd_ps(wi, xr0, _mm512_fmadd_ps(wr, xi0, ai[k][0]));
-                ai[k][1] = _mm512_fmadd_ps(wi, xr1, _mm512_fmadd_ps(wr, xi1, ai[k][1]));
-            }
-        }
-        for k in 0..TILE_ROWS {
-            let (dr, di) = (&mut re[k * w..k * w + 32], &mut im[k * w..k * w + 32]);
-            // SAFETY: each slice holds 32 floats: two unaligned 16-lane loads and stores.
-            unsafe {
-                for (h, off) in [0usize, 16].into_iter().enumerate() {
-                    let r = _mm512_add_ps(_mm512_loadu_ps(dr.as_ptr().add(off)), ar[k][h]);
-                    _mm512_storeu_ps(dr.as_mut_ptr().add(off), r);
-                    let m = _mm512_add_ps(_mm512_loadu_ps(di.as_ptr().add(off)), ai[k][h]);
-                    _mm512_storeu_ps(di.as_mut_ptr().add(off), m);
-                }
-            }
-        }
-    }
-}
-
-/// Adds point `p`'s field over `rows` x `cols` (absolute pixel indices) to the block's
-/// accumulators (row `r0` first, width `w`): one complex AXPY per row, vectorised where the
-/// block's caller was compiled for AVX2.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn axpy(
-    p: &Prep,
-    t: &Tables<'_>,
-    w: usize,
-    r0: usize,
-    rows: std::ops::Range<usize>,
-    cols: std::ops::Range<usize>,
-    re: &mut [f32],
-    im: &mut [f32],
-) {
-    let n = cols.len();
-    if n == 0 {
-        return;
-    }
-    let xo = p.xoff + (cols.start - p.tu0);
-    let xr = &t.x_re[xo..xo + n];
-    let xi = &t.x_im[xo..xo + n];
-    for v in rows {
-        let k = p.yoff + (v - p.tv0);
-        let (wr, wi) = (t.y_re[k], t.y_im[k]);
-        let s = (v - r0) * w + cols.start;
-        let ar = &mut re[s..s + n];
-        let ai = &mut im[s..s + n];
-        for (((ar, ai), &xr), &xi) in ar.iter_mut().zip(ai.iter_mut()).zip(xr).zip(xi) {
-            *ar += wr * xr - wi * xi;
-            *ai += wr * xi + wi * xr;
         }
     }
 }
@@ -625,87 +397,74 @@ fn fill_tables(
         );
         return;
     }
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU supports the features the function was compiled for (checked above).
-            unsafe { fill_leaf_avx2(preps, x_re, x_im, y_re, y_im, ctx) };
-            return;
-        }
-    }
-    fill_leaf(preps, x_re, x_im, y_re, y_im, ctx);
-}
-
-/// [`fill_leaf`] compiled for AVX2 + FMA, chosen at run time: the baseline x86-64 target has no
-/// SSE4.1 rounding instruction, so each `f64::round` of the phase reductions is a libm call
-/// there (a tenth of the fast method's time, measured), and the loops do not vectorise. The
-/// arithmetic is the same: no multiply-add is fused.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn fill_leaf_avx2(
-    preps: &[Prep],
-    x_re: &mut [f32],
-    x_im: &mut [f32],
-    y_re: &mut [f32],
-    y_im: &mut [f32],
-    ctx: &Ctx,
-) {
-    fill_leaf(preps, x_re, x_im, y_re, y_im, ctx);
-}
-
-/// The tables of a leaf's points (see [`fill_tables`]).
-#[inline(always)]
-fn fill_leaf(
-    preps: &[Prep],
-    x_re: &mut [f32],
-    x_im: &mut [f32],
-    y_re: &mut [f32],
-    y_im: &mut [f32],
-    ctx: &Ctx,
-) {
     let Some(first) = preps.first() else {
         return;
     };
     let (bx, by) = (first.xoff, first.yoff);
     for p in preps {
-        let inv = 1.0 / (2.0 * ctx.lambda * p.z);
-        // The zone's columns, between the zeros that widen its table to the tiles' grid.
-        let x0 = p.xoff - bx;
-        let (zx, x1) = (x0 + (p.u0 - p.tu0), x0 + (p.u1 - p.tu0));
-        let xe = x0 + (p.tu1 - p.tu0);
-        for range in [x0..zx, x1..xe] {
-            x_re[range.clone()].fill(0.0);
-            x_im[range].fill(0.0);
+        let (inv, base) = (p.inv(ctx), p.base(ctx));
+        let xs = p.xoff - bx..p.xoff - bx + (p.u1 - p.u0);
+        let ys = p.yoff - by..p.yoff - by + (p.v1 - p.v0);
+        let x = Axis::new(p.u0, ctx.w, ctx.pitch, p.x, inv);
+        chirp(&mut x_re[xs.clone()], &mut x_im[xs], &x, 0.0, 1.0);
+        let y = Axis::new(p.v0, ctx.h, ctx.pitch, p.y, inv);
+        chirp(&mut y_re[ys.clone()], &mut y_im[ys], &y, base, p.a);
+    }
+}
+
+/// One axis of a point's chirp: pixel `first` at `(first - n / 2) * pitch` metres, the point at
+/// `centre_m`, the rate `inv` (cycles per square metre).
+struct Axis {
+    /// `first - n / 2`, pixels.
+    first: f64,
+    pitch: f64,
+    centre_m: f64,
+    inv: f64,
+}
+
+impl Axis {
+    fn new(first: usize, n: u32, pitch: f64, centre_m: f64, inv: f64) -> Self {
+        Self {
+            first: first as f64 - f64::from(n) / 2.0,
+            pitch,
+            centre_m,
+            inv,
         }
-        // Two passes so that both vectorise: the phases, reduced in f64 and stored as f32
-        // cycles in [-0.5, 0.5], then their exponentials in f32.
-        let cu = p.u0 as f64 - f64::from(ctx.w) / 2.0;
-        for (k, r) in (0..).zip(&mut x_re[zx..x1]) {
-            let dx = (cu + f64::from(k)) * ctx.pitch - p.x;
-            *r = reduced(dx * dx * inv) as f32;
+    }
+}
+
+/// `amp exp(j 2 pi (base + (x_k - centre)^2 inv))` for the pixels `k` from the axis's first on,
+/// into `re`/`im`: the phases reduced in f64 and stored as f32 cycles in [-0.5, 0.5], then their
+/// exponentials in f32 - two passes so that both vectorise (chosen at run time: AVX2 + FMA where
+/// the CPU has it, as the baseline x86-64 target has no SSE4.1 rounding and each round would be
+/// a library call).
+fn chirp(re: &mut [f32], im: &mut [f32], axis: &Axis, base: f64, amp: f32) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports the features the function was compiled for (checked above).
+            unsafe { chirp_avx2(re, im, axis, base, amp) };
+            return;
         }
-        for (r, i) in x_re[zx..x1].iter_mut().zip(&mut x_im[zx..x1]) {
-            (*r, *i) = cis_reduced_f32(*r);
-        }
-        // The huge z / lambda term is reduced alone first, then folded into the Y phase.
-        let base = reduce_cycles(p.z / ctx.lambda);
-        let a = p.a;
-        let y0 = p.yoff - by;
-        let (zy, y1) = (y0 + (p.v0 - p.tv0), y0 + (p.v1 - p.tv0));
-        let ye = y0 + (p.tv1 - p.tv0);
-        for range in [y0..zy, y1..ye] {
-            y_re[range.clone()].fill(0.0);
-            y_im[range].fill(0.0);
-        }
-        let cv = p.v0 as f64 - f64::from(ctx.h) / 2.0;
-        for (k, r) in (0..).zip(&mut y_re[zy..y1]) {
-            let dy = (cv + f64::from(k)) * ctx.pitch - p.y;
-            *r = reduced(base + reduced(dy * dy * inv)) as f32;
-        }
-        for (r, i) in y_re[zy..y1].iter_mut().zip(&mut y_im[zy..y1]) {
-            let (c, s) = cis_reduced_f32(*r);
-            (*r, *i) = (a * c, a * s);
-        }
+    }
+    chirp_generic(re, im, axis, base, amp);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn chirp_avx2(re: &mut [f32], im: &mut [f32], axis: &Axis, base: f64, amp: f32) {
+    chirp_generic(re, im, axis, base, amp);
+}
+
+#[inline(always)]
+fn chirp_generic(re: &mut [f32], im: &mut [f32], axis: &Axis, base: f64, amp: f32) {
+    for (k, r) in (0..).zip(re.iter_mut()) {
+        let d = (axis.first + f64::from(k)) * axis.pitch - axis.centre_m;
+        *r = reduced(base + reduced(d * d * axis.inv)) as f32;
+    }
+    for (r, i) in re.iter_mut().zip(im.iter_mut()) {
+        let (c, s) = cis_reduced_f32(*r);
+        (*r, *i) = (amp * c, amp * s);
     }
 }
 
