@@ -68,12 +68,16 @@ fn a_slow_output_drops_frames_and_memory_stays_bounded() {
             .find(|s| s.name == "fuse")
             .map_or(0, |s| s.processed)
     };
+    // The fusion's count as it went, to know what was new a few seconds before the stop.
+    let mut samples = Vec::new();
     while t0.elapsed() < Duration::from_secs(5)
         || (fused(&pipeline) < 10 && t0.elapsed() < Duration::from_secs(120))
     {
+        samples.push((t0.elapsed(), fused(&pipeline)));
         std::thread::sleep(Duration::from_millis(100));
     }
-    let elapsed_s = t0.elapsed().as_secs_f64();
+    let elapsed = t0.elapsed();
+    let elapsed_s = elapsed.as_secs_f64();
     let pools = pipeline.pool_stats();
     let report = pipeline.stop().expect("clean stop: every thread joined");
 
@@ -127,12 +131,21 @@ fn a_slow_output_drops_frames_and_memory_stays_bounded() {
         );
         assert_eq!(s.errors, 0, "stage {}: {:?}", s.name, s.last_error);
     }
-    // Newest wins: what the SLM showed last is recent, not the oldest frames.
+    // Newest wins: what the SLM showed last is recent, not the oldest frames. The last frame
+    // it finished was taken at most two presents (2 s) before the stop, and was then the newest
+    // but one: at least what the fusion had done 3 s before the stop (a count of sets, not a
+    // rate, so the machine's speed does not enter).
+    let before = samples
+        .iter()
+        .rev()
+        .find(|(t, _)| *t + Duration::from_secs(3) <= elapsed)
+        .map_or(0, |&(_, n)| n);
     assert!(
-        shown.load(Ordering::Relaxed) + 12 >= fuse.processed,
-        "shown {} of {}",
+        shown.load(Ordering::Relaxed) + 2 >= before,
+        "shown {} of {} ({} fused 3 s before the stop)",
         shown.load(Ordering::Relaxed),
-        fuse.processed
+        fuse.processed,
+        before
     );
     // Memory is bounded: the pools made no new buffers once running.
     assert_eq!(

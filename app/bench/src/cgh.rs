@@ -67,6 +67,9 @@ enum Method {
     Fast,
     /// The fast method by its row AXPY alone (no register tiles): the kernel before the tiles.
     FastUntiled,
+    /// The fast method in its AVX2 + FMA tiles, shown where the CPU also has AVX-512 (where it
+    /// has not, the `fast` row is this one).
+    FastAvx2,
     Gemm,
     Reference,
     /// Wavefront recording plane at this distance (metres) in front of the nearest point.
@@ -86,6 +89,7 @@ impl Method {
         match self {
             Method::Fast => "fast".into(),
             Method::FastUntiled => "fast-untiled".into(),
+            Method::FastAvx2 => "fast-avx2".into(),
             Method::Gemm => "gemm".into(),
             Method::Reference => "reference".into(),
             Method::Wrp(d) => format!("wrp-{}mm", d * 1e3),
@@ -101,6 +105,7 @@ impl Method {
         match self {
             Method::Fast => "fast",
             Method::FastUntiled => "fast-untiled",
+            Method::FastAvx2 => "fast-avx2",
             Method::Gemm => "gemm",
             Method::Reference => "reference",
             Method::Wrp(_) => "wrp",
@@ -237,6 +242,12 @@ fn run_method(
                 FresnelCgh::untiled()
                     .compute(pts, g, lambda, Zone::Nyquist, out)?
                     .point_pixels
+            }
+            Method::FastAvx2 => {
+                let Some(mut k) = FresnelCgh::avx2_tiles() else {
+                    crate::bail!("fast-avx2 needs a CPU with AVX2 and FMA");
+                };
+                k.compute(pts, g, lambda, Zone::Nyquist, out)?.point_pixels
             }
             Method::Wrp(d) => {
                 let params = WrpParams {
@@ -608,7 +619,13 @@ pub fn run(args: &Args) -> Result<()> {
                 let pts: Vec<CghPoint> = kept_index.iter().map(|&i| all[i]).collect();
                 let mut methods = vec![Method::Fast];
                 if skip == Skip::None {
-                    methods.extend([Method::FastUntiled, Method::Gemm, Method::Reference]);
+                    methods.push(Method::FastUntiled);
+                    if crate::peak::vector_unit() == "AVX-512F"
+                        && FresnelCgh::avx2_tiles().is_some()
+                    {
+                        methods.push(Method::FastAvx2);
+                    }
+                    methods.extend([Method::Gemm, Method::Reference]);
                     methods.extend(APPROXIMATE);
                     if gpu.is_some() {
                         methods.extend([Method::GpuFast, Method::GpuBatch, Method::GpuWrp(1e-3)]);
@@ -854,14 +871,16 @@ fn write_outputs(
             .reduce(f64::max)
     };
     let head = largest(Method::Fast);
-    // The untiled kernel on the fast row's own case.
-    let untiled = head.and_then(|h| {
-        timed.iter().copied().find(|r| {
-            r.method == Method::FastUntiled
-                && r.skip == Skip::None
-                && (r.points, r.geom) == (h.points, h.geom)
+    // The untiled kernel and the AVX2 tiles on the fast row's own case.
+    let same_case = |m: Method| {
+        head.and_then(|h| {
+            timed.iter().copied().find(|r| {
+                r.method == m && r.skip == Skip::None && (r.points, r.geom) == (h.points, h.geom)
+            })
         })
-    });
+    };
+    let untiled = same_case(Method::FastUntiled);
+    let avx2 = same_case(Method::FastAvx2);
     let gemm_head = largest(Method::Gemm);
     let fast_rate = head.and_then(Row::evaluated_rate);
     let gemm_rate_ = gemm_head.and_then(Row::evaluated_rate);
@@ -881,6 +900,7 @@ fn write_outputs(
         "fast_case": head.map(Row::case),
         "fast_untiled_evaluated_point_pixels_per_s": untiled.and_then(Row::evaluated_rate),
         "fast_speedup_over_untiled": head.zip(untiled).map(|(f, u)| u.time_s / f.time_s),
+        "fast_avx2_evaluated_point_pixels_per_s": avx2.and_then(Row::evaluated_rate),
         "fast_rel_l2_error": max_err(Method::Fast, |r| r.rel_model),
         "fast_rel_l2_error_vs_exact": max_err(Method::Fast, |r| r.rel_exact),
         "reference_rel_l2_error": max_err(Method::Reference, |r| r.rel_model),

@@ -1,8 +1,9 @@
-// Fresnel point-source hologram, batched: workgroup (x, y) is a 16 x 16 pixel tile, z the batch
-// entry (viewer x wavelength). H(u, v) = sum_i X_i(u) Y_i(v), the separable kernel: per chunk of
-// points the workgroup tabulates X over its 16 columns and amplitude-scaled Y over its 16 rows in
-// shared memory (32 cis evaluations per point instead of 256), then every pixel accumulates one
-// complex product per point. The zone is the product of the column and row ranges, so a table
+// Fresnel point-source hologram, batched: workgroup (x, y) is a 32 x 32 pixel tile (16 x 16
+// invocations, each a 2 x 2 block of pixels), z the batch entry (viewer x wavelength).
+// H(u, v) = sum_i X_i(u) Y_i(v), the separable kernel: per chunk of points the workgroup
+// tabulates X over its 32 columns and amplitude-scaled Y over its 32 rows in workgroup memory
+// (64 cis evaluations per point instead of 1024), then every pixel accumulates one complex
+// product per point. The zone is the product of the column and row ranges, so a table
 // entry outside it is zero.
 //
 // A workgroup loops only over the points whose zone meets its tile, binned on the CPU (lib.rs,
@@ -57,15 +58,16 @@ struct Params {
 @group(0) @binding(3) var<storage, read> lists: array<u32>;
 @group(0) @binding(4) var<storage, read_write> field: array<vec2<f32>>;
 
-const TILE: u32 = 16u;
-const CHUNK: u32 = 64u;
+const TILE: u32 = 32u;
+const HALF: u32 = 16u;
+const CHUNK: u32 = 32u;
 const THREADS: u32 = 256u;
 const PI2: f32 = 6.283185307179586;
 
 var<workgroup> xs: array<vec2<f32>, 1024>;
 var<workgroup> ys: array<vec2<f32>, 1024>;
 // Record index of each point of the chunk.
-var<workgroup> chunk: array<u32, 64>;
+var<workgroup> chunk: array<u32, 32>;
 
 // (cos, sin) of 2 pi t for |t| <= a few cycles: quadrant reduction, then Taylor series on
 // [-pi/4, pi/4] (errors below 4e-7), independent of the driver's own sin/cos precision.
@@ -112,7 +114,13 @@ fn fresnel(
     let tile = batch.tiles + wg.y * ((params.width + TILE - 1u) / TILE) + wg.x;
     let list0 = lists[tile];
     let total = batch.full + (lists[tile + 1u] - list0);
-    var acc = vec2<f32>(0.0, 0.0);
+    // Each invocation sums a 2 x 2 register block: columns lid.x and lid.x + 16, rows lid.y and
+    // lid.y + 16 of the tile (16 apart, so that neighbouring invocations read neighbouring table
+    // entries). Four products per four table reads, where one pixel an invocation took two.
+    var a00 = vec2<f32>(0.0, 0.0);
+    var a01 = vec2<f32>(0.0, 0.0);
+    var a10 = vec2<f32>(0.0, 0.0);
+    var a11 = vec2<f32>(0.0, 0.0);
     for (var base = 0u; base < total; base += CHUNK) {
         let n = min(CHUNK, total - base);
         if (li < n) {
@@ -145,15 +153,30 @@ fn fresnel(
         }
         workgroupBarrier();
         for (var j = 0u; j < n; j++) {
-            let x = xs[j * TILE + lid.x];
-            let y = ys[j * TILE + lid.y];
-            acc += vec2<f32>(x.x * y.x - x.y * y.y, x.x * y.y + x.y * y.x);
+            let x0 = xs[j * TILE + lid.x];
+            let x1 = xs[j * TILE + lid.x + HALF];
+            let y0 = ys[j * TILE + lid.y];
+            let y1 = ys[j * TILE + lid.y + HALF];
+            a00 += cmul(x0, y0);
+            a01 += cmul(x1, y0);
+            a10 += cmul(x0, y1);
+            a11 += cmul(x1, y1);
         }
         workgroupBarrier();
     }
-    let u = tu0 + lid.x;
-    let v = tv0 + lid.y;
+    store(wg.z, tu0 + lid.x, tv0 + lid.y, a00);
+    store(wg.z, tu0 + lid.x + HALF, tv0 + lid.y, a01);
+    store(wg.z, tu0 + lid.x, tv0 + lid.y + HALF, a10);
+    store(wg.z, tu0 + lid.x + HALF, tv0 + lid.y + HALF, a11);
+}
+
+fn cmul(a: vec2<f32>, b: vec2<f32>) -> vec2<f32> {
+    return vec2<f32>(a.x * b.x - a.y * b.y, a.x * b.y + a.y * b.x);
+}
+
+// Writes pixel (u, v) of batch entry z where it is inside the hologram.
+fn store(z: u32, u: u32, v: u32, value: vec2<f32>) {
     if (u < params.width && v < params.height) {
-        field[(wg.z * params.height + v) * params.width + u] = acc;
+        field[(z * params.height + v) * params.width + u] = value;
     }
 }

@@ -5,7 +5,7 @@
 //!   one the SLM window opens; [`GpuCgh::new`] takes its device and queue.
 //! * [`GpuCgh`]: the fast exact Fresnel sum of holorig-cgh (paper eq. 8, Nyquist or full zone),
 //!   batched over viewers x wavelengths in one dispatch, the field kept in a [`wgpu::Buffer`];
-//!   each 16 x 16 pixel tile sums only the points whose zone box meets it (binned on the CPU);
+//!   each 32 x 32 pixel tile sums only the points whose zone box meets it (binned on the CPU);
 //!   phase-only encoding to 8-bit levels on the GPU ([`GpuCgh::encode_phase`]) with the
 //!   [`PhaseLut`] of each wavelength, copied into the caller's texture without a trip through host
 //!   memory ([`GpuCgh::copy_levels_to_texture`]), or read back ([`GpuCgh::read_field`],
@@ -42,7 +42,7 @@ use holorig_cgh::{
 pub use holorig_gpu::{ADAPTER_ENV, Gpu};
 
 /// Side of a workgroup's pixel tile (fresnel.wgsl's TILE).
-const TILE: u32 = 16;
+const TILE: u32 = 32;
 /// Bytes of one point record (fresnel.wgsl's `Point`).
 const RECORD_BYTES: usize = 64;
 /// Largest |pixel - reference pixel| the exact chirp handles (d^2 must fit in a u32).

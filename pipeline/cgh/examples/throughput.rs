@@ -1,7 +1,8 @@
 //! Throughput of the live-pipeline workload (a quick look; the benchmark proper is
 //! `holorig bench cgh`). Run with `cargo run -p holorig-cgh --release --example throughput`;
 //! `CGH_W` and `CGH_H` (hologram size, pixels; default 1024 each), `CGH_POINTS` and `CGH_PITCH`
-//! (metres) change the workload; `CGH_FAST_ONLY=1` times the fast kernel alone (for a profiler).
+//! (metres) change the workload; `CGH_FAST_ONLY=1` times the fast kernel alone (for a profiler), `CGH_AVX2=1` in its AVX2
+//! tiles.
 
 use std::time::Instant;
 
@@ -40,7 +41,11 @@ fn main() {
         })
         .collect();
     let mut out = vec![Complex32::new(0.0, 0.0); g.pixels()];
-    let mut cgh = FresnelCgh::new();
+    // CGH_AVX2=1: the AVX2 + FMA tiles even where the CPU has AVX-512.
+    let mut cgh = match std::env::var_os("CGH_AVX2") {
+        Some(_) => FresnelCgh::avx2_tiles().expect("a CPU with AVX2 and FMA"),
+        None => FresnelCgh::new(),
+    };
     let mut untiled = FresnelCgh::untiled();
     let tile = var("CGH_TILE", 128.0) as usize;
     let mut gemm = holorig_cgh::GemmCgh::new(tile);

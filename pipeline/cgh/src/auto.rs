@@ -875,10 +875,11 @@ mod tests {
             e.choice().expect("choice")
         };
         // Many points: a direct sum costs points x zone pixels, an FFT method a little more
-        // than its FFTs. A handful: the other way round.
-        let many = run(&wide(3000, 2e-3, 3));
+        // than its FFTs. A handful: the other way round. (15,000 points: with the AVX-512
+        // panels the direct sum of 3,000 was as quick as the FFTs on this hologram.)
+        let many = run(&wide(15_000, 2e-3, 3));
         let few = run(&wide(10, 2e-3, 4));
-        let again = run(&wide(3000, 2e-3, 5));
+        let again = run(&wide(15_000, 2e-3, 5));
         eprintln!("many: {many:?}\nfew: {few:?}\nagain: {again:?}");
         let direct = |c: &AutoChoice| matches!(c.settings.method, Method::Fast | Method::Gemm);
         assert!(many.within_budget && few.within_budget, "{many:?} {few:?}");

@@ -188,7 +188,7 @@ enum Kernel {
     #[cfg(feature = "gemm")]
     Gemm(crate::GemmCgh),
     /// Wavefront recording plane.
-    Wrp(WrpCgh),
+    Wrp(Box<WrpCgh>),
     /// Layer-based angular spectrum.
     Layers(LayerCgh),
     /// The f64 direct sum, rounded to f32.
@@ -247,7 +247,7 @@ pub fn cpu_engine(settings: &EngineSettings) -> Result<Box<dyn CghEngine>, CghEr
         Method::Gemm => Kernel::Gemm(crate::GemmCgh::default()),
         #[cfg(not(feature = "gemm"))]
         Method::Gemm => return Err(CghError::NotBuilt { method: "gemm" }),
-        Method::Wrp => Kernel::Wrp(WrpCgh::new()),
+        Method::Wrp => Kernel::Wrp(Box::new(WrpCgh::new())),
         Method::Layers => Kernel::Layers(LayerCgh::new()),
         Method::Reference => Kernel::Reference(ReferenceCgh::new()),
         Method::Auto => {

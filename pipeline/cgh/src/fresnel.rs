@@ -4,9 +4,9 @@
 //! X_i(u) = exp(j pi (x_u - x_i)^2 / (lambda z_i)) and Y_i likewise. Per point we tabulate X_i over
 //! its zone's columns and c_i Y_i over its zone's rows (phases reduced in f64, the exponentials
 //! in f32); the field is then a product of those tables restricted to the zones. Where the CPU
-//! has AVX-512 the tables are laid out as a GEMM's panels and summed in register tiles
-//! ([`panels`]); elsewhere every hologram row is a sum of scaled X segments, a complex AXPY per
-//! (point, row) in blocks of `BLOCK_ROWS` rows, which vectorises.
+//! has AVX-512F or AVX2 + FMA (chosen at run time) the tables are laid out as a GEMM's packed
+//! panels and summed in register tiles ([`panels`]); elsewhere every hologram row is a sum of
+//! scaled X segments, a complex AXPY per (point, row) in blocks of `BLOCK_ROWS` rows.
 
 use rayon::prelude::*;
 
@@ -70,7 +70,7 @@ pub struct FresnelCgh {
     /// Per row block, its re accumulators then its im accumulators (the AXPY path's).
     acc: Vec<f32>,
     /// The register tiles' panels and accumulators.
-    panels: Box<panels::Panels>,
+    panels: panels::Panels,
     /// The tiles to use instead of the CPU's widest (tests of each unit).
     tiles: Option<Tiles>,
 }
@@ -96,6 +96,21 @@ impl FresnelCgh {
             tiles: Some(Tiles::None),
             ..Self::default()
         }
+    }
+
+    /// The AVX2 + FMA register tiles even where the CPU has AVX-512, for benchmarks to show both
+    /// units in one run; `None` where the CPU lacks AVX2 or FMA.
+    pub fn avx2_tiles() -> Option<Self> {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                return Some(Self {
+                    tiles: Some(Tiles::Avx2),
+                    ..Self::default()
+                });
+            }
+        }
+        None
     }
 
     /// Computes the Fresnel field of `points` (paper eq. 8, in f32) into `out`, which must hold
@@ -187,8 +202,8 @@ impl FresnelCgh {
         self.preps.sort_unstable_by_key(|p| p.v0);
         match self.tiles.unwrap_or_else(Tiles::detect) {
             #[cfg(target_arch = "x86_64")]
-            Tiles::Avx512 if panels::Panels::fits(&self.preps) => {
-                self.panels.run(&self.preps, &ctx, write, out);
+            unit @ (Tiles::Avx512 | Tiles::Avx2) if panels::Panels::fits(&self.preps) => {
+                self.panels.run(&self.preps, &ctx, write, out, unit);
             }
             _ => self.run_axpy(&ctx, write, out),
         }
@@ -277,14 +292,15 @@ struct Tables<'a> {
     y_im: &'a [f32],
 }
 
-/// The register tiles a call uses, or none (the row AXPY alone). Only AVX-512 has them: with
-/// AVX2's sixteen registers a tile holds 4 x 8 accumulators, and measured on this project's
-/// machines that was no faster than the row AXPY (0.8x to 1.1x).
+/// The register tiles a call uses over the packed panels, or none (per-point tables and the
+/// row AXPY).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Tiles {
-    /// The row AXPY alone.
+    /// The row AXPY alone (CPUs without AVX2 + FMA).
     None,
-    /// AVX-512F: 4 rows by 32 columns (two 16-lane vectors) over GEMM-style panels.
+    /// AVX2 + FMA: 4 rows by 8 columns, four passes to a 32-column tile.
+    Avx2,
+    /// AVX-512F: 4 rows by 32 columns (two 16-lane vectors).
     Avx512,
 }
 
@@ -294,6 +310,9 @@ impl Tiles {
         {
             if std::is_x86_feature_detected!("avx512f") {
                 return Tiles::Avx512;
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                return Tiles::Avx2;
             }
         }
         Tiles::None
@@ -488,8 +507,14 @@ mod tests {
     /// The units this CPU can run, the row AXPY alone first.
     fn units() -> Vec<Tiles> {
         let mut u = vec![Tiles::None];
-        if Tiles::detect() != Tiles::None {
-            u.push(Tiles::detect());
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                u.push(Tiles::Avx2);
+            }
+            if std::is_x86_feature_detected!("avx512f") {
+                u.push(Tiles::Avx512);
+            }
         }
         u
     }

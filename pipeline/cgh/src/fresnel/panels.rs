@@ -1,5 +1,5 @@
-//! The fast kernel's AVX-512 path: the points' tables laid out as a GEMM's packed panels and
-//! summed in register tiles.
+//! The fast kernel's register-tile path (AVX-512F, or AVX2 + FMA, chosen at run time): the
+//! points' tables laid out as a GEMM's packed panels and summed in register tiles.
 //!
 //! The hologram is cut into tile columns of `TILE_COLS` and row blocks of `BLOCK_ROWS` (both
 //! padded past its edges). Each tile column has an X panel: the 32-column X segments of the
@@ -8,12 +8,13 @@
 //! ragged edges are a few multiplications by zero instead of a separate, memory-bound pass. A
 //! block sweeps its tile columns; for each, the points in both panels (a merge of two lists in
 //! point order, through the block's map from point to Y entry) are added in groups to
-//! `TILE_ROWS` x 32 accumulators held in registers, every group's segments read in order from
-//! contiguous memory, as a GEMM's micro-kernel reads its packed panels.
+//! `TILE_ROWS` x 32 accumulators held in registers (AVX2: four passes of 8 columns), every
+//! group's segments read in order from contiguous memory, as a GEMM's micro-kernel reads its
+//! packed panels.
 
 use rayon::prelude::*;
 
-use super::{Axis, Ctx, Prep, Write, chirp};
+use super::{Axis, Ctx, Prep, Tiles, Write, chirp};
 use crate::Complex32;
 
 /// Columns of a tile (two 16-lane vectors).
@@ -106,8 +107,16 @@ impl Panels {
         entries < NONE as usize
     }
 
-    /// Sums `preps` (sorted by first row) into `out` as `write` says.
-    pub(super) fn run(&mut self, preps: &[Prep], ctx: &Ctx, write: Write, out: &mut [Complex32]) {
+    /// Sums `preps` (sorted by first row) into `out` as `write` says, in the register tiles of
+    /// `unit` (one the CPU has: [`Tiles::Avx512`] or [`Tiles::Avx2`]).
+    pub(super) fn run(
+        &mut self,
+        preps: &[Prep],
+        ctx: &Ctx,
+        write: Write,
+        out: &mut [Complex32],
+        unit: Tiles,
+    ) {
         let (w, h) = (ctx.w as usize, ctx.h as usize);
         let ncols = w.div_ceil(TILE_COLS);
         let nblocks = h.div_ceil(BLOCK_ROWS);
@@ -116,26 +125,36 @@ impl Panels {
 
         let stride = ncols * TILE_COLS;
         self.acc.resize(2 * stride * BLOCK_ROWS * nblocks, 0.0);
-        self.live.resize_with(nblocks, Vec::new);
+        // Grown, never shrunk: a caller alternating geometries (WRP's planes) would otherwise
+        // drop and re-allocate the lists of the blocks between.
+        if self.live.len() < nblocks {
+            self.live.resize_with(nblocks, Vec::new);
+        }
         let shared = Shared {
             x: &self.x,
             xj: &self.xj,
             xs: &self.xs,
             y: &self.y,
-            ys: &self.ys,
             ymap: &self.ymap,
             maps: &self.maps,
         };
         self.acc
             .par_chunks_mut(2 * stride * BLOCK_ROWS)
             .zip(out.par_chunks_mut(w * BLOCK_ROWS))
-            .zip(self.live.par_iter_mut())
+            .zip(self.live[..nblocks].par_iter_mut())
             .enumerate()
             .for_each(|(b, ((acc, out), live))| {
                 let (re, im) = acc.split_at_mut(acc.len() / 2);
-                // SAFETY: `Tiles::Avx512` (the only caller) is only chosen where the CPU has
-                // AVX-512F.
-                unsafe { x86::block(&shared, b, ncols, re, im, live) };
+                match unit {
+                    // SAFETY: `Tiles::Avx512` is only chosen where the CPU has AVX-512F.
+                    #[cfg(target_arch = "x86_64")]
+                    Tiles::Avx512 => unsafe { x86::block_avx512(&shared, b, ncols, re, im, live) },
+                    // SAFETY: `Tiles::Avx2` is only chosen where the CPU has AVX2 and FMA.
+                    #[cfg(target_arch = "x86_64")]
+                    Tiles::Avx2 => unsafe { x86::block_avx2(&shared, b, ncols, re, im, live) },
+                    // The AXPY path has no panels (the caller's dispatch).
+                    _ => {}
+                }
                 write.rows(out, re, im, w, stride);
             });
     }
@@ -319,7 +338,6 @@ struct Shared<'a> {
     xj: &'a [u32],
     xs: &'a [usize],
     y: &'a [f32],
-    ys: &'a [usize],
     ymap: &'a [u32],
     maps: &'a [MapAt],
 }
@@ -329,27 +347,62 @@ mod x86 {
     use super::{BLOCK_ROWS, ENTRY, Live, NONE, Shared, TILE_COLS, TILE_GROUP, TILE_ROWS, Y_RUN};
     use std::arch::x86_64::*;
 
+    /// A unit's entry point: [`block`] compiled for its features, summing in its tiles (the
+    /// closure inherits the function's target features).
+    macro_rules! unit {
+        ($(#[$doc:meta])* $name:ident, $features:literal, $tile:ident) => {
+            $(#[$doc])*
+            #[target_feature(enable = $features)]
+            pub(super) fn $name(
+                s: &Shared<'_>,
+                b: usize,
+                ncols: usize,
+                re: &mut [f32],
+                im: &mut [f32],
+                live: &mut Vec<Live>,
+            ) {
+                block(s, b, ncols, re, im, live, |s, l, k, stride, re, im| {
+                    $tile(s, l, k, stride, re, im)
+                });
+            }
+        };
+    }
+
+    unit!(
+        /// [`block`] in AVX-512 tiles (4 rows x 32 columns).
+        block_avx512,
+        "avx512f",
+        tile_avx512
+    );
+    unit!(
+        /// [`block`] in AVX2 + FMA tiles (4 rows x 8 columns, four to a tile column).
+        block_avx2,
+        "avx2,fma",
+        tile_avx2
+    );
+
     /// Block `b`: zeroes its accumulators `re`/`im` (rows `ncols * 32` apart) and adds every
     /// point of its Y panel over the tile columns its zone meets.
-    #[target_feature(enable = "avx512f")]
-    pub(super) fn block(
+    #[inline(always)]
+    fn block<T>(
         s: &Shared<'_>,
         b: usize,
         ncols: usize,
         re: &mut [f32],
         im: &mut [f32],
         live: &mut Vec<Live>,
-    ) {
+        tile: T,
+    ) where
+        T: Fn(&Shared<'_>, &[Live], usize, usize, &mut [f32], &mut [f32]),
+    {
         re.fill(0.0);
         im.fill(0.0);
         let stride = ncols * TILE_COLS;
         let m = s.maps[b];
         let map = &s.ymap[m.at..m.at + (m.j1 - m.j0) as usize];
-        // No column has more live points than the block's panel; a quarter more so that the
-        // next clouds' counts do not grow it in the steady state.
+        // A run's column has at most `Y_RUN` live points: one reserve for every call.
         live.clear();
-        let room = s.ys[b + 1] - s.ys[b];
-        live.reserve(room + room / 4);
+        live.reserve(Y_RUN);
         // The block's points in runs of `Y_RUN`: a run's Y segments stay in L2 while its points
         // are swept over every tile column (a whole block's can be megabytes).
         for j0 in (m.j0..m.j1).step_by(Y_RUN) {
@@ -378,7 +431,7 @@ mod x86 {
     /// Adds the points `live` to row tile `k` of the block at one tile column (`re`/`im` start
     /// at its top-left accumulator; rows `stride` apart). The entries' bounds are checked.
     #[target_feature(enable = "avx512f")]
-    fn tile(
+    fn tile_avx512(
         s: &Shared<'_>,
         live: &[Live],
         k: usize,
@@ -427,6 +480,56 @@ mod x86 {
                     _mm512_storeu_ps(dr.as_mut_ptr().add(off), v);
                     let v = _mm512_add_ps(_mm512_loadu_ps(di.as_ptr().add(off)), ai[r][h]);
                     _mm512_storeu_ps(di.as_mut_ptr().add(off), v);
+                }
+            }
+        }
+    }
+    /// [`tile_avx512`] for AVX2 + FMA: sixteen 8-lane registers hold a 4 x 8 tile's
+    /// accumulators with room for a segment and the row weights, so the tile column is summed
+    /// in four passes of eight columns over the same (L1-resident) group.
+    #[target_feature(enable = "avx2,fma")]
+    fn tile_avx2(
+        s: &Shared<'_>,
+        live: &[Live],
+        k: usize,
+        stride: usize,
+        re: &mut [f32],
+        im: &mut [f32],
+    ) {
+        for q in (0..TILE_COLS).step_by(8) {
+            let z = _mm256_setzero_ps();
+            let mut ar = [z; TILE_ROWS];
+            let mut ai = [z; TILE_ROWS];
+            for l in live {
+                let xo = l.x as usize * ENTRY;
+                let x = &s.x[xo..xo + ENTRY];
+                // SAFETY: `x` holds 64 floats and q + 8 <= 32: two unaligned 8-lane loads.
+                let (xr, xi) = unsafe {
+                    (
+                        _mm256_loadu_ps(x.as_ptr().add(q)),
+                        _mm256_loadu_ps(x.as_ptr().add(TILE_COLS + q)),
+                    )
+                };
+                let yo = l.y as usize * ENTRY + k * TILE_ROWS;
+                let (yr, yi) = (
+                    &s.y[yo..yo + TILE_ROWS],
+                    &s.y[yo + TILE_COLS..yo + TILE_COLS + TILE_ROWS],
+                );
+                for r in 0..TILE_ROWS {
+                    let (wr, wi) = (_mm256_set1_ps(yr[r]), _mm256_set1_ps(yi[r]));
+                    ar[r] = _mm256_fnmadd_ps(wi, xi, _mm256_fmadd_ps(wr, xr, ar[r]));
+                    ai[r] = _mm256_fmadd_ps(wi, xr, _mm256_fmadd_ps(wr, xi, ai[r]));
+                }
+            }
+            for r in 0..TILE_ROWS {
+                let at = r * stride + q;
+                let (dr, di) = (&mut re[at..at + 8], &mut im[at..at + 8]);
+                // SAFETY: each slice holds 8 floats: an unaligned 8-lane load and store.
+                unsafe {
+                    let v = _mm256_add_ps(_mm256_loadu_ps(dr.as_ptr()), ar[r]);
+                    _mm256_storeu_ps(dr.as_mut_ptr(), v);
+                    let v = _mm256_add_ps(_mm256_loadu_ps(di.as_ptr()), ai[r]);
+                    _mm256_storeu_ps(di.as_mut_ptr(), v);
                 }
             }
         }
