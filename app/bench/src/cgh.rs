@@ -215,10 +215,23 @@ const SUBSET_PIXELS: usize = 1024;
 /// not counted).
 const FLOPS_PER_PAIR: f64 = 8.0;
 
-/// Runs `method`, its field into `out`; the point-pixels evaluated and, for the GPU methods, the
-/// seconds the GPU took (dispatch to completion, without the read-back of the field).
+/// One method's kernel, kept across its runs so that they are timed warm, as the live pipeline
+/// computes: its scratch sized by an untimed first call.
+#[derive(Default)]
+struct Kernels {
+    fast: Option<FresnelCgh>,
+    gemm: Option<GemmCgh>,
+    wrp: Option<WrpCgh>,
+    layers: Option<LayerCgh>,
+    reference: Option<holorig_cgh::ReferenceCgh>,
+}
+
+/// Runs `method`, its field into `out`, on its kernel in `k` (made on the first call); the
+/// point-pixels evaluated and, for the GPU methods, the seconds the GPU took (dispatch to
+/// completion, without the read-back of the field).
 fn run_method(
     method: Method,
+    k: &mut Kernels,
     pts: &[CghPoint],
     g: &HologramGeometry,
     lambda: f64,
@@ -233,28 +246,27 @@ fn run_method(
     }
     Ok((
         Some(match method {
-            Method::Fast => {
-                FresnelCgh::new()
-                    .compute(pts, g, lambda, Zone::Nyquist, out)?
-                    .point_pixels
-            }
-            Method::FastUntiled => {
-                FresnelCgh::untiled()
-                    .compute(pts, g, lambda, Zone::Nyquist, out)?
-                    .point_pixels
-            }
-            Method::FastAvx2 => {
-                let Some(mut k) = FresnelCgh::avx2_tiles() else {
-                    crate::bail!("fast-avx2 needs a CPU with AVX2 and FMA");
+            Method::Fast | Method::FastUntiled | Method::FastAvx2 => {
+                let kernel = match (&mut k.fast, method) {
+                    (Some(f), _) => f,
+                    (none, Method::FastUntiled) => none.insert(FresnelCgh::untiled()),
+                    (none, Method::FastAvx2) => match FresnelCgh::avx2_tiles() {
+                        Some(f) => none.insert(f),
+                        None => crate::bail!("fast-avx2 needs a CPU with AVX2 and FMA"),
+                    },
+                    (none, _) => none.insert(FresnelCgh::new()),
                 };
-                k.compute(pts, g, lambda, Zone::Nyquist, out)?.point_pixels
+                kernel
+                    .compute(pts, g, lambda, Zone::Nyquist, out)?
+                    .point_pixels
             }
             Method::Wrp(d) => {
                 let params = WrpParams {
                     wrp_distance_m: d,
                     ..WrpParams::default()
                 };
-                WrpCgh::new()
+                k.wrp
+                    .get_or_insert_with(WrpCgh::new)
                     .compute(pts, g, lambda, &params, out)?
                     .point_pixels
             }
@@ -265,17 +277,21 @@ fn run_method(
                 };
                 // Its statistics count the pairs an equivalent direct sum would evaluate; the
                 // method evaluates none (it splats the points and propagates by FFT).
-                LayerCgh::new().compute(pts, g, lambda, &params, out)?;
+                k.layers
+                    .get_or_insert_with(LayerCgh::new)
+                    .compute(pts, g, lambda, &params, out)?;
                 return Ok((None, None));
             }
             Method::Gemm => {
-                GemmCgh::new(128)
+                k.gemm
+                    .get_or_insert_with(|| GemmCgh::new(128))
                     .compute(pts, g, lambda, Zone::Nyquist, out)?
                     .point_pixels
             }
             Method::Reference => {
-                let mut r = holorig_cgh::ReferenceCgh::new();
-                r.compute(pts, g, lambda, Model::Fresnel, Zone::Nyquist, out)?
+                k.reference
+                    .get_or_insert_with(holorig_cgh::ReferenceCgh::new)
+                    .compute(pts, g, lambda, Model::Fresnel, Zone::Nyquist, out)?
                     .point_pixels
             }
             Method::GpuFast | Method::GpuBatch | Method::GpuWrp(_) => {
@@ -328,7 +344,8 @@ fn run_gpu(
 
 /// Time `method` on `pts` (the kept points in a random order), within `budget_s`: the full set
 /// `runs` times (median), or, when that would take too long, its first `n` points (a random
-/// subset) with the time scaled up by the point count. Returns the time, the runs, the points
+/// subset) with the time scaled up by the point count. Every timed call is on a warm kernel (an
+/// untimed call on the same points first), as the live pipeline computes. Returns the time, the runs, the points
 /// timed and the pairs evaluated (scaled up like the time).
 #[allow(clippy::too_many_arguments)]
 fn time_method(
@@ -345,9 +362,10 @@ fn time_method(
     let small = if method == Method::Reference { 50 } else { 500 };
     let n1 = pts.len().min(small);
     let n2 = pts.len().min(4 * small);
+    let mut kernels = Kernels::default();
     let mut time_of = |n: usize, out: &mut Vec<Complex32>| -> Result<(f64, Option<u64>)> {
         let t = Instant::now();
-        let (evaluated, own) = run_method(method, &pts[..n], g, lambda, out, gpu)?;
+        let (evaluated, own) = run_method(method, &mut kernels, &pts[..n], g, lambda, out, gpu)?;
         Ok((own.unwrap_or(t.elapsed().as_secs_f64()), evaluated))
     };
     let (t1, _) = time_of(n1, out)?;
@@ -359,6 +377,8 @@ fn time_method(
     };
     let estimate = |n: usize| t2 + slope * (n as f64 - n2 as f64);
     if estimate(pts.len()) <= budget_s || n2 == pts.len() {
+        // Warm: the first full call sizes the kernel's scratch (untimed).
+        time_of(pts.len(), out)?;
         let mut times = Vec::new();
         let mut evaluated = None;
         for _ in 0..runs.max(1) {
@@ -379,6 +399,7 @@ fn time_method(
             pts.len()
         };
         let n = n.clamp(n2, pts.len());
+        time_of(n, out)?;
         let (t_n, evaluated) = time_of(n, out)?;
         let time = if n > n2 {
             t_n + (t_n - t2).max(0.0) / (n - n2) as f64 * (pts.len() - n) as f64
