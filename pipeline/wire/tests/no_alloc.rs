@@ -1,0 +1,37 @@
+//! A warm encode and decode allocate nothing: the pipeline's buffers come from pools.
+
+use glam::Vec3;
+use holorig_core::alloc_count::CountingAllocator;
+use holorig_core::cloud::PointCloud;
+use holorig_wire::{FrameMeta, decode, encode};
+
+#[global_allocator]
+static ALLOC: CountingAllocator = CountingAllocator::new();
+
+#[test]
+fn a_warm_encode_and_decode_allocate_nothing() {
+    let mut cloud = PointCloud::with_capacity(3000);
+    for i in 0..3000 {
+        let t = i as f32 * 0.01;
+        cloud.positions.push(Vec3::new(t.sin(), t.cos(), 0.001 * t));
+        cloud.normals.push(Vec3::new(t.cos(), -t.sin(), 0.0));
+        cloud.colors.push([i as u8, 0, 255]);
+    }
+    let cams = vec![3u8; 3000];
+    let meta = FrameMeta {
+        sequence: 1,
+        time_us: 0,
+        cameras: 8,
+        voxel_m: 0.003,
+    };
+    let (mut bytes, mut out, mut out_cams) = (Vec::new(), PointCloud::default(), Vec::new());
+    encode(&meta, &cloud, &cams, &mut bytes).unwrap();
+    decode(&bytes, &mut out, &mut out_cams).unwrap();
+
+    ALLOC.set_counting(true);
+    let e = encode(&meta, &cloud, &cams, &mut bytes);
+    let d = decode(&bytes, &mut out, &mut out_cams);
+    ALLOC.set_counting(false);
+    assert!(e.is_ok() && d.is_ok());
+    assert_eq!(ALLOC.take(), 0, "allocations in a warm encode and decode");
+}
