@@ -1,0 +1,460 @@
+//! holorig-link: the hosts of one rig over Zenoh (peer mode, explicit TCP endpoints, no
+//! multicast scouting).
+//!
+//! * [`CloudSender`] / [`CloudReceiver`]: the fused cloud's frames (`holorig-wire`) from the
+//!   fusion host to the CGH hosts. Newest wins on both sides in our own code: the sender keeps
+//!   one frame waiting and replaces it when a newer one comes before the link took it, the
+//!   receiver keeps the newest frame until its stage takes it. A slow link therefore drops whole
+//!   old frames, never blocks a stage, and never delivers a torn one: Zenoh's reliable channel
+//!   with congestion control `Block`, on the sender's own thread (under `Drop`, Zenoh discards a
+//!   fragmented message whose fragments cannot all be queued within a deadline, and a 1.4 MB
+//!   frame is 22 fragments of its 64 KiB batches).
+//! * [`ViewerSender`] / [`ViewerReceiver`]: viewer positions the other way, at Zenoh's real-time
+//!   priority, express (not batched), droppable: a newer position replaces a lost one.
+//! * [`Link::announce`] and [`HostWatch`]: a liveliness token per host and stage, and the set of
+//!   the rig's live tokens, with the losses counted; a link lease of [`LinkConfig::lease`] makes a
+//!   host that vanished (killed, cable pulled) seen within about that time.
+//!
+//! Key expressions: `holorig/<rig>/cloud`, `holorig/<rig>/viewers`, and
+//! `holorig/<rig>/alive/<host>/<stage>`.
+
+#![warn(missing_docs)]
+
+use std::collections::BTreeSet;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::time::Duration;
+
+use zenoh::Wait;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::SampleKind;
+
+/// Where a host listens and which hosts it dials.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LinkConfig {
+    /// The rig's name: the first part of every key (one rig's hosts never see another's).
+    pub rig: String,
+    /// This host's name, as the rig file names it.
+    pub host: String,
+    /// Zenoh endpoints this host listens on, e.g. `tcp/0.0.0.0:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints of the hosts it connects to, e.g. `tcp/10.0.0.2:7447` (retried until they
+    /// answer).
+    pub connect: Vec<String>,
+    /// Link lease: a peer silent this long is gone (its tokens vanish). Keep-alives go at a
+    /// quarter of it.
+    pub lease: Duration,
+}
+
+/// Why the link could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// A name that cannot be part of a key expression.
+    #[error("{what} {name:?}: use letters, digits, '-' and '_' only")]
+    Name {
+        /// `rig`, `host` or `stage`.
+        what: &'static str,
+        /// The name given.
+        name: String,
+    },
+    /// The lease is outside what a rig can use.
+    #[error("link lease {0:?}: must be between 100 ms and 60 s")]
+    Lease(Duration),
+    /// Zenoh refused the configuration or the session (an endpoint that does not parse, a port
+    /// in use).
+    #[error("zenoh {what}: {source}")]
+    Zenoh {
+        /// What was being done.
+        what: String,
+        /// Zenoh's error.
+        #[source]
+        source: zenoh::Error,
+    },
+}
+
+fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> LinkError {
+    let what = what.into();
+    move |source| LinkError::Zenoh { what, source }
+}
+
+fn check_name(what: &'static str, name: &str) -> Result<(), LinkError> {
+    let ok = !name.is_empty()
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if ok {
+        Ok(())
+    } else {
+        Err(LinkError::Name {
+            what,
+            name: name.to_string(),
+        })
+    }
+}
+
+/// An open Zenoh session of one host of the rig.
+pub struct Link {
+    session: zenoh::Session,
+    config: LinkConfig,
+}
+
+impl Link {
+    /// Opens the host's session: peer mode, the configured endpoints only (no multicast or
+    /// gossip discovery beyond them), the configured lease.
+    pub fn open(config: &LinkConfig) -> Result<Self, LinkError> {
+        check_name("rig", &config.rig)?;
+        check_name("host", &config.host)?;
+        if config.lease < Duration::from_millis(100) || config.lease > Duration::from_secs(60) {
+            return Err(LinkError::Lease(config.lease));
+        }
+        let mut z = zenoh::Config::default();
+        let list = |v: &[String]| {
+            let quoted: Vec<String> = v.iter().map(|e| format!("{e:?}")).collect();
+            format!("[{}]", quoted.join(","))
+        };
+        for (key, value) in [
+            ("mode", "\"peer\"".to_string()),
+            ("scouting/multicast/enabled", "false".to_string()),
+            ("listen/endpoints", list(&config.listen)),
+            ("connect/endpoints", list(&config.connect)),
+            (
+                "transport/link/tx/lease",
+                config.lease.as_millis().to_string(),
+            ),
+            ("transport/link/tx/keep_alive", "4".to_string()),
+        ] {
+            z.insert_json5(key, &value)
+                .map_err(zerr(format!("configuration {key} = {value}")))?;
+        }
+        let session = zenoh::open(z).wait().map_err(zerr("session"))?;
+        Ok(Self {
+            session,
+            config: config.clone(),
+        })
+    }
+
+    fn key(&self, tail: &str) -> String {
+        format!("holorig/{}/{tail}", self.config.rig)
+    }
+
+    /// Declares this host's `stage` alive until the returned token is dropped (or the host
+    /// goes away).
+    pub fn announce(&self, stage: &str) -> Result<Presence, LinkError> {
+        check_name("stage", stage)?;
+        let key = self.key(&format!("alive/{}/{stage}", self.config.host));
+        let token = self
+            .session
+            .liveliness()
+            .declare_token(key.clone())
+            .wait()
+            .map_err(zerr(format!("liveliness token {key}")))?;
+        Ok(Presence { _token: token })
+    }
+
+    /// Watches the rig's liveliness tokens: every host and stage announced, live now or lost.
+    pub fn watch(&self) -> Result<HostWatch, LinkError> {
+        let state = Arc::new(WatchState::default());
+        let s = Arc::clone(&state);
+        let prefix = self.key("alive/");
+        let p = prefix.clone();
+        let subscriber = self
+            .session
+            .liveliness()
+            .declare_subscriber(format!("{prefix}**"))
+            .history(true)
+            .callback(move |sample| {
+                let Some(name) = sample.key_expr().as_str().strip_prefix(&p) else {
+                    return;
+                };
+                let mut live = lock(&s.live);
+                match sample.kind() {
+                    SampleKind::Put => {
+                        live.insert(name.to_string());
+                    }
+                    SampleKind::Delete => {
+                        if live.remove(name) {
+                            s.lost.fetch_add(1, Ordering::Relaxed);
+                            tracing::warn!(token = name, "a host's stage is gone");
+                        }
+                    }
+                }
+                s.changed.notify_all();
+            })
+            .wait()
+            .map_err(zerr("liveliness subscriber"))?;
+        Ok(HostWatch {
+            state,
+            _subscriber: subscriber,
+        })
+    }
+
+    /// The fusion host's side of the cloud stream.
+    pub fn cloud_sender(&self) -> Result<CloudSender, LinkError> {
+        let key = self.key("cloud");
+        let publisher = self
+            .session
+            .declare_publisher(key.clone())
+            .congestion_control(CongestionControl::Block)
+            .priority(Priority::DataHigh)
+            .wait()
+            .map_err(zerr(format!("publisher {key}")))?;
+        let shared = Arc::new(SendSlot::default());
+        let s = Arc::clone(&shared);
+        let thread = std::thread::Builder::new()
+            .name("link-cloud-tx".into())
+            .spawn(move || {
+                while let Some(frame) = s.next() {
+                    match publisher.put(frame).wait() {
+                        Ok(()) => s.sent.fetch_add(1, Ordering::Relaxed),
+                        Err(e) => {
+                            tracing::warn!(error = %e, "cloud frame not sent");
+                            s.failed.fetch_add(1, Ordering::Relaxed)
+                        }
+                    };
+                }
+            })
+            .map_err(|e| LinkError::Zenoh {
+                what: "sender thread".into(),
+                source: Box::new(e),
+            })?;
+        Ok(CloudSender {
+            shared,
+            thread: Some(thread),
+        })
+    }
+
+    /// A CGH host's side of the cloud stream.
+    pub fn cloud_receiver(&self) -> Result<CloudReceiver, LinkError> {
+        let key = self.key("cloud");
+        let slot = Arc::new(RecvSlot::default());
+        let s = Arc::clone(&slot);
+        let subscriber = self
+            .session
+            .declare_subscriber(key.clone())
+            .callback(move |sample| s.put(sample.payload().to_bytes().into_owned()))
+            .wait()
+            .map_err(zerr(format!("subscriber {key}")))?;
+        Ok(CloudReceiver {
+            slot,
+            _subscriber: subscriber,
+        })
+    }
+
+    /// A CGH host's side of the viewer positions: real-time priority, express, droppable.
+    pub fn viewer_sender(&self) -> Result<ViewerSender, LinkError> {
+        let key = self.key("viewers");
+        let publisher = self
+            .session
+            .declare_publisher(key.clone())
+            .congestion_control(CongestionControl::Drop)
+            .priority(Priority::RealTime)
+            .express(true)
+            .wait()
+            .map_err(zerr(format!("publisher {key}")))?;
+        Ok(ViewerSender { publisher })
+    }
+
+    /// The fusion host's side of the viewer positions (the newest message wins).
+    pub fn viewer_receiver(&self) -> Result<CloudReceiver, LinkError> {
+        let key = self.key("viewers");
+        let slot = Arc::new(RecvSlot::default());
+        let s = Arc::clone(&slot);
+        let subscriber = self
+            .session
+            .declare_subscriber(key.clone())
+            .callback(move |sample| s.put(sample.payload().to_bytes().into_owned()))
+            .wait()
+            .map_err(zerr(format!("subscriber {key}")))?;
+        Ok(CloudReceiver {
+            slot,
+            _subscriber: subscriber,
+        })
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // A panicking callback leaves its data consistent (each update is one statement).
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A stage announced alive; dropping it withdraws the token.
+pub struct Presence {
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+#[derive(Default)]
+struct WatchState {
+    live: Mutex<BTreeSet<String>>,
+    changed: Condvar,
+    lost: AtomicU64,
+}
+
+/// The rig's live hosts and stages, as `host/stage`.
+pub struct HostWatch {
+    state: Arc<WatchState>,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+impl HostWatch {
+    /// The live `host/stage` names, sorted.
+    pub fn live(&self) -> Vec<String> {
+        lock(&self.state.live).iter().cloned().collect()
+    }
+
+    /// Tokens lost so far (a host or stage that went away).
+    pub fn lost(&self) -> u64 {
+        self.state.lost.load(Ordering::Relaxed)
+    }
+
+    /// Waits at most `timeout` until `pred` holds for the live set; whether it did.
+    pub fn wait_until(&self, timeout: Duration, pred: impl Fn(&BTreeSet<String>) -> bool) -> bool {
+        let live = lock(&self.state.live);
+        let (live, _) = self
+            .state
+            .changed
+            .wait_timeout_while(live, timeout, |l| !pred(l))
+            .unwrap_or_else(|e| e.into_inner());
+        pred(&live)
+    }
+}
+
+#[derive(Default)]
+struct SendSlot {
+    next: Mutex<(Option<Vec<u8>>, bool)>,
+    ready: Condvar,
+    sent: AtomicU64,
+    replaced: AtomicU64,
+    failed: AtomicU64,
+}
+
+impl SendSlot {
+    /// The next frame to send, waiting for one; `None` once closed.
+    fn next(&self) -> Option<Vec<u8>> {
+        let mut g = lock(&self.next);
+        loop {
+            if let Some(f) = g.0.take() {
+                return Some(f);
+            }
+            if g.1 {
+                return None;
+            }
+            g = self.ready.wait(g).unwrap_or_else(|e| e.into_inner());
+        }
+    }
+}
+
+/// Counters of one side of a stream.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StreamStats {
+    /// Frames sent (sender) or received (receiver).
+    pub frames: u64,
+    /// Whole frames dropped because a newer one replaced them before they went (sender) or
+    /// before the stage took them (receiver).
+    pub replaced: u64,
+    /// Frames the link refused (sender).
+    pub failed: u64,
+}
+
+/// Sends cloud frames, newest wins: [`CloudSender::send`] never waits for the network.
+pub struct CloudSender {
+    shared: Arc<SendSlot>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl CloudSender {
+    /// Queues `frame` (a `holorig-wire` frame) in place of one still waiting.
+    pub fn send(&self, frame: Vec<u8>) {
+        let mut g = lock(&self.shared.next);
+        if g.0.replace(frame).is_some() {
+            self.shared.replaced.fetch_add(1, Ordering::Relaxed);
+        }
+        self.shared.ready.notify_one();
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> StreamStats {
+        StreamStats {
+            frames: self.shared.sent.load(Ordering::Relaxed),
+            replaced: self.shared.replaced.load(Ordering::Relaxed),
+            failed: self.shared.failed.load(Ordering::Relaxed),
+        }
+    }
+}
+
+impl Drop for CloudSender {
+    fn drop(&mut self) {
+        lock(&self.shared.next).1 = true;
+        self.shared.ready.notify_one();
+        if let Some(t) = self.thread.take() {
+            // The thread ends after its current put (bounded by the link's block timeout).
+            let _ = t.join();
+        }
+    }
+}
+
+#[derive(Default)]
+struct RecvSlot {
+    newest: Mutex<Option<Vec<u8>>>,
+    arrived: Condvar,
+    received: AtomicU64,
+    replaced: AtomicU64,
+}
+
+impl RecvSlot {
+    fn put(&self, frame: Vec<u8>) {
+        self.received.fetch_add(1, Ordering::Relaxed);
+        if lock(&self.newest).replace(frame).is_some() {
+            self.replaced.fetch_add(1, Ordering::Relaxed);
+        }
+        self.arrived.notify_all();
+    }
+}
+
+/// Receives frames, newest wins: the stage takes the newest one that arrived since it last
+/// took one.
+pub struct CloudReceiver {
+    slot: Arc<RecvSlot>,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+impl CloudReceiver {
+    /// The newest frame, if one arrived since the last take.
+    pub fn take(&self) -> Option<Vec<u8>> {
+        lock(&self.slot.newest).take()
+    }
+
+    /// The newest frame, waiting at most `timeout` for one.
+    pub fn take_timeout(&self, timeout: Duration) -> Option<Vec<u8>> {
+        let g = lock(&self.slot.newest);
+        let (mut g, _) = self
+            .slot
+            .arrived
+            .wait_timeout_while(g, timeout, |f| f.is_none())
+            .unwrap_or_else(|e| e.into_inner());
+        g.take()
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> StreamStats {
+        StreamStats {
+            frames: self.slot.received.load(Ordering::Relaxed),
+            replaced: self.slot.replaced.load(Ordering::Relaxed),
+            failed: 0,
+        }
+    }
+}
+
+/// Sends viewer positions (the caller's encoding), droppable at real-time priority.
+pub struct ViewerSender {
+    publisher: zenoh::pubsub::Publisher<'static>,
+}
+
+impl ViewerSender {
+    /// Sends one message now; an error only if the session is closed.
+    pub fn send(&self, message: Vec<u8>) -> Result<(), LinkError> {
+        self.publisher
+            .put(message)
+            .wait()
+            .map_err(zerr("viewer position"))
+    }
+}
