@@ -225,7 +225,12 @@ impl Link {
 
     /// A CGH host's side of the cloud stream.
     pub fn cloud_receiver(&self) -> Result<CloudReceiver, LinkError> {
-        let key = self.key("cloud");
+        self.newest_wins("cloud")
+    }
+
+    /// A newest-wins subscriber of `holorig/<rig>/<tail>`.
+    fn newest_wins(&self, tail: &str) -> Result<CloudReceiver, LinkError> {
+        let key = self.key(tail);
         let slot = Arc::new(RecvSlot::default());
         let s = Arc::clone(&slot);
         let subscriber = self
@@ -256,19 +261,7 @@ impl Link {
 
     /// The fusion host's side of the viewer positions (the newest message wins).
     pub fn viewer_receiver(&self) -> Result<CloudReceiver, LinkError> {
-        let key = self.key("viewers");
-        let slot = Arc::new(RecvSlot::default());
-        let s = Arc::clone(&slot);
-        let subscriber = self
-            .session
-            .declare_subscriber(key.clone())
-            .callback(move |sample| s.put(sample.payload().to_bytes().into_owned()))
-            .wait()
-            .map_err(zerr(format!("subscriber {key}")))?;
-        Ok(CloudReceiver {
-            slot,
-            _subscriber: subscriber,
-        })
+        self.newest_wins("viewers")
     }
 }
 
