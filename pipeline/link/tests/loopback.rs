@@ -106,14 +106,13 @@ fn cloud_frames_cross_whole_bit_for_bit_and_in_order() {
     assert_eq!(s.frames + s.replaced, 30, "{s:?}");
     assert_eq!(s.failed, 0);
     assert_eq!(r.frames, s.frames, "{r:?} {s:?}");
-    assert_eq!(got.len() as u64 + r.replaced, r.frames, "{r:?}");
-    // 1.4 MB frames at 30 a second over loopback keep up (a replaced frame would show a link
-    // slower than the rate).
-    assert!(
-        got.len() >= 25,
-        "{} of 30 in {elapsed:?}: {s:?} {r:?}",
-        got.len()
+    assert_eq!(
+        got.len() as u64 + r.replaced,
+        r.frames,
+        "{r:?} in {elapsed:?}"
     );
+    // How many of the 30 keep up is the link's rate, a benchmark's business: a loaded machine
+    // replaces some, whole.
 }
 
 #[test]
@@ -129,10 +128,16 @@ fn a_stage_that_does_not_take_gets_the_newest_frame() {
         tx.send(frame(q));
         std::thread::sleep(Duration::from_millis(40));
     }
+    // Until the sender has sent or replaced all eight and the receiver has every one sent.
     let t0 = Instant::now();
-    while rx.stats().frames + tx.stats().replaced < 8 && t0.elapsed() < Duration::from_secs(10) {
+    let settled = || {
+        let (s, r) = (tx.stats(), rx.stats());
+        s.frames + s.replaced == 8 && r.frames == s.frames
+    };
+    while !settled() && t0.elapsed() < Duration::from_secs(10) {
         std::thread::sleep(Duration::from_millis(20));
     }
+    assert!(settled(), "{:?} {:?}", tx.stats(), rx.stats());
     let newest = rx.take().expect("a frame");
     let (mut c, mut k) = (PointCloud::default(), Vec::new());
     assert_eq!(decode(&newest, &mut c, &mut k).unwrap().meta.sequence, 8);
