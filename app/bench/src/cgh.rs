@@ -345,8 +345,8 @@ fn run_gpu(
 /// Time `method` on `pts` (the kept points in a random order), within `budget_s`: the full set
 /// `runs` times (median), or, when that would take too long, its first `n` points (a random
 /// subset) with the time scaled up by the point count. Every timed call is on a warm kernel (an
-/// untimed call on the same points first), as the live pipeline computes. Returns the time, the runs, the points
-/// timed and the pairs evaluated (scaled up like the time).
+/// untimed call on the same points first), as the live pipeline computes. Returns the time, the
+/// runs, the points timed and the pairs evaluated (scaled up like the time).
 #[allow(clippy::too_many_arguments)]
 fn time_method(
     method: Method,

@@ -101,16 +101,10 @@ impl FresnelCgh {
     /// The AVX2 + FMA register tiles even where the CPU has AVX-512, for benchmarks to show both
     /// units in one run; `None` where the CPU lacks AVX2 or FMA.
     pub fn avx2_tiles() -> Option<Self> {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                return Some(Self {
-                    tiles: Some(Tiles::Avx2),
-                    ..Self::default()
-                });
-            }
-        }
-        None
+        avx2_fma().then(|| Self {
+            tiles: Some(Tiles::Avx2),
+            ..Self::default()
+        })
     }
 
     /// Computes the Fresnel field of `points` (paper eq. 8, in f32) into `out`, which must hold
@@ -200,12 +194,11 @@ impl FresnelCgh {
         // Sorted by first row, the points active in a row block are a prefix (minus those that
         // already ended), found by binary search. sort_unstable does not allocate.
         self.preps.sort_unstable_by_key(|p| p.v0);
-        match self.tiles.unwrap_or_else(Tiles::detect) {
-            #[cfg(target_arch = "x86_64")]
-            unit @ (Tiles::Avx512 | Tiles::Avx2) if panels::Panels::fits(&self.preps) => {
-                self.panels.run(&self.preps, &ctx, write, out, unit);
-            }
-            _ => self.run_axpy(&ctx, write, out),
+        let unit = self.tiles.unwrap_or_else(Tiles::detect);
+        // The panels decline (writing nothing) only where their entries outgrow 32-bit indices.
+        let tiled = unit != Tiles::None && self.panels.run(&self.preps, &ctx, write, out, unit);
+        if !tiled {
+            self.run_axpy(&ctx, write, out);
         }
         Ok(stats)
     }
@@ -311,11 +304,24 @@ impl Tiles {
             if std::is_x86_feature_detected!("avx512f") {
                 return Tiles::Avx512;
             }
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                return Tiles::Avx2;
-            }
+        }
+        if avx2_fma() {
+            return Tiles::Avx2;
         }
         Tiles::None
+    }
+}
+
+/// Whether the CPU has AVX2 and FMA: the 8-lane builds of the row AXPY and the table fill, and
+/// the AVX2 tiles.
+fn avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 
@@ -331,12 +337,10 @@ fn run_block(
     im: &mut [f32],
 ) {
     #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU supports the features the function was compiled for (checked above).
-            unsafe { run_block_avx2(preps, t, w, r0, r1, re, im) };
-            return;
-        }
+    if avx2_fma() {
+        // SAFETY: the CPU supports the features the function was compiled for (checked above).
+        unsafe { run_block_avx2(preps, t, w, r0, r1, re, im) };
+        return;
     }
     run_block_generic(preps, t, w, r0, r1, re, im);
 }
@@ -459,12 +463,10 @@ impl Axis {
 /// a library call).
 fn chirp(re: &mut [f32], im: &mut [f32], axis: &Axis, base: f64, amp: f32) {
     #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU supports the features the function was compiled for (checked above).
-            unsafe { chirp_avx2(re, im, axis, base, amp) };
-            return;
-        }
+    if avx2_fma() {
+        // SAFETY: the CPU supports the features the function was compiled for (checked above).
+        unsafe { chirp_avx2(re, im, axis, base, amp) };
+        return;
     }
     chirp_generic(re, im, axis, base, amp);
 }
@@ -479,22 +481,11 @@ fn chirp_avx2(re: &mut [f32], im: &mut [f32], axis: &Axis, base: f64, amp: f32) 
 fn chirp_generic(re: &mut [f32], im: &mut [f32], axis: &Axis, base: f64, amp: f32) {
     for (k, r) in (0..).zip(re.iter_mut()) {
         let d = (axis.first + f64::from(k)) * axis.pitch - axis.centre_m;
-        *r = reduced(base + reduced(d * d * axis.inv)) as f32;
+        *r = reduce_cycles(base + reduce_cycles(d * d * axis.inv)) as f32;
     }
     for (r, i) in re.iter_mut().zip(im.iter_mut()) {
         let (c, s) = cis_reduced_f32(*r);
         (*r, *i) = (amp * c, amp * s);
-    }
-}
-
-/// `t` minus its nearest integer, in `[-0.5, 0.5]` (0 for a non-finite `t`): [`reduce_cycles`]
-/// without its library call for `round`, so that the fill loops vectorise.
-#[inline(always)]
-fn reduced(t: f64) -> f64 {
-    if t.is_finite() {
-        t - t.round_ties_even()
-    } else {
-        0.0
     }
 }
 
@@ -507,14 +498,11 @@ mod tests {
     /// The units this CPU can run, the row AXPY alone first.
     fn units() -> Vec<Tiles> {
         let mut u = vec![Tiles::None];
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                u.push(Tiles::Avx2);
-            }
-            if std::is_x86_feature_detected!("avx512f") {
-                u.push(Tiles::Avx512);
-            }
+        if avx2_fma() {
+            u.push(Tiles::Avx2);
+        }
+        if Tiles::detect() == Tiles::Avx512 {
+            u.push(Tiles::Avx512);
         }
         u
     }

@@ -385,7 +385,15 @@ pub(crate) fn check_points(points: &[CghPoint]) -> Result<(), CghError> {
 
 /// Subtracts the nearest integer: a phase in cycles reduced to [-0.5, 0.5]. A non-finite phase
 /// (only reachable through overflow at absurd depths) becomes 0 rather than a NaN.
-#[inline]
+///
+/// Ties go to the even integer (`round_ties_even`, which SSE4.1 and AVX do in one instruction,
+/// where `round` is a library call), and it is always inlined, so that loops in functions built
+/// for AVX2 vectorise; +0.5 and -0.5 cycles are the same phase.
+#[inline(always)]
 pub(crate) fn reduce_cycles(t: f64) -> f64 {
-    if t.is_finite() { t - t.round() } else { 0.0 }
+    if t.is_finite() {
+        t - t.round_ties_even()
+    } else {
+        0.0
+    }
 }

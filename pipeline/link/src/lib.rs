@@ -1,7 +1,7 @@
 //! holorig-link: the hosts of one rig over Zenoh (peer mode, explicit TCP endpoints, no
 //! multicast scouting).
 //!
-//! * [`CloudSender`] / [`CloudReceiver`]: the fused cloud's frames (`holorig-wire`) from the
+//! * [`CloudSender`] / [`NewestReceiver`]: the fused cloud's frames (`holorig-wire`) from the
 //!   fusion host to the CGH hosts. Newest wins on both sides in our own code: the sender keeps
 //!   one frame waiting and replaces it when a newer one comes before the link took it, the
 //!   receiver keeps the newest frame until its stage takes it. A slow link therefore drops whole
@@ -9,8 +9,9 @@
 //!   with congestion control `Block`, on the sender's own thread (under `Drop`, Zenoh discards a
 //!   fragmented message whose fragments cannot all be queued within a deadline, and a 1.4 MB
 //!   frame is 22 fragments of its 64 KiB batches).
-//! * [`ViewerSender`] / [`ViewerReceiver`]: viewer positions the other way, at Zenoh's real-time
-//!   priority, express (not batched), droppable: a newer position replaces a lost one.
+//! * [`ViewerSender`] / a [`NewestReceiver`] ([`Link::viewer_receiver`]): viewer positions the
+//!   other way, at Zenoh's real-time priority, express (not batched), droppable: a newer
+//!   position replaces a lost one.
 //! * [`Link::announce`] and [`HostWatch`]: a liveliness token per host and stage, and the set of
 //!   the rig's live tokens, with the losses counted; a link lease of [`LinkConfig::lease`] makes a
 //!   host that vanished (killed, cable pulled) seen within about that time.
@@ -224,12 +225,12 @@ impl Link {
     }
 
     /// A CGH host's side of the cloud stream.
-    pub fn cloud_receiver(&self) -> Result<CloudReceiver, LinkError> {
+    pub fn cloud_receiver(&self) -> Result<NewestReceiver, LinkError> {
         self.newest_wins("cloud")
     }
 
     /// A newest-wins subscriber of `holorig/<rig>/<tail>`.
-    fn newest_wins(&self, tail: &str) -> Result<CloudReceiver, LinkError> {
+    fn newest_wins(&self, tail: &str) -> Result<NewestReceiver, LinkError> {
         let key = self.key(tail);
         let slot = Arc::new(RecvSlot::default());
         let s = Arc::clone(&slot);
@@ -239,7 +240,7 @@ impl Link {
             .callback(move |sample| s.put(sample.payload().to_bytes().into_owned()))
             .wait()
             .map_err(zerr(format!("subscriber {key}")))?;
-        Ok(CloudReceiver {
+        Ok(NewestReceiver {
             slot,
             _subscriber: subscriber,
         })
@@ -260,7 +261,7 @@ impl Link {
     }
 
     /// The fusion host's side of the viewer positions (the newest message wins).
-    pub fn viewer_receiver(&self) -> Result<CloudReceiver, LinkError> {
+    pub fn viewer_receiver(&self) -> Result<NewestReceiver, LinkError> {
         self.newest_wins("viewers")
     }
 }
@@ -403,14 +404,14 @@ impl RecvSlot {
     }
 }
 
-/// Receives frames, newest wins: the stage takes the newest one that arrived since it last
-/// took one.
-pub struct CloudReceiver {
+/// Receives the frames (cloud frames or viewer messages) of one key, newest wins: the stage
+/// takes the newest one that arrived since it last took one.
+pub struct NewestReceiver {
     slot: Arc<RecvSlot>,
     _subscriber: zenoh::pubsub::Subscriber<()>,
 }
 
-impl CloudReceiver {
+impl NewestReceiver {
     /// The newest frame, if one arrived since the last take.
     pub fn take(&self) -> Option<Vec<u8>> {
         lock(&self.slot.newest).take()

@@ -94,21 +94,10 @@ pub(super) struct Panels {
 }
 
 impl Panels {
-    /// Whether the panels' entries of these points can be indexed in 32 bits (always, short of
-    /// tables of hundreds of gigabytes).
-    pub(super) fn fits(preps: &[Prep]) -> bool {
-        let entries: usize = preps
-            .iter()
-            .map(|p| {
-                let cols = p.u1.div_ceil(TILE_COLS) - p.u0 / TILE_COLS;
-                cols + p.v1.div_ceil(BLOCK_ROWS) - p.v0 / BLOCK_ROWS
-            })
-            .sum();
-        entries < NONE as usize
-    }
-
     /// Sums `preps` (sorted by first row) into `out` as `write` says, in the register tiles of
-    /// `unit` (one the CPU has: [`Tiles::Avx512`] or [`Tiles::Avx2`]).
+    /// `unit` (one the CPU has: [`Tiles::Avx512`] or [`Tiles::Avx2`]). Returns false, having
+    /// written nothing, where the panels' entries or the points cannot be indexed in 32 bits
+    /// (tables of hundreds of gigabytes).
     pub(super) fn run(
         &mut self,
         preps: &[Prep],
@@ -116,17 +105,19 @@ impl Panels {
         write: Write,
         out: &mut [Complex32],
         unit: Tiles,
-    ) {
+    ) -> bool {
         let (w, h) = (ctx.w as usize, ctx.h as usize);
         let ncols = w.div_ceil(TILE_COLS);
         let nblocks = h.div_ceil(BLOCK_ROWS);
-        self.grid(preps, ncols, nblocks);
+        if !self.grid(preps, ncols, nblocks) {
+            return false;
+        }
         self.fill(preps, ctx);
 
         let stride = ncols * TILE_COLS;
         self.acc.resize(2 * stride * BLOCK_ROWS * nblocks, 0.0);
-        // Grown, never shrunk: a caller alternating geometries (WRP's planes) would otherwise
-        // drop and re-allocate the lists of the blocks between.
+        // Grown, never shrunk: a caller alternating geometries would otherwise drop and
+        // re-allocate the lists of the blocks between.
         if self.live.len() < nblocks {
             self.live.resize_with(nblocks, Vec::new);
         }
@@ -157,10 +148,12 @@ impl Panels {
                 }
                 write.rows(out, re, im, w, stride);
             });
+        true
     }
 
-    /// Every point's span on the grid, the panels' sizes and offsets, and the blocks' maps.
-    fn grid(&mut self, preps: &[Prep], ncols: usize, nblocks: usize) {
+    /// Every point's span on the grid, the panels' sizes and offsets, and the blocks' maps;
+    /// false (nothing sized) where an entry or point index would not fit in 32 bits.
+    fn grid(&mut self, preps: &[Prep], ncols: usize, nblocks: usize) -> bool {
         self.spans.clear();
         self.b1max.clear();
         self.xs.clear();
@@ -193,6 +186,10 @@ impl Panels {
                 start += count;
             }
         }
+        let limit = NONE as usize;
+        if self.xs[ncols] >= limit || self.ys[nblocks] >= limit || preps.len() >= limit {
+            return false;
+        }
         self.x.resize(self.xs[ncols] * ENTRY, 0.0);
         self.xj.resize(self.xs[ncols], 0);
         self.y.resize(self.ys[nblocks] * ENTRY, 0.0);
@@ -208,6 +205,7 @@ impl Panels {
             at += (j1 - j0) as usize;
         }
         self.ymap.resize(at, NONE);
+        true
     }
 
     /// Fills the X and Y panels and the blocks' maps, in parallel.
