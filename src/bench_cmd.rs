@@ -98,6 +98,37 @@ pub enum BenchWhat {
         #[arg(long, default_value_t = 8)]
         loop_frames: usize,
     },
+    /// The hop of a split rig ([distribution]): fused clouds from the fusion host's publish
+    /// stage to a CGH host's decoded ring over Zenoh, per link setting (loopback; a 1 Gbit/s
+    /// limit with and without loss in a network namespace, as root), against the one-process
+    /// pipeline's handoff: clouds per second, bytes per cloud, p50/p99 latency and drops.
+    Distributed(DistributedBench),
+}
+
+/// `holorig bench distributed`'s options.
+#[derive(clap::Args)]
+pub struct DistributedBench {
+    /// Output directory for distributed.md, distributed.csv and summary.json.
+    #[arg(long, default_value = "bench-out/distributed")]
+    pub out: PathBuf,
+    /// Cloud sizes, points, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "100000,300000")]
+    pub points: Vec<usize>,
+    /// Seconds each row sends for.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Clouds per second offered.
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
+    /// Runs of every row (medians reported).
+    #[arg(long, default_value_t = 3)]
+    pub runs: usize,
+    /// Leave out the rows in a network namespace (they need root, iproute2, nftables).
+    #[arg(long)]
+    pub no_netns: bool,
+    /// Internal: run the namespace's half of a limited row and write its figures here.
+    #[arg(long, hide = true)]
+    pub child_json: Option<PathBuf>,
 }
 
 /// `holorig bench cgh`'s options.
@@ -189,6 +220,24 @@ pub fn run(what: BenchWhat) -> anyhow::Result<()> {
             full_every,
             quick,
         } => incremental(out, frames, runs, full_every, quick),
+        BenchWhat::Distributed(a) => {
+            if let Some(json) = &a.child_json {
+                let n = a.points.first().copied().unwrap_or(100_000);
+                return Ok(holorig_bench::distributed::run_child(
+                    json, n, a.seconds, a.fps,
+                )?);
+            }
+            Ok(holorig_bench::distributed::run(
+                &holorig_bench::distributed::Args {
+                    out: a.out,
+                    points: a.points,
+                    seconds: a.seconds,
+                    fps: a.fps,
+                    runs: a.runs,
+                    no_netns: a.no_netns,
+                },
+            )?)
+        }
         BenchWhat::Cgh(args) => cgh(args),
         BenchWhat::Run(args) => crate::bench_run_cmd::run(args),
     }

@@ -8,6 +8,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use holorig_config::Rig;
 use holorig_pipeline::{PipelineReport, RunningPipeline};
 use holorig_rig::Prepared;
+use holorig_rig::distribute::{Distributed, Split};
 use holorig_rig::preview::Preview;
 use holorig_rig::reload::level;
 use holorig_rig::report::print_table;
@@ -59,6 +60,10 @@ pub struct RunArgs {
     /// frames, the fused cloud, each viewer's hologram and reconstruction, and overview.png.
     #[arg(long)]
     pub preview: Option<PathBuf>,
+    /// Which host of a split rig this is (`[distribution]`'s `[[distribution.hosts]]` name):
+    /// every host runs the same rig file with its own name.
+    #[arg(long, value_name = "NAME")]
+    pub host: Option<String>,
 }
 
 impl RunArgs {
@@ -77,12 +82,18 @@ impl RunArgs {
         Ok(())
     }
 
-    fn overrides(&self) -> Overrides {
+    /// The command line over the rig file, on host `split` of a split rig: its own metrics
+    /// address; the control endpoint only on the fusion host, which owns the viewer slots.
+    fn overrides(&self, split: Option<&Split>) -> Overrides {
+        let cgh_host = split.is_some_and(|s| !s.is_fusion());
         Overrides {
             control: self.control.clone(),
             control_token: self.control_token.clone(),
-            metrics_addr: self.metrics_addr,
+            metrics_addr: self
+                .metrics_addr
+                .or_else(|| split.and_then(|s| s.host.metrics_listen)),
             no_metrics: self.no_metrics,
+            slots_elsewhere: cgh_host,
         }
     }
 
@@ -123,15 +134,29 @@ fn print_end(rig: &Rig, report: &PipelineReport, feeds: &[FeedFigures], preview:
     }
 }
 
-/// The rig file's pipeline started: sources, SLM outputs (with the fault drills and the
-/// preview's taps), and the preview.
-fn start(args: &RunArgs, rig: &Rig) -> Result<(RunningPipeline, Option<Preview>, Prepared)> {
-    let mut prepared = holorig_rig::prepare(rig)?;
+/// A started rig: its pipeline, preview, what was prepared, and on a split rig this host's
+/// link.
+type Started = (
+    RunningPipeline,
+    Option<Preview>,
+    Prepared,
+    Option<Distributed>,
+);
+
+/// The rig file's pipeline (this host's part of it on a split rig) started: sources, SLM
+/// outputs (with the fault drills and the preview's taps), and the preview.
+fn start(args: &RunArgs, rig: &Rig, split: Option<&Split>) -> Result<Started> {
+    let mut prepared = holorig_rig::prepare_for(rig, split)?;
     for line in &prepared.summary {
         tracing::info!("{line}");
         println!("holorig run: {line}");
     }
-    let preview_dir = args.preview.as_ref().or(rig.preview.dir.as_ref());
+    // Each host of a split rig writes its own part of the preview.
+    let preview_dir = args
+        .preview
+        .as_ref()
+        .or(rig.preview.dir.as_ref())
+        .map(|d| split.map_or(d.clone(), |s| d.join(&s.host.name)));
     let (mut outs, on_gpu) = holorig_rig::slm_sinks(rig, &prepared, preview_dir.is_some())?;
     for line in on_gpu {
         tracing::info!("{line}");
@@ -141,18 +166,27 @@ fn start(args: &RunArgs, rig: &Rig) -> Result<(RunningPipeline, Option<Preview>,
         tracing::warn!("fault armed: {line}");
     }
     let mut preview = match preview_dir {
-        Some(dir) => Some(Preview::new(dir)?),
+        Some(dir) => Some(Preview::new(&dir)?),
         None => None,
     };
     if let Some(p) = &mut preview {
         outs = p.wrap(outs);
     }
-    let sources = std::mem::take(&mut prepared.sources);
-    let pipeline = RunningPipeline::start(sources, &prepared.extrinsics, outs, &prepared.config)?;
+    let (pipeline, distributed) = match split {
+        None => {
+            let sources = std::mem::take(&mut prepared.sources);
+            let p = RunningPipeline::start(sources, &prepared.extrinsics, outs, &prepared.config)?;
+            (p, None)
+        }
+        Some(s) => {
+            let (p, d) = holorig_rig::distribute::start(s, &mut prepared, outs)?;
+            (p, Some(d))
+        }
+    };
     if let Some(p) = &preview {
         p.attach(&pipeline);
     }
-    Ok((pipeline, preview, prepared))
+    Ok((pipeline, preview, prepared, distributed))
 }
 
 /// Runs until a stop signal, `--duration` or the end of the sources; says which.
@@ -195,8 +229,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let signals = Signals::install().context("installing the signal handlers")?;
     notify(&[NotifyState::Status("starting: building the rig")]);
     tracing::info!("rig file {}: {}", rig.path.display(), rig.summary());
-    let (pipeline, preview, prepared) = start(args, &rig)?;
-    let services = Services::start(&rig, &pipeline, &args.overrides())?;
+    let split = Split::resolve(&rig, args.host.as_deref())?;
+    let (pipeline, preview, prepared, distributed) = start(args, &rig, split.as_ref())?;
+    let services = Services::start(&rig, &pipeline, &args.overrides(split.as_ref()))?;
     let terminal = std::io::stderr().is_terminal() && !log.journald;
     let mut live = Live {
         pipeline: &pipeline,
@@ -226,6 +261,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     // Every stage thread is joined, so every output has been dropped (files flushed, closed).
     let report = pipeline.stop()?;
     drop(prepared.hotplug);
+    drop(distributed);
     if shown {
         eprintln!();
     }

@@ -5,6 +5,7 @@
 //!
 //! Units: metres, microseconds, frames; wavelengths in metres.
 
+pub mod distribution;
 pub mod extrinsics;
 pub mod locate;
 pub mod lut;

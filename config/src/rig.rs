@@ -761,6 +761,8 @@ pub struct Rig {
     pub faults: Vec<FaultSpec>,
     /// `[preview]`.
     pub preview: PreviewSpec,
+    /// `[distribution]`: the rig split across hosts (`None`: one process, no network).
+    pub distribution: Option<crate::distribution::DistributionSpec>,
     locator: Locator,
 }
 
@@ -780,6 +782,7 @@ const TOP_KEYS: &[&str] = &[
     "control",
     "faults",
     "preview",
+    "distribution",
 ];
 
 impl Rig {
@@ -827,6 +830,7 @@ impl Rig {
             control: ControlSpec::default(),
             faults: Vec::new(),
             preview: PreviewSpec::default(),
+            distribution: None,
             locator: Locator::default(),
         };
         // Each section on its own, so one bad section does not hide another's errors.
@@ -844,6 +848,7 @@ impl Rig {
                 "metrics" => set(&mut rig.metrics, one(v, key, &loc, e)),
                 "control" => set(&mut rig.control, one(v, key, &loc, e)),
                 "preview" => set(&mut rig.preview, one(v, key, &loc, e)),
+                "distribution" => rig.distribution = one(v, key, &loc, e),
                 "cameras" => rig.cameras = many(v, key, &loc, e),
                 "viewers" => rig.viewers = many(v, key, &loc, e),
                 "slms" => rig.slms = many(v, key, &loc, e),
@@ -966,6 +971,11 @@ impl Rig {
         self.check_viewers_and_slms(&mut c);
         self.check_rest(&mut c);
         self.check_faults(&mut c);
+        if let Some(d) = &self.distribution {
+            for (key, message) in crate::distribution::check(d, self.slms.len()) {
+                c.error(&key, &message);
+            }
+        }
         c.errors
     }
 

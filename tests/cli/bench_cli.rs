@@ -1,4 +1,4 @@
-//! `holorig bench cgh`, `calib`, `incremental` and `fusion` end to end on small cases: each
+//! `holorig bench cgh`, `calib`, `incremental`, `fusion` and `distributed` end to end on small cases: each
 //! prints and saves its tables and summary, and its plot where it has one.
 
 use std::path::{Path, PathBuf};
@@ -411,5 +411,50 @@ fn the_live_benchmark_runs_each_engine_through_the_pipeline() {
     assert!(engines[0]["psnr_db"].as_f64() > Some(80.0), "{summary}");
     // Auto shows a method within its 40 dB budget.
     assert!(engines[1]["psnr_db"].as_f64() >= Some(39.0), "{summary}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn the_distributed_benchmark_writes_its_table_and_summary_with_the_limited_rows() {
+    let out = out_dir("distributed");
+    let stdout = run_bench(
+        &[
+            "distributed",
+            "--points",
+            "20000",
+            "--seconds",
+            "1",
+            "--runs",
+            "1",
+        ],
+        &out,
+    );
+    assert!(stdout.contains("loopback, chosen"), "{stdout}");
+    csv_with_rows(
+        &out,
+        "distributed.csv",
+        &[
+            "\"one process (no hop)\",20000,",
+            "\"loopback, chosen\",20000,",
+            "\"loopback, congestion Drop\",20000,",
+            "\"tbf 1000 Mbit/s, 0% loss, chosen\",20000,",
+            "\"tbf 1000 Mbit/s, 1% loss, chosen\",20000,",
+        ],
+    );
+    let s = summary_with(
+        &out,
+        &[
+            "clouds_per_s",
+            "bytes_per_cloud",
+            "hop_latency_p99_ms",
+            "tbf_1gbit_clouds_per_s",
+        ],
+    );
+    // 20,000 points at 14 bytes and the header; some arrive, none torn.
+    assert_eq!(s["bytes_per_cloud"].as_u64(), Some(72 + 14 * 20_000), "{s}");
+    assert!(s["received"].as_u64().is_some_and(|r| r > 0), "{s}");
+    assert_eq!(s["failed"].as_u64(), Some(0), "{s}");
+    let md = std::fs::read_to_string(out.join("distributed.md")).expect("md");
+    assert!(md.contains("| loopback, chosen | 20000 |"), "{md}");
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -260,6 +260,54 @@ fn the_checker_accepts_exactly_what_run_starts() {
     cases.push(control("listen = \"0.0.0.0:0\"\ntoken = \"short\""));
     cases.push("[[cameras]]\nserial = \"000123\"\n".into());
     cases.push("[preview]\ndir = \"preview\"\n".into());
+    // A split rig, run as its fusion host (the CGH host never comes: the fusion host starts and
+    // reports it missing), and the split rig's rules.
+    let port = |_| {
+        std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .map(|a| a.port())
+            .expect("a free port")
+    };
+    let host = |name: &str, rest: &str, p: u16| {
+        format!(
+            "[[distribution.hosts]]\nname = \"{name}\"\nendpoint = \"tcp/127.0.0.1:{p}\"\n{rest}\n"
+        )
+    };
+    let split = |head: &str, hosts: &str| format!("[distribution]\n{head}\n{hosts}");
+    let (p1, p2) = (port(1), port(2));
+    let two = host("fuse", "fusion = true", p1) + &host("cgh", "viewers = [0]", p2);
+    cases.push(split("rig = \"agree\"\nlease_ms = 500", &two));
+    cases.push(split(
+        "",
+        &(host("fuse", "fusion = true\nviewers = [0]", port(3))
+            + &host("cgh", "listen = \"tcp/127.0.0.1:0\"", port(4))),
+    ));
+    cases.push(split("", &host("fuse", "fusion = true", p1)));
+    cases.push(split(
+        "",
+        &(host("fuse", "fusion = true", p1) + &host("cgh", "fusion = true", p2)),
+    ));
+    cases.push(split("", &(host("fuse", "", p1) + &host("cgh", "", p2))));
+    cases.push(split(
+        "",
+        &(host("fuse", "fusion = true", p1) + &host("fuse", "", p2)),
+    ));
+    cases.push(split(
+        "",
+        &(host("fuse", "fusion = true", p1) + &host("cgh", "viewers = [3]", p2)),
+    ));
+    cases.push(split(
+        "",
+        &(host("fuse", "fusion = true\nviewers = [0]", p1) + &host("cgh", "viewers = [0]", p2)),
+    ));
+    cases.push(split("lease_ms = 50", &two));
+    cases.push(split("rig = \"two words\"", &two));
+    cases.push(split(
+        "",
+        &(host("fuse", "fusion = true", p1)
+            + "[[distribution.hosts]]\nname = \"cgh\"\nendpoint = \"udp/127.0.0.1:9\"\n"),
+    ));
+    cases.push(split("", &(two.clone() + "metrics_listen = \"nowhere\"\n")));
     // Every file written and checked first; then `run` on all of them, a few at a time (most
     // of a short run is start-up and waiting, so they overlap well).
     let mut files = Vec::new();
@@ -279,9 +327,17 @@ fn the_checker_accepts_exactly_what_run_starts() {
     for batch in files.chunks(4) {
         let children: Vec<_> = batch
             .iter()
-            .map(|(_, path, _)| {
+            .map(|(case, path, _)| {
+                // A split rig starts as its fusion host.
+                let host: &[&str] = if case.contains("[distribution]") {
+                    &["--host", "fuse"]
+                } else {
+                    &[]
+                };
                 Command::new(env!("CARGO_BIN_EXE_holorig"))
-                    .args(["run", "--duration", "0.3", "--no-status", "--config"])
+                    .args(["run", "--duration", "0.3", "--no-status"])
+                    .args(host)
+                    .arg("--config")
                     .arg(path)
                     .env_remove("NOTIFY_SOCKET")
                     .stdout(std::process::Stdio::piped())

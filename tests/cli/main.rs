@@ -11,6 +11,7 @@ mod check_config_cli;
 mod control_cli;
 mod demo_cli;
 mod devices_cli;
+mod distributed_cli;
 mod engines_cli;
 mod faults_cli;
 mod inspect_cli;

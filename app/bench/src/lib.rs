@@ -8,6 +8,7 @@ mod calib_scene;
 pub mod cgh;
 #[cfg(feature = "gemm")]
 mod cgh_plot;
+pub mod distributed;
 pub mod exact;
 pub mod fusion;
 pub mod incremental;

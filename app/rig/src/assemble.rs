@@ -114,6 +114,8 @@ pub struct Prepared {
         holorig_usb::HotplugWatcher,
         holorig_pipeline::reacquire::HotplugDispatcher,
     )>,
+    /// Per viewer slot: computed on another host of a split rig (its SLM is not opened here).
+    pub remote_slots: Vec<bool>,
 }
 
 /// The synthetic rig `[source.sim]` describes, filming its mesh (scaled to metres) or the
@@ -339,6 +341,7 @@ fn prepare_sources(rig: &Rig) -> Result<Prepared> {
             summary,
             gpu: None,
             hotplug: None,
+            remote_slots: Vec::new(),
         });
     }
     let path = rig
@@ -378,14 +381,63 @@ fn prepare_sources(rig: &Rig) -> Result<Prepared> {
         summary,
         gpu: None,
         hotplug: opened.hotplug,
+        remote_slots: Vec::new(),
     })
+}
+
+/// A CGH host of a split rig: no cameras, the pipeline's configuration for the holograms.
+fn prepare_cgh_host(rig: &Rig, split: &crate::distribute::Split) -> Prepared {
+    let h = &rig.hologram;
+    let fusion = split.spec.fusion_host().map_or("?", |f| f.name.as_str());
+    let local = split.local_slots(rig.slms.len());
+    Prepared {
+        sources: Vec::new(),
+        extrinsics: Vec::new(),
+        config: pipeline_config(rig, GroupingConfig::for_rig(Vec::new(), 30.0)),
+        summary: vec![format!(
+            "host {} of rig {:?}: clouds from host {fusion}; viewer slots {local:?} of {}, {}x{} holograms",
+            split.host.name,
+            split.spec.rig,
+            rig.slms.len(),
+            h.width,
+            h.height
+        )],
+        gpu: None,
+        hotplug: None,
+        remote_slots: Vec::new(),
+    }
 }
 
 /// A rig ready for `RunningPipeline::start` (see [`Prepared`]): its sources, and the
 /// holograms computed where `[cgh]` says (`gpu = true`: on the adapter `gpu_adapter` or
 /// `HOLORIG_GPU_ADAPTER` names, or the best one).
 pub fn prepare(rig: &Rig) -> Result<Prepared> {
-    let mut p = prepare_sources(rig)?;
+    prepare_for(rig, None)
+}
+
+/// [`prepare`] for this host's part of a split rig (`split`; `None`: the whole rig): a CGH
+/// host gets no cameras, and every host's slots computed elsewhere are marked remote.
+pub fn prepare_for(rig: &Rig, split: Option<&crate::distribute::Split>) -> Result<Prepared> {
+    let mut p = match split {
+        Some(s) if !s.is_fusion() => prepare_cgh_host(rig, s),
+        _ => prepare_sources(rig)?,
+    };
+    if let Some(s) = split {
+        p.remote_slots = (0..rig.slms.len()).map(|k| s.is_remote(k)).collect();
+        if s.is_fusion() {
+            p.summary.push(format!(
+                "host {} of rig {:?}: cameras and fusion here, viewer slots {:?} here, the others on {}",
+                s.host.name,
+                s.spec.rig,
+                s.local_slots(rig.slms.len()),
+                s.peers()
+                    .iter()
+                    .map(|h| format!("{} {:?}", h.name, h.viewers))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ));
+        }
+    }
     let g = &rig.cgh;
     let engines: Arc<dyn EngineFactory> = if g.gpu {
         let gpu = match &g.gpu_adapter {

@@ -22,6 +22,16 @@ pub fn inject_faults(
     let mut slms: Vec<Vec<(u64, OutputFault)>> = vec![Vec::new(); outputs.len()];
     let mut lines = Vec::with_capacity(rig.faults.len());
     for (i, f) in rig.faults.iter().enumerate() {
+        // On a split rig each host drills its own parts: the cameras are the fusion host's,
+        // an SLM is the host's that shows it.
+        let elsewhere = match (f.camera, f.slm) {
+            (Some(_), _) => sources.is_empty(),
+            (None, Some(k)) => matches!(outputs.get(k), Some(ViewerSink::Remote)),
+            _ => false,
+        };
+        if elsewhere {
+            continue;
+        }
         let key = |k: &str| format!("faults[{i}].{k}");
         // Validation guarantees the keys each kind needs; the `?`s only guard that.
         let seconds = || {

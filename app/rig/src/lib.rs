@@ -5,6 +5,7 @@
 //! operator ([`report`]). `holorig run` and the end-to-end tests call it the same way.
 
 mod assemble;
+pub mod distribute;
 mod faults;
 mod outputs;
 pub mod preview;
@@ -14,7 +15,7 @@ pub mod sources;
 
 pub use assemble::{
     DEFAULT_RIG, DEFAULT_RIG_NAME, Prepared, device_config, device_plan, empty_scene_frames, load,
-    pipeline_config, prepare, sim_grouping, sim_rig, viewer_name,
+    pipeline_config, prepare, prepare_for, sim_grouping, sim_rig, viewer_name,
 };
 pub use faults::inject_faults;
 pub use outputs::{gamma_lut, slm_geometry, slm_sinks};

@@ -66,6 +66,11 @@ pub fn slm_sinks(
     let mut lines = Vec::new();
     let mut sinks = Vec::with_capacity(rig.slms.len());
     for (i, s) in rig.slms.iter().enumerate() {
+        // Another host of a split rig computes and shows this slot: its SLM hangs off that host.
+        if prepared.remote_slots.get(i) == Some(&true) {
+            sinks.push(ViewerSink::Remote);
+            continue;
+        }
         let gpu = prepared.gpu.as_ref();
         let on_gpu = gpu.filter(|_| {
             s.output == OutputKind::Window && !host_frames && feeds_on_gpu(rig, prepared, i)

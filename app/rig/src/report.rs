@@ -6,9 +6,10 @@ use std::fmt::Write as _;
 
 /// Capture sets fused so far.
 pub fn fused_sets(r: &PipelineReport) -> u64 {
+    // A CGH host of a split rig has no fusion: its clouds are the ones it received.
     r.stages
         .iter()
-        .find(|s| s.name == "fuse")
+        .find(|s| s.name == "fuse" || s.name == "receive")
         .map_or(0, |s| s.processed)
 }
 
@@ -44,11 +45,43 @@ pub fn status_line(r: &PipelineReport) -> String {
             pct(u.standby)
         );
     }
+    if let Some(l) = &r.link {
+        line += "  ";
+        line += &link_summary(l);
+    }
     // Faults only when there are any, so a healthy rig's line stays short.
     let faults = fault_summary(r);
     if !faults.is_empty() {
         line += "  faults: ";
         line += &faults;
+    }
+    line
+}
+
+/// A split rig's link in a few words: clouds, megabytes, the hosts lost now.
+pub fn link_summary(l: &holorig_pipeline::remote::LinkReport) -> String {
+    let mut line = format!(
+        "link {}: {} clouds, {:.1} MB, {} replaced, {} failed",
+        l.host,
+        l.clouds,
+        l.bytes as f64 * 1e-6,
+        l.replaced,
+        l.failed
+    );
+    let lost: Vec<String> = l
+        .peers
+        .iter()
+        .filter(|p| !p.up)
+        .map(|p| match p.down_for_s {
+            Some(s) => format!("{} ({s:.1} s)", p.host),
+            None => p.host.clone(),
+        })
+        .collect();
+    if !lost.is_empty() {
+        let _ = write!(line, "; HOSTS LOST: {}", lost.join(", "));
+        if l.clouds > 0 && l.peers.iter().all(|p| !p.up) {
+            line += " - showing the last hologram";
+        }
     }
     line
 }
@@ -169,6 +202,17 @@ pub fn print_table(r: &PipelineReport) {
     let fields = fields_summary(r);
     if !fields.is_empty() {
         println!("CGH fields: {fields}");
+    }
+    if let Some(l) = &r.link {
+        println!("{}", link_summary(l));
+        for p in &l.peers {
+            println!(
+                "  host {}: {}, lost {} times",
+                p.host,
+                if p.up { "up" } else { "away" },
+                p.losses
+            );
+        }
     }
 }
 

@@ -502,6 +502,7 @@ pub(crate) mod tests {
                     slot: k,
                     active: p.is_some(),
                     position_m: p.unwrap_or_default(),
+                    generation: 0,
                     auto: None,
                 })
                 .collect()

@@ -31,6 +31,9 @@ pub struct Overrides {
     pub metrics_addr: Option<SocketAddr>,
     /// Serve no metrics, whatever `metrics.enabled` says.
     pub no_metrics: bool,
+    /// The viewer slots follow another host (a CGH host of a split rig): no control endpoint
+    /// and no viewer feeds here, the fusion host serves them.
+    pub slots_elsewhere: bool,
 }
 
 /// The services beside a running pipeline; each stops (sockets removed) when dropped.
@@ -50,6 +53,9 @@ impl Services {
     pub fn start(rig: &Rig, pipeline: &RunningPipeline, overrides: &Overrides) -> Result<Self> {
         let mut feeds = ViewerFeeds::new(Arc::new(pipeline.viewer_slots()));
         for (k, v) in rig.viewers.iter().enumerate() {
+            if overrides.slots_elsewhere {
+                break;
+            }
             if let Some(source) = &v.live {
                 let at = feeds.add(k, source).map_err(|e| {
                     ServiceError::Located(
@@ -65,7 +71,8 @@ impl Services {
         let control_at = overrides
             .control
             .clone()
-            .or_else(|| rig.control.enabled.then(|| rig.control.listen.clone()));
+            .or_else(|| rig.control.enabled.then(|| rig.control.listen.clone()))
+            .filter(|_| !overrides.slots_elsewhere);
         let control = match &control_at {
             Some(at) => {
                 let token = overrides
@@ -130,6 +137,8 @@ pub struct Sampler {
     last_status: Instant,
     last_sample: Instant,
     fps: Vec<f64>,
+    /// Samples taken while a CGH host waited for its lost fusion host.
+    waits: u64,
 }
 
 impl Sampler {
@@ -143,6 +152,7 @@ impl Sampler {
             last_status: started,
             last_sample: started - Duration::from_secs(1),
             fps: Vec::new(),
+            waits: 0,
         }
     }
 
@@ -153,8 +163,14 @@ impl Sampler {
         }
         self.last_sample = Instant::now();
         let report = pipeline.report();
+        // A CGH host whose fusion host is away has no clouds to take: that is reported, not a
+        // hang, and systemd must not restart it (it keeps showing its last hologram).
+        let waiting = report.link.as_ref().is_some_and(|l| {
+            !l.lost().is_empty() && !report.stages.iter().any(|s| s.name == "fuse")
+        });
+        self.waits += u64::from(waiting);
         if let Some(w) = &mut self.watchdog
-            && w.due(self.last_sample, fused_sets(&report))
+            && w.due(self.last_sample, fused_sets(&report) + self.waits)
         {
             notify(&[NotifyState::Watchdog]);
         }

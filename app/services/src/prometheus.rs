@@ -306,7 +306,75 @@ pub fn render(s: &Snapshot) -> String {
     render_auto(&mut out, r);
     render_fields(&mut out, r);
     render_viewer_feeds(&mut out, &s.viewer_feeds);
+    if let Some(l) = &r.link {
+        render_link(&mut out, l);
+    }
     out
+}
+
+/// A split rig's link: the clouds that crossed, and each watched host, up or away.
+fn render_link(out: &mut String, l: &holorig_pipeline::remote::LinkReport) {
+    let host = escape(&l.host);
+    for (what, help, n) in [
+        (
+            "clouds",
+            "Cloud frames this host sent (fusion host) or received (CGH host).",
+            l.clouds,
+        ),
+        ("bytes", "Bytes of those cloud frames.", l.bytes),
+        (
+            "replaced",
+            "Whole cloud frames dropped because a newer one replaced them (newest wins).",
+            l.replaced,
+        ),
+        (
+            "failed",
+            "Cloud frames the link refused or that did not decode.",
+            l.failed,
+        ),
+    ] {
+        let name = format!("holorig_link_{what}_total");
+        family(out, &name, "counter", help);
+        let _ = writeln!(out, "{name}{{host=\"{host}\"}} {n}");
+    }
+    if let Some(age) = l.last_cloud_age_s {
+        let name = "holorig_link_last_cloud_age_seconds";
+        family(
+            out,
+            name,
+            "gauge",
+            "Seconds since the last cloud frame crossed.",
+        );
+        let _ = writeln!(out, "{name}{{host=\"{host}\"}} {age:.3}");
+    }
+    family(
+        out,
+        "holorig_host_up",
+        "gauge",
+        "1 while a watched host of the rig is there (its liveliness token), 0 while it is away.",
+    );
+    for p in &l.peers {
+        let _ = writeln!(
+            out,
+            "holorig_host_up{{host=\"{}\"}} {}",
+            escape(&p.host),
+            u8::from(p.up)
+        );
+    }
+    family(
+        out,
+        "holorig_host_losses_total",
+        "counter",
+        "Times a watched host of the rig went away.",
+    );
+    for p in &l.peers {
+        let _ = writeln!(
+            out,
+            "holorig_host_losses_total{{host=\"{}\"}} {}",
+            escape(&p.host),
+            p.losses
+        );
+    }
 }
 
 /// How the hologram planes' fields were brought up to date, by kind, and the least drift a

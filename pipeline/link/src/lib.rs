@@ -27,6 +27,7 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::Duration;
 
 use zenoh::Wait;
+use zenoh::bytes::ZBytes;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 
@@ -45,6 +46,33 @@ pub struct LinkConfig {
     /// Link lease: a peer silent this long is gone (its tokens vanish). Keep-alives go at a
     /// quarter of it.
     pub lease: Duration,
+}
+
+/// Zenoh settings the rig chose by measurement (`holorig bench distributed`, which also runs
+/// the alternatives): the defaults are what every host uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Tuning {
+    /// The cloud stream waits when Zenoh's queue is full (true) instead of dropping: with
+    /// `Drop`, Zenoh discards a fragmented frame once a fragment cannot be queued, and a
+    /// 1.4 MB frame is 22 fragments. Newest wins in [`CloudSender`] either way.
+    pub cloud_block: bool,
+    /// Zenoh's batch size, bytes (its largest, 65535, by default: the fewest fragments).
+    pub batch_bytes: u16,
+    /// Batches Zenoh's queue for the cloud stream's priority holds (1 to 16).
+    pub queue_batches: u8,
+    /// Each link's receive buffer, bytes.
+    pub rx_buffer_bytes: u32,
+}
+
+impl Default for Tuning {
+    fn default() -> Self {
+        Self {
+            cloud_block: true,
+            batch_bytes: u16::MAX,
+            queue_batches: 16,
+            rx_buffer_bytes: 1 << 20,
+        }
+    }
 }
 
 /// Why the link could not be set up.
@@ -97,12 +125,18 @@ fn check_name(what: &'static str, name: &str) -> Result<(), LinkError> {
 pub struct Link {
     session: zenoh::Session,
     config: LinkConfig,
+    tuning: Tuning,
 }
 
 impl Link {
     /// Opens the host's session: peer mode, the configured endpoints only (no multicast or
     /// gossip discovery beyond them), the configured lease.
     pub fn open(config: &LinkConfig) -> Result<Self, LinkError> {
+        Self::open_with(config, Tuning::default())
+    }
+
+    /// [`Link::open`] with other Zenoh settings (the benchmark's alternatives).
+    pub fn open_with(config: &LinkConfig, tuning: Tuning) -> Result<Self, LinkError> {
         check_name("rig", &config.rig)?;
         check_name("host", &config.host)?;
         if config.lease < Duration::from_millis(100) || config.lease > Duration::from_secs(60) {
@@ -123,6 +157,24 @@ impl Link {
                 config.lease.as_millis().to_string(),
             ),
             ("transport/link/tx/keep_alive", "4".to_string()),
+            (
+                "transport/link/tx/batch_size",
+                tuning.batch_bytes.max(1024).to_string(),
+            ),
+            (
+                "transport/link/tx/queue/size/data_high",
+                tuning.queue_batches.clamp(1, 16).to_string(),
+            ),
+            // A put blocked this long (the cable pulled mid-frame) closes the session, so that
+            // the loss is seen within the lease on the sending side too (Zenoh's default is 5 s).
+            (
+                "transport/link/tx/queue/congestion_control/block/wait_before_close",
+                (config.lease.as_micros() as u64).to_string(),
+            ),
+            (
+                "transport/link/rx/buffer_size",
+                tuning.rx_buffer_bytes.max(65_535).to_string(),
+            ),
         ] {
             z.insert_json5(key, &value)
                 .map_err(zerr(format!("configuration {key} = {value}")))?;
@@ -131,6 +183,7 @@ impl Link {
         Ok(Self {
             session,
             config: config.clone(),
+            tuning,
         })
     }
 
@@ -175,7 +228,7 @@ impl Link {
                     SampleKind::Delete => {
                         if live.remove(name) {
                             s.lost.fetch_add(1, Ordering::Relaxed);
-                            tracing::warn!(token = name, "a host's stage is gone");
+                            tracing::debug!(token = name, "a host's stage is gone");
                         }
                     }
                 }
@@ -195,7 +248,11 @@ impl Link {
         let publisher = self
             .session
             .declare_publisher(key.clone())
-            .congestion_control(CongestionControl::Block)
+            .congestion_control(if self.tuning.cloud_block {
+                CongestionControl::Block
+            } else {
+                CongestionControl::Drop
+            })
             .priority(Priority::DataHigh)
             .wait()
             .map_err(zerr(format!("publisher {key}")))?;
@@ -205,7 +262,15 @@ impl Link {
             .name("link-cloud-tx".into())
             .spawn(move || {
                 while let Some(frame) = s.next() {
-                    match publisher.put(frame).wait() {
+                    // Zenoh holds the buffer until it has gone; then it comes back to the pool.
+                    let owned = Recycled {
+                        buf: frame,
+                        pool: Arc::clone(&s),
+                    };
+                    match publisher
+                        .put(ZBytes::from(bytes::Bytes::from_owner(owned)))
+                        .wait()
+                    {
                         Ok(()) => s.sent.fetch_add(1, Ordering::Relaxed),
                         Err(e) => {
                             tracing::warn!(error = %e, "cloud frame not sent");
@@ -237,7 +302,7 @@ impl Link {
         let subscriber = self
             .session
             .declare_subscriber(key.clone())
-            .callback(move |sample| s.put(sample.payload().to_bytes().into_owned()))
+            .callback(move |sample| s.put(sample.payload().clone()))
             .wait()
             .map_err(zerr(format!("subscriber {key}")))?;
         Ok(NewestReceiver {
@@ -319,6 +384,40 @@ struct SendSlot {
     sent: AtomicU64,
     replaced: AtomicU64,
     failed: AtomicU64,
+    /// Frame buffers Zenoh is done with, for [`CloudSender::buffer`].
+    spare: Mutex<Vec<Vec<u8>>>,
+}
+
+/// Buffers kept for reuse: the one being written, one waiting, one Zenoh is sending, one
+/// spare.
+const SPARE_BUFFERS: usize = 4;
+
+impl SendSlot {
+    fn recycle(&self, mut buf: Vec<u8>) {
+        let mut spare = lock(&self.spare);
+        if spare.len() < SPARE_BUFFERS {
+            buf.clear();
+            spare.push(buf);
+        }
+    }
+}
+
+/// A frame buffer lent to Zenoh, given back to its sender's pool when Zenoh drops it.
+struct Recycled {
+    buf: Vec<u8>,
+    pool: Arc<SendSlot>,
+}
+
+impl AsRef<[u8]> for Recycled {
+    fn as_ref(&self) -> &[u8] {
+        &self.buf
+    }
+}
+
+impl Drop for Recycled {
+    fn drop(&mut self) {
+        self.pool.recycle(std::mem::take(&mut self.buf));
+    }
 }
 
 impl SendSlot {
@@ -356,13 +455,20 @@ pub struct CloudSender {
 }
 
 impl CloudSender {
+    /// An empty buffer to encode the next frame into: one Zenoh has finished sending (its
+    /// memory reused, no allocation once the pool is warm), else a new one.
+    pub fn buffer(&self) -> Vec<u8> {
+        lock(&self.shared.spare).pop().unwrap_or_default()
+    }
+
     /// Queues `frame` (a `holorig-wire` frame) in place of one still waiting.
     pub fn send(&self, frame: Vec<u8>) {
-        let mut g = lock(&self.shared.next);
-        if g.0.replace(frame).is_some() {
-            self.shared.replaced.fetch_add(1, Ordering::Relaxed);
-        }
+        let replaced = lock(&self.shared.next).0.replace(frame);
         self.shared.ready.notify_one();
+        if let Some(old) = replaced {
+            self.shared.replaced.fetch_add(1, Ordering::Relaxed);
+            self.shared.recycle(old);
+        }
     }
 
     /// Counters so far.
@@ -388,14 +494,14 @@ impl Drop for CloudSender {
 
 #[derive(Default)]
 struct RecvSlot {
-    newest: Mutex<Option<Vec<u8>>>,
+    newest: Mutex<Option<ZBytes>>,
     arrived: Condvar,
     received: AtomicU64,
     replaced: AtomicU64,
 }
 
 impl RecvSlot {
-    fn put(&self, frame: Vec<u8>) {
+    fn put(&self, frame: ZBytes) {
         self.received.fetch_add(1, Ordering::Relaxed);
         if lock(&self.newest).replace(frame).is_some() {
             self.replaced.fetch_add(1, Ordering::Relaxed);
@@ -413,19 +519,19 @@ pub struct NewestReceiver {
 
 impl NewestReceiver {
     /// The newest frame, if one arrived since the last take.
-    pub fn take(&self) -> Option<Vec<u8>> {
-        lock(&self.slot.newest).take()
+    pub fn take(&self) -> Option<Frame> {
+        lock(&self.slot.newest).take().map(Frame)
     }
 
     /// The newest frame, waiting at most `timeout` for one.
-    pub fn take_timeout(&self, timeout: Duration) -> Option<Vec<u8>> {
+    pub fn take_timeout(&self, timeout: Duration) -> Option<Frame> {
         let g = lock(&self.slot.newest);
         let (mut g, _) = self
             .slot
             .arrived
             .wait_timeout_while(g, timeout, |f| f.is_none())
             .unwrap_or_else(|e| e.into_inner());
-        g.take()
+        g.take().map(Frame)
     }
 
     /// Counters so far.
@@ -435,6 +541,27 @@ impl NewestReceiver {
             replaced: self.slot.replaced.load(Ordering::Relaxed),
             failed: 0,
         }
+    }
+}
+
+/// A frame as it arrived: Zenoh's own buffer, not copied.
+pub struct Frame(ZBytes);
+
+impl Frame {
+    /// The frame's bytes: borrowed where Zenoh holds them in one piece (a reassembled frame
+    /// does), else gathered into one copy.
+    pub fn bytes(&self) -> std::borrow::Cow<'_, [u8]> {
+        self.0.to_bytes()
+    }
+
+    /// Its length, bytes.
+    pub fn len(&self) -> usize {
+        self.0.len()
+    }
+
+    /// Whether it is empty.
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
     }
 }
 

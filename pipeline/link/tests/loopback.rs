@@ -46,6 +46,7 @@ fn frame(sequence: u64) -> Vec<u8> {
         time_us: sequence as i64 * 33_333,
         cameras: 8,
         voxel_m: 0.003,
+        origin_unix_us: 1_700_000_000_000_000,
     };
     let mut out = Vec::new();
     encode(&meta, &c, &cams, &mut out).expect("encode");
@@ -72,7 +73,7 @@ fn cloud_frames_cross_whole_bit_for_bit_and_in_order() {
     // The subscriber is declared; give the route a moment, then 30 frames at 30 a second.
     std::thread::sleep(Duration::from_millis(300));
     let frames: Vec<Vec<u8>> = (1..=30).map(frame).collect();
-    assert_eq!(frames[0].len(), 64 + 14 * 100_000);
+    assert_eq!(frames[0].len(), holorig_wire::HEADER_BYTES + 14 * 100_000);
     let (mut cloud, mut cams) = (PointCloud::default(), Vec::new());
     let mut got = Vec::new();
     let t0 = Instant::now();
@@ -80,18 +81,20 @@ fn cloud_frames_cross_whole_bit_for_bit_and_in_order() {
         tx.send(f.clone());
         std::thread::sleep(Duration::from_millis(33));
         while let Some(r) = rx.take() {
+            let r = r.bytes();
             let h = decode(&r, &mut cloud, &mut cams).expect("every frame arrives whole");
             assert_eq!(
-                r,
-                frames[h.meta.sequence as usize - 1],
+                &r[..],
+                &frames[h.meta.sequence as usize - 1][..],
                 "frame {i}: bit for bit"
             );
             got.push(h.meta.sequence);
         }
     }
     while let Some(r) = rx.take_timeout(Duration::from_secs(2)) {
+        let r = r.bytes();
         let h = decode(&r, &mut cloud, &mut cams).expect("whole");
-        assert_eq!(r, frames[h.meta.sequence as usize - 1]);
+        assert_eq!(&r[..], &frames[h.meta.sequence as usize - 1][..]);
         got.push(h.meta.sequence);
         if h.meta.sequence == 30 {
             break;
@@ -140,7 +143,13 @@ fn a_stage_that_does_not_take_gets_the_newest_frame() {
     assert!(settled(), "{:?} {:?}", tx.stats(), rx.stats());
     let newest = rx.take().expect("a frame");
     let (mut c, mut k) = (PointCloud::default(), Vec::new());
-    assert_eq!(decode(&newest, &mut c, &mut k).unwrap().meta.sequence, 8);
+    assert_eq!(
+        decode(&newest.bytes(), &mut c, &mut k)
+            .unwrap()
+            .meta
+            .sequence,
+        8
+    );
     assert!(rx.take().is_none(), "taken once");
     let r = rx.stats();
     assert_eq!(

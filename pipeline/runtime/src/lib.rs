@@ -19,6 +19,7 @@ pub mod group;
 pub mod link;
 pub mod metrics;
 pub mod reacquire;
+pub mod remote;
 pub mod rig;
 pub mod runtime;
 pub mod viewer;

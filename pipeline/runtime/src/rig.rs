@@ -6,6 +6,7 @@ use crate::clock::{ClockError, ClockEstimate};
 use crate::fuse::{CameraModel, FusedCloud, Fuser, FusionConfig};
 use crate::group::{CaptureMsg, CaptureSet, GroupStats, Grouper, GroupingConfig};
 use crate::link::Link;
+use crate::remote::{CloudSink, CloudSource, Front, LinkReport, LinkStatus};
 use crate::runtime::{Runtime, Stage, StageError, StageReport, Timed};
 use crate::viewer::{FieldUpdates, HologramConfig, HologramWorker, ViewerConfig};
 use holorig_cgh::{AutoChoice, DeviceDisplay, EngineFactory};
@@ -319,15 +320,49 @@ impl CloudTap {
     }
 }
 
+/// A fused cloud's way to this host's CGH stages, the preview's tap and the other hosts.
+struct FanOut {
+    /// Per viewer slot (index = slot), its CGH stage's link (`None`: computed on another host).
+    out: Vec<Option<Arc<Link<Arc<FusedCloud>>>>>,
+    slots: Vec<Arc<ViewerSlot>>,
+    /// The publish stage's link, on a fusion host with CGH hosts.
+    publish: Option<Arc<Link<Arc<FusedCloud>>>>,
+    tap: Arc<CloudTap>,
+    counters: Arc<CghCounters>,
+}
+
+impl FanOut {
+    fn send(&self, fused: &Arc<FusedCloud>) {
+        self.tap.offer(fused);
+        self.counters
+            .fused_points
+            .fetch_add(fused.cloud.len() as u64, Ordering::Relaxed);
+        for (link, slot) in self.out.iter().zip(&self.slots) {
+            // An idle slot is sent nothing: its CGH stage computes nothing.
+            if let Some(link) = link
+                && slot.is_active()
+            {
+                link.push(Arc::clone(fused));
+            }
+        }
+        if let Some(p) = &self.publish {
+            p.push(Arc::clone(fused));
+        }
+    }
+
+    fn close(&self) {
+        self.out.iter().flatten().for_each(|l| l.close());
+        if let Some(p) = &self.publish {
+            p.close();
+        }
+    }
+}
+
 struct FuseStage {
     fuser: Fuser,
     /// The fused clouds, shared by every viewer and the tap.
     clouds: SharedPool<FusedCloud>,
-    /// Per viewer slot (index = slot), its CGH stage's link.
-    out: Vec<Arc<Link<Arc<FusedCloud>>>>,
-    slots: Vec<Arc<ViewerSlot>>,
-    tap: Arc<CloudTap>,
-    counters: Arc<CghCounters>,
+    fan: FanOut,
     /// Capture sets the change test let through unfused (a copy of [`Fuser::skipped`]).
     skipped: Arc<AtomicU64>,
 }
@@ -341,24 +376,67 @@ impl Stage for FuseStage {
             fuser.fuse(&set, out);
         });
         self.skipped.store(self.fuser.skipped(), Ordering::Relaxed);
-        self.tap.offer_set(&set);
+        self.fan.tap.offer_set(&set);
         drop(set);
-        self.tap.offer(&fused);
-        self.counters
-            .fused_points
-            .fetch_add(fused.cloud.len() as u64, Ordering::Relaxed);
-        for (link, slot) in self.out.iter().zip(&self.slots) {
-            // An idle slot is sent nothing: its CGH stage computes nothing.
-            if slot.is_active() {
-                link.push(Arc::clone(&fused));
-            }
-        }
+        self.fan.send(&fused);
         Ok(())
     }
 
     fn stop(&mut self) {
-        self.out.iter().for_each(|l| l.close());
+        self.fan.close();
     }
+}
+
+/// The fusion host's stage that hands each fused cloud to the CGH hosts' link.
+struct PublishStage {
+    sink: Box<dyn CloudSink>,
+}
+
+impl Stage for PublishStage {
+    type Input = Arc<FusedCloud>;
+
+    fn process(&mut self, cloud: Arc<FusedCloud>) -> Result<(), StageError> {
+        self.sink.publish(&cloud).map_err(StageError)
+    }
+}
+
+/// A CGH host's thread in place of cameras and fusion: clouds from the link, decoded into the
+/// shared ring and fanned out like the fusion's.
+fn receive_clouds(
+    mut source: Box<dyn CloudSource>,
+    mut clouds: SharedPool<FusedCloud>,
+    fan: FanOut,
+    stop: &AtomicBool,
+    m: &crate::metrics::StageMetrics,
+) {
+    let mut failures = 0u64;
+    while !stop.load(Ordering::Acquire) {
+        if !source.wait(Duration::from_millis(20)) {
+            continue;
+        }
+        let t0 = Instant::now();
+        let mut result = Ok(());
+        let fused = clouds.fill(|out| result = source.decode(out));
+        match result {
+            Ok(()) => {
+                fan.send(&fused);
+                crate::metrics::StageMetrics::add(&m.processed, 1);
+                let t1 = Instant::now();
+                m.process_time.record(t1 - t0);
+                if let Some(o) = fused.origin {
+                    m.latency.record(t1.saturating_duration_since(o));
+                }
+            }
+            Err(e) => {
+                crate::metrics::StageMetrics::add(&m.errors, 1);
+                failures += 1;
+                if failures.is_power_of_two() {
+                    tracing::warn!(failures, "a cloud frame was refused: {e}");
+                }
+            }
+        }
+    }
+    fan.close();
 }
 
 /// A viewer position that another thread may change while its CGH stage runs: world metres as
@@ -489,9 +567,34 @@ impl ViewerSlots {
                 slot: k,
                 active: s.is_active(),
                 position_m: s.position.load(),
+                generation: s.generation.load(Ordering::Acquire),
                 auto: s.auto.lock().ok().and_then(|a| *a),
             })
             .collect()
+    }
+
+    /// Make slot `k` what another host says it is: a viewer at `position` (world metres) or
+    /// idle (`None`), with that host's `generation` (a new one starts the viewer afresh here
+    /// too). For a CGH host following the fusion host's slots; counts no add or remove.
+    pub fn mirror(
+        &self,
+        k: usize,
+        position: Option<glam::DVec3>,
+        generation: u64,
+    ) -> Result<(), ViewerError> {
+        let slot = self.slot(k)?;
+        if let Some(p) = position {
+            check_position(p)?;
+            // Position and generation before the state: the CGH stage never sees the slot
+            // active with the viewer before's.
+            slot.position.store(p);
+            slot.generation.store(generation, Ordering::Release);
+            slot.state.store(SLOT_ACTIVE, Ordering::Release);
+        } else {
+            slot.state.store(SLOT_IDLE, Ordering::Release);
+            slot.generation.store(generation, Ordering::Release);
+        }
+        Ok(())
     }
 
     /// Viewer slots, active or idle (= SLM outputs).
@@ -524,6 +627,8 @@ pub struct ViewerSlotInfo {
     pub active: bool,
     /// The viewer's position, world metres (an idle slot: its last viewer's, or zero).
     pub position_m: glam::DVec3,
+    /// Bumped on every add and remove of the slot's viewer.
+    pub generation: u64,
     /// With `method = "auto"`: what its engine computes with, and why (`None` before the first
     /// hologram, and with the other methods).
     pub auto: Option<AutoChoice>,
@@ -536,6 +641,9 @@ pub enum ViewerSink {
     /// Computed, encoded and shown on a device (a GPU whose window is the SLM): no frame
     /// comes back, and the slot has no display stage.
     Device(Box<dyn DeviceDisplay>),
+    /// Computed and shown by another host of the rig: this host keeps the slot's state (and
+    /// tells that host about it) but runs no stage for it.
+    Remote,
 }
 
 impl From<Box<dyn SlmOutput>> for ViewerSink {
@@ -559,6 +667,7 @@ impl std::fmt::Debug for ViewerSink {
         match self {
             Self::Host(o) => write!(f, "Host({:?})", o.geometry()),
             Self::Device(d) => write!(f, "Device({})", d.describe()),
+            Self::Remote => write!(f, "Remote"),
         }
     }
 }
@@ -741,6 +850,8 @@ pub struct PipelineReport {
     /// Per viewer slot, with `method = "auto"`: what its engine computes with, its measured
     /// error and time (`None` before its first hologram, and with the other methods).
     pub auto: Vec<Option<AutoChoice>>,
+    /// The link to the rig's other hosts (`None`: a rig in one process).
+    pub link: Option<LinkReport>,
 }
 
 impl PipelineReport {
@@ -761,6 +872,10 @@ impl PipelineReport {
     }
 }
 
+/// What the cameras' side of a started pipeline keeps: the capture pool, the count of live
+/// sources and each camera's counters.
+type CameraSide = (Pool<Capture>, Arc<AtomicUsize>, Vec<Arc<CameraCounters>>);
+
 /// How long stopping waits for the threads by default.
 pub const DEFAULT_STOP_DEADLINE: Duration = Duration::from_secs(3);
 
@@ -779,6 +894,7 @@ pub struct RunningPipeline {
     stop_deadline: Duration,
     fusion_skipped: Arc<AtomicU64>,
     started: Instant,
+    link: Option<Arc<dyn LinkStatus>>,
 }
 
 impl RunningPipeline {
@@ -792,18 +908,24 @@ impl RunningPipeline {
         outputs: Vec<O>,
         config: &PipelineConfig,
     ) -> Result<Self, PipelineError> {
+        let front = Front::Cameras {
+            sources,
+            extrinsics: extrinsics.to_vec(),
+            publish: None,
+        };
+        Self::start_front(front, outputs, config)
+    }
+
+    /// Start the chain from `front`: this host's cameras and fusion (as [`RunningPipeline::start`],
+    /// each cloud also handed to the front's sink on its own `publish` stage), or another
+    /// host's clouds (a `receive` thread in place of cameras, grouping and fusion). Then per
+    /// viewer slot its stages, none for a [`ViewerSink::Remote`] slot.
+    pub fn start_front<O: Into<ViewerSink>>(
+        front: Front,
+        outputs: Vec<O>,
+        config: &PipelineConfig,
+    ) -> Result<Self, PipelineError> {
         let outputs: Vec<ViewerSink> = outputs.into_iter().map(Into::into).collect();
-        let n = sources.len();
-        if n == 0 {
-            return Err(PipelineError::Config("no camera".into()));
-        }
-        if extrinsics.len() != n || config.grouping.offsets_us.len() != n {
-            return Err(PipelineError::Config(format!(
-                "{n} cameras but {} extrinsics and {} grouping offsets",
-                extrinsics.len(),
-                config.grouping.offsets_us.len()
-            )));
-        }
         let slot_count = config.viewers.len() + config.idle_slots;
         if outputs.len() != slot_count {
             return Err(PipelineError::Config(format!(
@@ -847,48 +969,12 @@ impl RunningPipeline {
         }
         let depth_q = config.queue_depth.max(1);
         let mut runtime = Runtime::new();
-
-        // Capture buffers are made at full size, as many as can ever be in flight, so that the
-        // steady state never makes one: per camera, one in its source's hands, one queued for
-        // the grouper, one in each open set, one in each set queued for fusion and one being
-        // fused, and one more in transit while a full link evicts.
-        let cal0 = sources[0].calibration().clone();
-        let (dk, ck) = (cal0.depth.intrinsics, cal0.color.intrinsics);
-        let in_flight = n * (1 + 1 + crate::group::MAX_PENDING + depth_q + 1 + 1);
-        let captures = Pool::new(in_flight, in_flight, move || Capture {
-            depth: DepthImage::new(dk.width, dk.height),
-            color: Some(ColorImage::new(ck.width, ck.height)),
-            ..Default::default()
-        });
-        let cameras: Vec<CameraModel> = sources
-            .iter()
-            .zip(extrinsics)
-            .map(|(s, e)| CameraModel::new(s.calibration(), e))
-            .collect();
-        if let Some(c) = &config.fusion.change {
-            c.validate()
-                .map_err(|e| PipelineError::Config(e.to_string()))?;
-        }
-        let fusion_skipped = Arc::new(AtomicU64::new(0));
-        // Before any thread starts: a bad background frame fails the start cleanly.
-        let mut fuser = Fuser::new(cameras, config.fusion.clone());
-        for (k, frames) in config.backgrounds.iter().enumerate() {
-            if !frames.is_empty() {
-                fuser
-                    .learn_background(k, frames)
-                    .map_err(|e| PipelineError::Config(format!("camera {k}'s background: {e}")))?;
-            }
-        }
-
-        let capture_link = Link::<CaptureMsg>::new("group", n);
-        let set_link = Link::<Pooled<CaptureSet>>::new("fuse", depth_q);
         let group = Arc::new(GroupCounters::default());
         let cgh = Arc::new(CghCounters::default());
         let tap = Arc::new(CloudTap::default());
-        let live_sources = Arc::new(AtomicUsize::new(n));
-        let cameras: Vec<Arc<CameraCounters>> = (0..n).map(|_| Arc::default()).collect();
+        let fusion_skipped = Arc::new(AtomicU64::new(0));
 
-        // Clouds and frames are made at their working size too (the fused cloud never exceeds
+        // Clouds and frames are made at their working size (the fused cloud never exceeds
         // the point budget).
         let budget = config.fusion.point_budget;
         let make_cloud = move || FusedCloud {
@@ -898,81 +984,79 @@ impl RunningPipeline {
         };
         // Every viewer reads the same cloud. The links all hold the newest `depth_q` clouds (or
         // fewer), each CGH stage may still compute an older one of its own, one is being fused,
-        // one evicted from a full link is in transit, and the tap holds the newest: sized so the
-        // steady state never makes one.
-        let shared_clouds = SharedPool::new(depth_q + slot_count + 3, make_cloud);
+        // one evicted from a full link is in transit, the tap holds the newest, and the publish
+        // stage's link and the stage hold one each: sized so the steady state never makes one.
+        let shared_clouds = SharedPool::new(depth_q + slot_count + 5, make_cloud);
         let clouds = shared_clouds.created_counter();
-        let mut frames = Vec::new();
-        let mut fuse_out = Vec::new();
-        let mut viewer_links = Vec::new();
         let slots: Vec<Arc<ViewerSlot>> = (0..slot_count)
             .map(|k| Arc::new(ViewerSlot::new(config.viewers.get(k).map(|v| v.position_m))))
             .collect();
-        for k in 0..slot_count {
-            let link = Link::<Arc<FusedCloud>>::new(format!("cgh-{k}"), depth_q);
-            fuse_out.push(Arc::clone(&link));
-            viewer_links.push(link);
-        }
-
-        let mut sources = sources;
-        let order: Vec<usize> = if config.start_order.is_empty() {
-            (0..n).collect()
-        } else {
-            config.start_order.clone()
+        let viewer_links: Vec<Option<Arc<Link<Arc<FusedCloud>>>>> = outputs
+            .iter()
+            .enumerate()
+            .map(|(k, o)| {
+                (!matches!(o, ViewerSink::Remote))
+                    .then(|| Link::<Arc<FusedCloud>>::new(format!("cgh-{k}"), depth_q))
+            })
+            .collect();
+        let mut fan = FanOut {
+            out: viewer_links.clone(),
+            slots: slots.clone(),
+            publish: None,
+            tap: Arc::clone(&tap),
+            counters: Arc::clone(&cgh),
         };
-        let mut sorted = order.clone();
-        sorted.sort_unstable();
-        if sorted != (0..n).collect::<Vec<_>>() {
-            return Err(PipelineError::Config(format!(
-                "start order {order:?} is not a permutation of the {n} cameras"
-            )));
-        }
-        holorig_core::source::start_all(&mut sources, &order)?;
-        for (k, source) in sources.into_iter().enumerate() {
-            let camera = CameraThread {
-                index: k,
-                pool: captures.clone(),
-                link: Arc::clone(&capture_link),
-                live: Arc::clone(&live_sources),
-                counters: Arc::clone(&cameras[k]),
-                timeout: config.capture_timeout,
-            };
-            runtime.spawn_thread(&format!("camera-{k}"), move |stop, m| {
-                camera.run(source, &stop, &m)
-            })?;
-        }
 
-        runtime.spawn_stage(
-            "group",
-            Arc::clone(&capture_link),
-            GroupStage {
-                grouper: Grouper::new(config.grouping.clone()),
-                out: Arc::clone(&set_link),
-                counters: Arc::clone(&group),
-            },
-        )?;
-        // The fusion runs in its own pool, its stage thread one of the workers: rayon work
-        // started from outside a pool is injected through a queue that allocates now and then,
-        // and the steady state must not allocate.
-        let fuse_pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(config.fusion_threads)
-            .thread_name(|i| format!("fuse-worker-{i}"))
-            .build()
-            .map_err(|e| PipelineError::Config(format!("fusion thread pool: {e}")))?;
-        runtime.spawn_stage_with(
-            "fuse",
-            Arc::clone(&set_link),
-            FuseStage {
-                fuser,
-                clouds: shared_clouds,
-                out: fuse_out,
-                slots: slots.clone(),
-                tap: Arc::clone(&tap),
-                counters: Arc::clone(&cgh),
-                skipped: Arc::clone(&fusion_skipped),
-            },
-            move |body| fuse_pool.install(body),
-        )?;
+        // The link's encoding and decoding split each cloud over the cores, in a pool of
+        // their own (as the CGH stages' below, and for the same reason).
+        let link_pool = |name: &'static str| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(
+                    std::thread::available_parallelism()
+                        .map_or(1, |p| p.get())
+                        .min(4),
+                )
+                .thread_name(move |i| format!("{name}-worker-{i}"))
+                .build()
+                .map_err(|e| PipelineError::Config(format!("{name} thread pool: {e}")))
+        };
+        let (captures, live_sources, cameras) = match front {
+            Front::Cameras {
+                sources,
+                extrinsics,
+                publish,
+            } => {
+                if let Some(sink) = publish {
+                    // Capacity 1: the link takes the newest cloud, never holds the fusion up.
+                    let link = Link::<Arc<FusedCloud>>::new("publish", 1);
+                    fan.publish = Some(Arc::clone(&link));
+                    let pool = link_pool("publish")?;
+                    runtime.spawn_stage_with("publish", link, PublishStage { sink }, move |b| {
+                        pool.install(b)
+                    })?;
+                }
+                let fused = (shared_clouds, fan, Arc::clone(&fusion_skipped));
+                Self::start_cameras(
+                    &mut runtime,
+                    sources,
+                    &extrinsics,
+                    config,
+                    fused,
+                    Arc::clone(&group),
+                )?
+            }
+            Front::Clouds(source) => {
+                let pool = link_pool("receive")?;
+                runtime.spawn_thread("receive", move |stop, m| {
+                    pool.install(|| receive_clouds(source, shared_clouds, fan, &stop, &m))
+                })?;
+                (
+                    Pool::new(0, 0, Capture::default),
+                    Arc::new(AtomicUsize::new(0)),
+                    Vec::new(),
+                )
+            }
+        };
 
         // Each CGH stage runs as a worker of its own rayon pool: its parallel loops then use the
         // workers' local queues (the global injector allocates as it grows), and one viewer's
@@ -985,8 +1069,12 @@ impl RunningPipeline {
         } else {
             config.cgh_helper_threads
         };
+        let mut frames = Vec::new();
         let mut displays = Vec::new();
         for (k, (link, sink)) in viewer_links.into_iter().zip(outputs).enumerate() {
+            let Some(link) = link else {
+                continue;
+            };
             // An idle slot's viewer looks with world up +z (the rig files' convention) once one
             // is added there.
             let viewer = config.viewers.get(k).cloned().unwrap_or(ViewerConfig {
@@ -1035,6 +1123,8 @@ impl RunningPipeline {
                     HologramWorker::on_device(viewer, config.hologram.clone(), budget, display),
                     None,
                 ),
+                // Invariant: remote slots have no link (skipped above).
+                ViewerSink::Remote => continue,
             };
             let stage = CghStage {
                 worker: worker.map_err(|e| PipelineError::Config(format!("viewer {k}: {e}")))?,
@@ -1075,7 +1165,125 @@ impl RunningPipeline {
             stop_deadline: DEFAULT_STOP_DEADLINE,
             fusion_skipped,
             started: Instant::now(),
+            link: None,
         })
+    }
+
+    /// The cameras' threads, the grouping and the fusion stage, which fills `fused`'s ring,
+    /// sends through its fan-out and counts its skipped sets there: the capture pool, the count
+    /// of live sources and each camera's counters.
+    fn start_cameras(
+        runtime: &mut Runtime,
+        sources: Vec<Box<dyn RgbdSource>>,
+        extrinsics: &[RigidTransform],
+        config: &PipelineConfig,
+        fused: (SharedPool<FusedCloud>, FanOut, Arc<AtomicU64>),
+        group: Arc<GroupCounters>,
+    ) -> Result<CameraSide, PipelineError> {
+        let n = sources.len();
+        if n == 0 {
+            return Err(PipelineError::Config("no camera".into()));
+        }
+        if extrinsics.len() != n || config.grouping.offsets_us.len() != n {
+            return Err(PipelineError::Config(format!(
+                "{n} cameras but {} extrinsics and {} grouping offsets",
+                extrinsics.len(),
+                config.grouping.offsets_us.len()
+            )));
+        }
+        let depth_q = config.queue_depth.max(1);
+        // Capture buffers are made at full size, as many as can ever be in flight, so that the
+        // steady state never makes one: per camera, one in its source's hands, one queued for
+        // the grouper, one in each open set, one in each set queued for fusion and one being
+        // fused, and one more in transit while a full link evicts.
+        let cal0 = sources[0].calibration().clone();
+        let (dk, ck) = (cal0.depth.intrinsics, cal0.color.intrinsics);
+        let in_flight = n * (1 + 1 + crate::group::MAX_PENDING + depth_q + 1 + 1);
+        let captures = Pool::new(in_flight, in_flight, move || Capture {
+            depth: DepthImage::new(dk.width, dk.height),
+            color: Some(ColorImage::new(ck.width, ck.height)),
+            ..Default::default()
+        });
+        let models: Vec<CameraModel> = sources
+            .iter()
+            .zip(extrinsics)
+            .map(|(s, e)| CameraModel::new(s.calibration(), e))
+            .collect();
+        if let Some(c) = &config.fusion.change {
+            c.validate()
+                .map_err(|e| PipelineError::Config(e.to_string()))?;
+        }
+        // Before any thread starts: a bad background frame fails the start cleanly.
+        let mut fuser = Fuser::new(models, config.fusion.clone());
+        for (k, frames) in config.backgrounds.iter().enumerate() {
+            if !frames.is_empty() {
+                fuser
+                    .learn_background(k, frames)
+                    .map_err(|e| PipelineError::Config(format!("camera {k}'s background: {e}")))?;
+            }
+        }
+
+        let capture_link = Link::<CaptureMsg>::new("group", n);
+        let set_link = Link::<Pooled<CaptureSet>>::new("fuse", depth_q);
+        let live_sources = Arc::new(AtomicUsize::new(n));
+        let cameras: Vec<Arc<CameraCounters>> = (0..n).map(|_| Arc::default()).collect();
+
+        let mut sources = sources;
+        let order: Vec<usize> = if config.start_order.is_empty() {
+            (0..n).collect()
+        } else {
+            config.start_order.clone()
+        };
+        let mut sorted = order.clone();
+        sorted.sort_unstable();
+        if sorted != (0..n).collect::<Vec<_>>() {
+            return Err(PipelineError::Config(format!(
+                "start order {order:?} is not a permutation of the {n} cameras"
+            )));
+        }
+        holorig_core::source::start_all(&mut sources, &order)?;
+        for (k, source) in sources.into_iter().enumerate() {
+            let camera = CameraThread {
+                index: k,
+                pool: captures.clone(),
+                link: Arc::clone(&capture_link),
+                live: Arc::clone(&live_sources),
+                counters: Arc::clone(&cameras[k]),
+                timeout: config.capture_timeout,
+            };
+            runtime.spawn_thread(&format!("camera-{k}"), move |stop, m| {
+                camera.run(source, &stop, &m)
+            })?;
+        }
+
+        runtime.spawn_stage(
+            "group",
+            Arc::clone(&capture_link),
+            GroupStage {
+                grouper: Grouper::new(config.grouping.clone()),
+                out: Arc::clone(&set_link),
+                counters: group,
+            },
+        )?;
+        // The fusion runs in its own pool, its stage thread one of the workers: rayon work
+        // started from outside a pool is injected through a queue that allocates now and then,
+        // and the steady state must not allocate.
+        let fuse_pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(config.fusion_threads)
+            .thread_name(|i| format!("fuse-worker-{i}"))
+            .build()
+            .map_err(|e| PipelineError::Config(format!("fusion thread pool: {e}")))?;
+        let (clouds, fan, skipped) = fused;
+        let fuse = FuseStage {
+            fuser,
+            clouds,
+            fan,
+            skipped,
+        };
+        runtime.spawn_stage_with("fuse", Arc::clone(&set_link), fuse, move |body| {
+            fuse_pool.install(body)
+        })?;
+        Ok((captures, live_sources, cameras))
     }
 
     /// The latest fused cloud (world frame), the buffer the viewers read (shared, not
@@ -1128,7 +1336,13 @@ impl RunningPipeline {
             viewers_added: c.viewers_added.load(Ordering::Relaxed),
             viewers_removed: c.viewers_removed.load(Ordering::Relaxed),
             auto: self.viewers.list().iter().map(|v| v.auto).collect(),
+            link: self.link.as_ref().map(|l| l.report()),
         }
+    }
+
+    /// Report `status`'s link in [`PipelineReport::link`] from now on.
+    pub fn attach_link(&mut self, status: Arc<dyn LinkStatus>) {
+        self.link = Some(status);
     }
 
     /// Move the viewer in slot `k` to `position_m` (world metres); see

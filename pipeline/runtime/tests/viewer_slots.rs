@@ -171,12 +171,14 @@ fn a_viewer_added_moved_and_removed_starts_changes_and_stops_its_outputs_frames(
                 slot: 0,
                 active: true,
                 position_m: p0,
+                generation: 0,
                 auto: None,
             },
             ViewerSlotInfo {
                 slot: 1,
                 active: false,
                 position_m: DVec3::ZERO,
+                generation: 0,
                 auto: None,
             },
         ]

@@ -1,6 +1,6 @@
 //! holorig-wire: the fused cloud as it crosses from the fusion host to the CGH hosts.
 //!
-//! One frame is a 64-byte header and the points in four arrays, all little-endian (the layout,
+//! One frame is a 72-byte header and the points in four arrays, all little-endian (the layout,
 //! field by field, is in `docs/wire.md`):
 //!
 //! * positions as three `u16` per point, steps of the header's per-axis scale from its origin
@@ -18,13 +18,20 @@
 
 use glam::Vec3;
 use holorig_core::cloud::PointCloud;
+use rayon::prelude::*;
+
+/// Points per parallel task of encoding and decoding (the caller's rayon pool runs them: run
+/// a hot caller inside a pool of its own, whose local queues do not allocate).
+const CHUNK: usize = 8192;
 
 /// The first four bytes of every frame.
 pub const MAGIC: [u8; 4] = *b"HRCF";
 /// The format version this crate writes and reads.
-pub const VERSION: u16 = 1;
-/// Bytes of the version-1 header.
-pub const HEADER_BYTES: usize = 64;
+pub const VERSION: u16 = 2;
+/// Bytes of the version-2 header.
+pub const HEADER_BYTES: usize = 72;
+/// Where the checksummed bytes begin: the header's last field and the payload.
+const CRC_FROM: usize = 64;
 /// Bytes of one point in the payload.
 pub const POINT_BYTES: usize = 14;
 /// Quantisation steps of a position axis.
@@ -47,6 +54,10 @@ pub struct FrameMeta {
     pub cameras: u8,
     /// Voxel size the fusion used, metres.
     pub voxel_m: f32,
+    /// When the capture set's first frame reached the fusion host, microseconds since the Unix
+    /// epoch on its wall clock (0: unknown). A CGH host whose clock agrees (the same machine,
+    /// or PTP) counts its capture-to-SLM latency from it.
+    pub origin_unix_us: i64,
 }
 
 /// A decoded frame's header.
@@ -177,18 +188,33 @@ pub fn encode(
         }
     }
     let count = u32::try_from(n).map_err(|_| WireError::TooMany { points: n })?;
-    let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
-    for (index, p) in cloud.positions.iter().enumerate() {
-        if !p.is_finite() {
-            return Err(WireError::NotFinite {
-                index,
-                field: "position",
-            });
-        }
-        lo = lo.min(*p);
-        hi = hi.max(*p);
+    // The box and whether every position is finite, in parallel; the first bad point is
+    // looked for only when there is one.
+    let bounds = |p: &[Vec3]| {
+        p.iter().fold(
+            (
+                Vec3::splat(f32::INFINITY),
+                Vec3::splat(f32::NEG_INFINITY),
+                true,
+            ),
+            |(lo, hi, ok), p| (lo.min(*p), hi.max(*p), ok && p.is_finite()),
+        )
+    };
+    let (mut lo, mut hi, finite) = cloud.positions.par_chunks(CHUNK).map(bounds).reduce(
+        || bounds(&[]),
+        |(a, b, x), (c, d, y)| (a.min(c), b.max(d), x && y),
+    );
+    if !finite && let Some(index) = cloud.positions.iter().position(|p| !p.is_finite()) {
+        return Err(WireError::NotFinite {
+            index,
+            field: "position",
+        });
     }
-    if let Some(index) = cloud.normals.iter().position(|v| !v.is_finite()) {
+    let normals_finite = cloud
+        .normals
+        .par_chunks(CHUNK)
+        .all(|c| c.iter().all(|v| v.is_finite()));
+    if !normals_finite && let Some(index) = cloud.normals.iter().position(|v| !v.is_finite()) {
         return Err(WireError::NotFinite {
             index,
             field: "normal",
@@ -202,30 +228,43 @@ pub fn encode(
 
     out.clear();
     out.resize(frame_bytes(n), 0);
-    let (head, payload) = out.split_at_mut(HEADER_BYTES);
+    out[64..72].copy_from_slice(&meta.origin_unix_us.to_le_bytes());
+    let (_, payload) = out.split_at_mut(HEADER_BYTES);
     let (pos, rest) = payload.split_at_mut(6 * n);
     let (nrm, rest) = rest.split_at_mut(4 * n);
     let (col, cam) = rest.split_at_mut(3 * n);
-    for (p, q) in cloud.positions.iter().zip(pos.chunks_exact_mut(6)) {
-        let s = ((*p - lo) * inv)
-            .round()
-            .clamp(Vec3::ZERO, Vec3::splat(STEPS));
-        for (k, v) in s.to_array().into_iter().enumerate() {
-            q[2 * k..2 * k + 2].copy_from_slice(&(v as u16).to_le_bytes());
-        }
-    }
-    let mut any_normal = false;
-    for (v, q) in cloud.normals.iter().zip(nrm.chunks_exact_mut(4)) {
-        let (a, b) = fold_normal(*v);
-        any_normal |= a != NO_NORMAL;
-        q[..2].copy_from_slice(&a.to_le_bytes());
-        q[2..].copy_from_slice(&b.to_le_bytes());
-    }
+    pos.par_chunks_mut(6 * CHUNK)
+        .zip(cloud.positions.par_chunks(CHUNK))
+        .for_each(|(out, ps)| {
+            for (p, q) in ps.iter().zip(out.chunks_exact_mut(6)) {
+                // Round to nearest by adding a half and truncating: `f32::round` is a libm
+                // call on the baseline x86-64 target, and the saturating cast clamps to
+                // 0..=65535.
+                let s = (*p - lo) * inv + Vec3::splat(0.5);
+                let [x, y, z] = [s.x as u16, s.y as u16, s.z as u16].map(u16::to_le_bytes);
+                q.copy_from_slice(&[x[0], x[1], y[0], y[1], z[0], z[1]]);
+            }
+        });
+    let any_normal = nrm
+        .par_chunks_mut(4 * CHUNK)
+        .zip(cloud.normals.par_chunks(CHUNK))
+        .map(|(out, vs)| {
+            let mut any = false;
+            for (v, q) in vs.iter().zip(out.chunks_exact_mut(4)) {
+                let (a, b) = fold_normal(*v);
+                any |= a != NO_NORMAL;
+                let (a, b) = (a.to_le_bytes(), b.to_le_bytes());
+                q.copy_from_slice(&[a[0], a[1], b[0], b[1]]);
+            }
+            any
+        })
+        .reduce(|| false, |a, b| a || b);
     for (c, q) in cloud.colors.iter().zip(col.chunks_exact_mut(3)) {
         q.copy_from_slice(c);
     }
     cam.copy_from_slice(point_cameras);
-    let crc = crc32fast::hash(payload);
+    let crc = crc32fast::hash(&out[CRC_FROM..]);
+    let head = &mut out[..HEADER_BYTES];
 
     head[0..4].copy_from_slice(&MAGIC);
     head[4..6].copy_from_slice(&VERSION.to_le_bytes());
@@ -315,6 +354,7 @@ pub fn header(frame: &[u8]) -> Result<Header, WireError> {
             time_us: u64_at(16) as i64,
             cameras: frame[28],
             voxel_m,
+            origin_unix_us: u64_at(64) as i64,
         },
         points,
         origin_m,
@@ -332,7 +372,7 @@ pub fn decode(
     let h = header(frame)?;
     let payload = &frame[HEADER_BYTES..];
     let expected = u32::from_le_bytes([frame[60], frame[61], frame[62], frame[63]]);
-    let found = crc32fast::hash(payload);
+    let found = crc32fast::hash(&frame[CRC_FROM..]);
     if found != expected {
         return Err(WireError::Checksum {
             sequence: h.meta.sequence,
@@ -345,22 +385,164 @@ pub fn decode(
     let (nrm, rest) = rest.split_at(4 * n);
     let (col, cam) = rest.split_at(3 * n);
     cloud.clear();
-    cloud.positions.extend(pos.chunks_exact(6).map(|q| {
-        let s = |k: usize| f32::from(u16::from_le_bytes([q[2 * k], q[2 * k + 1]]));
-        h.origin_m + Vec3::new(s(0), s(1), s(2)) * h.scale_m
-    }));
-    cloud.normals.extend(nrm.chunks_exact(4).map(|q| {
-        unfold_normal(
-            i16::from_le_bytes([q[0], q[1]]),
-            i16::from_le_bytes([q[2], q[3]]),
-        )
-    }));
+    // Sized first (within the capacity an earlier frame left), then filled in parallel.
+    cloud.positions.resize(n, Vec3::ZERO);
+    cloud.normals.resize(n, Vec3::ZERO);
+    cloud
+        .positions
+        .par_chunks_mut(CHUNK)
+        .zip(pos.par_chunks(6 * CHUNK))
+        .for_each(|(ps, qs)| {
+            for (p, q) in ps.iter_mut().zip(qs.chunks_exact(6)) {
+                let s = |k: usize| f32::from(u16::from_le_bytes([q[2 * k], q[2 * k + 1]]));
+                *p = h.origin_m + Vec3::new(s(0), s(1), s(2)) * h.scale_m;
+            }
+        });
+    cloud
+        .normals
+        .par_chunks_mut(CHUNK)
+        .zip(nrm.par_chunks(4 * CHUNK))
+        .for_each(|(vs, qs)| {
+            for (v, q) in vs.iter_mut().zip(qs.chunks_exact(4)) {
+                *v = unfold_normal(
+                    i16::from_le_bytes([q[0], q[1]]),
+                    i16::from_le_bytes([q[2], q[3]]),
+                );
+            }
+        });
     cloud
         .colors
         .extend(col.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
     point_cameras.clear();
     point_cameras.extend_from_slice(cam);
     Ok(h)
+}
+
+/// The first four bytes of a viewer table.
+pub const VIEWERS_MAGIC: [u8; 4] = *b"HRVT";
+/// The viewer table's format version.
+pub const VIEWERS_VERSION: u16 = 1;
+/// Bytes of a viewer table's header (magic, version, slot count, sequence) and of one slot.
+const VIEWERS_HEAD: usize = 16;
+const SLOT_BYTES: usize = 33;
+
+/// One viewer slot as the fusion host tells the CGH hosts about it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SlotState {
+    /// A viewer is there.
+    pub active: bool,
+    /// Bumped on every add and remove: a CGH host that sees a new value starts the viewer
+    /// afresh.
+    pub generation: u64,
+    /// The viewer's position, world metres.
+    pub position_m: [f64; 3],
+}
+
+/// Encodes every viewer slot's state into `out` (replacing it): magic `HRVT`, version `u16`,
+/// slot count `u16`, sequence `u64`, then per slot `u8` active, `u64` generation, `3 x f64`
+/// position in metres, and a CRC-32 of everything before it. Little-endian.
+pub fn encode_viewers(
+    sequence: u64,
+    slots: &[SlotState],
+    out: &mut Vec<u8>,
+) -> Result<(), WireError> {
+    let count = u16::try_from(slots.len()).map_err(|_| WireError::TooMany {
+        points: slots.len(),
+    })?;
+    if let Some(index) = slots
+        .iter()
+        .position(|s| !s.position_m.iter().all(|v| v.is_finite()))
+    {
+        return Err(WireError::NotFinite {
+            index,
+            field: "position",
+        });
+    }
+    out.clear();
+    out.extend_from_slice(&VIEWERS_MAGIC);
+    out.extend_from_slice(&VIEWERS_VERSION.to_le_bytes());
+    out.extend_from_slice(&count.to_le_bytes());
+    out.extend_from_slice(&sequence.to_le_bytes());
+    for s in slots {
+        out.push(u8::from(s.active));
+        out.extend_from_slice(&s.generation.to_le_bytes());
+        for v in s.position_m {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    let crc = crc32fast::hash(out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    Ok(())
+}
+
+/// Decodes a viewer table into `slots` (replacing them; left as they were on an error);
+/// returns its sequence number.
+pub fn decode_viewers(bytes: &[u8], slots: &mut Vec<SlotState>) -> Result<u64, WireError> {
+    if bytes.len() < VIEWERS_HEAD + 4 {
+        return Err(WireError::Truncated {
+            needed: VIEWERS_HEAD + 4,
+            got: bytes.len(),
+        });
+    }
+    let magic = [bytes[0], bytes[1], bytes[2], bytes[3]];
+    if magic != VIEWERS_MAGIC {
+        return Err(WireError::Magic { found: magic });
+    }
+    let version = u16::from_le_bytes([bytes[4], bytes[5]]);
+    if version != VIEWERS_VERSION {
+        return Err(WireError::Header {
+            field: "viewer table version",
+            value: version.to_string(),
+        });
+    }
+    let count = usize::from(u16::from_le_bytes([bytes[6], bytes[7]]));
+    let expected = VIEWERS_HEAD + count * SLOT_BYTES + 4;
+    if bytes.len() != expected {
+        return Err(WireError::Length {
+            expected,
+            got: bytes.len(),
+            points: count as u32,
+        });
+    }
+    let u64_at = |at: usize| {
+        let mut b = [0; 8];
+        b.copy_from_slice(&bytes[at..at + 8]);
+        u64::from_le_bytes(b)
+    };
+    let sequence = u64_at(8);
+    let body = expected - 4;
+    let stated = u32::from_le_bytes([
+        bytes[body],
+        bytes[body + 1],
+        bytes[body + 2],
+        bytes[body + 3],
+    ]);
+    let found = crc32fast::hash(&bytes[..body]);
+    if found != stated {
+        return Err(WireError::Checksum {
+            sequence,
+            expected: stated,
+            found,
+        });
+    }
+    let mut decoded = Vec::with_capacity(count);
+    for k in 0..count {
+        let at = VIEWERS_HEAD + k * SLOT_BYTES;
+        let position_m = std::array::from_fn(|i| f64::from_bits(u64_at(at + 9 + 8 * i)));
+        if !position_m.iter().all(|v: &f64| v.is_finite()) {
+            return Err(WireError::NotFinite {
+                index: k,
+                field: "position",
+            });
+        }
+        decoded.push(SlotState {
+            active: bytes[at] != 0,
+            generation: u64_at(at + 1),
+            position_m,
+        });
+    }
+    *slots = decoded;
+    Ok(sequence)
 }
 
 /// A unit normal folded onto the octahedron and quantised; `(NO_NORMAL, NO_NORMAL)` for a zero
@@ -370,31 +552,32 @@ fn fold_normal(v: Vec3) -> (i16, i16) {
     if l1 < 1e-12 {
         return (NO_NORMAL, NO_NORMAL);
     }
-    let (mut x, mut y) = (v.x / l1, v.y / l1);
-    if v.z < 0.0 {
-        (x, y) = ((1.0 - y.abs()) * sign(x), (1.0 - x.abs()) * sign(y));
-    }
-    let q = |t: f32| {
-        (t * NORMAL_SCALE)
-            .round()
-            .clamp(-NORMAL_SCALE, NORMAL_SCALE) as i16
-    };
+    let inv = 1.0 / l1;
+    let (x, y) = (v.x * inv, v.y * inv);
+    // Both sides computed and one chosen: the branch would be a coin toss.
+    let (fx, fy) = ((1.0 - y.abs()) * sign(x), (1.0 - x.abs()) * sign(y));
+    let back = v.z < 0.0;
+    let (x, y) = (if back { fx } else { x }, if back { fy } else { y });
+    // Half away from zero, then truncated (see the positions); |t| <= 1 keeps the code off
+    // NO_NORMAL.
+    let q = |t: f32| (t.clamp(-1.0, 1.0) * NORMAL_SCALE + 0.5f32.copysign(t)) as i16;
     (q(x), q(y))
 }
 
-/// The unit normal of a folded pair ([`fold_normal`]); zero for the unknown code.
+/// The unit normal of a folded pair ([`fold_normal`]); zero for the unknown code. Branch-free
+/// (random normals make the fold's branch a coin toss): where z < 0 each of x and y moves by
+/// -z towards zero's far side, which is the fold undone.
 fn unfold_normal(a: i16, b: i16) -> Vec3 {
-    if a == NO_NORMAL && b == NO_NORMAL {
-        return Vec3::ZERO;
-    }
-    let (x, y) = (f32::from(a) / NORMAL_SCALE, f32::from(b) / NORMAL_SCALE);
+    const STEP: f32 = 1.0 / NORMAL_SCALE;
+    let (x, y) = (f32::from(a) * STEP, f32::from(b) * STEP);
     let z = 1.0 - x.abs() - y.abs();
-    let (x, y) = if z < 0.0 {
-        ((1.0 - y.abs()) * sign(x), (1.0 - x.abs()) * sign(y))
+    let t = (-z).max(0.0);
+    let v = Vec3::new(x - t * sign(x), y - t * sign(y), z).normalize_or_zero();
+    if a == NO_NORMAL && b == NO_NORMAL {
+        Vec3::ZERO
     } else {
-        (x, y)
-    };
-    Vec3::new(x, y, z).normalize_or_zero()
+        v
+    }
 }
 
 /// +1 for zero and positive values: the octahedral fold must not map 0 to 0.
@@ -440,6 +623,7 @@ mod tests {
         time_us: -1_234_567,
         cameras: 7,
         voxel_m: 0.004,
+        origin_unix_us: 1_766_000_000_123_456,
     };
 
     #[test]
@@ -500,7 +684,8 @@ mod tests {
         let mut bytes = Vec::new();
         encode(&META, &c, &cams, &mut bytes).unwrap();
         let (mut d, mut k) = (PointCloud::default(), Vec::new());
-        for at in HEADER_BYTES..bytes.len() {
+        // The checksum covers the capture's wall-clock time and the payload.
+        for at in CRC_FROM..bytes.len() {
             let mut bad = bytes.clone();
             bad[at] ^= 0x10;
             assert!(
@@ -545,14 +730,16 @@ mod tests {
         png[..4].copy_from_slice(b"\x89PNG");
         let e = decode(&png, &mut d, &mut k).unwrap_err();
         assert!(matches!(e, WireError::Magic { .. }), "{e}");
-        let mut v2 = bytes.clone();
-        v2[4..6].copy_from_slice(&2u16.to_le_bytes());
-        let e = decode(&v2, &mut d, &mut k).unwrap_err();
-        assert_eq!(e, WireError::Version { found: 2 });
-        assert_eq!(
-            e.to_string(),
-            "cloud frame version 2: this build reads version 1"
-        );
+        for other in [1u16, 3] {
+            let mut v = bytes.clone();
+            v[4..6].copy_from_slice(&other.to_le_bytes());
+            let e = decode(&v, &mut d, &mut k).unwrap_err();
+            assert_eq!(e, WireError::Version { found: other });
+            assert_eq!(
+                e.to_string(),
+                format!("cloud frame version {other}: this build reads version 2")
+            );
+        }
         let mut nan = bytes.clone();
         nan[48..52].copy_from_slice(&f32::NAN.to_le_bytes());
         let e = decode(&nan, &mut d, &mut k).unwrap_err();
@@ -616,6 +803,47 @@ mod tests {
         // A one-point box has zero extent: the position is the origin itself.
         assert_eq!(d, one);
         assert_eq!(k, [5]);
+    }
+
+    #[test]
+    fn a_viewer_table_round_trips_and_a_torn_one_is_refused() {
+        let slots = [
+            SlotState {
+                active: true,
+                generation: 3,
+                position_m: [0.5, -1.25, 1.0],
+            },
+            SlotState {
+                active: false,
+                generation: 0,
+                position_m: [0.0; 3],
+            },
+        ];
+        let mut bytes = Vec::new();
+        encode_viewers(77, &slots, &mut bytes).unwrap();
+        assert_eq!(bytes.len(), VIEWERS_HEAD + 2 * SLOT_BYTES + 4);
+        let mut back = Vec::new();
+        assert_eq!(decode_viewers(&bytes, &mut back), Ok(77));
+        assert_eq!(back, slots);
+        for at in 0..bytes.len() {
+            let mut bad = bytes.clone();
+            bad[at] ^= 0x01;
+            assert!(decode_viewers(&bad, &mut back).is_err(), "byte {at}");
+            assert!(
+                decode_viewers(&bytes[..at], &mut back).is_err(),
+                "length {at}"
+            );
+        }
+        assert_eq!(back, slots, "nothing already good is lost");
+        let mut nan = slots;
+        nan[1].position_m[2] = f64::NAN;
+        assert_eq!(
+            encode_viewers(1, &nan, &mut bytes),
+            Err(WireError::NotFinite {
+                index: 1,
+                field: "position"
+            })
+        );
     }
 
     #[test]

@@ -1,4 +1,6 @@
-//! A warm encode and decode allocate nothing: the pipeline's buffers come from pools.
+//! A warm encode and decode allocate nothing: the pipeline's buffers come from pools, and
+//! their parallel work runs in the caller's own rayon pool (as the publish and receive stages
+//! do), whose local queues do not allocate once warm.
 
 use glam::Vec3;
 use holorig_core::alloc_count::CountingAllocator;
@@ -10,28 +12,38 @@ static ALLOC: CountingAllocator = CountingAllocator::new();
 
 #[test]
 fn a_warm_encode_and_decode_allocate_nothing() {
-    let mut cloud = PointCloud::with_capacity(3000);
-    for i in 0..3000 {
+    // Several parallel chunks' worth.
+    let n = 40_000;
+    let mut cloud = PointCloud::with_capacity(n);
+    for i in 0..n {
         let t = i as f32 * 0.01;
         cloud.positions.push(Vec3::new(t.sin(), t.cos(), 0.001 * t));
         cloud.normals.push(Vec3::new(t.cos(), -t.sin(), 0.0));
         cloud.colors.push([i as u8, 0, 255]);
     }
-    let cams = vec![3u8; 3000];
+    let cams = vec![3u8; n];
     let meta = FrameMeta {
         sequence: 1,
         time_us: 0,
         cameras: 8,
         voxel_m: 0.003,
+        origin_unix_us: 1_700_000_000_000_000,
     };
-    let (mut bytes, mut out, mut out_cams) = (Vec::new(), PointCloud::default(), Vec::new());
-    encode(&meta, &cloud, &cams, &mut bytes).unwrap();
-    decode(&bytes, &mut out, &mut out_cams).unwrap();
-
-    ALLOC.set_counting(true);
-    let e = encode(&meta, &cloud, &cams, &mut bytes);
-    let d = decode(&bytes, &mut out, &mut out_cams);
-    ALLOC.set_counting(false);
-    assert!(e.is_ok() && d.is_ok());
-    assert_eq!(ALLOC.take(), 0, "allocations in a warm encode and decode");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .expect("pool");
+    pool.install(|| {
+        let (mut bytes, mut out, mut out_cams) = (Vec::new(), PointCloud::default(), Vec::new());
+        for _ in 0..3 {
+            encode(&meta, &cloud, &cams, &mut bytes).unwrap();
+            decode(&bytes, &mut out, &mut out_cams).unwrap();
+        }
+        ALLOC.set_counting(true);
+        let e = encode(&meta, &cloud, &cams, &mut bytes);
+        let d = decode(&bytes, &mut out, &mut out_cams);
+        ALLOC.set_counting(false);
+        assert!(e.is_ok() && d.is_ok());
+        assert_eq!(ALLOC.take(), 0, "allocations in a warm encode and decode");
+    });
 }
