@@ -70,6 +70,12 @@ impl DistributionSpec {
             .or_else(|| self.fusion_host())
     }
 
+    /// The host slot `k`'s SLM hangs off: `slm_host` (its `[[slms]] host`), else the host that
+    /// computes the slot.
+    pub fn slm_host<'a>(&'a self, k: usize, slm_host: Option<&'a str>) -> Option<&'a str> {
+        slm_host.or_else(|| self.host_of_slot(k).map(|h| h.name.as_str()))
+    }
+
     /// The hosts' names, for messages.
     pub fn names(&self) -> Vec<&str> {
         self.hosts.iter().map(|h| h.name.as_str()).collect()

@@ -362,6 +362,10 @@ pub struct SlmSpec {
     /// A gamma for a LUT computed instead of read (not with `luts`), > 0.
     #[serde(default)]
     pub gamma: Option<f64>,
+    /// On a split rig (`[distribution]`), the host this SLM hangs off when it is not the host
+    /// that computes its slot: the encoded holograms then cross to it.
+    #[serde(default)]
+    pub host: Option<String>,
 }
 
 fn yes() -> bool {
@@ -382,6 +386,7 @@ impl Default for SlmSpec {
             wavelengths_m: None,
             luts: Vec::new(),
             gamma: None,
+            host: None,
         }
     }
 }
@@ -971,9 +976,34 @@ impl Rig {
         self.check_viewers_and_slms(&mut c);
         self.check_rest(&mut c);
         self.check_faults(&mut c);
-        if let Some(d) = &self.distribution {
-            for (key, message) in crate::distribution::check(d, self.slms.len()) {
-                c.error(&key, &message);
+        match &self.distribution {
+            Some(d) => {
+                for (key, message) in crate::distribution::check(d, self.slms.len()) {
+                    c.error(&key, &message);
+                }
+                for (i, s) in self.slms.iter().enumerate() {
+                    if let Some(h) = &s.host
+                        && d.host(h).is_none()
+                    {
+                        c.error(
+                            &format!("slms[{i}].host"),
+                            &format!(
+                                "{h:?}: no such host; the hosts are {}",
+                                d.names().join(", ")
+                            ),
+                        );
+                    }
+                }
+            }
+            None => {
+                for (i, s) in self.slms.iter().enumerate() {
+                    if s.host.is_some() {
+                        c.error(
+                            &format!("slms[{i}].host"),
+                            "only on a rig split across hosts ([distribution])",
+                        );
+                    }
+                }
             }
         }
         c.errors

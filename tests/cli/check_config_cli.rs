@@ -308,6 +308,11 @@ fn the_checker_accepts_exactly_what_run_starts() {
             + "[[distribution.hosts]]\nname = \"cgh\"\nendpoint = \"udp/127.0.0.1:9\"\n"),
     ));
     cases.push(split("", &(two.clone() + "metrics_listen = \"nowhere\"\n")));
+    // An SLM on another host than the one computing its slot; a host that is not there; an SLM
+    // host on a rig in one process.
+    cases.push(split("", &two) + &slm("output = \"null\"\nhost = \"fuse\""));
+    cases.push(split("", &two) + &slm("output = \"null\"\nhost = \"nope\""));
+    cases.push(slm("output = \"null\"\nhost = \"fuse\""));
     // Every file written and checked first; then `run` on all of them, a few at a time (most
     // of a short run is start-up and waiting, so they overlap well).
     let mut files = Vec::new();

@@ -708,3 +708,64 @@ fn a_split_rig_needs_its_host_named_and_one_process_refuses_a_host() {
     assert!(e.contains("has no [distribution] section"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_hologram_crosses_to_the_host_its_slm_hangs_off_and_that_slm_is_told_when_its_host_goes() {
+    let dir = scratch("distslm");
+    let (fport, fm) = (free_port(), free_port());
+    let rig = rig_file(
+        &dir,
+        "distslm",
+        &[
+            HostDef {
+                name: "fuse",
+                fusion: true,
+                port: fport,
+                viewers: vec![0],
+                metrics: fm,
+            },
+            HostDef {
+                name: "cgh-a",
+                fusion: false,
+                port: free_port(),
+                viewers: vec![1, 2],
+                metrics: free_port(),
+            },
+        ],
+    );
+    // Slot 2 is computed on cgh-a, its SLM hangs off the fusion host.
+    let text = std::fs::read_to_string(&rig).expect("rig file");
+    let text = text.replace(
+        "path = \"v2.raw\"\n",
+        "path = \"v2.raw\"\nhost = \"fuse\"\n",
+    );
+    std::fs::write(&rig, text).expect("rig file");
+    let probe = Probe::start("distslm", fport);
+    let mut cgh = spawn_host(&rig, "cgh-a");
+    let fusion = spawn_host(&rig, "fuse");
+    wait_for(
+        "holograms of slot 2 on the fusion host's SLM",
+        Duration::from_secs(120),
+        || probe.covered(&dir, 2) >= 3,
+    );
+    assert_bit_identical(&rig, &probe, 2, 3);
+    let relayed = "holorig_link_holograms_relayed_total{host=\"fuse\"}";
+    let addr = format!("127.0.0.1:{fm}");
+    wait_for("the relay counted", Duration::from_secs(10), || {
+        metric_sample(&scrape_metrics(&addr), relayed).unwrap_or(0.0) >= 3.0
+    });
+    kill9(&mut cgh);
+    wait_for("the SLM told", Duration::from_secs(10), || {
+        log_of(&rig, "fuse").contains("viewer slot 2: its holograms' host cgh-a is gone")
+    });
+    let held = raw_frames(&dir.join("v2.raw")).len();
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(
+        raw_frames(&dir.join("v2.raw")).len(),
+        held,
+        "it keeps the last one"
+    );
+    sigterm(fusion);
+    drop(probe);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -114,7 +114,7 @@ pub struct Prepared {
         holorig_usb::HotplugWatcher,
         holorig_pipeline::reacquire::HotplugDispatcher,
     )>,
-    /// Per viewer slot: computed on another host of a split rig (its SLM is not opened here).
+    /// Per viewer slot: its SLM hangs off another host of a split rig (not opened here).
     pub remote_slots: Vec<bool>,
 }
 
@@ -423,7 +423,7 @@ pub fn prepare_for(rig: &Rig, split: Option<&crate::distribute::Split>) -> Resul
         _ => prepare_sources(rig)?,
     };
     if let Some(s) = split {
-        p.remote_slots = (0..rig.slms.len()).map(|k| s.is_remote(k)).collect();
+        p.remote_slots = (0..rig.slms.len()).map(|k| !s.slm_here(k)).collect();
         if s.is_fusion() {
             p.summary.push(format!(
                 "host {} of rig {:?}: cameras and fusion here, viewer slots {:?} here, the others on {}",

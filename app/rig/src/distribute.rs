@@ -12,6 +12,7 @@
 use crate::{Prepared, Result, RigError, bail};
 use holorig_config::Rig;
 use holorig_config::distribution::{DistributionSpec, HostSpec};
+use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
 use holorig_link::{CloudSender, Frame, HostWatch, Link, LinkConfig, NewestReceiver, Presence};
 use holorig_pipeline::fuse::FusedCloud;
 use holorig_pipeline::remote::{CloudSink, CloudSource, Front, LinkReport, LinkStatus, PeerReport};
@@ -29,6 +30,8 @@ pub struct Split {
     pub spec: DistributionSpec,
     /// This host.
     pub host: HostSpec,
+    /// Per viewer slot, the host its SLM hangs off.
+    pub slm_hosts: Vec<String>,
 }
 
 impl Split {
@@ -51,6 +54,17 @@ impl Split {
                 Some(h) => Ok(Some(Split {
                     spec: d.clone(),
                     host: h.clone(),
+                    // Validation makes every slot's host exist.
+                    slm_hosts: rig
+                        .slms
+                        .iter()
+                        .enumerate()
+                        .map(|(k, s)| {
+                            d.slm_host(k, s.host.as_deref())
+                                .unwrap_or_default()
+                                .to_string()
+                        })
+                        .collect(),
                 })),
                 None => Err(RigError::Located(rig.error_at(
                     "distribution.hosts",
@@ -75,18 +89,31 @@ impl Split {
             .is_none_or(|h| h.name != self.host.name)
     }
 
+    /// Whether viewer slot `k`'s SLM hangs off this host.
+    pub fn slm_here(&self, k: usize) -> bool {
+        self.slm_hosts.get(k) == Some(&self.host.name)
+    }
+
     /// The slots this host computes, of `slots`.
     pub fn local_slots(&self, slots: usize) -> Vec<usize> {
         (0..slots).filter(|&k| !self.is_remote(k)).collect()
     }
 
-    /// The hosts this one watches: every other host from the fusion host, the fusion host from
-    /// a CGH host.
+    /// The hosts this one watches: every other host from the fusion host; from a CGH host the
+    /// fusion host, and the hosts its holograms cross to or come from.
     pub fn peers(&self) -> Vec<&HostSpec> {
+        let me = &self.host.name;
+        let crosses = |h: &HostSpec| {
+            (0..self.slm_hosts.len()).any(|k| {
+                let computer = self.spec.host_of_slot(k).map(|c| &c.name);
+                let slm = &self.slm_hosts[k];
+                (computer == Some(me) && slm == &h.name) || (slm == me && computer == Some(&h.name))
+            })
+        };
         self.spec
             .hosts
             .iter()
-            .filter(|h| h.name != self.host.name && (self.is_fusion() || h.fusion))
+            .filter(|h| &h.name != me && (self.is_fusion() || h.fusion || crosses(h)))
             .collect()
     }
 
@@ -260,6 +287,17 @@ struct HostStatus {
     receiver: Option<Arc<NewestReceiver>>,
     peers: Mutex<Vec<Peer>>,
     started: Instant,
+    relayed: AtomicU64,
+}
+
+impl HostStatus {
+    /// Whether host `name` was seen and is away now.
+    fn lost(&self, name: &str) -> bool {
+        self.peers
+            .lock()
+            .map(|p| p.iter().any(|p| p.name == name && p.seen && !p.up))
+            .unwrap_or(false)
+    }
 }
 
 impl LinkStatus for HostStatus {
@@ -294,6 +332,7 @@ impl LinkStatus for HostStatus {
             failed: t.failed.load(Ordering::Relaxed) + stream.failed,
             last_cloud_age_s: (last > 0)
                 .then(|| (self.started.elapsed().as_secs_f64() - last as f64 * 1e-9).max(0.0)),
+            holograms_relayed: self.relayed.load(Ordering::Relaxed),
             peers,
         }
     }
@@ -366,6 +405,39 @@ pub fn start(
             started,
         )
     };
+    // Slots computed here whose SLM hangs off another host send their frames there; slots
+    // computed elsewhere whose SLM hangs off this host get theirs relayed to it.
+    let h = &prepared.config.hologram;
+    let geometry = SlmGeometry {
+        width: h.geometry.width,
+        height: h.geometry.height,
+        pixel_pitch_m: h.geometry.pitch_m,
+        wavelengths_m: h.wavelengths_m.clone(),
+        bit_depth: 8,
+    };
+    let mut outputs = outputs;
+    let mut relays = Vec::new();
+    for (k, sink) in outputs.iter_mut().enumerate() {
+        match (!split.is_remote(k), split.slm_here(k)) {
+            (true, false) => {
+                let to = split.slm_hosts.get(k).cloned().unwrap_or_default();
+                *sink = ViewerSink::Host(Box::new(LinkSlmOutput {
+                    sender: link.hologram_sender(k).map_err(linked)?,
+                    geometry: geometry.clone(),
+                    name: format!("slot {k} on host {to}"),
+                }));
+            }
+            (false, true) => match std::mem::replace(sink, ViewerSink::Remote) {
+                ViewerSink::Host(output) => {
+                    relays.push((k, output, link.hologram_receiver(k).map_err(linked)?))
+                }
+                _ => bail!(
+                    "slms[{k}]: its holograms come from another host as frames: it cannot be fed on the GPU here"
+                ),
+            },
+            _ => {}
+        }
+    }
     let mut pipeline = RunningPipeline::start_front(front, outputs, &prepared.config)
         .map_err(|e| RigError::Refused(format!("host {}: {e}", split.host.name)))?;
     let status = Arc::new(HostStatus {
@@ -387,6 +459,7 @@ pub fn start(
                 .collect(),
         ),
         started,
+        relayed: AtomicU64::new(0),
     });
     pipeline.attach_link(Arc::clone(&status) as Arc<dyn LinkStatus>);
 
@@ -404,6 +477,16 @@ pub fn start(
     threads.push(spawn("link-watch", move || {
         watch_peers(&watch, &st, &s, lease, &name)
     })?);
+    for (k, output, rx) in relays {
+        let (s, st) = (Arc::clone(&stop), Arc::clone(&status));
+        let from = split
+            .spec
+            .host_of_slot(k)
+            .map_or(String::new(), |h| h.name.clone());
+        threads.push(spawn(&format!("slm-relay-{k}"), move || {
+            relay(k, output, &rx, &s, &st, &from)
+        })?);
+    }
     if split.is_fusion() {
         let tx = link.viewer_sender().map_err(linked)?;
         let s = Arc::clone(&stop);
@@ -426,6 +509,74 @@ pub fn start(
             _link: link,
         },
     ))
+}
+
+/// Slot K's SLM on another host: each frame encoded and sent there (newest wins).
+struct LinkSlmOutput {
+    sender: CloudSender,
+    geometry: SlmGeometry,
+    name: String,
+}
+
+impl SlmOutput for LinkSlmOutput {
+    fn geometry(&self) -> &SlmGeometry {
+        &self.geometry
+    }
+
+    fn present(&mut self, frame: &SlmFrame) -> std::result::Result<(), SlmError> {
+        self.check_frame(&self.name, frame)?;
+        let mut bytes = self.sender.buffer();
+        holorig_wire::encode_slm_frame(frame, &mut bytes).map_err(|e| SlmError::Io {
+            output: self.name.clone(),
+            message: e.to_string(),
+        })?;
+        self.sender.send(bytes);
+        Ok(())
+    }
+}
+
+/// Slot `k`'s holograms from host `from` shown on this host's SLM `output`; the SLM is told
+/// (logged once) when that host goes away, and keeps showing the last hologram.
+fn relay(
+    k: usize,
+    mut output: Box<dyn SlmOutput>,
+    rx: &NewestReceiver,
+    stop: &AtomicBool,
+    status: &HostStatus,
+    from: &str,
+) {
+    let mut frame = SlmFrame::default();
+    let (mut told, mut failures) = (false, 0u64);
+    while !stop.load(Ordering::Acquire) {
+        if let Some(f) = rx.take_timeout(Duration::from_millis(50)) {
+            let shown = holorig_wire::decode_slm_frame(&f.bytes(), &mut frame)
+                .map_err(|e| e.to_string())
+                .and_then(|()| output.present(&frame).map_err(|e| e.to_string()));
+            match shown {
+                Ok(()) => {
+                    status.relayed.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(e) => {
+                    failures += 1;
+                    if failures.is_power_of_two() {
+                        tracing::warn!(
+                            failures,
+                            "viewer slot {k}: a hologram from {from} not shown: {e}"
+                        );
+                    }
+                }
+            }
+        }
+        let lost = status.lost(from);
+        if lost && !told {
+            tracing::error!(
+                "viewer slot {k}: its holograms' host {from} is gone: its SLM keeps showing the last one"
+            );
+        } else if !lost && told {
+            tracing::warn!("viewer slot {k}: holograms from {from} again");
+        }
+        told = lost;
+    }
 }
 
 fn spawn(name: &str, body: impl FnOnce() + Send + 'static) -> Result<JoinHandle<()>> {

@@ -66,7 +66,8 @@ pub fn slm_sinks(
     let mut lines = Vec::new();
     let mut sinks = Vec::with_capacity(rig.slms.len());
     for (i, s) in rig.slms.iter().enumerate() {
-        // Another host of a split rig computes and shows this slot: its SLM hangs off that host.
+        // On a split rig this SLM hangs off another host (the slot's holograms are computed
+        // there, or cross to it from here).
         if prepared.remote_slots.get(i) == Some(&true) {
             sinks.push(ViewerSink::Remote);
             continue;

@@ -68,6 +68,13 @@ pub fn link_summary(l: &holorig_pipeline::remote::LinkReport) -> String {
         l.replaced,
         l.failed
     );
+    if l.holograms_relayed > 0 {
+        let _ = write!(
+            line,
+            ", {} holograms shown for other hosts",
+            l.holograms_relayed
+        );
+    }
     let lost: Vec<String> = l
         .peers
         .iter()

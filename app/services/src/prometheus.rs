@@ -332,6 +332,11 @@ fn render_link(out: &mut String, l: &holorig_pipeline::remote::LinkReport) {
             "Cloud frames the link refused or that did not decode.",
             l.failed,
         ),
+        (
+            "holograms_relayed",
+            "Encoded holograms from another host shown on an SLM of this host.",
+            l.holograms_relayed,
+        ),
     ] {
         let name = format!("holorig_link_{what}_total");
         family(out, &name, "counter", help);

@@ -16,8 +16,9 @@
 //!   the rig's live tokens, with the losses counted; a link lease of [`LinkConfig::lease`] makes a
 //!   host that vanished (killed, cable pulled) seen within about that time.
 //!
-//! Key expressions: `holorig/<rig>/cloud`, `holorig/<rig>/viewers`, and
-//! `holorig/<rig>/alive/<host>/<stage>`.
+//! Key expressions: `holorig/<rig>/cloud`, `holorig/<rig>/viewers`, `holorig/<rig>/slm/<K>`
+//! (slot K's encoded holograms, where its SLM hangs off another host than the one computing
+//! it) and `holorig/<rig>/alive/<host>/<stage>`.
 
 #![warn(missing_docs)]
 
@@ -244,7 +245,23 @@ impl Link {
 
     /// The fusion host's side of the cloud stream.
     pub fn cloud_sender(&self) -> Result<CloudSender, LinkError> {
-        let key = self.key("cloud");
+        self.frame_sender("cloud")
+    }
+
+    /// The sending side of the encoded holograms of viewer slot `k`, for the host its SLM
+    /// hangs off (newest wins, as the clouds).
+    pub fn hologram_sender(&self, k: usize) -> Result<CloudSender, LinkError> {
+        self.frame_sender(&format!("slm/{k}"))
+    }
+
+    /// The receiving side of slot `k`'s encoded holograms.
+    pub fn hologram_receiver(&self, k: usize) -> Result<NewestReceiver, LinkError> {
+        self.newest_wins(&format!("slm/{k}"))
+    }
+
+    /// A newest-wins sender of large frames on `holorig/<rig>/<tail>`.
+    fn frame_sender(&self, tail: &str) -> Result<CloudSender, LinkError> {
+        let key = self.key(tail);
         let publisher = self
             .session
             .declare_publisher(key.clone())

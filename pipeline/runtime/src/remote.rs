@@ -61,6 +61,9 @@ pub struct LinkReport {
     pub failed: u64,
     /// Seconds since the last cloud was sent or received (`None` before the first).
     pub last_cloud_age_s: Option<f64>,
+    /// Encoded holograms this host received for the SLMs it hosts and showed there (slots
+    /// computed on another host).
+    pub holograms_relayed: u64,
     /// The other hosts this one depends on or serves.
     pub peers: Vec<PeerReport>,
 }

@@ -545,6 +545,109 @@ pub fn decode_viewers(bytes: &[u8], slots: &mut Vec<SlotState>) -> Result<u64, W
     Ok(sequence)
 }
 
+/// The first four bytes of an encoded hologram (an SLM frame crossing to the host its SLM
+/// hangs off).
+pub const SLM_MAGIC: [u8; 4] = *b"HRSF";
+/// The SLM frame message's version.
+pub const SLM_VERSION: u16 = 1;
+const SLM_HEAD: usize = 32;
+
+/// Encodes `frame` into `out` (replacing it; no allocation once `out` has room): magic `HRSF`,
+/// version `u16`, plane count `u16`, width and height `u32`, capture-set sequence and viewer
+/// `u64`, the planes (row-major 8-bit levels, in wavelength order), a CRC-32 of all before it.
+pub fn encode_slm_frame(
+    frame: &holorig_core::slm::SlmFrame,
+    out: &mut Vec<u8>,
+) -> Result<(), WireError> {
+    let pixels = frame.width as usize * frame.height as usize;
+    if let Some(k) = frame.planes.iter().position(|p| p.len() != pixels) {
+        return Err(WireError::Mismatch {
+            field: "planes",
+            len: frame.planes[k].len(),
+            points: pixels,
+        });
+    }
+    let planes = u16::try_from(frame.planes.len()).map_err(|_| WireError::TooMany {
+        points: frame.planes.len(),
+    })?;
+    out.clear();
+    out.extend_from_slice(&SLM_MAGIC);
+    out.extend_from_slice(&SLM_VERSION.to_le_bytes());
+    out.extend_from_slice(&planes.to_le_bytes());
+    out.extend_from_slice(&frame.width.to_le_bytes());
+    out.extend_from_slice(&frame.height.to_le_bytes());
+    out.extend_from_slice(&frame.sequence.to_le_bytes());
+    out.extend_from_slice(&(frame.viewer as u64).to_le_bytes());
+    for p in &frame.planes {
+        out.extend_from_slice(p);
+    }
+    let crc = crc32fast::hash(out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    Ok(())
+}
+
+/// Decodes an encoded hologram into `frame` (its planes reused; left as it was on an error).
+pub fn decode_slm_frame(
+    bytes: &[u8],
+    frame: &mut holorig_core::slm::SlmFrame,
+) -> Result<(), WireError> {
+    if bytes.len() < SLM_HEAD + 4 {
+        return Err(WireError::Truncated {
+            needed: SLM_HEAD + 4,
+            got: bytes.len(),
+        });
+    }
+    let magic = [bytes[0], bytes[1], bytes[2], bytes[3]];
+    if magic != SLM_MAGIC {
+        return Err(WireError::Magic { found: magic });
+    }
+    let u16_at = |at: usize| u16::from_le_bytes([bytes[at], bytes[at + 1]]);
+    let u32_at =
+        |at: usize| u32::from_le_bytes([bytes[at], bytes[at + 1], bytes[at + 2], bytes[at + 3]]);
+    let u64_at = |at: usize| {
+        let mut b = [0; 8];
+        b.copy_from_slice(&bytes[at..at + 8]);
+        u64::from_le_bytes(b)
+    };
+    if u16_at(4) != SLM_VERSION {
+        return Err(WireError::Header {
+            field: "SLM frame version",
+            value: u16_at(4).to_string(),
+        });
+    }
+    let (planes, width, height) = (usize::from(u16_at(6)), u32_at(8), u32_at(12));
+    let pixels = width as usize * height as usize;
+    let expected = SLM_HEAD + planes * pixels + 4;
+    if bytes.len() != expected {
+        return Err(WireError::Length {
+            expected,
+            got: bytes.len(),
+            points: pixels as u32,
+        });
+    }
+    let body = expected - 4;
+    let stated = u32_at(body);
+    let found = crc32fast::hash(&bytes[..body]);
+    if found != stated {
+        return Err(WireError::Checksum {
+            sequence: u64_at(16),
+            expected: stated,
+            found,
+        });
+    }
+    frame.width = width;
+    frame.height = height;
+    frame.sequence = u64_at(16);
+    frame.viewer = u64_at(24) as usize;
+    frame.planes.resize_with(planes, Vec::new);
+    for (k, p) in frame.planes.iter_mut().enumerate() {
+        let at = SLM_HEAD + k * pixels;
+        p.clear();
+        p.extend_from_slice(&bytes[at..at + pixels]);
+    }
+    Ok(())
+}
+
 /// A unit normal folded onto the octahedron and quantised; `(NO_NORMAL, NO_NORMAL)` for a zero
 /// (unknown) normal.
 fn fold_normal(v: Vec3) -> (i16, i16) {
@@ -844,6 +947,33 @@ mod tests {
                 field: "position"
             })
         );
+    }
+
+    #[test]
+    fn an_slm_frame_round_trips_and_a_torn_one_is_refused() {
+        let frame = holorig_core::slm::SlmFrame {
+            width: 5,
+            height: 3,
+            viewer: 2,
+            sequence: 99,
+            planes: vec![(0..15).collect(), (100..115).collect()],
+        };
+        let mut bytes = Vec::new();
+        encode_slm_frame(&frame, &mut bytes).unwrap();
+        assert_eq!(bytes.len(), SLM_HEAD + 30 + 4);
+        let mut back = holorig_core::slm::SlmFrame::default();
+        decode_slm_frame(&bytes, &mut back).unwrap();
+        assert_eq!(back, frame);
+        for at in 0..bytes.len() {
+            let mut bad = bytes.clone();
+            bad[at] ^= 0x04;
+            assert!(decode_slm_frame(&bad, &mut back).is_err(), "byte {at}");
+            assert!(
+                decode_slm_frame(&bytes[..at], &mut back).is_err(),
+                "length {at}"
+            );
+        }
+        assert_eq!(back, frame, "nothing already good is lost");
     }
 
     #[test]
