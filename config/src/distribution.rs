@@ -14,9 +14,17 @@ pub struct DistributionSpec {
     /// A host silent this long is gone, milliseconds (keep-alives go at a quarter of it).
     #[serde(default = "default_lease_ms")]
     pub lease_ms: u64,
+    /// Large frames between hosts on one machine go through shared memory (false: always
+    /// through the socket, as between machines).
+    #[serde(default = "yes")]
+    pub shared_memory: bool,
     /// `[[distribution.hosts]]`, two or more.
     #[serde(default)]
     pub hosts: Vec<HostSpec>,
+}
+
+fn yes() -> bool {
+    true
 }
 
 fn default_rig_name() -> String {

@@ -436,9 +436,10 @@ fn the_distributed_benchmark_writes_its_table_and_summary_with_the_limited_rows(
         &[
             "\"one process (no hop)\",20000,",
             "\"loopback, chosen\",20000,",
-            "\"loopback, congestion Drop\",20000,",
-            "\"tbf 1000 Mbit/s, 0% loss, chosen\",20000,",
-            "\"tbf 1000 Mbit/s, 1% loss, chosen\",20000,",
+            "\"loopback, socket\",20000,",
+            "\"loopback, socket, congestion Drop\",20000,",
+            "\"tbf 1000 Mbit/s, 0% loss, socket, chosen\",20000,",
+            "\"tbf 1000 Mbit/s, 1% loss, socket, chosen\",20000,",
         ],
     );
     let s = summary_with(

@@ -596,6 +596,12 @@ fn over_a_veth_pair_with_a_rate_limit_loss_and_a_pulled_cable_the_hosts_reconnec
     text = text.replacen("tcp/127.0.0.1:7447", &format!("tcp/{}:7447", net.ip_c), 1);
     text = text.replace("127.0.0.1:9187", &format!("{}:9187", net.ip_f));
     text = text.replace("127.0.0.1:9188", &format!("{}:9188", net.ip_c));
+    // The frames through the veth pair and its limits, not a shared segment of this machine.
+    text = text.replace(
+        "lease_ms = 1000\n",
+        "lease_ms = 1000\nshared_memory = false\n",
+    );
+    assert!(text.contains("shared_memory = false"));
     let rig = dir.join("rig.toml");
     std::fs::write(&rig, text).expect("rig file");
     let (fm, cm) = (format!("{}:9187", net.ip_f), format!("{}:9188", net.ip_c));

@@ -72,19 +72,29 @@ impl Setting {
                 if t.rx_buffer_bytes != d.rx_buffer_bytes {
                     parts.push(format!("{} KiB rx buffer", t.rx_buffer_bytes / 1024));
                 }
+                if !t.shared_memory {
+                    parts.insert(0, "socket".to_string());
+                }
                 format!("loopback, {}", parts.join(", "))
             }
             Self::Limited { mbit, loss_pct } => {
-                format!("tbf {mbit} Mbit/s, {loss_pct}% loss, chosen")
+                format!("tbf {mbit} Mbit/s, {loss_pct}% loss, socket, chosen")
             }
         }
     }
 }
 
 fn settings(netns: bool) -> Vec<Setting> {
-    let d = Tuning::default();
+    // Shared memory on, as between hosts on one machine; the socket's own settings are compared
+    // with it off.
+    let shm = Tuning::default();
+    let d = Tuning {
+        shared_memory: false,
+        ..shm
+    };
     let mut v = vec![
         Setting::OneProcess,
+        Setting::Loopback(shm),
         Setting::Loopback(d),
         Setting::Loopback(Tuning {
             cloud_block: false,
@@ -472,9 +482,14 @@ fn in_namespace(mbit: u32, loss_pct: u32, n: usize, seconds: f64, fps: f64) -> R
     result
 }
 
-/// The namespace's half: the chosen setting over its (limited) loopback, the row as JSON.
+/// The namespace's half: the chosen setting over its (limited) loopback, the row as JSON. The
+/// socket carries the frames (shared memory would pass the limit by).
 pub fn run_child(json: &Path, points: usize, seconds: f64, fps: f64) -> Result<()> {
-    let m = over_zenoh(Tuning::default(), points, seconds, fps)?;
+    let tuning = Tuning {
+        shared_memory: false,
+        ..Tuning::default()
+    };
+    let m = over_zenoh(tuning, points, seconds, fps)?;
     std::fs::write(json, m.to_json().to_string())
         .with_context(|| format!("writing {}", json.display()))?;
     Ok(())
@@ -639,6 +654,12 @@ pub fn run(args: &Args) -> Result<()> {
     };
     let base = baseline(head_n);
     let limited = find(&|s| matches!(s, Setting::Limited { loss_pct: 0, .. }));
+    let socket = find(&|s| {
+        *s == Setting::Loopback(Tuning {
+            shared_memory: false,
+            ..Tuning::default()
+        })
+    });
     let summary = serde_json::json!({
         "points": head_n,
         "fps_offered": args.fps,
@@ -651,6 +672,8 @@ pub fn run(args: &Args) -> Result<()> {
         "received": head.received,
         "sent": head.sent,
         "failed": head.failed,
+        "socket_hop_latency_p99_ms": socket.as_ref().map(|m| m.p99_ms),
+        "socket_clouds_per_s": socket.as_ref().map(|m| m.clouds_per_s),
         "tbf_1gbit_clouds_per_s": limited.as_ref().map(|m| m.clouds_per_s),
         "tbf_1gbit_hop_latency_p99_ms": limited.as_ref().map(|m| m.p99_ms),
         "runs": args.runs,

@@ -117,6 +117,14 @@ impl Split {
             .collect()
     }
 
+    /// The link's Zenoh settings: the chosen ones, shared memory as the file says.
+    pub fn tuning(&self) -> holorig_link::Tuning {
+        holorig_link::Tuning {
+            shared_memory: self.spec.shared_memory,
+            ..holorig_link::Tuning::default()
+        }
+    }
+
     /// The link's configuration: listen where the file says, dial the hosts it watches.
     pub fn link_config(&self) -> LinkConfig {
         LinkConfig {
@@ -371,7 +379,7 @@ pub fn start(
     outputs: Vec<ViewerSink>,
 ) -> Result<(RunningPipeline, Distributed)> {
     let link = Arc::new(
-        Link::open(&split.link_config())
+        Link::open_with(&split.link_config(), split.tuning())
             .map_err(|e| RigError::Refused(format!("host {}: link: {e}", split.host.name)))?,
     );
     let linked = |e: holorig_link::LinkError| {

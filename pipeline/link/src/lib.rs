@@ -63,6 +63,11 @@ pub struct Tuning {
     pub queue_batches: u8,
     /// Each link's receive buffer, bytes.
     pub rx_buffer_bytes: u32,
+    /// Large frames between two hosts on one machine go through shared memory (Zenoh's
+    /// transport optimisation: the frame is copied into a shared segment and only its
+    /// descriptor crosses the socket), where both sides enable it; across machines the socket
+    /// carries them.
+    pub shared_memory: bool,
 }
 
 impl Default for Tuning {
@@ -72,6 +77,7 @@ impl Default for Tuning {
             batch_bytes: u16::MAX,
             queue_batches: 16,
             rx_buffer_bytes: 1 << 20,
+            shared_memory: true,
         }
     }
 }
@@ -175,6 +181,15 @@ impl Link {
             (
                 "transport/link/rx/buffer_size",
                 tuning.rx_buffer_bytes.max(65_535).to_string(),
+            ),
+            (
+                "transport/shared_memory/enabled",
+                tuning.shared_memory.to_string(),
+            ),
+            // Room for a few of the largest frames (300k points: 4.2 MB) in flight.
+            (
+                "transport/shared_memory/transport_optimization/pool_size",
+                (32u32 << 20).to_string(),
             ),
         ] {
             z.insert_json5(key, &value)
@@ -569,6 +584,11 @@ impl Frame {
     /// does), else gathered into one copy.
     pub fn bytes(&self) -> std::borrow::Cow<'_, [u8]> {
         self.0.to_bytes()
+    }
+
+    /// Whether it came through shared memory (a host on the same machine).
+    pub fn in_shared_memory(&self) -> bool {
+        self.0.as_shm().is_some()
     }
 
     /// Its length, bytes.

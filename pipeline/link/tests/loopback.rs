@@ -4,7 +4,7 @@
 
 use glam::Vec3;
 use holorig_core::cloud::PointCloud;
-use holorig_link::{Link, LinkConfig};
+use holorig_link::{Link, LinkConfig, Tuning};
 use holorig_wire::{FrameMeta, decode, encode};
 use std::time::{Duration, Instant};
 
@@ -15,6 +15,10 @@ fn free_port() -> u16 {
 }
 
 fn pair(rig: &str, lease_ms: u64) -> (Link, Link) {
+    pair_with(rig, lease_ms, Tuning::default())
+}
+
+fn pair_with(rig: &str, lease_ms: u64, tuning: Tuning) -> (Link, Link) {
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let cfg = |host: &str, listen: Vec<String>, connect: Vec<String>| LinkConfig {
@@ -24,8 +28,9 @@ fn pair(rig: &str, lease_ms: u64) -> (Link, Link) {
         connect,
         lease: Duration::from_millis(lease_ms),
     };
-    let a = Link::open(&cfg("fusion-host", vec![endpoint.clone()], vec![])).expect("open a");
-    let b = Link::open(&cfg("cgh-host", vec![], vec![endpoint])).expect("open b");
+    let a = Link::open_with(&cfg("fusion-host", vec![endpoint.clone()], vec![]), tuning)
+        .expect("open a");
+    let b = Link::open_with(&cfg("cgh-host", vec![], vec![endpoint]), tuning).expect("open b");
     (a, b)
 }
 
@@ -279,4 +284,45 @@ fn a_killed_host_is_seen_gone_within_the_lease() {
         t0.elapsed()
     );
     assert_eq!(watch.lost(), 1);
+}
+
+/// Two sessions on one machine: with shared memory on (the default) large frames come through
+/// a shared segment once Zenoh has made its pool (on the first), with it off through the
+/// socket; bit for bit either way.
+#[test]
+fn large_frames_on_one_machine_come_through_shared_memory_unless_it_is_off() {
+    for shm in [true, false] {
+        let rig = if shm { "loopshm" } else { "loopsock" };
+        let tuning = Tuning {
+            shared_memory: shm,
+            ..Tuning::default()
+        };
+        let (a, b) = pair_with(rig, 1000, tuning);
+        let tx = a.cloud_sender().unwrap();
+        let rx = b.cloud_receiver().unwrap();
+        let watch = a.watch().unwrap();
+        let _p = b.announce("cgh-0").unwrap();
+        assert!(watch.wait_until(Duration::from_secs(10), |l| l.contains("cgh-host/cgh-0")));
+        std::thread::sleep(Duration::from_millis(300));
+        let mut via = Vec::new();
+        let t0 = Instant::now();
+        while via.len() < 5 && t0.elapsed() < Duration::from_secs(20) {
+            let sent = frame(via.len() as u64 + 1);
+            tx.send(sent.clone());
+            if let Some(got) = rx.take_timeout(Duration::from_millis(500)) {
+                assert_eq!(
+                    &got.bytes()[..],
+                    &sent[..],
+                    "shared memory {shm}: bit for bit"
+                );
+                via.push(got.in_shared_memory());
+            }
+        }
+        assert_eq!(via.len(), 5, "shared memory {shm}: {via:?}");
+        // The first may cross the socket while Zenoh makes its pool.
+        assert!(
+            via[1..].iter().all(|&v| v == shm),
+            "shared memory {shm}: {via:?}"
+        );
+    }
 }
