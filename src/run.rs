@@ -179,7 +179,7 @@ fn start(args: &RunArgs, rig: &Rig, split: Option<&Split>) -> Result<Started> {
             (p, None)
         }
         Some(s) => {
-            let (p, d) = holorig_rig::distribute::start(s, &mut prepared, outs)?;
+            let (p, d) = holorig_rig::distribute::start(rig, s, &mut prepared, outs)?;
             (p, Some(d))
         }
     };

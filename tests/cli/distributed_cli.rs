@@ -34,6 +34,27 @@ struct HostDef {
     metrics: u16,
 }
 
+/// The loopback split most tests use, on free ports: the fusion host `fuse` computing
+/// `fuse_viewers`, and `cgh-a` computing slots 1 and 2.
+fn fuse_and_cgh_a(fuse_viewers: Vec<usize>) -> [HostDef; 2] {
+    [
+        HostDef {
+            name: "fuse",
+            fusion: true,
+            port: free_port(),
+            viewers: fuse_viewers,
+            metrics: free_port(),
+        },
+        HostDef {
+            name: "cgh-a",
+            fusion: false,
+            port: free_port(),
+            viewers: vec![1, 2],
+            metrics: free_port(),
+        },
+    ]
+}
+
 /// A small synthetic rig (four cameras, one looped frame, 64x64 holograms, three viewers, a
 /// raw SLM stream per slot in `dir`) split over `hosts`.
 fn rig_file(dir: &Path, rig: &str, hosts: &[HostDef]) -> PathBuf {
@@ -261,27 +282,9 @@ fn host_up(metrics_port: u16, host: &str) -> Option<f64> {
 #[test]
 fn two_hosts_show_bit_for_bit_what_one_process_computes_for_the_cloud_that_crossed() {
     let dir = scratch("dist2");
-    let (fport, aport) = (free_port(), free_port());
-    let rig = rig_file(
-        &dir,
-        "dist2",
-        &[
-            HostDef {
-                name: "fuse",
-                fusion: true,
-                port: fport,
-                viewers: vec![0],
-                metrics: free_port(),
-            },
-            HostDef {
-                name: "cgh-a",
-                fusion: false,
-                port: aport,
-                viewers: vec![1, 2],
-                metrics: free_port(),
-            },
-        ],
-    );
+    let hosts = fuse_and_cgh_a(vec![0]);
+    let fport = hosts[0].port;
+    let rig = rig_file(&dir, "dist2", &hosts);
     let check = Command::new(env!("CARGO_BIN_EXE_holorig"))
         .args(["check-config"])
         .arg(&rig)
@@ -404,7 +407,12 @@ fn three_hosts_survive_a_killed_cgh_host_and_a_killed_fusion_host() {
     wait_for("cgh-a resumes", Duration::from_secs(120), || {
         frames(1) > held + 2
     });
-    assert_eq!(host_up(am, "fuse"), Some(1.0));
+    // Its holograms may come before its token reaches cgh-a's metrics (sampled every 200 ms).
+    wait_for(
+        "cgh-a sees the fusion host back",
+        Duration::from_secs(10),
+        || host_up(am, "fuse") == Some(1.0),
+    );
     sigterm(fusion);
     sigterm(a);
     sigterm(b);
@@ -669,26 +677,7 @@ fn over_a_veth_pair_with_a_rate_limit_loss_and_a_pulled_cable_the_hosts_reconnec
 #[test]
 fn a_split_rig_needs_its_host_named_and_one_process_refuses_a_host() {
     let dir = scratch("disthost");
-    let rig = rig_file(
-        &dir,
-        "disthost",
-        &[
-            HostDef {
-                name: "fuse",
-                fusion: true,
-                port: free_port(),
-                viewers: vec![],
-                metrics: free_port(),
-            },
-            HostDef {
-                name: "cgh-a",
-                fusion: false,
-                port: free_port(),
-                viewers: vec![1, 2],
-                metrics: free_port(),
-            },
-        ],
-    );
+    let rig = rig_file(&dir, "disthost", &fuse_and_cgh_a(vec![]));
     let run = |args: &[&str]| {
         let out = Command::new(env!("CARGO_BIN_EXE_holorig"))
             .args(["run", "--no-status", "--duration", "0.2"])
@@ -718,27 +707,9 @@ fn a_split_rig_needs_its_host_named_and_one_process_refuses_a_host() {
 #[test]
 fn a_hologram_crosses_to_the_host_its_slm_hangs_off_and_that_slm_is_told_when_its_host_goes() {
     let dir = scratch("distslm");
-    let (fport, fm) = (free_port(), free_port());
-    let rig = rig_file(
-        &dir,
-        "distslm",
-        &[
-            HostDef {
-                name: "fuse",
-                fusion: true,
-                port: fport,
-                viewers: vec![0],
-                metrics: fm,
-            },
-            HostDef {
-                name: "cgh-a",
-                fusion: false,
-                port: free_port(),
-                viewers: vec![1, 2],
-                metrics: free_port(),
-            },
-        ],
-    );
+    let hosts = fuse_and_cgh_a(vec![0]);
+    let (fport, fm) = (hosts[0].port, hosts[0].metrics);
+    let rig = rig_file(&dir, "distslm", &hosts);
     // Slot 2 is computed on cgh-a, its SLM hangs off the fusion host.
     let text = std::fs::read_to_string(&rig).expect("rig file");
     let text = text.replace(

@@ -281,6 +281,8 @@ impl CloudSource for WireSource {
 /// One watched host's state.
 struct Peer {
     name: String,
+    /// Its liveliness token, `NAME/host`.
+    token: String,
     up: bool,
     seen: bool,
     losses: u64,
@@ -374,6 +376,7 @@ const TABLE_POLL: Duration = Duration::from_millis(5);
 /// outputs are [`ViewerSink::Remote`]), the slot table's sender or follower, and the watch on
 /// the other hosts.
 pub fn start(
+    rig: &Rig,
     split: &Split,
     prepared: &mut Prepared,
     outputs: Vec<ViewerSink>,
@@ -415,14 +418,7 @@ pub fn start(
     };
     // Slots computed here whose SLM hangs off another host send their frames there; slots
     // computed elsewhere whose SLM hangs off this host get theirs relayed to it.
-    let h = &prepared.config.hologram;
-    let geometry = SlmGeometry {
-        width: h.geometry.width,
-        height: h.geometry.height,
-        pixel_pitch_m: h.geometry.pitch_m,
-        wavelengths_m: h.wavelengths_m.clone(),
-        bit_depth: 8,
-    };
+    let geometry = crate::slm_geometry(rig);
     let mut outputs = outputs;
     let mut relays = Vec::new();
     for (k, sink) in outputs.iter_mut().enumerate() {
@@ -459,6 +455,7 @@ pub fn start(
                 .iter()
                 .map(|h| Peer {
                     name: h.name.clone(),
+                    token: format!("{}/host", h.name),
                     up: false,
                     seen: false,
                     losses: 0,
@@ -665,7 +662,7 @@ fn watch_peers(
             return;
         };
         for p in peers.iter_mut() {
-            let up = live.iter().any(|t| t == &format!("{}/host", p.name));
+            let up = live.iter().any(|t| t == &p.token);
             match (p.up, up) {
                 (false, true) => {
                     if p.seen {

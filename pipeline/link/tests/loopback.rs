@@ -34,6 +34,28 @@ fn pair_with(rig: &str, lease_ms: u64, tuning: Tuning) -> (Link, Link) {
     (a, b)
 }
 
+/// A cloud stream between two sessions with `tuning`, once the fusion host sees the CGH host's
+/// stage and the route has had a moment: the links (kept open), the sender, the receiver and
+/// the CGH host's token.
+fn stream(
+    rig: &str,
+    tuning: Tuning,
+) -> (
+    (Link, Link),
+    holorig_link::CloudSender,
+    holorig_link::NewestReceiver,
+    holorig_link::Presence,
+) {
+    let (a, b) = pair_with(rig, 1000, tuning);
+    let tx = a.cloud_sender().unwrap();
+    let rx = b.cloud_receiver().unwrap();
+    let watch = a.watch().unwrap();
+    let p = b.announce("cgh-0").unwrap();
+    assert!(watch.wait_until(Duration::from_secs(10), |l| l.contains("cgh-host/cgh-0")));
+    std::thread::sleep(Duration::from_millis(300));
+    ((a, b), tx, rx, p)
+}
+
 /// A 100k-point cloud frame of capture set `sequence`.
 fn frame(sequence: u64) -> Vec<u8> {
     let n = 100_000;
@@ -125,13 +147,7 @@ fn cloud_frames_cross_whole_bit_for_bit_and_in_order() {
 
 #[test]
 fn a_stage_that_does_not_take_gets_the_newest_frame() {
-    let (a, b) = pair("loop2", 1000);
-    let tx = a.cloud_sender().unwrap();
-    let rx = b.cloud_receiver().unwrap();
-    let watch = a.watch().unwrap();
-    let _p = b.announce("cgh-0").unwrap();
-    assert!(watch.wait_until(Duration::from_secs(10), |l| l.contains("cgh-host/cgh-0")));
-    std::thread::sleep(Duration::from_millis(300));
+    let (_links, tx, rx, _p) = stream("loop2", Tuning::default());
     for q in 1..=8 {
         tx.send(frame(q));
         std::thread::sleep(Duration::from_millis(40));
@@ -297,13 +313,7 @@ fn large_frames_on_one_machine_come_through_shared_memory_unless_it_is_off() {
             shared_memory: shm,
             ..Tuning::default()
         };
-        let (a, b) = pair_with(rig, 1000, tuning);
-        let tx = a.cloud_sender().unwrap();
-        let rx = b.cloud_receiver().unwrap();
-        let watch = a.watch().unwrap();
-        let _p = b.announce("cgh-0").unwrap();
-        assert!(watch.wait_until(Duration::from_secs(10), |l| l.contains("cgh-host/cgh-0")));
-        std::thread::sleep(Duration::from_millis(300));
+        let (_links, tx, rx, _p) = stream(rig, tuning);
         let mut via = Vec::new();
         let t0 = Instant::now();
         while via.len() < 5 && t0.elapsed() < Duration::from_secs(20) {

@@ -510,21 +510,7 @@ pub fn decode_viewers(bytes: &[u8], slots: &mut Vec<SlotState>) -> Result<u64, W
         u64::from_le_bytes(b)
     };
     let sequence = u64_at(8);
-    let body = expected - 4;
-    let stated = u32::from_le_bytes([
-        bytes[body],
-        bytes[body + 1],
-        bytes[body + 2],
-        bytes[body + 3],
-    ]);
-    let found = crc32fast::hash(&bytes[..body]);
-    if found != stated {
-        return Err(WireError::Checksum {
-            sequence,
-            expected: stated,
-            found,
-        });
-    }
+    check_trailer(bytes, sequence)?;
     let mut decoded = Vec::with_capacity(count);
     for k in 0..count {
         let at = VIEWERS_HEAD + k * SLOT_BYTES;
@@ -543,6 +529,27 @@ pub fn decode_viewers(bytes: &[u8], slots: &mut Vec<SlotState>) -> Result<u64, W
     }
     *slots = decoded;
     Ok(sequence)
+}
+
+/// Checks a message whose last four bytes are the CRC-32 of all before it (its length already
+/// checked, at least 4); `sequence` names it in the error.
+fn check_trailer(bytes: &[u8], sequence: u64) -> Result<(), WireError> {
+    let body = bytes.len() - 4;
+    let stated = u32::from_le_bytes([
+        bytes[body],
+        bytes[body + 1],
+        bytes[body + 2],
+        bytes[body + 3],
+    ]);
+    let found = crc32fast::hash(&bytes[..body]);
+    if found != stated {
+        return Err(WireError::Checksum {
+            sequence,
+            expected: stated,
+            found,
+        });
+    }
+    Ok(())
 }
 
 /// The first four bytes of an encoded hologram (an SLM frame crossing to the host its SLM
@@ -625,16 +632,7 @@ pub fn decode_slm_frame(
             points: pixels as u32,
         });
     }
-    let body = expected - 4;
-    let stated = u32_at(body);
-    let found = crc32fast::hash(&bytes[..body]);
-    if found != stated {
-        return Err(WireError::Checksum {
-            sequence: u64_at(16),
-            expected: stated,
-            found,
-        });
-    }
+    check_trailer(bytes, u64_at(16))?;
     frame.width = width;
     frame.height = height;
     frame.sequence = u64_at(16);
