@@ -97,6 +97,10 @@ pub enum BenchWhat {
         /// every frame live, which a small machine does far slower than 30 fps).
         #[arg(long, default_value_t = 8)]
         loop_frames: usize,
+        /// The progress watchdog's limit, seconds (0: off): a stage with work that finishes
+        /// nothing this long is reported, and its thread dump written into --out.
+        #[arg(long, default_value_t = 30.0)]
+        stage_stall_s: f64,
     },
     /// The hop of a split rig ([distribution]): fused clouds from the fusion host's publish
     /// stage to a CGH host's decoded ring over Zenoh, per link setting (loopback; a 1 Gbit/s
@@ -202,6 +206,7 @@ pub fn run(what: BenchWhat) -> anyhow::Result<()> {
             points,
             seed,
             loop_frames,
+            stage_stall_s,
         } => Ok(holorig_bench::soak::run(&holorig_bench::soak::Args {
             out,
             duration_s,
@@ -212,6 +217,7 @@ pub fn run(what: BenchWhat) -> anyhow::Result<()> {
             point_budget: points,
             seed,
             loop_frames,
+            stage_stall_s,
         })?),
         BenchWhat::Incremental {
             out,

@@ -2,7 +2,7 @@
 //! mode and colour resolution.
 
 use anyhow::Context;
-use holorig_core::camera::Intrinsics;
+use holorig_core::camera::{DeviceCalibration, Intrinsics};
 use holorig_k4a_calibration::{ColorResolution, DepthMode, RawCalibration};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
@@ -190,6 +190,25 @@ fn print_recording(
 /// A row of the table: its name and how to read it from a camera's intrinsics.
 type Field = (&'static str, fn(&Intrinsics) -> f64);
 
+/// The intrinsics' parameters: focal lengths and principal point in pixels, the rest unitless.
+const INTRINSIC_FIELDS: [Field; 15] = [
+    ("fx", |k| k.fx),
+    ("fy", |k| k.fy),
+    ("cx", |k| k.cx),
+    ("cy", |k| k.cy),
+    ("k1", |k| k.k[0]),
+    ("k2", |k| k.k[1]),
+    ("k3", |k| k.k[2]),
+    ("k4", |k| k.k[3]),
+    ("k5", |k| k.k[4]),
+    ("k6", |k| k.k[5]),
+    ("codx", |k| k.codx),
+    ("cody", |k| k.cody),
+    ("p1", |k| k.p1),
+    ("p2", |k| k.p2),
+    ("metric radius", |k| k.metric_radius),
+];
+
 fn intrinsics_json(k: &Intrinsics) -> Value {
     json!({
         "model": k.model.sdk_name(),
@@ -215,7 +234,7 @@ fn calibration(
     let t = &cal.depth_to_color;
     let r = t.rotation_row_major();
     let tr = [t.translation_m.x, t.translation_m.y, t.translation_m.z];
-    let sdk = sdk_check(bytes, depth, color, &cal.depth.intrinsics);
+    let sdk = sdk_check(bytes, depth, color, &cal);
     if as_json {
         let v = json!({
             "file": path.display().to_string(),
@@ -224,7 +243,12 @@ fn calibration(
             "depth": intrinsics_json(&cal.depth.intrinsics),
             "color": intrinsics_json(&cal.color.intrinsics),
             "depth_to_color": { "rotation": r, "translation_m": tr },
-            "sdk_max_2d_to_3d_difference_um": sdk.as_ref().ok(),
+            "sdk_max_2d_to_3d_difference_um":
+                sdk.as_ref().ok().and_then(|c| c.unprojection_um.as_ref().ok().copied()),
+            "sdk_check": match &sdk {
+                Ok(c) => c.to_json(),
+                Err(e) => json!({ "skipped": format!("{e:#}") }),
+            },
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
@@ -245,45 +269,229 @@ fn calibration(
     );
     row("width", d.width.to_string(), c.width.to_string());
     row("height", d.height.to_string(), c.height.to_string());
-    let fields: [Field; 15] = [
-        ("fx", |k| k.fx),
-        ("fy", |k| k.fy),
-        ("cx", |k| k.cx),
-        ("cy", |k| k.cy),
-        ("k1", |k| k.k[0]),
-        ("k2", |k| k.k[1]),
-        ("k3", |k| k.k[2]),
-        ("k4", |k| k.k[3]),
-        ("k5", |k| k.k[4]),
-        ("k6", |k| k.k[5]),
-        ("codx", |k| k.codx),
-        ("cody", |k| k.cody),
-        ("p1", |k| k.p1),
-        ("p2", |k| k.p2),
-        ("metric radius", |k| k.metric_radius),
-    ];
-    for (name, get) in fields {
+    for (name, get) in INTRINSIC_FIELDS {
         row(name, format!("{:.9}", get(d)), format!("{:.9}", get(c)));
     }
     println!("depth to colour: rotation (row-major), translation (m)");
     print_transform(&r, &tr);
     match sdk {
-        Ok(um) => println!("SDK agrees: max 2d_to_3d difference {um:.3} um (depth camera, 1 m)"),
-        Err(e) => println!("SDK cross-check skipped: {e}"),
+        Ok(c) => println!("{}", c.text()),
+        Err(e) => println!("SDK cross-check skipped: {e:#}"),
     }
     Ok(())
 }
 
-/// The largest difference between holorig's unprojection and the SDK's, micrometres.
+/// The most a parameter may differ from the SDK's for `inspect` to say they agree: relative to
+/// the value, absolute below 1 (the SDK rounds to `f32`, steps of 1.2e-7, a few times over).
+const PARAMETER_TOLERANCE: f64 = 1e-6;
+/// The most the depth camera's unprojection at 1 m may differ from the SDK's `2d_to_3d` for
+/// `inspect` to say they agree, micrometres (the SDK's own `f32` error reaches a few um).
+const UNPROJECTION_TOLERANCE_UM: f64 = 10.0;
+/// Every how many pixels, across and down, the unprojection is compared.
+const UNPROJECTION_STEP_PX: u32 = 8;
+
+/// One compared value: holorig's, the SDK's, and the most they may differ by.
+#[derive(Clone, Debug, PartialEq)]
+struct Compared {
+    /// Which value, e.g. `colour fy`.
+    what: String,
+    ours: f64,
+    sdk: f64,
+    tolerance: f64,
+}
+
+impl Compared {
+    fn new(what: String, ours: f64, sdk: f64) -> Self {
+        Self {
+            what,
+            ours,
+            sdk,
+            tolerance: PARAMETER_TOLERANCE * ours.abs().max(1.0),
+        }
+    }
+
+    fn difference(&self) -> f64 {
+        (self.ours - self.sdk).abs()
+    }
+
+    fn agrees(&self) -> bool {
+        self.difference() <= self.tolerance
+    }
+
+    fn to_json(&self) -> Value {
+        json!({
+            "what": self.what, "ours": self.ours, "sdk": self.sdk,
+            "difference": self.difference(), "tolerance": self.tolerance,
+        })
+    }
+
+    fn describe(&self) -> String {
+        format!(
+            "{}: ours {}, SDK {}, difference {:.3e} (tolerance {:.3e})",
+            self.what,
+            self.ours,
+            self.sdk,
+            self.difference(),
+            self.tolerance
+        )
+    }
+}
+
+/// Every value of holorig's calibration against the SDK's: both cameras' resolutions, models
+/// and intrinsic parameters, and the depth-to-colour rotation and translation
+/// (millimetres, the SDK's unit).
+fn compare(ours: &DeviceCalibration, sdk: &DeviceCalibration) -> Vec<Compared> {
+    let mut out = Vec::new();
+    for (camera, a, b) in [
+        ("depth", &ours.depth.intrinsics, &sdk.depth.intrinsics),
+        ("colour", &ours.color.intrinsics, &sdk.color.intrinsics),
+    ] {
+        let exact = |what: &str, x: f64, y: f64| Compared {
+            what: format!("{camera} {what}"),
+            ours: x,
+            sdk: y,
+            tolerance: 0.0,
+        };
+        out.push(exact("width", a.width.into(), b.width.into()));
+        out.push(exact("height", a.height.into(), b.height.into()));
+        // Models are names: compared as 1 where they differ.
+        out.push(exact(
+            &format!(
+                "model (ours {}, SDK {}; 1 = they differ)",
+                a.model.sdk_name(),
+                b.model.sdk_name()
+            ),
+            0.0,
+            f64::from(u8::from(a.model != b.model)),
+        ));
+        for (what, get) in INTRINSIC_FIELDS {
+            out.push(Compared::new(format!("{camera} {what}"), get(a), get(b)));
+        }
+    }
+    let (ra, rb) = (
+        ours.depth_to_color.rotation_row_major(),
+        sdk.depth_to_color.rotation_row_major(),
+    );
+    for i in 0..9 {
+        out.push(Compared::new(
+            format!("depth to colour rotation[{i}]"),
+            ra[i],
+            rb[i],
+        ));
+    }
+    let (ta, tb) = (
+        ours.depth_to_color.translation_m,
+        sdk.depth_to_color.translation_m,
+    );
+    for (axis, x, y) in [("x", ta.x, tb.x), ("y", ta.y, tb.y), ("z", ta.z, tb.z)] {
+        out.push(Compared::new(
+            format!("depth to colour translation {axis} (mm)"),
+            x * 1e3,
+            y * 1e3,
+        ));
+    }
+    out
+}
+
+/// holorig's calibration against the SDK's from the same blob and modes.
+#[derive(Debug)]
+struct SdkCheck {
+    /// Every value compared.
+    values: Vec<Compared>,
+    /// The largest distance between the depth camera's unprojections at 1 m, micrometres; or
+    /// why there is none (a pixel one unprojects and the other not).
+    unprojection_um: Result<f64, String>,
+}
+
+impl SdkCheck {
+    fn disagreements(&self) -> impl Iterator<Item = &Compared> {
+        self.values.iter().filter(|c| !c.agrees())
+    }
+
+    fn unprojection_agrees(&self) -> bool {
+        self.unprojection_um
+            .as_ref()
+            .is_ok_and(|um| *um <= UNPROJECTION_TOLERANCE_UM)
+    }
+
+    fn agrees(&self) -> bool {
+        self.disagreements().next().is_none() && self.unprojection_agrees()
+    }
+
+    /// The worst parameter's difference, relative as [`PARAMETER_TOLERANCE`] is (the exactly
+    /// compared resolutions and models left out: they either agree or are listed).
+    fn worst_relative(&self) -> f64 {
+        self.values
+            .iter()
+            .filter(|c| c.tolerance > 0.0)
+            .map(|c| c.difference() / c.ours.abs().max(1.0))
+            .fold(0.0, f64::max)
+    }
+
+    fn unprojection_text(&self) -> String {
+        match &self.unprojection_um {
+            Ok(um) => format!(
+                "max 2d_to_3d difference {um:.3} um (tolerance {UNPROJECTION_TOLERANCE_UM} um; depth camera, 1 m)"
+            ),
+            Err(e) => format!("2d_to_3d: {e}"),
+        }
+    }
+
+    /// The verdict, for the table's last lines: "SDK agrees" only within the tolerances, else
+    /// "SDK disagrees" and each difference beyond them with its tolerance.
+    fn text(&self) -> String {
+        if self.agrees() {
+            return format!(
+                "SDK agrees: worst parameter difference {:.2e} relative (tolerance {PARAMETER_TOLERANCE:.0e}, absolute below 1), resolutions and models equal, {}",
+                self.worst_relative(),
+                self.unprojection_text()
+            );
+        }
+        let mut out = "SDK disagrees:".to_string();
+        for c in self.disagreements() {
+            out.push_str(&format!("\n  {}", c.describe()));
+        }
+        if !self.unprojection_agrees() {
+            out.push_str(&format!("\n  {}", self.unprojection_text()));
+        }
+        out
+    }
+
+    fn to_json(&self) -> Value {
+        json!({
+            "agrees": self.agrees(),
+            "parameter_tolerance_relative": PARAMETER_TOLERANCE,
+            "unprojection_tolerance_um": UNPROJECTION_TOLERANCE_UM,
+            "max_parameter_difference_relative": self.worst_relative(),
+            "max_2d_to_3d_difference_um": self.unprojection_um.as_ref().ok(),
+            "unprojection_error": self.unprojection_um.as_ref().err(),
+            "disagreements": self.disagreements().map(Compared::to_json).collect::<Vec<_>>(),
+        })
+    }
+}
+
+/// holorig's calibration `ours` against the SDK's `k4a_calibration_get_from_raw` on the same
+/// blob; an error where the SDK cannot be asked (not loaded, or it refuses the blob).
 fn sdk_check(
     bytes: &[u8],
     depth: DepthMode,
     color: ColorResolution,
-    k: &Intrinsics,
-) -> anyhow::Result<f64> {
+    ours: &DeviceCalibration,
+) -> anyhow::Result<SdkCheck> {
     let sdk = holorig_k4a::Sdk::get()?;
     let s = holorig_k4a::SdkCalibration::from_raw(&sdk, bytes, depth, color)?;
-    Ok(s.unprojection_difference_um(k, 8)?)
+    let theirs = s.device_calibration()?;
+    // A pixel valid for one and not the other is a disagreement, not a reason to skip.
+    let unprojection_um =
+        match s.unprojection_difference_um(&ours.depth.intrinsics, UNPROJECTION_STEP_PX) {
+            Ok(um) => Ok(um),
+            Err(e @ holorig_k4a::K4aError::Disagrees { .. }) => Err(e.to_string()),
+            Err(e) => return Err(e.into()),
+        };
+    Ok(SdkCheck {
+        values: compare(ours, &theirs),
+        unprojection_um,
+    })
 }
 
 /// Print a rigid transform as three rows: rotation row, then translation (metres).
@@ -296,5 +504,137 @@ pub fn print_transform(r: &[f64; 9], t: &[f64; 3]) {
             r[3 * i + 2],
             t[i]
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shared(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/data/k4a")
+            .join(name)
+    }
+
+    /// The retail blob, its colour sensor set to `width` x `height` (a fixture built here).
+    fn retail_with_color_sensor(width: u32, height: u32) -> String {
+        let text = std::fs::read_to_string(shared("pyk4a-calibration.json")).expect("read");
+        let mut v: Value = serde_json::from_str(&text).expect("JSON");
+        let camera = &mut v["CalibrationInformation"]["Cameras"][1];
+        assert_eq!(camera["Purpose"], "CALIBRATION_CameraPurposePhotoVideo");
+        camera["SensorWidth"] = width.into();
+        camera["SensorHeight"] = height.into();
+        v.to_string()
+    }
+
+    fn retail(depth: DepthMode, color: ColorResolution) -> DeviceCalibration {
+        RawCalibration::from_file(&shared("pyk4a-calibration.json"))
+            .expect("parses")
+            .device_calibration(depth, color)
+    }
+
+    fn check(values: Vec<Compared>, unprojection_um: Result<f64, String>) -> SdkCheck {
+        SdkCheck {
+            values,
+            unprojection_um,
+        }
+    }
+
+    #[test]
+    fn agrees_only_within_the_tolerances() {
+        let ours = retail(DepthMode::NfovUnbinned, ColorResolution::R720p);
+        let same = check(compare(&ours, &ours), Ok(0.5));
+        assert!(same.agrees());
+        assert!(
+            same.text().starts_with(
+                "SDK agrees: worst parameter difference 0.00e0 relative (tolerance 1e-6"
+            ),
+            "{}",
+            same.text()
+        );
+
+        // The 16:9 sensor's error this check missed: colour fy 4/3 of the SDK's.
+        let mut sdk = ours.clone();
+        sdk.color.intrinsics.fy *= 0.75;
+        let c = check(compare(&ours, &sdk), Ok(0.5));
+        assert!(!c.agrees());
+        let text = c.text();
+        println!("{text}");
+        assert!(text.starts_with("SDK disagrees"), "{text}");
+        assert!(!text.contains("SDK agrees"), "{text}");
+        let fy = ours.color.intrinsics.fy;
+        assert!(
+            text.contains(&format!("colour fy: ours {fy}, SDK {}", fy * 0.75)),
+            "{text}"
+        );
+        assert!(
+            text.contains(&format!("difference {:.3e}", fy * 0.25)),
+            "{text}"
+        );
+        assert!(
+            text.contains(&format!("tolerance {:.3e}", fy * PARAMETER_TOLERANCE)),
+            "{text}"
+        );
+        assert_eq!(c.disagreements().count(), 1, "{text}");
+
+        // Just inside and just beyond a tolerance.
+        let mut near = ours.clone();
+        near.color.intrinsics.cy += 0.5 * PARAMETER_TOLERANCE * ours.color.intrinsics.cy;
+        assert!(check(compare(&ours, &near), Ok(0.5)).agrees());
+        near.color.intrinsics.cy += PARAMETER_TOLERANCE * ours.color.intrinsics.cy;
+        assert!(!check(compare(&ours, &near), Ok(0.5)).agrees());
+
+        // A resolution is compared exactly.
+        let mut wide = ours.clone();
+        wide.depth.intrinsics.width += 1;
+        let text = check(compare(&ours, &wide), Ok(0.5)).text();
+        assert!(text.contains("depth width: ours 640, SDK 641"), "{text}");
+
+        // The unprojection: beyond its tolerance, or valid for one only.
+        let far = check(compare(&ours, &ours), Ok(12.5));
+        assert!(!far.agrees());
+        assert!(
+            far.text().contains("max 2d_to_3d difference 12.500 um"),
+            "{}",
+            far.text()
+        );
+        assert!(
+            far.text().contains("(tolerance 10 um; depth camera, 1 m)"),
+            "{}",
+            far.text()
+        );
+        let invalid = check(compare(&ours, &ours), Err("validity differs".into()));
+        assert!(!invalid.agrees());
+        assert!(invalid.text().starts_with("SDK disagrees"));
+        let j = far.to_json();
+        assert_eq!(j["agrees"], false);
+        assert_eq!(j["unprojection_tolerance_um"], UNPROJECTION_TOLERANCE_UM);
+    }
+
+    /// Through the SDK itself (it must be installed): the real blob and one with a 16:9
+    /// colour sensor agree in every mode.
+    #[test]
+    fn the_sdk_agrees_on_4x3_and_16x9_colour_sensors() {
+        let blobs = [
+            std::fs::read_to_string(shared("pyk4a-calibration.json")).expect("read"),
+            retail_with_color_sensor(3840, 2160),
+        ];
+        for text in &blobs {
+            let raw = RawCalibration::parse(text, "blob").expect("parses");
+            for depth in DepthMode::ALL {
+                for color in ColorResolution::ALL {
+                    let ours = raw.device_calibration(depth, color);
+                    let c = sdk_check(text.as_bytes(), depth, color, &ours)
+                        .unwrap_or_else(|e| panic!("the SDK must load for this test: {e:#}"));
+                    assert!(
+                        c.agrees(),
+                        "{:?} {depth:?} {color:?}: {}",
+                        raw.color.sensor,
+                        c.text()
+                    );
+                }
+            }
+        }
     }
 }

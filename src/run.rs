@@ -200,7 +200,15 @@ fn run_loop(
 ) -> &'static str {
     let duration = args.duration.map(Duration::from_secs_f64);
     let started = Instant::now();
-    let mut sampler = Sampler::new(Duration::from_secs_f64(args.status_interval), started);
+    let stall = holorig_services::StallWatch::new(
+        Duration::from_secs_f64(rig.pipeline.stage_stall_s),
+        rig.pipeline.stall_dump_dir.as_deref(),
+    );
+    let mut sampler = Sampler::new(
+        Duration::from_secs_f64(args.status_interval),
+        started,
+        stall,
+    );
     loop {
         if signals.stop_requested() {
             return "signal";
@@ -240,7 +248,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     };
     notify(&[
         NotifyState::Ready,
-        NotifyState::Status(&status(&pipeline.report(), &[])),
+        NotifyState::Status(&status(&pipeline.report(), &[], &[])),
     ]);
     tracing::info!(viewers = rig.viewers.len(), "pipeline started");
     let why = run_loop(args, &mut rig, &mut live, &services, &signals, terminal);

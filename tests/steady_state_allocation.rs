@@ -50,8 +50,12 @@ fn the_steady_state_allocates_nothing() {
         RunningPipeline::start(rig.sources(), &rig.extrinsics(), outputs, &config).expect("start");
     // The services, listening on loopback (idle: a request would allocate its answer).
     let snapshot: holorig_services::SharedSnapshot = Default::default();
-    let metrics = holorig_services::MetricsServer::start("127.0.0.1:0".parse().unwrap(), snapshot)
-        .expect("metrics server");
+    let metrics = holorig_services::MetricsServer::start(
+        "127.0.0.1:0".parse().unwrap(),
+        snapshot,
+        Default::default(),
+    )
+    .expect("metrics server");
     let control = holorig_services::ControlServer::start(
         &holorig_config::rig::Endpoint::Tcp("127.0.0.1:0".parse().unwrap()),
         None,
@@ -64,6 +68,7 @@ fn the_steady_state_allocates_nothing() {
         .add(
             0,
             &holorig_config::rig::LiveSource::Udp("127.0.0.1:0".parse().unwrap()),
+            None,
         )
         .expect("viewer feed");
 

@@ -235,13 +235,11 @@ mod tests {
 
     #[test]
     fn save_then_load_gives_the_same_values_bit_for_bit() {
-        let dir = std::env::temp_dir().join(format!("holorig-extr-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("dir");
+        let dir = holorig_core::scratch::ScratchDir::new("extr").expect("dir");
         let path = dir.join("extrinsics.toml");
         let e = sample();
         e.save(&path).expect("save");
         assert_eq!(Extrinsics::load(&path).expect("load"), e);
-        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

@@ -48,12 +48,47 @@ pub enum ConfigError {
     },
 }
 
+/// Largest text file a rig file names or is (extrinsics, LUTs, the rig file itself), bytes:
+/// each is a few KiB, and a path such as /dev/zero must not be read until memory runs out.
+pub const MAX_TEXT_FILE_BYTES: u64 = 4 << 20;
+
+/// A text file, read whole if it is at most [`MAX_TEXT_FILE_BYTES`] (an error otherwise).
+pub fn read_bounded(path: &Path) -> std::io::Result<String> {
+    use std::io::Read;
+    let mut text = String::new();
+    std::fs::File::open(path)?
+        .take(MAX_TEXT_FILE_BYTES + 1)
+        .read_to_string(&mut text)?;
+    if text.len() as u64 > MAX_TEXT_FILE_BYTES {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("larger than {MAX_TEXT_FILE_BYTES} bytes: not a rig's text file"),
+        ));
+    }
+    Ok(text)
+}
+
 /// A file's text and its name for messages.
 pub(crate) fn read_text(path: &Path) -> Result<(String, String), ConfigError> {
     let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+    let text = read_bounded(path).map_err(|source| ConfigError::Io {
         path: name.clone(),
         source,
     })?;
     Ok((text, name))
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn an_endless_file_is_refused_not_read_until_memory_runs_out() {
+        let e = super::read_bounded(std::path::Path::new("/dev/zero")).unwrap_err();
+        assert!(e.to_string().contains("larger than 4194304 bytes"), "{e}");
+        let rig = super::read_bounded(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/rig.toml"
+        )))
+        .expect("the shipped rig file");
+        assert!(rig.contains("[pipeline]"));
+    }
 }

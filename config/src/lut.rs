@@ -5,7 +5,7 @@ use std::path::Path;
 /// A LUT file: 256 grey levels (0-255), one per phase level in order, separated by white space
 /// or commas; `#` starts a comment. The error names the file, line and entry.
 pub fn read_lut(path: &Path) -> Result<[u8; 256], String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let text = crate::read_bounded(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let mut lut = [0u8; 256];
     let mut n = 0usize;
     for (line_no, line) in text.lines().enumerate() {
@@ -47,8 +47,7 @@ mod tests {
 
     #[test]
     fn a_lut_file_has_256_levels_with_comments_and_commas() {
-        let dir = std::env::temp_dir().join(format!("holorig-lut-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = holorig_core::scratch::ScratchDir::new("lut").expect("scratch dir");
         let good = dir.join("good.lut");
         let levels: Vec<String> = (0..256).map(|i| (255 - i).to_string()).collect();
         std::fs::write(&good, format!("# inverted\n{}\n", levels.join(", "))).unwrap();
@@ -62,6 +61,5 @@ mod tests {
         assert!(read_lut(&bad).unwrap_err().contains("more than 256"));
         std::fs::write(&bad, "1 2 3\n").unwrap();
         assert!(read_lut(&bad).unwrap_err().contains("3 entries"));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

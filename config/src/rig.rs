@@ -276,6 +276,38 @@ pub struct ViewerSpec {
     /// first arrives.
     #[serde(default)]
     pub live: Option<LiveSource>,
+    /// The feed's key, hex (at least [`MIN_FEED_KEY_BYTES`] bytes): every datagram must carry
+    /// an HMAC-SHA256 under it and a growing sequence number. Required for a UDP feed on a
+    /// non-loopback address.
+    #[serde(default)]
+    pub live_key: Option<String>,
+}
+
+/// Shortest viewer-feed key, bytes.
+pub const MIN_FEED_KEY_BYTES: usize = 16;
+
+/// A feed key's bytes from its hex text, or why it is not one.
+pub fn feed_key_bytes(hex: &str) -> Result<Vec<u8>, String> {
+    let hex = hex.trim();
+    if !hex.len().is_multiple_of(2) {
+        return Err(format!("{} hex digits: an even count is needed", hex.len()));
+    }
+    let bytes = (0..hex.len())
+        .step_by(2)
+        .map(|i| {
+            hex.get(i..i + 2)
+                .and_then(|d| u8::from_str_radix(d, 16).ok())
+                .ok_or_else(|| format!("characters {}-{} are not hex digits", i + 1, i + 2))
+        })
+        .collect::<Result<Vec<u8>, String>>()?;
+    if bytes.len() < MIN_FEED_KEY_BYTES {
+        return Err(format!(
+            "{} bytes: at least {MIN_FEED_KEY_BYTES} ({} hex digits)",
+            bytes.len(),
+            2 * MIN_FEED_KEY_BYTES
+        ));
+    }
+    Ok(bytes)
 }
 
 /// What an SLM's holograms are written to.
@@ -499,6 +531,13 @@ pub struct PipelineSpec {
     pub capture_timeout_us: u64,
     /// Worker threads for fusion and CGH (0: one per core).
     pub threads: usize,
+    /// The progress watchdog: a stage with work (an item in hand or waiting) that finishes
+    /// nothing for this long is stalled: a metric, one log line, a thread dump, no more pets
+    /// of systemd's watchdog, the status line naming it. Seconds; 0 turns it off.
+    pub stage_stall_s: f64,
+    /// Where a stall's thread dump is written (`holorig-stall-STAGE-UNIXTIME-N.txt`; default
+    /// the system's temporary folder); relative to the rig file's directory.
+    pub stall_dump_dir: Option<PathBuf>,
 }
 
 impl Default for PipelineSpec {
@@ -507,6 +546,8 @@ impl Default for PipelineSpec {
             queue_depth: 2,
             capture_timeout_us: 1_000_000,
             threads: 0,
+            stage_stall_s: 30.0,
+            stall_dump_dir: None,
         }
     }
 }
@@ -794,7 +835,7 @@ impl Rig {
     /// Read, parse, resolve and validate a rig file.
     pub fn load(path: &Path) -> Result<Rig, ConfigErrors> {
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| {
+        let text = crate::read_bounded(path).map_err(|e| {
             ConfigErrors(vec![Located {
                 file: name.clone(),
                 line: 1,
@@ -943,6 +984,9 @@ impl Rig {
             fix(p);
         }
         if let Some(p) = &mut self.preview.dir {
+            fix(p);
+        }
+        if let Some(p) = &mut self.pipeline.stall_dump_dir {
             fix(p);
         }
         if let Some(p) = &mut self.extrinsics {
@@ -1297,6 +1341,30 @@ impl Rig {
         );
     }
 
+    /// A UDP feed beyond loopback takes only authenticated datagrams: it needs a key.
+    fn check_feed_key(&self, c: &mut Checker<'_>, i: usize, v: &ViewerSpec) {
+        let key = format!("viewers[{i}].live_key");
+        match (&v.live, &v.live_key) {
+            (Some(LiveSource::Udp(a)), None) if !a.ip().is_loopback() => c.error(
+                &format!("viewers[{i}].live"),
+                &format!(
+                    "udp://{a} takes datagrams from beyond this machine: set live_key (at least {MIN_FEED_KEY_BYTES} bytes as hex, e.g. from `openssl rand -hex 32`) so that only authenticated ones move the viewer"
+                ),
+            ),
+            (Some(LiveSource::Unix(_)), Some(_)) => c.error(
+                &key,
+                "is for udp:// feeds; a unix: socket is reachable by this user only (mode 0600)",
+            ),
+            (None, Some(_)) => c.error(&key, "needs live = \"udp://IP:PORT\""),
+            (_, Some(k)) => {
+                if let Err(e) = feed_key_bytes(k) {
+                    c.error(&key, &e);
+                }
+            }
+            _ => {}
+        }
+    }
+
     fn check_viewers_and_slms(&self, c: &mut Checker<'_>) {
         if self.viewers.is_empty() {
             c.error("viewers", "at least one [[viewers]] entry is needed");
@@ -1311,12 +1379,13 @@ impl Rig {
                     &format!("viewers[{i}].position_m"),
                     "a live viewer needs position_m as its start position",
                 ),
-                Some(p) => c.rule(
-                    p.iter().all(|x| x.is_finite()),
-                    &format!("viewers[{i}].position_m"),
-                    "must be finite",
-                ),
+                Some(p) => {
+                    if let Err(e) = holorig_core::viewer::check_viewer_position(p) {
+                        c.error(&format!("viewers[{i}].position_m"), &e.to_string());
+                    }
+                }
             }
+            self.check_feed_key(c, i, v);
         }
         // More SLMs than viewers is fine: the extra ones start idle.
         if self.slms.len() < self.viewers.len() {
@@ -1679,6 +1748,11 @@ impl Rig {
             "must be 1000 us to 60 s (60000000 us)",
         );
         c.rule(p.threads <= 1024, "pipeline.threads", "at most 1024");
+        c.rule(
+            p.stage_stall_s.is_finite() && (0.0..=3600.0).contains(&p.stage_stall_s),
+            "pipeline.stage_stall_s",
+            "must be 0 (off) to 3600 seconds",
+        );
         let ctl = &self.control;
         if let Endpoint::Tcp(a) = ctl.listen
             && !a.ip().is_loopback()
@@ -1821,6 +1895,7 @@ fn default_viewers() -> Vec<ViewerSpec> {
                 name: None,
                 position_m: Some([a.cos(), a.sin(), 1.0]),
                 live: None,
+                live_key: None,
             }
         })
         .collect()
@@ -1973,7 +2048,7 @@ mod tests {
 
     #[test]
     fn relative_paths_resolve_against_the_files_directory() {
-        let dir = std::env::temp_dir().join(format!("holorig-rig-paths-{}", std::process::id()));
+        let dir = holorig_core::scratch::ScratchDir::new("rig-paths").expect("dir");
         std::fs::create_dir_all(dir.join("rec")).expect("dir");
         std::fs::write(dir.join("rec/a.mkv"), b"not checked here").expect("write");
         let rig = Rig::parse(
@@ -1994,7 +2069,6 @@ mod tests {
         assert_eq!(rig.slms[0].path.as_ref(), Some(&slm_dir));
         slm_dir.set_file_name("v.sock");
         assert_eq!(rig.viewers[0].live, Some(LiveSource::Unix(slm_dir)));
-        std::fs::remove_dir_all(&dir).expect("clean up");
     }
 
     #[test]

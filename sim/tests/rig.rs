@@ -170,8 +170,7 @@ fn a_mesh_read_from_ply_stands_in_for_the_person() {
     use holorig_sim::geometry::Ray;
     use holorig_sim::scene::{Motion, Scene};
     // A 0.4 m cube as an ASCII PLY mesh with per-vertex colour.
-    let dir = std::env::temp_dir().join(format!("holorig-sim-ply-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("dir");
+    let dir = holorig_core::scratch::ScratchDir::new("sim-ply").expect("dir");
     let path = dir.join("cube.ply");
     let mut text = String::from(
         "ply\nformat ascii 1.0\nelement vertex 8\nproperty float x\nproperty float y\nproperty float z\n\
@@ -235,5 +234,4 @@ fn a_mesh_read_from_ply_stands_in_for_the_person() {
         )
         .expect("floor");
     assert_eq!(miss.id, ID_FLOOR);
-    let _ = std::fs::remove_dir_all(&dir);
 }

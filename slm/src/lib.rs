@@ -152,9 +152,9 @@ mod tests {
 
     #[test]
     fn file_sink_writes_one_png_per_plane_and_rejects_wrong_frames() {
-        let dir = std::env::temp_dir().join(format!("holorig-slm-test-{}", std::process::id()));
+        let dir = holorig_core::scratch::ScratchDir::new("slm-test").expect("scratch dir");
         let mut sink =
-            FileSink::new("viewer0", &dir, geometry(), FileMode::Sequence).expect("sink");
+            FileSink::new("viewer0", dir.path(), geometry(), FileMode::Sequence).expect("sink");
         let frame = SlmFrame {
             width: 4,
             height: 3,
@@ -181,7 +181,6 @@ mod tests {
         };
         let e = sink.present(&bad).expect_err("one plane missing");
         assert!(e.to_string().contains("2 planes"), "{e}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -158,6 +158,8 @@ pub struct RawReader {
     pub wavelengths_nm: Vec<u32>,
     next: u64,
     header_len: u64,
+    /// Bytes per frame record, 16 + P W H (checked to fit when opened).
+    record_len: u64,
 }
 
 impl RawReader {
@@ -193,6 +195,19 @@ impl RawReader {
         if width == 0 || height == 0 || planes == 0 || planes > 16 {
             return Err(bad(12, &format!("{width}x{height} with {planes} planes")));
         }
+        // A record must be addressable (and a plane fit in memory's address space); nothing is
+        // allocated for it until its bytes arrive, so a header claiming huge frames costs nothing.
+        let plane = u64::from(width) * u64::from(height);
+        let record_len = plane
+            .checked_mul(u64::from(planes))
+            .and_then(|b| b.checked_add(16))
+            .filter(|_| usize::try_from(plane).is_ok())
+            .ok_or_else(|| {
+                bad(
+                    12,
+                    &format!("{width}x{height} with {planes} planes: a frame too large to address"),
+                )
+            })?;
         let mut wl = vec![0u8; 4 * planes as usize];
         input
             .read_exact(&mut wl)
@@ -209,16 +224,14 @@ impl RawReader {
             wavelengths_nm,
             next: 0,
             header_len: 24 + 4 * planes as u64,
+            record_len,
         })
-    }
-
-    fn record_len(&self) -> u64 {
-        16 + self.wavelengths_nm.len() as u64 * self.width as u64 * self.height as u64
     }
 
     /// The next frame into `frame` (its planes reused); `false` at the clean end of the stream.
     pub fn read_into(&mut self, frame: &mut SlmFrame) -> Result<bool, RawError> {
-        let offset = self.header_len + self.next * self.record_len();
+        // `next` whole records were read, so this is at most the bytes read so far.
+        let offset = self.header_len + self.next * self.record_len;
         let mut head = [0u8; 16];
         let mut got = 0;
         while got < head.len() {
@@ -243,7 +256,8 @@ impl RawReader {
         if got < head.len() {
             return Err(truncated());
         }
-        let n = (self.width * self.height) as usize;
+        // Fits: checked against the address space when the header was read.
+        let n = self.width as usize * self.height as usize;
         frame.width = self.width;
         frame.height = self.height;
         frame.sequence = u64::from_le_bytes(head[..8].try_into().expect("8 bytes"));
@@ -252,8 +266,19 @@ impl RawReader {
             .planes
             .resize_with(self.wavelengths_nm.len(), Vec::new);
         for plane in &mut frame.planes {
-            plane.resize(n, 0);
-            self.input.read_exact(plane).map_err(|_| truncated())?;
+            // Grown as the bytes arrive (a reused plane already has room), never to what a
+            // damaged header claims ahead of the data.
+            plane.clear();
+            let got = (&mut self.input)
+                .take(n as u64)
+                .read_to_end(plane)
+                .map_err(|source| RawError::Io {
+                    path: self.path.clone(),
+                    source,
+                })?;
+            if got < n {
+                return Err(truncated());
+            }
         }
         self.next += 1;
         Ok(true)
@@ -292,8 +317,7 @@ mod tests {
 
     #[test]
     fn frames_round_trip_with_the_documented_layout() {
-        let dir = std::env::temp_dir().join(format!("holorig-raw-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("dir");
+        let dir = holorig_core::scratch::ScratchDir::new("raw").expect("dir");
         let path = dir.join("viewer2.raw");
         let mut sink = RawSink::create("viewer2", &path, geometry()).expect("sink");
         for s in [10, 11, 12] {
@@ -341,6 +365,5 @@ mod tests {
         std::fs::write(&path, b"HRSLMRAX").expect("write");
         let e = RawReader::open(&path).map(|_| ()).expect_err("bad magic");
         assert!(e.to_string().contains("byte 0"), "{e}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

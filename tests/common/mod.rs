@@ -185,8 +185,8 @@ pub fn metrics_addr(line: &str) -> String {
         .to_string()
 }
 
-/// GET /metrics at `addr` (IP:PORT): the body, checked to be a 200 in the Prometheus text
-/// format.
+/// GET /metrics at `addr` (IP:PORT): the body, checked to be a 200 in the OpenMetrics text
+/// format (which Prometheus scrapes).
 pub fn scrape_metrics(addr: &str) -> String {
     use std::io::{Read, Write};
     let mut s = std::net::TcpStream::connect(addr).expect("connect to the metrics endpoint");
@@ -196,7 +196,11 @@ pub fn scrape_metrics(addr: &str) -> String {
     s.read_to_string(&mut text).expect("response");
     let (head, body) = text.split_once("\r\n\r\n").expect("headers");
     assert!(head.starts_with("HTTP/1.1 200"), "{head}");
-    assert!(head.contains("text/plain; version=0.0.4"), "{head}");
+    assert!(
+        head.contains("application/openmetrics-text; version=1.0.0"),
+        "{head}"
+    );
+    assert!(body.ends_with("# EOF\n"), "{body}");
     body.to_string()
 }
 

@@ -40,6 +40,8 @@ pub struct Args {
     /// Frames each camera renders before the run and then plays in a loop at 30 fps (0: render
     /// every frame live, as fast as the machine can).
     pub loop_frames: usize,
+    /// The progress watchdog's limit, seconds (0: off); dumps go into `out`.
+    pub stage_stall_s: f64,
 }
 
 /// One sample of the running pipeline: only the figures the report needs (about 1 KiB), so
@@ -271,6 +273,10 @@ pub fn run(args: &Args) -> Result<()> {
     let mut pools_at_warmup = None;
     let mut next = 0.0;
     let bar = crate::progress_bar(args.duration_s as u64, "holorig bench soak: seconds");
+    let mut stall = holorig_services::StallWatch::new(
+        Duration::from_secs_f64(args.stage_stall_s.max(0.0)),
+        Some(&args.out),
+    );
     while started.elapsed().as_secs_f64() < args.duration_s {
         std::thread::sleep(Duration::from_millis(50));
         let t_s = started.elapsed().as_secs_f64();
@@ -286,6 +292,7 @@ pub fn run(args: &Args) -> Result<()> {
             pools_at_warmup = Some((p.captures_created, p.clouds_created, p.frames_created));
         }
         let report = pipeline.report();
+        stall.tick(&report.stages);
         samples.push(Sample::new(t_s, resident_bytes()?, load_average(), &report));
         bar.set_position(t_s as u64);
         bar.set_message(holorig_rig::report::status_line(&report));
@@ -298,6 +305,7 @@ pub fn run(args: &Args) -> Result<()> {
         }
     }
     bar.finish_and_clear();
+    stall.finish();
     let p = pipeline.pool_stats();
     let pools_at_end = (p.captures_created, p.clouds_created, p.frames_created);
     let final_report = pipeline.stop()?;
@@ -414,6 +422,32 @@ pub fn run(args: &Args) -> Result<()> {
             format!(" EXCEPT {}", over_capacity.join(", "))
         }
     )?;
+    let stalls: Vec<String> = stall
+        .counts()
+        .iter()
+        .zip(&final_report.stages)
+        .filter(|(n, _)| **n > 0)
+        .map(|(n, s)| format!("{} {n}", s.name))
+        .collect();
+    writeln!(
+        md,
+        "- progress watchdog (a stage with work finishing nothing for {} s): {}",
+        args.stage_stall_s,
+        if stalls.is_empty() {
+            "no stall".to_string()
+        } else {
+            format!(
+                "stalls: {}; thread dumps: {}",
+                stalls.join(", "),
+                stall
+                    .dumps()
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        }
+    )?;
     print!("{md}");
     holorig_rig::report::print_table(&final_report);
     let summary = json!({
@@ -446,6 +480,9 @@ pub fn run(args: &Args) -> Result<()> {
         "unaccounted_items_at_end": unaccounted_at_end,
         "pools_at_warmup": [pools_at_warmup.0, pools_at_warmup.1, pools_at_warmup.2],
         "pools_at_end": [pools_at_end.0, pools_at_end.1, pools_at_end.2],
+        "stage_stall_s": args.stage_stall_s,
+        "stalls": stall.counts().iter().sum::<u64>(),
+        "stall_dumps": stall.dumps().iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
     });
     crate::write_outputs(
         &args.out,

@@ -523,6 +523,5 @@ mod tests {
             Some(holorig_k4a::ColorFormat::Mjpg)
         );
         assert_eq!(plan.trigger_offsets_us()[1], 500);
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -74,11 +74,9 @@ macro_rules! bail {
 }
 pub(crate) use bail;
 
-/// A fresh scratch directory of this test process, `name` in its name.
+/// A fresh scratch directory of this test process, `name` in its name, removed when the
+/// guard drops (a failing test's too).
 #[cfg(test)]
-pub(crate) fn scratch(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("holorig-rig-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("scratch directory");
-    dir
+pub(crate) fn scratch(name: &str) -> holorig_core::scratch::ScratchDir {
+    holorig_core::scratch::ScratchDir::new(&format!("rig-{name}")).expect("scratch directory")
 }

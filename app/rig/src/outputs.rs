@@ -324,6 +324,5 @@ mod tests {
         let want: Vec<u8> = sent.iter().map(|&v| lut[v as usize]).collect();
         assert_eq!(frame.planes[0], want);
         assert_ne!(want, sent, "gamma 2 changes mid levels");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

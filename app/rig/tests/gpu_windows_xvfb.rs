@@ -77,8 +77,7 @@ fn each_viewers_gpu_hologram_reaches_its_own_window_as_the_cpu_reference_encodes
     let _display = DisplayGuard;
     let capture = Capture::new(&xvfb.display);
 
-    let dir = std::env::temp_dir().join(format!("holorig-gpu-windows-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("scratch directory");
+    let dir = holorig_core::scratch::ScratchDir::new("gpu-windows").expect("scratch directory");
     let path = dir.join("rig.toml");
     // A light rig: two cameras looping one noise-free frame, so that every fused cloud is the
     // same and the windows keep showing one hologram per viewer.
@@ -174,5 +173,4 @@ fn each_viewers_gpu_hologram_reaches_its_own_window_as_the_cpu_reference_encodes
     // capture-to-SLM latency.
     assert!(!report.stages.iter().any(|s| s.name.starts_with("display-")));
     assert_eq!(report.shown_latency().count(), report.holograms);
-    std::fs::remove_dir_all(&dir).expect("clean up");
 }

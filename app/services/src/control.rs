@@ -1,5 +1,6 @@
 //! `holorig run`'s control endpoint: viewers added, moved and removed while the pipeline runs,
-//! through a tiny HTTP/1.1 server with JSON bodies on a Unix socket or TCP, on its own thread.
+//! over HTTP/1.1 with JSON bodies on a Unix socket (mode 0600) or TCP, served by the bounded
+//! server of `holorig-http` on its own thread.
 //!
 //! Routes: `GET /viewers` (the slots), `POST /viewers {"position_m": [x, y, z]}` (a viewer into
 //! the first idle slot: 201 with its slot), `PUT /viewers/K {"position_m": [...]}` (move),
@@ -10,16 +11,14 @@
 use crate::{Context, Result, bail};
 use glam::DVec3;
 use holorig_config::rig::Endpoint;
+use holorig_http::{Handler, Limits, Listener, Request, Response, Server};
 use holorig_pipeline::{ViewerError, ViewerSlotInfo, ViewerSlots};
 use serde_json::{Value, json};
-use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpListener;
-use std::os::unix::fs::{FileTypeExt, MetadataExt};
+use std::os::unix::fs::{FileTypeExt, MetadataExt, PermissionsExt};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
 
 /// The viewer operations the endpoint drives (the pipeline's [`ViewerSlots`], or a stand-in
 /// in tests).
@@ -49,62 +48,26 @@ impl ViewerControl for ViewerSlots {
     }
 }
 
-/// Largest request body read, bytes (a position is a few dozen).
-const MAX_BODY: usize = 16 * 1024;
 /// Shortest token accepted on a non-loopback address (as the rig file's check wants).
 const MIN_TOKEN_CHARS: usize = 16;
-
-enum Listener {
-    Unix(UnixListener),
-    Tcp(TcpListener),
-}
-
-/// One accepted connection, either kind.
-trait Conn: Read + Write {}
-impl<T: Read + Write> Conn for T {}
-
-impl Listener {
-    /// The next connection, blocking reads and writes with time-outs; `None` when none waits.
-    fn accept(&self) -> std::io::Result<Option<Box<dyn Conn>>> {
-        let t = Some(Duration::from_secs(2));
-        let got: std::io::Result<Box<dyn Conn>> = match self {
-            Self::Unix(l) => l.accept().and_then(|(s, _)| {
-                s.set_nonblocking(false)?;
-                s.set_read_timeout(t)?;
-                s.set_write_timeout(t)?;
-                Ok(Box::new(s) as Box<dyn Conn>)
-            }),
-            Self::Tcp(l) => l.accept().and_then(|(s, _)| {
-                s.set_nonblocking(false)?;
-                s.set_read_timeout(t)?;
-                s.set_write_timeout(t)?;
-                Ok(Box::new(s) as Box<dyn Conn>)
-            }),
-        };
-        match got {
-            Ok(c) => Ok(Some(c)),
-            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => Ok(None),
-            Err(e) => Err(e),
-        }
-    }
-}
 
 /// The control server: a listener on its own thread, stopped (and its socket file removed)
 /// when dropped.
 pub struct ControlServer {
     /// Where it listens, the port resolved when 0 was asked for.
     endpoint: Endpoint,
-    /// The socket file this server made, removed after the thread has stopped.
+    /// Declared before the socket file: the server stops before its file is removed.
+    _server: Server,
+    /// The socket file this server made.
     _socket_file: Option<SocketFile>,
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl ControlServer {
-    /// Listen on `endpoint` and serve `control`. `token`: required of every request when
-    /// given; required (16 characters or more) when `endpoint` is TCP on a non-loopback
-    /// address. A Unix socket path with a live server behind it is refused; a stale socket
-    /// file (no one listening) is replaced; any other file there is refused.
+    /// Listen on `endpoint` and serve `control` within the default [`Limits`]. `token`:
+    /// required of every request when given; required (16 characters or more) when
+    /// `endpoint` is TCP on a non-loopback address. A Unix socket path with a live server
+    /// behind it is refused; a stale socket file (no one listening) is replaced; any other
+    /// file there is refused.
     pub fn start(
         endpoint: &Endpoint,
         token: Option<String>,
@@ -135,36 +98,20 @@ impl ControlServer {
                 (Listener::Tcp(l), Endpoint::Tcp(a), None)
             }
         };
-        // Non-blocking accept, polled, so that dropping the server ends the thread promptly.
-        match &listener {
-            Listener::Unix(l) => l.set_nonblocking(true)?,
-            Listener::Tcp(l) => l.set_nonblocking(true)?,
-        }
-        let stop = Arc::new(AtomicBool::new(false));
-        let flag = Arc::clone(&stop);
-        let thread = std::thread::Builder::new()
-            .name("control-http".into())
-            .spawn(move || {
-                while !flag.load(Ordering::Acquire) {
-                    match listener.accept() {
-                        Ok(Some(c)) => {
-                            if let Err(e) = serve(c, token.as_deref(), &*control) {
-                                tracing::debug!("control request: {e}");
-                            }
-                        }
-                        Ok(None) => std::thread::sleep(Duration::from_millis(20)),
-                        Err(e) => {
-                            tracing::warn!("control listener: {e}");
-                            std::thread::sleep(Duration::from_millis(200));
-                        }
-                    }
-                }
-            })?;
+        let limits = Limits {
+            max_body_bytes: MAX_BODY,
+            ..Limits::default()
+        };
+        let server = Server::start(
+            "control-http",
+            listener,
+            limits,
+            Arc::new(Control { token, control }),
+        )?;
         Ok(Self {
             endpoint,
+            _server: server,
             _socket_file: socket_file,
-            stop,
-            thread: Some(thread),
         })
     }
 
@@ -174,15 +121,8 @@ impl ControlServer {
     }
 }
 
-impl Drop for ControlServer {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Release);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-        // The socket file goes after this, with the field.
-    }
-}
+/// Largest request body read, bytes (a position is a few dozen).
+const MAX_BODY: usize = 16 * 1024;
 
 /// A Unix socket file a server bound, removed when dropped if it is still the one bound
 /// (another server may have replaced it since). Shared by the control endpoint and the viewer
@@ -194,13 +134,26 @@ pub struct SocketFile {
 }
 
 impl SocketFile {
-    /// Listen on `path`: a live server behind it is refused; a stale socket file (no one
+    /// Listen on `path`, the socket file readable and writable by this user only (mode 0600,
+    /// whatever the umask): a live server behind it is refused; a stale socket file (no one
     /// listening) is replaced; any other file there is refused. `what` names the socket in
     /// errors ("control socket").
     pub fn bind(path: &Path, what: &str) -> Result<(UnixListener, Self)> {
         clear_stale_socket(path, what)?;
-        let l = UnixListener::bind(path)
+        // Bound under a private name, made 0600, then renamed into place: no client can
+        // connect while the umask's mode is on it.
+        let mut hidden = path.as_os_str().to_owned();
+        hidden.push(format!(".{}.binding", std::process::id()));
+        let hidden = PathBuf::from(hidden);
+        let _ = std::fs::remove_file(&hidden);
+        let l = UnixListener::bind(&hidden)
             .with_context(|| format!("binding the {what} {}", path.display()))?;
+        let placed = std::fs::set_permissions(&hidden, std::fs::Permissions::from_mode(0o600))
+            .and_then(|()| std::fs::rename(&hidden, path));
+        if let Err(e) = placed {
+            let _ = std::fs::remove_file(&hidden);
+            Err(e).with_context(|| format!("making the {what} {} mode 0600", path.display()))?;
+        }
         let m = std::fs::metadata(path).with_context(|| format!("reading {}", path.display()))?;
         let file = Self {
             path: path.to_path_buf(),
@@ -253,11 +206,11 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
 
 /// A response: status line, JSON body.
 struct Reply {
-    status: &'static str,
+    status: u16,
     body: Value,
 }
 
-fn error(status: &'static str, field: &str, message: impl std::fmt::Display) -> Reply {
+fn error(status: u16, field: &str, message: impl std::fmt::Display) -> Reply {
     Reply {
         status,
         body: json!({ "error": message.to_string(), "field": field }),
@@ -271,45 +224,37 @@ fn slot_json(s: &ViewerSlotInfo) -> Value {
 /// A pipeline refusal as a response naming what was wrong.
 fn viewer_error(e: ViewerError) -> Reply {
     match e {
-        ViewerError::NoSuchSlot { .. } => error("404 Not Found", "slot", e),
-        ViewerError::Idle { .. } => error("409 Conflict", "slot", e),
-        ViewerError::NoFreeSlot { .. } => error("409 Conflict", "slot", e),
-        ViewerError::NotFinite(_) => error("400 Bad Request", "position_m", e),
+        ViewerError::NoSuchSlot { .. } => error(404, "slot", e),
+        ViewerError::Idle { .. } => error(409, "slot", e),
+        ViewerError::NoFreeSlot { .. } => error(409, "slot", e),
+        ViewerError::Position { .. } => error(400, "position_m", e),
     }
 }
 
 /// The request body's position: `{"position_m": [x, y, z]}`, finite world metres.
 fn position(body: &[u8]) -> Result<DVec3, Reply> {
-    let v: Value = serde_json::from_slice(body)
-        .map_err(|e| error("400 Bad Request", "body", format!("not JSON: {e}")))?;
+    let v: Value =
+        serde_json::from_slice(body).map_err(|e| error(400, "body", format!("not JSON: {e}")))?;
     let Some(obj) = v.as_object() else {
         return Err(error(
-            "400 Bad Request",
+            400,
             "body",
             "must be a JSON object {\"position_m\": [x, y, z]}",
         ));
     };
     if let Some(k) = obj.keys().find(|k| *k != "position_m") {
-        return Err(error(
-            "400 Bad Request",
-            k,
-            "unknown field; the only field is position_m",
-        ));
+        return Err(error(400, k, "unknown field; the only field is position_m"));
     }
     let bad = || {
         error(
-            "400 Bad Request",
+            400,
             "position_m",
             "must be three finite numbers [x, y, z], world metres",
         )
     };
-    let p = obj.get("position_m").ok_or_else(|| {
-        error(
-            "400 Bad Request",
-            "position_m",
-            "missing: [x, y, z], world metres",
-        )
-    })?;
+    let p = obj
+        .get("position_m")
+        .ok_or_else(|| error(400, "position_m", "missing: [x, y, z], world metres"))?;
     let xs: Vec<f64> = p
         .as_array()
         .ok_or_else(bad)?
@@ -329,17 +274,13 @@ fn route(method: &str, path: &str, body: &[u8], control: &dyn ViewerControl) -> 
         Some(k) => match k.parse::<usize>() {
             Ok(k) => Some(k),
             Err(_) => {
-                return error(
-                    "404 Not Found",
-                    "slot",
-                    format!("{k:?} is not a slot number"),
-                );
+                return error(404, "slot", format!("{k:?} is not a slot number"));
             }
         },
         None if path == "/viewers" => None,
         None => {
             return error(
-                "404 Not Found",
+                404,
                 "path",
                 format!("{path:?}: the routes are /viewers and /viewers/K"),
             );
@@ -347,34 +288,34 @@ fn route(method: &str, path: &str, body: &[u8], control: &dyn ViewerControl) -> 
     };
     let result = match (method, slot) {
         ("GET", None) => Ok(Reply {
-            status: "200 OK",
+            status: 200,
             body: Value::Array(control.list().iter().map(slot_json).collect()),
         }),
         ("POST", None) => position(body).and_then(|p| {
             let k = control.add(p).map_err(viewer_error)?;
             Ok(Reply {
-                status: "201 Created",
+                status: 201,
                 body: json!({ "slot": k, "active": true, "position_m": p.to_array() }),
             })
         }),
         ("PUT", Some(k)) => position(body).and_then(|p| {
             control.set_position(k, p).map_err(viewer_error)?;
             Ok(Reply {
-                status: "200 OK",
+                status: 200,
                 body: json!({ "slot": k, "active": true, "position_m": p.to_array() }),
             })
         }),
         ("DELETE", Some(k)) => control.remove(k).map_err(viewer_error).map(|()| Reply {
-            status: "200 OK",
+            status: 200,
             body: json!({ "slot": k, "active": false }),
         }),
         (m, None) => Err(error(
-            "405 Method Not Allowed",
+            405,
             "method",
             format!("{m} /viewers: allowed are GET and POST"),
         )),
         (m, Some(_)) => Err(error(
-            "405 Method Not Allowed",
+            405,
             "method",
             format!("{m} /viewers/K: allowed are PUT and DELETE"),
         )),
@@ -382,112 +323,57 @@ fn route(method: &str, path: &str, body: &[u8], control: &dyn ViewerControl) -> 
     result.unwrap_or_else(|r| r)
 }
 
-/// Answer one connection: one request read (line, headers, body), one response, closed.
-fn serve(conn: Box<dyn Conn>, token: Option<&str>, control: &dyn ViewerControl) -> Result<()> {
-    let mut reader = BufReader::new(conn);
-    let reply = match read_request(&mut reader, token) {
-        Ok((method, path, body)) => route(&method, &path, &body, control),
-        Err(r) => r,
-    };
-    let body = reply.body.to_string();
-    let auth = if reply.status.starts_with("401") {
-        "WWW-Authenticate: Bearer\r\n"
-    } else {
-        ""
-    };
-    let out = reader.get_mut();
-    write!(
-        out,
-        "HTTP/1.1 {}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n{auth}Connection: close\r\n\r\n{body}",
-        reply.status,
-        body.len()
-    )?;
-    out.flush()?;
-    Ok(())
+/// The endpoint's answers.
+struct Control {
+    token: Option<String>,
+    control: Box<dyn ViewerControl>,
 }
 
-/// The request's method, path and body, the token checked; an error response otherwise.
-fn read_request(
-    reader: &mut BufReader<Box<dyn Conn>>,
-    token: Option<&str>,
-) -> Result<(String, String, Vec<u8>), Reply> {
-    let io = |e: std::io::Error| error("400 Bad Request", "request", e);
-    let mut line = String::new();
-    // Lines are read through a bounded reader: a peer sending an endless line is cut off.
-    reader
-        .by_ref()
-        .take(8192)
-        .read_line(&mut line)
-        .map_err(io)?;
-    let mut parts = line.split_whitespace();
-    let (Some(method), Some(path), Some(_version)) = (parts.next(), parts.next(), parts.next())
-    else {
-        return Err(error(
-            "400 Bad Request",
-            "request",
-            "expected a request line METHOD PATH HTTP/1.1",
-        ));
-    };
-    let (method, path) = (method.to_string(), path.to_string());
-    let (mut length, mut authorized) = (0usize, token.is_none());
-    for _ in 0..100 {
-        line.clear();
-        reader
-            .by_ref()
-            .take(8192)
-            .read_line(&mut line)
-            .map_err(io)?;
-        let header = line.trim_end();
-        if header.is_empty() {
-            break;
+impl Control {
+    fn answer(&self, r: &Request) -> Reply {
+        if let Some(t) = &self.token {
+            let sent = r
+                .header("authorization")
+                .and_then(|v| v.strip_prefix("Bearer "))
+                .unwrap_or("");
+            if !constant_time_eq(sent.as_bytes(), t.as_bytes()) {
+                return error(
+                    401,
+                    "Authorization",
+                    "missing or wrong token: send Authorization: Bearer TOKEN",
+                );
+            }
         }
-        let Some((name, value)) = header.split_once(':') else {
-            return Err(error(
-                "400 Bad Request",
-                "header",
-                format!("{header:?} is not NAME: VALUE"),
-            ));
-        };
-        let value = value.trim();
-        if name.eq_ignore_ascii_case("content-length") {
-            length = value.parse().map_err(|_| {
-                error(
-                    "400 Bad Request",
-                    "Content-Length",
-                    format!("{value:?} is not a byte count"),
-                )
-            })?;
-        } else if name.eq_ignore_ascii_case("authorization")
-            && let Some(t) = token
-        {
-            let sent = value.strip_prefix("Bearer ").unwrap_or("");
-            authorized = constant_time_eq(sent.as_bytes(), t.as_bytes());
-        }
+        route(&r.method, &r.path, &r.body, &*self.control)
     }
-    if !authorized {
-        return Err(error(
-            "401 Unauthorized",
-            "Authorization",
-            "missing or wrong token: send Authorization: Bearer TOKEN",
-        ));
+}
+
+fn json_response(reply: Reply) -> Response {
+    let mut out = Response::new(reply.status, "application/json", reply.body.to_string());
+    if reply.status == 401 {
+        out.headers.push(("WWW-Authenticate", "Bearer".into()));
     }
-    if length > MAX_BODY {
-        return Err(error(
-            "413 Content Too Large",
-            "Content-Length",
-            format!("{length} bytes: at most {MAX_BODY}"),
-        ));
+    out
+}
+
+impl Handler for Control {
+    fn handle(&self, r: &Request) -> Response {
+        json_response(self.answer(r))
     }
-    let mut body = vec![0; length];
-    reader.read_exact(&mut body).map_err(io)?;
-    Ok((method, path, body))
+
+    fn refusal(&self, status: u16, message: &str) -> Response {
+        json_response(error(status, "body", message))
+    }
 }
 
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use std::io::{Read, Write};
     use std::net::TcpStream;
     use std::sync::Mutex;
+    use std::sync::atomic::Ordering;
+    use std::time::Duration;
 
     /// Slots in memory, with the pipeline's rules (the real one is tested at the end).
     #[derive(Default)]

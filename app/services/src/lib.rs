@@ -8,12 +8,14 @@
 pub mod control;
 pub mod live;
 pub mod prometheus;
+pub mod stall;
 pub mod systemd;
 pub mod viewer_feed;
 
 pub use control::{ControlServer, ViewerControl};
 pub use live::{Overrides, Sampler, Services};
 pub use prometheus::{MetricsServer, SharedSnapshot, Snapshot};
+pub use stall::StallWatch;
 pub use viewer_feed::{FeedFigures, ViewerFeeds};
 
 /// Why a service could not start.
@@ -29,6 +31,9 @@ pub enum ServiceError {
     /// A value of the rig file cannot be used, located where the file sets it.
     #[error(transparent)]
     Located(#[from] holorig_config::Located),
+    /// An HTTP endpoint could not start.
+    #[error(transparent)]
+    Http(#[from] holorig_http::HttpError),
     /// The rig file does not re-read.
     #[error(transparent)]
     Rig(#[from] holorig_rig::RigError),

@@ -1,6 +1,7 @@
 //! The services of a running rig, from its rig file and the command line's overrides; the run
 //! loop's sampling (watchdog, status line, metrics snapshot); and a reload's live changes.
 
+use crate::stall::StallWatch;
 use crate::systemd::{LogControl, Watchdog, notify, watchdog_interval};
 use crate::{
     ControlServer, FeedFigures, MetricsServer, Result, ServiceError, SharedSnapshot, Snapshot,
@@ -57,7 +58,17 @@ impl Services {
                 break;
             }
             if let Some(source) = &v.live {
-                let at = feeds.add(k, source).map_err(|e| {
+                let key = match &v.live_key {
+                    Some(hex) => Some(crate::viewer_feed::FeedKey::new(
+                        &holorig_config::rig::feed_key_bytes(hex).map_err(|e| {
+                            ServiceError::Located(
+                                rig.error_at(&format!("viewers[{k}].live_key"), e),
+                            )
+                        })?,
+                    )),
+                    None => None,
+                };
+                let at = feeds.add(k, source, key).map_err(|e| {
                     ServiceError::Located(
                         rig.error_at(&format!("viewers[{k}].live"), e.to_string()),
                     )
@@ -91,8 +102,11 @@ impl Services {
         let metrics = if overrides.no_metrics || !rig.metrics.enabled {
             None
         } else {
-            let s = MetricsServer::start(metrics_addr, Arc::clone(&snapshot))
-                .with_context(|| format!("metrics endpoint on {metrics_addr}"))?;
+            let s = MetricsServer::start(
+                metrics_addr,
+                Arc::clone(&snapshot),
+                holorig_http::Limits::default(),
+            )?;
             tracing::info!(metrics_addr = %s.addr(), "metrics at http://{}/metrics", s.addr());
             Some(s)
         };
@@ -117,15 +131,21 @@ impl Services {
     }
 }
 
-/// The status line: the pipeline's, plus the fusion's rate (sets per second).
-pub fn status(r: &PipelineReport, fps: &[f64]) -> String {
+/// The status line: the pipeline's, plus the fusion's rate (sets per second), and the stages
+/// the progress watchdog sees stalled.
+pub fn status(r: &PipelineReport, fps: &[f64], stalled: &[&str]) -> String {
     let fuse_fps = r
         .stages
         .iter()
         .zip(fps)
         .find(|(s, _)| s.name == "fuse")
         .map_or(0.0, |(_, f)| *f);
-    format!("{}  fuse {fuse_fps:.1} fps", status_line(r))
+    let stalled = if stalled.is_empty() {
+        String::new()
+    } else {
+        format!("  STALLED {}", stalled.join(", "))
+    };
+    format!("{}  fuse {fuse_fps:.1} fps{stalled}", status_line(r))
 }
 
 /// The run loop's sampling: every 200 ms the report (watchdog, metrics snapshot), every status
@@ -139,12 +159,15 @@ pub struct Sampler {
     fps: Vec<f64>,
     /// Samples taken while a CGH host waited for its lost fusion host.
     waits: u64,
+    /// The progress watchdog.
+    stall: StallWatch,
 }
 
 impl Sampler {
     /// A sampler whose status line comes every `interval`, for a loop that began at `started`;
-    /// it pets systemd's watchdog when `WATCHDOG_USEC` asks for one.
-    pub fn new(interval: Duration, started: Instant) -> Self {
+    /// it pets systemd's watchdog when `WATCHDOG_USEC` asks for one, unless `stall` sees a
+    /// stage stalled.
+    pub fn new(interval: Duration, started: Instant, stall: StallWatch) -> Self {
         Self {
             interval,
             watchdog: watchdog_interval().map(|i| Watchdog::new(i, started, 0)),
@@ -153,6 +176,7 @@ impl Sampler {
             last_sample: started - Duration::from_secs(1),
             fps: Vec::new(),
             waits: 0,
+            stall,
         }
     }
 
@@ -169,14 +193,17 @@ impl Sampler {
             !l.lost().is_empty() && !report.stages.iter().any(|s| s.name == "fuse")
         });
         self.waits += u64::from(waiting);
+        self.stall.tick(&report.stages);
+        // A stalled stage is not progress, whatever the fusion does: no pet.
         if let Some(w) = &mut self.watchdog
+            && self.stall.stalled().is_empty()
             && w.due(self.last_sample, fused_sets(&report) + self.waits)
         {
             notify(&[NotifyState::Watchdog]);
         }
         if self.last_status.elapsed() >= self.interval {
             self.rates(&report);
-            let line = status(&report, &self.fps);
+            let line = status(&report, &self.fps, &self.stall.stalled());
             notify(&[NotifyState::Status(&line)]);
             tracing::debug!("status: {line}");
             if show {
@@ -189,6 +216,7 @@ impl Sampler {
             s.fps.clone_from(&self.fps);
             s.report = Some(report);
             s.viewer_feeds = services.feeds.figures();
+            s.stalls = self.stall.counts();
         }
     }
 

@@ -1,13 +1,17 @@
-//! `holorig run`'s live metrics in the Prometheus text format (version 0.0.4), served on
-//! localhost by a small HTTP/1.1 server on its own thread (GET /metrics only).
+//! `holorig run`'s live metrics in the OpenMetrics text format (which Prometheus scrapes),
+//! encoded by the `prometheus-client` crate from the latest report at each scrape, served on
+//! localhost by the bounded HTTP/1.1 server of `holorig-http` (GET /metrics only).
 
+use holorig_http::{Handler, Limits, Listener, Request, Response, Server};
 use holorig_pipeline::PipelineReport;
-use std::fmt::Write as _;
-use std::io::{BufRead, BufReader, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
-use std::sync::atomic::{AtomicBool, Ordering};
+use prometheus_client::collector::Collector;
+use prometheus_client::encoding::{DescriptorEncoder, EncodeMetric};
+use prometheus_client::metrics::MetricType;
+use prometheus_client::metrics::counter::ConstCounter;
+use prometheus_client::metrics::gauge::ConstGauge;
+use prometheus_client::registry::Registry;
+use std::net::{SocketAddr, TcpListener};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
 
 /// What the server shows: the latest report and each stage's frame rate over the last status
 /// interval (frames per second, by stage name).
@@ -19,47 +23,168 @@ pub struct Snapshot {
     pub fps: Vec<f64>,
     /// The live viewer position feeds' figures.
     pub viewer_feeds: Vec<crate::viewer_feed::FeedFigures>,
+    /// Per stage (same order as the report's stages), the times the progress watchdog saw it
+    /// stall.
+    pub stalls: Vec<u64>,
 }
 
 /// The snapshot shared between the run loop (writer) and the server (reader).
 pub type SharedSnapshot = Arc<Mutex<Snapshot>>;
 
-fn family(out: &mut String, name: &str, kind: &str, help: &str) {
-    let _ = writeln!(out, "# HELP {name} {help}");
-    let _ = writeln!(out, "# TYPE {name} {kind}");
+/// The media type of what [`render`] writes.
+pub const CONTENT_TYPE: &str = "application/openmetrics-text; version=1.0.0; charset=utf-8";
+
+/// A sample's value.
+#[derive(Clone, Copy, Debug)]
+enum Num {
+    Int(u64),
+    Real(f64),
 }
 
-/// Label values escaped as the text format wants (backslash, quote, newline).
-fn escape(v: &str) -> String {
-    v.replace('\\', "\\\\")
-        .replace('"', "\\\"")
-        .replace('\n', "\\n")
+impl From<u64> for Num {
+    fn from(v: u64) -> Self {
+        Self::Int(v)
+    }
+}
+impl From<usize> for Num {
+    fn from(v: usize) -> Self {
+        Self::Int(v as u64)
+    }
+}
+impl From<f64> for Num {
+    fn from(v: f64) -> Self {
+        Self::Real(v)
+    }
 }
 
-/// The snapshot in the Prometheus text format. Times in seconds (Prometheus' base unit).
+type Labels = Vec<(&'static str, String)>;
+
+/// One metric family: its samples, each with its labels.
+#[derive(Debug)]
+struct Family {
+    name: String,
+    help: &'static str,
+    counter: bool,
+    samples: Vec<(Labels, Num)>,
+}
+
+impl Family {
+    /// A sample labelled `labels`.
+    fn at(&mut self, labels: &[(&'static str, &str)], v: impl Into<Num>) -> &mut Self {
+        let labels = labels.iter().map(|(k, v)| (*k, v.to_string())).collect();
+        self.samples.push((labels, v.into()));
+        self
+    }
+
+    /// The family's one unlabelled sample.
+    fn set(&mut self, v: impl Into<Num>) {
+        self.samples.push((Vec::new(), v.into()));
+    }
+}
+
+/// A scrape's families, in order, encoded by `prometheus-client`.
+#[derive(Debug, Default)]
+struct Families(Vec<Family>);
+
+impl Families {
+    fn add(&mut self, name: impl Into<String>, help: &'static str, counter: bool) -> &mut Family {
+        self.0.push(Family {
+            name: name.into(),
+            help,
+            counter,
+            samples: Vec::new(),
+        });
+        let last = self.0.len() - 1;
+        &mut self.0[last]
+    }
+
+    /// A counter family; `name` ends in `_total` (which the encoder adds back).
+    fn counter(&mut self, name: impl Into<String>, help: &'static str) -> &mut Family {
+        self.add(name, help, true)
+    }
+
+    fn gauge(&mut self, name: impl Into<String>, help: &'static str) -> &mut Family {
+        self.add(name, help, false)
+    }
+}
+
+fn encode_value(
+    counter: bool,
+    v: Num,
+    e: prometheus_client::encoding::MetricEncoder<'_>,
+) -> std::fmt::Result {
+    match (counter, v) {
+        (true, Num::Int(n)) => ConstCounter::new(n).encode(e),
+        (true, Num::Real(x)) => ConstCounter::new(x).encode(e),
+        (false, Num::Int(n)) => ConstGauge::new(n).encode(e),
+        (false, Num::Real(x)) => ConstGauge::new(x).encode(e),
+    }
+}
+
+impl Collector for Families {
+    fn encode(&self, mut encoder: DescriptorEncoder<'_>) -> std::fmt::Result {
+        for f in &self.0 {
+            let (name, kind) = if f.counter {
+                let n = f.name.strip_suffix("_total").unwrap_or(&f.name);
+                (n, MetricType::Counter)
+            } else {
+                (f.name.as_str(), MetricType::Gauge)
+            };
+            let mut metric = encoder.encode_descriptor(name, f.help, None, kind)?;
+            match &f.samples[..] {
+                // An unlabelled sample is written bare (an empty set would write `{}`).
+                [(labels, v)] if labels.is_empty() => encode_value(f.counter, *v, metric)?,
+                samples => {
+                    for (labels, v) in samples {
+                        encode_value(f.counter, *v, metric.encode_family(labels)?)?;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The snapshot in the OpenMetrics text format. Times in seconds (Prometheus' base unit).
 pub fn render(s: &Snapshot) -> String {
-    let mut out = String::with_capacity(8192);
-    family(
-        &mut out,
-        "holorig_up",
-        "gauge",
-        "1 while the pipeline runs.",
-    );
-    let Some(r) = &s.report else {
-        out.push_str("holorig_up 0\n");
-        return out;
-    };
-    out.push_str("holorig_up 1\n");
-    family(
-        &mut out,
-        "holorig_uptime_seconds",
-        "gauge",
-        "Seconds since the pipeline started.",
-    );
-    let _ = writeln!(out, "holorig_uptime_seconds {:.3}", r.elapsed_s);
+    let mut registry = Registry::default();
+    registry.register_collector(Box::new(families(s)));
+    let mut out = String::with_capacity(16 * 1024);
+    // Writing to a String does not fail; the collector's own encoding is ours and total.
+    if let Err(e) = prometheus_client::encoding::text::encode(&mut out, &registry) {
+        tracing::warn!("metrics encoding: {e}");
+    }
+    out
+}
 
-    type Counter = fn(&holorig_pipeline::runtime::StageReport) -> u64;
-    let counters: [(&str, &str, Counter); 5] = [
+fn families(s: &Snapshot) -> Families {
+    let mut f = Families::default();
+    let up = f.gauge("holorig_up", "1 while the pipeline runs.");
+    let Some(r) = &s.report else {
+        up.set(0u64);
+        return f;
+    };
+    up.set(1u64);
+    f.gauge(
+        "holorig_uptime_seconds",
+        "Seconds since the pipeline started.",
+    )
+    .set(r.elapsed_s);
+    stages(&mut f, s, r);
+    totals(&mut f, r);
+    faults(&mut f, r);
+    auto(&mut f, r);
+    fields(&mut f, r);
+    viewer_feeds(&mut f, &s.viewer_feeds);
+    if let Some(l) = &r.link {
+        link(&mut f, l);
+    }
+    f
+}
+
+fn stages(f: &mut Families, s: &Snapshot, r: &PipelineReport) {
+    type Count = fn(&holorig_pipeline::runtime::StageReport) -> u64;
+    let counters: [(&str, &'static str, Count); 6] = [
         ("processed", "Items a stage processed.", |x| x.processed),
         ("received", "Items pushed into a stage's input.", |x| {
             x.received
@@ -73,26 +198,24 @@ pub fn render(s: &Snapshot) -> String {
             x.discarded
         }),
         ("errors", "Items that failed in a stage.", |x| x.errors),
+        (
+            "panics",
+            "Items whose processing panicked in a stage (caught; the stage went on).",
+            |x| x.panics,
+        ),
     ];
     for (what, help, get) in counters {
-        let name = format!("holorig_stage_{what}_total");
-        family(&mut out, &name, "counter", help);
+        let fam = f.counter(format!("holorig_stage_{what}_total"), help);
         for st in &r.stages {
-            let _ = writeln!(out, "{name}{{stage=\"{}\"}} {}", escape(&st.name), get(st));
+            fam.at(&[("stage", &st.name)], get(st));
         }
     }
-    family(
-        &mut out,
+    let fps = f.gauge(
         "holorig_stage_fps",
-        "gauge",
         "Items a stage processed per second over the last status interval.",
     );
-    for (st, fps) in r.stages.iter().zip(&s.fps) {
-        let _ = writeln!(
-            out,
-            "holorig_stage_fps{{stage=\"{}\"}} {fps:.3}",
-            escape(&st.name)
-        );
+    for (st, v) in r.stages.iter().zip(&s.fps) {
+        fps.at(&[("stage", &st.name)], *v);
     }
     for (name, help, pick) in [
         (
@@ -106,7 +229,7 @@ pub fn render(s: &Snapshot) -> String {
             1,
         ),
     ] {
-        family(&mut out, name, "gauge", help);
+        let fam = f.gauge(name, help);
         for st in &r.stages {
             let (p50, p99) = if pick == 0 {
                 st.process_ms
@@ -114,17 +237,12 @@ pub fn render(s: &Snapshot) -> String {
                 st.latency_ms
             };
             for (q, v) in [("0.5", p50), ("0.99", p99)] {
-                let _ = writeln!(
-                    out,
-                    "{name}{{stage=\"{}\",quantile=\"{q}\"}} {:.6}",
-                    escape(&st.name),
-                    v / 1000.0
-                );
+                fam.at(&[("stage", &st.name), ("quantile", q)], v / 1000.0);
             }
         }
     }
     type Gauge = fn(&holorig_pipeline::runtime::StageReport) -> usize;
-    let gauges: [(&str, &str, Gauge); 2] = [
+    let gauges: [(&str, &'static str, Gauge); 2] = [
         (
             "holorig_stage_queue_depth",
             "Items waiting in a stage's input now.",
@@ -137,33 +255,46 @@ pub fn render(s: &Snapshot) -> String {
         ),
     ];
     for (name, help, get) in gauges {
-        family(&mut out, name, "gauge", help);
+        let fam = f.gauge(name, help);
         for st in &r.stages {
-            let _ = writeln!(out, "{name}{{stage=\"{}\"}} {}", escape(&st.name), get(st));
+            fam.at(&[("stage", &st.name)], get(st));
         }
     }
-    let g = &r.grouping;
-    family(
-        &mut out,
-        "holorig_capture_sets_total",
-        "counter",
-        "Capture sets by outcome.",
+    let fam = f.gauge(
+        "holorig_stage_stalled_seconds",
+        "Seconds a stage has had work (an item in hand or waiting) without finishing one; 0 while it makes progress.",
     );
+    for st in &r.stages {
+        fam.at(&[("stage", &st.name)], st.stalled_s);
+    }
+    let fam = f.counter(
+        "holorig_stage_stalls_total",
+        "Times the progress watchdog saw a stage stall (work waiting, nothing finished for [watchdog] stage_stall_s).",
+    );
+    for (k, st) in r.stages.iter().enumerate() {
+        fam.at(
+            &[("stage", &st.name)],
+            s.stalls.get(k).copied().unwrap_or(0),
+        );
+    }
+}
+
+fn totals(f: &mut Families, r: &PipelineReport) {
+    let g = &r.grouping;
+    let sets = f.counter("holorig_capture_sets_total", "Capture sets by outcome.");
     for (kind, v) in [
         ("complete", g.complete),
         ("incomplete_emitted", g.incomplete_emitted),
         ("incomplete_dropped", g.incomplete_dropped),
     ] {
-        let _ = writeln!(out, "holorig_capture_sets_total{{outcome=\"{kind}\"}} {v}");
+        sets.at(&[("outcome", kind)], v);
     }
-    family(
-        &mut out,
+    f.counter(
         "holorig_late_frames_total",
-        "counter",
         "Frames that arrived after their capture set had left.",
-    );
-    let _ = writeln!(out, "holorig_late_frames_total {}", g.late);
-    let totals: [(&str, &str, u64); 8] = [
+    )
+    .set(g.late);
+    let totals: [(&str, &'static str, u64); 9] = [
         (
             "holorig_viewers_added_total",
             "Viewers added while running (control endpoint).",
@@ -183,6 +314,11 @@ pub fn render(s: &Snapshot) -> String {
             "holorig_fusion_points_out_total",
             "Points in the fused clouds, all capture sets.",
             r.fused_points,
+        ),
+        (
+            "holorig_fusion_normals_from_ray_total",
+            "Fused points whose normal could not be estimated from their neighbours and was taken from their camera's viewing ray.",
+            r.fusion_normals_from_ray,
         ),
         (
             "holorig_cgh_points_in_total",
@@ -206,33 +342,31 @@ pub fn render(s: &Snapshot) -> String {
         ),
     ];
     for (name, help, v) in totals {
-        family(&mut out, name, "counter", help);
-        let _ = writeln!(out, "{name} {v}");
+        f.counter(name, help).set(v);
     }
-    family(
-        &mut out,
-        "holorig_cgh_point_pixels_per_second",
-        "gauge",
-        "Point-pixel pairs per second of CGH stage time.",
-    );
     let rate = if r.cgh_busy_s > 0.0 {
         r.point_pixels as f64 / r.cgh_busy_s
     } else {
         0.0
     };
-    let _ = writeln!(out, "holorig_cgh_point_pixels_per_second {rate:.1}");
-    family(
-        &mut out,
+    f.gauge(
+        "holorig_cgh_point_pixels_per_second",
+        "Point-pixel pairs per second of CGH stage time.",
+    )
+    .set(rate);
+}
+
+/// Each camera's faults, the threads a stop left behind, the clock offsets.
+fn faults(f: &mut Families, r: &PipelineReport) {
+    let fam = f.counter(
         "holorig_camera_reacquired_total",
-        "counter",
         "Times a camera's device was reacquired after it was lost.",
     );
     for (k, n) in r.reacquired.iter().enumerate() {
-        let _ = writeln!(out, "holorig_camera_reacquired_total{{camera=\"{k}\"}} {n}");
+        fam.at(&[("camera", &k.to_string())], *n);
     }
-    // Faults: each camera's, each stage's caught panics, and the threads a stop left behind.
     type CameraCount = fn(&holorig_pipeline::camera::CameraFaults) -> u64;
-    let camera_faults: [(&str, &str, CameraCount); 5] = [
+    let camera_faults: [(&str, &'static str, CameraCount); 5] = [
         (
             "errors",
             "Source errors of a camera (device failures).",
@@ -260,61 +394,31 @@ pub fn render(s: &Snapshot) -> String {
         ),
     ];
     for (what, help, get) in camera_faults {
-        let name = format!("holorig_camera_{what}_total");
-        family(&mut out, &name, "counter", help);
+        let fam = f.counter(format!("holorig_camera_{what}_total"), help);
         for (k, c) in r.cameras.iter().enumerate() {
-            let _ = writeln!(out, "{name}{{camera=\"{k}\"}} {}", get(c));
+            fam.at(&[("camera", &k.to_string())], get(c));
         }
     }
-    family(
-        &mut out,
-        "holorig_stage_panics_total",
-        "counter",
-        "Items whose processing panicked in a stage (caught; the stage went on).",
-    );
-    for st in &r.stages {
-        let _ = writeln!(
-            out,
-            "holorig_stage_panics_total{{stage=\"{}\"}} {}",
-            escape(&st.name),
-            st.panics
-        );
-    }
-    family(
-        &mut out,
+    f.gauge(
         "holorig_stuck_threads",
-        "gauge",
         "Threads still running at the stop deadline, left detached (0 while running).",
-    );
-    let _ = writeln!(out, "holorig_stuck_threads {}", r.stuck_threads.len());
+    )
+    .set(r.stuck_threads.len());
     if let Some(Ok(c)) = &r.clock {
-        family(
-            &mut out,
+        let fam = f.gauge(
             "holorig_camera_clock_offset_microseconds",
-            "gauge",
             "A camera's clock minus the reference camera's, estimated from the first frames.",
         );
         for (k, o) in c.clock_offsets_us.iter().enumerate() {
             if let Some(o) = o {
-                let _ = writeln!(
-                    out,
-                    "holorig_camera_clock_offset_microseconds{{camera=\"{k}\"}} {o}"
-                );
+                fam.at(&[("camera", &k.to_string())], *o as f64);
             }
         }
     }
-    render_auto(&mut out, r);
-    render_fields(&mut out, r);
-    render_viewer_feeds(&mut out, &s.viewer_feeds);
-    if let Some(l) = &r.link {
-        render_link(&mut out, l);
-    }
-    out
 }
 
 /// A split rig's link: the clouds that crossed, and each watched host, up or away.
-fn render_link(out: &mut String, l: &holorig_pipeline::remote::LinkReport) {
-    let host = escape(&l.host);
+fn link(f: &mut Families, l: &holorig_pipeline::remote::LinkReport) {
     for (what, help, n) in [
         (
             "clouds",
@@ -338,58 +442,37 @@ fn render_link(out: &mut String, l: &holorig_pipeline::remote::LinkReport) {
             l.holograms_relayed,
         ),
     ] {
-        let name = format!("holorig_link_{what}_total");
-        family(out, &name, "counter", help);
-        let _ = writeln!(out, "{name}{{host=\"{host}\"}} {n}");
+        f.counter(format!("holorig_link_{what}_total"), help)
+            .at(&[("host", &l.host)], n);
     }
     if let Some(age) = l.last_cloud_age_s {
-        let name = "holorig_link_last_cloud_age_seconds";
-        family(
-            out,
-            name,
-            "gauge",
+        f.gauge(
+            "holorig_link_last_cloud_age_seconds",
             "Seconds since the last cloud frame crossed.",
-        );
-        let _ = writeln!(out, "{name}{{host=\"{host}\"}} {age:.3}");
+        )
+        .at(&[("host", &l.host)], age);
     }
-    family(
-        out,
+    let up = f.gauge(
         "holorig_host_up",
-        "gauge",
         "1 while a watched host of the rig is there (its liveliness token), 0 while it is away.",
     );
     for p in &l.peers {
-        let _ = writeln!(
-            out,
-            "holorig_host_up{{host=\"{}\"}} {}",
-            escape(&p.host),
-            u8::from(p.up)
-        );
+        up.at(&[("host", &p.host)], u64::from(p.up));
     }
-    family(
-        out,
+    let losses = f.counter(
         "holorig_host_losses_total",
-        "counter",
         "Times a watched host of the rig went away.",
     );
     for p in &l.peers {
-        let _ = writeln!(
-            out,
-            "holorig_host_losses_total{{host=\"{}\"}} {}",
-            escape(&p.host),
-            p.losses
-        );
+        losses.at(&[("host", &p.host)], p.losses);
     }
 }
 
 /// How the hologram planes' fields were brought up to date, by kind, and the least drift a
 /// kept field measured (`incremental`).
-fn render_fields(out: &mut String, r: &PipelineReport) {
-    let name = "holorig_cgh_fields_total";
-    family(
-        out,
-        name,
-        "counter",
+fn fields(f: &mut Families, r: &PipelineReport) {
+    let fam = f.counter(
+        "holorig_cgh_fields_total",
         "Hologram planes by how their field was brought up to date: unchanged (kept, nothing computed), incremental (the points that changed), full (recomputed), standby (recomputed without a diff, the scene changing everywhere).",
     );
     let u = &r.field_updates;
@@ -399,84 +482,74 @@ fn render_fields(out: &mut String, r: &PipelineReport) {
         ("full", u.full),
         ("standby", u.standby),
     ] {
-        let _ = writeln!(out, "{name}{{kind=\"{kind}\"}} {n}");
+        fam.at(&[("kind", kind)], n);
     }
     if let Some(db) = r.incremental_drift_psnr_db {
-        let name = "holorig_cgh_incremental_drift_psnr_db";
-        family(
-            out,
-            name,
-            "gauge",
+        f.gauge(
+            "holorig_cgh_incremental_drift_psnr_db",
             "The least PSNR bound of a kept field's drift against its periodic recompute, dB.",
-        );
-        let _ = writeln!(out, "{name} {db}");
+        )
+        .set(db);
     }
 }
 
 /// With `method = "auto"`: each viewer's choice (labelled with its method and knobs), its
 /// measured PSNR and time, whether it met the budget, and how often it changed.
-fn render_auto(out: &mut String, r: &PipelineReport) {
-    let chosen: Vec<(usize, &holorig_cgh::AutoChoice)> = r
+fn auto(f: &mut Families, r: &PipelineReport) {
+    let chosen: Vec<(String, &holorig_cgh::AutoChoice)> = r
         .auto
         .iter()
         .enumerate()
-        .filter_map(|(k, a)| Some((k, a.as_ref()?)))
+        .filter_map(|(k, a)| Some((k.to_string(), a.as_ref()?)))
         .collect();
     if chosen.is_empty() {
         return;
     }
     type Value = fn(&holorig_cgh::AutoChoice) -> f64;
-    let families: [(&str, &str, &str, Value); 3] = [
+    let families: [(&str, &'static str, Value); 3] = [
         (
             "holorig_cgh_auto_psnr_db",
-            "gauge",
             "PSNR of the chosen method's reconstruction against the exact field's, dB, as measured.",
             |a| a.psnr_db,
         ),
         (
             "holorig_cgh_auto_hologram_seconds",
-            "gauge",
             "The chosen method's time for one hologram (all wavelengths), seconds.",
             |a| a.seconds,
         ),
         (
             "holorig_cgh_auto_within_budget",
-            "gauge",
             "1 when the chosen method meets min_psnr_db (0: none did, the most accurate is used).",
             |a| f64::from(u8::from(a.within_budget)),
         ),
     ];
-    for (name, kind, help, get) in families {
-        family(out, name, kind, help);
+    for (name, help, get) in families {
+        let fam = f.gauge(name, help);
         for (k, a) in &chosen {
-            let _ = writeln!(
-                out,
-                "{name}{{viewer=\"{k}\",method=\"{}\",choice=\"{}\"}} {}",
-                a.settings.method,
-                escape(&a.settings.to_string()),
-                get(a)
+            let method = a.settings.method.to_string();
+            let choice = a.settings.to_string();
+            fam.at(
+                &[("viewer", k), ("method", &method), ("choice", &choice)],
+                get(a),
             );
         }
     }
-    let name = "holorig_cgh_auto_switches_total";
-    family(
-        out,
-        name,
-        "counter",
+    let fam = f.counter(
+        "holorig_cgh_auto_switches_total",
         "Times the automatic choice of method changed.",
     );
     for (k, a) in &chosen {
-        let _ = writeln!(out, "{name}{{viewer=\"{k}\"}} {}", a.switches);
+        fam.at(&[("viewer", k)], a.switches);
     }
 }
 
 /// The live viewer feeds' families, by viewer (slot); none without feeds.
-fn render_viewer_feeds(out: &mut String, feeds: &[crate::viewer_feed::FeedFigures]) {
+fn viewer_feeds(f: &mut Families, feeds: &[crate::viewer_feed::FeedFigures]) {
     if feeds.is_empty() {
         return;
     }
     type Count = fn(&crate::viewer_feed::FeedFigures) -> u64;
-    let counters: [(&str, &str, Count); 3] = [
+    let counters: [(&str, &'static str, Count); 3] = [
         (
             "applied",
             "Live position updates that moved the viewer.",
@@ -484,7 +557,7 @@ fn render_viewer_feeds(out: &mut String, feeds: &[crate::viewer_feed::FeedFigure
         ),
         (
             "rejected",
-            "Live position messages dropped as malformed, out of range or late.",
+            "Live position messages dropped as malformed, out of range, late, replayed or unauthenticated.",
             |f| f.rejected,
         ),
         (
@@ -494,66 +567,66 @@ fn render_viewer_feeds(out: &mut String, feeds: &[crate::viewer_feed::FeedFigure
         ),
     ];
     for (what, help, get) in counters {
-        let name = format!("holorig_viewer_feed_{what}_total");
-        family(out, &name, "counter", help);
-        for f in feeds {
-            let _ = writeln!(out, "{name}{{viewer=\"{}\"}} {}", f.viewer, get(f));
+        let fam = f.counter(format!("holorig_viewer_feed_{what}_total"), help);
+        for feed in feeds {
+            fam.at(&[("viewer", &feed.viewer.to_string())], get(feed));
         }
     }
-    let name = "holorig_viewer_feed_last_update_age_seconds";
-    family(
-        out,
-        name,
-        "gauge",
+    let fam = f.gauge(
+        "holorig_viewer_feed_last_update_age_seconds",
         "Seconds since a viewer's feed last moved it (absent before the first update).",
     );
-    for f in feeds {
-        if let Some(age) = f.last_update_age_s {
-            let _ = writeln!(out, "{name}{{viewer=\"{}\"}} {age:.3}", f.viewer);
+    for feed in feeds {
+        if let Some(age) = feed.last_update_age_s {
+            fam.at(&[("viewer", &feed.viewer.to_string())], age);
         }
     }
 }
 
-/// The metrics server: a listener on its own thread, stopped when dropped.
+/// The endpoint's answers: the snapshot at GET /metrics.
+struct Metrics(SharedSnapshot);
+
+impl Handler for Metrics {
+    fn handle(&self, r: &Request) -> Response {
+        match (r.method.as_str(), r.path.as_str()) {
+            ("GET", "/metrics") => {
+                let snap = self.0.lock().map(|s| s.clone()).unwrap_or_default();
+                Response::new(200, CONTENT_TYPE, render(&snap))
+            }
+            ("GET", _) => Response::text(404, "only /metrics is served\n"),
+            _ => Response::text(405, "only GET is served\n"),
+        }
+    }
+}
+
+/// The metrics server, stopped when dropped.
 pub struct MetricsServer {
     addr: SocketAddr,
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
+    _server: Server,
 }
 
 impl MetricsServer {
-    /// Listen on `addr` and serve `snapshot` at GET /metrics.
-    pub fn start(addr: SocketAddr, snapshot: SharedSnapshot) -> std::io::Result<Self> {
-        let listener = TcpListener::bind(addr)?;
-        let addr = listener.local_addr()?;
-        // Non-blocking accept, polled, so that dropping the server ends the thread promptly.
-        listener.set_nonblocking(true)?;
-        let stop = Arc::new(AtomicBool::new(false));
-        let flag = Arc::clone(&stop);
-        let thread = std::thread::Builder::new()
-            .name("metrics-http".into())
-            .spawn(move || {
-                while !flag.load(Ordering::Acquire) {
-                    match listener.accept() {
-                        Ok((stream, _)) => {
-                            if let Err(e) = serve(stream, &snapshot) {
-                                tracing::debug!("metrics request: {e}");
-                            }
-                        }
-                        Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                            std::thread::sleep(Duration::from_millis(20));
-                        }
-                        Err(e) => {
-                            tracing::warn!("metrics listener: {e}");
-                            std::thread::sleep(Duration::from_millis(200));
-                        }
-                    }
-                }
-            })?;
+    /// Listen on `addr` and serve `snapshot` at GET /metrics, within `limits`.
+    pub fn start(
+        addr: SocketAddr,
+        snapshot: SharedSnapshot,
+        limits: Limits,
+    ) -> crate::Result<Self> {
+        use crate::Context;
+        let listener = TcpListener::bind(addr)
+            .with_context(|| format!("binding the metrics endpoint {addr}"))?;
+        let addr = listener
+            .local_addr()
+            .with_context(|| format!("reading the metrics endpoint's address {addr}"))?;
+        let server = Server::start(
+            "metrics-http",
+            Listener::Tcp(listener),
+            limits,
+            Arc::new(Metrics(snapshot)),
+        )?;
         Ok(Self {
             addr,
-            stop,
-            thread: Some(thread),
+            _server: server,
         })
     }
 
@@ -561,57 +634,4 @@ impl MetricsServer {
     pub fn addr(&self) -> SocketAddr {
         self.addr
     }
-}
-
-impl Drop for MetricsServer {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Release);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-/// Answer one connection: the request line and headers read, one response written, closed.
-fn serve(stream: TcpStream, snapshot: &SharedSnapshot) -> std::io::Result<()> {
-    stream.set_nonblocking(false)?;
-    stream.set_read_timeout(Some(Duration::from_secs(2)))?;
-    stream.set_write_timeout(Some(Duration::from_secs(2)))?;
-    let mut reader = BufReader::new(stream.try_clone()?);
-    let mut request = String::new();
-    reader.read_line(&mut request)?;
-    // The headers are read and ignored; a body is never expected.
-    let mut line = String::new();
-    while reader.read_line(&mut line)? > 0 && line.trim_end() != "" {
-        line.clear();
-    }
-    let mut parts = request.split_whitespace();
-    let (method, path) = (parts.next().unwrap_or(""), parts.next().unwrap_or(""));
-    let (status, kind, body) = match (method, path) {
-        ("GET", "/metrics") => {
-            let snap = snapshot.lock().map(|s| s.clone()).unwrap_or_default();
-            (
-                "200 OK",
-                "text/plain; version=0.0.4; charset=utf-8",
-                render(&snap),
-            )
-        }
-        ("GET", _) => (
-            "404 Not Found",
-            "text/plain",
-            "only /metrics is served\n".into(),
-        ),
-        _ => (
-            "405 Method Not Allowed",
-            "text/plain",
-            "only GET is served\n".into(),
-        ),
-    };
-    let mut out = stream;
-    write!(
-        out,
-        "HTTP/1.1 {status}\r\nContent-Type: {kind}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
-    )?;
-    out.flush()
 }

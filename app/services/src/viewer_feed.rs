@@ -3,31 +3,27 @@
 //! `[[viewers]]` is the pipeline's viewer slot K; each feed has its own thread, which applies
 //! every good message at once (latest wins, no smoothing).
 //!
-//! # Wire format
+//! # Messages
 //!
-//! One message is one UDP datagram, or one line (ending in `\n`; `\r\n` too) on the Unix
-//! stream, of at most [`MAX_MESSAGE_BYTES`] bytes, UTF-8, either:
+//! One message is one UDP datagram, or one line on the Unix stream: three numbers or a JSON
+//! object, plain or authenticated with the feed's key (`live_key`); the format is
+//! [`holorig_wire::feed`]'s.
 //!
-//! * three numbers, the position in world metres, separated by white space or commas:
-//!   `0.8 -0.1 1.2`, or
-//! * a JSON object `{"position_m": [x, y, z], "seq": N}` with the position in world metres and
-//!   an optional sequence number `seq` (an integer, 0 to 2^64-1), which must grow from message to
-//!   message: a message whose `seq` is not above the last one taken is late or out of order and
-//!   dropped, unless the last one taken is [`RESTART_AFTER`] old or older (a tracker that
-//!   restarted and counts from 0 again). No other fields are allowed.
-//!
-//! A message that is not one of these, or has a coordinate that is not finite or beyond
-//! [`MAX_COORDINATE_M`] metres, is dropped and counted as rejected, with a warning in the log
+//! A message that is not one of these, or whose position is not a viewer's (finite, within
+//! 100 m), or whose sequence number does not grow, or (with a key) whose MAC is missing or wrong,
+//! is dropped and counted as rejected, with a warning in the log
 //! (at most one a second per feed, naming the feed and what was wrong, with the count of the
 //! ones not logged since); it never moves the viewer nor stops the feed. A viewer whose feed
 //! goes silent stays where it was.
 //!
 //! # Endpoints
 //!
-//! * `udp://IP:PORT`: holorig binds the address (port 0 picks a free one, logged) and takes
-//!   datagrams from anyone who can reach it.
+//! * `udp://IP:PORT`: holorig binds the address (port 0 picks a free one, logged). On a
+//!   loopback address it takes plain datagrams (or authenticated ones, with a key); on any other
+//!   address it needs the feed's key and takes only authenticated datagrams: a feed without
+//!   one is refused at start, as `check-config` refuses it.
 //! * `unix:PATH`: holorig listens on a stream socket at PATH (relative to the rig file's
-//!   directory) and a tracker connects to it. A live socket there (another server listening)
+//!   directory; mode 0600, this user's only) and a tracker connects to it. A live socket there (another server listening)
 //!   is refused, a stale one replaced, and the socket file is removed at exit. One tracker at a
 //!   time: a new connection replaces the one before (and its sequence numbers start afresh).
 //!
@@ -42,7 +38,6 @@
 
 use crate::control::{SocketFile, ViewerControl};
 use crate::{Context, Result};
-use glam::DVec3;
 use holorig_config::rig::LiveSource;
 use holorig_pipeline::ViewerError;
 use std::io::{ErrorKind, Read};
@@ -53,158 +48,13 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// Longest message, bytes (a position is a few dozen).
-pub const MAX_MESSAGE_BYTES: usize = 1024;
-/// Largest coordinate taken, metres from the world origin: anything farther is a tracker fault.
-pub const MAX_COORDINATE_M: f64 = 100.0;
-/// A sequence number that went back is taken as a restarted tracker when the last message
-/// taken is this old.
-pub const RESTART_AFTER: Duration = Duration::from_secs(1);
+use holorig_wire::feed::Order;
+pub use holorig_wire::feed::{FeedKey, MAX_MESSAGE_BYTES, RESTART_AFTER, Rejected, Update, parse};
+
 /// Shortest time between two warnings of one feed.
 const WARN_EVERY: Duration = Duration::from_secs(1);
 /// How often a waiting feed thread looks at its stop flag (and a Unix feed for a new tracker).
 const POLL: Duration = Duration::from_millis(50);
-
-/// One position update as sent.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Update {
-    /// The viewer's position, world metres (finite, within [`MAX_COORDINATE_M`]).
-    pub position_m: DVec3,
-    /// The sender's sequence number, if it sent one.
-    pub seq: Option<u64>,
-}
-
-/// Why a message was dropped.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
-pub enum Rejected {
-    /// Nothing but white space.
-    #[error("empty message")]
-    Empty,
-    /// Longer than [`MAX_MESSAGE_BYTES`].
-    #[error("longer than {MAX_MESSAGE_BYTES} bytes")]
-    TooLong,
-    /// Not UTF-8.
-    #[error("not UTF-8 text (byte {0})")]
-    NotUtf8(usize),
-    /// A JSON message that is not `{"position_m": [x, y, z], "seq": N}`.
-    #[error("not JSON {{\"position_m\": [x, y, z], \"seq\": N}}: {0}")]
-    Json(String),
-    /// A text message with other than three fields.
-    #[error("{0} fields: expected three numbers \"x y z\", world metres")]
-    FieldCount(usize),
-    /// A text field that is not a number.
-    #[error("field {index} {text:?} is not a number")]
-    NotANumber {
-        /// The field, from 0.
-        index: usize,
-        /// The field as sent (its first 32 characters).
-        text: String,
-    },
-    /// A NaN or infinite coordinate.
-    #[error("coordinate {index} is {value}, not finite")]
-    NotFinite {
-        /// The coordinate (0 x, 1 y, 2 z).
-        index: usize,
-        /// Its value.
-        value: f64,
-    },
-    /// A coordinate beyond [`MAX_COORDINATE_M`].
-    #[error("coordinate {index} is {value} m, beyond {MAX_COORDINATE_M} m")]
-    Absurd {
-        /// The coordinate (0 x, 1 y, 2 z).
-        index: usize,
-        /// Its value, metres.
-        value: f64,
-    },
-    /// A sequence number not above the last one taken.
-    #[error("seq {seq} is not above the last taken, {last}: late or out of order")]
-    Stale {
-        /// The message's.
-        seq: u64,
-        /// The last taken.
-        last: u64,
-    },
-}
-
-/// The JSON form.
-#[derive(serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-struct JsonMessage {
-    position_m: [f64; 3],
-    #[serde(default)]
-    seq: Option<u64>,
-}
-
-/// Parse one message (a datagram or a line without its newline); see the module docs.
-/// Allocates nothing unless the message is bad.
-pub fn parse(msg: &[u8]) -> Result<Update, Rejected> {
-    if msg.len() > MAX_MESSAGE_BYTES {
-        return Err(Rejected::TooLong);
-    }
-    let text = std::str::from_utf8(msg).map_err(|e| Rejected::NotUtf8(e.valid_up_to()))?;
-    let text = text.trim();
-    if text.is_empty() {
-        return Err(Rejected::Empty);
-    }
-    let (xyz, seq) = if text.starts_with('{') {
-        let m: JsonMessage =
-            serde_json::from_str(text).map_err(|e| Rejected::Json(e.to_string()))?;
-        (m.position_m, m.seq)
-    } else {
-        let fields = || {
-            text.split(|c: char| c.is_whitespace() || c == ',')
-                .filter(|f| !f.is_empty())
-        };
-        let n = fields().count();
-        if n != 3 {
-            return Err(Rejected::FieldCount(n));
-        }
-        let mut xyz = [0.0; 3];
-        for (index, (f, x)) in fields().zip(&mut xyz).enumerate() {
-            *x = f.parse().map_err(|_| Rejected::NotANumber {
-                index,
-                text: f.chars().take(32).collect(),
-            })?;
-        }
-        (xyz, None)
-    };
-    for (index, &value) in xyz.iter().enumerate() {
-        if !value.is_finite() {
-            return Err(Rejected::NotFinite { index, value });
-        }
-        if value.abs() > MAX_COORDINATE_M {
-            return Err(Rejected::Absurd { index, value });
-        }
-    }
-    Ok(Update {
-        position_m: DVec3::from_array(xyz),
-        seq,
-    })
-}
-
-/// The sequence rule: growing, or a restart after [`RESTART_AFTER`] of nothing taken.
-#[derive(Default)]
-struct Order {
-    /// The last sequence number taken and when.
-    last: Option<(u64, Instant)>,
-}
-
-impl Order {
-    /// Take `seq` (received at `now`), or say why not.
-    fn take(&mut self, seq: Option<u64>, now: Instant) -> Result<(), Rejected> {
-        let Some(seq) = seq else {
-            return Ok(());
-        };
-        if let Some((last, at)) = self.last
-            && seq <= last
-            && now.saturating_duration_since(at) < RESTART_AFTER
-        {
-            return Err(Rejected::Stale { seq, last });
-        }
-        self.last = Some((seq, now));
-        Ok(())
-    }
-}
 
 /// One feed's figures, for the metrics and the report.
 #[derive(Clone, Debug, PartialEq)]
@@ -215,7 +65,7 @@ pub struct FeedFigures {
     pub source: String,
     /// Updates that moved the viewer.
     pub applied: u64,
-    /// Messages dropped as bad (malformed, out of range, late).
+    /// Messages dropped as bad (malformed, out of range, late or replayed, unauthenticated).
     pub rejected: u64,
     /// Good messages for a removed viewer (an idle slot).
     pub ignored: u64,
@@ -257,6 +107,8 @@ struct Applier {
     feed: Arc<Feed>,
     slots: Arc<dyn ViewerControl>,
     order: Order,
+    /// The feed's key: only authenticated messages are taken.
+    key: Option<FeedKey>,
     /// The last warning and the warnings not logged since.
     warned: Option<Instant>,
     unlogged: u64,
@@ -265,11 +117,16 @@ struct Applier {
 }
 
 impl Applier {
-    fn new(feed: Arc<Feed>, slots: Arc<dyn ViewerControl>) -> Self {
+    fn new(feed: Arc<Feed>, slots: Arc<dyn ViewerControl>, key: Option<FeedKey>) -> Self {
         Self {
             feed,
             slots,
-            order: Order::default(),
+            order: if key.is_some() {
+                Order::strict()
+            } else {
+                Order::plain()
+            },
+            key,
             warned: None,
             unlogged: 0,
             idle: false,
@@ -305,7 +162,11 @@ impl Applier {
 
     /// One message received at `now`.
     fn handle(&mut self, msg: &[u8], now: Instant) {
-        let update = match parse(msg).and_then(|u| self.order.take(u.seq, now).map(|()| u)) {
+        let parsed = match &self.key {
+            Some(k) => k.parse(msg),
+            None => parse(msg),
+        };
+        let update = match parsed.and_then(|u| self.order.take(u.seq, now).map(|()| u)) {
             Ok(u) => u,
             Err(why) => return self.reject(now, &why),
         };
@@ -361,9 +222,23 @@ impl ViewerFeeds {
     }
 
     /// Start a feed moving viewer (slot) `viewer` from `source`: binds the UDP address or
-    /// listens on the Unix socket (see the module docs). Returns where it listens, a port 0
-    /// resolved.
-    pub fn add(&mut self, viewer: usize, source: &LiveSource) -> Result<String> {
+    /// listens on the Unix socket (see the module docs), taking only messages authenticated
+    /// with `key` when given. A UDP feed beyond loopback without a key is refused. Returns
+    /// where it listens, a port 0 resolved.
+    pub fn add(
+        &mut self,
+        viewer: usize,
+        source: &LiveSource,
+        key: Option<FeedKey>,
+    ) -> Result<String> {
+        if let LiveSource::Udp(a) = source
+            && !a.ip().is_loopback()
+            && key.is_none()
+        {
+            crate::bail!(
+                "viewer feed udp://{a} is not a loopback address: it needs live_key, and then takes authenticated datagrams only"
+            );
+        }
         let stop = Arc::clone(&self.stop);
         let feed = |source: String| {
             Arc::new(Feed {
@@ -397,7 +272,7 @@ impl ViewerFeeds {
                 )
             }
         };
-        let applier = Applier::new(Arc::clone(&feed), Arc::clone(&self.slots));
+        let applier = Applier::new(Arc::clone(&feed), Arc::clone(&self.slots), key);
         let thread = std::thread::Builder::new()
             .name(format!("viewer-feed-{viewer}"))
             .spawn(move || body(applier))
@@ -549,162 +424,12 @@ fn unix_loop(listener: &UnixListener, mut a: Applier, stop: &AtomicBool) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use glam::DVec3;
     use std::io::Write;
     use std::path::PathBuf;
 
     fn p(x: f64, y: f64, z: f64) -> DVec3 {
         DVec3::new(x, y, z)
-    }
-
-    #[test]
-    fn viewer_feed_parses_both_formats() {
-        let cases: [(&[u8], Update); 6] = [
-            (
-                b"0.8 -0.1 1.2",
-                Update {
-                    position_m: p(0.8, -0.1, 1.2),
-                    seq: None,
-                },
-            ),
-            (
-                b"  1,2, 3\r\n",
-                Update {
-                    position_m: p(1.0, 2.0, 3.0),
-                    seq: None,
-                },
-            ),
-            (
-                b"1e-3\t-100 100",
-                Update {
-                    position_m: p(1e-3, -100.0, 100.0),
-                    seq: None,
-                },
-            ),
-            (
-                br#"{"position_m": [0.5, 0, 1.25]}"#,
-                Update {
-                    position_m: p(0.5, 0.0, 1.25),
-                    seq: None,
-                },
-            ),
-            (
-                br#" {"seq": 18446744073709551615, "position_m": [-1, 2e1, 3]}"#,
-                Update {
-                    position_m: p(-1.0, 20.0, 3.0),
-                    seq: Some(u64::MAX),
-                },
-            ),
-            (
-                br#"{"position_m":[1,1,1],"seq":null}"#,
-                Update {
-                    position_m: p(1.0, 1.0, 1.0),
-                    seq: None,
-                },
-            ),
-        ];
-        for (msg, want) in cases {
-            assert_eq!(parse(msg), Ok(want), "{}", String::from_utf8_lossy(msg));
-        }
-    }
-
-    #[test]
-    fn viewer_feed_rejects_bad_messages_saying_why() {
-        let long = vec![b' '; MAX_MESSAGE_BYTES + 1];
-        let cases: [(&[u8], Rejected); 13] = [
-            (b"", Rejected::Empty),
-            (b" \r\n", Rejected::Empty),
-            (&long, Rejected::TooLong),
-            (b"1 2 \xff", Rejected::NotUtf8(4)),
-            (b"1 2", Rejected::FieldCount(2)),
-            (b"1 2 3 4", Rejected::FieldCount(4)),
-            (
-                b"1 x 3",
-                Rejected::NotANumber {
-                    index: 1,
-                    text: "x".into(),
-                },
-            ),
-            (
-                b"1 2 NaN",
-                Rejected::NotFinite {
-                    index: 2,
-                    value: f64::NAN,
-                },
-            ),
-            (
-                b"inf 0 0",
-                Rejected::NotFinite {
-                    index: 0,
-                    value: f64::INFINITY,
-                },
-            ),
-            (
-                b"0 100.5 0",
-                Rejected::Absurd {
-                    index: 1,
-                    value: 100.5,
-                },
-            ),
-            (
-                br#"{"position_m": [0, 0, -1e6]}"#,
-                Rejected::Absurd {
-                    index: 2,
-                    value: -1e6,
-                },
-            ),
-            (b"{\"position_m\": [0, 0]}", Rejected::Json(String::new())),
-            (
-                b"{\"position_m\": [0, 0, 1], \"t\": 5}",
-                Rejected::Json(String::new()),
-            ),
-        ];
-        for (msg, want) in cases {
-            let got = parse(msg);
-            let shown = String::from_utf8_lossy(msg);
-            match (&got, &want) {
-                // JSON errors carry serde's text; the NaN case cannot compare equal.
-                (Err(Rejected::Json(e)), Rejected::Json(_)) => assert!(!e.is_empty()),
-                (
-                    Err(Rejected::NotFinite { index, value }),
-                    Rejected::NotFinite { index: i, .. },
-                ) => {
-                    assert_eq!(index, i, "{shown}");
-                    assert!(!value.is_finite());
-                }
-                _ => assert_eq!(got, Err(want), "{shown}"),
-            }
-        }
-        let e = parse(b"{\"position_m\": [0, 0, 1], \"t\": 5}").unwrap_err();
-        assert!(e.to_string().contains("unknown field `t`"), "{e}");
-        let e = parse(br#"{"position_m": [1e999, 0, 1]}"#).unwrap_err();
-        assert!(matches!(e, Rejected::Json(_)), "{e}");
-        let e = parse(br#"{"position_m": [1, 0, 1], "seq": -1}"#).unwrap_err();
-        assert!(matches!(e, Rejected::Json(_)), "{e}");
-    }
-
-    #[test]
-    fn viewer_feed_sequence_numbers_must_grow_unless_the_tracker_restarted() {
-        let t0 = Instant::now();
-        let mut o = Order::default();
-        assert_eq!(o.take(Some(5), t0), Ok(()));
-        let soon = t0 + Duration::from_millis(10);
-        assert_eq!(
-            o.take(Some(5), soon),
-            Err(Rejected::Stale { seq: 5, last: 5 })
-        );
-        assert_eq!(
-            o.take(Some(3), soon),
-            Err(Rejected::Stale { seq: 3, last: 5 })
-        );
-        // Messages without a number are always taken and leave the order as it was.
-        assert_eq!(o.take(None, soon), Ok(()));
-        assert_eq!(o.take(Some(6), soon), Ok(()));
-        // Silence since the last taken: a restarted tracker counting from 0.
-        assert_eq!(o.take(Some(0), soon + RESTART_AFTER), Ok(()));
-        assert_eq!(
-            o.take(Some(0), soon + RESTART_AFTER),
-            Err(Rejected::Stale { seq: 0, last: 0 })
-        );
     }
 
     fn temp_dir(name: &str) -> PathBuf {
@@ -741,7 +466,7 @@ mod tests {
         let slots = pipeline.viewer_slots();
         let mut feeds = ViewerFeeds::new(Arc::new(slots.clone()));
         let at = feeds
-            .add(0, &LiveSource::Udp("127.0.0.1:0".parse().unwrap()))
+            .add(0, &LiveSource::Udp("127.0.0.1:0".parse().unwrap()), None)
             .unwrap();
         let addr = at.strip_prefix("udp://").unwrap();
         assert!(!addr.ends_with(":0"), "the port is resolved: {at}");
@@ -776,6 +501,43 @@ mod tests {
     }
 
     #[test]
+    fn a_feed_beyond_loopback_takes_only_authenticated_datagrams_and_refuses_replays() {
+        let (pipeline, _) = crate::control::tests::small_pipeline(0);
+        let slots = pipeline.viewer_slots();
+        let any: std::net::SocketAddr = "0.0.0.0:0".parse().unwrap();
+        let mut feeds = ViewerFeeds::new(Arc::new(slots.clone()));
+        let e = feeds.add(0, &LiveSource::Udp(any), None).unwrap_err();
+        assert!(e.to_string().contains("needs live_key"), "{e}");
+        let key = FeedKey::new(&[0x5a; 32]);
+        let at = feeds
+            .add(0, &LiveSource::Udp(any), Some(key.clone()))
+            .unwrap();
+        let port = at.rsplit(':').next().unwrap();
+        let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+        tx.connect(format!("127.0.0.1:{port}")).unwrap();
+        let good = key.sign("10 0.25 -0.5 1.5");
+        tx.send(good.as_bytes()).unwrap();
+        wait_for(&feeds, "the signed update", |f| f.applied == 1);
+        assert_eq!(position(&slots, 0), p(0.25, -0.5, 1.5));
+        // Plain, signed by another key, changed after signing, replayed (even after a
+        // silence that a plain feed would take as a restarted tracker).
+        let other = FeedKey::new(&[0x5b; 32]);
+        tx.send(b"0 0 1").unwrap();
+        tx.send(other.sign("11 0 0 1").as_bytes()).unwrap();
+        tx.send(good.replace("0.25", "0.75").as_bytes()).unwrap();
+        std::thread::sleep(RESTART_AFTER + Duration::from_millis(100));
+        tx.send(good.as_bytes()).unwrap();
+        let f = wait_for(&feeds, "the refused ones", |f| f.rejected == 4);
+        assert_eq!(f.applied, 1);
+        assert_eq!(position(&slots, 0), p(0.25, -0.5, 1.5));
+        tx.send(key.sign("11 1 1 1").as_bytes()).unwrap();
+        wait_for(&feeds, "the next signed update", |f| f.applied == 2);
+        assert_eq!(position(&slots, 0), p(1.0, 1.0, 1.0));
+        drop(feeds);
+        pipeline.stop().unwrap();
+    }
+
+    #[test]
     fn viewer_feed_over_a_unix_socket_follows_removal_and_cleans_up() {
         let (pipeline, _) = crate::control::tests::small_pipeline(0);
         let slots = pipeline.viewer_slots();
@@ -784,11 +546,17 @@ mod tests {
         // A stale socket file (bound, its server gone) is replaced.
         drop(UnixListener::bind(&path).unwrap());
         let mut feeds = ViewerFeeds::new(Arc::new(slots.clone()));
-        let at = feeds.add(0, &LiveSource::Unix(path.clone())).unwrap();
+        let at = feeds.add(0, &LiveSource::Unix(path.clone()), None).unwrap();
         assert_eq!(at, format!("unix:{}", path.display()));
+        // This user's only, whatever the umask.
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(&path).unwrap().permissions().mode();
+        assert_eq!(mode & 0o777, 0o600, "{mode:o}");
         // A second server on the same live socket is refused.
         let mut other = ViewerFeeds::new(Arc::new(slots.clone()));
-        let e = other.add(0, &LiveSource::Unix(path.clone())).unwrap_err();
+        let e = other
+            .add(0, &LiveSource::Unix(path.clone()), None)
+            .unwrap_err();
         assert!(
             format!("{e:#}").contains("another server is listening"),
             "{e:#}"

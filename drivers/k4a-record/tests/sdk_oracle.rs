@@ -201,7 +201,8 @@ fn sdk_write(sdk: &k4a_sys::Sdk, path: &Path, n: u64) {
 #[test]
 fn recordings_libk4arecord_writes_read_in_ours() {
     let sdk = sdk();
-    let path = std::env::temp_dir().join(format!("holorig-sdk-written-{}.mkv", std::process::id()));
+    let dir = holorig_core::scratch::ScratchDir::new("sdk-written").expect("scratch dir");
+    let path = dir.join("sdk-written.mkv");
     sdk_write(&sdk, &path, 5);
     let rec = Recording::open_file(&path).unwrap();
     assert_eq!(rec.info().tag("HOLORIG_TEST"), Some("sdk-written"));
@@ -226,6 +227,5 @@ fn recordings_libk4arecord_writes_read_in_ours() {
         Some((1280, 720))
     );
     assert_eq!((cap.depth.width, cap.depth.height), (320, 288));
-    std::fs::remove_file(&path).ok();
     assert_eq!(n, 5);
 }

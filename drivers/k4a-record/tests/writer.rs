@@ -6,6 +6,7 @@ mod common;
 
 use common::{sdk, sdk_read};
 use holorig_core::capture::{Capture, IrImage};
+use holorig_core::scratch::ScratchDir;
 use holorig_k4a_calibration::{ColorResolution, DepthMode};
 use holorig_k4a_record::{
     ColorFormat, Frames, Image, RawCapture, RecordError, Recording, RecordingHeader,
@@ -78,8 +79,11 @@ fn write(path: &Path, h: &RecordingHeader, caps: &[Capture]) {
     w.finish().expect("finish");
 }
 
-fn tmp(name: &str) -> PathBuf {
-    std::env::temp_dir().join(format!("holorig-writer-{}-{name}.mkv", std::process::id()))
+/// A recording path `name`.mkv in a scratch directory (removed when the guard drops).
+fn tmp(name: &str) -> (ScratchDir, PathBuf) {
+    let dir = ScratchDir::new("writer").expect("scratch dir");
+    let path = dir.join(format!("{name}.mkv"));
+    (dir, path)
 }
 
 /// Ours back into ours: header fields, and every frame identical to what was written.
@@ -278,20 +282,18 @@ fn sdk_reads_ours(path: &Path, h: &RecordingHeader, caps: &[Capture]) {
 fn sdk_playback_reads_ours_bgra_depth_ir() {
     let (caps, serial) = sim_captures(DepthMode::NfovUnbinned, 5, 3);
     let h = header(&serial, &caps, DepthMode::NfovUnbinned, true);
-    let path = tmp("bgra");
+    let (_dir, path) = tmp("bgra");
     write(&path, &h, &caps);
     sdk_reads_ours(&path, &h, &caps);
-    std::fs::remove_file(&path).ok();
 }
 
 #[test]
 fn sdk_playback_reads_ours_depth_only() {
     let (caps, serial) = sim_captures(DepthMode::NfovBinned, 0, 4);
     let h = header(&serial, &caps, DepthMode::NfovBinned, false);
-    let path = tmp("depth");
+    let (_dir, path) = tmp("depth");
     write(&path, &h, &caps);
     sdk_reads_ours(&path, &h, &caps);
-    std::fs::remove_file(&path).ok();
 }
 
 #[test]
@@ -301,7 +303,7 @@ fn libk4arecord_opens_a_recording_split_across_clusters() {
     let (caps, serial) = sim_captures(DepthMode::NfovBinned, 1, 2);
     let mut h = header(&serial, &caps, DepthMode::NfovBinned, true);
     h.ir = false;
-    let path = tmp("split");
+    let (_dir, path) = tmp("split");
     let mut w = RecordingWriter::create_file(&path, &h).unwrap();
     for c in &caps {
         let t = c.device_timestamp_us;
@@ -349,7 +351,6 @@ fn libk4arecord_opens_a_recording_split_across_clusters() {
         .collect();
     sdk_times.sort();
     assert_eq!(sdk_times, want);
-    std::fs::remove_file(&path).ok();
 }
 
 #[test]
@@ -546,7 +547,7 @@ fn sdk_playback_reads_ours_in_every_stored_colour_format() {
             ..Default::default()
         };
         let frames: Vec<Vec<u8>> = (0..3).map(|k| colour_bytes(format, k)).collect();
-        let path = tmp(&format!(
+        let (_dir, path) = tmp(&format!(
             "colour-{}",
             holorig_k4a_record::color_mode_name(format)
         ));
@@ -596,6 +597,5 @@ fn sdk_playback_reads_ours_in_every_stored_colour_format() {
             n += 1;
         }
         assert_eq!(n, 3);
-        std::fs::remove_file(&path).ok();
     }
 }

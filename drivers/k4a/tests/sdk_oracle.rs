@@ -1,13 +1,15 @@
 //! holorig's camera model against the Azure Kinect SDK itself (`k4a_calibration_*`), for every
-//! depth mode and colour resolution of both real calibrations in the shared data. The SDK is the
-//! oracle: where these disagree, holorig's model is wrong.
+//! depth mode and colour resolution of both real calibrations in the shared data (4:3 colour
+//! sensors) and of calibrations built from them here with a 16:9 colour sensor (as legacy
+//! devices store it), and on the sensor sizes the SDK refuses. The SDK is the oracle: where these
+//! disagree, holorig's model is wrong. Without the SDK the tests fail; they do not skip.
 //!
 //! Run with `--no-capture` to see the worst errors measured.
 
 use glam::DVec3;
 use holorig_core::camera::{DeviceCalibration, Intrinsics};
 use holorig_k4a::{Camera, Sdk, SdkCalibration};
-use holorig_k4a_calibration::{ColorResolution, DepthMode, RawCalibration};
+use holorig_k4a_calibration::{CalibrationError, ColorResolution, DepthMode, RawCalibration};
 use std::path::PathBuf;
 
 const CALIBRATIONS: [&str; 2] = [
@@ -16,6 +18,8 @@ const CALIBRATIONS: [&str; 2] = [
 ];
 /// Depths of the grid checks, metres.
 const DEPTHS_M: [f64; 4] = [0.3, 1.0, 2.5, 5.0];
+const COLOR_PURPOSE: &str = "\"CALIBRATION_CameraPurposePhotoVideo\"";
+const DEPTH_PURPOSE: &str = "\"CALIBRATION_CameraPurposeDepth\"";
 
 fn sdk() -> Sdk {
     match Sdk::get() {
@@ -26,12 +30,13 @@ fn sdk() -> Sdk {
     }
 }
 
-struct Case {
-    name: &'static str,
-    depth: DepthMode,
-    color: ColorResolution,
-    ours: DeviceCalibration,
-    sdk: SdkCalibration,
+/// A calibration blob under test.
+struct Fixture {
+    name: String,
+    bytes: Vec<u8>,
+    /// Built from a real blob by changing the colour camera only (its depth camera is a real
+    /// blob's, already covered).
+    color_only: bool,
 }
 
 fn data(name: &str) -> PathBuf {
@@ -40,22 +45,114 @@ fn data(name: &str) -> PathBuf {
         .join(name)
 }
 
-/// Every calibration in every depth mode and colour resolution.
-fn cases() -> Vec<Case> {
+/// `text` with the number after `key` in the camera entry that `purpose` opens set to `value`.
+/// Panics where the blob is not laid out so (the fixtures below check what they built).
+fn set_number(text: &str, purpose: &str, key: &str, value: &str) -> String {
+    let camera = text.find(purpose).unwrap_or_else(|| panic!("no {purpose}"));
+    let quoted = format!("\"{key}\"");
+    let at = camera
+        + text[camera..]
+            .find(&quoted)
+            .unwrap_or_else(|| panic!("no {key} after {purpose}"));
+    let colon = at + text[at..].find(':').expect("a colon after the key");
+    let start = colon + 1 + (text[colon + 1..].len() - text[colon + 1..].trim_start().len());
+    let len = text[start..]
+        .find(|c: char| !(c.is_ascii_digit() || "+-.eE".contains(c)))
+        .expect("a number ends");
+    format!("{}{value}{}", &text[..start], &text[start + len..])
+}
+
+/// Real blob `name` with its colour sensor set to `width` x `height` pixels.
+fn with_color_sensor(name: &str, width: u32, height: u32) -> Fixture {
+    let path = data(name);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let text = set_number(&text, COLOR_PURPOSE, "SensorWidth", &width.to_string());
+    let text = set_number(&text, COLOR_PURPOSE, "SensorHeight", &height.to_string());
+    let name = format!("{name} (colour sensor {width}x{height})");
+    let raw = RawCalibration::parse(&text, &name).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(raw.color.sensor, (width, height), "{name}: the edit missed");
+    assert_eq!(raw.depth.sensor, (1024, 1024), "{name}: the edit missed");
+    Fixture {
+        name,
+        bytes: text.into_bytes(),
+        color_only: true,
+    }
+}
+
+/// The real calibrations (4:3 colour sensors, 4096x3072) and each with a 16:9 colour sensor,
+/// 3840x2160.
+fn fixtures() -> Vec<Fixture> {
+    let mut out: Vec<Fixture> = CALIBRATIONS
+        .iter()
+        .map(|name| {
+            let path = data(name);
+            let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            Fixture {
+                name: name.to_string(),
+                bytes,
+                color_only: false,
+            }
+        })
+        .collect();
+    out.extend(
+        CALIBRATIONS
+            .iter()
+            .map(|n| with_color_sensor(n, 3840, 2160)),
+    );
+    out
+}
+
+/// Colour sensors the SDK accepts beyond the fixtures' two: other sizes of both aspect ratios
+/// (only the ratio matters, the parameters being normalised), sizes a pixel off the ratios
+/// that the SDK's integer test still accepts, and a radius it reads as "not estimated".
+fn edge_fixtures() -> Vec<Fixture> {
+    let name = CALIBRATIONS[0];
+    let mut out: Vec<Fixture> = [(2048, 1536), (1920, 1080), (4097, 3072), (3841, 2160)]
+        .into_iter()
+        .map(|(w, h)| with_color_sensor(name, w, h))
+        .collect();
+    let mut f = with_color_sensor(name, 3840, 2160);
+    let text = String::from_utf8(f.bytes).expect("UTF-8");
+    let text = set_number(&text, COLOR_PURPOSE, "MetricRadius", "0.00005");
+    let text = set_number(&text, DEPTH_PURPOSE, "MetricRadius", "0");
+    f.name = format!("{name} (16:9, radii 0.00005 and 0)");
+    let raw = RawCalibration::parse(&text, &f.name).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(
+        (raw.color.metric_radius, raw.depth.metric_radius),
+        (5e-5, 0.0),
+        "{}: the edit missed",
+        f.name
+    );
+    f.bytes = text.into_bytes();
+    out.push(f);
+    out
+}
+
+struct Case {
+    name: String,
+    depth: DepthMode,
+    color: ColorResolution,
+    color_only: bool,
+    ours: DeviceCalibration,
+    sdk: SdkCalibration,
+}
+
+/// Every fixture in every depth mode and colour resolution.
+fn cases_of(fixtures: Vec<Fixture>) -> Vec<Case> {
     let sdk = sdk();
     let mut out = Vec::new();
-    for name in CALIBRATIONS {
-        let path = data(name);
-        let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-        let raw = RawCalibration::from_file(&path).unwrap_or_else(|e| panic!("{e}"));
+    for f in fixtures {
+        let text = std::str::from_utf8(&f.bytes).expect("UTF-8");
+        let raw = RawCalibration::parse(text, &f.name).unwrap_or_else(|e| panic!("{e}"));
         for depth in DepthMode::ALL {
             for color in ColorResolution::ALL {
-                let s = SdkCalibration::from_raw(&sdk, &bytes, depth, color)
-                    .unwrap_or_else(|e| panic!("{name} {depth:?} {color:?}: {e}"));
+                let s = SdkCalibration::from_raw(&sdk, &f.bytes, depth, color)
+                    .unwrap_or_else(|e| panic!("{} {depth:?} {color:?}: {e}", f.name));
                 out.push(Case {
-                    name,
+                    name: f.name.clone(),
                     depth,
                     color,
+                    color_only: f.color_only,
                     ours: raw.device_calibration(depth, color),
                     sdk: s,
                 });
@@ -65,24 +162,36 @@ fn cases() -> Vec<Case> {
     out
 }
 
-/// One case per calibration and depth mode (the colour resolution does not change the depth
+fn cases() -> Vec<Case> {
+    cases_of(fixtures())
+}
+
+/// One case per real calibration and depth mode (the colour camera does not change the depth
 /// camera).
 fn depth_cases() -> Vec<Case> {
     cases()
         .into_iter()
-        .filter(|c| c.color == ColorResolution::R720p)
+        .filter(|c| c.color == ColorResolution::R720p && !c.color_only)
         .collect()
 }
 
+/// How far the SDK's `f32` parameters may lie from holorig's `f64` ones, in `f32` steps
+/// (relative, and absolute below 1): the SDK parses the blob into `f32` and rounds again at
+/// each step of its mode arithmetic.
+const TOLERANCE_F32_STEPS: f64 = 2.0;
+
 fn close_f32(ours: f64, sdk: f64) -> bool {
-    // The SDK stores f32: ours, computed in f64, must round to within two f32 steps of it.
-    (ours - sdk).abs() <= 2.0 * f32::EPSILON as f64 * ours.abs().max(1.0)
+    (ours - sdk).abs() <= TOLERANCE_F32_STEPS * f32::EPSILON as f64 * ours.abs().max(1.0)
 }
 
+/// Every intrinsic parameter, the resolution and the model of both cameras, and the extrinsics,
+/// against `k4a_calibration_get_from_raw`, within [`close_f32`].
 #[test]
 fn intrinsics_and_extrinsics_match_the_sdk() {
     let mut worst: f64 = 0.0;
-    for c in cases() {
+    let cases: Vec<Case> = cases_of(fixtures().into_iter().chain(edge_fixtures()).collect());
+    let n = cases.len();
+    for c in cases {
         for (cam, ours) in [
             (Camera::Depth, c.ours.depth.intrinsics),
             (Camera::Color, c.ours.color.intrinsics),
@@ -136,8 +245,65 @@ fn intrinsics_and_extrinsics_match_the_sdk() {
         }
     }
     println!(
-        "intrinsics and extrinsics: worst relative difference {worst:.2e} (48 cases, both cameras)"
+        "intrinsics and extrinsics: worst relative difference {worst:.2e} ({n} cases, both cameras; tolerance {:.2e})",
+        TOLERANCE_F32_STEPS * f32::EPSILON as f64
     );
+}
+
+/// What holorig refuses the SDK refuses too, in every depth mode and colour resolution: depth
+/// sensors other than 1024x1024 and colour sensors neither 4:3 nor 16:9 by its integer test.
+#[test]
+fn sensor_sizes_refused_alike() {
+    let sdk = sdk();
+    let real = CALIBRATIONS[0];
+    let path = data(real);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let blob = |purpose: &str, w: u32, h: u32| {
+        let t = set_number(&text, purpose, "SensorWidth", &w.to_string());
+        set_number(&t, purpose, "SensorHeight", &h.to_string())
+    };
+    let bad = [
+        (
+            blob(COLOR_PURPOSE, 4096, 2048),
+            "Cameras[1].SensorHeight",
+            2048,
+        ),
+        (
+            blob(COLOR_PURPOSE, 3840, 2161),
+            "Cameras[1].SensorHeight",
+            2161,
+        ),
+        (
+            blob(COLOR_PURPOSE, 1024, 1024),
+            "Cameras[1].SensorHeight",
+            1024,
+        ),
+        (blob(DEPTH_PURPOSE, 512, 512), "Cameras[0].SensorWidth", 512),
+        (
+            blob(DEPTH_PURPOSE, 1024, 576),
+            "Cameras[0].SensorHeight",
+            576,
+        ),
+    ];
+    for (text, field, value) in bad {
+        match RawCalibration::parse(&text, real) {
+            Err(CalibrationError::SensorSize {
+                field: f, value: v, ..
+            }) => {
+                assert!(f.ends_with(field) && v == value, "{field}: got {f} = {v}")
+            }
+            other => panic!("{field} = {value}: holorig gave {other:?}"),
+        }
+        for depth in DepthMode::ALL {
+            for color in ColorResolution::ALL {
+                let r = SdkCalibration::from_raw(&sdk, text.as_bytes(), depth, color);
+                assert!(
+                    r.is_err(),
+                    "{field} = {value}: the SDK accepts it in {depth:?} {color:?}"
+                );
+            }
+        }
+    }
 }
 
 /// Pixels of a grid over the image and half a pixel beyond it, `steps` per side.
@@ -325,7 +491,7 @@ fn projection_matches_3d_to_2d() {
     let points = point_grid();
     let mut cams: Vec<(String, Intrinsics, SdkCalibration, Camera)> = Vec::new();
     for c in cases() {
-        if c.color == ColorResolution::R720p {
+        if c.color == ColorResolution::R720p && !c.color_only {
             cams.push((
                 format!("{} {:?}", c.name, c.depth),
                 c.ours.depth.intrinsics,
@@ -366,13 +532,19 @@ fn projection_matches_3d_to_2d() {
     println!(
         "3d_to_2d: {outside_image} valid projections fall outside the image (the SDK does not bound them)"
     );
-    t.check("3d_to_2d (10 cameras x both calibrations)", 0.01, "px", 1.0);
+    let what = format!(
+        "3d_to_2d ({} cameras: depth modes of the real calibrations, colour resolutions of all)",
+        cams.len()
+    );
+    t.check(&what, 0.01, "px", 1.0);
 }
 
 #[test]
 fn depth_to_color_matches_2d_to_2d() {
     let mut t = Tally::default();
-    for c in cases() {
+    let cases = cases();
+    let n = cases.len();
+    for c in cases {
         let k = c.ours.depth.intrinsics;
         let kc = c.ours.color.intrinsics;
         for uv in pixel_grid(&k, 40) {
@@ -393,7 +565,7 @@ fn depth_to_color_matches_2d_to_2d() {
         }
     }
     t.check(
-        "2d_to_2d (depth to colour, 48 cases, 4 depths)",
+        &format!("2d_to_2d (depth to colour, {n} cases, 4 depths)"),
         0.01,
         "px",
         1.0,

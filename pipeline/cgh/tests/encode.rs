@@ -568,18 +568,38 @@ fn npy_f32_header_and_size_checks() {
     assert!(small.is_empty());
 }
 
+/// A Python 3 that imports NumPy: `python3` on the PATH, else Debian's, which its
+/// python3-numpy serves (a pyenv or venv python3 ahead on the PATH does not see it); or why
+/// neither does.
+fn python_with_numpy() -> Result<&'static str, String> {
+    let mut why = Vec::new();
+    for python in ["python3", "/usr/bin/python3"] {
+        match std::process::Command::new(python)
+            .args(["-c", "import numpy"])
+            .output()
+        {
+            Ok(o) if o.status.success() => return Ok(python),
+            Ok(o) => {
+                let err = String::from_utf8_lossy(&o.stderr);
+                let last = err.lines().last().unwrap_or("no message").to_string();
+                why.push(format!("{python}: {last}"));
+            }
+            Err(e) => why.push(format!("{python}: {e}")),
+        }
+    }
+    Err(why.join("; "))
+}
+
 #[test]
 fn numpy_loads_what_we_write() {
-    let has_numpy = std::process::Command::new("python3")
-        .args(["-c", "import numpy"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !has_numpy {
-        println!("note: python3 with numpy not found; skipping the numpy.load check");
-        return;
-    }
-    let dir = std::env::temp_dir().join(format!("holorig-npy-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    // Not skipped: a missing NumPy would otherwise pass unseen.
+    let python = python_with_numpy().unwrap_or_else(|why| {
+        panic!(
+            "this test needs python3 with NumPy (Debian: apt-get install python3 python3-numpy; \
+             scripts/test installs them): {why}"
+        )
+    });
+    let dir = holorig_core::scratch::ScratchDir::new("npy").expect("temp dir");
     let (h, w) = (3usize, 5usize);
     let c: Vec<Complex32> = (0..h * w)
         .map(|k| Complex32::new(k as f32 * 0.5, 1.0 - k as f32))
@@ -597,14 +617,13 @@ fn numpy_loads_what_we_write() {
         assert np.array_equal(c, (k * 0.5 + 1j * (1.0 - k)).astype(np.complex64)), c\n\
         assert np.allclose(f, (k * k / 7.0).astype(np.float32), rtol=0, atol=0), f\n\
         print('ok')";
-    let out = std::process::Command::new("python3")
+    let out = std::process::Command::new(python)
         .arg("-c")
         .arg(script)
         .arg(&cp)
         .arg(&fp)
         .output()
         .expect("run python3");
-    let _ = std::fs::remove_dir_all(&dir);
     assert!(
         out.status.success() && String::from_utf8_lossy(&out.stdout).trim() == "ok",
         "numpy check failed:\n{}\n{}",

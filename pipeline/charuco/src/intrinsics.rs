@@ -185,8 +185,7 @@ mod tests {
 
     #[test]
     fn yaml_round_trips_and_bad_keys_are_named() {
-        let dir = std::env::temp_dir().join(format!("holorig-intr-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("dir");
+        let dir = holorig_core::scratch::ScratchDir::new("intr").expect("dir");
         let mut k = Intrinsics::pinhole(1280, 720, 605.5, 604.25, 639.1, 366.7);
         k.k = [0.5, -2.5, 1.5, 0.4, -2.4, 1.4];
         k.p1 = 1e-4;
@@ -221,6 +220,5 @@ mod tests {
             .expect_err("missing")
             .to_string();
         assert!(e.contains("none.yml"), "{e}");
-        std::fs::remove_dir_all(&dir).ok();
     }
 }

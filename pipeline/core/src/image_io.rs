@@ -233,8 +233,7 @@ mod tests {
 
     #[test]
     fn a_16_bit_image_round_trips_and_an_8_bit_one_is_refused_as_depth() {
-        let dir = std::env::temp_dir().join(format!("holorig-io16-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("dir");
+        let dir = crate::scratch::ScratchDir::new("io16").expect("dir");
         let path = dir.join("d.png");
         let data: Vec<u16> = (0..12u16).map(|i| i * 5461).collect();
         write_gray16(&path, 4, 3, &data).expect("write");
@@ -246,6 +245,5 @@ mod tests {
             e.to_string().contains("g.png") && e.to_string().contains("16-bit"),
             "{e}"
         );
-        std::fs::remove_dir_all(&dir).ok();
     }
 }

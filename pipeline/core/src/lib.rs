@@ -19,10 +19,12 @@ pub mod pixel;
 pub mod ply;
 pub mod pool;
 pub mod rng;
+pub mod scratch;
 pub mod slm;
 pub mod source;
 pub mod step;
 pub mod transform;
+pub mod viewer;
 
 pub use camera::{CameraCalibration, DeviceCalibration, DistortionModel, Intrinsics};
 pub use capture::{Capture, ColorImage, DepthImage};

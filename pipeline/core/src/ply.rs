@@ -1035,15 +1035,13 @@ mod tests {
 
     #[test]
     fn round_trip_empty_and_file() {
-        let dir = std::env::temp_dir().join(format!("holorig-ply-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = crate::scratch::ScratchDir::new("ply").expect("dir");
         let path = dir.join("cloud.ply");
         let cloud = sample_cloud(10, true);
         write_ply_file(&path, &cloud, PlyFormat::BinaryLittleEndian).unwrap();
         assert_eq!(read_ply_file(&path).unwrap().cloud, cloud);
         write_ply_file(&path, &PointCloud::default(), PlyFormat::Ascii).unwrap();
         assert!(read_ply_file(&path).unwrap().cloud.is_empty());
-        std::fs::remove_dir_all(&dir).unwrap();
         let err = read_ply_file(&dir.join("missing.ply")).unwrap_err();
         assert!(matches!(err, PlyError::Io { .. }), "{err}");
     }

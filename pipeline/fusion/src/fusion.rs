@@ -3,7 +3,7 @@
 //! cloud under a point budget. Buffers live in [`Fusion`] and are reused set after set.
 
 use crate::frame::{CameraFrame, FrameIssue, Geometry, Status, StatusCounts};
-use crate::integrate::{Bucketed, MergeReport, VoxelMerger, WorldCloud};
+use crate::integrate::{Bucketed, MergeReport, VoxelMerger, WorldCloud, fill_missing_normals};
 use crate::normals::{GridNormalConfig, GridNormalScratch, PaperNormalConfig, PaperNormals, View};
 use crate::prep::background::{BackgroundError, BackgroundModel};
 use crate::prep::illumination::{
@@ -151,6 +151,12 @@ pub struct FusionReport {
     pub seam_levels: f32,
     /// The merge.
     pub merge: MergeReport,
+    /// Points of the fused cloud whose normal could not be estimated (none, or its voxel's
+    /// cancelled), given the unit vector toward their camera's centre instead.
+    pub viewing_ray_normals: usize,
+    /// Points dropped for want of any normal (no camera ray either): the cloud holds
+    /// `merge.points_out` less these.
+    pub dropped_without_normal: usize,
     /// Step times.
     pub times: StepTimes,
 }
@@ -521,6 +527,13 @@ impl Fusion {
         let merge = self
             .merger
             .merge_buckets_within_budget(buckets, config.point_budget, out);
+        // No zero or NaN normal leaves the fusion: the back-face rule and the obliquity weight
+        // downstream would treat it arbitrarily.
+        let mut centres = [Vec3::ZERO; MAX_CAMERAS];
+        for (c, cam) in centres.iter_mut().zip(&self.cameras) {
+            *c = cam.model.centre_world();
+        }
+        let filled = fill_missing_normals(out, &centres[..self.cameras.len().min(MAX_CAMERAS)]);
         let merge_ms = ms(t);
         let integrate_ms = merge_ms + self.cameras.iter().map(|c| c.times.world_ms).sum::<f64>();
 
@@ -551,6 +564,8 @@ impl Fusion {
             r.seam_levels = if seam.is_finite() { seam } else { 0.0 };
         }
         r.merge = merge;
+        r.viewing_ray_normals = filled.viewing_ray;
+        r.dropped_without_normal = filled.dropped;
         r.times = StepTimes {
             prep_ms: self.cameras.iter().map(|c| c.times.prep_ms).sum(),
             illumination_ms: solve_ms + self.cameras.iter().map(|c| c.times.gain_ms).sum::<f64>(),

@@ -14,7 +14,8 @@ pub const NO_CAMERA: u8 = u8::MAX;
 /// oriented toward it).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct WorldCloud {
-    /// Points (world frame, metres), colours and unit normals (zero where unknown).
+    /// Points (world frame, metres), colours and unit normals (zero where unknown; never in
+    /// [`crate::Fusion`]'s output, see [`fill_missing_normals`]).
     pub cloud: PointCloud,
     /// Camera index per point ([`NO_CAMERA`] where unknown).
     pub cameras: Vec<u8>,
@@ -47,6 +48,71 @@ impl WorldCloud {
 
 fn camera_id(camera: usize) -> u8 {
     u8::try_from(camera).unwrap_or(NO_CAMERA)
+}
+
+/// `n`, or zero when not finite: a NaN normal summed into a voxel would spoil its others'.
+#[inline]
+fn finite_or_zero(n: Vec3) -> Vec3 {
+    if n.is_finite() { n } else { Vec3::ZERO }
+}
+
+/// What [`fill_missing_normals`] did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct NormalFill {
+    /// Points given the unit vector toward their camera's centre as normal.
+    pub viewing_ray: usize,
+    /// Points dropped for want of that ray (unknown camera, non-finite position, or a point
+    /// at the camera's centre).
+    pub dropped: usize,
+}
+
+/// Make every normal of `cloud` finite and unit: a point whose normal is zero or not finite
+/// (none could be estimated, or its voxel's normals cancelled in the merge) gets the unit
+/// vector from it to its camera's centre (`centres[camera]`, the cloud's frame); one without
+/// that ray is dropped. The order of the others is kept; allocates nothing.
+pub fn fill_missing_normals(cloud: &mut WorldCloud, centres: &[Vec3]) -> NormalFill {
+    let mut fill = NormalFill::default();
+    let c = &mut cloud.cloud;
+    let n = cloud
+        .cameras
+        .len()
+        .min(c.positions.len())
+        .min(c.colors.len())
+        .min(c.normals.len());
+    // Write index: equal to the read index until the first drop.
+    let mut w = 0;
+    for i in 0..n {
+        let normal = c.normals[i];
+        let l2 = normal.length_squared();
+        // Nearly every normal is already unit (the merge normalised it); NaN fails this.
+        let unit = if (l2 - 1.0).abs() <= 1e-4 {
+            Some(normal)
+        } else if let Some(u) = normal.try_normalize() {
+            Some(u)
+        } else {
+            let ray = centres
+                .get(cloud.cameras[i] as usize)
+                .and_then(|o| (*o - c.positions[i]).try_normalize());
+            fill.viewing_ray += ray.is_some() as usize;
+            ray
+        };
+        let Some(unit) = unit else {
+            fill.dropped += 1;
+            continue;
+        };
+        c.normals[w] = unit;
+        if w != i {
+            c.positions[w] = c.positions[i];
+            c.colors[w] = c.colors[i];
+            cloud.cameras[w] = cloud.cameras[i];
+        }
+        w += 1;
+    }
+    c.positions.truncate(w);
+    c.colors.truncate(w);
+    c.normals.truncate(w);
+    cloud.cameras.truncate(w);
+    fill
 }
 
 #[derive(Clone, Copy, Debug, Default)]
@@ -231,13 +297,14 @@ impl Bucketed {
     }
 
     /// Add one point (world frame, metres; unit normal; colour). Points with no finite voxel
-    /// are counted and dropped.
+    /// are counted and dropped; a non-finite normal counts as none (zero).
     #[inline]
     pub fn add(&mut self, position: Vec3, normal: Vec3, color: [u8; 3]) {
         self.points += 1;
         let Some(key) = voxel_key(position, self.inv) else {
             return;
         };
+        let normal = finite_or_zero(normal);
         let j = share_of(key, self.shares.len() as u64) as usize;
         let share = &mut self.shares[j];
         match share.last_mut() {
@@ -379,7 +446,7 @@ impl Part {
             ..Cell::default()
         });
         let c = &input.cloud;
-        self.cells[cell].add(c.positions[i], c.normals[i], c.colors[i]);
+        self.cells[cell].add(c.positions[i], finite_or_zero(c.normals[i]), c.colors[i]);
     }
 
     /// Accumulate the points of `inputs` whose voxel falls in share `part` of `parts`.
@@ -471,7 +538,15 @@ impl Part {
             let r = 1.0 / k as f32;
             *p = cell.position * r;
             *c = cell.color.map(|v| (v as f32 * r + 0.5) as u8);
-            *n = cell.normal.normalize_or_zero();
+            // A sum cancelled to rounding noise (a thin sheet seen from both sides) has no
+            // direction: zero, which `fill_missing_normals` mends.
+            let n2 = cell.normal.length_squared();
+            let floor = 1e-3 * k as f32;
+            *n = if n2 > floor * floor {
+                cell.normal * n2.sqrt().recip()
+            } else {
+                Vec3::ZERO
+            };
             *cam = cell.count_camera as u8;
         }
     }
@@ -506,8 +581,9 @@ fn emit_shares(
 
 impl VoxelMerger {
     /// Merge `input` on a grid of `voxel_m` cubes, writing `out`: per occupied voxel the mean
-    /// position and colour, the normalised sum of normals and the camera of its first point.
-    /// Points with non-finite positions are dropped. A voxel sums at most 2^24 points (a
+    /// position and colour, the normalised sum of normals (zero where they cancel or none is
+    /// known: [`fill_missing_normals`] mends those) and the camera of its first point.
+    /// Points with non-finite positions are dropped, non-finite normals ignored. A voxel sums at most 2^24 points (a
     /// whole rig's capture set is under 2^22). Runs on the current rayon pool.
     pub fn merge(&mut self, input: &WorldCloud, voxel_m: f32, out: &mut WorldCloud) {
         self.merge_all(&[input], voxel_m, out);
@@ -683,6 +759,102 @@ mod tests {
         assert_eq!(out.cloud.normals[near], Vec3::Z);
         assert_eq!((out.cameras[near], out.cameras[far]), (2, 1));
         assert_eq!(out.cloud.normals[far], Vec3::ZERO);
+    }
+
+    #[test]
+    fn missing_normals_get_the_viewing_ray_or_are_dropped() {
+        let centres = [Vec3::new(0.0, 0.0, 2.0), Vec3::new(1.0, 0.0, 0.0)];
+        let mut c = WorldCloud::default();
+        c.push(Vec3::ZERO, [1; 3], Vec3::ZERO, 0);
+        c.push(Vec3::ZERO, [2; 3], Vec3::new(f32::NAN, 0.0, 1.0), 1);
+        c.push(Vec3::X, [3; 3], Vec3::ZERO, 1); // at its camera's centre: no ray
+        c.push(
+            Vec3::Y,
+            [4; 3],
+            Vec3::new(0.0, f32::INFINITY, 0.0),
+            NO_CAMERA,
+        );
+        c.push(Vec3::splat(f32::NAN), [5; 3], Vec3::ZERO, 0);
+        c.push(Vec3::Y, [6; 3], Vec3::new(0.0, 0.0, 3.0), 0); // not unit: normalised
+        c.push(Vec3::Y, [7; 3], -Vec3::X, 7); // a good normal needs no camera
+        let fill = fill_missing_normals(&mut c, &centres);
+        assert_eq!(
+            fill,
+            NormalFill {
+                viewing_ray: 2,
+                dropped: 3
+            }
+        );
+        assert_eq!(c.len(), 4);
+        assert_eq!(c.cloud.len(), 4);
+        assert_eq!(c.cloud.colors, vec![[1; 3], [2; 3], [6; 3], [7; 3]]);
+        assert_eq!(c.cameras, vec![0, 1, 0, 7]);
+        assert_eq!(c.cloud.normals, vec![Vec3::Z, Vec3::X, Vec3::Z, -Vec3::X]);
+        // Nothing left to mend.
+        assert_eq!(
+            fill_missing_normals(&mut c, &centres),
+            NormalFill::default()
+        );
+    }
+
+    #[test]
+    fn cancelling_and_nan_normals_in_a_voxel_are_mended() {
+        // One voxel seen from both sides of a thin sheet (its normals cancel), one whose NaN
+        // normal must not spoil its neighbour's, and a lone point with no normal.
+        let mut c = WorldCloud::default();
+        c.push(Vec3::splat(0.001), [0; 3], Vec3::Z, 0);
+        c.push(Vec3::splat(0.002), [0; 3], -Vec3::Z, 1);
+        c.push(Vec3::new(0.5, 0.001, 0.001), [0; 3], Vec3::X, 1);
+        c.push(Vec3::new(0.501, 0.001, 0.001), [0; 3], Vec3::NAN, 0);
+        c.push(Vec3::new(-0.5, 0.0, 0.0), [0; 3], Vec3::ZERO, 1);
+        // Nearly opposite: the sum's direction is rounding noise.
+        c.push(Vec3::new(0.0, 0.3, 0.0), [0; 3], Vec3::Z, 1);
+        let tilted = Vec3::new(1e-5, 0.0, -1.0).normalize();
+        c.push(Vec3::new(0.0, 0.301, 0.0), [0; 3], tilted, 0);
+        let centres = [Vec3::new(0.0, 0.0, 1.0), Vec3::new(0.0, 0.0, -1.0)];
+        let mut m = VoxelMerger::default();
+        let mut b = Bucketed::default();
+        b.build(&c, 0.005, 2);
+        for bucketed in [false, true] {
+            let mut out = WorldCloud::default();
+            if bucketed {
+                m.merge_buckets_within_budget(&[&b], 100, &mut out);
+            } else {
+                m.merge(&c, 0.005, &mut out);
+            }
+            assert_eq!(out.len(), 4);
+            assert_eq!(
+                out.cloud
+                    .normals
+                    .iter()
+                    .filter(|n| **n == Vec3::ZERO)
+                    .count(),
+                3
+            );
+            let fill = fill_missing_normals(&mut out, &centres);
+            assert_eq!(
+                fill,
+                NormalFill {
+                    viewing_ray: 3,
+                    dropped: 0
+                }
+            );
+            for ((p, n), k) in out
+                .cloud
+                .positions
+                .iter()
+                .zip(&out.cloud.normals)
+                .zip(&out.cameras)
+            {
+                assert!((n.length() - 1.0).abs() < 1e-6, "{p} {n}");
+                if p.x > 0.4 {
+                    assert_eq!(*n, Vec3::X);
+                } else {
+                    let ray = (centres[*k as usize] - *p).normalize();
+                    assert!(n.distance(ray) < 1e-6, "{p}: {n} against {ray}");
+                }
+            }
+        }
     }
 
     #[test]

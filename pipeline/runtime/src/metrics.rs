@@ -159,6 +159,19 @@ pub struct StageMetrics {
     pub process_time: Histogram,
     /// From the item's origin (capture) to the end of this stage's processing.
     pub latency: Histogram,
+    /// When the stage's loop last turned (an item finished, or the input polled empty), µs
+    /// of [`monotonic_us`]: a stage with work whose loop has not turned for a while is stalled.
+    pub alive_at_us: AtomicU64,
+    /// When the item in hand was taken, µs of [`monotonic_us`] (0: none in hand).
+    pub busy_since_us: AtomicU64,
+}
+
+/// Microseconds on a monotonic clock shared by every stage of the process (from its first
+/// use; never 0, so that 0 can mean "not set").
+pub fn monotonic_us() -> u64 {
+    static EPOCH: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
+    let epoch = EPOCH.get_or_init(std::time::Instant::now);
+    epoch.elapsed().as_micros() as u64 + 1
 }
 
 impl StageMetrics {

@@ -16,6 +16,7 @@ use holorig_core::pool::{Pool, Pooled, SharedPool};
 use holorig_core::slm::{SlmFrame, SlmOutput};
 use holorig_core::source::{RgbdSource, SourceError};
 use holorig_core::transform::RigidTransform;
+use holorig_core::viewer::{PositionError, check_viewer_position};
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -90,17 +91,22 @@ pub enum ViewerError {
         /// Slots there are.
         slots: usize,
     },
-    /// A position with a NaN or infinite coordinate.
-    #[error("position [{}, {}, {}] m is not finite", .0[0], .0[1], .0[2])]
-    NotFinite([f64; 3]),
+    /// A position that is not a viewer's ([`check_viewer_position`]).
+    #[error("position [{}, {}, {}] m: {reason}", .position_m[0], .position_m[1], .position_m[2])]
+    Position {
+        /// The position refused, world metres.
+        position_m: [f64; 3],
+        /// What is wrong with it.
+        reason: PositionError,
+    },
 }
 
+/// The one rule for every path that sets a viewer's position.
 fn check_position(p: glam::DVec3) -> Result<(), ViewerError> {
-    if p.is_finite() {
-        Ok(())
-    } else {
-        Err(ViewerError::NotFinite(p.to_array()))
-    }
+    check_viewer_position(p.to_array()).map_err(|reason| ViewerError::Position {
+        position_m: p.to_array(),
+        reason,
+    })
 }
 
 impl Timed for CaptureMsg {
@@ -157,6 +163,9 @@ pub struct CghCounters {
     pub busy_ns: AtomicU64,
     /// Points in the fused clouds handed to the viewers, all capture sets (fusion's output).
     pub fused_points: AtomicU64,
+    /// Fused points whose normal came from their camera's viewing ray (none estimable from
+    /// their neighbours), all capture sets.
+    pub normals_from_ray: AtomicU64,
     /// Hologram planes whose kept field was already up to date.
     pub fields_unchanged: AtomicU64,
     /// Hologram planes updated incrementally.
@@ -372,9 +381,18 @@ impl Stage for FuseStage {
 
     fn process(&mut self, set: Pooled<CaptureSet>) -> Result<(), StageError> {
         let fuser = &mut self.fuser;
+        let skipped_before = fuser.skipped();
+        let mut from_ray = 0;
         let fused = self.clouds.fill(|out| {
-            fuser.fuse(&set, out);
+            from_ray = fuser.fuse(&set, out).viewing_ray_normals as u64;
         });
+        // A skipped set hands back the last report: its points were counted then.
+        if self.fuser.skipped() == skipped_before {
+            self.fan
+                .counters
+                .normals_from_ray
+                .fetch_add(from_ray, Ordering::Relaxed);
+        }
         self.skipped.store(self.fuser.skipped(), Ordering::Relaxed);
         self.fan.tap.offer_set(&set);
         drop(set);
@@ -823,6 +841,9 @@ pub struct PipelineReport {
     pub viewer_points_in: u64,
     /// Points the fusion put out, all capture sets.
     pub fused_points: u64,
+    /// Of those, points whose normal came from their camera's viewing ray (their neighbours
+    /// gave none), all capture sets.
+    pub fusion_normals_from_ray: u64,
     /// Wall time since start, seconds.
     pub elapsed_s: f64,
     /// The clock offsets estimated by the grouper's warm-up (`None` with given offsets, or
@@ -1318,6 +1339,7 @@ impl RunningPipeline {
             culled_occlusion: c.culled_occlusion.load(Ordering::Relaxed),
             viewer_points_in: c.points_in.load(Ordering::Relaxed),
             fused_points: c.fused_points.load(Ordering::Relaxed),
+            fusion_normals_from_ray: c.normals_from_ray.load(Ordering::Relaxed),
             elapsed_s: self.started.elapsed().as_secs_f64(),
             clock: self.group.clock.lock().ok().and_then(|c| c.clone()),
             reacquired: self.cameras.iter().map(|c| c.load().reacquired).collect(),

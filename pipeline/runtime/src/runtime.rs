@@ -5,7 +5,7 @@
 //! the stage restarted ([`Stage::restart`]) before the next item.
 
 use crate::link::{Link, LinkStats};
-use crate::metrics::{HistogramSnapshot, StageMetrics, panic_message, should_log};
+use crate::metrics::{HistogramSnapshot, StageMetrics, monotonic_us, panic_message, should_log};
 use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -88,6 +88,10 @@ pub struct StageReport {
     pub queue_max: (usize, usize),
     /// The last error message, if any.
     pub last_error: Option<String>,
+    /// Seconds the stage has had work (an item in hand, or items waiting) without its loop
+    /// turning (no item finished, no empty poll); 0 while it makes progress or waits for
+    /// input. The progress watchdog compares it with its limit.
+    pub stalled_s: f64,
 }
 
 /// The running stage threads.
@@ -159,6 +163,7 @@ impl Runtime {
             if let Err(e) = stage.start() {
                 record_error(e);
             }
+            m.alive_at_us.store(monotonic_us(), Ordering::Relaxed);
             // Items taken from the input, for naming the one a panic interrupted.
             let mut item_no = 0u64;
             while !stop.load(Ordering::Acquire) {
@@ -166,6 +171,7 @@ impl Runtime {
                     Some(item) => {
                         let origin = item.origin();
                         let t0 = Instant::now();
+                        m.busy_since_us.store(monotonic_us(), Ordering::Relaxed);
                         // The stage's state may be half-changed by a panic: `restart` is
                         // where it is put right, hence the assertion.
                         match std::panic::catch_unwind(AssertUnwindSafe(|| stage.process(item))) {
@@ -194,12 +200,15 @@ impl Runtime {
                         }
                         item_no += 1;
                         let t1 = Instant::now();
+                        m.busy_since_us.store(0, Ordering::Relaxed);
+                        m.alive_at_us.store(monotonic_us(), Ordering::Relaxed);
                         m.process_time.record(t1 - t0);
                         if let Some(o) = origin {
                             m.latency.record(t1.saturating_duration_since(o));
                         }
                     }
                     None => {
+                        m.alive_at_us.store(monotonic_us(), Ordering::Relaxed);
                         stage.idle();
                         if link.is_finished() {
                             break;
@@ -250,11 +259,20 @@ impl Runtime {
 
     /// Figures of every stage so far.
     pub fn reports(&self) -> Vec<StageReport> {
+        let now = monotonic_us();
         self.entries
             .iter()
             .map(|e| {
                 let m = &e.metrics;
                 let link = e.input.as_ref().map(|f| f()).unwrap_or_default();
+                let busy = StageMetrics::get(&m.busy_since_us) != 0;
+                let alive = StageMetrics::get(&m.alive_at_us);
+                // Sources (no input) and stages not yet started have no loop to watch.
+                let stalled_s = if e.input.is_some() && alive != 0 && (busy || link.depth > 0) {
+                    now.saturating_sub(alive) as f64 * 1e-6
+                } else {
+                    0.0
+                };
                 StageReport {
                     name: e.name.clone(),
                     processed: StageMetrics::get(&m.processed),
@@ -273,6 +291,7 @@ impl Runtime {
                     latency: m.latency.snapshot(),
                     queue_max: (link.max_depth, link.capacity),
                     last_error: e.last_error.lock().ok().and_then(|s| s.clone()),
+                    stalled_s,
                 }
             })
             .collect()

@@ -234,12 +234,19 @@ fn a_viewer_added_moved_and_removed_starts_changes_and_stops_its_outputs_frames(
     let nan = DVec3::new(f64::NAN, 0.0, 1.0);
     assert!(matches!(
         pipeline.set_viewer_position(1, nan),
-        Err(ViewerError::NotFinite(_))
+        Err(ViewerError::Position { .. })
     ));
     assert!(matches!(
         pipeline.add_viewer(nan),
-        Err(ViewerError::NotFinite(_))
+        Err(ViewerError::Position { .. })
     ));
+    // The same rule as the rig file's and the feeds': within 100 m of the origin.
+    let far = DVec3::new(0.0, 250.0, 1.0);
+    let e = pipeline.add_viewer(far).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "position [0, 250, 1] m: coordinate 1 (y) is 250 m, beyond 100 m of the world origin"
+    );
     assert_eq!(
         pipeline.set_viewer_position(7, p1),
         Err(ViewerError::NoSuchSlot { slot: 7, slots: 2 })

@@ -16,6 +16,8 @@
 
 #![warn(missing_docs)]
 
+pub mod feed;
+
 use glam::Vec3;
 use holorig_core::cloud::PointCloud;
 use rayon::prelude::*;

@@ -1,5 +1,6 @@
-//! Open any bytes as a recording, read every capture with payloads and decode it: errors are
-//! fine, panics, hangs and huge allocations are not.
+//! `recording`: open any bytes as a recording (holorig-k4a-record's `Recording`), read every
+//! capture with payloads and decode it: errors are fine, panics, hangs and huge allocations are
+//! not.
 #![no_main]
 
 use holorig_k4a_record::{Decoder, RawCapture, Recording};
