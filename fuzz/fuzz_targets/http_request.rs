@@ -2,7 +2,7 @@
 //! (`holorig_http`: hyper's parser with the endpoints' limits, in memory), answered by a
 //! handler that reads what the metrics and control endpoints read (method, path, headers,
 //! body). Errors are answers; a panic, a hang past the limits or an answer that is not HTTP is
-//! a finding.
+//! a finding (hyper answers an HTTP/1.0 request in HTTP/1.0).
 #![no_main]
 
 use holorig_http::{InMemory, Limits, Request, Response};
@@ -33,7 +33,7 @@ fn server() -> &'static InMemory {
 fuzz_target!(|data: &[u8]| {
     let answer = server().exchange(data);
     assert!(
-        answer.is_empty() || answer.starts_with(b"HTTP/1.1 "),
+        answer.is_empty() || answer.starts_with(b"HTTP/1.1 ") || answer.starts_with(b"HTTP/1.0 "),
         "{:?}",
         String::from_utf8_lossy(&answer)
     );

@@ -1,13 +1,13 @@
 //! `holorig bench cgh`, `calib`, `incremental`, `fusion` and `distributed` end to end on small cases: each
 //! prints and saves its tables and summary, and its plot where it has one.
 
-use std::path::{Path, PathBuf};
+use holorig_core::scratch::ScratchDir;
+use std::path::Path;
 use std::process::Command;
 
-fn out_dir(name: &str) -> PathBuf {
-    let out = std::env::temp_dir().join(format!("holorig-bench-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
-    out
+/// A fresh, empty output directory, removed when the guard drops.
+fn out_dir(name: &str) -> ScratchDir {
+    crate::common::scratch(&format!("bench-{name}"))
 }
 
 /// Run `holorig bench ARGS --out OUT`, check that it succeeded; its stdout.
@@ -119,7 +119,6 @@ fn the_cgh_benchmark_writes_its_table_summary_and_plot() {
     assert!(stdout.contains("rel L2 vs exact"), "{stdout}");
     assert_png(&out.join("cgh_time_vs_error.png"));
     assert!(stdout.contains("| method |"), "the table is printed");
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 /// `--gpu` adds the GPU rows to the same table, with the adapter's name and measured f32 rate;
@@ -171,7 +170,6 @@ fn the_cgh_benchmark_with_gpu_adds_gpu_rows_and_the_adapter() {
     );
     let adapter = summary["adapter"].as_str().expect("adapter name");
     assert!(!adapter.is_empty() && stdout.contains(adapter), "{stdout}");
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
@@ -249,7 +247,6 @@ fn the_calibration_benchmark_writes_its_table_summary_and_plot() {
     );
     assert_png(&out.join("calib_time_vs_error.png"));
     assert!(stdout.contains("| solver |"), "the table is printed");
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
@@ -302,7 +299,6 @@ fn the_incremental_benchmark_writes_its_table_and_summary() {
     // --quick recomputes in full every 5 updates: the per-frame rows show it.
     assert!(csv.lines().any(|l| l.starts_with("6,full,")), "{csv}");
     assert!(out.join("incremental.md").exists());
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
@@ -345,13 +341,11 @@ fn the_fusion_benchmark_writes_its_tables_and_summary() {
         assert!(idle.is_finite() && idle <= phase, "{case}");
     }
     assert!(out.join("fusion.md").exists());
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
 fn the_live_benchmark_runs_each_engine_through_the_pipeline() {
     let out = out_dir("run");
-    std::fs::create_dir_all(&out).expect("out dir");
     // A light rig (two cameras, one looped frame) so that the run is about the engines.
     let rig = out.join("rig.toml");
     std::fs::write(
@@ -411,7 +405,6 @@ fn the_live_benchmark_runs_each_engine_through_the_pipeline() {
     assert!(engines[0]["psnr_db"].as_f64() > Some(80.0), "{summary}");
     // Auto shows a method within its 40 dB budget.
     assert!(engines[1]["psnr_db"].as_f64() >= Some(39.0), "{summary}");
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
@@ -457,5 +450,4 @@ fn the_distributed_benchmark_writes_its_table_and_summary_with_the_limited_rows(
     assert_eq!(s["failed"].as_u64(), Some(0), "{s}");
     let md = std::fs::read_to_string(out.join("distributed.md")).expect("md");
     assert!(md.contains("| loopback, chosen | 20000 |"), "{md}");
-    let _ = std::fs::remove_dir_all(&out);
 }

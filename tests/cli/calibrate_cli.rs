@@ -8,6 +8,7 @@ use glam::DVec3;
 use holorig_charuco::Target;
 use holorig_charuco::intrinsics::opencv_yaml;
 use holorig_core::capture::Capture;
+use holorig_core::scratch::ScratchDir;
 use holorig_core::transform::RigidTransform;
 use holorig_sim::rig::{default_calibration_paths, load_default_calibration};
 use holorig_sim::{Pacing, RigConfig, Scene, SimRig};
@@ -56,7 +57,8 @@ fn s(p: &Path) -> &str {
 }
 
 struct Rendered {
-    dir: PathBuf,
+    /// The scratch directory holding the files below, removed when this drops.
+    dir: ScratchDir,
     png: PathBuf,
     yaml: PathBuf,
     json: PathBuf,
@@ -86,8 +88,7 @@ fn render(name: &str) -> Rendered {
         .chunks_exact(4)
         .flat_map(|p| [p[2], p[1], p[0]])
         .collect();
-    let dir = std::env::temp_dir().join(format!("holorig-calib-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("dir");
+    let dir = common::scratch(&format!("calib-{name}"));
     let png = dir.join("camera0.png");
     holorig_core::image_io::write_rgb8(&png, img.width, img.height, &rgb).expect("png");
     let k = rig.calibration.color.intrinsics;
@@ -167,7 +168,6 @@ fn detect_finds_the_rendered_corners_and_pose_with_either_intrinsics_file() {
         o.status.success() && out.contains("reprojection RMS") && out.contains("corners"),
         "{out}"
     );
-    std::fs::remove_dir_all(&r.dir).ok();
 }
 
 #[test]
@@ -256,16 +256,12 @@ fn bad_input_is_refused_naming_the_file_or_field() {
         &planar("DICT_5X5_250"),
         &["camera0.png", "no board corner found"],
     );
-    std::fs::remove_dir_all(&r.dir).ok();
 }
 
 // ---- `holorig calibrate --source ...`: the whole rig ----
 
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("holorig-rig-{name}-{}", std::process::id()));
-    std::fs::remove_dir_all(&dir).ok();
-    std::fs::create_dir_all(&dir).expect("dir");
-    dir
+fn tmp(name: &str) -> ScratchDir {
+    common::scratch(&format!("rig-{name}"))
 }
 
 /// `calibrate --source SOURCE... --board BOARD --out OUT`, then `extra`.
@@ -460,7 +456,6 @@ fn sim_rig_calibration_matches_the_truth_and_the_saved_files_give_the_same_resul
         &[],
     );
     fails_with(&o, &["nowhere/captures.json"]);
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -481,7 +476,6 @@ fn a_target_too_small_to_detect_is_refused_naming_the_cameras() {
         &["8 of 8 cameras", "fewer than 12", "camera 0 (SIM000000001)"],
     );
     assert!(!out.exists(), "no extrinsics written on refusal");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -511,7 +505,6 @@ fn recordings_are_read_and_bad_sources_say_what_is_wrong() {
     let o = rig_calibrate(&["files"], &board_file(), &out, &[]);
     fails_with(&o, &["--source files", "files DIR"]);
     assert!(!out.exists(), "no extrinsics written on refusal");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -547,5 +540,4 @@ fn recordings_of_the_sim_calibrate_as_the_sim_does() {
             "camera {k}"
         );
     }
-    std::fs::remove_dir_all(&dir).ok();
 }

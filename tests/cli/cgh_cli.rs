@@ -3,14 +3,12 @@
 use glam::Vec3;
 use holorig_core::cloud::PointCloud;
 use holorig_core::ply::{PlyFormat, write_ply_file};
-use std::path::{Path, PathBuf};
+use holorig_core::scratch::ScratchDir;
+use std::path::Path;
 use std::process::{Command, Output};
 
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("holorig-cgh-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("scratch dir");
-    dir
+fn scratch(name: &str) -> ScratchDir {
+    crate::common::scratch(&format!("cgh-{name}"))
 }
 
 fn holorig(args: &[&str], extra: &[&Path]) -> Output {
@@ -331,5 +329,4 @@ fn every_method_runs_and_a_focal_stack_is_written() {
         .filter(|e| e.file_name().to_string_lossy().starts_with("focal_"))
         .collect();
     assert_eq!(focal.len(), 3, "three focal planes");
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -2,7 +2,8 @@
 //! key, a wrong enum value, an out-of-range number, a missing extrinsics file or a duplicate
 //! serial fail with the file, line, column, key path and (for enums) the allowed values.
 
-use std::path::{Path, PathBuf};
+use holorig_core::scratch::ScratchDir;
+use std::path::Path;
 use std::process::{Command, Output};
 
 fn check(file: &Path) -> Output {
@@ -13,19 +14,20 @@ fn check(file: &Path) -> Output {
         .expect("run holorig")
 }
 
-/// A scratch directory of this test process.
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!(
-        "holorig-check-config-{}-{name}",
-        std::process::id()
-    ));
-    std::fs::create_dir_all(&dir).expect("scratch dir");
-    dir
+/// A fresh scratch directory of this test process, removed when the guard drops.
+fn scratch(name: &str) -> ScratchDir {
+    crate::common::scratch(&format!("check-config-{name}"))
+}
+
+/// Write `text` as `rig.toml` in a fresh scratch directory, check it, and return (success,
+/// stdout, stderr, file name); the directory is removed again before this returns.
+fn check_text(name: &str, text: &str) -> (bool, String, String, String) {
+    check_in(&scratch(name), text)
 }
 
 /// Write `text` as `DIR/rig.toml`, check it, and return (success, stdout, stderr, file name).
-fn check_text(name: &str, text: &str) -> (bool, String, String, String) {
-    let path = scratch(name).join("rig.toml");
+fn check_in(dir: &Path, text: &str) -> (bool, String, String, String) {
+    let path = dir.join("rig.toml");
     std::fs::write(&path, text).expect("write");
     let o = check(&path);
     (
@@ -111,9 +113,9 @@ fn an_out_of_range_number_is_located_at_its_value() {
 
 #[test]
 fn a_missing_extrinsics_file_is_named_resolved_against_the_rig_files_directory() {
-    let (ok, _, err, file) = check_text("extrinsics", "extrinsics = \"calib/missing.toml\"\n");
-    assert!(!ok);
     let dir = scratch("extrinsics");
+    let (ok, _, err, file) = check_in(&dir, "extrinsics = \"calib/missing.toml\"\n");
+    assert!(!ok);
     assert_eq!(
         error_lines(&err, &file),
         [format!(
@@ -138,8 +140,8 @@ fn a_duplicate_serial_names_both_cameras() {
         camera(1, 1.0)
     );
     std::fs::write(dir.join("extrinsics.toml"), extrinsics).expect("write");
-    let (ok, _, err, file) = check_text(
-        "serial",
+    let (ok, _, err, file) = check_in(
+        &dir,
         "extrinsics = \"extrinsics.toml\"\n[source]\nkind = \"devices\"\n\n[[cameras]]\nserial = \"000123\"\nsync = \"master\"\n\n[[cameras]]\nserial = \"000123\"\nsync = \"subordinate\"\nsubordinate_delay_off_master_us = 160\n",
     );
     assert!(!ok);
@@ -148,8 +150,8 @@ fn a_duplicate_serial_names_both_cameras() {
         ["10:10: cameras[1].serial: \"000123\" is also cameras[0]'s serial"]
     );
     // With distinct serials the same rig passes.
-    let (ok, out, err, _) = check_text(
-        "serial",
+    let (ok, out, err, _) = check_in(
+        &dir,
         "extrinsics = \"extrinsics.toml\"\n[source]\nkind = \"devices\"\n\n[[cameras]]\nserial = \"000123\"\nsync = \"master\"\n\n[[cameras]]\nserial = \"000124\"\nsync = \"subordinate\"\nsubordinate_delay_off_master_us = 160\n",
     );
     assert!(ok, "{err}");
@@ -373,5 +375,4 @@ fn the_checker_accepts_exactly_what_run_starts() {
     }
     // Most of the cases start: the test would pass vacuously if none did.
     assert!(accepted >= 30, "{accepted} of {} accepted", cases.len());
-    let _ = std::fs::remove_dir_all(&dir);
 }

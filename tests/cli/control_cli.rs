@@ -60,5 +60,4 @@ fn viewers_are_removed_added_and_moved_through_the_control_socket() {
     // SIGTERM ends the run cleanly; the socket file goes with it.
     common::sigterm(child);
     assert!(!sock.exists(), "the control socket is removed at the end");
-    let _ = std::fs::remove_dir_all(&dir);
 }

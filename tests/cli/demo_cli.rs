@@ -1,16 +1,9 @@
 //! The demo end to end: `holorig run` on a rig file with a preview (as `config/demo.toml`), the
 //! files it promises exist and make sense, and the shipped demo rig file is valid.
 
+use crate::common::scratch;
 use holorig_core::ply::read_ply_file;
-use std::path::PathBuf;
 use std::process::Command;
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("holorig-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("scratch dir");
-    dir
-}
 
 #[test]
 fn the_demo_writes_previews_cloud_holograms_and_reconstructions() {
@@ -85,7 +78,6 @@ fn the_demo_writes_previews_cloud_holograms_and_reconstructions() {
             "table row {name}:\n{stdout}"
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -111,7 +103,6 @@ fn a_bad_rig_file_is_refused_naming_the_key() {
         !dir.join("out").exists(),
         "nothing written for a refused file"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -172,7 +163,6 @@ fn the_demo_films_a_mesh_given_as_ply() {
         "box width {}",
         hi.x - lo.x
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -312,7 +312,6 @@ fn two_hosts_show_bit_for_bit_what_one_process_computes_for_the_cloud_that_cross
     // The CGH host opened no SLM of the fusion host's slot, and the fusion host none of its.
     assert!(raw_frames(&dir.join("v0.raw")).len() >= 4);
     drop(probe);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -422,7 +421,6 @@ fn three_hosts_survive_a_killed_cgh_host_and_a_killed_fusion_host() {
     assert!(alog.contains("host fuse lost"), "{alog}");
     assert!(alog.contains("host fuse is back"), "{alog}");
     drop(probe);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Two network namespaces joined by a veth pair, made for one test and removed after it.
@@ -671,7 +669,6 @@ fn over_a_veth_pair_with_a_rate_limit_loss_and_a_pulled_cable_the_hosts_reconnec
     sigterm(cgh);
     sigterm(fusion);
     drop(net);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -701,7 +698,6 @@ fn a_split_rig_needs_its_host_named_and_one_process_refuses_a_host() {
     // Without [distribution], --host is refused: one process opens no network session.
     let e = run(&["--host", "fuse"]);
     assert!(e.contains("has no [distribution] section"), "{e}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -744,5 +740,4 @@ fn a_hologram_crosses_to_the_host_its_slm_hangs_off_and_that_slm_is_told_when_it
     );
     sigterm(fusion);
     drop(probe);
-    let _ = std::fs::remove_dir_all(&dir);
 }

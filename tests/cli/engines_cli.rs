@@ -8,7 +8,8 @@ use holorig_cgh::{
     AmplitudeLut, Display, Encoding, HologramGeometry, PhaseLut, Reconstructor, ReferenceWave,
     displayed_field, psnr_db,
 };
-use std::path::{Path, PathBuf};
+use holorig_core::scratch::ScratchDir;
+use std::path::Path;
 use std::process::{Command, Stdio};
 
 const GEOMETRY: HologramGeometry = HologramGeometry {
@@ -36,10 +37,8 @@ fn rig(cgh: &str, preview: &Path) -> String {
     )
 }
 
-fn scratch() -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("holorig-engines-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("scratch dir");
-    dir
+fn scratch() -> ScratchDir {
+    crate::common::scratch("engines")
 }
 
 fn grey_png(path: &Path) -> Vec<u8> {
@@ -229,5 +228,4 @@ fn every_method_encoding_and_cull_runs_live_within_its_bound() {
             "{keys}: {db:.1} dB against {against}, less than {min_db} dB"
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }

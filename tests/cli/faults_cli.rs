@@ -22,6 +22,7 @@ const RIG: &str = "[source.sim]\nframes = 1000000\nloop_frames = 2\n\
     [[viewers]]\nposition_m = [0.8, 0.4, 1.0]\n\
     [[slms]]\n[[slms]]\n[[slms]]\n[[slms]]\n\
     [logging]\nlevel = \"info\"\n\
+    [pipeline]\nstall_dump_dir = \"dumps\"\n\
     [[faults]]\ncamera = 1\nat_capture = 20\nfault = \"stall\"\nduration_s = 3.0\n\
     [[faults]]\ncamera = 2\nat_capture = 20\nfault = \"garbage\"\ngarbage = \"wrong_size\"\n\
     [[faults]]\ncamera = 3\nat_capture = 20\nfault = \"panic\"\n\
@@ -227,5 +228,4 @@ fn faulty_cameras_and_slms_are_counted_and_survived_until_sigterm() {
             );
         }
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }

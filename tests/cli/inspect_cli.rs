@@ -144,8 +144,7 @@ fn unknown_modes_list_the_allowed_ones() {
 #[test]
 fn malformed_calibrations_name_the_file_and_the_field() {
     let good = std::fs::read_to_string(shared("pyk4a-calibration.json")).expect("read");
-    let dir = std::env::temp_dir().join(format!("holorig-inspect-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("scratch dir");
+    let dir = crate::common::scratch("inspect");
     let first_params = good.find("\"ModelParameters\"").expect("has parameters");
     let open = first_params + good[first_params..].find('[').expect("an array");
     let cases = [
@@ -186,7 +185,6 @@ fn malformed_calibrations_name_the_file_and_the_field() {
         );
         assert!(err.contains(needle), "{file}: expected {needle:?} in {err}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

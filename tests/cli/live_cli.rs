@@ -2,15 +2,9 @@
 //! rig's camera through the whole chain into a preview, and `source.kind = "devices"` failing
 //! with the SDK's no-device error naming what it looked for (there is no camera here).
 
+use crate::common::scratch;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("holorig-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("scratch dir");
-    dir
-}
 
 /// A one-camera extrinsics file (identity pose) for `serial`.
 fn extrinsics(dir: &Path, serial: &str) -> PathBuf {
@@ -89,7 +83,6 @@ fn a_recording_runs_through_the_chain_into_a_preview() {
     ] {
         assert!(out.join(f).is_file(), "{f}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -120,5 +113,4 @@ fn devices_need_extrinsics_and_name_the_missing_camera() {
             ) || stderr.contains("Azure Kinect SDK")),
         "{stderr}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }

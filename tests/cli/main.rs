@@ -20,4 +20,5 @@ mod record_cli;
 mod run_cli;
 mod slow_stage;
 mod soak_cli;
+mod stall_cli;
 mod viewer_feed_cli;

@@ -6,8 +6,9 @@
 use crate::common;
 
 use holorig_core::capture::Capture;
+use holorig_core::scratch::ScratchDir;
 use holorig_k4a_record::{Decoder, RawCapture, Recording};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 fn holorig(args: &[&str]) -> Output {
@@ -17,10 +18,10 @@ fn holorig(args: &[&str]) -> Output {
         .expect("run holorig")
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("holorig-record-{}-{name}", std::process::id()));
-    std::fs::remove_dir_all(&d).ok();
-    d
+/// A fresh, empty scratch directory (`holorig record` writes into it), removed when the guard
+/// drops.
+fn tmp(name: &str) -> ScratchDir {
+    common::scratch(&format!("record-{name}"))
 }
 
 fn record(out: &Path, extra: &[&str]) {
@@ -100,7 +101,6 @@ fn sim_recordings_inspect_and_read_back_as_the_sims_frames() {
         }
         assert!(!rec.next_raw(&mut raw, false).unwrap());
     }
-    std::fs::remove_dir_all(&out).ok();
 }
 
 #[test]
@@ -119,7 +119,6 @@ fn duration_sets_the_capture_count() {
     ]);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
     assert_eq!(v["captures"], 3);
-    std::fs::remove_dir_all(&out).ok();
 }
 
 #[test]
@@ -142,7 +141,6 @@ fn devices_without_a_camera_fail_with_the_sdks_no_device_error() {
         "{err}"
     );
     assert_eq!(std::fs::read_dir(&out).map(|d| d.count()).unwrap_or(0), 0);
-    std::fs::remove_dir_all(&out).ok();
 }
 
 /// Every test can also run from files: the sim recorded (with its true poses written beside
@@ -152,7 +150,6 @@ fn devices_without_a_camera_fail_with_the_sdks_no_device_error() {
 #[test]
 fn the_rig_runs_from_the_sims_recordings() {
     let dir = tmp("demo-from-files");
-    std::fs::create_dir_all(&dir).unwrap();
     let sim = dir.join("sim.toml");
     std::fs::write(&sim, "[source.sim]\nazimuths_deg = [45.0, 225.0]\n").unwrap();
     // The first 10 frames per camera go to the clock-offset warm-up.
@@ -205,5 +202,4 @@ fn the_rig_runs_from_the_sims_recordings() {
     assert!(complete >= 3, "{complete} complete sets:\n{stdout}");
     let cloud = holorig_core::ply::read_ply_file(&out.join("fused.ply")).expect("fused.ply");
     assert!(cloud.cloud.len() > 1000, "{} points", cloud.cloud.len());
-    std::fs::remove_dir_all(&dir).ok();
 }

@@ -4,6 +4,7 @@
 
 use crate::common;
 
+use holorig_core::scratch::ScratchDir;
 use holorig_slm::raw::RawReader;
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
@@ -38,7 +39,7 @@ fn small(viewers: &[[f64; 3]], slm: impl Fn(usize) -> String) -> String {
 /// A pixel of the small rig's holograms, bytes per raw frame (16-byte frame header).
 const RAW_FRAME: u64 = 16 + 256 * 192;
 
-fn scratch(name: &str) -> PathBuf {
+fn scratch(name: &str) -> ScratchDir {
     common::scratch(&format!("run-{name}"))
 }
 
@@ -274,6 +275,74 @@ fn notifications_arrive_in_order_with_the_watchdog() {
         notes[..ready].iter().all(|n| !n.contains("WATCHDOG=1")),
         "WATCHDOG before READY: {notes:?}"
     );
+}
+
+#[test]
+fn a_stalled_stage_stops_the_watchdog_pets_while_the_fusion_goes_on() {
+    let dir = scratch("stall-watchdog");
+    // Viewer 1's SLM blocks for ten minutes at its second frame: its display stage stalls
+    // while the fusion and viewer 0 go on.
+    let text = small(&VIEWERS[..2], |_| String::new())
+        + "[pipeline]\nstage_stall_s = 2.0\nstall_dump_dir = \"dumps\"\n\
+           [[faults]]\nslm = 1\nat_frame = 2\nfault = \"block\"\nduration_s = 600.0\n";
+    let (run, _) = start_with(&dir, &text, &[], Some(1_000_000));
+    let mut notes = Vec::new();
+    run.wait_note("WATCHDOG=1", Duration::from_secs(240), &mut notes);
+    // Pets every half interval (0.5 s) while all goes well; then the stall is named.
+    let t0 = Instant::now();
+    let stalled_at = loop {
+        let rx = run.notes.as_ref().expect("notify socket");
+        if let Ok(n) = rx.recv_timeout(Duration::from_millis(200)) {
+            let stalled = n.starts_with("STATUS=") && stalled_names(&n, "display-1");
+            notes.push(n);
+            if stalled {
+                break notes.len();
+            }
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(240),
+            "never stalled: {notes:?}"
+        );
+    };
+    // Three more status updates with the stall on (a thread dump freezes the process for
+    // seconds while gdb reads it): statuses go on, pets do not.
+    let t1 = Instant::now();
+    while notes[stalled_at..]
+        .iter()
+        .filter(|n| n.starts_with("STATUS="))
+        .count()
+        < 3
+    {
+        let rx = run.notes.as_ref().expect("notify socket");
+        if let Ok(n) = rx.recv_timeout(Duration::from_millis(200)) {
+            notes.push(n);
+        }
+        assert!(
+            t1.elapsed() < Duration::from_secs(120),
+            "no status: {notes:?}"
+        );
+    }
+    let after = &notes[stalled_at..];
+    assert!(
+        after.iter().all(|n| !n.contains("WATCHDOG=1")),
+        "petted while a stage is stalled: {after:?}"
+    );
+    assert!(
+        after
+            .iter()
+            .all(|n| !n.starts_with("STATUS=") || stalled_names(n, "display-1")),
+        "every status names the stalled stage: {after:?}"
+    );
+    run.signal("TERM");
+    let (status, stdout) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "exit {status:?}\n{stdout}");
+}
+
+/// Whether a status line's `STALLED a, b` list names `stage`.
+fn stalled_names(line: &str, stage: &str) -> bool {
+    line.split("STALLED ")
+        .nth(1)
+        .is_some_and(|l| l.split(", ").any(|s| s.trim() == stage))
 }
 
 /// `holorig run --config dir/rig.toml (the small rig, null outputs) --metrics-addr

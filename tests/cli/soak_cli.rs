@@ -7,14 +7,13 @@ use std::process::Command;
 
 #[test]
 fn a_short_soak_stays_flat() {
-    let out = std::env::temp_dir().join(format!("holorig-soak-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
+    let out = crate::common::scratch("soak");
     let run = Command::new(env!("CARGO_BIN_EXE_holorig"))
         .args(["bench", "soak", "--duration-s", "26", "--warmup-s", "10"])
         .args(["--window-s", "8", "--viewers", "2", "--hologram", "256x144"])
         .args(["--loop-frames", "4"])
         .arg("--out")
-        .arg(&out)
+        .arg(out.path())
         .output()
         .expect("run holorig");
     let stdout = String::from_utf8_lossy(&run.stdout);
@@ -50,5 +49,4 @@ fn a_short_soak_stays_flat() {
     // Latency: the last window's p99 not far above the first's (a growing queue would make it
     // climb window by window).
     assert!(num("p99_last_over_first") < 3.0, "{text}");
-    let _ = std::fs::remove_dir_all(&out);
 }

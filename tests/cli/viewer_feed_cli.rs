@@ -148,5 +148,4 @@ fn a_live_udp_feed_moves_its_viewer() {
         .unwrap_or_else(|| panic!("the feed's report line in {stdout}"));
     // The later JSON resends (seq 7 again) are late: rejected with the three bad ones.
     assert!(line.contains(" rejected, 1 ignored"), "{line}");
-    let _ = std::fs::remove_dir_all(&dir);
 }

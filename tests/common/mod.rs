@@ -3,6 +3,7 @@
 
 use glam::DVec3;
 use holorig_cgh::HologramGeometry;
+use holorig_core::scratch::ScratchDir;
 use holorig_core::slm::SlmGeometry;
 use holorig_fusion::prep::background::WorldBox;
 use holorig_fusion::{FusionConfig, PrepConfig};
@@ -168,12 +169,11 @@ pub fn sigterm(child: std::process::Child) -> std::process::Output {
     out
 }
 
-/// A fresh, empty scratch directory for test `name` of this process.
-pub fn scratch(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("holorig-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("scratch dir");
-    dir
+/// A fresh, empty scratch directory for test `name` of this process, removed (with what it
+/// holds) when the guard drops, also when the test fails. Keep it alive while anything (a child
+/// process, a thread) still uses the directory.
+pub fn scratch(name: &str) -> ScratchDir {
+    ScratchDir::new(name).expect("scratch dir")
 }
 
 /// The `IP:PORT` of a log line that says `... metrics at http://IP:PORT/metrics`.

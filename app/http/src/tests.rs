@@ -115,8 +115,7 @@ fn limits_out_of_range_are_refused_naming_them() {
 
 #[test]
 fn a_unix_socket_is_served() {
-    let dir = std::env::temp_dir().join(format!("holorig-http-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("dir");
+    let dir = holorig_core::scratch::ScratchDir::new("http").expect("scratch dir");
     let path = dir.join("s.sock");
     let l = std::os::unix::net::UnixListener::bind(&path).expect("bind");
     let server =
@@ -126,7 +125,6 @@ fn a_unix_socket_is_served() {
     let mut out = String::new();
     s.read_to_string(&mut out).expect("read");
     drop(server);
-    std::fs::remove_dir_all(&dir).expect("clean up");
     assert!(out.starts_with("HTTP/1.1 200"), "{out}");
 }
 
@@ -272,4 +270,30 @@ fn in_memory_exchanges_go_through_the_same_parser_and_limits() {
     let t = Instant::now();
     assert!(m.exchange(b"GET /metr").is_empty());
     assert!(t.elapsed() < Duration::from_secs(1));
+}
+
+#[test]
+fn connections_beyond_the_limit_get_503_at_once_and_slots_come_back() {
+    let limits = Limits {
+        max_connections: 4,
+        head_timeout: Duration::from_millis(400),
+        request_timeout: Duration::from_millis(800),
+        ..Limits::default()
+    };
+    let (server, addr) = tcp_server(limits);
+    // Four clients that connect and send nothing hold every slot.
+    let idle: Vec<TcpStream> = (0..4)
+        .map(|_| TcpStream::connect(addr).expect("connect"))
+        .collect();
+    std::thread::sleep(Duration::from_millis(100));
+    let t = Instant::now();
+    assert_eq!(exchange(addr, GET).0, 503);
+    assert!(t.elapsed() < Duration::from_millis(300), "answered at once");
+    // Their head time runs out: the slots are free again.
+    std::thread::sleep(Duration::from_millis(600));
+    assert_eq!(exchange(addr, GET).0, 200);
+    drop(idle);
+    let f = server.figures();
+    assert_eq!(f.busy, 1, "{f:?}");
+    assert!(f.timed_out >= 4, "{f:?}");
 }

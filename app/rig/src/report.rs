@@ -185,8 +185,19 @@ pub fn print_table(r: &PipelineReport) {
     }
     let g = &r.grouping;
     println!(
-        "capture sets: {} complete, {} incomplete emitted, {} incomplete dropped, {} late frames",
-        g.complete, g.incomplete_emitted, g.incomplete_dropped, g.late
+        "capture sets: {} complete, {} incomplete emitted, {} incomplete dropped, {} late frames{}{}",
+        g.complete,
+        g.incomplete_emitted,
+        g.incomplete_dropped,
+        g.late,
+        match g.resynced {
+            0 => String::new(),
+            n => format!(", {n} camera clocks resynced"),
+        },
+        match g.resumed {
+            0 => String::new(),
+            n => format!(", {n} times resumed after the grouper was held up"),
+        }
     );
     let rate = if r.cgh_busy_s > 0.0 {
         r.point_pixels as f64 / r.cgh_busy_s

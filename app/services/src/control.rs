@@ -369,6 +369,7 @@ impl Handler for Control {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use holorig_core::scratch::ScratchDir;
     use std::io::{Read, Write};
     use std::net::TcpStream;
     use std::sync::Mutex;
@@ -436,13 +437,12 @@ pub(crate) mod tests {
         ])))
     }
 
-    fn temp_socket(name: &str) -> PathBuf {
-        let dir =
-            std::env::temp_dir().join(format!("holorig-control-{}-{name}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+    /// A fresh scratch directory and the path of a control socket in it (not there yet); the
+    /// directory goes when the guard drops, so keep it while the socket is used.
+    fn temp_socket(name: &str) -> (ScratchDir, PathBuf) {
+        let dir = ScratchDir::new(&format!("control-{name}")).unwrap();
         let p = dir.join("control.sock");
-        let _ = std::fs::remove_file(&p);
-        p
+        (dir, p)
     }
 
     /// One raw HTTP exchange: the status code and the JSON body.
@@ -472,7 +472,7 @@ pub(crate) mod tests {
 
     #[test]
     fn viewers_are_listed_added_moved_and_removed_over_a_unix_socket() {
-        let path = temp_socket("routes");
+        let (_dir, path) = temp_socket("routes");
         let server =
             ControlServer::start(&Endpoint::Unix(path.clone()), None, two_slots()).unwrap();
         let (code, v) = unix(&path, "GET", "/viewers", "");
@@ -509,7 +509,7 @@ pub(crate) mod tests {
 
     #[test]
     fn bad_requests_get_4xx_bodies_naming_the_field() {
-        let path = temp_socket("errors");
+        let (_dir, path) = temp_socket("errors");
         let _server =
             ControlServer::start(&Endpoint::Unix(path.clone()), None, two_slots()).unwrap();
         let cases: [(&str, &str, &str, u16, &str); 10] = [
@@ -620,7 +620,7 @@ pub(crate) mod tests {
 
     #[test]
     fn a_live_socket_is_refused_and_a_stale_one_replaced() {
-        let path = temp_socket("stale");
+        let (_dir, path) = temp_socket("stale");
         let first = ControlServer::start(&Endpoint::Unix(path.clone()), None, two_slots()).unwrap();
         let e = ControlServer::start(&Endpoint::Unix(path.clone()), None, two_slots()).err();
         assert!(e.is_some_and(|e| e.to_string().contains("another server is listening")));
@@ -690,7 +690,7 @@ pub(crate) mod tests {
     #[test]
     fn a_real_pipeline_gets_a_viewer_through_the_endpoint() {
         let (pipeline, counts) = small_pipeline(1);
-        let path = temp_socket("pipeline");
+        let (_dir, path) = temp_socket("pipeline");
         let server = ControlServer::start(
             &Endpoint::Unix(path.clone()),
             None,

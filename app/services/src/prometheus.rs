@@ -294,6 +294,16 @@ fn totals(f: &mut Families, r: &PipelineReport) {
         "Frames that arrived after their capture set had left.",
     )
     .set(g.late);
+    f.counter(
+        "holorig_capture_clock_resyncs_total",
+        "Times a camera's clock jumped (a restarted device) and its offset was estimated anew.",
+    )
+    .set(g.resynced);
+    f.counter(
+        "holorig_capture_grouper_resumed_total",
+        "Times every camera was over a second past the last capture set at once (the grouper was held up) and sets started afresh.",
+    )
+    .set(g.resumed);
     let totals: [(&str, &'static str, u64); 9] = [
         (
             "holorig_viewers_added_total",

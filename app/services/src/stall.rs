@@ -9,7 +9,7 @@ use holorig_pipeline::runtime::StageReport;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::thread::JoinHandle;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// One stage as the watchdog follows it.
 #[derive(Debug)]
@@ -17,6 +17,26 @@ struct Watched {
     name: String,
     stalled: bool,
     stalls: u64,
+    /// For a stage that feeds another ([`FEEDS`]): what that one had received, and since when
+    /// (with this stage's processed count then).
+    output: Option<(u64, Instant, u64)>,
+}
+
+/// Stages whose work reaches the next stage only when it succeeds: (stage, the stage it
+/// feeds). A grouper that takes every frame and forms no set makes no progress although its
+/// loop turns (the soak's stall); it is watched by what the next stage receives.
+const FEEDS: &[(&str, &str)] = &[("group", "fuse")];
+
+/// How a stage is stalled.
+enum Stall {
+    /// Work waiting, its loop not turning.
+    Stuck,
+    /// Taking items, passing none on.
+    Silent {
+        to: &'static str,
+        taken: u64,
+        for_s: f64,
+    },
 }
 
 /// The watchdog over the stages' reports.
@@ -47,6 +67,11 @@ impl StallWatch {
     /// Look at the stages' figures (taken now): a stage newly stalled is logged, counted and
     /// dumped; one that moves again is logged.
     pub fn tick(&mut self, stages: &[StageReport]) {
+        self.tick_at(stages, Instant::now());
+    }
+
+    /// [`StallWatch::tick`] with the figures taken at `now`.
+    pub fn tick_at(&mut self, stages: &[StageReport], now: Instant) {
         if self.limit_s <= 0.0 {
             return;
         }
@@ -63,39 +88,83 @@ impl StallWatch {
                     name: s.name.clone(),
                     stalled: false,
                     stalls: 0,
+                    output: None,
                 })
                 .collect();
         }
         let mut newly = Vec::new();
-        for (w, s) in self.stages.iter_mut().zip(stages) {
-            let now = s.stalled_s >= self.limit_s;
-            if now && !w.stalled {
-                w.stalls += 1;
-                newly.push(s);
-            } else if !now && w.stalled {
-                tracing::warn!(
+        for (k, s) in stages.iter().enumerate() {
+            let stall = if s.stalled_s >= self.limit_s {
+                Some(Stall::Stuck)
+            } else {
+                self.silent(k, s, stages, now)
+            };
+            let w = &mut self.stages[k];
+            let was = std::mem::replace(&mut w.stalled, stall.is_some());
+            match stall {
+                Some(st) if !was => {
+                    w.stalls += 1;
+                    newly.push((s, st));
+                }
+                None if was => tracing::warn!(
                     stage = %w.name,
                     "stage {} makes progress again ({} processed)",
                     w.name,
                     s.processed
-                );
+                ),
+                _ => {}
             }
-            w.stalled = now;
         }
-        for s in newly {
+        for (s, stall) in newly {
             let path = self.dump(&s.name, stages);
-            tracing::error!(
-                stage = %s.name,
-                stalled_s = s.stalled_s,
-                "stage {} stalled: {} waiting{}, nothing finished for {:.1} s (limit {} s, {} processed); thread dump: {}",
-                s.name,
-                s.queued,
-                if s.queued == 0 { " and an item in hand" } else { "" },
-                s.stalled_s,
-                self.limit_s,
-                s.processed,
-                path.as_ref().map_or_else(|| "skipped, one is being written".into(), |p| p.display().to_string()),
+            let path = path.as_ref().map_or_else(
+                || "skipped, one is being written".into(),
+                |p| p.display().to_string(),
             );
+            match stall {
+                Stall::Stuck => tracing::error!(
+                    stage = %s.name,
+                    stalled_s = s.stalled_s,
+                    "stage {} stalled: {} waiting{}, nothing finished for {:.1} s (limit {} s, {} processed); thread dump: {path}",
+                    s.name,
+                    s.queued,
+                    if s.queued == 0 { " and an item in hand" } else { "" },
+                    s.stalled_s,
+                    self.limit_s,
+                    s.processed,
+                ),
+                Stall::Silent { to, taken, for_s } => tracing::error!(
+                    stage = %s.name,
+                    "stage {} stalled: it took {taken} items and passed none on to {to} for {for_s:.1} s (limit {} s); thread dump: {path}",
+                    s.name,
+                    self.limit_s,
+                ),
+            }
+        }
+    }
+
+    /// Stage `k` as a feeder: follows what its next stage received; a stall when it took items
+    /// and that stage received none for the limit.
+    fn silent(
+        &mut self,
+        k: usize,
+        s: &StageReport,
+        stages: &[StageReport],
+        now: Instant,
+    ) -> Option<Stall> {
+        let to = FEEDS.iter().find(|(from, _)| *from == s.name)?.1;
+        let received = stages.iter().find(|x| x.name == to)?.received;
+        let w = &mut self.stages[k];
+        match w.output {
+            Some((r, since, taken_then)) if r == received => {
+                let for_s = now.saturating_duration_since(since).as_secs_f64();
+                let taken = s.processed.saturating_sub(taken_then);
+                (for_s >= self.limit_s && taken > 0).then_some(Stall::Silent { to, taken, for_s })
+            }
+            _ => {
+                w.output = Some((received, now, s.processed));
+                None
+            }
         }
     }
 
@@ -125,13 +194,10 @@ impl StallWatch {
         }
     }
 
-    /// Start a thread dump for `stage` on a thread of its own (gdb takes seconds); `None`
-    /// while the last one is still being written.
+    /// Start a thread dump for `stage` on a thread of its own (gdb takes seconds, and only
+    /// one debugger can attach at a time: a dump asked for while one is written waits for it).
     fn dump(&mut self, stage: &str, stages: &[StageReport]) -> Option<PathBuf> {
-        if self.dumping.as_ref().is_some_and(|t| !t.is_finished()) {
-            return None;
-        }
-        self.finish();
+        let before = self.dumping.take();
         let unix = SystemTime::now()
             .duration_since(UNIX_EPOCH)
             .unwrap_or_default()
@@ -157,6 +223,9 @@ impl StallWatch {
         let spawned = std::thread::Builder::new()
             .name("stall-dump".into())
             .spawn(move || {
+                if let Some(t) = before {
+                    let _ = t.join();
+                }
                 if let Err(e) = write_dump(&p, &head) {
                     tracing::error!("thread dump {}: {e}", p.display());
                 }
@@ -178,6 +247,9 @@ impl StallWatch {
 /// Every thread of this process: name, state and wait channel from /proc, then gdb's
 /// backtraces, into `path` after `head`.
 pub fn write_dump(path: &Path, head: &str) -> std::io::Result<()> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
     let mut out = std::fs::File::create(path)?;
     out.write_all(head.as_bytes())?;
     writeln!(out, "\nthreads (/proc/self/task):")?;
@@ -214,9 +286,13 @@ pub fn write_dump(path: &Path, head: &str) -> std::io::Result<()> {
     unsafe {
         libc::prctl(libc::PR_SET_PTRACER, libc::PR_SET_PTRACER_ANY, 0, 0, 0);
     }
+    // The executable through /proc: the file on disk may have been replaced since the start
+    // (an upgrade, a rebuild), and gdb would find no symbols in the new one.
+    let pid = std::process::id().to_string();
     let gdb = std::process::Command::new("gdb")
-        .args(["-nx", "-batch", "-p"])
-        .arg(std::process::id().to_string())
+        .args(["-nx", "-batch"])
+        .arg(format!("/proc/{pid}/exe"))
+        .args(["-p", &pid])
         .args(["-ex", "set pagination off", "-ex", "thread apply all bt"])
         .stdin(std::process::Stdio::null())
         .stdout(out.try_clone()?)
@@ -227,14 +303,18 @@ pub fn write_dump(path: &Path, head: &str) -> std::io::Result<()> {
         libc::prctl(libc::PR_SET_PTRACER, 0, 0, 0, 0);
     }
     match gdb {
-        Ok(s) if s.success() => Ok(()),
-        Ok(s) => writeln!(out, "gdb ended with {s}"),
+        Ok(s) if s.success() => {}
+        Ok(s) => writeln!(out, "gdb ended with {s}")?,
         Err(e) => writeln!(
             out,
             "no backtraces: gdb could not run ({e}); install it (Debian: apt-get install gdb)"
-        ),
+        )?,
     }
+    writeln!(out, "\n{DUMP_END}")
 }
+
+/// The last line of a finished dump.
+pub const DUMP_END: &str = "(end of the thread dump)";
 
 #[cfg(test)]
 mod tests {
@@ -262,15 +342,31 @@ mod tests {
 
     #[test]
     fn a_stalled_stage_is_named_counted_once_and_dumped_with_every_threads_backtrace() {
-        let dir = std::env::temp_dir().join(format!("holorig-stall-test-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("dir");
+        let dir = holorig_core::scratch::ScratchDir::new("stall-test").expect("dir");
         // A thread stuck the way a stage would be, to find in the dump by name.
         let (tx, rx) = std::sync::mpsc::channel::<()>();
         let stuck = std::thread::Builder::new()
             .name("fuse".into())
             .spawn(move || rx.recv())
             .expect("thread");
-        let mut w = StallWatch::new(Duration::from_secs(10), Some(&dir));
+        // Named and blocked before the dump, or the dump could catch it starting.
+        let t0 = std::time::Instant::now();
+        while !std::fs::read_dir("/proc/self/task")
+            .expect("tasks")
+            .any(|t| {
+                t.ok().is_some_and(|t| {
+                    let read = |f| std::fs::read_to_string(t.path().join(f)).unwrap_or_default();
+                    read("comm").trim() == "fuse" && read("stat").contains(") S ")
+                })
+            })
+        {
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "the thread never blocked"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let mut w = StallWatch::new(Duration::from_secs(10), Some(dir.path()));
         w.tick(&[stage("group", 0, 0.0), stage("fuse", 2, 3.0)]);
         assert!(w.stalled().is_empty(), "below the limit");
         w.tick(&[stage("group", 0, 0.0), stage("fuse", 2, 12.5)]);
@@ -287,7 +383,6 @@ mod tests {
         let text = std::fs::read_to_string(&w.dumps()[0]).expect("dump written");
         drop(tx);
         stuck.join().expect("join").ok();
-        std::fs::remove_dir_all(&dir).expect("clean up");
         assert!(
             text.starts_with("holorig thread dump: stage fuse stalled"),
             "{text}"
@@ -307,6 +402,36 @@ mod tests {
             "gdb's backtraces (is gdb installed?):\n{text}"
         );
         assert!(text.contains("recv"), "the stuck thread's frames:\n{text}");
+    }
+
+    #[test]
+    fn a_grouper_that_takes_frames_and_forms_no_set_is_stalled() {
+        let dir = holorig_core::scratch::ScratchDir::new("stall-silent").expect("dir");
+        let mut w = StallWatch::new(Duration::from_secs(10), Some(dir.path()));
+        let t0 = Instant::now();
+        let at = |s: f64| t0 + Duration::from_secs_f64(s);
+        let figures = |taken: u64, sets: u64| {
+            let mut group = stage("group", 0, 0.0);
+            group.processed = taken;
+            let mut fuse = stage("fuse", 0, 0.0);
+            fuse.received = sets;
+            [group, fuse]
+        };
+        w.tick_at(&figures(100, 10), at(0.0));
+        w.tick_at(&figures(400, 20), at(5.0));
+        w.tick_at(&figures(700, 20), at(14.0));
+        assert!(w.stalled().is_empty(), "9 s without a set: below the limit");
+        w.tick_at(&figures(800, 20), at(16.0));
+        assert_eq!(w.stalled(), ["group"], "frames taken, no set for 11 s");
+        w.tick_at(&figures(900, 20), at(20.0));
+        assert_eq!(w.counts(), [1, 0], "counted once");
+        w.tick_at(&figures(950, 21), at(21.0));
+        assert!(w.stalled().is_empty(), "sets again");
+        // No frames at all (the cameras gone) is not the grouper's stall.
+        w.tick_at(&figures(950, 21), at(40.0));
+        assert!(w.stalled().is_empty());
+        w.finish();
+        assert_eq!(w.dumps().len(), 1);
     }
 
     #[test]

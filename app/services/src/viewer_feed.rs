@@ -425,18 +425,16 @@ fn unix_loop(listener: &UnixListener, mut a: Applier, stop: &AtomicBool) {
 mod tests {
     use super::*;
     use glam::DVec3;
+    use holorig_core::scratch::ScratchDir;
     use std::io::Write;
-    use std::path::PathBuf;
 
     fn p(x: f64, y: f64, z: f64) -> DVec3 {
         DVec3::new(x, y, z)
     }
 
-    fn temp_dir(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("holorig-feed-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        dir
+    /// A fresh scratch directory, removed when the guard drops.
+    fn temp_dir(name: &str) -> ScratchDir {
+        ScratchDir::new(&format!("feed-{name}")).unwrap()
     }
 
     /// Wait (a bounded time) until `done` holds of the figures of the first feed.
@@ -604,6 +602,5 @@ mod tests {
         drop(feeds);
         assert!(!path.exists(), "the socket file goes with the feeds");
         pipeline.stop().unwrap();
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

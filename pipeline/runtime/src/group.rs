@@ -178,6 +178,9 @@ pub struct GroupStats {
     /// Times a camera's clock jumped (a device restarted after it was reacquired) and its
     /// offset was estimated anew.
     pub resynced: u64,
+    /// Times every camera's frames were over [`CLOCK_JUMP_US`] past the last set at once: the
+    /// grouper itself was held up (a starved or stopped host), and sets started afresh.
+    pub resumed: u64,
 }
 
 /// A frame this far (microseconds) from the newest set on the rig's time base is taken for a
@@ -416,11 +419,25 @@ impl Grouper {
             // A restarted device clock: its frames would wreck the sets (far-future ones push
             // every other camera's frames out as late), so they wait out the jump, discarded.
             self.jumped[k] += 1;
-            if self.jumped[k] < JUMP_FRAMES || !self.resync(k, device_us, msg.arrived) {
+            if self.jumped[k] < JUMP_FRAMES {
                 self.stats.late += 1;
                 return;
             }
-            t = device_us - self.config.offsets_us[k];
+            if self.resync(k, device_us, msg.arrived) {
+                t = device_us - self.config.offsets_us[k];
+            } else if self.jumped.iter().all(|&j| j > 0) {
+                // No camera to resync against: every one jumped together, so no device clock
+                // moved, the grouper was away (its thread starved or stopped for over a
+                // second). Waiting for an anchor that never comes stalled the fusion for good
+                // in a loaded soak; the stale sets go and sets start afresh instead.
+                self.flush_all(emit);
+                self.last_time_us = None;
+                self.jumped.iter_mut().for_each(|j| *j = 0);
+                self.stats.resumed += 1;
+            } else {
+                self.stats.late += 1;
+                return;
+            }
         }
         self.jumped[k] = 0;
         self.latest[k] = Some((device_us, msg.arrived));
@@ -784,6 +801,70 @@ mod tests {
             g.sets_created() <= MAX_PENDING + 2,
             "sets recycled: {}",
             g.sets_created()
+        );
+    }
+
+    #[test]
+    fn sets_resume_after_the_grouper_was_held_up_longer_than_a_clock_jump() {
+        // The soak's stall: the grouper's thread is held up (a starved or stopped host) for
+        // more than CLOCK_JUMP_US while the cameras run on; every camera's next frame is then
+        // over a second past the last set, all at once. That is time passing, not a device
+        // clock: sets must form again at once, not wait for a camera to anchor a resync.
+        let rig = Rig::new(8);
+        let mut g = rig.grouper(IncompletePolicy::Emit { min_cameras: 4 });
+        let mut out = Vec::new();
+        for n in 0..10u64 {
+            for k in 0..8 {
+                g.push(rig.frame(k, n, 0, n * 33), &mut collect(&mut out));
+            }
+        }
+        assert_eq!(out.len(), 10);
+        // 1.5 s later (45 frames), the cameras' newest frames, in scrambled order.
+        for n in 55..70u64 {
+            for &k in &[3usize, 0, 7, 1, 6, 2, 5, 4] {
+                g.push(rig.frame(k, n, 0, 1500 + n * 33), &mut collect(&mut out));
+            }
+        }
+        let after: Vec<_> = out.iter().filter(|(_, _, f)| f[0] >= Some(55)).collect();
+        assert!(
+            after.len() >= 12,
+            "sets formed again: {} of 15; {:?}",
+            after.len(),
+            g.stats()
+        );
+        assert!(after.iter().all(|(_, _, f)| f.iter().all(|x| x.is_some())));
+        assert_eq!(g.stats().resumed, 1, "{:?}", g.stats());
+        assert_eq!(g.stats().resynced, 0, "no clock moved");
+        // The offsets are the configured ones still.
+        assert_eq!(g.offsets_us(), &rig.offsets[..]);
+    }
+
+    #[test]
+    fn one_cameras_clock_jump_is_still_resynced_against_the_others() {
+        let rig = Rig::new(4);
+        let mut g = rig.grouper(IncompletePolicy::Emit { min_cameras: 2 });
+        let mut out = Vec::new();
+        for n in 0..5u64 {
+            for k in 0..4 {
+                g.push(rig.frame(k, n, 0, n * 33), &mut collect(&mut out));
+            }
+        }
+        // Camera 2's device clock jumps 50 s from frame 5 on.
+        for n in 5..15u64 {
+            for k in 0..4 {
+                let mut f = rig.frame(k, n, 0, n * 33);
+                if k == 2 {
+                    f.capture.device_timestamp_us += 50_000_000;
+                }
+                g.push(f, &mut collect(&mut out));
+            }
+        }
+        assert_eq!(g.stats().resynced, 1, "{:?}", g.stats());
+        assert_eq!(g.stats().resumed, 0, "{:?}", g.stats());
+        let last = &out.last().expect("sets").2;
+        assert!(
+            last.iter().all(|f| f.is_some()),
+            "camera 2 back in the sets: {last:?}"
         );
     }
 }

@@ -199,6 +199,7 @@ struct GroupCounters {
     filled: AtomicU64,
     warm_up: AtomicU64,
     resynced: AtomicU64,
+    resumed: AtomicU64,
     /// The clock estimate, stored once when the warm-up ends.
     clock: Mutex<Option<Result<ClockEstimate, ClockError>>>,
 }
@@ -217,6 +218,7 @@ impl GroupCounters {
         self.filled.store(s.filled, Ordering::Relaxed);
         self.warm_up.store(s.warm_up, Ordering::Relaxed);
         self.resynced.store(s.resynced, Ordering::Relaxed);
+        self.resumed.store(s.resumed, Ordering::Relaxed);
     }
 
     /// Keep the grouper's clock estimate once it exists (one clone, once).
@@ -240,6 +242,7 @@ impl GroupCounters {
             filled: self.filled.load(Ordering::Relaxed),
             warm_up: self.warm_up.load(Ordering::Relaxed),
             resynced: self.resynced.load(Ordering::Relaxed),
+            resumed: self.resumed.load(Ordering::Relaxed),
         }
     }
 }

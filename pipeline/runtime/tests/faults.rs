@@ -8,6 +8,7 @@
 use glam::DVec3;
 use holorig_cgh::HologramGeometry;
 use holorig_core::capture::Capture;
+use holorig_core::scratch::ScratchDir;
 use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
 use holorig_core::source::RgbdSource;
 use holorig_fusion::FusionConfig;
@@ -409,8 +410,7 @@ fn a_faulty_recorded_camera_is_survived_until_the_recordings_end() {
         .find(|p| p.is_file())
         .map(|p| std::fs::read(p).expect("calibration JSON"))
         .expect("calibration JSON");
-    let dir = std::env::temp_dir().join(format!("holorig-faults-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = ScratchDir::new("faults").unwrap();
     let frames = 30;
     let mut sources: Vec<Box<dyn RgbdSource>> = Vec::new();
     for k in 0..rig.cameras.len() {
@@ -465,7 +465,6 @@ fn a_faulty_recorded_camera_is_survived_until_the_recordings_end() {
         r.cameras[BAD].rejected == 1 && r.cameras[BAD].stalls >= 1
     });
     let r = p.wait(Duration::from_secs(60)).expect("ends");
-    std::fs::remove_dir_all(&dir).ok();
     assert!(r.grouping.incomplete_emitted >= 1, "{:?}", r.grouping);
     assert!(
         r.grouping.complete >= during.grouping.complete + 3,
