@@ -95,6 +95,17 @@ fn start(dir: &Path, args: &[&str], notify: bool, watchdog_us: Option<u64>) -> R
     }
 }
 
+/// A test that fails leaves no `holorig run` behind (it would run on, writing into a scratch
+/// directory already removed).
+impl Drop for Run {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
 impl Run {
     /// Wait for the first stderr line containing `needle` (lines before it are kept in `seen`).
     fn wait_line(&self, needle: &str, timeout: Duration, seen: &mut Vec<String>) -> String {

@@ -18,6 +18,34 @@ const RIG: &str = "[source.sim]\nframes = 1000000\nloop_frames = 2\n\
     [pipeline]\nstage_stall_s = 2.0\nstall_dump_dir = \"dumps\"\n\
     [[faults]]\nslm = 1\nat_frame = 2\nfault = \"block\"\nduration_s = 600.0\n";
 
+/// The child's stderr cut at every newline and carriage return: the status line is redrawn
+/// after a carriage return and ends no line of its own.
+fn segments(child: &mut std::process::Child) -> std::sync::mpsc::Receiver<String> {
+    use std::io::Read;
+    let mut err = child.stderr.take().expect("stderr piped");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let (mut buf, mut part) = ([0u8; 4096], Vec::new());
+        while let Ok(n) = err.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+            for &b in &buf[..n] {
+                if b == b'\n' || b == b'\r' {
+                    let seg = String::from_utf8_lossy(&part).into_owned();
+                    part.clear();
+                    if !seg.is_empty() && tx.send(seg).is_err() {
+                        return;
+                    }
+                } else {
+                    part.push(b);
+                }
+            }
+        }
+    });
+    rx
+}
+
 /// A deadline for failing on a loaded machine, not a timing check.
 const DEADLINE: Duration = Duration::from_secs(240);
 
@@ -46,9 +74,11 @@ fn a_stage_that_stops_making_progress_is_named_counted_and_dumped() {
         .stderr(Stdio::piped())
         .spawn()
         .expect("start holorig run");
-    let rx = common::stderr_lines(&mut child);
+    let rx = segments(&mut child);
+    // Killed if the test fails: a blocked SLM would keep it running for ten minutes.
+    let mut child = KillOnDrop(child);
     let mut seen = Vec::new();
-    // A line holding every needle (a status line shares its line with the next log line).
+    // A segment holding every needle.
     let mut wait = |needles: &[&str]| -> String {
         let t0 = Instant::now();
         while t0.elapsed() < DEADLINE {
@@ -65,7 +95,7 @@ fn a_stage_that_stops_making_progress_is_named_counted_and_dumped() {
     let logged = wait(&["stage display-1 stalled"]);
     assert!(logged.contains("nothing finished for"), "{logged}");
     assert!(logged.contains("thread dump: "), "{logged}");
-    // The status line (a carriage return, no newline: it shares a line with the next log).
+    // The status line (redrawn after a carriage return, no newline).
     let status = wait(&["STALLED ", "display-1"]);
     assert!(
         status
@@ -140,14 +170,25 @@ fn a_stage_that_stops_making_progress_is_named_counted_and_dumped() {
         "gdb names the stuck thread:\n{text}"
     );
     let _ = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
+        .args(["-TERM", &child.0.id().to_string()])
         .status();
     let t3 = Instant::now();
-    while child.try_wait().expect("wait").is_none() {
-        if t3.elapsed() > Duration::from_secs(60) {
-            let _ = child.kill();
-            panic!("holorig run did not stop on SIGTERM");
-        }
+    while child.0.try_wait().expect("wait").is_none() {
+        assert!(
+            t3.elapsed() < Duration::from_secs(60),
+            "holorig run did not stop on SIGTERM"
+        );
         std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
     }
 }
