@@ -23,14 +23,16 @@ pub struct CalibrateArgs {
 /// `calibrate` subcommands.
 #[derive(clap::Subcommand)]
 pub enum CalibrateCommand {
-    /// Detect the target in one image (PNG) and print its corners and pose.
+    /// Detect the target in one image (JPEG or PNG, colour or 16-bit IR) and print its corners
+    /// and pose.
     Detect(DetectArgs),
 }
 
 /// Arguments of `calibrate detect`.
 #[derive(clap::Args)]
 pub struct DetectArgs {
-    /// The colour image (8-bit PNG).
+    /// The image: a colour frame (JPEG, or PNG of 8 or 16 bits) or an IR frame (16-bit grey
+    /// PNG; with an Azure Kinect calibration its size picks the depth camera's intrinsics).
     pub image: PathBuf,
     /// The target's board file (TOML, see config/boards/cuboid.toml); or give one planar board
     /// by --squares, --square-size, --marker-size and --dictionary.
@@ -106,7 +108,7 @@ pub fn run(args: &CalibrateArgs) -> anyhow::Result<()> {
 
 fn detect(args: &DetectArgs) -> anyhow::Result<()> {
     let target = target(args)?;
-    let image = GreyImage::read_png(&args.image)?;
+    let image = GreyImage::read(&args.image)?;
     let k = read_intrinsics(&args.intrinsics, image.width, image.height)?;
     let detector = OpencvDetector::new(target)?;
     let det = detector

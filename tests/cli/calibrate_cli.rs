@@ -161,6 +161,65 @@ fn detect_finds_the_rendered_corners_and_pose_with_either_intrinsics_file() {
         assert!(dt < 0.002 && angle < 0.2, "pose off by {dt} m, {angle} deg");
         assert!(pose["reprojection_rms_px"].as_f64().expect("rms") < 0.5);
     }
+    // The same frame as a camera writes it, a JPEG, and as a dim 16-bit grey PNG (an IR
+    // frame's format): the same corners, to the JPEG's compression.
+    let corners_of = |image: &Path| -> Vec<(u64, [f64; 2])> {
+        let o = detect(image, &board_file(), &r.json, &["--json"]);
+        assert!(o.status.success(), "{}: {}", image.display(), text(&o));
+        let v: Value = serde_json::from_slice(&o.stdout).expect("JSON");
+        v["corners"]
+            .as_array()
+            .expect("corners")
+            .iter()
+            .map(|c| {
+                let px = [
+                    c["pixel"][0].as_f64().expect("u"),
+                    c["pixel"][1].as_f64().expect("v"),
+                ];
+                (c["id"].as_u64().expect("id"), px)
+            })
+            .collect()
+    };
+    let grey = holorig_charuco::GreyImage::read(&r.png).expect("the rendered PNG");
+    let jpeg = r.png.with_extension("jpg");
+    write_jpeg(&jpeg, &grey);
+    let ir = r.png.with_extension("ir16.png");
+    {
+        let file = std::fs::File::create(&ir).expect("create");
+        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), grey.width, grey.height);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(png::BitDepth::Sixteen);
+        let samples: Vec<u8> = grey
+            .data
+            .iter()
+            .flat_map(|v| (*v as u16 * 12 + 40).to_be_bytes())
+            .collect();
+        enc.write_header()
+            .expect("header")
+            .write_image_data(&samples)
+            .expect("data");
+    }
+    let reference = corners_of(&r.png);
+    for (image, limit_px) in [(&jpeg, 0.3), (&ir, 0.1)] {
+        let got = corners_of(image);
+        assert!(
+            got.len() + 2 >= reference.len(),
+            "{}: {} corners",
+            image.display(),
+            got.len()
+        );
+        for (id, px) in &got {
+            let Some((_, want)) = reference.iter().find(|(i, _)| i == id) else {
+                continue;
+            };
+            let d = (px[0] - want[0]).hypot(px[1] - want[1]);
+            assert!(
+                d < limit_px,
+                "{}: corner {id} {d} px from the PNG's",
+                image.display()
+            );
+        }
+    }
     // The text form shows the same corners and the pose.
     let o = detect(&r.png, &board_file(), &r.yaml, &[]);
     let out = text(&o);
@@ -290,6 +349,19 @@ fn angle_deg(a: &RigidTransform, b: &RigidTransform) -> f64 {
         .to_degrees()
 }
 
+/// `grey` written as a JPEG of quality 95 (a camera's colour frame).
+fn write_jpeg(path: &Path, grey: &holorig_charuco::GreyImage) {
+    jpeg_encoder::Encoder::new_file(path, 95)
+        .expect("create")
+        .encode(
+            &grey.data,
+            grey.width as u16,
+            grey.height as u16,
+            jpeg_encoder::ColorType::Luma,
+        )
+        .expect("encode");
+}
+
 fn fails_with(o: &Output, needles: &[&str]) {
     let out = text(o);
     assert!(!o.status.success(), "{out}");
@@ -346,10 +418,10 @@ fn sim_rig_calibration_matches_the_truth_and_the_saved_files_give_the_same_resul
         let t = to_ref.compose(t);
         let dt_mm = (g.translation_m - t.translation_m).length() * 1e3;
         let da = angle_deg(g, &t);
-        // The sim's per-device depth bias (a few mm, the sim's Kinect model) is not
-        // calibratable from corners: it sets the floor on the positions, not the solver.
+        // From the corners' pixels, not their depth: the sim's per-device depth bias (up to
+        // 2 mm) does not reach the poses (issue 22: 0.74 mm mean, 1.06 mm worst on two seeds).
         assert!(
-            da < 0.2 && dt_mm < 8.0,
+            da < 0.08 && dt_mm < 2.0,
             "camera {k}: {da:.3} deg, {dt_mm:.2} mm"
         );
     }
@@ -361,9 +433,25 @@ fn sim_rig_calibration_matches_the_truth_and_the_saved_files_give_the_same_resul
     assert_eq!(cams.len(), 8);
     for c in cams {
         assert!(c["corners_used"].as_u64().expect("used") >= 12, "{c}");
-        let held = c["held_out"]["mean_mm"].as_f64().expect("held-out mean");
-        assert!(held > 0.0 && held < 3.0, "{c}");
-        assert!(c["truth_error"]["rotation_deg"].as_f64().expect("truth") < 0.2);
+        let held = c["held_out"]["reprojection_mean_mm"]
+            .as_f64()
+            .expect("held-out reprojection");
+        assert!(held > 0.0 && held < 1.0, "{c}");
+        let pairs = c["held_out"]["pairs_mean_mm"]
+            .as_f64()
+            .expect("held-out pairs");
+        assert!(pairs > 0.0 && pairs < 2.0, "{c}");
+        assert!(c["truth_error"]["rotation_deg"].as_f64().expect("truth") < 0.08);
+        // The depth correction is found, and brings the depth onto the target's faces.
+        let d = &c["depth_correction"];
+        let (before, after) = (
+            d["face_rms_before_mm"].as_f64().expect("before"),
+            d["face_rms_after_mm"].as_f64().expect("after"),
+        );
+        assert!(
+            after < before && d["offset_mm"].as_f64().expect("offset").abs() < 5.0,
+            "{c}"
+        );
     }
     let md = std::fs::read_to_string(report.join("report.md")).expect("report.md");
     assert!(
@@ -386,6 +474,38 @@ fn sim_rig_calibration_matches_the_truth_and_the_saved_files_give_the_same_resul
         assert!(
             (a.translation_m - b.translation_m).length() < 1e-9 && angle_deg(a, &b) < 1e-6,
             "camera {k}: files and sim differ"
+        );
+    }
+
+    // The colour frames as the Azure Kinect writes them, JPEG (quality 95): read, and the
+    // poses stay within the PNGs' bounds of the truth (the compression moves corners by
+    // hundredths of a pixel, the poses by up to a millimetre).
+    let jpegs = dir.join("jpeg");
+    copy_dir(&caps, &jpegs);
+    edit_manifest(&jpegs, |m| {
+        for cam in m["cameras"].as_array_mut().expect("cameras") {
+            for c in cam["color"].as_array_mut().expect("colour list") {
+                let png_name = c.as_str().expect("name").to_string();
+                let jpg_name = png_name.replace(".png", ".jpg");
+                let grey = holorig_charuco::GreyImage::read(&jpegs.join(&png_name)).expect("png");
+                write_jpeg(&jpegs.join(&jpg_name), &grey);
+                std::fs::remove_file(jpegs.join(&png_name)).expect("remove");
+                *c = Value::String(jpg_name);
+            }
+        }
+    });
+    let out3 = dir.join("from-jpeg.toml");
+    let o = rig_calibrate(&["files", s(&jpegs)], &board_file(), &out3, &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    for (k, (g, t)) in poses(&out3).iter().zip(&truth).enumerate() {
+        let t = to_ref.compose(t);
+        let (dt_mm, da) = (
+            (g.translation_m - t.translation_m).length() * 1e3,
+            angle_deg(g, &t),
+        );
+        assert!(
+            da < 0.08 && dt_mm < 2.0,
+            "camera {k} from JPEG: {da:.3} deg, {dt_mm:.2} mm"
         );
     }
 
@@ -442,7 +562,17 @@ fn sim_rig_calibration_matches_the_truth_and_the_saved_files_give_the_same_resul
     fails_with(&o, &["camera3/depth-000.png"]);
     std::fs::write(broken.join("camera0/color-000.png"), b"not a png").expect("write");
     let o = rig_calibrate(&["files", s(&broken)], &board_file(), &out2, &[]);
+    fails_with(&o, &["camera0/color-000.png", "neither a PNG nor a JPEG"]);
+    std::fs::write(
+        broken.join("camera0/color-000.png"),
+        b"\x89PNG\r\n\x1a\ncut",
+    )
+    .expect("write");
+    let o = rig_calibrate(&["files", s(&broken)], &board_file(), &out2, &[]);
     fails_with(&o, &["camera0/color-000.png", "not a readable PNG"]);
+    std::fs::write(broken.join("camera0/color-000.png"), b"\xff\xd8\xff\xe0cut").expect("write");
+    let o = rig_calibrate(&["files", s(&broken)], &board_file(), &out2, &[]);
+    fails_with(&o, &["camera0/color-000.png", "not a readable JPEG"]);
     std::fs::write(broken.join("camera0/calibration.json"), "{ not json").expect("write");
     let o = rig_calibrate(&["files", s(&broken)], &board_file(), &out2, &[]);
     fails_with(&o, &["camera0/calibration.json"]);

@@ -193,10 +193,81 @@ pub fn run(args: &Args) -> Result<()> {
         bar.inc(1);
     }
     let clean = clean.context("the outlier-free data")?;
+    bar.set_message("the operator's path: rendered images, detection, lifting, solve");
+    let images = image_rows(args)?;
     bar.set_message("the rendered rig");
     rows.extend(scene_rows(args, &clean, &pc, &jc)?);
     bar.finish_and_clear();
-    write_report(args, &SceneSettings::of(args), &rows)
+    write_report(args, &SceneSettings::of(args), &rows, &images)
+}
+
+/// Seeds of the rows from rendered images: each renders the calibration room anew (its depth
+/// and colour noise and every device's depth bias drawn from the seed).
+fn image_seeds(args: &Args) -> Vec<u64> {
+    let n = if args.quick { 2 } else { 5 };
+    (0..n).map(|k| args.seed.wrapping_add(k)).collect()
+}
+
+/// The rows of the operator's path, one per seed: `holorig calibrate --source sim` as a
+/// library call (the cuboid of `config/boards/cuboid.toml` rendered by the sim in its
+/// calibration room, ChArUco detected by OpenCV, corners lifted through the depth, the joint
+/// 3D fit, then the image-space refinement), scored against the sim's truth. The rendering is
+/// not timed; detection and solving are.
+fn image_rows(args: &Args) -> Result<Vec<Row>> {
+    // The shipped cuboid, built in: the benchmark measures the target the rig ships with.
+    let target = holorig_charuco::Target::parse(
+        include_str!("../../../config/boards/cuboid.toml"),
+        "config/boards/cuboid.toml",
+    )
+    .map_err(holorig_calibrate::CalibrateError::from)?;
+    let target_pose =
+        holorig_calibrate::source::sim_target_pose(&target).context("the board file's cuboid")?;
+    let mut rows = Vec::new();
+    for seed in image_seeds(args) {
+        let captured = holorig_calibrate::source::sim(&target, 1, seed)
+            .with_context(|| format!("rendering seed {seed}"))?;
+        let truth = captured.truth.clone().context("the sim's truth")?;
+        let t = Instant::now();
+        let cal = holorig_calibrate::calibrate(&captured, &target, 6, HOLD_OUT_EVERY)
+            .with_context(|| format!("calibrating seed {seed}"))?;
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        let corner = |id: u32| {
+            target
+                .corners
+                .get(id as usize)
+                .map(|c| target_pose.apply(c.position))
+        };
+        let holorig_calibrate::HeldOut::Done { poses, held, .. } = &cal.held_out else {
+            crate::bail!("seed {seed}: the held-out check did not run");
+        };
+        for (solver, solved) in [("images", &cal.poses), ("images_joint3d", &cal.joint.poses)] {
+            // The held-out error: the solve without the held-out corners (for the 3D row, its
+            // start is not kept, so the full solve's poses stand in: an optimistic figure).
+            let held_poses = if solver == "images" { poses } else { solved };
+            let errs = pose_errors(solved, &truth, 0);
+            let others = &errs[1..];
+            let count = others.len().max(1) as f64;
+            rows.push(Row {
+                solver,
+                outliers: None,
+                truth: held_out_truth(held, held_poses, &truth, 0, corner),
+                pairs: held_out_pairs(held, held_poses),
+                rot_mean_deg: others.iter().map(|e| e.rotation_deg).sum::<f64>() / count,
+                rot_max_deg: others.iter().map(|e| e.rotation_deg).fold(0.0, f64::max),
+                trans_mean_mm: others.iter().map(|e| e.translation_mm).sum::<f64>() / count,
+                trans_max_mm: others.iter().map(|e| e.translation_mm).fold(0.0, f64::max),
+                ms,
+                runs: 1,
+                iterations: if solver == "images" {
+                    cal.image.bundle.iterations
+                } else {
+                    cal.joint.iterations
+                },
+                status: format!("seed {seed}"),
+            });
+        }
+    }
+    Ok(rows)
 }
 
 /// Sizes of the rendered rig's rows.
@@ -338,7 +409,7 @@ fn scene_rows(
     Ok(rows)
 }
 
-fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row]) -> Result<()> {
+fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row], images: &[Row]) -> Result<()> {
     let mut md = String::new();
     writeln!(
         md,
@@ -373,6 +444,42 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row]) -> Result<()> 
         scene.features,
         calib_scene::MIN_PAIR_INLIERS
     )?;
+    // The headline: the operator's path, from rendered images (means over the seeds).
+    let ops: Vec<&Row> = images.iter().filter(|r| r.solver == "images").collect();
+    crate::ensure!(!ops.is_empty(), "no row from rendered images");
+    let over = |f: fn(&Row) -> f64| ops.iter().map(|r| f(r)).sum::<f64>() / ops.len() as f64;
+    let headline = json!({
+        "images_seeds": ops.len(),
+        "images_position_error_mm": over(|r| r.trans_mean_mm),
+        "images_position_max_mm": ops.iter().map(|r| r.trans_max_mm).fold(0.0, f64::max),
+        "images_rotation_error_deg": over(|r| r.rot_mean_deg),
+        "images_rotation_max_deg": ops.iter().map(|r| r.rot_max_deg).fold(0.0, f64::max),
+        "images_heldout_error_mm": over(|r| r.truth.mean_mm),
+        "images_heldout_max_mm": ops.iter().map(|r| r.truth.max_mm).fold(0.0, f64::max),
+        "images_heldout_pairs_mm": over(|r| r.pairs.mean_mm),
+        "images_solve_ms": median(ops.iter().map(|r| r.ms).collect()),
+    });
+    let value = |key: &str| headline[key].as_f64().unwrap_or(f64::NAN);
+    writeln!(
+        md,
+        "**Headline (the operator's path: the sim's calibration room rendered, ChArUco detected, corners lifted, joint 3D \
+         fit, then every camera's corners reprojected jointly; {} seeds from {}):** camera position error {:.3} mm mean \
+         (worst camera {:.3} mm), rotation {:.4} deg mean (worst {:.4} deg), held-out corners {:.3} mm mean from the truth \
+         (worst {:.3} mm), {:.0} ms per calibration (median; detection and solving, the held-out solve included). Rows \
+         `images` (one per seed; `images_joint3d`: the 3D fit it starts from, its held-out error under the full solve). \
+         The synthetic-corner rows below are the solvers' own bound, on corners drawn with the noise model their \
+         weights assume.\n",
+        ops.len(),
+        args.seed,
+        value("images_position_error_mm"),
+        value("images_position_max_mm"),
+        value("images_rotation_error_deg"),
+        value("images_rotation_max_deg"),
+        value("images_heldout_error_mm"),
+        value("images_heldout_max_mm"),
+        value("images_solve_ms"),
+    )?;
+    let rows: Vec<&Row> = images.iter().chain(rows).collect();
     let header = [
         "solver",
         "outliers_pct",
@@ -392,7 +499,7 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row]) -> Result<()> 
     writeln!(md, "| {} |", header.join(" | "))?;
     writeln!(md, "|{}", " --- |".repeat(header.len()))?;
     let mut csv = header.join(",") + "\n";
-    for r in rows {
+    for r in &rows {
         let cells = [
             r.solver.to_string(),
             r.outliers
@@ -467,7 +574,7 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row]) -> Result<()> 
         })).collect::<Vec<_>>(),
     });
     let mut solvers: Vec<&str> = Vec::new();
-    for r in rows {
+    for r in &rows {
         if !solvers.contains(&r.solver) {
             solvers.push(r.solver);
         }
@@ -504,7 +611,7 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row]) -> Result<()> 
         "icp_perturbed_noise_free_translation_error_mm": perturbed_noise_free.trans_mean_mm,
     });
     if let Some(all) = summary.as_object_mut() {
-        for extra in [&markerless, &depth_noise] {
+        for extra in [&markerless, &depth_noise, &headline] {
             if let Some(extra) = extra.as_object() {
                 all.extend(extra.clone());
             }

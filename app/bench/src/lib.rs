@@ -60,6 +60,9 @@ pub enum BenchError {
     /// The rig file could not be assembled.
     #[error(transparent)]
     Rig(#[from] holorig_rig::RigError),
+    /// A calibration from rendered images failed.
+    #[error(transparent)]
+    Calibrate(#[from] holorig_calibrate::CalibrateError),
     /// The benchmark's own check failed, or its options are out of range.
     #[error("{0}")]
     Refused(String),

@@ -113,10 +113,20 @@ pub struct Captured {
     pub color_resolution: ColorResolution,
 }
 
+/// Where [`target_rig`] stands `target` (target frame to the sim's world), `None` for a planar
+/// board.
+pub fn sim_target_pose(target: &Target) -> Option<RigidTransform> {
+    let size = target.cuboid_size_m?;
+    Some(centred_pose(
+        size,
+        DVec3::new(0.0, 0.0, RigConfig::default().target_height_m),
+    ))
+}
+
 /// The standard synthetic rig (Kinect depth noise, seed `seed`, as fast as it renders)
 /// filming `target` at the rig's centre in the calibration room.
 pub fn target_rig(target: &Target, seed: u64) -> crate::Result<SimRig> {
-    let Some(size) = target.cuboid_size_m else {
+    let Some(pose) = sim_target_pose(target) else {
         bail!("the sim films a cuboid target; the board file describes a planar board");
     };
     let config = RigConfig {
@@ -124,7 +134,6 @@ pub fn target_rig(target: &Target, seed: u64) -> crate::Result<SimRig> {
         pacing: Pacing::AsFastAsPossible,
         ..RigConfig::default()
     };
-    let pose = centred_pose(size, DVec3::new(0.0, 0.0, config.target_height_m));
     let scene = Scene::calibration_room(sim_box(target, pose, 0.001)?);
     let raw = load_default_calibration()?;
     Ok(SimRig::new(config, scene, &raw)?)
@@ -207,7 +216,7 @@ pub struct ManifestCamera {
     pub serial: Option<String>,
     /// Azure Kinect raw calibration JSON.
     pub calibration: String,
-    /// Colour PNG per frame (8-bit grey, RGB or RGBA).
+    /// Colour image per frame: JPEG, or PNG of 8 or 16 bits (grey, RGB or RGBA).
     pub color: Vec<String>,
     /// Depth PNG per frame (16-bit grey, millimetres).
     pub depth: Vec<String>,
@@ -372,7 +381,7 @@ pub fn files(dir: &Path) -> crate::Result<Captured> {
         let mut frames = Vec::new();
         for (cn, dn) in c.color.iter().zip(&c.depth) {
             let cp = dir.join(cn);
-            let grey = GreyImage::read_png(&cp)?;
+            let grey = GreyImage::read(&cp)?;
             let ck = calibration.color.intrinsics;
             if (grey.width, grey.height) != (ck.width, ck.height) {
                 bail!(

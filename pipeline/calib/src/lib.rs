@@ -11,11 +11,15 @@
 //! - [`joint`]: all poses at once, robust Levenberg-Marquardt, started from the chaining.
 //! - [`icp`]: markerless point-to-plane ICP between overlapping clouds, and [`ransac`] for a
 //!   start from putative 3D-3D matches with many outliers.
+//! - [`bundle`]: from a 3D solution, every pose and the target's fitted to the target corners'
+//!   pixels in every colour image (what the operator's calibration ends with), and each depth
+//!   camera's offset and scale against the target's faces.
 //!
 //! [`eval`] splits observations into fit and held-out sets and measures a solution;
 //! `holorig_sim::calib_target` makes observations of the standard synthetic rig with ground
 //! truth for it.
 
+pub mod bundle;
 pub mod eval;
 pub mod icp;
 pub mod joint;

@@ -46,8 +46,8 @@ pub enum IntrinsicsFileError {
     },
 }
 
-/// Read intrinsics for images of `width x height` pixels from `path` (`.json`: Azure Kinect;
-/// otherwise OpenCV FileStorage).
+/// Read intrinsics for images of `width x height` pixels from `path` (`.json`: Azure Kinect,
+/// whose colour or depth camera mode of that size is taken; otherwise OpenCV FileStorage).
 pub fn read_intrinsics(
     path: &Path,
     width: u32,
@@ -65,13 +65,19 @@ pub fn read_intrinsics(
         .is_some_and(|e| e.eq_ignore_ascii_case("json"));
     if is_json {
         let raw = RawCalibration::from_file(path)?;
-        return ColorResolution::ALL
-            .into_iter()
-            .map(|r| {
-                raw.device_calibration(DepthMode::NfovUnbinned, r)
-                    .color
-                    .intrinsics
-            })
+        // The colour camera's modes, then the depth camera's (an IR frame): no size is shared.
+        let colour = ColorResolution::ALL.into_iter().map(|r| {
+            raw.device_calibration(DepthMode::NfovUnbinned, r)
+                .color
+                .intrinsics
+        });
+        let depth = DepthMode::ALL.into_iter().map(|m| {
+            raw.device_calibration(m, ColorResolution::R720p)
+                .depth
+                .intrinsics
+        });
+        return colour
+            .chain(depth)
             .find(|k| k.width == width && k.height == height)
             .ok_or(IntrinsicsFileError::NoMode {
                 path: name,
