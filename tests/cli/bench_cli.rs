@@ -193,6 +193,9 @@ fn the_calibration_benchmark_writes_its_table_summary_and_plot() {
             "icp_from_perturbed_noise_free,-,",
             "markerless_ransac,-,",
             "markerless_ransac+icp,-,",
+            "marker_start,-,",
+            "coloured_from_marker,-,",
+            "coloured_from_perturbed,-,",
         ],
     );
     let summary = summary_with(
@@ -220,6 +223,9 @@ fn the_calibration_benchmark_writes_its_table_summary_and_plot() {
             "images_position_error_mm",
             "images_rotation_error_deg",
             "images_heldout_error_mm",
+            "markerless_from_perturbed_error_mm",
+            "markerless_from_marker_error_mm",
+            "marker_start_error_mm",
         ],
     );
     // The rendered rig's rows: ICP lands within a fraction of a degree and a centimetre or two
@@ -240,6 +246,10 @@ fn the_calibration_benchmark_writes_its_table_summary_and_plot() {
         stdout.contains("**Headline (the operator's path"),
         "{stdout}"
     );
+    // The markerless refinement by geometry and colour brings a start moved by 2 deg and 3 cm
+    // back within 1.5 mm (0.82 mm on the quick rig; point-to-plane ICP alone: 15 mm).
+    below("markerless_from_perturbed_error_mm", 1.5);
+    below("markerless_from_marker_error_mm", 1.5);
     below("markerless_icp_rotation_max_deg", 0.5);
     below("markerless_icp_translation_max_mm", 20.0);
     below("icp_perturbed_rotation_error_deg", 0.3);

@@ -90,6 +90,18 @@ fn measure(
     Ok(row)
 }
 
+/// `solve` run `runs` times (at least once): its last result and each run's time, ms.
+fn timed<T>(runs: usize, solve: impl Fn() -> Result<T>) -> Result<(T, Vec<f64>)> {
+    let mut times = Vec::new();
+    let mut last = None;
+    for _ in 0..runs.max(1) {
+        let t = Instant::now();
+        last = Some(solve()?);
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok((last.context("no run")?, times))
+}
+
 /// A row for `poses` (camera to camera 0) against `data`'s truth and held-out corners, timed
 /// by `times` (ms).
 fn score(
@@ -194,9 +206,9 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let clean = clean.context("the outlier-free data")?;
     bar.set_message("the operator's path: rendered images, detection, lifting, solve");
-    let images = image_rows(args)?;
+    let (images, marker) = image_rows(args)?;
     bar.set_message("the rendered rig");
-    rows.extend(scene_rows(args, &clean, &pc, &jc)?);
+    rows.extend(scene_rows(args, &clean, &pc, &jc, &marker)?);
     bar.finish_and_clear();
     write_report(args, &SceneSettings::of(args), &rows, &images)
 }
@@ -213,7 +225,14 @@ fn image_seeds(args: &Args) -> Vec<u64> {
 /// calibration room, ChArUco detected by OpenCV, corners lifted through the depth, the joint
 /// 3D fit, then the image-space refinement), scored against the sim's truth. The rendering is
 /// not timed; detection and solving are.
-fn image_rows(args: &Args) -> Result<Vec<Row>> {
+/// The marker calibration of the rig as the scene rows render it (seed `args.seed`): its
+/// poses and each camera's depth correction.
+pub(crate) struct MarkerStart {
+    poses: Vec<Pose>,
+    depth: Vec<Option<holorig_calib::bundle::DepthCorrection>>,
+}
+
+fn image_rows(args: &Args) -> Result<(Vec<Row>, MarkerStart)> {
     // The shipped cuboid, built in: the benchmark measures the target the rig ships with.
     let target = holorig_charuco::Target::parse(
         include_str!("../../../config/boards/cuboid.toml"),
@@ -223,6 +242,7 @@ fn image_rows(args: &Args) -> Result<Vec<Row>> {
     let target_pose =
         holorig_calibrate::source::sim_target_pose(&target).context("the board file's cuboid")?;
     let mut rows = Vec::new();
+    let mut marker = None;
     for seed in image_seeds(args) {
         let captured = holorig_calibrate::source::sim(&target, 1, seed)
             .with_context(|| format!("rendering seed {seed}"))?;
@@ -266,8 +286,19 @@ fn image_rows(args: &Args) -> Result<Vec<Row>> {
                 status: format!("seed {seed}"),
             });
         }
+        if seed == args.seed {
+            marker = Some(MarkerStart {
+                poses: cal.poses.clone(),
+                depth: cal
+                    .image
+                    .depth
+                    .iter()
+                    .map(|d| d.map(|d| d.correction))
+                    .collect(),
+            });
+        }
     }
-    Ok(rows)
+    Ok((rows, marker.context("no calibration of the first seed")?))
 }
 
 /// Sizes of the rendered rig's rows.
@@ -308,16 +339,18 @@ fn scene_rows(
     data: &SyntheticData,
     pc: &ProblemConfig,
     jc: &JointConfig,
+    marker: &MarkerStart,
 ) -> Result<Vec<Row>> {
     let SceneSettings {
         points,
         features,
         icp_iterations,
     } = SceneSettings::of(args);
-    let scene = calib_scene::render(points, holorig_sim::DepthNoise::kinect(), true)?;
+    let scene = calib_scene::render(points, holorig_sim::DepthNoise::kinect(), true, args.seed)?;
     // The same cameras without the depth biases, and without any noise: depth only.
-    let unbiased = calib_scene::render(points, calib_scene::unbiased_noise(), false)?;
-    let noise_free = calib_scene::render(points, holorig_sim::DepthNoise::none(), false)?;
+    let unbiased = calib_scene::render(points, calib_scene::unbiased_noise(), false, args.seed)?;
+    let noise_free =
+        calib_scene::render(points, holorig_sim::DepthNoise::none(), false, args.seed)?;
     crate::ensure!(
         scene
             .truth
@@ -338,21 +371,48 @@ fn scene_rows(
                    from: &[Pose],
                    runs: usize|
      -> Result<(Row, Vec<Pose>)> {
-        let mut times = Vec::new();
-        let mut last = None;
-        for _ in 0..runs {
-            let t = Instant::now();
-            let s = calib_scene::refine(scene, from, icp_iterations)
-                .with_context(|| solver.to_string())?;
-            times.push(t.elapsed().as_secs_f64() * 1e3);
-            last = Some(s);
-        }
-        let s = last.context("no run")?;
+        let (s, times) = timed(runs, || {
+            Ok(calib_scene::refine(scene, from, icp_iterations)
+                .with_context(|| solver.to_string())?)
+        })?;
         let mut row = score(solver, data, &s.poses, times)?;
         row.iterations = s.iterations;
         row.status = format!("{:?}", s.status);
         Ok((row, s.poses))
     };
+    // The markerless refinement by geometry and colour, from the marker calibration and from
+    // it perturbed by 2 deg and 3 cm.
+    let coloured_row = |solver: &'static str, from: &[Pose]| -> Result<Row> {
+        let (s, times) = timed(runs, || {
+            Ok(calib_scene::coloured(&scene, from, &marker.depth)
+                .with_context(|| solver.to_string())?)
+        })?;
+        let mut row = score(solver, data, &s.poses, times)?;
+        row.iterations = s.iterations;
+        row.status = if s.unconstrained.is_empty() {
+            format!("{:?}; every direction constrained", s.status)
+        } else {
+            format!(
+                "{:?}; unconstrained (held): {}",
+                s.status,
+                s.unconstrained
+                    .iter()
+                    .map(|u| format!("camera {} ratio {:.1e}", u.camera, u.ratio))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        };
+        Ok(row)
+    };
+    let marker_row = {
+        let mut row = score("marker_start", data, &marker.poses, vec![0.0])?;
+        row.status = "the image-space marker calibration (seed as the scene)".into();
+        row
+    };
+    rows.push(marker_row);
+    rows.push(coloured_row("coloured_from_marker", &marker.poses)?);
+    let marker_perturbed = calib_scene::perturbed(&marker.poses, 2.0, 0.03, args.seed);
+    rows.push(coloured_row("coloured_from_perturbed", &marker_perturbed)?);
     rows.push(icp_row("joint+icp", &scene, &start.poses, runs)?.0);
     rows.push(icp_row("icp_from_perturbed", &scene, &perturbed, runs)?.0);
     // The same solves on the rig rendered without the depth biases: what is left of the ICP
@@ -436,7 +496,13 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row], images: &[Row]
          lifted to 3D, RANSAC, chained over the pairs with at least {} inliers, most first (detection once per camera, \
          matching and RANSAC per pair in parallel, timed; iterations = pairs found, the status lists each pair's inliers, \
          `(wrong)` where its pose is off the truth by 2 deg or 3 cm); `markerless_ransac+icp` refines it by ICP, its time the sum of both medians. \
-         Their held-out errors map the synthetic target's held-out corners through the poses, as the other rows do.\n",
+         Their held-out errors map the synthetic target's held-out corners through the poses, as the other rows do. \
+         `marker_start`: the image-space marker calibration of the same seed (its poses; its depth corrections are \
+         applied to the clouds of the next two rows, as a rig whose target was put away keeps them). \
+         `coloured_from_marker` / `coloured_from_perturbed`: the markerless refinement by geometry and colour \
+         (point-to-plane plus grey-level agreement, both ways over the 12 pairs, images blurred 6 / 3 / 1.5 px with \
+         correspondences within 8 / 3 / 1.2 cm, 12 / 10 / 10 iterations) from those poses and from them moved by \
+         2 deg and 3 cm (seeded); its status names any direction held as unconstrained.\n",
         args.seed,
         args.gd_iterations,
         scene.points,
@@ -601,6 +667,20 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row], images: &[Row]
         "markerless_icp_translation_max_mm": ml_icp.trans_max_mm,
         "markerless_icp_solve_ms": ml_icp.ms,
     });
+    let coloured_marker = at("coloured_from_marker", None)?;
+    let coloured_perturbed = at("coloured_from_perturbed", None)?;
+    let marker_start = at("marker_start", None)?;
+    let scene_refinement = json!({
+        "markerless_from_perturbed_error_mm": coloured_perturbed.trans_mean_mm,
+        "markerless_from_perturbed_max_mm": coloured_perturbed.trans_max_mm,
+        "markerless_from_perturbed_rotation_deg": coloured_perturbed.rot_mean_deg,
+        "markerless_from_perturbed_ms": coloured_perturbed.ms,
+        "markerless_from_marker_error_mm": coloured_marker.trans_mean_mm,
+        "markerless_from_marker_rotation_deg": coloured_marker.rot_mean_deg,
+        "markerless_from_marker_ms": coloured_marker.ms,
+        "marker_start_error_mm": marker_start.trans_mean_mm,
+        "marker_start_rotation_deg": marker_start.rot_mean_deg,
+    });
     let depth_noise = json!({
         "icp_unbiased_mean_error_mm": unbiased.truth.mean_mm,
         "icp_unbiased_translation_error_mm": unbiased.trans_mean_mm,
@@ -611,7 +691,7 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row], images: &[Row]
         "icp_perturbed_noise_free_translation_error_mm": perturbed_noise_free.trans_mean_mm,
     });
     if let Some(all) = summary.as_object_mut() {
-        for extra in [&markerless, &depth_noise, &headline] {
+        for extra in [&markerless, &depth_noise, &headline, &scene_refinement] {
             if let Some(extra) = extra.as_object() {
                 all.extend(extra.clone());
             }

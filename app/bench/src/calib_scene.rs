@@ -5,6 +5,8 @@
 use crate::Result;
 use glam::{DMat3, DVec3};
 use holorig_calib::Pose;
+use holorig_calib::bundle::DepthCorrection;
+use holorig_calib::coloured::{self, ColouredSolution};
 use holorig_calib::icp::{self, Cloud, IcpConfig, IcpSolution};
 use holorig_calib::ransac::RansacConfig;
 use holorig_charuco::features::{OrbConfig, View};
@@ -55,6 +57,8 @@ pub const PAIRS: [(usize, usize); 12] = [
 pub struct Rendered {
     /// Ground-truth depth-camera-to-world poses.
     pub truth: Vec<Pose>,
+    /// Every camera's device calibration (the sim's cameras share one).
+    calibration: holorig_core::camera::DeviceCalibration,
     lifter: DepthLifter,
     /// Per camera its grey colour image and prepared depth; empty when rendered without colour.
     views: Vec<(GreyImage, LiftFrame)>,
@@ -73,11 +77,13 @@ pub fn unbiased_noise() -> DepthNoise {
     }
 }
 
-/// Render the rig once with depth noise `noise` and build the clouds, at most `max_points`
-/// per camera; with `colour` false the colour images are not rendered (no markerless start).
-pub fn render(max_points: usize, noise: DepthNoise, colour: bool) -> Result<Rendered> {
+/// Render the rig (seed `seed`: its noise and every device's depth bias) once with depth noise
+/// `noise` and build the clouds, at most `max_points` per camera; with `colour` false the
+/// colour images are not rendered (no markerless start or colour refinement).
+pub fn render(max_points: usize, noise: DepthNoise, colour: bool, seed: u64) -> Result<Rendered> {
     let defaults = RigConfig::default();
     let config = RigConfig {
+        seed,
         pacing: Pacing::AsFastAsPossible,
         noise,
         color_resolution: defaults.color_resolution.filter(|_| colour),
@@ -111,6 +117,7 @@ pub fn render(max_points: usize, noise: DepthNoise, colour: bool) -> Result<Rend
     let views = views.into_iter().flatten().collect();
     Ok(Rendered {
         truth,
+        calibration: rig.calibration.clone(),
         lifter,
         views,
         clouds,
@@ -247,4 +254,42 @@ pub fn pair_is_right(p: &PairPose, truth: &[Pose]) -> bool {
     let r = p.b_to_a.rotation.transpose() * t.rotation;
     let cos = ((r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) / 2.0).clamp(-1.0, 1.0);
     cos.acos().to_degrees() < 2.0 && (p.b_to_a.translation_m - t.translation_m).length() < 0.03
+}
+
+/// The markerless refinement by geometry and colour (`holorig_calib::coloured`) from
+/// `initial`, each camera's cloud corrected by its depth correction from the marker
+/// calibration (`depth`, `None` where there is none): a rig whose target has been put away
+/// keeps its devices' depth corrections.
+pub fn coloured(
+    r: &Rendered,
+    initial: &[Pose],
+    depth: &[Option<DepthCorrection>],
+) -> Result<ColouredSolution, holorig_calib::CalibError> {
+    let views: Vec<coloured::View> = r
+        .clouds
+        .iter()
+        .zip(&r.views)
+        .enumerate()
+        .map(|(k, (cloud, (image, _)))| {
+            let fix = depth.get(k).copied().flatten().unwrap_or_default();
+            coloured::View {
+                points_m: cloud.points_m.iter().map(|p| fix.correct(*p)).collect(),
+                normals: cloud.normals.clone(),
+                width: image.width as usize,
+                height: image.height as usize,
+                grey: image.data.iter().map(|v| *v as f32).collect(),
+                calibration: r.calibration.clone(),
+            }
+        })
+        .collect();
+    // Both ways round: a pair's residuals follow its source camera's depth error, and the
+    // reverse pair's cancel much of it (0.82 mm against 1.23 mm one way, on the rendered rig).
+    let pairs: Vec<(usize, usize)> = PAIRS.iter().flat_map(|&(a, b)| [(a, b), (b, a)]).collect();
+    coloured::refine(
+        &views,
+        initial,
+        &pairs,
+        0,
+        &coloured::ColouredConfig::default(),
+    )
 }

@@ -63,13 +63,13 @@ pub struct IcpSolution {
 }
 
 /// Voxel hash of one cloud for nearest-neighbour queries within one voxel's reach.
-struct Grid {
+pub(crate) struct Grid {
     cell: f64,
     map: HashMap<[i64; 3], Vec<u32>>,
 }
 
 impl Grid {
-    fn new(points: &[DVec3], cell: f64) -> Self {
+    pub(crate) fn new(points: &[DVec3], cell: f64) -> Self {
         let mut map: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
         for (i, p) in points.iter().enumerate() {
             map.entry(Self::key(*p, cell)).or_default().push(i as u32);
@@ -83,7 +83,7 @@ impl Grid {
     }
 
     /// Nearest point within `cell` of `q`.
-    fn nearest(&self, q: DVec3, points: &[DVec3]) -> Option<usize> {
+    pub(crate) fn nearest(&self, q: DVec3, points: &[DVec3]) -> Option<usize> {
         let k = Self::key(q, self.cell);
         let mut best = (self.cell * self.cell, None);
         for dx in -1..=1 {
@@ -102,6 +102,28 @@ impl Grid {
             }
         }
         best.1
+    }
+}
+
+/// Each camera's block of six in the parameter vector of a joint solve, `None` for the
+/// reference (held fixed).
+pub(crate) fn pose_slots(n: usize, reference: usize) -> Vec<Option<usize>> {
+    (0..n)
+        .map(|c| (c != reference).then(|| if c < reference { c } else { c - 1 }))
+        .collect()
+}
+
+/// Every non-reference pose moved by its block of `delta` (rotation vector, translation).
+pub(crate) fn apply_step(poses: &mut [Pose], slot: &[Option<usize>], delta: &[f64]) {
+    for (pose, s) in poses.iter_mut().zip(slot) {
+        if let Some(s) = s {
+            let d = &delta[6 * s..6 * s + 6];
+            *pose = left_update(
+                pose,
+                DVec3::new(d[0], d[1], d[2]),
+                DVec3::new(d[3], d[4], d[5]),
+            );
+        }
     }
 }
 
@@ -166,9 +188,7 @@ pub fn joint_point_to_plane(
             ),
         });
     }
-    let slot: Vec<Option<usize>> = (0..n)
-        .map(|c| (c != reference).then(|| if c < reference { c } else { c - 1 }))
-        .collect();
+    let slot = pose_slots(n, reference);
     let dim = 6 * (n - 1);
     let grids: Vec<Grid> = clouds
         .par_iter()
@@ -244,16 +264,7 @@ pub fn joint_point_to_plane(
         let delta = cholesky_solve(&mut h, &neg_g, dim).ok_or(CalibError::Degenerate {
             reason: "the overlap does not constrain all six degrees of freedom",
         })?;
-        for c in 0..n {
-            if let Some(s) = slot[c] {
-                let d = &delta[6 * s..6 * s + 6];
-                poses[c] = left_update(
-                    &poses[c],
-                    DVec3::new(d[0], d[1], d[2]),
-                    DVec3::new(d[3], d[4], d[5]),
-                );
-            }
-        }
+        apply_step(&mut poses, &slot, &delta);
         let step = delta.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         if step < config.step_tolerance {
             return Ok(IcpSolution {

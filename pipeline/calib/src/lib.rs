@@ -20,6 +20,7 @@
 //! truth for it.
 
 pub mod bundle;
+pub mod coloured;
 pub mod eval;
 pub mod icp;
 pub mod joint;

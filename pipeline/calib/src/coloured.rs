@@ -1,0 +1,631 @@
+//! Markerless refinement on the scene alone, by geometry and colour: every camera's pose but
+//! the reference's, jointly over the overlapping pairs, so that each point of one camera lies
+//! on the other's surface (point-to-plane) and shows there the same grey level in the other's
+//! colour image (photometric), with robust (Cauchy) weights on both.
+//!
+//! Why colour: the box's and the floor's flat faces leave a ring pair free to slide along the
+//! face they share; point-to-plane ICP from a start 3 cm off stays centimetres off along those
+//! faces. The texture on them does not slide: its grey levels pin the directions the geometry
+//! leaves free. Coarse to fine: the colour images are blurred (so that the texture's coarse
+//! blobs pull from centimetres away) and the correspondence distance is wide at first, then
+//! both are narrowed.
+//!
+//! Where neither the geometry nor the texture fixes a direction of a camera's pose (its
+//! information there is a millionth of the best-fixed direction's), the camera is not moved
+//! along it and the direction is reported.
+//!
+//! Units: metres and radians; grey levels as given (any linear scale: a per-pair gain and
+//! offset is fitted, so the cameras' colour gains need not match).
+
+use crate::icp::{Grid, apply_step, pose_slots};
+use crate::linalg::{cholesky_solve, sym_eigen};
+use crate::{CalibError, Pose, Status};
+use glam::DVec3;
+use holorig_core::camera::DeviceCalibration;
+use rayon::prelude::*;
+
+/// One camera as the refinement sees it: its cloud (depth frame, with unit normals), its grey
+/// colour image and its device calibration.
+#[derive(Clone, Debug)]
+pub struct View {
+    /// Points in the depth camera's frame, metres (depth already corrected, if it can be).
+    pub points_m: Vec<DVec3>,
+    /// Unit normals, one per point.
+    pub normals: Vec<DVec3>,
+    /// Colour image width, pixels.
+    pub width: usize,
+    /// Colour image height, pixels.
+    pub height: usize,
+    /// Grey levels, row-major, `width * height`.
+    pub grey: Vec<f32>,
+    /// The device calibration (colour intrinsics, depth-to-colour extrinsics).
+    pub calibration: DeviceCalibration,
+}
+
+/// One coarse-to-fine stage.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Stage {
+    /// Nearest neighbours farther than this are no correspondence, metres.
+    pub max_distance_m: f64,
+    /// Gaussian blur of the colour images, pixels (standard deviation; 0 for none).
+    pub blur_px: f64,
+    /// Most iterations.
+    pub iterations: usize,
+}
+
+/// Settings of [`refine`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct ColouredConfig {
+    /// The stages, coarse to fine.
+    pub stages: Vec<Stage>,
+    /// Standard deviation of a point's distance to the other surface, metres.
+    pub geometric_sigma_m: f64,
+    /// Cauchy scale of a normalised residual.
+    pub robust_scale: f64,
+    /// Source points per pair (evenly spread over the source cloud).
+    pub points_per_pair: usize,
+    /// A direction of a camera's pose whose information is below this fraction of the
+    /// best-fixed direction's (over all cameras) is unconstrained.
+    pub unconstrained_ratio: f64,
+    /// Fewest correspondences a pair must keep.
+    pub min_correspondences: usize,
+}
+
+impl Default for ColouredConfig {
+    fn default() -> Self {
+        Self {
+            stages: vec![
+                Stage {
+                    max_distance_m: 0.08,
+                    blur_px: 6.0,
+                    iterations: 12,
+                },
+                Stage {
+                    max_distance_m: 0.03,
+                    blur_px: 3.0,
+                    iterations: 10,
+                },
+                Stage {
+                    max_distance_m: 0.012,
+                    blur_px: 1.5,
+                    iterations: 10,
+                },
+            ],
+            geometric_sigma_m: 0.0015,
+            robust_scale: 3.0,
+            points_per_pair: 3000,
+            unconstrained_ratio: 1e-6,
+            min_correspondences: 50,
+        }
+    }
+}
+
+/// A direction of one camera's pose that the scene does not fix.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Unconstrained {
+    /// The camera.
+    pub camera: usize,
+    /// The direction in the world frame: rotation axis (rad) and translation (m), together
+    /// unit length (rotation counted at 1 m).
+    pub rotation: DVec3,
+    /// Translation part of the direction.
+    pub translation: DVec3,
+    /// Its information relative to the best-fixed direction's.
+    pub ratio: f64,
+}
+
+/// What [`refine`] found.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ColouredSolution {
+    /// Depth-camera-to-world poses (the reference's unchanged).
+    pub poses: Vec<Pose>,
+    /// Iterations run over all stages.
+    pub iterations: usize,
+    /// Directions left where they started.
+    pub unconstrained: Vec<Unconstrained>,
+    /// Per pair the correspondences of the last iteration.
+    pub correspondences: Vec<usize>,
+    /// RMS point-to-plane distance of the last iteration's correspondences, metres.
+    pub rms_geometric_m: f64,
+    /// RMS grey-level difference of the last iteration's correspondences (after each pair's
+    /// gain and offset).
+    pub rms_photometric: f64,
+    /// How the last stage ended.
+    pub status: Status,
+}
+
+/// A grey image blurred for one stage, sampled bilinearly at colour pixels.
+struct Image {
+    width: usize,
+    height: usize,
+    grey: Vec<f32>,
+}
+
+impl Image {
+    fn blurred(view: &View, sigma: f64) -> Self {
+        let (w, h) = (view.width, view.height);
+        if sigma <= 0.0 {
+            return Self {
+                width: w,
+                height: h,
+                grey: view.grey.clone(),
+            };
+        }
+        let radius = (3.0 * sigma).ceil() as isize;
+        let kernel: Vec<f32> = (-radius..=radius)
+            .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32)
+            .collect();
+        let sum: f32 = kernel.iter().sum();
+        let kernel: Vec<f32> = kernel.iter().map(|k| k / sum).collect();
+        let clamp = |i: isize, len: usize| i.clamp(0, len as isize - 1) as usize;
+        // Rows, then columns; edges repeat their last pixel.
+        let mut rows = vec![0.0f32; w * h];
+        rows.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+            let src = &view.grey[y * w..(y + 1) * w];
+            for (x, o) in out.iter_mut().enumerate() {
+                *o = kernel
+                    .iter()
+                    .enumerate()
+                    .map(|(k, kv)| kv * src[clamp(x as isize + k as isize - radius, w)])
+                    .sum();
+            }
+        });
+        let mut grey = vec![0.0f32; w * h];
+        grey.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+            for (k, kv) in kernel.iter().enumerate() {
+                let src = clamp(y as isize + k as isize - radius, h);
+                let row = &rows[src * w..(src + 1) * w];
+                for (o, v) in out.iter_mut().zip(row) {
+                    *o += kv * v;
+                }
+            }
+        });
+        Self {
+            width: w,
+            height: h,
+            grey,
+        }
+    }
+
+    fn sample(&self, uv: [f64; 2]) -> Option<f64> {
+        let (x, y) = (uv[0], uv[1]);
+        if !(x >= 0.0 && y >= 0.0 && x < (self.width - 1) as f64 && y < (self.height - 1) as f64) {
+            return None;
+        }
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let at = |u: usize, v: usize| self.grey[v * self.width + u] as f64;
+        let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1, y0) * fx;
+        let bottom = at(x0, y0 + 1) * (1.0 - fx) + at(x0 + 1, y0 + 1) * fx;
+        Some(top * (1.0 - fy) + bottom * fy)
+    }
+}
+
+/// The grey level camera `cal` sees at point `p` of its depth frame.
+fn grey_at(image: &Image, cal: &DeviceCalibration, p: DVec3) -> Option<f64> {
+    image.sample(cal.color.intrinsics.project(cal.depth_to_color.apply(p))?)
+}
+
+/// One correspondence of a pair in one iteration.
+struct Match {
+    /// Source point in the world, metres.
+    x: DVec3,
+    /// Target normal in the world.
+    n: DVec3,
+    /// Point-to-plane residual, metres.
+    r_geo: f64,
+    /// Source's own grey level and the target's at the point, when both images see it.
+    grey: Option<(f64, f64)>,
+    /// Gradient of the target's grey level with respect to the world point, per metre.
+    g: DVec3,
+}
+
+fn validate(
+    views: &[View],
+    initial: &[Pose],
+    pairs: &[(usize, usize)],
+    reference: usize,
+) -> Result<(), CalibError> {
+    let n = views.len();
+    if initial.len() != n
+        || reference >= n
+        || pairs.iter().any(|&(a, b)| a >= n || b >= n || a == b)
+    {
+        return Err(CalibError::Config {
+            field: "initial/pairs/reference",
+            message: format!(
+                "{} poses, {n} views, reference {reference}, pairs {pairs:?}",
+                initial.len()
+            ),
+        });
+    }
+    for (camera, v) in views.iter().enumerate() {
+        if v.points_m.len() != v.normals.len() || v.grey.len() != v.width * v.height || v.width < 2
+        {
+            return Err(CalibError::Config {
+                field: "views",
+                message: format!(
+                    "camera {camera}: {} points, {} normals, {} grey levels for {}x{}",
+                    v.points_m.len(),
+                    v.normals.len(),
+                    v.grey.len(),
+                    v.width,
+                    v.height
+                ),
+            });
+        }
+        if let Some(index) = v
+            .points_m
+            .iter()
+            .zip(&v.normals)
+            .position(|(p, n)| !p.is_finite() || !n.is_finite())
+        {
+            return Err(CalibError::NonFinite { camera, index });
+        }
+    }
+    Ok(())
+}
+
+/// Refine `initial` (depth camera to world, one per view) over the overlapping `pairs` (a's
+/// points against b's surface and image), `reference` fixed.
+pub fn refine(
+    views: &[View],
+    initial: &[Pose],
+    pairs: &[(usize, usize)],
+    reference: usize,
+    config: &ColouredConfig,
+) -> Result<ColouredSolution, CalibError> {
+    validate(views, initial, pairs, reference)?;
+    let n = views.len();
+    let slot = pose_slots(n, reference);
+    let dim = 6 * (n - 1);
+    let c2 = config.robust_scale * config.robust_scale;
+    let mut poses = initial.to_vec();
+    let mut iterations = 0;
+    let mut status = Status::IterationLimit;
+    let mut counts = vec![0; pairs.len()];
+    let (mut rms_geo, mut rms_photo) = (0.0, 0.0);
+    let mut unconstrained = Vec::new();
+    for (si, stage) in config.stages.iter().enumerate() {
+        let images: Vec<Image> = views
+            .iter()
+            .map(|v| Image::blurred(v, stage.blur_px))
+            .collect();
+        let grids: Vec<Grid> = views
+            .iter()
+            .map(|v| Grid::new(&v.points_m, stage.max_distance_m))
+            .collect();
+        // Each source point's own grey level, per pair (fixed through the stage).
+        let sources: Vec<Vec<(DVec3, f64)>> = pairs
+            .iter()
+            .map(|&(a, _)| {
+                let v = &views[a];
+                let step = v
+                    .points_m
+                    .len()
+                    .div_ceil(config.points_per_pair.max(1))
+                    .max(1);
+                v.points_m
+                    .iter()
+                    .step_by(step)
+                    .filter_map(|&p| Some((p, grey_at(&images[a], &v.calibration, p)?)))
+                    .collect()
+            })
+            .collect();
+        let mut photo_sigma: Option<f64> = None;
+        status = Status::IterationLimit;
+        for _ in 0..stage.iterations {
+            iterations += 1;
+            let mut h = vec![0.0; dim * dim];
+            let mut g = vec![0.0; dim];
+            let (mut sq_geo, mut sq_photo, mut used, mut used_photo) = (0.0, 0.0, 0usize, 0usize);
+            let mut all_photo = Vec::new();
+            let mut per_pair = Vec::with_capacity(pairs.len());
+            for (e, &(a, b)) in pairs.iter().enumerate() {
+                let a_to_b = poses[b].inverse().compose(&poses[a]);
+                let (ta, tb) = (poses[a], poses[b]);
+                let to_b = tb.inverse();
+                let vb = &views[b];
+                let matches: Vec<Match> = sources[e]
+                    .par_iter()
+                    .filter_map(|&(p, grey_a)| {
+                        let j = grids[b].nearest(a_to_b.apply(p), &vb.points_m)?;
+                        let x = ta.apply(p);
+                        let nw = tb.rotation * vb.normals[j];
+                        let r_geo = nw.dot(x - tb.apply(vb.points_m[j]));
+                        let sample = |x: DVec3| grey_at(&images[b], &vb.calibration, to_b.apply(x));
+                        let grey_b = sample(x);
+                        // The target image's gradient along the world axes, 0.5 mm steps.
+                        const H: f64 = 5e-4;
+                        let mut gx = DVec3::ZERO;
+                        let mut ok = grey_b.is_some();
+                        for (k, axis) in [DVec3::X, DVec3::Y, DVec3::Z].into_iter().enumerate() {
+                            match (sample(x + axis * H), sample(x - axis * H)) {
+                                (Some(p1), Some(m1)) => gx[k] = (p1 - m1) / (2.0 * H),
+                                _ => ok = false,
+                            }
+                        }
+                        Some(Match {
+                            x,
+                            n: nw,
+                            r_geo,
+                            grey: grey_b.filter(|_| ok).map(|gb| (grey_a, gb)),
+                            g: gx,
+                        })
+                    })
+                    .collect();
+                if matches.len() < config.min_correspondences {
+                    return Err(CalibError::NotConverged {
+                        solver: "coloured",
+                        iterations,
+                        reason: format!(
+                            "cameras {a} and {b}: {} correspondences within {} m, at least {} needed (poses too far off, or no overlap)",
+                            matches.len(),
+                            stage.max_distance_m,
+                            config.min_correspondences
+                        ),
+                    });
+                }
+                counts[e] = matches.len();
+                // The pair's gain and offset: b's grey level against a's, least squares.
+                let (mut sa, mut sb, mut saa, mut sab, mut m) = (0.0, 0.0, 0.0, 0.0, 0.0f64);
+                for (ga, gb) in matches.iter().filter_map(|m| m.grey) {
+                    sa += ga;
+                    sb += gb;
+                    saa += ga * ga;
+                    sab += ga * gb;
+                    m += 1.0;
+                }
+                let var = saa - sa * sa / m.max(1.0);
+                let gain = if m > 2.0 && var > 1e-9 {
+                    (sab - sa * sb / m) / var
+                } else {
+                    1.0
+                };
+                let offset = (sb - gain * sa) / m.max(1.0);
+                for mt in &matches {
+                    if let Some((ga, gb)) = mt.grey {
+                        all_photo.push((gb - gain * ga - offset).abs());
+                    }
+                }
+                per_pair.push((a, b, matches, gain, offset));
+            }
+            // The photometric noise, from the first iteration of the stage (median absolute
+            // residual): the blur changes it from stage to stage.
+            let sigma_p = *photo_sigma.get_or_insert_with(|| {
+                let k = all_photo.len() / 2;
+                if all_photo.is_empty() {
+                    return 1.0;
+                }
+                all_photo.select_nth_unstable_by(k, f64::total_cmp);
+                (1.4826 * all_photo[k]).max(1e-3)
+            });
+            for (a, b, matches, gain, offset) in &per_pair {
+                let blocks = [(slot[*a], 1.0), (slot[*b], -1.0)];
+                for mt in matches {
+                    let mut add = |r: f64, dir: DVec3, sigma: f64| {
+                        let z = r / sigma;
+                        let w = 1.0 / (1.0 + z * z / c2);
+                        let xn = mt.x.cross(dir);
+                        let j = [xn.x, xn.y, xn.z, dir.x, dir.y, dir.z].map(|v| v / sigma);
+                        for &(si, s) in &blocks {
+                            let Some(si) = si else { continue };
+                            for k in 0..6 {
+                                g[6 * si + k] += w * s * j[k] * z;
+                            }
+                            for &(sj, t) in &blocks {
+                                let Some(sj) = sj else { continue };
+                                for k in 0..6 {
+                                    for l in 0..6 {
+                                        h[(6 * si + k) * dim + 6 * sj + l] +=
+                                            w * s * t * j[k] * j[l];
+                                    }
+                                }
+                            }
+                        }
+                    };
+                    add(mt.r_geo, mt.n, config.geometric_sigma_m);
+                    sq_geo += mt.r_geo * mt.r_geo;
+                    used += 1;
+                    if let Some((ga, gb)) = mt.grey {
+                        let r = gb - gain * ga - offset;
+                        add(r, mt.g, sigma_p);
+                        sq_photo += r * r;
+                        used_photo += 1;
+                    }
+                }
+            }
+            rms_geo = (sq_geo / used.max(1) as f64).sqrt();
+            rms_photo = (sq_photo / used_photo.max(1) as f64).sqrt();
+            // Directions the scene does not fix: found on the last stage's first iteration,
+            // then held where they are.
+            if si + 1 == config.stages.len() && unconstrained.is_empty() {
+                unconstrained = weak_directions(&h, dim, &slot, config.unconstrained_ratio);
+            }
+            for u in &unconstrained {
+                if let Some(s) = slot[u.camera] {
+                    let v = [
+                        u.rotation.x,
+                        u.rotation.y,
+                        u.rotation.z,
+                        u.translation.x,
+                        u.translation.y,
+                        u.translation.z,
+                    ];
+                    let big = 1e12 * (0..dim).map(|i| h[i * dim + i]).fold(0.0, f64::max);
+                    for k in 0..6 {
+                        for l in 0..6 {
+                            h[(6 * s + k) * dim + 6 * s + l] += big * v[k] * v[l];
+                        }
+                    }
+                }
+            }
+            let trace = (0..dim).map(|i| h[i * dim + i]).sum::<f64>() / dim.max(1) as f64;
+            for i in 0..dim {
+                h[i * dim + i] += 1e-9 * trace.max(1e-12);
+            }
+            let neg: Vec<f64> = g.iter().map(|v| -v).collect();
+            let delta = cholesky_solve(&mut h, &neg, dim).ok_or(CalibError::Degenerate {
+                reason: "the overlap does not constrain the poses",
+            })?;
+            apply_step(&mut poses, &slot, &delta);
+            if delta.iter().fold(0.0f64, |m, v| m.max(v.abs())) < 1e-7 {
+                status = Status::Converged;
+                break;
+            }
+        }
+    }
+    Ok(ColouredSolution {
+        poses,
+        iterations,
+        unconstrained,
+        correspondences: counts,
+        rms_geometric_m: rms_geo,
+        rms_photometric: rms_photo,
+        status,
+    })
+}
+
+/// Per camera, the directions of its 6x6 information block (others held) below `ratio` of the
+/// largest eigenvalue over all cameras.
+fn weak_directions(
+    h: &[f64],
+    dim: usize,
+    slot: &[Option<usize>],
+    ratio: f64,
+) -> Vec<Unconstrained> {
+    let blocks: Vec<(usize, [f64; 6], [[f64; 6]; 6])> = slot
+        .iter()
+        .enumerate()
+        .filter_map(|(camera, s)| {
+            let s = (*s)?;
+            let m: [[f64; 6]; 6] =
+                std::array::from_fn(|k| std::array::from_fn(|l| h[(6 * s + k) * dim + 6 * s + l]));
+            let (values, vectors) = sym_eigen(m);
+            Some((camera, values, vectors))
+        })
+        .collect();
+    let best = blocks
+        .iter()
+        .map(|(_, v, _)| v[0])
+        .fold(0.0f64, f64::max)
+        .max(1e-300);
+    let mut out = Vec::new();
+    for (camera, values, vectors) in blocks {
+        for k in 0..6 {
+            if values[k] < ratio * best {
+                let v = vectors[k];
+                out.push(Unconstrained {
+                    camera,
+                    rotation: DVec3::new(v[0], v[1], v[2]),
+                    translation: DVec3::new(v[3], v[4], v[5]),
+                    ratio: values[k].max(0.0) / best,
+                });
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::DMat3;
+    use holorig_core::camera::{CameraCalibration, Intrinsics};
+
+    const W: usize = 320;
+    const H: usize = 240;
+
+    fn device() -> DeviceCalibration {
+        let k = Intrinsics::pinhole(W as u32, H as u32, 250.0, 250.0, 160.0, 120.0);
+        DeviceCalibration {
+            depth: CameraCalibration { intrinsics: k },
+            color: CameraCalibration { intrinsics: k },
+            depth_to_color: Pose::IDENTITY,
+        }
+    }
+
+    /// A camera at `pose` (depth frame to world) filming the plane z = 0 (world), its grey
+    /// level `texture(x, y)`: its points (a grid over the image), normals and image.
+    fn view(pose: &Pose, texture: &dyn Fn(f64, f64) -> f64) -> View {
+        let cal = device();
+        let k = cal.color.intrinsics;
+        let to_camera = pose.inverse();
+        let (mut points_m, mut normals, mut grey) = (Vec::new(), Vec::new(), vec![0.0f32; W * H]);
+        for v in 0..H {
+            for u in 0..W {
+                let Some(xy) = k.unproject([u as f64, v as f64]) else {
+                    continue;
+                };
+                // The ray through the pixel, to the plane.
+                let dir = pose.rotation * DVec3::new(xy[0], xy[1], 1.0);
+                let t = -pose.translation_m.z / dir.z;
+                let world = pose.translation_m + dir * t;
+                grey[v * W + u] = texture(world.x, world.y) as f32;
+                if u % 4 == 0 && v % 4 == 0 {
+                    points_m.push(to_camera.apply(world));
+                    normals.push(to_camera.rotation * DVec3::Z);
+                }
+            }
+        }
+        View {
+            points_m,
+            normals,
+            width: W,
+            height: H,
+            grey,
+            calibration: cal,
+        }
+    }
+
+    fn looking_down(x: f64) -> Pose {
+        // Camera z down onto the plane from 1 m, x along the world's x.
+        Pose {
+            rotation: DMat3::from_cols(DVec3::X, -DVec3::Y, -DVec3::Z),
+            translation_m: DVec3::new(x, 0.0, 1.0),
+        }
+    }
+
+    #[test]
+    fn colour_pins_a_slide_along_a_plane_and_a_plain_plane_is_reported_not_moved() {
+        let truth = [looking_down(0.0), looking_down(0.15)];
+        let textured = |x: f64, y: f64| {
+            128.0 + 60.0 * (x * 40.0).sin() * (y * 35.0).cos() + 30.0 * (x * 90.0 + y * 70.0).sin()
+        };
+        let views: Vec<View> = truth.iter().map(|p| view(p, &textured)).collect();
+        // Camera 1 slid 1.5 cm along the plane and lifted 5 mm off it.
+        let start = [
+            truth[0],
+            Pose {
+                translation_m: truth[1].translation_m + DVec3::new(0.015, -0.01, 0.005),
+                ..truth[1]
+            },
+        ];
+        let pairs = [(0, 1), (1, 0)];
+        let s = refine(&views, &start, &pairs, 0, &ColouredConfig::default()).expect("a solution");
+        let off = (s.poses[1].translation_m - truth[1].translation_m).length();
+        assert!(off < 5e-4, "textured: {:.2} mm off; {s:?}", off * 1e3);
+        assert!(s.unconstrained.is_empty(), "{:?}", s.unconstrained);
+
+        // The same on a plain grey plane: the slide cannot be seen, the lift can.
+        let plain: Vec<View> = truth.iter().map(|p| view(p, &|_, _| 100.0)).collect();
+        let s = refine(&plain, &start, &pairs, 0, &ColouredConfig::default()).expect("a solution");
+        assert!(
+            s.unconstrained.len() >= 3 && s.unconstrained.iter().all(|u| u.camera == 1),
+            "{:?}",
+            s.unconstrained
+        );
+        let moved = s.poses[1].translation_m - start[1].translation_m;
+        let lift = s.poses[1].translation_m.z - truth[1].translation_m.z;
+        assert!(lift.abs() < 5e-4, "the lift is left: {:.2} mm", lift * 1e3);
+        assert!(
+            moved.x.abs() < 1e-4 && moved.y.abs() < 1e-4,
+            "moved along the plane by {moved:?}"
+        );
+        // Bad input is named.
+        let mut bad = views.clone();
+        bad[1].normals.pop();
+        let e = refine(&bad, &start, &pairs, 0, &ColouredConfig::default()).expect_err("bad");
+        assert!(e.to_string().contains("camera 1"), "{e}");
+    }
+}
