@@ -174,8 +174,9 @@ pub struct RigArgs {
     /// directory as --save-captures writes it), `recording FILE...` or `devices`.
     #[arg(long, num_args = 1.., value_name = "SOURCE", required = true)]
     pub source: Vec<String>,
-    /// The target's board file (TOML, e.g. config/boards/cuboid.toml).
-    #[arg(long, required = true)]
+    /// The target's board file (TOML, e.g. config/boards/cuboid.toml); with
+    /// --markerless-from only for `--source sim` (the box it films).
+    #[arg(long, required_unless_present = "markerless_from")]
     pub board: Option<PathBuf>,
     /// The extrinsics file to write (TOML).
     #[arg(long, required = true)]
@@ -198,6 +199,11 @@ pub struct RigArgs {
     /// Hold out one corner id in this many for the held-out check (0: no check).
     #[arg(long, default_value_t = 5)]
     pub hold_out_every: u32,
+    /// Re-calibrate from the scene alone (geometry and colour of what the cameras see, no
+    /// target needed), starting from these extrinsics and the depth corrections they hold
+    /// (as a marker calibration writes them); one capture set.
+    #[arg(long, value_name = "EXTRINSICS.toml")]
+    pub markerless_from: Option<PathBuf>,
 }
 
 impl RigArgs {
@@ -213,6 +219,7 @@ impl RigArgs {
             save_captures: self.save_captures.clone(),
             seed: self.seed,
             hold_out_every: self.hold_out_every,
+            markerless_from: self.markerless_from.clone(),
         }
     }
 }

@@ -29,6 +29,21 @@ pub struct CameraExtrinsics {
     pub residual_max_mm: f64,
     /// Target points (corners) of this camera the fit used.
     pub corners_used: usize,
+    /// The depth camera's systematic error as the marker calibration measured it against
+    /// the target's faces (the markerless refinement corrects the depth by it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_correction: Option<DepthCorrection>,
+}
+
+/// A depth camera's systematic error: it reports `z * (1 + scale) + offset_mm / 1000` metres
+/// for a point at depth `z` metres.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DepthCorrection {
+    /// Offset, millimetres (within +-50).
+    pub offset_mm: f64,
+    /// Relative scale error (within +-0.05).
+    pub scale: f64,
 }
 
 /// The extrinsics of a whole rig.
@@ -140,6 +155,22 @@ impl Extrinsics {
                     return Err(bad(Some(k), key, format!("{v}: must be finite and >= 0")));
                 }
             }
+            if let Some(d) = c.depth_correction {
+                if !(d.offset_mm.is_finite() && d.offset_mm.abs() <= 50.0) {
+                    return Err(bad(
+                        Some(k),
+                        "depth_correction.offset_mm",
+                        format!("{}: must be finite, within +-50", d.offset_mm),
+                    ));
+                }
+                if !(d.scale.is_finite() && d.scale.abs() <= 0.05) {
+                    return Err(bad(
+                        Some(k),
+                        "depth_correction.scale",
+                        format!("{}: must be finite, within +-0.05", d.scale),
+                    ));
+                }
+            }
             if let Some(why) = rotation_problem(&c.rotation) {
                 return Err(bad(Some(k), "rotation", why));
             }
@@ -219,6 +250,7 @@ mod tests {
                     residual_mean_mm: 0.8,
                     residual_max_mm: 2.1,
                     corners_used: 40,
+                    depth_correction: None,
                 },
                 CameraExtrinsics {
                     index: 1,
@@ -228,6 +260,10 @@ mod tests {
                     residual_mean_mm: 1.1,
                     residual_max_mm: 3.0,
                     corners_used: 35,
+                    depth_correction: Some(DepthCorrection {
+                        offset_mm: -1.2,
+                        scale: 0.0003,
+                    }),
                 },
             ],
         }
@@ -279,6 +315,17 @@ mod tests {
         nan.cameras[1].residual_mean_mm = f64::NAN;
         let e = nan.to_toml("n.toml").expect_err("NaN is never written");
         assert!(e.to_string().contains("camera[1].residual_mean_mm"), "{e}");
+        let mut bias = sample();
+        bias.cameras[1].depth_correction = Some(DepthCorrection {
+            offset_mm: 80.0,
+            scale: 0.0,
+        });
+        let e = bias.to_toml("d.toml").expect_err("an offset of 8 cm");
+        assert!(
+            e.to_string()
+                .contains("camera[1].depth_correction.offset_mm"),
+            "{e}"
+        );
         let mut far = sample();
         far.reference_camera = 5;
         assert!(far.to_toml("f.toml").is_err());

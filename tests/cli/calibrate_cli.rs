@@ -466,6 +466,59 @@ fn sim_rig_calibration_matches_the_truth_and_the_saved_files_give_the_same_resul
         );
     }
 
+    // Re-calibrated from the scene alone, from these extrinsics moved by 2 deg and 3 cm (a
+    // bumped rig): back within 1.5 mm of the truth on average, every direction fixed by the
+    // scene (here the calibration room with the cuboid: 0.97 mm mean, camera 6 2.6 mm, whose
+    // depth scale the marker calibration finds least well).
+    let mut moved = holorig_config::extrinsics::Extrinsics::load(&out).expect("extrinsics");
+    for (k, c) in moved.cameras.iter_mut().enumerate().skip(1) {
+        let a = k as f64;
+        let axis = DVec3::new(a.sin(), a.cos(), 0.5).normalize();
+        let shift = DVec3::new((2.0 * a).cos(), 0.4, (2.0 * a).sin()).normalize() * 0.03;
+        let p = RigidTransform::from_row_major(c.rotation, c.translation_m);
+        let turn = glam::DMat3::from_axis_angle(axis, 2f64.to_radians());
+        c.rotation = RigidTransform {
+            rotation: turn * p.rotation,
+            translation_m: DVec3::ZERO,
+        }
+        .rotation_row_major();
+        c.translation_m = (turn * p.translation_m + shift).to_array();
+    }
+    let moved_file = dir.join("moved.toml");
+    moved.save(&moved_file).expect("save");
+    let refined = dir.join("markerless.toml");
+    let o = calibrate(&[
+        "--source",
+        "sim",
+        "--board",
+        s(&board_file()),
+        "--markerless-from",
+        s(&moved_file),
+        "--out",
+        s(&refined),
+    ]);
+    let log = text(&o);
+    assert!(o.status.success(), "{log}");
+    assert!(log.contains("fixes every camera's six directions"), "{log}");
+    let mut sum_mm = 0.0;
+    for (k, (g, t)) in poses(&refined).iter().zip(&truth).enumerate() {
+        let t = to_ref.compose(t);
+        let (dt_mm, da) = (
+            (g.translation_m - t.translation_m).length() * 1e3,
+            angle_deg(g, &t),
+        );
+        assert!(
+            da < 0.15 && dt_mm < 3.0,
+            "camera {k} markerless: {da:.3} deg, {dt_mm:.2} mm"
+        );
+        sum_mm += dt_mm;
+    }
+    assert!(
+        sum_mm / 7.0 < 1.5,
+        "markerless: {:.2} mm mean",
+        sum_mm / 7.0
+    );
+
     // The saved capture sets, read back, give the same poses.
     let out2 = dir.join("from-files.toml");
     let o = rig_calibrate(&["files", s(&caps)], &board_file(), &out2, &[]);

@@ -13,6 +13,7 @@
 //! and scale (up to 2 mm in the sim's Kinect model) into a 3D fit: on the rendered rig the 3D
 //! fit is 1.3-2.5 mm off the truth, the image-space solution 0.7 mm.
 
+pub mod markerless;
 mod picture;
 pub mod source;
 
@@ -89,7 +90,9 @@ use holorig_calib::joint::{self, JointConfig};
 use holorig_calib::problem::Problem;
 use holorig_calib::{Observation, Pose, ProblemConfig, Solution, kabsch};
 use holorig_charuco::{BoardDetector, CornerDetection, DepthLifter, OpencvDetector, Target};
-use holorig_config::extrinsics::{CameraExtrinsics, Extrinsics};
+use holorig_config::extrinsics::{
+    CameraExtrinsics, DepthCorrection as DepthCorrectionToml, Extrinsics,
+};
 use holorig_core::step::Context;
 use serde_json::json;
 use source::{Captured, Source};
@@ -119,6 +122,9 @@ pub struct Job {
     pub seed: u64,
     /// Hold out one corner id in this many for the held-out check (0: no check).
     pub hold_out_every: u32,
+    /// Re-calibrate from the scene alone, from these extrinsics (and the depth corrections
+    /// they hold) instead of from the target.
+    pub markerless_from: Option<PathBuf>,
 }
 
 /// Fewest corner ids two cameras must share to count as linked.
@@ -171,6 +177,9 @@ struct CameraCorners {
 
 /// Run `calibrate --source ...`.
 pub fn run(args: &Job) -> crate::Result<()> {
+    if let Some(from) = &args.markerless_from {
+        return run_markerless(args, from);
+    }
     let (Some(board), Some(out)) = (&args.board, &args.out) else {
         crate::bail!("--board and --out are required");
     };
@@ -209,6 +218,10 @@ pub fn run(args: &Job) -> crate::Result<()> {
                     residual_mean_mm: r.mean_m * 1e3,
                     residual_max_mm: r.max_m * 1e3,
                     corners_used: cal.used[k],
+                    depth_correction: cal.image.depth[k].map(|d| DepthCorrectionToml {
+                        offset_mm: d.correction.offset_m * 1e3,
+                        scale: d.correction.scale,
+                    }),
                 }
             })
             .collect(),
@@ -246,6 +259,67 @@ pub fn run(args: &Job) -> crate::Result<()> {
         picture::render(&dir.join("after.png"), &cam_points, &cal.poses)?;
         eprintln!("wrote the report to {}", dir.display());
     }
+    Ok(())
+}
+
+/// `calibrate --markerless-from FILE`: the scene alone, from earlier extrinsics.
+fn run_markerless(args: &Job, from_file: &std::path::Path) -> crate::Result<()> {
+    let Some(out) = &args.out else {
+        crate::bail!("--out is required");
+    };
+    let from = Extrinsics::load(from_file)?;
+    let source = Source::parse(&args.source)?;
+    let captured = match &source {
+        Source::Sim => {
+            let Some(board) = &args.board else {
+                crate::bail!("--source sim films the target box: give its --board");
+            };
+            source::sim(&Target::from_file(board)?, 1, args.seed)?
+        }
+        Source::Files(dir) => source::files(dir)?,
+        Source::Recording(files) => source::recordings(files, 1)?,
+        Source::Devices => source::devices(1)?,
+    };
+    let name = args.source.join(" ");
+    let (solution, pairs) = markerless::refine(&captured, &from, &name)?;
+    eprintln!(
+        "markerless: {} iterations ({:?}), RMS point-to-plane {:.2} mm, grey levels {:.2}",
+        solution.iterations,
+        solution.status,
+        solution.rms_geometric_m * 1e3,
+        solution.rms_photometric
+    );
+    if solution.unconstrained.is_empty() {
+        eprintln!("markerless: the scene fixes every camera's six directions");
+    }
+    for u in &solution.unconstrained {
+        eprintln!(
+            "markerless: camera {}: not fixed by the scene, held where it started: rotation axis {:.2?} with translation {:.2?} (information {:.1e} of the best-fixed direction's)",
+            u.camera,
+            u.rotation.to_array(),
+            u.translation.to_array(),
+            u.ratio
+        );
+    }
+    let (start_poses, _) = markerless::start(&from);
+    for (k, (a, b)) in start_poses.iter().zip(&solution.poses).enumerate() {
+        let moved = eval::pose_errors(&[Pose::IDENTITY, *b], &[Pose::IDENTITY, *a], 0)[1];
+        let vs_truth = captured
+            .truth
+            .as_ref()
+            .map(|t| eval::pose_errors(&solution.poses, t, from.reference_camera)[k]);
+        eprintln!(
+            "camera {k}: moved {:.3} deg, {:.2} mm{}",
+            moved.rotation_deg,
+            moved.translation_mm,
+            vs_truth.map_or_else(String::new, |e| format!(
+                "; vs truth {:.3} deg, {:.2} mm",
+                e.rotation_deg, e.translation_mm
+            ))
+        );
+    }
+    markerless::extrinsics(&from, &solution, pairs.len(), from_file).save(out)?;
+    eprintln!("wrote {}", out.display());
     Ok(())
 }
 

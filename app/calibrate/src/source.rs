@@ -520,6 +520,7 @@ pub fn truth_extrinsics(rig: &holorig_sim::SimRig) -> holorig_config::extrinsics
                 residual_mean_mm: 0.0,
                 residual_max_mm: 0.0,
                 corners_used: 0,
+                depth_correction: None,
             })
             .collect(),
     }

@@ -498,6 +498,7 @@ mod tests {
                     residual_mean_mm: 0.0,
                     residual_max_mm: 0.0,
                     corners_used: 0,
+                    depth_correction: None,
                 })
                 .collect(),
         };

@@ -67,7 +67,7 @@ pub struct ColouredConfig {
     /// A direction of a camera's pose whose information is below this fraction of the
     /// best-fixed direction's (over all cameras) is unconstrained.
     pub unconstrained_ratio: f64,
-    /// Fewest correspondences a pair must keep.
+    /// Fewest correspondences for a pair to count in an iteration.
     pub min_correspondences: usize,
 }
 
@@ -127,6 +127,8 @@ pub struct ColouredSolution {
     pub correspondences: Vec<usize>,
     /// RMS point-to-plane distance of the last iteration's correspondences, metres.
     pub rms_geometric_m: f64,
+    /// The same per camera (over the pairs it takes part in), metres; 0 where none.
+    pub camera_rms_m: Vec<f64>,
     /// RMS grey-level difference of the last iteration's correspondences (after each pair's
     /// gain and offset).
     pub rms_photometric: f64,
@@ -285,6 +287,7 @@ pub fn refine(
     let mut status = Status::IterationLimit;
     let mut counts = vec![0; pairs.len()];
     let (mut rms_geo, mut rms_photo) = (0.0, 0.0);
+    let mut camera_rms = vec![0.0; n];
     let mut unconstrained = Vec::new();
     for (si, stage) in config.stages.iter().enumerate() {
         let images: Vec<Image> = views
@@ -319,6 +322,7 @@ pub fn refine(
             let mut h = vec![0.0; dim * dim];
             let mut g = vec![0.0; dim];
             let (mut sq_geo, mut sq_photo, mut used, mut used_photo) = (0.0, 0.0, 0usize, 0usize);
+            let mut per_camera = vec![(0.0, 0usize); n];
             let mut all_photo = Vec::new();
             let mut per_pair = Vec::with_capacity(pairs.len());
             for (e, &(a, b)) in pairs.iter().enumerate() {
@@ -354,19 +358,13 @@ pub fn refine(
                         })
                     })
                     .collect();
-                if matches.len() < config.min_correspondences {
-                    return Err(CalibError::NotConverged {
-                        solver: "coloured",
-                        iterations,
-                        reason: format!(
-                            "cameras {a} and {b}: {} correspondences within {} m, at least {} needed (poses too far off, or no overlap)",
-                            matches.len(),
-                            stage.max_distance_m,
-                            config.min_correspondences
-                        ),
-                    });
-                }
                 counts[e] = matches.len();
+                if matches.len() < config.min_correspondences {
+                    // Too little overlap at this stage's distance: the pair says nothing
+                    // reliable this iteration (a camera left with no pair shows up as
+                    // unconstrained, not moved).
+                    continue;
+                }
                 // The pair's gain and offset: b's grey level against a's, least squares.
                 let (mut sa, mut sb, mut saa, mut sab, mut m) = (0.0, 0.0, 0.0, 0.0, 0.0f64);
                 for (ga, gb) in matches.iter().filter_map(|m| m.grey) {
@@ -426,6 +424,10 @@ pub fn refine(
                     };
                     add(mt.r_geo, mt.n, config.geometric_sigma_m);
                     sq_geo += mt.r_geo * mt.r_geo;
+                    for c in [*a, *b] {
+                        per_camera[c].0 += mt.r_geo * mt.r_geo;
+                        per_camera[c].1 += 1;
+                    }
                     used += 1;
                     if let Some((ga, gb)) = mt.grey {
                         let r = gb - gain * ga - offset;
@@ -436,6 +438,10 @@ pub fn refine(
                 }
             }
             rms_geo = (sq_geo / used.max(1) as f64).sqrt();
+            camera_rms = per_camera
+                .iter()
+                .map(|&(s, c)| if c > 0 { (s / c as f64).sqrt() } else { 0.0 })
+                .collect();
             rms_photo = (sq_photo / used_photo.max(1) as f64).sqrt();
             // Directions the scene does not fix: found on the last stage's first iteration,
             // then held where they are.
@@ -481,9 +487,46 @@ pub fn refine(
         unconstrained,
         correspondences: counts,
         rms_geometric_m: rms_geo,
+        camera_rms_m: camera_rms,
         rms_photometric: rms_photo,
         status,
     })
+}
+
+/// The ordered pairs `(a, b)` of cameras whose clouds overlap under `poses`: at least
+/// `min_fraction` of a's points (a sample of about 2000) have a point of b within
+/// `max_distance_m`. Both `(a, b)` and `(b, a)` are listed when they overlap both ways.
+pub fn overlapping_pairs(
+    views: &[View],
+    poses: &[Pose],
+    max_distance_m: f64,
+    min_fraction: f64,
+) -> Vec<(usize, usize)> {
+    let n = views.len().min(poses.len());
+    let grids: Vec<Grid> = views[..n]
+        .par_iter()
+        .map(|v| Grid::new(&v.points_m, max_distance_m))
+        .collect();
+    let mut out = Vec::new();
+    for a in 0..n {
+        let step = views[a].points_m.len().div_ceil(2000).max(1);
+        let sample: Vec<DVec3> = views[a].points_m.iter().step_by(step).copied().collect();
+        for b in (0..n).filter(|&b| b != a) {
+            let a_to_b = poses[b].inverse().compose(&poses[a]);
+            let hits = sample
+                .par_iter()
+                .filter(|p| {
+                    grids[b]
+                        .nearest(a_to_b.apply(**p), &views[b].points_m)
+                        .is_some()
+                })
+                .count();
+            if !sample.is_empty() && hits as f64 >= min_fraction * sample.len() as f64 {
+                out.push((a, b));
+            }
+        }
+    }
+    out
 }
 
 /// Per camera, the directions of its 6x6 information block (others held) below `ratio` of the
