@@ -341,6 +341,21 @@ fn poses(path: &Path) -> Vec<RigidTransform> {
         .collect()
 }
 
+/// Per camera (degrees, mm): `got` (camera 0's frame) against the sim's `truth` (world).
+fn truth_errors(got: &[RigidTransform], truth: &[RigidTransform]) -> Vec<(f64, f64)> {
+    let to_ref = truth[0].inverse();
+    got.iter()
+        .zip(truth)
+        .map(|(g, t)| {
+            let t = to_ref.compose(t);
+            (
+                angle_deg(g, &t),
+                (g.translation_m - t.translation_m).length() * 1e3,
+            )
+        })
+        .collect()
+}
+
 fn angle_deg(a: &RigidTransform, b: &RigidTransform) -> f64 {
     let d = a.rotation * b.rotation.transpose();
     ((d.x_axis.x + d.y_axis.y + d.z_axis.z - 1.0) / 2.0)
@@ -413,11 +428,7 @@ fn sim_rig_calibration_matches_the_truth_and_the_saved_files_give_the_same_resul
         .expect("rig")
         .extrinsics();
     assert_eq!(got.len(), truth.len());
-    let to_ref = truth[0].inverse();
-    for (k, (g, t)) in got.iter().zip(&truth).enumerate() {
-        let t = to_ref.compose(t);
-        let dt_mm = (g.translation_m - t.translation_m).length() * 1e3;
-        let da = angle_deg(g, &t);
+    for (k, (da, dt_mm)) in truth_errors(&got, &truth).into_iter().enumerate() {
         // From the corners' pixels, not their depth: the sim's per-device depth bias (up to
         // 2 mm) does not reach the poses (issue 22: 0.74 mm mean, 1.06 mm worst on two seeds).
         assert!(
@@ -501,12 +512,10 @@ fn sim_rig_calibration_matches_the_truth_and_the_saved_files_give_the_same_resul
     assert!(o.status.success(), "{log}");
     assert!(log.contains("fixes every camera's six directions"), "{log}");
     let mut sum_mm = 0.0;
-    for (k, (g, t)) in poses(&refined).iter().zip(&truth).enumerate() {
-        let t = to_ref.compose(t);
-        let (dt_mm, da) = (
-            (g.translation_m - t.translation_m).length() * 1e3,
-            angle_deg(g, &t),
-        );
+    for (k, (da, dt_mm)) in truth_errors(&poses(&refined), &truth)
+        .into_iter()
+        .enumerate()
+    {
         assert!(
             da < 0.15 && dt_mm < 3.0,
             "camera {k} markerless: {da:.3} deg, {dt_mm:.2} mm"
@@ -550,12 +559,7 @@ fn sim_rig_calibration_matches_the_truth_and_the_saved_files_give_the_same_resul
     let out3 = dir.join("from-jpeg.toml");
     let o = rig_calibrate(&["files", s(&jpegs)], &board_file(), &out3, &[]);
     assert!(o.status.success(), "{}", text(&o));
-    for (k, (g, t)) in poses(&out3).iter().zip(&truth).enumerate() {
-        let t = to_ref.compose(t);
-        let (dt_mm, da) = (
-            (g.translation_m - t.translation_m).length() * 1e3,
-            angle_deg(g, &t),
-        );
+    for (k, (da, dt_mm)) in truth_errors(&poses(&out3), &truth).into_iter().enumerate() {
         assert!(
             da < 0.08 && dt_mm < 2.0,
             "camera {k} from JPEG: {da:.3} deg, {dt_mm:.2} mm"

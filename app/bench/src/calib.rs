@@ -90,6 +90,34 @@ fn measure(
     Ok(row)
 }
 
+/// Pose errors of the cameras other than the reference (camera 0) against the truth: means
+/// and largest.
+struct PoseSummary {
+    rot_mean_deg: f64,
+    rot_max_deg: f64,
+    trans_mean_mm: f64,
+    trans_max_mm: f64,
+}
+
+impl PoseSummary {
+    fn of(poses: &[Pose], truth: &[Pose]) -> Self {
+        let errs = pose_errors(poses, truth, 0);
+        let others = &errs[1..];
+        let mean = |f: fn(&holorig_calib::eval::PoseError) -> f64| {
+            others.iter().map(f).sum::<f64>() / others.len().max(1) as f64
+        };
+        let max = |f: fn(&holorig_calib::eval::PoseError) -> f64| {
+            others.iter().map(f).fold(0.0, f64::max)
+        };
+        Self {
+            rot_mean_deg: mean(|e| e.rotation_deg),
+            rot_max_deg: max(|e| e.rotation_deg),
+            trans_mean_mm: mean(|e| e.translation_mm),
+            trans_max_mm: max(|e| e.translation_mm),
+        }
+    }
+}
+
 /// `solve` run `runs` times (at least once): its last result and each run's time, ms.
 fn timed<T>(runs: usize, solve: impl Fn() -> Result<T>) -> Result<(T, Vec<f64>)> {
     let mut times = Vec::new();
@@ -125,23 +153,17 @@ fn score(
         })
         .map(|(o, _)| *o)
         .collect();
-    let errs = pose_errors(poses, &data.truth, 0);
-    let others = &errs[1..];
-    let mean = |f: fn(&holorig_calib::eval::PoseError) -> f64| {
-        others.iter().map(f).sum::<f64>() / others.len().max(1) as f64
-    };
-    let max =
-        |f: fn(&holorig_calib::eval::PoseError) -> f64| others.iter().map(f).fold(0.0, f64::max);
+    let p = PoseSummary::of(poses, &data.truth);
     let runs = times.len();
     let row = Row {
         solver,
         outliers: None,
         truth: held_out_truth(&held, poses, &data.truth, 0, |id| data.corner(id)),
         pairs: held_out_pairs(&inlier_held, poses),
-        rot_mean_deg: mean(|e| e.rotation_deg),
-        rot_max_deg: max(|e| e.rotation_deg),
-        trans_mean_mm: mean(|e| e.translation_mm),
-        trans_max_mm: max(|e| e.translation_mm),
+        rot_mean_deg: p.rot_mean_deg,
+        rot_max_deg: p.rot_max_deg,
+        trans_mean_mm: p.trans_mean_mm,
+        trans_max_mm: p.trans_max_mm,
         ms: median(times),
         runs,
         iterations: 0,
@@ -220,11 +242,6 @@ fn image_seeds(args: &Args) -> Vec<u64> {
     (0..n).map(|k| args.seed.wrapping_add(k)).collect()
 }
 
-/// The rows of the operator's path, one per seed: `holorig calibrate --source sim` as a
-/// library call (the cuboid of `config/boards/cuboid.toml` rendered by the sim in its
-/// calibration room, ChArUco detected by OpenCV, corners lifted through the depth, the joint
-/// 3D fit, then the image-space refinement), scored against the sim's truth. The rendering is
-/// not timed; detection and solving are.
 /// The marker calibration of the rig as the scene rows render it (seed `args.seed`): its
 /// poses and each camera's depth correction.
 pub(crate) struct MarkerStart {
@@ -232,6 +249,12 @@ pub(crate) struct MarkerStart {
     depth: Vec<Option<holorig_calib::bundle::DepthCorrection>>,
 }
 
+/// The rows of the operator's path, one per seed: `holorig calibrate --source sim` as a
+/// library call (the cuboid of `config/boards/cuboid.toml` rendered by the sim in its
+/// calibration room, ChArUco detected by OpenCV, corners lifted through the depth, the joint
+/// 3D fit, then the image-space refinement), scored against the sim's truth; and the first
+/// seed's calibration, the scene rows' marker start. The rendering is not timed; detection and
+/// solving are.
 fn image_rows(args: &Args) -> Result<(Vec<Row>, MarkerStart)> {
     // The shipped cuboid, built in: the benchmark measures the target the rig ships with.
     let target = holorig_charuco::Target::parse(
@@ -260,22 +283,23 @@ fn image_rows(args: &Args) -> Result<(Vec<Row>, MarkerStart)> {
         let holorig_calibrate::HeldOut::Done { poses, held, .. } = &cal.held_out else {
             crate::bail!("seed {seed}: the held-out check did not run");
         };
-        for (solver, solved) in [("images", &cal.poses), ("images_joint3d", &cal.joint.poses)] {
+        for (solver, solved) in [
+            ("images", cal.poses()),
+            ("images_joint3d", &cal.joint.poses),
+        ] {
             // The held-out error: the solve without the held-out corners (for the 3D row, its
             // start is not kept, so the full solve's poses stand in: an optimistic figure).
             let held_poses = if solver == "images" { poses } else { solved };
-            let errs = pose_errors(solved, &truth, 0);
-            let others = &errs[1..];
-            let count = others.len().max(1) as f64;
+            let p = PoseSummary::of(solved, &truth);
             rows.push(Row {
                 solver,
                 outliers: None,
                 truth: held_out_truth(held, held_poses, &truth, 0, corner),
                 pairs: held_out_pairs(held, held_poses),
-                rot_mean_deg: others.iter().map(|e| e.rotation_deg).sum::<f64>() / count,
-                rot_max_deg: others.iter().map(|e| e.rotation_deg).fold(0.0, f64::max),
-                trans_mean_mm: others.iter().map(|e| e.translation_mm).sum::<f64>() / count,
-                trans_max_mm: others.iter().map(|e| e.translation_mm).fold(0.0, f64::max),
+                rot_mean_deg: p.rot_mean_deg,
+                rot_max_deg: p.rot_max_deg,
+                trans_mean_mm: p.trans_mean_mm,
+                trans_max_mm: p.trans_max_mm,
                 ms,
                 runs: 1,
                 iterations: if solver == "images" {
@@ -288,7 +312,7 @@ fn image_rows(args: &Args) -> Result<(Vec<Row>, MarkerStart)> {
         }
         if seed == args.seed {
             marker = Some(MarkerStart {
-                poses: cal.poses.clone(),
+                poses: cal.poses().to_vec(),
                 depth: cal
                     .image
                     .depth

@@ -198,7 +198,7 @@ pub fn run(args: &Job) -> crate::Result<()> {
         source::save(&captured, dir)?;
     }
     let cal = calibrate(&captured, &target, args.min_corners, args.hold_out_every)?;
-    let n = cal.poses.len();
+    let n = cal.poses().len();
     let extrinsics = Extrinsics {
         reference_camera: 0,
         world_frame: "depth-camera frame of camera 0 (x right, y down, z forward, metres)".into(),
@@ -208,7 +208,7 @@ pub fn run(args: &Job) -> crate::Result<()> {
         date: utc_now(),
         cameras: (0..n)
             .map(|k| {
-                let p = &cal.poses[k];
+                let p = &cal.poses()[k];
                 let r = &cal.residuals[k];
                 CameraExtrinsics {
                     index: k,
@@ -231,7 +231,7 @@ pub fn run(args: &Job) -> crate::Result<()> {
     let truth_errors = captured
         .truth
         .as_ref()
-        .map(|t| eval::pose_errors(&cal.poses, t, 0));
+        .map(|t| eval::pose_errors(cal.poses(), t, 0));
     let report = Report {
         source: args.source.join(" "),
         board: board.display().to_string(),
@@ -256,7 +256,7 @@ pub fn run(args: &Job) -> crate::Result<()> {
         let cam_points =
             picture::target_points(&captured, &corners_as_points(&cal.corners), &target);
         picture::render(&dir.join("before.png"), &cam_points, &identity)?;
-        picture::render(&dir.join("after.png"), &cam_points, &cal.poses)?;
+        picture::render(&dir.join("after.png"), &cam_points, cal.poses())?;
         eprintln!("wrote the report to {}", dir.display());
     }
     Ok(())
@@ -302,12 +302,13 @@ fn run_markerless(args: &Job, from_file: &std::path::Path) -> crate::Result<()> 
         );
     }
     let (start_poses, _) = markerless::start(&from);
+    let vs_truth = captured
+        .truth
+        .as_ref()
+        .map(|t| eval::pose_errors(&solution.poses, t, from.reference_camera));
     for (k, (a, b)) in start_poses.iter().zip(&solution.poses).enumerate() {
         let moved = eval::pose_errors(&[Pose::IDENTITY, *b], &[Pose::IDENTITY, *a], 0)[1];
-        let vs_truth = captured
-            .truth
-            .as_ref()
-            .map(|t| eval::pose_errors(&solution.poses, t, from.reference_camera)[k]);
+        let vs_truth = vs_truth.as_ref().map(|e| e[k]);
         eprintln!(
             "camera {k}: moved {:.3} deg, {:.2} mm{}",
             moved.rotation_deg,
@@ -327,9 +328,6 @@ fn run_markerless(args: &Job, from_file: &std::path::Path) -> crate::Result<()> 
 pub struct Calibrated {
     /// Camera names, in rig order.
     pub names: Vec<String>,
-    /// Depth-camera-to-world pose per camera (world: camera 0's depth frame): the image-space
-    /// solution.
-    pub poses: Vec<Pose>,
     /// The joint 3D fit of the lifted corners the image-space refinement starts from.
     pub joint: Solution,
     /// The image-space solution and each camera's depth correction.
@@ -341,6 +339,14 @@ pub struct Calibrated {
     /// The held-out check.
     pub held_out: HeldOut,
     corners: Vec<CameraCorners>,
+}
+
+impl Calibrated {
+    /// Depth-camera-to-world pose per camera (world: camera 0's depth frame): the image-space
+    /// solution's.
+    pub fn poses(&self) -> &[Pose] {
+        &self.image.bundle.poses
+    }
 }
 
 /// Detect, lift and solve: the 3D start, the image-space refinement, the depth corrections and
@@ -385,17 +391,16 @@ pub fn calibrate(
         image.bundle.iterations,
         image.bundle.rms_px.iter().copied().fold(0.0, f64::max)
     );
-    let poses = image.bundle.poses.clone();
     let held_out = held_out_check(&corners, captured, target, &config, hold_out_every);
     // The lifted corners' residuals with each camera's depth corrected: what is left is the
     // depth's noise, not its bias.
+    let poses = &image.bundle.poses;
     let residuals = Problem::new(&corrected(&observations, &image.depth), &config)
-        .map_or_else(|_| problem.residuals(&poses), |p| p.residuals(&poses));
+        .map_or_else(|_| problem.residuals(poses), |p| p.residuals(poses));
     Ok(Calibrated {
         names,
         residuals,
         used: corners_used(&problem),
-        poses,
         joint,
         image,
         held_out,
@@ -623,7 +628,7 @@ fn image_refine(
             c.pixels.iter().filter(|d| ids(d.id)).filter_map(move |d| {
                 let tc = target.corners.get(d.id as usize)?;
                 let b = target.boards.get(tc.board)?;
-                let normal = to_camera.rotation * b.x_axis.cross(b.y_axis).normalize();
+                let normal = to_camera.rotation * b.normal();
                 let ray = to_camera.apply(tc.position).normalize();
                 let cos = normal.dot(ray).abs().max(0.05);
                 Some(bundle::PixelObservation {
@@ -652,19 +657,16 @@ fn image_refine(
     let planes: Vec<bundle::Plane> = target
         .boards
         .iter()
-        .map(|b| {
-            let normal = b.x_axis.cross(b.y_axis).normalize();
-            bundle::Plane {
-                normal,
-                offset_m: normal.dot(b.origin),
-            }
+        .map(|b| bundle::Plane {
+            normal: b.normal(),
+            offset_m: b.normal().dot(b.origin),
         })
         .collect();
     let to_target = solution.target_poses[0].inverse();
     let depth = (0..captured.cameras.len())
         .map(|k| {
             let depth_to_target = to_target.compose(&solution.poses[k]);
-            let points = face_points(captured, k, target, &depth_to_target);
+            let points = face_points(captured, k, target, &planes, &depth_to_target);
             bundle::depth_correction(&points, &planes, &depth_to_target)
         })
         .collect();
@@ -674,13 +676,14 @@ fn image_refine(
     })
 }
 
-/// Camera `k`'s depth points (first frame) on the target's boards, away from the boards'
-/// edges, at most [`DEPTH_POINTS_PER_FACE`] a board (evenly spread), each with its board's
-/// index: `depth_to_target` says which points lie on which board.
+/// Camera `k`'s depth points (first frame) on the target's boards (`planes`, one per board),
+/// away from the boards' edges, at most [`DEPTH_POINTS_PER_FACE`] a board (evenly spread),
+/// each with its board's index: `depth_to_target` says which points lie on which board.
 fn face_points(
     captured: &Captured,
     k: usize,
     target: &Target,
+    planes: &[bundle::Plane],
     depth_to_target: &Pose,
 ) -> Vec<(glam::DVec3, usize)> {
     use holorig_fusion::frame::{CameraFrame, Status};
@@ -699,11 +702,11 @@ fn face_points(
         }
         let m = p.as_dvec3();
         let x = depth_to_target.apply(m);
-        for (b, board) in target.boards.iter().enumerate() {
+        for (b, (board, plane)) in target.boards.iter().zip(planes).enumerate() {
             let [w, h] = board.spec.size_m();
             let d = x - board.origin;
             let (u, v) = (d.dot(board.x_axis), d.dot(board.y_axis));
-            let off = d.dot(board.x_axis.cross(board.y_axis).normalize());
+            let off = plane.normal.dot(x) - plane.offset_m;
             let inside = u > FACE_MARGIN_M
                 && u < w - FACE_MARGIN_M
                 && v > FACE_MARGIN_M
@@ -748,8 +751,8 @@ pub enum HeldOut {
         all: PointError,
         /// Per camera: held-out corners' reprojection error across the line of sight, mm.
         reprojection_mm: Vec<PointError>,
-        /// Per camera: the same in pixels (reported in `mean_mm` / `max_mm` as pixels).
-        reprojection_px: Vec<PointError>,
+        /// Per camera: the held-out corners' mean reprojection error, pixels (0 where none).
+        reprojection_px: Vec<f64>,
         /// The poses solved without the held-out corners.
         poses: Vec<Pose>,
         /// The held-out corners as lifted, depth corrected (camera, id, point).
@@ -824,10 +827,10 @@ fn held_out_check(
                 .depth_to_color
                 .apply(poses[k].inverse().apply(target_pose.apply(x)))
                 .z;
-            e_px.push(err * 1e-3);
+            e_px.push(err);
             e_m.push(err * depth_z / cal.color.intrinsics.fx);
         }
-        px.push(point_error(&e_px));
+        px.push(e_px.iter().sum::<f64>() / e_px.len().max(1) as f64);
         mm.push(point_error(&e_m));
     }
     HeldOut::Done {
@@ -976,7 +979,7 @@ impl Report<'_> {
                         "corners": reprojection_mm[k].count,
                         "reprojection_mean_mm": reprojection_mm[k].mean_mm,
                         "reprojection_max_mm": reprojection_mm[k].max_mm,
-                        "reprojection_mean_px": reprojection_px[k].mean_mm,
+                        "reprojection_mean_px": reprojection_px[k],
                         "pairs": per_camera[k].count,
                         "pairs_mean_mm": per_camera[k].mean_mm,
                         "pairs_max_mm": per_camera[k].max_mm,

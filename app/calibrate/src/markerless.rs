@@ -139,12 +139,12 @@ pub fn extrinsics(
             .cameras
             .iter()
             .zip(&solution.poses)
-            .zip(&solution.camera_rms_m)
-            .map(|((c, p), rms)| CameraExtrinsics {
+            .zip(&solution.camera_residuals)
+            .map(|((c, p), r)| CameraExtrinsics {
                 rotation: p.rotation_row_major(),
                 translation_m: p.translation_m.to_array(),
-                residual_mean_mm: rms * 1e3,
-                residual_max_mm: rms * 1e3,
+                residual_mean_mm: r.mean_m * 1e3,
+                residual_max_mm: r.max_m * 1e3,
                 corners_used: 0,
                 ..c.clone()
             })

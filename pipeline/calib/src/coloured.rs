@@ -19,7 +19,7 @@
 
 use crate::icp::{Grid, apply_step, pose_slots};
 use crate::linalg::{cholesky_solve, sym_eigen};
-use crate::{CalibError, Pose, Status};
+use crate::{CalibError, CameraResidual, Pose, Status};
 use glam::DVec3;
 use holorig_core::camera::DeviceCalibration;
 use rayon::prelude::*;
@@ -127,8 +127,9 @@ pub struct ColouredSolution {
     pub correspondences: Vec<usize>,
     /// RMS point-to-plane distance of the last iteration's correspondences, metres.
     pub rms_geometric_m: f64,
-    /// The same per camera (over the pairs it takes part in), metres; 0 where none.
-    pub camera_rms_m: Vec<f64>,
+    /// Per camera, the point-to-plane distances of the last iteration's correspondences of
+    /// the pairs it takes part in (`pairs`: how many correspondences).
+    pub camera_residuals: Vec<CameraResidual>,
     /// RMS grey-level difference of the last iteration's correspondences (after each pair's
     /// gain and offset).
     pub rms_photometric: f64,
@@ -287,7 +288,7 @@ pub fn refine(
     let mut status = Status::IterationLimit;
     let mut counts = vec![0; pairs.len()];
     let (mut rms_geo, mut rms_photo) = (0.0, 0.0);
-    let mut camera_rms = vec![0.0; n];
+    let mut camera_residuals = vec![CameraResidual::default(); n];
     let mut unconstrained = Vec::new();
     for (si, stage) in config.stages.iter().enumerate() {
         let images: Vec<Image> = views
@@ -298,11 +299,12 @@ pub fn refine(
             .iter()
             .map(|v| Grid::new(&v.points_m, stage.max_distance_m))
             .collect();
-        // Each source point's own grey level, per pair (fixed through the stage).
-        let sources: Vec<Vec<(DVec3, f64)>> = pairs
+        // Each camera's sampled points with their own grey level (fixed through the stage;
+        // a camera is the source of several pairs).
+        let sources: Vec<Vec<(DVec3, f64)>> = views
             .iter()
-            .map(|&(a, _)| {
-                let v = &views[a];
+            .zip(&images)
+            .map(|(v, image)| {
                 let step = v
                     .points_m
                     .len()
@@ -311,7 +313,7 @@ pub fn refine(
                 v.points_m
                     .iter()
                     .step_by(step)
-                    .filter_map(|&p| Some((p, grey_at(&images[a], &v.calibration, p)?)))
+                    .filter_map(|&p| Some((p, grey_at(image, &v.calibration, p)?)))
                     .collect()
             })
             .collect();
@@ -322,7 +324,7 @@ pub fn refine(
             let mut h = vec![0.0; dim * dim];
             let mut g = vec![0.0; dim];
             let (mut sq_geo, mut sq_photo, mut used, mut used_photo) = (0.0, 0.0, 0usize, 0usize);
-            let mut per_camera = vec![(0.0, 0usize); n];
+            let mut per_camera = vec![CameraResidual::default(); n];
             let mut all_photo = Vec::new();
             let mut per_pair = Vec::with_capacity(pairs.len());
             for (e, &(a, b)) in pairs.iter().enumerate() {
@@ -330,7 +332,7 @@ pub fn refine(
                 let (ta, tb) = (poses[a], poses[b]);
                 let to_b = tb.inverse();
                 let vb = &views[b];
-                let matches: Vec<Match> = sources[e]
+                let matches: Vec<Match> = sources[a]
                     .par_iter()
                     .filter_map(|&(p, grey_a)| {
                         let j = grids[b].nearest(a_to_b.apply(p), &vb.points_m)?;
@@ -425,8 +427,10 @@ pub fn refine(
                     add(mt.r_geo, mt.n, config.geometric_sigma_m);
                     sq_geo += mt.r_geo * mt.r_geo;
                     for c in [*a, *b] {
-                        per_camera[c].0 += mt.r_geo * mt.r_geo;
-                        per_camera[c].1 += 1;
+                        let r = &mut per_camera[c];
+                        r.pairs += 1;
+                        r.mean_m += mt.r_geo.abs();
+                        r.max_m = r.max_m.max(mt.r_geo.abs());
                     }
                     used += 1;
                     if let Some((ga, gb)) = mt.grey {
@@ -438,16 +442,18 @@ pub fn refine(
                 }
             }
             rms_geo = (sq_geo / used.max(1) as f64).sqrt();
-            camera_rms = per_camera
-                .iter()
-                .map(|&(s, c)| if c > 0 { (s / c as f64).sqrt() } else { 0.0 })
-                .collect();
+            for r in &mut per_camera {
+                r.mean_m /= r.pairs.max(1) as f64;
+            }
+            camera_residuals = per_camera;
             rms_photo = (sq_photo / used_photo.max(1) as f64).sqrt();
             // Directions the scene does not fix: found on the last stage's first iteration,
             // then held where they are.
             if si + 1 == config.stages.len() && unconstrained.is_empty() {
                 unconstrained = weak_directions(&h, dim, &slot, config.unconstrained_ratio);
             }
+            // Held by a stiffness far above anything the data gives.
+            let big = 1e12 * (0..dim).map(|i| h[i * dim + i]).fold(0.0, f64::max);
             for u in &unconstrained {
                 if let Some(s) = slot[u.camera] {
                     let v = [
@@ -458,7 +464,6 @@ pub fn refine(
                         u.translation.y,
                         u.translation.z,
                     ];
-                    let big = 1e12 * (0..dim).map(|i| h[i * dim + i]).fold(0.0, f64::max);
                     for k in 0..6 {
                         for l in 0..6 {
                             h[(6 * s + k) * dim + 6 * s + l] += big * v[k] * v[l];
@@ -487,7 +492,7 @@ pub fn refine(
         unconstrained,
         correspondences: counts,
         rms_geometric_m: rms_geo,
-        camera_rms_m: camera_rms,
+        camera_residuals,
         rms_photometric: rms_photo,
         status,
     })

@@ -344,6 +344,11 @@ impl TargetBoard {
     pub fn to_target(&self, xy: [f64; 2]) -> DVec3 {
         self.origin + self.x_axis * xy[0] + self.y_axis * xy[1]
     }
+
+    /// Target-frame unit normal of the board's plane (x cross y).
+    pub fn normal(&self) -> DVec3 {
+        self.x_axis.cross(self.y_axis).normalize()
+    }
 }
 
 /// One corner of the target.
