@@ -11,6 +11,21 @@ ensure_rust() {
     fi
 }
 
+# The lints run through clippy's driver inside the test build (scripts/test); rustup installs it
+# (and rustfmt) as a component of the toolchain.
+ensure_clippy() {
+    local driver
+    driver="$(rustc --print sysroot)/bin/clippy-driver"
+    if [ ! -x "$driver" ] && command -v rustup >/dev/null 2>&1; then
+        echo "installing clippy and rustfmt (rustup components)"
+        rustup component add clippy rustfmt
+    fi
+    if [ ! -x "$driver" ]; then
+        echo "holorig's tests lint with clippy, and $driver is missing: install the toolchain's clippy component" >&2
+        exit 1
+    fi
+}
+
 ensure_nextest() {
     if ! cargo nextest --version >/dev/null 2>&1; then
         echo "installing cargo-nextest from crates.io"
