@@ -46,6 +46,25 @@ pub struct DepthCorrection {
     pub scale: f64,
 }
 
+// The file keeps millimetres; the pipeline's type metres. Mapped here, both ways.
+impl From<DepthCorrection> for holorig_core::camera::DepthCorrection {
+    fn from(d: DepthCorrection) -> Self {
+        Self {
+            offset_m: d.offset_mm * 1e-3,
+            scale: d.scale,
+        }
+    }
+}
+
+impl From<holorig_core::camera::DepthCorrection> for DepthCorrection {
+    fn from(d: holorig_core::camera::DepthCorrection) -> Self {
+        Self {
+            offset_mm: d.offset_m * 1e3,
+            scale: d.scale,
+        }
+    }
+}
+
 /// The extrinsics of a whole rig.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -70,6 +89,14 @@ pub struct Extrinsics {
 const ORTHONORMAL_TOLERANCE: f64 = 1e-6;
 
 impl Extrinsics {
+    /// Every camera's depth correction in index order; none where the file has none.
+    pub fn depth_corrections(&self) -> Vec<holorig_core::camera::DepthCorrection> {
+        self.cameras
+            .iter()
+            .map(|c| c.depth_correction.map(Into::into).unwrap_or_default())
+            .collect()
+    }
+
     /// Parse and validate TOML text; `path` names it in errors.
     pub fn parse(text: &str, path: &str) -> Result<Self, ConfigError> {
         let file: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
@@ -276,6 +303,17 @@ mod tests {
         let e = sample();
         e.save(&path).expect("save");
         assert_eq!(Extrinsics::load(&path).expect("load"), e);
+    }
+
+    #[test]
+    fn depth_corrections_come_out_in_metres_per_camera() {
+        let d = sample().depth_corrections();
+        assert_eq!(d.len(), 2);
+        assert!(d[0].is_none());
+        assert!((d[1].offset_m + 0.0012).abs() < 1e-15 && d[1].scale == 0.0003);
+        // And back into the file's millimetres.
+        let back = DepthCorrection::from(d[1]);
+        assert!((back.offset_mm + 1.2).abs() < 1e-12 && back.scale == 0.0003);
     }
 
     #[test]

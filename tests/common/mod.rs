@@ -56,6 +56,7 @@ pub fn pipeline_config(
             ..FusionConfig::default()
         },
         backgrounds: Vec::new(),
+        depth_corrections: Vec::new(),
         hologram: HologramConfig::new(
             HologramGeometry {
                 width: side,

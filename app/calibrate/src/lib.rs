@@ -90,9 +90,7 @@ use holorig_calib::joint::{self, JointConfig};
 use holorig_calib::problem::Problem;
 use holorig_calib::{Observation, Pose, ProblemConfig, Solution, kabsch};
 use holorig_charuco::{BoardDetector, CornerDetection, DepthLifter, OpencvDetector, Target};
-use holorig_config::extrinsics::{
-    CameraExtrinsics, DepthCorrection as DepthCorrectionToml, Extrinsics,
-};
+use holorig_config::extrinsics::{CameraExtrinsics, Extrinsics};
 use holorig_core::step::Context;
 use serde_json::json;
 use source::{Captured, Source};
@@ -218,10 +216,7 @@ pub fn run(args: &Job) -> crate::Result<()> {
                     residual_mean_mm: r.mean_m * 1e3,
                     residual_max_mm: r.max_m * 1e3,
                     corners_used: cal.used[k],
-                    depth_correction: cal.image.depth[k].map(|d| DepthCorrectionToml {
-                        offset_mm: d.correction.offset_m * 1e3,
-                        scale: d.correction.scale,
-                    }),
+                    depth_correction: cal.image.depth[k].map(|d| d.correction.into()),
                 }
             })
             .collect(),

@@ -27,20 +27,12 @@ const MIN_OVERLAP: f64 = 0.05;
 
 /// The starting extrinsics' poses and depth corrections.
 pub fn start(extrinsics: &Extrinsics) -> (Vec<Pose>, Vec<DepthCorrection>) {
-    extrinsics
+    let poses = extrinsics
         .cameras
         .iter()
-        .map(|c| {
-            let pose = Pose::from_row_major(c.rotation, c.translation_m);
-            let depth = c
-                .depth_correction
-                .map_or_else(DepthCorrection::default, |d| DepthCorrection {
-                    offset_m: d.offset_mm * 1e-3,
-                    scale: d.scale,
-                });
-            (pose, depth)
-        })
-        .unzip()
+        .map(|c| Pose::from_row_major(c.rotation, c.translation_m))
+        .collect();
+    (poses, extrinsics.depth_corrections())
 }
 
 /// Every camera's first capture as the refinement's view: depth unprojected, corrected by

@@ -233,6 +233,7 @@ pub fn pipeline_config(rig: &Rig, grouping: GroupingConfig) -> PipelineConfig {
             ..FusionConfig::default()
         },
         backgrounds: Vec::new(),
+        depth_corrections: Vec::new(),
         hologram,
         viewers: rig
             .viewers
@@ -331,7 +332,13 @@ fn prepare_sources(rig: &Rig) -> Result<Prepared> {
                     "camera poses from {} instead of the ground truth",
                     path.display()
                 ));
-                crate::sources::transforms(&crate::sources::poses(path, sim.cameras.len())?)
+                let e = crate::sources::poses(path, sim.cameras.len())?;
+                config.depth_corrections = e.depth_corrections();
+                summary.extend(crate::sources::depth_summary(
+                    path,
+                    &config.depth_corrections,
+                ));
+                crate::sources::transforms(&e)
             }
         };
         return Ok(Prepared {
@@ -366,7 +373,8 @@ fn prepare_sources(rig: &Rig) -> Result<Prepared> {
     let grouping = GroupingConfig::with_offsets(opened.offsets.clone(), opened.fps);
     let mut config = pipeline_config(rig, grouping);
     config.start_order = opened.start_order.clone();
-    let summary = vec![format!(
+    config.depth_corrections = opened.depth_corrections.clone();
+    let mut summary = vec![format!(
         "{} cameras ({}); {} viewers, {}x{} holograms",
         opened.sources.len(),
         opened.names.join("; "),
@@ -374,6 +382,10 @@ fn prepare_sources(rig: &Rig) -> Result<Prepared> {
         h.width,
         h.height
     )];
+    summary.extend(crate::sources::depth_summary(
+        path,
+        &config.depth_corrections,
+    ));
     Ok(Prepared {
         sources: opened.sources,
         extrinsics: opened.extrinsics,
@@ -524,5 +536,59 @@ mod tests {
             Some(holorig_k4a::ColorFormat::Mjpg)
         );
         assert_eq!(plan.trigger_offsets_us()[1], 500);
+    }
+
+    /// The extrinsics file's depth corrections reach the fusion's configuration, camera by
+    /// camera, and the start-up summary says what they take out.
+    #[test]
+    fn the_extrinsics_depth_corrections_reach_the_pipeline() {
+        let dir = scratch("depth");
+        let text = "[source.sim]\nframes = 0\nazimuths_deg = [45.0]\n\
+            [fusion]\nbackground_frames = 0\n[metrics]\nenabled = false\n";
+        let path = dir.join("rig.toml");
+        // The sim's own poses first, then the same rig with them in an extrinsics file.
+        let sim = sim_rig(&Rig::parse(text, &path).expect("valid")).expect("sim rig");
+        let cameras = sim
+            .extrinsics()
+            .iter()
+            .enumerate()
+            .map(|(k, t)| holorig_config::extrinsics::CameraExtrinsics {
+                index: k,
+                serial: None,
+                rotation: t.rotation_row_major(),
+                translation_m: t.translation_m.to_array(),
+                residual_mean_mm: 0.0,
+                residual_max_mm: 0.0,
+                corners_used: 0,
+                depth_correction: (k == 1).then_some(holorig_config::extrinsics::DepthCorrection {
+                    offset_mm: 1.5,
+                    scale: -0.0004,
+                }),
+            })
+            .collect();
+        holorig_config::extrinsics::Extrinsics {
+            reference_camera: 0,
+            world_frame: "camera 0's depth frame".into(),
+            solver: "test".into(),
+            iterations: 0,
+            date: "2026-01-01T00:00:00Z".into(),
+            cameras,
+        }
+        .save(&dir.join("extrinsics.toml"))
+        .unwrap();
+        let rig =
+            Rig::parse(&format!("extrinsics = \"extrinsics.toml\"\n{text}"), &path).expect("valid");
+        let p = prepare(&rig).expect("prepared");
+        let d = &p.config.depth_corrections;
+        assert_eq!(d.len(), 2);
+        assert!(d[0].is_none());
+        assert!((d[1].offset_m - 0.0015).abs() < 1e-12 && (d[1].scale + 0.0004).abs() < 1e-15);
+        assert!(
+            p.summary
+                .iter()
+                .any(|l| l.contains("depth corrected") && l.contains("1: +1.50 mm, -0.040 %")),
+            "{:?}",
+            p.summary
+        );
     }
 }

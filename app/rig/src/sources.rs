@@ -3,6 +3,7 @@
 //! synthetic rig is built in `rig_run`: it also renders the backgrounds.)
 
 use crate::{Context, Result, bail};
+use holorig_core::camera::DepthCorrection;
 use holorig_core::source::RgbdSource;
 use holorig_core::transform::RigidTransform;
 use holorig_k4a::DeviceConfig;
@@ -21,6 +22,8 @@ pub struct RigSources {
     pub sources: Vec<Box<dyn RgbdSource>>,
     /// Depth camera to world, per camera.
     pub extrinsics: Vec<RigidTransform>,
+    /// Each camera's depth error as calibrated (none where the extrinsics file has none).
+    pub depth_corrections: Vec<DepthCorrection>,
     /// How the grouper gets its clock offsets.
     pub offsets: Offsets,
     /// Frame rate, frames per second.
@@ -122,6 +125,30 @@ pub fn transforms(e: &holorig_config::extrinsics::Extrinsics) -> Vec<RigidTransf
         .collect()
 }
 
+/// What `corrections` (from the extrinsics file `path`) take out of each camera's depth, for
+/// the start-up summary; `None` when they correct nothing.
+pub fn depth_summary(path: &Path, corrections: &[DepthCorrection]) -> Option<String> {
+    if corrections.iter().all(DepthCorrection::is_none) {
+        return None;
+    }
+    let each: Vec<String> = corrections
+        .iter()
+        .enumerate()
+        .map(|(k, c)| {
+            format!(
+                "{k}: {:+.2} mm, {:+.3} %",
+                c.offset_m * 1e3,
+                c.scale * 100.0
+            )
+        })
+        .collect();
+    Some(format!(
+        "depth corrected per camera as {} measured it (offset, scale): {}",
+        path.display(),
+        each.join("; ")
+    ))
+}
+
 /// Offsets for `delays`: nothing to estimate for one camera.
 fn offsets(delays: Vec<i64>, fps: f64) -> Offsets {
     if delays.len() < 2 {
@@ -158,6 +185,7 @@ pub fn recordings(files: &[PathBuf], extrinsics: &Path, pacing: Pacing) -> Resul
     Ok(RigSources {
         sources,
         extrinsics: transforms(&e),
+        depth_corrections: e.depth_corrections(),
         offsets: offsets(delays, fps),
         fps,
         start_order: Vec::new(),
@@ -210,6 +238,7 @@ pub fn open_devices(
     Ok(RigSources {
         sources: sources.into_iter().flatten().collect(),
         extrinsics: transforms(e),
+        depth_corrections: e.depth_corrections(),
         offsets: offsets(delays, fps),
         fps,
         start_order: rig.start_order.clone(),

@@ -377,26 +377,7 @@ pub struct Plane {
     pub offset_m: f64,
 }
 
-/// A depth camera's systematic error: it reports `z * (1 + scale) + offset_m` for a point at
-/// depth `z` (along its optical axis).
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
-pub struct DepthCorrection {
-    /// Offset, metres.
-    pub offset_m: f64,
-    /// Relative scale error (0.001 is 0.1 %).
-    pub scale: f64,
-}
-
-impl DepthCorrection {
-    /// Where `measured` (depth frame, metres) truly is: moved along its ray.
-    pub fn correct(&self, measured: DVec3) -> DVec3 {
-        if measured.z <= 0.0 {
-            return measured;
-        }
-        let z = (measured.z - self.offset_m) / (1.0 + self.scale);
-        measured * (z / measured.z)
-    }
-}
+pub use holorig_core::camera::DepthCorrection;
 
 /// How well one camera's depth fits the target's faces.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -207,6 +207,40 @@ pub struct CameraCalibration {
     pub intrinsics: Intrinsics,
 }
 
+/// A depth camera's systematic error, as a calibration against a known target measures it:
+/// the camera reports `z * (1 + scale) + offset_m` metres for a point at depth `z` metres
+/// along its optical axis. The default is no error.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct DepthCorrection {
+    /// Offset, metres.
+    pub offset_m: f64,
+    /// Relative scale error (0.001 is 0.1 %).
+    pub scale: f64,
+}
+
+impl DepthCorrection {
+    /// Where `measured` (a depth-frame point, metres) truly is: moved along its ray.
+    pub fn correct(&self, measured: DVec3) -> DVec3 {
+        if measured.z <= 0.0 {
+            return measured;
+        }
+        let z = (measured.z - self.offset_m) / (1.0 + self.scale);
+        measured * (z / measured.z)
+    }
+
+    /// The true depth, metres, of a raw depth value in millimetres, as `gain * raw_mm + bias_m`:
+    /// `(gain, bias_m)`, for bulk conversion in f32 (both reduced in f64 first).
+    pub fn linear_mm(&self) -> (f32, f32) {
+        let inv = 1.0 / (1.0 + self.scale);
+        ((1e-3 * inv) as f32, (-self.offset_m * inv) as f32)
+    }
+
+    /// Whether this corrects nothing.
+    pub fn is_none(&self) -> bool {
+        self.offset_m == 0.0 && self.scale == 0.0
+    }
+}
+
 /// The full calibration of one Azure Kinect in one depth mode and colour resolution.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DeviceCalibration {
@@ -239,6 +273,27 @@ impl DeviceCalibration {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_depth_correction_undoes_the_error_it_describes() {
+        let c = DepthCorrection {
+            offset_m: 0.0021,
+            scale: -0.0007,
+        };
+        let truth = DVec3::new(0.4, -0.2, 1.8);
+        let measured = truth * ((truth.z * (1.0 + c.scale) + c.offset_m) / truth.z);
+        assert!((c.correct(measured) - truth).length() < 1e-12);
+        // The bulk form: the same depth from the raw millimetres, to f32 precision.
+        let (gain, bias) = c.linear_mm();
+        let raw_mm = (measured.z * 1e3) as f32;
+        let z = raw_mm * gain + bias;
+        let exact = c
+            .correct(measured * (f64::from(raw_mm) * 1e-3 / measured.z))
+            .z;
+        assert!((f64::from(z) - exact).abs() < 1e-6, "{z} vs {exact}");
+        assert!(DepthCorrection::default().is_none() && !c.is_none());
+        assert_eq!(DepthCorrection::default().linear_mm(), (1e-3, 0.0));
+    }
 
     fn kinect_like() -> Intrinsics {
         // NFOV-unbinned-like values with strong rational distortion (from a retail device).

@@ -3,7 +3,7 @@
 
 use crate::frame::{CameraFrame, FrameIssue, Status};
 use glam::Vec3;
-use holorig_core::camera::{DeviceCalibration, Intrinsics};
+use holorig_core::camera::{DepthCorrection, DeviceCalibration, Intrinsics};
 use holorig_core::capture::DepthImage;
 use holorig_core::transform::RigidTransform;
 
@@ -31,6 +31,10 @@ pub struct CameraModel {
     pub color: Intrinsics,
     /// Depth camera intrinsics (mode-specific).
     pub depth: Intrinsics,
+    /// The depth camera's systematic error, taken out as each depth is unprojected.
+    pub depth_correction: DepthCorrection,
+    /// `depth_correction` as a raw millimetre value to metres: `(gain, bias_m)`.
+    depth_mm_to_m: (f32, f32),
 }
 
 impl CameraModel {
@@ -52,7 +56,28 @@ impl CameraModel {
             depth_to_color_f32: calibration.depth_to_color.to_f32(),
             color: calibration.color.intrinsics,
             depth: k,
+            depth_correction: DepthCorrection::default(),
+            depth_mm_to_m: DepthCorrection::default().linear_mm(),
         }
+    }
+
+    /// The same camera whose depth reads as `correction` says (from the rig's extrinsics).
+    pub fn with_depth_correction(mut self, correction: DepthCorrection) -> Self {
+        self.depth_correction = correction;
+        self.depth_mm_to_m = correction.linear_mm();
+        self
+    }
+
+    /// A raw depth value (millimetres) as the true depth along the optical axis, metres.
+    #[inline]
+    pub fn depth_m(&self, raw_mm: u16) -> f32 {
+        raw_mm as f32 * self.depth_mm_to_m.0 + self.depth_mm_to_m.1
+    }
+
+    /// A depth as the camera measured it (metres, along the optical axis) as the true depth.
+    #[inline]
+    pub fn corrected_m(&self, measured_m: f32) -> f32 {
+        measured_m * 1e3 * self.depth_mm_to_m.0 + self.depth_mm_to_m.1
     }
 
     /// Rotate a camera-frame vector into the world frame (f32).
@@ -175,7 +200,7 @@ pub fn unproject_with_background(
                 *s = Status::InvalidRay;
                 continue;
             }
-            let z = depth.data_mm[i] as f32 * 1e-3;
+            let z = model.depth_m(depth.data_mm[i]);
             out.points[i] = Vec3::new(ray[0] * z, ray[1] * z, z);
             kept.push(i as u32);
         }

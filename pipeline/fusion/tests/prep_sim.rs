@@ -453,3 +453,63 @@ fn stress_frames_give_counted_statuses_and_issues_without_nan() {
     assert!(frame.issues.contains(&FrameIssue::DepthSizeMismatch));
     assert_eq!(r.counts.get(Status::Kept), 0);
 }
+
+/// A camera's calibrated depth correction takes its systematic error out as the depth is
+/// unprojected: on a rig whose every device reads `z * (1 + scale) + offset` (large biases,
+/// no other noise), the corrected points land on the sim's true surface within the depth's
+/// millimetre rounding, where the uncorrected ones are off by the bias.
+#[test]
+fn a_depth_correction_puts_a_biased_cameras_points_on_the_true_surface() {
+    let noise = holorig_sim::DepthNoise {
+        device_bias_max_m: 0.02,
+        device_scale_error_max: 0.01,
+        ..holorig_sim::DepthNoise::none()
+    };
+    let rig = holorig_sim::SimRig::standard(holorig_sim::RigConfig {
+        pacing: holorig_sim::Pacing::AsFastAsPossible,
+        noise,
+        color_resolution: None,
+        ..holorig_sim::RigConfig::default()
+    })
+    .expect("the default calibration ships with the project");
+    let mut frame = CameraFrame::default();
+    for k in [0, 3, 6] {
+        let (capture, gt) = common::live(&rig, k, 0);
+        let bias = rig.cameras[k].bias;
+        let correction = holorig_core::camera::DepthCorrection {
+            offset_m: bias.offset_m,
+            scale: bias.scale,
+        };
+        let plain = CameraModel::new(&rig.calibration, &rig.cameras[k].depth_to_world);
+        let corrected = plain.clone().with_depth_correction(correction);
+        // Mean distance of the kept points (world frame) to the surface point each pixel sees.
+        let error_mm = |model: &CameraModel, frame: &mut CameraFrame| {
+            holorig_fusion::unproject::unproject(model, k, &capture.depth, (0.1, 5.0), frame);
+            let (mut sum, mut n) = (0.0, 0usize);
+            for (i, s) in frame.status.iter().enumerate() {
+                if *s == Status::Kept && gt.ids[i] != holorig_sim::scene::ID_NONE {
+                    let p = model.depth_to_world.apply(frame.points[i].as_dvec3());
+                    sum += (p - gt.points_world[i]).length();
+                    n += 1;
+                }
+            }
+            assert!(n > 10_000, "camera {k}: {n} points");
+            sum / n as f64 * 1e3
+        };
+        let before = error_mm(&plain, &mut frame);
+        let after = error_mm(&corrected, &mut frame);
+        // Rounding to whole millimetres along the ray: at most 0.5 mm, 0.3 mm on average, plus
+        // the f32 ray table's few micrometres.
+        assert!(
+            after < 0.4,
+            "camera {k} (bias {:.1} mm, scale {:.2} %): {after:.3} mm after the correction",
+            bias.offset_m * 1e3,
+            bias.scale * 100.0
+        );
+        // Without it the points sit the bias (millimetres to centimetres) off the surface.
+        assert!(
+            before > 1.0 && before > 3.0 * after,
+            "camera {k}: {before:.2} mm before, {after:.3} mm after"
+        );
+    }
+}

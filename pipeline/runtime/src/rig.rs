@@ -10,6 +10,7 @@ use crate::remote::{CloudSink, CloudSource, Front, LinkReport, LinkStatus};
 use crate::runtime::{Runtime, Stage, StageError, StageReport, Timed};
 use crate::viewer::{FieldUpdates, HologramConfig, HologramWorker, ViewerConfig};
 use holorig_cgh::{AutoChoice, DeviceDisplay, EngineFactory};
+use holorig_core::camera::DepthCorrection;
 use holorig_core::capture::{Capture, ColorImage, DepthImage};
 use holorig_core::cloud::PointCloud;
 use holorig_core::pool::{Pool, Pooled, SharedPool};
@@ -31,6 +32,9 @@ pub struct PipelineConfig {
     /// Depth frames of the empty scene, per camera (index = camera; empty = none), from which
     /// each camera's background model is learned at start.
     pub backgrounds: Vec<Vec<DepthImage>>,
+    /// Each camera's depth error as its calibration measured it (index = camera; empty =
+    /// none), taken out of its depth as the fusion unprojects it.
+    pub depth_corrections: Vec<DepthCorrection>,
     /// Hologram computation and encoding (all viewers).
     pub hologram: HologramConfig,
     /// The viewers at start, one SLM output each (outputs `0..viewers.len()`).
@@ -1228,10 +1232,23 @@ impl RunningPipeline {
             color: Some(ColorImage::new(ck.width, ck.height)),
             ..Default::default()
         });
+        if !config.depth_corrections.is_empty() && config.depth_corrections.len() != n {
+            return Err(PipelineError::Config(format!(
+                "{n} cameras but {} depth corrections",
+                config.depth_corrections.len()
+            )));
+        }
         let models: Vec<CameraModel> = sources
             .iter()
             .zip(extrinsics)
-            .map(|(s, e)| CameraModel::new(s.calibration(), e))
+            .enumerate()
+            .map(|(k, (s, e))| {
+                let model = CameraModel::new(s.calibration(), e);
+                match config.depth_corrections.get(k) {
+                    Some(c) => model.with_depth_correction(*c),
+                    None => model,
+                }
+            })
             .collect();
         if let Some(c) = &config.fusion.change {
             c.validate()

@@ -61,6 +61,7 @@ fn config(rig: &SimRig, viewers: usize) -> PipelineConfig {
             ..FusionConfig::default()
         },
         backgrounds: Vec::new(),
+        depth_corrections: Vec::new(),
         hologram: HologramConfig::new(geometry, vec![520e-9], 0.02),
         viewers: (0..viewers)
             .map(|k| ViewerConfig {

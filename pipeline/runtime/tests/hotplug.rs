@@ -181,6 +181,7 @@ fn an_unplugged_camera_is_missing_from_the_sets_then_reacquired_by_its_hotplug_e
             ..FusionConfig::default()
         },
         backgrounds: Vec::new(),
+        depth_corrections: Vec::new(),
         hologram: HologramConfig::new(geometry, vec![520e-9], 0.02),
         viewers: vec![ViewerConfig {
             position_m: DVec3::new(1.0, 0.0, 1.0),

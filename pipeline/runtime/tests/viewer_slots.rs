@@ -103,6 +103,7 @@ fn start(
             ..FusionConfig::default()
         },
         backgrounds: Vec::new(),
+        depth_corrections: Vec::new(),
         hologram,
         viewers: vec![ViewerConfig {
             position_m: DVec3::new(1.0, 0.0, 1.0),

@@ -141,6 +141,7 @@ impl FloorFitter {
         }
         self.add_sample(model, cfg, model.rays.len(), |i| {
             let (z, [x, y]) = (background.depth_m[i], model.rays[i]);
+            let z = if z > 0.0 { model.corrected_m(z) } else { z };
             (z > 0.0 && !x.is_nan()).then(|| Vec3::new(x * z, y * z, z))
         });
     }
