@@ -15,7 +15,8 @@
 //!
 //! With a budget ([`IncrementalConfig::min_psnr_db`], the rig file's `incremental = "auto"`)
 //! the field judges by measurement whether diffing pays: it times its full recomputes and its
-//! updates and takes the cheaper path each time (the size rule only until both are timed); a
+//! updates and takes the cheaper path each time, each path's cost the least of its last few
+//! timings (a busy machine stretches timings; the size rule until the updates are timed); a
 //! scene that changes everywhere (three recomputes in a row forced by the diff) puts it on
 //! standby, where it computes in full without sorting or diffing, looking again every
 //! [`PROBE_EVERY`] updates; and at each periodic recompute it measures its own drift (the
@@ -61,8 +62,11 @@ const STANDBY_AFTER: u32 = 3;
 /// times as far above.
 pub const DRIFT_MARGIN_DB: f64 = 10.0;
 
-/// Weight of the newest timing in the measured costs (an exponential moving average).
-const COST_WEIGHT: f64 = 0.3;
+/// Timings kept per path: a path's cost is the least of them.
+const COST_SAMPLES: usize = 4;
+
+/// Timed updates before the timings rather than the size rule choose the path.
+const UPDATE_TIMINGS: u32 = 3;
 
 impl IncrementalConfig {
     /// Checks the ranges documented on the fields.
@@ -142,10 +146,10 @@ fn psnr_bound_db(rel_l2: f64) -> f64 {
 #[derive(Debug, Clone, Copy)]
 struct Measured {
     min_psnr_db: f64,
-    /// Seconds per point of a full recompute (moving average).
-    full_s_per_point: Option<f64>,
+    /// Seconds per point of a full recompute.
+    full: Cost,
     /// Seconds per added or removed point of an update.
-    update_s_per_point: Option<f64>,
+    update: Cost,
     /// Recomputes in a row forced by the diff.
     too_many_run: u32,
     standby: bool,
@@ -155,11 +159,33 @@ struct Measured {
     interval: u32,
 }
 
-fn average(old: Option<f64>, new: f64) -> Option<f64> {
-    Some(match old {
-        Some(o) => o + COST_WEIGHT * (new - o),
-        None => new,
-    })
+/// One path's cost per point, from its last [`COST_SAMPLES`] timings. The least of them is
+/// the estimate: a busy machine only ever stretches a timing (a preempted thread), and an
+/// estimate that one stretched timing made dear would keep its path from being taken, and
+/// so from being timed again.
+#[derive(Clone, Copy, Debug, Default)]
+struct Cost {
+    recent_s: [f64; COST_SAMPLES],
+    timed: u32,
+}
+
+impl Cost {
+    fn push(&mut self, s_per_point: f64) {
+        if s_per_point.is_finite() && s_per_point >= 0.0 {
+            self.recent_s[self.timed as usize % COST_SAMPLES] = s_per_point;
+            self.timed = self.timed.saturating_add(1);
+        }
+    }
+
+    /// Seconds per point, once timed at least `min_timings` times.
+    fn estimate(&self, min_timings: u32) -> Option<f64> {
+        (self.timed >= min_timings.max(1)).then(|| {
+            self.recent_s[..(self.timed as usize).min(COST_SAMPLES)]
+                .iter()
+                .copied()
+                .fold(f64::INFINITY, f64::min)
+        })
+    }
 }
 
 /// A point's identity: the bits of x, y, z (f64) and amplitude (f32).
@@ -221,8 +247,8 @@ impl IncrementalField {
             since_full: 0,
             measured: config.min_psnr_db.map(|min_psnr_db| Measured {
                 min_psnr_db,
-                full_s_per_point: None,
-                update_s_per_point: None,
+                full: Cost::default(),
+                update: Cost::default(),
                 too_many_run: 0,
                 standby: false,
                 since_probe: 0,
@@ -314,13 +340,12 @@ impl IncrementalField {
         self.next.sort_unstable();
         self.diff();
         let changed = self.added.len() + self.removed.len();
-        let too_many = match self.measured {
-            Some(Measured {
-                full_s_per_point: Some(full),
-                update_s_per_point: Some(update),
-                ..
-            }) => changed as f64 * update >= points.len() as f64 * full,
-            _ => changed as f64 > self.config.max_change_fraction * points.len().max(1) as f64,
+        let timed = self
+            .measured
+            .and_then(|m| Some((m.full.estimate(1)?, m.update.estimate(UPDATE_TIMINGS)?)));
+        let too_many = match timed {
+            Some((full, update)) => changed as f64 * update >= points.len() as f64 * full,
+            None => changed as f64 > self.config.max_change_fraction * points.len().max(1) as f64,
         };
         let interval = self.interval();
         let mut stats = if same_basis && changed == 0 {
@@ -336,9 +361,16 @@ impl IncrementalField {
             // recompute beside it, the difference being the drift.
             let update = self.apply_diff(points.len(), geom, wavelength_m, zone)?;
             self.check.resize(geom.pixels(), Complex32::new(0.0, 0.0));
+            let t0 = std::time::Instant::now();
             let s = self
                 .cgh
                 .compute(points, geom, wavelength_m, zone, &mut self.check)?;
+            if let Some(m) = &mut self.measured
+                && !points.is_empty()
+            {
+                m.full
+                    .push(t0.elapsed().as_secs_f64() / points.len() as f64);
+            }
             let db = psnr_bound_db(crate::relative_l2(&self.field, &self.check));
             std::mem::swap(&mut self.field, &mut self.check);
             self.since_full = 0;
@@ -401,8 +433,8 @@ impl IncrementalField {
         if let Some(m) = &mut self.measured
             && !points.is_empty()
         {
-            let per_point = t0.elapsed().as_secs_f64() / points.len() as f64;
-            m.full_s_per_point = average(m.full_s_per_point, per_point);
+            m.full
+                .push(t0.elapsed().as_secs_f64() / points.len() as f64);
         }
         Ok(UpdateStats {
             kind: UpdateKind::Full,
@@ -443,8 +475,7 @@ impl IncrementalField {
         if let Some(m) = &mut self.measured
             && changed > 0
         {
-            let per_point = t0.elapsed().as_secs_f64() / changed as f64;
-            m.update_s_per_point = average(m.update_s_per_point, per_point);
+            m.update.push(t0.elapsed().as_secs_f64() / changed as f64);
         }
         Ok(stats)
     }
@@ -667,6 +698,26 @@ mod tests {
         assert_eq!(inc.field(), &before[..]);
         let s = inc.update(&base, &geom(), LAMBDA, Zone::Nyquist).unwrap();
         assert_eq!(s.kind, UpdateKind::Unchanged);
+    }
+
+    #[test]
+    fn a_stretched_timing_does_not_make_a_path_dear() {
+        let mut c = Cost::default();
+        assert_eq!(c.estimate(1), None);
+        // The first timing stretched a thousandfold by a preemption, then ordinary ones.
+        c.push(1e-3);
+        assert_eq!(c.estimate(1), Some(1e-3));
+        c.push(1e-6);
+        assert_eq!(c.estimate(3), None, "two timings are not yet three");
+        c.push(1.2e-6);
+        assert_eq!(c.estimate(3), Some(1e-6));
+        // The path really became dearer: once its last timings all say so, so does the cost.
+        for _ in 0..COST_SAMPLES {
+            c.push(5e-6);
+        }
+        assert_eq!(c.estimate(3), Some(5e-6));
+        c.push(f64::NAN);
+        assert_eq!(c.estimate(3), Some(5e-6), "a NaN timing is not kept");
     }
 
     fn measuring(min_psnr_db: f64, full_every: u32) -> IncrementalField {

@@ -1,14 +1,19 @@
-//! Markerless correspondences: ORB features matched between two colour images (OpenCV,
-//! brute-force Hamming matching with Lowe's ratio test), lifted to 3D through each device's depth:
-//! putative 3D-3D pairs for a robust (RANSAC) pose start. Wrong pairs are expected among them.
+//! Markerless correspondences: ORB features (OpenCV) matched between two colour images
+//! (brute-force Hamming matching with Lowe's ratio test and cross-checking, in one pass over
+//! every pair of descriptors), lifted to 3D through each device's depth: putative 3D-3D pairs
+//! for a robust (RANSAC) pose start. Wrong pairs are expected among them.
 
 use crate::cv::{self, CvError};
 use crate::image::GreyImage;
 use crate::lift::{DepthLifter, LiftFrame};
 use glam::DVec3;
 use opencv::core::{self, KeyPoint, Mat, Vector};
-use opencv::features2d::{BFMatcher, ORB, ORB_ScoreType};
+use opencv::features2d::{ORB, ORB_ScoreType};
 use opencv::prelude::*;
+use rayon::prelude::*;
+
+/// An ORB descriptor: 256 bits.
+pub type Descriptor = [u64; 4];
 
 /// A match between two images: pixel in the first, pixel in the second, Hamming distance.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -77,12 +82,33 @@ fn orb_features(
     Ok((kp, desc))
 }
 
+/// The rows of an ORB descriptor matrix (32 bytes each) as 256-bit descriptors.
+fn descriptor_rows(desc: &Mat) -> Result<Vec<Descriptor>, CvError> {
+    let mut out = Vec::with_capacity(usize::try_from(desc.rows()).unwrap_or(0));
+    for r in 0..desc.rows() {
+        let row = desc.at_row::<u8>(r)?;
+        let mut d = [0u64; 4];
+        for (k, w) in d.iter_mut().enumerate() {
+            let bytes = row.get(8 * k..8 * k + 8).ok_or_else(|| {
+                CvError(format!("an ORB descriptor of {} bytes, not 32", row.len()))
+            })?;
+            *w = u64::from_le_bytes(
+                bytes
+                    .try_into()
+                    .map_err(|_| CvError("an ORB descriptor row not in 8-byte words".into()))?,
+            );
+        }
+        out.push(d);
+    }
+    Ok(out)
+}
+
 /// One image's ORB features, detected once so that the image can be matched against any
 /// number of others.
 pub struct Features {
     /// Keypoint pixels (OpenCV's keypoints are not shareable between threads).
     pixels: Vec<[f64; 2]>,
-    descriptors: Mat,
+    descriptors: Vec<Descriptor>,
     /// Each keypoint lifted to 3D in its device's depth-camera frame (metres); `None` where
     /// the depth has no valid sample. Empty when detected without a view.
     pub points_m: Vec<Option<DVec3>>,
@@ -92,6 +118,18 @@ impl Features {
     /// Detect the ORB features of `img`.
     pub fn detect(img: &GreyImage, config: &OrbConfig) -> Result<Self, CvError> {
         let (keypoints, descriptors) = orb_features(img, config.features, config.fast_threshold)?;
+        let descriptors = if keypoints.is_empty() {
+            Vec::new()
+        } else {
+            descriptor_rows(&descriptors)?
+        };
+        if descriptors.len() != keypoints.len() {
+            return Err(CvError(format!(
+                "ORB gave {} keypoints but {} descriptors",
+                keypoints.len(),
+                descriptors.len()
+            )));
+        }
         Ok(Self {
             pixels: keypoints.iter().map(|k| pixel(&k)).collect(),
             descriptors,
@@ -106,23 +144,15 @@ impl Features {
         let f = Self::detect(view.image, config)?;
         let mut pixels = Vec::new();
         let mut points_m = Vec::new();
-        let mut rows: Vec<&[u8]> = Vec::new();
-        for (i, &p) in f.pixels.iter().enumerate() {
+        let mut descriptors = Vec::new();
+        for (&p, d) in f.pixels.iter().zip(&f.descriptors) {
             let Some(point) = view.lifter.lift_pixel(view.depth, p) else {
                 continue;
             };
-            let Ok(row) = i32::try_from(i) else {
-                break;
-            };
-            rows.push(f.descriptors.at_row::<u8>(row)?);
+            descriptors.push(*d);
             pixels.push(p);
             points_m.push(Some(point));
         }
-        let descriptors = if rows.is_empty() {
-            Mat::default()
-        } else {
-            Mat::from_slice_2d(&rows)?
-        };
         Ok(Self {
             pixels,
             descriptors,
@@ -145,50 +175,120 @@ fn pixel(k: &KeyPoint) -> [f64; 2] {
     [k.pt().x as f64, k.pt().y as f64]
 }
 
+/// Hamming distance of two descriptors, bits.
+#[inline(always)]
+fn hamming(a: &Descriptor, b: &Descriptor) -> u32 {
+    (a[0] ^ b[0]).count_ones()
+        + (a[1] ^ b[1]).count_ones()
+        + (a[2] ^ b[2]).count_ones()
+        + (a[3] ^ b[3]).count_ones()
+}
+
+/// The two nearest descriptors of `b` to each of `rows` (`(distance, index)`, nearest first;
+/// `u32::MAX` where there is none), and each descriptor of `b`'s nearest among `rows`
+/// (`(distance, index into rows)`): both directions in one pass over the pairs. Ties go to
+/// the lower index, as a brute-force matcher that scans in order gives them.
+#[inline(always)]
+fn nearest_block(
+    rows: &[Descriptor],
+    b: &[Descriptor],
+    best: &mut [[(u32, u32); 2]],
+    back: &mut [(u32, u32)],
+) {
+    for ((i, da), best) in rows.iter().enumerate().zip(best.iter_mut()) {
+        let (mut d1, mut j1, mut d2, mut j2) = (u32::MAX, u32::MAX, u32::MAX, u32::MAX);
+        for (j, (db, back)) in b.iter().zip(back.iter_mut()).enumerate() {
+            let d = hamming(da, db);
+            if d < d1 {
+                (d2, j2) = (d1, j1);
+                (d1, j1) = (d, j as u32);
+            } else if d < d2 {
+                (d2, j2) = (d, j as u32);
+            }
+            if d < back.0 {
+                *back = (d, i as u32);
+            }
+        }
+        *best = [(d1, j1), (d2, j2)];
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "popcnt")]
+fn nearest_block_popcnt(
+    rows: &[Descriptor],
+    b: &[Descriptor],
+    best: &mut [[(u32, u32); 2]],
+    back: &mut [(u32, u32)],
+) {
+    // The same loop compiled with the popcount instruction (not in the x86-64 baseline).
+    nearest_block(rows, b, best, back);
+}
+
+/// [`nearest_block`] with the CPU's popcount instruction when it has one.
+fn nearest(
+    rows: &[Descriptor],
+    b: &[Descriptor],
+    best: &mut [[(u32, u32); 2]],
+    back: &mut [(u32, u32)],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("popcnt") {
+        // SAFETY: the CPU has the instruction the function is compiled for.
+        unsafe { nearest_block_popcnt(rows, b, best, back) };
+        return;
+    }
+    nearest_block(rows, b, best, back);
+}
+
+/// Rows of `a` per parallel block: each block keeps its own nearest-back table of `b`.
+const MATCH_BLOCK: usize = 512;
+
 /// Matches `(index in a, index in b, distance)` between two feature sets, best first.
 fn match_features(
     a: &Features,
     b: &Features,
     config: &OrbConfig,
 ) -> Result<Vec<(usize, usize, f32)>, CvError> {
-    if a.is_empty() || b.is_empty() {
+    let (da, db) = (&a.descriptors, &b.descriptors);
+    if da.is_empty() || db.is_empty() {
         return Ok(Vec::new());
     }
-    let (da, db) = (&a.descriptors, &b.descriptors);
-    let matcher = BFMatcher::new(core::NORM_HAMMING, false)?;
-    let mut knn = Vector::<Vector<core::DMatch>>::new();
-    matcher.knn_train_match(da, db, &mut knn, 2, &core::no_array(), false)?;
-    // Best match of each feature of b back in a (only when cross-checking).
-    let mut back: Vec<i32> = Vec::new();
-    if config.cross_check {
-        let mut best = Vector::<Vector<core::DMatch>>::new();
-        matcher.knn_train_match(db, da, &mut best, 1, &core::no_array(), false)?;
-        back = best
-            .iter()
-            .map(|v| v.get(0).map_or(-1, |m| m.train_idx))
-            .collect();
+    let none = (u32::MAX, u32::MAX);
+    let mut best = vec![[none; 2]; da.len()];
+    let blocks: Vec<Vec<(u32, u32)>> = da
+        .par_chunks(MATCH_BLOCK)
+        .zip(best.par_chunks_mut(MATCH_BLOCK))
+        .map(|(rows, best)| {
+            let mut back = vec![none; db.len()];
+            nearest(rows, db, best, &mut back);
+            back
+        })
+        .collect();
+    // Each descriptor of b's nearest in a: the nearest over the blocks, the first block on a
+    // tie (the lower index of a).
+    let mut back = vec![none; db.len()];
+    for (k, block) in blocks.iter().enumerate() {
+        for (all, &(d, i)) in back.iter_mut().zip(block) {
+            if d < all.0 {
+                *all = (d, (k * MATCH_BLOCK) as u32 + i);
+            }
+        }
     }
     let mut out = Vec::new();
-    for pair in knn.iter() {
-        let Ok(m) = pair.get(0) else {
+    for (ia, &[(d1, ib), (d2, _)]) in best.iter().enumerate() {
+        if ib == u32::MAX {
             continue;
-        };
+        }
+        let (distance, second) = (d1 as f32, d2 as f32);
         // Lowe's ratio test: a printed pattern and a striped room repeat themselves, and a
         // feature whose second-best match is nearly as good is as likely wrong as right.
-        let ambiguous = pair
-            .get(1)
-            .is_ok_and(|second| m.distance > config.max_ratio * second.distance);
-        let one_sided =
-            config.cross_check && back.get(m.train_idx as usize).copied() != Some(m.query_idx);
-        let (Ok(ia), Ok(ib)) = (usize::try_from(m.query_idx), usize::try_from(m.train_idx)) else {
-            continue;
-        };
-        if m.distance > config.max_distance || ambiguous || one_sided {
+        let ambiguous = d2 != u32::MAX && distance > config.max_ratio * second;
+        let one_sided = config.cross_check && back[ib as usize].1 != ia as u32;
+        if distance > config.max_distance || ambiguous || one_sided {
             continue;
         }
-        if ia < a.len() && ib < b.len() {
-            out.push((ia, ib, m.distance));
-        }
+        out.push((ia, ib as usize, distance));
     }
     out.sort_by(|x, y| x.2.total_cmp(&y.2));
     Ok(out)
@@ -254,6 +354,98 @@ pub fn matched_features(
 mod tests {
     use super::*;
     use holorig_core::rng::Rng;
+
+    /// The matches as OpenCV's brute-force matcher gives them: two nearest of each `a` in
+    /// `b`, the nearest of each `b` in `a` for the cross-check, the same filters.
+    fn opencv_matches(a: &Features, b: &Features, config: &OrbConfig) -> Vec<(usize, usize, f32)> {
+        use opencv::features2d::BFMatcher;
+        let mat = |d: &[Descriptor]| {
+            let rows: Vec<Vec<u8>> = d
+                .iter()
+                .map(|w| w.iter().flat_map(|x| x.to_le_bytes()).collect())
+                .collect();
+            Mat::from_slice_2d(&rows).expect("descriptor matrix")
+        };
+        let (da, db) = (mat(&a.descriptors), mat(&b.descriptors));
+        let matcher = BFMatcher::new(core::NORM_HAMMING, false).expect("matcher");
+        let mut knn = Vector::<Vector<core::DMatch>>::new();
+        matcher
+            .knn_train_match(&da, &db, &mut knn, 2, &core::no_array(), false)
+            .expect("knn");
+        let mut best = Vector::<Vector<core::DMatch>>::new();
+        matcher
+            .knn_train_match(&db, &da, &mut best, 1, &core::no_array(), false)
+            .expect("back");
+        let back: Vec<i32> = best
+            .iter()
+            .map(|v| v.get(0).map_or(-1, |m| m.train_idx))
+            .collect();
+        let mut out = Vec::new();
+        for pair in knn.iter() {
+            let m = pair.get(0).expect("a nearest");
+            let ambiguous = pair
+                .get(1)
+                .is_ok_and(|s| m.distance > config.max_ratio * s.distance);
+            let one_sided = back[m.train_idx as usize] != m.query_idx;
+            if m.distance <= config.max_distance && !ambiguous && !one_sided {
+                out.push((m.query_idx as usize, m.train_idx as usize, m.distance));
+            }
+        }
+        out.sort_by(|x, y| x.2.total_cmp(&y.2).then(x.0.cmp(&y.0)));
+        out
+    }
+
+    #[test]
+    fn the_one_pass_matcher_agrees_with_opencvs_brute_force_matcher() {
+        let mut rng = Rng::new(11);
+        let mut word = || {
+            (0..4).fold(0u64, |w, _| {
+                (w << 16) | ((rng.uniform() * 65536.0) as u64 & 0xffff)
+            })
+        };
+        // 1,300 descriptors in a (more than two parallel blocks); b holds 700 of them with up
+        // to 40 bits flipped, and 600 unrelated ones.
+        let a: Vec<Descriptor> = (0..1300)
+            .map(|_| [word(), word(), word(), word()])
+            .collect();
+        let mut b: Vec<Descriptor> = Vec::new();
+        for (k, d) in a.iter().take(700).enumerate() {
+            let mut d = *d;
+            for f in 0..(k % 41) {
+                let bit = (k * 37 + f * 101) % 256;
+                d[bit / 64] ^= 1 << (bit % 64);
+            }
+            b.push(d);
+        }
+        b.extend((0..600).map(|_| [word(), word(), word(), word()]));
+        let features = |d: Vec<Descriptor>| Features {
+            pixels: vec![[0.0; 2]; d.len()],
+            points_m: Vec::new(),
+            descriptors: d,
+        };
+        let (fa, fb) = (features(a), features(b));
+        for config in [
+            OrbConfig::default(),
+            OrbConfig {
+                max_distance: 70.0,
+                max_ratio: 0.85,
+                ..OrbConfig::default()
+            },
+        ] {
+            let mut ours = match_features(&fa, &fb, &config).expect("ours");
+            ours.sort_by(|x, y| x.2.total_cmp(&y.2).then(x.0.cmp(&y.0)));
+            let reference = opencv_matches(&fa, &fb, &config);
+            assert!(reference.len() > 300, "{} matches", reference.len());
+            assert_eq!(ours, reference);
+        }
+        // Nothing to match against: no match.
+        let empty = features(Vec::new());
+        assert!(
+            match_features(&fa, &empty, &OrbConfig::default())
+                .unwrap()
+                .is_empty()
+        );
+    }
 
     #[test]
     fn a_shifted_image_matches_at_the_shift() {
