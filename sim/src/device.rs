@@ -6,7 +6,7 @@ use crate::noise::{self, TruePixel};
 use crate::rig::{CameraTruth, RigConfig};
 use crate::scene::{ID_NONE, ID_TARGET, Scene};
 use glam::DVec3;
-use holorig_core::camera::{DeviceCalibration, Intrinsics};
+use holorig_core::camera::DeviceCalibration;
 use holorig_core::capture::{Capture, ColorImage};
 use holorig_core::color::linear_to_srgb;
 use holorig_core::rng::Rng;
@@ -17,29 +17,19 @@ use std::time::{Duration, Instant};
 
 /// Normalised rays (x/z, y/z) of every pixel, `None` outside the model's validity.
 pub struct RayTables {
-    depth: Vec<Option<[f64; 2]>>,
-    color: Vec<Option<[f64; 2]>>,
-}
-
-fn table(k: &Intrinsics) -> Vec<Option<[f64; 2]>> {
-    let mut t = Vec::with_capacity((k.width * k.height) as usize);
-    for v in 0..k.height {
-        for u in 0..k.width {
-            t.push(k.unproject([u as f64, v as f64]));
-        }
-    }
-    t
+    depth: holorig_core::camera::RayTable,
+    color: holorig_core::camera::RayTable,
 }
 
 impl RayTables {
     /// Tables for the depth camera and, when `color`, the colour camera.
     pub fn new(cal: &DeviceCalibration, color: bool) -> Self {
         Self {
-            depth: table(&cal.depth.intrinsics),
+            depth: cal.depth.intrinsics.ray_table(),
             color: if color {
-                table(&cal.color.intrinsics)
+                cal.color.intrinsics.ray_table()
             } else {
-                Vec::new()
+                Arc::from(Vec::new())
             },
         }
     }

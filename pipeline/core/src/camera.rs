@@ -7,6 +7,20 @@
 
 use crate::transform::RigidTransform;
 use glam::DVec3;
+use std::sync::{Arc, Mutex, PoisonError, Weak};
+
+/// A camera's per-pixel normalised rays (x/z, y/z), row-major, `None` where the model has
+/// none.
+pub type RayTable = Arc<[Option<[f64; 2]>]>;
+
+/// The ray tables in use, by the intrinsics they were computed for: a rig's cameras of one
+/// model, and the sim and the fusion looking through the same camera, share one table rather
+/// than each solving the distortion for every pixel again (a third of a second per 720p
+/// camera). Weak: a table goes when its last user does.
+static RAY_TABLES: Mutex<Vec<InUse>> = Mutex::new(Vec::new());
+
+/// A table in use and the intrinsics it is for.
+type InUse = (Intrinsics, Weak<[Option<[f64; 2]>]>);
 
 /// Which distortion formula the parameters follow.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -193,6 +207,32 @@ impl Intrinsics {
         (best.0 <= 1e-12).then_some(best.1)
     }
 
+    /// Every pixel's normalised ray ([`Self::unproject`] of each pixel centre), row-major;
+    /// computed once per process for intrinsics equal to these while the table is in use.
+    pub fn ray_table(&self) -> RayTable {
+        let cached = |cache: &mut Vec<InUse>| {
+            cache.retain(|(_, t)| t.strong_count() > 0);
+            cache
+                .iter()
+                .find(|(k, _)| k == self)
+                .and_then(|(_, t)| t.upgrade())
+        };
+        if let Some(t) = cached(&mut RAY_TABLES.lock().unwrap_or_else(PoisonError::into_inner)) {
+            return t;
+        }
+        // Computed without the lock: another camera's table may be on its way meanwhile.
+        let table: RayTable = (0..self.height)
+            .flat_map(|v| (0..self.width).map(move |u| [u as f64, v as f64]))
+            .map(|uv| self.unproject(uv))
+            .collect();
+        let mut cache = RAY_TABLES.lock().unwrap_or_else(PoisonError::into_inner);
+        if let Some(t) = cached(&mut cache) {
+            return t;
+        }
+        cache.push((*self, Arc::downgrade(&table)));
+        table
+    }
+
     /// Unproject a pixel with a depth along the optical axis (metres) to a 3D point.
     pub fn unproject_depth(&self, uv: [f64; 2], depth_m: f64) -> Option<DVec3> {
         let [x, y] = self.unproject(uv)?;
@@ -256,23 +296,41 @@ impl DeviceCalibration {
     /// Per-pixel normalised rays of the depth camera, row-major, `None` where invalid: the
     /// whole-image unprojection table that turns a depth image into points with one multiply.
     pub fn depth_ray_table(&self) -> Vec<Option<[f32; 2]>> {
-        let i = &self.depth.intrinsics;
-        let mut out = Vec::with_capacity((i.width * i.height) as usize);
-        for v in 0..i.height {
-            for u in 0..i.width {
-                out.push(
-                    i.unproject([u as f64, v as f64])
-                        .map(|xy| [xy[0] as f32, xy[1] as f32]),
-                );
-            }
-        }
-        out
+        self.depth
+            .intrinsics
+            .ray_table()
+            .iter()
+            .map(|r| r.map(|xy| [xy[0] as f32, xy[1] as f32]))
+            .collect()
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_ray_table_is_every_pixels_unprojection_shared_while_in_use() {
+        let mut k = kinect_like();
+        (k.width, k.height) = (64, 48);
+        let t = k.ray_table();
+        assert_eq!(t.len(), 64 * 48);
+        for (i, r) in t.iter().enumerate() {
+            let uv = [(i % 64) as f64, (i / 64) as f64];
+            assert_eq!(*r, k.unproject(uv), "pixel {uv:?}");
+        }
+        assert!(
+            Arc::ptr_eq(&t, &k.ray_table()),
+            "computed once while in use"
+        );
+        let mut other = k;
+        other.fx += 1.0;
+        let o = other.ray_table();
+        assert!(
+            !Arc::ptr_eq(&t, &o) && o[0] != t[0],
+            "other intrinsics, another table"
+        );
+    }
 
     #[test]
     fn a_depth_correction_undoes_the_error_it_describes() {
