@@ -2,9 +2,7 @@
 //! header), and by the Azure Kinect SDK's own playback (libk4arecord) with identical image
 //! bytes, device timestamps, calibration and record configuration. Frames are the sim's.
 
-mod common;
-
-use common::{sdk, sdk_read};
+use crate::common::{sdk, sdk_read};
 use holorig_core::capture::{Capture, IrImage};
 use holorig_core::scratch::ScratchDir;
 use holorig_k4a_calibration::{ColorResolution, DepthMode};

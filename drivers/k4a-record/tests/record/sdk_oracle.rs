@@ -3,9 +3,7 @@
 //! must read identically in ours: depth pixel-exact, colour bytes, IR, device timestamps,
 //! calibration intrinsics.
 
-mod common;
-
-use common::{sdk, sdk_read};
+use crate::common::{sdk, sdk_read};
 use holorig_k4a_record::{RawCapture, Recording};
 use k4a_sys::bindings::*;
 use std::ffi::CString;
