@@ -44,18 +44,19 @@ pub fn views(captured: &Captured, depth: &[DepthCorrection]) -> Vec<View> {
         .enumerate()
         .filter_map(|(k, cam)| {
             let frame = cam.frames.first()?;
-            let model = CameraModel::new(&cam.calibration, &Pose::IDENTITY);
+            // Corrected as the live fusion corrects it: while unprojecting.
+            let model = CameraModel::new(&cam.calibration, &Pose::IDENTITY)
+                .with_depth_correction(depth.get(k).copied().unwrap_or_default());
             let (mut cloud, mut scratch) = (CameraFrame::default(), GridNormalScratch::default());
             unproject(&model, k, &frame.depth, RANGE_M, &mut cloud);
             grid_normals(&mut cloud, &GridNormalConfig::default(), &mut scratch);
-            let fix = depth.get(k).copied().unwrap_or_default();
             let kept: Vec<(glam::DVec3, glam::DVec3)> = cloud
                 .points
                 .iter()
                 .zip(&cloud.normals)
                 .zip(&cloud.status)
                 .filter(|((_, n), s)| **s == Status::Kept && n.length_squared() > 0.5)
-                .map(|((p, n), _)| (fix.correct(p.as_dvec3()), n.as_dvec3()))
+                .map(|((p, n), _)| (p.as_dvec3(), n.as_dvec3()))
                 .collect();
             let step = kept.len().div_ceil(MAX_POINTS).max(1);
             let (points_m, normals) = kept.into_iter().step_by(step).unzip();
