@@ -11,12 +11,11 @@ use holorig_core::capture::Capture;
 use holorig_core::scratch::ScratchDir;
 use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
 use holorig_core::source::RgbdSource;
-use holorig_fusion::FusionConfig;
 use holorig_k4a_calibration::DepthMode;
 use holorig_k4a_record::{RecordedSource, RecordingHeader, RecordingWriter};
 use holorig_pipeline::camera::{Rejection, validate};
 use holorig_pipeline::group::{GroupingConfig, IncompletePolicy};
-use holorig_pipeline::viewer::{HologramConfig, ViewerConfig};
+use holorig_pipeline::viewer::HologramConfig;
 use holorig_pipeline::{PipelineConfig, PipelineReport, RunningPipeline};
 use holorig_sim::faults::{
     Fault, FaultCounter, FaultyOutput, FaultySource, Garbage, OutputFault, Trigger,
@@ -54,29 +53,15 @@ fn config(rig: &SimRig, viewers: usize) -> PipelineConfig {
         height: SIDE,
         pitch_m: 8e-6,
     };
-    PipelineConfig {
+    let viewers: Vec<DVec3> = (0..viewers)
+        .map(|k| DVec3::new(1.0, 0.2 * k as f64, 1.0))
+        .collect();
+    crate::common::config(
         grouping,
-        fusion: FusionConfig {
-            point_budget: 1000,
-            ..FusionConfig::default()
-        },
-        backgrounds: Vec::new(),
-        depth_corrections: Vec::new(),
-        hologram: HologramConfig::new(geometry, vec![520e-9], 0.02),
-        viewers: (0..viewers)
-            .map(|k| ViewerConfig {
-                position_m: DVec3::new(1.0, 0.2 * k as f64, 1.0),
-                up: DVec3::Z,
-            })
-            .collect(),
-        queue_depth: 2,
-        capture_timeout: Duration::from_millis(50),
-        cgh_helper_threads: 1,
-        fusion_threads: 1,
-        start_order: Vec::new(),
-        engines: std::sync::Arc::new(holorig_cgh::CpuEngines),
-        idle_slots: 0,
-    }
+        1000,
+        HologramConfig::new(geometry, vec![520e-9], 0.02),
+        &viewers,
+    )
 }
 
 /// An SLM that takes every frame at once.

@@ -10,12 +10,11 @@ use holorig_core::camera::DeviceCalibration;
 use holorig_core::capture::Capture;
 use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
 use holorig_core::source::{RgbdSource, SourceError};
-use holorig_fusion::FusionConfig;
 use holorig_k4a_calibration::DepthMode;
+use holorig_pipeline::RunningPipeline;
 use holorig_pipeline::group::{GroupStats, GroupingConfig, IncompletePolicy};
 use holorig_pipeline::reacquire::{HotplugDispatcher, HotplugEvent, Reacquiring};
-use holorig_pipeline::viewer::{HologramConfig, ViewerConfig};
-use holorig_pipeline::{PipelineConfig, RunningPipeline};
+use holorig_pipeline::viewer::HologramConfig;
 use holorig_sim::device::SimCamera;
 use holorig_sim::rig::{RigConfig, SimRig};
 use holorig_sim::{DepthNoise, Pacing};
@@ -174,27 +173,12 @@ fn an_unplugged_camera_is_missing_from_the_sets_then_reacquired_by_its_hotplug_e
         height: 64,
         pitch_m: 8e-6,
     };
-    let config = PipelineConfig {
+    let config = crate::common::config(
         grouping,
-        fusion: FusionConfig {
-            point_budget: 2000,
-            ..FusionConfig::default()
-        },
-        backgrounds: Vec::new(),
-        depth_corrections: Vec::new(),
-        hologram: HologramConfig::new(geometry, vec![520e-9], 0.02),
-        viewers: vec![ViewerConfig {
-            position_m: DVec3::new(1.0, 0.0, 1.0),
-            up: DVec3::Z,
-        }],
-        idle_slots: 0,
-        queue_depth: 2,
-        capture_timeout: Duration::from_millis(50),
-        cgh_helper_threads: 1,
-        fusion_threads: 1,
-        start_order: Vec::new(),
-        engines: std::sync::Arc::new(holorig_cgh::CpuEngines),
-    };
+        2000,
+        HologramConfig::new(geometry, vec![520e-9], 0.02),
+        &[DVec3::new(1.0, 0.0, 1.0)],
+    );
     let slm = SlmGeometry {
         width: 64,
         height: 64,

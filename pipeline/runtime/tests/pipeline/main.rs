@@ -3,6 +3,7 @@
 //! eight.
 
 mod clock_sim;
+mod common;
 mod drift_sim;
 mod engines;
 mod faults;

@@ -5,10 +5,9 @@
 use glam::DVec3;
 use holorig_cgh::{HologramGeometry, IncrementalConfig};
 use holorig_core::slm::{SlmError, SlmFrame, SlmGeometry, SlmOutput};
-use holorig_fusion::FusionConfig;
 use holorig_k4a_calibration::DepthMode;
 use holorig_pipeline::group::GroupingConfig;
-use holorig_pipeline::viewer::{HologramConfig, ViewerConfig};
+use holorig_pipeline::viewer::HologramConfig;
 use holorig_pipeline::{PipelineConfig, RunningPipeline, ViewerError, ViewerSlotInfo};
 use holorig_sim::scene::{Motion, ObjectGeometry, Scene, person};
 use holorig_sim::{DepthNoise, Pacing, RigConfig, SimRig};
@@ -97,25 +96,8 @@ fn start(
     let mut hologram = HologramConfig::new(geometry, vec![520e-9], 0.02);
     hologram.incremental = incremental;
     let config = PipelineConfig {
-        grouping,
-        fusion: FusionConfig {
-            point_budget: 1500,
-            ..FusionConfig::default()
-        },
-        backgrounds: Vec::new(),
-        depth_corrections: Vec::new(),
-        hologram,
-        viewers: vec![ViewerConfig {
-            position_m: DVec3::new(1.0, 0.0, 1.0),
-            up: DVec3::Z,
-        }],
         idle_slots: idle,
-        queue_depth: 2,
-        capture_timeout: Duration::from_millis(50),
-        cgh_helper_threads: 1,
-        fusion_threads: 1,
-        start_order: Vec::new(),
-        engines: std::sync::Arc::new(holorig_cgh::CpuEngines),
+        ..crate::common::config(grouping, 1500, hologram, &[DVec3::new(1.0, 0.0, 1.0)])
     };
     let shown: Vec<_> = (0..=idle).map(|_| Arc::default()).collect();
     let outputs = shown
