@@ -115,10 +115,11 @@ mod tests {
     fn the_peak_is_a_plausible_rate_for_the_unit_found() {
         let peak = fma_peak_flops(1);
         let threads = rayon::current_num_threads() as f64;
-        // Per thread: above 1 Gflop/s (scalar at a low clock) and below 200 Gflop/s (two
-        // AVX-512 FMA ports at 6 GHz).
+        // Per thread: above 1 Gflop/s (scalar at a low clock) and below the f32 ceiling of
+        // the widest unit there is: 16 lanes x 2 flops per FMA x 2 AVX-512 FMA ports at 6 GHz.
+        const CEILING_PER_THREAD: f64 = 16.0 * 2.0 * 2.0 * 6e9;
         assert!(
-            peak / threads > 1e9 && peak / threads < 2e11,
+            peak / threads > 1e9 && peak / threads < CEILING_PER_THREAD,
             "{peak:.3e} ({})",
             vector_unit()
         );
