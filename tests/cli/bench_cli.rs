@@ -250,6 +250,12 @@ fn the_calibration_benchmark_writes_its_table_summary_and_plot() {
     // back within 1.5 mm (0.82 mm on the quick rig; point-to-plane ICP alone: 15 mm).
     below("markerless_from_perturbed_error_mm", 1.5);
     below("markerless_from_marker_error_mm", 1.5);
+    // One set of those rows per image seed (two on the quick rig), summed up after the table.
+    assert_eq!(summary["markerless_seeds"].as_u64(), Some(2), "{summary}");
+    assert!(
+        stdout.contains("**Markerless refinement (2 seeds, means):**"),
+        "{stdout}"
+    );
     below("markerless_icp_rotation_max_deg", 0.5);
     below("markerless_icp_translation_max_mm", 20.0);
     below("icp_perturbed_rotation_error_deg", 0.3);

@@ -118,6 +118,16 @@ impl PoseSummary {
     }
 }
 
+/// One solver's rows over the seeds: mean position and rotation error, the worst camera of
+/// any seed, the median time, and each seed's mean errors (mm, deg).
+struct SeedSummary {
+    trans_mean_mm: f64,
+    trans_max_mm: f64,
+    rot_mean_deg: f64,
+    ms_median: f64,
+    per_seed: Vec<(f64, f64)>,
+}
+
 /// `solve` run `runs` times (at least once): its last result and each run's time, ms.
 fn timed<T>(runs: usize, solve: impl Fn() -> Result<T>) -> Result<(T, Vec<f64>)> {
     let mut times = Vec::new();
@@ -228,9 +238,9 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let clean = clean.context("the outlier-free data")?;
     bar.set_message("the operator's path: rendered images, detection, lifting, solve");
-    let (images, marker) = image_rows(args)?;
+    let (images, markers) = image_rows(args)?;
     bar.set_message("the rendered rig");
-    rows.extend(scene_rows(args, &clean, &pc, &jc, &marker)?);
+    rows.extend(scene_rows(args, &clean, &pc, &jc, &markers)?);
     bar.finish_and_clear();
     write_report(args, &SceneSettings::of(args), &rows, &images)
 }
@@ -242,9 +252,10 @@ fn image_seeds(args: &Args) -> Vec<u64> {
     (0..n).map(|k| args.seed.wrapping_add(k)).collect()
 }
 
-/// The marker calibration of the rig as the scene rows render it (seed `args.seed`): its
-/// poses and each camera's depth correction.
+/// The marker calibration of the rig as the scene rows render it (seed `seed`): its poses and
+/// each camera's depth correction.
 pub(crate) struct MarkerStart {
+    seed: u64,
     poses: Vec<Pose>,
     depth: Vec<Option<holorig_calib::bundle::DepthCorrection>>,
 }
@@ -253,9 +264,9 @@ pub(crate) struct MarkerStart {
 /// library call (the cuboid of `config/boards/cuboid.toml` rendered by the sim in its
 /// calibration room, ChArUco detected by OpenCV, corners lifted through the depth, the joint
 /// 3D fit, then the image-space refinement), scored against the sim's truth; and the first
-/// seed's calibration, the scene rows' marker start. The rendering is not timed; detection and
-/// solving are.
-fn image_rows(args: &Args) -> Result<(Vec<Row>, MarkerStart)> {
+/// seed's calibration, the scene rows' marker starts (the first seed's first). The rendering is
+/// not timed; detection and solving are.
+fn image_rows(args: &Args) -> Result<(Vec<Row>, Vec<MarkerStart>)> {
     // The shipped cuboid, built in: the benchmark measures the target the rig ships with.
     let target = holorig_charuco::Target::parse(
         include_str!("../../../config/boards/cuboid.toml"),
@@ -265,7 +276,7 @@ fn image_rows(args: &Args) -> Result<(Vec<Row>, MarkerStart)> {
     let target_pose =
         holorig_calibrate::source::sim_target_pose(&target).context("the board file's cuboid")?;
     let mut rows = Vec::new();
-    let mut marker = None;
+    let mut markers = Vec::new();
     for seed in image_seeds(args) {
         let captured = holorig_calibrate::source::sim(&target, 1, seed)
             .with_context(|| format!("rendering seed {seed}"))?;
@@ -310,19 +321,19 @@ fn image_rows(args: &Args) -> Result<(Vec<Row>, MarkerStart)> {
                 status: format!("seed {seed}"),
             });
         }
-        if seed == args.seed {
-            marker = Some(MarkerStart {
-                poses: cal.poses().to_vec(),
-                depth: cal
-                    .image
-                    .depth
-                    .iter()
-                    .map(|d| d.map(|d| d.correction))
-                    .collect(),
-            });
-        }
+        markers.push(MarkerStart {
+            seed,
+            poses: cal.poses().to_vec(),
+            depth: cal
+                .image
+                .depth
+                .iter()
+                .map(|d| d.map(|d| d.correction))
+                .collect(),
+        });
     }
-    Ok((rows, marker.context("no calibration of the first seed")?))
+    crate::ensure!(!markers.is_empty(), "no calibration seed");
+    Ok((rows, markers))
 }
 
 /// Sizes of the rendered rig's rows.
@@ -339,7 +350,7 @@ impl SceneSettings {
     fn of(args: &Args) -> Self {
         if args.quick {
             Self {
-                points: 2_000,
+                points: 6_000,
                 // Fewer features lose the vertical pairs' consensus (0-4 fell to 14 inliers
                 // at 6,000) and with it the upper ring's chain.
                 features: 12_000,
@@ -363,7 +374,7 @@ fn scene_rows(
     data: &SyntheticData,
     pc: &ProblemConfig,
     jc: &JointConfig,
-    marker: &MarkerStart,
+    markers: &[MarkerStart],
 ) -> Result<Vec<Row>> {
     let SceneSettings {
         points,
@@ -405,19 +416,28 @@ fn scene_rows(
         Ok((row, s.poses))
     };
     // The markerless refinement by geometry and colour, from the marker calibration and from
-    // it perturbed by 2 deg and 3 cm.
-    let coloured_row = |solver: &'static str, from: &[Pose]| -> Result<Row> {
+    // it perturbed by 2 deg and 3 cm; the first seed's timed over `runs`, the others once.
+    let coloured_row = |solver: &'static str,
+                        scene: &calib_scene::Rendered,
+                        marker: &MarkerStart,
+                        from: &[Pose],
+                        runs: usize|
+     -> Result<Row> {
         let (s, times) = timed(runs, || {
-            Ok(calib_scene::coloured(&scene, from, &marker.depth)
-                .with_context(|| solver.to_string())?)
+            Ok(calib_scene::coloured(scene, from, &marker.depth)
+                .with_context(|| format!("{solver}, seed {}", marker.seed))?)
         })?;
         let mut row = score(solver, data, &s.poses, times)?;
         row.iterations = s.iterations;
         row.status = if s.unconstrained.is_empty() {
-            format!("{:?}; every direction constrained", s.status)
+            format!(
+                "seed {}; {:?}; every direction constrained",
+                marker.seed, s.status
+            )
         } else {
             format!(
-                "{:?}; unconstrained (held): {}",
+                "seed {}; {:?}; unconstrained (held): {}",
+                marker.seed,
                 s.status,
                 s.unconstrained
                     .iter()
@@ -428,15 +448,39 @@ fn scene_rows(
         };
         Ok(row)
     };
-    let marker_row = {
+    // Per seed: its marker start, and the refinement on that seed's rendering from it and from
+    // it perturbed (the scene of the first seed is the other rows' too).
+    for (k, marker) in markers.iter().enumerate() {
+        let other;
+        let (scene, runs) = if k == 0 {
+            (&scene, runs)
+        } else {
+            other =
+                calib_scene::render(points, holorig_sim::DepthNoise::kinect(), true, marker.seed)?;
+            (&other, 1)
+        };
         let mut row = score("marker_start", data, &marker.poses, vec![0.0])?;
-        row.status = "the image-space marker calibration (seed as the scene)".into();
-        row
-    };
-    rows.push(marker_row);
-    rows.push(coloured_row("coloured_from_marker", &marker.poses)?);
-    let marker_perturbed = calib_scene::perturbed(&marker.poses, 2.0, 0.03, args.seed);
-    rows.push(coloured_row("coloured_from_perturbed", &marker_perturbed)?);
+        row.status = format!(
+            "seed {}: the image-space marker calibration (seed as the scene)",
+            marker.seed
+        );
+        rows.push(row);
+        rows.push(coloured_row(
+            "coloured_from_marker",
+            scene,
+            marker,
+            &marker.poses,
+            runs,
+        )?);
+        let perturbed = calib_scene::perturbed(&marker.poses, 2.0, 0.03, marker.seed);
+        rows.push(coloured_row(
+            "coloured_from_perturbed",
+            scene,
+            marker,
+            &perturbed,
+            runs,
+        )?);
+    }
     rows.push(icp_row("joint+icp", &scene, &start.poses, runs)?.0);
     rows.push(icp_row("icp_from_perturbed", &scene, &perturbed, runs)?.0);
     // The same solves on the rig rendered without the depth biases: what is left of the ICP
@@ -521,18 +565,30 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row], images: &[Row]
          matching and RANSAC per pair in parallel, timed; iterations = pairs found, the status lists each pair's inliers, \
          `(wrong)` where its pose is off the truth by 2 deg or 3 cm); `markerless_ransac+icp` refines it by ICP, its time the sum of both medians. \
          Their held-out errors map the synthetic target's held-out corners through the poses, as the other rows do. \
-         `marker_start`: the image-space marker calibration of the same seed (its poses; its depth corrections are \
-         applied to the clouds of the next two rows, as a rig whose target was put away keeps them). \
-         `coloured_from_marker` / `coloured_from_perturbed`: the markerless refinement by geometry and colour \
-         (point-to-plane plus grey-level agreement, both ways over the 12 pairs, images blurred 6 / 3 / 1.5 px with \
-         correspondences within 8 / 3 / 1.2 cm, 12 / 10 / 10 iterations) from those poses and from them moved by \
-         2 deg and 3 cm (seeded); its status names any direction held as unconstrained.\n",
+         `marker_start`: the image-space marker calibration of each image seed (its poses; its depth corrections are \
+         applied to the clouds of the next two rows, as a rig whose target was put away keeps them), then on the rig \
+         rendered with that seed `coloured_from_marker` / `coloured_from_perturbed`: the markerless refinement by \
+         geometry and colour (point-to-plane plus grey-level agreement, both ways over the 12 pairs; stages: {}) from \
+         those poses and from them moved by 2 deg and 3 cm (seeded); the first seed's are timed over at most 3 runs, \
+         the others once; the status names any direction held as unconstrained.\n",
         args.seed,
         args.gd_iterations,
         scene.points,
         scene.icp_iterations,
         scene.features,
-        calib_scene::MIN_PAIR_INLIERS
+        calib_scene::MIN_PAIR_INLIERS,
+        holorig_calib::coloured::ColouredConfig::default()
+            .stages
+            .iter()
+            .map(|s| format!(
+                "images blurred {} px, correspondences within {} cm, {} source points per camera, at most {} iterations",
+                s.blur_px,
+                s.max_distance_m * 100.0,
+                s.points,
+                s.iterations
+            ))
+            .collect::<Vec<_>>()
+            .join("; ")
     )?;
     // The headline: the operator's path, from rendered images (means over the seeds).
     let ops: Vec<&Row> = images.iter().filter(|r| r.solver == "images").collect();
@@ -610,7 +666,6 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row], images: &[Row]
         writeln!(md, "| {} |", cells.join(" | "))?;
         writeln!(csv, "{}", cells.join(","))?;
     }
-    print!("{md}");
     let at = |solver: &str, outliers: Option<f64>| {
         rows.iter()
             .find(|r| r.solver == solver && r.outliers == outliers)
@@ -691,20 +746,74 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row], images: &[Row]
         "markerless_icp_translation_max_mm": ml_icp.trans_max_mm,
         "markerless_icp_solve_ms": ml_icp.ms,
     });
-    let coloured_marker = at("coloured_from_marker", None)?;
-    let coloured_perturbed = at("coloured_from_perturbed", None)?;
-    let marker_start = at("marker_start", None)?;
+    // The scene refinement's rows, one per seed: means over the seeds, the worst camera of any.
+    let over_seeds = |solver: &str| -> Result<SeedSummary> {
+        let of: Vec<&Row> = rows
+            .iter()
+            .copied()
+            .filter(|r| r.solver == solver && r.outliers.is_none())
+            .collect();
+        crate::ensure!(!of.is_empty(), "no {solver} row");
+        let mean = |f: fn(&Row) -> f64| of.iter().map(|r| f(r)).sum::<f64>() / of.len() as f64;
+        let mut ms: Vec<f64> = of.iter().map(|r| r.ms).collect();
+        ms.sort_by(f64::total_cmp);
+        Ok(SeedSummary {
+            trans_mean_mm: mean(|r| r.trans_mean_mm),
+            trans_max_mm: of.iter().map(|r| r.trans_max_mm).fold(0.0, f64::max),
+            rot_mean_deg: mean(|r| r.rot_mean_deg),
+            ms_median: ms[ms.len() / 2],
+            per_seed: of
+                .iter()
+                .map(|r| (r.trans_mean_mm, r.rot_mean_deg))
+                .collect(),
+        })
+    };
+    let coloured_marker = over_seeds("coloured_from_marker")?;
+    let coloured_perturbed = over_seeds("coloured_from_perturbed")?;
+    let marker_start = over_seeds("marker_start")?;
+    // Seeds where the refinement from the marker start left the mean position or rotation
+    // error worse than the start's.
+    let worse = marker_start
+        .per_seed
+        .iter()
+        .zip(&coloured_marker.per_seed)
+        .filter(|(m, c)| c.0 > m.0 || c.1 > m.1)
+        .count();
     let scene_refinement = json!({
+        "markerless_seeds": marker_start.per_seed.len(),
         "markerless_from_perturbed_error_mm": coloured_perturbed.trans_mean_mm,
         "markerless_from_perturbed_max_mm": coloured_perturbed.trans_max_mm,
         "markerless_from_perturbed_rotation_deg": coloured_perturbed.rot_mean_deg,
-        "markerless_from_perturbed_ms": coloured_perturbed.ms,
+        "markerless_from_perturbed_ms": coloured_perturbed.ms_median,
         "markerless_from_marker_error_mm": coloured_marker.trans_mean_mm,
+        "markerless_from_marker_max_mm": coloured_marker.trans_max_mm,
         "markerless_from_marker_rotation_deg": coloured_marker.rot_mean_deg,
-        "markerless_from_marker_ms": coloured_marker.ms,
+        "markerless_from_marker_ms": coloured_marker.ms_median,
+        "markerless_from_marker_worse_seeds": worse,
         "marker_start_error_mm": marker_start.trans_mean_mm,
+        "marker_start_max_mm": marker_start.trans_max_mm,
         "marker_start_rotation_deg": marker_start.rot_mean_deg,
     });
+    writeln!(
+        md,
+        "\n**Markerless refinement ({} seeds, means):** from the marker start {:.3} mm / {:.4} deg (worst camera \
+         {:.3} mm) to {:.3} mm / {:.4} deg (worst {:.3} mm) in {:.0} ms (median); from the perturbed start {:.3} mm / \
+         {:.4} deg (worst {:.3} mm) in {:.0} ms. Seeds where the refinement left the marker start's mean position or \
+         rotation error worse: {worse}.",
+        marker_start.per_seed.len(),
+        marker_start.trans_mean_mm,
+        marker_start.rot_mean_deg,
+        marker_start.trans_max_mm,
+        coloured_marker.trans_mean_mm,
+        coloured_marker.rot_mean_deg,
+        coloured_marker.trans_max_mm,
+        coloured_marker.ms_median,
+        coloured_perturbed.trans_mean_mm,
+        coloured_perturbed.rot_mean_deg,
+        coloured_perturbed.trans_max_mm,
+        coloured_perturbed.ms_median,
+    )?;
+    print!("{md}");
     let depth_noise = json!({
         "icp_unbiased_mean_error_mm": unbiased.truth.mean_mm,
         "icp_unbiased_translation_error_mm": unbiased.trans_mean_mm,

@@ -265,6 +265,16 @@ pub fn coloured(
     initial: &[Pose],
     depth: &[Option<DepthCorrection>],
 ) -> Result<ColouredSolution, holorig_calib::CalibError> {
+    coloured_with(r, initial, depth, &coloured::ColouredConfig::default())
+}
+
+/// [`coloured`] with settings `config`.
+pub fn coloured_with(
+    r: &Rendered,
+    initial: &[Pose],
+    depth: &[Option<DepthCorrection>],
+    config: &coloured::ColouredConfig,
+) -> Result<ColouredSolution, holorig_calib::CalibError> {
     let views: Vec<coloured::View> = r
         .clouds
         .iter()
@@ -285,11 +295,5 @@ pub fn coloured(
     // Both ways round: a pair's residuals follow its source camera's depth error, and the
     // reverse pair's cancel much of it (0.82 mm against 1.23 mm one way, on the rendered rig).
     let pairs: Vec<(usize, usize)> = PAIRS.iter().flat_map(|&(a, b)| [(a, b), (b, a)]).collect();
-    coloured::refine(
-        &views,
-        initial,
-        &pairs,
-        0,
-        &coloured::ColouredConfig::default(),
-    )
+    coloured::refine(&views, initial, &pairs, 0, config)
 }

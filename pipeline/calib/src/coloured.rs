@@ -51,6 +51,9 @@ pub struct Stage {
     pub blur_px: f64,
     /// Most iterations.
     pub iterations: usize,
+    /// Source points per camera (evenly spread over its cloud): a coarse stage needs few, the
+    /// last one's result averages the noise of all it takes.
+    pub points: usize,
 }
 
 /// Settings of [`refine`].
@@ -62,8 +65,6 @@ pub struct ColouredConfig {
     pub geometric_sigma_m: f64,
     /// Cauchy scale of a normalised residual.
     pub robust_scale: f64,
-    /// Source points per pair (evenly spread over the source cloud).
-    pub points_per_pair: usize,
     /// A direction of a camera's pose whose information is below this fraction of the
     /// best-fixed direction's (over all cameras) is unconstrained.
     pub unconstrained_ratio: f64,
@@ -79,21 +80,23 @@ impl Default for ColouredConfig {
                     max_distance_m: 0.08,
                     blur_px: 6.0,
                     iterations: 12,
+                    points: 3_000,
                 },
                 Stage {
                     max_distance_m: 0.03,
                     blur_px: 3.0,
                     iterations: 10,
+                    points: 3_000,
                 },
                 Stage {
                     max_distance_m: 0.012,
                     blur_px: 1.5,
-                    iterations: 10,
+                    iterations: 30,
+                    points: 12_000,
                 },
             ],
             geometric_sigma_m: 0.0015,
             robust_scale: 3.0,
-            points_per_pair: 3000,
             unconstrained_ratio: 1e-6,
             min_correspondences: 50,
         }
@@ -137,76 +140,111 @@ pub struct ColouredSolution {
     pub status: Status,
 }
 
-/// A grey image blurred for one stage, sampled bilinearly at colour pixels.
+/// A grey image blurred for one stage with its gradient, interleaved per pixel (grey level,
+/// d/du, d/dv per pixel) so that one bilinear fetch gives all three.
 struct Image {
     width: usize,
     height: usize,
-    grey: Vec<f32>,
+    px: Vec<[f32; 3]>,
 }
 
 impl Image {
     fn blurred(view: &View, sigma: f64) -> Self {
         let (w, h) = (view.width, view.height);
-        if sigma <= 0.0 {
-            return Self {
-                width: w,
-                height: h,
-                grey: view.grey.clone(),
-            };
-        }
-        let radius = (3.0 * sigma).ceil() as isize;
-        let kernel: Vec<f32> = (-radius..=radius)
-            .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32)
-            .collect();
-        let sum: f32 = kernel.iter().sum();
-        let kernel: Vec<f32> = kernel.iter().map(|k| k / sum).collect();
-        let clamp = |i: isize, len: usize| i.clamp(0, len as isize - 1) as usize;
-        // Rows, then columns; edges repeat their last pixel.
-        let mut rows = vec![0.0f32; w * h];
-        rows.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
-            let src = &view.grey[y * w..(y + 1) * w];
-            for (x, o) in out.iter_mut().enumerate() {
-                *o = kernel
-                    .iter()
-                    .enumerate()
-                    .map(|(k, kv)| kv * src[clamp(x as isize + k as isize - radius, w)])
-                    .sum();
-            }
-        });
-        let mut grey = vec![0.0f32; w * h];
-        grey.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
-            for (k, kv) in kernel.iter().enumerate() {
-                let src = clamp(y as isize + k as isize - radius, h);
-                let row = &rows[src * w..(src + 1) * w];
-                for (o, v) in out.iter_mut().zip(row) {
-                    *o += kv * v;
+        let grey = if sigma <= 0.0 {
+            view.grey.clone()
+        } else {
+            let radius = (3.0 * sigma).ceil() as isize;
+            let kernel: Vec<f32> = (-radius..=radius)
+                .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32)
+                .collect();
+            let sum: f32 = kernel.iter().sum();
+            let kernel: Vec<f32> = kernel.iter().map(|k| k / sum).collect();
+            let clamp = |i: isize, len: usize| i.clamp(0, len as isize - 1) as usize;
+            // Rows, then columns; edges repeat their last pixel.
+            let mut rows = vec![0.0f32; w * h];
+            rows.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+                let src = &view.grey[y * w..(y + 1) * w];
+                for (x, o) in out.iter_mut().enumerate() {
+                    *o = kernel
+                        .iter()
+                        .enumerate()
+                        .map(|(k, kv)| kv * src[clamp(x as isize + k as isize - radius, w)])
+                        .sum();
                 }
+            });
+            let mut grey = vec![0.0f32; w * h];
+            grey.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+                for (k, kv) in kernel.iter().enumerate() {
+                    let src = clamp(y as isize + k as isize - radius, h);
+                    let row = &rows[src * w..(src + 1) * w];
+                    for (o, v) in out.iter_mut().zip(row) {
+                        *o += kv * v;
+                    }
+                }
+            });
+            grey
+        };
+        // Central differences (one-sided at the borders).
+        let mut px = vec![[0.0f32; 3]; w * h];
+        px.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+            let (up, down) = (y.saturating_sub(1), (y + 1).min(h - 1));
+            let dv_span = (down - up).max(1) as f32;
+            for (x, o) in out.iter_mut().enumerate() {
+                let (left, right) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                let du = (grey[y * w + right] - grey[y * w + left]) / (right - left).max(1) as f32;
+                let dv = (grey[down * w + x] - grey[up * w + x]) / dv_span;
+                *o = [grey[y * w + x], du, dv];
             }
         });
         Self {
             width: w,
             height: h,
-            grey,
+            px,
         }
     }
 
-    fn sample(&self, uv: [f64; 2]) -> Option<f64> {
+    /// The grey level and its gradient (per pixel) at `uv`, bilinearly.
+    fn sample(&self, uv: [f64; 2]) -> Option<[f64; 3]> {
         let (x, y) = (uv[0], uv[1]);
         if !(x >= 0.0 && y >= 0.0 && x < (self.width - 1) as f64 && y < (self.height - 1) as f64) {
             return None;
         }
         let (x0, y0) = (x.floor() as usize, y.floor() as usize);
-        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-        let at = |u: usize, v: usize| self.grey[v * self.width + u] as f64;
-        let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1, y0) * fx;
-        let bottom = at(x0, y0 + 1) * (1.0 - fx) + at(x0 + 1, y0 + 1) * fx;
-        Some(top * (1.0 - fy) + bottom * fy)
+        let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
+        let i = y0 * self.width + x0;
+        let (p00, p10) = (self.px[i], self.px[i + 1]);
+        let (p01, p11) = (self.px[i + self.width], self.px[i + self.width + 1]);
+        let mut out = [0.0; 3];
+        for (k, o) in out.iter_mut().enumerate() {
+            let top = p00[k] + (p10[k] - p00[k]) * fx;
+            let bottom = p01[k] + (p11[k] - p01[k]) * fx;
+            *o = f64::from(top + (bottom - top) * fy);
+        }
+        Some(out)
     }
 }
 
 /// The grey level camera `cal` sees at point `p` of its depth frame.
 fn grey_at(image: &Image, cal: &DeviceCalibration, p: DVec3) -> Option<f64> {
-    image.sample(cal.color.intrinsics.project(cal.depth_to_color.apply(p))?)
+    let uv = cal.color.intrinsics.project(cal.depth_to_color.apply(p))?;
+    Some(image.sample(uv)?[0])
+}
+
+/// The grey level camera `cal` sees at point `p` of its depth frame and its gradient with
+/// respect to `p`, per metre.
+fn grey_and_gradient(image: &Image, cal: &DeviceCalibration, p: DVec3) -> Option<(f64, DVec3)> {
+    let (uv, j) = cal
+        .color
+        .intrinsics
+        .project_jacobian(cal.depth_to_color.apply(p))?;
+    let [g, gu, gv] = image.sample(uv)?;
+    let in_colour = DVec3::new(
+        gu * j[0][0] + gv * j[1][0],
+        gu * j[0][1] + gv * j[1][1],
+        gu * j[0][2] + gv * j[1][2],
+    );
+    Some((g, cal.depth_to_color.rotation.transpose() * in_colour))
 }
 
 /// One correspondence of a pair in one iteration.
@@ -221,6 +259,70 @@ struct Match {
     grey: Option<(f64, f64)>,
     /// Gradient of the target's grey level with respect to the world point, per metre.
     g: DVec3,
+}
+
+/// One pair's share of an iteration's normal equations: its correspondences' 6 x 6
+/// information `m` and gradient `v` in the source camera's parameters (the target's blocks
+/// are `m` and `-v`, the cross blocks `-m`, because a pair's residual moves oppositely with
+/// the two poses), and its residual sums.
+#[derive(Clone, Copy)]
+struct PairSums {
+    m: [[f64; 6]; 6],
+    v: [f64; 6],
+    sq_geo: f64,
+    used: usize,
+    sq_photo: f64,
+    used_photo: usize,
+    abs_geo: f64,
+    max_geo: f64,
+}
+
+impl Default for PairSums {
+    fn default() -> Self {
+        Self {
+            m: [[0.0; 6]; 6],
+            v: [0.0; 6],
+            sq_geo: 0.0,
+            used: 0,
+            sq_photo: 0.0,
+            used_photo: 0,
+            abs_geo: 0.0,
+            max_geo: 0.0,
+        }
+    }
+}
+
+impl PairSums {
+    /// Adds residual `r` with direction `dir` (world, per metre) at world point `x`, noise
+    /// `sigma`, Cauchy-weighted at squared scale `c2`.
+    fn add(&mut self, x: DVec3, r: f64, dir: DVec3, sigma: f64, c2: f64) {
+        let z = r / sigma;
+        let w = 1.0 / (1.0 + z * z / c2);
+        let xn = x.cross(dir);
+        let j = [xn.x, xn.y, xn.z, dir.x, dir.y, dir.z].map(|v| v / sigma);
+        for k in 0..6 {
+            self.v[k] += w * j[k] * z;
+            for l in k..6 {
+                self.m[k][l] += w * j[k] * j[l];
+            }
+        }
+    }
+
+    fn merge(mut self, o: &Self) -> Self {
+        for k in 0..6 {
+            self.v[k] += o.v[k];
+            for l in k..6 {
+                self.m[k][l] += o.m[k][l];
+            }
+        }
+        self.sq_geo += o.sq_geo;
+        self.used += o.used;
+        self.sq_photo += o.sq_photo;
+        self.used_photo += o.used_photo;
+        self.abs_geo += o.abs_geo;
+        self.max_geo = self.max_geo.max(o.max_geo);
+        self
+    }
 }
 
 fn validate(
@@ -296,7 +398,7 @@ pub fn refine(
             .map(|v| Image::blurred(v, stage.blur_px))
             .collect();
         let grids: Vec<Grid> = views
-            .iter()
+            .par_iter()
             .map(|v| Grid::new(&v.points_m, stage.max_distance_m))
             .collect();
         // Each camera's sampled points with their own grey level (fixed through the stage;
@@ -305,11 +407,7 @@ pub fn refine(
             .iter()
             .zip(&images)
             .map(|(v, image)| {
-                let step = v
-                    .points_m
-                    .len()
-                    .div_ceil(config.points_per_pair.max(1))
-                    .max(1);
+                let step = v.points_m.len().div_ceil(stage.points.max(1)).max(1);
                 v.points_m
                     .iter()
                     .step_by(step)
@@ -321,10 +419,6 @@ pub fn refine(
         status = Status::IterationLimit;
         for _ in 0..stage.iterations {
             iterations += 1;
-            let mut h = vec![0.0; dim * dim];
-            let mut g = vec![0.0; dim];
-            let (mut sq_geo, mut sq_photo, mut used, mut used_photo) = (0.0, 0.0, 0usize, 0usize);
-            let mut per_camera = vec![CameraResidual::default(); n];
             let mut all_photo = Vec::new();
             let mut per_pair = Vec::with_capacity(pairs.len());
             for (e, &(a, b)) in pairs.iter().enumerate() {
@@ -339,24 +433,14 @@ pub fn refine(
                         let x = ta.apply(p);
                         let nw = tb.rotation * vb.normals[j];
                         let r_geo = nw.dot(x - tb.apply(vb.points_m[j]));
-                        let sample = |x: DVec3| grey_at(&images[b], &vb.calibration, to_b.apply(x));
-                        let grey_b = sample(x);
-                        // The target image's gradient along the world axes, 0.5 mm steps.
-                        const H: f64 = 5e-4;
-                        let mut gx = DVec3::ZERO;
-                        let mut ok = grey_b.is_some();
-                        for (k, axis) in [DVec3::X, DVec3::Y, DVec3::Z].into_iter().enumerate() {
-                            match (sample(x + axis * H), sample(x - axis * H)) {
-                                (Some(p1), Some(m1)) => gx[k] = (p1 - m1) / (2.0 * H),
-                                _ => ok = false,
-                            }
-                        }
+                        // b's grey level at the point and its slope along the world axes.
+                        let seen = grey_and_gradient(&images[b], &vb.calibration, to_b.apply(x));
                         Some(Match {
                             x,
                             n: nw,
                             r_geo,
-                            grey: grey_b.filter(|_| ok).map(|gb| (grey_a, gb)),
-                            g: gx,
+                            grey: seen.map(|(gb, _)| (grey_a, gb)),
+                            g: seen.map_or(DVec3::ZERO, |(_, d)| tb.rotation * d),
                         })
                     })
                     .collect();
@@ -383,11 +467,12 @@ pub fn refine(
                     1.0
                 };
                 let offset = (sb - gain * sa) / m.max(1.0);
-                for mt in &matches {
-                    if let Some((ga, gb)) = mt.grey {
-                        all_photo.push((gb - gain * ga - offset).abs());
-                    }
-                }
+                all_photo.extend(
+                    matches
+                        .iter()
+                        .filter_map(|mt| mt.grey)
+                        .map(|(ga, gb)| (gb - gain * ga - offset).abs()),
+                );
                 per_pair.push((a, b, matches, gain, offset));
             }
             // The photometric noise, from the first iteration of the stage (median absolute
@@ -400,53 +485,61 @@ pub fn refine(
                 all_photo.select_nth_unstable_by(k, f64::total_cmp);
                 (1.4826 * all_photo[k]).max(1e-3)
             });
-            for (a, b, matches, gain, offset) in &per_pair {
+            // Each pair's normal equations, pairs in parallel.
+            let sums: Vec<PairSums> = per_pair
+                .par_iter()
+                .map(|(_, _, matches, gain, offset)| {
+                    matches.iter().fold(PairSums::default(), |mut acc, mt| {
+                        acc.add(mt.x, mt.r_geo, mt.n, config.geometric_sigma_m, c2);
+                        acc.sq_geo += mt.r_geo * mt.r_geo;
+                        acc.abs_geo += mt.r_geo.abs();
+                        acc.max_geo = acc.max_geo.max(mt.r_geo.abs());
+                        acc.used += 1;
+                        if let Some((ga, gb)) = mt.grey {
+                            let r = gb - gain * ga - offset;
+                            acc.add(mt.x, r, mt.g, sigma_p, c2);
+                            acc.sq_photo += r * r;
+                            acc.used_photo += 1;
+                        }
+                        acc
+                    })
+                })
+                .collect();
+            let mut h = vec![0.0; dim * dim];
+            let mut g = vec![0.0; dim];
+            let mut per_camera = vec![CameraResidual::default(); n];
+            let mut total = PairSums::default();
+            for ((a, b, ..), ps) in per_pair.iter().zip(&sums) {
+                total = total.merge(ps);
                 let blocks = [(slot[*a], 1.0), (slot[*b], -1.0)];
-                for mt in matches {
-                    let mut add = |r: f64, dir: DVec3, sigma: f64| {
-                        let z = r / sigma;
-                        let w = 1.0 / (1.0 + z * z / c2);
-                        let xn = mt.x.cross(dir);
-                        let j = [xn.x, xn.y, xn.z, dir.x, dir.y, dir.z].map(|v| v / sigma);
-                        for &(si, s) in &blocks {
-                            let Some(si) = si else { continue };
-                            for k in 0..6 {
-                                g[6 * si + k] += w * s * j[k] * z;
-                            }
-                            for &(sj, t) in &blocks {
-                                let Some(sj) = sj else { continue };
-                                for k in 0..6 {
-                                    for l in 0..6 {
-                                        h[(6 * si + k) * dim + 6 * sj + l] +=
-                                            w * s * t * j[k] * j[l];
-                                    }
-                                }
+                for &(si, s) in &blocks {
+                    let Some(si) = si else { continue };
+                    for k in 0..6 {
+                        g[6 * si + k] += s * ps.v[k];
+                    }
+                    for &(sj, t) in &blocks {
+                        let Some(sj) = sj else { continue };
+                        for k in 0..6 {
+                            for l in 0..6 {
+                                let m = if k <= l { ps.m[k][l] } else { ps.m[l][k] };
+                                h[(6 * si + k) * dim + 6 * sj + l] += s * t * m;
                             }
                         }
-                    };
-                    add(mt.r_geo, mt.n, config.geometric_sigma_m);
-                    sq_geo += mt.r_geo * mt.r_geo;
-                    for c in [*a, *b] {
-                        let r = &mut per_camera[c];
-                        r.pairs += 1;
-                        r.mean_m += mt.r_geo.abs();
-                        r.max_m = r.max_m.max(mt.r_geo.abs());
-                    }
-                    used += 1;
-                    if let Some((ga, gb)) = mt.grey {
-                        let r = gb - gain * ga - offset;
-                        add(r, mt.g, sigma_p);
-                        sq_photo += r * r;
-                        used_photo += 1;
                     }
                 }
+                for c in [*a, *b] {
+                    let r = &mut per_camera[c];
+                    r.pairs += ps.used;
+                    r.mean_m += ps.abs_geo;
+                    r.max_m = r.max_m.max(ps.max_geo);
+                }
             }
-            rms_geo = (sq_geo / used.max(1) as f64).sqrt();
+            rms_geo = (total.sq_geo / total.used.max(1) as f64).sqrt();
             for r in &mut per_camera {
                 r.mean_m /= r.pairs.max(1) as f64;
             }
             camera_residuals = per_camera;
-            rms_photo = (sq_photo / used_photo.max(1) as f64).sqrt();
+            rms_photo = (total.sq_photo / total.used_photo.max(1) as f64).sqrt();
             // Directions the scene does not fix: found on the last stage's first iteration,
             // then held where they are.
             if si + 1 == config.stages.len() && unconstrained.is_empty() {

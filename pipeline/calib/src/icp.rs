@@ -10,6 +10,7 @@ use crate::{CalibError, Pose, Status};
 use glam::DVec3;
 use rayon::prelude::*;
 use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
 
 /// A camera's cloud in its own depth-camera frame: points (m) with unit normals.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -62,19 +63,59 @@ pub struct IcpSolution {
     pub status: Status,
 }
 
-/// Voxel hash of one cloud for nearest-neighbour queries within one voxel's reach.
+/// Voxel hash of one cloud for nearest-neighbour queries within a reach: the point indices
+/// sorted by voxel, each voxel's run found through a hash of its packed key. The voxels are
+/// twice the reach, so that the 2 x 2 x 2 voxels nearest a query hold every point within
+/// reach of it: 8 lookups a query instead of the 27 of voxels the reach's size (the lookups
+/// were most of a query's cost).
 pub(crate) struct Grid {
+    reach: f64,
     cell: f64,
-    map: HashMap<[i64; 3], Vec<u32>>,
+    runs: HashMap<u64, (u32, u32), BuildHasherDefault<KeyHasher>>,
+    ids: Vec<u32>,
+}
+
+/// A multiplicative hash of a packed voxel key: the keys are already well spread integers,
+/// and the default hasher's cost was most of a query's (27 voxel lookups each).
+#[derive(Default)]
+pub(crate) struct KeyHasher(u64);
+
+impl Hasher for KeyHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        for b in bytes {
+            self.write_u64(u64::from(*b));
+        }
+    }
+
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
 }
 
 impl Grid {
-    pub(crate) fn new(points: &[DVec3], cell: f64) -> Self {
-        let mut map: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
-        for (i, p) in points.iter().enumerate() {
-            map.entry(Self::key(*p, cell)).or_default().push(i as u32);
+    /// The grid of `points` for queries within `reach` (metres).
+    pub(crate) fn new(points: &[DVec3], reach: f64) -> Self {
+        let cell = 2.0 * reach;
+        let mut keyed: Vec<(u64, u32)> = points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (Self::pack(Self::key(*p, cell)), i as u32))
+            .collect();
+        keyed.sort_unstable();
+        let mut runs: HashMap<u64, (u32, u32), BuildHasherDefault<KeyHasher>> = HashMap::default();
+        for (at, &(k, _)) in keyed.iter().enumerate() {
+            runs.entry(k).or_insert((at as u32, at as u32)).1 = at as u32 + 1;
         }
-        Self { cell, map }
+        Self {
+            reach,
+            cell,
+            runs,
+            ids: keyed.into_iter().map(|(_, i)| i).collect(),
+        }
     }
 
     fn key(p: DVec3, cell: f64) -> [i64; 3] {
@@ -82,17 +123,29 @@ impl Grid {
         [k.x as i64, k.y as i64, k.z as i64]
     }
 
-    /// Nearest point within `cell` of `q`.
+    /// 21 bits per axis: voxels farther apart than 2^21 cells share a key, which costs only
+    /// distance checks (every candidate's distance is checked).
+    fn pack(k: [i64; 3]) -> u64 {
+        const MASK: i64 = (1 << 21) - 1;
+        (k[0] & MASK) as u64 | ((k[1] & MASK) as u64) << 21 | ((k[2] & MASK) as u64) << 42
+    }
+
+    /// Nearest point within the reach of `q`.
     pub(crate) fn nearest(&self, q: DVec3, points: &[DVec3]) -> Option<usize> {
-        let k = Self::key(q, self.cell);
-        let mut best = (self.cell * self.cell, None);
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    let Some(ids) = self.map.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) else {
+        let s = q / self.cell;
+        let f = s.floor();
+        // Per axis the voxel and its neighbour on the side of the voxel's half `q` is in.
+        let lo = |v: f64, fl: f64| fl as i64 - i64::from(v - fl < 0.5);
+        let base = [lo(s.x, f.x), lo(s.y, f.y), lo(s.z, f.z)];
+        let mut best = (self.reach * self.reach, None);
+        for dx in 0..2 {
+            for dy in 0..2 {
+                for dz in 0..2 {
+                    let key = Self::pack([base[0] + dx, base[1] + dy, base[2] + dz]);
+                    let Some(&(from, to)) = self.runs.get(&key) else {
                         continue;
                     };
-                    for &i in ids {
+                    for &i in &self.ids[from as usize..to as usize] {
                         let d = (points[i as usize] - q).length_squared();
                         if d < best.0 {
                             best = (d, Some(i as usize));
@@ -298,4 +351,41 @@ pub fn point_to_plane(
     let clouds = [target.clone(), source.clone()];
     let s = joint_point_to_plane(&clouds, &[Pose::IDENTITY, *initial], &[(1, 0)], 0, config)?;
     Ok((s.poses[1], s))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use holorig_core::rng::Rng;
+
+    #[test]
+    fn the_grid_finds_the_nearest_point_within_reach_as_a_full_scan_does() {
+        let mut rng = Rng::new(7);
+        let mut at = move |scale: f64| {
+            DVec3::new(rng.uniform(), rng.uniform(), rng.uniform()) * scale - scale / 2.0
+        };
+        // Points on both sides of the origin (negative voxel keys) and far out along one axis.
+        let mut points: Vec<DVec3> = (0..3000).map(|_| at(0.4)).collect();
+        points.extend((0..50).map(|_| at(0.05) + DVec3::new(1e3, 0.0, 0.0)));
+        let queries: Vec<DVec3> = (0..3000)
+            .map(|_| at(0.5))
+            .chain(points.iter().take(20).map(|p| *p + DVec3::splat(1e-4)))
+            .collect::<Vec<_>>()
+            .into_iter()
+            .chain((0..20).map(|_| at(0.06) + DVec3::new(1e3, 0.0, 0.0)))
+            .collect();
+        for reach in [0.004, 0.02, 0.08] {
+            let grid = Grid::new(&points, reach);
+            for (qi, q) in queries.iter().enumerate() {
+                let scan = points
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| ((*p - *q).length_squared(), i))
+                    .filter(|(d, _)| *d < reach * reach)
+                    .min_by(|a, b| a.0.total_cmp(&b.0))
+                    .map(|(_, i)| i);
+                assert_eq!(grid.nearest(*q, &points), scan, "query {qi}, reach {reach}");
+            }
+        }
+    }
 }

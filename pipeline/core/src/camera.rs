@@ -153,6 +153,24 @@ impl Intrinsics {
         Some([d[0] * self.fx + self.cx, d[1] * self.fy + self.cy])
     }
 
+    /// [`Self::project`] with its Jacobian: the pixel and d(pixel)/d(point), pixels per metre,
+    /// row-major 2 x 3.
+    pub fn project_jacobian(&self, p: DVec3) -> Option<([f64; 2], [[f64; 3]; 2])> {
+        if p.z <= 0.0 {
+            return None;
+        }
+        let iz = 1.0 / p.z;
+        let (x, y) = (p.x * iz, p.y * iz);
+        let (d, j) = self.distort([x, y])?;
+        // d(x/z, y/z)/dp = [[1/z, 0, -x/z], [0, 1/z, -y/z]]; then the distortion's Jacobian,
+        // then the focal lengths.
+        let row = |a: f64, b: f64, f: f64| [f * a * iz, f * b * iz, -f * (a * x + b * y) * iz];
+        Some((
+            [d[0] * self.fx + self.cx, d[1] * self.fy + self.cy],
+            [row(j[0], j[1], self.fx), row(j[2], j[3], self.fy)],
+        ))
+    }
+
     /// Like [`Self::project`], but also `None` when the pixel centre falls outside the image.
     pub fn project_to_image(&self, p: DVec3) -> Option<[f64; 2]> {
         let uv = self.project(p)?;
@@ -330,6 +348,36 @@ mod tests {
             !Arc::ptr_eq(&t, &o) && o[0] != t[0],
             "other intrinsics, another table"
         );
+    }
+
+    #[test]
+    fn the_projection_jacobian_is_the_projections_slope() {
+        let k = kinect_like();
+        for p in [
+            DVec3::new(0.0, 0.0, 1.0),
+            DVec3::new(0.5, -0.3, 1.2),
+            DVec3::new(-0.9, 0.6, 2.5),
+        ] {
+            let (uv, j) = k.project_jacobian(p).expect("in front and in the radius");
+            let plain = k.project(p).expect("in front");
+            assert!((uv[0] - plain[0]).abs() < 1e-9 && (uv[1] - plain[1]).abs() < 1e-9);
+            const H: f64 = 1e-6;
+            for (axis, step) in [DVec3::X, DVec3::Y, DVec3::Z].into_iter().enumerate() {
+                let (a, b) = (k.project(p + step * H), k.project(p - step * H));
+                let (Some(a), Some(b)) = (a, b) else {
+                    panic!("{p:?} near the edge of the model");
+                };
+                for row in 0..2 {
+                    let numeric = (a[row] - b[row]) / (2.0 * H);
+                    assert!(
+                        (numeric - j[row][axis]).abs() < 1e-4 * numeric.abs().max(1.0),
+                        "{p:?} d{row}/d{axis}: {numeric} vs {}",
+                        j[row][axis]
+                    );
+                }
+            }
+        }
+        assert_eq!(k.project_jacobian(DVec3::new(0.0, 0.0, -1.0)), None);
     }
 
     #[test]
