@@ -174,9 +174,10 @@ pub struct RigArgs {
     /// directory as --save-captures writes it), `recording FILE...` or `devices`.
     #[arg(long, num_args = 1.., value_name = "SOURCE", required = true)]
     pub source: Vec<String>,
-    /// The target's board file (TOML, e.g. config/boards/cuboid.toml); with
-    /// --markerless-from only for `--source sim` (the box it films).
-    #[arg(long, required_unless_present = "markerless_from")]
+    /// The target's board file (TOML, e.g. config/boards/cuboid.toml); with --markerless or
+    /// --markerless-from only for `--source sim`: it then films this target box instead of
+    /// its textured scene box.
+    #[arg(long, required_unless_present_any = ["markerless_from", "markerless"])]
     pub board: Option<PathBuf>,
     /// The extrinsics file to write (TOML).
     #[arg(long, required = true)]
@@ -202,8 +203,15 @@ pub struct RigArgs {
     /// Re-calibrate from the scene alone (geometry and colour of what the cameras see, no
     /// target needed), starting from these extrinsics and the depth corrections they hold
     /// (as a marker calibration writes them); one capture set.
-    #[arg(long, value_name = "EXTRINSICS.toml")]
+    #[arg(long, value_name = "EXTRINSICS.toml", conflicts_with = "markerless")]
     pub markerless_from: Option<PathBuf>,
+    /// Calibrate from the scene alone with no earlier extrinsics (no target needed in view):
+    /// colour features matched between every pair of cameras and lifted through the depth,
+    /// a RANSAC fit per pair chained from camera 0, then the refinement by geometry and
+    /// colour; the depth is not corrected (a marker calibration measures that). One capture
+    /// set.
+    #[arg(long)]
+    pub markerless: bool,
 }
 
 impl RigArgs {
@@ -220,6 +228,7 @@ impl RigArgs {
             seed: self.seed,
             hold_out_every: self.hold_out_every,
             markerless_from: self.markerless_from.clone(),
+            markerless: self.markerless,
         }
     }
 }

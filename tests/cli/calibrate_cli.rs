@@ -646,6 +646,48 @@ fn sim_rig_calibration_matches_the_truth_and_the_saved_files_give_the_same_resul
 }
 
 #[test]
+fn the_rig_calibrates_from_a_scene_alone_with_no_earlier_extrinsics() {
+    // The sim's textured box with no target: the feature start, then the refinement by
+    // geometry and colour. The depth is not corrected (up to 2 mm offset and 0.05 % scale per
+    // device in the sim), which is what limits the positions: 1.6-4.2 mm, 2.6 mm mean on seed 1.
+    let dir = tmp("markerless-features");
+    let out = dir.join("extrinsics.toml");
+    let o = calibrate(&["--source", "sim", "--markerless", "--out", s(&out)]);
+    let log = text(&o);
+    assert!(o.status.success(), "{log}");
+    assert!(log.contains("feature start from"), "{log}");
+    assert!(log.contains("the depth is not corrected"), "{log}");
+    let truth = SimRig::standard(RigConfig::default())
+        .expect("rig")
+        .extrinsics();
+    let errors = truth_errors(&poses(&out), &truth);
+    assert_eq!(errors.len(), 8);
+    for (k, (da, dt_mm)) in errors.iter().enumerate() {
+        assert!(
+            *da < 0.15 && *dt_mm < 6.0,
+            "camera {k}: {da:.3} deg, {dt_mm:.2} mm\n{log}"
+        );
+    }
+    let mean = errors.iter().map(|e| e.1).sum::<f64>() / 7.0;
+    assert!(mean < 3.5, "{mean:.2} mm mean\n{log}");
+    let e = holorig_config::extrinsics::Extrinsics::load(&out).expect("loads");
+    assert!(e.solver.contains("from the feature start"), "{}", e.solver);
+    assert!(e.cameras.iter().all(|c| c.depth_correction.is_none()));
+
+    // Both ways of starting at once are refused by name.
+    let o = calibrate(&[
+        "--source",
+        "sim",
+        "--markerless",
+        "--markerless-from",
+        s(&out),
+        "--out",
+        s(&dir.join("x.toml")),
+    ]);
+    fails_with(&o, &["--markerless"]);
+}
+
+#[test]
 fn a_target_too_small_to_detect_is_refused_naming_the_cameras() {
     let dir = tmp("small");
     // The shipped cuboid at a tenth of its size: 1 cm squares, about 3 px at 1.9 m.

@@ -21,20 +21,16 @@ use holorig_fusion::unproject::unproject;
 use holorig_fusion::{CameraFrame, CameraModel, Status};
 use holorig_sim::rig::load_default_calibration;
 use holorig_sim::{DepthNoise, Pacing, RigConfig, Scene, SimRig};
-use holorig_sim_target::{centred_pose, noise_box};
+use holorig_sim_target::markerless_scene_box;
 use rayon::prelude::*;
 
-/// The box: the size and place (centred at the cameras' aim point, 0.9 m up) the markerless
-/// test tunes its features on.
-const BOX_SIZE_M: DVec3 = DVec3::new(0.6, 0.6, 1.0);
-const BOX_CENTRE_Z_M: f64 = 0.9;
 /// The operator's region of interest (world, metres): the box and the floor around and under
 /// it, which pins the translations along the box faces that a pair shares.
 const ROI_LO_M: DVec3 = DVec3::new(-0.65, -0.65, -0.05);
 const ROI_HI_M: DVec3 = DVec3::new(0.65, 0.65, 1.45);
 
 /// Fewest RANSAC inliers for a pair to enter the markerless chain.
-pub const MIN_PAIR_INLIERS: usize = 20;
+pub const MIN_PAIR_INLIERS: usize = markerless::MIN_CHAIN_INLIERS;
 
 /// Overlapping camera pairs on the rig (cameras 0-3 on the lower ring, 4-7 above them, 90 deg
 /// apart in azimuth): ring neighbours and the camera above.
@@ -89,8 +85,7 @@ pub fn render(max_points: usize, noise: DepthNoise, colour: bool, seed: u64) -> 
         color_resolution: defaults.color_resolution.filter(|_| colour),
         ..defaults
     };
-    let pose = centred_pose(BOX_SIZE_M, DVec3::new(0.0, 0.0, BOX_CENTRE_Z_M));
-    let scene = Scene::calibration_room(noise_box(BOX_SIZE_M, pose, 0.001, 7)?);
+    let scene = Scene::calibration_room(markerless_scene_box()?);
     let raw = load_default_calibration().context("the default device calibration")?;
     let rig = SimRig::new(config, scene, &raw).context("the sim rig")?;
     let lifter = DepthLifter::new(&rig.calibration);
@@ -208,15 +203,9 @@ pub fn refine(
 /// The markerless start: pair poses from feature matches over [`PAIRS`], chained from camera
 /// 0 (poses in camera 0's frame), and the pair fits.
 pub fn markerless_start(r: &Rendered, features: i32) -> Result<(Vec<Pose>, Vec<PairPose>)> {
-    // The settings the markerless test tunes on this box (soft blobs, 30-90 deg viewpoint
-    // changes): many features at a low FAST threshold, loose ratio and distance limits, with
-    // cross-checking and RANSAC to remove what they let through.
     let orb = OrbConfig {
         features,
-        fast_threshold: 8,
-        max_distance: 70.0,
-        max_ratio: 0.85,
-        ..OrbConfig::default()
+        ..OrbConfig::soft_texture()
     };
     let views: Vec<View> = r
         .views

@@ -123,6 +123,9 @@ pub struct Job {
     /// Re-calibrate from the scene alone, from these extrinsics (and the depth corrections
     /// they hold) instead of from the target.
     pub markerless_from: Option<PathBuf>,
+    /// Calibrate from the scene alone with no earlier extrinsics: started from colour feature
+    /// matches between every pair of cameras (the depth not corrected).
+    pub markerless: bool,
 }
 
 /// Fewest corner ids two cameras must share to count as linked.
@@ -175,8 +178,13 @@ struct CameraCorners {
 
 /// Run `calibrate --source ...`.
 pub fn run(args: &Job) -> crate::Result<()> {
-    if let Some(from) = &args.markerless_from {
-        return run_markerless(args, from);
+    if args.markerless && args.markerless_from.is_some() {
+        crate::bail!(
+            "--markerless starts from the scene's features, --markerless-from from a file: give one"
+        );
+    }
+    if args.markerless || args.markerless_from.is_some() {
+        return run_markerless(args, args.markerless_from.as_deref());
     }
     let (Some(board), Some(out)) = (&args.board, &args.out) else {
         crate::bail!("--board and --out are required");
@@ -257,23 +265,46 @@ pub fn run(args: &Job) -> crate::Result<()> {
     Ok(())
 }
 
-/// `calibrate --markerless-from FILE`: the scene alone, from earlier extrinsics.
-fn run_markerless(args: &Job, from_file: &std::path::Path) -> crate::Result<()> {
+/// `calibrate --markerless-from FILE` (the scene alone, from earlier extrinsics) and
+/// `calibrate --markerless` (the scene alone, from its features).
+fn run_markerless(args: &Job, from_file: Option<&std::path::Path>) -> crate::Result<()> {
     let Some(out) = &args.out else {
         crate::bail!("--out is required");
     };
-    let from = Extrinsics::load(from_file)?;
+    let loaded = from_file.map(Extrinsics::load).transpose()?;
     let source = Source::parse(&args.source)?;
     let captured = match &source {
-        Source::Sim => {
-            let Some(board) = &args.board else {
-                crate::bail!("--source sim films the target box: give its --board");
-            };
-            source::sim(&Target::from_file(board)?, 1, args.seed)?
-        }
+        // The target box when a board is given, else a textured scene with no target.
+        Source::Sim => match &args.board {
+            Some(board) => source::sim(&Target::from_file(board)?, 1, args.seed)?,
+            None => source::sim_scene(1, args.seed)?,
+        },
         Source::Files(dir) => source::files(dir)?,
         Source::Recording(files) => source::recordings(files, 1)?,
         Source::Devices => source::devices(1)?,
+    };
+    let (from, started_from) = match (loaded, from_file) {
+        (Some(from), Some(file)) => (from, file.display().to_string()),
+        _ => {
+            let (poses, fits) = markerless::feature_start(&captured)?;
+            eprintln!(
+                "markerless: feature start from {} camera pairs with a RANSAC fit ({}); the depth is not corrected (no marker calibration has measured it)",
+                fits.len(),
+                markerless::inlier_list(&fits)
+            );
+            if let Some(truth) = &captured.truth {
+                for (k, e) in eval::pose_errors(&poses, truth, 0).iter().enumerate() {
+                    eprintln!(
+                        "camera {k}: feature start vs truth {:.3} deg, {:.2} mm",
+                        e.rotation_deg, e.translation_mm
+                    );
+                }
+            }
+            (
+                markerless::uncalibrated(&captured, &poses),
+                "the feature start".to_string(),
+            )
+        }
     };
     let name = args.source.join(" ");
     let (solution, pairs) = markerless::refine(&captured, &from, &name)?;
@@ -314,7 +345,7 @@ fn run_markerless(args: &Job, from_file: &std::path::Path) -> crate::Result<()> 
             ))
         );
     }
-    markerless::extrinsics(&from, &solution, pairs.len(), from_file).save(out)?;
+    markerless::extrinsics(&from, &solution, pairs.len(), &started_from).save(out)?;
     eprintln!("wrote {}", out.display());
     Ok(())
 }

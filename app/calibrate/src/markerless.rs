@@ -3,18 +3,26 @@
 //! the depth correction the marker calibration stored, its cloud and colour image into the
 //! refinement by geometry and colour (`holorig_calib::coloured`) over the camera pairs that
 //! overlap, the new extrinsics written. Directions the scene does not fix are held and named.
+//!
+//! `holorig calibrate --markerless`: the same with no earlier extrinsics, started from colour
+//! feature matches between every pair of cameras lifted through the depth, a RANSAC fit per
+//! pair and the fits chained from camera 0 (`holorig_charuco::markerless`); the depth is not
+//! corrected (nothing has measured it).
 
 use crate::source::Captured;
 use holorig_calib::Pose;
 use holorig_calib::bundle::DepthCorrection;
 use holorig_calib::coloured::{self, ColouredConfig, ColouredSolution, View};
+use holorig_calib::ransac::RansacConfig;
+use holorig_charuco::DepthLifter;
+use holorig_charuco::features::{self, OrbConfig};
+use holorig_charuco::markerless::{self as start_from, PairPose};
 use holorig_config::extrinsics::{CameraExtrinsics, Extrinsics};
 use holorig_core::step::Context;
 use holorig_fusion::frame::{CameraFrame, Status};
 use holorig_fusion::normals::{GridNormalConfig, GridNormalScratch, grid_normals};
 use holorig_fusion::unproject::{CameraModel, unproject};
 use rayon::prelude::*;
-use std::path::Path;
 
 /// Most points per camera's cloud (evenly spread over its kept depth pixels).
 const MAX_POINTS: usize = 20_000;
@@ -112,19 +120,112 @@ pub fn refine(
     Ok((solution, pairs))
 }
 
-/// The refined extrinsics: `from` with the new poses and per-camera residuals.
+/// The feature start: every pair of cameras' colour features matched and lifted through its
+/// depth, a RANSAC fit per pair, the fits chained from camera 0 over the pairs with at least
+/// [`start_from::MIN_CHAIN_INLIERS`] inliers. The poses (depth camera to camera 0's depth
+/// frame) and every pair's fit.
+pub fn feature_start(captured: &Captured) -> crate::Result<(Vec<Pose>, Vec<PairPose>)> {
+    let n = captured.cameras.len();
+    let mut frames = Vec::with_capacity(n);
+    for (k, cam) in captured.cameras.iter().enumerate() {
+        let Some(frame) = cam.frames.first() else {
+            crate::bail!("{}: delivered no frame", cam.name(k));
+        };
+        frames.push(frame);
+    }
+    let lifters: Vec<DepthLifter> = captured
+        .cameras
+        .iter()
+        .map(|c| DepthLifter::new(&c.calibration))
+        .collect();
+    let depths: Vec<_> = frames
+        .par_iter()
+        .zip(&lifters)
+        .map(|(f, l)| l.prepare(&f.depth))
+        .collect();
+    let views: Vec<features::View> = frames
+        .iter()
+        .zip(&depths)
+        .zip(&lifters)
+        .map(|((f, depth), lifter)| features::View {
+            image: &f.grey,
+            depth,
+            lifter,
+        })
+        .collect();
+    // Which cameras overlap is not known yet: every pair is tried.
+    let pairs: Vec<(usize, usize)> = (0..n)
+        .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
+        .collect();
+    let fits = start_from::pair_poses(
+        &views,
+        &pairs,
+        &OrbConfig::soft_texture(),
+        &RansacConfig::default(),
+    )
+    .context("the feature matches")?;
+    let poses = start_from::chain(n, 0, &fits, start_from::MIN_CHAIN_INLIERS).with_context(|| {
+        format!(
+            "the feature start (pairs with at least {} RANSAC inliers link the cameras; found: {})",
+            start_from::MIN_CHAIN_INLIERS,
+            inlier_list(&fits)
+        )
+    })?;
+    Ok((poses, fits))
+}
+
+/// "a-b: inliers" for every pair fit, for messages.
+pub fn inlier_list(fits: &[PairPose]) -> String {
+    if fits.is_empty() {
+        return "none".into();
+    }
+    fits.iter()
+        .map(|p| format!("{}-{}: {}", p.a, p.b, p.inliers))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Extrinsics with no earlier calibration behind them: camera 0's depth frame as the world,
+/// every camera at `poses` with no depth correction.
+pub fn uncalibrated(captured: &Captured, poses: &[Pose]) -> Extrinsics {
+    Extrinsics {
+        reference_camera: 0,
+        world_frame: "camera 0's depth-camera frame".into(),
+        solver: "markerless feature start".into(),
+        iterations: 0,
+        date: crate::utc_now(),
+        cameras: captured
+            .cameras
+            .iter()
+            .zip(poses)
+            .enumerate()
+            .map(|(index, (c, p))| CameraExtrinsics {
+                index,
+                serial: c.serial.clone(),
+                rotation: p.rotation_row_major(),
+                translation_m: p.translation_m.to_array(),
+                residual_mean_mm: 0.0,
+                residual_max_mm: 0.0,
+                corners_used: 0,
+                depth_correction: None,
+            })
+            .collect(),
+    }
+}
+
+/// The refined extrinsics: `from` with the new poses and per-camera residuals; `started_from`
+/// says what `from` is (for the file's solver line).
 pub fn extrinsics(
     from: &Extrinsics,
     solution: &ColouredSolution,
     pairs: usize,
-    start_file: &Path,
+    started_from: &str,
 ) -> Extrinsics {
     Extrinsics {
         reference_camera: from.reference_camera,
         world_frame: from.world_frame.clone(),
         solver: format!(
-            "markerless: point-to-plane and grey-level agreement over {pairs} overlapping camera pairs, from {}",
-            start_file.display()
+            "markerless: point-to-plane and grey-level agreement over {pairs} overlapping camera pairs, from {started_from}"
         ),
         iterations: solution.iterations,
         date: crate::utc_now(),

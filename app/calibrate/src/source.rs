@@ -152,7 +152,27 @@ pub fn sim_calibration_json() -> crate::Result<String> {
 /// Render `frames` capture sets of the standard synthetic rig (Kinect depth noise, seed
 /// `seed`) filming `target` at the rig's centre.
 pub fn sim(target: &Target, frames: usize, seed: u64) -> crate::Result<Captured> {
-    let rig = target_rig(target, seed).context("--source sim")?;
+    render(&target_rig(target, seed).context("--source sim")?, frames)
+}
+
+/// Render `frames` capture sets of the standard synthetic rig (Kinect depth noise, seed
+/// `seed`) filming a scene with no target for markerless calibration: the noise-textured box
+/// of `holorig_sim_target::markerless_scene_box` in the calibration room.
+pub fn sim_scene(frames: usize, seed: u64) -> crate::Result<Captured> {
+    let config = RigConfig {
+        seed,
+        pacing: Pacing::AsFastAsPossible,
+        ..RigConfig::default()
+    };
+    let scene = Scene::calibration_room(
+        holorig_sim_target::markerless_scene_box().context("the textured scene box")?,
+    );
+    let rig = SimRig::new(config, scene, &load_default_calibration()?)?;
+    render(&rig, frames)
+}
+
+/// `frames` capture sets of every camera of `rig`, rendered in parallel.
+fn render(rig: &SimRig, frames: usize) -> crate::Result<Captured> {
     let depth_mode = rig.config.depth_mode;
     let color_resolution = rig.config.color_resolution.unwrap_or_default();
     let calibration_json = sim_calibration_json()?;

@@ -37,6 +37,9 @@ pub struct PixelObservation {
     pub sigma_px: f64,
 }
 
+/// Observations per parallel block of the solver's sums.
+const BLOCK: usize = 32;
+
 /// Settings of [`refine`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct BundleConfig {
@@ -149,14 +152,24 @@ pub fn refine(
     };
     // A corner that cannot be projected (behind its camera) costs as a far outlier.
     let far = c2 * (1.0 + 1e6 / c2).ln();
+    // Sums over the observations run in fixed blocks, each in order, the blocks' results
+    // added in order: the result does not depend on how the threads split the work, so the
+    // same captures give the same calibration to the last bit.
+    let blocks = observations.len().div_ceil(BLOCK);
+    let block_range = |b: usize| b * BLOCK..((b + 1) * BLOCK).min(observations.len());
     let cost = |poses: &[Pose], targets: &[Pose]| -> f64 {
-        (0..observations.len())
+        let parts: Vec<f64> = (0..blocks)
             .into_par_iter()
-            .map(|i| match residual(poses, targets, i) {
-                Some(r) => c2 * (1.0 + (r[0] * r[0] + r[1] * r[1]) / c2).ln(),
-                None => far,
+            .map(|b| {
+                block_range(b)
+                    .map(|i| match residual(poses, targets, i) {
+                        Some(r) => c2 * (1.0 + (r[0] * r[0] + r[1] * r[1]) / c2).ln(),
+                        None => far,
+                    })
+                    .sum::<f64>()
             })
-            .sum()
+            .collect();
+        parts.iter().sum()
     };
     let mut current = cost(&poses, &targets);
     if !current.is_finite() {
@@ -174,60 +187,60 @@ pub fn refine(
     const EPS: f64 = 1e-6;
     while iterations < config.max_iterations {
         iterations += 1;
-        let (h, g) = (0..observations.len())
+        let parts: Vec<(Vec<f64>, Vec<f64>)> = (0..blocks)
             .into_par_iter()
-            .fold(
-                || (vec![0.0; dim * dim], vec![0.0; dim]),
-                |(mut h, mut g), i| {
-                    let o = &observations[i];
-                    let Some(r) = residual(&poses, &targets, i) else {
-                        return (h, g);
-                    };
-                    let w = 1.0 / (1.0 + (r[0] * r[0] + r[1] * r[1]) / c2);
-                    let mut cols: Vec<(usize, [f64; 2])> = Vec::with_capacity(12);
-                    let blocks = [
-                        block[o.camera].map(|b| (b, true)),
-                        Some((target0 + 6 * o.set, false)),
-                    ];
-                    for (b, is_camera) in blocks.into_iter().flatten() {
-                        for d in 0..6 {
-                            let at = |sign: f64| {
-                                let mut e = [0.0; 6];
-                                e[d] = sign * EPS;
-                                let (p, t) = if is_camera {
-                                    (nudge(&poses[o.camera], &e), targets[o.set])
-                                } else {
-                                    (poses[o.camera], nudge(&targets[o.set], &e))
+            .map(|b| {
+                block_range(b).fold(
+                    (vec![0.0; dim * dim], vec![0.0; dim]),
+                    |(mut h, mut g), i| {
+                        let o = &observations[i];
+                        let Some(r) = residual(&poses, &targets, i) else {
+                            return (h, g);
+                        };
+                        let w = 1.0 / (1.0 + (r[0] * r[0] + r[1] * r[1]) / c2);
+                        let mut cols: Vec<(usize, [f64; 2])> = Vec::with_capacity(12);
+                        let blocks = [
+                            block[o.camera].map(|b| (b, true)),
+                            Some((target0 + 6 * o.set, false)),
+                        ];
+                        for (b, is_camera) in blocks.into_iter().flatten() {
+                            for d in 0..6 {
+                                let at = |sign: f64| {
+                                    let mut e = [0.0; 6];
+                                    e[d] = sign * EPS;
+                                    let (p, t) = if is_camera {
+                                        (nudge(&poses[o.camera], &e), targets[o.set])
+                                    } else {
+                                        (poses[o.camera], nudge(&targets[o.set], &e))
+                                    };
+                                    reproject(&cameras[o.camera], &p, &t, points[i])
                                 };
-                                reproject(&cameras[o.camera], &p, &t, points[i])
-                            };
-                            let (Some(plus), Some(minus)) = (at(1.0), at(-1.0)) else {
-                                continue;
-                            };
-                            let s = 0.5 / (EPS * o.sigma_px);
-                            cols.push((
-                                b + d,
-                                [(plus[0] - minus[0]) * s, (plus[1] - minus[1]) * s],
-                            ));
+                                let (Some(plus), Some(minus)) = (at(1.0), at(-1.0)) else {
+                                    continue;
+                                };
+                                let s = 0.5 / (EPS * o.sigma_px);
+                                cols.push((
+                                    b + d,
+                                    [(plus[0] - minus[0]) * s, (plus[1] - minus[1]) * s],
+                                ));
+                            }
                         }
-                    }
-                    for &(a, ja) in &cols {
-                        g[a] += w * (ja[0] * r[0] + ja[1] * r[1]);
-                        for &(b, jb) in &cols {
-                            h[a * dim + b] += w * (ja[0] * jb[0] + ja[1] * jb[1]);
+                        for &(a, ja) in &cols {
+                            g[a] += w * (ja[0] * r[0] + ja[1] * r[1]);
+                            for &(b, jb) in &cols {
+                                h[a * dim + b] += w * (ja[0] * jb[0] + ja[1] * jb[1]);
+                            }
                         }
-                    }
-                    (h, g)
-                },
-            )
-            .reduce(
-                || (vec![0.0; dim * dim], vec![0.0; dim]),
-                |(mut h, mut g), (h2, g2)| {
-                    h.iter_mut().zip(&h2).for_each(|(a, b)| *a += b);
-                    g.iter_mut().zip(&g2).for_each(|(a, b)| *a += b);
-                    (h, g)
-                },
-            );
+                        (h, g)
+                    },
+                )
+            })
+            .collect();
+        let (mut h, mut g) = (vec![0.0; dim * dim], vec![0.0; dim]);
+        for (h2, g2) in &parts {
+            h.iter_mut().zip(h2).for_each(|(a, b)| *a += b);
+            g.iter_mut().zip(g2).for_each(|(a, b)| *a += b);
+        }
         let mut accepted = false;
         for _ in 0..10 {
             let mut damped = h.clone();

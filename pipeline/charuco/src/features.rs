@@ -54,6 +54,22 @@ impl Default for OrbConfig {
     }
 }
 
+impl OrbConfig {
+    /// For a markerless start on soft, blobby scene texture seen from viewpoints 30-90 deg
+    /// apart: many features at a low FAST threshold, loose ratio and distance limits; the
+    /// cross-check and the pair's RANSAC remove what they let through (tuned on the sim's
+    /// noise-textured box: fewer features lose the vertical pairs' consensus).
+    pub fn soft_texture() -> Self {
+        Self {
+            features: 12_000,
+            fast_threshold: 8,
+            max_distance: 70.0,
+            max_ratio: 0.85,
+            ..Self::default()
+        }
+    }
+}
+
 fn orb_features(
     img: &GreyImage,
     features: i32,

@@ -124,6 +124,10 @@ pub fn pair_poses(
     Ok(out)
 }
 
+/// Fewest RANSAC inliers for a pair to enter the chain: below it a wrong pose can have a
+/// consensus (on the sim's rig the vertical pairs' right poses have 28-45).
+pub const MIN_CHAIN_INLIERS: usize = 20;
+
 /// Every camera's pose (camera to the reference camera's frame) by chaining `pairs` over a
 /// spanning tree from `reference` that prefers the pairs with most inliers; pairs with fewer
 /// than `min_inliers` are not used.

@@ -2,7 +2,6 @@
 //! ORB matches between neighbouring cameras lifted to 3D, RANSAC: the relative pose of each
 //! neighbouring pair comes out near the truth.
 
-use glam::DVec3;
 use holorig_calib::ransac::RansacConfig;
 use holorig_charuco::features::{OrbConfig, View};
 use holorig_charuco::markerless::pair_poses;
@@ -10,7 +9,7 @@ use holorig_charuco::{DepthLifter, GreyImage};
 use holorig_core::capture::Capture;
 use holorig_sim::rig::load_default_calibration;
 use holorig_sim::{Pacing, RigConfig, Scene, SimRig};
-use holorig_sim_target::{centred_pose, noise_box};
+use holorig_sim_target::markerless_scene_box;
 
 fn angle_deg(r: glam::DMat3) -> f64 {
     ((r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) / 2.0)
@@ -25,9 +24,7 @@ fn neighbouring_cameras_get_their_relative_pose_from_colour_features_alone() {
         pacing: Pacing::AsFastAsPossible,
         ..RigConfig::default()
     };
-    let size = DVec3::new(0.6, 0.6, 1.0);
-    let pose = centred_pose(size, DVec3::new(0.0, 0.0, config.target_height_m));
-    let scene = Scene::calibration_room(noise_box(size, pose, 0.001, 7).expect("box"));
+    let scene = Scene::calibration_room(markerless_scene_box().expect("box"));
     let raw = load_default_calibration().expect("calibration");
     let rig = SimRig::new(config, scene, &raw).expect("rig");
     let lifter = DepthLifter::new(&rig.calibration);

@@ -110,6 +110,23 @@ pub fn noise_image(width: u32, height: u32, seed: u64) -> GreyImage {
     }
 }
 
+/// The markerless calibration scene's box: its size, metres.
+pub const SCENE_BOX_SIZE_M: DVec3 = DVec3::new(0.6, 0.6, 1.0);
+/// ... its centre (world), metres: at the cameras' aim point, 0.9 m up.
+pub const SCENE_BOX_CENTRE_M: DVec3 = DVec3::new(0.0, 0.0, 0.9);
+
+/// The box the sim's rig films for markerless calibration: [`noise_box`] of
+/// [`SCENE_BOX_SIZE_M`] at [`SCENE_BOX_CENTRE_M`], axis-aligned, 1 mm texels, texture seed 7
+/// (the scene the markerless test and benchmark tune their features on).
+pub fn markerless_scene_box() -> Result<TexturedBox, TextureError> {
+    noise_box(
+        SCENE_BOX_SIZE_M,
+        centred_pose(SCENE_BOX_SIZE_M, SCENE_BOX_CENTRE_M),
+        0.001,
+        7,
+    )
+}
+
 /// A box for markerless calibration: `size_m` at `box_to_world`, every face covered by its own
 /// seeded random multi-scale texture at `texel_m` metres per texel (rich, non-repeating texture
 /// for colour feature matching).
