@@ -247,7 +247,8 @@ fn the_calibration_benchmark_writes_its_table_summary_and_plot() {
         "{stdout}"
     );
     // The markerless refinement by geometry and colour brings a start moved by 2 deg and 3 cm
-    // back within 1.5 mm (0.82 mm on the quick rig; point-to-plane ICP alone: 15 mm).
+    // back within 1.5 mm (0.71 mm mean over the quick rig's two seeds; point-to-plane ICP
+    // alone: 15 mm).
     below("markerless_from_perturbed_error_mm", 1.5);
     below("markerless_from_marker_error_mm", 1.5);
     // One set of those rows per image seed (two on the quick rig), summed up after the table.
