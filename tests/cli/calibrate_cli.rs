@@ -528,14 +528,15 @@ fn sim_rig_calibration_matches_the_truth_and_the_saved_files_give_the_same_resul
         sum_mm / 7.0
     );
 
-    // The saved capture sets, read back, give the same poses.
+    // The saved capture sets, read back, give the same poses to the last bit: the files hold
+    // the same pixels, and the solver's sums do not depend on how the threads split them.
     let out2 = dir.join("from-files.toml");
     let o = rig_calibrate(&["files", s(&caps)], &board_file(), &out2, &[]);
     assert!(o.status.success(), "{}", text(&o));
     for (k, (a, b)) in got.iter().zip(poses(&out2)).enumerate() {
         assert!(
-            (a.translation_m - b.translation_m).length() < 1e-9 && angle_deg(a, &b) < 1e-6,
-            "camera {k}: files and sim differ"
+            a.translation_m == b.translation_m && a.rotation == b.rotation,
+            "camera {k}: files and sim differ: {a:?} / {b:?}"
         );
     }
 
