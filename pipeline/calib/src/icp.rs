@@ -8,9 +8,8 @@
 use crate::linalg::{cholesky_solve, left_update};
 use crate::{CalibError, Pose, Status};
 use glam::DVec3;
+use holorig_core::hash::IntMap;
 use rayon::prelude::*;
-use std::collections::HashMap;
-use std::hash::{BuildHasherDefault, Hasher};
 
 /// A camera's cloud in its own depth-camera frame: points (m) with unit normals.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -71,29 +70,8 @@ pub struct IcpSolution {
 pub(crate) struct Grid {
     reach: f64,
     cell: f64,
-    runs: HashMap<u64, (u32, u32), BuildHasherDefault<KeyHasher>>,
+    runs: IntMap<(u32, u32)>,
     ids: Vec<u32>,
-}
-
-/// A multiplicative hash of a packed voxel key: the keys are already well spread integers,
-/// and the default hasher's cost was most of a query's (27 voxel lookups each).
-#[derive(Default)]
-pub(crate) struct KeyHasher(u64);
-
-impl Hasher for KeyHasher {
-    fn finish(&self) -> u64 {
-        self.0
-    }
-
-    fn write(&mut self, bytes: &[u8]) {
-        for b in bytes {
-            self.write_u64(u64::from(*b));
-        }
-    }
-
-    fn write_u64(&mut self, v: u64) {
-        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    }
 }
 
 impl Grid {
@@ -106,7 +84,7 @@ impl Grid {
             .map(|(i, p)| (Self::pack(Self::key(*p, cell)), i as u32))
             .collect();
         keyed.sort_unstable();
-        let mut runs: HashMap<u64, (u32, u32), BuildHasherDefault<KeyHasher>> = HashMap::default();
+        let mut runs: IntMap<(u32, u32)> = IntMap::default();
         for (at, &(k, _)) in keyed.iter().enumerate() {
             runs.entry(k).or_insert((at as u32, at as u32)).1 = at as u32 + 1;
         }

@@ -13,6 +13,7 @@ pub mod capture;
 pub mod cloud;
 pub mod color;
 pub mod cuboid;
+pub mod hash;
 pub mod image_io;
 pub mod noise;
 pub mod pixel;

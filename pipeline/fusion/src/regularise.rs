@@ -22,8 +22,7 @@
 use crate::frame::{CameraFrame, Status, kept_span};
 use glam::{DVec3, Vec3};
 use holorig_core::cloud::PointCloud;
-use std::collections::HashMap;
-use std::hash::{BuildHasherDefault, Hasher};
+use holorig_core::hash::IntMap;
 
 /// Parameters of [`Regulariser`].
 #[derive(Clone, Debug, PartialEq)]
@@ -155,29 +154,6 @@ pub fn insertion(a: DVec3, b: DVec3, c: DVec3) -> Insertion {
     }
 }
 
-/// Multiplicative hashing of edge keys (two vertex ids): the standard hasher's DoS resistance
-/// costs more than the rest of the lookup and is of no use here.
-#[derive(Default)]
-struct EdgeHasher(u64);
-
-impl Hasher for EdgeHasher {
-    fn finish(&self) -> u64 {
-        self.0
-    }
-
-    fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.write_u64(b as u64);
-        }
-    }
-
-    fn write_u64(&mut self, x: u64) {
-        self.0 = (self.0 ^ x)
-            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            .rotate_left(29);
-    }
-}
-
 /// A triangle waiting to be tested: vertex ids (grid pixel index, or grid size + index of an
 /// inserted point), how many splits made it, and the normal of the grid triangle it came from.
 #[derive(Clone, Copy, Debug)]
@@ -193,7 +169,7 @@ pub struct Regulariser {
     /// Parameters.
     pub config: RegulariseConfig,
     stack: Vec<Pending>,
-    edges: HashMap<u64, u32, BuildHasherDefault<EdgeHasher>>,
+    edges: IntMap<u32>,
 }
 
 impl Regulariser {
