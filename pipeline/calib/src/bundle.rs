@@ -37,8 +37,8 @@ pub struct PixelObservation {
     pub sigma_px: f64,
 }
 
-/// Observations per parallel block of the solver's sums.
-const BLOCK: usize = 32;
+/// Observations per parallel chunk of the solver's sums.
+const CHUNK: usize = 32;
 
 /// Settings of [`refine`].
 #[derive(Clone, Debug, PartialEq)]
@@ -152,16 +152,16 @@ pub fn refine(
     };
     // A corner that cannot be projected (behind its camera) costs as a far outlier.
     let far = c2 * (1.0 + 1e6 / c2).ln();
-    // Sums over the observations run in fixed blocks, each in order, the blocks' results
+    // Sums over the observations run in fixed chunks, each in order, the chunks' results
     // added in order: the result does not depend on how the threads split the work, so the
     // same captures give the same calibration to the last bit.
-    let blocks = observations.len().div_ceil(BLOCK);
-    let block_range = |b: usize| b * BLOCK..((b + 1) * BLOCK).min(observations.len());
+    let chunks = observations.len().div_ceil(CHUNK);
+    let chunk_range = |c: usize| c * CHUNK..((c + 1) * CHUNK).min(observations.len());
     let cost = |poses: &[Pose], targets: &[Pose]| -> f64 {
-        let parts: Vec<f64> = (0..blocks)
+        let parts: Vec<f64> = (0..chunks)
             .into_par_iter()
-            .map(|b| {
-                block_range(b)
+            .map(|c| {
+                chunk_range(c)
                     .map(|i| match residual(poses, targets, i) {
                         Some(r) => c2 * (1.0 + (r[0] * r[0] + r[1] * r[1]) / c2).ln(),
                         None => far,
@@ -187,10 +187,10 @@ pub fn refine(
     const EPS: f64 = 1e-6;
     while iterations < config.max_iterations {
         iterations += 1;
-        let parts: Vec<(Vec<f64>, Vec<f64>)> = (0..blocks)
+        let parts: Vec<(Vec<f64>, Vec<f64>)> = (0..chunks)
             .into_par_iter()
-            .map(|b| {
-                block_range(b).fold(
+            .map(|c| {
+                chunk_range(c).fold(
                     (vec![0.0; dim * dim], vec![0.0; dim]),
                     |(mut h, mut g), i| {
                         let o = &observations[i];
