@@ -8,6 +8,7 @@ use crate::calib_scene;
 use crate::plot::{Curve, plot_labelled};
 
 use crate::Result;
+use crate::median_midpoint as median;
 use holorig_calib::eval::{PointError, held_out_pairs, held_out_truth, pose_errors, split};
 use holorig_calib::joint::{self, JointConfig};
 use holorig_calib::paper_gd::{self, PaperGdConfig};
@@ -51,18 +52,6 @@ struct Row {
     runs: usize,
     iterations: usize,
     status: String,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n == 0 {
-        f64::NAN
-    } else if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
 }
 
 fn measure(
@@ -525,7 +514,7 @@ fn scene_rows(
     row.status = format!(
         "{} pairs (chain uses >= {} inliers); inliers {}",
         pairs.len(),
-        calib_scene::MIN_PAIR_INLIERS,
+        holorig_charuco::markerless::MIN_CHAIN_INLIERS,
         inliers.join(" ")
     );
     rows.push(row);
@@ -576,7 +565,7 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row], images: &[Row]
         scene.points,
         scene.icp_iterations,
         scene.features,
-        calib_scene::MIN_PAIR_INLIERS,
+        holorig_charuco::markerless::MIN_CHAIN_INLIERS,
         holorig_calib::coloured::ColouredConfig::default()
             .stages
             .iter()
@@ -755,13 +744,11 @@ fn write_report(args: &Args, scene: &SceneSettings, rows: &[Row], images: &[Row]
             .collect();
         crate::ensure!(!of.is_empty(), "no {solver} row");
         let mean = |f: fn(&Row) -> f64| of.iter().map(|r| f(r)).sum::<f64>() / of.len() as f64;
-        let mut ms: Vec<f64> = of.iter().map(|r| r.ms).collect();
-        ms.sort_by(f64::total_cmp);
         Ok(SeedSummary {
             trans_mean_mm: mean(|r| r.trans_mean_mm),
             trans_max_mm: of.iter().map(|r| r.trans_max_mm).fold(0.0, f64::max),
             rot_mean_deg: mean(|r| r.rot_mean_deg),
-            ms_median: ms[ms.len() / 2],
+            ms_median: median(of.iter().map(|r| r.ms).collect()),
             per_seed: of
                 .iter()
                 .map(|r| (r.trans_mean_mm, r.rot_mean_deg))

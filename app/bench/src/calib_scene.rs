@@ -29,9 +29,6 @@ use rayon::prelude::*;
 const ROI_LO_M: DVec3 = DVec3::new(-0.65, -0.65, -0.05);
 const ROI_HI_M: DVec3 = DVec3::new(0.65, 0.65, 1.45);
 
-/// Fewest RANSAC inliers for a pair to enter the markerless chain.
-pub const MIN_PAIR_INLIERS: usize = markerless::MIN_CHAIN_INLIERS;
-
 /// Overlapping camera pairs on the rig (cameras 0-3 on the lower ring, 4-7 above them, 90 deg
 /// apart in azimuth): ring neighbours and the camera above.
 pub const PAIRS: [(usize, usize); 12] = [
@@ -221,8 +218,8 @@ pub fn markerless_start(r: &Rendered, features: i32) -> Result<(Vec<Pose>, Vec<P
         "the markerless start needs the rig rendered with colour"
     );
     let pairs = markerless::pair_poses(&views, &PAIRS, &orb, &RansacConfig::default())?;
-    let poses =
-        markerless::chain(r.truth.len(), 0, &pairs, MIN_PAIR_INLIERS).with_context(|| {
+    let poses = markerless::chain(r.truth.len(), 0, &pairs, markerless::MIN_CHAIN_INLIERS)
+        .with_context(|| {
             format!(
                 "pair inliers {:?}",
                 pairs
@@ -254,16 +251,6 @@ pub fn coloured(
     initial: &[Pose],
     depth: &[Option<DepthCorrection>],
 ) -> Result<ColouredSolution, holorig_calib::CalibError> {
-    coloured_with(r, initial, depth, &coloured::ColouredConfig::default())
-}
-
-/// [`coloured`] with settings `config`.
-pub fn coloured_with(
-    r: &Rendered,
-    initial: &[Pose],
-    depth: &[Option<DepthCorrection>],
-    config: &coloured::ColouredConfig,
-) -> Result<ColouredSolution, holorig_calib::CalibError> {
     let views: Vec<coloured::View> = r
         .clouds
         .iter()
@@ -284,5 +271,11 @@ pub fn coloured_with(
     // Both ways round: a pair's residuals follow its source camera's depth error, and the
     // reverse pair's cancel much of it (0.82 mm against 1.23 mm one way, on the rendered rig).
     let pairs: Vec<(usize, usize)> = PAIRS.iter().flat_map(|&(a, b)| [(a, b), (b, a)]).collect();
-    coloured::refine(&views, initial, &pairs, 0, config)
+    coloured::refine(
+        &views,
+        initial,
+        &pairs,
+        0,
+        &coloured::ColouredConfig::default(),
+    )
 }

@@ -4,6 +4,7 @@
 //! methods, and density uniformity before and after regularisation.
 
 use crate::Result;
+use crate::median_midpoint as median;
 use glam::{DVec3, Vec3};
 use holorig_core::capture::Capture;
 use holorig_core::capture::DepthImage;
@@ -39,19 +40,6 @@ fn quantile(v: &[f64], q: f64) -> f64 {
     match v.len() {
         0 => f64::NAN,
         n => v[((n - 1) as f64 * q).round() as usize],
-    }
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
     }
 }
 

@@ -97,6 +97,17 @@ pub(crate) fn median(mut v: Vec<f64>) -> f64 {
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
+/// The median of `v`, the mean of the two middle values for an even count (NaN when empty).
+pub(crate) fn median_midpoint(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    match n {
+        0 => f64::NAN,
+        _ if n % 2 == 1 => v[n / 2],
+        _ => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
 /// Write a benchmark's text outputs (file name, contents) into `dir` and say where.
 pub fn write_outputs(dir: &std::path::Path, files: &[(&str, String)]) -> Result<()> {
     for (name, text) in files {
