@@ -227,8 +227,11 @@ impl RigArgs {
             save_captures: self.save_captures.clone(),
             seed: self.seed,
             hold_out_every: self.hold_out_every,
-            markerless_from: self.markerless_from.clone(),
-            markerless: self.markerless,
+            markerless: match (&self.markerless_from, self.markerless) {
+                (Some(file), _) => Some(holorig_calibrate::MarkerlessStart::From(file.clone())),
+                (None, true) => Some(holorig_calibrate::MarkerlessStart::Features),
+                (None, false) => None,
+            },
         }
     }
 }

@@ -120,12 +120,18 @@ pub struct Job {
     pub seed: u64,
     /// Hold out one corner id in this many for the held-out check (0: no check).
     pub hold_out_every: u32,
-    /// Re-calibrate from the scene alone, from these extrinsics (and the depth corrections
-    /// they hold) instead of from the target.
-    pub markerless_from: Option<PathBuf>,
-    /// Calibrate from the scene alone with no earlier extrinsics: started from colour feature
-    /// matches between every pair of cameras (the depth not corrected).
-    pub markerless: bool,
+    /// Calibrate from the scene alone instead of from the target, and from what.
+    pub markerless: Option<MarkerlessStart>,
+}
+
+/// Where a markerless calibration starts.
+#[derive(Clone, Debug)]
+pub enum MarkerlessStart {
+    /// From these extrinsics and the depth corrections they hold.
+    From(PathBuf),
+    /// From colour feature matches between every pair of cameras, with no earlier extrinsics
+    /// (the depth not corrected).
+    Features,
 }
 
 /// Fewest corner ids two cameras must share to count as linked.
@@ -178,13 +184,8 @@ struct CameraCorners {
 
 /// Run `calibrate --source ...`.
 pub fn run(args: &Job) -> crate::Result<()> {
-    if args.markerless && args.markerless_from.is_some() {
-        crate::bail!(
-            "--markerless starts from the scene's features, --markerless-from from a file: give one"
-        );
-    }
-    if args.markerless || args.markerless_from.is_some() {
-        return run_markerless(args, args.markerless_from.as_deref());
+    if let Some(start) = &args.markerless {
+        return run_markerless(args, start);
     }
     let (Some(board), Some(out)) = (&args.board, &args.out) else {
         crate::bail!("--board and --out are required");
@@ -267,11 +268,15 @@ pub fn run(args: &Job) -> crate::Result<()> {
 
 /// `calibrate --markerless-from FILE` (the scene alone, from earlier extrinsics) and
 /// `calibrate --markerless` (the scene alone, from its features).
-fn run_markerless(args: &Job, from_file: Option<&std::path::Path>) -> crate::Result<()> {
+fn run_markerless(args: &Job, start: &MarkerlessStart) -> crate::Result<()> {
     let Some(out) = &args.out else {
         crate::bail!("--out is required");
     };
-    let loaded = from_file.map(Extrinsics::load).transpose()?;
+    // A start file is read before anything is captured: a bad one fails at once.
+    let loaded = match start {
+        MarkerlessStart::From(file) => Some((Extrinsics::load(file)?, file.display().to_string())),
+        MarkerlessStart::Features => None,
+    };
     let source = Source::parse(&args.source)?;
     let captured = match &source {
         // The target box when a board is given, else a textured scene with no target.
@@ -283,9 +288,9 @@ fn run_markerless(args: &Job, from_file: Option<&std::path::Path>) -> crate::Res
         Source::Recording(files) => source::recordings(files, 1)?,
         Source::Devices => source::devices(1)?,
     };
-    let (from, started_from) = match (loaded, from_file) {
-        (Some(from), Some(file)) => (from, file.display().to_string()),
-        _ => {
+    let (from, started_from) = match loaded {
+        Some(loaded) => loaded,
+        None => {
             let (poses, fits) = markerless::feature_start(&captured)?;
             eprintln!(
                 "markerless: feature start from {} camera pairs with a RANSAC fit ({}); the depth is not corrected (no marker calibration has measured it)",
