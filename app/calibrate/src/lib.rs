@@ -624,8 +624,9 @@ pub struct ImageSolution {
 
 /// The image-space refinement: from the 3D solution `start`, every pose and the target's pose
 /// fitted to the corners' pixels in every camera's colour image (see
-/// `holorig_calib::bundle`), then each camera's depth offset and scale against the target's
-/// boards. `ids` keeps the corners whose id it accepts (the held-out check leaves some out).
+/// `holorig_calib::bundle`), then each camera's depth offset (and scale, where its points span
+/// enough depth: `bundle::MIN_SCALE_SPAN_M`) against the target's boards. `ids` keeps the
+/// corners whose id it accepts (the held-out check leaves some out).
 fn image_refine(
     corners: &[CameraCorners],
     captured: &Captured,
@@ -901,9 +902,13 @@ impl Report<'_> {
     fn depth_cell(&self, k: usize) -> String {
         match self.cal.image.depth[k] {
             Some(d) => format!(
-                "{:+.2} / {:+.3} ({:.2} -> {:.2})",
+                "{:+.2} / {} ({:.2} -> {:.2})",
                 d.correction.offset_m * 1e3,
-                d.correction.scale * 1e2,
+                if d.scale_fitted {
+                    format!("{:+.3}", d.correction.scale * 1e2)
+                } else {
+                    format!("not fitted, {:.2} m span", d.depth_span_m)
+                },
                 d.rms_before_m * 1e3,
                 d.rms_after_m * 1e3
             ),
@@ -1024,6 +1029,8 @@ impl Report<'_> {
                     json!({
                         "offset_mm": d.correction.offset_m * 1e3,
                         "scale": d.correction.scale,
+                        "scale_fitted": d.scale_fitted,
+                        "depth_span_m": d.depth_span_m,
                         "points": d.points,
                         "face_rms_before_mm": d.rms_before_m * 1e3,
                         "face_rms_after_mm": d.rms_after_m * 1e3,

@@ -2,8 +2,9 @@
 //! and the target's pose in each capture set, fitted so that the target's corners reproject
 //! onto the pixels where they were detected in every camera's colour image (robust
 //! Levenberg-Marquardt, Cauchy loss on each residual over its uncertainty); then, with the
-//! poses fixed, each camera's depth correction (offset and scale) fitted so that its depth
-//! points on the target's faces lie on them.
+//! poses fixed, each camera's depth correction (its offset, and its scale where the points span
+//! enough depth to tell a scale from the pose's error) fitted so that its depth points on the
+//! target's faces lie on them.
 //!
 //! Why in the image: a corner's pixel is measured to a tenth of a pixel, while a corner lifted
 //! to 3D through the depth image carries the depth's noise and its per-device offset and scale
@@ -392,11 +393,26 @@ pub struct Plane {
 
 pub use holorig_core::camera::DepthCorrection;
 
+/// Fewest metres of depth (5th to 95th percentile) a camera's target points must span for its
+/// depth scale to be fitted beside the offset. Over a narrower span a scale is indistinguishable
+/// from the error of the pose the points are placed by: the images place a camera to about
+/// half a millimetre, and a scale error of 0.05 % moves the depth by 0.2 mm across 0.4 m. On
+/// the sim's rig (a cuboid at one place, 0.3-0.5 m of depth per camera) the fitted scales
+/// were 0.02-0.18 % off the truth (true ones at most 0.05 %), and the markerless refinement
+/// took the error on into the poses; the offset alone, which is where the points are, left
+/// it better than its start on every seed. A target seen at several distances (or a floor
+/// reaching far back) spans enough.
+pub const MIN_SCALE_SPAN_M: f64 = 1.0;
+
 /// How well one camera's depth fits the target's faces.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DepthFit {
-    /// The fitted correction.
+    /// The fitted correction (its `scale` 0 where `scale_fitted` is false).
     pub correction: DepthCorrection,
+    /// Whether the scale was fitted: the points span at least [`MIN_SCALE_SPAN_M`].
+    pub scale_fitted: bool,
+    /// Depth the points span, 5th to 95th percentile, metres.
+    pub depth_span_m: f64,
     /// Root-mean-square distance of the points to their planes as measured, metres.
     pub rms_before_m: f64,
     /// The same after the correction, metres.
@@ -408,8 +424,9 @@ pub struct DepthFit {
 /// One camera's depth correction from its depth points on the target's planes (`points`: each
 /// point in the depth frame with the index of its plane in `planes`), its depth frame placed in
 /// the target's frame by `depth_to_target`. Least squares over the points' distances to their
-/// planes (Gauss-Newton on the two unknowns). `None` with fewer than 10 points, or points that
-/// cannot tell the offset from the scale (all at one depth).
+/// planes (Gauss-Newton): the offset always, the scale too where the points span at least
+/// [`MIN_SCALE_SPAN_M`] of depth. `None` with fewer than 10 points, or with points whose
+/// distances do not depend on the correction (every ray along its plane).
 pub fn depth_correction(
     points: &[(DVec3, usize)],
     planes: &[Plane],
@@ -423,6 +440,11 @@ pub fn depth_correction(
     if used.len() < 10 {
         return None;
     }
+    let mut z: Vec<f64> = used.iter().map(|(p, _)| p.z).collect();
+    z.sort_unstable_by(f64::total_cmp);
+    let at = |q: f64| z[((z.len() - 1) as f64 * q).round() as usize];
+    let depth_span_m = at(0.95) - at(0.05);
+    let scale_fitted = depth_span_m >= MIN_SCALE_SPAN_M;
     let distance = |c: &DepthCorrection, p: DVec3, plane: &Plane| {
         plane.normal.dot(depth_to_target.apply(c.correct(p))) - plane.offset_m
     };
@@ -451,13 +473,21 @@ pub fn depth_correction(
                 }
             }
         }
-        let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
-        let conditioned = det.abs() > 1e-12 * (a[0][0] * a[1][1]).abs().max(1e-300);
-        if !conditioned {
-            return None;
-        }
-        let d_offset = -(a[1][1] * b[0] - a[0][1] * b[1]) / det;
-        let d_scale = -(a[0][0] * b[1] - a[1][0] * b[0]) / det;
+        let (d_offset, d_scale) = if scale_fitted {
+            let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
+            if det.abs() <= 1e-12 * (a[0][0] * a[1][1]).abs().max(1e-300) {
+                return None;
+            }
+            (
+                -(a[1][1] * b[0] - a[0][1] * b[1]) / det,
+                -(a[0][0] * b[1] - a[1][0] * b[0]) / det,
+            )
+        } else {
+            if a[0][0] <= 1e-300 {
+                return None;
+            }
+            (-b[0] / a[0][0], 0.0)
+        };
         c.offset_m += d_offset;
         c.scale += d_scale;
         if d_offset.abs() < 1e-9 && d_scale.abs() < 1e-10 {
@@ -466,6 +496,8 @@ pub fn depth_correction(
     }
     (c.offset_m.is_finite() && c.scale.is_finite()).then(|| DepthFit {
         correction: c,
+        scale_fitted,
+        depth_span_m,
         rms_before_m,
         rms_after_m: rms(&c),
         points: used.len(),
@@ -490,12 +522,15 @@ mod tests {
         assert!((d.correct(measured) - truth).length() < 1e-12);
     }
 
-    /// Two faces of a box seen by a camera 1.7 m away, measured with an offset and a scale
-    /// error: the fit finds both.
-    #[test]
-    fn the_depth_fit_recovers_an_offset_and_a_scale() {
-        let camera_in_target =
-            Pose::look_at(DVec3::new(1.5, 1.2, 0.4), DVec3::ZERO, DVec3::Z).expect("a pose");
+    /// Points on two faces of a box, seen by a camera `distance_m` away along (1.5, 1.2, 0.4),
+    /// each face `extent_m` long along the view, measured as `bias` reads them.
+    fn box_faces(
+        distance_m: f64,
+        extent_m: f64,
+        bias: DepthCorrection,
+    ) -> (Vec<(DVec3, usize)>, [Plane; 2], Pose) {
+        let eye = DVec3::new(1.5, 1.2, 0.4).normalize() * distance_m;
+        let camera_in_target = Pose::look_at(eye, DVec3::ZERO, DVec3::Z).expect("a pose");
         let planes = [
             Plane {
                 normal: DVec3::X,
@@ -506,16 +541,13 @@ mod tests {
                 offset_m: 0.0,
             },
         ];
-        let bias = DepthCorrection {
-            offset_m: -0.0017,
-            scale: 0.0004,
-        };
         let to_depth = camera_in_target.inverse();
         let mut points = Vec::new();
         for i in 0..20 {
             for j in 0..20 {
-                let (a, b) = (-0.2 + 0.4 * i as f64 / 19.0, -0.2 + 0.4 * j as f64 / 19.0);
-                for (k, x) in [DVec3::new(0.0, a.abs(), b), DVec3::new(a.abs(), 0.0, b)]
+                let a = extent_m * i as f64 / 19.0;
+                let b = -0.2 + 0.4 * j as f64 / 19.0;
+                for (k, x) in [DVec3::new(0.0, a, b), DVec3::new(a, 0.0, b)]
                     .into_iter()
                     .enumerate()
                 {
@@ -525,23 +557,69 @@ mod tests {
                 }
             }
         }
+        (points, planes, camera_in_target)
+    }
+
+    /// Faces reaching 1.6 m back from a camera 2 m away, measured with an offset and a scale
+    /// error: the fit finds both.
+    #[test]
+    fn the_depth_fit_recovers_an_offset_and_a_scale_over_a_deep_span() {
+        let bias = DepthCorrection {
+            offset_m: -0.0017,
+            scale: 0.0004,
+        };
+        let (points, planes, camera_in_target) = box_faces(2.0, 1.6, bias);
         let fit = depth_correction(&points, &planes, &camera_in_target).expect("a fit");
+        assert!(
+            fit.scale_fitted && fit.depth_span_m >= MIN_SCALE_SPAN_M,
+            "{fit:?}"
+        );
         assert!(
             (fit.correction.offset_m - bias.offset_m).abs() < 1e-7,
             "{fit:?}"
         );
         assert!((fit.correction.scale - bias.scale).abs() < 1e-7, "{fit:?}");
         assert!(fit.rms_after_m < 1e-8 && fit.rms_before_m > 1e-4, "{fit:?}");
-        // All at one depth: offset and scale cannot be told apart.
+        // Every ray along its plane: the distances say nothing of the correction.
         let flat: Vec<(DVec3, usize)> = (0..50)
-            .map(|i| (DVec3::new(i as f64 * 0.01, 0.0, 1.0), 0))
+            .map(|i| (DVec3::new(0.0, i as f64 * 0.01, 1.0 + i as f64 * 0.03), 0))
             .collect();
-        let ident = Pose::IDENTITY;
         let face = [Plane {
-            normal: DVec3::Z,
-            offset_m: 1.0,
+            normal: DVec3::X,
+            offset_m: 0.0,
         }];
-        assert!(depth_correction(&flat, &face, &ident).is_none());
+        assert!(depth_correction(&flat, &face, &Pose::IDENTITY).is_none());
+    }
+
+    /// A box 1.7 m away whose faces span 0.3 m of depth: the scale is not fitted, and the
+    /// offset is the depth error where the points are (the bias's offset plus its scale at
+    /// their depth), so the corrected points lie on the faces to within what the scale moves
+    /// them across the span.
+    #[test]
+    fn over_a_shallow_span_only_the_offset_is_fitted() {
+        let bias = DepthCorrection {
+            offset_m: -0.0017,
+            scale: 0.0004,
+        };
+        let (points, planes, camera_in_target) = box_faces(1.7, 0.4, bias);
+        let fit = depth_correction(&points, &planes, &camera_in_target).expect("a fit");
+        assert!(
+            !fit.scale_fitted && fit.depth_span_m < MIN_SCALE_SPAN_M,
+            "{fit:?}"
+        );
+        assert_eq!(fit.correction.scale, 0.0);
+        let mean_z = points.iter().map(|(p, _)| p.z).sum::<f64>() / points.len() as f64;
+        let expected = bias.offset_m + bias.scale * mean_z;
+        assert!(
+            (fit.correction.offset_m - expected).abs() < 2e-5,
+            "{fit:?} against {expected}"
+        );
+        // What is left is the scale's share over the span (0.04 % of 0.3 m at most), a thirtieth
+        // of the error before.
+        assert!(
+            fit.rms_after_m < 1.2e-4 && fit.rms_before_m > 20.0 * fit.rms_after_m,
+            "{fit:?}"
+        );
     }
 
     /// Corners of a box rendered exactly into three cameras: the refinement from poses 1 deg

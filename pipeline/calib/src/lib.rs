@@ -13,7 +13,7 @@
 //!   start from putative 3D-3D matches with many outliers.
 //! - [`bundle`]: from a 3D solution, every pose and the target's fitted to the target corners'
 //!   pixels in every colour image (what the operator's calibration ends with), and each depth
-//!   camera's offset and scale against the target's faces.
+//!   camera's offset (and scale, over a deep enough span) against the target's faces.
 //!
 //! [`eval`] splits observations into fit and held-out sets and measures a solution;
 //! `holorig_sim::calib_target` makes observations of the standard synthetic rig with ground
