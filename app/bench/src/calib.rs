@@ -252,9 +252,9 @@ pub(crate) struct MarkerStart {
 /// The rows of the operator's path, one per seed: `holorig calibrate --source sim` as a
 /// library call (the cuboid of `config/boards/cuboid.toml` rendered by the sim in its
 /// calibration room, ChArUco detected by OpenCV, corners lifted through the depth, the joint
-/// 3D fit, then the image-space refinement), scored against the sim's truth; and the first
-/// seed's calibration, the scene rows' marker starts (the first seed's first). The rendering is
-/// not timed; detection and solving are.
+/// 3D fit, then the image-space refinement), scored against the sim's truth; and every seed's
+/// calibration, the scene rows' marker starts (the first seed's first). The rendering is not
+/// timed; detection and solving are.
 fn image_rows(args: &Args) -> Result<(Vec<Row>, Vec<MarkerStart>)> {
     // The shipped cuboid, built in: the benchmark measures the target the rig ships with.
     let target = holorig_charuco::Target::parse(

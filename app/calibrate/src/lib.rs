@@ -904,7 +904,7 @@ impl Report<'_> {
             Some(d) => format!(
                 "{:+.2} / {} ({:.2} -> {:.2})",
                 d.correction.offset_m * 1e3,
-                if d.scale_fitted {
+                if d.scale_fitted() {
                     format!("{:+.3}", d.correction.scale * 1e2)
                 } else {
                     format!("not fitted, {:.2} m span", d.depth_span_m)
@@ -1029,7 +1029,7 @@ impl Report<'_> {
                     json!({
                         "offset_mm": d.correction.offset_m * 1e3,
                         "scale": d.correction.scale,
-                        "scale_fitted": d.scale_fitted,
+                        "scale_fitted": d.scale_fitted(),
                         "depth_span_m": d.depth_span_m,
                         "points": d.points,
                         "face_rms_before_mm": d.rms_before_m * 1e3,

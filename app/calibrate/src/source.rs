@@ -11,7 +11,7 @@ use holorig_core::step::Context;
 use holorig_core::transform::RigidTransform;
 use holorig_k4a_calibration::{ColorResolution, DepthMode, RawCalibration};
 use holorig_sim::rig::{default_calibration_paths, load_default_calibration};
-use holorig_sim::{Pacing, RigConfig, Scene, SimRig};
+use holorig_sim::{Pacing, RigConfig, Scene, SimRig, TexturedBox};
 use holorig_sim_target::{centred_pose, sim_box};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -129,14 +129,19 @@ pub fn target_rig(target: &Target, seed: u64) -> crate::Result<SimRig> {
     let Some(pose) = sim_target_pose(target) else {
         bail!("the sim films a cuboid target; the board file describes a planar board");
     };
+    calibration_room_rig(sim_box(target, pose, 0.001)?, seed)
+}
+
+/// The standard synthetic rig (Kinect depth noise, seed `seed`, as fast as it renders)
+/// filming `object` in the calibration room.
+fn calibration_room_rig(object: TexturedBox, seed: u64) -> crate::Result<SimRig> {
     let config = RigConfig {
         seed,
         pacing: Pacing::AsFastAsPossible,
         ..RigConfig::default()
     };
-    let scene = Scene::calibration_room(sim_box(target, pose, 0.001)?);
     let raw = load_default_calibration()?;
-    Ok(SimRig::new(config, scene, &raw)?)
+    Ok(SimRig::new(config, Scene::calibration_room(object), &raw)?)
 }
 
 /// The Azure Kinect raw calibration JSON the sim's cameras use, as text.
@@ -159,16 +164,8 @@ pub fn sim(target: &Target, frames: usize, seed: u64) -> crate::Result<Captured>
 /// `seed`) filming a scene with no target for markerless calibration: the noise-textured box
 /// of `holorig_sim_target::markerless_scene_box` in the calibration room.
 pub fn sim_scene(frames: usize, seed: u64) -> crate::Result<Captured> {
-    let config = RigConfig {
-        seed,
-        pacing: Pacing::AsFastAsPossible,
-        ..RigConfig::default()
-    };
-    let scene = Scene::calibration_room(
-        holorig_sim_target::markerless_scene_box().context("the textured scene box")?,
-    );
-    let rig = SimRig::new(config, scene, &load_default_calibration()?)?;
-    render(&rig, frames)
+    let object = holorig_sim_target::markerless_scene_box().context("the textured scene box")?;
+    render(&calibration_room_rig(object, seed)?, frames)
 }
 
 /// `frames` capture sets of every camera of `rig`, rendered in parallel.

@@ -407,10 +407,8 @@ pub const MIN_SCALE_SPAN_M: f64 = 1.0;
 /// How well one camera's depth fits the target's faces.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DepthFit {
-    /// The fitted correction (its `scale` 0 where `scale_fitted` is false).
+    /// The fitted correction (its `scale` 0 where [`Self::scale_fitted`] is false).
     pub correction: DepthCorrection,
-    /// Whether the scale was fitted: the points span at least [`MIN_SCALE_SPAN_M`].
-    pub scale_fitted: bool,
     /// Depth the points span, 5th to 95th percentile, metres.
     pub depth_span_m: f64,
     /// Root-mean-square distance of the points to their planes as measured, metres.
@@ -419,6 +417,13 @@ pub struct DepthFit {
     pub rms_after_m: f64,
     /// Points used.
     pub points: usize,
+}
+
+impl DepthFit {
+    /// Whether the scale was fitted: the points span at least [`MIN_SCALE_SPAN_M`].
+    pub fn scale_fitted(&self) -> bool {
+        self.depth_span_m >= MIN_SCALE_SPAN_M
+    }
 }
 
 /// One camera's depth correction from its depth points on the target's planes (`points`: each
@@ -496,7 +501,6 @@ pub fn depth_correction(
     }
     (c.offset_m.is_finite() && c.scale.is_finite()).then(|| DepthFit {
         correction: c,
-        scale_fitted,
         depth_span_m,
         rms_before_m,
         rms_after_m: rms(&c),
@@ -560,18 +564,21 @@ mod tests {
         (points, planes, camera_in_target)
     }
 
+    /// The depth error the depth-fit tests measure with: 1.7 mm short, 0.04 % long.
+    const BIAS: DepthCorrection = DepthCorrection {
+        offset_m: -0.0017,
+        scale: 0.0004,
+    };
+
     /// Faces reaching 1.6 m back from a camera 2 m away, measured with an offset and a scale
     /// error: the fit finds both.
     #[test]
     fn the_depth_fit_recovers_an_offset_and_a_scale_over_a_deep_span() {
-        let bias = DepthCorrection {
-            offset_m: -0.0017,
-            scale: 0.0004,
-        };
+        let bias = BIAS;
         let (points, planes, camera_in_target) = box_faces(2.0, 1.6, bias);
         let fit = depth_correction(&points, &planes, &camera_in_target).expect("a fit");
         assert!(
-            fit.scale_fitted && fit.depth_span_m >= MIN_SCALE_SPAN_M,
+            fit.scale_fitted() && fit.depth_span_m >= MIN_SCALE_SPAN_M,
             "{fit:?}"
         );
         assert!(
@@ -597,14 +604,11 @@ mod tests {
     /// them across the span.
     #[test]
     fn over_a_shallow_span_only_the_offset_is_fitted() {
-        let bias = DepthCorrection {
-            offset_m: -0.0017,
-            scale: 0.0004,
-        };
+        let bias = BIAS;
         let (points, planes, camera_in_target) = box_faces(1.7, 0.4, bias);
         let fit = depth_correction(&points, &planes, &camera_in_target).expect("a fit");
         assert!(
-            !fit.scale_fitted && fit.depth_span_m < MIN_SCALE_SPAN_M,
+            !fit.scale_fitted() && fit.depth_span_m < MIN_SCALE_SPAN_M,
             "{fit:?}"
         );
         assert_eq!(fit.correction.scale, 0.0);
